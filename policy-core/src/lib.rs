@@ -1,1 +1,61 @@
+//! # policy-core
+//!
+//! The navigation agent of "A scalar per patch from pre-trained ViTs enables fast moving
+//! navigation in the real world" as the robot runs it: projector (CAP, PAP, LPR, PCA, SAP),
+//! state encoders, a GRU and linear heads, over f16 weights read in place from a validated blob,
+//! with f32 activations and accumulation.
+//!
+//! `#![no_std]`, no allocation, no panics on any input: the caller owns every buffer (sized by
+//! [`Requirements`]), every input is checked, and a refused step changes nothing.
+//!
+//! ```no_run
+//! # fn demo(blob: &[u8], frame: &[f32]) -> Result<(), Box<dyn std::error::Error>> {
+//! use policy_core::{Episode, Features, Model, Odometry, PolarGoal};
+//! let model = Model::from_bytes(blob).map_err(|e| e.to_string())?;
+//! let req = model.requirements();
+//! let (mut scratch, mut hidden) = (vec![0.0; req.scratch_f32], vec![0.0; req.hidden_f32]);
+//! let mut episode = Episode::new(model.config(), &mut hidden).map_err(|e| e.to_string())?;
+//! episode.start(PolarGoal { r: 5.0, phi: 0.3 }).map_err(|e| e.to_string())?;
+//! // Stream the frame's tokens as they arrive ...
+//! let mut f = model.begin_frame(&mut scratch).map_err(|e| e.to_string())?;
+//! for token in frame.chunks(model.config().embed_dim) {
+//!     f.push(Features::F32(token)).map_err(|e| e.to_string())?;
+//! }
+//! let out = f.step(&mut episode, &Odometry::default()).map_err(|e| e.to_string())?;
+//! println!("action {} -> v {} w {}", out.action, out.velocity.0, out.velocity.1);
+//! # Ok(()) }
+//! ```
 #![no_std]
+#![deny(unsafe_op_in_unsafe_fn)]
+
+#[cfg(feature = "std")]
+extern crate std;
+
+pub mod blob;
+pub mod checksum;
+pub mod config;
+pub mod episode;
+pub mod error;
+pub mod kernels;
+mod math;
+mod projector;
+pub mod sizing;
+mod step;
+
+pub use blob::Model;
+pub use config::{Activation, AttentionScore, Config, Projector};
+pub use episode::{Episode, Odometry, PolarGoal};
+pub use error::{BlobError, ConfigError, StepError};
+pub use sizing::Requirements;
+pub use step::{Features, Frame, Projected, StepOutput};
+
+/// A blob embedded in firmware with `include_bytes!`, aligned so its tensors can be read in
+/// place: `static BLOB: &AlignedBlob<[u8]> = &AlignedBlob(*include_bytes!("model.blob"));`
+#[repr(C, align(64))]
+pub struct AlignedBlob<B: ?Sized>(pub B);
+
+impl<B: AsRef<[u8]> + ?Sized> AlignedBlob<B> {
+    pub fn bytes(&self) -> &[u8] {
+        self.0.as_ref()
+    }
+}

@@ -1,0 +1,60 @@
+//! Scalar math. `core` has no transcendental functions on `no_std`; libm (a port of musl's)
+//! provides them with the same results on every target.
+
+use crate::config::Activation;
+
+#[inline]
+pub fn exp(x: f32) -> f32 {
+    libm::expf(x)
+}
+
+#[inline]
+pub fn sqrt(x: f32) -> f32 {
+    libm::sqrtf(x)
+}
+
+#[inline]
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + libm::expf(-x))
+}
+
+#[inline]
+pub fn tanh(x: f32) -> f32 {
+    libm::tanhf(x)
+}
+
+/// Applies the MLP activation in place.
+pub fn activate(kind: Activation, v: &mut [f32]) {
+    match kind {
+        Activation::Relu => v.iter_mut().for_each(|x| *x = x.max(0.0)),
+        Activation::Tanh => v.iter_mut().for_each(|x| *x = tanh(*x)),
+        // nn.GELU(): x * Phi(x) = 0.5 x (1 + erf(x / sqrt 2)).
+        Activation::Gelu => v.iter_mut().for_each(|x| {
+            *x = 0.5 * *x * (1.0 + libm::erff(*x * core::f32::consts::FRAC_1_SQRT_2))
+        }),
+        Activation::Identity => {}
+    }
+}
+
+/// Softmax in place, max-subtracted.
+pub fn softmax(v: &mut [f32]) {
+    let max = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut sum = 0.0;
+    for x in v.iter_mut() {
+        *x = exp(*x - max);
+        sum += *x;
+    }
+    let inv = 1.0 / sum;
+    v.iter_mut().for_each(|x| *x *= inv);
+}
+
+/// Index of the largest value, the first one on ties (as `torch.argmax`).
+pub fn argmax(v: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &x) in v.iter().enumerate() {
+        if x > v[best] {
+            best = i;
+        }
+    }
+    best
+}
