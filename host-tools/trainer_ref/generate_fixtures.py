@@ -351,6 +351,7 @@ def generate(spec: FixtureSpec, out_dir: str, log=print) -> dict:
     model.eval()
 
     episodes: List[EpisodeRecord] = []
+    features = np.empty((spec.steps, cfg["tokens"], cfg["embed_dim"]), dtype=np.float16)
     total = 0
     retries = 0
     idx = 0
@@ -364,13 +365,15 @@ def generate(spec: FixtureSpec, out_dir: str, log=print) -> dict:
             if rec.min_margin > 2e-3:
                 break
             retries += 1
+        # features go straight into the (T, P, E) buffer: at paper size it is 0.8 GB
+        n = min(len(rec), spec.steps - total)
+        features[total:total + n] = np.stack(rec.rows.pop("features")[:n])
         episodes.append(rec)
         total += len(rec)
         idx += 1
 
-    trace = {}
-    keys = list(episodes[0].rows.keys())
-    for k in keys:
+    trace = {"features": features}
+    for k in episodes[0].rows:
         trace[k] = np.concatenate([np.stack(e.rows[k]) for e in episodes])[: spec.steps]
     t_len = spec.steps
     assert all(v.shape[0] == t_len for v in trace.values())
@@ -418,7 +421,7 @@ def generate(spec: FixtureSpec, out_dir: str, log=print) -> dict:
         "hidden_std": float(trace["hidden"].std()),
         "hidden_absmax": float(np.abs(trace["hidden"]).max()),
         "logit_std_over_actions": float(trace["logits"].std(1).mean()),
-        "feature_absmax": float(np.abs(trace["features"].astype(np.float32)).max()),
+        "feature_absmax": float(max(np.abs(f.astype(np.float32)).max() for f in features)),
         "init": {k: round(v, 5) for k, v in init_stats.items()},
     }
     # One metadata key: safetensors writes several keys in hash order, which would make the
