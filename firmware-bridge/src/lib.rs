@@ -1,1 +1,39 @@
+//! # firmware-bridge
+//!
+//! What runs on the robot's safety controller around policy-core: the link from the host
+//! (postcard messages, CRC-32, COBS framing, sequence numbers, a schema handshake), the
+//! streaming of ViT feature chunks straight into policy-core's projector, and the safety
+//! supervisor every wheel command passes through (watchdog, velocity and acceleration limits,
+//! lidar zones). `#![no_std]`, no allocation, fixed capacities, no panics on any input, and
+//! time is always passed in by the caller.
+//!
+//! - [`wire`]: packet accessor and validated messages (no state).
+//! - [`framing`], [`crc`]: COBS and the frame check.
+//! - [`link`]: handshake and sequence numbers; [`reassembly`]: which chunks make a frame.
+//! - [`supervisor`]: watchdog, limiter, lidar zones.
+//! - [`control`]: the control-loop step tying them to policy-core.
+//! - [`encoder`]: the sending side, used by the controller's uplink and by the host.
 #![no_std]
+#![forbid(unsafe_code)]
+
+#[cfg(test)]
+extern crate std;
+
+#[macro_use]
+#[allow(unused_macros)]
+mod log;
+
+pub mod control;
+pub mod crc;
+pub mod encoder;
+pub mod framing;
+pub mod link;
+pub mod reassembly;
+pub mod supervisor;
+pub mod time;
+pub mod wire;
+
+pub use control::{Controller, Mode, Poll, Workspace};
+pub use encoder::{Encoder, HostEncoder};
+pub use supervisor::{Faults, SupervisorConfig};
+pub use time::{Duration, Instant};

@@ -1,0 +1,124 @@
+//! Packet encoding for both ends: sequence number, message, CRC, then COBS and the delimiter.
+//! Plain `no_std` code with fixed buffers: the controller encodes its uplink with it, and
+//! host-tools (or a test) encodes the downlink with the same functions the controller's
+//! decoder is tested against.
+
+use crate::framing;
+use crate::wire::{Downlink, FeatureChunk, Hello, Packet, Uplink, WireError, MAX_PACKET};
+
+/// A message that can be emitted into a packet.
+pub trait Emit {
+    fn emit_into(&self, out: &mut [u8]) -> Result<usize, WireError>;
+}
+
+impl Emit for Downlink<'_> {
+    fn emit_into(&self, out: &mut [u8]) -> Result<usize, WireError> {
+        self.emit(out)
+    }
+}
+
+impl Emit for Uplink {
+    fn emit_into(&self, out: &mut [u8]) -> Result<usize, WireError> {
+        self.emit(out)
+    }
+}
+
+/// Bytes a framed packet of `packet` unframed bytes needs, delimiter included.
+pub const fn framed_len(packet: usize) -> usize {
+    framing::max_encoded_len(packet) + 1
+}
+
+/// Output buffer size that holds any framed downlink packet.
+pub const MAX_FRAMED: usize = framed_len(MAX_PACKET);
+
+/// Numbers and frames packets; `N` bounds the unframed packet.
+pub struct Encoder<const N: usize> {
+    seq: u32,
+    packet: [u8; N],
+}
+
+/// The host end: room for the largest downlink packet.
+pub type HostEncoder = Encoder<MAX_PACKET>;
+
+impl<const N: usize> Default for Encoder<N> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<const N: usize> Encoder<N> {
+    pub const fn new() -> Self {
+        Encoder {
+            seq: 0,
+            packet: [0; N],
+        }
+    }
+
+    /// The seq the next packet gets.
+    pub fn next_seq(&self) -> u32 {
+        self.seq
+    }
+
+    /// Frames `msg` into `out` (COBS, delimiter last) with the next seq; returns its length.
+    pub fn encode(&mut self, msg: &impl Emit, out: &mut [u8]) -> Result<usize, WireError> {
+        let n = Packet::emit(self.seq, &mut self.packet, |body| msg.emit_into(body))?;
+        let packet = self.packet.get(..n).ok_or(WireError::BufferTooSmall)?;
+        let framed = framing::encode(packet, out).map_err(|_| WireError::BufferTooSmall)?;
+        self.seq = self.seq.wrapping_add(1);
+        Ok(framed)
+    }
+}
+
+impl HostEncoder {
+    /// The opening packet of a host session.
+    pub fn hello(
+        &mut self,
+        session: u32,
+        model_checksum: u32,
+        out: &mut [u8],
+    ) -> Result<usize, WireError> {
+        self.encode(&Downlink::Hello(Hello::new(session, model_checksum)), out)
+    }
+
+    /// Frames one feature frame (`features`: P x E f16 little-endian, token-major) as chunks of
+    /// `tokens_per_chunk` tokens of `embed_dim` values, handing each framed packet to `sink`.
+    pub fn feature_frame(
+        &mut self,
+        frame: u32,
+        features: &[u8],
+        embed_dim: usize,
+        tokens_per_chunk: usize,
+        out: &mut [u8],
+        mut sink: impl FnMut(&[u8]),
+    ) -> Result<(), WireError> {
+        let chunk_bytes = embed_dim
+            .checked_mul(2)
+            .and_then(|b| b.checked_mul(tokens_per_chunk))
+            .filter(|&b| b > 0)
+            .ok_or(WireError::BadField {
+                field: "tokens_per_chunk",
+            })?;
+        let count = features.len().div_ceil(chunk_bytes);
+        let count = u16::try_from(count).map_err(|_| WireError::BadField {
+            field: "chunk.count",
+        })?;
+        for (index, data) in (0..count).zip(features.chunks(chunk_bytes)) {
+            let chunk = FeatureChunk {
+                frame,
+                index,
+                count,
+                data,
+            };
+            let n = self.encode(&Downlink::FeatureChunk(chunk), out)?;
+            sink(out.get(..n).unwrap_or(&[]));
+        }
+        Ok(())
+    }
+}
+
+/// Unframes and parses one uplink packet (what the host reads back), given the bytes between
+/// two delimiters after COBS decoding.
+pub fn parse_uplink(packet: &[u8]) -> Result<(u32, Uplink), WireError> {
+    let p = Packet::new_checked(packet)?;
+    Ok((p.seq(), Uplink::parse(p.message())?))
+}

@@ -1,0 +1,39 @@
+//! The crate's one logging shim, in the manner of embassy's `fmt.rs`: with the `defmt` feature
+//! the macros forward to defmt, without it they compile to nothing (their arguments are still
+//! type-checked, so a log line cannot rot). Arguments must be plain values both sides format:
+//! integers, floats, `&str`.
+
+macro_rules! debug {
+    ($($t:tt)*) => {{
+        #[cfg(feature = "defmt")]
+        ::defmt::debug!($($t)*);
+        #[cfg(not(feature = "defmt"))]
+        discard!($($t)*);
+    }};
+}
+
+macro_rules! info {
+    ($($t:tt)*) => {{
+        #[cfg(feature = "defmt")]
+        ::defmt::info!($($t)*);
+        #[cfg(not(feature = "defmt"))]
+        discard!($($t)*);
+    }};
+}
+
+macro_rules! warn {
+    ($($t:tt)*) => {{
+        #[cfg(feature = "defmt")]
+        ::defmt::warn!($($t)*);
+        #[cfg(not(feature = "defmt"))]
+        discard!($($t)*);
+    }};
+}
+
+/// Evaluates nothing at run time but keeps the arguments borrowed, so unused-variable lints
+/// behave the same with and without defmt.
+macro_rules! discard {
+    ($fmt:literal $(, $arg:expr)* $(,)?) => {{
+        $( let _ = &$arg; )*
+    }};
+}

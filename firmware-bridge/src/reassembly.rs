@@ -1,0 +1,196 @@
+//! Which feature chunks belong together. Chunks must arrive in order, exactly once: the
+//! streaming projector folds each token into running accumulators, so a chunk cannot be put
+//! back later. A frame with a missing, duplicated, out-of-order or inconsistent chunk is
+//! therefore dropped whole, and its remaining chunks are ignored.
+
+use crate::wire::FeatureChunk;
+
+/// Why a frame was dropped (the code travels in `FaultCode::FrameDropped`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DropReason {
+    /// A chunk index was skipped, or the frame's last chunks never came.
+    MissingChunk = 1,
+    /// A chunk index arrived twice.
+    DuplicateChunk = 2,
+    /// The chunk count changed within a frame.
+    Inconsistent = 3,
+    /// policy-core refused a chunk (ragged, too many tokens, NaN/Inf) or the finished frame.
+    Refused = 4,
+    /// The frame completed but no episode is running, or odometry is stale.
+    NotReady = 5,
+    /// The caller gave no fresh workspace for the frame.
+    NoWorkspace = 6,
+}
+
+impl DropReason {
+    pub const fn code(self) -> u8 {
+        self as u8
+    }
+}
+
+/// What to do with a chunk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    /// Push it into the frame in progress (starting one if `first`); `last` completes it.
+    Push { first: bool, last: bool },
+    /// The frame in progress (`frame`) is dropped, and so is this chunk.
+    Drop { frame: u32, reason: DropReason },
+    /// Part of a frame already dropped (or never started): ignore.
+    Orphan,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct InProgress {
+    frame: u32,
+    next: u16,
+    count: u16,
+}
+
+/// The frame being assembled, if any.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Reassembly {
+    current: Option<InProgress>,
+}
+
+impl Reassembly {
+    pub const fn new() -> Self {
+        Reassembly { current: None }
+    }
+
+    /// The frame in progress.
+    pub fn in_progress(&self) -> Option<u32> {
+        self.current.map(|c| c.frame)
+    }
+
+    /// Abandons the frame in progress; returns its id.
+    pub fn abort(&mut self) -> Option<u32> {
+        self.current.take().map(|c| c.frame)
+    }
+
+    /// Decides about `chunk` (already validated: `index < count`). A chunk 0 while another
+    /// frame is in progress must be preceded by [`Self::abort`]: the caller decides, because it
+    /// also has to renew the projector's workspace.
+    pub fn on_chunk(&mut self, chunk: &FeatureChunk<'_>) -> Verdict {
+        let last = chunk.index + 1 == chunk.count;
+        match self.current {
+            None if chunk.index == 0 => {
+                self.current = (!last).then_some(InProgress {
+                    frame: chunk.frame,
+                    next: 1,
+                    count: chunk.count,
+                });
+                Verdict::Push { first: true, last }
+            }
+            None => Verdict::Orphan,
+            Some(p) if p.frame != chunk.frame => {
+                // Chunk 0 of a new frame was handled by the caller; anything else of another
+                // frame means this one's tail is lost.
+                self.current = None;
+                Verdict::Drop {
+                    frame: p.frame,
+                    reason: DropReason::MissingChunk,
+                }
+            }
+            Some(p) => {
+                let reason = if p.count != chunk.count {
+                    DropReason::Inconsistent
+                } else if chunk.index < p.next {
+                    DropReason::DuplicateChunk
+                } else if chunk.index > p.next {
+                    DropReason::MissingChunk
+                } else {
+                    self.current = (!last).then_some(InProgress {
+                        next: p.next + 1,
+                        ..p
+                    });
+                    return Verdict::Push { first: false, last };
+                };
+                self.current = None;
+                Verdict::Drop {
+                    frame: p.frame,
+                    reason,
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn chunk(frame: u32, index: u16, count: u16) -> FeatureChunk<'static> {
+        FeatureChunk {
+            frame,
+            index,
+            count,
+            data: &[0, 0],
+        }
+    }
+
+    #[test]
+    fn in_order_chunks_complete_a_frame() {
+        let mut r = Reassembly::new();
+        assert_eq!(
+            r.on_chunk(&chunk(7, 0, 3)),
+            Verdict::Push {
+                first: true,
+                last: false
+            }
+        );
+        assert_eq!(
+            r.on_chunk(&chunk(7, 1, 3)),
+            Verdict::Push {
+                first: false,
+                last: false
+            }
+        );
+        assert_eq!(
+            r.on_chunk(&chunk(7, 2, 3)),
+            Verdict::Push {
+                first: false,
+                last: true
+            }
+        );
+        assert_eq!(r.in_progress(), None);
+    }
+
+    #[test]
+    fn gaps_duplicates_and_strays_drop_the_frame() {
+        let mut r = Reassembly::new();
+        r.on_chunk(&chunk(1, 0, 4));
+        assert_eq!(
+            r.on_chunk(&chunk(1, 2, 4)),
+            Verdict::Drop {
+                frame: 1,
+                reason: DropReason::MissingChunk
+            }
+        );
+        assert_eq!(r.on_chunk(&chunk(1, 3, 4)), Verdict::Orphan);
+        r.on_chunk(&chunk(2, 0, 4));
+        r.on_chunk(&chunk(2, 1, 4));
+        assert_eq!(
+            r.on_chunk(&chunk(2, 1, 4)),
+            Verdict::Drop {
+                frame: 2,
+                reason: DropReason::DuplicateChunk
+            }
+        );
+        r.on_chunk(&chunk(3, 0, 4));
+        assert_eq!(
+            r.on_chunk(&chunk(3, 1, 5)),
+            Verdict::Drop {
+                frame: 3,
+                reason: DropReason::Inconsistent
+            }
+        );
+        r.on_chunk(&chunk(4, 0, 4));
+        assert_eq!(
+            r.on_chunk(&chunk(5, 1, 4)),
+            Verdict::Drop {
+                frame: 4,
+                reason: DropReason::MissingChunk
+            }
+        );
+    }
+}

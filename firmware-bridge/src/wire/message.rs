@@ -1,0 +1,277 @@
+//! The messages, host to controller ([`Downlink`]) and back ([`Uplink`]), as postcard
+//! encodes them. Feature and bottleneck payloads are raw little-endian bytes borrowed from the
+//! receive buffer, never serde'd one value at a time. `parse` validates every field, so
+//! whatever it returns is in range and finite.
+
+use serde::{Deserialize, Serialize};
+
+use super::{
+    WireError, LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_CHUNKS, MAX_CHUNK_BYTES, SCHEMA_VERSION,
+};
+
+/// Opens the link; the first packet the controller accepts. Also resets sequence tracking, so
+/// a restarted host is recognised.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Hello {
+    pub schema: u16,
+    /// Chosen anew each time the host starts (a boot counter or random): a Hello from a new
+    /// session restarts sequence tracking; a repeated one from the same session is a duplicate.
+    pub session: u32,
+    /// `policy_core::Model::checksum` of the blob the host extracted features for.
+    pub model_checksum: u32,
+}
+
+impl Hello {
+    pub const fn new(session: u32, model_checksum: u32) -> Self {
+        Hello {
+            schema: SCHEMA_VERSION,
+            session,
+            model_checksum,
+        }
+    }
+}
+
+/// Whole tokens of one frame's ViT output, f16 little-endian, in token order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FeatureChunk<'a> {
+    pub frame: u32,
+    pub index: u16,
+    pub count: u16,
+    pub data: &'a [u8],
+}
+
+/// A projector bottleneck computed on the host (PAP maps, LPR values), f32 little-endian.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct BottleneckFrame<'a> {
+    pub frame: u32,
+    pub data: &'a [u8],
+}
+
+/// Odometry relative to the episode start, as `policy_core::Odometry`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Odometry {
+    pub x: f32,
+    pub y: f32,
+    pub theta: f32,
+    pub v: f32,
+    pub w: f32,
+}
+
+impl From<Odometry> for policy_core::Odometry {
+    fn from(o: Odometry) -> Self {
+        policy_core::Odometry {
+            x: o.x,
+            y: o.y,
+            theta: o.theta,
+            v: o.v,
+            w: o.w,
+        }
+    }
+}
+
+/// A new episode's static goal, polar, relative to the current pose.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Goal {
+    pub r: f32,
+    pub phi: f32,
+}
+
+/// Range in a [`LidarSummary`] sector that means "no return within range".
+pub const LIDAR_NO_RETURN: u16 = u16::MAX;
+
+/// The nearest return per sector, millimetres. Sector `i` spans the angles
+/// `[-pi + i * 2pi/N, -pi + (i + 1) * 2pi/N)` in the robot frame (x forward, y left).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LidarSummary {
+    pub ranges_mm: [u16; LIDAR_SECTORS],
+}
+
+/// Keeps the link alive when the host has nothing else to say.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Heartbeat {
+    pub host_time_ms: u32,
+}
+
+/// Host to controller.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Downlink<'a> {
+    Hello(Hello),
+    #[serde(borrow)]
+    FeatureChunk(FeatureChunk<'a>),
+    #[serde(borrow)]
+    Bottleneck(BottleneckFrame<'a>),
+    Odometry(Odometry),
+    Goal(Goal),
+    Lidar(LidarSummary),
+    Heartbeat(Heartbeat),
+}
+
+/// The velocity the wheels were given, after the supervisor.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Command {
+    /// The last frame the policy stepped on.
+    pub frame: u32,
+    /// The policy's action for that frame (`u8::MAX` before any).
+    pub action: u8,
+    pub v: f32,
+    pub w: f32,
+}
+
+/// Link and supervisor counters, all wrapping.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LinkCounters {
+    pub packets_ok: u32,
+    pub framing_errors: u32,
+    pub crc_errors: u32,
+    pub malformed: u32,
+    pub stale_or_duplicate: u32,
+    pub lost: u32,
+    pub refused_before_hello: u32,
+    pub frames_stepped: u32,
+    pub frames_dropped: u32,
+}
+
+/// Where the controller is, and which faults hold it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Status {
+    /// `control::Mode` as its code.
+    pub mode: u8,
+    /// `supervisor::Faults` bits.
+    pub faults: u16,
+    pub counters: LinkCounters,
+}
+
+/// Why the controller stopped or refused something.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum FaultCode {
+    SchemaMismatch {
+        got: u16,
+        expected: u16,
+    },
+    ModelMismatch {
+        got: u32,
+        expected: u32,
+    },
+    /// A feature or bottleneck frame was dropped; see `DropReason`'s code.
+    FrameDropped {
+        frame: u32,
+        reason: u8,
+    },
+    /// A watchdog source went stale (bit of `supervisor::Faults`).
+    SourceStale {
+        source: u16,
+    },
+}
+
+/// Controller to host.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Uplink {
+    Command(Command),
+    Status(Status),
+    Fault(FaultCode),
+}
+
+fn finite(field: &'static str, values: &[f32]) -> Result<(), WireError> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(WireError::NonFinite { field })
+    }
+}
+
+fn decode<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, WireError> {
+    let (value, rest) = postcard::take_from_bytes(bytes).map_err(|_| WireError::Malformed)?;
+    if !rest.is_empty() {
+        return Err(WireError::TrailingBytes { count: rest.len() });
+    }
+    Ok(value)
+}
+
+fn encode<T: Serialize>(value: &T, out: &mut [u8]) -> Result<usize, WireError> {
+    postcard::to_slice(value, out)
+        .map(|s| s.len())
+        .map_err(|_| WireError::BufferTooSmall)
+}
+
+impl<'a> Downlink<'a> {
+    /// Decodes and validates a message body.
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, WireError> {
+        let msg: Downlink<'a> = decode(bytes)?;
+        msg.check()?;
+        Ok(msg)
+    }
+
+    /// Encodes the message; refuses one `parse` would refuse.
+    pub fn emit(&self, out: &mut [u8]) -> Result<usize, WireError> {
+        self.check()?;
+        encode(self, out)
+    }
+
+    fn check(&self) -> Result<(), WireError> {
+        match self {
+            Downlink::Hello(_) | Downlink::Lidar(_) | Downlink::Heartbeat(_) => Ok(()),
+            Downlink::FeatureChunk(c) => {
+                if c.count == 0 || c.count > MAX_CHUNKS {
+                    return Err(WireError::BadField {
+                        field: "chunk.count",
+                    });
+                }
+                if c.index >= c.count {
+                    return Err(WireError::BadField {
+                        field: "chunk.index",
+                    });
+                }
+                if c.data.len() > MAX_CHUNK_BYTES {
+                    return Err(WireError::PayloadTooLarge {
+                        field: "chunk.data",
+                        len: c.data.len(),
+                        max: MAX_CHUNK_BYTES,
+                    });
+                }
+                if c.data.is_empty() || c.data.len() % 2 != 0 {
+                    return Err(WireError::BadField {
+                        field: "chunk.data",
+                    });
+                }
+                Ok(())
+            }
+            Downlink::Bottleneck(b) => {
+                if b.data.len() > MAX_BOTTLENECK_BYTES {
+                    return Err(WireError::PayloadTooLarge {
+                        field: "bottleneck.data",
+                        len: b.data.len(),
+                        max: MAX_BOTTLENECK_BYTES,
+                    });
+                }
+                if b.data.is_empty() || b.data.len() % 4 != 0 {
+                    return Err(WireError::BadField {
+                        field: "bottleneck.data",
+                    });
+                }
+                Ok(())
+            }
+            Downlink::Odometry(o) => finite("odometry", &[o.x, o.y, o.theta, o.v, o.w]),
+            Downlink::Goal(g) => {
+                finite("goal", &[g.r, g.phi])?;
+                if g.r < 0.0 {
+                    return Err(WireError::BadField { field: "goal.r" });
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+impl Uplink {
+    pub fn parse(bytes: &[u8]) -> Result<Self, WireError> {
+        let msg: Uplink = decode(bytes)?;
+        if let Uplink::Command(c) = &msg {
+            finite("command", &[c.v, c.w])?;
+        }
+        Ok(msg)
+    }
+
+    pub fn emit(&self, out: &mut [u8]) -> Result<usize, WireError> {
+        encode(self, out)
+    }
+}

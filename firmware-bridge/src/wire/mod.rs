@@ -1,0 +1,96 @@
+//! The bytes on the link, kept apart from any protocol state (as smoltcp's `wire/`):
+//! [`Packet`] is a zero-copy view of one unframed packet (sequence number, body, CRC), and
+//! [`Downlink`] / [`Uplink`] are the validated messages, whose `parse` and `emit` never panic.
+//!
+//! One packet, before COBS framing:
+//!
+//! ```text
+//! +-----------+----------------------------+-----------+
+//! | seq u32le | postcard(Downlink|Uplink)  | crc32 le  |   crc over seq + message
+//! +-----------+----------------------------+-----------+
+//! ```
+
+mod message;
+mod packet;
+
+pub use message::{
+    BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, Goal, Heartbeat, Hello,
+    LidarSummary, LinkCounters, Odometry, Status, Uplink, LIDAR_NO_RETURN,
+};
+pub use packet::{Packet, SEQ_LEN};
+
+use core::fmt;
+
+/// Version of this message schema; a [`Hello`] with any other value is refused.
+pub const SCHEMA_VERSION: u16 = 1;
+
+/// Sectors of a [`LidarSummary`], evenly spaced over the full turn.
+pub const LIDAR_SECTORS: usize = 16;
+
+/// Largest feature payload of one [`FeatureChunk`]: four 768-wide f16 tokens.
+pub const MAX_CHUNK_BYTES: usize = 6144;
+
+/// Largest [`BottleneckFrame`] payload (f32 little-endian): 2048 values, e.g. PAP K=8 x P=256.
+pub const MAX_BOTTLENECK_BYTES: usize = 8192;
+
+/// f32 values of the largest bottleneck.
+pub const MAX_BOTTLENECK_VALUES: usize = MAX_BOTTLENECK_BYTES / 4;
+
+/// Chunks of one feature frame, at most.
+pub const MAX_CHUNKS: u16 = 1024;
+
+/// Postcard overhead of the largest message beyond its payload (variant tag, varints, length).
+const MESSAGE_OVERHEAD: usize = 24;
+
+/// Largest unframed packet: sequence number, message, CRC.
+pub const MAX_PACKET: usize =
+    SEQ_LEN + MESSAGE_OVERHEAD + MAX_BOTTLENECK_BYTES + crate::crc::CRC_LEN;
+
+/// Largest framed packet on the wire, delimiter excluded: what a receive buffer must hold.
+pub const MAX_FRAME: usize = crate::framing::max_encoded_len(MAX_PACKET);
+
+/// Why bytes are not a valid packet or message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WireError {
+    /// Fewer bytes than a sequence number and a CRC.
+    TooShort { len: usize },
+    /// The CRC does not match the packet's contents.
+    BadChecksum,
+    /// postcard could not decode the message (unknown variant, truncated field, ...).
+    Malformed,
+    /// Bytes left over after the message.
+    TrailingBytes { count: usize },
+    /// A field is outside what the schema allows.
+    BadField { field: &'static str },
+    /// A float field is NaN or infinite.
+    NonFinite { field: &'static str },
+    /// A payload is larger than its compile-time limit.
+    PayloadTooLarge {
+        field: &'static str,
+        len: usize,
+        max: usize,
+    },
+    /// The output buffer cannot hold the packet.
+    BufferTooSmall,
+}
+
+impl fmt::Display for WireError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            WireError::TooShort { len } => {
+                write!(f, "packet of {len} bytes is shorter than seq + crc")
+            }
+            WireError::BadChecksum => write!(f, "packet CRC-32 mismatch"),
+            WireError::Malformed => write!(f, "message body does not decode"),
+            WireError::TrailingBytes { count } => {
+                write!(f, "{count} bytes after the end of the message")
+            }
+            WireError::BadField { field } => write!(f, "field `{field}` out of range"),
+            WireError::NonFinite { field } => write!(f, "field `{field}` is NaN or infinite"),
+            WireError::PayloadTooLarge { field, len, max } => {
+                write!(f, "`{field}` holds {len} bytes, the limit is {max}")
+            }
+            WireError::BufferTooSmall => write!(f, "output buffer too small for the packet"),
+        }
+    }
+}

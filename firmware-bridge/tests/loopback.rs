@@ -1,0 +1,201 @@
+//! Host -> link bytes -> bridge -> policy -> command, against policy-core called directly on
+//! the same inputs: on a clean link the bridge's steps are exactly policy-core's.
+
+mod common;
+
+use common::*;
+use firmware_bridge::control::Poll;
+use firmware_bridge::wire::Odometry;
+use firmware_bridge::{Controller, Mode, SupervisorConfig};
+use policy_core::{Episode, Features, Model, PolarGoal, StepOutput};
+
+/// The host's projector bottleneck, from a frame's f16 features.
+type BottleneckFn = Box<dyn FnMut(&[u8]) -> Vec<f32>>;
+
+const TICK_MS: u64 = 10;
+const FRAME_MS: u64 = 330;
+
+/// A clean host: hello, a goal, then odometry at 50 Hz, lidar at 20 Hz, heartbeat at 5 Hz,
+/// and a frame (chunked features or a host-side bottleneck) every 330 ms. Records what each
+/// frame was stepped with, so the reference can replay it.
+struct CleanHost {
+    host: Host,
+    rng: Rng,
+    config: policy_core::Config,
+    checksum: u32,
+    robot: Robot,
+    last_odom: Odometry,
+    bottleneck_of: Option<BottleneckFn>,
+    tokens_per_chunk: usize,
+    next_frame: u32,
+    /// (features, odometry at the time the frame was sent)
+    sent: Vec<(Vec<u8>, Odometry)>,
+    steps: Vec<StepOutput>,
+    commands: Vec<(f32, f32)>,
+}
+
+impl Scenario for CleanHost {
+    fn arrive(&mut self, now: u64, wire: &mut Vec<u8>) {
+        if now == 0 {
+            wire.extend(self.host.hello(7, self.checksum));
+            wire.extend(self.host.goal(3.0, 0.4));
+        }
+        if now.is_multiple_of(20) {
+            self.last_odom = self.robot.odom;
+            wire.extend(self.host.odom(self.last_odom));
+        }
+        if now.is_multiple_of(50) {
+            wire.extend(self.host.lidar(clear_scan()));
+        }
+        if now.is_multiple_of(200) {
+            wire.extend(self.host.heartbeat(now as u32));
+        }
+        if now.is_multiple_of(FRAME_MS) && now > 0 {
+            let features = random_features(&mut self.rng, &self.config);
+            let id = self.next_frame;
+            self.next_frame += 1;
+            match &mut self.bottleneck_of {
+                Some(f) => {
+                    let b = f(&features);
+                    wire.extend(self.host.bottleneck(id, &b));
+                }
+                None => {
+                    for p in
+                        self.host
+                            .frame(id, &features, self.config.embed_dim, self.tokens_per_chunk)
+                    {
+                        wire.extend(p);
+                    }
+                }
+            }
+            // The bridge steps with the last odometry report before the frame.
+            self.sent.push((features, self.last_odom));
+        }
+    }
+
+    fn observe(&mut self, _now: u64, poll: &Poll) {
+        if let Some(s) = poll.stepped {
+            self.steps.push(s);
+        }
+        self.commands.push((poll.command.v, poll.command.w));
+        self.robot
+            .drive(poll.command.v, poll.command.w, TICK_MS as f32 * 1e-3);
+    }
+}
+
+fn new_host(config: policy_core::Config, checksum: u32) -> CleanHost {
+    CleanHost {
+        host: Host::new(),
+        rng: Rng(99),
+        config,
+        checksum,
+        robot: Robot::default(),
+        last_odom: Odometry::default(),
+        bottleneck_of: None,
+        tokens_per_chunk: 3,
+        next_frame: 0,
+        sent: Vec::new(),
+        steps: Vec::new(),
+        commands: Vec::new(),
+    }
+}
+
+fn reference(model: &Model<'_>, sent: &[(Vec<u8>, Odometry)]) -> Vec<StepOutput> {
+    let req = model.requirements();
+    let mut scratch = vec![0.0; req.scratch_f32];
+    let mut hidden = vec![0.0; req.hidden_f32];
+    let mut episode = Episode::new(model.config(), &mut hidden).unwrap();
+    episode.start(PolarGoal { r: 3.0, phi: 0.4 }).unwrap();
+    let mut out = Vec::new();
+    for (features, odom) in sent {
+        let s = model
+            .step(
+                &mut scratch,
+                &mut episode,
+                Features::F16Le(features),
+                &(*odom).into(),
+            )
+            .unwrap();
+        out.push(s);
+        if s.velocity == (0.0, 0.0) {
+            break;
+        }
+    }
+    out
+}
+
+fn check_parity(projector_config: policy_core::Config, bottleneck: bool) {
+    let blob = random_blob(&projector_config, 11, -4.0);
+    let model = Model::from_bytes(bytes_of(&blob)).unwrap();
+    let req = model.requirements();
+    let mut scratch = vec![0.0; req.scratch_f32];
+    let mut hidden = vec![0.0; req.hidden_f32];
+    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
+    let mut host = new_host(projector_config, model.checksum());
+    if bottleneck {
+        // The host runs the projector's bottleneck (here: policy-core itself, as host-tools
+        // would), and ships the f32 values.
+        let blob2 = blob.clone();
+        host.bottleneck_of = Some(Box::new(move |features: &[u8]| {
+            let m = Model::from_bytes(bytes_of(&blob2)).unwrap();
+            let mut s = vec![0.0; m.requirements().scratch_f32];
+            m.project(&mut s, Features::F16Le(features))
+                .unwrap()
+                .bottleneck()
+                .to_vec()
+        }));
+    }
+    // 20 s: about 60 frames.
+    run(&mut ctl, &mut scratch, &mut host, TICK_MS, 20_000);
+    let want = reference(&model, &host.sent);
+    assert!(want.len() >= 10, "only {} reference steps", want.len());
+    let got = &host.steps;
+    assert_eq!(got.len(), want.len(), "steps taken");
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        assert_eq!(g, w, "step {i} differs");
+    }
+    let c = ctl.counters();
+    assert_eq!(c.frames_dropped, 0);
+    assert_eq!(c.crc_errors + c.framing_errors + c.malformed + c.lost, 0);
+    // The robot moved (the commands were not all zero) and the supervisor kept the limits.
+    assert!(host.commands.iter().any(|&(v, _)| v > 0.1));
+    if want.last().map(|s| s.velocity) == Some((0.0, 0.0)) {
+        assert_eq!(ctl.mode(), Mode::Stopped);
+    }
+}
+
+#[test]
+fn chunked_features_step_exactly_like_policy_core() {
+    check_parity(cap(), false);
+}
+
+#[test]
+fn pap_features_step_exactly_like_policy_core() {
+    check_parity(pap(), false);
+}
+
+#[test]
+fn host_bottleneck_frames_step_exactly_like_policy_core() {
+    check_parity(pap(), true);
+}
+
+#[test]
+fn the_stop_action_ends_the_episode_and_the_robot_stands() {
+    let config = cap();
+    let blob = random_blob(&config, 5, 50.0);
+    let model = Model::from_bytes(bytes_of(&blob)).unwrap();
+    let req = model.requirements();
+    let mut scratch = vec![0.0; req.scratch_f32];
+    let mut hidden = vec![0.0; req.hidden_f32];
+    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
+    let mut host = new_host(config, model.checksum());
+    run(&mut ctl, &mut scratch, &mut host, TICK_MS, 3_000);
+    assert_eq!(host.steps.len(), 1, "no steps after the stop action");
+    assert_eq!(host.steps[0].action, STOP_ACTION);
+    assert_eq!(ctl.mode(), Mode::Stopped);
+    assert!(host.commands.iter().all(|&c| c == (0.0, 0.0)));
+    assert!(
+        ctl.counters().frames_dropped >= 5,
+        "later frames are refused"
+    );
+}
