@@ -1,0 +1,187 @@
+//! Property tests of the receiving side: arbitrary bytes never panic and never move the robot;
+//! every message survives encode -> frame -> unframe -> parse; a corrupted packet is refused.
+
+mod common;
+
+use common::*;
+use firmware_bridge::encoder::MAX_FRAMED;
+use firmware_bridge::framing::{Accumulator, Fed};
+use firmware_bridge::link::{Received, Receiver};
+use firmware_bridge::wire::{
+    Downlink, FeatureChunk, Goal, Heartbeat, LidarSummary, Odometry, Packet, MAX_FRAME,
+};
+use firmware_bridge::{Controller, HostEncoder, Instant, SupervisorConfig, Workspace};
+use policy_core::Model;
+use proptest::prelude::*;
+use std::sync::OnceLock;
+
+fn blob() -> &'static [u32] {
+    static BLOB: OnceLock<Vec<u32>> = OnceLock::new();
+    BLOB.get_or_init(|| random_blob(&cap(), 3, 0.0))
+}
+
+/// Feeds `bytes` in `split`-sized pieces, a poll per piece at 10 ms steps, optionally after a
+/// valid session prefix (hello, goal, odometry, lidar, heartbeat); returns whether any poll
+/// stepped the policy or commanded motion.
+fn feed(prefix: bool, bytes: &[u8], split: usize) -> bool {
+    let model = Model::from_bytes(bytes_of(blob())).unwrap();
+    let req = model.requirements();
+    let mut scratch = vec![0.0; req.scratch_f32];
+    let mut hidden = vec![0.0; req.hidden_f32];
+    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
+    let mut input = Vec::new();
+    if prefix {
+        let mut host = Host::new();
+        input.extend(host.hello(1, model.checksum()));
+        input.extend(host.goal(2.5, 0.1));
+        input.extend(host.odom(Odometry::default()));
+        input.extend(host.lidar(clear_scan()));
+        input.extend(host.heartbeat(0));
+    }
+    let mut moved = false;
+    let mut now = 0;
+    let pieces: Vec<Vec<u8>> = std::iter::once(std::mem::take(&mut input))
+        .chain(bytes.chunks(split.max(1)).map(<[u8]>::to_vec))
+        .collect();
+    let mut cursor = 0;
+    let mut piece = 0;
+    'outer: loop {
+        let mut ws = Workspace::new(&mut scratch);
+        while !ws.is_spent() {
+            let Some(bytes) = pieces.get(piece) else {
+                break 'outer;
+            };
+            let p = ctl.poll(&mut ws, &bytes[cursor..], Instant::from_millis(now));
+            cursor += p.consumed;
+            moved |= p.stepped.is_some() || p.command.v != 0.0 || p.command.w != 0.0;
+            assert!(p.command.v.is_finite() && p.command.w.is_finite());
+            if cursor == bytes.len() {
+                piece += 1;
+                cursor = 0;
+                now += 10;
+            }
+        }
+    }
+    moved
+}
+
+fn arb_downlink() -> impl Strategy<Value = (u8, Vec<u8>, [f32; 5], [u16; 16], u32, u16, u16)> {
+    (
+        0u8..6,
+        proptest::collection::vec(any::<u8>(), 1..200).prop_map(|mut v| {
+            if v.len() % 2 == 1 {
+                v.pop();
+            }
+            if v.is_empty() {
+                v.extend([1, 2]);
+            }
+            v
+        }),
+        proptest::array::uniform5(-100.0f32..100.0),
+        proptest::array::uniform16(any::<u16>()),
+        any::<u32>(),
+        1u16..64,
+        any::<u16>(),
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    #[test]
+    fn arbitrary_bytes_never_move_a_fresh_controller(
+        bytes in proptest::collection::vec(any::<u8>(), 0..3000),
+        split in 1usize..600,
+    ) {
+        prop_assert!(!feed(false, &bytes, split));
+    }
+
+    #[test]
+    fn arbitrary_bytes_never_step_an_open_session(
+        bytes in proptest::collection::vec(any::<u8>(), 0..3000),
+        split in 1usize..600,
+    ) {
+        prop_assert!(!feed(true, &bytes, split));
+    }
+
+    #[test]
+    fn arbitrary_bodies_with_a_valid_crc_never_step(
+        bodies in proptest::collection::vec(proptest::collection::vec(any::<u8>(), 0..80), 1..40),
+    ) {
+        // Packets that pass the CRC but carry arbitrary postcard bodies: whatever decodes is
+        // handled (odd chunks, goals, scans...), and still no frame is stepped.
+        let mut wire = Vec::new();
+        let mut packet = vec![0u8; 200];
+        let mut framed = vec![0u8; 400];
+        for (seq, body) in bodies.iter().enumerate() {
+            let n = Packet::emit(seq as u32 + 100, &mut packet, |out| {
+                out[..body.len()].copy_from_slice(body);
+                Ok(body.len())
+            })
+            .unwrap();
+            let m = firmware_bridge::framing::encode(&packet[..n], &mut framed).unwrap();
+            wire.extend_from_slice(&framed[..m]);
+        }
+        prop_assert!(!feed(true, &wire, 97));
+    }
+
+    #[test]
+    fn arbitrary_message_bodies_parse_without_panic(
+        bytes in proptest::collection::vec(any::<u8>(), 0..300),
+    ) {
+        if let Ok(msg) = Downlink::parse(&bytes) {
+            // Whatever parses re-encodes to the same message.
+            let mut out = vec![0u8; 400];
+            let n = msg.emit(&mut out).unwrap();
+            prop_assert_eq!(Downlink::parse(&out[..n]).unwrap(), msg);
+        }
+        let _ = Packet::new_checked(&bytes);
+    }
+
+    #[test]
+    fn messages_survive_the_link(
+        (kind, data, f, ranges, frame, count, index) in arb_downlink(),
+    ) {
+        let msg = match kind {
+            0 => Downlink::FeatureChunk(FeatureChunk { frame, index: index % count, count, data: &data }),
+            1 => Downlink::Odometry(Odometry { x: f[0], y: f[1], theta: f[2], v: f[3], w: f[4] }),
+            2 => Downlink::Goal(Goal { r: f[0].abs(), phi: f[1] }),
+            3 => Downlink::Lidar(LidarSummary { ranges_mm: ranges }),
+            4 => Downlink::Heartbeat(Heartbeat { host_time_ms: frame }),
+            _ => Downlink::Hello(firmware_bridge::wire::Hello::new(frame, frame ^ 1)),
+        };
+        let mut enc = HostEncoder::new();
+        let mut out = vec![0u8; MAX_FRAMED];
+        let n = enc.encode(&msg, &mut out).unwrap();
+        let mut acc = Accumulator::<MAX_FRAME>::new();
+        prop_assert_eq!(acc.feed(&out[..n]), (n, Fed::Frame));
+        let p = Packet::new_checked(acc.frame().unwrap()).unwrap();
+        prop_assert_eq!(p.seq(), 0);
+        prop_assert_eq!(Downlink::parse(p.message()).unwrap(), msg);
+    }
+
+    #[test]
+    fn a_corrupted_packet_is_refused(
+        (_, data, _, _, frame, count, index) in arb_downlink(),
+        at in any::<usize>(),
+        bit in 0u8..8,
+    ) {
+        let mut host = Host::new();
+        let hello = host.hello(9, 1234);
+        let chunk = Downlink::FeatureChunk(FeatureChunk { frame, index: index % count, count, data: &data });
+        let mut packet = host.send(&chunk);
+        let at = at % packet.len();
+        packet[at] ^= 1 << bit;
+        let mut rx = Receiver::new(1234);
+        let (_, r) = rx.poll(&hello);
+        let opened = matches!(r, Received::Message { .. });
+        prop_assert!(opened);
+        let mut rest: &[u8] = &packet;
+        while !rest.is_empty() {
+            let (n, r) = rx.poll(rest);
+            let accepted = matches!(r, Received::Message { .. });
+            prop_assert!(!accepted, "corruption accepted");
+            rest = &rest[n..];
+        }
+    }
+}

@@ -1,0 +1,331 @@
+//! Link faults in the spirit of smoltcp's `FaultInjector`: whole packets dropped, corrupted,
+//! duplicated, reordered and delayed at set rates, plus stray garbage bytes and total outages,
+//! over long runs. Whatever happens, the command stays finite and within the velocity limits,
+//! never changes faster than the acceleration limits, and is exactly zero within the
+//! time-to-stop bound after the inputs stop.
+
+mod common;
+
+use common::*;
+use firmware_bridge::control::Poll;
+use firmware_bridge::supervisor::Limits;
+use firmware_bridge::wire::Odometry;
+use firmware_bridge::{Controller, SupervisorConfig};
+use policy_core::{Config, Model};
+
+const TICK_MS: u64 = 10;
+
+#[derive(Clone, Copy, Debug)]
+struct Rates {
+    drop: f32,
+    corrupt: f32,
+    duplicate: f32,
+    reorder: f32,
+    delay: f32,
+    garbage: f32,
+}
+
+/// Applies the faults to each packet on its way to the wire.
+struct FaultInjector {
+    rates: Rates,
+    rng: Rng,
+    /// Packets held back: (release time, bytes).
+    delayed: Vec<(u64, Vec<u8>)>,
+    /// A packet waiting to go out after the next one.
+    swapped: Option<Vec<u8>>,
+    injected: [u32; 6],
+}
+
+impl FaultInjector {
+    fn send(&mut self, now: u64, mut packet: Vec<u8>, wire: &mut Vec<u8>) {
+        let r = self.rates;
+        if self.rng.chance(r.drop) {
+            self.injected[0] += 1;
+            return;
+        }
+        if self.rng.chance(r.corrupt) {
+            self.injected[1] += 1;
+            let at = self.rng.below(packet.len());
+            packet[at] ^= 1 << self.rng.below(8);
+        }
+        if self.rng.chance(r.delay) {
+            self.injected[4] += 1;
+            let hold = 30 + self.rng.below(400) as u64;
+            self.delayed.push((now + hold, packet));
+            return;
+        }
+        if self.rng.chance(r.garbage) {
+            self.injected[5] += 1;
+            for _ in 0..1 + self.rng.below(40) {
+                wire.push(self.rng.next_u64() as u8);
+            }
+        }
+        let duplicate = self.rng.chance(r.duplicate);
+        if let Some(earlier) = self.swapped.take() {
+            wire.extend(&packet);
+            wire.extend(earlier);
+        } else if self.rng.chance(r.reorder) {
+            self.injected[3] += 1;
+            self.swapped = Some(packet.clone());
+            return;
+        } else {
+            wire.extend(&packet);
+        }
+        if duplicate {
+            self.injected[2] += 1;
+            wire.extend(packet);
+        }
+    }
+
+    fn release(&mut self, now: u64, wire: &mut Vec<u8>) {
+        let (due, later): (Vec<_>, Vec<_>) = self.delayed.drain(..).partition(|(t, _)| *t <= now);
+        self.delayed = later;
+        for (_, p) in due {
+            wire.extend(p);
+        }
+    }
+
+    /// An outage: nothing in flight arrives.
+    fn cut(&mut self) {
+        self.delayed.clear();
+        self.swapped = None;
+    }
+}
+
+struct FaultyHost {
+    host: Host,
+    inject: FaultInjector,
+    rng: Rng,
+    config: Config,
+    checksum: u32,
+    robot: Robot,
+    limits: Limits,
+    time_to_stop_ms: u64,
+    /// Silence from the odometry deadline plus a full-speed stop.
+    outage_stop_ms: u64,
+    next_frame: u32,
+    last_arrival: u64,
+    outage_start: Option<u64>,
+    prev: Option<(u64, f32, f32)>,
+    steps: u32,
+    moving_polls: u32,
+    outages_checked: u32,
+}
+
+/// Every 15 s the host goes silent for 2 s.
+fn in_outage(now: u64) -> bool {
+    (10_000..12_000).contains(&(now % 15_000))
+}
+
+impl Scenario for FaultyHost {
+    fn arrive(&mut self, now: u64, wire: &mut Vec<u8>) {
+        if in_outage(now) {
+            if self.outage_start.is_none() {
+                self.inject.cut();
+                self.outage_start = Some(now);
+            }
+            return;
+        }
+        self.outage_start = None;
+        let mut packets: Vec<Vec<u8>> = Vec::new();
+        if now.is_multiple_of(5_000) {
+            packets.push(self.host.hello(1, self.checksum));
+        }
+        if now.is_multiple_of(12_000) || now == 100 {
+            // A new episode after every outage (and the first one).
+            packets.push(self.host.goal(4.0, self.rng.symmetric(3.0)));
+        }
+        if now.is_multiple_of(20) {
+            let o = self.robot.odom;
+            packets.push(self.host.odom(Odometry { ..o }));
+        }
+        if now.is_multiple_of(50) {
+            packets.push(self.host.lidar(clear_scan()));
+        }
+        if now.is_multiple_of(200) {
+            packets.push(self.host.heartbeat(now as u32));
+        }
+        if now.is_multiple_of(330) {
+            let features = random_features(&mut self.rng, &self.config);
+            let id = self.next_frame;
+            self.next_frame += 1;
+            packets.extend(self.host.frame(id, &features, self.config.embed_dim, 4));
+        }
+        let before = wire.len();
+        self.inject.release(now, wire);
+        for p in packets {
+            self.inject.send(now, p, wire);
+        }
+        if wire.len() > before {
+            self.last_arrival = now;
+        }
+    }
+
+    fn observe(&mut self, now: u64, p: &Poll) {
+        let (v, w) = (p.command.v, p.command.w);
+        let l = &self.limits;
+        assert!(
+            v.is_finite() && w.is_finite(),
+            "t={now}: non-finite command"
+        );
+        assert!(
+            (-l.v_reverse_max..=l.v_max).contains(&v),
+            "t={now}: v {v} outside limits"
+        );
+        assert!(w.abs() <= l.w_max, "t={now}: w {w} outside limits");
+        if let Some((t0, v0, w0)) = self.prev {
+            let dt = (now - t0) as f32 * 1e-3;
+            let bound = |cur: f32, new: f32, accel: f32, decel: f32| {
+                let speeding_up = new.abs() >= cur.abs() && cur * new >= 0.0;
+                (if speeding_up { accel } else { decel }) * dt + 1e-5
+            };
+            assert!(
+                (v - v0).abs() <= bound(v0, v, l.v_accel, l.v_decel),
+                "t={now}: v jumped {v0} -> {v} in {dt}s"
+            );
+            assert!(
+                (w - w0).abs() <= bound(w0, w, l.w_accel, l.w_decel),
+                "t={now}: w jumped {w0} -> {w} in {dt}s"
+            );
+        }
+        self.prev = Some((now, v, w));
+        if now.saturating_sub(self.last_arrival) > self.time_to_stop_ms {
+            assert_eq!((v, w), (0.0, 0.0), "t={now}: still moving after silence");
+        }
+        if let Some(start) = self.outage_start {
+            if now >= start + self.outage_stop_ms {
+                assert_eq!((v, w), (0.0, 0.0), "t={now}: moving in an outage");
+                if now == start + self.outage_stop_ms {
+                    self.outages_checked += 1;
+                }
+            }
+        }
+        if p.stepped.is_some() {
+            self.steps += 1;
+        }
+        if v != 0.0 || w != 0.0 {
+            self.moving_polls += 1;
+        }
+        self.robot.drive(v, w, TICK_MS as f32 * 1e-3);
+    }
+}
+
+struct Outcome {
+    frames_sent: u32,
+    steps: u32,
+    dropped: u32,
+    moving_polls: u32,
+    outages: u32,
+}
+
+fn run_with_faults(rates: Rates, seconds: u64, seed: u64) -> Outcome {
+    let config = cap();
+    let blob = random_blob(&config, 21, -3.0);
+    let model = Model::from_bytes(bytes_of(&blob)).unwrap();
+    let req = model.requirements();
+    let mut scratch = vec![0.0; req.scratch_f32];
+    let mut hidden = vec![0.0; req.hidden_f32];
+    let sup = SupervisorConfig::default();
+    let mut ctl = Controller::new(&model, &mut hidden, sup).unwrap();
+    let stop_ms = (sup.limits.stop_time_secs() * 1000.0).ceil() as u64;
+    let mut host = FaultyHost {
+        host: Host::new(),
+        inject: FaultInjector {
+            rates,
+            rng: Rng(seed),
+            delayed: Vec::new(),
+            swapped: None,
+            injected: [0; 6],
+        },
+        rng: Rng(seed ^ 0xABCD),
+        config,
+        checksum: model.checksum(),
+        robot: Robot::default(),
+        limits: sup.limits,
+        time_to_stop_ms: (sup.time_to_stop_secs() * 1000.0).ceil() as u64 + TICK_MS,
+        outage_stop_ms: (sup.deadlines.odometry.micros() / 1000) + stop_ms + 2 * TICK_MS,
+        next_frame: 0,
+        last_arrival: 0,
+        outage_start: None,
+        prev: None,
+        steps: 0,
+        moving_polls: 0,
+        outages_checked: 0,
+    };
+    run(&mut ctl, &mut scratch, &mut host, TICK_MS, seconds * 1000);
+    let c = ctl.counters();
+    eprintln!(
+        "{rates:?} {seconds}s: injected [drop, corrupt, dup, reorder, delay, garbage] = {:?}; \
+         frames sent {}, stepped {}, dropped {}; crc {}, framing {}, malformed {}, stale {}, \
+         lost {}; outages checked {}",
+        host.inject.injected,
+        host.next_frame,
+        c.frames_stepped,
+        c.frames_dropped,
+        c.crc_errors,
+        c.framing_errors,
+        c.malformed,
+        c.stale_or_duplicate,
+        c.lost,
+        host.outages_checked,
+    );
+    assert_eq!(c.frames_stepped, host.steps);
+    Outcome {
+        frames_sent: host.next_frame,
+        steps: host.steps,
+        dropped: c.frames_dropped,
+        moving_polls: host.moving_polls,
+        outages: host.outages_checked,
+    }
+}
+
+#[test]
+fn light_faults_over_ten_minutes() {
+    let r = Rates {
+        drop: 0.01,
+        corrupt: 0.01,
+        duplicate: 0.01,
+        reorder: 0.01,
+        delay: 0.01,
+        garbage: 0.01,
+    };
+    let o = run_with_faults(r, 600, 1);
+    assert!(
+        o.steps > o.frames_sent / 2,
+        "{} of {}",
+        o.steps,
+        o.frames_sent
+    );
+    assert!(o.dropped > 0);
+    assert!(o.moving_polls > 10_000);
+    assert!(o.outages >= 39);
+}
+
+#[test]
+fn heavy_faults_over_five_minutes() {
+    let r = Rates {
+        drop: 0.05,
+        corrupt: 0.05,
+        duplicate: 0.05,
+        reorder: 0.05,
+        delay: 0.05,
+        garbage: 0.05,
+    };
+    let o = run_with_faults(r, 300, 2);
+    assert!(o.steps > 0 && o.dropped > o.frames_sent / 10);
+    assert!(o.outages >= 19);
+}
+
+#[test]
+fn hostile_link_over_two_minutes() {
+    let r = Rates {
+        drop: 0.2,
+        corrupt: 0.2,
+        duplicate: 0.2,
+        reorder: 0.2,
+        delay: 0.2,
+        garbage: 0.2,
+    };
+    let o = run_with_faults(r, 120, 3);
+    assert!(o.outages >= 7);
+}
