@@ -13,6 +13,9 @@ use policy_core::{Episode, Features, Model, PolarGoal, StepOutput};
 type BottleneckFn = Box<dyn FnMut(&[u8]) -> Vec<f32>>;
 
 const TICK_MS: u64 = 10;
+/// Just outside the 2 m reset radius, so the reset near the goal fires once the robot moves
+/// towards it.
+const GOAL: PolarGoal = PolarGoal { r: 2.1, phi: 0.0 };
 const FRAME_MS: u64 = 330;
 
 /// A clean host: hello, a goal, then odometry at 50 Hz, lidar at 20 Hz, heartbeat at 5 Hz,
@@ -38,7 +41,7 @@ impl Scenario for CleanHost {
     fn arrive(&mut self, now: u64, wire: &mut Vec<u8>) {
         if now == 0 {
             wire.extend(self.host.hello(7, self.checksum));
-            wire.extend(self.host.goal(3.0, 0.4));
+            wire.extend(self.host.goal(GOAL.r, GOAL.phi));
         }
         if now.is_multiple_of(20) {
             self.last_odom = self.robot.odom;
@@ -105,7 +108,7 @@ fn reference(model: &Model<'_>, sent: &[(Vec<u8>, Odometry)]) -> Vec<StepOutput>
     let mut scratch = vec![0.0; req.scratch_f32];
     let mut hidden = vec![0.0; req.hidden_f32];
     let mut episode = Episode::new(model.config(), &mut hidden).unwrap();
-    episode.start(PolarGoal { r: 3.0, phi: 0.4 }).unwrap();
+    episode.start(GOAL).unwrap();
     let mut out = Vec::new();
     for (features, odom) in sent {
         let s = model
@@ -154,6 +157,9 @@ fn check_parity(projector_config: policy_core::Config, bottleneck: bool) {
     for (i, (g, w)) in got.iter().zip(&want).enumerate() {
         assert_eq!(g, w, "step {i} differs");
     }
+    // policy-core's episode reset near the goal fired once, and the bridge passed it through
+    // untouched (the outputs, `reset` included, are compared below).
+    assert_eq!(want.iter().filter(|s| s.reset).count(), 1, "one reset");
     let c = ctl.counters();
     assert_eq!(c.frames_dropped, 0);
     assert_eq!(c.crc_errors + c.framing_errors + c.malformed + c.lost, 0);
