@@ -128,6 +128,9 @@ pub struct Controller<'m, 'w, 'h> {
     uplink: Encoder<UPLINK_PACKET>,
 }
 
+const STALE_BITS: u16 =
+    Faults::FRAME_STALE | Faults::ODOMETRY_STALE | Faults::HEARTBEAT_STALE | Faults::LIDAR_STALE;
+
 /// Largest uplink packet (a `Status` with its counters).
 pub const UPLINK_PACKET: usize = 96;
 /// Output buffer size for any framed uplink packet.
@@ -239,6 +242,12 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
             Mode::AwaitingGoal | Mode::Stopped => None,
         };
         let s = self.core.supervisor.update(target, self.rx.is_open(), now);
+        let newly_stale = s.faults.0 & !self.faults.0 & STALE_BITS;
+        if newly_stale != 0 && self.core.fault.is_none() {
+            self.core.fault = Some(FaultCode::SourceStale {
+                source: newly_stale,
+            });
+        }
         self.faults = s.faults;
         self.command = Command {
             frame: self.core.last_frame,

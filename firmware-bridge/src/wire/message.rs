@@ -157,7 +157,7 @@ pub enum FaultCode {
         frame: u32,
         reason: u8,
     },
-    /// A watchdog source went stale (bit of `supervisor::Faults`).
+    /// Watchdog sources that just went stale (`supervisor::Faults` bits).
     SourceStale {
         source: u16,
     },
