@@ -10,5 +10,5 @@ if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
 fi
 "$venv/bin/pip" install --quiet --upgrade pip
-"$venv/bin/pip" install --quiet torch numpy safetensors timm transformers
+"$venv/bin/pip" install --quiet torch numpy safetensors timm transformers pillow
 echo "venv ready: $venv"

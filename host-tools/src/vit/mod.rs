@@ -1,0 +1,30 @@
+//! Frozen ViT feature extraction with candle, matched to the families' PyTorch code.
+//!
+//! Families (see [`config::VitConfig::preset`] for the names): DINOv2 /14 with and without 4
+//! registers, DUNE /14 (DINOv2 layout, 4 registers, 336 px), VC-1 (MAE ViT-B/16, timm layout),
+//! DINOv3 /16 (RoPE, 4 storage tokens) and AM-RADIO v2.5 /16 (linear patch embedding, CPE
+//! positions, summary tokens + registers, input conditioner).
+//!
+//! What matches PyTorch and how: LayerNorm eps per family and two-pass statistics
+//! ([`block::LayerNorm`]); erf GELU; `F.interpolate` bicubic with and without antialias and
+//! DINOv2's `interpolate_offset` ([`interpolate`], [`pos_embed`]); token order
+//! `[CLS/summary, registers, patches]` inside the model; non-square inputs.
+//!
+//! Output order ([`encoder::DenseTokens`]): patch tokens row-major, then registers; the
+//! CLS/summary tokens separately.
+
+pub mod block;
+pub mod checkpoint;
+pub mod config;
+pub mod encoder;
+pub mod error;
+pub mod interpolate;
+pub mod names;
+pub mod pos_embed;
+pub mod preprocess;
+pub mod rope;
+
+pub use config::{Family, PosInterp, VitConfig};
+pub use encoder::{DenseTokens, VitEncoder};
+pub use error::VitError;
+pub use preprocess::Preprocess;

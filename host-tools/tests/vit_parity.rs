@@ -1,0 +1,357 @@
+//! candle ViTs against the PyTorch references in weights/vit/ (made by
+//! host-tools/vit_ref/make_fixtures.py from timm, transformers, and ports of the dinov2, DUNE
+//! and RADIO code). Each case: one checkpoint layout, a batch of two images, the reference
+//! token sequence `[CLS/summary, registers, patches]` after the final norm.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, IndexOp, Tensor};
+use host_tools::extract_cmd::{self, ExtractArgs, ExtractError};
+use host_tools::vit::checkpoint;
+use host_tools::vit::names::map_checkpoint;
+use host_tools::vit::{Preprocess, VitConfig, VitEncoder, VitError};
+
+const F32_TOLERANCE: f32 = 1e-4;
+
+fn dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/vit")
+}
+
+fn manifest() -> serde_json::Value {
+    let text =
+        std::fs::read_to_string(dir().join("manifest.json")).expect("weights/vit/manifest.json");
+    serde_json::from_str(&text).expect("manifest json")
+}
+
+fn case_config(case: &str) -> VitConfig {
+    let m = manifest();
+    let file = m[case]["config"].as_str().expect("config file");
+    let text = std::fs::read_to_string(dir().join(file)).expect("config");
+    serde_json::from_str(&text).expect("VitConfig json")
+}
+
+fn normalise(images01: &Tensor, cfg: &VitConfig) -> Tensor {
+    let mean = Tensor::new(&cfg.mean, &Device::Cpu)
+        .unwrap()
+        .reshape((1, 3, 1, 1))
+        .unwrap();
+    let std = Tensor::new(&cfg.std, &Device::Cpu)
+        .unwrap()
+        .reshape((1, 3, 1, 1))
+        .unwrap();
+    images01
+        .broadcast_sub(&mean)
+        .unwrap()
+        .broadcast_div(&std)
+        .unwrap()
+}
+
+fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
+    assert_eq!(a.dims(), b.dims(), "shapes differ");
+    let a = a.to_dtype(DType::F32).unwrap();
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
+/// Runs `case` with the checkpoint named by `weights_key` in the manifest; returns the max abs
+/// error over features and summary tokens.
+fn run_case(case: &str, weights_key: &str, dtype: DType) -> f32 {
+    let m = manifest();
+    let entry = &m[case];
+    let weights = dir().join(
+        entry[weights_key]
+            .as_str()
+            .unwrap_or_else(|| panic!("{case}: no {weights_key}")),
+    );
+    let cfg = case_config(case);
+    let enc = VitEncoder::load(cfg.clone(), &weights, dtype)
+        .unwrap_or_else(|e| panic!("{case}/{weights_key}: {e}"));
+    let refs = candle_core::safetensors::load(
+        dir().join(entry["reference"].as_str().unwrap()),
+        &Device::Cpu,
+    )
+    .unwrap();
+    let images = refs["images01"].to_dtype(DType::F32).unwrap();
+    let expected = &refs["tokens"];
+    let out = enc.forward(&normalise(&images, enc.config())).unwrap();
+
+    let n_cls = cfg.num_cls_tokens;
+    let n_prefix = entry["num_prefix_tokens"].as_u64().unwrap() as usize;
+    assert_eq!(n_prefix, cfg.num_prefix_tokens(), "{case}: prefix count");
+    let total = expected.dim(1).unwrap();
+    let (gh, gw) = out.grid;
+    assert_eq!(gh * gw, total - n_prefix, "{case}: patch count");
+    let want_features = Tensor::cat(
+        &[
+            expected.i((.., n_prefix..)).unwrap(),
+            expected.i((.., n_cls..n_prefix)).unwrap(),
+        ],
+        1,
+    )
+    .unwrap();
+    let want_summary = expected.i((.., ..n_cls)).unwrap();
+    let err = max_abs(&out.features, &want_features).max(max_abs(&out.summary, &want_summary));
+    eprintln!(
+        "{case} [{weights_key}, {dtype:?}, layout {}]: max abs error {err:.3e}",
+        enc.layout()
+    );
+    err
+}
+
+fn assert_f32(case: &str, key: &str) {
+    let err = run_case(case, key, DType::F32);
+    assert!(
+        err < F32_TOLERANCE,
+        "{case}/{key}: max abs error {err:e} >= {F32_TOLERANCE:e}"
+    );
+}
+
+#[test]
+fn dinov2_facebookresearch_names_offset_semantics() {
+    assert_f32("dinov2", "weights");
+}
+
+#[test]
+fn dinov2_from_pth() {
+    assert_f32("dinov2", "weights_pth");
+}
+
+#[test]
+fn dinov2_timm_forward() {
+    assert_f32("dinov2_timm", "weights");
+}
+
+#[test]
+fn dinov2_transformers_hub_and_v5_names() {
+    assert_f32("dinov2_hf", "weights");
+    assert_f32("dinov2_hf", "weights_v5");
+}
+
+#[test]
+fn dinov2_registers_all_layouts() {
+    assert_f32("dinov2_reg", "weights");
+    assert_f32("dinov2_reg", "weights_timm");
+    assert_f32("dinov2_reg", "weights_hf");
+}
+
+#[test]
+fn interpolation_semantics_are_distinguished() {
+    // The three no-register references differ only in how the 5x5 grid becomes 4x6; running
+    // one with another's setting must fail the tolerance, or the tests above prove nothing.
+    let m = manifest();
+    let weights = dir().join(m["dinov2"]["weights"].as_str().unwrap());
+    let refs = candle_core::safetensors::load(
+        dir().join(m["dinov2_hf"]["reference"].as_str().unwrap()),
+        &Device::Cpu,
+    )
+    .unwrap();
+    let cfg = case_config("dinov2"); // offset 0.1, no antialias: not transformers' semantics
+    let enc = VitEncoder::load(cfg, &weights, DType::F32).unwrap();
+    let images = refs["images01"].to_dtype(DType::F32).unwrap();
+    let out = enc.forward(&normalise(&images, enc.config())).unwrap();
+    let want = refs["tokens"].i((.., 1..)).unwrap();
+    let err = max_abs(&out.features, &want);
+    assert!(
+        err > 1e-3,
+        "offset and size semantics should differ, got {err:e}"
+    );
+}
+
+#[test]
+fn dune_full_checkpoint_safetensors_and_pth() {
+    assert_f32("dune", "weights");
+    assert_f32("dune", "weights_pth");
+}
+
+#[test]
+fn vc1_timm_mae_layout() {
+    assert_f32("vc1", "weights");
+    assert_f32("vc1", "weights_pth");
+    assert_f32("vc1_resized", "weights");
+}
+
+#[test]
+fn dinov3_transformers_and_original_layouts() {
+    assert_f32("dinov3", "weights");
+    assert_f32("dinov3", "weights_v5");
+    // The original layout stores a non-zero key bias that `bias_mask` must cancel.
+    assert_f32("dinov3", "weights_pth");
+}
+
+#[test]
+fn radio_cpe_summary_registers_and_conditioner() {
+    assert_f32("radio", "weights");
+    assert_f32("radio", "weights_pth");
+}
+
+#[test]
+fn half_precision_mode_stays_close() {
+    for case in ["dinov2_reg", "dinov3", "radio"] {
+        let err = run_case(case, "weights", DType::F16);
+        assert!(err < 5e-2, "{case} f16: max abs error {err:e}");
+    }
+}
+
+fn dinov2_map() -> (VitConfig, checkpoint::TensorMap) {
+    let m = manifest();
+    let map = checkpoint::load(&dir().join(m["dinov2"]["weights"].as_str().unwrap())).unwrap();
+    (case_config("dinov2"), map)
+}
+
+#[test]
+fn unknown_keys_are_named() {
+    let (cfg, mut map) = dinov2_map();
+    map.insert(
+        "blocks.0.attn.q_norm.weight".into(),
+        Tensor::zeros(32, DType::F32, &Device::Cpu).unwrap(),
+    );
+    match map_checkpoint(map, &cfg) {
+        Err(VitError::UnknownKeys { keys, .. }) => {
+            assert_eq!(keys, vec!["blocks.0.attn.q_norm.weight".to_string()])
+        }
+        Err(e) => panic!("wrong error: {e}"),
+        Ok(_) => panic!("an unknown key was accepted"),
+    }
+}
+
+#[test]
+fn missing_keys_are_named() {
+    let (cfg, mut map) = dinov2_map();
+    map.remove("blocks.1.mlp.fc2.bias");
+    map.remove("norm.weight");
+    match map_checkpoint(map, &cfg) {
+        Err(e @ VitError::MissingKeys { .. }) => {
+            let msg = e.to_string();
+            assert!(
+                msg.contains("blocks.1.mlp.fc2.bias") && msg.contains("norm.weight"),
+                "{msg}"
+            );
+        }
+        Err(e) => panic!("wrong error: {e}"),
+        Ok(_) => panic!("missing keys were accepted"),
+    }
+    // A deeper config than the checkpoint: the absent block's keys are listed.
+    let (mut cfg, map) = dinov2_map();
+    cfg.depth = 3;
+    let msg = map_checkpoint(map, &cfg)
+        .err()
+        .expect("depth 3 must fail")
+        .to_string();
+    assert!(msg.contains("blocks.2.attn.qkv.weight"), "{msg}");
+}
+
+#[test]
+fn shape_mismatch_names_the_tensor() {
+    let (mut cfg, map) = dinov2_map();
+    cfg.patch_size = 16;
+    let msg = map_checkpoint(map, &cfg)
+        .err()
+        .expect("wrong patch size must fail")
+        .to_string();
+    assert!(
+        msg.contains("patch_embed.proj.weight") && msg.contains("[32, 3, 14, 14]"),
+        "{msg}"
+    );
+}
+
+fn preprocess_refs() -> (PathBuf, std::collections::HashMap<String, Tensor>) {
+    let m = manifest();
+    let p = &m["preprocess"];
+    let refs =
+        candle_core::safetensors::load(dir().join(p["reference"].as_str().unwrap()), &Device::Cpu)
+            .unwrap();
+    (dir().join(p["image"].as_str().unwrap()), refs)
+}
+
+#[test]
+fn preprocessing_matches_torch_letterbox() {
+    let (image, refs) = preprocess_refs();
+    let img = image::open(&image).unwrap().to_rgb8();
+    let (w, h) = img.dimensions();
+    assert_eq!((w, h), (160, 120));
+    let cfg = VitConfig::preset("dinov2-vitb14").unwrap();
+    for (name, size) in [
+        ("square_56", [56, 56]),
+        ("wide_48x80", [48, 80]),
+        ("tall_84x56", [84, 56]),
+    ] {
+        let pre = Preprocess {
+            size,
+            mean: cfg.mean,
+            std: cfg.std,
+        };
+        let got = pre.apply(img.as_raw(), h as usize, w as usize).unwrap();
+        let got = Tensor::from_vec(got, (3, size[0], size[1]), &Device::Cpu).unwrap();
+        let err = max_abs(&got, &refs[name]);
+        eprintln!("preprocess {name}: max abs error {err:.3e}");
+        assert!(err < 3e-5, "{name}: {err:e}");
+    }
+}
+
+#[test]
+fn extract_writes_features_and_lists_unreadable_images() {
+    let (image, _) = preprocess_refs();
+    let tmp = std::env::temp_dir().join(format!("vit_extract_{}", std::process::id()));
+    let inputs = tmp.join("frames");
+    std::fs::create_dir_all(inputs.join("sub")).unwrap();
+    std::fs::copy(&image, inputs.join("a.png")).unwrap();
+    std::fs::copy(&image, inputs.join("sub/b.png")).unwrap();
+    std::fs::write(inputs.join("broken.jpg"), b"not a jpeg").unwrap();
+    std::fs::write(inputs.join("notes.txt"), b"ignored: not an image").unwrap();
+    let m = manifest();
+    let args = ExtractArgs {
+        encoder: "dinov2-tiny".into(),
+        weights: dir().join(m["dinov2_reg"]["weights"].as_str().unwrap()),
+        config: Some(dir().join(m["dinov2_reg"]["config"].as_str().unwrap())),
+        inputs: vec![inputs.clone()],
+        output: tmp.join("features.safetensors"),
+        batch_size: 2,
+        half: false,
+    };
+    match extract_cmd::run(&args) {
+        Err(ExtractError::UnreadableImages {
+            written, failures, ..
+        }) => {
+            assert_eq!(written, 2);
+            assert_eq!(failures.len(), 1);
+            assert!(failures[0].0.ends_with("broken.jpg"), "{:?}", failures[0]);
+        }
+        Err(e) => panic!("wrong error: {e}"),
+        Ok(()) => panic!("the broken image was not reported"),
+    }
+    let out = candle_core::safetensors::load(&args.output, &Device::Cpu).unwrap();
+    // 56 x 84 input, patch 14: 4 x 6 patches + 4 registers; one CLS.
+    assert_eq!(out["features"].dims(), &[2, 28, 32]);
+    assert_eq!(out["summary"].dims(), &[2, 1, 32]);
+
+    // The same frame, preprocessed and encoded directly, gives the same features.
+    let cfg = case_config("dinov2_reg");
+    let enc = VitEncoder::load(cfg.clone(), &args.weights, DType::F32).unwrap();
+    let img = image::open(&image).unwrap().to_rgb8();
+    let pre = Preprocess {
+        size: cfg.input_size,
+        mean: cfg.mean,
+        std: cfg.std,
+    };
+    let px = pre.apply(img.as_raw(), 120, 160).unwrap();
+    let x = Tensor::from_vec(px, (1, 3, 56, 84), &Device::Cpu).unwrap();
+    let direct = enc.forward(&x).unwrap().features;
+    assert!(max_abs(&out["features"].i(0..1).unwrap(), &direct) < 1e-5);
+    assert!(max_abs(&out["features"].i(1..2).unwrap(), &direct) < 1e-5);
+
+    let bytes = std::fs::read(&args.output).unwrap();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let meta = meta.metadata().clone().unwrap();
+    assert!(meta["failed"].contains("broken.jpg"), "{meta:?}");
+    assert!(meta["images"].contains("a.png") && meta["images"].contains("b.png"));
+    assert_eq!(meta["num_patches"], "24");
+    std::fs::remove_dir_all(&tmp).ok();
+}

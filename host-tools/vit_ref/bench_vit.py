@@ -1,0 +1,73 @@
+#!/usr/bin/env python3
+"""One ViT-B/14 forward at 224 x 224 (random weights, batch 1, f32, CPU): PyTorch eager (timm's
+DINOv2 ViT-B/14) against candle (`policy-tools bench-vit`), in the same run, same thread count.
+
+    cargo build --release -p host-tools
+    .venv/bin/python host-tools/vit_ref/bench_vit.py --threads 1 [--bin target/release/policy-tools]
+
+Prints both medians and the ratio candle / PyTorch (below 1: candle faster). The two sides
+alternate for --rounds rounds so that load from other processes hits both alike.
+"""
+
+import argparse
+import os
+import statistics
+import subprocess
+import time
+
+import torch
+import timm
+
+
+def torch_median(model, x, iters):
+    times = []
+    with torch.inference_mode():
+        for _ in range(iters):
+            t0 = time.perf_counter()
+            model.forward_features(x)
+            times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
+def candle_median(binary, threads, iters, size):
+    env = dict(os.environ, RAYON_NUM_THREADS=str(threads))
+    out = subprocess.run(
+        [binary, "bench-vit", "--encoder", "dinov2-vitb14", "--size", str(size), "--iters", str(iters)],
+        env=env, check=True, capture_output=True, text=True,
+    ).stdout
+    for line in out.splitlines():
+        if line.startswith("candle_ms_per_forward"):
+            return float(line.split()[1])
+    raise RuntimeError(f"no timing in output: {out}")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--iters", type=int, default=5)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--size", type=int, default=224)
+    target = os.environ.get("CARGO_TARGET_DIR", "target")
+    ap.add_argument("--bin", default=os.path.join(target, "release", "policy-tools"))
+    args = ap.parse_args()
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    model = timm.create_model("vit_base_patch14_dinov2", pretrained=False, img_size=args.size, num_classes=0).eval()
+    x = torch.randn(1, 3, args.size, args.size)
+    with torch.inference_mode():
+        model.forward_features(x)  # warm-up
+
+    pt, cd = [], []
+    for _ in range(args.rounds):
+        pt.append(torch_median(model, x, args.iters))
+        cd.append(candle_median(args.bin, args.threads, args.iters, args.size))
+    p, c = min(pt), min(cd)
+    print(f"threads {args.threads}, ViT-B/14 {args.size}x{args.size}, batch 1, f32")
+    print(f"pytorch_eager_ms {p:.1f}  (rounds {[round(v, 1) for v in pt]}, torch {torch.__version__})")
+    print(f"candle_ms        {c:.1f}  (rounds {[round(v, 1) for v in cd]})")
+    print(f"ratio candle/pytorch {c / p:.3f}")
+
+
+if __name__ == "__main__":
+    main()
