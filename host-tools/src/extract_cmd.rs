@@ -302,6 +302,22 @@ pub struct BenchVitArgs {
     pub warmup: usize,
     #[arg(long)]
     pub half: bool,
+    /// Also time the MLP's `(T, E) x (E, 4E)` matmul alone, with the weight stored (E, 4E)
+    /// row-major and as the transposed view of a PyTorch `(4E, E)` weight.
+    #[arg(long)]
+    pub matmul: bool,
+}
+
+fn time_ms(iters: usize, mut f: impl FnMut() -> Result<(), VitError>) -> Result<f64, VitError> {
+    f()?;
+    let mut times = Vec::new();
+    for _ in 0..iters.max(1) {
+        let t0 = Instant::now();
+        f()?;
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(|a, b| a.total_cmp(b));
+    Ok(times[times.len() / 2])
 }
 
 /// Random weights in the facebookresearch layout of `cfg`.
@@ -346,6 +362,19 @@ pub fn random_checkpoint(cfg: &VitConfig) -> Result<crate::vit::checkpoint::Tens
 /// Prints one line, `candle_ms_per_forward <median>`, that `vit_ref/bench_vit.py` reads.
 pub fn run_bench(args: &BenchVitArgs) -> Result<(), VitError> {
     let mut cfg = VitConfig::preset(&args.encoder)?;
+    if args.matmul {
+        let t = (args.size / cfg.patch_size).pow(2) + 1 + cfg.num_registers;
+        let e = cfg.embed_dim;
+        let x = Tensor::randn(0f32, 1f32, (t, e), &Device::Cpu)?;
+        let w = Tensor::randn(0f32, 1f32, (4 * e, e), &Device::Cpu)?;
+        let w_t = w.t()?;
+        let w_c = w_t.contiguous()?;
+        let flops = 2.0 * (t * e * 4 * e) as f64;
+        for (name, rhs) in [("transposed view", &w_t), ("row-major", &w_c)] {
+            let ms = time_ms(args.iters * 4, || x.matmul(rhs).map(|_| ()).map_err(VitError::from))?;
+            println!("matmul {t}x{e}x{} rhs {name}: {ms:.2} ms, {:.1} GFLOPS", 4 * e, flops / ms / 1e6);
+        }
+    }
     if cfg.family != crate::vit::Family::Dinov2 {
         return Err(VitError::Config(
             "bench-vit times the DINOv2 architecture (dinov2-vit*14*)".into(),

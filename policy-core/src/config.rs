@@ -205,7 +205,7 @@ impl Config {
                         max: MAX_HEADS,
                     });
                 }
-                if self.embed_dim % heads != 0 {
+                if !self.embed_dim.is_multiple_of(heads) {
                     return Err(ConfigError::HeadsDoNotDivide {
                         embed_dim: self.embed_dim,
                         heads,

@@ -99,7 +99,7 @@ impl<'s, 'w> Frame<'s, 'w> {
     pub fn push(&mut self, chunk: Features<'_>) -> Result<(), StepError> {
         let c = &self.model.config;
         let e = c.embed_dim;
-        if chunk.ragged() || chunk.values() % e != 0 {
+        if chunk.ragged() || !chunk.values().is_multiple_of(e) {
             return Err(StepError::RaggedTokens {
                 len: chunk.values(),
                 embed_dim: e,

@@ -166,7 +166,7 @@ impl<'a> Model<'a> {
         if stored != computed {
             return Err(BlobError::ChecksumMismatch { stored, computed });
         }
-        if bytes.as_ptr() as usize % 4 != 0 {
+        if !(bytes.as_ptr() as usize).is_multiple_of(4) {
             return Err(BlobError::MisalignedBase);
         }
         let mut record = [0u8; CONFIG_SIZE];

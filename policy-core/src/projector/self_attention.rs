@@ -1,7 +1,7 @@
 //! SAP, self-attention pooling: `softmax(Q K^T / sqrt(d)) V` over all tokens. Every token
 //! attends to every other, so the output exists only once the whole frame is in. Tokens still
 //! arrive one at a time, but only their projections are kept (P x (2d + value_dim)), never
-//! the frame itself. The 1/sqrt(d) scale is folded into the query weights at export.
+//! the frame itself.
 
 use crate::blob::Linear;
 use crate::config::{Config, Projector};
@@ -69,10 +69,11 @@ pub(super) fn push_token(
 pub(super) fn finish(c: &Config, bottleneck: &mut [f32], work: &mut [f32]) {
     let (d, dv) = dims(c);
     let (q, k, v, row) = split(c, work);
+    let scale = 1.0 / crate::math::sqrt(d as f32);
     for (i, out) in bottleneck.chunks_exact_mut(dv).enumerate() {
         let qi = &q[i * d..(i + 1) * d];
         for (j, a) in row.iter_mut().enumerate() {
-            *a = kernels::dot_f32(qi, &k[j * d..(j + 1) * d]);
+            *a = kernels::dot_f32(qi, &k[j * d..(j + 1) * d]) * scale;
         }
         softmax(row);
         out.fill(0.0);

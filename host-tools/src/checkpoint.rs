@@ -1,0 +1,192 @@
+//! The trainer's checkpoint: a state dict read from `.safetensors` or a PyTorch `.pt`/`.pth`
+//! (candle reads both), held as f64 arrays for folding, and checked against the names and
+//! shapes the config implies (weights/README.md, section 2).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor};
+use policy_core::config::{AUX_OUTPUTS, GOAL_INPUTS, ODOM_INPUTS};
+use policy_core::Projector;
+
+use crate::error::ToolError;
+use crate::model_config::ModelSpec;
+
+/// One tensor, row-major, in f64.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Array {
+    pub shape: Vec<usize>,
+    pub data: Vec<f64>,
+}
+
+impl Array {
+    pub fn new(shape: Vec<usize>, data: Vec<f64>) -> Self {
+        Array { shape, data }
+    }
+
+    pub fn rows(&self) -> usize {
+        self.shape.first().copied().unwrap_or(1)
+    }
+
+    pub fn cols(&self) -> usize {
+        self.shape.iter().skip(1).product()
+    }
+
+    pub fn row(&self, r: usize) -> &[f64] {
+        let c = self.cols();
+        &self.data[r * c..(r + 1) * c]
+    }
+}
+
+/// A state dict by tensor name.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Checkpoint {
+    pub tensors: BTreeMap<String, Array>,
+}
+
+fn to_array(name: &str, t: &Tensor) -> Result<Array, ToolError> {
+    let shape = t.dims().to_vec();
+    let data = t
+        .to_dtype(DType::F64)
+        .and_then(|t| t.flatten_all())
+        .and_then(|t| t.to_vec1::<f64>())
+        .map_err(|e| ToolError::Checkpoint(format!("tensor `{name}`: {e}")))?;
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        return Err(ToolError::Checkpoint(format!("tensor `{name}` has a non-finite value at element {i}")));
+    }
+    Ok(Array { shape, data })
+}
+
+impl Checkpoint {
+    /// Reads `.safetensors`, or a PyTorch pickle (`.pt`, `.pth`, `.bin`) by extension.
+    pub fn load(path: &Path) -> Result<Self, ToolError> {
+        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+        let pairs: Vec<(String, Tensor)> = match ext.as_str() {
+            "safetensors" => {
+                let bytes = std::fs::read(path).map_err(|e| ToolError::io(path, e))?;
+                candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
+                    .map_err(|e| ToolError::Checkpoint(format!("{}: not a readable safetensors file: {e}", path.display())))?
+                    .into_iter()
+                    .collect()
+            }
+            "pt" | "pth" | "bin" => {
+                if !path.exists() {
+                    return Err(ToolError::io(path, "no such file"));
+                }
+                candle_core::pickle::read_all(path)
+                    .map_err(|e| ToolError::Checkpoint(format!("{}: not a readable PyTorch state dict: {e}", path.display())))?
+            }
+            other => {
+                return Err(ToolError::Checkpoint(format!(
+                    "{}: unknown checkpoint extension `{other}` (expected .safetensors, .pt or .pth)",
+                    path.display()
+                )))
+            }
+        };
+        let mut tensors = BTreeMap::new();
+        for (name, t) in pairs {
+            let a = to_array(&name, &t).map_err(|e| e.context(path))?;
+            tensors.insert(name, a);
+        }
+        Ok(Checkpoint { tensors })
+    }
+
+    pub fn get(&self, name: &str) -> Result<&Array, ToolError> {
+        self.tensors.get(name).ok_or_else(|| ToolError::Checkpoint(format!("missing tensor `{name}`")))
+    }
+
+    /// Checks that the checkpoint holds exactly the tensors the config implies, with their
+    /// shapes. Lists every problem, each naming its tensor.
+    pub fn check(&self, spec: &ModelSpec) -> Result<(), ToolError> {
+        let expected = expected_names(spec);
+        let mut problems = Vec::new();
+        for (name, shape) in &expected {
+            match self.tensors.get(name) {
+                None => problems.push(format!("missing tensor `{name}` (expected shape {shape:?})")),
+                Some(a) if &a.shape != shape => {
+                    problems.push(format!("tensor `{name}` has shape {:?}, the config implies {shape:?}", a.shape))
+                }
+                Some(_) => {}
+            }
+        }
+        for name in self.tensors.keys() {
+            if !expected.iter().any(|(n, _)| n == name) {
+                problems.push(format!("unexpected tensor `{name}` (not used by this config)"));
+            }
+        }
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(ToolError::Checkpoint(problems.join("; ")))
+        }
+    }
+}
+
+/// The state-dict names and shapes a config implies.
+pub fn expected_names(spec: &ModelSpec) -> Vec<(String, Vec<usize>)> {
+    let c = &spec.config;
+    let (e, p, v, h, a) = (c.embed_dim, c.tokens, c.visual_dim, c.hidden_size, c.num_actions);
+    let mut t: Vec<(String, Vec<usize>)> = Vec::new();
+    let mut add = |n: &str, s: &[usize]| t.push((n.to_string(), s.to_vec()));
+    match c.projector {
+        Projector::CrossAttention { queries, .. } => {
+            add("projector.queries", &[queries, e]);
+            add("projector.attention.in_proj_weight", &[3 * e, e]);
+            add("projector.attention.in_proj_bias", &[3 * e]);
+            add("projector.attention.out_proj.weight", &[e, e]);
+            add("projector.attention.out_proj.bias", &[e]);
+        }
+        Projector::PureAttention { queries, score } => {
+            add("projector.queries", &[queries, e]);
+            match score {
+                policy_core::AttentionScore::Dot => {
+                    add("projector.query_proj.weight", &[e, e]);
+                    add("projector.query_proj.bias", &[e]);
+                    add("projector.key_proj.weight", &[e, e]);
+                    add("projector.key_proj.bias", &[e]);
+                }
+                policy_core::AttentionScore::Cosine => add("projector.logit_scale", &[]),
+            }
+        }
+        Projector::LinearPatchwise { dim } => {
+            add("projector.reduce.weight", &[dim, e]);
+            add("projector.reduce.bias", &[dim]);
+        }
+        Projector::Pca { components } => {
+            add("projector.mean", &[e]);
+            add("projector.components", &[components, e]);
+        }
+        Projector::SelfAttention { qk_dim, value_dim } => {
+            add("projector.query.weight", &[qk_dim, e]);
+            add("projector.query.bias", &[qk_dim]);
+            add("projector.key.weight", &[qk_dim, e]);
+            add("projector.key.bias", &[qk_dim]);
+            add("projector.value.weight", &[value_dim, e]);
+            add("projector.value.bias", &[value_dim]);
+        }
+    }
+    let _ = p;
+    add("projector.fc.weight", &[v, c.bottleneck()]);
+    add("projector.fc.bias", &[v]);
+    add("odom_encoder.0.weight", &[c.odom_dim, ODOM_INPUTS]);
+    add("odom_encoder.0.bias", &[c.odom_dim]);
+    add("action_embedding.weight", &[a + 1, c.action_embed_dim]);
+    add("goal_encoder.0.weight", &[c.goal_dim, GOAL_INPUTS]);
+    add("goal_encoder.0.bias", &[c.goal_dim]);
+    for l in 0..c.num_layers {
+        let input = if l == 0 { c.gru_input() } else { h };
+        add(&format!("memory.weight_ih_l{l}"), &[3 * h, input]);
+        add(&format!("memory.weight_hh_l{l}"), &[3 * h, h]);
+        add(&format!("memory.bias_ih_l{l}"), &[3 * h]);
+        add(&format!("memory.bias_hh_l{l}"), &[3 * h]);
+    }
+    add("policy_head.weight", &[a, h]);
+    add("policy_head.bias", &[a]);
+    add("aux_head.weight", &[AUX_OUTPUTS, h]);
+    add("aux_head.bias", &[AUX_OUTPUTS]);
+    if c.has_value_head {
+        add("value_head.weight", &[1, h]);
+        add("value_head.bias", &[1]);
+    }
+    t
+}

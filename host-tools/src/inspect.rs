@@ -1,0 +1,60 @@
+//! `policy-tools inspect`: what a blob holds, and what it needs on the controller.
+
+use std::fmt::Write;
+
+use policy_core::blob::{expected_tensors, TensorId};
+use policy_core::{Model, Projector};
+
+/// A tensor's full name, with its GRU layer where it has one.
+pub fn tensor_name(id: TensorId) -> String {
+    match id.gru_layer() {
+        Some(l) => id.name().replacen("gru.", &format!("gru.l{l}."), 1),
+        None => id.name().to_string(),
+    }
+}
+
+pub fn projector_summary(p: &Projector) -> String {
+    match p {
+        Projector::CrossAttention { queries, heads } => format!("CAP (cross-attention pooling), K={queries}, heads={heads}"),
+        Projector::PureAttention { queries, score } => format!("PAP (pure attention projection), K={queries}, score={score:?}"),
+        Projector::LinearPatchwise { dim } => format!("LPR (linear patchwise reduction), D={dim}"),
+        Projector::Pca { components } => format!("PCA, C={components}"),
+        Projector::SelfAttention { qk_dim, value_dim } => format!("SAP (self-attention pooling), d={qk_dim}, value_dim={value_dim}"),
+    }
+}
+
+/// The human-readable report.
+pub fn report(model: &Model<'_>) -> String {
+    let c = model.config();
+    let req = model.requirements();
+    let mut s = String::new();
+    let _ = writeln!(s, "projector      {}", projector_summary(&c.projector));
+    let _ = writeln!(s, "tokens x embed {} x {}", c.tokens, c.embed_dim);
+    let _ = writeln!(
+        s,
+        "gru input      visual {} + odometry {} + action {} + goal {} = {}",
+        c.visual_dim,
+        c.odom_dim,
+        c.action_embed_dim,
+        c.goal_dim,
+        c.gru_input()
+    );
+    let _ = writeln!(s, "gru            {} layers, H = {}", c.num_layers, c.hidden_size);
+    let _ = writeln!(s, "heads          policy {} actions, aux 2, value {}", c.num_actions, if c.has_value_head { "yes" } else { "no" });
+    let _ = writeln!(s, "activation     {:?}, reset radius {} m", c.activation, c.reset_radius);
+    let _ = writeln!(s, "checksum       {:#010x} (CRC-32, verified)", model.checksum());
+    let _ = writeln!(s, "flash bytes    {}", model.blob_size());
+    let _ = writeln!(
+        s,
+        "ram bytes      {} (scratch {} f32 + hidden {} f32)",
+        req.ram_bytes(),
+        req.scratch_f32,
+        req.hidden_f32
+    );
+    let _ = writeln!(s, "actions        {}", (0..c.num_actions).filter_map(|a| model.action_velocity(a)).map(|(v, w)| format!("({v},{w})")).collect::<Vec<_>>().join(" "));
+    let _ = writeln!(s, "\n{:<22} {:>5} {:>8} {:>8} {:>12}", "tensor", "dtype", "rows", "cols", "bytes");
+    for t in expected_tensors(c).as_slice() {
+        let _ = writeln!(s, "{:<22} {:>5} {:>8} {:>8} {:>12}", tensor_name(t.id), format!("{:?}", t.dtype).to_lowercase(), t.rows, t.cols, t.bytes());
+    }
+    s
+}

@@ -1,0 +1,113 @@
+//! `trace.safetensors`: a trainer run, step by step (weights/README.md, section 4).
+
+use std::path::Path;
+
+use safetensors::{Dtype, SafeTensors};
+
+use crate::error::ToolError;
+
+/// A trace, checked against the model's dimensions.
+#[derive(Clone, Debug)]
+pub struct Trace {
+    pub steps: usize,
+    /// Raw little-endian f16 bytes, T x P x E.
+    pub features: Vec<u8>,
+    pub odometry: Vec<[f32; 5]>,
+    pub episode_start: Vec<bool>,
+    pub goal: Vec<[f32; 2]>,
+    pub prev_action: Vec<usize>,
+    pub reset: Vec<bool>,
+    pub logits: Vec<f32>,
+    pub aux_goal: Vec<[f32; 2]>,
+    pub value: Option<Vec<f32>>,
+    /// T x L x H.
+    pub hidden: Vec<f32>,
+}
+
+/// Dimensions a trace must have.
+pub struct TraceDims {
+    pub tokens: usize,
+    pub embed_dim: usize,
+    pub num_actions: usize,
+    pub num_layers: usize,
+    pub hidden_size: usize,
+    pub has_value: bool,
+}
+
+fn view<'a>(st: &'a SafeTensors<'a>, name: &str, dtype: Dtype, shape: &[usize]) -> Result<&'a [u8], ToolError> {
+    let t = st.tensor(name).map_err(|_| ToolError::Trace(format!("missing tensor `{name}`")))?;
+    if t.dtype() != dtype {
+        return Err(ToolError::Trace(format!("tensor `{name}` is {:?}, expected {dtype:?}", t.dtype())));
+    }
+    if t.shape() != shape {
+        return Err(ToolError::Trace(format!("tensor `{name}` has shape {:?}, expected {shape:?}", t.shape())));
+    }
+    Ok(t.data())
+}
+
+fn f32s(name: &str, b: &[u8]) -> Result<Vec<f32>, ToolError> {
+    let v: Vec<f32> = b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(ToolError::Trace(format!("tensor `{name}` has NaN or Inf at element {i}")));
+    }
+    Ok(v)
+}
+
+fn pairs<const N: usize>(v: &[f32]) -> Vec<[f32; N]> {
+    v.chunks_exact(N).map(|c| std::array::from_fn(|i| c[i])).collect()
+}
+
+impl Trace {
+    pub fn load(path: &Path, d: &TraceDims) -> Result<Self, ToolError> {
+        let bytes = std::fs::read(path).map_err(|e| ToolError::io(path, e))?;
+        Self::parse(&bytes, d).map_err(|e| e.context(path))
+    }
+
+    pub fn parse(bytes: &[u8], d: &TraceDims) -> Result<Self, ToolError> {
+        let st = SafeTensors::deserialize(bytes).map_err(|e| ToolError::Trace(format!("not a readable safetensors file: {e}")))?;
+        let logits = st.tensor("logits").map_err(|_| ToolError::Trace("missing tensor `logits`".into()))?;
+        let t = *logits.shape().first().ok_or_else(|| ToolError::Trace("tensor `logits` has no steps".into()))?;
+        let features = view(&st, "features", Dtype::F16, &[t, d.tokens, d.embed_dim])?;
+        if let Some(i) = features.chunks_exact(2).position(|h| h[1] & 0x7C == 0x7C) {
+            let per_step = d.tokens * d.embed_dim;
+            return Err(ToolError::Trace(format!(
+                "tensor `features` has NaN or Inf at step {}, token {}",
+                i / per_step,
+                (i % per_step) / d.embed_dim
+            )));
+        }
+        let odometry = pairs::<5>(&f32s("odometry", view(&st, "odometry", Dtype::F32, &[t, 5])?)?);
+        let episode_start: Vec<bool> = view(&st, "episode_start", Dtype::U8, &[t])?.iter().map(|&b| b != 0).collect();
+        let goal = pairs::<2>(&f32s("goal", view(&st, "goal", Dtype::F32, &[t, 2])?)?);
+        let prev = view(&st, "prev_action", Dtype::I64, &[t])?;
+        let mut prev_action = Vec::with_capacity(t);
+        for (i, c) in prev.chunks_exact(8).enumerate() {
+            let a = i64::from_le_bytes(c.try_into().unwrap_or([0; 8]));
+            if a < 0 || a as usize > d.num_actions {
+                return Err(ToolError::Trace(format!("`prev_action` at step {i} is {a}, outside 0..={}", d.num_actions)));
+            }
+            prev_action.push(a as usize);
+        }
+        let reset: Vec<bool> = view(&st, "reset", Dtype::U8, &[t])?.iter().map(|&b| b != 0).collect();
+        let logits = f32s("logits", view(&st, "logits", Dtype::F32, &[t, d.num_actions])?)?;
+        let aux_goal = pairs::<2>(&f32s("aux_goal", view(&st, "aux_goal", Dtype::F32, &[t, 2])?)?);
+        let value = if d.has_value { Some(f32s("value", view(&st, "value", Dtype::F32, &[t, 1])?)?) } else { None };
+        let hidden = f32s("hidden", view(&st, "hidden", Dtype::F32, &[t, d.num_layers, d.hidden_size])?)?;
+        if t > 0 && !episode_start[0] {
+            return Err(ToolError::Trace("the first step must start an episode (`episode_start[0]` = 1)".into()));
+        }
+        Ok(Trace {
+            steps: t,
+            features: features.to_vec(),
+            odometry,
+            episode_start,
+            goal,
+            prev_action,
+            reset,
+            logits,
+            aux_goal,
+            value,
+            hidden,
+        })
+    }
+}

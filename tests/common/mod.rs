@@ -1,0 +1,100 @@
+//! Shared pieces of the integration tests: random checkpoints, aligned blobs, the f64 reference.
+
+#![allow(dead_code)]
+
+pub mod reference;
+
+use host_tools::checkpoint::{expected_names, Array, Checkpoint};
+use host_tools::model_config::ModelSpec;
+use host_tools::synthetic::Rng;
+use policy_core::{Activation, AttentionScore, Config, Projector};
+
+/// Blob bytes in a 4-byte aligned buffer, as `Model::from_bytes` needs.
+pub struct AlignedBytes {
+    words: Vec<u32>,
+    len: usize,
+}
+
+impl AlignedBytes {
+    pub fn new(bytes: &[u8]) -> Self {
+        let mut words = vec![0u32; bytes.len().div_ceil(4)];
+        bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
+        AlignedBytes { words, len: bytes.len() }
+    }
+
+    pub fn bytes(&self) -> &[u8] {
+        &bytemuck::cast_slice::<u32, u8>(&self.words)[..self.len]
+    }
+}
+
+fn f16_round(x: f64) -> f64 {
+    half::f16::from_f64(x).to_f64()
+}
+
+/// A random unfolded checkpoint for `spec`, values exact in f16 so that only the folding and
+/// the arithmetic separate the runtime from the reference. Scales follow a trainer's init
+/// (1/sqrt(fan-in)), with the queries and the cosine scale larger so the softmax is peaked.
+pub fn random_checkpoint(spec: &ModelSpec, seed: u64) -> Checkpoint {
+    let mut rng = Rng::new(seed);
+    let mut ckpt = Checkpoint::default();
+    for (name, shape) in expected_names(spec) {
+        let n: usize = shape.iter().product();
+        let fan_in = shape.last().copied().unwrap_or(1).max(1) as f64;
+        let scale = if name.ends_with("queries") || name.ends_with("mean") {
+            1.0
+        } else if name.ends_with("logit_scale") {
+            8.0
+        } else if name.contains("memory") {
+            2.0 / fan_in.sqrt()
+        } else {
+            1.5 / fan_in.sqrt()
+        };
+        let data = (0..n).map(|_| f16_round(rng.uniform() as f64 * scale)).collect();
+        ckpt.tensors.insert(name, Array::new(shape, data));
+    }
+    ckpt
+}
+
+/// ViT-like features: smooth per-token values plus a few large outlier channels.
+pub fn random_frame(config: &Config, rng: &mut Rng) -> Vec<f32> {
+    let (p, e) = (config.tokens, config.embed_dim);
+    let mut f = vec![0f32; p * e];
+    for t in 0..p {
+        for c in 0..e {
+            let outlier = if c % 7 == 3 { 12.0 } else { 1.0 };
+            f[t * e + c] = rng.uniform() * outlier;
+        }
+    }
+    f
+}
+
+/// The config space the property tests draw from.
+pub fn config_from(kind: u8, e: usize, p: usize, k: usize, h: usize, layers: usize, act: u8, value: bool) -> Config {
+    let projector = match kind % 6 {
+        0 => Projector::CrossAttention { queries: k, heads: [1, 2, 4][k % 3] },
+        1 => Projector::PureAttention { queries: k, score: AttentionScore::Dot },
+        2 => Projector::PureAttention { queries: k, score: AttentionScore::Cosine },
+        3 => Projector::LinearPatchwise { dim: k },
+        4 => Projector::Pca { components: k },
+        _ => Projector::SelfAttention { qk_dim: [4, 16, 6][k % 3], value_dim: k },
+    };
+    Config {
+        projector,
+        tokens: p,
+        embed_dim: e,
+        visual_dim: 12 + h,
+        odom_dim: 6,
+        num_actions: 28,
+        action_embed_dim: 5,
+        goal_dim: 7,
+        hidden_size: h,
+        num_layers: layers,
+        activation: [Activation::Relu, Activation::Tanh, Activation::Gelu, Activation::Identity][act as usize % 4],
+        has_value_head: value,
+        reset_radius: 2.0,
+    }
+}
+
+pub fn spec_for(config: Config) -> ModelSpec {
+    ModelSpec { config, actions: ModelSpec::paper_actions() }
+}
