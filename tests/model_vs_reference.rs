@@ -20,18 +20,36 @@ use policy_core::{Episode, Features, Model, Odometry, PolarGoal, Projector};
 use proptest::prelude::*;
 
 fn max_err(ours: &[f32], reference: &[f64]) -> (f64, f64) {
-    let err = ours.iter().zip(reference).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+    let err = ours
+        .iter()
+        .zip(reference)
+        .map(|(a, b)| (*a as f64 - b).abs())
+        .fold(0.0, f64::max);
     let scale = reference.iter().map(|b| b.abs()).fold(0.0, f64::max);
     (err, scale)
 }
 
 fn to_f64_frame(frame: &[f32], e: usize) -> Vec<Vec<f64>> {
-    frame.chunks_exact(e).map(|t| t.iter().map(|&x| x as f64).collect()).collect()
+    frame
+        .chunks_exact(e)
+        .map(|t| t.iter().map(|&x| x as f64).collect())
+        .collect()
 }
 
 fn arb_config() -> impl Strategy<Value = policy_core::Config> {
-    (0u8..6, prop::sample::select(vec![8usize, 16, 24]), 1usize..13, 1usize..5, 3usize..20, 1usize..4, 0u8..4, any::<bool>())
-        .prop_map(|(kind, e, p, k, h, layers, act, value)| config_from(kind, e, p, k, h, layers, act, value))
+    (
+        0u8..6,
+        prop::sample::select(vec![8usize, 16, 24]),
+        1usize..13,
+        1usize..5,
+        3usize..20,
+        1usize..4,
+        0u8..4,
+        any::<bool>(),
+    )
+        .prop_map(|(kind, e, p, k, h, layers, act, value)| {
+            config_from(kind, e, p, k, h, layers, act, value)
+        })
 }
 
 proptest! {

@@ -9,7 +9,9 @@ use std::process::Command;
 use std::time::Instant;
 
 use clap::Args;
-use policy_core::{AttentionScore, Config, Episode, Features, Model, Odometry, PolarGoal, Projector};
+use policy_core::{
+    AttentionScore, Config, Episode, Features, Model, Odometry, PolarGoal, Projector,
+};
 use serde_json::json;
 
 use crate::commands::{blob_bytes, load_model};
@@ -36,14 +38,44 @@ pub struct BenchArgs {
 pub fn paper_configs() -> Vec<(&'static str, Config)> {
     let p = Config::paper;
     vec![
-        ("cap_k4", p(Projector::CrossAttention { queries: 4, heads: 4 })),
-        ("pap_k1", p(Projector::PureAttention { queries: 1, score: AttentionScore::Dot })),
-        ("pap_k4", p(Projector::PureAttention { queries: 4, score: AttentionScore::Dot })),
-        ("pap_k8", p(Projector::PureAttention { queries: 8, score: AttentionScore::Dot })),
+        (
+            "cap_k4",
+            p(Projector::CrossAttention {
+                queries: 4,
+                heads: 4,
+            }),
+        ),
+        (
+            "pap_k1",
+            p(Projector::PureAttention {
+                queries: 1,
+                score: AttentionScore::Dot,
+            }),
+        ),
+        (
+            "pap_k4",
+            p(Projector::PureAttention {
+                queries: 4,
+                score: AttentionScore::Dot,
+            }),
+        ),
+        (
+            "pap_k8",
+            p(Projector::PureAttention {
+                queries: 8,
+                score: AttentionScore::Dot,
+            }),
+        ),
         ("lpr_d4", p(Projector::LinearPatchwise { dim: 4 })),
         ("lpr_d8", p(Projector::LinearPatchwise { dim: 8 })),
         ("pca_c4", p(Projector::Pca { components: 4 })),
-        ("sap", p(Projector::SelfAttention { qk_dim: 64, value_dim: 4 })),
+        (
+            "sap",
+            p(Projector::SelfAttention {
+                qk_dim: 64,
+                value_dim: 4,
+            }),
+        ),
     ]
 }
 
@@ -61,7 +93,8 @@ fn read_once(bytes: &[u8]) -> u64 {
             *a ^= u64::from_le_bytes(c[8 * l..8 * l + 8].try_into().unwrap_or([0; 8]));
         }
     }
-    acc.iter().fold(chunks.remainder().len() as u64, |x, y| x ^ y)
+    acc.iter()
+        .fold(chunks.remainder().len() as u64, |x, y| x ^ y)
 }
 
 pub struct Measured {
@@ -80,16 +113,30 @@ pub fn measure(config: &Config, steps: usize) -> Result<Measured, ToolError> {
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
-    let mut episode = Episode::new(config, &mut hidden).map_err(|e| ToolError::Step(e.to_string()))?;
-    episode.start(PolarGoal { r: 50.0, phi: 0.5 }).map_err(|e| ToolError::Step(e.to_string()))?;
+    let mut episode =
+        Episode::new(config, &mut hidden).map_err(|e| ToolError::Step(e.to_string()))?;
+    episode
+        .start(PolarGoal { r: 50.0, phi: 0.5 })
+        .map_err(|e| ToolError::Step(e.to_string()))?;
     let frame = random_frame(config, 11);
-    let odom = Odometry { x: 0.1, y: 0.0, theta: 0.0, v: 0.4, w: 0.0 };
+    let odom = Odometry {
+        x: 0.1,
+        y: 0.0,
+        theta: 0.0,
+        v: 0.4,
+        w: 0.0,
+    };
     let mut step_times = Vec::with_capacity(steps);
     let mut read_times = Vec::with_capacity(steps);
     for i in 0..steps + 5 {
         let t0 = Instant::now();
         let out = model
-            .step(&mut scratch, &mut episode, Features::F32(black_box(&frame)), &odom)
+            .step(
+                &mut scratch,
+                &mut episode,
+                Features::F32(black_box(&frame)),
+                &odom,
+            )
             .map_err(|e| ToolError::Step(e.to_string()))?;
         black_box(out);
         let t1 = Instant::now();
@@ -100,17 +147,55 @@ pub fn measure(config: &Config, steps: usize) -> Result<Measured, ToolError> {
             read_times.push((t2 - t1).as_secs_f64() * 1e3);
         }
     }
-    Ok(Measured { step_ms: median(step_times), read_ms: median(read_times), blob_bytes: blob.len() })
+    Ok(Measured {
+        step_ms: median(step_times),
+        read_ms: median(read_times),
+        blob_bytes: blob.len(),
+    })
 }
 
-fn torch_step_ms(python: &PathBuf, name: &str, config: &Config, steps: usize) -> Result<f64, ToolError> {
+fn torch_step_ms(
+    python: &PathBuf,
+    name: &str,
+    config: &Config,
+    steps: usize,
+) -> Result<f64, ToolError> {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/trainer_ref/bench_step.py");
     let kind_args: Vec<String> = match config.projector {
-        Projector::CrossAttention { queries, heads } => vec!["--kind".into(), "cap".into(), "--queries".into(), queries.to_string(), "--heads".into(), heads.to_string()],
-        Projector::PureAttention { queries, .. } => vec!["--kind".into(), "pap".into(), "--queries".into(), queries.to_string()],
-        Projector::LinearPatchwise { dim } => vec!["--kind".into(), "lpr".into(), "--dim".into(), dim.to_string()],
-        Projector::Pca { components } => vec!["--kind".into(), "pca".into(), "--components".into(), components.to_string()],
-        Projector::SelfAttention { qk_dim, value_dim } => vec!["--kind".into(), "sap".into(), "--qk-dim".into(), qk_dim.to_string(), "--value-dim".into(), value_dim.to_string()],
+        Projector::CrossAttention { queries, heads } => vec![
+            "--kind".into(),
+            "cap".into(),
+            "--queries".into(),
+            queries.to_string(),
+            "--heads".into(),
+            heads.to_string(),
+        ],
+        Projector::PureAttention { queries, .. } => vec![
+            "--kind".into(),
+            "pap".into(),
+            "--queries".into(),
+            queries.to_string(),
+        ],
+        Projector::LinearPatchwise { dim } => vec![
+            "--kind".into(),
+            "lpr".into(),
+            "--dim".into(),
+            dim.to_string(),
+        ],
+        Projector::Pca { components } => vec![
+            "--kind".into(),
+            "pca".into(),
+            "--components".into(),
+            components.to_string(),
+        ],
+        Projector::SelfAttention { qk_dim, value_dim } => vec![
+            "--kind".into(),
+            "sap".into(),
+            "--qk-dim".into(),
+            qk_dim.to_string(),
+            "--value-dim".into(),
+            value_dim.to_string(),
+        ],
     };
     let out = Command::new(python)
         .arg(script)
@@ -119,18 +204,31 @@ fn torch_step_ms(python: &PathBuf, name: &str, config: &Config, steps: usize) ->
         .output()
         .map_err(|e| ToolError::Usage(format!("running {}: {e}", python.display())))?;
     if !out.status.success() {
-        return Err(ToolError::Usage(format!("bench_step.py for {name} failed: {}", String::from_utf8_lossy(&out.stderr))));
+        return Err(ToolError::Usage(format!(
+            "bench_step.py for {name} failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        )));
     }
     let text = String::from_utf8_lossy(&out.stdout);
-    let line = text.lines().rev().find(|l| l.trim_start().starts_with('{')).unwrap_or("{}");
-    let v: serde_json::Value = serde_json::from_str(line).map_err(|e| ToolError::Usage(format!("bench_step.py output: {e}")))?;
-    v["median_step_ms"].as_f64().ok_or_else(|| ToolError::Usage(format!("bench_step.py printed no median_step_ms: {line}")))
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .unwrap_or("{}");
+    let v: serde_json::Value = serde_json::from_str(line)
+        .map_err(|e| ToolError::Usage(format!("bench_step.py output: {e}")))?;
+    v["median_step_ms"]
+        .as_f64()
+        .ok_or_else(|| ToolError::Usage(format!("bench_step.py printed no median_step_ms: {line}")))
 }
 
 pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
     if !a.json {
         println!("backend: {:?}", policy_core::kernels::backend());
-        println!("{:<8} {:>11} {:>11} {:>12} {:>10} {:>11} {:>9}", "config", "step ms", "read ms", "step/read", "blob MB", "torch ms", "speedup");
+        println!(
+            "{:<8} {:>11} {:>11} {:>12} {:>10} {:>11} {:>9}",
+            "config", "step ms", "read ms", "step/read", "blob MB", "torch ms", "speedup"
+        );
     }
     for (name, config) in paper_configs() {
         if a.only.as_deref().is_some_and(|o| !name.contains(o)) {
@@ -153,7 +251,15 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
         } else {
             let t = torch.map_or("-".to_string(), |t| format!("{t:.3}"));
             let s = torch.map_or("-".to_string(), |t| format!("{:.1}x", t / m.step_ms));
-            println!("{name:<8} {:>11.3} {:>11.3} {:>12.2} {:>10.1} {:>11} {:>9}", m.step_ms, m.read_ms, ratio, m.blob_bytes as f64 / 1e6, t, s);
+            println!(
+                "{name:<8} {:>11.3} {:>11.3} {:>12.2} {:>10.1} {:>11} {:>9}",
+                m.step_ms,
+                m.read_ms,
+                ratio,
+                m.blob_bytes as f64 / 1e6,
+                t,
+                s
+            );
         }
     }
     Ok(())

@@ -52,7 +52,9 @@ fn to_array(name: &str, t: &Tensor) -> Result<Array, ToolError> {
         .and_then(|t| t.to_vec1::<f64>())
         .map_err(|e| ToolError::Checkpoint(format!("tensor `{name}`: {e}")))?;
     if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-        return Err(ToolError::Checkpoint(format!("tensor `{name}` has a non-finite value at element {i}")));
+        return Err(ToolError::Checkpoint(format!(
+            "tensor `{name}` has a non-finite value at element {i}"
+        )));
     }
     Ok(Array { shape, data })
 }
@@ -60,12 +62,21 @@ fn to_array(name: &str, t: &Tensor) -> Result<Array, ToolError> {
 impl Checkpoint {
     /// Reads `.safetensors`, or a PyTorch pickle (`.pt`, `.pth`, `.bin`) by extension.
     pub fn load(path: &Path) -> Result<Self, ToolError> {
-        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .unwrap_or("")
+            .to_ascii_lowercase();
         let pairs: Vec<(String, Tensor)> = match ext.as_str() {
             "safetensors" => {
                 let bytes = std::fs::read(path).map_err(|e| ToolError::io(path, e))?;
                 candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
-                    .map_err(|e| ToolError::Checkpoint(format!("{}: not a readable safetensors file: {e}", path.display())))?
+                    .map_err(|e| {
+                        ToolError::Checkpoint(format!(
+                            "{}: not a readable safetensors file: {e}",
+                            path.display()
+                        ))
+                    })?
                     .into_iter()
                     .collect()
             }
@@ -73,14 +84,18 @@ impl Checkpoint {
                 if !path.exists() {
                     return Err(ToolError::io(path, "no such file"));
                 }
-                candle_core::pickle::read_all(path)
-                    .map_err(|e| ToolError::Checkpoint(format!("{}: not a readable PyTorch state dict: {e}", path.display())))?
+                candle_core::pickle::read_all(path).map_err(|e| {
+                    ToolError::Checkpoint(format!(
+                        "{}: not a readable PyTorch state dict: {e}",
+                        path.display()
+                    ))
+                })?
             }
             other => {
                 return Err(ToolError::Checkpoint(format!(
-                    "{}: unknown checkpoint extension `{other}` (expected .safetensors, .pt or .pth)",
-                    path.display()
-                )))
+                "{}: unknown checkpoint extension `{other}` (expected .safetensors, .pt or .pth)",
+                path.display()
+            )))
             }
         };
         let mut tensors = BTreeMap::new();
@@ -92,7 +107,9 @@ impl Checkpoint {
     }
 
     pub fn get(&self, name: &str) -> Result<&Array, ToolError> {
-        self.tensors.get(name).ok_or_else(|| ToolError::Checkpoint(format!("missing tensor `{name}`")))
+        self.tensors
+            .get(name)
+            .ok_or_else(|| ToolError::Checkpoint(format!("missing tensor `{name}`")))
     }
 
     /// Checks that the checkpoint holds exactly the tensors the config implies, with their
@@ -102,16 +119,21 @@ impl Checkpoint {
         let mut problems = Vec::new();
         for (name, shape) in &expected {
             match self.tensors.get(name) {
-                None => problems.push(format!("missing tensor `{name}` (expected shape {shape:?})")),
-                Some(a) if &a.shape != shape => {
-                    problems.push(format!("tensor `{name}` has shape {:?}, the config implies {shape:?}", a.shape))
-                }
+                None => problems.push(format!(
+                    "missing tensor `{name}` (expected shape {shape:?})"
+                )),
+                Some(a) if &a.shape != shape => problems.push(format!(
+                    "tensor `{name}` has shape {:?}, the config implies {shape:?}",
+                    a.shape
+                )),
                 Some(_) => {}
             }
         }
         for name in self.tensors.keys() {
             if !expected.iter().any(|(n, _)| n == name) {
-                problems.push(format!("unexpected tensor `{name}` (not used by this config)"));
+                problems.push(format!(
+                    "unexpected tensor `{name}` (not used by this config)"
+                ));
             }
         }
         if problems.is_empty() {
@@ -125,7 +147,13 @@ impl Checkpoint {
 /// The state-dict names and shapes a config implies.
 pub fn expected_names(spec: &ModelSpec) -> Vec<(String, Vec<usize>)> {
     let c = &spec.config;
-    let (e, p, v, h, a) = (c.embed_dim, c.tokens, c.visual_dim, c.hidden_size, c.num_actions);
+    let (e, p, v, h, a) = (
+        c.embed_dim,
+        c.tokens,
+        c.visual_dim,
+        c.hidden_size,
+        c.num_actions,
+    );
     let mut t: Vec<(String, Vec<usize>)> = Vec::new();
     let mut add = |n: &str, s: &[usize]| t.push((n.to_string(), s.to_vec()));
     match c.projector {

@@ -17,8 +17,14 @@ use crate::verify::{self, Tolerances};
 
 /// Writes `bytes` to `path` atomically (temp file in the same folder, then rename).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ToolError> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
     std::fs::write(&tmp, bytes).map_err(|e| ToolError::io(&tmp, e))?;
     std::fs::rename(&tmp, path).map_err(|e| {
@@ -39,12 +45,16 @@ pub fn read_blob(path: &Path) -> Result<Vec<u32>, ToolError> {
 
 /// The blob bytes of what `read_blob` returned.
 pub fn blob_bytes(words: &[u32]) -> &[u8] {
-    let (len, body) = words.split_last().map(|(l, b)| (*l as usize, b)).unwrap_or((0, &[]));
+    let (len, body) = words
+        .split_last()
+        .map(|(l, b)| (*l as usize, b))
+        .unwrap_or((0, &[]));
     &bytemuck::cast_slice::<u32, u8>(body)[..len]
 }
 
 pub fn load_model<'a>(words: &'a [u32], path: &Path) -> Result<Model<'a>, ToolError> {
-    Model::from_bytes(blob_bytes(words)).map_err(|e| ToolError::Blob(format!("{}: {e}", path.display())))
+    Model::from_bytes(blob_bytes(words))
+        .map_err(|e| ToolError::Blob(format!("{}: {e}", path.display())))
 }
 
 #[derive(Args, Debug)]
@@ -64,7 +74,10 @@ pub fn quantize_cmd(a: &QuantizeArgs) -> Result<(), ToolError> {
     let ckpt = Checkpoint::load(&a.checkpoint)?;
     let q = quantize(&spec, &ckpt).map_err(|e| e.context(&a.checkpoint))?;
     write_atomic(&a.output, &q.blob)?;
-    println!("{:<22} {:>5} {:>12} {:>12} {:>9}", "tensor", "dtype", "max abs err", "max rel err", "overflow");
+    println!(
+        "{:<22} {:>5} {:>12} {:>12} {:>9}",
+        "tensor", "dtype", "max abs err", "max rel err", "overflow"
+    );
     for r in &q.report {
         println!(
             "{:<22} {:>5} {:>12.3e} {:>12.3e} {:>9}",
@@ -75,7 +88,12 @@ pub fn quantize_cmd(a: &QuantizeArgs) -> Result<(), ToolError> {
             r.overflows
         );
     }
-    println!("\n{} tensors, {} bytes -> {}", q.report.len(), q.blob.len(), a.output.display());
+    println!(
+        "\n{} tensors, {} bytes -> {}",
+        q.report.len(),
+        q.blob.len(),
+        a.output.display()
+    );
     Ok(())
 }
 
@@ -121,7 +139,8 @@ pub fn verify_cmd(a: &VerifyArgs) -> Result<bool, ToolError> {
     println!("verify {} against {}", a.blob.display(), a.trace.display());
     print!("{}", report.table());
     if let Some(path) = &a.json {
-        let text = serde_json::to_string_pretty(&report.json()).map_err(|e| ToolError::Usage(e.to_string()))?;
+        let text = serde_json::to_string_pretty(&report.json())
+            .map_err(|e| ToolError::Usage(e.to_string()))?;
         write_atomic(path, text.as_bytes())?;
     }
     Ok(report.passed())

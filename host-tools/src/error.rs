@@ -6,7 +6,10 @@ use std::path::Path;
 
 #[derive(Debug)]
 pub enum ToolError {
-    Io { path: String, message: String },
+    Io {
+        path: String,
+        message: String,
+    },
     Config(String),
     /// A checkpoint tensor is missing, extra, misshapen or unreadable.
     Checkpoint(String),
@@ -18,7 +21,10 @@ pub enum ToolError {
 
 impl ToolError {
     pub fn io(path: &Path, e: impl fmt::Display) -> Self {
-        ToolError::Io { path: path.display().to_string(), message: e.to_string() }
+        ToolError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        }
     }
 
     /// Prefixes the message with the file it came from.

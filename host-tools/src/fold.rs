@@ -18,7 +18,12 @@ pub struct Folded {
 }
 
 fn tensor(id: TensorId, rows: usize, cols: usize, values: Vec<f64>) -> Folded {
-    Folded { id, rows, cols, values }
+    Folded {
+        id,
+        rows,
+        cols,
+        values,
+    }
 }
 
 fn copy(id: TensorId, a: &Array) -> Folded {
@@ -31,7 +36,9 @@ fn bias(id: TensorId, a: &Array) -> Folded {
 
 /// `m[rows x cols] . x`.
 fn matvec(m: &[f64], cols: usize, x: &[f64]) -> Vec<f64> {
-    m.chunks_exact(cols).map(|row| row.iter().zip(x).map(|(a, b)| a * b).sum()).collect()
+    m.chunks_exact(cols)
+        .map(|row| row.iter().zip(x).map(|(a, b)| a * b).sum())
+        .collect()
 }
 
 /// `m^T . x` for `m` of `rows x cols` (x has `rows` values).
@@ -61,7 +68,11 @@ pub fn fold(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Vec<Folded>, ToolErro
             let b_in = g("projector.attention.in_proj_bias")?;
             let w_o = g("projector.attention.out_proj.weight")?;
             let b_o = g("projector.attention.out_proj.bias")?;
-            let (w_q, w_k, w_v) = (&w_in.data[..e * e], &w_in.data[e * e..2 * e * e], &w_in.data[2 * e * e..]);
+            let (w_q, w_k, w_v) = (
+                &w_in.data[..e * e],
+                &w_in.data[e * e..2 * e * e],
+                &w_in.data[2 * e * e..],
+            );
             let (b_q, b_v) = (&b_in.data[..e], &b_in.data[2 * e..]);
             let hd = e / heads;
             let scale = 1.0 / (hd as f64).sqrt();
@@ -69,7 +80,11 @@ pub fn fold(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Vec<Folded>, ToolErro
             // tokens and cancels in the softmax.
             let mut scores = Vec::with_capacity(queries * heads * e);
             for k in 0..queries {
-                let qp: Vec<f64> = matvec(w_q, e, q.row(k)).iter().zip(b_q).map(|(a, b)| a + b).collect();
+                let qp: Vec<f64> = matvec(w_q, e, q.row(k))
+                    .iter()
+                    .zip(b_q)
+                    .map(|(a, b)| a + b)
+                    .collect();
                 for h in 0..heads {
                     let rows = h * hd..(h + 1) * hd;
                     let u = matvec_t(&w_k[rows.start * e..rows.end * e], e, &qp[rows]);
@@ -92,9 +107,19 @@ pub fn fold(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Vec<Folded>, ToolErro
                     }
                 }
             }
-            let const_in: Vec<f64> = matvec(&w_o.data, e, b_v).iter().zip(&b_o.data).map(|(a, b)| a + b).collect();
-            let tiled: Vec<f64> = (0..queries).flat_map(|_| const_in.iter().copied()).collect();
-            let b: Vec<f64> = matvec(&fc_w.data, kin, &tiled).iter().zip(&fc_b.data).map(|(a, b)| a + b).collect();
+            let const_in: Vec<f64> = matvec(&w_o.data, e, b_v)
+                .iter()
+                .zip(&b_o.data)
+                .map(|(a, b)| a + b)
+                .collect();
+            let tiled: Vec<f64> = (0..queries)
+                .flat_map(|_| const_in.iter().copied())
+                .collect();
+            let b: Vec<f64> = matvec(&fc_w.data, kin, &tiled)
+                .iter()
+                .zip(&fc_b.data)
+                .map(|(a, b)| a + b)
+                .collect();
             out.push(tensor(TensorId::OUT_WEIGHT, v, kin, w));
             out.push(tensor(TensorId::OUT_BIAS, 1, v, b));
         }
@@ -103,12 +128,18 @@ pub fn fold(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Vec<Folded>, ToolErro
             let mut scores = Vec::with_capacity(queries * e);
             match score {
                 AttentionScore::Dot => {
-                    let (w_q, b_q) = (g("projector.query_proj.weight")?, g("projector.query_proj.bias")?);
+                    let (w_q, b_q) = (
+                        g("projector.query_proj.weight")?,
+                        g("projector.query_proj.bias")?,
+                    );
                     let w_k = g("projector.key_proj.weight")?;
                     let scale = 1.0 / (e as f64).sqrt();
                     for k in 0..queries {
-                        let qp: Vec<f64> =
-                            matvec(&w_q.data, e, q.row(k)).iter().zip(&b_q.data).map(|(a, b)| a + b).collect();
+                        let qp: Vec<f64> = matvec(&w_q.data, e, q.row(k))
+                            .iter()
+                            .zip(&b_q.data)
+                            .map(|(a, b)| a + b)
+                            .collect();
                         scores.extend(matvec_t(&w_k.data, e, &qp).iter().map(|x| x * scale));
                     }
                 }
@@ -135,7 +166,10 @@ pub fn fold(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Vec<Folded>, ToolErro
             let comps = g("projector.components")?;
             let mean = g("projector.mean")?;
             // C (F - mean) = C F - C mean: the centring is a bias.
-            let offset: Vec<f64> = matvec(&comps.data, e, &mean.data).iter().map(|x| -x).collect();
+            let offset: Vec<f64> = matvec(&comps.data, e, &mean.data)
+                .iter()
+                .map(|x| -x)
+                .collect();
             out.push(copy(TensorId::REDUCE_WEIGHT, comps));
             out.push(tensor(TensorId::REDUCE_BIAS, 1, offset.len(), offset));
             out.push(copy(TensorId::OUT_WEIGHT, fc_w));
@@ -144,11 +178,17 @@ pub fn fold(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Vec<Folded>, ToolErro
         Projector::SelfAttention { .. } => {
             // The 1/sqrt(d) scale stays a run-time f32 multiply: folding it into the f16 query
             // weights would round them a second time.
-            out.push(copy(TensorId::SAP_QUERY_WEIGHT, g("projector.query.weight")?));
+            out.push(copy(
+                TensorId::SAP_QUERY_WEIGHT,
+                g("projector.query.weight")?,
+            ));
             out.push(bias(TensorId::SAP_QUERY_BIAS, g("projector.query.bias")?));
             out.push(copy(TensorId::SAP_KEY_WEIGHT, g("projector.key.weight")?));
             out.push(bias(TensorId::SAP_KEY_BIAS, g("projector.key.bias")?));
-            out.push(copy(TensorId::SAP_VALUE_WEIGHT, g("projector.value.weight")?));
+            out.push(copy(
+                TensorId::SAP_VALUE_WEIGHT,
+                g("projector.value.weight")?,
+            ));
             out.push(bias(TensorId::SAP_VALUE_BIAS, g("projector.value.bias")?));
             out.push(copy(TensorId::OUT_WEIGHT, fc_w));
             out.push(bias(TensorId::OUT_BIAS, fc_b));
@@ -156,14 +196,29 @@ pub fn fold(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Vec<Folded>, ToolErro
     }
     out.push(copy(TensorId::ODOM_WEIGHT, g("odom_encoder.0.weight")?));
     out.push(bias(TensorId::ODOM_BIAS, g("odom_encoder.0.bias")?));
-    out.push(copy(TensorId::ACTION_EMBEDDING, g("action_embedding.weight")?));
+    out.push(copy(
+        TensorId::ACTION_EMBEDDING,
+        g("action_embedding.weight")?,
+    ));
     out.push(copy(TensorId::GOAL_WEIGHT, g("goal_encoder.0.weight")?));
     out.push(bias(TensorId::GOAL_BIAS, g("goal_encoder.0.bias")?));
     for l in 0..c.num_layers {
-        out.push(copy(TensorId::gru_w_ih(l), g(&format!("memory.weight_ih_l{l}"))?));
-        out.push(copy(TensorId::gru_w_hh(l), g(&format!("memory.weight_hh_l{l}"))?));
-        out.push(bias(TensorId::gru_b_ih(l), g(&format!("memory.bias_ih_l{l}"))?));
-        out.push(bias(TensorId::gru_b_hh(l), g(&format!("memory.bias_hh_l{l}"))?));
+        out.push(copy(
+            TensorId::gru_w_ih(l),
+            g(&format!("memory.weight_ih_l{l}"))?,
+        ));
+        out.push(copy(
+            TensorId::gru_w_hh(l),
+            g(&format!("memory.weight_hh_l{l}"))?,
+        ));
+        out.push(bias(
+            TensorId::gru_b_ih(l),
+            g(&format!("memory.bias_ih_l{l}"))?,
+        ));
+        out.push(bias(
+            TensorId::gru_b_hh(l),
+            g(&format!("memory.bias_hh_l{l}"))?,
+        ));
     }
     out.push(copy(TensorId::POLICY_WEIGHT, g("policy_head.weight")?));
     out.push(bias(TensorId::POLICY_BIAS, g("policy_head.bias")?));
@@ -173,7 +228,11 @@ pub fn fold(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Vec<Folded>, ToolErro
         out.push(copy(TensorId::VALUE_HEAD_WEIGHT, g("value_head.weight")?));
         out.push(bias(TensorId::VALUE_HEAD_BIAS, g("value_head.bias")?));
     }
-    let actions: Vec<f64> = spec.actions.iter().flat_map(|[v, w]| [*v as f64, *w as f64]).collect();
+    let actions: Vec<f64> = spec
+        .actions
+        .iter()
+        .flat_map(|[v, w]| [*v as f64, *w as f64])
+        .collect();
     out.push(tensor(TensorId::ACTIONS, spec.actions.len(), 2, actions));
     Ok(out)
 }

@@ -15,11 +15,17 @@ pub fn tensor_name(id: TensorId) -> String {
 
 pub fn projector_summary(p: &Projector) -> String {
     match p {
-        Projector::CrossAttention { queries, heads } => format!("CAP (cross-attention pooling), K={queries}, heads={heads}"),
-        Projector::PureAttention { queries, score } => format!("PAP (pure attention projection), K={queries}, score={score:?}"),
+        Projector::CrossAttention { queries, heads } => {
+            format!("CAP (cross-attention pooling), K={queries}, heads={heads}")
+        }
+        Projector::PureAttention { queries, score } => {
+            format!("PAP (pure attention projection), K={queries}, score={score:?}")
+        }
         Projector::LinearPatchwise { dim } => format!("LPR (linear patchwise reduction), D={dim}"),
         Projector::Pca { components } => format!("PCA, C={components}"),
-        Projector::SelfAttention { qk_dim, value_dim } => format!("SAP (self-attention pooling), d={qk_dim}, value_dim={value_dim}"),
+        Projector::SelfAttention { qk_dim, value_dim } => {
+            format!("SAP (self-attention pooling), d={qk_dim}, value_dim={value_dim}")
+        }
     }
 }
 
@@ -39,10 +45,27 @@ pub fn report(model: &Model<'_>) -> String {
         c.goal_dim,
         c.gru_input()
     );
-    let _ = writeln!(s, "gru            {} layers, H = {}", c.num_layers, c.hidden_size);
-    let _ = writeln!(s, "heads          policy {} actions, aux 2, value {}", c.num_actions, if c.has_value_head { "yes" } else { "no" });
-    let _ = writeln!(s, "activation     {:?}, reset radius {} m", c.activation, c.reset_radius);
-    let _ = writeln!(s, "checksum       {:#010x} (CRC-32, verified)", model.checksum());
+    let _ = writeln!(
+        s,
+        "gru            {} layers, H = {}",
+        c.num_layers, c.hidden_size
+    );
+    let _ = writeln!(
+        s,
+        "heads          policy {} actions, aux 2, value {}",
+        c.num_actions,
+        if c.has_value_head { "yes" } else { "no" }
+    );
+    let _ = writeln!(
+        s,
+        "activation     {:?}, reset radius {} m",
+        c.activation, c.reset_radius
+    );
+    let _ = writeln!(
+        s,
+        "checksum       {:#010x} (CRC-32, verified)",
+        model.checksum()
+    );
     let _ = writeln!(s, "flash bytes    {}", model.blob_size());
     let _ = writeln!(
         s,
@@ -51,10 +74,30 @@ pub fn report(model: &Model<'_>) -> String {
         req.scratch_f32,
         req.hidden_f32
     );
-    let _ = writeln!(s, "actions        {}", (0..c.num_actions).filter_map(|a| model.action_velocity(a)).map(|(v, w)| format!("({v},{w})")).collect::<Vec<_>>().join(" "));
-    let _ = writeln!(s, "\n{:<22} {:>5} {:>8} {:>8} {:>12}", "tensor", "dtype", "rows", "cols", "bytes");
+    let _ = writeln!(
+        s,
+        "actions        {}",
+        (0..c.num_actions)
+            .filter_map(|a| model.action_velocity(a))
+            .map(|(v, w)| format!("({v},{w})"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    let _ = writeln!(
+        s,
+        "\n{:<22} {:>5} {:>8} {:>8} {:>12}",
+        "tensor", "dtype", "rows", "cols", "bytes"
+    );
     for t in expected_tensors(c).as_slice() {
-        let _ = writeln!(s, "{:<22} {:>5} {:>8} {:>8} {:>12}", tensor_name(t.id), format!("{:?}", t.dtype).to_lowercase(), t.rows, t.cols, t.bytes());
+        let _ = writeln!(
+            s,
+            "{:<22} {:>5} {:>8} {:>8} {:>12}",
+            tensor_name(t.id),
+            format!("{:?}", t.dtype).to_lowercase(),
+            t.rows,
+            t.cols,
+            t.bytes()
+        );
     }
     s
 }

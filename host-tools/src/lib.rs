@@ -5,7 +5,6 @@
 //! inspection, benchmarks, and candle ViT feature extraction.
 
 pub mod bench;
-pub mod synthetic;
 pub mod checkpoint;
 pub mod commands;
 pub mod error;
@@ -14,6 +13,7 @@ pub mod fold;
 pub mod inspect;
 pub mod model_config;
 pub mod quantize;
+pub mod synthetic;
 pub mod trace;
 pub mod verify;
 pub mod vit;

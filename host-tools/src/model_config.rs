@@ -102,12 +102,18 @@ impl ModelSpec {
                 score: match score.as_str() {
                     "dot" => AttentionScore::Dot,
                     "cosine" => AttentionScore::Cosine,
-                    other => return Err(ToolError::Config(format!("unknown PAP score `{other}` (dot, cosine)"))),
+                    other => {
+                        return Err(ToolError::Config(format!(
+                            "unknown PAP score `{other}` (dot, cosine)"
+                        )))
+                    }
                 },
             },
             RawProjector::Lpr { dim } => Projector::LinearPatchwise { dim },
             RawProjector::Pca { components } => Projector::Pca { components },
-            RawProjector::Sap { qk_dim, value_dim } => Projector::SelfAttention { qk_dim, value_dim },
+            RawProjector::Sap { qk_dim, value_dim } => {
+                Projector::SelfAttention { qk_dim, value_dim }
+            }
         };
         let activation = match raw.activation.as_str() {
             "relu" => Activation::Relu,
@@ -131,11 +137,18 @@ impl ModelSpec {
             has_value_head: raw.has_value_head,
             reset_radius: raw.reset_radius,
         };
-        config.validate().map_err(|e| ToolError::Config(e.to_string()))?;
+        config
+            .validate()
+            .map_err(|e| ToolError::Config(e.to_string()))?;
         if raw.actions.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(ToolError::Config("action table has a non-finite velocity".into()));
+            return Err(ToolError::Config(
+                "action table has a non-finite velocity".into(),
+            ));
         }
-        Ok(ModelSpec { config, actions: raw.actions })
+        Ok(ModelSpec {
+            config,
+            actions: raw.actions,
+        })
     }
 
     pub fn load(path: &Path) -> Result<Self, ToolError> {

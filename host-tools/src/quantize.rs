@@ -41,7 +41,9 @@ pub fn quantize(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Quantized, ToolEr
             .iter()
             .find(|s| s.id == f.id)
             .map(|s| s.dtype)
-            .ok_or_else(|| ToolError::Blob(format!("folded tensor {} is not in the blob layout", f.id)))?;
+            .ok_or_else(|| {
+                ToolError::Blob(format!("folded tensor {} is not in the blob layout", f.id))
+            })?;
         let mut max_abs: f64 = 0.0;
         let mut max_rel: f64 = 0.0;
         let mut overflows = 0;
@@ -59,7 +61,11 @@ pub fn quantize(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Quantized, ToolEr
                         max_rel = max_rel.max(err / x.abs());
                     }
                 }
-                TensorData::F16 { rows: f.rows, cols: f.cols, values }
+                TensorData::F16 {
+                    rows: f.rows,
+                    cols: f.cols,
+                    values,
+                }
             }
             Dtype::F32 => {
                 let values: Vec<f32> = f.values.iter().map(|&x| x as f32).collect();
@@ -70,7 +76,11 @@ pub fn quantize(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Quantized, ToolEr
                         max_rel = max_rel.max(err / x.abs());
                     }
                 }
-                TensorData::F32 { rows: f.rows, cols: f.cols, values }
+                TensorData::F32 {
+                    rows: f.rows,
+                    cols: f.cols,
+                    values,
+                }
             }
         };
         report.push(TensorReport {
@@ -90,6 +100,7 @@ pub fn quantize(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Quantized, ToolEr
             bad.name, bad.overflows
         )));
     }
-    let blob = policy_core::blob::write(&spec.config, &tensors).map_err(|e| ToolError::Blob(e.to_string()))?;
+    let blob = policy_core::blob::write(&spec.config, &tensors)
+        .map_err(|e| ToolError::Blob(e.to_string()))?;
     Ok(Quantized { blob, report })
 }

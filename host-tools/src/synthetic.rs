@@ -42,14 +42,22 @@ pub fn random_blob(config: &Config, seed: u64) -> Vec<u8> {
             let n = s.rows * s.cols;
             let scale = 1.0 / (s.cols.max(1) as f32).sqrt();
             let data = if s.id == TensorId::ACTIONS {
-                let values = (0..s.rows).flat_map(|a| actions.get(a).copied().unwrap_or([0.0, 0.0])).collect();
-                TensorData::F32 { rows: s.rows, cols: s.cols, values }
+                let values = (0..s.rows)
+                    .flat_map(|a| actions.get(a).copied().unwrap_or([0.0, 0.0]))
+                    .collect();
+                TensorData::F32 {
+                    rows: s.rows,
+                    cols: s.cols,
+                    values,
+                }
             } else {
                 match s.dtype {
                     Dtype::F16 => TensorData::F16 {
                         rows: s.rows,
                         cols: s.cols,
-                        values: (0..n).map(|_| f16::from_f32(rng.uniform() * scale)).collect(),
+                        values: (0..n)
+                            .map(|_| f16::from_f32(rng.uniform() * scale))
+                            .collect(),
                     },
                     Dtype::F32 => TensorData::F32 {
                         rows: s.rows,
@@ -61,11 +69,14 @@ pub fn random_blob(config: &Config, seed: u64) -> Vec<u8> {
             (s.id, data)
         })
         .collect();
-    policy_core::blob::write(config, &tensors).expect("the tensor list comes from the config itself")
+    policy_core::blob::write(config, &tensors)
+        .expect("the tensor list comes from the config itself")
 }
 
 /// Random features for one frame (P x E), roughly ViT-like in scale.
 pub fn random_frame(config: &Config, seed: u64) -> Vec<f32> {
     let mut rng = Rng::new(seed);
-    (0..config.tokens * config.embed_dim).map(|_| rng.uniform() * 2.0).collect()
+    (0..config.tokens * config.embed_dim)
+        .map(|_| rng.uniform() * 2.0)
+        .collect()
 }

@@ -34,27 +34,47 @@ pub struct TraceDims {
     pub has_value: bool,
 }
 
-fn view<'a>(st: &'a SafeTensors<'a>, name: &str, dtype: Dtype, shape: &[usize]) -> Result<&'a [u8], ToolError> {
-    let t = st.tensor(name).map_err(|_| ToolError::Trace(format!("missing tensor `{name}`")))?;
+fn view<'a>(
+    st: &'a SafeTensors<'a>,
+    name: &str,
+    dtype: Dtype,
+    shape: &[usize],
+) -> Result<&'a [u8], ToolError> {
+    let t = st
+        .tensor(name)
+        .map_err(|_| ToolError::Trace(format!("missing tensor `{name}`")))?;
     if t.dtype() != dtype {
-        return Err(ToolError::Trace(format!("tensor `{name}` is {:?}, expected {dtype:?}", t.dtype())));
+        return Err(ToolError::Trace(format!(
+            "tensor `{name}` is {:?}, expected {dtype:?}",
+            t.dtype()
+        )));
     }
     if t.shape() != shape {
-        return Err(ToolError::Trace(format!("tensor `{name}` has shape {:?}, expected {shape:?}", t.shape())));
+        return Err(ToolError::Trace(format!(
+            "tensor `{name}` has shape {:?}, expected {shape:?}",
+            t.shape()
+        )));
     }
     Ok(t.data())
 }
 
 fn f32s(name: &str, b: &[u8]) -> Result<Vec<f32>, ToolError> {
-    let v: Vec<f32> = b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    let v: Vec<f32> = b
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
     if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-        return Err(ToolError::Trace(format!("tensor `{name}` has NaN or Inf at element {i}")));
+        return Err(ToolError::Trace(format!(
+            "tensor `{name}` has NaN or Inf at element {i}"
+        )));
     }
     Ok(v)
 }
 
 fn pairs<const N: usize>(v: &[f32]) -> Vec<[f32; N]> {
-    v.chunks_exact(N).map(|c| std::array::from_fn(|i| c[i])).collect()
+    v.chunks_exact(N)
+        .map(|c| std::array::from_fn(|i| c[i]))
+        .collect()
 }
 
 impl Trace {
@@ -64,9 +84,15 @@ impl Trace {
     }
 
     pub fn parse(bytes: &[u8], d: &TraceDims) -> Result<Self, ToolError> {
-        let st = SafeTensors::deserialize(bytes).map_err(|e| ToolError::Trace(format!("not a readable safetensors file: {e}")))?;
-        let logits = st.tensor("logits").map_err(|_| ToolError::Trace("missing tensor `logits`".into()))?;
-        let t = *logits.shape().first().ok_or_else(|| ToolError::Trace("tensor `logits` has no steps".into()))?;
+        let st = SafeTensors::deserialize(bytes)
+            .map_err(|e| ToolError::Trace(format!("not a readable safetensors file: {e}")))?;
+        let logits = st
+            .tensor("logits")
+            .map_err(|_| ToolError::Trace("missing tensor `logits`".into()))?;
+        let t = *logits
+            .shape()
+            .first()
+            .ok_or_else(|| ToolError::Trace("tensor `logits` has no steps".into()))?;
         let features = view(&st, "features", Dtype::F16, &[t, d.tokens, d.embed_dim])?;
         if let Some(i) = features.chunks_exact(2).position(|h| h[1] & 0x7C == 0x7C) {
             let per_step = d.tokens * d.embed_dim;
@@ -76,25 +102,52 @@ impl Trace {
                 (i % per_step) / d.embed_dim
             )));
         }
-        let odometry = pairs::<5>(&f32s("odometry", view(&st, "odometry", Dtype::F32, &[t, 5])?)?);
-        let episode_start: Vec<bool> = view(&st, "episode_start", Dtype::U8, &[t])?.iter().map(|&b| b != 0).collect();
+        let odometry = pairs::<5>(&f32s(
+            "odometry",
+            view(&st, "odometry", Dtype::F32, &[t, 5])?,
+        )?);
+        let episode_start: Vec<bool> = view(&st, "episode_start", Dtype::U8, &[t])?
+            .iter()
+            .map(|&b| b != 0)
+            .collect();
         let goal = pairs::<2>(&f32s("goal", view(&st, "goal", Dtype::F32, &[t, 2])?)?);
         let prev = view(&st, "prev_action", Dtype::I64, &[t])?;
         let mut prev_action = Vec::with_capacity(t);
         for (i, c) in prev.chunks_exact(8).enumerate() {
             let a = i64::from_le_bytes(c.try_into().unwrap_or([0; 8]));
             if a < 0 || a as usize > d.num_actions {
-                return Err(ToolError::Trace(format!("`prev_action` at step {i} is {a}, outside 0..={}", d.num_actions)));
+                return Err(ToolError::Trace(format!(
+                    "`prev_action` at step {i} is {a}, outside 0..={}",
+                    d.num_actions
+                )));
             }
             prev_action.push(a as usize);
         }
-        let reset: Vec<bool> = view(&st, "reset", Dtype::U8, &[t])?.iter().map(|&b| b != 0).collect();
-        let logits = f32s("logits", view(&st, "logits", Dtype::F32, &[t, d.num_actions])?)?;
-        let aux_goal = pairs::<2>(&f32s("aux_goal", view(&st, "aux_goal", Dtype::F32, &[t, 2])?)?);
-        let value = if d.has_value { Some(f32s("value", view(&st, "value", Dtype::F32, &[t, 1])?)?) } else { None };
-        let hidden = f32s("hidden", view(&st, "hidden", Dtype::F32, &[t, d.num_layers, d.hidden_size])?)?;
+        let reset: Vec<bool> = view(&st, "reset", Dtype::U8, &[t])?
+            .iter()
+            .map(|&b| b != 0)
+            .collect();
+        let logits = f32s(
+            "logits",
+            view(&st, "logits", Dtype::F32, &[t, d.num_actions])?,
+        )?;
+        let aux_goal = pairs::<2>(&f32s(
+            "aux_goal",
+            view(&st, "aux_goal", Dtype::F32, &[t, 2])?,
+        )?);
+        let value = if d.has_value {
+            Some(f32s("value", view(&st, "value", Dtype::F32, &[t, 1])?)?)
+        } else {
+            None
+        };
+        let hidden = f32s(
+            "hidden",
+            view(&st, "hidden", Dtype::F32, &[t, d.num_layers, d.hidden_size])?,
+        )?;
         if t > 0 && !episode_start[0] {
-            return Err(ToolError::Trace("the first step must start an episode (`episode_start[0]` = 1)".into()));
+            return Err(ToolError::Trace(
+                "the first step must start an episode (`episode_start[0]` = 1)".into(),
+            ));
         }
         Ok(Trace {
             steps: t,

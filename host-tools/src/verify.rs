@@ -177,11 +177,15 @@ pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<R
             r.episodes += 1;
             since_start = 0;
         }
-        episode.set_previous_action(trace.prev_action[t]).map_err(step_err)?;
+        episode
+            .set_previous_action(trace.prev_action[t])
+            .map_err(step_err)?;
         let [x, y, theta, v, w] = trace.odometry[t];
         let odom = Odometry { x, y, theta, v, w };
         let features = Features::F16Le(&trace.features[t * frame_bytes..(t + 1) * frame_bytes]);
-        let out = model.step(&mut scratch, &mut episode, features, &odom).map_err(step_err)?;
+        let out = model
+            .step(&mut scratch, &mut episode, features, &odom)
+            .map_err(step_err)?;
         if out.reset != trace.reset[t] {
             r.reset_mismatches.push(t);
         }
@@ -192,19 +196,36 @@ pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<R
         let ref_logits = &trace.logits[t * a..(t + 1) * a];
         r.logits.add(out.logits(), ref_logits);
         r.aux_goal.add(&out.aux_goal, &trace.aux_goal[t]);
-        if let (Some(stats), Some(values), Some(ours)) = (r.value.as_mut(), trace.value.as_ref(), out.value) {
+        if let (Some(stats), Some(values), Some(ours)) =
+            (r.value.as_mut(), trace.value.as_ref(), out.value)
+        {
             stats.add(&[ours], &values[t..t + 1]);
         }
         let trainer_action = argmax(ref_logits);
         if out.action != trainer_action {
-            r.disagreements.push(Disagreement { step: t, ours: out.action, trainer: trainer_action, margin: top2_margin(ref_logits) });
+            r.disagreements.push(Disagreement {
+                step: t,
+                ours: out.action,
+                trainer: trainer_action,
+                margin: top2_margin(ref_logits),
+            });
         }
         for layer in 0..l {
             let ours = &episode.hidden()[layer * h..(layer + 1) * h];
             let theirs = &trace.hidden[(t * l + layer) * h..(t * l + layer + 1) * h];
             r.hidden[layer].add(ours, theirs);
-            let num: f64 = ours.iter().zip(theirs).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt();
-            let den: f64 = theirs.iter().map(|b| (*b as f64).powi(2)).sum::<f64>().sqrt().max(1e-12);
+            let num: f64 = ours
+                .iter()
+                .zip(theirs)
+                .map(|(a, b)| ((a - b) as f64).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            let den: f64 = theirs
+                .iter()
+                .map(|b| (*b as f64).powi(2))
+                .sum::<f64>()
+                .sqrt()
+                .max(1e-12);
             let rel = num / den;
             if rel > r.hidden_rel_l2_max[layer].0 {
                 r.hidden_rel_l2_max[layer] = (rel, t);
@@ -223,7 +244,10 @@ pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<R
         since_start += 1;
     }
     r.agreement = 1.0 - r.disagreements.len() as f64 / trace.steps.max(1) as f64;
-    r.hidden_growth = growth.iter().map(|(sum, max, n)| (sum / (*n).max(1) as f64, *max)).collect();
+    r.hidden_growth = growth
+        .iter()
+        .map(|(sum, max, n)| (sum / (*n).max(1) as f64, *max))
+        .collect();
     Ok(r)
 }
 
@@ -239,19 +263,45 @@ impl Report {
     pub fn checks(&self) -> Vec<Check> {
         let t = &self.tolerances;
         let mut v = Vec::new();
-        let mut le = |name: &str, measured: f64, limit: f64| v.push(Check { name: name.into(), measured, limit, pass: measured <= limit });
+        let mut le = |name: &str, measured: f64, limit: f64| {
+            v.push(Check {
+                name: name.into(),
+                measured,
+                limit,
+                pass: measured <= limit,
+            })
+        };
         le("logits max abs", self.logits.max_abs, t.logits_max_abs);
         le("aux_goal max abs", self.aux_goal.max_abs, t.aux_max_abs);
         if let Some(s) = &self.value {
             le("value max abs", s.max_abs, t.value_max_abs);
         }
         for (layer, (rel, _)) in self.hidden_rel_l2_max.iter().enumerate() {
-            le(&format!("hidden[{layer}] rel L2 (worst step)"), *rel, t.hidden_rel_l2);
+            le(
+                &format!("hidden[{layer}] rel L2 (worst step)"),
+                *rel,
+                t.hidden_rel_l2,
+            );
         }
-        let worst_tie = self.disagreements.iter().map(|d| d.margin).fold(0.0, f64::max);
-        le("disagreement top-2 margin (max)", worst_tie, t.near_tie_margin);
+        let worst_tie = self
+            .disagreements
+            .iter()
+            .map(|d| d.margin)
+            .fold(0.0, f64::max);
+        le(
+            "disagreement top-2 margin (max)",
+            worst_tie,
+            t.near_tie_margin,
+        );
         le("reset mismatches", self.reset_mismatches.len() as f64, 0.0);
-        let mut ge = |name: &str, measured: f64, limit: f64| v.push(Check { name: name.into(), measured, limit, pass: measured >= limit });
+        let mut ge = |name: &str, measured: f64, limit: f64| {
+            v.push(Check {
+                name: name.into(),
+                measured,
+                limit,
+                pass: measured >= limit,
+            })
+        };
         ge("action agreement", self.agreement, t.action_agreement);
         ge("logits cosine", self.logits.cosine(), t.min_cosine);
         for (layer, s) in self.hidden.iter().enumerate() {
@@ -268,8 +318,16 @@ impl Report {
     pub fn table(&self) -> String {
         use std::fmt::Write;
         let mut s = String::new();
-        let _ = writeln!(s, "{} steps, {} episodes, {} resets", self.steps, self.episodes, self.resets);
-        let _ = writeln!(s, "\n{:<14} {:>11} {:>11} {:>11} {:>11} {:>10}", "output", "max abs", "mean abs", "max rel", "rmse", "cosine");
+        let _ = writeln!(
+            s,
+            "{} steps, {} episodes, {} resets",
+            self.steps, self.episodes, self.resets
+        );
+        let _ = writeln!(
+            s,
+            "\n{:<14} {:>11} {:>11} {:>11} {:>11} {:>10}",
+            "output", "max abs", "mean abs", "max rel", "rmse", "cosine"
+        );
         let mut row = |name: &str, e: &ErrorStats| {
             let _ = writeln!(
                 s,
@@ -298,15 +356,40 @@ impl Report {
             self.steps
         );
         for d in self.disagreements.iter().take(20) {
-            let _ = writeln!(s, "  step {:>6}: ours {:>2}, trainer {:>2}, trainer top-2 margin {:.4}", d.step, d.ours, d.trainer, d.margin);
+            let _ = writeln!(
+                s,
+                "  step {:>6}: ours {:>2}, trainer {:>2}, trainer top-2 margin {:.4}",
+                d.step, d.ours, d.trainer, d.margin
+            );
         }
-        let _ = writeln!(s, "\nhidden-state error growth (top layer, relative L2, by steps since start/reset):");
+        let _ = writeln!(
+            s,
+            "\nhidden-state error growth (top layer, relative L2, by steps since start/reset):"
+        );
         for (i, (mean, max)) in self.hidden_growth.iter().enumerate() {
-            let _ = writeln!(s, "  steps {:>4}-{:<4} mean {:.3e}  max {:.3e}", i * GROWTH_BUCKET, (i + 1) * GROWTH_BUCKET - 1, mean, max);
+            let _ = writeln!(
+                s,
+                "  steps {:>4}-{:<4} mean {:.3e}  max {:.3e}",
+                i * GROWTH_BUCKET,
+                (i + 1) * GROWTH_BUCKET - 1,
+                mean,
+                max
+            );
         }
-        let _ = writeln!(s, "\n{:<38} {:>12} {:>12}  result", "check", "measured", "limit");
+        let _ = writeln!(
+            s,
+            "\n{:<38} {:>12} {:>12}  result",
+            "check", "measured", "limit"
+        );
         for c in self.checks() {
-            let _ = writeln!(s, "{:<38} {:>12.4e} {:>12.4e}  {}", c.name, c.measured, c.limit, if c.pass { "ok" } else { "FAIL" });
+            let _ = writeln!(
+                s,
+                "{:<38} {:>12.4e} {:>12.4e}  {}",
+                c.name,
+                c.measured,
+                c.limit,
+                if c.pass { "ok" } else { "FAIL" }
+            );
         }
         let _ = writeln!(s, "\n{}", if self.passed() { "PASS" } else { "FAIL" });
         s

@@ -19,7 +19,10 @@ impl AlignedBytes {
     pub fn new(bytes: &[u8]) -> Self {
         let mut words = vec![0u32; bytes.len().div_ceil(4)];
         bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
-        AlignedBytes { words, len: bytes.len() }
+        AlignedBytes {
+            words,
+            len: bytes.len(),
+        }
     }
 
     pub fn bytes(&self) -> &[u8] {
@@ -49,7 +52,9 @@ pub fn random_checkpoint(spec: &ModelSpec, seed: u64) -> Checkpoint {
         } else {
             1.5 / fan_in.sqrt()
         };
-        let data = (0..n).map(|_| f16_round(rng.uniform() as f64 * scale)).collect();
+        let data = (0..n)
+            .map(|_| f16_round(rng.uniform() as f64 * scale))
+            .collect();
         ckpt.tensors.insert(name, Array::new(shape, data));
     }
     ckpt
@@ -69,14 +74,35 @@ pub fn random_frame(config: &Config, rng: &mut Rng) -> Vec<f32> {
 }
 
 /// The config space the property tests draw from.
-pub fn config_from(kind: u8, e: usize, p: usize, k: usize, h: usize, layers: usize, act: u8, value: bool) -> Config {
+pub fn config_from(
+    kind: u8,
+    e: usize,
+    p: usize,
+    k: usize,
+    h: usize,
+    layers: usize,
+    act: u8,
+    value: bool,
+) -> Config {
     let projector = match kind % 6 {
-        0 => Projector::CrossAttention { queries: k, heads: [1, 2, 4][k % 3] },
-        1 => Projector::PureAttention { queries: k, score: AttentionScore::Dot },
-        2 => Projector::PureAttention { queries: k, score: AttentionScore::Cosine },
+        0 => Projector::CrossAttention {
+            queries: k,
+            heads: [1, 2, 4][k % 3],
+        },
+        1 => Projector::PureAttention {
+            queries: k,
+            score: AttentionScore::Dot,
+        },
+        2 => Projector::PureAttention {
+            queries: k,
+            score: AttentionScore::Cosine,
+        },
         3 => Projector::LinearPatchwise { dim: k },
         4 => Projector::Pca { components: k },
-        _ => Projector::SelfAttention { qk_dim: [4, 16, 6][k % 3], value_dim: k },
+        _ => Projector::SelfAttention {
+            qk_dim: [4, 16, 6][k % 3],
+            value_dim: k,
+        },
     };
     Config {
         projector,
@@ -89,12 +115,20 @@ pub fn config_from(kind: u8, e: usize, p: usize, k: usize, h: usize, layers: usi
         goal_dim: 7,
         hidden_size: h,
         num_layers: layers,
-        activation: [Activation::Relu, Activation::Tanh, Activation::Gelu, Activation::Identity][act as usize % 4],
+        activation: [
+            Activation::Relu,
+            Activation::Tanh,
+            Activation::Gelu,
+            Activation::Identity,
+        ][act as usize % 4],
         has_value_head: value,
         reset_radius: 2.0,
     }
 }
 
 pub fn spec_for(config: Config) -> ModelSpec {
-    ModelSpec { config, actions: ModelSpec::paper_actions() }
+    ModelSpec {
+        config,
+        actions: ModelSpec::paper_actions(),
+    }
 }

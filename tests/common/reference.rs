@@ -14,11 +14,17 @@ pub struct Reference<'a> {
 }
 
 fn matvec(a: &Array, x: &[f64]) -> Vec<f64> {
-    (0..a.rows()).map(|r| a.row(r).iter().zip(x).map(|(p, q)| p * q).sum()).collect()
+    (0..a.rows())
+        .map(|r| a.row(r).iter().zip(x).map(|(p, q)| p * q).sum())
+        .collect()
 }
 
 fn linear(w: &Array, b: &Array, x: &[f64]) -> Vec<f64> {
-    matvec(w, x).iter().zip(&b.data).map(|(p, q)| p + q).collect()
+    matvec(w, x)
+        .iter()
+        .zip(&b.data)
+        .map(|(p, q)| p + q)
+        .collect()
 }
 
 fn softmax(v: &[f64]) -> Vec<f64> {
@@ -56,7 +62,10 @@ pub struct StepResult {
 
 impl<'a> Reference<'a> {
     pub fn new(spec: &'a ModelSpec, ckpt: &'a Checkpoint) -> Self {
-        Reference { spec, w: &ckpt.tensors }
+        Reference {
+            spec,
+            w: &ckpt.tensors,
+        }
     }
 
     fn t(&self, name: &str) -> &Array {
@@ -78,18 +87,30 @@ impl<'a> Reference<'a> {
                 let v_rows = Array::new(vec![e, e], w_in.data[2 * e * e..].to_vec());
                 let keys: Vec<Vec<f64>> = frame
                     .iter()
-                    .map(|f| matvec(&k_rows, f).iter().zip(&b_in.data[e..2 * e]).map(|(a, b)| a + b).collect())
+                    .map(|f| {
+                        matvec(&k_rows, f)
+                            .iter()
+                            .zip(&b_in.data[e..2 * e])
+                            .map(|(a, b)| a + b)
+                            .collect()
+                    })
                     .collect();
                 let values: Vec<Vec<f64>> = frame.iter().map(|f| matvec(&v_rows, f)).collect();
                 let qs = self.t("projector.queries");
                 let mut out = Vec::new();
                 for k in 0..queries {
-                    let q: Vec<f64> = matvec(&q_rows, qs.row(k)).iter().zip(&b_in.data[..e]).map(|(a, b)| a + b).collect();
+                    let q: Vec<f64> = matvec(&q_rows, qs.row(k))
+                        .iter()
+                        .zip(&b_in.data[..e])
+                        .map(|(a, b)| a + b)
+                        .collect();
                     let mut o = vec![0.0; e];
                     for h in 0..heads {
                         let r = h * hd..(h + 1) * hd;
-                        let scores: Vec<f64> =
-                            keys.iter().map(|kp| dot(&q[r.clone()], &kp[r.clone()]) / (hd as f64).sqrt()).collect();
+                        let scores: Vec<f64> = keys
+                            .iter()
+                            .map(|kp| dot(&q[r.clone()], &kp[r.clone()]) / (hd as f64).sqrt())
+                            .collect();
                         let a = softmax(&scores);
                         for (ap, vp) in a.iter().zip(&values) {
                             for i in r.clone() {
@@ -107,11 +128,19 @@ impl<'a> Reference<'a> {
                 for k in 0..queries {
                     let scores: Vec<f64> = match score {
                         AttentionScore::Dot => {
-                            let q = linear(self.t("projector.query_proj.weight"), self.t("projector.query_proj.bias"), qs.row(k));
+                            let q = linear(
+                                self.t("projector.query_proj.weight"),
+                                self.t("projector.query_proj.bias"),
+                                qs.row(k),
+                            );
                             frame
                                 .iter()
                                 .map(|f| {
-                                    let kp = linear(self.t("projector.key_proj.weight"), self.t("projector.key_proj.bias"), f);
+                                    let kp = linear(
+                                        self.t("projector.key_proj.weight"),
+                                        self.t("projector.key_proj.bias"),
+                                        f,
+                                    );
                                     dot(&q, &kp) / (e as f64).sqrt()
                                 })
                                 .collect()
@@ -120,7 +149,10 @@ impl<'a> Reference<'a> {
                             let s = self.t("projector.logit_scale").data[0];
                             let q = qs.row(k);
                             let qn = dot(q, q).sqrt().max(1e-8);
-                            frame.iter().map(|f| s * dot(q, f) / (qn * dot(f, f).sqrt().max(1e-8))).collect()
+                            frame
+                                .iter()
+                                .map(|f| s * dot(q, f) / (qn * dot(f, f).sqrt().max(1e-8)))
+                                .collect()
                         }
                     };
                     out.extend(softmax(&scores));
@@ -129,7 +161,13 @@ impl<'a> Reference<'a> {
             }
             Projector::LinearPatchwise { .. } => frame
                 .iter()
-                .flat_map(|f| linear(self.t("projector.reduce.weight"), self.t("projector.reduce.bias"), f))
+                .flat_map(|f| {
+                    linear(
+                        self.t("projector.reduce.weight"),
+                        self.t("projector.reduce.bias"),
+                        f,
+                    )
+                })
                 .collect(),
             Projector::Pca { .. } => {
                 let mean = &self.t("projector.mean").data;
@@ -142,13 +180,23 @@ impl<'a> Reference<'a> {
                     .collect()
             }
             Projector::SelfAttention { qk_dim, .. } => {
-                let proj = |n: &str, f: &[f64]| linear(self.t(&format!("projector.{n}.weight")), self.t(&format!("projector.{n}.bias")), f);
+                let proj = |n: &str, f: &[f64]| {
+                    linear(
+                        self.t(&format!("projector.{n}.weight")),
+                        self.t(&format!("projector.{n}.bias")),
+                        f,
+                    )
+                };
                 let q: Vec<Vec<f64>> = frame.iter().map(|f| proj("query", f)).collect();
                 let k: Vec<Vec<f64>> = frame.iter().map(|f| proj("key", f)).collect();
                 let v: Vec<Vec<f64>> = frame.iter().map(|f| proj("value", f)).collect();
                 let mut out = Vec::new();
                 for qi in &q {
-                    let a = softmax(&k.iter().map(|kj| dot(qi, kj) / (qk_dim as f64).sqrt()).collect::<Vec<_>>());
+                    let a = softmax(
+                        &k.iter()
+                            .map(|kj| dot(qi, kj) / (qk_dim as f64).sqrt())
+                            .collect::<Vec<_>>(),
+                    );
                     let mut o = vec![0.0; v[0].len()];
                     for (aj, vj) in a.iter().zip(&v) {
                         for (oi, x) in o.iter_mut().zip(vj) {
@@ -171,26 +219,67 @@ impl<'a> Reference<'a> {
             let b_v = &self.t("projector.attention.in_proj_bias").data[2 * e..];
             let mut full = Vec::new();
             for k in 0..queries {
-                let head: Vec<f64> = b[k * e..(k + 1) * e].iter().zip(b_v).map(|(x, y)| x + y).collect();
-                full.extend(linear(self.t("projector.attention.out_proj.weight"), self.t("projector.attention.out_proj.bias"), &head));
+                let head: Vec<f64> = b[k * e..(k + 1) * e]
+                    .iter()
+                    .zip(b_v)
+                    .map(|(x, y)| x + y)
+                    .collect();
+                full.extend(linear(
+                    self.t("projector.attention.out_proj.weight"),
+                    self.t("projector.attention.out_proj.bias"),
+                    &head,
+                ));
             }
             b = full;
         }
-        linear(self.t("projector.fc.weight"), self.t("projector.fc.bias"), &b)
+        linear(
+            self.t("projector.fc.weight"),
+            self.t("projector.fc.bias"),
+            &b,
+        )
     }
 
     /// One step of encoders, GRU and heads.
-    pub fn step(&self, frame: &[Vec<f64>], odom: &[f64; 5], prev: usize, goal: &[f64; 3], hidden: &[Vec<f64>]) -> StepResult {
+    pub fn step(
+        &self,
+        frame: &[Vec<f64>],
+        odom: &[f64; 5],
+        prev: usize,
+        goal: &[f64; 3],
+        hidden: &[Vec<f64>],
+    ) -> StepResult {
         let c = &self.spec.config;
         let mut x = self.visual(frame);
-        x.extend(act(c.activation, linear(self.t("odom_encoder.0.weight"), self.t("odom_encoder.0.bias"), odom)));
+        x.extend(act(
+            c.activation,
+            linear(
+                self.t("odom_encoder.0.weight"),
+                self.t("odom_encoder.0.bias"),
+                odom,
+            ),
+        ));
         x.extend(self.t("action_embedding.weight").row(prev).iter().copied());
-        x.extend(act(c.activation, linear(self.t("goal_encoder.0.weight"), self.t("goal_encoder.0.bias"), goal)));
+        x.extend(act(
+            c.activation,
+            linear(
+                self.t("goal_encoder.0.weight"),
+                self.t("goal_encoder.0.bias"),
+                goal,
+            ),
+        ));
         let h = c.hidden_size;
         let mut new_hidden = Vec::new();
         for l in 0..c.num_layers {
-            let gi = linear(self.t(&format!("memory.weight_ih_l{l}")), self.t(&format!("memory.bias_ih_l{l}")), &x);
-            let gh = linear(self.t(&format!("memory.weight_hh_l{l}")), self.t(&format!("memory.bias_hh_l{l}")), &hidden[l]);
+            let gi = linear(
+                self.t(&format!("memory.weight_ih_l{l}")),
+                self.t(&format!("memory.bias_ih_l{l}")),
+                &x,
+            );
+            let gh = linear(
+                self.t(&format!("memory.weight_hh_l{l}")),
+                self.t(&format!("memory.bias_hh_l{l}")),
+                &hidden[l],
+            );
             let hn: Vec<f64> = (0..h)
                 .map(|j| {
                     let r = sigmoid(gi[j] + gh[j]);
@@ -204,9 +293,15 @@ impl<'a> Reference<'a> {
         }
         let top = &new_hidden[c.num_layers - 1];
         StepResult {
-            logits: linear(self.t("policy_head.weight"), self.t("policy_head.bias"), top),
+            logits: linear(
+                self.t("policy_head.weight"),
+                self.t("policy_head.bias"),
+                top,
+            ),
             aux: linear(self.t("aux_head.weight"), self.t("aux_head.bias"), top),
-            value: c.has_value_head.then(|| linear(self.t("value_head.weight"), self.t("value_head.bias"), top)[0]),
+            value: c
+                .has_value_head
+                .then(|| linear(self.t("value_head.weight"), self.t("value_head.bias"), top)[0]),
             hidden: new_hidden,
         }
     }
@@ -240,7 +335,11 @@ impl ReferenceEpisode {
             let (s, c) = theta.sin_cos();
             let (rx, ry) = (c * dx + s * dy, -s * dx + c * dy);
             let rho = (rx * rx + ry * ry).sqrt();
-            self.goal_input = if rho > 0.0 { [rho, rx / rho, ry / rho] } else { [0.0, 1.0, 0.0] };
+            self.goal_input = if rho > 0.0 {
+                [rho, rx / rho, ry / rho]
+            } else {
+                [0.0, 1.0, 0.0]
+            };
             self.origin = (x, y, theta);
             self.reset_done = true;
         }
@@ -248,6 +347,15 @@ impl ReferenceEpisode {
         let (s, c) = t0.sin_cos();
         let (ox, oy) = (x - x0, y - y0);
         let dt = theta - t0;
-        (reset, [c * ox + s * oy, -s * ox + c * oy, dt.sin().atan2(dt.cos()), v, w])
+        (
+            reset,
+            [
+                c * ox + s * oy,
+                -s * ox + c * oy,
+                dt.sin().atan2(dt.cos()),
+                v,
+                w,
+            ],
+        )
     }
 }

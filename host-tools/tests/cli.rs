@@ -1,0 +1,181 @@
+//! The `policy-tools` commands as a user runs them: exit status 0 pass, 1 a tolerance failed,
+//! 2 bad input, and no partial output file after an error.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn tools() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_policy-tools"))
+}
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../weights/fixtures")
+        .join(name)
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("policy-tools-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn quantize(fixture_dir: &Path, out: &Path) -> std::process::Output {
+    tools()
+        .arg("quantize")
+        .arg(fixture_dir.join("checkpoint.safetensors"))
+        .arg("--config")
+        .arg(fixture_dir.join("config.json"))
+        .arg("-o")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn quantize_verify_inspect_round_trip() {
+    let dir = fixture("pap_k4_dot");
+    let blob = tmp("pap.blob");
+    let q = quantize(&dir, &blob);
+    assert!(q.status.success(), "{}", String::from_utf8_lossy(&q.stderr));
+    let summary = String::from_utf8_lossy(&q.stdout);
+    assert!(
+        summary.contains("proj.score_vectors") && summary.contains("max abs err"),
+        "{summary}"
+    );
+
+    let json = tmp("report.json");
+    let v = tools()
+        .arg("verify")
+        .arg(&blob)
+        .arg(dir.join("trace.safetensors"))
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert_eq!(
+        v.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&v.stdout)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["pass"], true);
+    assert!(report["action_agreement"].as_f64().unwrap() >= 0.995);
+
+    // An impossible tolerance makes the same run fail with status 1.
+    let strict = tools()
+        .arg("verify")
+        .arg(&blob)
+        .arg(dir.join("trace.safetensors"))
+        .args(["--logits-tol", "1e-12"])
+        .output()
+        .unwrap();
+    assert_eq!(strict.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&strict.stdout).contains("FAIL"));
+
+    let i = tools().arg("inspect").arg(&blob).output().unwrap();
+    let text = String::from_utf8_lossy(&i.stdout);
+    assert!(i.status.success());
+    assert!(
+        text.contains("PAP")
+            && text.contains("ram bytes")
+            && text.contains("flash bytes")
+            && text.contains("checksum"),
+        "{text}"
+    );
+}
+
+#[test]
+fn bad_inputs_exit_2_and_leave_nothing_behind() {
+    let dir = fixture("lpr_d4");
+    // A truncated checkpoint.
+    let bytes = std::fs::read(dir.join("checkpoint.safetensors")).unwrap();
+    let cut = tmp("cut.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let out = tmp("never.blob");
+    let q = tools()
+        .arg("quantize")
+        .arg(&cut)
+        .arg("--config")
+        .arg(dir.join("config.json"))
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(q.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&q.stderr).contains("safetensors"));
+    assert!(!out.exists(), "a failed quantize left {}", out.display());
+
+    // A checkpoint for another config: misshapen tensors, named.
+    let q = tools()
+        .arg("quantize")
+        .arg(fixture("lpr_d8").join("checkpoint.safetensors"))
+        .arg("--config")
+        .arg(dir.join("config.json"))
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(q.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&q.stderr).contains("projector.reduce.weight"),
+        "{}",
+        String::from_utf8_lossy(&q.stderr)
+    );
+
+    // A trace of another model: wrong shapes.
+    let blob = tmp("lpr.blob");
+    assert!(quantize(&dir, &blob).status.success());
+    let json = tmp("never.json");
+    let v = tools()
+        .arg("verify")
+        .arg(&blob)
+        .arg(fixture("lpr_d8").join("trace.safetensors"))
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert_eq!(v.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&v.stderr).contains("shape"));
+    assert!(!json.exists());
+
+    // A corrupt blob.
+    let mut b = std::fs::read(&blob).unwrap();
+    let n = b.len();
+    b[n / 2] ^= 0xFF;
+    let bad = tmp("bad.blob");
+    std::fs::write(&bad, &b).unwrap();
+    let v = tools().arg("inspect").arg(&bad).output().unwrap();
+    assert_eq!(v.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&v.stderr).contains("checksum"));
+}
+
+#[test]
+fn nan_in_a_trace_is_bad_input() {
+    let dir = fixture("lpr_d4");
+    let blob = tmp("lpr_nan.blob");
+    assert!(quantize(&dir, &blob).status.success());
+    let bytes = std::fs::read(dir.join("trace.safetensors")).unwrap();
+    // Overwrite the first odometry value with NaN: find the tensor via the safetensors header.
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let odom = st.tensor("odometry").unwrap();
+    let offset = odom.data().as_ptr() as usize - bytes.as_ptr() as usize;
+    let mut corrupt = bytes.clone();
+    corrupt[offset..offset + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    let path = tmp("nan_trace.safetensors");
+    std::fs::write(&path, &corrupt).unwrap();
+    let v = tools()
+        .arg("verify")
+        .arg(&blob)
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert_eq!(v.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&v.stderr).contains("odometry"),
+        "{}",
+        String::from_utf8_lossy(&v.stderr)
+    );
+}
