@@ -31,15 +31,7 @@ fn fixtures() -> Vec<PathBuf> {
 }
 
 fn dims(m: &Model<'_>) -> TraceDims {
-    let c = m.config();
-    TraceDims {
-        tokens: c.tokens,
-        embed_dim: c.embed_dim,
-        num_actions: c.num_actions,
-        num_layers: c.num_layers,
-        hidden_size: c.hidden_size,
-        has_value: c.has_value_head,
-    }
+    TraceDims::of(m.config())
 }
 
 #[test]

@@ -14,7 +14,7 @@ use policy_core::{
 };
 use serde_json::json;
 
-use crate::commands::{blob_bytes, load_model};
+use crate::commands::{aligned_words, blob_bytes, load_model};
 use crate::error::ToolError;
 use crate::synthetic::{random_blob, random_frame};
 
@@ -106,9 +106,7 @@ pub struct Measured {
 /// Times `steps` steps of `config` on a random blob.
 pub fn measure(config: &Config, steps: usize) -> Result<Measured, ToolError> {
     let blob = random_blob(config, 7);
-    let mut words = vec![0u32; blob.len().div_ceil(4)];
-    bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..blob.len()].copy_from_slice(&blob);
-    words.push(blob.len() as u32);
+    let words = aligned_words(&blob);
     let model: Model<'_> = load_model(&words, std::path::Path::new("<bench>"))?;
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];

@@ -36,11 +36,16 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ToolError> {
 /// Reads a blob into memory aligned for in-place reading.
 pub fn read_blob(path: &Path) -> Result<Vec<u32>, ToolError> {
     let bytes = std::fs::read(path).map_err(|e| ToolError::io(path, e))?;
-    // A Vec<u32> is 4-byte aligned, which is what Model::from_bytes needs; the tail pads with zero.
+    Ok(aligned_words(&bytes))
+}
+
+/// Copies blob bytes into a 4-byte aligned buffer (what `Model::from_bytes` needs): the words,
+/// zero-padded, then the byte length as the last word.
+pub fn aligned_words(bytes: &[u8]) -> Vec<u32> {
     let mut words = vec![0u32; bytes.len().div_ceil(4)];
-    bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(&bytes);
+    bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
     words.push(bytes.len() as u32);
-    Ok(words)
+    words
 }
 
 /// The blob bytes of what `read_blob` returned.
@@ -118,15 +123,7 @@ pub struct VerifyArgs {
 pub fn verify_cmd(a: &VerifyArgs) -> Result<bool, ToolError> {
     let words = read_blob(&a.blob)?;
     let model = load_model(&words, &a.blob)?;
-    let c = model.config();
-    let dims = TraceDims {
-        tokens: c.tokens,
-        embed_dim: c.embed_dim,
-        num_actions: c.num_actions,
-        num_layers: c.num_layers,
-        hidden_size: c.hidden_size,
-        has_value: c.has_value_head,
-    };
+    let dims = TraceDims::of(model.config());
     let trace = Trace::load(&a.trace, &dims)?;
     let tolerances = Tolerances {
         logits_max_abs: a.logits_tol,

@@ -34,6 +34,20 @@ pub struct TraceDims {
     pub has_value: bool,
 }
 
+impl TraceDims {
+    /// The dimensions a trace of `config`'s model has.
+    pub fn of(c: &policy_core::Config) -> Self {
+        TraceDims {
+            tokens: c.tokens,
+            embed_dim: c.embed_dim,
+            num_actions: c.num_actions,
+            num_layers: c.num_layers,
+            hidden_size: c.hidden_size,
+            has_value: c.has_value_head,
+        }
+    }
+}
+
 fn view<'a>(
     st: &'a SafeTensors<'a>,
     name: &str,
