@@ -37,6 +37,7 @@ pub mod config;
 pub mod episode;
 pub mod error;
 pub mod kernels;
+pub mod maps;
 mod math;
 mod projector;
 pub mod sizing;
