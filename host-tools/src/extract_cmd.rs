@@ -371,9 +371,50 @@ pub fn run_bench(args: &BenchVitArgs) -> Result<(), VitError> {
         let w_c = w_t.contiguous()?;
         let flops = 2.0 * (t * e * 4 * e) as f64;
         for (name, rhs) in [("transposed view", &w_t), ("row-major", &w_c)] {
-            let ms = time_ms(args.iters * 4, || x.matmul(rhs).map(|_| ()).map_err(VitError::from))?;
-            println!("matmul {t}x{e}x{} rhs {name}: {ms:.2} ms, {:.1} GFLOPS", 4 * e, flops / ms / 1e6);
+            let ms = time_ms(args.iters * 4, || {
+                x.matmul(rhs).map(|_| ()).map_err(VitError::from)
+            })?;
+            println!(
+                "matmul {t}x{e}x{} rhs {name}: {ms:.2} ms, {:.1} GFLOPS",
+                4 * e,
+                flops / ms / 1e6
+            );
         }
+        let xt = x.t()?;
+        let ms = time_ms(args.iters * 4, || {
+            w.matmul(&xt).map(|_| ()).map_err(VitError::from)
+        })?;
+        println!(
+            "matmul W x^T ({}x{e}x{t}): {ms:.2} ms, {:.1} GFLOPS",
+            4 * e,
+            flops / ms / 1e6
+        );
+        let hd = cfg.head_dim();
+        let q = Tensor::randn(0f32, 1f32, (1, cfg.num_heads, t, hd), &Device::Cpu)?;
+        let k = Tensor::randn(0f32, 1f32, (1, cfg.num_heads, t, hd), &Device::Cpu)?;
+        let ms = time_ms(args.iters * 4, || {
+            let s = q.matmul(&k.t()?)?;
+            let p = crate::vit::ops::scaled_softmax(&s, 0.125)?;
+            p.matmul(&q).map(|_| ()).map_err(VitError::from)
+        })?;
+        let kt = k.t()?;
+        let qk = time_ms(args.iters * 4, || {
+            q.matmul(&kt).map(|_| ()).map_err(VitError::from)
+        })?;
+        let s = q.matmul(&kt)?;
+        let sm = time_ms(args.iters * 4, || {
+            crate::vit::ops::scaled_softmax(&s, 0.125).map(|_| ())
+        })?;
+        let pv = time_ms(args.iters * 4, || {
+            s.matmul(&q).map(|_| ()).map_err(VitError::from)
+        })?;
+        println!("attention parts: q k^T {qk:.2} ms, softmax {sm:.2} ms, p v {pv:.2} ms");
+        let flops = 4.0 * (cfg.num_heads * t * t * hd) as f64;
+        println!(
+            "attention core {}x{t}x{hd}: {ms:.2} ms, {:.1} GFLOPS",
+            cfg.num_heads,
+            flops / ms / 1e6
+        );
     }
     if cfg.family != crate::vit::Family::Dinov2 {
         return Err(VitError::Config(
@@ -389,6 +430,7 @@ pub fn run_bench(args: &BenchVitArgs) -> Result<(), VitError> {
         enc.forward(&x)?;
     }
     let mut times = Vec::new();
+    let cpu0 = process_cpu_seconds();
     for _ in 0..args.iters.max(1) {
         let t0 = Instant::now();
         let out = enc.forward(&x)?;
@@ -399,8 +441,24 @@ pub fn run_bench(args: &BenchVitArgs) -> Result<(), VitError> {
             .ok();
         times.push(t0.elapsed().as_secs_f64() * 1e3);
     }
+    let cpu = cpu0
+        .zip(process_cpu_seconds())
+        .map(|(a, b)| (b - a) * 1e3 / times.len() as f64);
     times.sort_by(|a, b| a.total_cmp(b));
     println!("candle_ms_per_forward {:.2}", times[times.len() / 2]);
+    if let Some(cpu) = cpu {
+        println!("candle_cpu_ms_per_forward {cpu:.2}");
+    }
     println!("candle_ms_all {times:?}");
     Ok(())
+}
+
+/// User + system CPU time of this process (Linux `/proc/self/stat`, clock ticks of 1/100 s):
+/// on a shared machine, CPU time is the fairer measure, since waiting for a core is not work.
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }

@@ -20,13 +20,15 @@ import timm
 
 
 def torch_median(model, x, iters):
+    """(median wall ms, mean process CPU ms) per forward."""
     times = []
+    cpu0 = time.process_time()
     with torch.inference_mode():
         for _ in range(iters):
             t0 = time.perf_counter()
             model.forward_features(x)
             times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
+    return statistics.median(times), (time.process_time() - cpu0) * 1e3 / iters
 
 
 def candle_median(binary, threads, iters, size):
@@ -35,10 +37,8 @@ def candle_median(binary, threads, iters, size):
         [binary, "bench-vit", "--encoder", "dinov2-vitb14", "--size", str(size), "--iters", str(iters)],
         env=env, check=True, capture_output=True, text=True,
     ).stdout
-    for line in out.splitlines():
-        if line.startswith("candle_ms_per_forward"):
-            return float(line.split()[1])
-    raise RuntimeError(f"no timing in output: {out}")
+    vals = dict(line.split()[:2] for line in out.splitlines() if line.startswith("candle_") and "_all" not in line)
+    return float(vals["candle_ms_per_forward"]), float(vals["candle_cpu_ms_per_forward"])
 
 
 def main():
@@ -62,11 +62,13 @@ def main():
     for _ in range(args.rounds):
         pt.append(torch_median(model, x, args.iters))
         cd.append(candle_median(args.bin, args.threads, args.iters, args.size))
-    p, c = min(pt), min(cd)
-    print(f"threads {args.threads}, ViT-B/14 {args.size}x{args.size}, batch 1, f32")
-    print(f"pytorch_eager_ms {p:.1f}  (rounds {[round(v, 1) for v in pt]}, torch {torch.__version__})")
-    print(f"candle_ms        {c:.1f}  (rounds {[round(v, 1) for v in cd]})")
-    print(f"ratio candle/pytorch {c / p:.3f}")
+    pw, pc = min(v[0] for v in pt), min(v[1] for v in pt)
+    cw, cc = min(v[0] for v in cd), min(v[1] for v in cd)
+    fmt = lambda vs, i: [round(v[i], 1) for v in vs]
+    print(f"threads {args.threads}, ViT-B/14 {args.size}x{args.size}, batch 1, f32, {args.rounds} rounds x {args.iters}")
+    print(f"pytorch eager: wall {pw:.1f} ms {fmt(pt, 0)}, cpu {pc:.1f} ms {fmt(pt, 1)} (torch {torch.__version__})")
+    print(f"candle:        wall {cw:.1f} ms {fmt(cd, 0)}, cpu {cc:.1f} ms {fmt(cd, 1)}")
+    print(f"ratio candle/pytorch: wall {cw / pw:.3f}, cpu {cc / pc:.3f}")
 
 
 if __name__ == "__main__":

@@ -1,10 +1,11 @@
 //! The pre-norm transformer block shared by all five families:
 //! `x + ls1 * attn(norm1(x))`, then `x + ls2 * mlp(norm2(x))`, erf GELU.
 
-use candle_core::{DType, Tensor, D};
+use candle_core::{DType, Tensor};
 
 use super::error::{Context, Result};
 use super::names::BlockParams;
+use super::ops;
 use super::rope::{self, RopeTables};
 
 /// `y = x W^T + b` for `(B, T, in)` inputs; `w_t` is the `(in, out)` transposed view.
@@ -24,11 +25,12 @@ impl Linear {
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (bsz, t, i) = x.dims3().ctx("linear input")?;
         let o = self.w_t.dim(1).ctx("linear weight")?;
-        x.reshape((bsz * t, i))
+        let y = x
+            .reshape((bsz * t, i))
             .and_then(|x| x.matmul(&self.w_t))
-            .and_then(|y| y.broadcast_add(&self.b))
-            .and_then(|y| y.reshape((bsz, t, o)))
-            .ctx("linear")
+            .ctx("linear")?;
+        ops::add_bias_inplace(&y, &self.b)?;
+        y.reshape((bsz, t, o)).ctx("linear")
     }
 }
 
@@ -48,23 +50,7 @@ impl LayerNorm {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let dtype = x.dtype();
-        let x = x.to_dtype(DType::F32).ctx("layernorm f32")?;
-        let mean = x.mean_keepdim(D::Minus1).ctx("layernorm mean")?;
-        let xc = x.broadcast_sub(&mean).ctx("layernorm centre")?;
-        let var = xc
-            .sqr()
-            .and_then(|v| v.mean_keepdim(D::Minus1))
-            .ctx("layernorm var")?;
-        let inv = (var + self.eps)
-            .and_then(|v| v.sqrt())
-            .and_then(|v| v.recip())
-            .ctx("layernorm rstd")?;
-        xc.broadcast_mul(&inv)
-            .and_then(|y| y.broadcast_mul(&self.w))
-            .and_then(|y| y.broadcast_add(&self.b))
-            .and_then(|y| y.to_dtype(dtype))
-            .ctx("layernorm affine")
+        ops::layer_norm(x, &self.w, &self.b, self.eps)
     }
 }
 
@@ -72,11 +58,12 @@ pub struct Block {
     norm1: LayerNorm,
     qkv: Linear,
     proj: Linear,
-    ls1: Option<Tensor>,
+    /// LayerScale, ones for the families without it.
+    ls1: Tensor,
     norm2: LayerNorm,
     fc1: Linear,
     fc2: Linear,
-    ls2: Option<Tensor>,
+    ls2: Tensor,
     num_heads: usize,
 }
 
@@ -84,15 +71,16 @@ impl Block {
     pub fn new(p: BlockParams, num_heads: usize, eps: f64, dtype: DType) -> Result<Self> {
         let cast = |t: Tensor| t.to_dtype(dtype).ctx("block weight dtype");
         let lin = |(w, b): (Tensor, Tensor)| -> Result<Linear> { Linear::new(cast(w)?, cast(b)?) };
+        let ones = p.norm1.0.ones_like().ctx("unit layer scale")?;
         Ok(Self {
             norm1: LayerNorm::new(p.norm1.0, p.norm1.1, eps)?,
             qkv: lin(p.qkv)?,
             proj: lin(p.proj)?,
-            ls1: p.ls1.map(cast).transpose()?,
+            ls1: cast(p.ls1.unwrap_or(ones.clone()))?,
             norm2: LayerNorm::new(p.norm2.0, p.norm2.1, eps)?,
             fc1: lin(p.fc1)?,
             fc2: lin(p.fc2)?,
-            ls2: p.ls2.map(cast).transpose()?,
+            ls2: cast(p.ls2.unwrap_or(ones))?,
             num_heads,
         })
     }
@@ -112,14 +100,14 @@ impl Block {
             q = rope::apply(&q, tables, prefix)?;
             k = rope::apply(&k, tables, prefix)?;
         }
-        let scale = 1.0 / (hd as f64).sqrt();
-        let scores = (q * scale)
-            .and_then(|q| q.matmul(&k.t()?))
+        let scale = 1.0 / (hd as f32).sqrt();
+        let scores = q
+            .matmul(&k.t().ctx("k transpose")?)
             .and_then(|s| s.to_dtype(DType::F32))
             .ctx("attention scores")?;
-        let probs = candle_nn::ops::softmax_last_dim(&scores)
-            .and_then(|p| p.to_dtype(v.dtype()))
-            .ctx("attention softmax")?;
+        let probs = ops::scaled_softmax(&scores, scale)?
+            .to_dtype(v.dtype())
+            .ctx("attention probabilities")?;
         let out = probs
             .matmul(&v)
             .and_then(|o| o.transpose(1, 2))
@@ -130,21 +118,9 @@ impl Block {
 
     pub fn forward(&self, x: &Tensor, rope: Option<(&RopeTables, usize)>) -> Result<Tensor> {
         let h = self.attention(&self.norm1.forward(x)?, rope)?;
-        let h = match &self.ls1 {
-            Some(g) => h.broadcast_mul(g).ctx("ls1")?,
-            None => h,
-        };
-        let x = (x + h).ctx("residual 1")?;
-        let h = self
-            .fc1
-            .forward(&self.norm2.forward(&x)?)?
-            .gelu_erf()
-            .ctx("gelu")?;
+        let x = ops::residual(x, h, &self.ls1)?;
+        let h = ops::gelu_erf(&self.fc1.forward(&self.norm2.forward(&x)?)?)?;
         let h = self.fc2.forward(&h)?;
-        let h = match &self.ls2 {
-            Some(g) => h.broadcast_mul(g).ctx("ls2")?,
-            None => h,
-        };
-        (x + h).ctx("residual 2")
+        ops::residual(&x, h, &self.ls2)
     }
 }

@@ -20,6 +20,7 @@ pub mod encoder;
 pub mod error;
 pub mod interpolate;
 pub mod names;
+pub mod ops;
 pub mod pos_embed;
 pub mod preprocess;
 pub mod rope;

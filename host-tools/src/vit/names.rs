@@ -435,10 +435,13 @@ pub fn map_checkpoint(map: TensorMap, cfg: &VitConfig) -> Result<VitParams> {
                     Family::Dinov3 => "storage_tokens",
                     _ => "register_tokens",
                 });
+            let has_mask_token = keys.skipped.iter().any(|k| k == "mask_token");
             let layout = match regs {
                 "reg_token" => "timm",
                 _ if cfg.family == Family::Vc1 => "timm (MAE)",
-                _ => "facebookresearch",
+                // Without registers timm keeps dinov2's names; only the mask token tells them apart.
+                _ if has_mask_token => "facebookresearch",
+                _ => "facebookresearch / timm",
             };
             (
                 layout,
