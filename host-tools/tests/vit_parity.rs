@@ -193,6 +193,13 @@ fn radio_cpe_summary_registers_and_conditioner() {
 }
 
 #[test]
+fn radio_torch_hub_layout_with_feature_normalizer() {
+    // `base_model.*` names, teacher heads skipped, FeatureNormalizer on the patches only.
+    assert_f32("radio_hub", "weights");
+    assert_f32("radio_hub", "weights_pth");
+}
+
+#[test]
 fn half_precision_mode_stays_close() {
     for case in ["dinov2_reg", "dinov3", "radio"] {
         let err = run_case(case, "weights", DType::F16);

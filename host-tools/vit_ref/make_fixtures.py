@@ -338,7 +338,14 @@ def vc1_case(w: Writer):
     x01 = images01(14, 2, 64, 64)
     ref = m.forward_features(normalise(x01, IMAGENET_MEAN, IMAGENET_STD))
     cfg = vit_config_json("vc1", 16, (64, 64), layer_scale=False, pos_interp=bicubic(True, 0.0))
-    w.case("vc1", config=cfg, weights=sd, images=x01, reference=ref, num_prefix=1, pth={"model": contiguous(sd)})
+    # The published MAE checkpoint keeps the pre-training decoder and mask token next to the
+    # encoder, under "model".
+    mae = dict(sd)
+    mae["mask_token"] = torch.zeros(1, 1, 16)
+    mae["decoder_embed.weight"] = torch.zeros(16, E)
+    mae["decoder_blocks.0.norm1.weight"] = torch.ones(16)
+    mae["decoder_pred.weight"] = torch.zeros(16 * 16 * 3, 16)
+    w.case("vc1", config=cfg, weights=sd, images=x01, reference=ref, num_prefix=1, pth={"model": contiguous(mae)})
     x01 = images01(15, 1, 48, 80)
     ref = m.forward_features(normalise(x01, IMAGENET_MEAN, IMAGENET_STD))
     cfg = dict(cfg, input_size=[48, 80])
@@ -466,6 +473,22 @@ def radio_case(w: Writer):
                           mean=IMAGENET_MEAN, std=IMAGENET_STD)
     w.case("radio", config=cfg, weights=sd, images=x01, reference=ref, num_prefix=4, pth={"state_dict": contiguous(sd)})
 
+    # torch.hub's `.pth.tar` layout: `base_model.*`, teacher heads, and a FeatureNormalizer that
+    # RADIOModel._extract_final applies to the patch features: (f - mean) @ tx.T.
+    hub = {}
+    for k, v in sd.items():
+        k = k[len("radio_model."):]
+        hub[k.replace("model.", "base_model.", 1) if k.startswith("model.") else k] = v
+    del hub["summary_idxs"], hub["adaptors.clip.head.weight"]
+    hub["_heads.0.weight"] = torch.zeros(4, E)
+    hub["_feature_projections.0.weight"] = torch.zeros(4, E)
+    hub["_feature_normalizer.mean"] = 0.3 * torch.randn((E,), generator=g)
+    hub["_feature_normalizer.tx"] = torch.eye(E) + 0.2 * torch.randn((E, E), generator=g)
+    ref_hub = ref.clone()
+    ref_hub[:, 4:] = (ref[:, 4:] - hub["_feature_normalizer.mean"]) @ hub["_feature_normalizer.tx"].T
+    w.case("radio_hub", config=cfg, weights=hub, images=x01, reference=ref_hub, num_prefix=4,
+           pth={"state_dict": contiguous(hub), "args": argparse.Namespace(model="vit_base_patch16_224")})
+
 
 def letterbox(x01, size):
     """The paper's preprocessing, as in host-tools/src/vit/preprocess.rs."""
@@ -487,7 +510,7 @@ def preprocess_case(out: Path, manifest):
     base = np.stack([xx * 255 / 159, yy * 255 / 119, (xx + yy) % 256], axis=-1)
     img = np.clip(base + rng.normal(0, 40, base.shape), 0, 255).astype(np.uint8)
     Image.fromarray(img).save(out / "camera_160x120.png", optimize=True)
-    x01 = torch.from_numpy(np.asarray(Image.open(out / "camera_160x120.png"))).permute(2, 0, 1)[None].float() / 255.0
+    x01 = torch.from_numpy(np.array(Image.open(out / "camera_160x120.png"))).permute(2, 0, 1)[None].float() / 255.0
     tensors = {}
     for name, size in [("square_56", (56, 56)), ("wide_48x80", (48, 80)), ("tall_84x56", (84, 56))]:
         tensors[name] = normalise(letterbox(x01, size), IMAGENET_MEAN, IMAGENET_STD)[0].contiguous()

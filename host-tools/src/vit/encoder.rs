@@ -40,6 +40,8 @@ pub struct VitEncoder {
     rope_periods: Option<Vec<f32>>,
     blocks: Vec<Block>,
     norm: LayerNorm,
+    /// RADIO's `(mean, tx^T)` for the patch features.
+    feature_normalizer: Option<(Tensor, Tensor)>,
     skipped: Vec<String>,
     pos_cache: Mutex<HashMap<(usize, usize, usize, usize), Tensor>>,
 }
@@ -153,6 +155,18 @@ impl VitEncoder {
             }
             blocks.push(Block::new(b, cfg.num_heads, cfg.layer_norm_eps, dtype)?);
         }
+        let feature_normalizer = match p.feature_normalizer {
+            Some((mean, tx)) => {
+                expect("feature_normalizer.mean", &mean, &[e])?;
+                expect("feature_normalizer.tx", &tx, &[e, e])?;
+                let tx_t = tx
+                    .t()
+                    .and_then(|t| t.contiguous())
+                    .ctx("feature normalizer")?;
+                Some((mean, tx_t))
+            }
+            None => None,
+        };
         if let Some((mean, std)) = p.conditioner {
             cfg.mean = mean;
             cfg.std = std;
@@ -169,6 +183,7 @@ impl VitEncoder {
             rope_periods,
             blocks,
             norm: LayerNorm::new(p.norm.0, p.norm.1, cfg.layer_norm_eps)?,
+            feature_normalizer,
             skipped: p.skipped,
             pos_cache: Mutex::new(HashMap::new()),
             cfg,
@@ -265,7 +280,15 @@ impl VitEncoder {
         let regs = x
             .narrow(1, ncls, self.cfg.num_registers)
             .ctx("register tokens")?;
-        let patch_tokens = x.narrow(1, n_prefix, gh * gw).ctx("patch tokens")?;
+        let mut patch_tokens = x.narrow(1, n_prefix, gh * gw).ctx("patch tokens")?;
+        if let Some((mean, tx_t)) = &self.feature_normalizer {
+            patch_tokens = patch_tokens
+                .to_dtype(DType::F32)
+                .and_then(|f| f.broadcast_sub(mean))
+                .and_then(|f| f.broadcast_matmul(tx_t))
+                .and_then(|f| f.to_dtype(self.dtype))
+                .ctx("feature normalizer")?;
+        }
         let features = Tensor::cat(&[&patch_tokens, &regs], 1).ctx("features")?;
         Ok(DenseTokens {
             features,

@@ -44,6 +44,9 @@ pub struct VitParams {
     pub rope_periods: Option<Vec<f32>>,
     /// RADIO's input conditioner (mean, std), from the checkpoint.
     pub conditioner: Option<([f32; 3], [f32; 3])>,
+    /// RADIO's feature normaliser `(mean (E), tx (E, E))`: patch features become
+    /// `(f - mean) tx^T`.
+    pub feature_normalizer: Option<(Tensor, Tensor)>,
     /// Keys skipped on purpose (reported, not used).
     pub skipped: Vec<String>,
 }
@@ -427,7 +430,10 @@ pub fn map_checkpoint(map: TensorMap, cfg: &VitConfig) -> Result<VitParams> {
                 names,
             )
         } else {
-            keys.skip_where(|k| k == "mask_token");
+            // MAE checkpoints (VC-1) keep the pre-training decoder next to the encoder.
+            keys.skip_where(|k| {
+                k == "mask_token" || (cfg.family == Family::Vc1 && k.starts_with("decoder"))
+            });
             let regs = ["register_tokens", "reg_token", "storage_tokens"]
                 .into_iter()
                 .find(|n| keys.map.contains_key(*n))
@@ -502,6 +508,7 @@ pub fn map_checkpoint(map: TensorMap, cfg: &VitConfig) -> Result<VitParams> {
         norm,
         rope_periods,
         conditioner: None,
+        feature_normalizer: None,
         skipped,
     })
 }
@@ -533,6 +540,11 @@ fn map_radio(map: TensorMap, cfg: &VitConfig) -> Result<VitParams> {
             .strip_prefix("radio_model.")
             .map(str::to_string)
             .unwrap_or(k);
+        // torch.hub's `.pth.tar` names the backbone `base_model.`; the HF repo `model.`.
+        let k = match k.strip_prefix("base_model.") {
+            Some(rest) => format!("model.{rest}"),
+            None => k,
+        };
         stripped.insert(k, v);
     }
     let mut keys = Keys {
@@ -540,7 +552,19 @@ fn map_radio(map: TensorMap, cfg: &VitConfig) -> Result<VitParams> {
         missing: vec![],
         skipped: vec![],
     };
-    keys.skip_where(|k| k.starts_with("adaptors.") || k == "summary_idxs");
+    // Teacher adaptors and intermediate-layer normalisers do not touch the final features.
+    keys.skip_where(|k| {
+        [
+            "adaptors.",
+            "_heads.",
+            "_feature_projections.",
+            "_intermediate_feature_normalizer.",
+            "inter_feature_normalizer.",
+        ]
+        .iter()
+        .any(|p| k.starts_with(p))
+            || k == "summary_idxs"
+    });
     let e = cfg.embed_dim;
     let patch_w = keys.need("model.patch_generator.embedder.weight");
     let patch_b = keys.take("model.patch_generator.embedder.bias");
@@ -549,6 +573,17 @@ fn map_radio(map: TensorMap, cfg: &VitConfig) -> Result<VitParams> {
     let mean = keys.take("input_conditioner.norm_mean");
     let std = keys.take("input_conditioner.norm_std");
     let norm = keys.pair("model.norm");
+    // RADIO's optional FeatureNormalizer, applied to the patch features only.
+    let fnorm = ["_feature_normalizer.", "feature_normalizer."]
+        .iter()
+        .find(|p| keys.map.contains_key(&format!("{p}mean")))
+        .map(|p| p.to_string());
+    let feature_normalizer = match fnorm {
+        Some(p) => keys
+            .need(&format!("{p}mean"))
+            .zip(keys.need(&format!("{p}tx"))),
+        None => None,
+    };
     let blocks = take_blocks(&mut keys, cfg, "model.blocks.", &TIMM_BLOCK)?;
     let skipped = keys.finish(layout)?;
     let (Some(patch_w), Some(tokens), Some(pos), Some(norm), Some(blocks)) =
@@ -605,6 +640,7 @@ fn map_radio(map: TensorMap, cfg: &VitConfig) -> Result<VitParams> {
         norm,
         rope_periods: None,
         conditioner,
+        feature_normalizer,
         skipped,
     })
 }
