@@ -380,21 +380,12 @@ pub fn run_bench(args: &BenchVitArgs) -> Result<(), VitError> {
                 flops / ms / 1e6
             );
         }
-        let xt = x.t()?;
-        let ms = time_ms(args.iters * 4, || {
-            w.matmul(&xt).map(|_| ()).map_err(VitError::from)
-        })?;
-        println!(
-            "matmul W x^T ({}x{e}x{t}): {ms:.2} ms, {:.1} GFLOPS",
-            4 * e,
-            flops / ms / 1e6
-        );
         let hd = cfg.head_dim();
         let q = Tensor::randn(0f32, 1f32, (1, cfg.num_heads, t, hd), &Device::Cpu)?;
         let k = Tensor::randn(0f32, 1f32, (1, cfg.num_heads, t, hd), &Device::Cpu)?;
         let ms = time_ms(args.iters * 4, || {
             let s = q.matmul(&k.t()?)?;
-            let p = crate::vit::ops::scaled_softmax(&s, 0.125)?;
+            let p = crate::vit::ops::scaled_softmax(s, 0.125)?;
             p.matmul(&q).map(|_| ()).map_err(VitError::from)
         })?;
         let kt = k.t()?;
@@ -403,7 +394,7 @@ pub fn run_bench(args: &BenchVitArgs) -> Result<(), VitError> {
         })?;
         let s = q.matmul(&kt)?;
         let sm = time_ms(args.iters * 4, || {
-            crate::vit::ops::scaled_softmax(&s, 0.125).map(|_| ())
+            crate::vit::ops::scaled_softmax(s.clone(), 0.125).map(|_| ())
         })?;
         let pv = time_ms(args.iters * 4, || {
             s.matmul(&q).map(|_| ()).map_err(VitError::from)

@@ -105,7 +105,7 @@ impl Block {
             .matmul(&k.t().ctx("k transpose")?)
             .and_then(|s| s.to_dtype(DType::F32))
             .ctx("attention scores")?;
-        let probs = ops::scaled_softmax(&scores, scale)?
+        let probs = ops::scaled_softmax(scores, scale)?
             .to_dtype(v.dtype())
             .ctx("attention probabilities")?;
         let out = probs
@@ -119,7 +119,7 @@ impl Block {
     pub fn forward(&self, x: &Tensor, rope: Option<(&RopeTables, usize)>) -> Result<Tensor> {
         let h = self.attention(&self.norm1.forward(x)?, rope)?;
         let x = ops::residual(x, h, &self.ls1)?;
-        let h = ops::gelu_erf(&self.fc1.forward(&self.norm2.forward(&x)?)?)?;
+        let h = ops::gelu_erf(self.fc1.forward(&self.norm2.forward(&x)?)?)?;
         let h = self.fc2.forward(&h)?;
         ops::residual(&x, h, &self.ls2)
     }

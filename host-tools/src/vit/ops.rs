@@ -4,7 +4,7 @@
 
 use candle_core::backend::BackendStorage;
 use candle_core::{
-    CpuStorage, CustomOp1, CustomOp3, InplaceOp2, InplaceOp3, Layout, Shape, Tensor,
+    CpuStorage, CustomOp3, InplaceOp1, InplaceOp2, InplaceOp3, Layout, Shape, Tensor,
 };
 use half::f16;
 
@@ -23,17 +23,34 @@ struct LayerNormOp {
     eps: f64,
 }
 
-fn layer_norm_rows(src: &[f32], w: &[f32], b: &[f32], eps: f64, dst: &mut [f32]) {
+fn layer_norm_rows(src: &[f32], w: &[f32], b: &[f32], eps: f64) -> Vec<f32> {
     let n = w.len();
-    for (row, out) in src.chunks_exact(n).zip(dst.chunks_exact_mut(n)) {
-        let mean = row.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
-        let var = row.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n as f64;
-        let rstd = (1.0 / (var + eps).sqrt()) as f32;
-        let mean = mean as f32;
-        for (((o, &x), &g), &bb) in out.iter_mut().zip(row).zip(w).zip(b) {
-            *o = (x - mean) * rstd * g + bb;
+    let mut out = Vec::with_capacity(src.len());
+    for row in src.chunks_exact(n) {
+        // Two passes, eight f32 lanes each (PyTorch accumulates f32 too).
+        let mean = lanes(row, 0.0, |a, b| a + b) / n as f32;
+        let mut sq = [0f32; 8];
+        let chunks = row.chunks_exact(8);
+        let mut var = chunks
+            .remainder()
+            .iter()
+            .map(|&v| (v - mean) * (v - mean))
+            .sum::<f32>();
+        for c in chunks {
+            for i in 0..8 {
+                sq[i] += (c[i] - mean) * (c[i] - mean);
+            }
         }
+        var = (var + sq.iter().sum::<f32>()) / n as f32;
+        let rstd = (1.0 / (var as f64 + eps).sqrt()) as f32;
+        out.extend(
+            row.iter()
+                .zip(w)
+                .zip(b)
+                .map(|((&x, &g), &bb)| (x - mean) * rstd * g + bb),
+        );
     }
+    out
 }
 
 impl CustomOp3 for LayerNormOp {
@@ -68,17 +85,14 @@ impl CustomOp3 for LayerNormOp {
         match s1 {
             CpuStorage::F32(x) => {
                 let x = contiguous(x, l1, "layer norm input")?;
-                let mut out = vec![0f32; x.len()];
-                layer_norm_rows(x, w, b, self.eps, &mut out);
-                Ok((CpuStorage::F32(out), shape))
+                Ok((CpuStorage::F32(layer_norm_rows(x, w, b, self.eps)), shape))
             }
             CpuStorage::F16(x) => {
                 let x: Vec<f32> = contiguous(x, l1, "layer norm input")?
                     .iter()
                     .map(|v| v.to_f32())
                     .collect();
-                let mut out = vec![0f32; x.len()];
-                layer_norm_rows(&x, w, b, self.eps, &mut out);
+                let out = layer_norm_rows(&x, w, b, self.eps);
                 Ok((
                     CpuStorage::F16(out.into_iter().map(f16::from_f32).collect()),
                     shape,
@@ -115,50 +129,44 @@ pub fn erf_f32(x: f32) -> f32 {
     p / q
 }
 
+/// erf GELU in place on a fresh fc1 output.
 struct GeluErfOp;
 
-fn gelu_slice(src: &[f32], dst: &mut [f32]) {
-    for (d, &v) in dst.iter_mut().zip(src) {
-        *d = 0.5 * v * (1.0 + erf_f32(v * std::f32::consts::FRAC_1_SQRT_2));
-    }
+#[inline(always)]
+fn gelu(v: f32) -> f32 {
+    0.5 * v * (1.0 + erf_f32(v * std::f32::consts::FRAC_1_SQRT_2))
 }
 
-impl CustomOp1 for GeluErfOp {
+impl InplaceOp1 for GeluErfOp {
     fn name(&self) -> &'static str {
         "vit-gelu-erf"
     }
 
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let shape = l.shape().clone();
+    fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> candle_core::Result<()> {
         match s {
             CpuStorage::F32(x) => {
-                let x = contiguous(x, l, "gelu input")?;
-                let mut out = vec![0f32; x.len()];
-                gelu_slice(x, &mut out);
-                Ok((CpuStorage::F32(out), shape))
+                for v in contiguous_mut(x, l, "gelu input")?.iter_mut() {
+                    *v = gelu(*v);
+                }
+                Ok(())
             }
             CpuStorage::F16(x) => {
-                let x: Vec<f32> = contiguous(x, l, "gelu input")?
-                    .iter()
-                    .map(|v| v.to_f32())
-                    .collect();
-                let mut out = vec![0f32; x.len()];
-                gelu_slice(&x, &mut out);
-                Ok((
-                    CpuStorage::F16(out.into_iter().map(f16::from_f32).collect()),
-                    shape,
-                ))
+                for v in contiguous_mut(x, l, "gelu input")?.iter_mut() {
+                    *v = f16::from_f32(gelu(v.to_f32()));
+                }
+                Ok(())
             }
             other => candle_core::bail!("gelu: unsupported dtype {:?}", other.dtype()),
         }
     }
 }
 
-/// `nn.GELU()` (the erf form, not the tanh approximation).
-pub fn gelu_erf(x: &Tensor) -> Result<Tensor> {
-    x.contiguous()
-        .and_then(|x| x.apply_op1_no_bwd(&GeluErfOp))
-        .ctx("gelu")
+/// `nn.GELU()` (the erf form, not the tanh approximation), reusing `x`'s storage when `x` is
+/// contiguous (callers pass tensors nobody else holds, such as a matmul output).
+pub fn gelu_erf(x: Tensor) -> Result<Tensor> {
+    let x = x.contiguous().ctx("gelu")?;
+    x.inplace_op1(&GeluErfOp).ctx("gelu")?;
+    Ok(x)
 }
 
 /// `exp` for f32, Cephes' `expf`: `2^n * e^r` with `|r| <= ln 2 / 2` and a degree-7 polynomial,
@@ -328,42 +336,40 @@ fn lanes(v: &[f32], init: f32, f: impl Fn(f32, f32) -> f32) -> f32 {
     r
 }
 
-/// Row softmax of `scale * x` over the last dimension (attention scores), f32.
+/// Row softmax of `scale * x` over the last dimension (attention scores), f32, in place.
 struct ScaledSoftmaxOp {
     scale: f32,
 }
 
-impl CustomOp1 for ScaledSoftmaxOp {
+impl InplaceOp1 for ScaledSoftmaxOp {
     fn name(&self) -> &'static str {
         "vit-scaled-softmax"
     }
 
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> candle_core::Result<()> {
+        let n = *l.dims().last().unwrap_or(&1);
         let CpuStorage::F32(x) = s else {
             candle_core::bail!("softmax: expected f32 scores, got {:?}", s.dtype());
         };
-        let x = contiguous(x, l, "softmax input")?;
-        let n = *l.dims().last().unwrap_or(&1);
-        let mut out = vec![0f32; x.len()];
-        for (row, o) in x.chunks_exact(n).zip(out.chunks_exact_mut(n)) {
+        for row in contiguous_mut(x, l, "softmax input")?.chunks_exact_mut(n) {
             let max = lanes(row, f32::NEG_INFINITY, f32::max);
-            for (d, &v) in o.iter_mut().zip(row) {
-                *d = exp_f32((v - max) * self.scale);
+            for v in row.iter_mut() {
+                *v = exp_f32((*v - max) * self.scale);
             }
-            let inv = 1.0 / lanes(o, 0.0, |a, b| a + b);
-            for d in o.iter_mut() {
-                *d *= inv;
+            let inv = 1.0 / lanes(row, 0.0, |a, b| a + b);
+            for v in row.iter_mut() {
+                *v *= inv;
             }
         }
-        Ok((CpuStorage::F32(out), l.shape().clone()))
+        Ok(())
     }
 }
 
-/// `softmax(scale * x, dim=-1)` for f32 scores; `scale` must be positive.
-pub fn scaled_softmax(x: &Tensor, scale: f32) -> Result<Tensor> {
-    x.contiguous()
-        .and_then(|x| x.apply_op1_no_bwd(&ScaledSoftmaxOp { scale }))
-        .ctx("softmax")
+/// `softmax(scale * x, dim=-1)` for f32 scores (`scale > 0`), reusing `x`'s storage.
+pub fn scaled_softmax(x: Tensor, scale: f32) -> Result<Tensor> {
+    let x = x.contiguous().ctx("softmax")?;
+    x.inplace_op1(&ScaledSoftmaxOp { scale }).ctx("softmax")?;
+    Ok(x)
 }
 
 #[cfg(test)]
