@@ -11,10 +11,11 @@ use super::error::{Result, VitError};
 /// Tensors by name, sorted so that error messages list keys in a stable order.
 pub type TensorMap = BTreeMap<String, Tensor>;
 
-/// `.pth` files often wrap the state dict (DUNE: `model`, RADIO and Lightning: `state_dict`).
+/// `.pth` files often wrap the state dict (DUNE and MAE/VC-1: `model`; RADIO: `state_dict_ema`,
+/// which its hub loader prefers, or `state_dict`).
 /// The wrappers are tried first, then the top level: candle's reader complains on stderr about
 /// every non-tensor value it meets, and a wrapper's sibling entries (`args`, ...) are not tensors.
-const PTH_WRAPPER_KEYS: &[&str] = &["model", "state_dict", "module", "teacher"];
+const PTH_WRAPPER_KEYS: &[&str] = &["model", "state_dict_ema", "state_dict", "module", "teacher"];
 
 pub fn load(path: &Path) -> Result<TensorMap> {
     let err = |message: String| VitError::Checkpoint {
