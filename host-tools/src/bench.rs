@@ -84,22 +84,18 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Reads every byte once, eight at a time, as fast as a plain loop can.
+/// Reads every byte once, as fast as one core can (the physical floor of a step).
 fn read_once(bytes: &[u8]) -> u64 {
-    let mut acc = [0u64; 4];
-    let mut chunks = bytes.chunks_exact(32);
-    for c in &mut chunks {
-        for (l, a) in acc.iter_mut().enumerate() {
-            *a ^= u64::from_le_bytes(c[8 * l..8 * l + 8].try_into().unwrap_or([0; 8]));
-        }
-    }
-    acc.iter()
-        .fold(chunks.remainder().len() as u64, |x, y| x ^ y)
+    // Several far-apart streams with wide loads: the fastest plain read this core manages.
+    policy_core::kernels::xor_read(bytes)
 }
 
 pub struct Measured {
     pub step_ms: f64,
     pub read_ms: f64,
+    /// The fastest of the timed runs: less sensitive than the median to a loaded machine.
+    pub step_min_ms: f64,
+    pub read_min_ms: f64,
     pub blob_bytes: usize,
 }
 
@@ -145,7 +141,10 @@ pub fn measure(config: &Config, steps: usize) -> Result<Measured, ToolError> {
             read_times.push((t2 - t1).as_secs_f64() * 1e3);
         }
     }
+    let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
     Ok(Measured {
+        step_min_ms: min(&step_times),
+        read_min_ms: min(&read_times),
         step_ms: median(step_times),
         read_ms: median(read_times),
         blob_bytes: blob.len(),
@@ -224,8 +223,15 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
     if !a.json {
         println!("backend: {:?}", policy_core::kernels::backend());
         println!(
-            "{:<8} {:>11} {:>11} {:>12} {:>10} {:>11} {:>9}",
-            "config", "step ms", "read ms", "step/read", "blob MB", "torch ms", "speedup"
+            "{:<8} {:>11} {:>11} {:>12} {:>10} {:>10} {:>11} {:>9}",
+            "config",
+            "step ms",
+            "read ms",
+            "step/read",
+            "min s/r",
+            "blob MB",
+            "torch ms",
+            "speedup"
         );
     }
     for (name, config) in paper_configs() {
@@ -243,6 +249,7 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
                 "{}",
                 json!({"config": name, "median_step_ms": m.step_ms, "read_weights_ms": m.read_ms,
                        "step_over_read": ratio, "blob_bytes": m.blob_bytes,
+                       "min_step_ms": m.step_min_ms, "min_read_ms": m.read_min_ms,
                        "backend": format!("{:?}", policy_core::kernels::backend()),
                        "torch_eager_f32_ms": torch, "speedup_vs_torch": torch.map(|t| t / m.step_ms)})
             );
@@ -250,10 +257,11 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
             let t = torch.map_or("-".to_string(), |t| format!("{t:.3}"));
             let s = torch.map_or("-".to_string(), |t| format!("{:.1}x", t / m.step_ms));
             println!(
-                "{name:<8} {:>11.3} {:>11.3} {:>12.2} {:>10.1} {:>11} {:>9}",
+                "{name:<8} {:>11.3} {:>11.3} {:>12.2} {:>10.2} {:>10.1} {:>11} {:>9}",
                 m.step_ms,
                 m.read_ms,
                 ratio,
+                m.step_min_ms / m.read_min_ms,
                 m.blob_bytes as f64 / 1e6,
                 t,
                 s

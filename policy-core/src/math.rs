@@ -14,11 +14,6 @@ pub fn sqrt(x: f32) -> f32 {
 }
 
 #[inline]
-pub fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + libm::expf(-x))
-}
-
-#[inline]
 pub fn tanh(x: f32) -> f32 {
     libm::tanhf(x)
 }
@@ -39,11 +34,7 @@ pub fn activate(kind: Activation, v: &mut [f32]) {
 /// Softmax in place, max-subtracted.
 pub fn softmax(v: &mut [f32]) {
     let max = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let mut sum = 0.0;
-    for x in v.iter_mut() {
-        *x = exp(*x - max);
-        sum += *x;
-    }
+    let sum = crate::kernels::exp_shifted(v, max);
     let inv = 1.0 / sum;
     v.iter_mut().for_each(|x| *x *= inv);
 }

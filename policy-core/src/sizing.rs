@@ -53,13 +53,17 @@ pub(crate) struct ScratchLayout {
 /// Work-area sizes of each projector.
 pub(crate) fn work_len(c: &Config) -> usize {
     match c.projector {
-        // Per (query, head): running max, running sum, score; and the pooled token sum.
-        Projector::CrossAttention { queries, heads } => queries * heads * (3 + c.embed_dim),
-        // Raw scores go straight into the bottleneck; the work area holds one score per query.
-        Projector::PureAttention { queries, .. } => queries,
+        // Per (query, head): running max, running sum, a block of scores, the pooled token sum.
+        Projector::CrossAttention { queries, heads } => {
+            crate::projector::cap_work_len(queries, heads, c.embed_dim)
+        }
+        // Raw scores go into the bottleneck; the work area holds one block of them.
+        Projector::PureAttention { queries, .. } => queries * crate::projector::PAP_BLOCK,
         Projector::LinearPatchwise { .. } | Projector::Pca { .. } => 0,
-        // Q and K (P x d each), V (P x value_dim), one attention row (P).
-        Projector::SelfAttention { qk_dim, value_dim } => c.tokens * (2 * qk_dim + value_dim + 1),
+        // Q and K (P x d each), V (P x value_dim), a few attention rows (P each).
+        Projector::SelfAttention { qk_dim, value_dim } => {
+            c.tokens * (2 * qk_dim + value_dim + crate::projector::SAP_ROWS)
+        }
     }
 }
 

@@ -8,7 +8,7 @@ use crate::config::{Config, AUX_OUTPUTS, GOAL_INPUTS, MAX_ACTIONS, ODOM_INPUTS};
 use crate::episode::{Episode, Odometry, StepPlan};
 use crate::error::StepError;
 use crate::kernels;
-use crate::math::{activate, argmax, sigmoid, tanh};
+use crate::math::{activate, argmax};
 use crate::projector;
 use crate::sizing::{Regions, Requirements, ScratchLayout};
 
@@ -78,9 +78,10 @@ fn check_scratch(model: &Model<'_>, scratch: &[f32]) -> Result<(), StepError> {
 /// Index of the first token of `chunk` holding NaN or Inf, checked before anything is used.
 fn first_bad_token(chunk: &Features<'_>, e: usize) -> Option<usize> {
     match chunk {
+        // Without a short-circuit per value, so that the check vectorises.
         Features::F32(v) => v
             .chunks_exact(e)
-            .position(|t| t.iter().any(|x| !x.is_finite())),
+            .position(|t| !t.iter().fold(true, |ok, x| ok & x.is_finite())),
         // An f16 is Inf or NaN when its five exponent bits are all set.
         Features::F16Le(b) => b
             .chunks_exact(2 * e)
@@ -116,22 +117,29 @@ impl<'s, 'w> Frame<'s, 'w> {
         }
         let layout = ScratchLayout::new(c);
         let r = layout.split(self.scratch);
-        for i in 0..n {
-            let token: &[f32] = match chunk {
-                Features::F32(v) => &v[i * e..(i + 1) * e],
-                Features::F16Le(b) => {
-                    kernels::f16_le_to_f32(&b[2 * i * e..2 * (i + 1) * e], r.token);
-                    &*r.token
-                }
-            };
-            projector::push_token(
+        match chunk {
+            // Whole tokens already in f32: the projector takes them as a block.
+            Features::F32(v) => projector::push_tokens(
                 &self.model.projector,
                 c,
-                self.tokens + i,
-                token,
+                self.tokens,
+                v,
                 r.bottleneck,
                 r.work,
-            );
+            ),
+            Features::F16Le(b) => {
+                for i in 0..n {
+                    kernels::f16_le_to_f32(&b[2 * i * e..2 * (i + 1) * e], r.token);
+                    projector::push_tokens(
+                        &self.model.projector,
+                        c,
+                        self.tokens + i,
+                        r.token,
+                        r.bottleneck,
+                        r.work,
+                    );
+                }
+            }
         }
         self.tokens += n;
         Ok(())
@@ -372,12 +380,28 @@ fn gru_cell(
         // A zero hidden state (after a reset) contributes only its bias.
         None => gh.copy_from_slice(&g.b_hh[..3 * h]),
     }
-    for j in 0..h {
-        let reset = sigmoid(gi[j] + gh[j]);
-        let update = sigmoid(gi[h + j] + gh[h + j]);
-        let candidate = tanh(gi[2 * h + j] + reset * gh[2 * h + j]);
-        let old = h_prev.map_or(0.0, |p| p[j]);
-        h_new[j] = (1.0 - update) * candidate + update * old;
+    // The gates, a whole vector at a time (the activations vectorise): gi becomes
+    // [reset | update | candidate].
+    let (gi_rz, gi_n) = gi[..3 * h].split_at_mut(2 * h);
+    let (gh_rz, gh_n) = gh[..3 * h].split_at(2 * h);
+    gi_rz.iter_mut().zip(gh_rz).for_each(|(a, b)| *a += b);
+    kernels::sigmoid_in_place(gi_rz);
+    let (reset, update) = gi_rz.split_at(h);
+    for ((n, r), g) in gi_n.iter_mut().zip(reset).zip(gh_n) {
+        *n += r * g;
+    }
+    kernels::tanh_in_place(gi_n);
+    match h_prev {
+        Some(prev) => {
+            for (((out, &n), &z), &old) in h_new.iter_mut().zip(&*gi_n).zip(update).zip(prev) {
+                *out = (1.0 - z) * n + z * old;
+            }
+        }
+        None => {
+            for ((out, &n), &z) in h_new.iter_mut().zip(&*gi_n).zip(update) {
+                *out = (1.0 - z) * n;
+            }
+        }
     }
 }
 

@@ -6,11 +6,20 @@
 //! slices; the callers (the model) guarantee the shapes, and every kernel clamps to the given
 //! lengths instead of reading past them.
 
+pub mod exp;
+#[cfg(target_arch = "x86_64")]
+mod gemm_x86;
+#[cfg(target_arch = "x86_64")]
+mod gemv_x86;
+#[cfg(target_arch = "x86_64")]
+mod pool_x86;
 pub mod portable;
 #[cfg(target_arch = "x86_64")]
 pub mod x86;
 
 use half::f16;
+
+pub use exp::{exp_shifted, sigmoid_in_place, tanh_in_place};
 
 /// Which implementation the dispatching kernels use.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -68,4 +77,62 @@ pub fn f16_le_to_f32(src: &[u8], dst: &mut [f32]) {
         return x86::f16_le_to_f32(src, dst);
     }
     portable::f16_le_to_f32(src, dst)
+}
+
+/// XOR of every 8-byte word of `bytes`: reads each byte once, as fast as this core can, the
+/// floor a step over the same weights is measured against (see `policy-tools bench`).
+#[inline]
+pub fn xor_read(bytes: &[u8]) -> u64 {
+    #[cfg(target_arch = "x86_64")]
+    if x86::available() {
+        return x86::xor_read(bytes);
+    }
+    portable::xor_read(bytes)
+}
+
+/// `out[i * n + j] = a_i . b_j` for the `k`-long rows of `a` and `b` (n = rows of `b`): the
+/// attention scores of several queries against a block of tokens.
+#[inline]
+pub fn scores(a: &[f32], b: &[f32], k: usize, out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if x86::available() {
+        // SAFETY: the features were detected.
+        return unsafe { pool_x86::scores(a, b, k, out) };
+    }
+    portable::scores(a, b, k, out)
+}
+
+/// For each token t in turn, `g = s[t] * g + w[t] * b_t` (a missing `s[t]` is 1) over the
+/// `g.len()`-long rows of `b`: an online softmax's pooling of a block of tokens, the same
+/// arithmetic as one [`scale_add`] per token.
+#[inline]
+pub fn pool(g: &mut [f32], s: &[f32], w: &[f32], b: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if x86::available() {
+        // SAFETY: the features were detected.
+        return unsafe { pool_x86::pool(g, s, w, b) };
+    }
+    portable::pool(g, s, w, b)
+}
+
+/// `y[v * ldy + r] = bias[r] + W_r . x_v` for the `n` vectors `x_v` laid one after the other
+/// in `x` (each `cols` long): a `rows x cols` f16 matrix against several vectors at once.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn gemm(
+    w: &[f16],
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    n: usize,
+    bias: &[f32],
+    y: &mut [f32],
+    ldy: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if x86::available() {
+        // SAFETY: the features were detected.
+        return unsafe { gemm_x86::gemm(w, rows, cols, x, n, bias, y, ldy) };
+    }
+    portable::gemm(w, rows, cols, x, n, bias, y, ldy)
 }

@@ -68,3 +68,91 @@ pub fn f16_le_to_f32(src: &[u8], dst: &mut [f32]) {
         *d = f16::from_le_bytes([c[0], c[1]]).to_f32();
     }
 }
+
+/// Parts a [`xor_read`] streams at once: one sequential stream does not reach a core's
+/// memory bandwidth, several far-apart ones do.
+pub const READ_STREAMS: usize = 8;
+
+/// XOR of every little-endian 8-byte word of `bytes` (a last partial word zero-padded): a
+/// value that needs every byte read once, read in `READ_STREAMS` far-apart streams.
+pub fn xor_read(bytes: &[u8]) -> u64 {
+    let part = bytes.len() / READ_STREAMS / 64 * 64;
+    let mut acc = [[0u64; 8]; READ_STREAMS];
+    let parts: [&[u8]; READ_STREAMS] = core::array::from_fn(|s| &bytes[s * part..(s + 1) * part]);
+    let mut i = 0;
+    while i < part {
+        for (a, p) in acc.iter_mut().zip(parts.iter()) {
+            for (l, w) in a.iter_mut().zip(p[i..i + 64].chunks_exact(8)) {
+                *l ^= u64::from_le_bytes(w.try_into().unwrap_or([0; 8]));
+            }
+        }
+        i += 64;
+    }
+    let words = acc.iter().flatten().fold(0, |x, y| x ^ y);
+    words ^ xor_words(&bytes[READ_STREAMS * part..])
+}
+
+/// XOR of the little-endian 8-byte words of `bytes`, a last partial word zero-padded.
+pub fn xor_words(bytes: &[u8]) -> u64 {
+    let mut chunks = bytes.chunks_exact(8);
+    let mut acc = 0;
+    for c in &mut chunks {
+        acc ^= u64::from_le_bytes(c.try_into().unwrap_or([0; 8]));
+    }
+    let mut last = [0u8; 8];
+    last[..chunks.remainder().len()].copy_from_slice(chunks.remainder());
+    acc ^ u64::from_le_bytes(last)
+}
+
+/// `out[i * n + j] = a_i . b_j` for the `k`-long rows of `a` (m of them) and `b` (n), as far
+/// as `out` reaches.
+pub fn scores(a: &[f32], b: &[f32], k: usize, out: &mut [f32]) {
+    if k == 0 {
+        return;
+    }
+    let n = b.len() / k;
+    for (i, ai) in a.chunks_exact(k).enumerate() {
+        for (j, bj) in b.chunks_exact(k).enumerate() {
+            if let Some(o) = out.get_mut(i * n + j) {
+                *o = dot_f32(ai, bj);
+            }
+        }
+    }
+}
+
+/// For t = 0, 1, ... in turn: `g = s[t] * g + w[t] * b_t` over the rows `b_t` of `b` (each
+/// `g.len()` long), a missing `s[t]` being 1: what [`scale_add`] does one token at a time.
+pub fn pool(g: &mut [f32], s: &[f32], w: &[f32], b: &[f32]) {
+    let k = g.len();
+    if k == 0 {
+        return;
+    }
+    for (t, (wt, bt)) in w.iter().zip(b.chunks_exact(k)).enumerate() {
+        scale_add(g, s.get(t).copied().unwrap_or(1.0), *wt, bt);
+    }
+}
+
+/// `y[v * ldy + r] = bias[r] + W_r . x_v` for the `n` vectors `x_v` (each `cols` long, one
+/// after the other in `x`): one f16 matrix against several vectors, as far as `y` reaches.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm(
+    w: &[f16],
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    n: usize,
+    bias: &[f32],
+    y: &mut [f32],
+    ldy: usize,
+) {
+    if cols == 0 {
+        return;
+    }
+    for (v, xv) in x.chunks_exact(cols).take(n).enumerate() {
+        for (r, row) in w.chunks_exact(cols).take(rows).enumerate() {
+            if let Some(o) = y.get_mut(v * ldy + r) {
+                *o = dot_f16(row, xv) + bias.get(r).copied().unwrap_or(0.0);
+            }
+        }
+    }
+}

@@ -60,79 +60,17 @@ fn hsum(v: __m256) -> f32 {
     _mm_cvtss_f32(s)
 }
 
-/// `y = W x + b`, four rows at a time so each load of `x` feeds four FMAs.
+/// `y = W x + b` (see `gemv_x86` for how). Weights are expected finite, as the blob reader
+/// guarantees; a non-finite weight gives an unspecified (never undefined) result.
 pub fn gemv(w: &[f16], rows: usize, cols: usize, x: &[f32], bias: &[f32], y: &mut [f32]) {
     let rows = rows.min(y.len());
-    if !available() || cols == 0 || x.len() < cols || w.len() < rows * cols {
+    let fits = rows.checked_mul(cols).is_some_and(|n| n <= w.len());
+    if !available() || cols == 0 || x.len() < cols || !fits {
         return portable::gemv(w, rows, cols, x, bias, y);
     }
-    // SAFETY: the features were detected; `w` holds rows * cols values, `x` at least cols and
-    // `y` at least rows (all checked just above).
-    unsafe { gemv_avx2(w, rows, cols, x, bias, y) }
-}
-
-#[target_feature(enable = "avx2,fma,f16c")]
-unsafe fn gemv_avx2(w: &[f16], rows: usize, cols: usize, x: &[f32], bias: &[f32], y: &mut [f32]) {
-    // SAFETY: the safe wrapper checked the CPU features and cut every slice to the
-    // lengths used below; all pointer offsets stay below those lengths.
-    unsafe {
-        let wp = w.as_ptr() as *const u16;
-        let xp = x.as_ptr();
-        let full = cols / 8 * 8;
-        let mut r = 0;
-        while r + 4 <= rows {
-            let (r0, r1, r2, r3) = (
-                wp.add(r * cols),
-                wp.add((r + 1) * cols),
-                wp.add((r + 2) * cols),
-                wp.add((r + 3) * cols),
-            );
-            let mut a0 = _mm256_setzero_ps();
-            let mut a1 = _mm256_setzero_ps();
-            let mut a2 = _mm256_setzero_ps();
-            let mut a3 = _mm256_setzero_ps();
-            let mut c = 0;
-            while c < full {
-                let xv = _mm256_loadu_ps(xp.add(c));
-                a0 = _mm256_fmadd_ps(
-                    _mm256_cvtph_ps(_mm_loadu_si128(r0.add(c) as *const __m128i)),
-                    xv,
-                    a0,
-                );
-                a1 = _mm256_fmadd_ps(
-                    _mm256_cvtph_ps(_mm_loadu_si128(r1.add(c) as *const __m128i)),
-                    xv,
-                    a1,
-                );
-                a2 = _mm256_fmadd_ps(
-                    _mm256_cvtph_ps(_mm_loadu_si128(r2.add(c) as *const __m128i)),
-                    xv,
-                    a2,
-                );
-                a3 = _mm256_fmadd_ps(
-                    _mm256_cvtph_ps(_mm_loadu_si128(r3.add(c) as *const __m128i)),
-                    xv,
-                    a3,
-                );
-                c += 8;
-            }
-            let mut s = [hsum(a0), hsum(a1), hsum(a2), hsum(a3)];
-            for (i, si) in s.iter_mut().enumerate() {
-                let row = &w[(r + i) * cols..(r + i + 1) * cols];
-                for cc in full..cols {
-                    *si += row[cc].to_f32() * x[cc];
-                }
-                *si += bias.get(r + i).copied().unwrap_or(0.0);
-            }
-            y[r..r + 4].copy_from_slice(&s);
-            r += 4;
-        }
-        while r < rows {
-            y[r] = dot_f16_avx2(&w[r * cols..(r + 1) * cols], &x[..cols])
-                + bias.get(r).copied().unwrap_or(0.0);
-            r += 1;
-        }
-    }
+    // SAFETY: the features were detected; `w` holds rows * cols values (no overflow), `x` at
+    // least cols and `y` at least rows (all checked just above).
+    unsafe { super::gemv_x86::gemv(w, rows, cols, x, bias, y) }
 }
 
 /// `sum w[i] x[i]` with f16 `w`.
@@ -278,5 +216,48 @@ unsafe fn f16_le_to_f32_f16c(src: &[u8], dst: &mut [f32]) {
             dst[i] = f16::from_le_bytes([src[2 * i], src[2 * i + 1]]).to_f32();
             i += 1;
         }
+    }
+}
+
+/// [`portable::xor_read`] with AVX2 loads and a software prefetch ahead in each stream.
+pub fn xor_read(bytes: &[u8]) -> u64 {
+    if !available() {
+        return portable::xor_read(bytes);
+    }
+    let part = bytes.len() / portable::READ_STREAMS / 64 * 64;
+    // SAFETY: features detected; the kernel reads `READ_STREAMS` parts of `part` bytes, all
+    // inside `bytes`.
+    let words = unsafe { xor_read_avx2(bytes, part) };
+    words ^ portable::xor_words(&bytes[portable::READ_STREAMS * part..])
+}
+
+#[target_feature(enable = "avx2")]
+unsafe fn xor_read_avx2(bytes: &[u8], part: usize) -> u64 {
+    const S: usize = portable::READ_STREAMS;
+    const AHEAD: usize = 512;
+    // SAFETY: `S * part <= bytes.len()` and `part` is a multiple of 64, so every 64-byte load
+    // at `s * part + i`, `i < part`, is inside `bytes`; prefetch addresses are computed with
+    // `wrapping_add` and never dereferenced.
+    unsafe {
+        let p = bytes.as_ptr();
+        let mut acc = [_mm256_setzero_si256(); S];
+        let mut i = 0;
+        while i < part {
+            for (s, a) in acc.iter_mut().enumerate() {
+                let q = p.add(s * part + i);
+                _mm_prefetch(q.wrapping_add(AHEAD) as *const i8, _MM_HINT_T0);
+                let v0 = _mm256_loadu_si256(q as *const __m256i);
+                let v1 = _mm256_loadu_si256(q.add(32) as *const __m256i);
+                *a = _mm256_xor_si256(*a, _mm256_xor_si256(v0, v1));
+            }
+            i += 64;
+        }
+        let mut all = _mm256_setzero_si256();
+        for a in acc {
+            all = _mm256_xor_si256(all, a);
+        }
+        let mut lanes = [0u64; 4];
+        _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, all);
+        lanes.iter().fold(0, |x, y| x ^ y)
     }
 }

@@ -5,11 +5,19 @@
 //! running sum `l` and pooled sum `G = sum_p exp(s_p - m) F_p` are updated, rescaling when the
 //! max grows. At the end `G / l` is the attention-weighted mean token, and the value projection
 //! of head h applies to it once (`W_v` is linear), so a frame never has to be stored.
+//!
+//! Tokens are taken in blocks of up to [`BLOCK`]: all scores of a block at once (each load of
+//! a score vector or a token feeds several FMAs), then the block pooled into each `G` in one
+//! pass over it. The arithmetic is exactly that of token by token, so a frame gives the same
+//! bits however it is chunked.
 
 use crate::blob::{MatF16, MatF32};
 use crate::config::{Config, Projector};
 use crate::kernels;
 use crate::math::exp;
+
+/// Tokens per block.
+pub(crate) const BLOCK: usize = 8;
 
 fn dims(c: &Config) -> (usize, usize) {
     match c.projector {
@@ -18,7 +26,14 @@ fn dims(c: &Config) -> (usize, usize) {
     }
 }
 
-/// Work layout: `max[R] | sum[R] | score[R] | pooled[R * E]`, R = queries x heads.
+/// Work length: see [`split`].
+pub(crate) fn work_len(queries: usize, heads: usize, embed_dim: usize) -> usize {
+    queries * heads * (2 + BLOCK + embed_dim)
+}
+
+/// Work layout: `max[R] | sum[R] | score[R * BLOCK] | pooled[R * E]`, R = queries x heads,
+/// score pair-major, pooled head-major (`h * queries + q`), so one head's pooled tokens are
+/// contiguous for the value projection.
 fn split<'a>(
     c: &Config,
     work: &'a mut [f32],
@@ -27,7 +42,7 @@ fn split<'a>(
     let r = k * h;
     let (max, rest) = work.split_at_mut(r);
     let (sum, rest) = rest.split_at_mut(r);
-    let (score, pooled) = rest.split_at_mut(r);
+    let (score, pooled) = rest.split_at_mut(r * BLOCK);
     (max, sum, score, pooled)
 }
 
@@ -38,24 +53,45 @@ pub(super) fn begin(c: &Config, work: &mut [f32]) {
     pooled.fill(0.0);
 }
 
-pub(super) fn push_token(c: &Config, scores: &MatF32<'_>, token: &[f32], work: &mut [f32]) {
+/// Folds whole tokens (`tokens.len()` a multiple of E, checked by the caller) into the frame.
+pub(super) fn push_tokens(c: &Config, scores: &MatF32<'_>, tokens: &[f32], work: &mut [f32]) {
     let e = c.embed_dim;
-    let (max, sum, score, pooled) = split(c, work);
-    for (r, s) in score.iter_mut().enumerate() {
-        *s = kernels::dot_f32(scores.row(r), token);
+    if e == 0 {
+        return;
     }
-    for (r, g) in pooled.chunks_exact_mut(e).enumerate() {
-        let s = score[r];
-        if s > max[r] {
-            // New max: the old terms shrink by exp(m_old - s) (zero on the first token).
-            let shrink = exp(max[r] - s);
-            sum[r] = sum[r] * shrink + 1.0;
-            kernels::scale_add(g, shrink, 1.0, token);
-            max[r] = s;
-        } else {
-            let weight = exp(s - max[r]);
-            sum[r] += weight;
-            kernels::scale_add(g, 1.0, weight, token);
+    for block in tokens.chunks(BLOCK * e) {
+        push_block(c, scores, block, work);
+    }
+}
+
+fn push_block(c: &Config, scores: &MatF32<'_>, block: &[f32], work: &mut [f32]) {
+    let (queries, heads) = dims(c);
+    let e = c.embed_dim;
+    let n = block.len() / e;
+    let (max, sum, score, pooled) = split(c, work);
+    let pairs = queries * heads;
+    // score[r * n + t] = u_r . F_t
+    kernels::scores(&scores.data[..pairs * e], block, e, &mut score[..pairs * n]);
+    for q in 0..queries {
+        for h in 0..heads {
+            let r = q * heads + h;
+            // Token by token, as a stream would: the rescale factor and weight of each.
+            let (mut shrink, mut weight) = ([1f32; BLOCK], [0f32; BLOCK]);
+            for t in 0..n {
+                let s = score[r * n + t];
+                if s > max[r] {
+                    // New max: the old terms shrink by exp(m_old - s) (zero on the first token).
+                    shrink[t] = exp(max[r] - s);
+                    weight[t] = 1.0;
+                    sum[r] = sum[r] * shrink[t] + 1.0;
+                    max[r] = s;
+                } else {
+                    weight[t] = exp(s - max[r]);
+                    sum[r] += weight[t];
+                }
+            }
+            let g = &mut pooled[(h * queries + q) * e..(h * queries + q + 1) * e];
+            kernels::pool(g, &shrink[..n], &weight[..n], block);
         }
     }
 }
@@ -65,18 +101,18 @@ pub(super) fn finish(c: &Config, value: &MatF16<'_>, bottleneck: &mut [f32], wor
     let e = c.embed_dim;
     let hd = e / heads.max(1);
     let (_, sum, _, pooled) = split(c, work);
-    for (g, l) in pooled.chunks_exact_mut(e).zip(sum.iter()) {
-        let inv = 1.0 / *l;
-        g.iter_mut().for_each(|x| *x *= inv);
+    for q in 0..k {
+        for h in 0..heads {
+            let inv = 1.0 / sum[q * heads + h];
+            let g = &mut pooled[(h * k + q) * e..(h * k + q + 1) * e];
+            g.iter_mut().for_each(|x| *x *= inv);
+        }
     }
-    // Head h of query q: W_v[h rows] (hd x E) times the pooled token of (q, h). Looping heads
-    // outside keeps one head's block of W_v hot in cache for all queries.
+    // Head h of query q: W_v[h rows] (hd x E) times the pooled token of (q, h), written to
+    // bottleneck[q * E + h * hd..]; one head's block of W_v against all queries at once.
     for h in 0..heads {
         let block = value.rows_slice(h * hd, hd);
-        for q in 0..k {
-            let g = &pooled[(q * heads + h) * e..(q * heads + h + 1) * e];
-            let out = &mut bottleneck[q * e + h * hd..q * e + (h + 1) * hd];
-            kernels::gemv(block.data, hd, e, g, &[], out);
-        }
+        let g = &pooled[h * k * e..(h + 1) * k * e];
+        kernels::gemm(block.data, hd, e, g, k, &[], &mut bottleneck[h * hd..], e);
     }
 }

@@ -17,23 +17,31 @@ pub(crate) fn begin(w: &W<'_>, c: &Config, work: &mut [f32]) {
     }
 }
 
-/// Folds token `index` (E finite values) into the frame.
-pub(crate) fn push_token(
+pub(crate) use cross_attention::work_len as cap_work_len;
+pub(crate) use pure_attention::BLOCK as PAP_BLOCK;
+pub(crate) use self_attention::ROWS as SAP_ROWS;
+
+/// Folds tokens `index..` (whole tokens of E finite values each) into the frame.
+pub(crate) fn push_tokens(
     w: &W<'_>,
     c: &Config,
     index: usize,
-    token: &[f32],
+    tokens: &[f32],
     bottleneck: &mut [f32],
     work: &mut [f32],
 ) {
+    let e = c.embed_dim;
+    if e == 0 {
+        return;
+    }
     match w {
-        W::CrossAttention { scores, .. } => cross_attention::push_token(c, scores, token, work),
-        W::PureAttention { scores } => {
-            pure_attention::push_token(c, scores, index, token, bottleneck)
-        }
-        W::Patchwise { reduce } => patchwise::push_token(reduce, index, token, bottleneck),
+        W::CrossAttention { scores, .. } => cross_attention::push_tokens(c, scores, tokens, work),
+        W::Patchwise { reduce } => patchwise::push_tokens(reduce, index, tokens, bottleneck),
         W::SelfAttention { query, key, value } => {
-            self_attention::push_token(c, query, key, value, index, token, work)
+            self_attention::push_tokens(c, query, key, value, index, tokens, work)
+        }
+        W::PureAttention { scores } => {
+            pure_attention::push_tokens(c, scores, index, tokens, bottleneck, work)
         }
     }
 }

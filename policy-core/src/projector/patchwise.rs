@@ -4,15 +4,19 @@
 use crate::blob::Linear;
 use crate::kernels;
 
-pub(super) fn push_token(reduce: &Linear<'_>, index: usize, token: &[f32], bottleneck: &mut [f32]) {
-    let d = reduce.weight.rows;
-    let out = &mut bottleneck[index * d..(index + 1) * d];
-    kernels::gemv(
-        reduce.weight.data,
-        d,
-        reduce.weight.cols,
-        token,
-        reduce.bias,
-        out,
-    );
+/// Tokens `index..` (whole tokens, `tokens.len()` a multiple of E) into their rows of the
+/// bottleneck, all at once (each weight converted once per four tokens).
+pub(super) fn push_tokens(
+    reduce: &Linear<'_>,
+    index: usize,
+    tokens: &[f32],
+    bottleneck: &mut [f32],
+) {
+    let (d, e) = (reduce.weight.rows, reduce.weight.cols);
+    if e == 0 {
+        return;
+    }
+    let n = tokens.len() / e;
+    let out = &mut bottleneck[index * d..(index + n) * d];
+    kernels::gemm(reduce.weight.data, d, e, tokens, n, reduce.bias, out, d);
 }

@@ -15,7 +15,10 @@ fn dims(c: &Config) -> (usize, usize) {
     }
 }
 
-/// Work layout: `Q[P x d] | K[P x d] | V[P x dv] | row[P]`.
+/// Query rows scored at once in `finish`.
+pub(crate) const ROWS: usize = 4;
+
+/// Work layout: `Q[P x d] | K[P x d] | V[P x dv] | rows[ROWS x P]`.
 fn split<'a>(
     c: &Config,
     work: &'a mut [f32],
@@ -28,57 +31,48 @@ fn split<'a>(
     (q, k, v, row)
 }
 
-pub(super) fn push_token(
+/// Projects tokens `index..` (whole tokens) to their rows of Q, K and V, all tokens of the
+/// chunk against each weight matrix at once.
+pub(super) fn push_tokens(
     c: &Config,
     query: &Linear<'_>,
     key: &Linear<'_>,
     value: &Linear<'_>,
     index: usize,
-    token: &[f32],
+    tokens: &[f32],
     work: &mut [f32],
 ) {
     let (d, dv) = dims(c);
     let e = c.embed_dim;
+    if e == 0 {
+        return;
+    }
+    let n = tokens.len() / e;
     let (q, k, v, _) = split(c, work);
-    kernels::gemv(
-        query.weight.data,
-        d,
-        e,
-        token,
-        query.bias,
-        &mut q[index * d..(index + 1) * d],
-    );
-    kernels::gemv(
-        key.weight.data,
-        d,
-        e,
-        token,
-        key.bias,
-        &mut k[index * d..(index + 1) * d],
-    );
-    kernels::gemv(
-        value.weight.data,
-        dv,
-        e,
-        token,
-        value.bias,
-        &mut v[index * dv..(index + 1) * dv],
-    );
+    for (m, out, width) in [(query, q, d), (key, k, d), (value, v, dv)] {
+        let out = &mut out[index * width..(index + n) * width];
+        kernels::gemm(m.weight.data, width, e, tokens, n, m.bias, out, width);
+    }
 }
 
 pub(super) fn finish(c: &Config, bottleneck: &mut [f32], work: &mut [f32]) {
     let (d, dv) = dims(c);
-    let (q, k, v, row) = split(c, work);
+    let p = c.tokens;
+    if d == 0 || dv == 0 || p == 0 {
+        return;
+    }
+    let (q, k, v, rows) = split(c, work);
     let scale = 1.0 / crate::math::sqrt(d as f32);
-    for (i, out) in bottleneck.chunks_exact_mut(dv).enumerate() {
-        let qi = &q[i * d..(i + 1) * d];
-        for (j, a) in row.iter_mut().enumerate() {
-            *a = kernels::dot_f32(qi, &k[j * d..(j + 1) * d]) * scale;
-        }
-        softmax(row);
-        out.fill(0.0);
-        for (a, vj) in row.iter().zip(v.chunks_exact(dv)) {
-            kernels::scale_add(out, 1.0, *a, vj);
+    // ROWS queries at a time against all keys (each key load feeds several queries).
+    for (b, outs) in bottleneck[..p * dv].chunks_mut(ROWS * dv).enumerate() {
+        let n = outs.len() / dv;
+        let qb = &q[b * ROWS * d..(b * ROWS + n) * d];
+        kernels::scores(qb, &k[..p * d], d, &mut rows[..n * p]);
+        for (row, out) in rows.chunks_exact_mut(p).zip(outs.chunks_exact_mut(dv)) {
+            row.iter_mut().for_each(|a| *a *= scale);
+            softmax(row);
+            out.fill(0.0);
+            kernels::pool(out, &[], row, &v[..p * dv]);
         }
     }
 }

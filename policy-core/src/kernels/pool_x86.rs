@@ -1,0 +1,152 @@
+//! AVX2 + FMA kernels for attention over a block of tokens: the scores of several query rows
+//! against several tokens at once (each load feeds several FMAs), and the weighted pooling of
+//! the tokens into an accumulator row (one pass over the row per four tokens).
+
+use core::arch::x86_64::*;
+
+use super::portable;
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn hsum(v: __m256) -> f32 {
+    let lo = _mm256_castps256_ps128(v);
+    let hi = _mm256_extractf128_ps(v, 1);
+    let s = _mm_add_ps(lo, hi);
+    let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+    let s = _mm_add_ss(s, _mm_shuffle_ps(s, s, 1));
+    _mm_cvtss_f32(s)
+}
+
+/// `M` rows of `a` from `i0` against `N` rows of `b` from `j0`. Every score is formed the
+/// same way whatever the tile (one accumulator, columns in order, the same reduction), so a
+/// score does not depend on how the tokens were blocked.
+///
+/// # Safety
+/// The features are available; the rows are inside `a` and `b` (each `k` long) and every
+/// `out[i * n + j]` written is inside `out`.
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn score_tile<const M: usize, const N: usize>(
+    a: &[f32],
+    b: &[f32],
+    k: usize,
+    i0: usize,
+    j0: usize,
+    n: usize,
+    out: &mut [f32],
+) {
+    let main = k / 8 * 8;
+    let (ap, bp) = (a.as_ptr(), b.as_ptr());
+    let mut acc = [[_mm256_setzero_ps(); N]; M];
+    let mut c = 0;
+    // SAFETY: rows i0..i0+M of `a` and j0..j0+N of `b` are inside the slices (the caller's
+    // contract) and `c + 8 <= main <= k`.
+    unsafe {
+        while c < main {
+            let av: [__m256; M] =
+                core::array::from_fn(|i| _mm256_loadu_ps(ap.add((i0 + i) * k + c)));
+            for j in 0..N {
+                let bv = _mm256_loadu_ps(bp.add((j0 + j) * k + c));
+                for i in 0..M {
+                    acc[i][j] = _mm256_fmadd_ps(av[i], bv, acc[i][j]);
+                }
+            }
+            c += 8;
+        }
+    }
+    for i in 0..M {
+        for j in 0..N {
+            let (r, q) = (i0 + i, j0 + j);
+            let (ar, br) = (&a[r * k..(r + 1) * k], &b[q * k..(q + 1) * k]);
+            let mut s = hsum(acc[i][j]);
+            for (x, y) in ar[main..].iter().zip(&br[main..]) {
+                s += x * y;
+            }
+            out[r * n + q] = s;
+        }
+    }
+}
+
+/// [`portable::scores`]: two rows of `a` against four of `b` per tile.
+///
+/// # Safety
+/// AVX2 and FMA are available.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn scores(a: &[f32], b: &[f32], k: usize, out: &mut [f32]) {
+    if k == 0 {
+        return;
+    }
+    let (m, n) = (a.len() / k, b.len() / k);
+    if !matches!(m.checked_mul(n), Some(mn) if mn <= out.len()) {
+        return portable::scores(a, b, k, out);
+    }
+    // SAFETY (every tile): rows below m of `a` and below n of `b`, outputs below m * n.
+    let mut i = 0;
+    while i + 2 <= m {
+        let mut j = 0;
+        while j + 4 <= n {
+            unsafe { score_tile::<2, 4>(a, b, k, i, j, n, out) };
+            j += 4;
+        }
+        while j < n {
+            unsafe { score_tile::<2, 1>(a, b, k, i, j, n, out) };
+            j += 1;
+        }
+        i += 2;
+    }
+    if i < m {
+        let mut j = 0;
+        while j + 4 <= n {
+            unsafe { score_tile::<1, 4>(a, b, k, i, j, n, out) };
+            j += 4;
+        }
+        while j < n {
+            unsafe { score_tile::<1, 1>(a, b, k, i, j, n, out) };
+            j += 1;
+        }
+    }
+}
+
+/// [`portable::pool`] with the accumulator row kept in registers across the tokens: per
+/// element the same operations in the same order as [`super::x86::scale_add`] token by token
+/// (`g * s` then a fused `+ w * b`; a factor of 1 is skipped, which is exact).
+///
+/// # Safety
+/// AVX2 and FMA are available.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn pool(g: &mut [f32], s: &[f32], w: &[f32], b: &[f32]) {
+    let k = g.len();
+    if k == 0 {
+        return;
+    }
+    let nt = w.len().min(b.len() / k);
+    let rescale = s.iter().take(nt).any(|x| *x != 1.0);
+    let main = k / 8 * 8;
+    let (gp, bp) = (g.as_mut_ptr(), b.as_ptr());
+    // SAFETY: offsets into `g` stay below `main <= k = g.len()`; token rows t < nt lie inside
+    // `b` (nt * k <= b.len()).
+    unsafe {
+        let mut c = 0;
+        while c < main {
+            let mut acc = _mm256_loadu_ps(gp.add(c));
+            for (t, wt) in w.iter().enumerate().take(nt) {
+                if rescale {
+                    acc = _mm256_mul_ps(acc, _mm256_set1_ps(s.get(t).copied().unwrap_or(1.0)));
+                }
+                let x = _mm256_loadu_ps(bp.add(t * k + c));
+                acc = _mm256_fmadd_ps(_mm256_set1_ps(*wt), x, acc);
+            }
+            _mm256_storeu_ps(gp.add(c), acc);
+            c += 8;
+        }
+    }
+    // The columns past the last multiple of 8 as `scale_add`'s scalar tail does them.
+    for c in main..k {
+        let mut x = g[c];
+        for (t, wt) in w.iter().enumerate().take(nt) {
+            x = s.get(t).copied().unwrap_or(1.0) * x + wt * b[t * k + c];
+        }
+        g[c] = x;
+    }
+}

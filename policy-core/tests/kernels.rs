@@ -1,0 +1,397 @@
+//! The dispatching kernels (the fast path where the CPU has one) against the portable ones,
+//! over sizes that hit every tail: columns not a multiple of 8, 16 or 32, rows not a multiple
+//! of 4, and inputs large enough to take the fallbacks.
+//!
+//! Run with `--features std` so the x86 kernels are detected at run time (without it a
+//! no_std build uses them only when compiled with the target features).
+//!
+//! Tolerances: both paths form every product `w * x` exactly (f16 -> f32 is exact and FMA
+//! does not round the product; the portable path rounds it once), and differ only in how the
+//! sum is associated. Recursive summation of n terms errs by at most `n * u * sum |terms|`
+//! (u = 2^-24) per path, so two paths differ by at most `2 n u sum |w x|` (plus the rounding
+//! of each product, covered by the same bound).
+
+use half::f16;
+use policy_core::kernels::{self, portable};
+
+/// SplitMix64.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [-1, 1).
+    fn uniform(&mut self) -> f32 {
+        (self.next() >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+    }
+
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+
+    /// A finite f16 of any kind: normal, subnormal, zero, either sign, now and then the
+    /// largest ones.
+    fn weight(&mut self) -> f16 {
+        match self.below(16) {
+            0 => f16::from_bits(self.next() as u16 & 0x83ff), // subnormal or zero
+            1 => f16::from_bits(0x7bff ^ (self.next() as u16 & 0x8000)), // +-65504
+            _ => f16::from_f32(self.uniform() * 0.05),
+        }
+    }
+}
+
+fn sum_abs(w: &[f16], x: &[f32]) -> f32 {
+    w.iter().zip(x).map(|(a, b)| (a.to_f32() * b).abs()).sum()
+}
+
+fn close(fast: f32, slow: f32, n: usize, scale: f32) -> bool {
+    let bound = 2.0 * n as f32 * f32::EPSILON / 2.0 * scale;
+    (fast - slow).abs() <= bound.max(f32::MIN_POSITIVE)
+}
+
+fn check_gemv(rng: &mut Rng, rows: usize, cols: usize, x_scale: f32) {
+    let w: Vec<f16> = (0..rows * cols).map(|_| rng.weight()).collect();
+    let x: Vec<f32> = (0..cols).map(|_| rng.uniform() * x_scale).collect();
+    let bias: Vec<f32> = (0..rows).map(|_| rng.uniform()).collect();
+    let mut fast = vec![f32::NAN; rows];
+    let mut slow = vec![f32::NAN; rows];
+    kernels::gemv(&w, rows, cols, &x, &bias, &mut fast);
+    portable::gemv(&w, rows, cols, &x, &bias, &mut slow);
+    for r in 0..rows {
+        let row = &w[r * cols..(r + 1) * cols];
+        let scale = sum_abs(row, &x) + bias[r].abs();
+        assert!(
+            close(fast[r], slow[r], cols + 1, scale),
+            "gemv {rows}x{cols} (x scale {x_scale}) row {r}: fast {} portable {} (sum |wx| {scale})",
+            fast[r],
+            slow[r]
+        );
+    }
+}
+
+#[test]
+fn gemv_matches_portable_on_random_shapes() {
+    println!("backend {:?}", kernels::backend());
+    let mut rng = Rng(1);
+    for _ in 0..300 {
+        let rows = 1 + rng.below(70);
+        let cols = 1 + rng.below(300);
+        check_gemv(&mut rng, rows, cols, 1.0);
+    }
+}
+
+#[test]
+fn gemv_matches_portable_on_model_shapes() {
+    let mut rng = Rng(2);
+    for (rows, cols) in [
+        (3072, 1184),
+        (1024, 3072),
+        (96, 768),
+        (4, 768),
+        (8, 768),
+        (67, 4097),
+    ] {
+        check_gemv(&mut rng, rows, cols, 2.0);
+    }
+}
+
+#[test]
+fn gemv_matches_portable_with_large_or_odd_inputs() {
+    let mut rng = Rng(3);
+    // |x| beyond the integer route's bound, and columns beyond its copy of x.
+    check_gemv(&mut rng, 37, 200, 1.0e5);
+    check_gemv(&mut rng, 9, 4096 + 64, 1.0);
+    // Tiny x (subnormal products) and exact zeros.
+    check_gemv(&mut rng, 12, 96, 1.0e-36);
+    check_gemv(&mut rng, 12, 96, 0.0);
+}
+
+#[test]
+fn gemv_propagates_non_finite_inputs_like_portable() {
+    let mut rng = Rng(4);
+    let (rows, cols) = (16, 64);
+    let w: Vec<f16> = (0..rows * cols).map(|_| rng.weight()).collect();
+    for bad in [f32::NAN, f32::INFINITY] {
+        let mut x: Vec<f32> = (0..cols).map(|_| rng.uniform()).collect();
+        x[5] = bad;
+        let (mut fast, mut slow) = (vec![0.0; rows], vec![0.0; rows]);
+        kernels::gemv(&w, rows, cols, &x, &[], &mut fast);
+        portable::gemv(&w, rows, cols, &x, &[], &mut slow);
+        for r in 0..rows {
+            assert_eq!(
+                fast[r].is_finite(),
+                slow[r].is_finite(),
+                "row {r} with x = {bad}"
+            );
+        }
+    }
+}
+
+#[test]
+fn gemv_clamps_to_short_buffers() {
+    let w = vec![f16::ONE; 10 * 8];
+    let x = vec![1.0; 8];
+    // Fewer outputs than rows, fewer weights than rows * cols, short x: never reads past.
+    let mut y = vec![0.0; 3];
+    kernels::gemv(&w, 10, 8, &x, &[], &mut y);
+    assert_eq!(y, [8.0; 3]);
+    let mut y = vec![0.0; 10];
+    kernels::gemv(&w[..20], 10, 8, &x, &[], &mut y);
+    kernels::gemv(&w, 10, 8, &x[..3], &[], &mut y);
+}
+
+#[test]
+fn xor_read_matches_portable_and_a_plain_fold() {
+    let mut rng = Rng(5);
+    for len in [
+        0,
+        1,
+        7,
+        8,
+        63,
+        64,
+        511,
+        512,
+        513,
+        4096 + 3,
+        100_003,
+        1 << 20,
+    ] {
+        let bytes: Vec<u8> = (0..len).map(|_| rng.next() as u8).collect();
+        let plain = portable::xor_words(&bytes);
+        assert_eq!(kernels::xor_read(&bytes), plain, "len {len}");
+        assert_eq!(portable::xor_read(&bytes), plain, "len {len}");
+    }
+}
+
+fn ulps(a: f32, b: f32) -> f32 {
+    if a == b || (a.is_nan() && b.is_nan()) {
+        return 0.0;
+    }
+    (a - b).abs() / (b.abs() * f32::EPSILON / 2.0).max(f32::MIN_POSITIVE)
+}
+
+/// Values over the ranges the model feeds: softmax arguments (<= 0), gate pre-activations, and
+/// the edges (under- and overflow, NaN).
+fn activation_inputs(rng: &mut Rng) -> Vec<f32> {
+    let mut v: Vec<f32> = (0..5000)
+        .map(|i| rng.uniform() * [1.0, 10.0, 90.0][i % 3])
+        .collect();
+    v.extend([
+        0.0, -0.0, 1e-30, -1e-30, 0.125, -0.125, 0.1249, 88.3, -87.3, -87.4, -200.0, 200.0,
+    ]);
+    v.extend([f32::INFINITY, f32::NEG_INFINITY, f32::NAN]);
+    v
+}
+
+#[test]
+fn exp_is_within_two_ulp_of_libm_and_matches_its_twin() {
+    use policy_core::kernels::exp;
+    let mut rng = Rng(6);
+    let x = activation_inputs(&mut rng);
+    for shift in [0.0, 3.5] {
+        let mut fast = x.clone();
+        let sum = kernels::exp_shifted(&mut fast, shift);
+        let mut want_sum = 0.0f64;
+        for (i, (&xi, &f)) in x.iter().zip(&fast).enumerate() {
+            let arg = xi - shift;
+            let twin = exp::exp(arg);
+            let libm = libm::expf(arg);
+            // Outside the normal range the kernel gives 0 / infinity by definition.
+            if !(-87.33..=88.37).contains(&arg) {
+                assert_eq!(f.to_bits(), twin.to_bits(), "exp({arg}) lane {i}");
+                continue;
+            }
+            assert!(ulps(f, libm) <= 2.0, "exp({arg}) = {f}, libm {libm}");
+            assert!(ulps(f, twin) <= 2.0, "exp({arg}) = {f}, twin {twin}");
+            assert!(
+                ulps(twin, libm) <= 2.0,
+                "twin exp({arg}) = {twin}, libm {libm}"
+            );
+            want_sum += f as f64;
+        }
+        if sum.is_finite() {
+            assert!(((sum as f64) - want_sum).abs() <= 1e-5 * want_sum.abs());
+        }
+    }
+}
+
+#[test]
+fn sigmoid_and_tanh_match_libm() {
+    use policy_core::kernels::exp;
+    let mut rng = Rng(7);
+    let x = activation_inputs(&mut rng);
+    let mut s = x.clone();
+    kernels::sigmoid_in_place(&mut s);
+    let mut t = x.clone();
+    kernels::tanh_in_place(&mut t);
+    for (i, &xi) in x.iter().enumerate() {
+        if xi.is_nan() {
+            assert!(s[i].is_nan() && t[i].is_nan());
+            continue;
+        }
+        let want_s = 1.0 / (1.0 + libm::exp(-xi as f64));
+        let want_t = libm::tanh(xi as f64);
+        // Sigmoid: a few ulp of its value; below f32's normal range it may flush to 0.
+        let es = (s[i] as f64 - want_s).abs();
+        let bound = 4e-7 * want_s + f32::MIN_POSITIVE as f64;
+        assert!(es <= bound, "sigmoid({xi}) = {} want {want_s}", s[i]);
+        // Tanh: 1 - 2 / (e + 1) cancels to a few ulp of 1 absolute, at most ~2^3 relative
+        // at |x| = 1/8, where the Taylor series takes over.
+        let et = (t[i] as f64 - want_t).abs();
+        assert!(
+            et <= 1e-6 * want_t.abs().max(1e-30),
+            "tanh({xi}) = {} want {want_t}",
+            t[i]
+        );
+        assert!(ulps(s[i], exp::sigmoid(xi)) <= 4.0, "sigmoid twin at {xi}");
+        // The twin rounds without FMA; through the cancellation that is the same bound.
+        let twin = exp::tanh(xi) as f64;
+        assert!(
+            (t[i] as f64 - twin).abs() <= 1e-6 * twin.abs().max(1e-30),
+            "tanh twin at {xi}"
+        );
+    }
+}
+
+fn dot64(a: &[f32], b: &[f32]) -> (f64, f64) {
+    let exact = a.iter().zip(b).map(|(x, y)| *x as f64 * *y as f64).sum();
+    let mag = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (*x as f64 * *y as f64).abs())
+        .sum();
+    (exact, mag)
+}
+
+#[test]
+fn scores_match_portable_and_f64() {
+    let mut rng = Rng(8);
+    for _ in 0..200 {
+        let (m, n, k) = (1 + rng.below(20), 1 + rng.below(11), 1 + rng.below(100));
+        let a: Vec<f32> = (0..m * k).map(|_| rng.uniform() * 3.0).collect();
+        let b: Vec<f32> = (0..n * k).map(|_| rng.uniform() * 3.0).collect();
+        let (mut fast, mut slow) = (vec![f32::NAN; m * n], vec![f32::NAN; m * n]);
+        kernels::scores(&a, &b, k, &mut fast);
+        portable::scores(&a, &b, k, &mut slow);
+        for i in 0..m {
+            for j in 0..n {
+                let (exact, mag) = dot64(&a[i * k..(i + 1) * k], &b[j * k..(j + 1) * k]);
+                // Each path: products rounded at most once, n-term summation (see the top).
+                let bound = 2.0 * k as f64 * f32::EPSILON as f64 * mag + 1e-30;
+                for (name, got) in [("fast", fast[i * n + j]), ("portable", slow[i * n + j])] {
+                    let err = (got as f64 - exact).abs();
+                    assert!(
+                        err <= bound,
+                        "{name} scores {m}x{n}x{k} [{i},{j}]: {got} vs {exact}"
+                    );
+                }
+            }
+        }
+    }
+    // A too-short output is filled as far as it reaches, never past.
+    let mut short = vec![0.0; 3];
+    kernels::scores(&[1.0; 8], &[1.0; 16], 4, &mut short);
+    assert_eq!(short, [4.0; 3]);
+}
+
+#[test]
+fn pool_matches_portable_and_scale_add_token_by_token() {
+    let mut rng = Rng(9);
+    for case in 0..200 {
+        let (k, nt) = (1 + rng.below(100), rng.below(11));
+        // Some blocks without any rescale (the kernel's fast case), some with.
+        let s: Vec<f32> = (0..nt)
+            .map(|_| {
+                if case % 2 == 0 || rng.below(3) > 0 {
+                    1.0
+                } else {
+                    rng.uniform().abs()
+                }
+            })
+            .collect();
+        let w: Vec<f32> = (0..nt).map(|_| rng.uniform().abs()).collect();
+        let b: Vec<f32> = (0..nt * k).map(|_| rng.uniform() * 3.0).collect();
+        let g0: Vec<f32> = (0..k).map(|_| rng.uniform()).collect();
+        let (mut fast, mut slow, mut steps) = (g0.clone(), g0.clone(), g0.clone());
+        kernels::pool(&mut fast, &s, &w, &b);
+        portable::pool(&mut slow, &s, &w, &b);
+        for t in 0..nt {
+            kernels::scale_add(&mut steps, s[t], w[t], &b[t * k..(t + 1) * k]);
+        }
+        // The fast kernel is the dispatching scale_add, token by token, bit for bit.
+        assert_eq!(fast, steps, "pool k {k} nt {nt}");
+        for c in 0..k {
+            let (mut exact, mut mag) = (g0[c] as f64, g0[c].abs() as f64);
+            for t in 0..nt {
+                exact = s[t] as f64 * exact + w[t] as f64 * b[t * k + c] as f64;
+                mag = s[t] as f64 * mag + (w[t] as f64 * b[t * k + c] as f64).abs();
+            }
+            let bound = 2.0 * (nt + 1) as f64 * f32::EPSILON as f64 * mag + 1e-30;
+            assert!(
+                (slow[c] as f64 - exact).abs() <= bound,
+                "portable pool k {k} col {c}"
+            );
+        }
+    }
+}
+
+#[test]
+fn scores_do_not_depend_on_the_blocking() {
+    let mut rng = Rng(10);
+    let (m, n, k) = (16, 11, 77);
+    let a: Vec<f32> = (0..m * k).map(|_| rng.uniform()).collect();
+    let b: Vec<f32> = (0..n * k).map(|_| rng.uniform()).collect();
+    let mut whole = vec![0.0; m * n];
+    kernels::scores(&a, &b, k, &mut whole);
+    for j in 0..n {
+        let mut one = vec![0.0; m];
+        kernels::scores(&a, &b[j * k..(j + 1) * k], k, &mut one);
+        for i in 0..m {
+            assert_eq!(
+                one[i].to_bits(),
+                whole[i * n + j].to_bits(),
+                "score [{i},{j}]"
+            );
+        }
+    }
+}
+
+#[test]
+fn gemm_matches_portable_and_its_columns_are_gemv_independent_of_n() {
+    let mut rng = Rng(11);
+    for _ in 0..100 {
+        let (rows, cols, n) = (1 + rng.below(20), 1 + rng.below(90), 1 + rng.below(9));
+        let w: Vec<f16> = (0..rows * cols).map(|_| rng.weight()).collect();
+        let x: Vec<f32> = (0..n * cols).map(|_| rng.uniform()).collect();
+        let bias: Vec<f32> = (0..rows).map(|_| rng.uniform()).collect();
+        let ldy = rows + rng.below(3);
+        let (mut fast, mut slow) = (vec![0.0; n * ldy], vec![0.0; n * ldy]);
+        kernels::gemm(&w, rows, cols, &x, n, &bias, &mut fast, ldy);
+        portable::gemm(&w, rows, cols, &x, n, &bias, &mut slow, ldy);
+        for v in 0..n {
+            let xv = &x[v * cols..(v + 1) * cols];
+            let mut single = vec![0.0; rows];
+            kernels::gemm(&w, rows, cols, xv, 1, &bias, &mut single, rows);
+            for r in 0..rows {
+                let (f, p) = (fast[v * ldy + r], slow[v * ldy + r]);
+                let scale = sum_abs(&w[r * cols..(r + 1) * cols], xv) + bias[r].abs();
+                assert!(
+                    close(f, p, cols + 1, scale),
+                    "gemm {rows}x{cols} n {n} [{v},{r}]"
+                );
+                assert_eq!(
+                    f.to_bits(),
+                    single[r].to_bits(),
+                    "gemm vector {v} alone, row {r}"
+                );
+            }
+        }
+    }
+}
