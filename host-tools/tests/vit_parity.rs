@@ -362,3 +362,54 @@ fn extract_writes_features_and_lists_unreadable_images() {
     assert_eq!(meta["num_patches"], "24");
     std::fs::remove_dir_all(&tmp).ok();
 }
+
+#[test]
+fn published_presets_run_at_paper_resolution() {
+    // ViT-S/14 with a 37 x 37 position grid (518 px training) at 224: dinov2's offset
+    // interpolation (16.1 / 37) and the antialiased one (registers) both land on 16 x 16.
+    for name in ["dinov2-vits14", "dinov2-vits14-reg"] {
+        let mut cfg = VitConfig::preset(name).unwrap();
+        cfg.depth = 1; // one block is enough to check shapes and the position path
+        let params = map_checkpoint(extract_cmd::random_checkpoint(&cfg).unwrap(), &cfg).unwrap();
+        let enc = VitEncoder::from_params(cfg.clone(), params, DType::F32).unwrap();
+        let x = Tensor::randn(0f32, 1f32, (1, 3, 224, 224), &Device::Cpu).unwrap();
+        let out = enc.forward(&x).unwrap();
+        assert_eq!(out.grid, (16, 16), "{name}");
+        assert_eq!(
+            out.features.dims(),
+            &[1, 256 + cfg.num_registers, 384],
+            "{name}"
+        );
+        assert_eq!(out.summary.dims(), &[1, 1, 384], "{name}");
+    }
+}
+
+#[test]
+fn extract_half_precision_writes_f16() {
+    let (image, _) = preprocess_refs();
+    let tmp = std::env::temp_dir().join(format!("vit_extract_half_{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).unwrap();
+    let m = manifest();
+    let mut args = ExtractArgs {
+        encoder: "dinov3-tiny".into(),
+        weights: dir().join(m["dinov3"]["weights"].as_str().unwrap()),
+        config: Some(dir().join(m["dinov3"]["config"].as_str().unwrap())),
+        inputs: vec![image.clone()],
+        output: tmp.join("f32.safetensors"),
+        batch_size: 1,
+        half: false,
+    };
+    extract_cmd::run(&args).unwrap();
+    args.half = true;
+    args.output = tmp.join("f16.safetensors");
+    extract_cmd::run(&args).unwrap();
+    let full = candle_core::safetensors::load(tmp.join("f32.safetensors"), &Device::Cpu).unwrap();
+    let half = candle_core::safetensors::load(tmp.join("f16.safetensors"), &Device::Cpu).unwrap();
+    assert_eq!(full["features"].dtype(), DType::F32);
+    assert_eq!(half["features"].dtype(), DType::F16);
+    // 48 x 80 input, patch 16: 3 x 5 patches + 4 storage tokens.
+    assert_eq!(half["features"].dims(), &[1, 19, 32]);
+    let err = max_abs(&half["features"], &full["features"]);
+    assert!(err < 5e-2, "f16 vs f32 features: {err:e}");
+    std::fs::remove_dir_all(&tmp).ok();
+}
