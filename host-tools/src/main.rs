@@ -1,12 +1,12 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use host_tools::{bench, commands, extract_cmd};
+use host_tools::{bench, commands, extract_cmd, maps_cmd};
 
 #[derive(Parser)]
 #[command(
     name = "policy-tools",
-    about = "navpolicy host tools: quantize, verify, inspect, bench, extract"
+    about = "navpolicy host tools: quantize, verify, inspect, bench, extract, maps"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -27,6 +27,8 @@ enum Command {
     Extract(extract_cmd::ExtractArgs),
     /// Time one ViT forward pass on random weights.
     BenchVit(extract_cmd::BenchVitArgs),
+    /// Draw the projector's maps (PAP attention, LPR magnitudes, CAP attention) over images.
+    Maps(maps_cmd::MapsArgs),
 }
 
 fn main() -> ExitCode {
@@ -44,6 +46,9 @@ fn main() -> ExitCode {
             .map(|_| true)
             .map_err(|e| e.to_string()),
         Command::BenchVit(a) => extract_cmd::run_bench(&a)
+            .map(|_| true)
+            .map_err(|e| e.to_string()),
+        Command::Maps(a) => maps_cmd::run_cli(&a)
             .map(|_| true)
             .map_err(|e| e.to_string()),
     };
