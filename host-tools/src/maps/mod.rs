@@ -450,11 +450,26 @@ pub fn draw(
 pub fn write_drawn(dir: &Path, stem: &str, drawn: &Drawn) -> Result<Vec<PathBuf>, MapsError> {
     let mut written = Vec::new();
     let save = |img: &RgbImage, path: PathBuf| -> Result<PathBuf, MapsError> {
-        img.save_with_format(&path, image::ImageFormat::Png)
-            .map_err(|e| MapsError::Image {
-                path: path.clone(),
-                message: e.to_string(),
-            })?;
+        let err = |m: String| MapsError::Image {
+            path: path.clone(),
+            message: m,
+        };
+        let file = std::fs::File::create(&path).map_err(|e| err(e.to_string()))?;
+        // Best compression: a map over a noisy camera frame compresses poorly otherwise.
+        let encoder = image::codecs::png::PngEncoder::new_with_quality(
+            std::io::BufWriter::new(file),
+            image::codecs::png::CompressionType::Best,
+            image::codecs::png::FilterType::Adaptive,
+        );
+        use image::ImageEncoder;
+        encoder
+            .write_image(
+                img.as_raw(),
+                img.width(),
+                img.height(),
+                image::ExtendedColorType::Rgb8,
+            )
+            .map_err(|e| err(e.to_string()))?;
         Ok(path)
     };
     for (k, img) in drawn.maps.iter().enumerate() {
