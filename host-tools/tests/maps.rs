@@ -366,7 +366,6 @@ fn images_through_the_encoder_give_k_maps_and_a_sheet_each() {
     // 358 x 240, plus the legend.
     let map = image::open(out.join("a_map1.png")).unwrap().to_rgb8();
     assert_eq!(map.dimensions(), (358, 240 + LEGEND_HEIGHT));
-    // The padding columns left of the image are black under the colour: darker than the image.
     let sheet = image::open(out.join("a_sheet.png")).unwrap().to_rgb8();
     assert_eq!(
         sheet.dimensions(),
@@ -729,4 +728,59 @@ fn bridge_log_frames_are_drawn_as_sent() {
         sources::from_bridge_log(&log_path, &model),
         Err(MapsError::Input(m)) if m.contains("model checksum")
     ));
+}
+
+#[test]
+fn extract_then_maps_uses_the_files_grid_registers_and_pictures() {
+    // DINOv2 with 4 registers: 4 x 6 patches + 4 registers = 28 tokens of 32.
+    let c = config(Projector::LinearPatchwise { dim: 3 }, 28);
+    let blob_path = tmp("reg.blob");
+    std::fs::write(&blob_path, blob(&c, &[])).unwrap();
+    let img = tmp("cam.png");
+    std::fs::copy(repo("weights/vit/camera_160x120.png"), &img).unwrap();
+    let feats = tmp("reg_features.safetensors");
+    let o = tools()
+        .args(["extract", "--encoder", "dinov2-vits14-reg", "--config"])
+        .arg(repo("weights/vit/dinov2_reg_config.json"))
+        .arg("--weights")
+        .arg(repo("weights/vit/dinov2_reg.safetensors"))
+        .arg(&img)
+        .arg("-o")
+        .arg(&feats)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = tmp("reg_maps");
+    let _ = std::fs::remove_dir_all(&out);
+    // No --grid, no --registers, no picture: all from the file's metadata; the encoder's
+    // geometry (no weights) places the grid on the letterboxed picture.
+    let o = tools()
+        .args(["maps", "--blob"])
+        .arg(&blob_path)
+        .arg("--features")
+        .arg(&feats)
+        .args(["--encoder", "dinov2-vits14-reg", "--config"])
+        .arg(repo("weights/vit/dinov2_reg_config.json"))
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let caption = std::fs::read_to_string(out.join("0000_cam.txt")).unwrap();
+    assert!(
+        caption.contains("grid 4x6 patches (24 patch tokens"),
+        "{caption}"
+    );
+    assert!(caption.contains("4 register tokens"), "{caption}");
+    assert!(caption.contains("letterboxed"), "{caption}");
+    assert!(
+        caption.contains("LPR: L2 norm of each patch's 3 projected values"),
+        "{caption}"
+    );
+    // LPR: one map per frame, same size as through the encoder directly.
+    let map = image::open(out.join("0000_cam_map1.png"))
+        .unwrap()
+        .to_rgb8();
+    assert_eq!(map.dimensions(), (358, 240 + LEGEND_HEIGHT));
+    assert!(!out.join("0000_cam_map2.png").exists());
 }
