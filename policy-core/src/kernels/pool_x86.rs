@@ -114,6 +114,7 @@ pub(super) unsafe fn scores(a: &[f32], b: &[f32], k: usize, out: &mut [f32]) {
 ///
 /// # Safety
 /// AVX2 and FMA are available.
+#[allow(clippy::needless_range_loop)]
 #[target_feature(enable = "avx2,fma")]
 pub(super) unsafe fn pool(g: &mut [f32], s: &[f32], w: &[f32], b: &[f32]) {
     let k = g.len();
@@ -124,22 +125,31 @@ pub(super) unsafe fn pool(g: &mut [f32], s: &[f32], w: &[f32], b: &[f32]) {
     let rescale = s.iter().take(nt).any(|x| *x != 1.0);
     let main = k / 8 * 8;
     let (gp, bp) = (g.as_mut_ptr(), b.as_ptr());
-    // SAFETY: offsets into `g` stay below `main <= k = g.len()`; token rows t < nt lie inside
-    // `b` (nt * k <= b.len()).
-    unsafe {
-        let mut c = 0;
-        while c < main {
-            let mut acc = _mm256_loadu_ps(gp.add(c));
-            for (t, wt) in w.iter().enumerate().take(nt) {
-                if rescale {
-                    acc = _mm256_mul_ps(acc, _mm256_set1_ps(s.get(t).copied().unwrap_or(1.0)));
+    // Tokens in groups of up to 8, their factors broadcast once per group, not per column.
+    let mut t0 = 0;
+    while t0 < nt {
+        let m = (nt - t0).min(8);
+        let wv: [__m256; 8] = core::array::from_fn(|t| _mm256_set1_ps(w[t0 + t.min(m - 1)]));
+        let sv: [__m256; 8] =
+            core::array::from_fn(|t| _mm256_set1_ps(s.get(t0 + t).copied().unwrap_or(1.0)));
+        // SAFETY: offsets into `g` stay below `main <= k = g.len()`; token rows
+        // t0 + t < nt lie inside `b` (nt * k <= b.len()).
+        unsafe {
+            let mut c = 0;
+            while c < main {
+                let mut acc = _mm256_loadu_ps(gp.add(c));
+                for t in 0..m {
+                    if rescale {
+                        acc = _mm256_mul_ps(acc, sv[t]);
+                    }
+                    let x = _mm256_loadu_ps(bp.add((t0 + t) * k + c));
+                    acc = _mm256_fmadd_ps(wv[t], x, acc);
                 }
-                let x = _mm256_loadu_ps(bp.add(t * k + c));
-                acc = _mm256_fmadd_ps(_mm256_set1_ps(*wt), x, acc);
+                _mm256_storeu_ps(gp.add(c), acc);
+                c += 8;
             }
-            _mm256_storeu_ps(gp.add(c), acc);
-            c += 8;
         }
+        t0 += m;
     }
     // The columns past the last multiple of 8 as `scale_add`'s scalar tail does them.
     for c in main..k {
