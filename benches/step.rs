@@ -1,0 +1,61 @@
+//! Criterion benchmarks of whole steps (`Model::step` on a whole f32 frame) for the paper's
+//! configurations (E=768, P=256, H=1024), next to the time to read the same blob once, which
+//! is the physical floor of a step. `policy-tools bench` prints the same comparison as a table.
+//!
+//!     cargo bench --bench step [-- cap_k4]
+
+use std::hint::black_box;
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use host_tools::bench::paper_configs;
+use host_tools::commands::{aligned_words, blob_bytes};
+use host_tools::synthetic::{random_blob, random_frame};
+use policy_core::{Episode, Features, Model, Odometry, PolarGoal};
+
+fn steps(c: &mut Criterion) {
+    for (name, config) in paper_configs() {
+        let blob = random_blob(&config, 7);
+        let words = aligned_words(&blob);
+        let bytes = blob_bytes(&words);
+        let model = Model::from_bytes(bytes).expect("a random blob of a paper config is valid");
+        let req = model.requirements();
+        let mut scratch = vec![0f32; req.scratch_f32];
+        let mut hidden = vec![0f32; req.hidden_f32];
+        let mut episode = Episode::new(&config, &mut hidden).expect("paper config");
+        episode
+            .start(PolarGoal { r: 50.0, phi: 0.5 })
+            .expect("finite goal");
+        let frame = random_frame(&config, 11);
+        let odom = Odometry {
+            x: 0.1,
+            y: 0.0,
+            theta: 0.0,
+            v: 0.4,
+            w: 0.0,
+        };
+
+        let mut group = c.benchmark_group(name);
+        group.throughput(Throughput::Bytes(bytes.len() as u64));
+        group.sample_size(30);
+        group.bench_function("step", |b| {
+            b.iter(|| {
+                let out = model
+                    .step(
+                        &mut scratch,
+                        &mut episode,
+                        Features::F32(black_box(&frame)),
+                        &odom,
+                    )
+                    .expect("a finite frame steps");
+                black_box(out)
+            })
+        });
+        group.bench_function("read_weights_once", |b| {
+            b.iter(|| black_box(policy_core::kernels::xor_read(black_box(bytes))))
+        });
+        group.finish();
+    }
+}
+
+criterion_group!(benches, steps);
+criterion_main!(benches);
