@@ -167,11 +167,16 @@ fn torch_step_ms(
             "--heads".into(),
             heads.to_string(),
         ],
-        Projector::PureAttention { queries, .. } => vec![
+        Projector::PureAttention { queries, score } => vec![
             "--kind".into(),
             "pap".into(),
             "--queries".into(),
             queries.to_string(),
+            "--score".into(),
+            match score {
+                AttentionScore::Dot => "dot".into(),
+                AttentionScore::Cosine => "cosine".into(),
+            },
         ],
         Projector::LinearPatchwise { dim } => vec![
             "--kind".into(),
