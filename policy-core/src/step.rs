@@ -78,10 +78,7 @@ fn check_scratch(model: &Model<'_>, scratch: &[f32]) -> Result<(), StepError> {
 /// Index of the first token of `chunk` holding NaN or Inf, checked before anything is used.
 fn first_bad_token(chunk: &Features<'_>, e: usize) -> Option<usize> {
     match chunk {
-        // Without a short-circuit per value, so that the check vectorises.
-        Features::F32(v) => v
-            .chunks_exact(e)
-            .position(|t| !t.iter().fold(true, |ok, x| ok & x.is_finite())),
+        Features::F32(v) => v.chunks_exact(e).position(|t| !kernels::all_finite(t)),
         // An f16 is Inf or NaN when its five exponent bits are all set.
         Features::F16Le(b) => b
             .chunks_exact(2 * e)

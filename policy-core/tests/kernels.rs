@@ -395,3 +395,26 @@ fn gemm_matches_portable_and_its_columns_are_gemv_independent_of_n() {
         }
     }
 }
+
+#[test]
+fn all_finite_finds_every_bad_value() {
+    let mut rng = Rng(12);
+    for len in [0, 1, 7, 31, 32, 33, 100, 768] {
+        let v: Vec<f32> = (0..len).map(|_| rng.uniform() * 1e30).collect();
+        assert!(
+            kernels::all_finite(&v) && portable::all_finite(&v),
+            "len {len}"
+        );
+        for at in 0..len {
+            for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                let mut w = v.clone();
+                w[at] = bad;
+                assert!(!kernels::all_finite(&w), "len {len}: {bad} at {at}");
+                assert!(
+                    !portable::all_finite(&w),
+                    "portable, len {len}: {bad} at {at}"
+                );
+            }
+        }
+    }
+}

@@ -136,3 +136,13 @@ pub fn gemm(
     }
     portable::gemm(w, rows, cols, x, n, bias, y, ldy)
 }
+
+/// Whether every value is finite: the check of each incoming token.
+#[inline]
+pub fn all_finite(v: &[f32]) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if x86::available() {
+        return x86::all_finite(v);
+    }
+    portable::all_finite(v)
+}

@@ -156,3 +156,9 @@ pub fn gemm(
         }
     }
 }
+
+/// Whether every value is finite (no NaN, no infinity).
+pub fn all_finite(v: &[f32]) -> bool {
+    // Without a short-circuit per value, so that it vectorises.
+    v.iter().fold(true, |ok, x| ok & x.is_finite())
+}

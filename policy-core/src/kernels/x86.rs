@@ -261,3 +261,34 @@ unsafe fn xor_read_avx2(bytes: &[u8], part: usize) -> u64 {
         lanes.iter().fold(0, |x, y| x ^ y)
     }
 }
+
+/// [`portable::all_finite`], 32 values per step.
+pub fn all_finite(v: &[f32]) -> bool {
+    if !available() {
+        return portable::all_finite(v);
+    }
+    // SAFETY: features detected.
+    unsafe { all_finite_avx2(v) }
+}
+
+#[target_feature(enable = "avx2")]
+unsafe fn all_finite_avx2(v: &[f32]) -> bool {
+    let n = v.len();
+    let p = v.as_ptr();
+    let abs = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
+    let inf = _mm256_set1_ps(f32::INFINITY);
+    let mut bad = _mm256_setzero_ps();
+    let mut i = 0;
+    // SAFETY: every load is at an offset `i + 8 * k + 8 <= n = v.len()`.
+    unsafe {
+        while i + 32 <= n {
+            for k in 0..4 {
+                let x = _mm256_and_ps(_mm256_loadu_ps(p.add(i + 8 * k)), abs);
+                // Not-less-than infinity, unordered: true for infinity and NaN.
+                bad = _mm256_or_ps(bad, _mm256_cmp_ps(x, inf, _CMP_NLT_UQ));
+            }
+            i += 32;
+        }
+    }
+    _mm256_movemask_ps(bad) == 0 && portable::all_finite(&v[i..])
+}

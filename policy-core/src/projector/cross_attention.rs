@@ -14,7 +14,6 @@
 use crate::blob::{MatF16, MatF32};
 use crate::config::{Config, Projector};
 use crate::kernels;
-use crate::math::exp;
 
 /// Tokens per block.
 pub(crate) const BLOCK: usize = 8;
@@ -75,21 +74,31 @@ fn push_block(c: &Config, scores: &MatF32<'_>, block: &[f32], work: &mut [f32]) 
     for q in 0..queries {
         for h in 0..heads {
             let r = q * heads + h;
-            // Token by token, as a stream would: the rescale factor and weight of each.
-            let (mut shrink, mut weight) = ([1f32; BLOCK], [0f32; BLOCK]);
+            // Token by token, as a stream would: each token either raises the max (the old
+            // terms shrink by exp(m_old - s), zero on the first token; its weight is 1) or is
+            // weighted by exp(s - m). The exponents first, then all exps at once (each value
+            // the same wherever it sits in the block), then the sums in order.
+            let (mut arg, mut raises) = ([0f32; BLOCK], [false; BLOCK]);
+            let mut m = max[r];
             for t in 0..n {
                 let s = score[r * n + t];
-                if s > max[r] {
-                    // New max: the old terms shrink by exp(m_old - s) (zero on the first token).
-                    shrink[t] = exp(max[r] - s);
+                raises[t] = s > m;
+                arg[t] = if raises[t] { m - s } else { s - m };
+                m = m.max(s);
+            }
+            kernels::exp_shifted(&mut arg[..n], 0.0);
+            let (mut shrink, mut weight) = ([1f32; BLOCK], [0f32; BLOCK]);
+            for t in 0..n {
+                if raises[t] {
+                    shrink[t] = arg[t];
                     weight[t] = 1.0;
                     sum[r] = sum[r] * shrink[t] + 1.0;
-                    max[r] = s;
                 } else {
-                    weight[t] = exp(s - max[r]);
+                    weight[t] = arg[t];
                     sum[r] += weight[t];
                 }
             }
+            max[r] = m;
             let g = &mut pooled[(h * queries + q) * e..(h * queries + q + 1) * e];
             kernels::pool(g, &shrink[..n], &weight[..n], block);
         }
