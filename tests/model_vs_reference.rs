@@ -47,9 +47,7 @@ fn arb_config() -> impl Strategy<Value = policy_core::Config> {
         0u8..4,
         any::<bool>(),
     )
-        .prop_map(|(kind, e, p, k, h, layers, act, value)| {
-            config_from(kind, e, p, k, h, layers, act, value)
-        })
+        .prop_map(config_from)
 }
 
 proptest! {

@@ -74,16 +74,11 @@ pub fn random_frame(config: &Config, rng: &mut Rng) -> Vec<f32> {
 }
 
 /// The config space the property tests draw from.
-pub fn config_from(
-    kind: u8,
-    e: usize,
-    p: usize,
-    k: usize,
-    h: usize,
-    layers: usize,
-    act: u8,
-    value: bool,
-) -> Config {
+/// A draw of the property tests: (projector kind, E, P, readouts K/D/C, H, layers, activation,
+/// value head).
+pub type Draw = (u8, usize, usize, usize, usize, usize, u8, bool);
+
+pub fn config_from((kind, e, p, k, h, layers, act, value): Draw) -> Config {
     let projector = match kind % 6 {
         0 => Projector::CrossAttention {
             queries: k,

@@ -269,7 +269,7 @@ impl<'a> Reference<'a> {
         ));
         let h = c.hidden_size;
         let mut new_hidden = Vec::new();
-        for l in 0..c.num_layers {
+        for (l, h_prev) in hidden.iter().enumerate().take(c.num_layers) {
             let gi = linear(
                 self.t(&format!("memory.weight_ih_l{l}")),
                 self.t(&format!("memory.bias_ih_l{l}")),
@@ -278,14 +278,14 @@ impl<'a> Reference<'a> {
             let gh = linear(
                 self.t(&format!("memory.weight_hh_l{l}")),
                 self.t(&format!("memory.bias_hh_l{l}")),
-                &hidden[l],
+                h_prev,
             );
             let hn: Vec<f64> = (0..h)
                 .map(|j| {
                     let r = sigmoid(gi[j] + gh[j]);
                     let z = sigmoid(gi[h + j] + gh[h + j]);
                     let n = (gi[2 * h + j] + r * gh[2 * h + j]).tanh();
-                    (1.0 - z) * n + z * hidden[l][j]
+                    (1.0 - z) * n + z * h_prev[j]
                 })
                 .collect();
             x = hn.clone();
