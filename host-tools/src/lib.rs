@@ -11,6 +11,7 @@ pub mod error;
 pub mod extract_cmd;
 pub mod fold;
 pub mod inspect;
+pub mod link;
 pub mod maps;
 pub mod maps_cmd;
 pub mod model_config;

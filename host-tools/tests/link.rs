@@ -1,0 +1,125 @@
+//! The two ends of the link against each other: host-tools' `LinkHost` frames a trainer
+//! trace's features and odometry as a host would send them, firmware-bridge's `Controller`
+//! receives the bytes and steps policy-core; on a clean link every step equals policy-core
+//! called directly on the same inputs.
+
+use std::path::Path;
+
+use firmware_bridge::wire::{LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
+use firmware_bridge::{Controller, Instant, SupervisorConfig, Workspace};
+use host_tools::checkpoint::Checkpoint;
+use host_tools::commands::{aligned_words, blob_bytes};
+use host_tools::link::LinkHost;
+use host_tools::model_config::ModelSpec;
+use host_tools::quantize::quantize;
+use host_tools::trace::{Trace, TraceDims};
+use policy_core::{Episode, Features, Model, Odometry, PolarGoal, StepOutput};
+
+const TICK_MS: u64 = 10;
+const FRAME_MS: u64 = 330;
+
+#[test]
+fn trace_streamed_through_the_bridge_steps_like_policy_core() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures/demo");
+    let spec = ModelSpec::load(&dir.join("config.json")).unwrap();
+    let blob = quantize(
+        &spec,
+        &Checkpoint::load(&dir.join("checkpoint.safetensors")).unwrap(),
+    )
+    .unwrap()
+    .blob;
+    let words = aligned_words(&blob);
+    let model = Model::from_bytes(blob_bytes(&words)).unwrap();
+    let c = *model.config();
+    let trace = Trace::load(&dir.join("trace.safetensors"), &TraceDims::of(&c)).unwrap();
+    let frame_bytes = 2 * c.tokens * c.embed_dim;
+    // The first episode of the trace.
+    let steps = (1..trace.steps)
+        .find(|&t| trace.episode_start[t])
+        .unwrap_or(trace.steps);
+    let [r, phi] = trace.goal[0];
+
+    let req = model.requirements();
+    let mut scratch = vec![0f32; req.scratch_f32];
+    let mut hidden = vec![0f32; req.hidden_f32];
+    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
+    let mut host = LinkHost::new();
+    let clear = LidarSummary {
+        ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
+    };
+
+    let mut stepped: Vec<StepOutput> = Vec::new();
+    let mut sent = 0usize;
+    let mut now = 0u64;
+    while sent < steps && now < (steps as u64 + 2) * FRAME_MS {
+        let mut wire = Vec::new();
+        if now == 0 {
+            wire.extend(host.hello(1, model.checksum()).unwrap());
+            wire.extend(host.goal(r, phi).unwrap());
+        }
+        // Odometry of the step whose frame goes out next.
+        let odom = trace.odometry[sent.min(steps - 1)];
+        if now.is_multiple_of(20) {
+            wire.extend(host.odometry(odom).unwrap());
+        }
+        if now.is_multiple_of(50) {
+            wire.extend(host.lidar(clear).unwrap());
+        }
+        if now.is_multiple_of(200) {
+            wire.extend(host.heartbeat(now as u32).unwrap());
+        }
+        if now > 0 && now.is_multiple_of(FRAME_MS) {
+            wire.extend(host.odometry(odom).unwrap());
+            let f = &trace.features[sent * frame_bytes..(sent + 1) * frame_bytes];
+            wire.extend(host.features(sent as u32, f, c.embed_dim, 5).unwrap());
+            sent += 1;
+        }
+        let mut cursor = 0;
+        while cursor < wire.len() {
+            let mut progress = false;
+            let mut ws = Workspace::new(&mut scratch);
+            while !ws.is_spent() && cursor < wire.len() {
+                let p = ctl.poll(&mut ws, &wire[cursor..], Instant::from_millis(now));
+                cursor += p.consumed;
+                progress |= p.consumed > 0 || p.stepped.is_some();
+                stepped.extend(p.stepped);
+                if p.consumed == 0 && p.stepped.is_none() {
+                    break;
+                }
+            }
+            assert!(progress, "the controller made no progress at {now} ms");
+        }
+        now += TICK_MS;
+        if stepped.last().is_some_and(|s| s.velocity == (0.0, 0.0)) {
+            break;
+        }
+    }
+    assert!(
+        stepped.len() >= 10,
+        "the bridge stepped only {} frames",
+        stepped.len()
+    );
+    assert_eq!(ctl.counters().frames_dropped, 0);
+
+    // policy-core directly, same features and odometry, its own previous actions.
+    let mut scratch = vec![0f32; req.scratch_f32];
+    let mut hidden = vec![0f32; req.hidden_f32];
+    let mut episode = Episode::new(&c, &mut hidden).unwrap();
+    episode.start(PolarGoal { r, phi }).unwrap();
+    for (t, bridge) in stepped.iter().enumerate() {
+        let [x, y, theta, v, w] = trace.odometry[t];
+        let f = Features::F16Le(&trace.features[t * frame_bytes..(t + 1) * frame_bytes]);
+        let direct = model
+            .step(
+                &mut scratch,
+                &mut episode,
+                f,
+                &Odometry { x, y, theta, v, w },
+            )
+            .unwrap();
+        assert_eq!(
+            *bridge, direct,
+            "step {t}: the bridge and policy-core differ"
+        );
+    }
+}
