@@ -119,10 +119,9 @@ proptest! {
             prop_assume!(best == out.action || cap);
             ref_prev = out.action;
             ref_hidden = expected.hidden;
-            x += 0.7 * theta.cos() / 3.0 * 3.0;
-            y += 0.7 * theta.sin() / 3.0 * 3.0;
+            x += 0.7 * theta.cos();
+            y += 0.7 * theta.sin();
             theta += w / 3.0;
-            let _ = t;
         }
     }
 }

@@ -147,13 +147,7 @@ impl Checkpoint {
 /// The state-dict names and shapes a config implies.
 pub fn expected_names(spec: &ModelSpec) -> Vec<(String, Vec<usize>)> {
     let c = &spec.config;
-    let (e, p, v, h, a) = (
-        c.embed_dim,
-        c.tokens,
-        c.visual_dim,
-        c.hidden_size,
-        c.num_actions,
-    );
+    let (e, v, h, a) = (c.embed_dim, c.visual_dim, c.hidden_size, c.num_actions);
     let mut t: Vec<(String, Vec<usize>)> = Vec::new();
     let mut add = |n: &str, s: &[usize]| t.push((n.to_string(), s.to_vec()));
     match c.projector {
@@ -193,7 +187,6 @@ pub fn expected_names(spec: &ModelSpec) -> Vec<(String, Vec<usize>)> {
             add("projector.value.bias", &[value_dim]);
         }
     }
-    let _ = p;
     add("projector.fc.weight", &[v, c.bottleneck()]);
     add("projector.fc.bias", &[v]);
     add("odom_encoder.0.weight", &[c.odom_dim, ODOM_INPUTS]);

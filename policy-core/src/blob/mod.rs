@@ -204,7 +204,7 @@ pub fn expected_tensors(c: &Config) -> TensorList {
         items: [blank; MAX_TENSORS],
         len: 0,
     };
-    let (e, p) = (c.embed_dim, c.tokens);
+    let e = c.embed_dim;
     match c.projector {
         Projector::CrossAttention { queries, heads } => {
             t.push(TensorId::SCORE_VECTORS, F32, queries * heads, e);
@@ -226,7 +226,6 @@ pub fn expected_tensors(c: &Config) -> TensorList {
             t.push(TensorId::SAP_VALUE_BIAS, F32, 1, value_dim);
         }
     }
-    let _ = p;
     t.push(TensorId::OUT_WEIGHT, F16, c.visual_dim, c.bottleneck());
     t.push(TensorId::OUT_BIAS, F32, 1, c.visual_dim);
     t.push(TensorId::ODOM_WEIGHT, F16, c.odom_dim, ODOM_INPUTS);
