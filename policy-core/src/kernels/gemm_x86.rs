@@ -3,22 +3,12 @@
 //! the projectors that apply a small matrix to every token (LPR, PCA, SAP) and CAP's value
 //! projection (one head's block of `W_v` against every query's pooled token).
 
+use super::x86::hsum;
 use core::arch::x86_64::*;
 
 use half::f16;
 
 use super::portable;
-
-#[inline]
-#[target_feature(enable = "avx2,fma")]
-fn hsum(v: __m256) -> f32 {
-    let lo = _mm256_castps256_ps128(v);
-    let hi = _mm256_extractf128_ps(v, 1);
-    let s = _mm_add_ps(lo, hi);
-    let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
-    let s = _mm_add_ss(s, _mm_shuffle_ps(s, s, 1));
-    _mm_cvtss_f32(s)
-}
 
 /// `R` rows against `V` vectors: `y[v * ldy + r]` for rows `r0..r0+R`, vectors `v0..v0+V`.
 ///

@@ -16,6 +16,7 @@
 //!   far-apart streams ~24 GB/s. The rows are cut into four blocks and one row of each block
 //!   is computed at once, with a software prefetch a few cache lines ahead in each stream.
 
+use super::x86::hsum;
 use core::arch::x86_64::*;
 use core::mem::MaybeUninit;
 
@@ -32,17 +33,6 @@ const PREFETCH: usize = 1024;
 /// The bits of `2^112` as an f32, and the bound on `|x|` that keeps `x * 2^112` finite.
 const SCALE_BITS: i32 = (127 + 112) << 23;
 const X_LIMIT: f32 = 16384.0;
-
-#[inline]
-#[target_feature(enable = "avx2,fma")]
-fn hsum(v: __m256) -> f32 {
-    let lo = _mm256_castps256_ps128(v);
-    let hi = _mm256_extractf128_ps(v, 1);
-    let s = _mm_add_ps(lo, hi);
-    let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
-    let s = _mm_add_ss(s, _mm_shuffle_ps(s, s, 1));
-    _mm_cvtss_f32(s)
-}
 
 /// Fills `xs[..main]` for the mixed kernel: per block of 32, columns 0-15 as they are, columns
 /// 16-31 times 2^112 in the unpack order. Returns false (and `xs` is not to be used) when some

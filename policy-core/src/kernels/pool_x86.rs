@@ -2,20 +2,10 @@
 //! against several tokens at once (each load feeds several FMAs), and the weighted pooling of
 //! the tokens into an accumulator row (one pass over the row per four tokens).
 
+use super::x86::hsum;
 use core::arch::x86_64::*;
 
 use super::portable;
-
-#[inline]
-#[target_feature(enable = "avx2,fma")]
-fn hsum(v: __m256) -> f32 {
-    let lo = _mm256_castps256_ps128(v);
-    let hi = _mm256_extractf128_ps(v, 1);
-    let s = _mm_add_ps(lo, hi);
-    let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
-    let s = _mm_add_ss(s, _mm_shuffle_ps(s, s, 1));
-    _mm_cvtss_f32(s)
-}
 
 /// `M` rows of `a` from `i0` against `N` rows of `b` from `j0`. Every score is formed the
 /// same way whatever the tile (one accumulator, columns in order, the same reduction), so a

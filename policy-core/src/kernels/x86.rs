@@ -49,9 +49,10 @@ fn detect() -> bool {
 #[cfg(feature = "std")]
 extern crate std;
 
+/// The sum of a vector's eight lanes (one reduction, shared by every x86 kernel).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn hsum(v: __m256) -> f32 {
+pub(super) fn hsum(v: __m256) -> f32 {
     let lo = _mm256_castps256_ps128(v);
     let hi = _mm256_extractf128_ps(v, 1);
     let s = _mm_add_ps(lo, hi);
