@@ -9,24 +9,21 @@ use host_tools::model_config::ModelSpec;
 use host_tools::synthetic::Rng;
 use policy_core::{Activation, AttentionScore, Config, Projector};
 
-/// Blob bytes in a 4-byte aligned buffer, as `Model::from_bytes` needs.
+/// Blob bytes in a 4-byte aligned buffer, as `Model::from_bytes` needs (host-tools' own
+/// aligned copy, as the CLI reads blobs).
 pub struct AlignedBytes {
     words: Vec<u32>,
-    len: usize,
 }
 
 impl AlignedBytes {
     pub fn new(bytes: &[u8]) -> Self {
-        let mut words = vec![0u32; bytes.len().div_ceil(4)];
-        bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
         AlignedBytes {
-            words,
-            len: bytes.len(),
+            words: host_tools::commands::aligned_words(bytes),
         }
     }
 
     pub fn bytes(&self) -> &[u8] {
-        &bytemuck::cast_slice::<u32, u8>(&self.words)[..self.len]
+        host_tools::commands::blob_bytes(&self.words)
     }
 }
 
