@@ -8,15 +8,13 @@ use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use host_tools::bench::paper_configs;
-use host_tools::commands::{aligned_words, blob_bytes};
 use host_tools::synthetic::{random_blob, random_frame};
-use policy_core::{Episode, Features, Model, Odometry, PolarGoal};
+use policy_core::{AlignedBuf, Episode, Features, Model, Odometry, PolarGoal};
 
 fn steps(c: &mut Criterion) {
     for (name, config) in paper_configs() {
-        let blob = random_blob(&config, 7);
-        let words = aligned_words(&blob);
-        let bytes = blob_bytes(&words);
+        let blob = AlignedBuf::from_bytes(&random_blob(&config, 7));
+        let bytes = blob.as_bytes();
         let model = Model::from_bytes(bytes).expect("a random blob of a paper config is valid");
         let req = model.requirements();
         let mut scratch = vec![0f32; req.scratch_f32];

@@ -1,12 +1,9 @@
 //! A bad blob is a clear error that names what is wrong, never a panic and never a model.
 
-mod common;
-
-use common::AlignedBytes;
 use host_tools::synthetic::random_blob;
 use policy_core::blob::{TensorId, CHECKSUM_START, ENTRY_SIZE, TABLE_OFFSET};
 use policy_core::checksum::crc32;
-use policy_core::{AttentionScore, BlobError, Config, Model, Projector};
+use policy_core::{AlignedBuf, AttentionScore, BlobError, Config, Model, Projector};
 use proptest::prelude::*;
 
 fn small_config() -> Config {
@@ -36,8 +33,8 @@ fn reseal(b: &mut [u8]) {
 }
 
 fn load(b: &[u8]) -> Result<(), BlobError> {
-    let aligned = AlignedBytes::new(b);
-    Model::from_bytes(aligned.bytes()).map(|_| ())
+    let aligned = AlignedBuf::from_bytes(b);
+    Model::from_bytes(aligned.as_bytes()).map(|_| ())
 }
 
 fn entry(i: usize) -> usize {
@@ -173,9 +170,9 @@ fn misaligned_base_is_rejected() {
     let b = blob();
     let mut shifted = vec![0u8; b.len() + 1];
     shifted[1..].copy_from_slice(&b);
-    let aligned = AlignedBytes::new(&shifted);
+    let aligned = AlignedBuf::from_bytes(&shifted);
     assert_eq!(
-        Model::from_bytes(&aligned.bytes()[1..]).map(|_| ()),
+        Model::from_bytes(&aligned.as_bytes()[1..]).map(|_| ()),
         Err(BlobError::MisalignedBase)
     );
 }
@@ -204,15 +201,15 @@ proptest! {
             }
         }
         reseal(&mut b);
-        let aligned = AlignedBytes::new(&b);
-        if let Ok(model) = Model::from_bytes(aligned.bytes()) {
+        let aligned = AlignedBuf::from_bytes(&b);
+        if let Ok(model) = Model::from_bytes(aligned.as_bytes()) {
             prop_assert!(model.config().validate().is_ok());
         }
     }
 
     #[test]
     fn arbitrary_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..600)) {
-        let aligned = AlignedBytes::new(&bytes);
-        let _ = Model::from_bytes(aligned.bytes());
+        let aligned = AlignedBuf::from_bytes(&bytes);
+        let _ = Model::from_bytes(aligned.as_bytes());
     }
 }

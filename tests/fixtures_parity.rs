@@ -2,17 +2,14 @@
 //! host-tools/trainer_ref/generate_fixtures.py with PyTorch): both checkpoint formats quantise
 //! to the same blob, and policy-core replays the trainer's trace within the tolerances.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 
-use common::AlignedBytes;
 use host_tools::checkpoint::Checkpoint;
 use host_tools::model_config::ModelSpec;
 use host_tools::quantize::quantize;
 use host_tools::trace::{Trace, TraceDims};
 use host_tools::verify::{self, Tolerances};
-use policy_core::Model;
+use policy_core::{AlignedBuf, Model};
 
 fn fixtures() -> Vec<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/fixtures");
@@ -53,8 +50,8 @@ fn every_fixture_verifies() {
             from_st.blob == from_pt.blob,
             "{name}: .safetensors and .pt give different blobs"
         );
-        let blob = AlignedBytes::new(&from_st.blob);
-        let model = Model::from_bytes(blob.bytes()).unwrap();
+        let blob = AlignedBuf::from_bytes(&from_st.blob);
+        let model = Model::from_bytes(blob.as_bytes()).unwrap();
         let trace = Trace::load(&dir.join("trace.safetensors"), &dims(&model)).unwrap();
         let report = verify::run(&model, &trace, Tolerances::default()).unwrap();
         assert!(report.passed(), "{name}:\n{}", report.table());
@@ -84,8 +81,8 @@ fn a_wrong_weight_fails_verification() {
     let bias = ckpt.tensors.get_mut("memory.bias_hh_l0").unwrap();
     bias.data.iter_mut().take(8).for_each(|b| *b += 0.5);
     let q = quantize(&spec, &ckpt).unwrap();
-    let blob = AlignedBytes::new(&q.blob);
-    let model = Model::from_bytes(blob.bytes()).unwrap();
+    let blob = AlignedBuf::from_bytes(&q.blob);
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let trace = Trace::load(&dir.join("trace.safetensors"), &dims(&model)).unwrap();
     let report = verify::run(&model, &trace, Tolerances::default()).unwrap();
     assert!(

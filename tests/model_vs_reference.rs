@@ -13,10 +13,10 @@
 mod common;
 
 use common::reference::{Reference, ReferenceEpisode};
-use common::{config_from, random_checkpoint, random_frame, spec_for, AlignedBytes};
+use common::{config_from, random_checkpoint, random_frame, spec_for};
 use host_tools::quantize::quantize;
 use host_tools::synthetic::Rng;
-use policy_core::{Episode, Features, Model, Odometry, PolarGoal, Projector};
+use policy_core::{AlignedBuf, Episode, Features, Model, Odometry, PolarGoal, Projector};
 use proptest::prelude::*;
 
 fn max_err(ours: &[f32], reference: &[f64]) -> (f64, f64) {
@@ -57,8 +57,8 @@ proptest! {
     fn projector_bottleneck_matches_reference(config in arb_config(), seed in any::<u64>()) {
         let spec = spec_for(config);
         let ckpt = random_checkpoint(&spec, seed);
-        let blob = AlignedBytes::new(&quantize(&spec, &ckpt).unwrap().blob);
-        let model = Model::from_bytes(blob.bytes()).unwrap();
+        let blob = AlignedBuf::from_bytes(&quantize(&spec, &ckpt).unwrap().blob);
+        let model = Model::from_bytes(blob.as_bytes()).unwrap();
         let mut scratch = vec![0f32; model.requirements().scratch_f32];
         let mut rng = Rng::new(seed ^ 1);
         let frame = random_frame(&config, &mut rng);
@@ -72,8 +72,8 @@ proptest! {
     fn episode_matches_reference(config in arb_config(), seed in any::<u64>(), steps in 1usize..9) {
         let spec = spec_for(config);
         let ckpt = random_checkpoint(&spec, seed);
-        let blob = AlignedBytes::new(&quantize(&spec, &ckpt).unwrap().blob);
-        let model = Model::from_bytes(blob.bytes()).unwrap();
+        let blob = AlignedBuf::from_bytes(&quantize(&spec, &ckpt).unwrap().blob);
+        let model = Model::from_bytes(blob.as_bytes()).unwrap();
         let reference = Reference::new(&spec, &ckpt);
         let req = model.requirements();
         let mut scratch = vec![0f32; req.scratch_f32];

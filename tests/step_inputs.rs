@@ -1,11 +1,9 @@
 //! Streaming is exact, and bad step inputs are refused with the episode left unchanged.
 
-mod common;
-
-use common::AlignedBytes;
 use host_tools::synthetic::{random_blob, random_frame, Rng};
 use policy_core::{
-    AttentionScore, Config, Episode, Features, Model, Odometry, PolarGoal, Projector, StepError,
+    AlignedBuf, AttentionScore, Config, Episode, Features, Model, Odometry, PolarGoal, Projector,
+    StepError,
 };
 use proptest::prelude::*;
 
@@ -54,8 +52,8 @@ proptest! {
     #[test]
     fn chunked_f16_stream_equals_whole_frame(which in 0usize..5, cuts in prop::collection::vec(1usize..4, 1..10), seed in any::<u64>()) {
         let c = config(STREAMING[which]);
-        let blob = AlignedBytes::new(&random_blob(&c, seed));
-        let model = Model::from_bytes(blob.bytes()).unwrap();
+        let blob = AlignedBuf::from_bytes(&random_blob(&c, seed));
+        let model = Model::from_bytes(blob.as_bytes()).unwrap();
         let req = model.requirements();
         let (frame, bytes) = f16_bytes(&random_frame(&c, seed ^ 3));
         let odom = Odometry { x: 0.3, y: 0.1, theta: 0.2, v: 0.4, w: 1.0 };
@@ -83,15 +81,18 @@ proptest! {
     }
 }
 
-fn setup(c: &Config) -> (AlignedBytes, Vec<f32>) {
-    (AlignedBytes::new(&random_blob(c, 1)), random_frame(c, 2))
+fn setup(c: &Config) -> (AlignedBuf, Vec<f32>) {
+    (
+        AlignedBuf::from_bytes(&random_blob(c, 1)),
+        random_frame(c, 2),
+    )
 }
 
 #[test]
 fn nan_feature_is_refused_and_changes_nothing() {
     let c = config(STREAMING[1]);
     let (blob, mut frame) = setup(&c);
-    let model = Model::from_bytes(blob.bytes()).unwrap();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
@@ -125,7 +126,7 @@ fn nan_feature_is_refused_and_changes_nothing() {
 fn bad_counts_odometry_and_buffers_are_refused() {
     let c = config(STREAMING[0]);
     let (blob, frame) = setup(&c);
-    let model = Model::from_bytes(blob.bytes()).unwrap();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
@@ -186,7 +187,7 @@ fn sap_refuses_to_stream_but_steps_whole_frames() {
         value_dim: 4,
     });
     let (blob, frame) = setup(&c);
-    let model = Model::from_bytes(blob.bytes()).unwrap();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
     assert!(matches!(
@@ -211,7 +212,7 @@ fn host_bottleneck_equals_controller_projection() {
     // The split deployment: the host computes the PAP maps, the controller runs the rest.
     let c = config(STREAMING[1]);
     let (blob, frame) = setup(&c);
-    let model = Model::from_bytes(blob.bytes()).unwrap();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
     let maps = model

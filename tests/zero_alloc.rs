@@ -4,11 +4,8 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
-mod common;
-
-use common::AlignedBytes;
 use host_tools::synthetic::{random_blob, random_frame};
-use policy_core::{Config, Episode, Features, Model, Odometry, PolarGoal, Projector};
+use policy_core::{AlignedBuf, Config, Episode, Features, Model, Odometry, PolarGoal, Projector};
 
 struct Counting;
 
@@ -60,13 +57,13 @@ fn paper_size_steps_do_not_allocate() {
         },
     ] {
         let config = Config::paper(projector);
-        let blob = AlignedBytes::new(&random_blob(&config, 5));
+        let blob = AlignedBuf::from_bytes(&random_blob(&config, 5));
         let frame = random_frame(&config, 9);
         let frame_f16: Vec<u8> = frame
             .iter()
             .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
             .collect();
-        let (model, loads) = counted(|| Model::from_bytes(blob.bytes()).unwrap());
+        let (model, loads) = counted(|| Model::from_bytes(blob.as_bytes()).unwrap());
         assert_eq!(loads, 0, "loading the blob allocated");
         let req = model.requirements();
         let mut scratch = vec![0f32; req.scratch_f32];

@@ -11,12 +11,12 @@ use firmware_bridge::wire::{
     Downlink, FeatureChunk, Goal, Heartbeat, LidarSummary, Odometry, Packet, MAX_FRAME,
 };
 use firmware_bridge::{Controller, HostEncoder, Instant, SupervisorConfig, Workspace};
-use policy_core::Model;
+use policy_core::{AlignedBuf, Model};
 use proptest::prelude::*;
 use std::sync::OnceLock;
 
-fn blob() -> &'static [u32] {
-    static BLOB: OnceLock<Vec<u32>> = OnceLock::new();
+fn blob() -> &'static AlignedBuf {
+    static BLOB: OnceLock<AlignedBuf> = OnceLock::new();
     BLOB.get_or_init(|| random_blob(&cap(), 3, 0.0))
 }
 
@@ -24,7 +24,7 @@ fn blob() -> &'static [u32] {
 /// valid session prefix (hello, goal, odometry, lidar, heartbeat); returns whether any poll
 /// stepped the policy or commanded motion.
 fn feed(prefix: bool, bytes: &[u8], split: usize) -> bool {
-    let model = Model::from_bytes(bytes_of(blob())).unwrap();
+    let model = Model::from_bytes(blob().as_bytes()).unwrap();
     let req = model.requirements();
     let mut scratch = vec![0.0; req.scratch_f32];
     let mut hidden = vec![0.0; req.hidden_f32];

@@ -221,7 +221,7 @@ struct Outcome {
 fn run_with_faults(rates: Rates, seconds: u64, seed: u64) -> Outcome {
     let config = cap();
     let blob = random_blob(&config, 21, -3.0);
-    let model = Model::from_bytes(bytes_of(&blob)).unwrap();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let req = model.requirements();
     let mut scratch = vec![0.0; req.scratch_f32];
     let mut hidden = vec![0.0; req.hidden_f32];

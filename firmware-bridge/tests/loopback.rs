@@ -129,7 +129,7 @@ fn reference(model: &Model<'_>, sent: &[(Vec<u8>, Odometry)]) -> Vec<StepOutput>
 
 fn check_parity(projector_config: policy_core::Config, bottleneck: bool) {
     let blob = random_blob(&projector_config, 11, -4.0);
-    let model = Model::from_bytes(bytes_of(&blob)).unwrap();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let req = model.requirements();
     let mut scratch = vec![0.0; req.scratch_f32];
     let mut hidden = vec![0.0; req.hidden_f32];
@@ -140,7 +140,7 @@ fn check_parity(projector_config: policy_core::Config, bottleneck: bool) {
         // would), and ships the f32 values.
         let blob2 = blob.clone();
         host.bottleneck_of = Some(Box::new(move |features: &[u8]| {
-            let m = Model::from_bytes(bytes_of(&blob2)).unwrap();
+            let m = Model::from_bytes(blob2.as_bytes()).unwrap();
             let mut s = vec![0.0; m.requirements().scratch_f32];
             m.project(&mut s, Features::F16Le(features))
                 .unwrap()
@@ -189,7 +189,7 @@ fn host_bottleneck_frames_step_exactly_like_policy_core() {
 fn the_stop_action_ends_the_episode_and_the_robot_stands() {
     let config = cap();
     let blob = random_blob(&config, 5, 50.0);
-    let model = Model::from_bytes(bytes_of(&blob)).unwrap();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let req = model.requirements();
     let mut scratch = vec![0.0; req.scratch_f32];
     let mut hidden = vec![0.0; req.hidden_f32];

@@ -14,7 +14,7 @@ use policy_core::Model;
 #[test]
 fn status_command_and_faults_reach_the_host() {
     let blob = random_blob(&cap(), 8, 0.0);
-    let model = Model::from_bytes(bytes_of(&blob)).unwrap();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let req = model.requirements();
     let mut scratch = vec![0.0; req.scratch_f32];
     let mut hidden = vec![0.0; req.hidden_f32];

@@ -10,11 +10,11 @@ use std::time::Instant;
 
 use clap::Args;
 use policy_core::{
-    AttentionScore, Config, Episode, Features, Model, Odometry, PolarGoal, Projector,
+    AlignedBuf, AttentionScore, Config, Episode, Features, Model, Odometry, PolarGoal, Projector,
 };
 use serde_json::json;
 
-use crate::commands::{aligned_words, blob_bytes, load_model};
+use crate::commands::load_model;
 use crate::error::ToolError;
 use crate::synthetic::{random_blob, random_frame};
 
@@ -102,8 +102,8 @@ pub struct Measured {
 /// Times `steps` steps of `config` on a random blob.
 pub fn measure(config: &Config, steps: usize) -> Result<Measured, ToolError> {
     let blob = random_blob(config, 7);
-    let words = aligned_words(&blob);
-    let model: Model<'_> = load_model(&words, std::path::Path::new("<bench>"))?;
+    let aligned = AlignedBuf::from_bytes(&blob);
+    let model: Model<'_> = load_model(&aligned, std::path::Path::new("<bench>"))?;
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
@@ -134,7 +134,7 @@ pub fn measure(config: &Config, steps: usize) -> Result<Measured, ToolError> {
             .map_err(|e| ToolError::Step(e.to_string()))?;
         black_box(out);
         let t1 = Instant::now();
-        black_box(read_once(black_box(blob_bytes(&words))));
+        black_box(read_once(black_box(aligned.as_bytes())));
         let t2 = Instant::now();
         if i >= 5 {
             step_times.push((t1 - t0).as_secs_f64() * 1e3);

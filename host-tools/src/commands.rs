@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use clap::Args;
-use policy_core::Model;
+use policy_core::{AlignedBuf, Model};
 
 use crate::checkpoint::Checkpoint;
 use crate::error::ToolError;
@@ -34,31 +34,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ToolError> {
 }
 
 /// Reads a blob into memory aligned for in-place reading.
-pub fn read_blob(path: &Path) -> Result<Vec<u32>, ToolError> {
+pub fn read_blob(path: &Path) -> Result<AlignedBuf, ToolError> {
     let bytes = std::fs::read(path).map_err(|e| ToolError::io(path, e))?;
-    Ok(aligned_words(&bytes))
+    Ok(AlignedBuf::from_bytes(&bytes))
 }
 
-/// Copies blob bytes into a 4-byte aligned buffer (what `Model::from_bytes` needs): the words,
-/// zero-padded, then the byte length as the last word.
-pub fn aligned_words(bytes: &[u8]) -> Vec<u32> {
-    let mut words = vec![0u32; bytes.len().div_ceil(4)];
-    bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
-    words.push(bytes.len() as u32);
-    words
-}
-
-/// The blob bytes of what `read_blob` returned.
-pub fn blob_bytes(words: &[u32]) -> &[u8] {
-    let (len, body) = words
-        .split_last()
-        .map(|(l, b)| (*l as usize, b))
-        .unwrap_or((0, &[]));
-    &bytemuck::cast_slice::<u32, u8>(body)[..len]
-}
-
-pub fn load_model<'a>(words: &'a [u32], path: &Path) -> Result<Model<'a>, ToolError> {
-    Model::from_bytes(blob_bytes(words))
+pub fn load_model<'a>(blob: &'a AlignedBuf, path: &Path) -> Result<Model<'a>, ToolError> {
+    Model::from_bytes(blob.as_bytes())
         .map_err(|e| ToolError::Blob(format!("{}: {e}", path.display())))
 }
 

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 
-use crate::commands::{blob_bytes, read_blob};
+use crate::commands::read_blob;
 use crate::extract_cmd::load_config;
 use crate::maps::render::Upsample;
 use crate::maps::sources::{self, Source};
@@ -99,8 +99,8 @@ pub fn run(args: &MapsArgs) -> Result<MapsReport, MapsError> {
     if args.scale == 0 || args.scale > 16 {
         return Err(usage("--scale must be within 1..16"));
     }
-    let words = read_blob(&args.blob).map_err(|e| MapsError::Blob(e.to_string()))?;
-    let model = policy_core::Model::from_bytes(blob_bytes(&words))
+    let blob = read_blob(&args.blob).map_err(|e| MapsError::Blob(e.to_string()))?;
+    let model = policy_core::Model::from_bytes(blob.as_bytes())
         .map_err(|e| MapsError::Blob(format!("{}: {e}", args.blob.display())))?;
     let kind = MapKind::of(&model)?;
     let c = *model.config();

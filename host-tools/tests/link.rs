@@ -8,12 +8,11 @@ use std::path::Path;
 use firmware_bridge::wire::{LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
 use firmware_bridge::{Controller, Instant, SupervisorConfig, Workspace};
 use host_tools::checkpoint::Checkpoint;
-use host_tools::commands::{aligned_words, blob_bytes};
 use host_tools::link::LinkHost;
 use host_tools::model_config::ModelSpec;
 use host_tools::quantize::quantize;
 use host_tools::trace::{Trace, TraceDims};
-use policy_core::{Episode, Features, Model, Odometry, PolarGoal, StepOutput};
+use policy_core::{AlignedBuf, Episode, Features, Model, Odometry, PolarGoal, StepOutput};
 
 const TICK_MS: u64 = 10;
 const FRAME_MS: u64 = 330;
@@ -28,8 +27,8 @@ fn trace_streamed_through_the_bridge_steps_like_policy_core() {
     )
     .unwrap()
     .blob;
-    let words = aligned_words(&blob);
-    let model = Model::from_bytes(blob_bytes(&words)).unwrap();
+    let aligned = AlignedBuf::from_bytes(&blob);
+    let model = Model::from_bytes(aligned.as_bytes()).unwrap();
     let c = *model.config();
     let trace = Trace::load(&dir.join("trace.safetensors"), &TraceDims::of(&c)).unwrap();
     let frame_bytes = 2 * c.tokens * c.embed_dim;

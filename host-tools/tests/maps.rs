@@ -10,7 +10,6 @@ use firmware_bridge::encoder::MAX_FRAMED;
 use firmware_bridge::wire::{BottleneckFrame, Downlink};
 use firmware_bridge::HostEncoder;
 use half::f16;
-use host_tools::commands::{aligned_words, blob_bytes};
 use host_tools::maps::render::{colormap, LEGEND_HEIGHT};
 use host_tools::maps::sources::{self, Payload};
 use host_tools::maps::{self, Layout, MapKind, MapsError};
@@ -18,7 +17,7 @@ use host_tools::model_config::ModelSpec;
 use host_tools::synthetic::Rng;
 use image::{Rgb, RgbImage};
 use policy_core::blob::{expected_tensors, write, Dtype, TensorData, TensorId};
-use policy_core::{Activation, AttentionScore, Config, Features, Model, Projector};
+use policy_core::{Activation, AlignedBuf, AttentionScore, Config, Features, Model, Projector};
 
 fn tools() -> Command {
     Command::new(env!("CARGO_BIN_EXE_policy-tools"))
@@ -291,8 +290,8 @@ fn pap_peak_is_in_the_aligned_patch_of_the_png() {
 
 #[test]
 fn library_maps_are_policy_cores_bottleneck() {
-    let words = aligned_words(&pap_blob());
-    let model = Model::from_bytes(blob_bytes(&words)).unwrap();
+    let aligned = AlignedBuf::from_bytes(&pap_blob());
+    let model = Model::from_bytes(aligned.as_bytes()).unwrap();
     let f = frame();
     let maps = maps::maps_from_features(&model, Features::F32(&f)).unwrap();
     assert_eq!(maps.kind, MapKind::PapSoftmax);
@@ -432,8 +431,8 @@ fn unreadable_image_and_sap_blob_are_clear_errors() {
         "{}",
         stderr(&o)
     );
-    let words = aligned_words(&sap_bytes);
-    let model = Model::from_bytes(blob_bytes(&words)).unwrap();
+    let aligned = AlignedBuf::from_bytes(&sap_bytes);
+    let model = Model::from_bytes(aligned.as_bytes()).unwrap();
     assert!(matches!(
         MapKind::of(&model),
         Err(MapsError::NoMaps { projector: "sap" })
@@ -512,8 +511,8 @@ fn lpr_map_is_the_per_patch_norm() {
             (TensorId::REDUCE_BIAS, vec![0.0, 0.0]),
         ],
     );
-    let words = aligned_words(&bytes);
-    let model = Model::from_bytes(blob_bytes(&words)).unwrap();
+    let aligned = AlignedBuf::from_bytes(&bytes);
+    let model = Model::from_bytes(aligned.as_bytes()).unwrap();
     let f: Vec<f32> = (0..TOKENS)
         .flat_map(|p| {
             let mut t = vec![0.0; E];
@@ -563,8 +562,8 @@ fn cap_map_is_the_head_average_of_softmaxes() {
     ]
     .concat();
     let bytes = blob(&c, &[(TensorId::SCORE_VECTORS, scores)]);
-    let words = aligned_words(&bytes);
-    let model = Model::from_bytes(blob_bytes(&words)).unwrap();
+    let aligned = AlignedBuf::from_bytes(&bytes);
+    let model = Model::from_bytes(aligned.as_bytes()).unwrap();
     let mut rng = Rng::new(11);
     let f: Vec<f32> = (0..TOKENS * E).map(|_| 2.0 * rng.uniform()).collect();
     let softmax = |ch: usize, s: f64| -> Vec<f64> {
@@ -650,8 +649,8 @@ fn bridge_log(model: &Model<'_>, checksum: u32, maps0: &[f32], maps1: &[f32]) ->
 #[test]
 fn bridge_log_frames_are_drawn_as_sent() {
     let bytes = pap_blob();
-    let words = aligned_words(&bytes);
-    let model = Model::from_bytes(blob_bytes(&words)).unwrap();
+    let aligned = AlignedBuf::from_bytes(&bytes);
+    let model = Model::from_bytes(aligned.as_bytes()).unwrap();
     // What a host would send: the maps of two frames.
     let f = frame();
     let m0 = maps::maps_from_features(&model, Features::F32(&f))

@@ -31,6 +31,8 @@
 #[cfg(feature = "std")]
 extern crate std;
 
+#[cfg(feature = "std")]
+mod aligned_buf;
 pub mod blob;
 pub mod checksum;
 pub mod config;
@@ -43,6 +45,8 @@ mod projector;
 pub mod sizing;
 mod step;
 
+#[cfg(feature = "std")]
+pub use aligned_buf::AlignedBuf;
 pub use blob::Model;
 pub use config::{Activation, AttentionScore, Config, Projector};
 pub use episode::{Episode, Odometry, PolarGoal};

@@ -1,4 +1,5 @@
-//! Shared pieces of the integration tests: random checkpoints, aligned blobs, the f64 reference.
+//! Shared pieces of the integration tests: random checkpoints, the config space of the
+//! property tests, the f64 reference.
 
 #![allow(dead_code)]
 
@@ -8,24 +9,6 @@ use host_tools::checkpoint::{expected_names, Array, Checkpoint};
 use host_tools::model_config::ModelSpec;
 use host_tools::synthetic::Rng;
 use policy_core::{Activation, AttentionScore, Config, Projector};
-
-/// Blob bytes in a 4-byte aligned buffer, as `Model::from_bytes` needs (host-tools' own
-/// aligned copy, as the CLI reads blobs).
-pub struct AlignedBytes {
-    words: Vec<u32>,
-}
-
-impl AlignedBytes {
-    pub fn new(bytes: &[u8]) -> Self {
-        AlignedBytes {
-            words: host_tools::commands::aligned_words(bytes),
-        }
-    }
-
-    pub fn bytes(&self) -> &[u8] {
-        host_tools::commands::blob_bytes(&self.words)
-    }
-}
 
 fn f16_round(x: f64) -> f64 {
     half::f16::from_f64(x).to_f64()

@@ -11,7 +11,7 @@ use firmware_bridge::wire::{
 use firmware_bridge::{Controller, HostEncoder, Instant, Workspace};
 use half::f16;
 use policy_core::blob::{expected_tensors, write, Dtype, TensorData, TensorId};
-use policy_core::{Activation, Config, Projector};
+use policy_core::{Activation, AlignedBuf, Config, Projector};
 
 /// splitmix64: deterministic and good enough for weights and fault dice.
 pub struct Rng(pub u64);
@@ -76,9 +76,8 @@ pub fn pap() -> Config {
     })
 }
 
-/// A random blob for `config`, in u32 storage so the base is 4-aligned as the reader needs.
-/// `stop_bias` is added to the stop action's logit (negative: the policy rarely stops).
-pub fn random_blob(config: &Config, seed: u64, stop_bias: f32) -> Vec<u32> {
+/// A random blob for `config`, aligned as the reader needs. `stop_bias` is added to the stop action's logit (negative: the policy rarely stops).
+pub fn random_blob(config: &Config, seed: u64, stop_bias: f32) -> AlignedBuf {
     let mut rng = Rng(seed);
     let list = expected_tensors(config);
     let mut tensors = Vec::new();
@@ -121,14 +120,7 @@ pub fn random_blob(config: &Config, seed: u64, stop_bias: f32) -> Vec<u32> {
         };
         tensors.push((spec.id, data));
     }
-    let bytes = write(config, &tensors).expect("blob");
-    let mut words = vec![0u32; bytes.len().div_ceil(4)];
-    bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(&bytes);
-    words
-}
-
-pub fn bytes_of(words: &[u32]) -> &[u8] {
-    bytemuck::cast_slice(words)
+    AlignedBuf::from_bytes(&write(config, &tensors).expect("blob"))
 }
 
 /// One frame's features, P x E f16 little-endian.
