@@ -8,12 +8,12 @@ use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use host_tools::bench::paper_configs;
-use host_tools::synthetic::{random_blob, random_frame};
 use policy_core::{AlignedBuf, Episode, Features, Model, Odometry, PolarGoal};
+use test_support::{random_blob, random_frame, Init};
 
 fn steps(c: &mut Criterion) {
     for (name, config) in paper_configs() {
-        let blob = AlignedBuf::from_bytes(&random_blob(&config, 7));
+        let blob = AlignedBuf::from_bytes(&random_blob(&config, 7, &Init::FAN_IN));
         let bytes = blob.as_bytes();
         let model = Model::from_bytes(bytes).expect("a random blob of a paper config is valid");
         let req = model.requirements();

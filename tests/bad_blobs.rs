@@ -1,10 +1,10 @@
 //! A bad blob is a clear error that names what is wrong, never a panic and never a model.
 
-use host_tools::synthetic::random_blob;
 use policy_core::blob::{TensorId, CHECKSUM_START, ENTRY_SIZE, TABLE_OFFSET};
 use policy_core::checksum::crc32;
 use policy_core::{AlignedBuf, AttentionScore, BlobError, Config, Model, Projector};
 use proptest::prelude::*;
+use test_support::{random_blob, Init};
 
 fn small_config() -> Config {
     Config {
@@ -23,7 +23,7 @@ fn small_config() -> Config {
 }
 
 fn blob() -> Vec<u8> {
-    random_blob(&small_config(), 3)
+    random_blob(&small_config(), 3, &Init::FAN_IN)
 }
 
 /// Re-seals a modified blob so the checksum passes and deeper checks are reached.

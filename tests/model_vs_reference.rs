@@ -13,11 +13,11 @@
 mod common;
 
 use common::reference::{Reference, ReferenceEpisode};
-use common::{config_from, random_checkpoint, random_frame, spec_for};
+use common::{config_from, random_checkpoint, spec_for, vit_like_frame};
 use host_tools::quantize::quantize;
-use host_tools::synthetic::Rng;
 use policy_core::{AlignedBuf, Episode, Features, Model, Odometry, PolarGoal, Projector};
 use proptest::prelude::*;
+use test_support::Rng;
 
 fn max_err(ours: &[f32], reference: &[f64]) -> (f64, f64) {
     let err = ours
@@ -61,7 +61,7 @@ proptest! {
         let model = Model::from_bytes(blob.as_bytes()).unwrap();
         let mut scratch = vec![0f32; model.requirements().scratch_f32];
         let mut rng = Rng::new(seed ^ 1);
-        let frame = random_frame(&config, &mut rng);
+        let frame = vit_like_frame(&config, &mut rng);
         let expected = Reference::new(&spec, &ckpt).bottleneck(&to_f64_frame(&frame, config.embed_dim));
         let projected = model.project(&mut scratch, Features::F32(&frame)).unwrap();
         let (err, scale) = max_err(projected.bottleneck(), &expected);
@@ -90,7 +90,7 @@ proptest! {
         let tol = if cap { 1e-2 } else { 1e-4 };
         let (mut x, mut y, mut theta) = (0f32, 0f32, 0f32);
         for t in 0..steps {
-            let frame = random_frame(&config, &mut rng);
+            let frame = vit_like_frame(&config, &mut rng);
             let (v, w) = (0.7, 0.2 * rng.uniform());
             let odom = Odometry { x, y, theta, v, w };
             let out = model.step(&mut scratch, &mut episode, Features::F32(&frame), &odom).unwrap();

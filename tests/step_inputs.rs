@@ -1,11 +1,11 @@
 //! Streaming is exact, and bad step inputs are refused with the episode left unchanged.
 
-use host_tools::synthetic::{random_blob, random_frame, Rng};
 use policy_core::{
     AlignedBuf, AttentionScore, Config, Episode, Features, Model, Odometry, PolarGoal, Projector,
     StepError,
 };
 use proptest::prelude::*;
+use test_support::{random_blob, random_frame, Init, Rng};
 
 fn config(projector: Projector) -> Config {
     Config {
@@ -52,7 +52,7 @@ proptest! {
     #[test]
     fn chunked_f16_stream_equals_whole_frame(which in 0usize..5, cuts in prop::collection::vec(1usize..4, 1..10), seed in any::<u64>()) {
         let c = config(STREAMING[which]);
-        let blob = AlignedBuf::from_bytes(&random_blob(&c, seed));
+        let blob = AlignedBuf::from_bytes(&random_blob(&c, seed, &Init::FAN_IN));
         let model = Model::from_bytes(blob.as_bytes()).unwrap();
         let req = model.requirements();
         let (frame, bytes) = f16_bytes(&random_frame(&c, seed ^ 3));
@@ -83,7 +83,7 @@ proptest! {
 
 fn setup(c: &Config) -> (AlignedBuf, Vec<f32>) {
     (
-        AlignedBuf::from_bytes(&random_blob(c, 1)),
+        AlignedBuf::from_bytes(&random_blob(c, 1, &Init::FAN_IN)),
         random_frame(c, 2),
     )
 }

@@ -4,8 +4,8 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
-use host_tools::synthetic::{random_blob, random_frame};
 use policy_core::{AlignedBuf, Config, Episode, Features, Model, Odometry, PolarGoal, Projector};
+use test_support::{random_blob, random_frame, Init};
 
 struct Counting;
 
@@ -57,7 +57,7 @@ fn paper_size_steps_do_not_allocate() {
         },
     ] {
         let config = Config::paper(projector);
-        let blob = AlignedBuf::from_bytes(&random_blob(&config, 5));
+        let blob = AlignedBuf::from_bytes(&random_blob(&config, 5, &Init::FAN_IN));
         let frame = random_frame(&config, 9);
         let frame_f16: Vec<u8> = frame
             .iter()

@@ -8,6 +8,7 @@ use firmware_bridge::control::Poll;
 use firmware_bridge::wire::Odometry;
 use firmware_bridge::{Controller, Mode, SupervisorConfig};
 use policy_core::{Episode, Features, Model, PolarGoal, StepOutput};
+use test_support::STOP_ACTION;
 
 /// The host's projector bottleneck, from a frame's f16 features.
 type BottleneckFn = Box<dyn FnMut(&[u8]) -> Vec<f32>>;
@@ -89,7 +90,7 @@ impl Scenario for CleanHost {
 fn new_host(config: policy_core::Config, checksum: u32) -> CleanHost {
     CleanHost {
         host: Host::new(),
-        rng: Rng(99),
+        rng: Rng::new(99),
         config,
         checksum,
         robot: Robot::default(),

@@ -13,10 +13,10 @@ use policy_core::{
     AlignedBuf, AttentionScore, Config, Episode, Features, Model, Odometry, PolarGoal, Projector,
 };
 use serde_json::json;
+use test_support::{random_blob, random_frame, Init};
 
 use crate::commands::load_model;
 use crate::error::ToolError;
-use crate::synthetic::{random_blob, random_frame};
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
@@ -101,7 +101,7 @@ pub struct Measured {
 
 /// Times `steps` steps of `config` on a random blob.
 pub fn measure(config: &Config, steps: usize) -> Result<Measured, ToolError> {
-    let blob = random_blob(config, 7);
+    let blob = random_blob(config, 7, &Init::FAN_IN);
     let aligned = AlignedBuf::from_bytes(&blob);
     let model: Model<'_> = load_model(&aligned, std::path::Path::new("<bench>"))?;
     let req = model.requirements();

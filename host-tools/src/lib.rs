@@ -16,7 +16,6 @@ pub mod maps;
 pub mod maps_cmd;
 pub mod model_config;
 pub mod quantize;
-pub mod synthetic;
 pub mod trace;
 pub mod verify;
 pub mod vit;

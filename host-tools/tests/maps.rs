@@ -14,10 +14,10 @@ use host_tools::maps::render::{colormap, LEGEND_HEIGHT};
 use host_tools::maps::sources::{self, Payload};
 use host_tools::maps::{self, Layout, MapKind, MapsError};
 use host_tools::model_config::ModelSpec;
-use host_tools::synthetic::Rng;
 use image::{Rgb, RgbImage};
 use policy_core::blob::{expected_tensors, write, Dtype, TensorData, TensorId};
 use policy_core::{Activation, AlignedBuf, AttentionScore, Config, Features, Model, Projector};
+use test_support::Rng;
 
 fn tools() -> Command {
     Command::new(env!("CARGO_BIN_EXE_policy-tools"))

@@ -2,8 +2,9 @@
 //! over sizes that hit every tail: columns not a multiple of 8, 16 or 32, rows not a multiple
 //! of 4, and inputs large enough to take the fallbacks.
 //!
-//! Run with `--features std` so the x86 kernels are detected at run time (without it a
-//! no_std build uses them only when compiled with the target features).
+//! These tests always build policy-core with `std` (test-support enables it), so the x86
+//! kernels are detected at run time; a no_std build uses them only when compiled with the
+//! target features.
 //!
 //! Tolerances: both paths form every product `w * x` exactly (f16 -> f32 is exact and FMA
 //! does not round the product; the portable path rounds it once), and differ only in how the
@@ -13,36 +14,15 @@
 
 use half::f16;
 use policy_core::kernels::{self, portable};
+use test_support::Rng;
 
-/// SplitMix64.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [-1, 1).
-    fn uniform(&mut self) -> f32 {
-        (self.next() >> 40) as f32 / (1u64 << 23) as f32 - 1.0
-    }
-
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n as u64) as usize
-    }
-
-    /// A finite f16 of any kind: normal, subnormal, zero, either sign, now and then the
-    /// largest ones.
-    fn weight(&mut self) -> f16 {
-        match self.below(16) {
-            0 => f16::from_bits(self.next() as u16 & 0x83ff), // subnormal or zero
-            1 => f16::from_bits(0x7bff ^ (self.next() as u16 & 0x8000)), // +-65504
-            _ => f16::from_f32(self.uniform() * 0.05),
-        }
+/// A finite f16 of any kind: normal, subnormal, zero, either sign, now and then the largest
+/// ones.
+fn weight(rng: &mut Rng) -> f16 {
+    match rng.below(16) {
+        0 => f16::from_bits(rng.next_u64() as u16 & 0x83ff), // subnormal or zero
+        1 => f16::from_bits(0x7bff ^ (rng.next_u64() as u16 & 0x8000)), // +-65504
+        _ => f16::from_f32(rng.uniform() * 0.05),
     }
 }
 
@@ -56,7 +36,7 @@ fn close(fast: f32, slow: f32, n: usize, scale: f32) -> bool {
 }
 
 fn check_gemv(rng: &mut Rng, rows: usize, cols: usize, x_scale: f32) {
-    let w: Vec<f16> = (0..rows * cols).map(|_| rng.weight()).collect();
+    let w: Vec<f16> = (0..rows * cols).map(|_| weight(rng)).collect();
     let x: Vec<f32> = (0..cols).map(|_| rng.uniform() * x_scale).collect();
     let bias: Vec<f32> = (0..rows).map(|_| rng.uniform()).collect();
     let mut fast = vec![f32::NAN; rows];
@@ -78,7 +58,7 @@ fn check_gemv(rng: &mut Rng, rows: usize, cols: usize, x_scale: f32) {
 #[test]
 fn gemv_matches_portable_on_random_shapes() {
     println!("backend {:?}", kernels::backend());
-    let mut rng = Rng(1);
+    let mut rng = Rng::new(1);
     for _ in 0..300 {
         let rows = 1 + rng.below(70);
         let cols = 1 + rng.below(300);
@@ -88,7 +68,7 @@ fn gemv_matches_portable_on_random_shapes() {
 
 #[test]
 fn gemv_matches_portable_on_model_shapes() {
-    let mut rng = Rng(2);
+    let mut rng = Rng::new(2);
     for (rows, cols) in [
         (3072, 1184),
         (1024, 3072),
@@ -103,7 +83,7 @@ fn gemv_matches_portable_on_model_shapes() {
 
 #[test]
 fn gemv_matches_portable_with_large_or_odd_inputs() {
-    let mut rng = Rng(3);
+    let mut rng = Rng::new(3);
     // |x| beyond the integer route's bound, and columns beyond its copy of x.
     check_gemv(&mut rng, 37, 200, 1.0e5);
     check_gemv(&mut rng, 9, 4096 + 64, 1.0);
@@ -114,9 +94,9 @@ fn gemv_matches_portable_with_large_or_odd_inputs() {
 
 #[test]
 fn gemv_propagates_non_finite_inputs_like_portable() {
-    let mut rng = Rng(4);
+    let mut rng = Rng::new(4);
     let (rows, cols) = (16, 64);
-    let w: Vec<f16> = (0..rows * cols).map(|_| rng.weight()).collect();
+    let w: Vec<f16> = (0..rows * cols).map(|_| weight(&mut rng)).collect();
     for bad in [f32::NAN, f32::INFINITY] {
         let mut x: Vec<f32> = (0..cols).map(|_| rng.uniform()).collect();
         x[5] = bad;
@@ -148,7 +128,7 @@ fn gemv_clamps_to_short_buffers() {
 
 #[test]
 fn xor_read_matches_portable_and_a_plain_fold() {
-    let mut rng = Rng(5);
+    let mut rng = Rng::new(5);
     for len in [
         0,
         1,
@@ -163,7 +143,7 @@ fn xor_read_matches_portable_and_a_plain_fold() {
         100_003,
         1 << 20,
     ] {
-        let bytes: Vec<u8> = (0..len).map(|_| rng.next() as u8).collect();
+        let bytes: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
         let plain = portable::xor_words(&bytes);
         assert_eq!(kernels::xor_read(&bytes), plain, "len {len}");
         assert_eq!(portable::xor_read(&bytes), plain, "len {len}");
@@ -193,7 +173,7 @@ fn activation_inputs(rng: &mut Rng) -> Vec<f32> {
 #[test]
 fn exp_is_within_two_ulp_of_libm_and_matches_its_twin() {
     use policy_core::kernels::exp;
-    let mut rng = Rng(6);
+    let mut rng = Rng::new(6);
     let x = activation_inputs(&mut rng);
     for shift in [0.0, 3.5] {
         let mut fast = x.clone();
@@ -225,7 +205,7 @@ fn exp_is_within_two_ulp_of_libm_and_matches_its_twin() {
 #[test]
 fn sigmoid_and_tanh_match_libm() {
     use policy_core::kernels::exp;
-    let mut rng = Rng(7);
+    let mut rng = Rng::new(7);
     let x = activation_inputs(&mut rng);
     let mut s = x.clone();
     kernels::sigmoid_in_place(&mut s);
@@ -272,7 +252,7 @@ fn dot64(a: &[f32], b: &[f32]) -> (f64, f64) {
 
 #[test]
 fn scores_match_portable_and_f64() {
-    let mut rng = Rng(8);
+    let mut rng = Rng::new(8);
     for _ in 0..200 {
         let (m, n, k) = (1 + rng.below(20), 1 + rng.below(11), 1 + rng.below(100));
         let a: Vec<f32> = (0..m * k).map(|_| rng.uniform() * 3.0).collect();
@@ -303,7 +283,7 @@ fn scores_match_portable_and_f64() {
 
 #[test]
 fn pool_matches_portable_and_scale_add_token_by_token() {
-    let mut rng = Rng(9);
+    let mut rng = Rng::new(9);
     for case in 0..200 {
         let (k, nt) = (1 + rng.below(100), rng.below(11));
         // Some blocks without any rescale (the kernel's fast case), some with.
@@ -344,7 +324,7 @@ fn pool_matches_portable_and_scale_add_token_by_token() {
 
 #[test]
 fn scores_do_not_depend_on_the_blocking() {
-    let mut rng = Rng(10);
+    let mut rng = Rng::new(10);
     let (m, n, k) = (16, 11, 77);
     let a: Vec<f32> = (0..m * k).map(|_| rng.uniform()).collect();
     let b: Vec<f32> = (0..n * k).map(|_| rng.uniform()).collect();
@@ -365,10 +345,10 @@ fn scores_do_not_depend_on_the_blocking() {
 
 #[test]
 fn gemm_matches_portable_and_its_columns_are_gemv_independent_of_n() {
-    let mut rng = Rng(11);
+    let mut rng = Rng::new(11);
     for _ in 0..100 {
         let (rows, cols, n) = (1 + rng.below(20), 1 + rng.below(90), 1 + rng.below(9));
-        let w: Vec<f16> = (0..rows * cols).map(|_| rng.weight()).collect();
+        let w: Vec<f16> = (0..rows * cols).map(|_| weight(&mut rng)).collect();
         let x: Vec<f32> = (0..n * cols).map(|_| rng.uniform()).collect();
         let bias: Vec<f32> = (0..rows).map(|_| rng.uniform()).collect();
         let ldy = rows + rng.below(3);
@@ -398,7 +378,7 @@ fn gemm_matches_portable_and_its_columns_are_gemv_independent_of_n() {
 
 #[test]
 fn all_finite_finds_every_bad_value() {
-    let mut rng = Rng(12);
+    let mut rng = Rng::new(12);
     for len in [0, 1, 7, 31, 32, 33, 100, 768] {
         let v: Vec<f32> = (0..len).map(|_| rng.uniform() * 1e30).collect();
         assert!(

@@ -7,8 +7,8 @@ pub mod reference;
 
 use host_tools::checkpoint::{expected_names, Array, Checkpoint};
 use host_tools::model_config::ModelSpec;
-use host_tools::synthetic::Rng;
 use policy_core::{Activation, AttentionScore, Config, Projector};
+use test_support::Rng;
 
 fn f16_round(x: f64) -> f64 {
     half::f16::from_f64(x).to_f64()
@@ -41,7 +41,7 @@ pub fn random_checkpoint(spec: &ModelSpec, seed: u64) -> Checkpoint {
 }
 
 /// ViT-like features: smooth per-token values plus a few large outlier channels.
-pub fn random_frame(config: &Config, rng: &mut Rng) -> Vec<f32> {
+pub fn vit_like_frame(config: &Config, rng: &mut Rng) -> Vec<f32> {
     let (p, e) = (config.tokens, config.embed_dim);
     let mut f = vec![0f32; p * e];
     for t in 0..p {

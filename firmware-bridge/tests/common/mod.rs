@@ -10,39 +10,10 @@ use firmware_bridge::wire::{
 };
 use firmware_bridge::{Controller, HostEncoder, Instant, Workspace};
 use half::f16;
-use policy_core::blob::{expected_tensors, write, Dtype, TensorData, TensorId};
 use policy_core::{Activation, AlignedBuf, Config, Projector};
+use test_support::Init;
 
-/// splitmix64: deterministic and good enough for weights and fault dice.
-pub struct Rng(pub u64);
-
-impl Rng {
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn unit(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
-    }
-    pub fn symmetric(&mut self, scale: f32) -> f32 {
-        (self.unit() * 2.0 - 1.0) * scale
-    }
-    pub fn below(&mut self, n: usize) -> usize {
-        (self.next_u64() % n as u64) as usize
-    }
-    pub fn chance(&mut self, p: f32) -> bool {
-        self.unit() < p
-    }
-}
-
-pub const V_LEVELS: [f32; 4] = [0.0, 0.2, 0.4, 0.7];
-pub const W_LEVELS: [f32; 7] = [-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0];
-/// Index of the (0, 0) action in the table below.
-pub const STOP_ACTION: usize = 3;
+pub use test_support::Rng;
 
 pub fn small_config(projector: Projector) -> Config {
     Config {
@@ -76,51 +47,16 @@ pub fn pap() -> Config {
     })
 }
 
-/// A random blob for `config`, aligned as the reader needs. `stop_bias` is added to the stop action's logit (negative: the policy rarely stops).
+/// A random blob for `config`, aligned as the reader needs: f16 weights in ±2/sqrt(fan-in), f32
+/// tensors in ±0.5. `stop_bias` is added to the stop action's logit (negative: the policy
+/// rarely stops).
 pub fn random_blob(config: &Config, seed: u64, stop_bias: f32) -> AlignedBuf {
-    let mut rng = Rng(seed);
-    let list = expected_tensors(config);
-    let mut tensors = Vec::new();
-    for spec in list.as_slice() {
-        let n = spec.rows * spec.cols;
-        let scale = 1.0 / (spec.cols as f32).sqrt();
-        let data = if spec.id == TensorId::ACTIONS {
-            let mut values = Vec::with_capacity(n);
-            for v in V_LEVELS {
-                for w in W_LEVELS {
-                    values.extend([v, w]);
-                }
-            }
-            TensorData::F32 {
-                rows: spec.rows,
-                cols: spec.cols,
-                values,
-            }
-        } else {
-            match spec.dtype {
-                Dtype::F16 => TensorData::F16 {
-                    rows: spec.rows,
-                    cols: spec.cols,
-                    values: (0..n)
-                        .map(|_| f16::from_f32(rng.symmetric(2.0 * scale)))
-                        .collect(),
-                },
-                Dtype::F32 => {
-                    let mut values: Vec<f32> = (0..n).map(|_| rng.symmetric(0.5)).collect();
-                    if spec.id == TensorId::POLICY_BIAS {
-                        values[STOP_ACTION] += stop_bias;
-                    }
-                    TensorData::F32 {
-                        rows: spec.rows,
-                        cols: spec.cols,
-                        values,
-                    }
-                }
-            }
-        };
-        tensors.push((spec.id, data));
-    }
-    AlignedBuf::from_bytes(&write(config, &tensors).expect("blob"))
+    let init = Init {
+        f16_gain: 2.0,
+        f32_bound: Some(0.5),
+        stop_bias,
+    };
+    AlignedBuf::from_bytes(&test_support::random_blob(config, seed, &init))
 }
 
 /// One frame's features, P x E f16 little-endian.
