@@ -377,35 +377,37 @@ impl<'m, 'w> Core<'m, 'w, '_> {
             }
             Verdict::Push { last, .. } => last,
         };
-        if let Workspace::Idle(_) = ws {
-            let model: &'s Model<'w> = self.model;
-            if let Workspace::Idle(scratch) = core::mem::replace(ws, Workspace::Spent) {
-                match model.begin_frame(scratch) {
-                    Ok(frame) => *ws = Workspace::Streaming(frame),
-                    Err(e) => {
-                        self.reassembly.abort();
-                        self.drop_frame(c.frame, refuse(e));
-                        return Flow::Return;
-                    }
+        // Take the workspace out (leaving it spent) and put it back only where it stays usable.
+        let model: &'s Model<'w> = self.model;
+        let mut frame = match core::mem::replace(ws, Workspace::Spent) {
+            Workspace::Idle(scratch) => match model.begin_frame(scratch) {
+                Ok(frame) => frame,
+                Err(e) => {
+                    self.reassembly.abort();
+                    self.drop_frame(c.frame, refuse(e));
+                    return Flow::Return;
                 }
+            },
+            Workspace::Streaming(frame) => frame,
+            Workspace::Spent => {
+                self.reassembly.abort();
+                self.drop_frame(c.frame, DropReason::NoWorkspace);
+                return Flow::Return;
             }
-        }
-        let Workspace::Streaming(frame) = ws else {
-            self.reassembly.abort();
-            self.drop_frame(c.frame, DropReason::NoWorkspace);
-            return Flow::Return;
         };
         if let Err(e) = frame.push(Features::F16Le(c.data)) {
             self.reassembly.abort();
-            self.abandon(ws, c.frame, refuse(e));
+            self.drop_frame(c.frame, refuse(e));
+            // A refused push leaves the frame as it was: with no tokens yet it is still fresh.
+            if frame.tokens() == 0 {
+                *ws = Workspace::Streaming(frame);
+            }
             return Flow::Return;
         }
         if !last {
+            *ws = Workspace::Streaming(frame);
             return Flow::Continue;
         }
-        let Workspace::Streaming(frame) = core::mem::replace(ws, Workspace::Spent) else {
-            return Flow::Return;
-        };
         if !self.ready(now) {
             self.drop_frame(c.frame, DropReason::NotReady);
             return Flow::Return;
