@@ -51,6 +51,9 @@ impl fmt::Display for FramingError {
     }
 }
 
+#[cfg(feature = "std")]
+impl std::error::Error for FramingError {}
+
 /// COBS-encodes `src` into `dst` and appends the delimiter. Returns the bytes written.
 pub fn encode(src: &[u8], dst: &mut [u8]) -> Result<usize, FramingError> {
     let needed = max_encoded_len(src.len()) + 1;

@@ -13,10 +13,12 @@
 //! - [`supervisor`]: watchdog, limiter, lidar zones.
 //! - [`control`]: the control-loop step tying them to policy-core.
 //! - [`encoder`]: the sending side, used by the controller's uplink and by the host.
+//! - `host` (feature `std`, host computers only): the host end of the link and a reader of
+//!   recorded downlink logs, both built on the controller's own code.
 #![no_std]
 #![forbid(unsafe_code)]
 
-#[cfg(test)]
+#[cfg(any(test, feature = "std"))]
 extern crate std;
 
 #[macro_use]
@@ -27,6 +29,8 @@ pub mod control;
 pub mod crc;
 pub mod encoder;
 pub mod framing;
+#[cfg(feature = "std")]
+pub mod host;
 pub mod link;
 pub mod reassembly;
 pub mod supervisor;

@@ -61,6 +61,9 @@ impl fmt::Display for LinkError {
     }
 }
 
+#[cfg(feature = "std")]
+impl std::error::Error for LinkError {}
+
 /// What one [`Receiver::poll`] produced.
 #[derive(Debug, PartialEq)]
 pub enum Received<'a> {

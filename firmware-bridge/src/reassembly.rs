@@ -3,6 +3,8 @@
 //! back later. A frame with a missing, duplicated, out-of-order or inconsistent chunk is
 //! therefore dropped whole, and its remaining chunks are ignored.
 
+use core::fmt;
+
 use crate::wire::FeatureChunk;
 
 /// Why a frame was dropped (the code travels in `FaultCode::FrameDropped`).
@@ -25,6 +27,19 @@ pub enum DropReason {
 impl DropReason {
     pub const fn code(self) -> u8 {
         self as u8
+    }
+}
+
+impl fmt::Display for DropReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            DropReason::MissingChunk => "a chunk is missing",
+            DropReason::DuplicateChunk => "a chunk arrived twice",
+            DropReason::Inconsistent => "the chunk count changed within the frame",
+            DropReason::Refused => "policy-core refused it",
+            DropReason::NotReady => "no episode running or odometry stale",
+            DropReason::NoWorkspace => "no fresh workspace",
+        })
     }
 }
 

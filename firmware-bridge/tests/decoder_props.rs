@@ -6,6 +6,7 @@ mod common;
 use common::*;
 use firmware_bridge::encoder::MAX_FRAMED;
 use firmware_bridge::framing::{Accumulator, Fed};
+use firmware_bridge::host::LinkHost;
 use firmware_bridge::link::{Received, Receiver};
 use firmware_bridge::wire::{
     Downlink, FeatureChunk, Goal, Heartbeat, LidarSummary, Odometry, Packet, MAX_FRAME,
@@ -31,12 +32,12 @@ fn feed(prefix: bool, bytes: &[u8], split: usize) -> bool {
     let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
     let mut input = Vec::new();
     if prefix {
-        let mut host = Host::new();
-        input.extend(host.hello(1, model.checksum()));
-        input.extend(host.goal(2.5, 0.1));
-        input.extend(host.odom(Odometry::default()));
-        input.extend(host.lidar(clear_scan()));
-        input.extend(host.heartbeat(0));
+        let mut host = LinkHost::new();
+        input.extend(host.hello(1, model.checksum()).unwrap());
+        input.extend(host.goal(2.5, 0.1).unwrap());
+        input.extend(host.odometry(Odometry::default()).unwrap());
+        input.extend(host.lidar(clear_scan()).unwrap());
+        input.extend(host.heartbeat(0).unwrap());
     }
     let mut moved = false;
     let mut now = 0;
@@ -166,10 +167,10 @@ proptest! {
         at in any::<usize>(),
         bit in 0u8..8,
     ) {
-        let mut host = Host::new();
-        let hello = host.hello(9, 1234);
+        let mut host = LinkHost::new();
+        let hello = host.hello(9, 1234).unwrap();
         let chunk = Downlink::FeatureChunk(FeatureChunk { frame, index: index % count, count, data: &data });
-        let mut packet = host.send(&chunk);
+        let mut packet = host.send(&chunk).unwrap();
         let at = at % packet.len();
         packet[at] ^= 1 << bit;
         let mut rx = Receiver::new(1234);

@@ -8,6 +8,7 @@ mod common;
 
 use common::*;
 use firmware_bridge::control::Poll;
+use firmware_bridge::host::LinkHost;
 use firmware_bridge::supervisor::Limits;
 use firmware_bridge::wire::Odometry;
 use firmware_bridge::{Controller, SupervisorConfig};
@@ -93,7 +94,7 @@ impl FaultInjector {
 }
 
 struct FaultyHost {
-    host: Host,
+    host: LinkHost,
     inject: FaultInjector,
     rng: Rng,
     config: Config,
@@ -129,27 +130,30 @@ impl Scenario for FaultyHost {
         self.outage_start = None;
         let mut packets: Vec<Vec<u8>> = Vec::new();
         if now.is_multiple_of(5_000) {
-            packets.push(self.host.hello(1, self.checksum));
+            packets.push(self.host.hello(1, self.checksum).unwrap());
         }
         if now.is_multiple_of(12_000) || now == 100 {
             // A new episode after every outage (and the first one).
-            packets.push(self.host.goal(4.0, self.rng.symmetric(3.0)));
+            packets.push(self.host.goal(4.0, self.rng.symmetric(3.0)).unwrap());
         }
         if now.is_multiple_of(20) {
             let o = self.robot.odom;
-            packets.push(self.host.odom(Odometry { ..o }));
+            packets.push(self.host.odometry(Odometry { ..o }).unwrap());
         }
         if now.is_multiple_of(50) {
-            packets.push(self.host.lidar(clear_scan()));
+            packets.push(self.host.lidar(clear_scan()).unwrap());
         }
         if now.is_multiple_of(200) {
-            packets.push(self.host.heartbeat(now as u32));
+            packets.push(self.host.heartbeat(now as u32).unwrap());
         }
         if now.is_multiple_of(330) {
             let features = random_features(&mut self.rng, &self.config);
             let id = self.next_frame;
             self.next_frame += 1;
-            packets.extend(self.host.frame(id, &features, self.config.embed_dim, 4));
+            let chunks = self
+                .host
+                .feature_packets(id, &features, self.config.embed_dim, 4);
+            packets.extend(chunks.unwrap());
         }
         let before = wire.len();
         self.inject.release(now, wire);
@@ -229,7 +233,7 @@ fn run_with_faults(rates: Rates, seconds: u64, seed: u64) -> Outcome {
     let mut ctl = Controller::new(&model, &mut hidden, sup).unwrap();
     let stop_ms = (sup.limits.stop_time_secs() * 1000.0).ceil() as u64;
     let mut host = FaultyHost {
-        host: Host::new(),
+        host: LinkHost::new(),
         inject: FaultInjector {
             rates,
             rng: Rng(seed),

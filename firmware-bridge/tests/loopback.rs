@@ -5,6 +5,7 @@ mod common;
 
 use common::*;
 use firmware_bridge::control::Poll;
+use firmware_bridge::host::LinkHost;
 use firmware_bridge::wire::Odometry;
 use firmware_bridge::{Controller, Mode, SupervisorConfig};
 use policy_core::{Episode, Features, Model, PolarGoal, StepOutput};
@@ -22,7 +23,7 @@ const FRAME_MS: u64 = 330;
 /// and a frame (chunked features or a host-side bottleneck) every 330 ms. Records what each
 /// frame was stepped with, so the reference can replay it.
 struct CleanHost {
-    host: Host,
+    host: LinkHost,
     rng: Rng,
     config: policy_core::Config,
     checksum: u32,
@@ -40,18 +41,18 @@ struct CleanHost {
 impl Scenario for CleanHost {
     fn arrive(&mut self, now: u64, wire: &mut Vec<u8>) {
         if now == 0 {
-            wire.extend(self.host.hello(7, self.checksum));
-            wire.extend(self.host.goal(GOAL.r, GOAL.phi));
+            wire.extend(self.host.hello(7, self.checksum).unwrap());
+            wire.extend(self.host.goal(GOAL.r, GOAL.phi).unwrap());
         }
         if now.is_multiple_of(20) {
             self.last_odom = self.robot.odom;
-            wire.extend(self.host.odom(self.last_odom));
+            wire.extend(self.host.odometry(self.last_odom).unwrap());
         }
         if now.is_multiple_of(50) {
-            wire.extend(self.host.lidar(clear_scan()));
+            wire.extend(self.host.lidar(clear_scan()).unwrap());
         }
         if now.is_multiple_of(200) {
-            wire.extend(self.host.heartbeat(now as u32));
+            wire.extend(self.host.heartbeat(now as u32).unwrap());
         }
         if now.is_multiple_of(FRAME_MS) && now > 0 {
             let features = random_features(&mut self.rng, &self.config);
@@ -60,15 +61,16 @@ impl Scenario for CleanHost {
             match &mut self.bottleneck_of {
                 Some(f) => {
                     let b = f(&features);
-                    wire.extend(self.host.bottleneck(id, &b));
+                    wire.extend(self.host.bottleneck(id, &b).unwrap());
                 }
                 None => {
-                    for p in
-                        self.host
-                            .frame(id, &features, self.config.embed_dim, self.tokens_per_chunk)
-                    {
-                        wire.extend(p);
-                    }
+                    let chunks = self.host.features(
+                        id,
+                        &features,
+                        self.config.embed_dim,
+                        self.tokens_per_chunk,
+                    );
+                    wire.extend(chunks.unwrap());
                 }
             }
             // The bridge steps with the last odometry report before the frame.
@@ -88,7 +90,7 @@ impl Scenario for CleanHost {
 
 fn new_host(config: policy_core::Config, checksum: u32) -> CleanHost {
     CleanHost {
-        host: Host::new(),
+        host: LinkHost::new(),
         rng: Rng(99),
         config,
         checksum,

@@ -4,8 +4,7 @@ mod common;
 
 use common::*;
 use firmware_bridge::control::UPLINK_FRAMED;
-use firmware_bridge::encoder::parse_uplink;
-use firmware_bridge::framing::{Accumulator, Fed};
+use firmware_bridge::host::{LinkHost, UplinkReader};
 use firmware_bridge::supervisor::Faults;
 use firmware_bridge::wire::{FaultCode, Odometry, Uplink};
 use firmware_bridge::{Controller, Instant, SupervisorConfig, Workspace};
@@ -19,10 +18,10 @@ fn status_command_and_faults_reach_the_host() {
     let mut scratch = vec![0.0; req.scratch_f32];
     let mut hidden = vec![0.0; req.hidden_f32];
     let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
-    let mut host = Host::new();
-    let mut input = host.hello(4, model.checksum() ^ 1);
-    input.extend(host.hello(5, model.checksum()));
-    input.extend(host.odom(Odometry::default()));
+    let mut host = LinkHost::new();
+    let mut input = host.hello(4, model.checksum() ^ 1).unwrap();
+    input.extend(host.hello(5, model.checksum()).unwrap());
+    input.extend(host.odometry(Odometry::default()).unwrap());
     let mut ws = Workspace::new(&mut scratch);
     let mut faults = Vec::new();
     let mut rest: &[u8] = &input;
@@ -46,7 +45,7 @@ fn status_command_and_faults_reach_the_host() {
     );
 
     let mut out = [0u8; UPLINK_FRAMED];
-    let mut acc = Accumulator::<UPLINK_FRAMED>::new();
+    let mut reader = UplinkReader::new();
     let status = Uplink::Status(ctl.status());
     let command = Uplink::Command(ctl.command());
     for (seq, msg) in [status, command, Uplink::Fault(faults[0])]
@@ -54,11 +53,9 @@ fn status_command_and_faults_reach_the_host() {
         .enumerate()
     {
         let n = ctl.encode_uplink(msg, &mut out).unwrap();
-        assert_eq!(acc.feed(&out[..n]), (n, Fed::Frame));
-        assert_eq!(
-            parse_uplink(acc.frame().unwrap()).unwrap(),
-            (seq as u32, *msg)
-        );
+        // Split mid-packet: nothing until the delimiter arrives.
+        assert_eq!(reader.read(&out[..n / 2]), []);
+        assert_eq!(reader.read(&out[n / 2..n]), [Ok((seq as u32, *msg))]);
     }
     let Uplink::Status(s) = status else { panic!() };
     assert_eq!(s.counters.refused_before_hello, 1);

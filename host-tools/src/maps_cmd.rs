@@ -9,7 +9,7 @@ use clap::Args;
 use crate::commands::{blob_bytes, read_blob};
 use crate::extract_cmd::load_config;
 use crate::maps::render::Upsample;
-use crate::maps::sources::{self, Source};
+use crate::maps::sources::{self, InputFrames};
 use crate::maps::{self, DrawOptions, Layout, MapKind, MapsError, Picture};
 
 #[derive(Args, Debug, Clone)]
@@ -113,7 +113,7 @@ pub fn run(args: &MapsArgs) -> Result<MapsReport, MapsError> {
 
     // The geometry of an encoder named alongside --features, without its weights.
     let mut encoder_cfg = None;
-    let mut source: Source = if let Some(path) = &args.features {
+    let mut source: InputFrames = if let Some(path) = &args.features {
         if let Some(name) = &args.encoder {
             encoder_cfg = Some(load_config(name, args.config.as_deref())?);
         }

@@ -1,15 +1,15 @@
-//! The two ends of the link against each other: host-tools' `LinkHost` frames a trainer
+//! The two ends of the link against each other: firmware-bridge's host end frames a trainer
 //! trace's features and odometry as a host would send them, firmware-bridge's `Controller`
 //! receives the bytes and steps policy-core; on a clean link every step equals policy-core
 //! called directly on the same inputs.
 
 use std::path::Path;
 
+use firmware_bridge::host::LinkHost;
 use firmware_bridge::wire::{LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
 use firmware_bridge::{Controller, Instant, SupervisorConfig, Workspace};
 use host_tools::checkpoint::Checkpoint;
 use host_tools::commands::{aligned_words, blob_bytes};
-use host_tools::link::LinkHost;
 use host_tools::model_config::ModelSpec;
 use host_tools::quantize::quantize;
 use host_tools::trace::{Trace, TraceDims};

@@ -6,9 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use firmware_bridge::encoder::MAX_FRAMED;
-use firmware_bridge::wire::{BottleneckFrame, Downlink};
-use firmware_bridge::HostEncoder;
+use firmware_bridge::host::LinkHost;
 use half::f16;
 use host_tools::commands::{aligned_words, blob_bytes};
 use host_tools::maps::render::{colormap, LEGEND_HEIGHT};
@@ -615,19 +613,15 @@ fn cap_map_is_the_head_average_of_softmaxes() {
 /// A log as the controller receives it: Hello, two bottleneck frames, a feature frame in
 /// chunks, with a corrupted packet and line noise between them.
 fn bridge_log(model: &Model<'_>, checksum: u32, maps0: &[f32], maps1: &[f32]) -> Vec<u8> {
-    let mut enc = HostEncoder::new();
-    let mut out = vec![0u8; MAX_FRAMED];
-    let mut log = Vec::new();
-    let n = enc.hello(1, checksum, &mut out).unwrap();
-    log.extend_from_slice(&out[..n]);
+    let mut host = LinkHost::new();
+    let mut log = host.hello(1, checksum).unwrap();
     for (frame, m) in [(10u32, maps0), (11, maps1)] {
-        let data: Vec<u8> = m.iter().flat_map(|v| v.to_le_bytes()).collect();
-        let msg = Downlink::Bottleneck(BottleneckFrame { frame, data: &data });
-        let n = enc.encode(&msg, &mut out).unwrap();
-        log.extend_from_slice(&out[..n]);
+        let packet = host.bottleneck(frame, m).unwrap();
+        log.extend_from_slice(&packet);
         if frame == 10 {
             // A copy with one byte flipped (bad CRC), and noise: both skipped.
-            let mut broken = out[..n].to_vec();
+            let mut broken = packet.clone();
+            let n = broken.len();
             broken[n / 2] ^= 0x5A;
             if broken[n / 2] == 0 {
                 broken[n / 2] = 1;
@@ -640,10 +634,10 @@ fn bridge_log(model: &Model<'_>, checksum: u32, maps0: &[f32], maps1: &[f32]) ->
         .iter()
         .flat_map(|x| f16::from_f32(*x).to_le_bytes())
         .collect();
-    enc.feature_frame(12, &half, model.config().embed_dim, 4, &mut out, |p| {
-        log.extend_from_slice(p)
-    })
-    .unwrap();
+    log.extend(
+        host.features(12, &half, model.config().embed_dim, 4)
+            .unwrap(),
+    );
     log
 }
 

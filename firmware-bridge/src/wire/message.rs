@@ -69,6 +69,13 @@ impl From<Odometry> for policy_core::Odometry {
     }
 }
 
+/// `[x, y, theta, v, w]`, the order traces store odometry in.
+impl From<[f32; 5]> for Odometry {
+    fn from([x, y, theta, v, w]: [f32; 5]) -> Self {
+        Odometry { x, y, theta, v, w }
+    }
+}
+
 /// A new episode's static goal, polar, relative to the current pose.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Goal {

@@ -94,3 +94,6 @@ impl fmt::Display for WireError {
         }
     }
 }
+
+#[cfg(feature = "std")]
+impl std::error::Error for WireError {}

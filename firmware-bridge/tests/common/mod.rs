@@ -1,14 +1,10 @@
-//! Shared test rig: a small random model, a host that encodes with the crate's own encoder,
-//! a unicycle robot, and a driver that lends the scratch per frame as firmware would.
+//! Shared test rig: a small random model, a unicycle robot, and a driver that lends the
+//! scratch per frame as firmware would. The host end is the crate's own `host::LinkHost`.
 #![allow(dead_code)]
 
 use firmware_bridge::control::Poll;
-use firmware_bridge::encoder::MAX_FRAMED;
-use firmware_bridge::wire::{
-    BottleneckFrame, Downlink, Goal, Heartbeat, LidarSummary, Odometry, LIDAR_NO_RETURN,
-    LIDAR_SECTORS,
-};
-use firmware_bridge::{Controller, HostEncoder, Instant, Workspace};
+use firmware_bridge::wire::{LidarSummary, Odometry, LIDAR_NO_RETURN, LIDAR_SECTORS};
+use firmware_bridge::{Controller, Instant, Workspace};
 use half::f16;
 use policy_core::blob::{expected_tensors, write, Dtype, TensorData, TensorId};
 use policy_core::{Activation, Config, Projector};
@@ -141,72 +137,6 @@ pub fn random_features(rng: &mut Rng, config: &Config) -> Vec<u8> {
 pub fn clear_scan() -> LidarSummary {
     LidarSummary {
         ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
-    }
-}
-
-/// The host end: every packet it sends, framed, one Vec per packet.
-pub struct Host {
-    pub enc: HostEncoder,
-    buf: Vec<u8>,
-}
-
-impl Host {
-    pub fn new() -> Self {
-        Host {
-            enc: HostEncoder::new(),
-            buf: vec![0; MAX_FRAMED],
-        }
-    }
-    pub fn send(&mut self, msg: &Downlink<'_>) -> Vec<u8> {
-        let n = self.enc.encode(msg, &mut self.buf).expect("encode");
-        self.buf[..n].to_vec()
-    }
-    pub fn hello(&mut self, session: u32, checksum: u32) -> Vec<u8> {
-        let n = self
-            .enc
-            .hello(session, checksum, &mut self.buf)
-            .expect("hello");
-        self.buf[..n].to_vec()
-    }
-    pub fn goal(&mut self, r: f32, phi: f32) -> Vec<u8> {
-        self.send(&Downlink::Goal(Goal { r, phi }))
-    }
-    pub fn odom(&mut self, o: Odometry) -> Vec<u8> {
-        self.send(&Downlink::Odometry(o))
-    }
-    pub fn heartbeat(&mut self, t: u32) -> Vec<u8> {
-        self.send(&Downlink::Heartbeat(Heartbeat { host_time_ms: t }))
-    }
-    pub fn lidar(&mut self, scan: LidarSummary) -> Vec<u8> {
-        self.send(&Downlink::Lidar(scan))
-    }
-    pub fn bottleneck(&mut self, frame: u32, values: &[f32]) -> Vec<u8> {
-        let data: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.send(&Downlink::Bottleneck(BottleneckFrame {
-            frame,
-            data: &data,
-        }))
-    }
-    pub fn frame(
-        &mut self,
-        frame: u32,
-        features: &[u8],
-        embed_dim: usize,
-        tokens_per_chunk: usize,
-    ) -> Vec<Vec<u8>> {
-        let mut out = Vec::new();
-        let mut buf = vec![0; MAX_FRAMED];
-        self.enc
-            .feature_frame(
-                frame,
-                features,
-                embed_dim,
-                tokens_per_chunk,
-                &mut buf,
-                |p| out.push(p.to_vec()),
-            )
-            .expect("frame");
-        out
     }
 }
 

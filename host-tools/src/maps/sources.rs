@@ -1,14 +1,14 @@
 //! Where a frame's tokens come from: images through a candle ViT encoder, a features file
 //! (`policy-tools extract` output, or a trace's `features`), or a recorded bridge log (the raw
-//! byte stream of COBS frames the controller received: bottleneck frames as sent, feature
-//! chunks reassembled as the controller would).
+//! byte stream the controller received, replayed through firmware-bridge's own receiver and
+//! chunk reassembly).
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
-use firmware_bridge::framing::{Accumulator, Fed};
-use firmware_bridge::wire::{Downlink, Packet, MAX_FRAME};
+use firmware_bridge::host::{BridgeLog, LoggedFrame};
+use firmware_bridge::link::LinkError;
 use image::RgbImage;
 use safetensors::{Dtype as StDtype, SafeTensors};
 
@@ -39,16 +39,17 @@ impl Payload {
     }
 }
 
-pub struct Frame {
+/// One frame to draw maps for: its name, its tokens, and its picture when known.
+pub struct InputFrame {
     pub name: String,
     pub payload: Payload,
     /// Set when the source knows the picture (images through the encoder).
     pub picture: Option<Picture>,
 }
 
-/// The frames of one source and what it says about the token layout.
-pub struct Source {
-    pub frames: Vec<Frame>,
+/// The frames read from one source, and what the source says about the token layout.
+pub struct InputFrames {
+    pub frames: Vec<InputFrame>,
     pub grid: Option<(usize, usize)>,
     pub registers: Option<usize>,
     /// Pictures named by the source (a features file's `images` metadata).
@@ -159,7 +160,7 @@ pub fn from_images(
     half: bool,
     images: &[PathBuf],
     scale: u32,
-) -> Result<Source, MapsError> {
+) -> Result<InputFrames, MapsError> {
     // Decode everything first: an unreadable image fails before the encoder loads.
     let decoded: Vec<RgbImage> = images
         .iter()
@@ -189,13 +190,13 @@ pub fn from_images(
             .and_then(|t| t.flatten_all())
             .and_then(|t| t.to_vec1::<f32>())
             .map_err(crate::vit::VitError::from)?;
-        frames.push(Frame {
+        frames.push(InputFrame {
             name: stem(path),
             payload: Payload::F32(features),
             picture: Some(encoder_picture(img, &cfg, scale)),
         });
     }
-    Ok(Source {
+    Ok(InputFrames {
         frames,
         grid,
         registers: Some(cfg.num_registers),
@@ -241,7 +242,7 @@ pub fn from_features_file(
     frames: Option<&[usize]>,
     tokens: usize,
     embed_dim: usize,
-) -> Result<Source, MapsError> {
+) -> Result<InputFrames, MapsError> {
     let bytes = std::fs::read(path).map_err(|e| MapsError::Io {
         path: path.into(),
         message: e.to_string(),
@@ -302,7 +303,7 @@ pub fn from_features_file(
             Some(img) => format!("{i:04}_{}", stem(Path::new(img))),
             None => format!("frame{i:04}"),
         };
-        out.push(Frame {
+        out.push(InputFrame {
             name,
             payload,
             picture: None,
@@ -325,7 +326,7 @@ pub fn from_features_file(
         .iter()
         .filter_map(|&i| image_names.get(i).map(PathBuf::from))
         .collect();
-    Ok(Source {
+    Ok(InputFrames {
         frames: out,
         grid,
         registers,
@@ -334,136 +335,87 @@ pub fn from_features_file(
     })
 }
 
-/// Feature chunks being put back together, as the controller does: in order, exactly once.
-struct Reassembly {
-    frame: u32,
-    next: u16,
-    count: u16,
-    data: Vec<u8>,
-}
-
-/// Every bottleneck frame of a bridge log, and every feature frame whose chunks all arrived
-/// in order. Packets with a bad CRC, that do not parse, or broken frames are skipped and
-/// counted in `notes`. A `Hello` naming another model is an error: its frames were computed
-/// for that model.
-pub fn from_bridge_log(path: &Path, model: &policy_core::Model<'_>) -> Result<Source, MapsError> {
+/// Every frame of a bridge log the controller would have stepped on, read by firmware-bridge's
+/// own receiver and chunk reassembly (`firmware_bridge::host::BridgeLog`): bottleneck frames as
+/// sent, feature frames whose chunks all arrived in order, exactly once, within one session.
+/// What the controller would have refused or dropped is skipped and counted in `notes`. A
+/// Hello naming another model (or schema) is an error: its frames were computed for that model.
+pub fn from_bridge_log(
+    path: &Path,
+    model: &policy_core::Model<'_>,
+) -> Result<InputFrames, MapsError> {
     let bytes = std::fs::read(path).map_err(|e| MapsError::Io {
         path: path.into(),
         message: e.to_string(),
     })?;
-    let c = model.config();
-    let frame_bytes = c.tokens * c.embed_dim * 2;
-    let mut acc: Box<Accumulator<MAX_FRAME>> = Box::default();
-    let mut rest = &bytes[..];
-    let mut frames = Vec::new();
-    let (mut packets, mut framing, mut corrupt, mut other) = (0usize, 0usize, 0usize, 0usize);
-    let (mut broken, mut wrong_size) = (0usize, 0usize);
-    let mut partial: Option<Reassembly> = None;
-    while !rest.is_empty() {
-        let (used, fed) = acc.feed(rest);
-        rest = &rest[used..];
-        match fed {
-            Fed::Pending => break,
-            Fed::Error(_) => {
-                framing += 1;
-                continue;
-            }
-            Fed::Frame => {}
+    let log = BridgeLog::read(&bytes, model);
+    match log.handshake_refusal() {
+        Some(LinkError::ModelMismatch { got, expected }) => {
+            return Err(MapsError::Input(format!(
+                "{}: the log's Hello names model checksum {got:#010x}; this blob's is \
+                 {expected:#010x}",
+                path.display()
+            )))
         }
-        let Some(raw) = acc.frame() else { continue };
-        let msg = Packet::new_checked(raw).and_then(|p| Downlink::parse(p.message()));
-        let msg = match msg {
-            Ok(m) => m,
-            Err(_) => {
-                corrupt += 1;
-                continue;
-            }
-        };
-        packets += 1;
-        match msg {
-            Downlink::Hello(h) if h.model_checksum != model.checksum() => {
-                return Err(MapsError::Input(format!(
-                    "{}: the log's Hello names model checksum {:#010x}; this blob's is {:#010x}",
-                    path.display(),
-                    h.model_checksum,
-                    model.checksum()
-                )));
-            }
-            Downlink::Bottleneck(b) => {
-                if b.data.len() != 4 * c.bottleneck() {
-                    wrong_size += 1;
-                    continue;
-                }
-                let values = b
-                    .data
-                    .chunks_exact(4)
-                    .map(|x| f32::from_le_bytes([x[0], x[1], x[2], x[3]]))
-                    .collect();
-                frames.push(Frame {
-                    name: format!("frame{:06}", b.frame),
-                    payload: Payload::Bottleneck(values),
-                    picture: None,
-                });
-            }
-            Downlink::FeatureChunk(ch) => {
-                let continues = partial.as_ref().is_some_and(|r| {
-                    r.frame == ch.frame && r.next == ch.index && r.count == ch.count
-                });
-                if ch.index == 0 {
-                    if partial.is_some() {
-                        broken += 1;
-                    }
-                    partial = Some(Reassembly {
-                        frame: ch.frame,
-                        next: 0,
-                        count: ch.count,
-                        data: Vec::with_capacity(frame_bytes),
-                    });
-                } else if !continues {
-                    if partial.take().is_some() {
-                        broken += 1;
-                    }
-                    continue;
-                }
-                if let Some(r) = partial.as_mut() {
-                    r.data.extend_from_slice(ch.data);
-                    r.next += 1;
-                    if r.next == r.count {
-                        let done = partial.take();
-                        if let Some(r) = done {
-                            if r.data.len() == frame_bytes {
-                                frames.push(Frame {
-                                    name: format!("frame{:06}", r.frame),
-                                    payload: Payload::F16Le(r.data),
-                                    picture: None,
-                                });
-                            } else {
-                                wrong_size += 1;
-                            }
-                        }
-                    }
-                }
-            }
-            _ => other += 1,
-        }
+        Some(e) => return Err(MapsError::Input(format!("{}: {e}", path.display()))),
+        None => {}
     }
-    if partial.is_some() {
-        broken += 1;
-    }
+    let frames: Vec<InputFrame> = log
+        .frames
+        .into_iter()
+        .map(|f| {
+            let name = format!("frame{:06}", f.id());
+            let payload = match f {
+                LoggedFrame::Features { data, .. } => Payload::F16Le(data),
+                LoggedFrame::Bottleneck { values, .. } => Payload::Bottleneck(values),
+            };
+            InputFrame {
+                name,
+                payload,
+                picture: None,
+            }
+        })
+        .collect();
+    let c = log.counters;
     let mut notes = vec![format!(
-        "bridge log {}: {packets} packets ({} drawable frames, {other} other messages)",
+        "bridge log {}: {} packets accepted ({} drawable frames, {} other messages)",
         path.display(),
-        frames.len()
+        c.packets_ok,
+        frames.len(),
+        log.other_messages
     )];
+    let mut dropped = BTreeMap::<String, usize>::new();
+    for d in &log.dropped {
+        let why = match d.refusal {
+            Some(e) => format!("{}: {e}", d.reason),
+            None => d.reason.to_string(),
+        };
+        *dropped.entry(why).or_default() += 1;
+    }
     for (n, what) in [
-        (framing, "COBS framing errors"),
-        (corrupt, "packets with a bad CRC or an unparseable message"),
-        (broken, "feature frames with missing or out-of-order chunks"),
-        (wrong_size, "frames of the wrong size for this blob"),
+        (c.framing_errors, "COBS framing errors".to_string()),
+        (c.crc_errors, "packets with a bad CRC".to_string()),
+        (
+            c.malformed,
+            "packets with an unparseable message".to_string(),
+        ),
+        (
+            c.refused_before_hello,
+            "packets before a Hello for this model".to_string(),
+        ),
+        (
+            c.stale_or_duplicate,
+            "duplicate or reordered packets".to_string(),
+        ),
     ] {
         if n > 0 {
             notes.push(format!("skipped {n} {what}"));
         }
+    }
+    for (why, n) in dropped {
+        notes.push(format!(
+            "skipped {n} frames the controller would drop ({why})"
+        ));
     }
     if frames.is_empty() {
         return Err(MapsError::Input(format!(
@@ -472,7 +424,7 @@ pub fn from_bridge_log(path: &Path, model: &policy_core::Model<'_>) -> Result<So
             notes.join("; ")
         )));
     }
-    Ok(Source {
+    Ok(InputFrames {
         frames,
         grid: None,
         registers: None,

@@ -1,0 +1,19 @@
+//! The host end of the link (feature `std`): what a host computer sends to the controller and
+//! reads back, and a reader of recorded downlink logs. Everything here is built on the code the
+//! controller itself runs ([`crate::encoder`], [`crate::link::Receiver`],
+//! [`crate::reassembly::Reassembly`]), so the two ends cannot drift apart. It allocates, which
+//! is why it is behind a feature the controller never enables.
+//!
+//! - [`LinkHost`]: numbers, encodes and frames downlink messages; each call returns the bytes
+//!   to write to the UART/SPI.
+//! - [`UplinkReader`]: unframes and parses what the controller sends back.
+//! - [`BridgeLog`]: replays a recorded downlink byte stream through the controller's receiver
+//!   and chunk reassembly, and returns the frames the controller would have stepped on.
+
+mod bridge_log;
+mod link_host;
+mod uplink;
+
+pub use bridge_log::{BridgeLog, DroppedFrame, LoggedFrame};
+pub use link_host::LinkHost;
+pub use uplink::UplinkReader;
