@@ -25,9 +25,10 @@ use crate::link::{LinkError, Received, Receiver};
 use crate::reassembly::{DropReason, Reassembly, Verdict};
 use crate::supervisor::{Faults, Source, Supervisor, SupervisorConfig};
 use crate::time::Instant;
+pub use crate::wire::Mode;
 use crate::wire::{
-    BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, LinkCounters, Status, Uplink,
-    WireError, MAX_BOTTLENECK_VALUES,
+    BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, LinkCounters, Status,
+    StepErrorKind, Uplink, WireError, MAX_BOTTLENECK_VALUES,
 };
 
 /// The scratch buffer, lent to the controller for one frame.
@@ -59,16 +60,6 @@ impl<'s> Workspace<'s, '_> {
     }
 }
 
-/// Where the episode is.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Mode {
-    /// No goal yet: the robot stands.
-    AwaitingGoal = 0,
-    Running = 1,
-    /// The policy chose the stop action: the episode is over until a new goal.
-    Stopped = 2,
-}
-
 /// What one [`Controller::poll`] did.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Poll {
@@ -90,13 +81,6 @@ enum Flow {
     Return,
     /// Return, and hand the same message out again once a fresh workspace is lent.
     Hold,
-}
-
-/// Why the workspace could not be used for a message.
-fn refuse(e: StepError) -> DropReason {
-    warn!("policy-core refused a frame");
-    let _ = e;
-    DropReason::Refused
 }
 
 /// Everything but the receiver, so a message borrowed from the receiver's buffer can be
@@ -200,7 +184,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
 
     pub fn status(&self) -> Status {
         Status {
-            mode: self.core.mode as u8,
+            mode: self.core.mode.code(),
             faults: self.faults.0,
             counters: self.counters(),
         }
@@ -287,11 +271,16 @@ impl<'m, 'w> Core<'m, 'w, '_> {
 
     fn drop_frame(&mut self, frame: u32, reason: DropReason) {
         self.frames_dropped = self.frames_dropped.wrapping_add(1);
-        self.fault = Some(FaultCode::FrameDropped {
-            frame,
-            reason: reason.code(),
-        });
+        self.fault = Some(FaultCode::frame_dropped(frame, reason));
         debug!("frame {} dropped ({})", frame, reason.code());
+    }
+
+    /// policy-core refused the frame: the error's kind goes up the link with the drop.
+    fn refuse_frame(&mut self, frame: u32, e: StepError) {
+        let kind = StepErrorKind::from(&e);
+        self.frames_dropped = self.frames_dropped.wrapping_add(1);
+        self.fault = Some(FaultCode::frame_refused(frame, kind));
+        warn!("policy-core refused frame {} ({})", frame, kind.code());
     }
 
     /// Whether a completed frame may be stepped on.
@@ -384,7 +373,7 @@ impl<'m, 'w> Core<'m, 'w, '_> {
                 Ok(frame) => frame,
                 Err(e) => {
                     self.reassembly.abort();
-                    self.drop_frame(c.frame, refuse(e));
+                    self.refuse_frame(c.frame, e);
                     return Flow::Return;
                 }
             },
@@ -397,7 +386,7 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         };
         if let Err(e) = frame.push(Features::F16Le(c.data)) {
             self.reassembly.abort();
-            self.drop_frame(c.frame, refuse(e));
+            self.refuse_frame(c.frame, e);
             // A refused push leaves the frame as it was: with no tokens yet it is still fresh.
             if frame.tokens() == 0 {
                 *ws = Workspace::Streaming(frame);
@@ -414,7 +403,7 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         }
         match frame.step(&mut self.episode, &self.odom) {
             Ok(out) => self.on_step(c.frame, out, now),
-            Err(e) => self.drop_frame(c.frame, refuse(e)),
+            Err(e) => self.refuse_frame(c.frame, e),
         }
         Flow::Return
     }
@@ -451,7 +440,7 @@ impl<'m, 'w> Core<'m, 'w, '_> {
                 Flow::Return
             }
             Err(e) => {
-                self.drop_frame(b.frame, refuse(e));
+                self.refuse_frame(b.frame, e);
                 Flow::Continue
             }
         }

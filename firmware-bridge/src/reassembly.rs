@@ -3,45 +3,8 @@
 //! back later. A frame with a missing, duplicated, out-of-order or inconsistent chunk is
 //! therefore dropped whole, and its remaining chunks are ignored.
 
-use core::fmt;
-
+pub use crate::wire::DropReason;
 use crate::wire::FeatureChunk;
-
-/// Why a frame was dropped (the code travels in `FaultCode::FrameDropped`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum DropReason {
-    /// A chunk index was skipped, or the frame's last chunks never came.
-    MissingChunk = 1,
-    /// A chunk index arrived twice.
-    DuplicateChunk = 2,
-    /// The chunk count changed within a frame.
-    Inconsistent = 3,
-    /// policy-core refused a chunk (ragged, too many tokens, NaN/Inf) or the finished frame.
-    Refused = 4,
-    /// The frame completed but no episode is running, or odometry is stale.
-    NotReady = 5,
-    /// The caller gave no fresh workspace for the frame.
-    NoWorkspace = 6,
-}
-
-impl DropReason {
-    pub const fn code(self) -> u8 {
-        self as u8
-    }
-}
-
-impl fmt::Display for DropReason {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            DropReason::MissingChunk => "a chunk is missing",
-            DropReason::DuplicateChunk => "a chunk arrived twice",
-            DropReason::Inconsistent => "the chunk count changed within the frame",
-            DropReason::Refused => "policy-core refused it",
-            DropReason::NotReady => "no episode running or odometry stale",
-            DropReason::NoWorkspace => "no fresh workspace",
-        })
-    }
-}
 
 /// What to do with a chunk.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -1,5 +1,6 @@
 //! Property tests of the receiving side: arbitrary bytes never panic and never move the robot;
-//! every message survives encode -> frame -> unframe -> parse; a corrupted packet is refused.
+//! every message survives encode -> frame -> unframe -> parse; a corrupted packet is refused;
+//! every uplink code byte decodes to its variant or is refused by name.
 
 mod common;
 
@@ -9,7 +10,8 @@ use firmware_bridge::framing::{Accumulator, Fed};
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::link::{Received, Receiver};
 use firmware_bridge::wire::{
-    Downlink, FeatureChunk, Goal, Heartbeat, LidarSummary, Odometry, Packet, MAX_FRAME,
+    Downlink, DropReason, FaultCode, FeatureChunk, Goal, Heartbeat, LidarSummary, LinkCounters,
+    Mode, Odometry, Packet, Status, StepErrorKind, Uplink, WireError, MAX_FRAME,
 };
 use firmware_bridge::{Controller, HostEncoder, Instant, SupervisorConfig, Workspace};
 use policy_core::Model;
@@ -86,8 +88,82 @@ fn arb_downlink() -> impl Strategy<Value = (u8, Vec<u8>, [f32; 5], [u16; 16], u3
     )
 }
 
+/// Every byte value: a variant that encodes back to the same byte, or `UnknownCode` naming
+/// the field. Exhaustive over all 256 values, for each code.
+#[test]
+fn every_code_byte_decodes_or_is_refused_by_name() {
+    fn check<T>(field: &'static str, all: &[T])
+    where
+        T: TryFrom<u8, Error = WireError> + Into<u8> + Copy + PartialEq + std::fmt::Debug,
+    {
+        let mut decoded = 0;
+        for b in 0..=u8::MAX {
+            match T::try_from(b) {
+                Ok(v) => {
+                    assert_eq!(v.into(), b, "{field} {b}");
+                    assert!(all.contains(&v));
+                    decoded += 1;
+                }
+                Err(e) => assert_eq!(e, WireError::UnknownCode { field, code: b }),
+            }
+        }
+        assert_eq!(decoded, all.len(), "{field}: every variant has one code");
+    }
+    check::<Mode>("status.mode", Mode::ALL);
+    check::<DropReason>("fault.reason", DropReason::ALL);
+    check::<StepErrorKind>("fault.refusal", StepErrorKind::ALL);
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(256))]
+
+    #[test]
+    fn uplink_codes_are_validated_on_decode(
+        mode in any::<u8>(),
+        reason in any::<u8>(),
+        refusal in any::<u8>(),
+        frame in any::<u32>(),
+        faults in any::<u16>(),
+    ) {
+        // Emitted raw (postcard straight), so that invalid codes reach the decoder.
+        let raw = |msg: &Uplink| {
+            let mut out = [0u8; 96];
+            let n = postcard::to_slice(msg, &mut out).unwrap().len();
+            out[..n].to_vec()
+        };
+        let status = Uplink::Status(Status { mode, faults, counters: LinkCounters::default() });
+        match Uplink::parse(&raw(&status)) {
+            Ok(m) => {
+                prop_assert_eq!(m, status);
+                prop_assert!(Mode::try_from(mode).is_ok());
+            }
+            Err(e) => prop_assert_eq!(e, WireError::UnknownCode { field: "status.mode", code: mode }),
+        }
+        let fault = Uplink::Fault(FaultCode::FrameDropped { frame, reason, refusal });
+        let valid = match DropReason::try_from(reason) {
+            Ok(DropReason::Refused) => StepErrorKind::try_from(refusal).is_ok(),
+            Ok(_) => refusal == 0,
+            Err(_) => false,
+        };
+        let parsed = Uplink::parse(&raw(&fault));
+        prop_assert_eq!(parsed.is_ok(), valid, "{:?}", parsed);
+        let mut out = [0u8; 96];
+        prop_assert_eq!(fault.emit(&mut out).is_ok(), valid, "emit refuses what parse refuses");
+        if let Ok(m) = parsed {
+            prop_assert_eq!(m, fault);
+        }
+    }
+
+    #[test]
+    fn arbitrary_uplink_bodies_parse_without_panic(
+        bytes in proptest::collection::vec(any::<u8>(), 0..120),
+    ) {
+        if let Ok(msg) = Uplink::parse(&bytes) {
+            let mut out = vec![0u8; 200];
+            let n = msg.emit(&mut out).unwrap();
+            prop_assert_eq!(Uplink::parse(&out[..n]).unwrap(), msg);
+        }
+    }
 
     #[test]
     fn arbitrary_bytes_never_move_a_fresh_controller(

@@ -1,4 +1,5 @@
-//! The controller's uplink: status, command and faults decode on the host.
+//! The controller's uplink: status, command and faults decode on the host, and a policy-core
+//! refusal reaches it with its kind.
 
 mod common;
 
@@ -6,8 +7,11 @@ use common::*;
 use firmware_bridge::control::UPLINK_FRAMED;
 use firmware_bridge::host::{LinkHost, UplinkReader};
 use firmware_bridge::supervisor::Faults;
-use firmware_bridge::wire::{FaultCode, Odometry, Uplink};
+use firmware_bridge::wire::{
+    Downlink, DropReason, FaultCode, FeatureChunk, FrameDrop, Odometry, StepErrorKind, Uplink,
+};
 use firmware_bridge::{Controller, Instant, SupervisorConfig, Workspace};
+use half::f16;
 use policy_core::Model;
 
 #[test]
@@ -60,4 +64,77 @@ fn status_command_and_faults_reach_the_host() {
     let Uplink::Status(s) = status else { panic!() };
     assert_eq!(s.counters.refused_before_hello, 1);
     assert_eq!(s.counters.packets_ok, 2);
+}
+
+/// The fault a frame's chunk raises when it arrives in an open, running session.
+fn fault_of_chunk(data: &[u8]) -> Option<FaultCode> {
+    let blob = random_blob(&cap(), 8, 0.0);
+    let model = Model::from_bytes(bytes_of(&blob)).unwrap();
+    let req = model.requirements();
+    let mut scratch = vec![0.0; req.scratch_f32];
+    let mut hidden = vec![0.0; req.hidden_f32];
+    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
+    let mut host = LinkHost::new();
+    let mut input = host.hello(1, model.checksum()).unwrap();
+    input.extend(host.goal(3.0, 0.0).unwrap());
+    input.extend(host.odometry(Odometry::default()).unwrap());
+    let chunk = FeatureChunk {
+        frame: 42,
+        index: 0,
+        count: 2,
+        data,
+    };
+    input.extend(host.send(&Downlink::FeatureChunk(chunk)).unwrap());
+    let mut ws = Workspace::new(&mut scratch);
+    let mut fault = None;
+    let mut rest: &[u8] = &input;
+    while !rest.is_empty() && !ws.is_spent() {
+        let p = ctl.poll(&mut ws, rest, Instant::from_millis(0));
+        // Only frame faults: the sources never fed go stale meanwhile.
+        fault = fault.or(p
+            .fault
+            .filter(|f| matches!(f, FaultCode::FrameDropped { .. })));
+        rest = &rest[p.consumed..];
+    }
+    // The fault as the host reads it back.
+    let mut out = [0u8; UPLINK_FRAMED];
+    let n = ctl.encode_uplink(&Uplink::Fault(fault?), &mut out).unwrap();
+    match UplinkReader::new().read(&out[..n]).as_slice() {
+        [Ok((_, Uplink::Fault(f)))] => Some(*f),
+        other => panic!("uplink read {other:?}"),
+    }
+}
+
+#[test]
+fn the_host_tells_a_nan_chunk_from_a_ragged_one() {
+    let e = cap().embed_dim;
+    let tokens: Vec<u8> = (0..2 * e)
+        .flat_map(|i| f16::from_f32(i as f32 * 0.01).to_le_bytes())
+        .collect();
+    let mut nan = tokens.clone();
+    nan[2 * e + 1] = 0x7E;
+    let ragged = &tokens[..2 * (e + 3)];
+    let nan_fault = fault_of_chunk(&nan).unwrap();
+    assert_eq!(
+        nan_fault,
+        FaultCode::frame_refused(42, StepErrorKind::NonFiniteFeature)
+    );
+    assert_eq!(
+        nan_fault.dropped(),
+        Some(Ok(FrameDrop {
+            frame: 42,
+            reason: DropReason::Refused,
+            refusal: Some(StepErrorKind::NonFiniteFeature)
+        }))
+    );
+    assert_eq!(
+        fault_of_chunk(ragged).unwrap().dropped(),
+        Some(Ok(FrameDrop {
+            frame: 42,
+            reason: DropReason::Refused,
+            refusal: Some(StepErrorKind::RaggedTokens)
+        }))
+    );
+    // Whole finite tokens: no fault.
+    assert_eq!(fault_of_chunk(&tokens), None);
 }

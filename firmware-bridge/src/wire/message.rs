@@ -6,7 +6,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::{
-    WireError, LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_CHUNKS, MAX_CHUNK_BYTES, SCHEMA_VERSION,
+    DropReason, Mode, StepErrorKind, WireError, LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_CHUNKS,
+    MAX_CHUNK_BYTES, SCHEMA_VERSION,
 };
 
 /// Opens the link; the first packet the controller accepts. Also resets sequence tracking, so
@@ -141,7 +142,7 @@ pub struct LinkCounters {
 /// Where the controller is, and which faults hold it.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Status {
-    /// `control::Mode` as its code.
+    /// [`Mode`] as its code.
     pub mode: u8,
     /// `supervisor::Faults` bits.
     pub faults: u16,
@@ -159,15 +160,77 @@ pub enum FaultCode {
         got: u32,
         expected: u32,
     },
-    /// A feature or bottleneck frame was dropped; see `DropReason`'s code.
+    /// A feature or bottleneck frame was dropped: [`DropReason`]'s code, and for
+    /// [`DropReason::Refused`] the [`StepErrorKind`]'s code in `refusal` (0 otherwise).
     FrameDropped {
         frame: u32,
         reason: u8,
+        refusal: u8,
     },
     /// Watchdog sources that just went stale (`supervisor::Faults` bits).
     SourceStale {
         source: u16,
     },
+}
+
+impl FaultCode {
+    /// A frame dropped for a reason other than a policy-core refusal.
+    pub const fn frame_dropped(frame: u32, reason: DropReason) -> Self {
+        FaultCode::FrameDropped {
+            frame,
+            reason: reason.code(),
+            refusal: 0,
+        }
+    }
+
+    /// A frame policy-core refused.
+    pub const fn frame_refused(frame: u32, kind: StepErrorKind) -> Self {
+        FaultCode::FrameDropped {
+            frame,
+            reason: DropReason::Refused.code(),
+            refusal: kind.code(),
+        }
+    }
+
+    /// A `FrameDropped` with its codes decoded (an error for undefined codes).
+    pub fn dropped(&self) -> Option<Result<FrameDrop, WireError>> {
+        match *self {
+            FaultCode::FrameDropped {
+                frame,
+                reason,
+                refusal,
+            } => Some(
+                drop_codes(reason, refusal).map(|(reason, refusal)| FrameDrop {
+                    frame,
+                    reason,
+                    refusal,
+                }),
+            ),
+            _ => None,
+        }
+    }
+}
+
+/// A `FaultCode::FrameDropped`, decoded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameDrop {
+    pub frame: u32,
+    pub reason: DropReason,
+    /// What policy-core refused, exactly when `reason` is [`DropReason::Refused`].
+    pub refusal: Option<StepErrorKind>,
+}
+
+/// Validates a `FrameDropped`'s two codes together: `refusal` names a kind exactly when
+/// `reason` is `Refused`.
+fn drop_codes(reason: u8, refusal: u8) -> Result<(DropReason, Option<StepErrorKind>), WireError> {
+    let reason = DropReason::try_from(reason)?;
+    match (reason, refusal) {
+        (DropReason::Refused, code) => Ok((reason, Some(StepErrorKind::try_from(code)?))),
+        (_, 0) => Ok((reason, None)),
+        (_, _) => Err(WireError::BadField {
+            field: "fault.refusal",
+        }),
+    }
 }
 
 /// Controller to host.
@@ -270,15 +333,27 @@ impl<'a> Downlink<'a> {
 }
 
 impl Uplink {
+    /// Decodes and validates a message body: finite velocities, defined codes.
     pub fn parse(bytes: &[u8]) -> Result<Self, WireError> {
         let msg: Uplink = decode(bytes)?;
-        if let Uplink::Command(c) = &msg {
-            finite("command", &[c.v, c.w])?;
-        }
+        msg.check()?;
         Ok(msg)
     }
 
+    /// Encodes the message; refuses one `parse` would refuse.
     pub fn emit(&self, out: &mut [u8]) -> Result<usize, WireError> {
+        self.check()?;
         encode(self, out)
+    }
+
+    fn check(&self) -> Result<(), WireError> {
+        match self {
+            Uplink::Command(c) => finite("command", &[c.v, c.w]),
+            Uplink::Status(s) => Mode::try_from(s.mode).map(|_| ()),
+            Uplink::Fault(f) => match f.dropped() {
+                Some(codes) => codes.map(|_| ()),
+                None => Ok(()),
+            },
+        }
     }
 }

@@ -10,11 +10,13 @@
 //! +-----------+----------------------------+-----------+
 //! ```
 
+mod codes;
 mod message;
 mod packet;
 
+pub use codes::{DropReason, Mode, StepErrorKind};
 pub use message::{
-    BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, Goal, Heartbeat, Hello,
+    BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, FrameDrop, Goal, Heartbeat, Hello,
     LidarSummary, LinkCounters, Odometry, Status, Uplink, LIDAR_NO_RETURN,
 };
 pub use packet::{Packet, SEQ_LEN};
@@ -22,7 +24,9 @@ pub use packet::{Packet, SEQ_LEN};
 use core::fmt;
 
 /// Version of this message schema; a [`Hello`] with any other value is refused.
-pub const SCHEMA_VERSION: u16 = 1;
+/// 2: `FaultCode::FrameDropped` carries a `refusal` byte (the policy-core error's kind), and
+/// the uplink's code bytes are validated on decode.
+pub const SCHEMA_VERSION: u16 = 2;
 
 /// Sectors of a [`LidarSummary`], evenly spaced over the full turn.
 pub const LIDAR_SECTORS: usize = 16;
@@ -72,6 +76,8 @@ pub enum WireError {
     },
     /// The output buffer cannot hold the packet.
     BufferTooSmall,
+    /// A one-byte code names nothing this schema defines.
+    UnknownCode { field: &'static str, code: u8 },
 }
 
 impl fmt::Display for WireError {
@@ -91,6 +97,12 @@ impl fmt::Display for WireError {
                 write!(f, "`{field}` holds {len} bytes, the limit is {max}")
             }
             WireError::BufferTooSmall => write!(f, "output buffer too small for the packet"),
+            WireError::UnknownCode { field, code } => {
+                write!(
+                    f,
+                    "`{field}` code {code} is not defined by schema {SCHEMA_VERSION}"
+                )
+            }
         }
     }
 }

@@ -1,0 +1,152 @@
+//! The one-byte codes the uplink carries (`Status::mode`, `FaultCode::FrameDropped`'s `reason`
+//! and `refusal`). Each is an enum with `TryFrom<u8>`: every byte either names a variant or is
+//! refused with [`WireError::UnknownCode`] naming the field, so a decoder never guesses.
+
+use core::fmt;
+
+use policy_core::StepError;
+
+use super::WireError;
+
+/// A fieldless enum with explicit wire codes, `u8::from`, `TryFrom<u8>` and a list of all
+/// variants (for exhaustive tests).
+macro_rules! wire_code {
+    (
+        $(#[$meta:meta])*
+        pub enum $name:ident in $field:literal {
+            $( $(#[$vmeta:meta])* $variant:ident = $code:literal, )+
+        }
+    ) => {
+        $(#[$meta])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+        #[repr(u8)]
+        pub enum $name {
+            $( $(#[$vmeta])* $variant = $code, )+
+        }
+
+        impl $name {
+            /// Every variant, in code order.
+            pub const ALL: &'static [$name] = &[$($name::$variant),+];
+
+            /// The byte on the wire.
+            pub const fn code(self) -> u8 {
+                self as u8
+            }
+        }
+
+        impl From<$name> for u8 {
+            fn from(value: $name) -> u8 {
+                value as u8
+            }
+        }
+
+        impl TryFrom<u8> for $name {
+            type Error = WireError;
+
+            fn try_from(code: u8) -> Result<Self, WireError> {
+                match code {
+                    $( $code => Ok($name::$variant), )+
+                    _ => Err(WireError::UnknownCode { field: $field, code }),
+                }
+            }
+        }
+    };
+}
+
+wire_code! {
+    /// Where the controller's episode is (`Status::mode`).
+    pub enum Mode in "status.mode" {
+        /// No goal yet: the robot stands.
+        AwaitingGoal = 0,
+        Running = 1,
+        /// The policy chose the stop action: the episode is over until a new goal.
+        Stopped = 2,
+    }
+}
+
+wire_code! {
+    /// Why a frame was dropped (`FaultCode::FrameDropped::reason`).
+    pub enum DropReason in "fault.reason" {
+        /// A chunk index was skipped, or the frame's last chunks never came.
+        MissingChunk = 1,
+        /// A chunk index arrived twice.
+        DuplicateChunk = 2,
+        /// The chunk count changed within a frame.
+        Inconsistent = 3,
+        /// policy-core refused a chunk or the finished frame; `refusal` says why.
+        Refused = 4,
+        /// The frame completed but no episode is running, or odometry is stale.
+        NotReady = 5,
+        /// The caller gave no fresh workspace for the frame.
+        NoWorkspace = 6,
+    }
+}
+
+wire_code! {
+    /// Which policy-core `StepError` refused a frame (`FaultCode::FrameDropped::refusal`,
+    /// where 0 means the frame was not refused by policy-core). The error's fields stay on
+    /// the controller; the kind is what the host needs to tell a NaN chunk from a ragged one.
+    pub enum StepErrorKind in "fault.refusal" {
+        BufferTooSmall = 1,
+        RaggedTokens = 2,
+        TooManyTokens = 3,
+        MissingTokens = 4,
+        NonFiniteFeature = 5,
+        NonFiniteInput = 6,
+        WrongBottleneck = 7,
+        NeedsWholeFrame = 8,
+        BadAction = 9,
+        EpisodeNotStarted = 10,
+        NumericalFault = 11,
+    }
+}
+
+impl From<&StepError> for StepErrorKind {
+    fn from(e: &StepError) -> Self {
+        // No wildcard: a new StepError must be given a code here.
+        match e {
+            StepError::BufferTooSmall { .. } => StepErrorKind::BufferTooSmall,
+            StepError::RaggedTokens { .. } => StepErrorKind::RaggedTokens,
+            StepError::TooManyTokens { .. } => StepErrorKind::TooManyTokens,
+            StepError::MissingTokens { .. } => StepErrorKind::MissingTokens,
+            StepError::NonFiniteFeature { .. } => StepErrorKind::NonFiniteFeature,
+            StepError::NonFiniteInput { .. } => StepErrorKind::NonFiniteInput,
+            StepError::WrongBottleneck { .. } => StepErrorKind::WrongBottleneck,
+            StepError::NeedsWholeFrame => StepErrorKind::NeedsWholeFrame,
+            StepError::BadAction { .. } => StepErrorKind::BadAction,
+            StepError::EpisodeNotStarted => StepErrorKind::EpisodeNotStarted,
+            StepError::NumericalFault { .. } => StepErrorKind::NumericalFault,
+        }
+    }
+}
+
+impl fmt::Display for DropReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            DropReason::MissingChunk => "a chunk is missing",
+            DropReason::DuplicateChunk => "a chunk arrived twice",
+            DropReason::Inconsistent => "the chunk count changed within the frame",
+            DropReason::Refused => "policy-core refused it",
+            DropReason::NotReady => "no episode running or odometry stale",
+            DropReason::NoWorkspace => "no fresh workspace",
+        })
+    }
+}
+
+impl fmt::Display for StepErrorKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            StepErrorKind::BufferTooSmall => "a buffer is too small",
+            StepErrorKind::RaggedTokens => "a chunk is not whole tokens",
+            StepErrorKind::TooManyTokens => "too many tokens",
+            StepErrorKind::MissingTokens => "too few tokens",
+            StepErrorKind::NonFiniteFeature => "a feature is NaN or Inf",
+            StepErrorKind::NonFiniteInput => "an input is NaN or Inf",
+            StepErrorKind::WrongBottleneck => "the bottleneck has the wrong length",
+            StepErrorKind::NeedsWholeFrame => "the projector cannot stream",
+            StepErrorKind::BadAction => "an action index outside the table",
+            StepErrorKind::EpisodeNotStarted => "no episode started",
+            StepErrorKind::NumericalFault => "the step produced NaN or Inf",
+        })
+    }
+}
