@@ -21,6 +21,7 @@
 use policy_core::{Episode, Features, Frame, Model, PolarGoal, StepError, StepOutput};
 
 use crate::encoder::{framed_len, Encoder};
+use crate::fault_queue::{FaultQueue, FAULT_QUEUE};
 use crate::link::{LinkError, Received, Receiver};
 use crate::reassembly::{DropReason, Reassembly, Verdict};
 use crate::supervisor::{Faults, Source, Supervisor, SupervisorConfig};
@@ -70,7 +71,8 @@ pub struct Poll {
     pub faults: Faults,
     /// The policy step taken in this poll, if any (at most one: poll returns after a step).
     pub stepped: Option<StepOutput>,
-    /// The latest fault raised in this poll.
+    /// The latest fault raised in this poll; every fault also waits in
+    /// [`Controller::take_fault`]'s queue.
     pub fault: Option<FaultCode>,
 }
 
@@ -101,6 +103,8 @@ struct Core<'m, 'w, 'h> {
     frames_dropped: u32,
     stepped: Option<StepOutput>,
     fault: Option<FaultCode>,
+    /// Every fault raised, until the caller takes it for the uplink.
+    outbox: FaultQueue<FAULT_QUEUE>,
 }
 
 /// The safety controller's side of the link, around one policy-core model and episode.
@@ -145,6 +149,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
                 frames_dropped: 0,
                 stepped: None,
                 fault: None,
+                outbox: FaultQueue::new(),
             },
             command: Command {
                 frame: 0,
@@ -227,10 +232,13 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
         };
         let s = self.core.supervisor.update(target, self.rx.is_open(), now);
         let newly_stale = s.faults.0 & !self.faults.0 & STALE_BITS;
-        if newly_stale != 0 && self.core.fault.is_none() {
-            self.core.fault = Some(FaultCode::SourceStale {
+        if newly_stale != 0 {
+            let stale = FaultCode::SourceStale {
                 source: newly_stale,
-            });
+            };
+            self.core.outbox.push(stale);
+            // `Poll::fault` keeps what the messages raised, which says more.
+            self.core.fault = self.core.fault.or(Some(stale));
         }
         self.faults = s.faults;
         self.command = Command {
@@ -248,6 +256,17 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
         }
     }
 
+    /// The oldest fault raised and not yet taken, to send up the link; the queue keeps the
+    /// latest [`FAULT_QUEUE`].
+    pub fn take_fault(&mut self) -> Option<FaultCode> {
+        self.core.outbox.pop()
+    }
+
+    /// Faults overwritten in the queue before [`Self::take_fault`] took them (wrapping).
+    pub fn faults_lost(&self) -> u32 {
+        self.core.outbox.lost()
+    }
+
     /// Frames an uplink message (command, status or fault) into `out` (at least
     /// [`UPLINK_FRAMED`] bytes).
     pub fn encode_uplink(&mut self, msg: &Uplink, out: &mut [u8]) -> Result<usize, WireError> {
@@ -259,19 +278,24 @@ impl<'m, 'w> Core<'m, 'w, '_> {
     fn note_refusal(&mut self, e: LinkError) {
         match e {
             LinkError::SchemaMismatch { got, expected } => {
-                self.fault = Some(FaultCode::SchemaMismatch { got, expected })
+                self.raise(FaultCode::SchemaMismatch { got, expected })
             }
             LinkError::ModelMismatch { got, expected } => {
-                self.fault = Some(FaultCode::ModelMismatch { got, expected })
+                self.raise(FaultCode::ModelMismatch { got, expected })
             }
             // Counted by the receiver; a lost chunk shows up as a dropped frame.
             _ => {}
         }
     }
 
+    fn raise(&mut self, fault: FaultCode) {
+        self.fault = Some(fault);
+        self.outbox.push(fault);
+    }
+
     fn drop_frame(&mut self, frame: u32, reason: DropReason) {
         self.frames_dropped = self.frames_dropped.wrapping_add(1);
-        self.fault = Some(FaultCode::frame_dropped(frame, reason));
+        self.raise(FaultCode::frame_dropped(frame, reason));
         debug!("frame {} dropped ({})", frame, reason.code());
     }
 
@@ -279,7 +303,7 @@ impl<'m, 'w> Core<'m, 'w, '_> {
     fn refuse_frame(&mut self, frame: u32, e: StepError) {
         let kind = StepErrorKind::from(&e);
         self.frames_dropped = self.frames_dropped.wrapping_add(1);
-        self.fault = Some(FaultCode::frame_refused(frame, kind));
+        self.raise(FaultCode::frame_refused(frame, kind));
         warn!("policy-core refused frame {} ({})", frame, kind.code());
     }
 

@@ -2,10 +2,13 @@
 //! ends it. A receiver that joins mid-stream, or loses bytes, resynchronises at the next zero.
 //! COBS only finds boundaries; [`crate::crc`] finds corruption.
 //!
-//! [`Accumulator`] collects a stream's bytes into one fixed buffer and decodes each frame in
-//! place when its delimiter arrives, so a frame never needs a second copy.
+//! [`Accumulator`] collects a stream's bytes into one fixed buffer (a `heapless::Vec`) and
+//! decodes each frame in place when its delimiter arrives, so a frame never needs a second
+//! copy.
 
 use core::fmt;
+
+use heapless::Vec;
 
 /// The frame delimiter.
 pub const DELIMITER: u8 = 0x00;
@@ -143,12 +146,19 @@ pub enum Fed {
 }
 
 /// Collects COBS-framed bytes into a fixed buffer of `N` bytes (the largest encoded frame).
+///
+/// Hand-written rather than postcard's `CobsAccumulator`, which decodes straight into a serde
+/// value: a packet here is `seq | message | crc`, so the raw decoded bytes must be checked
+/// (CRC, then seq) before the message is parsed, framing errors must be told apart from CRC
+/// and parse errors for the link counters, empty frames (back-to-back delimiters) are not
+/// errors, and after an overflow the rest of the oversized frame is skipped up to its
+/// delimiter instead of being read as the start of a new one.
 pub struct Accumulator<const N: usize> {
-    buf: [u8; N],
-    len: usize,
+    /// The frame so far; after a frame is decoded, the decoded bytes until the next feed.
+    buf: Vec<u8, N>,
     overflowed: bool,
-    /// Length of the decoded frame at the start of `buf`, until the next feed.
-    ready: Option<usize>,
+    /// `buf` holds a decoded frame.
+    ready: bool,
 }
 
 impl<const N: usize> Default for Accumulator<N> {
@@ -160,45 +170,43 @@ impl<const N: usize> Default for Accumulator<N> {
 impl<const N: usize> Accumulator<N> {
     pub const fn new() -> Self {
         Accumulator {
-            buf: [0; N],
-            len: 0,
+            buf: Vec::new(),
             overflowed: false,
-            ready: None,
+            ready: false,
         }
     }
 
     /// Feeds bytes until one frame ends (or the input runs out). Returns the bytes consumed and
     /// what happened; the caller feeds the rest afterwards.
     pub fn feed(&mut self, input: &[u8]) -> (usize, Fed) {
-        self.ready = None;
+        if core::mem::take(&mut self.ready) {
+            self.buf.clear();
+        }
         for (i, &b) in input.iter().enumerate() {
             if b != DELIMITER {
-                match self.buf.get_mut(self.len) {
-                    Some(slot) if !self.overflowed => {
-                        *slot = b;
-                        self.len += 1;
-                    }
-                    _ => self.overflowed = true,
+                if !self.overflowed && self.buf.push(b).is_err() {
+                    self.overflowed = true;
                 }
                 continue;
             }
-            let (len, overflowed) = (self.len, self.overflowed);
-            self.len = 0;
-            self.overflowed = false;
-            if overflowed {
+            if core::mem::take(&mut self.overflowed) {
+                self.buf.clear();
                 return (i + 1, Fed::Error(FramingError::Overflow { capacity: N }));
             }
-            if len == 0 {
+            if self.buf.is_empty() {
                 // Back-to-back delimiters: a sender may flush with one; not a frame.
                 continue;
             }
-            let frame = self.buf.get_mut(..len).unwrap_or(&mut []);
-            return match decode_in_place(frame) {
+            return match decode_in_place(&mut self.buf) {
                 Ok(n) => {
-                    self.ready = Some(n);
+                    self.buf.truncate(n);
+                    self.ready = true;
                     (i + 1, Fed::Frame)
                 }
-                Err(e) => (i + 1, Fed::Error(e)),
+                Err(e) => {
+                    self.buf.clear();
+                    (i + 1, Fed::Error(e))
+                }
             };
         }
         (input.len(), Fed::Pending)
@@ -206,14 +214,14 @@ impl<const N: usize> Accumulator<N> {
 
     /// The frame decoded by the last `feed` that returned [`Fed::Frame`].
     pub fn frame(&self) -> Option<&[u8]> {
-        self.ready.and_then(|n| self.buf.get(..n))
+        self.ready.then_some(self.buf.as_slice())
     }
 
     /// Drops any partial frame (e.g. after a link reset).
     pub fn clear(&mut self) {
-        self.len = 0;
+        self.buf.clear();
         self.overflowed = false;
-        self.ready = None;
+        self.ready = false;
     }
 }
 

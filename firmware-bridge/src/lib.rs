@@ -11,7 +11,8 @@
 //! - [`framing`], [`crc`]: COBS and the frame check.
 //! - [`link`]: handshake and sequence numbers; [`reassembly`]: which chunks make a frame.
 //! - [`supervisor`]: watchdog, limiter, lidar zones.
-//! - [`control`]: the control-loop step tying them to policy-core.
+//! - [`control`]: the control-loop step tying them to policy-core; [`fault_queue`]: faults
+//!   waiting for the uplink.
 //! - [`encoder`]: the sending side, used by the controller's uplink and by the host.
 //! - `host` (feature `std`, host computers only): the host end of the link and a reader of
 //!   recorded downlink logs, both built on the controller's own code.
@@ -28,6 +29,7 @@ mod log;
 pub mod control;
 pub mod crc;
 pub mod encoder;
+pub mod fault_queue;
 pub mod framing;
 #[cfg(feature = "std")]
 pub mod host;

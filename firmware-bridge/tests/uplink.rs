@@ -47,6 +47,23 @@ fn status_command_and_faults_reach_the_host() {
         ctl.poll(&mut ws, &[], Instant::from_millis(310)).fault,
         None
     );
+    // The queue kept what `Poll::fault` could not: the sources never heard from went stale in
+    // the first poll too, behind the model mismatch.
+    assert_eq!(ctl.take_fault(), Some(faults[0]));
+    assert_eq!(
+        ctl.take_fault(),
+        Some(FaultCode::SourceStale {
+            source: Faults::FRAME_STALE | Faults::HEARTBEAT_STALE | Faults::LIDAR_STALE
+        })
+    );
+    assert_eq!(
+        ctl.take_fault(),
+        Some(FaultCode::SourceStale {
+            source: Faults::ODOMETRY_STALE
+        })
+    );
+    assert_eq!(ctl.take_fault(), None);
+    assert_eq!(ctl.faults_lost(), 0);
 
     let mut out = [0u8; UPLINK_FRAMED];
     let mut reader = UplinkReader::new();
