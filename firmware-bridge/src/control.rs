@@ -21,13 +21,15 @@
 use policy_core::{Episode, Features, Frame, Model, PolarGoal, StepError, StepOutput};
 
 use crate::encoder::{framed_len, Encoder};
+use crate::fault_queue::{FaultQueue, FAULT_QUEUE};
 use crate::link::{LinkError, Received, Receiver};
 use crate::reassembly::{DropReason, Reassembly, Verdict};
 use crate::supervisor::{Faults, Source, Supervisor, SupervisorConfig};
 use crate::time::Instant;
+pub use crate::wire::Mode;
 use crate::wire::{
-    BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, LinkCounters, Status, Uplink,
-    WireError, MAX_BOTTLENECK_VALUES,
+    BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, LinkCounters, Status,
+    StepErrorKind, Uplink, WireError, MAX_BOTTLENECK_VALUES,
 };
 
 /// The scratch buffer, lent to the controller for one frame.
@@ -59,16 +61,6 @@ impl<'s> Workspace<'s, '_> {
     }
 }
 
-/// Where the episode is.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Mode {
-    /// No goal yet: the robot stands.
-    AwaitingGoal = 0,
-    Running = 1,
-    /// The policy chose the stop action: the episode is over until a new goal.
-    Stopped = 2,
-}
-
 /// What one [`Controller::poll`] did.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Poll {
@@ -79,7 +71,8 @@ pub struct Poll {
     pub faults: Faults,
     /// The policy step taken in this poll, if any (at most one: poll returns after a step).
     pub stepped: Option<StepOutput>,
-    /// The latest fault raised in this poll.
+    /// The latest fault raised in this poll; every fault also waits in
+    /// [`Controller::take_fault`]'s queue.
     pub fault: Option<FaultCode>,
 }
 
@@ -90,13 +83,6 @@ enum Flow {
     Return,
     /// Return, and hand the same message out again once a fresh workspace is lent.
     Hold,
-}
-
-/// Why the workspace could not be used for a message.
-fn refuse(e: StepError) -> DropReason {
-    warn!("policy-core refused a frame");
-    let _ = e;
-    DropReason::Refused
 }
 
 /// Everything but the receiver, so a message borrowed from the receiver's buffer can be
@@ -117,6 +103,8 @@ struct Core<'m, 'w, 'h> {
     frames_dropped: u32,
     stepped: Option<StepOutput>,
     fault: Option<FaultCode>,
+    /// Every fault raised, until the caller takes it for the uplink.
+    outbox: FaultQueue<FAULT_QUEUE>,
 }
 
 /// The safety controller's side of the link, around one policy-core model and episode.
@@ -161,6 +149,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
                 frames_dropped: 0,
                 stepped: None,
                 fault: None,
+                outbox: FaultQueue::new(),
             },
             command: Command {
                 frame: 0,
@@ -200,7 +189,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
 
     pub fn status(&self) -> Status {
         Status {
-            mode: self.core.mode as u8,
+            mode: self.core.mode.code(),
             faults: self.faults.0,
             counters: self.counters(),
         }
@@ -243,10 +232,13 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
         };
         let s = self.core.supervisor.update(target, self.rx.is_open(), now);
         let newly_stale = s.faults.0 & !self.faults.0 & STALE_BITS;
-        if newly_stale != 0 && self.core.fault.is_none() {
-            self.core.fault = Some(FaultCode::SourceStale {
+        if newly_stale != 0 {
+            let stale = FaultCode::SourceStale {
                 source: newly_stale,
-            });
+            };
+            self.core.outbox.push(stale);
+            // `Poll::fault` keeps what the messages raised, which says more.
+            self.core.fault = self.core.fault.or(Some(stale));
         }
         self.faults = s.faults;
         self.command = Command {
@@ -264,6 +256,17 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
         }
     }
 
+    /// The oldest fault raised and not yet taken, to send up the link; the queue keeps the
+    /// latest [`FAULT_QUEUE`].
+    pub fn take_fault(&mut self) -> Option<FaultCode> {
+        self.core.outbox.pop()
+    }
+
+    /// Faults overwritten in the queue before [`Self::take_fault`] took them (wrapping).
+    pub fn faults_lost(&self) -> u32 {
+        self.core.outbox.lost()
+    }
+
     /// Frames an uplink message (command, status or fault) into `out` (at least
     /// [`UPLINK_FRAMED`] bytes).
     pub fn encode_uplink(&mut self, msg: &Uplink, out: &mut [u8]) -> Result<usize, WireError> {
@@ -275,23 +278,33 @@ impl<'m, 'w> Core<'m, 'w, '_> {
     fn note_refusal(&mut self, e: LinkError) {
         match e {
             LinkError::SchemaMismatch { got, expected } => {
-                self.fault = Some(FaultCode::SchemaMismatch { got, expected })
+                self.raise(FaultCode::SchemaMismatch { got, expected })
             }
             LinkError::ModelMismatch { got, expected } => {
-                self.fault = Some(FaultCode::ModelMismatch { got, expected })
+                self.raise(FaultCode::ModelMismatch { got, expected })
             }
             // Counted by the receiver; a lost chunk shows up as a dropped frame.
             _ => {}
         }
     }
 
+    fn raise(&mut self, fault: FaultCode) {
+        self.fault = Some(fault);
+        self.outbox.push(fault);
+    }
+
     fn drop_frame(&mut self, frame: u32, reason: DropReason) {
         self.frames_dropped = self.frames_dropped.wrapping_add(1);
-        self.fault = Some(FaultCode::FrameDropped {
-            frame,
-            reason: reason.code(),
-        });
+        self.raise(FaultCode::frame_dropped(frame, reason));
         debug!("frame {} dropped ({})", frame, reason.code());
+    }
+
+    /// policy-core refused the frame: the error's kind goes up the link with the drop.
+    fn refuse_frame(&mut self, frame: u32, e: StepError) {
+        let kind = StepErrorKind::from(&e);
+        self.frames_dropped = self.frames_dropped.wrapping_add(1);
+        self.raise(FaultCode::frame_refused(frame, kind));
+        warn!("policy-core refused frame {} ({})", frame, kind.code());
     }
 
     /// Whether a completed frame may be stepped on.
@@ -377,42 +390,44 @@ impl<'m, 'w> Core<'m, 'w, '_> {
             }
             Verdict::Push { last, .. } => last,
         };
-        if let Workspace::Idle(_) = ws {
-            let model: &'s Model<'w> = self.model;
-            if let Workspace::Idle(scratch) = core::mem::replace(ws, Workspace::Spent) {
-                match model.begin_frame(scratch) {
-                    Ok(frame) => *ws = Workspace::Streaming(frame),
-                    Err(e) => {
-                        self.reassembly.abort();
-                        self.drop_frame(c.frame, refuse(e));
-                        return Flow::Return;
-                    }
+        // Take the workspace out (leaving it spent) and put it back only where it stays usable.
+        let model: &'s Model<'w> = self.model;
+        let mut frame = match core::mem::replace(ws, Workspace::Spent) {
+            Workspace::Idle(scratch) => match model.begin_frame(scratch) {
+                Ok(frame) => frame,
+                Err(e) => {
+                    self.reassembly.abort();
+                    self.refuse_frame(c.frame, e);
+                    return Flow::Return;
                 }
+            },
+            Workspace::Streaming(frame) => frame,
+            Workspace::Spent => {
+                self.reassembly.abort();
+                self.drop_frame(c.frame, DropReason::NoWorkspace);
+                return Flow::Return;
             }
-        }
-        let Workspace::Streaming(frame) = ws else {
-            self.reassembly.abort();
-            self.drop_frame(c.frame, DropReason::NoWorkspace);
-            return Flow::Return;
         };
         if let Err(e) = frame.push(Features::F16Le(c.data)) {
             self.reassembly.abort();
-            self.abandon(ws, c.frame, refuse(e));
+            self.refuse_frame(c.frame, e);
+            // A refused push leaves the frame as it was: with no tokens yet it is still fresh.
+            if frame.tokens() == 0 {
+                *ws = Workspace::Streaming(frame);
+            }
             return Flow::Return;
         }
         if !last {
+            *ws = Workspace::Streaming(frame);
             return Flow::Continue;
         }
-        let Workspace::Streaming(frame) = core::mem::replace(ws, Workspace::Spent) else {
-            return Flow::Return;
-        };
         if !self.ready(now) {
             self.drop_frame(c.frame, DropReason::NotReady);
             return Flow::Return;
         }
         match frame.step(&mut self.episode, &self.odom) {
             Ok(out) => self.on_step(c.frame, out, now),
-            Err(e) => self.drop_frame(c.frame, refuse(e)),
+            Err(e) => self.refuse_frame(c.frame, e),
         }
         Flow::Return
     }
@@ -449,7 +464,7 @@ impl<'m, 'w> Core<'m, 'w, '_> {
                 Flow::Return
             }
             Err(e) => {
-                self.drop_frame(b.frame, refuse(e));
+                self.refuse_frame(b.frame, e);
                 Flow::Continue
             }
         }
