@@ -8,7 +8,7 @@ use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use host_tools::bench::paper_configs;
-use host_tools::commands::{aligned_words, blob_bytes};
+use host_tools::blob_file::{aligned_words, blob_bytes};
 use host_tools::synthetic::{random_blob, random_frame};
 use policy_core::{Episode, Features, Model, Odometry, PolarGoal};
 

@@ -5,15 +5,16 @@
 //! inspection, benchmarks, and candle ViT feature extraction.
 
 pub mod bench;
+pub mod blob_file;
 pub mod checkpoint;
-pub mod commands;
+pub mod cmd;
+pub mod cpu_time;
 pub mod error;
-pub mod extract_cmd;
+pub mod extract;
 pub mod fold;
 pub mod inspect;
 pub mod link;
 pub mod maps;
-pub mod maps_cmd;
 pub mod model_config;
 pub mod quantize;
 pub mod synthetic;

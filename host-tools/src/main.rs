@@ -1,7 +1,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use host_tools::{bench, commands, extract_cmd, maps_cmd};
+use host_tools::cmd;
 
 #[derive(Parser)]
 #[command(
@@ -16,41 +16,33 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Fold and quantise a trainer checkpoint into the firmware blob.
-    Quantize(commands::QuantizeArgs),
+    Quantize(cmd::quantize::QuantizeArgs),
     /// Replay a trainer trace through policy-core and compare (exit 0 pass, 1 fail, 2 bad input).
-    Verify(commands::VerifyArgs),
+    Verify(cmd::verify::VerifyArgs),
     /// Show a blob's config, tensors, checksum, flash and RAM needs.
-    Inspect(commands::InspectArgs),
+    Inspect(cmd::inspect::InspectArgs),
     /// Time policy-core steps against reading the weights once (JSON lines).
-    Bench(bench::BenchArgs),
+    Bench(cmd::bench::BenchArgs),
     /// Dense ViT features of images, written to a .safetensors file.
-    Extract(extract_cmd::ExtractArgs),
+    Extract(cmd::extract::ExtractArgs),
     /// Time one ViT forward pass on random weights.
-    BenchVit(extract_cmd::BenchVitArgs),
+    BenchVit(cmd::bench_vit::BenchVitArgs),
     /// Draw the projector's maps (PAP attention, LPR magnitudes, CAP attention) over images.
-    Maps(maps_cmd::MapsArgs),
+    Maps(cmd::maps::MapsArgs),
 }
 
+/// Exit status: 0 success, 1 a check failed (verify), 2 bad input (any error).
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    let passed = |r: Result<(), String>| r.map(|()| true);
     let result: Result<bool, String> = match cli.command {
-        Command::Quantize(a) => commands::quantize_cmd(&a)
-            .map(|_| true)
-            .map_err(|e| e.to_string()),
-        Command::Verify(a) => commands::verify_cmd(&a).map_err(|e| e.to_string()),
-        Command::Inspect(a) => commands::inspect_cmd(&a)
-            .map(|_| true)
-            .map_err(|e| e.to_string()),
-        Command::Bench(a) => bench::run(&a).map(|_| true).map_err(|e| e.to_string()),
-        Command::Extract(a) => extract_cmd::run(&a)
-            .map(|_| true)
-            .map_err(|e| e.to_string()),
-        Command::BenchVit(a) => extract_cmd::run_bench(&a)
-            .map(|_| true)
-            .map_err(|e| e.to_string()),
-        Command::Maps(a) => maps_cmd::run_cli(&a)
-            .map(|_| true)
-            .map_err(|e| e.to_string()),
+        Command::Quantize(a) => passed(cmd::quantize::run(&a).map_err(|e| e.to_string())),
+        Command::Verify(a) => cmd::verify::run(&a).map_err(|e| e.to_string()),
+        Command::Inspect(a) => passed(cmd::inspect::run(&a).map_err(|e| e.to_string())),
+        Command::Bench(a) => passed(cmd::bench::run(&a).map_err(|e| e.to_string())),
+        Command::Extract(a) => passed(cmd::extract::run(&a).map_err(|e| e.to_string())),
+        Command::BenchVit(a) => passed(cmd::bench_vit::run(&a).map_err(|e| e.to_string())),
+        Command::Maps(a) => passed(cmd::maps::run(&a).map_err(|e| e.to_string())),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

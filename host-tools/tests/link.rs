@@ -7,8 +7,8 @@ use std::path::Path;
 
 use firmware_bridge::wire::{LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
 use firmware_bridge::{Controller, Instant, SupervisorConfig, Workspace};
+use host_tools::blob_file::{aligned_words, blob_bytes};
 use host_tools::checkpoint::Checkpoint;
-use host_tools::commands::{aligned_words, blob_bytes};
 use host_tools::link::LinkHost;
 use host_tools::model_config::ModelSpec;
 use host_tools::quantize::quantize;

@@ -10,7 +10,7 @@ use firmware_bridge::encoder::MAX_FRAMED;
 use firmware_bridge::wire::{BottleneckFrame, Downlink};
 use firmware_bridge::HostEncoder;
 use half::f16;
-use host_tools::commands::{aligned_words, blob_bytes};
+use host_tools::blob_file::{aligned_words, blob_bytes};
 use host_tools::maps::render::{colormap, LEGEND_HEIGHT};
 use host_tools::maps::sources::{self, Payload};
 use host_tools::maps::{self, Layout, MapKind, MapsError};
@@ -406,7 +406,7 @@ fn unreadable_image_and_sap_blob_are_clear_errors() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("not_an_image.png"), "{}", stderr(&o));
     let lib = sources::from_images(
-        host_tools::extract_cmd::load_config("x", Some(&repo("weights/vit/dinov2_config.json")))
+        host_tools::vit::VitConfig::load("x", Some(&repo("weights/vit/dinov2_config.json")))
             .unwrap(),
         &repo("weights/vit/dinov2.safetensors"),
         false,

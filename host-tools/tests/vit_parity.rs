@@ -6,7 +6,9 @@
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, IndexOp, Tensor};
-use host_tools::extract_cmd::{self, ExtractArgs, ExtractError};
+use host_tools::cmd::extract::{self, ExtractArgs};
+use host_tools::extract::ExtractError;
+use host_tools::vit::bench::random_checkpoint;
 use host_tools::vit::checkpoint;
 use host_tools::vit::names::map_checkpoint;
 use host_tools::vit::{Preprocess, VitConfig, VitEncoder, VitError};
@@ -323,7 +325,7 @@ fn extract_writes_features_and_lists_unreadable_images() {
         batch_size: 2,
         half: false,
     };
-    match extract_cmd::run(&args) {
+    match extract::run(&args) {
         Err(ExtractError::UnreadableImages {
             written, failures, ..
         }) => {
@@ -370,7 +372,7 @@ fn published_presets_run_at_paper_resolution() {
     for name in ["dinov2-vits14", "dinov2-vits14-reg"] {
         let mut cfg = VitConfig::preset(name).unwrap();
         cfg.depth = 1; // one block is enough to check shapes and the position path
-        let params = map_checkpoint(extract_cmd::random_checkpoint(&cfg).unwrap(), &cfg).unwrap();
+        let params = map_checkpoint(random_checkpoint(&cfg).unwrap(), &cfg).unwrap();
         let enc = VitEncoder::from_params(cfg.clone(), params, DType::F32).unwrap();
         let x = Tensor::randn(0f32, 1f32, (1, 3, 224, 224), &Device::Cpu).unwrap();
         let out = enc.forward(&x).unwrap();
@@ -399,10 +401,10 @@ fn extract_half_precision_writes_f16() {
         batch_size: 1,
         half: false,
     };
-    extract_cmd::run(&args).unwrap();
+    extract::run(&args).unwrap();
     args.half = true;
     args.output = tmp.join("f16.safetensors");
-    extract_cmd::run(&args).unwrap();
+    extract::run(&args).unwrap();
     let full = candle_core::safetensors::load(tmp.join("f32.safetensors"), &Device::Cpu).unwrap();
     let half = candle_core::safetensors::load(tmp.join("f16.safetensors"), &Device::Cpu).unwrap();
     assert_eq!(full["features"].dtype(), DType::F32);

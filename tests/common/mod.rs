@@ -18,12 +18,12 @@ pub struct AlignedBytes {
 impl AlignedBytes {
     pub fn new(bytes: &[u8]) -> Self {
         AlignedBytes {
-            words: host_tools::commands::aligned_words(bytes),
+            words: host_tools::blob_file::aligned_words(bytes),
         }
     }
 
     pub fn bytes(&self) -> &[u8] {
-        host_tools::commands::blob_bytes(&self.words)
+        host_tools::blob_file::blob_bytes(&self.words)
     }
 }
 

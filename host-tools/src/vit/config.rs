@@ -1,5 +1,7 @@
 //! Encoder configurations: the families, their published sizes, and what differs between them.
 
+use std::path::Path;
+
 use serde::{Deserialize, Serialize};
 
 use super::error::{Result, VitError};
@@ -120,6 +122,21 @@ impl VitConfig {
     /// Prefix tokens (CLS/summary + registers) that precede the patches inside the model.
     pub fn num_prefix_tokens(&self) -> usize {
         self.num_cls_tokens + self.num_registers
+    }
+
+    /// The preset `encoder`, or the JSON `VitConfig` in `override_file` when one is given.
+    pub fn load(encoder: &str, override_file: Option<&Path>) -> Result<VitConfig> {
+        let Some(path) = override_file else {
+            return VitConfig::preset(encoder);
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| VitError::Io {
+            path: path.into(),
+            message: e.to_string(),
+        })?;
+        let cfg: VitConfig = serde_json::from_str(&text)
+            .map_err(|e| VitError::Config(format!("{}: {e}", path.display())))?;
+        cfg.validate()?;
+        Ok(cfg)
     }
 
     /// The published encoders of the paper, by name (see [`PRESETS`]).

@@ -21,6 +21,7 @@
 //! (7B), RADIO's spectral-reparametrised training checkpoints, transformers' `RadioModel`
 //! (C-RADIOv4) naming.
 
+pub mod bench;
 pub mod block;
 pub mod checkpoint;
 pub mod config;

@@ -1,16 +1,20 @@
 //! `policy-tools maps`: the projector's maps of images (through a ViT encoder), of a features
 //! file, or of a recorded bridge log, drawn over the pictures. See [`crate::maps`].
+//!
+//! A run: check the options, read the blob, open the source of frames, place the patch grid,
+//! choose the pictures to draw on, then draw and write every frame's maps.
 
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 use clap::Args;
+use policy_core::Model;
 
-use crate::commands::{blob_bytes, read_blob};
-use crate::extract_cmd::load_config;
+use crate::blob_file::{blob_bytes, read_blob};
 use crate::maps::render::Upsample;
 use crate::maps::sources::{self, Source};
 use crate::maps::{self, DrawOptions, Layout, MapKind, MapsError, Picture};
+use crate::vit::VitConfig;
 
 #[derive(Args, Debug, Clone)]
 pub struct MapsArgs {
@@ -92,74 +96,76 @@ fn unique(name: &str, seen: &mut HashSet<String>) -> String {
     candidate
 }
 
-pub fn run(args: &MapsArgs) -> Result<MapsReport, MapsError> {
+fn check_drawing_options(args: &MapsArgs) -> Result<(), MapsError> {
     if !(args.alpha >= 0.0 && args.alpha <= 1.0) {
         return Err(usage("--alpha must be within 0..1"));
     }
     if args.scale == 0 || args.scale > 16 {
         return Err(usage("--scale must be within 1..16"));
     }
-    let words = read_blob(&args.blob).map_err(|e| MapsError::Blob(e.to_string()))?;
-    let model = policy_core::Model::from_bytes(blob_bytes(&words))
-        .map_err(|e| MapsError::Blob(format!("{}: {e}", args.blob.display())))?;
-    let kind = MapKind::of(&model)?;
-    let c = *model.config();
+    Ok(())
+}
+
+/// The frames to draw, and the geometry of an encoder named alongside --features (without its
+/// weights), which places the grid on the letterboxed picture.
+fn open_source(
+    args: &MapsArgs,
+    model: &Model<'_>,
+) -> Result<(Source, Option<VitConfig>), MapsError> {
+    let c = model.config();
     let frames = args
         .frames
         .as_deref()
         .map(sources::parse_frames)
         .transpose()
         .map_err(MapsError::Usage)?;
-
-    // The geometry of an encoder named alongside --features, without its weights.
-    let mut encoder_cfg = None;
-    let mut source: Source = if let Some(path) = &args.features {
-        if let Some(name) = &args.encoder {
-            encoder_cfg = Some(load_config(name, args.config.as_deref())?);
-        }
-        sources::from_features_file(path, frames.as_deref(), c.tokens, c.embed_dim)?
-    } else if let Some(path) = &args.bridge_log {
+    if let Some(path) = &args.features {
+        let encoder_cfg = args
+            .encoder
+            .as_deref()
+            .map(|name| VitConfig::load(name, args.config.as_deref()))
+            .transpose()?;
+        let source = sources::from_features_file(path, frames.as_deref(), c.tokens, c.embed_dim)?;
+        return Ok((source, encoder_cfg));
+    }
+    if let Some(path) = &args.bridge_log {
         if frames.is_some() {
             return Err(usage("--frames applies to --features"));
         }
-        sources::from_bridge_log(path, &model)?
-    } else {
-        let (Some(name), Some(weights)) = (&args.encoder, &args.weights) else {
-            return Err(usage(
-                "give --encoder and --weights with images, or --features, or --bridge-log",
-            ));
-        };
-        if args.images.is_empty() {
-            return Err(usage("no images to encode"));
-        }
-        if frames.is_some() {
-            return Err(usage("--frames applies to --features"));
-        }
-        let cfg = load_config(name, args.config.as_deref())?;
-        let (rows, cols) = cfg.grid();
-        let tokens = rows * cols + cfg.num_registers;
-        if (tokens, cfg.embed_dim) != (c.tokens, c.embed_dim) {
-            return Err(MapsError::Input(format!(
-                "encoder {name} emits {tokens} tokens ({rows}x{cols} patches + {} registers) of \
-                 {}, the blob expects {} tokens of {}",
-                cfg.num_registers, cfg.embed_dim, c.tokens, c.embed_dim
-            )));
-        }
-        sources::from_images(cfg, weights, args.half, &args.images, args.scale)?
+        return Ok((sources::from_bridge_log(path, model)?, None));
+    }
+    let (Some(name), Some(weights)) = (&args.encoder, &args.weights) else {
+        return Err(usage(
+            "give --encoder and --weights with images, or --features, or --bridge-log",
+        ));
     };
+    if args.images.is_empty() {
+        return Err(usage("no images to encode"));
+    }
+    if frames.is_some() {
+        return Err(usage("--frames applies to --features"));
+    }
+    let cfg = VitConfig::load(name, args.config.as_deref())?;
+    let (rows, cols) = cfg.grid();
+    let tokens = rows * cols + cfg.num_registers;
+    if (tokens, cfg.embed_dim) != (c.tokens, c.embed_dim) {
+        return Err(MapsError::Input(format!(
+            "encoder {name} emits {tokens} tokens ({rows}x{cols} patches + {} registers) of \
+             {}, the blob expects {} tokens of {}",
+            cfg.num_registers, cfg.embed_dim, c.tokens, c.embed_dim
+        )));
+    }
+    let source = sources::from_images(cfg, weights, args.half, &args.images, args.scale)?;
+    Ok((source, None))
+}
 
-    let layout = Layout::new(
-        c.tokens,
-        args.grid.or(source.grid),
-        args.registers.or(source.registers).unwrap_or(0),
-    )?;
-
-    // Pictures for sources that have none: the images given, else the ones a features file
-    // names (when they can still be read), else a grey canvas.
-    let needs_picture = source.frames.iter().any(|f| f.picture.is_none());
-    let backgrounds: Vec<PathBuf> = if !needs_picture {
-        Vec::new()
-    } else if !args.images.is_empty() {
+/// Pictures for the frames that come without one: the images given, else the ones a features
+/// file names (when they can still be read), else none (a grey canvas).
+fn background_paths(args: &MapsArgs, source: &Source) -> Result<Vec<PathBuf>, MapsError> {
+    if source.frames.iter().all(|f| f.picture.is_some()) {
+        return Ok(Vec::new());
+    }
+    if !args.images.is_empty() {
         if args.images.len() != 1 && args.images.len() != source.frames.len() {
             return Err(usage(&format!(
                 "{} images for {} frames: give one picture for all, or one per frame",
@@ -167,41 +173,49 @@ pub fn run(args: &MapsArgs) -> Result<MapsReport, MapsError> {
                 source.frames.len()
             )));
         }
-        args.images.clone()
-    } else if source.image_paths.len() == source.frames.len()
+        return Ok(args.images.clone());
+    }
+    if source.image_paths.len() == source.frames.len()
         && source.image_paths.iter().all(|p| p.is_file())
     {
-        source.image_paths.clone()
-    } else {
-        Vec::new()
-    };
-    let mut loaded: Vec<image::RgbImage> = Vec::new();
-    for p in &backgrounds {
-        loaded.push(sources::read_image(p)?);
+        return Ok(source.image_paths.clone());
     }
-    let picture_for = |i: usize| -> Picture {
-        let Some(img) = loaded.get(if loaded.len() == 1 { 0 } else { i }) else {
-            return sources::blank_picture((layout.rows, layout.cols), args.scale);
+    Ok(Vec::new())
+}
+
+/// The pictures drawn under frames that have none: one for all frames, or one per frame.
+struct Backgrounds<'a> {
+    paths: Vec<PathBuf>,
+    images: Vec<image::RgbImage>,
+    layout: &'a Layout,
+    encoder_cfg: Option<VitConfig>,
+    scale: u32,
+}
+
+impl Backgrounds<'_> {
+    fn picture(&self, i: usize) -> Picture {
+        let pick = |n: usize| if n == 1 { 0 } else { i };
+        let Some(img) = self.images.get(pick(self.images.len())) else {
+            return sources::blank_picture((self.layout.rows, self.layout.cols), self.scale);
         };
-        let name = backgrounds
-            .get(if backgrounds.len() == 1 { 0 } else { i })
+        let name = self
+            .paths
+            .get(pick(self.paths.len()))
             .map(|p| p.display().to_string())
             .unwrap_or_default();
-        match &encoder_cfg {
-            Some(cfg) if cfg.grid() == (layout.rows, layout.cols) => {
-                let mut p = sources::encoder_picture(img, cfg, args.scale);
+        match &self.encoder_cfg {
+            Some(cfg) if cfg.grid() == (self.layout.rows, self.layout.cols) => {
+                let mut p = sources::encoder_picture(img, cfg, self.scale);
                 p.note = format!("{name}: {}", p.note);
                 p
             }
-            _ => sources::plain_picture(img, args.scale, &name),
+            _ => sources::plain_picture(img, self.scale, &name),
         }
-    };
+    }
+}
 
-    std::fs::create_dir_all(&args.output).map_err(|e| MapsError::Io {
-        path: args.output.clone(),
-        message: e.to_string(),
-    })?;
-    let opts = DrawOptions {
+fn draw_options(args: &MapsArgs) -> DrawOptions {
+    DrawOptions {
         alpha: args.alpha,
         upsample: if args.smooth {
             Upsample::Bilinear
@@ -209,7 +223,41 @@ pub fn run(args: &MapsArgs) -> Result<MapsReport, MapsError> {
             Upsample::Nearest
         },
         shared_scale: args.shared_scale,
+    }
+}
+
+/// Draws and writes the maps of every frame.
+pub fn make_maps(args: &MapsArgs) -> Result<MapsReport, MapsError> {
+    check_drawing_options(args)?;
+    let words = read_blob(&args.blob).map_err(|e| MapsError::Blob(e.to_string()))?;
+    let model = Model::from_bytes(blob_bytes(&words))
+        .map_err(|e| MapsError::Blob(format!("{}: {e}", args.blob.display())))?;
+    let kind = MapKind::of(&model)?;
+    let c = *model.config();
+    let (mut source, encoder_cfg) = open_source(args, &model)?;
+    let layout = Layout::new(
+        c.tokens,
+        args.grid.or(source.grid),
+        args.registers.or(source.registers).unwrap_or(0),
+    )?;
+    let paths = background_paths(args, &source)?;
+    let images = paths
+        .iter()
+        .map(|p| sources::read_image(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    let backgrounds = Backgrounds {
+        paths,
+        images,
+        layout: &layout,
+        encoder_cfg,
+        scale: args.scale,
     };
+
+    std::fs::create_dir_all(&args.output).map_err(|e| MapsError::Io {
+        path: args.output.clone(),
+        message: e.to_string(),
+    })?;
+    let opts = draw_options(args);
     let mut seen = HashSet::new();
     let mut files = Vec::new();
     let mut maps_per_frame = 0;
@@ -220,7 +268,7 @@ pub fn run(args: &MapsArgs) -> Result<MapsReport, MapsError> {
             .maps(&model)
             .map_err(|e| MapsError::Input(format!("{}: {e}", frame.name)))?;
         maps_per_frame = maps.count();
-        let picture = frame.picture.unwrap_or_else(|| picture_for(i));
+        let picture = frame.picture.unwrap_or_else(|| backgrounds.picture(i));
         let drawn = maps::draw(&maps, &layout, &picture, &opts, &frame.name);
         let stem = unique(&frame.name, &mut seen);
         files.extend(maps::write_drawn(&args.output, &stem, &drawn)?);
@@ -234,9 +282,9 @@ pub fn run(args: &MapsArgs) -> Result<MapsReport, MapsError> {
     })
 }
 
-/// The CLI entry: runs and prints what was written.
-pub fn run_cli(args: &MapsArgs) -> Result<(), MapsError> {
-    let report = run(args)?;
+/// Makes the maps and prints what was written.
+pub fn run(args: &MapsArgs) -> Result<(), MapsError> {
+    let report = make_maps(args)?;
     for n in &report.notes {
         println!("{n}");
     }

@@ -1,0 +1,83 @@
+//! `policy-tools extract`: dense ViT features of images or folders of images, written to a
+//! `.safetensors` file (see [`crate::extract`]), with a progress bar.
+
+use std::path::PathBuf;
+
+use candle_core::DType;
+
+use crate::extract::{collect_images, decode_batch, ExtractError, FeatureFile};
+use crate::vit::{Preprocess, VitConfig, VitEncoder};
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct ExtractArgs {
+    /// Encoder name (e.g. dinov2-vitb14, dinov2-vitb14-reg, dune-vitb14, vc1-vitb16,
+    /// dinov3-vitb16, radio-v2.5-b16).
+    #[arg(long)]
+    pub encoder: String,
+    /// Checkpoint: .safetensors or .pth, in the family's original, timm or transformers layout.
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// JSON `VitConfig` overriding the named preset (other sizes, other interpolation).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Images (PNG/JPEG) or folders of images (searched recursively, sorted by path).
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    /// Output .safetensors.
+    #[arg(short = 'o', long = "output")]
+    pub output: PathBuf,
+    /// Images per forward pass.
+    #[arg(long, default_value_t = 8)]
+    pub batch_size: usize,
+    /// Half precision mode: f16 weights and activations, f16 features.
+    #[arg(long)]
+    pub half: bool,
+}
+
+fn progress_bar(images: usize) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(images as u64);
+    if let Ok(style) = indicatif::ProgressStyle::with_template(
+        "{bar:40} {pos}/{len} images {elapsed_precise} eta {eta}",
+    ) {
+        bar.set_style(style);
+    }
+    bar
+}
+
+/// Writes the features of every readable image; the unreadable ones make it an error
+/// ([`ExtractError::UnreadableImages`]) after the file is written.
+pub fn run(args: &ExtractArgs) -> Result<(), ExtractError> {
+    let cfg = VitConfig::load(&args.encoder, args.config.as_deref())?;
+    let files = collect_images(&args.inputs)?;
+    let dtype = if args.half { DType::F16 } else { DType::F32 };
+    let encoder = VitEncoder::load(cfg, &args.weights, dtype)?;
+    // The encoder's config: RADIO's mean and std come from its checkpoint.
+    let cfg = encoder.config().clone();
+    let pre = Preprocess {
+        size: cfg.input_size,
+        mean: cfg.mean,
+        std: cfg.std,
+    };
+
+    let bar = progress_bar(files.len());
+    let mut failures: Vec<(PathBuf, String)> = Vec::new();
+    let mut file = FeatureFile::new(args.half);
+    for chunk in files.chunks(args.batch_size.max(1)) {
+        if let Some((x, names)) = decode_batch(chunk, &pre, &mut failures)? {
+            file.push(&encoder.forward(&x)?, names)?;
+        }
+        bar.inc(chunk.len() as u64);
+    }
+    bar.finish_and_clear();
+
+    let failed: Vec<PathBuf> = failures.iter().map(|(p, _)| p.clone()).collect();
+    file.write(&args.output, &args.encoder, &cfg, &failed)?;
+    if !failures.is_empty() {
+        return Err(ExtractError::UnreadableImages {
+            written: file.images().len(),
+            output: args.output.clone(),
+            failures,
+        });
+    }
+    Ok(())
+}

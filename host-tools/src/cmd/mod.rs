@@ -1,0 +1,11 @@
+//! The `policy-tools` subcommands, one module each, named for it: its clap arguments and a
+//! `run` that does the command and prints what it did. The work itself lives in the library
+//! modules they call (`quantize`, `verify`, `inspect`, `bench`, `extract`, `vit`, `maps`).
+
+pub mod bench;
+pub mod bench_vit;
+pub mod extract;
+pub mod inspect;
+pub mod maps;
+pub mod quantize;
+pub mod verify;

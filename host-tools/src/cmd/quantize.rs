@@ -1,0 +1,52 @@
+//! `policy-tools quantize`: a trainer checkpoint and its config -> the firmware blob, and a
+//! table of the rounding error per tensor.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use crate::blob_file::write_atomic;
+use crate::checkpoint::Checkpoint;
+use crate::error::ToolError;
+use crate::model_config::ModelSpec;
+use crate::quantize::quantize;
+
+#[derive(Args, Debug)]
+pub struct QuantizeArgs {
+    /// Trainer checkpoint (.safetensors, .pt or .pth).
+    pub checkpoint: PathBuf,
+    /// The agent's config.json.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Output blob.
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+pub fn run(a: &QuantizeArgs) -> Result<(), ToolError> {
+    let spec = ModelSpec::load(&a.config)?;
+    let ckpt = Checkpoint::load(&a.checkpoint)?;
+    let q = quantize(&spec, &ckpt).map_err(|e| e.context(&a.checkpoint))?;
+    write_atomic(&a.output, &q.blob)?;
+    println!(
+        "{:<22} {:>5} {:>12} {:>12} {:>9}",
+        "tensor", "dtype", "max abs err", "max rel err", "overflow"
+    );
+    for r in &q.report {
+        println!(
+            "{:<22} {:>5} {:>12.3e} {:>12.3e} {:>9}",
+            r.name,
+            format!("{:?}", r.dtype).to_lowercase(),
+            r.max_abs_error,
+            r.max_rel_error,
+            r.overflows
+        );
+    }
+    println!(
+        "\n{} tensors, {} bytes -> {}",
+        q.report.len(),
+        q.blob.len(),
+        a.output.display()
+    );
+    Ok(())
+}

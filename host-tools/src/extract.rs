@@ -1,0 +1,260 @@
+//! Dense ViT features of image files: finding the images, decoding them through the encoder's
+//! preprocessing, and the `.safetensors` features file that `policy-tools extract` writes
+//! (`features` `(N, P + R, E)`, `summary` `(N, C, E)`, and metadata naming the images).
+
+use std::collections::HashMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use safetensors::tensor::{Dtype as StDtype, TensorView};
+
+use crate::vit::config::VitConfig;
+use crate::vit::{DenseTokens, Preprocess, VitError};
+
+#[derive(Debug)]
+pub enum ExtractError {
+    Vit(VitError),
+    NoImages(Vec<PathBuf>),
+    Write {
+        path: PathBuf,
+        message: String,
+    },
+    /// Features were written for the readable images; these could not be decoded.
+    UnreadableImages {
+        written: usize,
+        output: PathBuf,
+        failures: Vec<(PathBuf, String)>,
+    },
+}
+
+impl fmt::Display for ExtractError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ExtractError::Vit(e) => write!(f, "{e}"),
+            ExtractError::NoImages(p) => write!(f, "no PNG/JPEG images found in {p:?}"),
+            ExtractError::Write { path, message } => {
+                write!(f, "writing {}: {message}", path.display())
+            }
+            ExtractError::UnreadableImages {
+                written,
+                output,
+                failures,
+            } => {
+                writeln!(
+                    f,
+                    "{} unreadable image(s); features of the other {written} written to {}:",
+                    failures.len(),
+                    output.display()
+                )?;
+                for (p, e) in failures {
+                    writeln!(f, "  {}: {e}", p.display())?;
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+impl std::error::Error for ExtractError {}
+
+impl From<VitError> for ExtractError {
+    fn from(e: VitError) -> Self {
+        ExtractError::Vit(e)
+    }
+}
+
+fn is_image(p: &Path) -> bool {
+    matches!(
+        p.extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .as_deref(),
+        Some("png" | "jpg" | "jpeg")
+    )
+}
+
+/// Files as given (whatever their extension: a bad one is reported as unreadable), folders
+/// expanded to the images below them.
+pub fn collect_images(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, ExtractError> {
+    fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), ExtractError> {
+        let rd = std::fs::read_dir(dir).map_err(|e| VitError::Io {
+            path: dir.into(),
+            message: e.to_string(),
+        })?;
+        let mut entries: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).collect();
+        entries.sort();
+        for p in entries {
+            if p.is_dir() {
+                walk(&p, out)?;
+            } else if is_image(&p) {
+                out.push(p);
+            }
+        }
+        Ok(())
+    }
+    let mut out = Vec::new();
+    for p in inputs {
+        if p.is_dir() {
+            walk(p, &mut out)?;
+        } else {
+            out.push(p.clone());
+        }
+    }
+    if out.is_empty() {
+        return Err(ExtractError::NoImages(inputs.to_vec()));
+    }
+    Ok(out)
+}
+
+/// One image file, decoded and preprocessed to the encoder's `(3, H, W)` input.
+pub fn decode(path: &Path, pre: &Preprocess) -> Result<Vec<f32>, String> {
+    let img = image::ImageReader::open(path)
+        .map_err(|e| e.to_string())?
+        .with_guessed_format()
+        .map_err(|e| e.to_string())?
+        .decode()
+        .map_err(|e| e.to_string())?
+        .to_rgb8();
+    let (w, h) = img.dimensions();
+    pre.apply(img.as_raw(), h as usize, w as usize)
+        .map_err(|e| e.to_string())
+}
+
+/// The images of `paths` that decode, as one `(N, 3, H, W)` batch with their names; the
+/// others are added to `failures`. `None` when none decodes.
+pub fn decode_batch(
+    paths: &[PathBuf],
+    pre: &Preprocess,
+    failures: &mut Vec<(PathBuf, String)>,
+) -> Result<Option<(Tensor, Vec<String>)>, VitError> {
+    let mut pixels = Vec::new();
+    let mut names = Vec::new();
+    for path in paths {
+        match decode(path, pre) {
+            Ok(px) => {
+                pixels.extend(px);
+                names.push(path.display().to_string());
+            }
+            Err(e) => failures.push((path.clone(), e)),
+        }
+    }
+    if names.is_empty() {
+        return Ok(None);
+    }
+    let [h, w] = pre.size;
+    let x = Tensor::from_vec(pixels, (names.len(), 3, h, w), &Device::Cpu)?;
+    Ok(Some((x, names)))
+}
+
+fn to_bytes(t: &Tensor, half: bool) -> Result<Vec<u8>, VitError> {
+    let flat = t.flatten_all()?;
+    Ok(if half {
+        flat.to_dtype(DType::F16)?
+            .to_vec1::<half::f16>()?
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect()
+    } else {
+        flat.to_dtype(DType::F32)?
+            .to_vec1::<f32>()?
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect()
+    })
+}
+
+/// The features file being filled, batch by batch: raw little-endian f32 (or f16 with
+/// `half`) features and summary tokens, and the names of the images they came from.
+pub struct FeatureFile {
+    half: bool,
+    features: Vec<u8>,
+    summary: Vec<u8>,
+    /// (tokens, summary tokens, patch grid) of the batches so far.
+    shape: Option<(usize, usize, (usize, usize))>,
+    images: Vec<String>,
+}
+
+impl FeatureFile {
+    pub fn new(half: bool) -> Self {
+        FeatureFile {
+            half,
+            features: Vec::new(),
+            summary: Vec::new(),
+            shape: None,
+            images: Vec::new(),
+        }
+    }
+
+    /// Appends one batch: the encoder's output for the images `names`.
+    pub fn push(&mut self, out: &DenseTokens, names: Vec<String>) -> Result<(), VitError> {
+        self.shape = Some((out.features.dim(1)?, out.summary.dim(1)?, out.grid));
+        self.features.extend(to_bytes(&out.features, self.half)?);
+        self.summary.extend(to_bytes(&out.summary, self.half)?);
+        self.images.extend(names);
+        Ok(())
+    }
+
+    /// The images whose features are held.
+    pub fn images(&self) -> &[String] {
+        &self.images
+    }
+
+    /// Writes the file, with `encoder` and `cfg` described in its metadata and the images in
+    /// `failed` listed as left out. Writes nothing when no batch was pushed.
+    pub fn write(
+        &self,
+        path: &Path,
+        encoder: &str,
+        cfg: &VitConfig,
+        failed: &[PathBuf],
+    ) -> Result<(), ExtractError> {
+        let Some((tokens, n_summary, grid)) = self.shape else {
+            return Ok(());
+        };
+        let n = self.images.len();
+        let e = cfg.embed_dim;
+        let st = if self.half {
+            StDtype::F16
+        } else {
+            StDtype::F32
+        };
+        let werr = |m: String| ExtractError::Write {
+            path: path.to_path_buf(),
+            message: m,
+        };
+        let views = vec![
+            (
+                "features".to_string(),
+                TensorView::new(st, vec![n, tokens, e], &self.features)
+                    .map_err(|e| werr(e.to_string()))?,
+            ),
+            (
+                "summary".to_string(),
+                TensorView::new(st, vec![n, n_summary, e], &self.summary)
+                    .map_err(|e| werr(e.to_string()))?,
+            ),
+        ];
+        let mut meta = HashMap::new();
+        meta.insert("encoder".into(), encoder.to_string());
+        meta.insert("family".into(), cfg.family.name().into());
+        meta.insert("grid".into(), format!("{}x{}", grid.0, grid.1));
+        meta.insert("num_patches".into(), (grid.0 * grid.1).to_string());
+        meta.insert("num_registers".into(), cfg.num_registers.to_string());
+        meta.insert(
+            "token_order".into(),
+            "features: patches row-major, then registers; summary: CLS/summary tokens".into(),
+        );
+        meta.insert(
+            "images".into(),
+            serde_json::to_string(&self.images).unwrap_or_default(),
+        );
+        let failed: Vec<String> = failed.iter().map(|p| p.display().to_string()).collect();
+        meta.insert(
+            "failed".into(),
+            serde_json::to_string(&failed).unwrap_or_default(),
+        );
+        safetensors::tensor::serialize_to_file(views, Some(meta), path)
+            .map_err(|e| werr(e.to_string()))
+    }
+}
