@@ -7,10 +7,10 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use common::AlignedBytes;
-use host_tools::checkpoint::Checkpoint;
 use host_tools::model_config::ModelSpec;
 use host_tools::quantize::quantize;
 use host_tools::trace::{Trace, TraceDims};
+use host_tools::trainer_checkpoint::Checkpoint;
 use host_tools::verify::{self, Tolerances};
 use policy_core::Model;
 
@@ -111,7 +111,7 @@ fn checkpoint_problems_name_the_tensor() {
     let mut extra = good.clone();
     extra.tensors.insert(
         "projector.extra".into(),
-        host_tools::checkpoint::Array::new(vec![1], vec![0.0]),
+        host_tools::trainer_checkpoint::Array::new(vec![1], vec![0.0]),
     );
     let err = quantize(&spec, &extra).err().unwrap().to_string();
     assert!(err.contains("unexpected tensor `projector.extra`"), "{err}");

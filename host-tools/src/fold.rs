@@ -4,9 +4,9 @@
 use policy_core::blob::TensorId;
 use policy_core::{AttentionScore, Projector};
 
-use crate::checkpoint::{Array, Checkpoint};
 use crate::error::ToolError;
 use crate::model_config::ModelSpec;
+use crate::trainer_checkpoint::{Array, Checkpoint};
 
 /// A folded tensor in f64, before rounding to its blob dtype.
 #[derive(Clone, Debug, PartialEq)]

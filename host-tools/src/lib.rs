@@ -6,7 +6,6 @@
 
 pub mod bench;
 pub mod blob_file;
-pub mod checkpoint;
 pub mod cmd;
 pub mod cpu_time;
 pub mod error;
@@ -19,5 +18,6 @@ pub mod model_config;
 pub mod quantize;
 pub mod synthetic;
 pub mod trace;
+pub mod trainer_checkpoint;
 pub mod verify;
 pub mod vit;

@@ -3,10 +3,10 @@
 use half::f16;
 use policy_core::blob::{expected_tensors, Dtype, TensorData};
 
-use crate::checkpoint::Checkpoint;
 use crate::error::ToolError;
 use crate::fold::fold;
 use crate::model_config::ModelSpec;
+use crate::trainer_checkpoint::Checkpoint;
 
 /// Per-tensor rounding statistics.
 #[derive(Clone, Debug, PartialEq)]

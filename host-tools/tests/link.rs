@@ -8,11 +8,11 @@ use std::path::Path;
 use firmware_bridge::wire::{LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
 use firmware_bridge::{Controller, Instant, SupervisorConfig, Workspace};
 use host_tools::blob_file::{aligned_words, blob_bytes};
-use host_tools::checkpoint::Checkpoint;
 use host_tools::link::LinkHost;
 use host_tools::model_config::ModelSpec;
 use host_tools::quantize::quantize;
 use host_tools::trace::{Trace, TraceDims};
+use host_tools::trainer_checkpoint::Checkpoint;
 use policy_core::{Episode, Features, Model, Odometry, PolarGoal, StepOutput};
 
 const TICK_MS: u64 = 10;

@@ -9,8 +9,8 @@ use candle_core::{DType, Device, IndexOp, Tensor};
 use host_tools::cmd::extract::{self, ExtractArgs};
 use host_tools::extract::ExtractError;
 use host_tools::vit::bench::random_checkpoint;
-use host_tools::vit::checkpoint;
 use host_tools::vit::names::map_checkpoint;
+use host_tools::vit::weights_file;
 use host_tools::vit::{Preprocess, VitConfig, VitEncoder, VitError};
 
 const F32_TOLERANCE: f32 = 1e-4;
@@ -209,9 +209,9 @@ fn half_precision_mode_stays_close() {
     }
 }
 
-fn dinov2_map() -> (VitConfig, checkpoint::TensorMap) {
+fn dinov2_map() -> (VitConfig, weights_file::TensorMap) {
     let m = manifest();
-    let map = checkpoint::load(&dir().join(m["dinov2"]["weights"].as_str().unwrap())).unwrap();
+    let map = weights_file::load(&dir().join(m["dinov2"]["weights"].as_str().unwrap())).unwrap();
     (case_config("dinov2"), map)
 }
 

@@ -4,9 +4,9 @@
 
 pub mod reference;
 
-use host_tools::checkpoint::{expected_names, Array, Checkpoint};
 use host_tools::model_config::ModelSpec;
 use host_tools::synthetic::Rng;
+use host_tools::trainer_checkpoint::{expected_names, Array, Checkpoint};
 use policy_core::{Activation, AttentionScore, Config, Projector};
 
 /// Blob bytes in a 4-byte aligned buffer, as `Model::from_bytes` needs (host-tools' own

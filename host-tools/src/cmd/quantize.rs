@@ -6,10 +6,10 @@ use std::path::PathBuf;
 use clap::Args;
 
 use crate::blob_file::write_atomic;
-use crate::checkpoint::Checkpoint;
 use crate::error::ToolError;
 use crate::model_config::ModelSpec;
 use crate::quantize::quantize;
+use crate::trainer_checkpoint::Checkpoint;
 
 #[derive(Args, Debug)]
 pub struct QuantizeArgs {

@@ -5,12 +5,12 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 
-use super::checkpoint::TensorMap;
 use super::config::{Family, VitConfig};
 use super::encoder::VitEncoder;
 use super::error::{Result, VitError};
 use super::names::map_checkpoint;
 use super::ops::scaled_softmax;
+use super::weights_file::TensorMap;
 use crate::cpu_time::process_cpu_seconds;
 
 /// The median wall time of `iters` calls of `f`, in ms, after one untimed call.

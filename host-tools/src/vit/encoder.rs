@@ -8,12 +8,12 @@ use std::sync::Mutex;
 use candle_core::{DType, Device, Tensor};
 
 use super::block::{Block, LayerNorm, Linear};
-use super::checkpoint;
 use super::config::{PosInterp, VitConfig};
 use super::error::{Context, Result, VitError};
 use super::names::{map_checkpoint, VitParams};
 use super::pos_embed::PosGrid;
 use super::rope;
+use super::weights_file;
 
 /// What the encoder produces for a batch.
 ///
@@ -62,7 +62,7 @@ impl VitEncoder {
     /// mode (weights and activations f16; LayerNorm and softmax in f32).
     pub fn load(cfg: VitConfig, weights: &Path, dtype: DType) -> Result<Self> {
         cfg.validate()?;
-        let map = checkpoint::load(weights)?;
+        let map = weights_file::load(weights)?;
         let params = map_checkpoint(map, &cfg)?;
         Self::from_params(cfg, params, dtype)
     }

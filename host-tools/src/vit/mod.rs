@@ -23,7 +23,6 @@
 
 pub mod bench;
 pub mod block;
-pub mod checkpoint;
 pub mod config;
 pub mod encoder;
 pub mod error;
@@ -33,6 +32,7 @@ pub mod ops;
 pub mod pos_embed;
 pub mod preprocess;
 pub mod rope;
+pub mod weights_file;
 
 pub use config::{Family, PosInterp, VitConfig};
 pub use encoder::{DenseTokens, VitEncoder};

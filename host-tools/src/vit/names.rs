@@ -8,10 +8,10 @@
 
 use candle_core::Tensor;
 
-use super::checkpoint::TensorMap;
 use super::config::{Family, VitConfig};
 use super::error::{Context, Result, VitError};
 use super::pos_embed::PosGrid;
+use super::weights_file::TensorMap;
 
 pub struct BlockParams {
     pub norm1: (Tensor, Tensor),
