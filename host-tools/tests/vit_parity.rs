@@ -9,9 +9,8 @@ use candle_core::{DType, Device, IndexOp, Tensor};
 use host_tools::cmd::extract::{self, ExtractArgs};
 use host_tools::extract::ExtractError;
 use host_tools::vit::bench::random_checkpoint;
-use host_tools::vit::names::map_checkpoint;
 use host_tools::vit::weights_file;
-use host_tools::vit::{Preprocess, VitConfig, VitEncoder, VitError};
+use host_tools::vit::{map_checkpoint, Layout, Preprocess, VitConfig, VitEncoder, VitError};
 
 const F32_TOLERANCE: f32 = 1e-4;
 
@@ -199,6 +198,34 @@ fn radio_torch_hub_layout_with_feature_normalizer() {
     // `base_model.*` names, teacher heads skipped, FeatureNormalizer on the patches only.
     assert_f32("radio_hub", "weights");
     assert_f32("radio_hub", "weights_pth");
+}
+
+#[test]
+fn each_fixture_is_read_as_its_layout() {
+    let cases = [
+        ("dinov2", "weights", Layout::FacebookResearch),
+        ("dinov2", "weights_pth", Layout::FacebookResearch),
+        ("dinov2_timm", "weights", Layout::FacebookResearchOrTimm),
+        ("dinov2_hf", "weights", Layout::TransformersDinov2),
+        ("dinov2_hf", "weights_v5", Layout::Transformers5Dinov2),
+        ("dinov2_reg", "weights", Layout::FacebookResearch),
+        ("dinov2_reg", "weights_timm", Layout::Timm),
+        ("dinov2_reg", "weights_hf", Layout::TransformersDinov2),
+        ("dune", "weights", Layout::FacebookResearch),
+        ("vc1", "weights", Layout::TimmMae),
+        ("dinov3", "weights", Layout::TransformersDinov3),
+        ("dinov3", "weights_v5", Layout::Transformers5Dinov3),
+        ("dinov3", "weights_pth", Layout::FacebookResearch),
+        ("radio", "weights", Layout::Radio),
+        ("radio_hub", "weights_pth", Layout::Radio),
+    ];
+    let m = manifest();
+    for (case, key, layout) in cases {
+        let weights = dir().join(m[case][key].as_str().unwrap());
+        let enc = VitEncoder::load(case_config(case), &weights, DType::F32)
+            .unwrap_or_else(|e| panic!("{case}/{key}: {e}"));
+        assert_eq!(enc.layout(), layout, "{case}/{key}");
+    }
 }
 
 #[test]

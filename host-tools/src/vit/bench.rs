@@ -8,7 +8,7 @@ use candle_core::{DType, Device, Tensor};
 use super::config::{Family, VitConfig};
 use super::encoder::VitEncoder;
 use super::error::{Result, VitError};
-use super::names::map_checkpoint;
+use super::layout::map_checkpoint;
 use super::ops::scaled_softmax;
 use super::weights_file::TensorMap;
 use crate::cpu_time::process_cpu_seconds;

@@ -4,8 +4,8 @@
 use candle_core::{DType, Tensor};
 
 use super::error::{Context, Result};
-use super::names::BlockParams;
 use super::ops;
+use super::params::BlockParams;
 use super::rope::{self, RopeTables};
 
 /// `y = x W^T + b` for `(B, T, in)` inputs; `w_t` is the `(in, out)` transposed view.

@@ -5,6 +5,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::error::{Result, VitError};
+use super::{dinov2, dinov3, dune, radio, vc1};
 
 /// ImageNet statistics (DINOv2, DUNE, VC-1, DINOv3).
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
@@ -139,129 +140,62 @@ impl VitConfig {
         Ok(cfg)
     }
 
-    /// The published encoders of the paper, by name (see [`PRESETS`]).
+    /// The published encoders of the paper, by name (each family's module lists its own).
     pub fn preset(name: &str) -> Result<VitConfig> {
-        let (fam, size) = PRESETS
-            .iter()
-            .find(|(n, _, _)| *n == name)
-            .map(|(_, f, s)| (*f, *s))
-            .ok_or_else(|| {
-                let names: Vec<&str> = PRESETS.iter().map(|(n, _, _)| *n).collect();
-                VitError::Config(format!(
-                    "unknown encoder `{name}`; known: {}",
-                    names.join(", ")
-                ))
-            })?;
-        let (embed_dim, num_heads) = match size {
-            Size::Small => (384, 6),
-            Size::Base => (768, 12),
-        };
-        let base = VitConfig {
-            family: Family::Dinov2,
-            embed_dim,
-            depth: 12,
-            num_heads,
-            patch_size: 14,
-            layer_norm_eps: 1e-6,
-            num_cls_tokens: 1,
-            num_registers: 0,
-            layer_scale: true,
-            pos_interp: PosInterp::Bicubic {
-                antialias: false,
-                offset: 0.1,
-            },
-            rope_base: None,
-            input_size: [224, 224],
-            mean: IMAGENET_MEAN,
-            std: IMAGENET_STD,
-        };
-        let cfg = match fam {
-            Preset::Dinov2 => base,
-            // torch.hub's `*_reg` models are built with antialias on and no offset.
-            Preset::Dinov2Reg => VitConfig {
-                num_registers: 4,
-                pos_interp: PosInterp::Bicubic {
-                    antialias: true,
-                    offset: 0.0,
-                },
-                ..base
-            },
-            // DUNE's encoder keeps dinov2's defaults (antialias off, offset 0.1).
-            Preset::Dune => VitConfig {
-                family: Family::Dune,
-                num_registers: 4,
-                input_size: [336, 336],
-                ..base
-            },
-            Preset::Vc1 => VitConfig {
-                family: Family::Vc1,
-                patch_size: 16,
-                layer_scale: false,
-                pos_interp: PosInterp::Bicubic {
-                    antialias: true,
-                    offset: 0.0,
-                },
-                ..base
-            },
-            Preset::Dinov3 => VitConfig {
-                family: Family::Dinov3,
-                patch_size: 16,
-                layer_norm_eps: 1e-5,
-                num_registers: 4,
-                pos_interp: PosInterp::None,
-                rope_base: Some(100.0),
-                ..base
-            },
-            Preset::Radio => VitConfig {
-                family: Family::Radio,
-                patch_size: 16,
-                layer_scale: false,
-                num_cls_tokens: 4,
-                num_registers: 4,
-                pos_interp: PosInterp::Cpe {
-                    align_corners: false,
-                },
-                input_size: [144, 256],
-                mean: CLIP_MEAN,
-                std: CLIP_STD,
-                ..base
-            },
-        };
+        let preset = presets().find(|p| p.name == name).ok_or_else(|| {
+            VitError::Config(format!(
+                "unknown encoder `{name}`; known: {}",
+                preset_names().join(", ")
+            ))
+        })?;
+        let cfg = (preset.config)(preset.size);
         cfg.validate()?;
         Ok(cfg)
     }
 }
 
-#[derive(Clone, Copy)]
-enum Size {
+/// The published ViT sizes the presets come in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Size {
     Small,
     Base,
 }
 
-#[derive(Clone, Copy)]
-enum Preset {
-    Dinov2,
-    Dinov2Reg,
-    Dune,
-    Vc1,
-    Dinov3,
-    Radio,
+impl Size {
+    pub(super) fn embed_dim_and_heads(self) -> (usize, usize) {
+        match self {
+            Size::Small => (384, 6),
+            Size::Base => (768, 12),
+        }
+    }
 }
 
-/// Encoder names accepted by `--encoder`. VC-1 and RADIO v2.5 were published without a ViT-S.
-const PRESETS: &[(&str, Preset, Size)] = &[
-    ("dinov2-vits14", Preset::Dinov2, Size::Small),
-    ("dinov2-vitb14", Preset::Dinov2, Size::Base),
-    ("dinov2-vits14-reg", Preset::Dinov2Reg, Size::Small),
-    ("dinov2-vitb14-reg", Preset::Dinov2Reg, Size::Base),
-    ("dune-vits14", Preset::Dune, Size::Small),
-    ("dune-vitb14", Preset::Dune, Size::Base),
-    ("vc1-vitb16", Preset::Vc1, Size::Base),
-    ("dinov3-vits16", Preset::Dinov3, Size::Small),
-    ("dinov3-vitb16", Preset::Dinov3, Size::Base),
-    ("radio-v2.5-b16", Preset::Radio, Size::Base),
-];
+/// A name accepted by `--encoder`, and how its family builds the config at that size.
+pub(super) struct Preset {
+    pub name: &'static str,
+    pub size: Size,
+    pub config: fn(Size) -> VitConfig,
+}
 
+impl Preset {
+    pub(super) const fn new(name: &'static str, size: Size, config: fn(Size) -> VitConfig) -> Self {
+        Preset { name, size, config }
+    }
+}
+
+fn presets() -> impl Iterator<Item = &'static Preset> {
+    [
+        dinov2::PRESETS,
+        dune::PRESETS,
+        vc1::PRESETS,
+        dinov3::PRESETS,
+        radio::PRESETS,
+    ]
+    .into_iter()
+    .flatten()
+}
+
+/// Encoder names accepted by `--encoder`.
 pub fn preset_names() -> Vec<&'static str> {
-    PRESETS.iter().map(|(n, _, _)| *n).collect()
+    presets().map(|p| p.name).collect()
 }

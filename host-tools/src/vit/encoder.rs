@@ -10,7 +10,8 @@ use candle_core::{DType, Device, Tensor};
 use super::block::{Block, LayerNorm, Linear};
 use super::config::{PosInterp, VitConfig};
 use super::error::{Context, Result, VitError};
-use super::names::{map_checkpoint, VitParams};
+use super::layout::{map_checkpoint, Layout};
+use super::params::VitParams;
 use super::pos_embed::PosGrid;
 use super::rope;
 use super::weights_file;
@@ -32,7 +33,7 @@ pub struct DenseTokens {
 pub struct VitEncoder {
     cfg: VitConfig,
     dtype: DType,
-    layout: &'static str,
+    layout: Layout,
     patch: Linear,
     /// `(C + R, E)`: CLS/summary tokens (CLS position added) then registers.
     prefix: Tensor,
@@ -196,7 +197,7 @@ impl VitEncoder {
     }
 
     /// Which published layout the checkpoint was read as.
-    pub fn layout(&self) -> &'static str {
+    pub fn layout(&self) -> Layout {
         self.layout
     }
 

@@ -3,7 +3,10 @@
 //! Families (see [`config::VitConfig::preset`] for the names): DINOv2 /14 with and without 4
 //! registers, DUNE /14 (DINOv2 layout, 4 registers, 336 px), VC-1 (MAE ViT-B/16, timm layout),
 //! DINOv3 /16 (RoPE, 4 storage tokens) and AM-RADIO v2.5 /16 (linear patch embedding, CPE
-//! positions, summary tokens + registers, input conditioner).
+//! positions, summary tokens + registers, input conditioner). Each family's module
+//! (`dinov2`, `dune`, `vc1`, `dinov3`, `radio`) owns its presets and the tensor names of its
+//! checkpoint layouts; [`layout`] tells the layouts apart and maps any of them onto
+//! [`params::VitParams`], with the shared key handling in `keys`.
 //!
 //! What matches PyTorch and how: LayerNorm eps per family and two-pass statistics
 //! ([`block::LayerNorm`]); erf GELU; `F.interpolate` bicubic with and without antialias and
@@ -24,17 +27,25 @@
 pub mod bench;
 pub mod block;
 pub mod config;
+mod dinov2;
+mod dinov3;
+mod dune;
 pub mod encoder;
 pub mod error;
 pub mod interpolate;
-pub mod names;
+mod keys;
+pub mod layout;
 pub mod ops;
+pub mod params;
 pub mod pos_embed;
 pub mod preprocess;
+mod radio;
 pub mod rope;
+mod vc1;
 pub mod weights_file;
 
 pub use config::{Family, PosInterp, VitConfig};
 pub use encoder::{DenseTokens, VitEncoder};
 pub use error::VitError;
+pub use layout::{map_checkpoint, Layout};
 pub use preprocess::Preprocess;
