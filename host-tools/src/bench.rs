@@ -90,11 +90,8 @@ pub fn measure(config: &Config, steps: usize) -> Result<Measured, ToolError> {
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
-    let mut episode =
-        Episode::new(config, &mut hidden).map_err(|e| ToolError::Step(e.to_string()))?;
-    episode
-        .start(PolarGoal { r: 50.0, phi: 0.5 })
-        .map_err(|e| ToolError::Step(e.to_string()))?;
+    let mut episode = Episode::new(config, &mut hidden)?;
+    episode.start(PolarGoal { r: 50.0, phi: 0.5 })?;
     let frame = random_frame(config, 11);
     let odom = Odometry {
         x: 0.1,
@@ -107,14 +104,12 @@ pub fn measure(config: &Config, steps: usize) -> Result<Measured, ToolError> {
     let mut read_times = Vec::with_capacity(steps);
     for i in 0..steps + 5 {
         let t0 = Instant::now();
-        let out = model
-            .step(
-                &mut scratch,
-                &mut episode,
-                Features::F32(black_box(&frame)),
-                &odom,
-            )
-            .map_err(|e| ToolError::Step(e.to_string()))?;
+        let out = model.step(
+            &mut scratch,
+            &mut episode,
+            Features::F32(black_box(&frame)),
+            &odom,
+        )?;
         black_box(out);
         let t1 = Instant::now();
         black_box(read_once(black_box(blob_bytes(&words))));
@@ -189,12 +184,15 @@ pub fn torch_step_ms(
         .args(&kind_args)
         .args(["--steps", &steps.to_string(), "--threads", "1"])
         .output()
-        .map_err(|e| ToolError::Usage(format!("running {}: {e}", python.display())))?;
+        .map_err(|source| ToolError::TorchSpawn {
+            python: python.to_path_buf(),
+            source,
+        })?;
     if !out.status.success() {
-        return Err(ToolError::Usage(format!(
-            "bench_step.py for {name} failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        )));
+        return Err(ToolError::TorchFailed {
+            config: name.into(),
+            stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+        });
     }
     let text = String::from_utf8_lossy(&out.stdout);
     let line = text
@@ -202,9 +200,8 @@ pub fn torch_step_ms(
         .rev()
         .find(|l| l.trim_start().starts_with('{'))
         .unwrap_or("{}");
-    let v: serde_json::Value = serde_json::from_str(line)
-        .map_err(|e| ToolError::Usage(format!("bench_step.py output: {e}")))?;
+    let v: serde_json::Value = serde_json::from_str(line).map_err(ToolError::TorchOutput)?;
     v["median_step_ms"]
         .as_f64()
-        .ok_or_else(|| ToolError::Usage(format!("bench_step.py printed no median_step_ms: {line}")))
+        .ok_or_else(|| ToolError::TorchNoMedian { line: line.into() })
 }

@@ -52,6 +52,8 @@ pub fn blob_bytes(words: &[u32]) -> &[u8] {
 
 /// Reads the model out of what `read_blob` returned; `path` names the blob in errors.
 pub fn load_model<'a>(words: &'a [u32], path: &Path) -> Result<Model<'a>, ToolError> {
-    Model::from_bytes(blob_bytes(words))
-        .map_err(|e| ToolError::Blob(format!("{}: {e}", path.display())))
+    Model::from_bytes(blob_bytes(words)).map_err(|error| ToolError::Blob {
+        path: Some(path.to_path_buf()),
+        error,
+    })
 }

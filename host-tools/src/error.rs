@@ -1,57 +1,280 @@
-//! The tools' error type. Every variant names the file, tensor or field at fault; the CLI maps
-//! any of them to exit status 2 ("bad input").
+//! The tools' error type. Every variant names the file, tensor, field or step at fault and
+//! keeps the error it came from; the CLI maps any of them to exit status 2 ("bad input").
+//!
+//! policy-core's and firmware-bridge's errors (`BlobError`, `StepError`, `WireError`) are held
+//! as values but not as `source()`: those `no_std` crates do not implement `Error` for them.
 
 use std::fmt;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-#[derive(Debug)]
+use firmware_bridge::wire::WireError;
+use policy_core::blob::TensorId;
+use policy_core::{BlobError, StepError};
+
+use crate::model_config::SpecError;
+use crate::trace::TraceError;
+use crate::trainer_checkpoint::CheckpointError;
+
+#[derive(Debug, thiserror::Error)]
 pub enum ToolError {
+    /// A file could not be read or written.
+    #[error("{}: {source}", .path.display())]
     Io {
-        path: String,
-        message: String,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
     },
-    Config(String),
-    /// A checkpoint tensor is missing, extra, misshapen or unreadable.
-    Checkpoint(String),
-    Trace(String),
-    Blob(String),
-    Step(String),
-    Usage(String),
+    /// The agent's config.json.
+    #[error("config: {}: {source}", .path.display())]
+    Config {
+        path: PathBuf,
+        #[source]
+        source: SpecError,
+    },
+    /// A checkpoint tensor is missing, extra, misshapen or unreadable (boxed: candle's errors
+    /// are large, and every `Result` of the tools carries this type).
+    #[error("checkpoint: {}{source}", InFile(.path))]
+    Checkpoint {
+        path: Option<PathBuf>,
+        #[source]
+        source: Box<CheckpointError>,
+    },
+    #[error("trace: {}: {source}", .path.display())]
+    Trace {
+        path: PathBuf,
+        #[source]
+        source: TraceError,
+    },
+    /// policy-core rejected a blob it read, or one being written.
+    #[error("blob: {}{error}", InFile(.path))]
+    Blob {
+        path: Option<PathBuf>,
+        error: BlobError,
+    },
+    /// Folded values beyond f16's range would be Inf on the robot.
+    #[error(
+        "blob: {}tensor {tensor} has {count} values beyond f16's range (|x| > 65504)",
+        InFile(.path)
+    )]
+    F16Overflow {
+        path: Option<PathBuf>,
+        tensor: String,
+        count: usize,
+    },
+    /// Folding produced a tensor the blob layout of the config has no place for.
+    #[error("blob: folded tensor {tensor} is not in the blob layout")]
+    NotInBlobLayout { tensor: TensorId },
+    /// policy-core refused a step (`step` is the trace step, where there is one).
+    #[error("step: {}{error}", AtStep(.step))]
+    Step {
+        step: Option<usize>,
+        error: StepError,
+    },
+    /// A host message could not be encoded for the link.
+    #[error("link encoding: {0}")]
+    Link(WireError),
+    #[error("verify report as JSON: {0}")]
+    ReportJson(#[source] serde_json::Error),
+    /// `bench --torch PYTHON`: the Python could not be started.
+    #[error("running {}: {source}", .python.display())]
+    TorchSpawn {
+        python: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("bench_step.py for {config} failed: {stderr}")]
+    TorchFailed { config: String, stderr: String },
+    #[error("bench_step.py output: {0}")]
+    TorchOutput(#[source] serde_json::Error),
+    #[error("bench_step.py printed no median_step_ms: {line}")]
+    TorchNoMedian { line: String },
 }
 
 impl ToolError {
-    pub fn io(path: &Path, e: impl fmt::Display) -> Self {
+    pub fn io(path: &Path, source: std::io::Error) -> Self {
         ToolError::Io {
-            path: path.display().to_string(),
-            message: e.to_string(),
+            path: path.to_path_buf(),
+            source,
         }
     }
 
-    /// Prefixes the message with the file it came from.
-    pub fn context(self, path: &Path) -> Self {
-        let p = path.display();
+    /// Names the file a checkpoint or blob error came from, where it does not say yet.
+    pub fn in_file(self, file: &Path) -> Self {
+        let named = |path: Option<PathBuf>| path.or_else(|| Some(file.to_path_buf()));
         match self {
-            ToolError::Config(m) => ToolError::Config(format!("{p}: {m}")),
-            ToolError::Checkpoint(m) => ToolError::Checkpoint(format!("{p}: {m}")),
-            ToolError::Trace(m) => ToolError::Trace(format!("{p}: {m}")),
-            ToolError::Blob(m) => ToolError::Blob(format!("{p}: {m}")),
+            ToolError::Checkpoint { path, source } => ToolError::Checkpoint {
+                path: named(path),
+                source,
+            },
+            ToolError::Blob { path, error } => ToolError::Blob {
+                path: named(path),
+                error,
+            },
+            ToolError::F16Overflow {
+                path,
+                tensor,
+                count,
+            } => ToolError::F16Overflow {
+                path: named(path),
+                tensor,
+                count,
+            },
             other => other,
         }
     }
 }
 
-impl fmt::Display for ToolError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            ToolError::Io { path, message } => write!(f, "{path}: {message}"),
-            ToolError::Config(m) => write!(f, "config: {m}"),
-            ToolError::Checkpoint(m) => write!(f, "checkpoint: {m}"),
-            ToolError::Trace(m) => write!(f, "trace: {m}"),
-            ToolError::Blob(m) => write!(f, "blob: {m}"),
-            ToolError::Step(m) => write!(f, "step: {m}"),
-            ToolError::Usage(m) => write!(f, "{m}"),
+impl From<CheckpointError> for ToolError {
+    fn from(source: CheckpointError) -> Self {
+        ToolError::Checkpoint {
+            path: None,
+            source: Box::new(source),
         }
     }
 }
 
-impl std::error::Error for ToolError {}
+impl From<BlobError> for ToolError {
+    fn from(error: BlobError) -> Self {
+        ToolError::Blob { path: None, error }
+    }
+}
+
+impl From<StepError> for ToolError {
+    fn from(error: StepError) -> Self {
+        ToolError::Step { step: None, error }
+    }
+}
+
+impl From<WireError> for ToolError {
+    fn from(e: WireError) -> Self {
+        ToolError::Link(e)
+    }
+}
+
+/// `path: `, or nothing.
+struct InFile<'a>(&'a Option<PathBuf>);
+
+impl fmt::Display for InFile<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.0 {
+            Some(p) => write!(f, "{}: ", p.display()),
+            None => Ok(()),
+        }
+    }
+}
+
+/// `step N: `, or nothing.
+struct AtStep<'a>(&'a Option<usize>);
+
+impl fmt::Display for AtStep<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.0 {
+            Some(t) => write!(f, "step {t}: "),
+            None => Ok(()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::error::Error;
+
+    use super::*;
+    use crate::model_config::ModelSpec;
+    use crate::trace::{Trace, TraceDims};
+    use crate::trainer_checkpoint::{Checkpoint, Mismatch};
+
+    fn tmp_file(name: &str, bytes: &[u8]) -> PathBuf {
+        let p = std::env::temp_dir().join(format!("tool-error-{}-{name}", std::process::id()));
+        std::fs::write(&p, bytes).unwrap();
+        p
+    }
+
+    #[test]
+    fn a_bad_config_keeps_its_file_and_the_serde_error() {
+        let path = tmp_file("config.json", b"{\"projector\": 3}");
+        let err = ModelSpec::load(&path).unwrap_err();
+        assert!(
+            err.to_string()
+                .starts_with(&format!("config: {}: ", path.display())),
+            "{err}"
+        );
+        let source = err.source().and_then(|s| s.downcast_ref::<SpecError>());
+        assert!(matches!(source, Some(SpecError::Json(_))), "{err:?}");
+        std::fs::remove_file(&path).ok();
+    }
+
+    #[test]
+    fn a_missing_file_is_an_io_error_naming_it() {
+        let path = Path::new("/nonexistent/trace.safetensors");
+        let dims = TraceDims {
+            tokens: 1,
+            embed_dim: 1,
+            num_actions: 1,
+            num_layers: 1,
+            hidden_size: 1,
+            has_value: false,
+        };
+        match Trace::load(path, &dims) {
+            Err(ToolError::Io { path: p, source }) => {
+                assert_eq!(p, path);
+                assert_eq!(source.kind(), std::io::ErrorKind::NotFound);
+            }
+            other => panic!("{other:?}"),
+        }
+        let garbage = tmp_file("trace.safetensors", b"not safetensors");
+        let err = Trace::load(&garbage, &dims).unwrap_err();
+        assert!(
+            matches!(
+                &err,
+                ToolError::Trace {
+                    source: TraceError::Unreadable(_),
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
+        // The safetensors error is reachable through the chain.
+        assert!(err.source().and_then(|s| s.source()).is_some(), "{err:?}");
+        std::fs::remove_file(&garbage).ok();
+    }
+
+    #[test]
+    fn checkpoint_mismatches_are_listed_and_take_the_file_name() {
+        let spec = ModelSpec::from_json(
+            r#"{"projector": {"kind": "lpr", "dim": 4}, "tokens": 4, "embed_dim": 8,
+                "visual_dim": 8, "odom_dim": 4, "action_embed_dim": 4, "goal_dim": 4,
+                "hidden_size": 8, "num_layers": 1, "actions": [[0, 0], [0.2, 1]]}"#,
+        )
+        .unwrap();
+        let mut ckpt = Checkpoint::default();
+        ckpt.tensors.insert(
+            "projector.extra".into(),
+            crate::trainer_checkpoint::Array::new(vec![1], vec![0.0]),
+        );
+        let err = ToolError::from(ckpt.check(&spec).unwrap_err()).in_file(Path::new("c.pt"));
+        let ToolError::Checkpoint { path, source } = &err else {
+            panic!("{err:?}");
+        };
+        assert_eq!(path.as_deref(), Some(Path::new("c.pt")));
+        let CheckpointError::Mismatch(list) = source.as_ref() else {
+            panic!("{err:?}");
+        };
+        assert!(list.contains(&Mismatch::Unexpected {
+            name: "projector.extra".into()
+        }));
+        assert!(list.contains(&Mismatch::Missing {
+            name: "projector.reduce.weight".into(),
+            expected: vec![4, 8],
+        }));
+        let text = err.to_string();
+        assert!(
+            text.starts_with("checkpoint: c.pt: missing tensor `"),
+            "{text}"
+        );
+        assert!(
+            text.contains("; unexpected tensor `projector.extra`"),
+            "{text}"
+        );
+    }
+}

@@ -20,8 +20,8 @@ impl Default for LinkHost {
     }
 }
 
-fn wire(e: impl std::fmt::Debug) -> ToolError {
-    ToolError::Usage(format!("link encoding: {e:?}"))
+fn wire(e: firmware_bridge::wire::WireError) -> ToolError {
+    ToolError::Link(e)
 }
 
 impl LinkHost {

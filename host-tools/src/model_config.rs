@@ -3,10 +3,27 @@
 
 use std::path::Path;
 
-use policy_core::{Activation, AttentionScore, Config, Projector};
+use policy_core::{Activation, AttentionScore, Config, ConfigError, Projector};
 use serde::Deserialize;
 
 use crate::error::ToolError;
+
+/// Why a config.json was rejected.
+#[derive(Debug, thiserror::Error)]
+pub enum SpecError {
+    /// Not JSON, or not of the schema (serde names the field and the line).
+    #[error("{0}")]
+    Json(#[from] serde_json::Error),
+    #[error("unknown PAP score `{0}` (dot, cosine)")]
+    UnknownScore(String),
+    #[error("unknown activation `{0}`")]
+    UnknownActivation(String),
+    /// policy-core's check of the dimensions (names the field).
+    #[error("{0}")]
+    Invalid(ConfigError),
+    #[error("action table has a non-finite velocity")]
+    NonFiniteAction,
+}
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -93,8 +110,8 @@ pub struct ModelSpec {
 }
 
 impl ModelSpec {
-    pub fn from_json(text: &str) -> Result<Self, ToolError> {
-        let raw: Raw = serde_json::from_str(text).map_err(|e| ToolError::Config(e.to_string()))?;
+    pub fn from_json(text: &str) -> Result<Self, SpecError> {
+        let raw: Raw = serde_json::from_str(text)?;
         let projector = match raw.projector {
             RawProjector::Cap { queries, heads } => Projector::CrossAttention { queries, heads },
             RawProjector::Pap { queries, score } => Projector::PureAttention {
@@ -102,11 +119,7 @@ impl ModelSpec {
                 score: match score.as_str() {
                     "dot" => AttentionScore::Dot,
                     "cosine" => AttentionScore::Cosine,
-                    other => {
-                        return Err(ToolError::Config(format!(
-                            "unknown PAP score `{other}` (dot, cosine)"
-                        )))
-                    }
+                    other => return Err(SpecError::UnknownScore(other.into())),
                 },
             },
             RawProjector::Lpr { dim } => Projector::LinearPatchwise { dim },
@@ -120,7 +133,7 @@ impl ModelSpec {
             "tanh" => Activation::Tanh,
             "gelu" => Activation::Gelu,
             "identity" => Activation::Identity,
-            other => return Err(ToolError::Config(format!("unknown activation `{other}`"))),
+            other => return Err(SpecError::UnknownActivation(other.into())),
         };
         let config = Config {
             projector,
@@ -137,13 +150,9 @@ impl ModelSpec {
             has_value_head: raw.has_value_head,
             reset_radius: raw.reset_radius,
         };
-        config
-            .validate()
-            .map_err(|e| ToolError::Config(e.to_string()))?;
+        config.validate().map_err(SpecError::Invalid)?;
         if raw.actions.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(ToolError::Config(
-                "action table has a non-finite velocity".into(),
-            ));
+            return Err(SpecError::NonFiniteAction);
         }
         Ok(ModelSpec {
             config,
@@ -153,7 +162,10 @@ impl ModelSpec {
 
     pub fn load(path: &Path) -> Result<Self, ToolError> {
         let text = std::fs::read_to_string(path).map_err(|e| ToolError::io(path, e))?;
-        Self::from_json(&text).map_err(|e| e.context(path))
+        Self::from_json(&text).map_err(|source| ToolError::Config {
+            path: path.to_path_buf(),
+            source,
+        })
     }
 
     /// The paper's 28 actions: v in {0, 0.2, 0.4, 0.7} (outer) x w in {-3..3} (inner).

@@ -41,9 +41,7 @@ pub fn quantize(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Quantized, ToolEr
             .iter()
             .find(|s| s.id == f.id)
             .map(|s| s.dtype)
-            .ok_or_else(|| {
-                ToolError::Blob(format!("folded tensor {} is not in the blob layout", f.id))
-            })?;
+            .ok_or(ToolError::NotInBlobLayout { tensor: f.id })?;
         let mut max_abs: f64 = 0.0;
         let mut max_rel: f64 = 0.0;
         let mut overflows = 0;
@@ -95,12 +93,12 @@ pub fn quantize(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Quantized, ToolEr
         tensors.push((f.id, data));
     }
     if let Some(bad) = report.iter().find(|r| r.overflows > 0) {
-        return Err(ToolError::Blob(format!(
-            "tensor {} has {} values beyond f16's range (|x| > 65504)",
-            bad.name, bad.overflows
-        )));
+        return Err(ToolError::F16Overflow {
+            path: None,
+            tensor: bad.name.clone(),
+            count: bad.overflows,
+        });
     }
-    let blob = policy_core::blob::write(&spec.config, &tensors)
-        .map_err(|e| ToolError::Blob(e.to_string()))?;
+    let blob = policy_core::blob::write(&spec.config, &tensors)?;
     Ok(Quantized { blob, report })
 }

@@ -6,6 +6,37 @@ use safetensors::{Dtype, SafeTensors};
 
 use crate::error::ToolError;
 
+/// Why a trace was rejected; each names the tensor (and step) at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum TraceError {
+    #[error("not a readable safetensors file: {0}")]
+    Unreadable(#[source] safetensors::SafeTensorError),
+    #[error("missing tensor `{0}`")]
+    Missing(&'static str),
+    #[error("tensor `{name}` is {got:?}, expected {expected:?}")]
+    WrongDtype {
+        name: &'static str,
+        got: Dtype,
+        expected: Dtype,
+    },
+    #[error("tensor `{name}` has shape {got:?}, expected {expected:?}")]
+    WrongShape {
+        name: &'static str,
+        got: Vec<usize>,
+        expected: Vec<usize>,
+    },
+    #[error("tensor `{name}` has NaN or Inf at element {index}")]
+    NonFinite { name: &'static str, index: usize },
+    #[error("tensor `features` has NaN or Inf at step {step}, token {token}")]
+    NonFiniteFeature { step: usize, token: usize },
+    #[error("`prev_action` at step {step} is {value}, outside 0..={max}")]
+    ActionOutOfRange { step: usize, value: i64, max: usize },
+    #[error("tensor `logits` has no steps")]
+    NoSteps,
+    #[error("the first step must start an episode (`episode_start[0]` = 1)")]
+    FirstStepNotStart,
+}
+
 /// A trace, checked against the model's dimensions.
 #[derive(Clone, Debug)]
 pub struct Trace {
@@ -50,37 +81,35 @@ impl TraceDims {
 
 fn view<'a>(
     st: &'a SafeTensors<'a>,
-    name: &str,
+    name: &'static str,
     dtype: Dtype,
     shape: &[usize],
-) -> Result<&'a [u8], ToolError> {
-    let t = st
-        .tensor(name)
-        .map_err(|_| ToolError::Trace(format!("missing tensor `{name}`")))?;
+) -> Result<&'a [u8], TraceError> {
+    let t = st.tensor(name).map_err(|_| TraceError::Missing(name))?;
     if t.dtype() != dtype {
-        return Err(ToolError::Trace(format!(
-            "tensor `{name}` is {:?}, expected {dtype:?}",
-            t.dtype()
-        )));
+        return Err(TraceError::WrongDtype {
+            name,
+            got: t.dtype(),
+            expected: dtype,
+        });
     }
     if t.shape() != shape {
-        return Err(ToolError::Trace(format!(
-            "tensor `{name}` has shape {:?}, expected {shape:?}",
-            t.shape()
-        )));
+        return Err(TraceError::WrongShape {
+            name,
+            got: t.shape().to_vec(),
+            expected: shape.to_vec(),
+        });
     }
     Ok(t.data())
 }
 
-fn f32s(name: &str, b: &[u8]) -> Result<Vec<f32>, ToolError> {
+fn f32s(name: &'static str, b: &[u8]) -> Result<Vec<f32>, TraceError> {
     let v: Vec<f32> = b
         .chunks_exact(4)
         .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
         .collect();
     if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-        return Err(ToolError::Trace(format!(
-            "tensor `{name}` has NaN or Inf at element {i}"
-        )));
+        return Err(TraceError::NonFinite { name, index: i });
     }
     Ok(v)
 }
@@ -94,27 +123,25 @@ fn pairs<const N: usize>(v: &[f32]) -> Vec<[f32; N]> {
 impl Trace {
     pub fn load(path: &Path, d: &TraceDims) -> Result<Self, ToolError> {
         let bytes = std::fs::read(path).map_err(|e| ToolError::io(path, e))?;
-        Self::parse(&bytes, d).map_err(|e| e.context(path))
+        Self::parse(&bytes, d).map_err(|source| ToolError::Trace {
+            path: path.to_path_buf(),
+            source,
+        })
     }
 
-    pub fn parse(bytes: &[u8], d: &TraceDims) -> Result<Self, ToolError> {
-        let st = SafeTensors::deserialize(bytes)
-            .map_err(|e| ToolError::Trace(format!("not a readable safetensors file: {e}")))?;
+    pub fn parse(bytes: &[u8], d: &TraceDims) -> Result<Self, TraceError> {
+        let st = SafeTensors::deserialize(bytes).map_err(TraceError::Unreadable)?;
         let logits = st
             .tensor("logits")
-            .map_err(|_| ToolError::Trace("missing tensor `logits`".into()))?;
-        let t = *logits
-            .shape()
-            .first()
-            .ok_or_else(|| ToolError::Trace("tensor `logits` has no steps".into()))?;
+            .map_err(|_| TraceError::Missing("logits"))?;
+        let t = *logits.shape().first().ok_or(TraceError::NoSteps)?;
         let features = view(&st, "features", Dtype::F16, &[t, d.tokens, d.embed_dim])?;
         if let Some(i) = features.chunks_exact(2).position(|h| h[1] & 0x7C == 0x7C) {
             let per_step = d.tokens * d.embed_dim;
-            return Err(ToolError::Trace(format!(
-                "tensor `features` has NaN or Inf at step {}, token {}",
-                i / per_step,
-                (i % per_step) / d.embed_dim
-            )));
+            return Err(TraceError::NonFiniteFeature {
+                step: i / per_step,
+                token: (i % per_step) / d.embed_dim,
+            });
         }
         let odometry = pairs::<5>(&f32s(
             "odometry",
@@ -130,10 +157,11 @@ impl Trace {
         for (i, c) in prev.chunks_exact(8).enumerate() {
             let a = i64::from_le_bytes(c.try_into().unwrap_or([0; 8]));
             if a < 0 || a as usize > d.num_actions {
-                return Err(ToolError::Trace(format!(
-                    "`prev_action` at step {i} is {a}, outside 0..={}",
-                    d.num_actions
-                )));
+                return Err(TraceError::ActionOutOfRange {
+                    step: i,
+                    value: a,
+                    max: d.num_actions,
+                });
             }
             prev_action.push(a as usize);
         }
@@ -159,9 +187,7 @@ impl Trace {
             view(&st, "hidden", Dtype::F32, &[t, d.num_layers, d.hidden_size])?,
         )?;
         if t > 0 && !episode_start[0] {
-            return Err(ToolError::Trace(
-                "the first step must start an episode (`episode_start[0]` = 1)".into(),
-            ));
+            return Err(TraceError::FirstStepNotStart);
         }
         Ok(Trace {
             steps: t,

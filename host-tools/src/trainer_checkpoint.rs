@@ -12,6 +12,60 @@ use policy_core::Projector;
 use crate::error::ToolError;
 use crate::model_config::ModelSpec;
 
+/// Why a checkpoint was rejected; each names the tensor at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("not a readable safetensors file: {0}")]
+    Safetensors(#[source] candle_core::Error),
+    #[error("not a readable PyTorch state dict: {0}")]
+    Pickle(#[source] candle_core::Error),
+    #[error("unknown checkpoint extension `{0}` (expected .safetensors, .pt or .pth)")]
+    Extension(String),
+    #[error("tensor `{name}`: {source}")]
+    Unreadable {
+        name: String,
+        #[source]
+        source: candle_core::Error,
+    },
+    #[error("tensor `{name}` has a non-finite value at element {index}")]
+    NonFinite { name: String, index: usize },
+    #[error("missing tensor `{0}`")]
+    Missing(String),
+    /// Every way the checkpoint differs from what the config implies.
+    #[error("{}", Joined(.0))]
+    Mismatch(Vec<Mismatch>),
+}
+
+/// One way a checkpoint differs from what the config implies.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum Mismatch {
+    #[error("missing tensor `{name}` (expected shape {expected:?})")]
+    Missing { name: String, expected: Vec<usize> },
+    #[error("tensor `{name}` has shape {got:?}, the config implies {expected:?}")]
+    Shape {
+        name: String,
+        got: Vec<usize>,
+        expected: Vec<usize>,
+    },
+    #[error("unexpected tensor `{name}` (not used by this config)")]
+    Unexpected { name: String },
+}
+
+/// The mismatches, `; `-separated.
+struct Joined<'a>(&'a [Mismatch]);
+
+impl std::fmt::Display for Joined<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        for (i, m) in self.0.iter().enumerate() {
+            if i > 0 {
+                f.write_str("; ")?;
+            }
+            write!(f, "{m}")?;
+        }
+        Ok(())
+    }
+}
+
 /// One tensor, row-major, in f64.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Array {
@@ -44,17 +98,21 @@ pub struct Checkpoint {
     pub tensors: BTreeMap<String, Array>,
 }
 
-fn to_array(name: &str, t: &Tensor) -> Result<Array, ToolError> {
+fn to_array(name: &str, t: &Tensor) -> Result<Array, CheckpointError> {
     let shape = t.dims().to_vec();
     let data = t
         .to_dtype(DType::F64)
         .and_then(|t| t.flatten_all())
         .and_then(|t| t.to_vec1::<f64>())
-        .map_err(|e| ToolError::Checkpoint(format!("tensor `{name}`: {e}")))?;
-    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-        return Err(ToolError::Checkpoint(format!(
-            "tensor `{name}` has a non-finite value at element {i}"
-        )));
+        .map_err(|source| CheckpointError::Unreadable {
+            name: name.into(),
+            source,
+        })?;
+    if let Some(index) = data.iter().position(|v| !v.is_finite()) {
+        return Err(CheckpointError::NonFinite {
+            name: name.into(),
+            index,
+        });
     }
     Ok(Array { shape, data })
 }
@@ -62,6 +120,10 @@ fn to_array(name: &str, t: &Tensor) -> Result<Array, ToolError> {
 impl Checkpoint {
     /// Reads `.safetensors`, or a PyTorch pickle (`.pt`, `.pth`, `.bin`) by extension.
     pub fn load(path: &Path) -> Result<Self, ToolError> {
+        Self::read(path).map_err(|e| e.in_file(path))
+    }
+
+    fn read(path: &Path) -> Result<Self, ToolError> {
         let ext = path
             .extension()
             .and_then(|e| e.to_str())
@@ -71,75 +133,59 @@ impl Checkpoint {
             "safetensors" => {
                 let bytes = std::fs::read(path).map_err(|e| ToolError::io(path, e))?;
                 candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
-                    .map_err(|e| {
-                        ToolError::Checkpoint(format!(
-                            "{}: not a readable safetensors file: {e}",
-                            path.display()
-                        ))
-                    })?
+                    .map_err(CheckpointError::Safetensors)?
                     .into_iter()
                     .collect()
             }
             "pt" | "pth" | "bin" => {
-                if !path.exists() {
-                    return Err(ToolError::io(path, "no such file"));
-                }
-                candle_core::pickle::read_all(path).map_err(|e| {
-                    ToolError::Checkpoint(format!(
-                        "{}: not a readable PyTorch state dict: {e}",
-                        path.display()
-                    ))
-                })?
+                // candle's pickle reader would report a missing file as a bad zip.
+                std::fs::metadata(path).map_err(|e| ToolError::io(path, e))?;
+                candle_core::pickle::read_all(path).map_err(CheckpointError::Pickle)?
             }
-            other => {
-                return Err(ToolError::Checkpoint(format!(
-                "{}: unknown checkpoint extension `{other}` (expected .safetensors, .pt or .pth)",
-                path.display()
-            )))
-            }
+            other => return Err(CheckpointError::Extension(other.into()).into()),
         };
         let mut tensors = BTreeMap::new();
         for (name, t) in pairs {
-            let a = to_array(&name, &t).map_err(|e| e.context(path))?;
+            let a = to_array(&name, &t)?;
             tensors.insert(name, a);
         }
         Ok(Checkpoint { tensors })
     }
 
-    pub fn get(&self, name: &str) -> Result<&Array, ToolError> {
+    pub fn get(&self, name: &str) -> Result<&Array, CheckpointError> {
         self.tensors
             .get(name)
-            .ok_or_else(|| ToolError::Checkpoint(format!("missing tensor `{name}`")))
+            .ok_or_else(|| CheckpointError::Missing(name.into()))
     }
 
     /// Checks that the checkpoint holds exactly the tensors the config implies, with their
     /// shapes. Lists every problem, each naming its tensor.
-    pub fn check(&self, spec: &ModelSpec) -> Result<(), ToolError> {
+    pub fn check(&self, spec: &ModelSpec) -> Result<(), CheckpointError> {
         let expected = expected_names(spec);
         let mut problems = Vec::new();
         for (name, shape) in &expected {
             match self.tensors.get(name) {
-                None => problems.push(format!(
-                    "missing tensor `{name}` (expected shape {shape:?})"
-                )),
-                Some(a) if &a.shape != shape => problems.push(format!(
-                    "tensor `{name}` has shape {:?}, the config implies {shape:?}",
-                    a.shape
-                )),
+                None => problems.push(Mismatch::Missing {
+                    name: name.clone(),
+                    expected: shape.clone(),
+                }),
+                Some(a) if &a.shape != shape => problems.push(Mismatch::Shape {
+                    name: name.clone(),
+                    got: a.shape.clone(),
+                    expected: shape.clone(),
+                }),
                 Some(_) => {}
             }
         }
         for name in self.tensors.keys() {
             if !expected.iter().any(|(n, _)| n == name) {
-                problems.push(format!(
-                    "unexpected tensor `{name}` (not used by this config)"
-                ));
+                problems.push(Mismatch::Unexpected { name: name.clone() });
             }
         }
         if problems.is_empty() {
             Ok(())
         } else {
-            Err(ToolError::Checkpoint(problems.join("; ")))
+            Err(CheckpointError::Mismatch(problems))
         }
     }
 }

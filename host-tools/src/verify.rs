@@ -150,7 +150,7 @@ pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<R
     let (a, h, l) = (c.num_actions, c.hidden_size, c.num_layers);
     let mut scratch = vec![0f32; req.scratch_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
-    let mut episode = Episode::new(&c, &mut hidden).map_err(|e| ToolError::Step(e.to_string()))?;
+    let mut episode = Episode::new(&c, &mut hidden)?;
     let frame_bytes = 2 * c.tokens * c.embed_dim;
     let mut r = Report {
         steps: trace.steps,
@@ -170,7 +170,10 @@ pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<R
     let mut growth: Vec<(f64, f64, usize)> = Vec::new();
     let mut since_start = 0usize;
     for t in 0..trace.steps {
-        let step_err = |e: policy_core::StepError| ToolError::Step(format!("step {t}: {e}"));
+        let step_err = |error| ToolError::Step {
+            step: Some(t),
+            error,
+        };
         if trace.episode_start[t] {
             let [r0, phi] = trace.goal[t];
             episode.start(PolarGoal { r: r0, phi }).map_err(step_err)?;

@@ -26,7 +26,7 @@ pub struct QuantizeArgs {
 pub fn run(a: &QuantizeArgs) -> Result<(), ToolError> {
     let spec = ModelSpec::load(&a.config)?;
     let ckpt = Checkpoint::load(&a.checkpoint)?;
-    let q = quantize(&spec, &ckpt).map_err(|e| e.context(&a.checkpoint))?;
+    let q = quantize(&spec, &ckpt).map_err(|e| e.in_file(&a.checkpoint))?;
     write_atomic(&a.output, &q.blob)?;
     println!(
         "{:<22} {:>5} {:>12} {:>12} {:>9}",

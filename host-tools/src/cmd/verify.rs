@@ -44,8 +44,7 @@ pub fn run(a: &VerifyArgs) -> Result<bool, ToolError> {
     println!("verify {} against {}", a.blob.display(), a.trace.display());
     print!("{}", report.table());
     if let Some(path) = &a.json {
-        let text = serde_json::to_string_pretty(&report.json())
-            .map_err(|e| ToolError::Usage(e.to_string()))?;
+        let text = serde_json::to_string_pretty(&report.json()).map_err(ToolError::ReportJson)?;
         write_atomic(path, text.as_bytes())?;
     }
     Ok(report.passed())
