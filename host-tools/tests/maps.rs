@@ -403,7 +403,7 @@ fn unreadable_image_and_sap_blob_are_clear_errors() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("not_an_image.png"), "{}", stderr(&o));
     let lib = sources::from_images(
-        host_tools::extract_cmd::load_config("x", Some(&repo("weights/vit/dinov2_config.json")))
+        host_tools::vit::VitConfig::load("x", Some(&repo("weights/vit/dinov2_config.json")))
             .unwrap(),
         &repo("weights/vit/dinov2.safetensors"),
         false,

@@ -6,10 +6,11 @@
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, IndexOp, Tensor};
-use host_tools::extract_cmd::{self, ExtractArgs, ExtractError};
-use host_tools::vit::checkpoint;
-use host_tools::vit::names::map_checkpoint;
-use host_tools::vit::{Preprocess, VitConfig, VitEncoder, VitError};
+use host_tools::cmd::extract::{self, ExtractArgs};
+use host_tools::extract::ExtractError;
+use host_tools::vit::bench::random_checkpoint;
+use host_tools::vit::weights_file;
+use host_tools::vit::{map_checkpoint, Layout, Preprocess, VitConfig, VitEncoder, VitError};
 
 const F32_TOLERANCE: f32 = 1e-4;
 
@@ -200,6 +201,34 @@ fn radio_torch_hub_layout_with_feature_normalizer() {
 }
 
 #[test]
+fn each_fixture_is_read_as_its_layout() {
+    let cases = [
+        ("dinov2", "weights", Layout::FacebookResearch),
+        ("dinov2", "weights_pth", Layout::FacebookResearch),
+        ("dinov2_timm", "weights", Layout::FacebookResearchOrTimm),
+        ("dinov2_hf", "weights", Layout::TransformersDinov2),
+        ("dinov2_hf", "weights_v5", Layout::Transformers5Dinov2),
+        ("dinov2_reg", "weights", Layout::FacebookResearch),
+        ("dinov2_reg", "weights_timm", Layout::Timm),
+        ("dinov2_reg", "weights_hf", Layout::TransformersDinov2),
+        ("dune", "weights", Layout::FacebookResearch),
+        ("vc1", "weights", Layout::TimmMae),
+        ("dinov3", "weights", Layout::TransformersDinov3),
+        ("dinov3", "weights_v5", Layout::Transformers5Dinov3),
+        ("dinov3", "weights_pth", Layout::FacebookResearch),
+        ("radio", "weights", Layout::Radio),
+        ("radio_hub", "weights_pth", Layout::Radio),
+    ];
+    let m = manifest();
+    for (case, key, layout) in cases {
+        let weights = dir().join(m[case][key].as_str().unwrap());
+        let enc = VitEncoder::load(case_config(case), &weights, DType::F32)
+            .unwrap_or_else(|e| panic!("{case}/{key}: {e}"));
+        assert_eq!(enc.layout(), layout, "{case}/{key}");
+    }
+}
+
+#[test]
 fn half_precision_mode_stays_close() {
     for case in ["dinov2_reg", "dinov3", "radio"] {
         let err = run_case(case, "weights", DType::F16);
@@ -207,9 +236,9 @@ fn half_precision_mode_stays_close() {
     }
 }
 
-fn dinov2_map() -> (VitConfig, checkpoint::TensorMap) {
+fn dinov2_map() -> (VitConfig, weights_file::TensorMap) {
     let m = manifest();
-    let map = checkpoint::load(&dir().join(m["dinov2"]["weights"].as_str().unwrap())).unwrap();
+    let map = weights_file::load(&dir().join(m["dinov2"]["weights"].as_str().unwrap())).unwrap();
     (case_config("dinov2"), map)
 }
 
@@ -323,7 +352,7 @@ fn extract_writes_features_and_lists_unreadable_images() {
         batch_size: 2,
         half: false,
     };
-    match extract_cmd::run(&args) {
+    match extract::run(&args) {
         Err(ExtractError::UnreadableImages {
             written, failures, ..
         }) => {
@@ -370,7 +399,7 @@ fn published_presets_run_at_paper_resolution() {
     for name in ["dinov2-vits14", "dinov2-vits14-reg"] {
         let mut cfg = VitConfig::preset(name).unwrap();
         cfg.depth = 1; // one block is enough to check shapes and the position path
-        let params = map_checkpoint(extract_cmd::random_checkpoint(&cfg).unwrap(), &cfg).unwrap();
+        let params = map_checkpoint(random_checkpoint(&cfg).unwrap(), &cfg).unwrap();
         let enc = VitEncoder::from_params(cfg.clone(), params, DType::F32).unwrap();
         let x = Tensor::randn(0f32, 1f32, (1, 3, 224, 224), &Device::Cpu).unwrap();
         let out = enc.forward(&x).unwrap();
@@ -399,10 +428,10 @@ fn extract_half_precision_writes_f16() {
         batch_size: 1,
         half: false,
     };
-    extract_cmd::run(&args).unwrap();
+    extract::run(&args).unwrap();
     args.half = true;
     args.output = tmp.join("f16.safetensors");
-    extract_cmd::run(&args).unwrap();
+    extract::run(&args).unwrap();
     let full = candle_core::safetensors::load(tmp.join("f32.safetensors"), &Device::Cpu).unwrap();
     let half = candle_core::safetensors::load(tmp.join("f16.safetensors"), &Device::Cpu).unwrap();
     assert_eq!(full["features"].dtype(), DType::F32);

@@ -5,8 +5,8 @@
 
 pub mod reference;
 
-use host_tools::checkpoint::{expected_names, Array, Checkpoint};
 use host_tools::model_config::ModelSpec;
+use host_tools::trainer_checkpoint::{expected_names, Array, Checkpoint};
 use policy_core::{Activation, AttentionScore, Config, Projector};
 use test_support::Rng;
 
