@@ -3,10 +3,10 @@
 //! PAP's maps *are* its bottleneck ([`crate::Projected::bottleneck`]), and LPR's per-patch
 //! values are too. CAP's streaming online softmax never keeps the per-token weights (it only
 //! needs their weighted sum), so this recomputes them, off the control path, from the same
-//! folded score vectors and the same kernels: `s_{k,h,p} = u_{k,h} . F_p` with
-//! [`crate::kernels::dot_f32`], `a_{k,h} = softmax_p(s_{k,h})`, averaged over the heads into a
-//! K x P map (query-major). Two passes over the frame (max and sum, then the weights), so it
-//! needs no P-sized buffer of its own; the frame must be whole.
+//! folded score vectors and the same kernels: `s_{k,h,p} = u_{k,h} . F_p` with the step's
+//! score kernel, `a_{k,h} = softmax_p(s_{k,h})` with its exp kernel, averaged over the heads
+//! into a K x P map (query-major). Two passes over the frame (max and sum, then the weights),
+//! so it needs no P-sized buffer of its own; the frame must be whole.
 
 use core::fmt;
 
@@ -14,7 +14,6 @@ use crate::blob::{Model, ProjectorWeights};
 use crate::config::Projector;
 use crate::error::StepError;
 use crate::kernels;
-use crate::math::exp;
 use crate::step::Features;
 
 /// Why a map could not be computed.
@@ -85,8 +84,8 @@ impl Model<'_> {
             }
             .into());
         }
-        // token[E] | max[R] | sum[R], R = queries x heads.
-        let work = e + 2 * rows;
+        // token[E] | max[R] | sum[R] | score[R], R = queries x heads.
+        let work = e + 3 * rows;
         let req = self.requirements().scratch_f32.max(work);
         if scratch.len() < req {
             return Err(StepError::BufferTooSmall {
@@ -125,7 +124,9 @@ impl Model<'_> {
         }
         let (token, rest) = scratch.split_at_mut(e);
         let (max, rest) = rest.split_at_mut(rows);
-        let sum = &mut rest[..rows];
+        let (sum, rest) = rest.split_at_mut(rows);
+        let score = &mut rest[..rows];
+        let u = &scores.data[..rows * e];
 
         // Pass 1: finiteness, the max and the softmax denominator of every (query, head).
         max.fill(f32::NEG_INFINITY);
@@ -135,8 +136,8 @@ impl Model<'_> {
             if token.iter().any(|x| !x.is_finite()) {
                 return Err(StepError::NonFiniteFeature { token: i }.into());
             }
-            for (r, u) in scores.data.chunks_exact(e).take(rows).enumerate() {
-                let s = kernels::dot_f32(u, token);
+            kernels::scores(u, token, e, score);
+            for (r, &s) in score.iter().enumerate() {
                 if s > max[r] {
                     sum[r] = sum[r] * exp(max[r] - s) + 1.0;
                     max[r] = s;
@@ -158,8 +159,8 @@ impl Model<'_> {
         let inv_heads = 1.0 / heads.max(1) as f32;
         for i in 0..p {
             load_token(&features, i, token);
-            for (r, u) in scores.data.chunks_exact(e).take(rows).enumerate() {
-                let s = kernels::dot_f32(u, token);
+            kernels::scores(u, token, e, score);
+            for (r, &s) in score.iter().enumerate() {
                 let a = exp(s - max[r]) / sum[r];
                 if let Some(o) = out.get_mut((r / heads.max(1)) * p + i) {
                     *o += a * inv_heads;
@@ -168,6 +169,14 @@ impl Model<'_> {
         }
         Ok(())
     }
+}
+
+/// `e^x` by the softmax kernel itself (vector code on x86, its scalar twin elsewhere), so a
+/// map's weights round as the step's online softmax does.
+fn exp(x: f32) -> f32 {
+    let mut v = [x];
+    kernels::exp_shifted(&mut v, 0.0);
+    v[0]
 }
 
 /// Token `i` of a frame whose length was checked, as f32 (converted as `Frame::push` does).
