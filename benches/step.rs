@@ -51,7 +51,7 @@ fn steps(c: &mut Criterion) {
             })
         });
         group.bench_function("read_weights_once", |b| {
-            b.iter(|| black_box(policy_core::kernels::xor_read(black_box(bytes))))
+            b.iter(|| black_box(policy_core::bench_support::read_floor(black_box(bytes))))
         });
         group.finish();
     }

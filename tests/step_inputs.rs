@@ -174,7 +174,8 @@ fn bad_counts_odometry_and_buffers_are_refused() {
         f.push(Features::F32(&frame[..c.embed_dim])),
         Err(StepError::TooManyTokens { tokens: c.tokens })
     );
-    assert!(ep.set_previous_action(c.num_actions + 1).is_err());
+    assert!(ep.set_previous_action(Some(c.num_actions + 1)).is_err());
+    assert!(ep.set_previous_action(Some(c.num_actions)).is_err());
     let mut tiny = vec![0f32; 3];
     assert!(Episode::new(&c, &mut tiny).is_err());
 }

@@ -155,7 +155,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
                 odom: policy_core::Odometry::default(),
                 target: None,
                 last_frame: 0,
-                last_action: u8::MAX,
+                last_action: Command::NO_ACTION,
                 bottleneck: [0.0; MAX_BOTTLENECK_VALUES],
                 frames_stepped: 0,
                 frames_dropped: 0,
@@ -164,7 +164,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
             },
             command: Command {
                 frame: 0,
-                action: u8::MAX,
+                action: Command::NO_ACTION,
                 v: 0.0,
                 w: 0.0,
             },
@@ -319,7 +319,7 @@ impl<'m, 'w> Core<'m, 'w, '_> {
                     Ok(()) => {
                         self.mode = Mode::Running;
                         self.target = None;
-                        self.last_action = u8::MAX;
+                        self.last_action = Command::action_code(self.episode.previous_action());
                         // A frame seen before this goal says nothing about the new episode.
                         self.supervisor.forget(Source::Frame);
                         info!("episode started, goal r {}", g.r);
@@ -459,9 +459,9 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         self.frames_stepped = self.frames_stepped.wrapping_add(1);
         self.supervisor.feed(Source::Frame, now);
         self.last_frame = frame;
-        self.last_action = u8::try_from(out.action).unwrap_or(u8::MAX);
+        self.last_action = Command::action_code(self.episode.previous_action());
         self.stepped = Some(out);
-        if out.velocity == (0.0, 0.0) {
+        if self.model.is_stop(out.action) {
             // The stop action ends the episode (the paper's success condition).
             self.mode = Mode::Stopped;
             self.target = None;

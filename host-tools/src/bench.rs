@@ -87,7 +87,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Reads every byte once, as fast as one core can (the physical floor of a step).
 fn read_once(bytes: &[u8]) -> u64 {
     // Several far-apart streams with wide loads: the fastest plain read this core manages.
-    policy_core::kernels::xor_read(bytes)
+    policy_core::bench_support::read_floor(bytes)
 }
 
 pub struct Measured {
@@ -158,47 +158,32 @@ fn torch_step_ms(
     steps: usize,
 ) -> Result<f64, ToolError> {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/trainer_ref/bench_step.py");
-    let kind_args: Vec<String> = match config.projector {
+    let mut kind_args: Vec<String> = vec!["--kind".into(), config.projector.name().into()];
+    let params: Vec<(&str, String)> = match config.projector {
         Projector::CrossAttention { queries, heads } => vec![
-            "--kind".into(),
-            "cap".into(),
-            "--queries".into(),
-            queries.to_string(),
-            "--heads".into(),
-            heads.to_string(),
+            ("--queries", queries.to_string()),
+            ("--heads", heads.to_string()),
         ],
         Projector::PureAttention { queries, score } => vec![
-            "--kind".into(),
-            "pap".into(),
-            "--queries".into(),
-            queries.to_string(),
-            "--score".into(),
-            match score {
-                AttentionScore::Dot => "dot".into(),
-                AttentionScore::Cosine => "cosine".into(),
-            },
+            ("--queries", queries.to_string()),
+            (
+                "--score",
+                match score {
+                    AttentionScore::Dot => "dot".into(),
+                    AttentionScore::Cosine => "cosine".into(),
+                },
+            ),
         ],
-        Projector::LinearPatchwise { dim } => vec![
-            "--kind".into(),
-            "lpr".into(),
-            "--dim".into(),
-            dim.to_string(),
-        ],
-        Projector::Pca { components } => vec![
-            "--kind".into(),
-            "pca".into(),
-            "--components".into(),
-            components.to_string(),
-        ],
+        Projector::LinearPatchwise { dim } => vec![("--dim", dim.to_string())],
+        Projector::Pca { components } => vec![("--components", components.to_string())],
         Projector::SelfAttention { qk_dim, value_dim } => vec![
-            "--kind".into(),
-            "sap".into(),
-            "--qk-dim".into(),
-            qk_dim.to_string(),
-            "--value-dim".into(),
-            value_dim.to_string(),
+            ("--qk-dim", qk_dim.to_string()),
+            ("--value-dim", value_dim.to_string()),
         ],
     };
+    for (flag, value) in params {
+        kind_args.extend([flag.to_string(), value]);
+    }
     let out = Command::new(python)
         .arg(script)
         .args(&kind_args)
@@ -226,7 +211,7 @@ fn torch_step_ms(
 
 pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
     if !a.json {
-        println!("backend: {:?}", policy_core::kernels::backend());
+        println!("backend: {:?}", policy_core::backend());
         println!(
             "{:<8} {:>11} {:>11} {:>12} {:>10} {:>10} {:>11} {:>9}",
             "config",
@@ -255,7 +240,7 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
                 json!({"config": name, "median_step_ms": m.step_ms, "read_weights_ms": m.read_ms,
                        "step_over_read": ratio, "blob_bytes": m.blob_bytes,
                        "min_step_ms": m.step_min_ms, "min_read_ms": m.read_min_ms,
-                       "backend": format!("{:?}", policy_core::kernels::backend()),
+                       "backend": format!("{:?}", policy_core::backend()),
                        "torch_eager_f32_ms": torch, "speedup_vs_torch": torch.map(|t| t / m.step_ms)})
             );
         } else {

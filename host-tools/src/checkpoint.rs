@@ -7,7 +7,6 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 use policy_core::config::{AUX_OUTPUTS, GOAL_INPUTS, ODOM_INPUTS};
-use policy_core::Projector;
 
 use crate::error::ToolError;
 use crate::model_config::ModelSpec;
@@ -147,45 +146,11 @@ impl Checkpoint {
 /// The state-dict names and shapes a config implies.
 pub fn expected_names(spec: &ModelSpec) -> Vec<(String, Vec<usize>)> {
     let c = &spec.config;
-    let (e, v, h, a) = (c.embed_dim, c.visual_dim, c.hidden_size, c.num_actions);
+    let (v, h, a) = (c.visual_dim, c.hidden_size, c.num_actions);
     let mut t: Vec<(String, Vec<usize>)> = Vec::new();
     let mut add = |n: &str, s: &[usize]| t.push((n.to_string(), s.to_vec()));
-    match c.projector {
-        Projector::CrossAttention { queries, .. } => {
-            add("projector.queries", &[queries, e]);
-            add("projector.attention.in_proj_weight", &[3 * e, e]);
-            add("projector.attention.in_proj_bias", &[3 * e]);
-            add("projector.attention.out_proj.weight", &[e, e]);
-            add("projector.attention.out_proj.bias", &[e]);
-        }
-        Projector::PureAttention { queries, score } => {
-            add("projector.queries", &[queries, e]);
-            match score {
-                policy_core::AttentionScore::Dot => {
-                    add("projector.query_proj.weight", &[e, e]);
-                    add("projector.query_proj.bias", &[e]);
-                    add("projector.key_proj.weight", &[e, e]);
-                    add("projector.key_proj.bias", &[e]);
-                }
-                policy_core::AttentionScore::Cosine => add("projector.logit_scale", &[]),
-            }
-        }
-        Projector::LinearPatchwise { dim } => {
-            add("projector.reduce.weight", &[dim, e]);
-            add("projector.reduce.bias", &[dim]);
-        }
-        Projector::Pca { components } => {
-            add("projector.mean", &[e]);
-            add("projector.components", &[components, e]);
-        }
-        Projector::SelfAttention { qk_dim, value_dim } => {
-            add("projector.query.weight", &[qk_dim, e]);
-            add("projector.query.bias", &[qk_dim]);
-            add("projector.key.weight", &[qk_dim, e]);
-            add("projector.key.bias", &[qk_dim]);
-            add("projector.value.weight", &[value_dim, e]);
-            add("projector.value.bias", &[value_dim]);
-        }
+    for (name, shape) in crate::fold::kind_fold(&c.projector).checkpoint_tensors(c) {
+        add(&name, &shape);
     }
     add("projector.fc.weight", &[v, c.bottleneck()]);
     add("projector.fc.bias", &[v]);

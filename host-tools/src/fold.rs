@@ -1,8 +1,12 @@
 //! Folds the trainer's unfolded checkpoint into the blob's tensors, in f64 (weights/README.md,
 //! "Folding"): what does not depend on the input is computed once here, not on every step.
+//!
+//! Each projector kind is one [`KindFold`]: the state-dict tensors it reads (which
+//! `Checkpoint::check` asks for) and the blob tensors it folds them into. [`kind_fold`] is
+//! the one place host-side folding looks at which kind a config has.
 
 use policy_core::blob::TensorId;
-use policy_core::{AttentionScore, Projector};
+use policy_core::{AttentionScore, Config, Projector};
 
 use crate::checkpoint::{Array, Checkpoint};
 use crate::error::ToolError;
@@ -16,6 +20,9 @@ pub struct Folded {
     pub cols: usize,
     pub values: Vec<f64>,
 }
+
+/// A state-dict tensor's name and shape.
+pub type CheckpointTensor = (String, Vec<usize>);
 
 fn tensor(id: TensorId, rows: usize, cols: usize, values: Vec<f64>) -> Folded {
     Folded {
@@ -32,6 +39,10 @@ fn copy(id: TensorId, a: &Array) -> Folded {
 
 fn bias(id: TensorId, a: &Array) -> Folded {
     tensor(id, 1, a.data.len(), a.data.clone())
+}
+
+fn named(name: &str, shape: &[usize]) -> CheckpointTensor {
+    (name.to_string(), shape.to_vec())
 }
 
 /// `m[rows x cols] . x`.
@@ -52,148 +63,305 @@ fn matvec_t(m: &[f64], cols: usize, x: &[f64]) -> Vec<f64> {
     out
 }
 
+/// `a + b`, elementwise.
+fn plus(a: &[f64], b: &[f64]) -> Vec<f64> {
+    a.iter().zip(b).map(|(a, b)| a + b).collect()
+}
+
+/// How one projector kind comes out of the trainer's checkpoint.
+pub trait KindFold {
+    /// The projector's state-dict tensors (`projector.*`), besides the shared `projector.fc`.
+    fn checkpoint_tensors(&self, c: &Config) -> Vec<CheckpointTensor>;
+    /// The kind's blob tensors and `proj.out_*`, from its tensors and `fc` (`fc_w`, `fc_b`).
+    fn fold(
+        &self,
+        c: &Config,
+        ckpt: &Checkpoint,
+        fc_w: &Array,
+        fc_b: &Array,
+    ) -> Result<Vec<Folded>, ToolError>;
+}
+
+/// The folding of `p`'s kind.
+pub fn kind_fold(p: &Projector) -> Box<dyn KindFold> {
+    match *p {
+        Projector::CrossAttention { queries, heads } => Box::new(CrossAttention { queries, heads }),
+        Projector::PureAttention { queries, score } => Box::new(PureAttention { queries, score }),
+        Projector::LinearPatchwise { dim } => Box::new(LinearPatchwise { dim }),
+        Projector::Pca { components } => Box::new(Pca { components }),
+        Projector::SelfAttention { qk_dim, value_dim } => {
+            Box::new(SelfAttention { qk_dim, value_dim })
+        }
+    }
+}
+
+/// CAP: `nn.MultiheadAttention` over K learned queries.
+struct CrossAttention {
+    queries: usize,
+    heads: usize,
+}
+
+impl KindFold for CrossAttention {
+    fn checkpoint_tensors(&self, c: &Config) -> Vec<CheckpointTensor> {
+        let e = c.embed_dim;
+        vec![
+            named("projector.queries", &[self.queries, e]),
+            named("projector.attention.in_proj_weight", &[3 * e, e]),
+            named("projector.attention.in_proj_bias", &[3 * e]),
+            named("projector.attention.out_proj.weight", &[e, e]),
+            named("projector.attention.out_proj.bias", &[e]),
+        ]
+    }
+
+    fn fold(
+        &self,
+        c: &Config,
+        ckpt: &Checkpoint,
+        fc_w: &Array,
+        fc_b: &Array,
+    ) -> Result<Vec<Folded>, ToolError> {
+        let (queries, heads, e) = (self.queries, self.heads, c.embed_dim);
+        let q = ckpt.get("projector.queries")?;
+        let w_in = ckpt.get("projector.attention.in_proj_weight")?;
+        let b_in = ckpt.get("projector.attention.in_proj_bias")?;
+        let w_o = ckpt.get("projector.attention.out_proj.weight")?;
+        let b_o = ckpt.get("projector.attention.out_proj.bias")?;
+        let (w_q, w_k, w_v) = (
+            &w_in.data[..e * e],
+            &w_in.data[e * e..2 * e * e],
+            &w_in.data[2 * e * e..],
+        );
+        let (b_q, b_v) = (&b_in.data[..e], &b_in.data[2 * e..]);
+        let hd = e / heads;
+        let scale = 1.0 / (hd as f64).sqrt();
+        // u_{k,h} = W_k,h^T (W_q,h q_k + b_q,h) / sqrt(hd); the b_k term is constant over
+        // tokens and cancels in the softmax.
+        let mut scores = Vec::with_capacity(queries * heads * e);
+        for k in 0..queries {
+            let qp = plus(&matvec(w_q, e, q.row(k)), b_q);
+            for h in 0..heads {
+                let rows = h * hd..(h + 1) * hd;
+                let u = matvec_t(&w_k[rows.start * e..rows.end * e], e, &qp[rows]);
+                scores.extend(u.iter().map(|x| x * scale));
+            }
+        }
+        // out_weight block k = fc_k . W_o;  out_bias = b_fc + sum_k fc_k (W_o b_v + b_o).
+        let v = c.visual_dim;
+        let kin = queries * e;
+        let mut w = vec![0.0; v * kin];
+        for (row_out, fc_row) in w.chunks_exact_mut(kin).zip(fc_w.data.chunks_exact(kin)) {
+            for k in 0..queries {
+                let dst = &mut row_out[k * e..(k + 1) * e];
+                for (i, &f) in fc_row[k * e..(k + 1) * e].iter().enumerate() {
+                    for (d, o) in dst.iter_mut().zip(&w_o.data[i * e..(i + 1) * e]) {
+                        *d += f * o;
+                    }
+                }
+            }
+        }
+        let const_in = plus(&matvec(&w_o.data, e, b_v), &b_o.data);
+        let tiled: Vec<f64> = (0..queries)
+            .flat_map(|_| const_in.iter().copied())
+            .collect();
+        let b = plus(&matvec(&fc_w.data, kin, &tiled), &fc_b.data);
+        Ok(vec![
+            tensor(TensorId::SCORE_VECTORS, queries * heads, e, scores),
+            tensor(TensorId::VALUE_WEIGHT, e, e, w_v.to_vec()),
+            tensor(TensorId::OUT_WEIGHT, v, kin, w),
+            tensor(TensorId::OUT_BIAS, 1, v, b),
+        ])
+    }
+}
+
+/// PAP: K queries scored against the tokens, by a projected dot product or a cosine.
+struct PureAttention {
+    queries: usize,
+    score: AttentionScore,
+}
+
+impl KindFold for PureAttention {
+    fn checkpoint_tensors(&self, c: &Config) -> Vec<CheckpointTensor> {
+        let e = c.embed_dim;
+        let mut t = vec![named("projector.queries", &[self.queries, e])];
+        match self.score {
+            AttentionScore::Dot => t.extend([
+                named("projector.query_proj.weight", &[e, e]),
+                named("projector.query_proj.bias", &[e]),
+                named("projector.key_proj.weight", &[e, e]),
+                named("projector.key_proj.bias", &[e]),
+            ]),
+            AttentionScore::Cosine => t.push(named("projector.logit_scale", &[])),
+        }
+        t
+    }
+
+    fn fold(
+        &self,
+        c: &Config,
+        ckpt: &Checkpoint,
+        fc_w: &Array,
+        fc_b: &Array,
+    ) -> Result<Vec<Folded>, ToolError> {
+        let (queries, e) = (self.queries, c.embed_dim);
+        let q = ckpt.get("projector.queries")?;
+        let mut scores = Vec::with_capacity(queries * e);
+        match self.score {
+            AttentionScore::Dot => {
+                let w_q = ckpt.get("projector.query_proj.weight")?;
+                let b_q = ckpt.get("projector.query_proj.bias")?;
+                let w_k = ckpt.get("projector.key_proj.weight")?;
+                let scale = 1.0 / (e as f64).sqrt();
+                for k in 0..queries {
+                    let qp = plus(&matvec(&w_q.data, e, q.row(k)), &b_q.data);
+                    scores.extend(matvec_t(&w_k.data, e, &qp).iter().map(|x| x * scale));
+                }
+            }
+            AttentionScore::Cosine => {
+                let s = ckpt.get("projector.logit_scale")?.data[0];
+                for k in 0..queries {
+                    let row = q.row(k);
+                    let norm = row.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-8);
+                    scores.extend(row.iter().map(|x| s * x / norm));
+                }
+            }
+        }
+        Ok(vec![
+            tensor(TensorId::SCORE_VECTORS, queries, e, scores),
+            copy(TensorId::OUT_WEIGHT, fc_w),
+            bias(TensorId::OUT_BIAS, fc_b),
+        ])
+    }
+}
+
+/// LPR: the trainer's per-token linear map, as it is.
+struct LinearPatchwise {
+    dim: usize,
+}
+
+impl KindFold for LinearPatchwise {
+    fn checkpoint_tensors(&self, c: &Config) -> Vec<CheckpointTensor> {
+        vec![
+            named("projector.reduce.weight", &[self.dim, c.embed_dim]),
+            named("projector.reduce.bias", &[self.dim]),
+        ]
+    }
+
+    fn fold(
+        &self,
+        _: &Config,
+        ckpt: &Checkpoint,
+        fc_w: &Array,
+        fc_b: &Array,
+    ) -> Result<Vec<Folded>, ToolError> {
+        Ok(vec![
+            copy(
+                TensorId::REDUCE_WEIGHT,
+                ckpt.get("projector.reduce.weight")?,
+            ),
+            bias(TensorId::REDUCE_BIAS, ckpt.get("projector.reduce.bias")?),
+            copy(TensorId::OUT_WEIGHT, fc_w),
+            bias(TensorId::OUT_BIAS, fc_b),
+        ])
+    }
+}
+
+/// PCA: the components, with the centring folded into a bias.
+struct Pca {
+    components: usize,
+}
+
+impl KindFold for Pca {
+    fn checkpoint_tensors(&self, c: &Config) -> Vec<CheckpointTensor> {
+        vec![
+            named("projector.mean", &[c.embed_dim]),
+            named("projector.components", &[self.components, c.embed_dim]),
+        ]
+    }
+
+    fn fold(
+        &self,
+        c: &Config,
+        ckpt: &Checkpoint,
+        fc_w: &Array,
+        fc_b: &Array,
+    ) -> Result<Vec<Folded>, ToolError> {
+        let comps = ckpt.get("projector.components")?;
+        let mean = ckpt.get("projector.mean")?;
+        // C (F - mean) = C F - C mean: the centring is a bias.
+        let offset: Vec<f64> = matvec(&comps.data, c.embed_dim, &mean.data)
+            .iter()
+            .map(|x| -x)
+            .collect();
+        Ok(vec![
+            copy(TensorId::REDUCE_WEIGHT, comps),
+            tensor(TensorId::REDUCE_BIAS, 1, offset.len(), offset),
+            copy(TensorId::OUT_WEIGHT, fc_w),
+            bias(TensorId::OUT_BIAS, fc_b),
+        ])
+    }
+}
+
+/// SAP: the three projections, as they are.
+struct SelfAttention {
+    qk_dim: usize,
+    value_dim: usize,
+}
+
+impl KindFold for SelfAttention {
+    fn checkpoint_tensors(&self, c: &Config) -> Vec<CheckpointTensor> {
+        let (d, dv, e) = (self.qk_dim, self.value_dim, c.embed_dim);
+        vec![
+            named("projector.query.weight", &[d, e]),
+            named("projector.query.bias", &[d]),
+            named("projector.key.weight", &[d, e]),
+            named("projector.key.bias", &[d]),
+            named("projector.value.weight", &[dv, e]),
+            named("projector.value.bias", &[dv]),
+        ]
+    }
+
+    fn fold(
+        &self,
+        _: &Config,
+        ckpt: &Checkpoint,
+        fc_w: &Array,
+        fc_b: &Array,
+    ) -> Result<Vec<Folded>, ToolError> {
+        let g = |n: &str| ckpt.get(n);
+        // The 1/sqrt(d) scale stays a run-time f32 multiply: folding it into the f16 query
+        // weights would round them a second time.
+        Ok(vec![
+            copy(TensorId::SAP_QUERY_WEIGHT, g("projector.query.weight")?),
+            bias(TensorId::SAP_QUERY_BIAS, g("projector.query.bias")?),
+            copy(TensorId::SAP_KEY_WEIGHT, g("projector.key.weight")?),
+            bias(TensorId::SAP_KEY_BIAS, g("projector.key.bias")?),
+            copy(TensorId::SAP_VALUE_WEIGHT, g("projector.value.weight")?),
+            bias(TensorId::SAP_VALUE_BIAS, g("projector.value.bias")?),
+            copy(TensorId::OUT_WEIGHT, fc_w),
+            bias(TensorId::OUT_BIAS, fc_b),
+        ])
+    }
+}
+
 /// Folds and checks. The checkpoint must match the config exactly (see `Checkpoint::check`).
 pub fn fold(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Vec<Folded>, ToolError> {
     ckpt.check(spec)?;
     let c = &spec.config;
-    let e = c.embed_dim;
+    let fc_w = ckpt.get("projector.fc.weight")?;
+    let fc_b = ckpt.get("projector.fc.bias")?;
+    let mut out = kind_fold(&c.projector).fold(c, ckpt, fc_w, fc_b)?;
+    fold_shared(spec, ckpt, &mut out)?;
+    Ok(out)
+}
+
+/// The encoders, the GRU, the heads and the action table: the same for every projector.
+fn fold_shared(
+    spec: &ModelSpec,
+    ckpt: &Checkpoint,
+    out: &mut Vec<Folded>,
+) -> Result<(), ToolError> {
+    let c = &spec.config;
     let g = |n: &str| ckpt.get(n);
-    let mut out = Vec::new();
-    let fc_w = g("projector.fc.weight")?;
-    let fc_b = g("projector.fc.bias")?;
-    match c.projector {
-        Projector::CrossAttention { queries, heads } => {
-            let q = g("projector.queries")?;
-            let w_in = g("projector.attention.in_proj_weight")?;
-            let b_in = g("projector.attention.in_proj_bias")?;
-            let w_o = g("projector.attention.out_proj.weight")?;
-            let b_o = g("projector.attention.out_proj.bias")?;
-            let (w_q, w_k, w_v) = (
-                &w_in.data[..e * e],
-                &w_in.data[e * e..2 * e * e],
-                &w_in.data[2 * e * e..],
-            );
-            let (b_q, b_v) = (&b_in.data[..e], &b_in.data[2 * e..]);
-            let hd = e / heads;
-            let scale = 1.0 / (hd as f64).sqrt();
-            // u_{k,h} = W_k,h^T (W_q,h q_k + b_q,h) / sqrt(hd); the b_k term is constant over
-            // tokens and cancels in the softmax.
-            let mut scores = Vec::with_capacity(queries * heads * e);
-            for k in 0..queries {
-                let qp: Vec<f64> = matvec(w_q, e, q.row(k))
-                    .iter()
-                    .zip(b_q)
-                    .map(|(a, b)| a + b)
-                    .collect();
-                for h in 0..heads {
-                    let rows = h * hd..(h + 1) * hd;
-                    let u = matvec_t(&w_k[rows.start * e..rows.end * e], e, &qp[rows]);
-                    scores.extend(u.iter().map(|x| x * scale));
-                }
-            }
-            out.push(tensor(TensorId::SCORE_VECTORS, queries * heads, e, scores));
-            out.push(tensor(TensorId::VALUE_WEIGHT, e, e, w_v.to_vec()));
-            // out_weight block k = fc_k . W_o;  out_bias = b_fc + sum_k fc_k (W_o b_v + b_o).
-            let v = c.visual_dim;
-            let kin = queries * e;
-            let mut w = vec![0.0; v * kin];
-            for (row_out, fc_row) in w.chunks_exact_mut(kin).zip(fc_w.data.chunks_exact(kin)) {
-                for k in 0..queries {
-                    let dst = &mut row_out[k * e..(k + 1) * e];
-                    for (i, &f) in fc_row[k * e..(k + 1) * e].iter().enumerate() {
-                        for (d, o) in dst.iter_mut().zip(&w_o.data[i * e..(i + 1) * e]) {
-                            *d += f * o;
-                        }
-                    }
-                }
-            }
-            let const_in: Vec<f64> = matvec(&w_o.data, e, b_v)
-                .iter()
-                .zip(&b_o.data)
-                .map(|(a, b)| a + b)
-                .collect();
-            let tiled: Vec<f64> = (0..queries)
-                .flat_map(|_| const_in.iter().copied())
-                .collect();
-            let b: Vec<f64> = matvec(&fc_w.data, kin, &tiled)
-                .iter()
-                .zip(&fc_b.data)
-                .map(|(a, b)| a + b)
-                .collect();
-            out.push(tensor(TensorId::OUT_WEIGHT, v, kin, w));
-            out.push(tensor(TensorId::OUT_BIAS, 1, v, b));
-        }
-        Projector::PureAttention { queries, score } => {
-            let q = g("projector.queries")?;
-            let mut scores = Vec::with_capacity(queries * e);
-            match score {
-                AttentionScore::Dot => {
-                    let (w_q, b_q) = (
-                        g("projector.query_proj.weight")?,
-                        g("projector.query_proj.bias")?,
-                    );
-                    let w_k = g("projector.key_proj.weight")?;
-                    let scale = 1.0 / (e as f64).sqrt();
-                    for k in 0..queries {
-                        let qp: Vec<f64> = matvec(&w_q.data, e, q.row(k))
-                            .iter()
-                            .zip(&b_q.data)
-                            .map(|(a, b)| a + b)
-                            .collect();
-                        scores.extend(matvec_t(&w_k.data, e, &qp).iter().map(|x| x * scale));
-                    }
-                }
-                AttentionScore::Cosine => {
-                    let s = g("projector.logit_scale")?.data[0];
-                    for k in 0..queries {
-                        let row = q.row(k);
-                        let norm = row.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-8);
-                        scores.extend(row.iter().map(|x| s * x / norm));
-                    }
-                }
-            }
-            out.push(tensor(TensorId::SCORE_VECTORS, queries, e, scores));
-            out.push(copy(TensorId::OUT_WEIGHT, fc_w));
-            out.push(bias(TensorId::OUT_BIAS, fc_b));
-        }
-        Projector::LinearPatchwise { .. } => {
-            out.push(copy(TensorId::REDUCE_WEIGHT, g("projector.reduce.weight")?));
-            out.push(bias(TensorId::REDUCE_BIAS, g("projector.reduce.bias")?));
-            out.push(copy(TensorId::OUT_WEIGHT, fc_w));
-            out.push(bias(TensorId::OUT_BIAS, fc_b));
-        }
-        Projector::Pca { .. } => {
-            let comps = g("projector.components")?;
-            let mean = g("projector.mean")?;
-            // C (F - mean) = C F - C mean: the centring is a bias.
-            let offset: Vec<f64> = matvec(&comps.data, e, &mean.data)
-                .iter()
-                .map(|x| -x)
-                .collect();
-            out.push(copy(TensorId::REDUCE_WEIGHT, comps));
-            out.push(tensor(TensorId::REDUCE_BIAS, 1, offset.len(), offset));
-            out.push(copy(TensorId::OUT_WEIGHT, fc_w));
-            out.push(bias(TensorId::OUT_BIAS, fc_b));
-        }
-        Projector::SelfAttention { .. } => {
-            // The 1/sqrt(d) scale stays a run-time f32 multiply: folding it into the f16 query
-            // weights would round them a second time.
-            out.push(copy(
-                TensorId::SAP_QUERY_WEIGHT,
-                g("projector.query.weight")?,
-            ));
-            out.push(bias(TensorId::SAP_QUERY_BIAS, g("projector.query.bias")?));
-            out.push(copy(TensorId::SAP_KEY_WEIGHT, g("projector.key.weight")?));
-            out.push(bias(TensorId::SAP_KEY_BIAS, g("projector.key.bias")?));
-            out.push(copy(
-                TensorId::SAP_VALUE_WEIGHT,
-                g("projector.value.weight")?,
-            ));
-            out.push(bias(TensorId::SAP_VALUE_BIAS, g("projector.value.bias")?));
-            out.push(copy(TensorId::OUT_WEIGHT, fc_w));
-            out.push(bias(TensorId::OUT_BIAS, fc_b));
-        }
-    }
     out.push(copy(TensorId::ODOM_WEIGHT, g("odom_encoder.0.weight")?));
     out.push(bias(TensorId::ODOM_BIAS, g("odom_encoder.0.bias")?));
     out.push(copy(
@@ -234,5 +402,5 @@ pub fn fold(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Vec<Folded>, ToolErro
         .flat_map(|[v, w]| [*v as f64, *w as f64])
         .collect();
     out.push(tensor(TensorId::ACTIONS, spec.actions.len(), 2, actions));
-    Ok(out)
+    Ok(())
 }

@@ -14,19 +14,7 @@ pub fn tensor_name(id: TensorId) -> String {
 }
 
 pub fn projector_summary(p: &Projector) -> String {
-    match p {
-        Projector::CrossAttention { queries, heads } => {
-            format!("CAP (cross-attention pooling), K={queries}, heads={heads}")
-        }
-        Projector::PureAttention { queries, score } => {
-            format!("PAP (pure attention projection), K={queries}, score={score:?}")
-        }
-        Projector::LinearPatchwise { dim } => format!("LPR (linear patchwise reduction), D={dim}"),
-        Projector::Pca { components } => format!("PCA, C={components}"),
-        Projector::SelfAttention { qk_dim, value_dim } => {
-            format!("SAP (self-attention pooling), d={qk_dim}, value_dim={value_dim}")
-        }
-    }
+    p.to_string()
 }
 
 /// The human-readable report.

@@ -177,8 +177,10 @@ pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<R
             r.episodes += 1;
             since_start = 0;
         }
+        // The trainer's "none" is the embedding's extra row, index num_actions.
+        let prev = trace.prev_action[t];
         episode
-            .set_previous_action(trace.prev_action[t])
+            .set_previous_action((prev != c.num_actions).then_some(prev))
             .map_err(step_err)?;
         let [x, y, theta, v, w] = trace.odometry[t];
         let odom = Odometry { x, y, theta, v, w };

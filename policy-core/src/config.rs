@@ -29,7 +29,8 @@ pub enum AttentionScore {
     Cosine,
 }
 
-/// The projector between the ViT tokens and the GRU, with its own parameters.
+/// The projector between the ViT tokens and the GRU, with its own parameters. Each kind's
+/// sizes, tensors, record and weights live in its own module under `projector/`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Projector {
     /// CAP: K learned queries, multi-head cross-attention, values pooled.
@@ -45,34 +46,6 @@ pub enum Projector {
     Pca { components: usize },
     /// SAP: self-attention over the tokens, values of `value_dim` per token. Needs the whole frame.
     SelfAttention { qk_dim: usize, value_dim: usize },
-}
-
-impl Projector {
-    /// Blob code of the kind (weights/README.md, config record).
-    pub const fn code(&self) -> u8 {
-        match self {
-            Projector::CrossAttention { .. } => 1,
-            Projector::PureAttention { .. } => 2,
-            Projector::LinearPatchwise { .. } => 3,
-            Projector::Pca { .. } => 4,
-            Projector::SelfAttention { .. } => 5,
-        }
-    }
-
-    pub const fn name(&self) -> &'static str {
-        match self {
-            Projector::CrossAttention { .. } => "cap",
-            Projector::PureAttention { .. } => "pap",
-            Projector::LinearPatchwise { .. } => "lpr",
-            Projector::Pca { .. } => "pca",
-            Projector::SelfAttention { .. } => "sap",
-        }
-    }
-
-    /// Whether tokens can be consumed one at a time. SAP compares every token with every other.
-    pub const fn streams(&self) -> bool {
-        !matches!(self, Projector::SelfAttention { .. })
-    }
 }
 
 /// Activation of the odometry and goal MLPs.
@@ -156,14 +129,8 @@ impl Config {
 
     /// Width of the projector's bottleneck: the vector its final linear layer reads.
     /// CAP: K x E pooled values; PAP: K x P maps; LPR/PCA: P x D; SAP: P x value_dim.
-    pub const fn bottleneck(&self) -> usize {
-        match self.projector {
-            Projector::CrossAttention { queries, .. } => queries * self.embed_dim,
-            Projector::PureAttention { queries, .. } => queries * self.tokens,
-            Projector::LinearPatchwise { dim } => self.tokens * dim,
-            Projector::Pca { components } => self.tokens * components,
-            Projector::SelfAttention { value_dim, .. } => self.tokens * value_dim,
-        }
+    pub fn bottleneck(&self) -> usize {
+        self.projector.bottleneck(self)
     }
 
     /// Checks every field against the limits, so later size arithmetic cannot overflow.
@@ -184,48 +151,7 @@ impl Config {
                 return Err(ConfigError::OutOfRange { field, value, max });
             }
         }
-        let readout = |field, value| {
-            if value == 0 || value > MAX_READOUTS {
-                Err(ConfigError::OutOfRange {
-                    field,
-                    value,
-                    max: MAX_READOUTS,
-                })
-            } else {
-                Ok(())
-            }
-        };
-        match self.projector {
-            Projector::CrossAttention { queries, heads } => {
-                readout("queries", queries)?;
-                if heads == 0 || heads > MAX_HEADS {
-                    return Err(ConfigError::OutOfRange {
-                        field: "heads",
-                        value: heads,
-                        max: MAX_HEADS,
-                    });
-                }
-                if !self.embed_dim.is_multiple_of(heads) {
-                    return Err(ConfigError::HeadsDoNotDivide {
-                        embed_dim: self.embed_dim,
-                        heads,
-                    });
-                }
-            }
-            Projector::PureAttention { queries, .. } => readout("queries", queries)?,
-            Projector::LinearPatchwise { dim } => readout("dim", dim)?,
-            Projector::Pca { components } => readout("components", components)?,
-            Projector::SelfAttention { qk_dim, value_dim } => {
-                readout("value_dim", value_dim)?;
-                if qk_dim == 0 || qk_dim > MAX_EMBED {
-                    return Err(ConfigError::OutOfRange {
-                        field: "qk_dim",
-                        value: qk_dim,
-                        max: MAX_EMBED,
-                    });
-                }
-            }
-        }
+        self.projector.validate(self)?;
         if !(self.reset_radius.is_finite() && self.reset_radius >= 0.0) {
             return Err(ConfigError::BadResetRadius);
         }

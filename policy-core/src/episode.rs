@@ -45,7 +45,7 @@ pub(crate) struct StepPlan {
     pub reset: bool,
     pub odom_input: [f32; 5],
     pub goal_input: [f32; 3],
-    pub previous_action: usize,
+    pub previous_action: Option<usize>,
     origin: Pose,
 }
 
@@ -58,7 +58,7 @@ pub struct Episode<'h> {
     goal_input: [f32; 3],
     origin: Pose,
     reset_done: bool,
-    previous_action: usize,
+    previous_action: Option<usize>,
     num_actions: usize,
     reset_radius: f32,
 }
@@ -85,7 +85,7 @@ impl<'h> Episode<'h> {
             goal_input: [0.0, 1.0, 0.0],
             origin: Pose::default(),
             reset_done: false,
-            previous_action: config.num_actions,
+            previous_action: None,
             num_actions: config.num_actions,
             reset_radius: config.reset_radius,
         })
@@ -104,7 +104,7 @@ impl<'h> Episode<'h> {
         self.origin = Pose::default();
         // Already within the radius at the start: the goal was just given relative to here.
         self.reset_done = goal.r < self.reset_radius;
-        self.previous_action = self.num_actions;
+        self.previous_action = None;
         Ok(())
     }
 
@@ -121,17 +121,17 @@ impl<'h> Episode<'h> {
         self.reset_done
     }
 
-    /// The action fed as "previous" on the next step (`num_actions` = none).
-    pub fn previous_action(&self) -> usize {
+    /// The action fed as "previous" on the next step; `None` at the start of an episode and
+    /// right after the reset near the goal (the embedding's extra row, index `num_actions`).
+    pub fn previous_action(&self) -> Option<usize> {
         self.previous_action
     }
 
     /// Overrides the previous action for the next step, as a replay does (teacher forcing).
-    /// `num_actions` means "none".
-    pub fn set_previous_action(&mut self, action: usize) -> Result<(), StepError> {
-        if action > self.num_actions {
+    pub fn set_previous_action(&mut self, action: Option<usize>) -> Result<(), StepError> {
+        if let Some(index) = action.filter(|&a| a >= self.num_actions) {
             return Err(StepError::BadAction {
-                index: action,
+                index,
                 num_actions: self.num_actions,
             });
         }
@@ -164,7 +164,7 @@ impl<'h> Episode<'h> {
             } else {
                 [0.0, 1.0, 0.0]
             };
-            (here, goal, self.num_actions)
+            (here, goal, None)
         } else {
             (self.origin, self.goal_input, self.previous_action)
         };
@@ -200,6 +200,6 @@ impl<'h> Episode<'h> {
             self.origin = plan.origin;
             self.goal_input = plan.goal_input;
         }
-        self.previous_action = action;
+        self.previous_action = Some(action);
     }
 }

@@ -28,7 +28,7 @@
 #![no_std]
 #![deny(unsafe_op_in_unsafe_fn)]
 
-#[cfg(feature = "std")]
+#[cfg(any(feature = "std", test))]
 extern crate std;
 
 pub mod blob;
@@ -36,7 +36,7 @@ pub mod checksum;
 pub mod config;
 pub mod episode;
 pub mod error;
-pub mod kernels;
+mod kernels;
 pub mod maps;
 mod math;
 mod projector;
@@ -47,8 +47,18 @@ pub use blob::Model;
 pub use config::{Activation, AttentionScore, Config, Projector};
 pub use episode::{Episode, Odometry, PolarGoal};
 pub use error::{BlobError, ConfigError, StepError};
+pub use kernels::{backend, Backend};
 pub use sizing::Requirements;
 pub use step::{Features, Frame, Projected, StepOutput};
+
+/// What a benchmark measures a step against: reading the weights once is the physical floor
+/// of a step (`policy-tools bench` on the host; on a controller, the flash's read rate).
+pub mod bench_support {
+    /// XOR of every 8-byte word of `bytes`: reads each byte once, as fast as this core can.
+    pub fn read_floor(bytes: &[u8]) -> u64 {
+        crate::kernels::xor_read(bytes)
+    }
+}
 
 /// A blob embedded in firmware with `include_bytes!`, aligned so its tensors can be read in
 /// place: `static BLOB: &AlignedBlob<[u8]> = &AlignedBlob(*include_bytes!("model.blob"));`

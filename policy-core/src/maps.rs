@@ -10,10 +10,10 @@
 
 use core::fmt;
 
-use crate::blob::{Model, ProjectorWeights};
-use crate::config::Projector;
+use crate::blob::Model;
 use crate::error::StepError;
 use crate::kernels;
+use crate::projector::ProjectorWeights;
 use crate::step::Features;
 
 /// Why a map could not be computed.
@@ -47,8 +47,8 @@ impl Model<'_> {
     /// f32 values of the `out` buffer [`Model::cap_attention_map`] fills: K x P for CAP, 0 for
     /// every other projector.
     pub fn cap_map_len(&self) -> usize {
-        match self.config.projector {
-            Projector::CrossAttention { queries, .. } => queries * self.config.tokens,
+        match &self.projector {
+            ProjectorWeights::CrossAttention(w) => w.queries * self.config.tokens,
             _ => 0,
         }
     }
@@ -65,16 +65,13 @@ impl Model<'_> {
         out: &mut [f32],
     ) -> Result<(), MapError> {
         let c = &self.config;
-        let (
-            ProjectorWeights::CrossAttention { scores, .. },
-            Projector::CrossAttention { heads, .. },
-        ) = (&self.projector, c.projector)
-        else {
+        let ProjectorWeights::CrossAttention(cap) = &self.projector else {
             return Err(MapError::NotCrossAttention {
                 projector: c.projector.name(),
             });
         };
         let (e, p) = (c.embed_dim, c.tokens);
+        let (scores, heads) = (&cap.scores, cap.heads);
         let rows = scores.rows;
         let needed = self.cap_map_len();
         if out.len() != needed {

@@ -4,7 +4,7 @@
 use core::ops::Range;
 
 use crate::blob::blob_size;
-use crate::config::{Config, Projector};
+use crate::config::Config;
 
 /// Buffer sizes for one model.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -50,23 +50,6 @@ pub(crate) struct ScratchLayout {
     pub total: usize,
 }
 
-/// Work-area sizes of each projector.
-pub(crate) fn work_len(c: &Config) -> usize {
-    match c.projector {
-        // Per (query, head): running max, running sum, a block of scores, the pooled token sum.
-        Projector::CrossAttention { queries, heads } => {
-            crate::projector::cap_work_len(queries, heads, c.embed_dim)
-        }
-        // Raw scores go into the bottleneck; the work area holds one block of them.
-        Projector::PureAttention { queries, .. } => queries * crate::projector::PAP_BLOCK,
-        Projector::LinearPatchwise { .. } | Projector::Pca { .. } => 0,
-        // Q and K (P x d each), V (P x value_dim), a few attention rows (P each).
-        Projector::SelfAttention { qk_dim, value_dim } => {
-            c.tokens * (2 * qk_dim + value_dim + crate::projector::SAP_ROWS)
-        }
-    }
-}
-
 impl ScratchLayout {
     pub fn new(c: &Config) -> Self {
         let mut at = 0;
@@ -78,7 +61,7 @@ impl ScratchLayout {
         let h = c.hidden_size;
         let token = take(c.embed_dim);
         let bottleneck = take(c.bottleneck());
-        let work = take(work_len(c));
+        let work = take(c.projector.work_len(c));
         let visual = take(c.visual_dim);
         let gru_in = take(c.gru_input());
         let gates_ih = take(3 * h);

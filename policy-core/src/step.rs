@@ -9,7 +9,6 @@ use crate::episode::{Episode, Odometry, StepPlan};
 use crate::error::StepError;
 use crate::kernels;
 use crate::math::{activate, argmax};
-use crate::projector;
 use crate::sizing::{Regions, Requirements, ScratchLayout};
 
 /// A frame's features, in either form a host sends.
@@ -116,25 +115,15 @@ impl<'s, 'w> Frame<'s, 'w> {
         let r = layout.split(self.scratch);
         match chunk {
             // Whole tokens already in f32: the projector takes them as a block.
-            Features::F32(v) => projector::push_tokens(
-                &self.model.projector,
-                c,
-                self.tokens,
-                v,
-                r.bottleneck,
-                r.work,
-            ),
+            Features::F32(v) => {
+                let p = &self.model.projector;
+                p.push(c, self.tokens, v, r.bottleneck, r.work)
+            }
             Features::F16Le(b) => {
                 for i in 0..n {
                     kernels::f16_le_to_f32(&b[2 * i * e..2 * (i + 1) * e], r.token);
-                    projector::push_tokens(
-                        &self.model.projector,
-                        c,
-                        self.tokens + i,
-                        r.token,
-                        r.bottleneck,
-                        r.work,
-                    );
+                    let p = &self.model.projector;
+                    p.push(c, self.tokens + i, r.token, r.bottleneck, r.work);
                 }
             }
         }
@@ -154,7 +143,7 @@ impl<'s, 'w> Frame<'s, 'w> {
         }
         let layout = ScratchLayout::new(c);
         let r = layout.split(self.scratch);
-        projector::finish(&self.model.projector, c, r.bottleneck, r.work);
+        self.model.projector.finish(c, r.bottleneck, r.work);
         if r.bottleneck.iter().any(|x| !x.is_finite()) {
             return Err(StepError::NumericalFault {
                 output: "projector",
@@ -210,7 +199,7 @@ impl<'w> Model<'w> {
     fn begin_any<'s>(&'s self, scratch: &'s mut [f32]) -> Result<Frame<'s, 'w>, StepError> {
         check_scratch(self, scratch)?;
         let layout = ScratchLayout::new(&self.config);
-        projector::begin(&self.projector, &self.config, &mut scratch[layout.work]);
+        self.projector.begin(&mut scratch[layout.work]);
         Ok(Frame {
             model: self,
             scratch,
@@ -343,9 +332,11 @@ fn encode_inputs(model: &Model<'_>, plan: &StepPlan, out: &mut [f32]) {
         odom,
     );
     activate(c.activation, odom);
-    let row = model
-        .action_embedding
-        .row(plan.previous_action.min(c.num_actions));
+    // Row `num_actions` of the embedding is "no previous action".
+    let row = plan
+        .previous_action
+        .map_or(c.num_actions, |a| a.min(c.num_actions));
+    let row = model.action_embedding.row(row);
     for (o, v) in action.iter_mut().zip(row) {
         *o = v.to_f32();
     }

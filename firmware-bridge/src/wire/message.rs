@@ -111,10 +111,23 @@ pub enum Downlink<'a> {
 pub struct Command {
     /// The last frame the policy stepped on.
     pub frame: u32,
-    /// The policy's action for that frame (`u8::MAX` before any).
+    /// The policy's action for that frame ([`Command::NO_ACTION`] before any).
     pub action: u8,
     pub v: f32,
     pub w: f32,
+}
+
+impl Command {
+    /// `action` while the episode has none: the wire form of policy-core's `None`
+    /// (`Episode::previous_action`). No action table reaches it (at most 64 actions).
+    pub const NO_ACTION: u8 = u8::MAX;
+
+    /// The wire form of an episode's previous action.
+    pub fn action_code(action: Option<usize>) -> u8 {
+        action
+            .and_then(|a| u8::try_from(a).ok())
+            .unwrap_or(Self::NO_ACTION)
+    }
 }
 
 /// Link and supervisor counters, all wrapping.

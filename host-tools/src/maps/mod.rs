@@ -109,12 +109,12 @@ impl MapKind {
     pub fn of(model: &Model<'_>) -> Result<MapKind, MapsError> {
         match model.config().projector {
             Projector::PureAttention { .. } => Ok(MapKind::PapSoftmax),
-            Projector::LinearPatchwise { dim } => Ok(MapKind::Magnitude {
-                projector: "lpr",
+            p @ Projector::LinearPatchwise { dim } => Ok(MapKind::Magnitude {
+                projector: p.name(),
                 dim,
             }),
-            Projector::Pca { components } => Ok(MapKind::Magnitude {
-                projector: "pca",
+            p @ Projector::Pca { components } => Ok(MapKind::Magnitude {
+                projector: p.name(),
                 dim: components,
             }),
             Projector::CrossAttention { heads, .. } => Ok(MapKind::CapHeadMean { heads }),

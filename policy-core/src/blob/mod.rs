@@ -3,26 +3,86 @@
 //! what they expect from [`expected_tensors`], so the two cannot disagree.
 
 mod reader;
+mod record;
+mod table;
+mod views;
 #[cfg(feature = "std")]
 mod writer;
 
 pub use reader::Model;
-pub(crate) use reader::{GruLayer, Linear, MatF16, MatF32, ProjectorWeights};
+pub use record::{decode_config, encode_config};
+pub(crate) use views::{GruLayer, Linear, MatF16, MatF32, Tensors};
 #[cfg(feature = "std")]
 pub use writer::{write, TensorData};
 
 use core::fmt;
 
-use crate::config::{Config, Projector, AUX_OUTPUTS, GOAL_INPUTS, MAX_LAYERS, ODOM_INPUTS};
+use crate::config::{Config, AUX_OUTPUTS, GOAL_INPUTS, MAX_LAYERS, ODOM_INPUTS};
+
+/// Byte ranges of the header fields (weights/README.md, section 5), little-endian.
+pub mod field {
+    use core::ops::Range;
+
+    pub const MAGIC: Range<usize> = 0..8;
+    pub const VERSION: Range<usize> = 8..10;
+    /// Bytes from 0 to the end of the tensor table.
+    pub const HEADER_SIZE: Range<usize> = 10..12;
+    pub const TOTAL_SIZE: Range<usize> = 12..16;
+    /// CRC-32 of every byte after this field.
+    pub const CHECKSUM: Range<usize> = 16..20;
+    pub const CONFIG: Range<usize> = 20..84;
+    pub const TENSOR_COUNT: Range<usize> = 84..88;
+    /// The first tensor-table entry; entries follow each other, [`super::ENTRY_SIZE`] bytes
+    /// each (their fields in [`entry`]).
+    pub const TABLE: usize = 88;
+
+    /// Byte ranges inside one tensor-table entry.
+    pub mod entry {
+        use core::ops::Range;
+
+        pub const ID: Range<usize> = 0..2;
+        pub const DTYPE: usize = 2;
+        pub const RESERVED: usize = 3;
+        pub const ROWS: Range<usize> = 4..8;
+        pub const COLS: Range<usize> = 8..12;
+        /// From the start of the blob.
+        pub const OFFSET: Range<usize> = 12..16;
+        pub const LENGTH: Range<usize> = 16..20;
+    }
+
+    /// Byte ranges inside the config record (from its start, [`CONFIG`]`.start`).
+    pub mod record {
+        use core::ops::Range;
+
+        pub const PROJECTOR: usize = 0;
+        pub const PROJECTOR_FLAGS: usize = 1;
+        pub const ACTIVATION: usize = 2;
+        pub const FLAGS: usize = 3;
+        pub const TOKENS: Range<usize> = 4..8;
+        pub const EMBED_DIM: Range<usize> = 8..12;
+        pub const READOUTS: Range<usize> = 12..16;
+        pub const HEADS: Range<usize> = 16..20;
+        pub const QK_DIM: Range<usize> = 20..24;
+        pub const VISUAL_DIM: Range<usize> = 24..28;
+        pub const ODOM_DIM: Range<usize> = 28..32;
+        pub const NUM_ACTIONS: Range<usize> = 32..36;
+        pub const ACTION_EMBED_DIM: Range<usize> = 36..40;
+        pub const GOAL_DIM: Range<usize> = 40..44;
+        pub const HIDDEN_SIZE: Range<usize> = 44..48;
+        pub const NUM_LAYERS: Range<usize> = 48..52;
+        pub const RESET_RADIUS: Range<usize> = 52..56;
+        pub const RESERVED: Range<usize> = 56..64;
+    }
+}
 
 pub const MAGIC: [u8; 8] = *b"NAVPOLB\0";
 pub const FORMAT_VERSION: u16 = 1;
 /// Bytes covered by the checksum start here (everything after the checksum field).
-pub const CHECKSUM_START: usize = 20;
-pub const CONFIG_OFFSET: usize = 20;
-pub const CONFIG_SIZE: usize = 64;
-pub const TABLE_OFFSET: usize = CONFIG_OFFSET + CONFIG_SIZE;
-pub const ENTRY_SIZE: usize = 20;
+pub const CHECKSUM_START: usize = field::CHECKSUM.end;
+pub const CONFIG_OFFSET: usize = field::CONFIG.start;
+pub const CONFIG_SIZE: usize = field::CONFIG.end - field::CONFIG.start;
+pub const TABLE_OFFSET: usize = field::TENSOR_COUNT.start;
+pub const ENTRY_SIZE: usize = field::entry::LENGTH.end;
 /// Every tensor starts on a cache line, which also satisfies f16/f32 alignment.
 pub const TENSOR_ALIGN: usize = 64;
 /// The most tensors any config implies.
@@ -176,7 +236,7 @@ impl TensorList {
         self.as_slice().iter().position(|s| s.id == id)
     }
 
-    fn push(&mut self, id: TensorId, dtype: Dtype, rows: usize, cols: usize) {
+    pub(crate) fn push(&mut self, id: TensorId, dtype: Dtype, rows: usize, cols: usize) {
         // MAX_TENSORS bounds every config (at most 8 projector + 11 fixed + 4 per layer).
         if let Some(slot) = self.items.get_mut(self.len) {
             *slot = TensorSpec {
@@ -204,28 +264,7 @@ pub fn expected_tensors(c: &Config) -> TensorList {
         items: [blank; MAX_TENSORS],
         len: 0,
     };
-    let e = c.embed_dim;
-    match c.projector {
-        Projector::CrossAttention { queries, heads } => {
-            t.push(TensorId::SCORE_VECTORS, F32, queries * heads, e);
-            t.push(TensorId::VALUE_WEIGHT, F16, e, e);
-        }
-        Projector::PureAttention { queries, .. } => {
-            t.push(TensorId::SCORE_VECTORS, F32, queries, e)
-        }
-        Projector::LinearPatchwise { dim: d } | Projector::Pca { components: d } => {
-            t.push(TensorId::REDUCE_WEIGHT, F16, d, e);
-            t.push(TensorId::REDUCE_BIAS, F32, 1, d);
-        }
-        Projector::SelfAttention { qk_dim, value_dim } => {
-            t.push(TensorId::SAP_QUERY_WEIGHT, F16, qk_dim, e);
-            t.push(TensorId::SAP_QUERY_BIAS, F32, 1, qk_dim);
-            t.push(TensorId::SAP_KEY_WEIGHT, F16, qk_dim, e);
-            t.push(TensorId::SAP_KEY_BIAS, F32, 1, qk_dim);
-            t.push(TensorId::SAP_VALUE_WEIGHT, F16, value_dim, e);
-            t.push(TensorId::SAP_VALUE_BIAS, F32, 1, value_dim);
-        }
-    }
+    c.projector.push_tensors(c, &mut t);
     t.push(TensorId::OUT_WEIGHT, F16, c.visual_dim, c.bottleneck());
     t.push(TensorId::OUT_BIAS, F32, 1, c.visual_dim);
     t.push(TensorId::ODOM_WEIGHT, F16, c.odom_dim, ODOM_INPUTS);
@@ -265,7 +304,12 @@ pub const fn align_up(x: usize) -> usize {
 
 /// Header bytes (up to the end of the tensor table) for `count` tensors.
 pub const fn header_size(count: usize) -> usize {
-    TABLE_OFFSET + 4 + ENTRY_SIZE * count
+    field::TABLE + ENTRY_SIZE * count
+}
+
+/// Where entry `i` of the tensor table starts.
+pub const fn entry_offset(i: usize) -> usize {
+    field::TABLE + ENTRY_SIZE * i
 }
 
 /// Total blob size for a config, in the canonical layout the writer produces. Checked so that
@@ -283,149 +327,24 @@ pub fn blob_size(c: &Config) -> Option<usize> {
     (end <= u32::MAX as usize).then_some(end)
 }
 
-/// Encodes the 64-byte config record.
-pub fn encode_config(c: &Config) -> [u8; CONFIG_SIZE] {
-    let mut out = [0u8; CONFIG_SIZE];
-    let (readouts, heads, qk_dim, proj_flags) = match c.projector {
-        Projector::CrossAttention { queries, heads } => (queries, heads, 0, 0),
-        Projector::PureAttention { queries, score } => (
-            queries,
-            1,
-            0,
-            u8::from(score == crate::config::AttentionScore::Cosine),
-        ),
-        Projector::LinearPatchwise { dim } => (dim, 1, 0, 0),
-        Projector::Pca { components } => (components, 1, 0, 0),
-        Projector::SelfAttention { qk_dim, value_dim } => (value_dim, 1, qk_dim, 0),
-    };
-    out[0] = c.projector.code();
-    out[1] = proj_flags;
-    out[2] = c.activation.code();
-    out[3] = u8::from(c.has_value_head);
-    let fields = [
-        c.tokens,
-        c.embed_dim,
-        readouts,
-        heads,
-        qk_dim,
-        c.visual_dim,
-        c.odom_dim,
-        c.num_actions,
-        c.action_embed_dim,
-        c.goal_dim,
-        c.hidden_size,
-        c.num_layers,
-    ];
-    for (i, v) in fields.iter().enumerate() {
-        let at = 4 + 4 * i;
-        out[at..at + 4].copy_from_slice(&(*v as u32).to_le_bytes());
-    }
-    out[52..56].copy_from_slice(&c.reset_radius.to_le_bytes());
-    out
+/// The little-endian u16 at `at` in `b`. Callers check the length first; a range past the end
+/// reads as 0 rather than panicking.
+pub(crate) fn read_u16(b: &[u8], at: core::ops::Range<usize>) -> u16 {
+    b.get(at)
+        .and_then(|s| s.try_into().ok())
+        .map_or(0, u16::from_le_bytes)
 }
 
-/// Decodes and validates the 64-byte config record.
-pub fn decode_config(b: &[u8; CONFIG_SIZE]) -> Result<Config, crate::error::BlobError> {
-    use crate::config::{Activation, AttentionScore};
-    use crate::error::{BlobError, ConfigError};
-    let u32_at = |at: usize| u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]]) as usize;
-    let field = |i: usize| u32_at(4 + 4 * i);
-    let (readouts, heads, qk_dim) = (field(2), field(3), field(4));
-    let proj_flags = b[1];
-    let allowed_flags = if b[0] == 2 { 1 } else { 0 };
-    if proj_flags & !allowed_flags != 0 {
-        return Err(ConfigError::UnknownFlags {
-            field: "projector flags",
-            value: proj_flags,
-        }
-        .into());
+/// The little-endian u32 at `at` in `b`, widened; as [`read_u16`].
+pub(crate) fn read_u32(b: &[u8], at: core::ops::Range<usize>) -> usize {
+    b.get(at)
+        .and_then(|s| s.try_into().ok())
+        .map_or(0, u32::from_le_bytes) as usize
+}
+
+/// Writes `v` little-endian at `at` in `out` (the writer sized `out`).
+pub(crate) fn put(out: &mut [u8], at: core::ops::Range<usize>, v: &[u8]) {
+    if let Some(dst) = out.get_mut(at) {
+        dst.copy_from_slice(v);
     }
-    if b[3] & !1 != 0 {
-        return Err(ConfigError::UnknownFlags {
-            field: "flags",
-            value: b[3],
-        }
-        .into());
-    }
-    let expect_one = |name: &'static str, v: usize| {
-        if v == 1 {
-            Ok(())
-        } else {
-            Err(BlobError::Config(ConfigError::OutOfRange {
-                field: name,
-                value: v,
-                max: 1,
-            }))
-        }
-    };
-    let projector = match b[0] {
-        1 => Projector::CrossAttention {
-            queries: readouts,
-            heads,
-        },
-        2 => {
-            expect_one("heads", heads)?;
-            let score = if proj_flags & 1 != 0 {
-                AttentionScore::Cosine
-            } else {
-                AttentionScore::Dot
-            };
-            Projector::PureAttention {
-                queries: readouts,
-                score,
-            }
-        }
-        3 => {
-            expect_one("heads", heads)?;
-            Projector::LinearPatchwise { dim: readouts }
-        }
-        4 => {
-            expect_one("heads", heads)?;
-            Projector::Pca {
-                components: readouts,
-            }
-        }
-        5 => {
-            expect_one("heads", heads)?;
-            Projector::SelfAttention {
-                qk_dim,
-                value_dim: readouts,
-            }
-        }
-        other => return Err(ConfigError::UnknownProjector(other).into()),
-    };
-    if b[0] != 5 && qk_dim != 0 {
-        return Err(ConfigError::OutOfRange {
-            field: "qk_dim",
-            value: qk_dim,
-            max: 0,
-        }
-        .into());
-    }
-    let activation = Activation::from_code(b[2]).ok_or(ConfigError::UnknownActivation(b[2]))?;
-    let config = Config {
-        projector,
-        tokens: field(0),
-        embed_dim: field(1),
-        visual_dim: field(5),
-        odom_dim: field(6),
-        num_actions: field(7),
-        action_embed_dim: field(8),
-        goal_dim: field(9),
-        hidden_size: field(10),
-        num_layers: field(11),
-        activation,
-        has_value_head: b[3] & 1 != 0,
-        reset_radius: f32::from_le_bytes([b[52], b[53], b[54], b[55]]),
-    };
-    if let Some(offset) = (56..CONFIG_SIZE).find(|&i| b[i] != 0) {
-        return Err(BlobError::NonZeroReserved {
-            offset: CONFIG_OFFSET + offset,
-        });
-    }
-    config.validate()?;
-    if blob_size(&config).is_none() {
-        return Err(ConfigError::TooLarge.into());
-    }
-    Ok(config)
 }

@@ -1,106 +1,17 @@
-//! Validates a blob once and exposes its tensors in place (zero-copy).
+//! Validates a blob once and exposes its tensors in place (zero-copy): the header, then the
+//! tensor table, then the typed views the step reads.
 
-use half::f16;
+use core::fmt;
 
-use super::{
-    decode_config, expected_tensors, header_size, Dtype, TensorId, TensorSpec, CHECKSUM_START,
-    CONFIG_OFFSET, CONFIG_SIZE, ENTRY_SIZE, FORMAT_VERSION, MAGIC, MAX_TENSORS, TABLE_OFFSET,
-    TENSOR_ALIGN,
-};
-use crate::checksum::crc32;
-use crate::config::{Config, Projector, MAX_LAYERS};
+use super::table::{locate, Header};
+use super::views::{GruLayer, Linear, MatF16, MatF32, Tensors};
+use super::TensorId;
+use crate::config::{Config, MAX_ACTIONS, MAX_LAYERS};
 use crate::error::BlobError;
-
-/// A row-major f16 matrix borrowed from the blob.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct MatF16<'a> {
-    pub data: &'a [f16],
-    pub rows: usize,
-    pub cols: usize,
-}
-
-impl<'a> MatF16<'a> {
-    pub const EMPTY: Self = MatF16 {
-        data: &[],
-        rows: 0,
-        cols: 0,
-    };
-
-    pub fn row(&self, r: usize) -> &'a [f16] {
-        &self.data[r * self.cols..(r + 1) * self.cols]
-    }
-
-    /// Rows `start..start + n` as a matrix of their own.
-    pub fn rows_slice(&self, start: usize, n: usize) -> MatF16<'a> {
-        MatF16 {
-            data: &self.data[start * self.cols..(start + n) * self.cols],
-            rows: n,
-            cols: self.cols,
-        }
-    }
-}
-
-/// A row-major f32 matrix borrowed from the blob.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct MatF32<'a> {
-    pub data: &'a [f32],
-    pub rows: usize,
-    pub cols: usize,
-}
-
-impl<'a> MatF32<'a> {
-    pub fn row(&self, r: usize) -> &'a [f32] {
-        &self.data[r * self.cols..(r + 1) * self.cols]
-    }
-}
-
-/// `y = W x + b`.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Linear<'a> {
-    pub weight: MatF16<'a>,
-    pub bias: &'a [f32],
-}
-
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct GruLayer<'a> {
-    pub w_ih: MatF16<'a>,
-    pub w_hh: MatF16<'a>,
-    pub b_ih: &'a [f32],
-    pub b_hh: &'a [f32],
-}
-
-impl GruLayer<'_> {
-    const EMPTY: Self = GruLayer {
-        w_ih: MatF16::EMPTY,
-        w_hh: MatF16::EMPTY,
-        b_ih: &[],
-        b_hh: &[],
-    };
-}
-
-/// The projector's folded weights (weights/README.md, "Folding").
-#[derive(Clone, Copy, Debug)]
-pub(crate) enum ProjectorWeights<'a> {
-    CrossAttention {
-        scores: MatF32<'a>,
-        value: MatF16<'a>,
-    },
-    PureAttention {
-        scores: MatF32<'a>,
-    },
-    /// LPR and PCA are the same at run time: a linear map per token.
-    Patchwise {
-        reduce: Linear<'a>,
-    },
-    SelfAttention {
-        query: Linear<'a>,
-        key: Linear<'a>,
-        value: Linear<'a>,
-    },
-}
+use crate::projector::ProjectorWeights;
 
 /// A validated model: the config and borrowed views of every tensor.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy)]
 pub struct Model<'a> {
     pub(crate) config: Config,
     pub(crate) projector: ProjectorWeights<'a>,
@@ -113,23 +24,11 @@ pub struct Model<'a> {
     pub(crate) aux: Linear<'a>,
     pub(crate) value: Option<Linear<'a>>,
     pub(crate) actions: MatF32<'a>,
+    /// Bit `a` set: action `a` is a stop, `(0, 0)` in the action table. Decided once here,
+    /// so the step never compares velocities.
+    stop_actions: u64,
     checksum: u32,
     size: usize,
-}
-
-fn u16_at(b: &[u8], at: usize) -> u16 {
-    u16::from_le_bytes([b[at], b[at + 1]])
-}
-
-fn u32_at(b: &[u8], at: usize) -> usize {
-    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]]) as usize
-}
-
-/// One tensor's bytes, checked against its spec.
-#[derive(Clone, Copy)]
-struct Located<'a> {
-    spec: TensorSpec,
-    bytes: &'a [u8],
 }
 
 impl<'a> Model<'a> {
@@ -137,203 +36,44 @@ impl<'a> Model<'a> {
     /// dtype, shape, offset, alignment and values. Nothing is read out of bounds and nothing
     /// panics, whatever the bytes.
     pub fn from_bytes(bytes: &'a [u8]) -> Result<Self, BlobError> {
-        if cfg!(target_endian = "big") {
-            return Err(BlobError::BigEndianTarget);
-        }
-        let min = header_size(0);
-        if bytes.len() < min {
-            return Err(BlobError::TooShort {
-                needed: min,
-                got: bytes.len(),
-            });
-        }
-        if bytes[..8] != MAGIC {
-            return Err(BlobError::BadMagic);
-        }
-        let version = u16_at(bytes, 8);
-        if version != FORMAT_VERSION {
-            return Err(BlobError::UnsupportedVersion(version));
-        }
-        let declared = u32_at(bytes, 12);
-        if declared != bytes.len() {
-            return Err(BlobError::SizeMismatch {
-                declared,
-                actual: bytes.len(),
-            });
-        }
-        let stored = u32_at(bytes, 16) as u32;
-        let computed = crc32(&bytes[CHECKSUM_START..]);
-        if stored != computed {
-            return Err(BlobError::ChecksumMismatch { stored, computed });
-        }
-        if !(bytes.as_ptr() as usize).is_multiple_of(4) {
-            return Err(BlobError::MisalignedBase);
-        }
-        let mut record = [0u8; CONFIG_SIZE];
-        record.copy_from_slice(&bytes[CONFIG_OFFSET..CONFIG_OFFSET + CONFIG_SIZE]);
-        let config = decode_config(&record)?;
-        let expected = expected_tensors(&config);
-        let expected = expected.as_slice();
+        let header = Header::parse(bytes)?;
+        let tensors = locate(bytes, &header.config)?;
+        Self::from_tensors(header, &tensors, bytes.len())
+    }
 
-        let count = u32_at(bytes, TABLE_OFFSET);
-        if count > MAX_TENSORS {
-            return Err(BlobError::BadHeaderSize {
-                declared: count,
-                expected: expected.len(),
-            });
-        }
-        let header = header_size(count);
-        let declared_header = u16_at(bytes, 10) as usize;
-        if declared_header != header {
-            return Err(BlobError::BadHeaderSize {
-                declared: declared_header,
-                expected: header,
-            });
-        }
-        if bytes.len() < header {
-            return Err(BlobError::TooShort {
-                needed: header,
-                got: bytes.len(),
-            });
-        }
-
-        let blank = Located {
-            spec: expected[0],
-            bytes: &[],
-        };
-        let mut found = [blank; MAX_TENSORS];
-        let mut seen = 0u64;
-        let mut prev_end = header;
-        for i in 0..count {
-            let at = TABLE_OFFSET + 4 + ENTRY_SIZE * i;
-            let id = TensorId(u16_at(bytes, at));
-            let dtype = bytes[at + 2];
-            if bytes[at + 3] != 0 {
-                return Err(BlobError::NonZeroReserved { offset: at + 3 });
-            }
-            let (rows, cols) = (u32_at(bytes, at + 4), u32_at(bytes, at + 8));
-            let (offset, len) = (u32_at(bytes, at + 12), u32_at(bytes, at + 16));
-            let Some(slot) = expected.iter().position(|s| s.id == id) else {
-                return Err(BlobError::UnknownTensor { id: id.0 });
-            };
-            if seen & (1 << slot) != 0 {
-                return Err(BlobError::DuplicateTensor(id));
-            }
-            seen |= 1 << slot;
-            let spec = expected[slot];
-            if dtype != spec.dtype as u8 {
-                return Err(BlobError::WrongDtype {
-                    tensor: id,
-                    expected: spec.dtype as u8,
-                    found: dtype,
-                });
-            }
-            if (rows, cols) != (spec.rows, spec.cols) {
-                return Err(BlobError::WrongShape {
-                    tensor: id,
-                    expected: (spec.rows, spec.cols),
-                    found: (rows, cols),
-                });
-            }
-            if len != spec.bytes() {
-                return Err(BlobError::WrongLength {
-                    tensor: id,
-                    expected: spec.bytes(),
-                    found: len,
-                });
-            }
-            if offset % TENSOR_ALIGN != 0 {
-                return Err(BlobError::MisalignedTensor { tensor: id, offset });
-            }
-            if offset < prev_end {
-                return Err(BlobError::Overlap { tensor: id });
-            }
-            let end = match offset.checked_add(len) {
-                Some(end) if end <= bytes.len() => end,
-                _ => {
-                    return Err(BlobError::OutOfBounds {
-                        tensor: id,
-                        end: offset.saturating_add(len),
-                        size: bytes.len(),
-                    })
-                }
-            };
-            prev_end = end;
-            found[slot] = Located {
-                spec,
-                bytes: &bytes[offset..end],
-            };
-        }
-        if let Some(missing) = expected
-            .iter()
-            .enumerate()
-            .find(|(i, _)| seen & (1 << i) == 0)
-        {
-            return Err(BlobError::MissingTensor(missing.1.id));
-        }
-        for t in &found[..expected.len()] {
-            check_finite(t)?;
-        }
-        let get = |id: TensorId| found[expected.iter().position(|s| s.id == id).unwrap_or(0)];
-        let f16s = |id| mat_f16(get(id));
-        let f32s = |id| mat_f32(get(id));
-        let linear = |w, b| -> Result<Linear<'a>, BlobError> {
-            Ok(Linear {
-                weight: f16s(w)?,
-                bias: f32s(b)?.data,
-            })
-        };
-
-        let projector = match config.projector {
-            Projector::CrossAttention { .. } => ProjectorWeights::CrossAttention {
-                scores: f32s(TensorId::SCORE_VECTORS)?,
-                value: f16s(TensorId::VALUE_WEIGHT)?,
-            },
-            Projector::PureAttention { .. } => ProjectorWeights::PureAttention {
-                scores: f32s(TensorId::SCORE_VECTORS)?,
-            },
-            Projector::LinearPatchwise { .. } | Projector::Pca { .. } => {
-                ProjectorWeights::Patchwise {
-                    reduce: linear(TensorId::REDUCE_WEIGHT, TensorId::REDUCE_BIAS)?,
-                }
-            }
-            Projector::SelfAttention { .. } => ProjectorWeights::SelfAttention {
-                query: linear(TensorId::SAP_QUERY_WEIGHT, TensorId::SAP_QUERY_BIAS)?,
-                key: linear(TensorId::SAP_KEY_WEIGHT, TensorId::SAP_KEY_BIAS)?,
-                value: linear(TensorId::SAP_VALUE_WEIGHT, TensorId::SAP_VALUE_BIAS)?,
-            },
-        };
+    /// The typed views of the located tensors.
+    fn from_tensors(header: Header, t: &Tensors<'a>, size: usize) -> Result<Self, BlobError> {
+        let config = header.config;
         let mut gru = [GruLayer::EMPTY; MAX_LAYERS];
         for (layer, g) in gru.iter_mut().enumerate().take(config.num_layers) {
             *g = GruLayer {
-                w_ih: f16s(TensorId::gru_w_ih(layer))?,
-                w_hh: f16s(TensorId::gru_w_hh(layer))?,
-                b_ih: f32s(TensorId::gru_b_ih(layer))?.data,
-                b_hh: f32s(TensorId::gru_b_hh(layer))?.data,
+                w_ih: t.mat_f16(TensorId::gru_w_ih(layer))?,
+                w_hh: t.mat_f16(TensorId::gru_w_hh(layer))?,
+                b_ih: t.bias(TensorId::gru_b_ih(layer))?,
+                b_hh: t.bias(TensorId::gru_b_hh(layer))?,
             };
         }
         let value = if config.has_value_head {
-            Some(linear(
-                TensorId::VALUE_HEAD_WEIGHT,
-                TensorId::VALUE_HEAD_BIAS,
-            )?)
+            Some(t.linear(TensorId::VALUE_HEAD_WEIGHT, TensorId::VALUE_HEAD_BIAS)?)
         } else {
             None
         };
+        let actions = t.mat_f32(TensorId::ACTIONS)?;
         Ok(Model {
             config,
-            projector,
-            out: linear(TensorId::OUT_WEIGHT, TensorId::OUT_BIAS)?,
-            odom: linear(TensorId::ODOM_WEIGHT, TensorId::ODOM_BIAS)?,
-            action_embedding: f16s(TensorId::ACTION_EMBEDDING)?,
-            goal: linear(TensorId::GOAL_WEIGHT, TensorId::GOAL_BIAS)?,
+            projector: config.projector.weights(t)?,
+            out: t.linear(TensorId::OUT_WEIGHT, TensorId::OUT_BIAS)?,
+            odom: t.linear(TensorId::ODOM_WEIGHT, TensorId::ODOM_BIAS)?,
+            action_embedding: t.mat_f16(TensorId::ACTION_EMBEDDING)?,
+            goal: t.linear(TensorId::GOAL_WEIGHT, TensorId::GOAL_BIAS)?,
             gru,
-            policy: linear(TensorId::POLICY_WEIGHT, TensorId::POLICY_BIAS)?,
-            aux: linear(TensorId::AUX_WEIGHT, TensorId::AUX_BIAS)?,
+            policy: t.linear(TensorId::POLICY_WEIGHT, TensorId::POLICY_BIAS)?,
+            aux: t.linear(TensorId::AUX_WEIGHT, TensorId::AUX_BIAS)?,
             value,
-            actions: f32s(TensorId::ACTIONS)?,
-            checksum: stored,
-            size: bytes.len(),
+            stop_actions: stop_actions(&actions),
+            actions,
+            checksum: header.checksum,
+            size,
         })
     }
 
@@ -358,42 +98,128 @@ impl<'a> Model<'a> {
             (r[0], r[1])
         })
     }
-}
 
-fn check_finite(t: &Located<'_>) -> Result<(), BlobError> {
-    let bad = match t.spec.dtype {
-        // An f16 is Inf or NaN when all five exponent bits are set.
-        Dtype::F16 => t.bytes.chunks_exact(2).position(|c| c[1] & 0x7C == 0x7C),
-        Dtype::F32 => t
-            .bytes
-            .chunks_exact(4)
-            .position(|c| !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite()),
-    };
-    match bad {
-        Some(index) => Err(BlobError::NonFinite {
-            tensor: t.spec.id,
-            index,
-        }),
-        None => Ok(()),
+    /// Whether `action` is a stop, `(0, 0)` in the blob's action table: the paper's end of an
+    /// episode.
+    pub fn is_stop(&self, action: usize) -> bool {
+        action < MAX_ACTIONS && self.stop_actions & (1 << action) != 0
+    }
+
+    /// The first stop action of the table, if it has one.
+    pub fn stop_action(&self) -> Option<usize> {
+        (self.stop_actions != 0).then(|| self.stop_actions.trailing_zeros() as usize)
     }
 }
 
-fn mat_f16(t: Located<'_>) -> Result<MatF16<'_>, BlobError> {
-    // Alignment was checked (4-aligned base, 64-aligned offsets), so the cast cannot fail; the
-    // error path only guards against a bug, it is not reachable from input.
-    let data: &[f16] = bytemuck::try_cast_slice(t.bytes).map_err(|_| BlobError::MisalignedBase)?;
-    Ok(MatF16 {
-        data,
-        rows: t.spec.rows,
-        cols: t.spec.cols,
-    })
+// One bit per action.
+const _: () = assert!(MAX_ACTIONS <= 64);
+
+/// The stop actions of an action table (validated: at most `MAX_ACTIONS` rows).
+fn stop_actions(actions: &MatF32<'_>) -> u64 {
+    let mut mask = 0u64;
+    for a in 0..actions.rows.min(MAX_ACTIONS) {
+        if actions.row(a) == [0.0, 0.0] {
+            mask |= 1 << a;
+        }
+    }
+    mask
 }
 
-fn mat_f32(t: Located<'_>) -> Result<MatF32<'_>, BlobError> {
-    let data: &[f32] = bytemuck::try_cast_slice(t.bytes).map_err(|_| BlobError::MisalignedBase)?;
-    Ok(MatF32 {
-        data,
-        rows: t.spec.rows,
-        cols: t.spec.cols,
-    })
+/// The config, the sizes and the checksum; never the weights.
+impl fmt::Debug for Model<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Model")
+            .field("config", &self.config)
+            .field("blob_bytes", &self.size)
+            .field("checksum", &format_args!("{:#010x}", self.checksum))
+            .field("requirements", &self.requirements())
+            .field("stop_action", &self.stop_action())
+            .finish()
+    }
+}
+
+#[cfg(all(test, feature = "std"))]
+mod tests {
+    use std::format;
+    use std::vec::Vec;
+
+    use super::*;
+    use crate::blob::{expected_tensors, write, Dtype, TensorData};
+    use crate::config::{AttentionScore, Projector};
+
+    /// A small PAP blob whose action table is `actions`, every weight 0.01; 4-aligned.
+    fn blob(actions: &[[f32; 2]]) -> Vec<u32> {
+        let config = Config {
+            tokens: 6,
+            embed_dim: 8,
+            visual_dim: 12,
+            odom_dim: 4,
+            num_actions: actions.len(),
+            action_embed_dim: 3,
+            goal_dim: 4,
+            hidden_size: 5,
+            ..Config::paper(Projector::PureAttention {
+                queries: 2,
+                score: AttentionScore::Dot,
+            })
+        };
+        let tensors: Vec<_> = expected_tensors(&config)
+            .as_slice()
+            .iter()
+            .map(|s| {
+                let (rows, cols, n) = (s.rows, s.cols, s.rows * s.cols);
+                let data = match (s.id, s.dtype) {
+                    (TensorId::ACTIONS, _) => TensorData::F32 {
+                        rows,
+                        cols,
+                        values: actions.iter().flatten().copied().collect(),
+                    },
+                    (_, Dtype::F16) => TensorData::F16 {
+                        rows,
+                        cols,
+                        values: std::vec![half::f16::from_f32(0.01); n],
+                    },
+                    (_, Dtype::F32) => TensorData::F32 {
+                        rows,
+                        cols,
+                        values: std::vec![0.01; n],
+                    },
+                };
+                (s.id, data)
+            })
+            .collect();
+        let bytes = write(&config, &tensors).expect("a valid blob");
+        bytes
+            .chunks(4)
+            .map(|c| {
+                let mut w = [0u8; 4];
+                w[..c.len()].copy_from_slice(c);
+                u32::from_le_bytes(w)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn stop_actions_are_the_zero_rows_of_the_table() {
+        let words = blob(&[[0.2, 1.0], [0.0, 1.0], [0.0, 0.0], [0.4, 0.0], [-0.0, 0.0]]);
+        let model = Model::from_bytes(bytemuck::cast_slice(&words)).expect("loads");
+        let stops: Vec<usize> = (0..6).filter(|&a| model.is_stop(a)).collect();
+        assert_eq!(stops, [2, 4]);
+        assert_eq!(model.stop_action(), Some(2));
+        let words = blob(&[[0.2, 1.0], [0.0, 1.0]]);
+        let model = Model::from_bytes(bytemuck::cast_slice(&words)).expect("loads");
+        assert_eq!(model.stop_action(), None);
+        assert!(!model.is_stop(usize::MAX));
+    }
+
+    #[test]
+    fn debug_shows_the_config_and_checksum_not_the_weights() {
+        let words = blob(&[[0.0, 0.0], [0.2, 1.0]]);
+        let model = Model::from_bytes(bytemuck::cast_slice(&words)).expect("loads");
+        let shown = format!("{model:?}");
+        assert!(shown.contains("PureAttention"), "{shown}");
+        assert!(shown.contains(&format!("{:#010x}", model.checksum())), "{shown}");
+        assert!(!shown.contains("0.01"), "weights printed: {shown}");
+        assert!(shown.len() < 1000, "{} bytes: {shown}", shown.len());
+    }
 }

@@ -6,9 +6,10 @@ use std::vec::Vec;
 
 use half::f16;
 
+use super::field::{self, entry};
 use super::{
-    align_up, encode_config, expected_tensors, header_size, Dtype, TensorId, CHECKSUM_START,
-    CONFIG_OFFSET, CONFIG_SIZE, ENTRY_SIZE, FORMAT_VERSION, MAGIC, TABLE_OFFSET,
+    align_up, encode_config, entry_offset, expected_tensors, header_size, put, Dtype, TensorId,
+    CHECKSUM_START, FORMAT_VERSION, MAGIC,
 };
 use crate::checksum::crc32;
 use crate::config::Config;
@@ -70,13 +71,13 @@ pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<
     }
     let mut out = std::vec![0u8; total];
     let header = header_size(expected.len());
-    out[..8].copy_from_slice(&MAGIC);
-    out[8..10].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
-    out[10..12].copy_from_slice(&(header as u16).to_le_bytes());
-    out[12..16].copy_from_slice(&(total as u32).to_le_bytes());
-    let record: [u8; CONFIG_SIZE] = encode_config(config);
-    out[CONFIG_OFFSET..CONFIG_OFFSET + CONFIG_SIZE].copy_from_slice(&record);
-    out[TABLE_OFFSET..TABLE_OFFSET + 4].copy_from_slice(&(expected.len() as u32).to_le_bytes());
+    put(&mut out, field::MAGIC, &MAGIC);
+    put(&mut out, field::VERSION, &FORMAT_VERSION.to_le_bytes());
+    put(&mut out, field::HEADER_SIZE, &(header as u16).to_le_bytes());
+    put(&mut out, field::TOTAL_SIZE, &(total as u32).to_le_bytes());
+    put(&mut out, field::CONFIG, &encode_config(config));
+    let count = expected.len() as u32;
+    put(&mut out, field::TENSOR_COUNT, &count.to_le_bytes());
     let mut offset = align_up(header);
     for (i, spec) in expected.iter().enumerate() {
         let data = tensors
@@ -106,13 +107,27 @@ pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<
                 found: data.len() * size,
             });
         }
-        let at = TABLE_OFFSET + 4 + ENTRY_SIZE * i;
-        out[at..at + 2].copy_from_slice(&spec.id.0.to_le_bytes());
-        out[at + 2] = spec.dtype as u8;
-        out[at + 4..at + 8].copy_from_slice(&(spec.rows as u32).to_le_bytes());
-        out[at + 8..at + 12].copy_from_slice(&(spec.cols as u32).to_le_bytes());
-        out[at + 12..at + 16].copy_from_slice(&(offset as u32).to_le_bytes());
-        out[at + 16..at + 20].copy_from_slice(&(spec.bytes() as u32).to_le_bytes());
+        let at = entry_offset(i);
+        let range = |r: core::ops::Range<usize>| at + r.start..at + r.end;
+        put(&mut out, range(entry::ID), &spec.id.0.to_le_bytes());
+        out[at + entry::DTYPE] = spec.dtype as u8;
+        put(
+            &mut out,
+            range(entry::ROWS),
+            &(spec.rows as u32).to_le_bytes(),
+        );
+        put(
+            &mut out,
+            range(entry::COLS),
+            &(spec.cols as u32).to_le_bytes(),
+        );
+        put(
+            &mut out,
+            range(entry::OFFSET),
+            &(offset as u32).to_le_bytes(),
+        );
+        let len = spec.bytes() as u32;
+        put(&mut out, range(entry::LENGTH), &len.to_le_bytes());
         let dst = &mut out[offset..offset + spec.bytes()];
         match data {
             TensorData::F16 { values, .. } => {
@@ -129,6 +144,6 @@ pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<
         offset = align_up(offset + spec.bytes());
     }
     let crc = crc32(&out[CHECKSUM_START..]);
-    out[16..20].copy_from_slice(&crc.to_le_bytes());
+    put(&mut out, field::CHECKSUM, &crc.to_le_bytes());
     Ok(out)
 }

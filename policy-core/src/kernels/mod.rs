@@ -6,16 +6,18 @@
 //! slices; the callers (the model) guarantee the shapes, and every kernel clamps to the given
 //! lengths instead of reading past them.
 
-pub mod exp;
+pub(crate) mod exp;
 #[cfg(target_arch = "x86_64")]
 mod gemm_x86;
 #[cfg(target_arch = "x86_64")]
 mod gemv_x86;
 #[cfg(target_arch = "x86_64")]
 mod pool_x86;
-pub mod portable;
+pub(crate) mod portable;
+#[cfg(test)]
+mod tests;
 #[cfg(target_arch = "x86_64")]
-pub mod x86;
+pub(crate) mod x86;
 
 use half::f16;
 
@@ -59,7 +61,9 @@ pub fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
     portable::dot_f32(a, b)
 }
 
-/// `y = s * y + a * x`: the rescaled accumulation of an online softmax.
+/// `y = s * y + a * x`: the rescaled accumulation of an online softmax, one token at a time;
+/// the model uses [`pool`], tested against this.
+#[cfg(test)]
 #[inline]
 pub fn scale_add(y: &mut [f32], s: f32, a: f32, x: &[f32]) {
     #[cfg(target_arch = "x86_64")]

@@ -74,47 +74,6 @@ pub fn gemv(w: &[f16], rows: usize, cols: usize, x: &[f32], bias: &[f32], y: &mu
     unsafe { super::gemv_x86::gemv(w, rows, cols, x, bias, y) }
 }
 
-/// `sum w[i] x[i]` with f16 `w`.
-pub fn dot_f16(w: &[f16], x: &[f32]) -> f32 {
-    if !available() {
-        return portable::dot_f16(w, x);
-    }
-    let n = w.len().min(x.len());
-    // SAFETY: features detected; both slices are cut to the common length.
-    unsafe { dot_f16_avx2(&w[..n], &x[..n]) }
-}
-
-#[target_feature(enable = "avx2,fma,f16c")]
-unsafe fn dot_f16_avx2(w: &[f16], x: &[f32]) -> f32 {
-    // SAFETY: the safe wrapper checked the CPU features and cut every slice to the
-    // lengths used below; all pointer offsets stay below those lengths.
-    unsafe {
-        let n = w.len().min(x.len());
-        let (wp, xp) = (w.as_ptr() as *const u16, x.as_ptr());
-        let mut a0 = _mm256_setzero_ps();
-        let mut a1 = _mm256_setzero_ps();
-        let mut i = 0;
-        while i + 16 <= n {
-            let w0 = _mm256_cvtph_ps(_mm_loadu_si128(wp.add(i) as *const __m128i));
-            let w1 = _mm256_cvtph_ps(_mm_loadu_si128(wp.add(i + 8) as *const __m128i));
-            a0 = _mm256_fmadd_ps(w0, _mm256_loadu_ps(xp.add(i)), a0);
-            a1 = _mm256_fmadd_ps(w1, _mm256_loadu_ps(xp.add(i + 8)), a1);
-            i += 16;
-        }
-        while i + 8 <= n {
-            let w0 = _mm256_cvtph_ps(_mm_loadu_si128(wp.add(i) as *const __m128i));
-            a0 = _mm256_fmadd_ps(w0, _mm256_loadu_ps(xp.add(i)), a0);
-            i += 8;
-        }
-        let mut s = hsum(_mm256_add_ps(a0, a1));
-        while i < n {
-            s += w[i].to_f32() * x[i];
-            i += 1;
-        }
-        s
-    }
-}
-
 pub fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
     if !available() {
         return portable::dot_f32(a, b);
@@ -156,6 +115,8 @@ unsafe fn dot_f32_avx2(a: &[f32], b: &[f32]) -> f32 {
     }
 }
 
+/// The reference `pool` is tested against (token by token, bit for bit).
+#[cfg(test)]
 pub fn scale_add(y: &mut [f32], s: f32, a: f32, x: &[f32]) {
     if !available() {
         return portable::scale_add(y, s, a, x);
@@ -165,6 +126,7 @@ pub fn scale_add(y: &mut [f32], s: f32, a: f32, x: &[f32]) {
     unsafe { scale_add_avx2(&mut y[..n], s, a, &x[..n]) }
 }
 
+#[cfg(test)]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn scale_add_avx2(y: &mut [f32], s: f32, a: f32, x: &[f32]) {
     // SAFETY: the safe wrapper checked the CPU features and cut every slice to the

@@ -11,117 +11,208 @@
 //! pass over it. The arithmetic is exactly that of token by token, so a frame gives the same
 //! bits however it is chunked.
 
-use crate::blob::{MatF16, MatF32};
-use crate::config::{Config, Projector};
+use core::fmt;
+
+use super::{check_readouts, Kind, KindRecord, ProjectorWeights, Stream};
+use crate::blob::{Dtype, MatF16, MatF32, TensorId, TensorList, Tensors};
+use crate::config::{Config, Projector, MAX_HEADS};
+use crate::error::{BlobError, ConfigError};
 use crate::kernels;
 
 /// Tokens per block.
 pub(crate) const BLOCK: usize = 8;
 
-fn dims(c: &Config) -> (usize, usize) {
-    match c.projector {
-        Projector::CrossAttention { queries, heads } => (queries, heads),
-        _ => (0, 0),
+/// CAP's parameters: K learned queries, multi-head cross-attention, values pooled.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct CrossAttention {
+    pub queries: usize,
+    pub heads: usize,
+}
+
+impl From<CrossAttention> for Projector {
+    fn from(k: CrossAttention) -> Self {
+        Projector::CrossAttention {
+            queries: k.queries,
+            heads: k.heads,
+        }
     }
 }
 
-/// Work length: see [`split`].
-pub(crate) fn work_len(queries: usize, heads: usize, embed_dim: usize) -> usize {
-    queries * heads * (2 + BLOCK + embed_dim)
+impl Kind for CrossAttention {
+    const CODE: u8 = 1;
+    const NAME: &'static str = "cap";
+
+    /// K x E pooled values.
+    fn bottleneck(&self, c: &Config) -> usize {
+        self.queries * c.embed_dim
+    }
+
+    /// See [`split`].
+    fn work_len(&self, c: &Config) -> usize {
+        self.queries * self.heads * (2 + BLOCK + c.embed_dim)
+    }
+
+    fn validate(&self, c: &Config) -> Result<(), ConfigError> {
+        check_readouts("queries", self.queries)?;
+        if self.heads == 0 || self.heads > MAX_HEADS {
+            return Err(ConfigError::OutOfRange {
+                field: "heads",
+                value: self.heads,
+                max: MAX_HEADS,
+            });
+        }
+        if !c.embed_dim.is_multiple_of(self.heads) {
+            return Err(ConfigError::HeadsDoNotDivide {
+                embed_dim: c.embed_dim,
+                heads: self.heads,
+            });
+        }
+        Ok(())
+    }
+
+    fn tensors(&self, c: &Config, list: &mut TensorList) {
+        let (pairs, e) = (self.queries * self.heads, c.embed_dim);
+        list.push(TensorId::SCORE_VECTORS, Dtype::F32, pairs, e);
+        list.push(TensorId::VALUE_WEIGHT, Dtype::F16, e, e);
+    }
+
+    fn encode(&self) -> KindRecord {
+        KindRecord {
+            heads: self.heads,
+            ..KindRecord::readouts(self.queries)
+        }
+    }
+
+    fn decode(r: &KindRecord) -> Result<Self, ConfigError> {
+        r.expect_no_qk_dim()?;
+        Ok(CrossAttention {
+            queries: r.readouts,
+            heads: r.heads,
+        })
+    }
+
+    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<ProjectorWeights<'a>, BlobError> {
+        Ok(ProjectorWeights::CrossAttention(Weights {
+            queries: self.queries,
+            heads: self.heads,
+            scores: t.mat_f32(TensorId::SCORE_VECTORS)?,
+            value: t.mat_f16(TensorId::VALUE_WEIGHT)?,
+        }))
+    }
+
+    fn describe(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let CrossAttention { queries, heads } = self;
+        write!(
+            f,
+            "CAP (cross-attention pooling), K={queries}, heads={heads}"
+        )
+    }
+}
+
+/// CAP's folded weights: the score vectors `u_kh` (rows query-major) and `W_v`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Weights<'a> {
+    pub queries: usize,
+    pub heads: usize,
+    pub scores: MatF32<'a>,
+    pub value: MatF16<'a>,
 }
 
 /// Work layout: `max[R] | sum[R] | score[R * BLOCK] | pooled[R * E]`, R = queries x heads,
 /// score pair-major, pooled head-major (`h * queries + q`), so one head's pooled tokens are
 /// contiguous for the value projection.
-fn split<'a>(
-    c: &Config,
-    work: &'a mut [f32],
-) -> (&'a mut [f32], &'a mut [f32], &'a mut [f32], &'a mut [f32]) {
-    let (k, h) = dims(c);
-    let r = k * h;
-    let (max, rest) = work.split_at_mut(r);
-    let (sum, rest) = rest.split_at_mut(r);
-    let (score, pooled) = rest.split_at_mut(r * BLOCK);
+fn split(work: &mut [f32], pairs: usize) -> (&mut [f32], &mut [f32], &mut [f32], &mut [f32]) {
+    let (max, rest) = work.split_at_mut(pairs);
+    let (sum, rest) = rest.split_at_mut(pairs);
+    let (score, pooled) = rest.split_at_mut(pairs * BLOCK);
     (max, sum, score, pooled)
 }
 
-pub(super) fn begin(c: &Config, work: &mut [f32]) {
-    let (max, sum, _, pooled) = split(c, work);
-    max.fill(f32::NEG_INFINITY);
-    sum.fill(0.0);
-    pooled.fill(0.0);
-}
-
-/// Folds whole tokens (`tokens.len()` a multiple of E, checked by the caller) into the frame.
-pub(super) fn push_tokens(c: &Config, scores: &MatF32<'_>, tokens: &[f32], work: &mut [f32]) {
-    let e = c.embed_dim;
-    if e == 0 {
-        return;
+impl Stream for Weights<'_> {
+    fn begin(&self, work: &mut [f32]) {
+        let (max, sum, _, pooled) = split(work, self.queries * self.heads);
+        max.fill(f32::NEG_INFINITY);
+        sum.fill(0.0);
+        pooled.fill(0.0);
     }
-    for block in tokens.chunks(BLOCK * e) {
-        push_block(c, scores, block, work);
-    }
-}
 
-fn push_block(c: &Config, scores: &MatF32<'_>, block: &[f32], work: &mut [f32]) {
-    let (queries, heads) = dims(c);
-    let e = c.embed_dim;
-    let n = block.len() / e;
-    let (max, sum, score, pooled) = split(c, work);
-    let pairs = queries * heads;
-    // score[r * n + t] = u_r . F_t
-    kernels::scores(&scores.data[..pairs * e], block, e, &mut score[..pairs * n]);
-    for q in 0..queries {
-        for h in 0..heads {
-            let r = q * heads + h;
-            // Token by token, as a stream would: each token either raises the max (the old
-            // terms shrink by exp(m_old - s), zero on the first token; its weight is 1) or is
-            // weighted by exp(s - m). The exponents first, then all exps at once (each value
-            // the same wherever it sits in the block), then the sums in order.
-            let (mut arg, mut raises) = ([0f32; BLOCK], [false; BLOCK]);
-            let mut m = max[r];
-            for t in 0..n {
-                let s = score[r * n + t];
-                raises[t] = s > m;
-                arg[t] = if raises[t] { m - s } else { s - m };
-                m = m.max(s);
+    /// Folds whole tokens (`tokens.len()` a multiple of E, checked by the caller).
+    fn push(&self, c: &Config, _index: usize, tokens: &[f32], _: &mut [f32], work: &mut [f32]) {
+        let e = c.embed_dim;
+        if e == 0 {
+            return;
+        }
+        for block in tokens.chunks(BLOCK * e) {
+            self.push_block(e, block, work);
+        }
+    }
+
+    fn finish(&self, c: &Config, bottleneck: &mut [f32], work: &mut [f32]) {
+        let (k, heads) = (self.queries, self.heads);
+        let e = c.embed_dim;
+        let hd = e / heads.max(1);
+        let (_, sum, _, pooled) = split(work, k * heads);
+        for q in 0..k {
+            for h in 0..heads {
+                let inv = 1.0 / sum[q * heads + h];
+                let g = &mut pooled[(h * k + q) * e..(h * k + q + 1) * e];
+                g.iter_mut().for_each(|x| *x *= inv);
             }
-            kernels::exp_shifted(&mut arg[..n], 0.0);
-            let (mut shrink, mut weight) = ([1f32; BLOCK], [0f32; BLOCK]);
-            for t in 0..n {
-                if raises[t] {
-                    shrink[t] = arg[t];
-                    weight[t] = 1.0;
-                    sum[r] = sum[r] * shrink[t] + 1.0;
-                } else {
-                    weight[t] = arg[t];
-                    sum[r] += weight[t];
+        }
+        // Head h of query q: W_v[h rows] (hd x E) times the pooled token of (q, h), written to
+        // bottleneck[q * E + h * hd..]; one head's block of W_v against all queries at once.
+        for h in 0..heads {
+            let block = self.value.rows_slice(h * hd, hd);
+            let g = &pooled[h * k * e..(h + 1) * k * e];
+            kernels::gemm(block.data, hd, e, g, k, &[], &mut bottleneck[h * hd..], e);
+        }
+    }
+}
+
+impl Weights<'_> {
+    fn push_block(&self, e: usize, block: &[f32], work: &mut [f32]) {
+        let (queries, heads) = (self.queries, self.heads);
+        let n = block.len() / e;
+        let pairs = queries * heads;
+        let (max, sum, score, pooled) = split(work, pairs);
+        // score[r * n + t] = u_r . F_t
+        kernels::scores(
+            &self.scores.data[..pairs * e],
+            block,
+            e,
+            &mut score[..pairs * n],
+        );
+        for q in 0..queries {
+            for h in 0..heads {
+                let r = q * heads + h;
+                // Token by token, as a stream would: each token either raises the max (the old
+                // terms shrink by exp(m_old - s), zero on the first token; its weight is 1) or
+                // is weighted by exp(s - m). The exponents first, then all exps at once (each
+                // value the same wherever it sits in the block), then the sums in order.
+                let (mut arg, mut raises) = ([0f32; BLOCK], [false; BLOCK]);
+                let mut m = max[r];
+                for t in 0..n {
+                    let s = score[r * n + t];
+                    raises[t] = s > m;
+                    arg[t] = if raises[t] { m - s } else { s - m };
+                    m = m.max(s);
                 }
+                kernels::exp_shifted(&mut arg[..n], 0.0);
+                let (mut shrink, mut weight) = ([1f32; BLOCK], [0f32; BLOCK]);
+                for t in 0..n {
+                    if raises[t] {
+                        shrink[t] = arg[t];
+                        weight[t] = 1.0;
+                        sum[r] = sum[r] * shrink[t] + 1.0;
+                    } else {
+                        weight[t] = arg[t];
+                        sum[r] += weight[t];
+                    }
+                }
+                max[r] = m;
+                let g = &mut pooled[(h * queries + q) * e..(h * queries + q + 1) * e];
+                kernels::pool(g, &shrink[..n], &weight[..n], block);
             }
-            max[r] = m;
-            let g = &mut pooled[(h * queries + q) * e..(h * queries + q + 1) * e];
-            kernels::pool(g, &shrink[..n], &weight[..n], block);
         }
-    }
-}
-
-pub(super) fn finish(c: &Config, value: &MatF16<'_>, bottleneck: &mut [f32], work: &mut [f32]) {
-    let (k, heads) = dims(c);
-    let e = c.embed_dim;
-    let hd = e / heads.max(1);
-    let (_, sum, _, pooled) = split(c, work);
-    for q in 0..k {
-        for h in 0..heads {
-            let inv = 1.0 / sum[q * heads + h];
-            let g = &mut pooled[(h * k + q) * e..(h * k + q + 1) * e];
-            g.iter_mut().for_each(|x| *x *= inv);
-        }
-    }
-    // Head h of query q: W_v[h rows] (hd x E) times the pooled token of (q, h), written to
-    // bottleneck[q * E + h * hd..]; one head's block of W_v against all queries at once.
-    for h in 0..heads {
-        let block = value.rows_slice(h * hd, hd);
-        let g = &pooled[h * k * e..(h + 1) * k * e];
-        kernels::gemm(block.data, hd, e, g, k, &[], &mut bottleneck[h * hd..], e);
     }
 }

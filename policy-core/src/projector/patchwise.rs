@@ -1,22 +1,47 @@
-//! LPR and PCA: a linear map E -> D applied to each token on its own (PCA's components with
-//! the centring folded into the bias), written token-major into the bottleneck.
+//! What LPR and PCA share at run time: a linear map E -> D applied to each token on its own
+//! (PCA's components with the centring folded into the bias), written token-major into the
+//! bottleneck.
 
-use crate::blob::Linear;
+use super::{ProjectorWeights, Stream};
+use crate::blob::{Linear, TensorId, Tensors};
+use crate::config::Config;
+use crate::error::BlobError;
 use crate::kernels;
 
-/// Tokens `index..` (whole tokens, `tokens.len()` a multiple of E) into their rows of the
-/// bottleneck, all at once (each weight converted once per four tokens).
-pub(super) fn push_tokens(
-    reduce: &Linear<'_>,
-    index: usize,
-    tokens: &[f32],
-    bottleneck: &mut [f32],
-) {
-    let (d, e) = (reduce.weight.rows, reduce.weight.cols);
-    if e == 0 {
-        return;
+/// The per-token map.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Weights<'a> {
+    pub reduce: Linear<'a>,
+}
+
+/// The weights of a patchwise kind: `proj.reduce_weight` and `proj.reduce_bias`.
+pub(super) fn weights<'a>(t: &Tensors<'a>) -> Result<ProjectorWeights<'a>, BlobError> {
+    Ok(ProjectorWeights::Patchwise(Weights {
+        reduce: t.linear(TensorId::REDUCE_WEIGHT, TensorId::REDUCE_BIAS)?,
+    }))
+}
+
+impl Stream for Weights<'_> {
+    /// Tokens `index..` (whole tokens, `tokens.len()` a multiple of E) into their rows of the
+    /// bottleneck, all at once (each weight converted once per four tokens).
+    fn push(
+        &self,
+        _: &Config,
+        index: usize,
+        tokens: &[f32],
+        bottleneck: &mut [f32],
+        _: &mut [f32],
+    ) {
+        let reduce = &self.reduce;
+        let (d, e) = (reduce.weight.rows, reduce.weight.cols);
+        if e == 0 {
+            return;
+        }
+        let n = tokens.len() / e;
+        let out = &mut bottleneck[index * d..(index + n) * d];
+        kernels::gemm(reduce.weight.data, d, e, tokens, n, reduce.bias, out, d);
     }
-    let n = tokens.len() / e;
-    let out = &mut bottleneck[index * d..(index + n) * d];
-    kernels::gemm(reduce.weight.data, d, e, tokens, n, reduce.bias, out, d);
+
+    /// Every token's values are final as soon as it is in.
+    fn finish(&self, _: &Config, _: &mut [f32], _: &mut [f32]) {}
 }

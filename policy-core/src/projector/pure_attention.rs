@@ -2,8 +2,12 @@
 //! representation. Scores stream in (one per query per token) straight into the bottleneck,
 //! which is the K x P map itself; the softmax normalises each map when the frame is complete.
 
-use crate::blob::MatF32;
+use core::fmt;
+
+use super::{check_readouts, Kind, KindRecord, ProjectorWeights, Stream};
+use crate::blob::{Dtype, MatF32, TensorId, TensorList, Tensors};
 use crate::config::{AttentionScore, Config, Projector};
+use crate::error::{BlobError, ConfigError};
 use crate::kernels;
 use crate::math::{softmax, sqrt};
 
@@ -13,45 +17,141 @@ const NORM_EPS: f32 = 1e-8;
 /// Tokens scored per call of the score kernel.
 pub(crate) const BLOCK: usize = 8;
 
-/// Scores tokens `index..` (whole tokens) into their columns of the maps; `work` holds one
-/// block of scores (`queries x BLOCK`).
-pub(super) fn push_tokens(
-    c: &Config,
-    scores: &MatF32<'_>,
-    index: usize,
-    tokens: &[f32],
-    bottleneck: &mut [f32],
-    work: &mut [f32],
-) {
-    let Projector::PureAttention { queries, score } = c.projector else {
-        return;
-    };
-    let e = c.embed_dim;
-    if e == 0 {
-        return;
-    }
-    for (b, block) in tokens.chunks(BLOCK * e).enumerate() {
-        let n = block.len() / e;
-        let out = &mut work[..queries * n];
-        kernels::scores(&scores.data[..queries * e], block, e, out);
-        for t in 0..n {
-            let inv_norm = match score {
-                AttentionScore::Dot => 1.0,
-                AttentionScore::Cosine => {
-                    let token = &block[t * e..(t + 1) * e];
-                    1.0 / sqrt(kernels::dot_f32(token, token)).max(NORM_EPS)
-                }
-            };
-            let p = index + b * BLOCK + t;
-            for q in 0..queries {
-                bottleneck[q * c.tokens + p] = out[q * n + t] * inv_norm;
-            }
+/// Bit 0 of the record's projector flags: the cosine score.
+const COSINE: u8 = 1;
+
+/// PAP's parameters: K single-head attention maps, no values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct PureAttention {
+    pub queries: usize,
+    pub score: AttentionScore,
+}
+
+impl From<PureAttention> for Projector {
+    fn from(k: PureAttention) -> Self {
+        Projector::PureAttention {
+            queries: k.queries,
+            score: k.score,
         }
     }
 }
 
-pub(super) fn finish(c: &Config, bottleneck: &mut [f32]) {
-    for map in bottleneck.chunks_exact_mut(c.tokens) {
-        softmax(map);
+impl Kind for PureAttention {
+    const CODE: u8 = 2;
+    const NAME: &'static str = "pap";
+    const FLAGS: u8 = COSINE;
+
+    /// K x P maps.
+    fn bottleneck(&self, c: &Config) -> usize {
+        self.queries * c.tokens
+    }
+
+    /// Raw scores go into the bottleneck; the work area holds one block of them.
+    fn work_len(&self, _: &Config) -> usize {
+        self.queries * BLOCK
+    }
+
+    fn validate(&self, _: &Config) -> Result<(), ConfigError> {
+        check_readouts("queries", self.queries)
+    }
+
+    fn tensors(&self, c: &Config, list: &mut TensorList) {
+        list.push(
+            TensorId::SCORE_VECTORS,
+            Dtype::F32,
+            self.queries,
+            c.embed_dim,
+        );
+    }
+
+    fn encode(&self) -> KindRecord {
+        KindRecord {
+            flags: match self.score {
+                AttentionScore::Dot => 0,
+                AttentionScore::Cosine => COSINE,
+            },
+            ..KindRecord::readouts(self.queries)
+        }
+    }
+
+    fn decode(r: &KindRecord) -> Result<Self, ConfigError> {
+        r.expect_one_head()?;
+        r.expect_no_qk_dim()?;
+        let score = if r.flags & COSINE != 0 {
+            AttentionScore::Cosine
+        } else {
+            AttentionScore::Dot
+        };
+        Ok(PureAttention {
+            queries: r.readouts,
+            score,
+        })
+    }
+
+    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<ProjectorWeights<'a>, BlobError> {
+        Ok(ProjectorWeights::PureAttention(Weights {
+            queries: self.queries,
+            score: self.score,
+            scores: t.mat_f32(TensorId::SCORE_VECTORS)?,
+        }))
+    }
+
+    fn describe(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let PureAttention { queries, score } = self;
+        write!(
+            f,
+            "PAP (pure attention projection), K={queries}, score={score:?}"
+        )
+    }
+}
+
+/// PAP's folded score vectors, one row per query.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Weights<'a> {
+    pub queries: usize,
+    pub score: AttentionScore,
+    pub scores: MatF32<'a>,
+}
+
+impl Stream for Weights<'_> {
+    /// Scores tokens `index..` (whole tokens) into their columns of the maps; `work` holds one
+    /// block of scores (`queries x BLOCK`).
+    fn push(
+        &self,
+        c: &Config,
+        index: usize,
+        tokens: &[f32],
+        bottleneck: &mut [f32],
+        work: &mut [f32],
+    ) {
+        let queries = self.queries;
+        let e = c.embed_dim;
+        if e == 0 {
+            return;
+        }
+        for (b, block) in tokens.chunks(BLOCK * e).enumerate() {
+            let n = block.len() / e;
+            let out = &mut work[..queries * n];
+            kernels::scores(&self.scores.data[..queries * e], block, e, out);
+            for t in 0..n {
+                let inv_norm = match self.score {
+                    AttentionScore::Dot => 1.0,
+                    AttentionScore::Cosine => {
+                        let token = &block[t * e..(t + 1) * e];
+                        1.0 / sqrt(kernels::dot_f32(token, token)).max(NORM_EPS)
+                    }
+                };
+                let p = index + b * BLOCK + t;
+                for q in 0..queries {
+                    bottleneck[q * c.tokens + p] = out[q * n + t] * inv_norm;
+                }
+            }
+        }
+    }
+
+    fn finish(&self, c: &Config, bottleneck: &mut [f32], _: &mut [f32]) {
+        for map in bottleneck.chunks_exact_mut(c.tokens) {
+            softmax(map);
+        }
     }
 }

@@ -3,76 +3,165 @@
 //! arrive one at a time, but only their projections are kept (P x (2d + value_dim)), never
 //! the frame itself.
 
-use crate::blob::Linear;
-use crate::config::{Config, Projector};
-use crate::kernels;
-use crate::math::softmax;
+use core::fmt;
 
-fn dims(c: &Config) -> (usize, usize) {
-    match c.projector {
-        Projector::SelfAttention { qk_dim, value_dim } => (qk_dim, value_dim),
-        _ => (0, 0),
-    }
-}
+use super::{check_readouts, Kind, KindRecord, ProjectorWeights, Stream};
+use crate::blob::{Dtype, Linear, TensorId, TensorList, Tensors};
+use crate::config::{Config, Projector, MAX_EMBED};
+use crate::error::{BlobError, ConfigError};
+use crate::kernels;
+use crate::math::{softmax, sqrt};
 
 /// Query rows scored at once in `finish`.
 pub(crate) const ROWS: usize = 4;
 
+/// SAP's parameters: the query/key width d and the values kept per token.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct SelfAttention {
+    pub qk_dim: usize,
+    pub value_dim: usize,
+}
+
+impl From<SelfAttention> for Projector {
+    fn from(k: SelfAttention) -> Self {
+        Projector::SelfAttention {
+            qk_dim: k.qk_dim,
+            value_dim: k.value_dim,
+        }
+    }
+}
+
+impl Kind for SelfAttention {
+    const CODE: u8 = 5;
+    const NAME: &'static str = "sap";
+    const STREAMS: bool = false;
+
+    /// P x value_dim, token-major.
+    fn bottleneck(&self, c: &Config) -> usize {
+        c.tokens * self.value_dim
+    }
+
+    /// Q and K (P x d each), V (P x value_dim), a few attention rows (P each); see [`split`].
+    fn work_len(&self, c: &Config) -> usize {
+        c.tokens * (2 * self.qk_dim + self.value_dim + ROWS)
+    }
+
+    fn validate(&self, _: &Config) -> Result<(), ConfigError> {
+        check_readouts("value_dim", self.value_dim)?;
+        if self.qk_dim == 0 || self.qk_dim > MAX_EMBED {
+            return Err(ConfigError::OutOfRange {
+                field: "qk_dim",
+                value: self.qk_dim,
+                max: MAX_EMBED,
+            });
+        }
+        Ok(())
+    }
+
+    fn tensors(&self, c: &Config, list: &mut TensorList) {
+        let (d, dv, e) = (self.qk_dim, self.value_dim, c.embed_dim);
+        list.push(TensorId::SAP_QUERY_WEIGHT, Dtype::F16, d, e);
+        list.push(TensorId::SAP_QUERY_BIAS, Dtype::F32, 1, d);
+        list.push(TensorId::SAP_KEY_WEIGHT, Dtype::F16, d, e);
+        list.push(TensorId::SAP_KEY_BIAS, Dtype::F32, 1, d);
+        list.push(TensorId::SAP_VALUE_WEIGHT, Dtype::F16, dv, e);
+        list.push(TensorId::SAP_VALUE_BIAS, Dtype::F32, 1, dv);
+    }
+
+    fn encode(&self) -> KindRecord {
+        KindRecord {
+            qk_dim: self.qk_dim,
+            ..KindRecord::readouts(self.value_dim)
+        }
+    }
+
+    fn decode(r: &KindRecord) -> Result<Self, ConfigError> {
+        r.expect_one_head()?;
+        Ok(SelfAttention {
+            qk_dim: r.qk_dim,
+            value_dim: r.readouts,
+        })
+    }
+
+    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<ProjectorWeights<'a>, BlobError> {
+        Ok(ProjectorWeights::SelfAttention(Weights {
+            qk_dim: self.qk_dim,
+            value_dim: self.value_dim,
+            query: t.linear(TensorId::SAP_QUERY_WEIGHT, TensorId::SAP_QUERY_BIAS)?,
+            key: t.linear(TensorId::SAP_KEY_WEIGHT, TensorId::SAP_KEY_BIAS)?,
+            value: t.linear(TensorId::SAP_VALUE_WEIGHT, TensorId::SAP_VALUE_BIAS)?,
+        }))
+    }
+
+    fn describe(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let SelfAttention { qk_dim, value_dim } = self;
+        write!(
+            f,
+            "SAP (self-attention pooling), d={qk_dim}, value_dim={value_dim}"
+        )
+    }
+}
+
+/// SAP's projections (the 1/sqrt(d) scale is applied at run time, in f32).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Weights<'a> {
+    pub qk_dim: usize,
+    pub value_dim: usize,
+    pub query: Linear<'a>,
+    pub key: Linear<'a>,
+    pub value: Linear<'a>,
+}
+
 /// Work layout: `Q[P x d] | K[P x d] | V[P x dv] | rows[ROWS x P]`.
 fn split<'a>(
-    c: &Config,
+    w: &Weights<'_>,
+    tokens: usize,
     work: &'a mut [f32],
 ) -> (&'a mut [f32], &'a mut [f32], &'a mut [f32], &'a mut [f32]) {
-    let (d, dv) = dims(c);
-    let p = c.tokens;
+    let (d, dv, p) = (w.qk_dim, w.value_dim, tokens);
     let (q, rest) = work.split_at_mut(p * d);
     let (k, rest) = rest.split_at_mut(p * d);
     let (v, row) = rest.split_at_mut(p * dv);
     (q, k, v, row)
 }
 
-/// Projects tokens `index..` (whole tokens) to their rows of Q, K and V, all tokens of the
-/// chunk against each weight matrix at once.
-pub(super) fn push_tokens(
-    c: &Config,
-    query: &Linear<'_>,
-    key: &Linear<'_>,
-    value: &Linear<'_>,
-    index: usize,
-    tokens: &[f32],
-    work: &mut [f32],
-) {
-    let (d, dv) = dims(c);
-    let e = c.embed_dim;
-    if e == 0 {
-        return;
+impl Stream for Weights<'_> {
+    /// Projects tokens `index..` (whole tokens) to their rows of Q, K and V, all tokens of the
+    /// chunk against each weight matrix at once.
+    fn push(&self, c: &Config, index: usize, tokens: &[f32], _: &mut [f32], work: &mut [f32]) {
+        let (d, dv) = (self.qk_dim, self.value_dim);
+        let e = c.embed_dim;
+        if e == 0 {
+            return;
+        }
+        let n = tokens.len() / e;
+        let (q, k, v, _) = split(self, c.tokens, work);
+        for (m, out, width) in [(&self.query, q, d), (&self.key, k, d), (&self.value, v, dv)] {
+            let out = &mut out[index * width..(index + n) * width];
+            kernels::gemm(m.weight.data, width, e, tokens, n, m.bias, out, width);
+        }
     }
-    let n = tokens.len() / e;
-    let (q, k, v, _) = split(c, work);
-    for (m, out, width) in [(query, q, d), (key, k, d), (value, v, dv)] {
-        let out = &mut out[index * width..(index + n) * width];
-        kernels::gemm(m.weight.data, width, e, tokens, n, m.bias, out, width);
-    }
-}
 
-pub(super) fn finish(c: &Config, bottleneck: &mut [f32], work: &mut [f32]) {
-    let (d, dv) = dims(c);
-    let p = c.tokens;
-    if d == 0 || dv == 0 || p == 0 {
-        return;
-    }
-    let (q, k, v, rows) = split(c, work);
-    let scale = 1.0 / crate::math::sqrt(d as f32);
-    // ROWS queries at a time against all keys (each key load feeds several queries).
-    for (b, outs) in bottleneck[..p * dv].chunks_mut(ROWS * dv).enumerate() {
-        let n = outs.len() / dv;
-        let qb = &q[b * ROWS * d..(b * ROWS + n) * d];
-        kernels::scores(qb, &k[..p * d], d, &mut rows[..n * p]);
-        for (row, out) in rows.chunks_exact_mut(p).zip(outs.chunks_exact_mut(dv)) {
-            row.iter_mut().for_each(|a| *a *= scale);
-            softmax(row);
-            out.fill(0.0);
-            kernels::pool(out, &[], row, &v[..p * dv]);
+    fn finish(&self, c: &Config, bottleneck: &mut [f32], work: &mut [f32]) {
+        let (d, dv) = (self.qk_dim, self.value_dim);
+        let p = c.tokens;
+        // No validated config has a zero width; the guard keeps `chunks_mut` from panicking.
+        if d == 0 || dv == 0 || p == 0 {
+            return;
+        }
+        let (q, k, v, rows) = split(self, p, work);
+        let scale = 1.0 / sqrt(d as f32);
+        // ROWS queries at a time against all keys (each key load feeds several queries).
+        for (b, outs) in bottleneck[..p * dv].chunks_mut(ROWS * dv).enumerate() {
+            let n = outs.len() / dv;
+            let qb = &q[b * ROWS * d..(b * ROWS + n) * d];
+            kernels::scores(qb, &k[..p * d], d, &mut rows[..n * p]);
+            for (row, out) in rows.chunks_exact_mut(p).zip(outs.chunks_exact_mut(dv)) {
+                row.iter_mut().for_each(|a| *a *= scale);
+                softmax(row);
+                out.fill(0.0);
+                kernels::pool(out, &[], row, &v[..p * dv]);
+            }
         }
     }
 }

@@ -11,8 +11,13 @@
 //! (u = 2^-24) per path, so two paths differ by at most `2 n u sum |w x|` (plus the rounding
 //! of each product, covered by the same bound).
 
+use std::vec::Vec;
+use std::{println, vec};
+
 use half::f16;
-use policy_core::kernels::{self, portable};
+
+use super::portable;
+use crate::kernels;
 
 /// SplitMix64.
 struct Rng(u64);
@@ -192,7 +197,7 @@ fn activation_inputs(rng: &mut Rng) -> Vec<f32> {
 
 #[test]
 fn exp_is_within_two_ulp_of_libm_and_matches_its_twin() {
-    use policy_core::kernels::exp;
+    use crate::kernels::exp;
     let mut rng = Rng(6);
     let x = activation_inputs(&mut rng);
     for shift in [0.0, 3.5] {
@@ -224,7 +229,7 @@ fn exp_is_within_two_ulp_of_libm_and_matches_its_twin() {
 
 #[test]
 fn sigmoid_and_tanh_match_libm() {
-    use policy_core::kernels::exp;
+    use crate::kernels::exp;
     let mut rng = Rng(7);
     let x = activation_inputs(&mut rng);
     let mut s = x.clone();

@@ -1,0 +1,213 @@
+//! The first two stages of reading a blob: the fixed header (magic, version, size, checksum,
+//! config record) and the tensor table, which locates every tensor the config implies and
+//! checks it against its spec. Nothing is read out of bounds and nothing panics, whatever
+//! the bytes.
+
+use super::field::{self, entry};
+use super::views::Tensors;
+use super::{
+    decode_config, entry_offset, expected_tensors, header_size, read_u16, read_u32, Dtype,
+    TensorId, TensorSpec, CHECKSUM_START, CONFIG_SIZE, FORMAT_VERSION, MAGIC, MAX_TENSORS,
+    TENSOR_ALIGN,
+};
+use crate::checksum::crc32;
+use crate::config::Config;
+use crate::error::BlobError;
+
+/// What the fixed header says, once it checked out.
+pub(super) struct Header {
+    pub config: Config,
+    pub checksum: u32,
+}
+
+impl Header {
+    /// Magic, version, declared size, checksum, base alignment and the config record.
+    pub fn parse(bytes: &[u8]) -> Result<Self, BlobError> {
+        if cfg!(target_endian = "big") {
+            return Err(BlobError::BigEndianTarget);
+        }
+        let min = header_size(0);
+        if bytes.len() < min {
+            return Err(BlobError::TooShort {
+                needed: min,
+                got: bytes.len(),
+            });
+        }
+        if bytes[field::MAGIC] != MAGIC {
+            return Err(BlobError::BadMagic);
+        }
+        let version = read_u16(bytes, field::VERSION);
+        if version != FORMAT_VERSION {
+            return Err(BlobError::UnsupportedVersion(version));
+        }
+        let declared = read_u32(bytes, field::TOTAL_SIZE);
+        if declared != bytes.len() {
+            return Err(BlobError::SizeMismatch {
+                declared,
+                actual: bytes.len(),
+            });
+        }
+        let stored = read_u32(bytes, field::CHECKSUM) as u32;
+        let computed = crc32(&bytes[CHECKSUM_START..]);
+        if stored != computed {
+            return Err(BlobError::ChecksumMismatch { stored, computed });
+        }
+        if !(bytes.as_ptr() as usize).is_multiple_of(4) {
+            return Err(BlobError::MisalignedBase);
+        }
+        let mut record = [0u8; CONFIG_SIZE];
+        record.copy_from_slice(&bytes[field::CONFIG]);
+        Ok(Header {
+            config: decode_config(&record)?,
+            checksum: stored,
+        })
+    }
+}
+
+/// One table entry, as stored.
+struct Entry {
+    id: TensorId,
+    dtype: u8,
+    rows: usize,
+    cols: usize,
+    offset: usize,
+    len: usize,
+}
+
+impl Entry {
+    /// Entry `i`; the caller checked the table lies inside `bytes`.
+    fn read(bytes: &[u8], i: usize) -> Result<Self, BlobError> {
+        let at = entry_offset(i);
+        let range = |r: core::ops::Range<usize>| at + r.start..at + r.end;
+        if bytes.get(at + entry::RESERVED) != Some(&0) {
+            return Err(BlobError::NonZeroReserved {
+                offset: at + entry::RESERVED,
+            });
+        }
+        Ok(Entry {
+            id: TensorId(read_u16(bytes, range(entry::ID))),
+            dtype: bytes.get(at + entry::DTYPE).copied().unwrap_or(0),
+            rows: read_u32(bytes, range(entry::ROWS)),
+            cols: read_u32(bytes, range(entry::COLS)),
+            offset: read_u32(bytes, range(entry::OFFSET)),
+            len: read_u32(bytes, range(entry::LENGTH)),
+        })
+    }
+
+    /// Checks the entry against its spec and returns the tensor's bytes; `prev_end` is where
+    /// the previous tensor (or the header) ended.
+    fn check<'a>(
+        &self,
+        spec: &TensorSpec,
+        bytes: &'a [u8],
+        prev_end: usize,
+    ) -> Result<&'a [u8], BlobError> {
+        let id = self.id;
+        if self.dtype != spec.dtype as u8 {
+            return Err(BlobError::WrongDtype {
+                tensor: id,
+                expected: spec.dtype as u8,
+                found: self.dtype,
+            });
+        }
+        if (self.rows, self.cols) != (spec.rows, spec.cols) {
+            return Err(BlobError::WrongShape {
+                tensor: id,
+                expected: (spec.rows, spec.cols),
+                found: (self.rows, self.cols),
+            });
+        }
+        if self.len != spec.bytes() {
+            return Err(BlobError::WrongLength {
+                tensor: id,
+                expected: spec.bytes(),
+                found: self.len,
+            });
+        }
+        if !self.offset.is_multiple_of(TENSOR_ALIGN) {
+            return Err(BlobError::MisalignedTensor {
+                tensor: id,
+                offset: self.offset,
+            });
+        }
+        if self.offset < prev_end {
+            return Err(BlobError::Overlap { tensor: id });
+        }
+        match self.offset.checked_add(self.len) {
+            Some(end) if end <= bytes.len() => Ok(&bytes[self.offset..end]),
+            _ => Err(BlobError::OutOfBounds {
+                tensor: id,
+                end: self.offset.saturating_add(self.len),
+                size: bytes.len(),
+            }),
+        }
+    }
+}
+
+/// Reads the tensor table: every tensor `config` implies exactly once, each checked against
+/// its spec and for finite values.
+pub(super) fn locate<'a>(bytes: &'a [u8], config: &Config) -> Result<Tensors<'a>, BlobError> {
+    let expected = expected_tensors(config);
+    let specs = expected.as_slice();
+    let count = read_u32(bytes, field::TENSOR_COUNT);
+    if count > MAX_TENSORS {
+        return Err(BlobError::BadHeaderSize {
+            declared: count,
+            expected: specs.len(),
+        });
+    }
+    let header = header_size(count);
+    let declared_header = read_u16(bytes, field::HEADER_SIZE) as usize;
+    if declared_header != header {
+        return Err(BlobError::BadHeaderSize {
+            declared: declared_header,
+            expected: header,
+        });
+    }
+    if bytes.len() < header {
+        return Err(BlobError::TooShort {
+            needed: header,
+            got: bytes.len(),
+        });
+    }
+    let mut found: [&'a [u8]; MAX_TENSORS] = [&[]; MAX_TENSORS];
+    let mut seen = 0u64;
+    let mut prev_end = header;
+    for i in 0..count {
+        let e = Entry::read(bytes, i)?;
+        let Some(slot) = expected.position(e.id) else {
+            return Err(BlobError::UnknownTensor { id: e.id.0 });
+        };
+        if seen & (1 << slot) != 0 {
+            return Err(BlobError::DuplicateTensor(e.id));
+        }
+        seen |= 1 << slot;
+        let tensor = e.check(&specs[slot], bytes, prev_end)?;
+        prev_end = e.offset + e.len;
+        found[slot] = tensor;
+    }
+    if let Some(missing) = specs.iter().enumerate().find(|(i, _)| seen & (1 << i) == 0) {
+        return Err(BlobError::MissingTensor(missing.1.id));
+    }
+    for (spec, bytes) in specs.iter().zip(&found) {
+        check_finite(spec, bytes)?;
+    }
+    Ok(Tensors::new(expected, found))
+}
+
+fn check_finite(spec: &TensorSpec, bytes: &[u8]) -> Result<(), BlobError> {
+    let bad = match spec.dtype {
+        // An f16 is Inf or NaN when all five exponent bits are set.
+        Dtype::F16 => bytes.chunks_exact(2).position(|c| c[1] & 0x7C == 0x7C),
+        Dtype::F32 => bytes
+            .chunks_exact(4)
+            .position(|c| !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite()),
+    };
+    match bad {
+        Some(index) => Err(BlobError::NonFinite {
+            tensor: spec.id,
+            index,
+        }),
+        None => Ok(()),
+    }
+}

@@ -1,0 +1,72 @@
+//! PCA: each token centred and projected on C fixed components; the centring is folded into
+//! a bias at export, so the run time is `patchwise`, shared with LPR.
+
+use core::fmt;
+
+use super::{check_readouts, patchwise, Kind, KindRecord, ProjectorWeights};
+use crate::blob::{Dtype, TensorId, TensorList, Tensors};
+use crate::config::{Config, Projector};
+use crate::error::{BlobError, ConfigError};
+
+/// PCA's parameter: C components per token.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Pca {
+    pub components: usize,
+}
+
+impl From<Pca> for Projector {
+    fn from(k: Pca) -> Self {
+        Projector::Pca {
+            components: k.components,
+        }
+    }
+}
+
+impl Kind for Pca {
+    const CODE: u8 = 4;
+    const NAME: &'static str = "pca";
+
+    /// P x C values, token-major.
+    fn bottleneck(&self, c: &Config) -> usize {
+        c.tokens * self.components
+    }
+
+    fn work_len(&self, _: &Config) -> usize {
+        0
+    }
+
+    fn validate(&self, _: &Config) -> Result<(), ConfigError> {
+        check_readouts("components", self.components)
+    }
+
+    /// The components, and `-components . mean` as the bias.
+    fn tensors(&self, c: &Config, list: &mut TensorList) {
+        list.push(
+            TensorId::REDUCE_WEIGHT,
+            Dtype::F16,
+            self.components,
+            c.embed_dim,
+        );
+        list.push(TensorId::REDUCE_BIAS, Dtype::F32, 1, self.components);
+    }
+
+    fn encode(&self) -> KindRecord {
+        KindRecord::readouts(self.components)
+    }
+
+    fn decode(r: &KindRecord) -> Result<Self, ConfigError> {
+        r.expect_one_head()?;
+        r.expect_no_qk_dim()?;
+        Ok(Pca {
+            components: r.readouts,
+        })
+    }
+
+    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<ProjectorWeights<'a>, BlobError> {
+        patchwise::weights(t)
+    }
+
+    fn describe(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "PCA, C={}", self.components)
+    }
+}
