@@ -218,7 +218,10 @@ mod tests {
         let model = Model::from_bytes(bytemuck::cast_slice(&words)).expect("loads");
         let shown = format!("{model:?}");
         assert!(shown.contains("PureAttention"), "{shown}");
-        assert!(shown.contains(&format!("{:#010x}", model.checksum())), "{shown}");
+        assert!(
+            shown.contains(&format!("{:#010x}", model.checksum())),
+            "{shown}"
+        );
         assert!(!shown.contains("0.01"), "weights printed: {shown}");
         assert!(shown.len() < 1000, "{} bytes: {shown}", shown.len());
     }
