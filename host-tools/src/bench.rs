@@ -70,7 +70,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Reads every byte once, as fast as one core can (the physical floor of a step).
 fn read_once(bytes: &[u8]) -> u64 {
     // Several far-apart streams with wide loads: the fastest plain read this core manages.
-    policy_core::kernels::xor_read(bytes)
+    policy_core::bench_support::read_floor(bytes)
 }
 
 pub struct Measured {
@@ -138,47 +138,32 @@ pub fn torch_step_ms(
     steps: usize,
 ) -> Result<f64, ToolError> {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/trainer_ref/bench_step.py");
-    let kind_args: Vec<String> = match config.projector {
+    let mut kind_args: Vec<String> = vec!["--kind".into(), config.projector.name().into()];
+    let params: Vec<(&str, String)> = match config.projector {
         Projector::CrossAttention { queries, heads } => vec![
-            "--kind".into(),
-            "cap".into(),
-            "--queries".into(),
-            queries.to_string(),
-            "--heads".into(),
-            heads.to_string(),
+            ("--queries", queries.to_string()),
+            ("--heads", heads.to_string()),
         ],
         Projector::PureAttention { queries, score } => vec![
-            "--kind".into(),
-            "pap".into(),
-            "--queries".into(),
-            queries.to_string(),
-            "--score".into(),
-            match score {
-                AttentionScore::Dot => "dot".into(),
-                AttentionScore::Cosine => "cosine".into(),
-            },
+            ("--queries", queries.to_string()),
+            (
+                "--score",
+                match score {
+                    AttentionScore::Dot => "dot".into(),
+                    AttentionScore::Cosine => "cosine".into(),
+                },
+            ),
         ],
-        Projector::LinearPatchwise { dim } => vec![
-            "--kind".into(),
-            "lpr".into(),
-            "--dim".into(),
-            dim.to_string(),
-        ],
-        Projector::Pca { components } => vec![
-            "--kind".into(),
-            "pca".into(),
-            "--components".into(),
-            components.to_string(),
-        ],
+        Projector::LinearPatchwise { dim } => vec![("--dim", dim.to_string())],
+        Projector::Pca { components } => vec![("--components", components.to_string())],
         Projector::SelfAttention { qk_dim, value_dim } => vec![
-            "--kind".into(),
-            "sap".into(),
-            "--qk-dim".into(),
-            qk_dim.to_string(),
-            "--value-dim".into(),
-            value_dim.to_string(),
+            ("--qk-dim", qk_dim.to_string()),
+            ("--value-dim", value_dim.to_string()),
         ],
     };
+    for (flag, value) in params {
+        kind_args.extend([flag.to_string(), value]);
+    }
     let out = Command::new(python)
         .arg(script)
         .args(&kind_args)

@@ -28,7 +28,7 @@ pub struct BenchArgs {
 
 pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
     if !a.json {
-        println!("backend: {:?}", policy_core::kernels::backend());
+        println!("backend: {:?}", policy_core::backend());
         println!(
             "{:<8} {:>11} {:>11} {:>12} {:>10} {:>10} {:>11} {:>9}",
             "config",
@@ -57,7 +57,7 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
                 json!({"config": name, "median_step_ms": m.step_ms, "read_weights_ms": m.read_ms,
                        "step_over_read": ratio, "blob_bytes": m.blob_bytes,
                        "min_step_ms": m.step_min_ms, "min_read_ms": m.read_min_ms,
-                       "backend": format!("{:?}", policy_core::kernels::backend()),
+                       "backend": format!("{:?}", policy_core::backend()),
                        "torch_eager_f32_ms": torch, "speedup_vs_torch": torch.map(|t| t / m.step_ms)})
             );
         } else {
