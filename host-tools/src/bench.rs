@@ -131,6 +131,24 @@ pub fn measure(config: &Config, steps: usize) -> Result<Measured, ToolError> {
 
 /// Median step time of PyTorch eager f32 on the same config, from `trainer_ref/bench_step.py`
 /// run by `python` (which must have torch).
+/// Fails with [`ToolError::TorchMissing`] when `python` cannot import torch, before any timing.
+pub fn check_torch(python: &Path) -> Result<(), ToolError> {
+    let out = Command::new(python)
+        .args(["-c", "import torch"])
+        .output()
+        .map_err(|source| ToolError::TorchSpawn {
+            python: python.to_path_buf(),
+            source,
+        })?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(ToolError::TorchMissing {
+            python: python.to_path_buf(),
+        })
+    }
+}
+
 pub fn torch_step_ms(
     python: &Path,
     name: &str,

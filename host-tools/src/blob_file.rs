@@ -1,15 +1,17 @@
 //! Blob and report files on disk: written atomically (temp file in the same folder, then
 //! rename), so a failed command leaves no partial file behind; read into 4-byte aligned memory,
-//! which `Model::from_bytes` needs.
+//! which `Model::from_bytes` needs; identified by the SHA-256 of their bytes.
 
-use std::path::Path;
+use std::io::Read;
+use std::path::{Path, PathBuf};
 
 use policy_core::{AlignedBuf, Model};
+use sha2::{Digest, Sha256};
 
 use crate::error::ToolError;
 
-/// Writes `bytes` to `path` atomically (temp file in the same folder, then rename).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ToolError> {
+/// The temp file `write_atomic` writes before renaming it to `path`.
+fn temp_path(path: &Path) -> PathBuf {
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -18,17 +20,54 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ToolError> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    std::fs::write(&tmp, bytes).map_err(|e| ToolError::io(&tmp, e))?;
+    dir.join(format!(".{name}.tmp{}", std::process::id()))
+}
+
+/// Writes `bytes` to `path` atomically (temp file in the same folder, then rename). Errors
+/// name `path`, the file the user asked for, not the temp file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ToolError> {
+    let output = |source| ToolError::Output {
+        path: path.to_path_buf(),
+        source,
+    };
+    if path.is_dir() {
+        return Err(output(std::io::ErrorKind::IsADirectory.into()));
+    }
+    let tmp = temp_path(path);
+    std::fs::write(&tmp, bytes).map_err(output)?;
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
-        ToolError::io(path, e)
+        output(e)
     })
+}
+
+/// Fails as `write_atomic` would, before a command does its work: a report or blob that cannot
+/// be written is known before the checks run, not after they printed PASS.
+pub fn check_writable(path: &Path) -> Result<(), ToolError> {
+    let output = |source| ToolError::Output {
+        path: path.to_path_buf(),
+        source,
+    };
+    if path.is_dir() {
+        return Err(output(std::io::ErrorKind::IsADirectory.into()));
+    }
+    let tmp = temp_path(path);
+    std::fs::write(&tmp, []).map_err(output)?;
+    let _ = std::fs::remove_file(&tmp);
+    Ok(())
+}
+
+/// Whether the file at `path` starts like a firmware blob (its magic bytes).
+pub fn looks_like_blob(path: &Path) -> bool {
+    let mut head = [0u8; 8];
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_exact(&mut head))
+        .is_ok_and(|()| head == policy_core::blob::MAGIC)
 }
 
 /// Reads a blob into memory aligned for in-place reading.
 pub fn read_blob(path: &Path) -> Result<AlignedBuf, ToolError> {
-    let bytes = std::fs::read(path).map_err(|e| ToolError::io(path, e))?;
+    let bytes = std::fs::read(path).map_err(|e| ToolError::input("blob", path, e))?;
     Ok(AlignedBuf::from_bytes(&bytes))
 }
 
@@ -38,4 +77,12 @@ pub fn load_model<'a>(blob: &'a AlignedBuf, path: &Path) -> Result<Model<'a>, To
         path: Some(path.to_path_buf()),
         error,
     })
+}
+
+/// A file's identity in reports: the SHA-256 of its bytes, lowercase hex.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }

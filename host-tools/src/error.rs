@@ -19,12 +19,45 @@ use crate::trainer_checkpoint::CheckpointError;
 #[derive(Debug, thiserror::Error)]
 pub enum ToolError {
     /// A file could not be read or written.
-    #[error("{}: {source}", .path.display())]
+    #[error("{}: {}", .path.display(), Reason(.source))]
     Io {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
+    /// An input file (`what`: blob, trace, config, checkpoint, ...) could not be read.
+    #[error("{what} {}: {}", .path.display(), Reason(.source))]
+    Input {
+        what: &'static str,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// An output the user named could not be written (named as given, not the temp file).
+    #[error("cannot write {}: {}", .path.display(), Reason(.source))]
+    Output {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// `-o` names one of the command's own inputs.
+    #[error(
+        "the output {} is the {what} {}: refusing to overwrite an input",
+        .output.display(),
+        .input.display()
+    )]
+    OutputIsInput {
+        output: PathBuf,
+        what: &'static str,
+        input: PathBuf,
+    },
+    /// `-o` names an existing file that is not a blob.
+    #[error(
+        "the output {} exists and is not a firmware blob: refusing to overwrite it \
+         (give --force to replace it)",
+        .path.display()
+    )]
+    OutputNotBlob { path: PathBuf },
     /// The agent's config.json.
     #[error("config: {}: {source}", .path.display())]
     Config {
@@ -37,6 +70,14 @@ pub enum ToolError {
     #[error("checkpoint: {}{source}", InFile(.path))]
     Checkpoint {
         path: Option<PathBuf>,
+        #[source]
+        source: Box<CheckpointError>,
+    },
+    /// The checkpoint does not fit the config: `summary` says first what differs.
+    #[error("checkpoint: {}{summary}\n{}", InFile(.path), Listed(.source))]
+    CheckpointMismatch {
+        path: Option<PathBuf>,
+        summary: String,
         #[source]
         source: Box<CheckpointError>,
     },
@@ -86,6 +127,19 @@ pub enum ToolError {
         #[source]
         source: std::io::Error,
     },
+    /// `bench --torch PYTHON`: that Python cannot import torch.
+    #[error(
+        "{} cannot import torch: create the Python environment with scripts/setup_venv.sh \
+         and pass --torch .venv/bin/python",
+        .python.display()
+    )]
+    TorchMissing { python: PathBuf },
+    /// `bench --only NAME` matches none of the configs.
+    #[error("--only {only} matches no config; the configs are: {}", .known.join(", "))]
+    NoBenchConfig {
+        only: String,
+        known: Vec<&'static str>,
+    },
     #[error("bench_step.py for {config} failed: {stderr}")]
     TorchFailed { config: String, stderr: String },
     #[error("bench_step.py output: {0}")]
@@ -102,12 +156,30 @@ impl ToolError {
         }
     }
 
+    /// The input `what` (blob, trace, config, ...) at `path` could not be read.
+    pub fn input(what: &'static str, path: &Path, source: std::io::Error) -> Self {
+        ToolError::Input {
+            what,
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+
     /// Names the file a checkpoint or blob error came from, where it does not say yet.
     pub fn in_file(self, file: &Path) -> Self {
         let named = |path: Option<PathBuf>| path.or_else(|| Some(file.to_path_buf()));
         match self {
             ToolError::Checkpoint { path, source } => ToolError::Checkpoint {
                 path: named(path),
+                source,
+            },
+            ToolError::CheckpointMismatch {
+                path,
+                summary,
+                source,
+            } => ToolError::CheckpointMismatch {
+                path: named(path),
+                summary,
                 source,
             },
             ToolError::Blob { path, error } => ToolError::Blob {
@@ -158,6 +230,39 @@ impl From<WireError> for ToolError {
 impl From<LinkError> for ToolError {
     fn from(e: LinkError) -> Self {
         ToolError::LinkRefused(e)
+    }
+}
+
+/// An I/O error in words a user acts on: a directory where a file is expected is called one.
+struct Reason<'a>(&'a std::io::Error);
+
+impl fmt::Display for Reason<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.0.kind() {
+            std::io::ErrorKind::IsADirectory => f.write_str("is a directory, expected a file"),
+            std::io::ErrorKind::NotFound => f.write_str("no such file or directory"),
+            _ => write!(f, "{}", self.0),
+        }
+    }
+}
+
+/// A checkpoint's mismatches one per line (other checkpoint errors as they are).
+struct Listed<'a>(&'a CheckpointError);
+
+impl fmt::Display for Listed<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.0 {
+            CheckpointError::Mismatch(list) => {
+                for (i, m) in list.iter().enumerate() {
+                    if i > 0 {
+                        writeln!(f)?;
+                    }
+                    write!(f, "  {m}")?;
+                }
+                Ok(())
+            }
+            other => write!(f, "{other}"),
+        }
     }
 }
 
@@ -226,7 +331,12 @@ mod tests {
             has_value: false,
         };
         match Trace::load(path, &dims) {
-            Err(ToolError::Io { path: p, source }) => {
+            Err(ToolError::Input {
+                what,
+                path: p,
+                source,
+            }) => {
+                assert_eq!(what, "trace");
                 assert_eq!(p, path);
                 assert_eq!(source.kind(), std::io::ErrorKind::NotFound);
             }

@@ -9,8 +9,9 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device, Tensor};
 use safetensors::tensor::{Dtype as StDtype, TensorView};
 
-use crate::vit::config::VitConfig;
-use crate::vit::{DenseTokens, Preprocess, VitError};
+use crate::vit::config::{preset_names, VitConfig};
+use crate::vit::weights_file::TensorMap;
+use crate::vit::{DenseTokens, Family, Preprocess, VitError};
 
 #[derive(Debug)]
 pub enum ExtractError {
@@ -19,6 +20,17 @@ pub enum ExtractError {
     Write {
         path: PathBuf,
         message: String,
+    },
+    /// No image could be decoded: nothing was written.
+    NoneReadable {
+        output: PathBuf,
+        failures: Vec<(PathBuf, String)>,
+    },
+    /// The checkpoint is of another size or family than the encoder named: `summary` says
+    /// what it looks like, `detail` is the loader's error.
+    WrongCheckpoint {
+        summary: String,
+        detail: Box<VitError>,
     },
     /// Features were written for the readable images; these could not be decoded.
     UnreadableImages {
@@ -35,6 +47,21 @@ impl fmt::Display for ExtractError {
             ExtractError::NoImages(p) => write!(f, "no PNG/JPEG images found in {p:?}"),
             ExtractError::Write { path, message } => {
                 write!(f, "writing {}: {message}", path.display())
+            }
+            ExtractError::NoneReadable { output, failures } => {
+                writeln!(
+                    f,
+                    "none of the {} image(s) could be read; nothing was written to {}:",
+                    failures.len(),
+                    output.display()
+                )?;
+                for (p, e) in failures {
+                    writeln!(f, "  {}: {e}", p.display())?;
+                }
+                Ok(())
+            }
+            ExtractError::WrongCheckpoint { summary, detail } => {
+                write!(f, "{summary}\n  details: {}", Abridged(detail))
             }
             ExtractError::UnreadableImages {
                 written,
@@ -61,6 +88,193 @@ impl std::error::Error for ExtractError {}
 impl From<VitError> for ExtractError {
     fn from(e: VitError) -> Self {
         ExtractError::Vit(e)
+    }
+}
+
+/// A loader error with its key lists cut to the first few.
+struct Abridged<'a>(&'a VitError);
+
+impl fmt::Display for Abridged<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let (what, layout, keys) = match self.0 {
+            VitError::MissingKeys { layout, keys } => ("missing", layout, keys),
+            VitError::UnknownKeys { layout, keys } => ("unknown", layout, keys),
+            other => return write!(f, "{other}"),
+        };
+        const SHOWN: usize = 6;
+        write!(
+            f,
+            "{layout} checkpoint: {} {what} key(s): {}",
+            keys.len(),
+            keys.iter()
+                .take(SHOWN)
+                .cloned()
+                .collect::<Vec<_>>()
+                .join(", ")
+        )?;
+        if keys.len() > SHOWN {
+            write!(f, ", ... ({} more)", keys.len() - SHOWN)?;
+        }
+        Ok(())
+    }
+}
+
+/// The encoder's config: the preset `encoder`, or the JSON `VitConfig` in `config`. The name
+/// must be a preset, or, with `config`, start with the config's family (`dinov2-tiny`).
+pub fn encoder_config(encoder: &str, config: Option<&Path>) -> Result<VitConfig, VitError> {
+    let Some(path) = config else {
+        return VitConfig::preset(encoder);
+    };
+    let bytes = std::fs::read(path).map_err(|e| {
+        let reason = match e.kind() {
+            std::io::ErrorKind::IsADirectory => "is a directory, expected a JSON file".into(),
+            std::io::ErrorKind::NotFound => "no such file".into(),
+            _ => e.to_string(),
+        };
+        VitError::Config(format!("{}: {reason}", path.display()))
+    })?;
+    if std::str::from_utf8(&bytes).is_err() {
+        return Err(VitError::Config(format!(
+            "{}: not UTF-8 text: a JSON VitConfig was expected",
+            path.display()
+        )));
+    }
+    let cfg = VitConfig::load(encoder, Some(path))?;
+    let family = cfg.family.name();
+    let preset = preset_names().contains(&encoder);
+    if !preset && !encoder.starts_with(&format!("{family}-")) {
+        return Err(VitError::Config(format!(
+            "unknown encoder `{encoder}`: name a preset ({}) or, with --config, a name that \
+             starts with its family (`{family}-...`)",
+            preset_names().join(", ")
+        )));
+    }
+    Ok(cfg)
+}
+
+/// What a checkpoint's tensors say about the model they belong to.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckpointShape {
+    pub depth: usize,
+    pub embed_dim: Option<usize>,
+    pub registers: usize,
+    /// Only when the key names leave no doubt.
+    pub family: Option<Family>,
+}
+
+impl CheckpointShape {
+    pub fn of(map: &TensorMap) -> Self {
+        let dims = |suffix: &str| {
+            map.iter()
+                .find(|(k, _)| k.ends_with(suffix))
+                .map(|(_, t)| t.dims().to_vec())
+        };
+        let mut blocks = std::collections::BTreeSet::new();
+        for key in map.keys() {
+            let parts: Vec<&str> = key.split('.').collect();
+            for w in parts.windows(2) {
+                if matches!(w[0], "blocks" | "layer" | "layers") {
+                    if let Ok(i) = w[1].parse::<usize>() {
+                        blocks.insert(i);
+                    }
+                }
+            }
+        }
+        let embed_dim = dims("cls_token")
+            .and_then(|d| d.last().copied())
+            .or_else(|| dims("norm.weight").and_then(|d| d.first().copied()));
+        let registers = dims("register_tokens")
+            .or_else(|| dims("storage_tokens"))
+            .and_then(|d| d.get(1).copied())
+            .unwrap_or(0);
+        let any = |needle: &str| map.keys().any(|k| k.contains(needle));
+        let family = if any("radio_model") || any("input_conditioner") {
+            Some(Family::Radio)
+        } else if any("rope") || any("storage_tokens") || any("embeddings.patch_embeddings.weight")
+        {
+            Some(Family::Dinov3)
+        } else if any("teacher_norms") {
+            Some(Family::Dune)
+        } else {
+            None
+        };
+        CheckpointShape {
+            depth: blocks.len(),
+            embed_dim,
+            registers,
+            family,
+        }
+    }
+
+    fn fits(&self, cfg: &VitConfig) -> bool {
+        self.depth == cfg.depth
+            && self.embed_dim.is_none_or(|e| e == cfg.embed_dim)
+            && self.registers == cfg.num_registers
+            && self.family.is_none_or(|f| f == cfg.family)
+    }
+
+    fn describe(&self) -> String {
+        let width = self
+            .embed_dim
+            .map_or("unknown width".to_string(), |e| format!("width {e}"));
+        let family = self
+            .family
+            .map_or(String::new(), |f| format!(", {} key names", f.name()));
+        format!(
+            "depth {}, {width}, {} register(s){family}",
+            self.depth, self.registers
+        )
+    }
+}
+
+/// Explains a checkpoint the encoder could not load when it looks like another size or family:
+/// what it has, what the encoder expects, and the presets that would fit.
+pub fn explain_load_error(
+    error: VitError,
+    weights: &Path,
+    encoder: &str,
+    cfg: &VitConfig,
+) -> ExtractError {
+    let keyed = matches!(
+        error,
+        VitError::MissingKeys { .. } | VitError::UnknownKeys { .. } | VitError::Shape { .. }
+    );
+    let Some(shape) = keyed
+        .then(|| crate::vit::weights_file::load(weights).ok())
+        .flatten()
+        .map(|map| CheckpointShape::of(&map))
+    else {
+        return ExtractError::Vit(error);
+    };
+    if shape.fits(cfg) {
+        return ExtractError::Vit(error);
+    }
+    let fitting: Vec<&str> = preset_names()
+        .into_iter()
+        .filter(|n| VitConfig::preset(n).is_ok_and(|c| shape.fits(&c)))
+        .collect();
+    let advice = if fitting.is_empty() {
+        "no preset has these sizes: give --config with the checkpoint's (a JSON VitConfig, \
+         like weights/vit/*_config.json)"
+            .to_string()
+    } else {
+        format!(
+            "give --encoder {} or a --config with the checkpoint's sizes",
+            fitting.join(" / ")
+        )
+    };
+    ExtractError::WrongCheckpoint {
+        summary: format!(
+            "{} looks like a different model than {encoder}: it has {}, {encoder} is {} with \
+             depth {}, width {}, {} register(s); {advice}",
+            weights.display(),
+            shape.describe(),
+            cfg.family.name(),
+            cfg.depth,
+            cfg.embed_dim,
+            cfg.num_registers
+        ),
+        detail: Box::new(error),
     }
 }
 
@@ -195,6 +409,11 @@ impl FeatureFile {
         Ok(())
     }
 
+    /// (tokens, summary tokens, patch grid) of every frame, once a batch was pushed.
+    pub fn shape(&self) -> Option<(usize, usize, (usize, usize))> {
+        self.shape
+    }
+
     /// The images whose features are held.
     pub fn images(&self) -> &[String] {
         &self.images
@@ -254,7 +473,12 @@ impl FeatureFile {
             "failed".into(),
             serde_json::to_string(&failed).unwrap_or_default(),
         );
-        safetensors::tensor::serialize_to_file(views, Some(meta), path)
-            .map_err(|e| werr(e.to_string()))
+        // Written as any file the user asks for: atomically, with the user's umask.
+        let bytes =
+            safetensors::tensor::serialize(views, Some(meta)).map_err(|e| werr(e.to_string()))?;
+        crate::blob_file::write_atomic(path, &bytes).map_err(|e| match e {
+            crate::error::ToolError::Output { source, .. } => werr(source.to_string()),
+            other => werr(other.to_string()),
+        })
     }
 }

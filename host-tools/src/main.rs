@@ -6,7 +6,8 @@ use host_tools::cmd;
 #[derive(Parser)]
 #[command(
     name = "policy-tools",
-    about = "navpolicy host tools: quantize, verify, inspect, bench, extract, maps"
+    version,
+    about = "navpolicy host tools: quantize, verify, inspect, bench, extract, bench-vit, maps"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -21,11 +22,11 @@ enum Command {
     Verify(cmd::verify::VerifyArgs),
     /// Show a blob's config, tensors, checksum, flash and RAM needs.
     Inspect(cmd::inspect::InspectArgs),
-    /// Time policy-core steps against reading the weights once (JSON lines).
+    /// Time policy-core steps against reading the weights once (a table; --json: JSON lines).
     Bench(cmd::bench::BenchArgs),
     /// Dense ViT features of images, written to a .safetensors file.
     Extract(cmd::extract::ExtractArgs),
-    /// Time one ViT forward pass on random weights.
+    /// Time one ViT forward pass of an encoder preset on random weights.
     BenchVit(cmd::bench_vit::BenchVitArgs),
     /// Draw the projector's maps (PAP attention, LPR magnitudes, CAP attention) over images.
     Maps(cmd::maps::MapsArgs),
@@ -51,5 +52,32 @@ fn main() -> ExitCode {
             eprintln!("error: {e}");
             ExitCode::from(2)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    use super::Cli;
+
+    /// `--help` of every subcommand gives each argument and flag a line of its own.
+    #[test]
+    fn every_argument_of_every_subcommand_is_described() {
+        let cli = Cli::command();
+        let mut undescribed = Vec::new();
+        for sub in cli.get_subcommands() {
+            assert!(
+                sub.get_about().is_some(),
+                "{} has no description",
+                sub.get_name()
+            );
+            for arg in sub.get_arguments() {
+                if arg.get_help().is_none() && !arg.is_hide_set() {
+                    undescribed.push(format!("{} {}", sub.get_name(), arg.get_id()));
+                }
+            }
+        }
+        assert!(undescribed.is_empty(), "no help line: {undescribed:?}");
     }
 }

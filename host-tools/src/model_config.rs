@@ -8,6 +8,21 @@ use serde::Deserialize;
 
 use crate::error::ToolError;
 
+/// policy-core's config error without its own `config: ` prefix: the tool's message already
+/// starts with `config: PATH: `.
+struct WithoutPrefix<'a>(&'a ConfigError);
+
+impl std::fmt::Display for WithoutPrefix<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let text = self.0.to_string();
+        let text = text.strip_prefix("config: ").unwrap_or(&text);
+        let text = text
+            .strip_prefix("config field")
+            .map_or(text.to_string(), |t| format!("field{t}"));
+        f.write_str(&text)
+    }
+}
+
 /// Why a config.json was rejected.
 #[derive(Debug, thiserror::Error)]
 pub enum SpecError {
@@ -19,8 +34,11 @@ pub enum SpecError {
     #[error("unknown activation `{0}`")]
     UnknownActivation(String),
     /// policy-core's check of the dimensions (names the field).
-    #[error("{0}")]
+    #[error("{}", WithoutPrefix(.0))]
     Invalid(ConfigError),
+    /// A binary file given as the config.
+    #[error("not UTF-8 text: a JSON config was expected")]
+    NotUtf8,
     #[error("action table has a non-finite velocity")]
     NonFiniteAction,
 }
@@ -161,11 +179,13 @@ impl ModelSpec {
     }
 
     pub fn load(path: &Path) -> Result<Self, ToolError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ToolError::io(path, e))?;
-        Self::from_json(&text).map_err(|source| ToolError::Config {
+        let bytes = std::fs::read(path).map_err(|e| ToolError::input("config", path, e))?;
+        let config_error = |source| ToolError::Config {
             path: path.to_path_buf(),
             source,
-        })
+        };
+        let text = String::from_utf8(bytes).map_err(|_| config_error(SpecError::NotUtf8))?;
+        Self::from_json(&text).map_err(config_error)
     }
 
     /// The paper's 28 actions: v in {0, 0.2, 0.4, 0.7} (outer) x w in {-3..3} (inner).

@@ -122,7 +122,7 @@ fn pairs<const N: usize>(v: &[f32]) -> Vec<[f32; N]> {
 
 impl Trace {
     pub fn load(path: &Path, d: &TraceDims) -> Result<Self, ToolError> {
-        let bytes = std::fs::read(path).map_err(|e| ToolError::io(path, e))?;
+        let bytes = std::fs::read(path).map_err(|e| ToolError::input("trace", path, e))?;
         Self::parse(&bytes, d).map_err(|source| ToolError::Trace {
             path: path.to_path_buf(),
             source,

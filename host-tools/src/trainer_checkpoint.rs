@@ -19,7 +19,9 @@ pub enum CheckpointError {
     Safetensors(#[source] candle_core::Error),
     #[error("not a readable PyTorch state dict: {0}")]
     Pickle(#[source] candle_core::Error),
-    #[error("unknown checkpoint extension `{0}` (expected .safetensors, .pt or .pth)")]
+    #[error(
+        "unknown checkpoint extension `{0}` (expected .safetensors, or a PyTorch .pt, .pth or .bin)"
+    )]
     Extension(String),
     #[error("tensor `{name}`: {source}")]
     Unreadable {
@@ -131,7 +133,8 @@ impl Checkpoint {
             .to_ascii_lowercase();
         let pairs: Vec<(String, Tensor)> = match ext.as_str() {
             "safetensors" => {
-                let bytes = std::fs::read(path).map_err(|e| ToolError::io(path, e))?;
+                let bytes =
+                    std::fs::read(path).map_err(|e| ToolError::input("checkpoint", path, e))?;
                 candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
                     .map_err(CheckpointError::Safetensors)?
                     .into_iter()
@@ -139,7 +142,12 @@ impl Checkpoint {
             }
             "pt" | "pth" | "bin" => {
                 // candle's pickle reader would report a missing file as a bad zip.
-                std::fs::metadata(path).map_err(|e| ToolError::io(path, e))?;
+                let meta =
+                    std::fs::metadata(path).map_err(|e| ToolError::input("checkpoint", path, e))?;
+                if meta.is_dir() {
+                    let e = std::io::ErrorKind::IsADirectory.into();
+                    return Err(ToolError::input("checkpoint", path, e));
+                }
                 candle_core::pickle::read_all(path).map_err(CheckpointError::Pickle)?
             }
             other => return Err(CheckpointError::Extension(other.into()).into()),

@@ -1,7 +1,10 @@
 //! `policy-tools verify`: replays a trainer trace through policy-core, step by step with its
 //! episode starts and resets, and compares every output with the trainer's.
 
-use policy_core::{Episode, Features, Model, Odometry, PolarGoal};
+use std::path::{Path, PathBuf};
+
+use policy_core::{Activation, AttentionScore, Config, Episode, Features, Model, Odometry};
+use policy_core::{PolarGoal, Projector};
 use serde_json::{json, Value};
 
 use crate::error::ToolError;
@@ -36,13 +39,27 @@ impl Default for Tolerances {
     }
 }
 
+/// Elements whose |reference| is below this share of their step's largest |reference| are left
+/// out of [`ErrorStats::max_rel_large`]: the relative error of a value near zero says nothing
+/// (a logit of 0.001 off by 0.008 is "800 %" off and changes no action).
+pub const REL_FLOOR_SHARE: f64 = 0.1;
+
 /// Error statistics of one output over the whole trace (Polygraphy-style).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ErrorStats {
+    /// Elements compared.
     pub count: usize,
+    /// Steps compared (calls of [`ErrorStats::add`]).
+    pub steps: usize,
     pub max_abs: f64,
     sum_abs: f64,
-    pub max_rel: f64,
+    /// The worst step's relative L2 error, `|ours - ref| / |ref|` of the step's vector.
+    pub max_rel_l2: f64,
+    /// The step of `max_rel_l2`.
+    pub max_rel_l2_step: usize,
+    /// The largest `|ours - ref| / |ref|` over elements with `|ref|` at least
+    /// [`REL_FLOOR_SHARE`] of their step's largest `|ref|`.
+    pub max_rel_large: f64,
     sum_sq: f64,
     dot: f64,
     norm_ours: f64,
@@ -50,20 +67,39 @@ pub struct ErrorStats {
 }
 
 impl ErrorStats {
+    /// Adds one step's output.
     pub fn add(&mut self, ours: &[f32], reference: &[f32]) {
+        let peak = reference.iter().fold(0f64, |m, &b| m.max((b as f64).abs()));
+        let floor = REL_FLOOR_SHARE * peak;
+        let (mut step_sq, mut step_ref_sq) = (0f64, 0f64);
         for (&a, &b) in ours.iter().zip(reference) {
             let (a, b) = (a as f64, b as f64);
             let err = (a - b).abs();
             self.count += 1;
             self.max_abs = self.max_abs.max(err);
             self.sum_abs += err;
-            // Relative error with a floor, so values near zero do not dominate.
-            self.max_rel = self.max_rel.max(err / b.abs().max(1e-3));
-            self.sum_sq += err * err;
+            if b.abs() >= floor && b != 0.0 {
+                self.max_rel_large = self.max_rel_large.max(err / b.abs());
+            }
+            step_sq += err * err;
+            step_ref_sq += b * b;
             self.dot += a * b;
             self.norm_ours += a * a;
             self.norm_ref += b * b;
         }
+        self.sum_sq += step_sq;
+        let rel_l2 = if step_ref_sq > 0.0 {
+            (step_sq / step_ref_sq).sqrt()
+        } else if step_sq > 0.0 {
+            f64::INFINITY
+        } else {
+            0.0
+        };
+        if rel_l2 > self.max_rel_l2 {
+            self.max_rel_l2 = rel_l2;
+            self.max_rel_l2_step = self.steps;
+        }
+        self.steps += 1;
     }
 
     pub fn mean_abs(&self) -> f64 {
@@ -88,8 +124,10 @@ impl ErrorStats {
     }
 
     fn json(&self) -> Value {
-        json!({"max_abs": self.max_abs, "mean_abs": self.mean_abs(), "max_rel": self.max_rel,
-               "rmse": self.rmse(), "cosine": self.cosine(), "count": self.count})
+        json!({"max_abs": self.max_abs, "mean_abs": self.mean_abs(), "rmse": self.rmse(),
+               "max_step_rel_l2": self.max_rel_l2, "max_step_rel_l2_at_step": self.max_rel_l2_step,
+               "max_rel_above_floor": self.max_rel_large, "rel_floor_share_of_step_max": REL_FLOOR_SHARE,
+               "cosine": self.cosine(), "count": self.count, "steps": self.steps})
     }
 }
 
@@ -106,6 +144,16 @@ pub struct Disagreement {
 /// Hidden-state error by position in the episode, in buckets of `GROWTH_BUCKET` steps.
 pub const GROWTH_BUCKET: usize = 10;
 
+/// The top layer's relative L2 error over the steps that are `GROWTH_BUCKET * i ..` steps
+/// into their episode (or since its last reset).
+#[derive(Clone, Debug, PartialEq)]
+pub struct GrowthBucket {
+    pub mean: f64,
+    pub max: f64,
+    /// Steps that fell in the bucket.
+    pub steps: usize,
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct Report {
     pub steps: usize,
@@ -117,9 +165,8 @@ pub struct Report {
     pub hidden: Vec<ErrorStats>,
     /// Per layer: the worst step's relative L2 error and that step.
     pub hidden_rel_l2_max: Vec<(f64, usize)>,
-    /// Per bucket of steps since the episode started (or reset): (mean, max) relative L2 of the
-    /// top layer.
-    pub hidden_growth: Vec<(f64, f64)>,
+    /// Per bucket of steps since the episode started (or reset).
+    pub hidden_growth: Vec<GrowthBucket>,
     pub agreement: f64,
     pub disagreements: Vec<Disagreement>,
     /// Steps where the reset rule fired on one side only.
@@ -249,9 +296,36 @@ pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<R
     r.agreement = 1.0 - r.disagreements.len() as f64 / trace.steps.max(1) as f64;
     r.hidden_growth = growth
         .iter()
-        .map(|(sum, max, n)| (sum / (*n).max(1) as f64, *max))
+        .map(|&(sum, max, steps)| GrowthBucket {
+            mean: sum / steps.max(1) as f64,
+            max,
+            steps,
+        })
         .collect();
     Ok(r)
+}
+
+/// Whether a check's limit is the most it may measure or the least.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Bound {
+    Max,
+    Min,
+}
+
+impl Bound {
+    pub fn name(self) -> &'static str {
+        match self {
+            Bound::Max => "max",
+            Bound::Min => "min",
+        }
+    }
+
+    fn symbol(self) -> &'static str {
+        match self {
+            Bound::Max => "<=",
+            Bound::Min => ">=",
+        }
+    }
 }
 
 /// One check of the report against its tolerance.
@@ -259,7 +333,25 @@ pub struct Check {
     pub name: String,
     pub measured: f64,
     pub limit: f64,
+    pub bound: Bound,
     pub pass: bool,
+}
+
+impl Check {
+    /// Shares and cosines near 1 are printed so that one below 1 never reads as 1.
+    fn shows_as_share(&self) -> bool {
+        self.bound == Bound::Min && (0.0..=1.0).contains(&self.limit)
+    }
+}
+
+/// A value in 0..=1 with enough digits to tell it from 1: `0.999999871`, or `1 - 3.2e-12`.
+pub fn near_one(x: f64) -> String {
+    let s = format!("{x:.9}");
+    if x < 1.0 && s == "1.000000000" {
+        format!("1 - {:.1e}", 1.0 - x)
+    } else {
+        s
+    }
 }
 
 impl Report {
@@ -271,6 +363,7 @@ impl Report {
                 name: name.into(),
                 measured,
                 limit,
+                bound: Bound::Max,
                 pass: measured <= limit,
             })
         };
@@ -286,22 +379,26 @@ impl Report {
                 t.hidden_rel_l2,
             );
         }
-        let worst_tie = self
-            .disagreements
-            .iter()
-            .map(|d| d.margin)
-            .fold(0.0, f64::max);
-        le(
-            "disagreement top-2 margin (max)",
-            worst_tie,
-            t.near_tie_margin,
-        );
+        // Only a run with disagreements has a margin to check.
+        if !self.disagreements.is_empty() {
+            let worst_tie = self
+                .disagreements
+                .iter()
+                .map(|d| d.margin)
+                .fold(0.0, f64::max);
+            le(
+                "disagreement top-2 margin (max)",
+                worst_tie,
+                t.near_tie_margin,
+            );
+        }
         le("reset mismatches", self.reset_mismatches.len() as f64, 0.0);
         let mut ge = |name: &str, measured: f64, limit: f64| {
             v.push(Check {
                 name: name.into(),
                 measured,
                 limit,
+                bound: Bound::Min,
                 pass: measured >= limit,
             })
         };
@@ -328,19 +425,20 @@ impl Report {
         );
         let _ = writeln!(
             s,
-            "\n{:<14} {:>11} {:>11} {:>11} {:>11} {:>10}",
-            "output", "max abs", "mean abs", "max rel", "rmse", "cosine"
+            "\n{:<14} {:>11} {:>11} {:>11} {:>12} {:>11} {:>14}",
+            "output", "max abs", "mean abs", "rmse", "step rel L2", "rel (big)", "cosine"
         );
         let mut row = |name: &str, e: &ErrorStats| {
             let _ = writeln!(
                 s,
-                "{:<14} {:>11.3e} {:>11.3e} {:>11.3e} {:>11.3e} {:>10.7}",
+                "{:<14} {:>11.3e} {:>11.3e} {:>11.3e} {:>12.3e} {:>11.3e} {:>14}",
                 name,
                 e.max_abs,
                 e.mean_abs(),
-                e.max_rel,
                 e.rmse(),
-                e.cosine()
+                e.max_rel_l2,
+                e.max_rel_large,
+                near_one(e.cosine())
             );
         };
         row("logits", &self.logits);
@@ -351,6 +449,14 @@ impl Report {
         for (layer, e) in self.hidden.iter().enumerate() {
             row(&format!("hidden[{layer}]"), e);
         }
+        let _ = writeln!(
+            s,
+            "step rel L2: |ours - trainer| / |trainer| of one step's vector, the worst step.\n\
+             rel (big): the largest |ours - trainer| / |trainer| of an element at least {:.0}% of\n\
+             its step's largest |trainer| (elements near zero are left out: their relative error\n\
+             says nothing). Both are shown, not checked; the checks are below.",
+            100.0 * REL_FLOOR_SHARE
+        );
         let _ = writeln!(
             s,
             "\nactions: {:.2}% agree ({} of {} steps differ)",
@@ -369,29 +475,42 @@ impl Report {
             s,
             "\nhidden-state error growth (top layer, relative L2, by steps since start/reset):"
         );
-        for (i, (mean, max)) in self.hidden_growth.iter().enumerate() {
+        for (i, b) in self.hidden_growth.iter().enumerate() {
             let _ = writeln!(
                 s,
-                "  steps {:>4}-{:<4} mean {:.3e}  max {:.3e}",
+                "  steps {:>4}-{:<4} ({:>6} steps)  mean {:.3e}  max {:.3e}",
                 i * GROWTH_BUCKET,
                 (i + 1) * GROWTH_BUCKET - 1,
-                mean,
-                max
+                b.steps,
+                b.mean,
+                b.max
             );
         }
         let _ = writeln!(
             s,
-            "\n{:<38} {:>12} {:>12}  result",
+            "\n{:<38} {:>14} {:>17}  result",
             "check", "measured", "limit"
         );
         for c in self.checks() {
+            let (measured, limit) = if c.shows_as_share() {
+                (near_one(c.measured), format!("{:.9}", c.limit))
+            } else {
+                (format!("{:.4e}", c.measured), format!("{:.4e}", c.limit))
+            };
             let _ = writeln!(
                 s,
-                "{:<38} {:>12.4e} {:>12.4e}  {}",
+                "{:<38} {:>14} {:>3} {:>13}  {}",
                 c.name,
-                c.measured,
-                c.limit,
+                measured,
+                c.bound.symbol(),
+                limit,
                 if c.pass { "ok" } else { "FAIL" }
+            );
+        }
+        if self.disagreements.is_empty() {
+            let _ = writeln!(
+                s,
+                "(no action disagreements: the top-2 margin check does not apply)"
             );
         }
         let _ = writeln!(s, "\n{}", if self.passed() { "PASS" } else { "FAIL" });
@@ -405,12 +524,118 @@ impl Report {
             "value": self.value.as_ref().map(|v| v.json()),
             "hidden": self.hidden.iter().map(|h| h.json()).collect::<Vec<_>>(),
             "hidden_rel_l2_max": self.hidden_rel_l2_max.iter().map(|(r, s)| json!({"rel_l2": r, "step": s})).collect::<Vec<_>>(),
-            "hidden_growth": self.hidden_growth.iter().enumerate().map(|(i, (m, x))| json!({"from_step": i * GROWTH_BUCKET, "mean_rel_l2": m, "max_rel_l2": x})).collect::<Vec<_>>(),
+            "hidden_growth": self.hidden_growth.iter().enumerate().map(|(i, b)| json!({"from_step": i * GROWTH_BUCKET, "steps": b.steps, "mean_rel_l2": b.mean, "max_rel_l2": b.max})).collect::<Vec<_>>(),
             "action_agreement": self.agreement,
             "disagreements": self.disagreements.iter().map(|d| json!({"step": d.step, "ours": d.ours, "trainer": d.trainer, "trainer_margin": d.margin})).collect::<Vec<_>>(),
             "reset_mismatches": self.reset_mismatches,
-            "checks": self.checks().iter().map(|c| json!({"name": c.name, "measured": c.measured, "limit": c.limit, "pass": c.pass})).collect::<Vec<_>>(),
+            "checks": self.checks().iter().map(|c| json!({"name": c.name, "measured": c.measured, "limit": c.limit, "bound": c.bound.name(), "pass": c.pass})).collect::<Vec<_>>(),
             "pass": self.passed(),
         })
+    }
+}
+
+/// What a report checked, so that a saved report can be traced to its inputs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Provenance {
+    pub blob: PathBuf,
+    /// SHA-256 of the blob file's bytes.
+    pub blob_sha256: String,
+    pub trace: PathBuf,
+    /// The model config the blob carries.
+    pub config: Value,
+    pub tool_version: &'static str,
+    pub command_line: Vec<String>,
+}
+
+impl Provenance {
+    /// The blob at `blob` (its bytes `blob_bytes`, its config `config`) against the trace at
+    /// `trace`, checked by this process's command line.
+    pub fn new(blob: &Path, blob_bytes: &[u8], config: &Config, trace: &Path) -> Self {
+        Provenance {
+            blob: blob.to_path_buf(),
+            blob_sha256: crate::blob_file::sha256_hex(blob_bytes),
+            trace: trace.to_path_buf(),
+            config: config_json(config),
+            tool_version: env!("CARGO_PKG_VERSION"),
+            command_line: std::env::args().collect(),
+        }
+    }
+
+    pub fn json(&self) -> Value {
+        json!({
+            "blob": self.blob.display().to_string(),
+            "blob_sha256": self.blob_sha256,
+            "trace": self.trace.display().to_string(),
+            "config": self.config,
+            "tool": format!("policy-tools {}", self.tool_version),
+            "command_line": self.command_line,
+        })
+    }
+}
+
+impl Report {
+    /// [`Report::json`] with what was checked, under `"input"`.
+    pub fn json_with(&self, provenance: &Provenance) -> Value {
+        let mut v = self.json();
+        v["input"] = provenance.json();
+        v
+    }
+}
+
+/// A blob's config in the names of config.json (weights/README.md, section 1).
+pub fn config_json(c: &Config) -> Value {
+    let projector = match c.projector {
+        Projector::CrossAttention { queries, heads } => {
+            json!({"kind": "cap", "queries": queries, "heads": heads})
+        }
+        Projector::PureAttention { queries, score } => json!({"kind": "pap", "queries": queries,
+            "score": match score { AttentionScore::Dot => "dot", AttentionScore::Cosine => "cosine" }}),
+        Projector::LinearPatchwise { dim } => json!({"kind": "lpr", "dim": dim}),
+        Projector::Pca { components } => json!({"kind": "pca", "components": components}),
+        Projector::SelfAttention { qk_dim, value_dim } => {
+            json!({"kind": "sap", "qk_dim": qk_dim, "value_dim": value_dim})
+        }
+    };
+    let activation = match c.activation {
+        Activation::Relu => "relu",
+        Activation::Tanh => "tanh",
+        Activation::Gelu => "gelu",
+        Activation::Identity => "identity",
+    };
+    json!({
+        "projector": projector, "tokens": c.tokens, "embed_dim": c.embed_dim,
+        "visual_dim": c.visual_dim, "odom_dim": c.odom_dim, "num_actions": c.num_actions,
+        "action_embed_dim": c.action_embed_dim, "goal_dim": c.goal_dim,
+        "hidden_size": c.hidden_size, "num_layers": c.num_layers, "activation": activation,
+        "has_value_head": c.has_value_head, "reset_radius": c.reset_radius,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn elements_near_zero_do_not_make_the_relative_error() {
+        let mut e = ErrorStats::default();
+        // 0.001 off by 0.008 is 800 %, but it is below 10 % of the step's largest value.
+        e.add(&[10.0, 0.009], &[10.1, 0.001]);
+        assert!((e.max_rel_large - 0.1 / 10.1).abs() < 1e-6, "{e:?}");
+        assert!(e.max_rel_l2 < 0.011, "{e:?}");
+        e.add(&[2.0, 0.0], &[1.0, 0.0]);
+        assert_eq!(e.max_rel_l2_step, 1);
+        assert!((e.max_rel_l2 - 1.0).abs() < 1e-12);
+        assert_eq!(e.steps, 2);
+    }
+
+    #[test]
+    fn a_value_just_below_one_is_not_printed_as_one() {
+        assert_eq!(near_one(1.0), "1.000000000");
+        assert_eq!(near_one(0.99999), "0.999990000");
+        assert!(
+            near_one(1.0 - 1e-12).starts_with("1 - 1.0e-12"),
+            "{}",
+            near_one(1.0 - 1e-12)
+        );
     }
 }

@@ -7,26 +7,53 @@ use std::path::PathBuf;
 use clap::Args;
 use serde_json::json;
 
-use crate::bench::{measure, paper_configs, torch_step_ms};
+use crate::bench::{check_torch, measure, paper_configs, torch_step_ms};
 use crate::error::ToolError;
 
+/// What the table's columns mean (bench --help).
+pub const COLUMNS: &str = "\
+Columns of the table (one row per config; JSON lines with --json carry the same):
+  step ms    median wall time of one policy-core step (projector, GRU, heads), one thread
+  read ms    median time to read the blob's weights once: the memory-bandwidth floor of a step
+  step/read  step ms / read ms: how close the step is to that floor (1.0 is the floor)
+  min s/r    the same ratio from the fastest step and the fastest read
+  blob MB    size of the config's blob
+  torch ms   median PyTorch eager f32 step of the same config (with --torch), else -
+  speedup    torch ms / step ms";
+
 #[derive(Args, Debug)]
+#[command(after_help = COLUMNS)]
 pub struct BenchArgs {
     /// Print one JSON object per line instead of a table.
     #[arg(long)]
     pub json: bool,
-    /// Timed steps per config.
-    #[arg(long, default_value_t = 200)]
+    /// Timed steps per config (at least 1).
+    #[arg(long, default_value_t = 200, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
     pub steps: usize,
-    /// Only configs whose name contains this.
+    /// Only configs whose name contains this: cap_k4, pap_k1, pap_k4, pap_k8, lpr_d4, lpr_d8,
+    /// pca_c4, sap (the paper's sizes, E=768, P=256, H=1024).
     #[arg(long)]
     pub only: Option<String>,
-    /// A Python with torch: also time PyTorch eager f32 on the same step.
+    /// A Python with torch (scripts/setup_venv.sh makes .venv/bin/python): also time PyTorch
+    /// eager f32 on the same step.
     #[arg(long)]
     pub torch: Option<PathBuf>,
 }
 
 pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
+    let configs: Vec<_> = paper_configs()
+        .into_iter()
+        .filter(|(name, _)| a.only.as_deref().is_none_or(|o| name.contains(o)))
+        .collect();
+    if let (Some(only), true) = (&a.only, configs.is_empty()) {
+        return Err(ToolError::NoBenchConfig {
+            only: only.clone(),
+            known: paper_configs().iter().map(|(n, _)| *n).collect(),
+        });
+    }
+    if let Some(py) = &a.torch {
+        check_torch(py)?;
+    }
     if !a.json {
         println!("backend: {:?}", policy_core::kernels::backend());
         println!(
@@ -41,11 +68,8 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
             "speedup"
         );
     }
-    for (name, config) in paper_configs() {
-        if a.only.as_deref().is_some_and(|o| !name.contains(o)) {
-            continue;
-        }
-        let m = measure(&config, a.steps.max(1))?;
+    for (name, config) in configs {
+        let m = measure(&config, a.steps)?;
         let torch = match &a.torch {
             Some(py) => Some(torch_step_ms(py, name, &config, 50)?),
             None => None,
@@ -76,4 +100,33 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Args;
+
+    use super::*;
+
+    #[test]
+    fn help_names_every_config_and_explains_the_columns() {
+        let mut cmd = BenchArgs::augment_args(clap::Command::new("bench"));
+        let help = cmd.render_long_help().to_string();
+        for (name, _) in paper_configs() {
+            assert!(
+                help.contains(name),
+                "{name} missing from bench --help:\n{help}"
+            );
+        }
+        for column in [
+            "step ms",
+            "read ms",
+            "step/read",
+            "min s/r",
+            "blob MB",
+            "speedup",
+        ] {
+            assert!(help.contains(column), "{column}:\n{help}");
+        }
+    }
 }

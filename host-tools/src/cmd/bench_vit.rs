@@ -11,18 +11,26 @@ pub struct BenchVitArgs {
     /// Preset whose architecture is timed (weights are random).
     #[arg(long, default_value = "dinov2-vitb14")]
     pub encoder: String,
-    #[arg(long, default_value_t = 224)]
+    /// Square input size in pixels (at least one patch).
+    #[arg(long, default_value_t = 224, value_parser = at_least_one())]
     pub size: usize,
-    #[arg(long, default_value_t = 5)]
+    /// Timed forward passes; the median is printed (at least 1).
+    #[arg(long, default_value_t = 5, value_parser = at_least_one())]
     pub iters: usize,
+    /// Untimed forward passes first.
     #[arg(long, default_value_t = 1)]
     pub warmup: usize,
+    /// f16 weights and activations instead of f32.
     #[arg(long)]
     pub half: bool,
     /// Also time the MLP's `(T, E) x (E, 4E)` matmul alone, with the weight stored (E, 4E)
     /// row-major and as the transposed view of a PyTorch `(4E, E)` weight.
     #[arg(long)]
     pub matmul: bool,
+}
+
+fn at_least_one() -> clap::builder::RangedU64ValueParser<usize> {
+    clap::builder::RangedU64ValueParser::<usize>::new().range(1..)
 }
 
 /// Prints one line, `candle_ms_per_forward <median>`, that `vit_ref/bench_vit.py` reads.

@@ -5,8 +5,10 @@ use std::path::PathBuf;
 
 use candle_core::DType;
 
-use crate::extract::{collect_images, decode_batch, ExtractError, FeatureFile};
-use crate::vit::{Preprocess, VitConfig, VitEncoder};
+use crate::extract::{
+    collect_images, decode_batch, encoder_config, explain_load_error, ExtractError, FeatureFile,
+};
+use crate::vit::{Preprocess, VitConfig, VitEncoder, VitError};
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct ExtractArgs {
@@ -14,10 +16,12 @@ pub struct ExtractArgs {
     /// dinov3-vitb16, radio-v2.5-b16).
     #[arg(long)]
     pub encoder: String,
-    /// Checkpoint: .safetensors or .pth, in the family's original, timm or transformers layout.
+    /// Checkpoint: .safetensors, or a PyTorch .pth/.pt/.bin, in the family's original, timm or
+    /// transformers layout.
     #[arg(long)]
     pub weights: PathBuf,
-    /// JSON `VitConfig` overriding the named preset (other sizes, other interpolation).
+    /// JSON `VitConfig` overriding the named preset (other sizes, other interpolation); the
+    /// encoder's name must then be a preset or start with the config's family (`dinov2-...`).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Images (PNG/JPEG) or folders of images (searched recursively, sorted by path).
@@ -47,10 +51,17 @@ fn progress_bar(images: usize) -> indicatif::ProgressBar {
 /// Writes the features of every readable image; the unreadable ones make it an error
 /// ([`ExtractError::UnreadableImages`]) after the file is written.
 pub fn run(args: &ExtractArgs) -> Result<(), ExtractError> {
-    let cfg = VitConfig::load(&args.encoder, args.config.as_deref())?;
+    let cfg: VitConfig = encoder_config(&args.encoder, args.config.as_deref())?;
     let files = collect_images(&args.inputs)?;
+    if args.weights.is_dir() {
+        return Err(ExtractError::Vit(VitError::Checkpoint {
+            path: args.weights.clone(),
+            message: "is a directory, expected a checkpoint file".into(),
+        }));
+    }
     let dtype = if args.half { DType::F16 } else { DType::F32 };
-    let encoder = VitEncoder::load(cfg, &args.weights, dtype)?;
+    let encoder = VitEncoder::load(cfg.clone(), &args.weights, dtype)
+        .map_err(|e| explain_load_error(e, &args.weights, &args.encoder, &cfg))?;
     // The encoder's config: RADIO's mean and std come from its checkpoint.
     let cfg = encoder.config().clone();
     let pre = Preprocess {
@@ -70,8 +81,25 @@ pub fn run(args: &ExtractArgs) -> Result<(), ExtractError> {
     }
     bar.finish_and_clear();
 
+    if file.images().is_empty() {
+        return Err(ExtractError::NoneReadable {
+            output: args.output.clone(),
+            failures,
+        });
+    }
     let failed: Vec<PathBuf> = failures.iter().map(|(p, _)| p.clone()).collect();
     file.write(&args.output, &args.encoder, &cfg, &failed)?;
+    if let Some((tokens, summary, (rows, cols))) = file.shape() {
+        println!(
+            "wrote {} frame(s) x {tokens} tokens ({rows}x{cols} patches + {} registers) x {} \
+             {} features, and {summary} summary token(s) per frame, to {}",
+            file.images().len(),
+            cfg.num_registers,
+            cfg.embed_dim,
+            if args.half { "f16" } else { "f32" },
+            args.output.display()
+        );
+    }
     if !failures.is_empty() {
         return Err(ExtractError::UnreadableImages {
             written: file.images().len(),

@@ -10,6 +10,7 @@ use crate::inspect;
 
 #[derive(Args, Debug)]
 pub struct InspectArgs {
+    /// The firmware blob (from `policy-tools quantize`).
     pub blob: PathBuf,
 }
 

@@ -11,6 +11,7 @@ use clap::Args;
 use policy_core::Model;
 
 use crate::blob_file::read_blob;
+use crate::extract::encoder_config;
 use crate::maps::render::Upsample;
 use crate::maps::sources::{self, InputFrames};
 use crate::maps::{self, DrawOptions, Layout, MapKind, MapsError, Picture};
@@ -123,7 +124,7 @@ fn open_source(
         let encoder_cfg = args
             .encoder
             .as_deref()
-            .map(|name| VitConfig::load(name, args.config.as_deref()))
+            .map(|name| encoder_config(name, args.config.as_deref()))
             .transpose()?;
         let source = sources::from_features_file(path, frames.as_deref(), c.tokens, c.embed_dim)?;
         return Ok((source, encoder_cfg));
@@ -145,7 +146,7 @@ fn open_source(
     if frames.is_some() {
         return Err(usage("--frames applies to --features"));
     }
-    let cfg = VitConfig::load(name, args.config.as_deref())?;
+    let cfg = encoder_config(name, args.config.as_deref())?;
     let (rows, cols) = cfg.grid();
     let tokens = rows * cols + cfg.num_registers;
     if (tokens, cfg.embed_dim) != (c.tokens, c.embed_dim) {
@@ -167,7 +168,7 @@ fn background_paths(args: &MapsArgs, source: &InputFrames) -> Result<Vec<PathBuf
     }
     if !args.images.is_empty() {
         if args.images.len() != 1 && args.images.len() != source.frames.len() {
-            return Err(usage(&format!(
+            return Err(MapsError::Input(format!(
                 "{} images for {} frames: give one picture for all, or one per frame",
                 args.images.len(),
                 source.frames.len()
@@ -229,7 +230,7 @@ fn draw_options(args: &MapsArgs) -> DrawOptions {
 /// Draws and writes the maps of every frame.
 pub fn make_maps(args: &MapsArgs) -> Result<MapsReport, MapsError> {
     check_drawing_options(args)?;
-    let blob = read_blob(&args.blob).map_err(|e| MapsError::Blob(e.to_string()))?;
+    let blob = read_blob(&args.blob).map_err(|e| MapsError::Input(e.to_string()))?;
     let model = Model::from_bytes(blob.as_bytes())
         .map_err(|e| MapsError::Blob(format!("{}: {e}", args.blob.display())))?;
     let kind = MapKind::of(&model)?;

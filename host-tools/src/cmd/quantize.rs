@@ -1,32 +1,61 @@
 //! `policy-tools quantize`: a trainer checkpoint and its config -> the firmware blob, and a
 //! table of the rounding error per tensor.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::Args;
+use policy_core::{AttentionScore, Projector};
 
-use crate::blob_file::write_atomic;
+use crate::blob_file::{check_writable, looks_like_blob, write_atomic};
 use crate::error::ToolError;
 use crate::model_config::ModelSpec;
 use crate::quantize::quantize;
-use crate::trainer_checkpoint::Checkpoint;
+use crate::trainer_checkpoint::{Checkpoint, CheckpointError};
 
 #[derive(Args, Debug)]
 pub struct QuantizeArgs {
-    /// Trainer checkpoint (.safetensors, .pt or .pth).
+    /// Trainer checkpoint: .safetensors, or a PyTorch state dict (.pt, .pth or .bin, pickle or zip).
     pub checkpoint: PathBuf,
-    /// The agent's config.json.
+    /// The agent's config.json (weights/README.md, section 1).
     #[arg(long)]
     pub config: PathBuf,
-    /// Output blob.
+    /// Output blob; an existing file there must be a blob (or give --force).
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Replace an existing output file that is not a blob (never one of the inputs).
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// Refuses an output that is one of the inputs, or an existing file other than a blob.
+fn check_output(a: &QuantizeArgs) -> Result<(), ToolError> {
+    let same = |input: &Path| match (a.output.canonicalize(), input.canonicalize()) {
+        (Ok(o), Ok(i)) => o == i,
+        _ => false,
+    };
+    for (what, input) in [("checkpoint", &a.checkpoint), ("config", &a.config)] {
+        if same(input) {
+            return Err(ToolError::OutputIsInput {
+                output: a.output.clone(),
+                what,
+                input: input.clone(),
+            });
+        }
+    }
+    if a.output.is_file() && !a.force && !looks_like_blob(&a.output) {
+        return Err(ToolError::OutputNotBlob {
+            path: a.output.clone(),
+        });
+    }
+    check_writable(&a.output)
 }
 
 pub fn run(a: &QuantizeArgs) -> Result<(), ToolError> {
+    check_output(a)?;
     let spec = ModelSpec::load(&a.config)?;
     let ckpt = Checkpoint::load(&a.checkpoint)?;
-    let q = quantize(&spec, &ckpt).map_err(|e| e.in_file(&a.checkpoint))?;
+    let q =
+        quantize(&spec, &ckpt).map_err(|e| summarised(e, &spec, &ckpt).in_file(&a.checkpoint))?;
     write_atomic(&a.output, &q.blob)?;
     println!(
         "{:<22} {:>5} {:>12} {:>12} {:>9}",
@@ -49,4 +78,86 @@ pub fn run(a: &QuantizeArgs) -> Result<(), ToolError> {
         a.output.display()
     );
     Ok(())
+}
+
+/// A checkpoint that does not fit the config gets a first line saying how they differ.
+fn summarised(e: ToolError, spec: &ModelSpec, ckpt: &Checkpoint) -> ToolError {
+    match e {
+        ToolError::Checkpoint { path, source }
+            if matches!(*source, CheckpointError::Mismatch(_)) =>
+        {
+            ToolError::CheckpointMismatch {
+                path,
+                summary: mismatch_summary(spec, ckpt),
+                source,
+            }
+        }
+        other => other,
+    }
+}
+
+/// `config says CAP K=4, H=40, 2 layers; checkpoint has PAP K=4, H=40, 2 layers tensors`.
+pub fn mismatch_summary(spec: &ModelSpec, ckpt: &Checkpoint) -> String {
+    let c = &spec.config;
+    let ours = format!(
+        "{}, H={}, {} layer(s)",
+        describe_projector(&c.projector),
+        c.hidden_size,
+        c.num_layers
+    );
+    let shape = |name: &str| ckpt.tensors.get(name).map(|a| a.shape.clone());
+    let first = |name: &str| shape(name).and_then(|s| s.first().copied());
+    let has = |name: &str| ckpt.tensors.contains_key(name);
+    let theirs_projector = if has("projector.attention.in_proj_weight") {
+        format!("CAP K={}", first("projector.queries").unwrap_or(0))
+    } else if has("projector.queries") {
+        let score = if has("projector.logit_scale") {
+            "cosine"
+        } else {
+            "dot"
+        };
+        format!(
+            "PAP K={} ({score})",
+            first("projector.queries").unwrap_or(0)
+        )
+    } else if let Some(d) = first("projector.reduce.weight") {
+        format!("LPR D={d}")
+    } else if let Some(n) = first("projector.components") {
+        format!("PCA C={n}")
+    } else if let Some(qk) = first("projector.query.weight") {
+        format!(
+            "SAP qk={qk}, v={}",
+            first("projector.value.weight").unwrap_or(0)
+        )
+    } else {
+        "no known projector".to_string()
+    };
+    let layers = (0..)
+        .take_while(|k| has(&format!("memory.weight_hh_l{k}")))
+        .count();
+    let hidden = shape("memory.weight_hh_l0")
+        .and_then(|s| s.get(1).copied())
+        .map_or("?".to_string(), |h| h.to_string());
+    let theirs = format!("{theirs_projector}, H={hidden}, {layers} layer(s)");
+    if ours == theirs {
+        format!("config says {ours}, as does the checkpoint, but tensors differ:")
+    } else {
+        format!("config says {ours}; checkpoint has {theirs} tensors:")
+    }
+}
+
+fn describe_projector(p: &Projector) -> String {
+    match *p {
+        Projector::CrossAttention { queries, .. } => format!("CAP K={queries}"),
+        Projector::PureAttention { queries, score } => {
+            let score = match score {
+                AttentionScore::Dot => "dot",
+                AttentionScore::Cosine => "cosine",
+            };
+            format!("PAP K={queries} ({score})")
+        }
+        Projector::LinearPatchwise { dim } => format!("LPR D={dim}"),
+        Projector::Pca { components } => format!("PCA C={components}"),
+        Projector::SelfAttention { qk_dim, value_dim } => format!("SAP qk={qk_dim}, v={value_dim}"),
+    }
 }

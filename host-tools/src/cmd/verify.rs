@@ -5,30 +5,59 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::blob_file::{load_model, read_blob, write_atomic};
+use crate::blob_file::{check_writable, load_model, read_blob, write_atomic};
 use crate::error::ToolError;
 use crate::trace::{Trace, TraceDims};
-use crate::verify::{self, Tolerances};
+use crate::verify::{self, Provenance, Tolerances};
 
 #[derive(Args, Debug)]
 pub struct VerifyArgs {
+    /// The firmware blob to check (from `policy-tools quantize`).
     pub blob: PathBuf,
+    /// The trainer's trace of the same model (.safetensors; weights/README.md, section 3).
     pub trace: PathBuf,
-    /// Also write the report as JSON.
+    /// Also write the report as JSON, with the blob's SHA-256, the paths and the command line.
     #[arg(long)]
     pub json: Option<PathBuf>,
-    #[arg(long, default_value_t = Tolerances::default().logits_max_abs)]
+    /// Most |logit - trainer's logit| allowed at any step.
+    #[arg(long, default_value_t = Tolerances::default().logits_max_abs, value_parser = non_negative, allow_hyphen_values = true)]
     pub logits_tol: f64,
-    #[arg(long, default_value_t = Tolerances::default().hidden_rel_l2)]
+    /// Most relative L2 error of a GRU layer's hidden state allowed at any step.
+    #[arg(long, default_value_t = Tolerances::default().hidden_rel_l2, value_parser = non_negative, allow_hyphen_values = true)]
     pub hidden_rel_tol: f64,
-    #[arg(long, default_value_t = Tolerances::default().action_agreement)]
+    /// Least share of steps (0..1) whose action must match the trainer's.
+    #[arg(long, default_value_t = Tolerances::default().action_agreement, value_parser = share, allow_hyphen_values = true)]
     pub min_agreement: f64,
-    #[arg(long, default_value_t = Tolerances::default().near_tie_margin)]
+    /// Most top-2 logit margin of the trainer at a step where the actions differ (a near tie).
+    #[arg(long, default_value_t = Tolerances::default().near_tie_margin, value_parser = non_negative, allow_hyphen_values = true)]
     pub near_tie: f64,
+}
+
+/// A finite tolerance >= 0.
+fn non_negative(s: &str) -> Result<f64, String> {
+    let x: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if x.is_finite() && x >= 0.0 {
+        Ok(x)
+    } else {
+        Err(format!("{s} is not a finite number >= 0"))
+    }
+}
+
+/// A share within 0..=1.
+fn share(s: &str) -> Result<f64, String> {
+    let x: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if (0.0..=1.0).contains(&x) {
+        Ok(x)
+    } else {
+        Err(format!("{s} is not a share within 0..1"))
+    }
 }
 
 /// Returns whether every check passed.
 pub fn run(a: &VerifyArgs) -> Result<bool, ToolError> {
+    if let Some(path) = &a.json {
+        check_writable(path)?;
+    }
     let words = read_blob(&a.blob)?;
     let model = load_model(&words, &a.blob)?;
     let dims = TraceDims::of(model.config());
@@ -44,8 +73,11 @@ pub fn run(a: &VerifyArgs) -> Result<bool, ToolError> {
     println!("verify {} against {}", a.blob.display(), a.trace.display());
     print!("{}", report.table());
     if let Some(path) = &a.json {
-        let text = serde_json::to_string_pretty(&report.json()).map_err(ToolError::ReportJson)?;
+        let provenance = Provenance::new(&a.blob, words.as_bytes(), model.config(), &a.trace);
+        let text = serde_json::to_string_pretty(&report.json_with(&provenance))
+            .map_err(ToolError::ReportJson)?;
         write_atomic(path, text.as_bytes())?;
+        println!("report: {}", path.display());
     }
     Ok(report.passed())
 }

@@ -246,7 +246,8 @@ pub fn from_features_file(
     let bytes = std::fs::read(path).map_err(|e| MapsError::Io {
         path: path.into(),
         message: e.to_string(),
-    })?;
+    });
+    let bytes = bytes.map_err(|e| MapsError::Input(format!("features {e}")))?;
     let bad = |m: String| MapsError::Input(format!("{}: {m}", path.display()));
     let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
     let meta: HashMap<String, String> = meta.metadata().clone().unwrap_or_default();
@@ -347,7 +348,8 @@ pub fn from_bridge_log(
     let bytes = std::fs::read(path).map_err(|e| MapsError::Io {
         path: path.into(),
         message: e.to_string(),
-    })?;
+    });
+    let bytes = bytes.map_err(|e| MapsError::Input(format!("bridge log {e}")))?;
     let log = BridgeLog::read(&bytes, model);
     match log.handshake_refusal() {
         Some(LinkError::ModelMismatch { got, expected }) => {
