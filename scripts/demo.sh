@@ -5,8 +5,12 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
-cargo build --release --quiet -p host-tools --bin policy-tools
 tools=target/release/policy-tools
+if [ ! -x "$tools" ]; then
+  echo "== building policy-tools (release): the first build takes about 6-7 minutes on 2 cores"
+fi
+# cargo's own progress stays visible: a first build is long, and should not look hung.
+cargo build --release -p host-tools --bin policy-tools
 demo=weights/fixtures/demo
 out=${OUT:-target/demo}
 mkdir -p "$out"

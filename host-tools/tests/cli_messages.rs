@@ -565,3 +565,40 @@ fn version_and_help() {
         );
     }
 }
+
+#[test]
+fn the_demo_shows_its_build_and_the_readme_names_the_real_prerequisites() {
+    let demo = std::fs::read_to_string(repo("scripts/demo.sh")).unwrap();
+    let build = demo.lines().find(|l| l.starts_with("cargo build")).unwrap();
+    assert!(
+        !build.contains("--quiet") && !build.contains(" -q"),
+        "{build}"
+    );
+    assert!(demo.contains("minutes on 2 cores"), "{demo}");
+
+    let manifest = std::fs::read_to_string(repo("Cargo.toml")).unwrap();
+    let msrv = manifest
+        .lines()
+        .find_map(|l| l.strip_prefix("rust-version = "))
+        .unwrap()
+        .trim_matches('"');
+    let readme = std::fs::read_to_string(repo("README.md")).unwrap();
+    let prerequisites = readme.split("## Prerequisites").nth(1).unwrap();
+    let prerequisites = prerequisites.split("\n## ").next().unwrap();
+    assert!(
+        prerequisites.contains(&format!("Rust {msrv}")),
+        "{prerequisites}"
+    );
+    for needed in [
+        "GB",
+        "2-core",
+        "cargo install --path host-tools",
+        "target/release/policy-tools",
+    ] {
+        assert!(prerequisites.contains(needed), "{needed}: {prerequisites}");
+    }
+    assert!(
+        readme.contains("policy-tools bench-vit"),
+        "bench-vit is not in the README"
+    );
+}
