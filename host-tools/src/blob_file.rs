@@ -57,6 +57,26 @@ pub fn check_writable(path: &Path) -> Result<(), ToolError> {
     Ok(())
 }
 
+/// Refuses an `output` that is one of the command's `inputs` (each named by what it is).
+pub fn refuse_input_as_output(
+    output: &Path,
+    inputs: &[(&'static str, &Path)],
+) -> Result<(), ToolError> {
+    let Ok(out) = output.canonicalize() else {
+        return Ok(());
+    };
+    for &(what, input) in inputs {
+        if input.canonicalize().is_ok_and(|i| i == out) {
+            return Err(ToolError::OutputIsInput {
+                output: output.to_path_buf(),
+                what,
+                input: input.to_path_buf(),
+            });
+        }
+    }
+    Ok(())
+}
+
 /// Whether the file at `path` starts like a firmware blob (its magic bytes).
 pub fn looks_like_blob(path: &Path) -> bool {
     let mut head = [0u8; 8];

@@ -217,9 +217,9 @@ impl CheckpointShape {
         let width = self
             .embed_dim
             .map_or("unknown width".to_string(), |e| format!("width {e}"));
-        let family = self
-            .family
-            .map_or(String::new(), |f| format!(", {} key names", f.name()));
+        let family = self.family.map_or(String::new(), |f| {
+            format!(", the key names of a {} checkpoint", f.name())
+        });
         format!(
             "depth {}, {width}, {} register(s){family}",
             self.depth, self.registers

@@ -110,6 +110,17 @@ fn an_unwritable_output_is_named_as_given_and_found_before_the_checks() {
     assert!(!err.contains(".tmp"), "{err}");
 
     let blob = lpr_blob("json_target.blob");
+    // Nor does --json write over the blob it checks.
+    let before = std::fs::read(&blob).unwrap();
+    let (code, _, err) = run(tools()
+        .arg("verify")
+        .arg(&blob)
+        .arg(dir.join("trace.safetensors"))
+        .arg("--json")
+        .arg(&blob));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("is the blob"), "{err}");
+    assert_eq!(std::fs::read(&blob).unwrap(), before);
     let (code, out, err) = run(tools()
         .arg("verify")
         .arg(&blob)
@@ -154,8 +165,16 @@ fn bench_refuses_what_it_cannot_time() {
     );
     let (code, _, err) = run(tools().args(["bench", "--steps", "0"]));
     assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("--steps") && err.contains("at least 1"),
+        "{err}"
+    );
     let (code, _, err) = run(tools().args(["bench-vit", "--iters", "0"]));
     assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("--iters") && err.contains("at least 1"),
+        "{err}"
+    );
 
     let (code, help, _) = run(tools().args(["bench", "--help"]));
     assert_eq!(code, Some(0));
@@ -418,7 +437,10 @@ fn extract_refuses_unknown_encoders_and_explains_checkpoints_of_another_model() 
     );
     assert_eq!(code, Some(2));
     assert!(
-        err.lines().next().unwrap().contains("dinov3 key names"),
+        err.lines()
+            .next()
+            .unwrap()
+            .contains("the key names of a dinov3 checkpoint"),
         "{err}"
     );
     assert!(!out.exists());

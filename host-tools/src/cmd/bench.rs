@@ -28,7 +28,7 @@ pub struct BenchArgs {
     #[arg(long)]
     pub json: bool,
     /// Timed steps per config (at least 1).
-    #[arg(long, default_value_t = 200, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    #[arg(long, default_value_t = 200, value_parser = super::at_least_one)]
     pub steps: usize,
     /// Only configs whose name contains this: cap_k4, pap_k1, pap_k4, pap_k8, lpr_d4, lpr_d8,
     /// pca_c4, sap (the paper's sizes, E=768, P=256, H=1024).

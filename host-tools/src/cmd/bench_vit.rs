@@ -12,10 +12,10 @@ pub struct BenchVitArgs {
     #[arg(long, default_value = "dinov2-vitb14")]
     pub encoder: String,
     /// Square input size in pixels (at least one patch).
-    #[arg(long, default_value_t = 224, value_parser = at_least_one())]
+    #[arg(long, default_value_t = 224, value_parser = super::at_least_one)]
     pub size: usize,
     /// Timed forward passes; the median is printed (at least 1).
-    #[arg(long, default_value_t = 5, value_parser = at_least_one())]
+    #[arg(long, default_value_t = 5, value_parser = super::at_least_one)]
     pub iters: usize,
     /// Untimed forward passes first.
     #[arg(long, default_value_t = 1)]
@@ -27,10 +27,6 @@ pub struct BenchVitArgs {
     /// row-major and as the transposed view of a PyTorch `(4E, E)` weight.
     #[arg(long)]
     pub matmul: bool,
-}
-
-fn at_least_one() -> clap::builder::RangedU64ValueParser<usize> {
-    clap::builder::RangedU64ValueParser::<usize>::new().range(1..)
 }
 
 /// Prints one line, `candle_ms_per_forward <median>`, that `vit_ref/bench_vit.py` reads.

@@ -2,6 +2,15 @@
 //! `run` that does the command and prints what it did. The work itself lives in the library
 //! modules they call (`quantize`, `verify`, `inspect`, `bench`, `extract`, `vit`, `maps`).
 
+/// A count that must be at least 1 (`--steps`, `--iters`, ...).
+pub fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        Ok(_) => Err("must be at least 1".into()),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 pub mod bench;
 pub mod bench_vit;
 pub mod extract;

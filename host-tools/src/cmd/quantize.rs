@@ -1,12 +1,12 @@
 //! `policy-tools quantize`: a trainer checkpoint and its config -> the firmware blob, and a
 //! table of the rounding error per tensor.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use clap::Args;
 use policy_core::{AttentionScore, Projector};
 
-use crate::blob_file::{check_writable, looks_like_blob, write_atomic};
+use crate::blob_file::{check_writable, looks_like_blob, refuse_input_as_output, write_atomic};
 use crate::error::ToolError;
 use crate::model_config::ModelSpec;
 use crate::quantize::quantize;
@@ -29,19 +29,10 @@ pub struct QuantizeArgs {
 
 /// Refuses an output that is one of the inputs, or an existing file other than a blob.
 fn check_output(a: &QuantizeArgs) -> Result<(), ToolError> {
-    let same = |input: &Path| match (a.output.canonicalize(), input.canonicalize()) {
-        (Ok(o), Ok(i)) => o == i,
-        _ => false,
-    };
-    for (what, input) in [("checkpoint", &a.checkpoint), ("config", &a.config)] {
-        if same(input) {
-            return Err(ToolError::OutputIsInput {
-                output: a.output.clone(),
-                what,
-                input: input.clone(),
-            });
-        }
-    }
+    refuse_input_as_output(
+        &a.output,
+        &[("checkpoint", &a.checkpoint), ("config", &a.config)],
+    )?;
     if a.output.is_file() && !a.force && !looks_like_blob(&a.output) {
         return Err(ToolError::OutputNotBlob {
             path: a.output.clone(),

@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::blob_file::{check_writable, load_model, read_blob, write_atomic};
+use crate::blob_file::{
+    check_writable, load_model, read_blob, refuse_input_as_output, write_atomic,
+};
 use crate::error::ToolError;
 use crate::trace::{Trace, TraceDims};
 use crate::verify::{self, Provenance, Tolerances};
@@ -56,6 +58,7 @@ fn share(s: &str) -> Result<f64, String> {
 /// Returns whether every check passed.
 pub fn run(a: &VerifyArgs) -> Result<bool, ToolError> {
     if let Some(path) = &a.json {
+        refuse_input_as_output(path, &[("blob", &a.blob), ("trace", &a.trace)])?;
         check_writable(path)?;
     }
     let words = read_blob(&a.blob)?;
