@@ -551,10 +551,12 @@ impl Provenance {
     /// The blob at `blob` (its bytes `blob_bytes`, its config `config`) against the trace at
     /// `trace`, checked by this process's command line.
     pub fn new(blob: &Path, blob_bytes: &[u8], config: &Config, trace: &Path) -> Self {
+        // Absolute paths: a saved report is read from elsewhere than where it was made.
+        let absolute = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
         Provenance {
-            blob: blob.to_path_buf(),
+            blob: absolute(blob),
             blob_sha256: crate::blob_file::sha256_hex(blob_bytes),
-            trace: trace.to_path_buf(),
+            trace: absolute(trace),
             config: config_json(config),
             tool_version: env!("CARGO_PKG_VERSION"),
             command_line: std::env::args().collect(),

@@ -519,11 +519,9 @@ fn the_verify_report_says_what_it_measured_and_what_it_checked() {
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let input = &report["input"];
-    assert_eq!(input["blob"], blob.display().to_string());
-    assert_eq!(
-        input["trace"],
-        dir.join("trace.safetensors").display().to_string()
-    );
+    let absolute = |p: &Path| p.canonicalize().unwrap().display().to_string();
+    assert_eq!(input["blob"], absolute(&blob));
+    assert_eq!(input["trace"], absolute(&dir.join("trace.safetensors")));
     let sha: String = Sha256::digest(std::fs::read(&blob).unwrap())
         .iter()
         .map(|b| format!("{b:02x}"))
