@@ -1,0 +1,128 @@
+//! Everything a simulation run is configured with, as one JSON file whose missing fields take
+//! the defaults (`SimConfig::default()` written out by `policy-tools sim --write-config`).
+
+use serde::{Deserialize, Serialize};
+
+use crate::motion::MotionConfig;
+
+/// The rates of the loop: physics and supervisor at 30 Hz, the agent at 3 Hz.
+pub const PHYSICS_HZ: u32 = 30;
+pub const AGENT_HZ: u32 = 3;
+/// Physics ticks per agent decision.
+pub const TICKS_PER_STEP: u32 = PHYSICS_HZ / AGENT_HZ;
+pub const DT: f64 = 1.0 / PHYSICS_HZ as f64;
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RobotConfig {
+    /// The footprint's radius (m).
+    pub radius: f64,
+    /// Extra clearance the planner keeps beyond the radius (m).
+    pub planning_margin: f64,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        RobotConfig {
+            radius: 0.2,
+            planning_margin: 0.1,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LidarConfig {
+    /// Beams over 360 degrees, the first pointing backwards (-pi), counter-clockwise.
+    pub beams: usize,
+    pub max_range: f64,
+    /// Standard deviation of the additive range noise (m).
+    pub noise_std: f64,
+}
+
+impl Default for LidarConfig {
+    fn default() -> Self {
+        LidarConfig {
+            beams: 360,
+            max_range: 8.0,
+            noise_std: 0.01,
+        }
+    }
+}
+
+/// Noise on the wheel odometry the agent sees (the metrics use the true pose).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct OdometryConfig {
+    /// Relative standard deviation of the measured v and w per tick.
+    pub scale_std: f64,
+    /// Constant yaw-rate bias (rad/s), the usual cause of heading drift.
+    pub yaw_bias: f64,
+}
+
+impl Default for OdometryConfig {
+    fn default() -> Self {
+        OdometryConfig {
+            scale_std: 0.02,
+            yaw_bias: 0.005,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EpisodeConfig {
+    /// Geodesic start-goal distance range (m).
+    pub min_geodesic: f64,
+    pub max_geodesic: f64,
+    /// Agent steps before the episode is cut.
+    pub max_steps: u32,
+    /// Success radius around the goal at the stop action (m), the paper's simulation value.
+    pub success_radius: f64,
+}
+
+impl Default for EpisodeConfig {
+    fn default() -> Self {
+        EpisodeConfig {
+            min_geodesic: 2.0,
+            max_geodesic: 12.0,
+            max_steps: 300,
+            success_radius: 0.2,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SimConfig {
+    pub motion: MotionConfig,
+    pub robot: RobotConfig,
+    pub lidar: LidarConfig,
+    pub odometry: OdometryConfig,
+    pub episode: EpisodeConfig,
+}
+
+impl SimConfig {
+    pub fn from_json(text: &str) -> Result<Self, serde_json::Error> {
+        serde_json::from_str(text)
+    }
+
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn json_round_trips_and_missing_fields_default() {
+        let c = SimConfig::default();
+        assert_eq!(SimConfig::from_json(&c.to_json()).unwrap(), c);
+        let partial = SimConfig::from_json(r#"{"robot": {"radius": 0.3}}"#).unwrap();
+        assert_eq!(partial.robot.radius, 0.3);
+        assert_eq!(partial.robot.planning_margin, c.robot.planning_margin);
+        assert_eq!(partial.motion, c.motion);
+    }
+}

@@ -1,0 +1,10 @@
+//! # sim (navsim)
+//!
+//! A 2D closed-loop simulation of the deployed stack: worlds (procedural or ROS `map_server`),
+//! a disc robot under a second-order motion model at 30 Hz below the 3 Hz agent, lidar,
+//! collisions that never penetrate, episodes, reference agents, and the paper's metrics
+//! (SR, SPL, SCT). The policy agent runs through firmware-bridge's `Controller`, its
+//! supervisor fed from the simulated lidar, exactly as on the robot.
+
+pub mod config;
+pub mod motion;
