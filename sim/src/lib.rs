@@ -8,3 +8,4 @@
 
 pub mod config;
 pub mod motion;
+pub mod world;
