@@ -7,5 +7,8 @@
 //! supervisor fed from the simulated lidar, exactly as on the robot.
 
 pub mod config;
+pub mod lidar;
 pub mod motion;
+pub mod noise;
+pub mod robot;
 pub mod world;

@@ -1,0 +1,146 @@
+//! The 360-degree lidar at the robot's centre: one ray per beam cast through the true grid
+//! (Amanatides-Woo cell walk), Gaussian range noise, and the 16-sector nearest-return summary
+//! firmware-bridge's `Lidar` message carries to the supervisor's zones.
+
+use firmware_bridge::wire::{LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
+use nalgebra::{Isometry2, Vector2};
+use test_support::Rng;
+
+use crate::config::LidarConfig;
+use crate::noise::gaussian;
+use crate::world::Grid;
+
+/// Distance from `origin` along unit `dir` to the first occupied cell, up to `max`.
+pub fn cast(grid: &Grid, origin: Vector2<f64>, dir: Vector2<f64>, max: f64) -> f64 {
+    let res = grid.resolution();
+    let q = (origin - grid.origin()) / res;
+    let mut cell = (q.x.floor() as isize, q.y.floor() as isize);
+    if grid.is_occupied(cell) {
+        return 0.0;
+    }
+    let step = (dir.x.signum() as isize, dir.y.signum() as isize);
+    let next_boundary = |p: f64, c: isize, d: f64| {
+        if d > 0.0 {
+            (c as f64 + 1.0 - p) / d
+        } else if d < 0.0 {
+            (c as f64 - p) / d
+        } else {
+            f64::INFINITY
+        }
+    };
+    let mut t_max = Vector2::new(
+        next_boundary(q.x, cell.0, dir.x),
+        next_boundary(q.y, cell.1, dir.y),
+    );
+    let t_delta = Vector2::new(1.0 / dir.x.abs(), 1.0 / dir.y.abs());
+    let limit = max / res;
+    loop {
+        let t = if t_max.x < t_max.y {
+            cell.0 += step.0;
+            let t = t_max.x;
+            t_max.x += t_delta.x;
+            t
+        } else {
+            cell.1 += step.1;
+            let t = t_max.y;
+            t_max.y += t_delta.y;
+            t
+        };
+        if t > limit {
+            return max;
+        }
+        if grid.is_occupied(cell) {
+            return t * res;
+        }
+    }
+}
+
+/// One scan: `beams` ranges, beam `i` at angle `-pi + (i + 0.5) * 2pi / beams` in the robot
+/// frame (x forward, y left), `max_range` for no return.
+pub fn scan(grid: &Grid, pose: &Isometry2<f64>, c: &LidarConfig, rng: &mut Rng) -> Vec<f64> {
+    let origin = pose.translation.vector;
+    let heading = pose.rotation.angle();
+    (0..c.beams)
+        .map(|i| {
+            let a =
+                -std::f64::consts::PI + (i as f64 + 0.5) * std::f64::consts::TAU / c.beams as f64;
+            let dir = Vector2::new((heading + a).cos(), (heading + a).sin());
+            let r = cast(grid, origin, dir, c.max_range);
+            if r >= c.max_range {
+                r
+            } else {
+                (r + c.noise_std * gaussian(rng)).clamp(0.0, c.max_range)
+            }
+        })
+        .collect()
+}
+
+/// The nearest return per sector, in millimetres, for the supervisor.
+pub fn summarize(ranges: &[f64], max_range: f64) -> LidarSummary {
+    let mut out = LidarSummary {
+        ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
+    };
+    let n = ranges.len().max(1);
+    for (i, &r) in ranges.iter().enumerate() {
+        if r >= max_range {
+            continue;
+        }
+        let sector = i * LIDAR_SECTORS / n;
+        let mm = (r * 1000.0)
+            .round()
+            .clamp(0.0, f64::from(LIDAR_NO_RETURN - 1)) as u16;
+        let slot = &mut out.ranges_mm[sector];
+        *slot = (*slot).min(mm);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ranges_to_a_wall_are_the_geometry() {
+        let mut g = Grid::new(100, 100, 0.05, Vector2::zeros());
+        g.fill_box(4.0, 0.0, 5.0, 5.0, true); // a wall from x = 4
+        let p = Vector2::new(1.0, 2.5);
+        let ahead = cast(&g, p, Vector2::new(1.0, 0.0), 8.0);
+        assert!((ahead - 3.0).abs() < 0.051, "{ahead}");
+        let diag = cast(
+            &g,
+            Vector2::new(1.0, 1.0),
+            Vector2::new(1.0, 1.0).normalize(),
+            8.0,
+        );
+        assert!((diag - 3.0 * 2f64.sqrt()).abs() < 0.08, "{diag}");
+        // Behind: the map's edge (outside is occupied) at x = 0.
+        let back = cast(&g, p, Vector2::new(-1.0, 0.0), 8.0);
+        assert!((back - 1.0).abs() < 1e-9, "{back}");
+    }
+
+    #[test]
+    fn summary_sectors_follow_the_bridge_convention() {
+        let mut g = Grid::new(200, 200, 0.05, Vector2::new(-5.0, -5.0));
+        g.fill_box(1.0, -0.2, 1.1, 0.2, true); // a post 1 m ahead
+        let c = LidarConfig {
+            noise_std: 0.0,
+            ..LidarConfig::default()
+        };
+        let mut rng = Rng::new(1);
+        let ranges = scan(&g, &Isometry2::identity(), &c, &mut rng);
+        let s = summarize(&ranges, c.max_range);
+        // Straight ahead is angle 0: the start of sector 8 (sector i spans -pi + i * pi/8).
+        assert!(
+            (s.ranges_mm[8] as i32 - 1000).abs() <= 5,
+            "{:?}",
+            s.ranges_mm
+        );
+        assert!((s.ranges_mm[7] as i32 - 1000).abs() <= 5);
+        // Behind, the map edge 5 m away.
+        assert!(
+            (s.ranges_mm[0] as i32 - 5000).abs() <= 60,
+            "{:?}",
+            s.ranges_mm
+        );
+    }
+}
