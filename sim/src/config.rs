@@ -1,6 +1,8 @@
 //! Everything a simulation run is configured with, as one JSON file whose missing fields take
 //! the defaults (`SimConfig::default()` written out by `policy-tools sim --write-config`).
 
+use firmware_bridge::supervisor::{Zone, Zones};
+use firmware_bridge::SupervisorConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::motion::MotionConfig;
@@ -17,7 +19,8 @@ pub const DT: f64 = 1.0 / PHYSICS_HZ as f64;
 pub struct RobotConfig {
     /// The footprint's radius (m).
     pub radius: f64,
-    /// Extra clearance the planner keeps beyond the radius (m).
+    /// Extra clearance the planner keeps beyond the radius (m): radius + margin exceeds the
+    /// supervisor's stop-zone half-width (0.3 m), so a planned path never trips it sideways.
     pub planning_margin: f64,
 }
 
@@ -25,7 +28,7 @@ impl Default for RobotConfig {
     fn default() -> Self {
         RobotConfig {
             radius: 0.2,
-            planning_margin: 0.1,
+            planning_margin: 0.15,
         }
     }
 }
@@ -92,6 +95,34 @@ impl Default for EpisodeConfig {
     }
 }
 
+/// The supervisor's lidar zones for the simulated robot (firmware-bridge's defaults are for a
+/// 0.25 m half-length robot). The bridge tests each 22.5-degree sector's nearest return along
+/// the sector's edges, so a wall parallel to the robot trips a zone of half-width `h` from a
+/// lateral distance of about `h / 0.765`: with the stop zone's 0.22 m that is 0.29 m, inside
+/// the planner's 0.35 m clearance, so a robot on its path is never held by a wall beside it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ZonesConfig {
+    pub stop_length: f32,
+    pub stop_half_width: f32,
+    pub slowdown_length: f32,
+    pub slowdown_half_width: f32,
+    pub slowdown_ratio: f32,
+}
+
+impl Default for ZonesConfig {
+    /// Stop: 0.7^2 / (2 * 2.5) = 0.1 m of braking, 0.02 m of latency, the 0.2 m radius.
+    fn default() -> Self {
+        ZonesConfig {
+            stop_length: 0.35,
+            stop_half_width: 0.22,
+            slowdown_length: 0.8,
+            slowdown_half_width: 0.3,
+            slowdown_ratio: 0.5,
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct SimConfig {
@@ -100,9 +131,30 @@ pub struct SimConfig {
     pub lidar: LidarConfig,
     pub odometry: OdometryConfig,
     pub episode: EpisodeConfig,
+    pub zones: ZonesConfig,
 }
 
 impl SimConfig {
+    /// The supervisor as the simulated robot's controller runs it: the bridge's default
+    /// limits and deadlines, the zones sized for this robot.
+    pub fn supervisor(&self) -> SupervisorConfig {
+        let z = &self.zones;
+        SupervisorConfig {
+            zones: Zones {
+                stop: Zone {
+                    length: z.stop_length,
+                    half_width: z.stop_half_width,
+                },
+                slowdown: Zone {
+                    length: z.slowdown_length,
+                    half_width: z.slowdown_half_width,
+                },
+                slowdown_ratio: z.slowdown_ratio,
+            },
+            ..SupervisorConfig::default()
+        }
+    }
+
     pub fn from_json(text: &str) -> Result<Self, serde_json::Error> {
         serde_json::from_str(text)
     }

@@ -6,9 +6,17 @@
 //! (SR, SPL, SCT). The policy agent runs through firmware-bridge's `Controller`, its
 //! supervisor fed from the simulated lidar, exactly as on the robot.
 
+pub mod agent;
 pub mod config;
+pub mod deployed;
+pub mod episode;
+pub mod host_link;
 pub mod lidar;
+pub mod metrics;
 pub mod motion;
 pub mod noise;
+pub mod plant;
+pub mod reference;
 pub mod robot;
+pub mod run;
 pub mod world;

@@ -55,9 +55,51 @@ pub fn cast(grid: &Grid, origin: Vector2<f64>, dir: Vector2<f64>, max: f64) -> f
     }
 }
 
+/// [`cast`] leaping through free space by the clearance map (`world::clearance`), walking
+/// cell by cell only within a few cells of an obstacle: the same ranges, at a fraction of
+/// the cost in open rooms.
+pub fn cast_with_clearance(
+    grid: &Grid,
+    clearance: &[f32],
+    origin: Vector2<f64>,
+    dir: Vector2<f64>,
+    max: f64,
+) -> f64 {
+    let res = grid.resolution();
+    let near = 3.0 * res;
+    let mut t = 0.0;
+    while t < max {
+        let p = origin + dir * t;
+        let (x, y) = grid.cell_of(p);
+        if grid.is_occupied((x, y)) {
+            return t;
+        }
+        let c = f64::from(clearance[y as usize * grid.width() + x as usize]);
+        // From p (within half a diagonal of the centre) to any point of an occupied cell
+        // (within half a diagonal of its centre).
+        let safe = c - res * std::f64::consts::SQRT_2;
+        if safe > near {
+            t += safe;
+        } else {
+            let r = cast(grid, p, dir, near.min(max - t));
+            if r < near.min(max - t) {
+                return t + r;
+            }
+            t += near;
+        }
+    }
+    max
+}
+
 /// One scan: `beams` ranges, beam `i` at angle `-pi + (i + 0.5) * 2pi / beams` in the robot
 /// frame (x forward, y left), `max_range` for no return.
-pub fn scan(grid: &Grid, pose: &Isometry2<f64>, c: &LidarConfig, rng: &mut Rng) -> Vec<f64> {
+pub fn scan(
+    grid: &Grid,
+    clearance: &[f32],
+    pose: &Isometry2<f64>,
+    c: &LidarConfig,
+    rng: &mut Rng,
+) -> Vec<f64> {
     let origin = pose.translation.vector;
     let heading = pose.rotation.angle();
     (0..c.beams)
@@ -65,7 +107,7 @@ pub fn scan(grid: &Grid, pose: &Isometry2<f64>, c: &LidarConfig, rng: &mut Rng) 
             let a =
                 -std::f64::consts::PI + (i as f64 + 0.5) * std::f64::consts::TAU / c.beams as f64;
             let dir = Vector2::new((heading + a).cos(), (heading + a).sin());
-            let r = cast(grid, origin, dir, c.max_range);
+            let r = cast_with_clearance(grid, clearance, origin, dir, c.max_range);
             if r >= c.max_range {
                 r
             } else {
@@ -119,6 +161,24 @@ mod tests {
     }
 
     #[test]
+    fn leaping_gives_the_cell_walk_ranges() {
+        let g = crate::world::generate::generate(4, &Default::default());
+        let clearance = crate::world::clearance::distance_transform(&g);
+        let mut rng = Rng::new(2);
+        for _ in 0..2000 {
+            let p = Vector2::new(
+                f64::from(rng.unit()) * g.width() as f64 * 0.05,
+                f64::from(rng.unit()) * g.height() as f64 * 0.05,
+            );
+            let a = f64::from(rng.uniform()) * std::f64::consts::PI;
+            let d = Vector2::new(a.cos(), a.sin());
+            let slow = cast(&g, p, d, 8.0);
+            let fast = cast_with_clearance(&g, &clearance, p, d, 8.0);
+            assert!((slow - fast).abs() < 1e-9, "{p:?} {a}: {slow} vs {fast}");
+        }
+    }
+
+    #[test]
     fn summary_sectors_follow_the_bridge_convention() {
         let mut g = Grid::new(200, 200, 0.05, Vector2::new(-5.0, -5.0));
         g.fill_box(1.0, -0.2, 1.1, 0.2, true); // a post 1 m ahead
@@ -127,7 +187,8 @@ mod tests {
             ..LidarConfig::default()
         };
         let mut rng = Rng::new(1);
-        let ranges = scan(&g, &Isometry2::identity(), &c, &mut rng);
+        let clearance = crate::world::clearance::distance_transform(&g);
+        let ranges = scan(&g, &clearance, &Isometry2::identity(), &c, &mut rng);
         let s = summarize(&ranges, c.max_range);
         // Straight ahead is angle 0: the start of sector 8 (sector i spans -pi + i * pi/8).
         assert!(

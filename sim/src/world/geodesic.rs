@@ -194,6 +194,32 @@ impl DistanceField {
         Some(out)
     }
 
+    /// [`shortest_path`](Self::shortest_path) from `from`, or, if `from` is inside the
+    /// planner's margin (a robot pushed off its path), from the nearest free cell within
+    /// 0.5 m, with `from` prepended.
+    pub fn shortest_path_from_near(
+        &self,
+        from: Vector2<f64>,
+        goal: Vector2<f64>,
+    ) -> Option<Vec<Vector2<f64>>> {
+        if self.at(from).is_finite() {
+            return self.shortest_path(from, goal);
+        }
+        let c = self.grid.cell_of(from);
+        let reach = (0.5 / self.grid.resolution()).ceil() as isize;
+        let nearest = (-reach..=reach)
+            .flat_map(|dy| (-reach..=reach).map(move |dx| (c.0 + dx, c.1 + dy)))
+            .filter(|&n| self.at_cell(n).is_finite())
+            .min_by(|&a, &b| {
+                let da = (self.grid.center(a) - from).norm();
+                let db = (self.grid.center(b) - from).norm();
+                da.total_cmp(&db)
+            })?;
+        let mut path = self.shortest_path(self.grid.center(nearest), goal)?;
+        path.insert(0, from);
+        Some(path)
+    }
+
     /// Pulls each interior vertex towards the chord of its neighbours as far as sight allows,
     /// so the polyline wraps the obstacle corners instead of the grid path's cell centres.
     fn tighten(&self, path: &mut Vec<Vector2<f64>>) {

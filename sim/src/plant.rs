@@ -1,0 +1,112 @@
+//! The simulated side of the loop for one episode: the robot on the true grid, its sensors,
+//! the clock, and the per-tick record (pose, speed, the wheel command, whether the supervisor
+//! intervened) that the metrics and the pictures are made from.
+
+use firmware_bridge::supervisor::Faults;
+use firmware_bridge::wire::LidarSummary;
+use firmware_bridge::Instant;
+use serde::Serialize;
+use test_support::Rng;
+
+use crate::config::{SimConfig, PHYSICS_HZ};
+use crate::episode::{EpisodeSpec, World};
+use crate::lidar;
+use crate::robot::{OdometryReading, Robot};
+
+/// One physics tick as it happened.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct TickRecord {
+    pub x: f32,
+    pub y: f32,
+    /// Actual linear speed at the end of the tick.
+    pub speed: f32,
+    /// The supervised wheel command held over the tick.
+    pub cmd_v: f32,
+    pub cmd_w: f32,
+    /// The lidar zones or a stale source changed the policy's command.
+    pub intervened: bool,
+}
+
+pub struct Plant<'a> {
+    pub world: &'a World,
+    pub spec: &'a EpisodeSpec,
+    pub robot: Robot,
+    config: SimConfig,
+    rng: Rng,
+    tick: u64,
+    pub trace: Vec<TickRecord>,
+}
+
+impl<'a> Plant<'a> {
+    pub fn new(world: &'a World, spec: &'a EpisodeSpec, config: &SimConfig, rng: Rng) -> Self {
+        Plant {
+            world,
+            spec,
+            robot: Robot::new(
+                spec.start,
+                config.robot.radius,
+                &config.motion,
+                config.odometry,
+            ),
+            config: *config,
+            rng,
+            tick: 0,
+            trace: Vec::new(),
+        }
+    }
+
+    pub fn ticks(&self) -> u64 {
+        self.tick
+    }
+
+    /// The simulated clock (microseconds at 30 Hz, exact on every tick).
+    pub fn now(&self) -> Instant {
+        Instant::from_micros(self.tick * 1_000_000 / u64::from(PHYSICS_HZ))
+    }
+
+    pub fn seconds(&self) -> f64 {
+        self.tick as f64 / f64::from(PHYSICS_HZ)
+    }
+
+    /// A lidar scan at the true pose, summarised for the supervisor.
+    pub fn scan(&mut self) -> LidarSummary {
+        let ranges = lidar::scan(
+            &self.world.grid,
+            &self.world.clearance,
+            &self.robot.pose,
+            &self.config.lidar,
+            &mut self.rng,
+        );
+        lidar::summarize(&ranges, self.config.lidar.max_range)
+    }
+
+    pub fn odometry(&self) -> OdometryReading {
+        self.robot.odometry()
+    }
+
+    /// One physics tick under the supervised command.
+    pub fn step(&mut self, cmd: (f32, f32), faults: Faults) {
+        let t = self.robot.tick(
+            &self.world.grid,
+            f64::from(cmd.0),
+            f64::from(cmd.1),
+            &mut self.rng,
+        );
+        let p = self.robot.position();
+        let zones = Faults::STOP_ZONE | Faults::SLOWDOWN_ZONE;
+        self.trace.push(TickRecord {
+            x: p.x as f32,
+            y: p.y as f32,
+            speed: t.v as f32,
+            cmd_v: cmd.0,
+            cmd_w: cmd.1,
+            intervened: faults.0 & zones != 0 || faults.stops(),
+        });
+        self.tick += 1;
+    }
+
+    /// Distance from the true position to the goal.
+    pub fn goal_distance(&self) -> f64 {
+        (self.robot.position() - self.spec.goal).norm()
+    }
+}

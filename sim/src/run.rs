@@ -1,0 +1,207 @@
+//! Many episodes, one report: worlds in turn, each episode drawn from its own substream of the
+//! run's seed (so episode i is the same whatever else runs), the chosen agent in the loop, and
+//! the per-episode results with their aggregates, serialisable as JSON. Nothing in the report
+//! depends on the wall clock: the same seed gives the same bytes.
+
+use std::fmt;
+
+use firmware_bridge::supervisor::SupervisorConfig;
+use policy_core::Model;
+use serde::Serialize;
+
+use crate::agent::{ActionTable, Agent, Expert, RandomAgent, StopAgent};
+use crate::config::SimConfig;
+use crate::deployed::{run_policy, PolicyError};
+use crate::episode::{sample, EpisodeSpec, World};
+use crate::host_link::LinkFaults;
+use crate::metrics::{spl_sct, Aggregate, EpisodeResult, MinTime};
+use crate::noise::substream;
+use crate::plant::{Plant, TickRecord};
+use crate::reference::{run_reference, Ending};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AgentKind {
+    Expert,
+    Stop,
+    Random,
+    Policy,
+}
+
+impl AgentKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            AgentKind::Expert => "expert",
+            AgentKind::Stop => "stop",
+            AgentKind::Random => "random",
+            AgentKind::Policy => "policy",
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct RunConfig {
+    pub sim: SimConfig,
+    pub supervisor: SupervisorConfig,
+    pub agent: AgentKind,
+    pub episodes: usize,
+    pub seed: u64,
+    pub link_faults: LinkFaults,
+}
+
+#[derive(Debug)]
+pub enum SimError {
+    /// No start/goal pair in range could be drawn on this map.
+    NoEpisode {
+        map: String,
+    },
+    NoWorlds,
+    /// The action table has no (0, 0) stop action.
+    NoStopAction,
+    /// The policy agent needs a blob.
+    NoModel,
+    Policy(PolicyError),
+}
+
+impl fmt::Display for SimError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SimError::NoEpisode { map } => {
+                write!(f, "map {map}: no start/goal pair in the geodesic range")
+            }
+            SimError::NoWorlds => write!(f, "no maps to run on"),
+            SimError::NoStopAction => write!(f, "the action table has no (0, 0) stop action"),
+            SimError::NoModel => write!(f, "--agent policy needs --blob"),
+            SimError::Policy(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for SimError {}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub agent: AgentKind,
+    pub seed: u64,
+    pub config: SimConfig,
+    pub aggregate: Aggregate,
+    pub episodes: Vec<EpisodeResult>,
+}
+
+impl Report {
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+}
+
+/// One finished episode with what a picture needs.
+pub struct EpisodeRun<'a> {
+    pub world: &'a World,
+    pub spec: &'a EpisodeSpec,
+    pub result: &'a EpisodeResult,
+    pub trace: &'a [TickRecord],
+}
+
+fn agent_for(
+    kind: AgentKind,
+    table: &ActionTable,
+    rc: &RunConfig,
+    index: usize,
+) -> Result<Box<dyn Agent>, SimError> {
+    let stop = table.stop().ok_or(SimError::NoStopAction)?;
+    Ok(match kind {
+        AgentKind::Expert => Box::new(
+            Expert::new(table.clone(), rc.sim.episode.success_radius)
+                .ok_or(SimError::NoStopAction)?,
+        ),
+        AgentKind::Stop => Box::new(StopAgent { stop }),
+        AgentKind::Random | AgentKind::Policy => Box::new(RandomAgent {
+            actions: table.actions.len(),
+            rng: substream(rc.seed, 3 * index as u64 + 2),
+        }),
+    })
+}
+
+/// Runs `rc.episodes` episodes over `worlds`, calling `on_episode` after each.
+pub fn run(
+    worlds: &[World],
+    rc: &RunConfig,
+    model: Option<&Model<'_>>,
+    mut on_episode: impl FnMut(&EpisodeRun<'_>),
+) -> Result<Report, SimError> {
+    if worlds.is_empty() {
+        return Err(SimError::NoWorlds);
+    }
+    let table = model.map_or_else(ActionTable::paper, ActionTable::from_model);
+    let min_time = MinTime::new(&rc.sim.motion, &rc.supervisor.limits, 120.0);
+    let mut results = Vec::with_capacity(rc.episodes);
+    for i in 0..rc.episodes {
+        let world = &worlds[i % worlds.len()];
+        let mut rng = substream(rc.seed, 3 * i as u64);
+        let spec = sample(world, &rc.sim.episode, &mut rng).ok_or_else(|| SimError::NoEpisode {
+            map: world.name.clone(),
+        })?;
+        let mut plant = Plant::new(world, &spec, &rc.sim, substream(rc.seed, 3 * i as u64 + 1));
+        let max_steps = rc.sim.episode.max_steps;
+        let ending: Ending = match rc.agent {
+            AgentKind::Policy => {
+                let model = model.ok_or(SimError::NoModel)?;
+                run_policy(
+                    &mut plant,
+                    model,
+                    rc.supervisor,
+                    max_steps,
+                    rc.link_faults,
+                    rc.seed ^ i as u64,
+                )
+                .map_err(SimError::Policy)?
+            }
+            kind => {
+                let mut agent = agent_for(kind, &table, rc, i)?;
+                run_reference(&mut plant, agent.as_mut(), &table, rc.supervisor, max_steps)
+            }
+        };
+        let success = ending.stopped && ending.final_distance <= rc.sim.episode.success_radius;
+        let length = plant.robot.travelled;
+        let c_star = min_time.for_length(spec.geodesic);
+        let (spl, sct) = spl_sct(success, length, spec.geodesic, ending.time, c_star);
+        let s = spec.start.translation.vector;
+        let result = EpisodeResult {
+            index: i,
+            map: world.name.clone(),
+            start: [s.x, s.y, spec.start.rotation.angle()],
+            goal: [spec.goal.x, spec.goal.y],
+            geodesic: spec.geodesic,
+            success,
+            final_distance: ending.final_distance,
+            stopped: ending.stopped,
+            steps: ending.steps,
+            time: ending.time,
+            path_length: length,
+            min_time: c_star,
+            spl,
+            sct,
+            contacts: plant.robot.contacts,
+            mean_speed: if ending.time > 0.0 {
+                length / ending.time
+            } else {
+                0.0
+            },
+            interventions: plant.trace.iter().filter(|t| t.intervened).count() as u32,
+        };
+        on_episode(&EpisodeRun {
+            world,
+            spec: &spec,
+            result: &result,
+            trace: &plant.trace,
+        });
+        results.push(result);
+    }
+    Ok(Report {
+        agent: rc.agent,
+        seed: rc.seed,
+        config: rc.sim,
+        aggregate: Aggregate::of(&results),
+        episodes: results,
+    })
+}

@@ -1,0 +1,116 @@
+//! The policy through the deployed path (host encoder -> link -> firmware-bridge Controller
+//! with its supervisor -> simulated wheels): the supervisor's velocity and acceleration
+//! limits hold at every physics tick, the policy really steps, and link faults only cost
+//! frames.
+
+use policy_core::{Activation, AlignedBuf, Config, Model, Projector};
+use sim::config::{SimConfig, DT};
+use sim::episode::World;
+use sim::host_link::LinkFaults;
+use sim::run::{run, AgentKind, RunConfig};
+use sim::world::generate::{generate, GeneratorConfig};
+use test_support::Init;
+
+fn small_model() -> AlignedBuf {
+    let config = Config {
+        projector: Projector::CrossAttention {
+            queries: 2,
+            heads: 2,
+        },
+        tokens: 16,
+        embed_dim: 32,
+        visual_dim: 32,
+        odom_dim: 8,
+        num_actions: 28,
+        action_embed_dim: 8,
+        goal_dim: 8,
+        hidden_size: 32,
+        num_layers: 2,
+        activation: Activation::Relu,
+        has_value_head: true,
+        reset_radius: 2.0,
+    };
+    let init = Init {
+        f16_gain: 2.0,
+        f32_bound: Some(0.5),
+        // A random policy that rarely stops, so episodes run long enough to drive.
+        stop_bias: -20.0,
+    };
+    AlignedBuf::from_bytes(&test_support::random_blob(&config, 7, &init))
+}
+
+fn check_limits(faults: LinkFaults) -> (u32, usize) {
+    let blob = small_model();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
+    let sim = SimConfig {
+        episode: sim::config::EpisodeConfig {
+            max_steps: 60,
+            ..Default::default()
+        },
+        ..SimConfig::default()
+    };
+    let worlds = vec![World::new(
+        "g",
+        generate(3, &GeneratorConfig::default()),
+        &sim.robot,
+    )];
+    let rc = RunConfig {
+        supervisor: sim.supervisor(),
+        sim,
+        agent: AgentKind::Policy,
+        episodes: 3,
+        seed: 9,
+        link_faults: faults,
+    };
+    let l = rc.supervisor.limits;
+    let mut ticks = 0;
+    let mut moving = 0;
+    let report = run(&worlds, &rc, Some(&model), |ep| {
+        let mut last = (0.0f32, 0.0f32);
+        // The supervisor's clock advances 33_333 or 33_334 us per tick.
+        let dt = (DT + 1e-6) as f32;
+        for t in ep.trace {
+            assert!(
+                t.cmd_v <= l.v_max + 1e-6 && t.cmd_v >= -l.v_reverse_max - 1e-6,
+                "{t:?}"
+            );
+            assert!(t.cmd_w.abs() <= l.w_max + 1e-5, "{t:?}");
+            let (dv, dw) = (t.cmd_v - last.0, t.cmd_w - last.1);
+            let v_lim = if t.cmd_v.abs() >= last.0.abs() && t.cmd_v * last.0 >= 0.0 {
+                l.v_accel
+            } else {
+                l.v_decel
+            };
+            let w_lim = if t.cmd_w.abs() >= last.1.abs() && t.cmd_w * last.1 >= 0.0 {
+                l.w_accel
+            } else {
+                l.w_decel
+            };
+            assert!(dv.abs() <= v_lim * dt + 1e-5, "dv {dv} at {t:?}");
+            assert!(dw.abs() <= w_lim * dt + 1e-4, "dw {dw} at {t:?}");
+            moving += usize::from(t.cmd_v.abs() > 0.05 || t.cmd_w.abs() > 0.1);
+            last = (t.cmd_v, t.cmd_w);
+        }
+        ticks += ep.trace.len();
+    })
+    .unwrap();
+    let steps: u32 = report.episodes.iter().map(|e| e.steps).sum();
+    assert!(ticks > 0);
+    (steps, moving)
+}
+
+#[test]
+fn supervisor_limits_hold_at_every_tick_in_closed_loop() {
+    let (steps, moving) = check_limits(LinkFaults::default());
+    assert!(steps >= 30, "policy stepped {steps} times");
+    assert!(moving > 100, "the robot hardly moved ({moving} ticks)");
+}
+
+#[test]
+fn limits_hold_over_a_faulty_link() {
+    let (steps, _) = check_limits(LinkFaults {
+        drop: 0.05,
+        corrupt: 0.02,
+    });
+    assert!(steps > 0);
+}
