@@ -1,7 +1,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use host_tools::{bench, commands, extract_cmd, maps_cmd};
+use host_tools::{bench, commands, extract_cmd, maps_cmd, sim_cmd};
 
 #[derive(Parser)]
 #[command(
@@ -29,6 +29,8 @@ enum Command {
     BenchVit(extract_cmd::BenchVitArgs),
     /// Draw the projector's maps (PAP attention, LPR magnitudes, CAP attention) over images.
     Maps(maps_cmd::MapsArgs),
+    /// Closed-loop episodes in simulated worlds: SR / SPL / SCT, JSON and pictures.
+    Sim(sim_cmd::SimArgs),
 }
 
 fn main() -> ExitCode {
@@ -49,6 +51,9 @@ fn main() -> ExitCode {
             .map(|_| true)
             .map_err(|e| e.to_string()),
         Command::Maps(a) => maps_cmd::run_cli(&a)
+            .map(|_| true)
+            .map_err(|e| e.to_string()),
+        Command::Sim(a) => sim_cmd::run_cli(&a)
             .map(|_| true)
             .map_err(|e| e.to_string()),
     };

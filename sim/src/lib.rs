@@ -17,6 +17,7 @@ pub mod motion;
 pub mod noise;
 pub mod plant;
 pub mod reference;
+pub mod render;
 pub mod robot;
 pub mod run;
 pub mod world;
