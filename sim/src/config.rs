@@ -41,6 +41,9 @@ pub struct LidarConfig {
     pub max_range: f64,
     /// Standard deviation of the additive range noise (m).
     pub noise_std: f64,
+    /// Scans per second (a 2D lidar turns at 5-15 Hz; the supervisor's lidar deadline is
+    /// 250 ms). Rounded to a whole number of physics ticks.
+    pub rate_hz: f64,
 }
 
 impl Default for LidarConfig {
@@ -49,6 +52,7 @@ impl Default for LidarConfig {
             beams: 360,
             max_range: 8.0,
             noise_std: 0.01,
+            rate_hz: 10.0,
         }
     }
 }

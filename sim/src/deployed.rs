@@ -95,14 +95,20 @@ pub fn run_policy(
             v: o.v as f32,
             w: o.w as f32,
         };
-        let scan = plant.scan();
+        let (scan, new) = plant.lidar();
         let ms = (plant.now().micros() / 1000) as u32;
         for msg in [
             Downlink::Odometry(odom),
             Downlink::Heartbeat(Heartbeat { host_time_ms: ms }),
-            Downlink::Lidar(scan),
         ] {
             wire.send(&host.send(&msg).map_err(PolicyError::Wire)?);
+        }
+        if new {
+            wire.send(
+                &host
+                    .send(&Downlink::Lidar(scan))
+                    .map_err(PolicyError::Wire)?,
+            );
         }
         if plant.ticks().is_multiple_of(u64::from(TICKS_PER_STEP)) {
             let features = synthetic_features(model, seed, *frames_sent);

@@ -66,7 +66,7 @@ pub fn cast_with_clearance(
     max: f64,
 ) -> f64 {
     let res = grid.resolution();
-    let near = 3.0 * res;
+    let width = grid.width();
     let mut t = 0.0;
     while t < max {
         let p = origin + dir * t;
@@ -74,18 +74,19 @@ pub fn cast_with_clearance(
         if grid.is_occupied((x, y)) {
             return t;
         }
-        let c = f64::from(clearance[y as usize * grid.width() + x as usize]);
+        let c = f64::from(clearance[y as usize * width + x as usize]);
         // From p (within half a diagonal of the centre) to any point of an occupied cell
-        // (within half a diagonal of its centre).
+        // (within half a diagonal of its centre): a leap this long cannot enter one.
         let safe = c - res * std::f64::consts::SQRT_2;
-        if safe > near {
+        if safe > 0.5 * res {
             t += safe;
         } else {
-            let r = cast(grid, p, dir, near.min(max - t));
-            if r < near.min(max - t) {
+            let span = (2.0 * res).min(max - t);
+            let r = cast(grid, p, dir, span);
+            if r < span {
                 return t + r;
             }
-            t += near;
+            t += span;
         }
     }
     max

@@ -35,6 +35,8 @@ pub struct Plant<'a> {
     rng: Rng,
     tick: u64,
     pub trace: Vec<TickRecord>,
+    /// The latest scan and the tick it was taken at.
+    last_scan: Option<(u64, LidarSummary)>,
 }
 
 impl<'a> Plant<'a> {
@@ -52,6 +54,7 @@ impl<'a> Plant<'a> {
             rng,
             tick: 0,
             trace: Vec::new(),
+            last_scan: None,
         }
     }
 
@@ -68,7 +71,27 @@ impl<'a> Plant<'a> {
         self.tick as f64 / f64::from(PHYSICS_HZ)
     }
 
-    /// A lidar scan at the true pose, summarised for the supervisor.
+    /// Physics ticks between lidar scans.
+    fn scan_period(&self) -> u64 {
+        (f64::from(PHYSICS_HZ) / self.config.lidar.rate_hz.max(1e-3))
+            .round()
+            .max(1.0) as u64
+    }
+
+    /// The latest lidar scan, summarised for the supervisor, and whether it is new this
+    /// tick (a scan is taken at the lidar's rate, from the true pose).
+    pub fn lidar(&mut self) -> (LidarSummary, bool) {
+        if let Some((at, s)) = self.last_scan {
+            if self.tick < at + self.scan_period() {
+                return (s, false);
+            }
+        }
+        let s = self.scan();
+        self.last_scan = Some((self.tick, s));
+        (s, true)
+    }
+
+    /// A lidar scan at the true pose now, summarised for the supervisor.
     pub fn scan(&mut self) -> LidarSummary {
         let ranges = lidar::scan(
             &self.world.grid,

@@ -32,10 +32,12 @@ pub fn run_reference(
     let stop = table.stop();
     for step in 0..max_steps {
         let mut now = plant.now();
-        let scan = plant.scan();
+        let (scan, new) = plant.lidar();
         sup.feed(Source::Odometry, now);
         sup.feed(Source::Heartbeat, now);
-        sup.set_scan(scan, now);
+        if new {
+            sup.set_scan(scan, now);
+        }
         let action = agent.act(&Observation {
             world: plant.world,
             spec: plant.spec,
@@ -57,10 +59,12 @@ pub fn run_reference(
         for k in 0..TICKS_PER_STEP {
             if k > 0 {
                 now = plant.now();
-                let scan = plant.scan();
+                let (scan, new) = plant.lidar();
                 sup.feed(Source::Odometry, now);
                 sup.feed(Source::Heartbeat, now);
-                sup.set_scan(scan, now);
+                if new {
+                    sup.set_scan(scan, now);
+                }
             }
             let s = sup.update(Some(target), true, now);
             plant.step((s.v, s.w), s.faults);
