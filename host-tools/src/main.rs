@@ -30,6 +30,8 @@ enum Command {
     BenchVit(cmd::bench_vit::BenchVitArgs),
     /// Draw the projector's maps (PAP attention, LPR magnitudes, CAP attention) over images.
     Maps(cmd::maps::MapsArgs),
+    /// Closed-loop episodes in simulated worlds: SR / SPL / SCT, JSON and pictures.
+    Sim(cmd::sim::SimArgs),
 }
 
 /// Exit status: 0 success, 1 a check failed (verify), 2 bad input (any error).
@@ -44,6 +46,7 @@ fn main() -> ExitCode {
         Command::Extract(a) => passed(cmd::extract::run(&a).map_err(|e| e.to_string())),
         Command::BenchVit(a) => passed(cmd::bench_vit::run(&a).map_err(|e| e.to_string())),
         Command::Maps(a) => passed(cmd::maps::run(&a).map_err(|e| e.to_string())),
+        Command::Sim(a) => passed(cmd::sim::run(&a).map_err(|e| e.to_string())),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -17,4 +17,5 @@ pub mod extract;
 pub mod inspect;
 pub mod maps;
 pub mod quantize;
+pub mod sim;
 pub mod verify;
