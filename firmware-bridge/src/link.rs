@@ -5,6 +5,9 @@
 //! Rules:
 //! - Nothing but a [`Hello`](crate::wire::Hello) is accepted until one with this schema
 //!   version and this model's checksum arrives (refusals are counted).
+//! - Every Hello is checked for schema and model, also one of the open session; one that
+//!   fails is refused (the controller raises the fault) and closes the link until a good
+//!   Hello arrives.
 //! - A Hello from a new `session` restarts sequence tracking at its seq; a repeated Hello of
 //!   the current session must be newer like any other packet.
 //! - Every other packet must carry a seq newer than the last accepted one (serial-number
@@ -190,25 +193,36 @@ impl Receiver {
         };
         let seq = packet.seq();
         let fresh_session = match (&msg, *session) {
-            (Downlink::Hello(h), current) if current != Some(h.session) => {
-                if h.schema != SCHEMA_VERSION {
-                    bump(&mut counters.refused_before_hello);
+            (Downlink::Hello(h), current) => {
+                // Every Hello, also one of the open session: a host that now names another
+                // schema or model computes its frames for something this controller is not.
+                let refusal = if h.schema != SCHEMA_VERSION {
                     warn!("hello with schema {}", h.schema);
-                    return Received::Refused(LinkError::SchemaMismatch {
+                    Some(LinkError::SchemaMismatch {
                         got: h.schema,
                         expected: SCHEMA_VERSION,
-                    });
-                }
-                if h.model_checksum != model_checksum {
-                    bump(&mut counters.refused_before_hello);
-                    return Received::Refused(LinkError::ModelMismatch {
+                    })
+                } else if h.model_checksum != model_checksum {
+                    Some(LinkError::ModelMismatch {
                         got: h.model_checksum,
                         expected: model_checksum,
-                    });
+                    })
+                } else {
+                    None
+                };
+                if let Some(e) = refusal {
+                    bump(&mut counters.refused_before_hello);
+                    // Whatever the host sends next is for that schema or model, not ours.
+                    *session = None;
+                    return Received::Refused(e);
                 }
-                *session = Some(h.session);
-                info!("link open, session {}", h.session);
-                true
+                if current == Some(h.session) {
+                    false
+                } else {
+                    *session = Some(h.session);
+                    info!("link open, session {}", h.session);
+                    true
+                }
             }
             (_, None) => {
                 bump(&mut counters.refused_before_hello);

@@ -104,7 +104,8 @@ impl Limiter {
         (self.v, self.w)
     }
 
-    /// Scales `(v, w)` into the velocity limits by one common factor.
+    /// Scales `(v, w)` into the velocity limits by one common factor. The scaled product can
+    /// round one ulp past a limit (`v * (v_max / v)`), so each axis is clamped last.
     pub fn clamp_velocity(&self, v: f32, w: f32) -> (f32, f32) {
         let (v, w) = (finite_or_zero(v), finite_or_zero(w));
         let l = &self.limits;
@@ -116,7 +117,16 @@ impl Limiter {
         if w.abs() > l.w_max {
             scale = scale.min(l.w_max / w.abs());
         }
-        (v * scale, w * scale)
+        self.within_limits(v * scale, w * scale)
+    }
+
+    /// The last word on every output: inside the velocity limits, bit for bit.
+    fn within_limits(&self, v: f32, w: f32) -> (f32, f32) {
+        let l = &self.limits;
+        (
+            finite_or_zero(v).clamp(-l.v_reverse_max, l.v_max),
+            finite_or_zero(w).clamp(-l.w_max, l.w_max),
+        )
     }
 
     /// Moves the command towards `target` as far as the limits allow by `now`.
@@ -136,22 +146,22 @@ impl Limiter {
             k = k.min(max_dw / dw.abs());
         }
         // The common factor keeps the direction of the change; the per-axis clamps only
-        // absorb rounding, and the final clamp keeps the velocity limits exact.
+        // absorb rounding.
         let v = (self.v + k * dv).clamp(self.v - max_dv, self.v + max_dv);
         let w = (self.w + k * dw).clamp(self.w - max_dw, self.w + max_dw);
-        let v = finite_or_zero(v).clamp(-l.v_reverse_max, l.v_max);
-        let w = finite_or_zero(w).clamp(-l.w_max, l.w_max);
         // Snap to the target when within rounding, so a stop ends at exactly zero.
-        self.v = if (v - tv).abs() <= f32::EPSILON {
+        let v = if (v - tv).abs() <= f32::EPSILON {
             tv
         } else {
             v
         };
-        self.w = if (w - tw).abs() <= f32::EPSILON {
+        let w = if (w - tw).abs() <= f32::EPSILON {
             tw
         } else {
             w
         };
+        // Clamped last, so nothing after it can put a value back past a limit.
+        (self.v, self.w) = self.within_limits(v, w);
         (self.v, self.w)
     }
 }
