@@ -22,6 +22,7 @@ use policy_core::{Episode, Features, Frame, Model, PolarGoal, StepError, StepOut
 
 use crate::encoder::{framed_len, Encoder};
 use crate::fault_queue::{FaultQueue, FAULT_QUEUE};
+use crate::identity::ModelId;
 use crate::link::{LinkError, Received, Receiver};
 use crate::reassembly::{DropReason, Reassembly, Verdict};
 use crate::supervisor::{Faults, Source, Supervisor, SupervisorConfig};
@@ -133,7 +134,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
         config: SupervisorConfig,
     ) -> Result<Self, StepError> {
         Ok(Controller {
-            rx: Receiver::new(model.checksum()),
+            rx: Receiver::new(ModelId::of_model(model)),
             core: Core {
                 model,
                 episode: Episode::new(model.config(), hidden)?,

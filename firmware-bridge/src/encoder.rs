@@ -4,6 +4,7 @@
 //! decoder is tested against.
 
 use crate::framing;
+use crate::identity::ModelId;
 use crate::wire::{Downlink, FeatureChunk, Hello, Packet, Uplink, WireError, MAX_PACKET};
 
 /// A message that can be emitted into a packet.
@@ -70,14 +71,14 @@ impl<const N: usize> Encoder<N> {
 }
 
 impl HostEncoder {
-    /// The opening packet of a host session.
+    /// The opening packet of a host session, for the model `model_id`.
     pub fn hello(
         &mut self,
         session: u32,
-        model_checksum: u32,
+        model_id: ModelId,
         out: &mut [u8],
     ) -> Result<usize, WireError> {
-        self.encode(&Downlink::Hello(Hello::new(session, model_checksum)), out)
+        self.encode(&Downlink::Hello(Hello::new(session, model_id)), out)
     }
 
     /// Frames one feature frame (`features`: P x E f16 little-endian, token-major) as chunks of

@@ -9,6 +9,7 @@
 //!
 //! - [`wire`]: packet accessor and validated messages (no state).
 //! - [`framing`], [`crc`]: COBS and the frame check.
+//! - [`identity`]: a model's id, the SHA-256 of its blob, carried in the Hello.
 //! - [`link`]: handshake and sequence numbers; [`reassembly`]: which chunks make a frame.
 //! - [`supervisor`]: watchdog, limiter, lidar zones.
 //! - [`control`]: the control-loop step tying them to policy-core; [`fault_queue`]: faults
@@ -33,6 +34,7 @@ pub mod fault_queue;
 pub mod framing;
 #[cfg(feature = "std")]
 pub mod host;
+pub mod identity;
 pub mod link;
 pub mod reassembly;
 pub mod supervisor;
@@ -41,5 +43,6 @@ pub mod wire;
 
 pub use control::{Controller, Mode, Poll, Workspace};
 pub use encoder::{Encoder, HostEncoder};
+pub use identity::ModelId;
 pub use supervisor::{Faults, SupervisorConfig};
 pub use time::{Duration, Instant};

@@ -4,7 +4,8 @@
 //!
 //! Rules:
 //! - Nothing but a [`Hello`](crate::wire::Hello) is accepted until one with this schema
-//!   version and this model's checksum arrives (refusals are counted).
+//!   version and this model's [`ModelId`] (SHA-256 of the blob) arrives (refusals are
+//!   counted).
 //! - Every Hello is checked for schema and model, also one of the open session; one that
 //!   fails is refused (the controller raises the fault) and closes the link until a good
 //!   Hello arrives.
@@ -17,6 +18,7 @@
 use core::fmt;
 
 use crate::framing::{Accumulator, Fed, FramingError};
+use crate::identity::ModelId;
 use crate::wire::{Downlink, LinkCounters, Packet, WireError, MAX_FRAME, SCHEMA_VERSION};
 
 /// Why a packet was refused.
@@ -29,8 +31,8 @@ pub enum LinkError {
         expected: u16,
     },
     ModelMismatch {
-        got: u32,
-        expected: u32,
+        got: ModelId,
+        expected: ModelId,
     },
     /// A packet other than Hello before the link was opened.
     NotOpen,
@@ -51,7 +53,7 @@ impl fmt::Display for LinkError {
             }
             LinkError::ModelMismatch { got, expected } => write!(
                 f,
-                "host features are for model {got:#010x}, controller runs {expected:#010x}"
+                "host features are for model {got}, controller runs {expected}"
             ),
             LinkError::NotOpen => write!(f, "packet before the Hello handshake"),
             LinkError::StaleSeq { seq, last } => {
@@ -82,7 +84,7 @@ pub enum Received<'a> {
 /// Link state: one receive buffer of [`MAX_FRAME`] bytes and a few words.
 pub struct Receiver {
     acc: Accumulator<MAX_FRAME>,
-    model_checksum: u32,
+    model_id: ModelId,
     session: Option<u32>,
     last_seq: u32,
     /// The last message is to be handed out again by the next poll.
@@ -96,11 +98,11 @@ fn newer(seq: u32, last: u32) -> bool {
 }
 
 impl Receiver {
-    /// A closed link expecting a Hello for the model with `model_checksum`.
-    pub const fn new(model_checksum: u32) -> Self {
+    /// A closed link expecting a Hello for the model `model_id` ([`ModelId::of_model`]).
+    pub const fn new(model_id: ModelId) -> Self {
         Receiver {
             acc: Accumulator::new(),
-            model_checksum,
+            model_id,
             session: None,
             last_seq: 0,
             held: false,
@@ -155,7 +157,7 @@ impl Receiver {
             Fed::Frame => match self.acc.frame() {
                 Some(bytes) => Self::accept(
                     bytes,
-                    self.model_checksum,
+                    &self.model_id,
                     &mut self.session,
                     &mut self.last_seq,
                     &mut self.counters,
@@ -168,7 +170,7 @@ impl Receiver {
 
     fn accept<'a>(
         bytes: &'a [u8],
-        model_checksum: u32,
+        model_id: &ModelId,
         session: &mut Option<u32>,
         last_seq: &mut u32,
         counters: &mut LinkCounters,
@@ -202,10 +204,10 @@ impl Receiver {
                         got: h.schema,
                         expected: SCHEMA_VERSION,
                     })
-                } else if h.model_checksum != model_checksum {
+                } else if h.model_id != *model_id {
                     Some(LinkError::ModelMismatch {
-                        got: h.model_checksum,
-                        expected: model_checksum,
+                        got: h.model_id,
+                        expected: *model_id,
                     })
                 } else {
                     None

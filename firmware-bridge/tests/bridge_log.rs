@@ -25,7 +25,7 @@ fn a_log_yields_the_frames_the_controller_would_step_on() {
     let mut log = Vec::new();
     // Before the Hello: refused, not counted as frames.
     log.extend(host.bottleneck(1, &vec![0.5; c.bottleneck()]).unwrap());
-    log.extend(host.hello(3, model.checksum()).unwrap());
+    log.extend(host.hello(3, ModelId::of_model(&model)).unwrap());
     log.extend(host.goal(3.0, 0.2).unwrap());
     log.extend(host.odometry(Odometry::default()).unwrap());
     // Frame 10: whole, in three-token chunks.
@@ -83,7 +83,7 @@ fn a_log_yields_the_frames_the_controller_would_step_on() {
     log.extend(&host.feature_packets(17, &f10, c.embed_dim, 4).unwrap()[0]);
     // Line noise, and a Hello for another model (refused; the session stays open).
     log.extend([9, 9, 0]);
-    log.extend(host.hello(4, model.checksum() ^ 1).unwrap());
+    log.extend(host.hello(4, other(ModelId::of_model(&model))).unwrap());
 
     let read = BridgeLog::read(&log, &model);
     assert_eq!(
@@ -145,8 +145,8 @@ fn a_log_yields_the_frames_the_controller_would_step_on() {
     assert_eq!(
         read.handshake_refusal(),
         Some(LinkError::ModelMismatch {
-            got: model.checksum() ^ 1,
-            expected: model.checksum()
+            got: other(ModelId::of_model(&model)),
+            expected: ModelId::of_model(&model)
         })
     );
     assert_eq!(read.counters.refused_before_hello, 2);
@@ -163,7 +163,7 @@ fn a_log_for_another_schema_yields_nothing() {
     let hello = Downlink::Hello(firmware_bridge::wire::Hello {
         schema: SCHEMA_VERSION + 1,
         session: 1,
-        model_checksum: model.checksum(),
+        model_id: ModelId::of_model(&model),
     });
     let mut log = host.send(&hello).unwrap();
     log.extend(

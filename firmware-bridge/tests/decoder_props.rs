@@ -35,7 +35,7 @@ fn feed(prefix: bool, bytes: &[u8], split: usize) -> bool {
     let mut input = Vec::new();
     if prefix {
         let mut host = LinkHost::new();
-        input.extend(host.hello(1, model.checksum()).unwrap());
+        input.extend(host.hello(1, ModelId::of_model(&model)).unwrap());
         input.extend(host.goal(2.5, 0.1).unwrap());
         input.extend(host.odometry(Odometry::default()).unwrap());
         input.extend(host.lidar(clear_scan()).unwrap());
@@ -225,7 +225,7 @@ proptest! {
             2 => Downlink::Goal(Goal { r: f[0].abs(), phi: f[1] }),
             3 => Downlink::Lidar(LidarSummary { ranges_mm: ranges }),
             4 => Downlink::Heartbeat(Heartbeat { host_time_ms: frame }),
-            _ => Downlink::Hello(firmware_bridge::wire::Hello::new(frame, frame ^ 1)),
+            _ => Downlink::Hello(firmware_bridge::wire::Hello::new(frame, ModelId::of(&frame.to_le_bytes()))),
         };
         let mut enc = HostEncoder::new();
         let mut out = vec![0u8; MAX_FRAMED];
@@ -244,12 +244,12 @@ proptest! {
         bit in 0u8..8,
     ) {
         let mut host = LinkHost::new();
-        let hello = host.hello(9, 1234).unwrap();
+        let hello = host.hello(9, ModelId::of(b"1234")).unwrap();
         let chunk = Downlink::FeatureChunk(FeatureChunk { frame, index: index % count, count, data: &data });
         let mut packet = host.send(&chunk).unwrap();
         let at = at % packet.len();
         packet[at] ^= 1 << bit;
-        let mut rx = Receiver::new(1234);
+        let mut rx = Receiver::new(ModelId::of(b"1234"));
         let (_, r) = rx.poll(&hello);
         let opened = matches!(r, Received::Message { .. });
         prop_assert!(opened);

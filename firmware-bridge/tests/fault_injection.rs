@@ -98,7 +98,7 @@ struct FaultyHost {
     inject: FaultInjector,
     rng: Rng,
     config: Config,
-    checksum: u32,
+    model_id: ModelId,
     robot: Robot,
     limits: Limits,
     time_to_stop_ms: u64,
@@ -130,7 +130,7 @@ impl Scenario for FaultyHost {
         self.outage_start = None;
         let mut packets: Vec<Vec<u8>> = Vec::new();
         if now.is_multiple_of(5_000) {
-            packets.push(self.host.hello(1, self.checksum).unwrap());
+            packets.push(self.host.hello(1, self.model_id).unwrap());
         }
         if now.is_multiple_of(12_000) || now == 100 {
             // A new episode after every outage (and the first one).
@@ -243,7 +243,7 @@ fn run_with_faults(rates: Rates, seconds: u64, seed: u64) -> Outcome {
         },
         rng: Rng::new(seed ^ 0xABCD),
         config,
-        checksum: model.checksum(),
+        model_id: ModelId::of_model(&model),
         robot: Robot::default(),
         limits: sup.limits,
         time_to_stop_ms: (sup.time_to_stop_secs() * 1000.0).ceil() as u64 + TICK_MS,

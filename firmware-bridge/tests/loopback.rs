@@ -27,7 +27,7 @@ struct CleanHost {
     host: LinkHost,
     rng: Rng,
     config: policy_core::Config,
-    checksum: u32,
+    model_id: ModelId,
     robot: Robot,
     last_odom: Odometry,
     bottleneck_of: Option<BottleneckFn>,
@@ -42,7 +42,7 @@ struct CleanHost {
 impl Scenario for CleanHost {
     fn arrive(&mut self, now: u64, wire: &mut Vec<u8>) {
         if now == 0 {
-            wire.extend(self.host.hello(7, self.checksum).unwrap());
+            wire.extend(self.host.hello(7, self.model_id).unwrap());
             wire.extend(self.host.goal(GOAL.r, GOAL.phi).unwrap());
         }
         if now.is_multiple_of(20) {
@@ -89,12 +89,12 @@ impl Scenario for CleanHost {
     }
 }
 
-fn new_host(config: policy_core::Config, checksum: u32) -> CleanHost {
+fn new_host(config: policy_core::Config, model_id: ModelId) -> CleanHost {
     CleanHost {
         host: LinkHost::new(),
         rng: Rng::new(99),
         config,
-        checksum,
+        model_id,
         robot: Robot::default(),
         last_odom: Odometry::default(),
         bottleneck_of: None,
@@ -137,7 +137,7 @@ fn check_parity(projector_config: policy_core::Config, bottleneck: bool) {
     let mut scratch = vec![0.0; req.scratch_f32];
     let mut hidden = vec![0.0; req.hidden_f32];
     let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
-    let mut host = new_host(projector_config, model.checksum());
+    let mut host = new_host(projector_config, ModelId::of_model(&model));
     if bottleneck {
         // The host runs the projector's bottleneck (here: policy-core itself, as host-tools
         // would), and ships the f32 values.
@@ -197,7 +197,7 @@ fn the_stop_action_ends_the_episode_and_the_robot_stands() {
     let mut scratch = vec![0.0; req.scratch_f32];
     let mut hidden = vec![0.0; req.hidden_f32];
     let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
-    let mut host = new_host(config, model.checksum());
+    let mut host = new_host(config, ModelId::of_model(&model));
     run(&mut ctl, &mut scratch, &mut host, TICK_MS, 3_000);
     assert_eq!(host.steps.len(), 1, "no steps after the stop action");
     assert_eq!(host.steps[0].action, STOP_ACTION);

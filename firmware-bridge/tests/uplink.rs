@@ -23,8 +23,8 @@ fn status_command_and_faults_reach_the_host() {
     let mut hidden = vec![0.0; req.hidden_f32];
     let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
     let mut host = LinkHost::new();
-    let mut input = host.hello(4, model.checksum() ^ 1).unwrap();
-    input.extend(host.hello(5, model.checksum()).unwrap());
+    let mut input = host.hello(4, other(ModelId::of_model(&model))).unwrap();
+    input.extend(host.hello(5, ModelId::of_model(&model)).unwrap());
     input.extend(host.odometry(Odometry::default()).unwrap());
     let mut ws = Workspace::new(&mut scratch);
     let mut faults = Vec::new();
@@ -92,7 +92,7 @@ fn fault_of_chunk(data: &[u8]) -> Option<FaultCode> {
     let mut hidden = vec![0.0; req.hidden_f32];
     let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
     let mut host = LinkHost::new();
-    let mut input = host.hello(1, model.checksum()).unwrap();
+    let mut input = host.hello(1, ModelId::of_model(&model)).unwrap();
     input.extend(host.goal(3.0, 0.0).unwrap());
     input.extend(host.odometry(Odometry::default()).unwrap());
     let chunk = FeatureChunk {

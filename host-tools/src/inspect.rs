@@ -2,6 +2,7 @@
 
 use std::fmt::Write;
 
+use firmware_bridge::ModelId;
 use policy_core::blob::{expected_tensors, TensorId};
 use policy_core::{Model, Projector};
 
@@ -65,6 +66,12 @@ pub fn report(model: &Model<'_>) -> String {
         s,
         "checksum       {:#010x} (CRC-32, verified)",
         model.checksum()
+    );
+    // What identifies the model (the Hello carries it): the CRC only catches corruption.
+    let _ = writeln!(
+        s,
+        "identity       {} (SHA-256 of the blob)",
+        ModelId::of_model(model)
     );
     let _ = writeln!(s, "flash bytes    {}", model.blob_size());
     let _ = writeln!(

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::wire::{LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
-use firmware_bridge::{Controller, Instant, SupervisorConfig, Workspace};
+use firmware_bridge::{Controller, Instant, ModelId, SupervisorConfig, Workspace};
 use host_tools::checkpoint::Checkpoint;
 use host_tools::model_config::ModelSpec;
 use host_tools::quantize::quantize;
@@ -53,7 +53,7 @@ fn trace_streamed_through_the_bridge_steps_like_policy_core() {
     while sent < steps && now < (steps as u64 + 2) * FRAME_MS {
         let mut wire = Vec::new();
         if now == 0 {
-            wire.extend(host.hello(1, model.checksum()).unwrap());
+            wire.extend(host.hello(1, ModelId::of_model(&model)).unwrap());
             wire.extend(host.goal(r, phi).unwrap());
         }
         // Odometry of the step whose frame goes out next.

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use firmware_bridge::host::LinkHost;
+use firmware_bridge::ModelId;
 use half::f16;
 use host_tools::maps::render::{colormap, LEGEND_HEIGHT};
 use host_tools::maps::sources::{self, Payload};
@@ -611,9 +612,9 @@ fn cap_map_is_the_head_average_of_softmaxes() {
 
 /// A log as the controller receives it: Hello, two bottleneck frames, a feature frame in
 /// chunks, with a corrupted packet and line noise between them.
-fn bridge_log(model: &Model<'_>, checksum: u32, maps0: &[f32], maps1: &[f32]) -> Vec<u8> {
+fn bridge_log(model: &Model<'_>, model_id: ModelId, maps0: &[f32], maps1: &[f32]) -> Vec<u8> {
     let mut host = LinkHost::new();
-    let mut log = host.hello(1, checksum).unwrap();
+    let mut log = host.hello(1, model_id).unwrap();
     for (frame, m) in [(10u32, maps0), (11, maps1)] {
         let packet = host.bottleneck(frame, m).unwrap();
         log.extend_from_slice(&packet);
@@ -652,7 +653,11 @@ fn bridge_log_frames_are_drawn_as_sent() {
         .values;
     let m1: Vec<f32> = m0.iter().rev().copied().collect();
     let log_path = tmp("bridge.log");
-    std::fs::write(&log_path, bridge_log(&model, model.checksum(), &m0, &m1)).unwrap();
+    std::fs::write(
+        &log_path,
+        bridge_log(&model, ModelId::of_model(&model), &m0, &m1),
+    )
+    .unwrap();
 
     let src = sources::from_bridge_log(&log_path, &model).unwrap();
     let names: Vec<&str> = src.frames.iter().map(|f| f.name.as_str()).collect();
@@ -714,7 +719,7 @@ fn bridge_log_frames_are_drawn_as_sent() {
     // A log recorded with another model is refused.
     std::fs::write(
         &log_path,
-        bridge_log(&model, model.checksum() ^ 1, &m0, &m1),
+        bridge_log(&model, ModelId::of(b"another model"), &m0, &m1),
     )
     .unwrap();
     assert!(matches!(

@@ -9,6 +9,7 @@ use std::vec::Vec;
 
 use policy_core::{Features, Model, StepError};
 
+use crate::identity::ModelId;
 use crate::link::{LinkError, Received, Receiver};
 use crate::reassembly::{DropReason, Reassembly, Verdict};
 use crate::wire::{BottleneckFrame, Downlink, FeatureChunk, LinkCounters};
@@ -65,7 +66,7 @@ impl BridgeLog {
             partial: Partial::default(),
             log: BridgeLog::default(),
         };
-        let mut rx = std::boxed::Box::new(Receiver::new(model.checksum()));
+        let mut rx = std::boxed::Box::new(Receiver::new(ModelId::of_model(model)));
         let mut rest = bytes;
         while !rest.is_empty() {
             let (used, received) = rx.poll(rest);

@@ -3,6 +3,7 @@
 use std::vec::Vec;
 
 use crate::encoder::{HostEncoder, MAX_FRAMED};
+use crate::identity::ModelId;
 use crate::wire::{BottleneckFrame, Downlink, Goal, Heartbeat, LidarSummary, Odometry, WireError};
 
 /// Numbers, encodes and frames the host's messages; each call returns the framed bytes of one
@@ -37,9 +38,9 @@ impl LinkHost {
         Ok(self.buf.get(..n).unwrap_or(&[]).to_vec())
     }
 
-    /// Opens a session for the model with this blob checksum (`policy_core::Model::checksum`).
-    pub fn hello(&mut self, session: u32, model_checksum: u32) -> Result<Vec<u8>, WireError> {
-        let n = self.encoder.hello(session, model_checksum, &mut self.buf)?;
+    /// Opens a session for the model `model_id` (`ModelId::of` its blob).
+    pub fn hello(&mut self, session: u32, model_id: ModelId) -> Result<Vec<u8>, WireError> {
+        let n = self.encoder.hello(session, model_id, &mut self.buf)?;
         Ok(self.buf.get(..n).unwrap_or(&[]).to_vec())
     }
 

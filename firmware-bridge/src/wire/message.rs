@@ -5,6 +5,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::identity::ModelId;
+
 use super::{
     DropReason, Mode, StepErrorKind, WireError, LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_CHUNKS,
     MAX_CHUNK_BYTES, SCHEMA_VERSION,
@@ -18,16 +20,16 @@ pub struct Hello {
     /// Chosen anew each time the host starts (a boot counter or random): a Hello from a new
     /// session restarts sequence tracking; a repeated one from the same session is a duplicate.
     pub session: u32,
-    /// `policy_core::Model::checksum` of the blob the host extracted features for.
-    pub model_checksum: u32,
+    /// SHA-256 of the blob the host extracted features for ([`ModelId::of`]).
+    pub model_id: ModelId,
 }
 
 impl Hello {
-    pub const fn new(session: u32, model_checksum: u32) -> Self {
+    pub const fn new(session: u32, model_id: ModelId) -> Self {
         Hello {
             schema: SCHEMA_VERSION,
             session,
-            model_checksum,
+            model_id,
         }
     }
 }
@@ -156,9 +158,10 @@ pub enum FaultCode {
         got: u16,
         expected: u16,
     },
+    /// The Hello named another model (SHA-256 of its blob) than the one the controller runs.
     ModelMismatch {
-        got: u32,
-        expected: u32,
+        got: ModelId,
+        expected: ModelId,
     },
     /// A feature or bottleneck frame was dropped: [`DropReason`]'s code, and for
     /// [`DropReason::Refused`] the [`StepErrorKind`]'s code in `refusal` (0 otherwise).

@@ -26,7 +26,9 @@ use core::fmt;
 /// Version of this message schema; a [`Hello`] with any other value is refused.
 /// 2: `FaultCode::FrameDropped` carries a `refusal` byte (the policy-core error's kind), and
 /// the uplink's code bytes are validated on decode.
-pub const SCHEMA_VERSION: u16 = 2;
+/// 3: `Hello` and `FaultCode::ModelMismatch` name the model by its SHA-256
+/// ([`crate::identity::ModelId`]) instead of its CRC-32.
+pub const SCHEMA_VERSION: u16 = 3;
 
 /// Sectors of a [`LidarSummary`], evenly spaced over the full turn.
 pub const LIDAR_SECTORS: usize = 16;

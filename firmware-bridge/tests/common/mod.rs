@@ -9,6 +9,8 @@ use half::f16;
 use policy_core::{Activation, AlignedBuf, Config, Projector};
 use test_support::Init;
 
+#[allow(unused_imports)]
+pub use firmware_bridge::ModelId;
 pub use test_support::Rng;
 
 pub fn small_config(projector: Projector) -> Config {
@@ -123,4 +125,11 @@ pub fn run(
             }
         }
     }
+}
+
+/// Another model's id: `id` with one bit flipped.
+pub fn other(id: firmware_bridge::ModelId) -> firmware_bridge::ModelId {
+    let mut bytes = id.0;
+    bytes[0] ^= 1;
+    firmware_bridge::ModelId(bytes)
 }

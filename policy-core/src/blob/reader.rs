@@ -115,6 +115,7 @@ pub struct Model<'a> {
     pub(crate) actions: MatF32<'a>,
     checksum: u32,
     size: usize,
+    bytes: &'a [u8],
 }
 
 fn u16_at(b: &[u8], at: usize) -> u16 {
@@ -334,6 +335,7 @@ impl<'a> Model<'a> {
             actions: f32s(TensorId::ACTIONS)?,
             checksum: stored,
             size: bytes.len(),
+            bytes,
         })
     }
 
@@ -349,6 +351,11 @@ impl<'a> Model<'a> {
     /// Bytes of the blob (what flash must hold).
     pub fn blob_size(&self) -> usize {
         self.size
+    }
+
+    /// The whole blob as validated, for what identifies or signs it (a hash, a signature).
+    pub fn bytes(&self) -> &'a [u8] {
+        self.bytes
     }
 
     /// The (v, w) velocity pair of an action.
