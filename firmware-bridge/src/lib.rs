@@ -15,6 +15,7 @@
 //! - [`control`]: the control-loop step tying them to policy-core; [`fault_queue`]: faults
 //!   waiting for the uplink.
 //! - [`encoder`]: the sending side, used by the controller's uplink and by the host.
+//! - `signed_blob` (feature `signed-blobs`): Ed25519 signature check of a blob at boot.
 //! - `host` (feature `std`, host computers only): the host end of the link and a reader of
 //!   recorded downlink logs, both built on the controller's own code.
 #![no_std]
@@ -37,6 +38,8 @@ pub mod host;
 pub mod identity;
 pub mod link;
 pub mod reassembly;
+#[cfg(feature = "signed-blobs")]
+pub mod signed_blob;
 pub mod supervisor;
 pub mod time;
 pub mod wire;

@@ -16,6 +16,7 @@ pub mod maps;
 pub mod maps_cmd;
 pub mod model_config;
 pub mod quantize;
+pub mod sign_cmd;
 pub mod trace;
 pub mod verify;
 pub mod vit;

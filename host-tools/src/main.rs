@@ -1,7 +1,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use host_tools::{bench, commands, extract_cmd, maps_cmd};
+use host_tools::{bench, commands, extract_cmd, maps_cmd, sign_cmd};
 
 #[derive(Parser)]
 #[command(
@@ -29,6 +29,8 @@ enum Command {
     BenchVit(extract_cmd::BenchVitArgs),
     /// Draw the projector's maps (PAP attention, LPR magnitudes, CAP attention) over images.
     Maps(maps_cmd::MapsArgs),
+    #[command(flatten)]
+    Signing(sign_cmd::SigningCommand),
 }
 
 fn main() -> ExitCode {
@@ -51,6 +53,7 @@ fn main() -> ExitCode {
         Command::Maps(a) => maps_cmd::run_cli(&a)
             .map(|_| true)
             .map_err(|e| e.to_string()),
+        Command::Signing(c) => sign_cmd::run(&c).map_err(|e| e.to_string()),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,
