@@ -163,6 +163,20 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
         })
     }
 
+    /// Accepts only downlink packets tagged with `key` from now on, and only a Hello of a
+    /// session newer than `last_session` ([`Self::last_session`], kept across a restart by
+    /// the firmware where it can). Closes the link. See [`crate::auth`].
+    #[cfg(feature = "auth-link")]
+    pub fn set_link_key(&mut self, key: crate::auth::LinkKey, last_session: Option<u32>) {
+        self.rx.set_link_key(key, last_session);
+    }
+
+    /// The last session opened with the link key.
+    #[cfg(feature = "auth-link")]
+    pub fn last_session(&self) -> Option<u32> {
+        self.rx.last_session()
+    }
+
     pub fn model(&self) -> &'m Model<'w> {
         self.core.model
     }

@@ -10,11 +10,23 @@ use crate::wire::{Downlink, FeatureChunk, Hello, Packet, Uplink, WireError, MAX_
 /// A message that can be emitted into a packet.
 pub trait Emit {
     fn emit_into(&self, out: &mut [u8]) -> Result<usize, WireError>;
+
+    /// The session a Hello opens (what its tag is computed in).
+    fn opens_session(&self) -> Option<u32> {
+        None
+    }
 }
 
 impl Emit for Downlink<'_> {
     fn emit_into(&self, out: &mut [u8]) -> Result<usize, WireError> {
         self.emit(out)
+    }
+
+    fn opens_session(&self) -> Option<u32> {
+        match self {
+            Downlink::Hello(h) => Some(h.session),
+            _ => None,
+        }
     }
 }
 
@@ -36,6 +48,9 @@ pub const MAX_FRAMED: usize = framed_len(MAX_PACKET);
 pub struct Encoder<const N: usize> {
     seq: u32,
     packet: [u8; N],
+    /// The pre-shared key and the session the packets are tagged in.
+    #[cfg(feature = "auth-link")]
+    auth: Option<(crate::auth::LinkKey, u32)>,
 }
 
 /// The host end: room for the largest downlink packet.
@@ -52,7 +67,16 @@ impl<const N: usize> Encoder<N> {
         Encoder {
             seq: 0,
             packet: [0; N],
+            #[cfg(feature = "auth-link")]
+            auth: None,
         }
+    }
+
+    /// Tags every packet from now on with `key` (the controller must have the same key); the
+    /// next Hello sets the session the tags are bound to.
+    #[cfg(feature = "auth-link")]
+    pub fn set_link_key(&mut self, key: crate::auth::LinkKey) {
+        self.auth = Some((key, 0));
     }
 
     /// The seq the next packet gets.
@@ -62,11 +86,35 @@ impl<const N: usize> Encoder<N> {
 
     /// Frames `msg` into `out` (COBS, delimiter last) with the next seq; returns its length.
     pub fn encode(&mut self, msg: &impl Emit, out: &mut [u8]) -> Result<usize, WireError> {
-        let n = Packet::emit(self.seq, &mut self.packet, |body| msg.emit_into(body))?;
+        let n = self.seal(msg)?;
         let packet = self.packet.get(..n).ok_or(WireError::BufferTooSmall)?;
         let framed = framing::encode(packet, out).map_err(|_| WireError::BufferTooSmall)?;
         self.seq = self.seq.wrapping_add(1);
         Ok(framed)
+    }
+}
+
+impl<const N: usize> Encoder<N> {
+    #[cfg(not(feature = "auth-link"))]
+    fn seal(&mut self, msg: &impl Emit) -> Result<usize, WireError> {
+        Packet::emit(self.seq, &mut self.packet, |body| msg.emit_into(body))
+    }
+
+    #[cfg(feature = "auth-link")]
+    fn seal(&mut self, msg: &impl Emit) -> Result<usize, WireError> {
+        let Some((key, session)) = self.auth.as_mut() else {
+            return Packet::emit(self.seq, &mut self.packet, |body| msg.emit_into(body));
+        };
+        if let Some(s) = msg.opens_session() {
+            *session = s;
+        }
+        let session = *session;
+        Packet::emit_sealed(
+            self.seq,
+            &mut self.packet,
+            |body| msg.emit_into(body),
+            |body| key.tag(session, body),
+        )
     }
 }
 

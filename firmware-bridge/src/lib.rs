@@ -15,6 +15,7 @@
 //! - [`control`]: the control-loop step tying them to policy-core; [`fault_queue`]: faults
 //!   waiting for the uplink.
 //! - [`encoder`]: the sending side, used by the controller's uplink and by the host.
+//! - `auth` (feature `auth-link`): a pre-shared key and a per-packet tag on the downlink.
 //! - `signed_blob` (feature `signed-blobs`): Ed25519 signature check of a blob at boot.
 //! - `host` (feature `std`, host computers only): the host end of the link and a reader of
 //!   recorded downlink logs, both built on the controller's own code.
@@ -28,6 +29,8 @@ extern crate std;
 #[allow(unused_macros)]
 mod log;
 
+#[cfg(feature = "auth-link")]
+pub mod auth;
 pub mod control;
 pub mod crc;
 pub mod encoder;

@@ -41,6 +41,16 @@ pub enum LinkError {
         seq: u32,
         last: u32,
     },
+    /// The packet's authentication tag does not verify (feature `auth-link`): forged,
+    /// corrupted past its CRC, of another session, or from a host without the key.
+    BadTag {
+        seq: u32,
+    },
+    /// An authenticated Hello for a session not newer than the last one opened: a replay.
+    StaleSession {
+        session: u32,
+        last: u32,
+    },
 }
 
 impl fmt::Display for LinkError {
@@ -56,6 +66,13 @@ impl fmt::Display for LinkError {
                 "host features are for model {got}, controller runs {expected}"
             ),
             LinkError::NotOpen => write!(f, "packet before the Hello handshake"),
+            LinkError::BadTag { seq } => {
+                write!(f, "packet seq {seq}: authentication tag does not verify")
+            }
+            LinkError::StaleSession { session, last } => write!(
+                f,
+                "hello for session {session}, not newer than the last opened {last} (replay)"
+            ),
             LinkError::StaleSeq { seq, last } => {
                 write!(
                     f,
@@ -84,12 +101,26 @@ pub enum Received<'a> {
 /// Link state: one receive buffer of [`MAX_FRAME`] bytes and a few words.
 pub struct Receiver {
     acc: Accumulator<MAX_FRAME>,
+    /// The last message is to be handed out again by the next poll.
+    held: bool,
+    state: State,
+}
+
+/// What decides whether a packet is accepted, apart from the receive buffer it lies in.
+struct State {
     model_id: ModelId,
     session: Option<u32>,
     last_seq: u32,
-    /// The last message is to be handed out again by the next poll.
-    held: bool,
     counters: LinkCounters,
+    #[cfg(feature = "auth-link")]
+    auth: Option<Auth>,
+}
+
+/// The pre-shared key, and the last session opened with it: a Hello must open a newer one.
+#[cfg(feature = "auth-link")]
+struct Auth {
+    key: crate::auth::LinkKey,
+    last_session: Option<u32>,
 }
 
 /// Whether `seq` is after `last` in wrapping serial-number order (RFC 1982).
@@ -97,35 +128,59 @@ fn newer(seq: u32, last: u32) -> bool {
     (seq.wrapping_sub(last) as i32) > 0
 }
 
+fn bump(c: &mut u32) {
+    *c = c.wrapping_add(1);
+}
+
 impl Receiver {
     /// A closed link expecting a Hello for the model `model_id` ([`ModelId::of_model`]).
     pub const fn new(model_id: ModelId) -> Self {
         Receiver {
             acc: Accumulator::new(),
-            model_id,
-            session: None,
-            last_seq: 0,
             held: false,
-            counters: LinkCounters {
-                packets_ok: 0,
-                framing_errors: 0,
-                crc_errors: 0,
-                malformed: 0,
-                stale_or_duplicate: 0,
-                lost: 0,
-                refused_before_hello: 0,
-                frames_stepped: 0,
-                frames_dropped: 0,
+            state: State {
+                model_id,
+                session: None,
+                last_seq: 0,
+                counters: LinkCounters {
+                    packets_ok: 0,
+                    framing_errors: 0,
+                    crc_errors: 0,
+                    malformed: 0,
+                    stale_or_duplicate: 0,
+                    lost: 0,
+                    refused_before_hello: 0,
+                    bad_tags: 0,
+                    frames_stepped: 0,
+                    frames_dropped: 0,
+                },
+                #[cfg(feature = "auth-link")]
+                auth: None,
             },
         }
     }
 
+    /// From now on, accepts only packets tagged with `key` ([`crate::auth`]), and only a Hello
+    /// that opens a session newer than `last_session` (the last one this controller opened,
+    /// if it kept it across a restart: see [`Self::last_session`]). Closes the link.
+    #[cfg(feature = "auth-link")]
+    pub fn set_link_key(&mut self, key: crate::auth::LinkKey, last_session: Option<u32>) {
+        self.state.session = None;
+        self.state.auth = Some(Auth { key, last_session });
+    }
+
+    /// The last session opened with the link key, to keep across a restart.
+    #[cfg(feature = "auth-link")]
+    pub fn last_session(&self) -> Option<u32> {
+        self.state.auth.as_ref().and_then(|a| a.last_session)
+    }
+
     pub fn is_open(&self) -> bool {
-        self.session.is_some()
+        self.state.session.is_some()
     }
 
     pub fn counters(&self) -> &LinkCounters {
-        &self.counters
+        &self.state.counters
     }
 
     /// Hands the last message out again on the next poll (its consumer was not ready for it).
@@ -137,13 +192,13 @@ impl Receiver {
     /// outcome; call again with the rest.
     pub fn poll<'a>(&'a mut self, input: &[u8]) -> (usize, Received<'a>) {
         if core::mem::take(&mut self.held) && self.acc.frame().is_some() {
-            // Already accepted once (seq and handshake): only decode it again.
+            // Already accepted once (seq, tag and handshake): only decode it again.
             let bytes = self.acc.frame().unwrap_or(&[]);
-            return match Packet::new_checked(bytes) {
-                Ok(p) => match Downlink::parse(p.message()) {
-                    Ok(msg) => (0, Received::Message { seq: p.seq(), msg }),
-                    Err(_) => (0, Received::Nothing),
-                },
+            let decoded = Packet::new_checked(bytes)
+                .and_then(|p| self.state.untagged(p).map(|(p, _)| p))
+                .and_then(|p| Downlink::parse(p.message()).map(|msg| (p.seq(), msg)));
+            return match decoded {
+                Ok((seq, msg)) => (0, Received::Message { seq, msg }),
                 Err(_) => (0, Received::Nothing),
             };
         }
@@ -151,50 +206,113 @@ impl Receiver {
         let outcome = match fed {
             Fed::Pending => Received::Nothing,
             Fed::Error(e) => {
-                self.counters.framing_errors = self.counters.framing_errors.wrapping_add(1);
+                bump(&mut self.state.counters.framing_errors);
                 Received::Refused(LinkError::Framing(e))
             }
             Fed::Frame => match self.acc.frame() {
-                Some(bytes) => Self::accept(
-                    bytes,
-                    &self.model_id,
-                    &mut self.session,
-                    &mut self.last_seq,
-                    &mut self.counters,
-                ),
+                Some(bytes) => self.state.accept(bytes),
                 None => Received::Nothing,
             },
         };
         (used, outcome)
     }
+}
 
-    fn accept<'a>(
-        bytes: &'a [u8],
-        model_id: &ModelId,
-        session: &mut Option<u32>,
-        last_seq: &mut u32,
-        counters: &mut LinkCounters,
-    ) -> Received<'a> {
-        let bump = |c: &mut u32| *c = c.wrapping_add(1);
-        let packet = match Packet::new_checked(bytes) {
+impl State {
+    /// The packet without its tag, and the tag (none on a link without a key).
+    #[cfg(feature = "auth-link")]
+    fn untagged<'a>(&self, p: Packet<'a>) -> Result<(Packet<'a>, &'a [u8]), WireError> {
+        match self.auth {
+            Some(_) => p.split_tag(),
+            None => Ok((p, &[])),
+        }
+    }
+
+    #[cfg(not(feature = "auth-link"))]
+    fn untagged<'a>(&self, p: Packet<'a>) -> Result<(Packet<'a>, &'a [u8]), WireError> {
+        Ok((p, &[]))
+    }
+
+    /// With a link key: whether `tag` is the packet's, in the session a Hello opens or the
+    /// open one; a Hello must also open a session newer than the last.
+    #[cfg(feature = "auth-link")]
+    fn authenticate(
+        &mut self,
+        p: &Packet<'_>,
+        msg: &Downlink<'_>,
+        tag: &[u8],
+    ) -> Result<(), LinkError> {
+        let Some(auth) = self.auth.as_ref() else {
+            return Ok(());
+        };
+        let hello = match msg {
+            Downlink::Hello(h) => Some(h.session),
+            _ => None,
+        };
+        // A packet of no session yet cannot be checked; it is refused as before the Hello.
+        let Some(session) = hello.or(self.session) else {
+            return Ok(());
+        };
+        if !auth.key.verify(session, p.body(), tag) {
+            bump(&mut self.counters.bad_tags);
+            warn!("bad tag on seq {}", p.seq());
+            return Err(LinkError::BadTag { seq: p.seq() });
+        }
+        if let (Some(s), Some(last)) = (hello, auth.last_session) {
+            if self.session != Some(s) && !newer(s, last) {
+                bump(&mut self.counters.stale_or_duplicate);
+                return Err(LinkError::StaleSession { session: s, last });
+            }
+        }
+        Ok(())
+    }
+
+    #[cfg(not(feature = "auth-link"))]
+    fn authenticate(
+        &mut self,
+        _: &Packet<'_>,
+        _: &Downlink<'_>,
+        _: &[u8],
+    ) -> Result<(), LinkError> {
+        Ok(())
+    }
+
+    #[cfg(feature = "auth-link")]
+    fn opened(&mut self, session: u32) {
+        if let Some(auth) = self.auth.as_mut() {
+            auth.last_session = Some(session);
+        }
+    }
+
+    #[cfg(not(feature = "auth-link"))]
+    fn opened(&mut self, _: u32) {}
+
+    fn accept<'a>(&mut self, bytes: &'a [u8]) -> Received<'a> {
+        let packet = match Packet::new_checked(bytes).and_then(|p| self.untagged(p)) {
             Ok(p) => p,
             Err(e) => {
                 match e {
-                    WireError::BadChecksum => bump(&mut counters.crc_errors),
-                    _ => bump(&mut counters.malformed),
+                    WireError::BadChecksum => bump(&mut self.counters.crc_errors),
+                    _ => bump(&mut self.counters.malformed),
                 }
                 return Received::Refused(LinkError::Wire(e));
             }
         };
+        let (packet, tag) = packet;
         let msg = match Downlink::parse(packet.message()) {
             Ok(m) => m,
             Err(e) => {
-                bump(&mut counters.malformed);
+                bump(&mut self.counters.malformed);
                 return Received::Refused(LinkError::Wire(e));
             }
         };
+        // Before anything is acted on, a Hello's checks included: an unauthenticated Hello
+        // must not even close the link.
+        if let Err(e) = self.authenticate(&packet, &msg, tag) {
+            return Received::Refused(e);
+        }
         let seq = packet.seq();
-        let fresh_session = match (&msg, *session) {
+        let fresh_session = match (&msg, self.session) {
             (Downlink::Hello(h), current) => {
                 // Every Hello, also one of the open session: a host that now names another
                 // schema or model computes its frames for something this controller is not.
@@ -204,47 +322,48 @@ impl Receiver {
                         got: h.schema,
                         expected: SCHEMA_VERSION,
                     })
-                } else if h.model_id != *model_id {
+                } else if h.model_id != self.model_id {
                     Some(LinkError::ModelMismatch {
                         got: h.model_id,
-                        expected: *model_id,
+                        expected: self.model_id,
                     })
                 } else {
                     None
                 };
                 if let Some(e) = refusal {
-                    bump(&mut counters.refused_before_hello);
+                    bump(&mut self.counters.refused_before_hello);
                     // Whatever the host sends next is for that schema or model, not ours.
-                    *session = None;
+                    self.session = None;
                     return Received::Refused(e);
                 }
                 if current == Some(h.session) {
                     false
                 } else {
-                    *session = Some(h.session);
+                    self.session = Some(h.session);
+                    self.opened(h.session);
                     info!("link open, session {}", h.session);
                     true
                 }
             }
             (_, None) => {
-                bump(&mut counters.refused_before_hello);
+                bump(&mut self.counters.refused_before_hello);
                 return Received::Refused(LinkError::NotOpen);
             }
             _ => false,
         };
         if !fresh_session {
-            if !newer(seq, *last_seq) {
-                bump(&mut counters.stale_or_duplicate);
+            if !newer(seq, self.last_seq) {
+                bump(&mut self.counters.stale_or_duplicate);
                 return Received::Refused(LinkError::StaleSeq {
                     seq,
-                    last: *last_seq,
+                    last: self.last_seq,
                 });
             }
-            let skipped = seq.wrapping_sub(*last_seq).wrapping_sub(1);
-            counters.lost = counters.lost.wrapping_add(skipped);
+            let skipped = seq.wrapping_sub(self.last_seq).wrapping_sub(1);
+            self.counters.lost = self.counters.lost.wrapping_add(skipped);
         }
-        *last_seq = seq;
-        bump(&mut counters.packets_ok);
+        self.last_seq = seq;
+        bump(&mut self.counters.packets_ok);
         Received::Message { seq, msg }
     }
 }

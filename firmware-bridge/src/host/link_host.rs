@@ -27,6 +27,13 @@ impl LinkHost {
         }
     }
 
+    /// Tags every packet with the pre-shared `key` from now on (feature `auth-link`); send a
+    /// Hello next, with a session newer than any before (a boot counter).
+    #[cfg(feature = "auth-link")]
+    pub fn set_link_key(&mut self, key: crate::auth::LinkKey) {
+        self.encoder.set_link_key(key);
+    }
+
     /// The seq the next packet gets.
     pub fn next_seq(&self) -> u32 {
         self.encoder.next_seq()

@@ -137,6 +137,8 @@ pub struct LinkCounters {
     pub stale_or_duplicate: u32,
     pub lost: u32,
     pub refused_before_hello: u32,
+    /// Packets whose authentication tag did not verify (feature `auth-link`), never acted on.
+    pub bad_tags: u32,
     pub frames_stepped: u32,
     pub frames_dropped: u32,
 }

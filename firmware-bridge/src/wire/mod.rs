@@ -27,7 +27,7 @@ use core::fmt;
 /// 2: `FaultCode::FrameDropped` carries a `refusal` byte (the policy-core error's kind), and
 /// the uplink's code bytes are validated on decode.
 /// 3: `Hello` and `FaultCode::ModelMismatch` name the model by its SHA-256
-/// ([`crate::identity::ModelId`]) instead of its CRC-32.
+/// ([`crate::identity::ModelId`]) instead of its CRC-32; `LinkCounters` counts `bad_tags`.
 pub const SCHEMA_VERSION: u16 = 3;
 
 /// Sectors of a [`LidarSummary`], evenly spaced over the full turn.
@@ -48,9 +48,16 @@ pub const MAX_CHUNKS: u16 = 1024;
 /// Postcard overhead of the largest message beyond its payload (variant tag, varints, length).
 const MESSAGE_OVERHEAD: usize = 24;
 
-/// Largest unframed packet: sequence number, message, CRC.
+/// Bytes of the authentication tag on a downlink packet (feature `auth-link`), 0 without.
+#[cfg(feature = "auth-link")]
+pub const TAG_ROOM: usize = crate::auth::TAG_LEN;
+/// Bytes of the authentication tag on a downlink packet (feature `auth-link`), 0 without.
+#[cfg(not(feature = "auth-link"))]
+pub const TAG_ROOM: usize = 0;
+
+/// Largest unframed packet: sequence number, message, tag (if any), CRC.
 pub const MAX_PACKET: usize =
-    SEQ_LEN + MESSAGE_OVERHEAD + MAX_BOTTLENECK_BYTES + crate::crc::CRC_LEN;
+    SEQ_LEN + MESSAGE_OVERHEAD + MAX_BOTTLENECK_BYTES + TAG_ROOM + crate::crc::CRC_LEN;
 
 /// Largest framed packet on the wire, delimiter excluded: what a receive buffer must hold.
 pub const MAX_FRAME: usize = crate::framing::max_encoded_len(MAX_PACKET);

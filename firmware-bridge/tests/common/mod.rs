@@ -133,3 +133,24 @@ pub fn other(id: firmware_bridge::ModelId) -> firmware_bridge::ModelId {
     bytes[0] ^= 1;
     firmware_bridge::ModelId(bytes)
 }
+
+/// The unframed packet (seq, message, tag if any, CRC) of one framed packet as the host
+/// sends it (COBS, delimiter last).
+pub fn unframe(framed: &[u8]) -> Vec<u8> {
+    let mut buf = framed[..framed.len() - 1].to_vec();
+    let n = firmware_bridge::framing::decode_in_place(&mut buf).unwrap();
+    buf.truncate(n);
+    buf
+}
+
+/// Frames `packet` again with its CRC recomputed: a mutation that passes the frame check.
+pub fn reseal(packet: &[u8]) -> Vec<u8> {
+    let mut p = packet.to_vec();
+    let n = p.len() - firmware_bridge::crc::CRC_LEN;
+    let crc = firmware_bridge::crc::crc32(&p[..n]);
+    p[n..].copy_from_slice(&crc.to_le_bytes());
+    let mut out = vec![0u8; firmware_bridge::framing::max_encoded_len(p.len()) + 1];
+    let m = firmware_bridge::framing::encode(&p, &mut out).unwrap();
+    out.truncate(m);
+    out
+}
