@@ -1,0 +1,158 @@
+//! Seed corpora, from the committed fixtures (`weights/fixtures/*`): blobs quantised from
+//! their checkpoints, the checkpoints and traces themselves, and a session recorded from a
+//! host talking to a small model.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use firmware_bridge::host::LinkHost;
+use firmware_bridge::wire::{LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
+use firmware_bridge::ModelId;
+use host_tools::checkpoint::Checkpoint;
+use host_tools::model_config::ModelSpec;
+use policy_core::{Activation, Config, Model, Projector};
+use test_support::Rng;
+
+pub fn fixtures_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures")
+}
+
+/// The fixture directories, in name order.
+pub fn fixture_dirs() -> Vec<PathBuf> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(fixtures_dir())
+        .map(|r| r.filter_map(|e| e.ok().map(|e| e.path())).collect())
+        .unwrap_or_default();
+    dirs.retain(|d| d.join("config.json").exists());
+    dirs.sort();
+    dirs
+}
+
+/// Every fixture's model spec, in [`fixture_dirs`] order.
+pub fn specs() -> &'static [ModelSpec] {
+    static SPECS: OnceLock<Vec<ModelSpec>> = OnceLock::new();
+    SPECS.get_or_init(|| {
+        fixture_dirs()
+            .iter()
+            .filter_map(|d| ModelSpec::load(&d.join("config.json")).ok())
+            .collect()
+    })
+}
+
+/// Blobs quantised from the fixtures' checkpoints.
+pub fn blobs() -> Vec<Vec<u8>> {
+    fixture_dirs()
+        .iter()
+        .filter_map(|d| {
+            let spec = ModelSpec::load(&d.join("config.json")).ok()?;
+            let ckpt = Checkpoint::load(&d.join("checkpoint.safetensors")).ok()?;
+            host_tools::quantize::quantize(&spec, &ckpt)
+                .ok()
+                .map(|q| q.blob)
+        })
+        .collect()
+}
+
+/// The checkpoints, prefixed with the byte [`crate::targets::checkpoint`] reads: bit 0 the
+/// format, the rest the fixture's index (for the layout check).
+pub fn checkpoints() -> Vec<Vec<u8>> {
+    let mut out = Vec::new();
+    for (i, d) in fixture_dirs().iter().enumerate() {
+        for (format, file) in [(0u8, "checkpoint.safetensors"), (1, "checkpoint.pt")] {
+            if let Ok(bytes) = std::fs::read(d.join(file)) {
+                let mut seed = vec![((i as u8) << 1) | format];
+                seed.extend(bytes);
+                out.push(seed);
+            }
+        }
+    }
+    out
+}
+
+/// The traces, prefixed with their fixture's index.
+pub fn traces() -> Vec<Vec<u8>> {
+    fixture_dirs()
+        .iter()
+        .enumerate()
+        .filter_map(|(i, d)| {
+            let bytes = std::fs::read(d.join("trace.safetensors")).ok()?;
+            let mut seed = vec![i as u8];
+            seed.extend(bytes);
+            Some(seed)
+        })
+        .collect()
+}
+
+/// The model of the recorded session: small, CAP, so frames stream in chunks.
+pub fn link_config() -> Config {
+    Config {
+        projector: Projector::CrossAttention {
+            queries: 2,
+            heads: 2,
+        },
+        tokens: 8,
+        embed_dim: 16,
+        visual_dim: 16,
+        odom_dim: 8,
+        num_actions: 28,
+        action_embed_dim: 8,
+        goal_dim: 8,
+        hidden_size: 16,
+        num_layers: 2,
+        activation: Activation::Relu,
+        has_value_head: false,
+        reset_radius: 2.0,
+    }
+}
+
+/// What a host sends over a short episode: Hello, goal, lidar, then per frame odometry, a
+/// heartbeat and the features in chunks of two tokens; a bottleneck frame; a second Hello.
+pub fn record_session(model: &Model<'_>, seed: u64) -> Vec<Vec<u8>> {
+    let c = model.config();
+    let mut rng = Rng::new(seed);
+    let mut host = LinkHost::new();
+    let id = ModelId::of_model(model);
+    let mut p = vec![
+        host.hello(1, id).expect("hello"),
+        host.goal(4.0, 0.3).expect("goal"),
+        host.lidar(LidarSummary {
+            ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
+        })
+        .expect("lidar"),
+    ];
+    for frame in 0..3u32 {
+        p.push(
+            host.odometry([0.2 * frame as f32, 0.0, 0.05, 0.4, 0.1])
+                .expect("odometry"),
+        );
+        p.push(host.heartbeat(frame * 333).expect("heartbeat"));
+        let features: Vec<u8> = (0..c.tokens * c.embed_dim)
+            .flat_map(|_| half_bits(rng.symmetric(1.0)).to_le_bytes())
+            .collect();
+        p.extend(
+            host.feature_packets(frame, &features, c.embed_dim, 2)
+                .expect("features"),
+        );
+    }
+    let values: Vec<f32> = (0..c.bottleneck().max(1))
+        .map(|_| rng.symmetric(1.0))
+        .collect();
+    p.push(host.bottleneck(9, &values).expect("bottleneck"));
+    p.push(host.hello(1, id).expect("hello"));
+    p
+}
+
+/// f32 to f16 bits, round to nearest (the features' wire format).
+fn half_bits(x: f32) -> u16 {
+    half::f16::from_f32(x).to_bits()
+}
+
+/// Edit scripts for [`crate::targets::link`]: none (the genuine session) and a few edits.
+pub fn link_scripts() -> Vec<Vec<u8>> {
+    vec![
+        vec![],
+        vec![0, 5, 10, 0, 0x40],
+        vec![2, 7, 0, 0, 0, 3, 1, 0, 0, 0],
+        vec![4, 9, 0, 0, 0, 1, 12, 30, 0, 0xFF],
+        vec![0x80, 3, 4, 0, 1, 5, 8, 2, 0, 0],
+    ]
+}

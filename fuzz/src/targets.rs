@@ -1,0 +1,200 @@
+//! The fuzz targets. Each takes any bytes; each panics only on a bug.
+
+use std::path::PathBuf;
+use std::sync::OnceLock;
+
+use firmware_bridge::supervisor::Limits;
+use firmware_bridge::{Controller, Instant, ModelId, SupervisorConfig, Workspace};
+use policy_core::blob::{CHECKSUM_START, FORMAT_VERSION, MAGIC};
+use policy_core::checksum::crc32;
+use policy_core::{AlignedBuf, Episode, Features, Model, Odometry, PolarGoal};
+
+/// Models whose buffers would exceed this many f32 are loaded but not stepped.
+const MAX_STEP_F32: usize = 1 << 22;
+
+/// `bytes` with the header's size and CRC made to match, so that a mutation reaches the
+/// config and tensor checks instead of stopping at the checksum.
+pub fn resealed_blob(bytes: &[u8]) -> Vec<u8> {
+    let mut b = bytes.to_vec();
+    if b.len() >= CHECKSUM_START && b.len() <= u32::MAX as usize {
+        b[..8].copy_from_slice(&MAGIC);
+        b[8..10].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+        let len = b.len() as u32;
+        b[12..16].copy_from_slice(&len.to_le_bytes());
+        let crc = crc32(&b[CHECKSUM_START..]);
+        b[16..20].copy_from_slice(&crc.to_le_bytes());
+    }
+    b
+}
+
+/// Loads `data` as a blob, as given and re-sealed; steps any model that loads.
+pub fn blob(data: &[u8]) {
+    for bytes in [data.to_vec(), resealed_blob(data)] {
+        let aligned = AlignedBuf::from_bytes(&bytes);
+        if let Ok(model) = Model::from_bytes(aligned.as_bytes()) {
+            step_model(&model, data);
+        }
+    }
+}
+
+/// A few steps with features and odometry drawn from `data`: streamed frames, and the
+/// bottleneck path. Every error is fine; a panic or a non-finite output is not.
+fn step_model(model: &Model<'_>, data: &[u8]) {
+    let c = *model.config();
+    let req = model.requirements();
+    let frame_len = c.tokens.saturating_mul(c.embed_dim);
+    if req.scratch_f32.max(req.hidden_f32).max(frame_len) > MAX_STEP_F32 {
+        return;
+    }
+    let _ = ModelId::of_model(model);
+    let mut scratch = vec![0f32; req.scratch_f32];
+    let mut hidden = vec![0f32; req.hidden_f32];
+    let Ok(mut episode) = Episode::new(&c, &mut hidden) else {
+        return;
+    };
+    let _ = episode.start(PolarGoal { r: 3.0, phi: 0.5 });
+    let value = |i: usize| {
+        let b = data.get(i % data.len().max(1)).copied().unwrap_or(0);
+        (b as f32 - 128.0) / 32.0
+    };
+    let frame: Vec<f32> = (0..frame_len).map(value).collect();
+    for t in 0..3 {
+        let odom = Odometry {
+            x: 0.3 * t as f32,
+            y: value(t),
+            theta: 0.1,
+            v: 0.4,
+            w: value(t + 1),
+        };
+        let Ok(mut f) = model.begin_frame(&mut scratch) else {
+            return;
+        };
+        let mut ok = true;
+        for token in frame.chunks(c.embed_dim.max(1)) {
+            ok &= f.push(Features::F32(token)).is_ok();
+        }
+        if ok {
+            if let Ok(out) = f.step(&mut episode, &odom) {
+                assert!(out.velocity.0.is_finite() && out.velocity.1.is_finite());
+                assert!(out.action < c.num_actions, "action {}", out.action);
+            }
+        }
+        let bottleneck: Vec<f32> = (0..c.bottleneck().min(MAX_STEP_F32)).map(value).collect();
+        let _ = model.step_bottleneck(&mut scratch, &mut episode, &bottleneck, &odom);
+    }
+}
+
+/// A real session: the bytes a host sends for a small model, one framed packet each.
+struct Session {
+    blob: AlignedBuf,
+    packets: Vec<Vec<u8>>,
+}
+
+fn session() -> &'static Session {
+    static SESSION: OnceLock<Session> = OnceLock::new();
+    SESSION.get_or_init(|| {
+        let config = crate::seeds::link_config();
+        let blob = AlignedBuf::from_bytes(&test_support::random_blob(
+            &config,
+            21,
+            &test_support::Init::FAN_IN,
+        ));
+        let model = Model::from_bytes(blob.as_bytes()).expect("the session's model loads");
+        let packets = crate::seeds::record_session(&model, 22);
+        Session { blob, packets }
+    })
+}
+
+/// Applies the edit script `data` to a recorded session (byte edits re-seal the CRC unless
+/// the op says not to; packets dropped, duplicated, swapped, truncated) and feeds the result
+/// to a controller, polling at the control rate. The command must stay finite and within
+/// the limits whatever arrives.
+pub fn link(data: &[u8]) {
+    let s = session();
+    let model = Model::from_bytes(s.blob.as_bytes()).expect("the session's model loads");
+    let stream = crate::mutate::edit_session(&s.packets, data);
+    let req = model.requirements();
+    let mut scratch = vec![0f32; req.scratch_f32];
+    let mut hidden = vec![0f32; req.hidden_f32];
+    let config = SupervisorConfig::default();
+    let limits: Limits = config.limits;
+    let mut ctl = Controller::new(&model, &mut hidden, config).expect("controller");
+    let mut now = 0u64;
+    for packet in &stream {
+        let mut rest: &[u8] = packet;
+        let mut idle = 0;
+        while idle < 4 {
+            let mut ws = Workspace::new(&mut scratch);
+            let p = ctl.poll(&mut ws, rest, Instant::from_millis(now));
+            now += 5;
+            let (v, w) = (p.command.v, p.command.w);
+            assert!(v.is_finite() && w.is_finite(), "command {v} {w}");
+            assert!(v <= limits.v_max && v >= -limits.v_reverse_max, "v {v}");
+            assert!(w.abs() <= limits.w_max, "w {w}");
+            rest = rest.get(p.consumed..).unwrap_or(&[]);
+            if rest.is_empty() {
+                break;
+            }
+            if p.consumed == 0 {
+                idle += 1;
+            }
+            while ctl.take_fault().is_some() {}
+        }
+    }
+}
+
+fn scratch_file(ext: &str) -> PathBuf {
+    let thread = format!("{:?}", std::thread::current().id());
+    let thread: String = thread.chars().filter(char::is_ascii_digit).collect();
+    // A RAM disk where there is one: each input is written once.
+    let shm = std::path::Path::new("/dev/shm");
+    let dir = if shm.is_dir() {
+        shm.to_path_buf()
+    } else {
+        std::env::temp_dir()
+    };
+    dir.join(format!(
+        "navpolicy-fuzz-{}-{thread}.{ext}",
+        std::process::id()
+    ))
+}
+
+/// Reads `data[1..]` as a trainer checkpoint (`.safetensors` or, by `data[0]`, a PyTorch
+/// `.pt` zip), then checks it against a fixture's layout and quantises it if it fits.
+pub fn checkpoint(data: &[u8]) {
+    let Some((&kind, bytes)) = data.split_first() else {
+        return;
+    };
+    let ext = if kind & 1 == 0 { "safetensors" } else { "pt" };
+    let path = scratch_file(ext);
+    if std::fs::write(&path, bytes).is_err() {
+        return;
+    }
+    let loaded = host_tools::checkpoint::Checkpoint::load(&path);
+    let _ = std::fs::remove_file(&path);
+    let Ok(ckpt) = loaded else {
+        return;
+    };
+    let specs = crate::seeds::specs();
+    let spec = &specs[(kind as usize >> 1) % specs.len()];
+    if ckpt.check(spec).is_ok() {
+        if let Ok(q) = host_tools::quantize::quantize(spec, &ckpt) {
+            let aligned = AlignedBuf::from_bytes(&q.blob);
+            assert!(
+                Model::from_bytes(aligned.as_bytes()).is_ok(),
+                "quantize wrote a blob policy-core refuses"
+            );
+        }
+    }
+}
+
+/// Parses `data[1..]` as a trainer trace for the fixture config `data[0]` picks.
+pub fn trace(data: &[u8]) {
+    let Some((&kind, bytes)) = data.split_first() else {
+        return;
+    };
+    let specs = crate::seeds::specs();
+    let spec = &specs[kind as usize % specs.len()];
+    let dims = host_tools::trace::TraceDims::of(&spec.config);
+    let _ = host_tools::trace::Trace::parse(bytes, &dims);
+}
