@@ -22,6 +22,7 @@ use policy_core::{Episode, Features, Frame, Model, PolarGoal, StepError, StepOut
 
 use crate::encoder::{framed_len, Encoder};
 use crate::fault_queue::{FaultQueue, FAULT_QUEUE};
+use crate::identity::ModelId;
 use crate::link::{LinkError, Received, Receiver};
 use crate::reassembly::{DropReason, Reassembly, Verdict};
 use crate::supervisor::{Faults, Source, Supervisor, SupervisorConfig};
@@ -133,7 +134,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
         config: SupervisorConfig,
     ) -> Result<Self, StepError> {
         Ok(Controller {
-            rx: Receiver::new(model.checksum()),
+            rx: Receiver::new(ModelId::of_model(model)),
             core: Core {
                 model,
                 episode: Episode::new(model.config(), hidden)?,
@@ -160,6 +161,20 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
             faults: Faults(Faults::LINK_CLOSED),
             uplink: Encoder::new(),
         })
+    }
+
+    /// Accepts only downlink packets tagged with `key` from now on, and only a Hello of a
+    /// session newer than `last_session` ([`Self::last_session`], kept across a restart by
+    /// the firmware where it can). Closes the link. See [`crate::auth`].
+    #[cfg(feature = "auth-link")]
+    pub fn set_link_key(&mut self, key: crate::auth::LinkKey, last_session: Option<u32>) {
+        self.rx.set_link_key(key, last_session);
+    }
+
+    /// The last session opened with the link key.
+    #[cfg(feature = "auth-link")]
+    pub fn last_session(&self) -> Option<u32> {
+        self.rx.last_session()
     }
 
     pub fn model(&self) -> &'m Model<'w> {

@@ -9,11 +9,14 @@
 //!
 //! - [`wire`]: packet accessor and validated messages (no state).
 //! - [`framing`], [`crc`]: COBS and the frame check.
+//! - [`identity`]: a model's id, the SHA-256 of its blob, carried in the Hello.
 //! - [`link`]: handshake and sequence numbers; [`reassembly`]: which chunks make a frame.
 //! - [`supervisor`]: watchdog, limiter, lidar zones.
 //! - [`control`]: the control-loop step tying them to policy-core; [`fault_queue`]: faults
 //!   waiting for the uplink.
 //! - [`encoder`]: the sending side, used by the controller's uplink and by the host.
+//! - `auth` (feature `auth-link`): a pre-shared key and a per-packet tag on the downlink.
+//! - `signed_blob` (feature `signed-blobs`): Ed25519 signature check of a blob at boot.
 //! - `host` (feature `std`, host computers only): the host end of the link and a reader of
 //!   recorded downlink logs, both built on the controller's own code.
 #![no_std]
@@ -26,6 +29,8 @@ extern crate std;
 #[allow(unused_macros)]
 mod log;
 
+#[cfg(feature = "auth-link")]
+pub mod auth;
 pub mod control;
 pub mod crc;
 pub mod encoder;
@@ -33,13 +38,17 @@ pub mod fault_queue;
 pub mod framing;
 #[cfg(feature = "std")]
 pub mod host;
+pub mod identity;
 pub mod link;
 pub mod reassembly;
+#[cfg(feature = "signed-blobs")]
+pub mod signed_blob;
 pub mod supervisor;
 pub mod time;
 pub mod wire;
 
 pub use control::{Controller, Mode, Poll, Workspace};
 pub use encoder::{Encoder, HostEncoder};
+pub use identity::ModelId;
 pub use supervisor::{Faults, SupervisorConfig};
 pub use time::{Duration, Instant};

@@ -115,6 +115,10 @@ pub enum ToolError {
     /// A host message could not be encoded for the link.
     #[error("link encoding: {0}")]
     Link(#[source] WireError),
+    /// A key or signature file is unusable, or a fresh signature did not verify (`keygen`,
+    /// `sign`, `check-signature`); the message names the file.
+    #[error("signing: {0}")]
+    Signing(String),
     /// The controller's end of the link refused what the host sent.
     #[error("link: {0}")]
     LinkRefused(#[source] LinkError),

@@ -32,6 +32,8 @@ enum Command {
     Maps(cmd::maps::MapsArgs),
     /// Closed-loop episodes in simulated worlds: SR / SPL / SCT, JSON and pictures.
     Sim(cmd::sim::SimArgs),
+    #[command(flatten)]
+    Signing(cmd::sign::SigningCommand),
 }
 
 /// Exit status: 0 success, 1 a check failed (verify), 2 bad input (any error).
@@ -47,6 +49,7 @@ fn main() -> ExitCode {
         Command::BenchVit(a) => passed(cmd::bench_vit::run(&a).map_err(|e| e.to_string())),
         Command::Maps(a) => passed(cmd::maps::run(&a).map_err(|e| e.to_string())),
         Command::Sim(a) => passed(cmd::sim::run(&a).map_err(|e| e.to_string())),
+        Command::Signing(c) => cmd::sign::run(&c).map_err(|e| e.to_string()),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -69,7 +69,11 @@ pub fn run_policy(
     let embed = model.config().embed_dim;
 
     // Session and goal: polar, relative to the start pose.
-    wire.send_reliably(&host.hello(1, model.checksum()).map_err(PolicyError::Wire)?);
+    wire.send_reliably(
+        &host
+            .hello(1, firmware_bridge::ModelId::of_model(model))
+            .map_err(PolicyError::Wire)?,
+    );
     let d = plant.spec.goal - plant.spec.start.translation.vector;
     let goal = Goal {
         r: d.norm() as f32,

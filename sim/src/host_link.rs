@@ -6,7 +6,7 @@
 
 use firmware_bridge::encoder::MAX_FRAMED;
 use firmware_bridge::wire::{Downlink, WireError, MAX_CHUNK_BYTES};
-use firmware_bridge::HostEncoder;
+use firmware_bridge::{HostEncoder, ModelId};
 use serde::Serialize;
 use test_support::Rng;
 
@@ -29,8 +29,8 @@ impl HostLink {
         }
     }
 
-    pub fn hello(&mut self, session: u32, checksum: u32) -> Result<Vec<u8>, WireError> {
-        let n = self.encoder.hello(session, checksum, &mut self.buf)?;
+    pub fn hello(&mut self, session: u32, model: ModelId) -> Result<Vec<u8>, WireError> {
+        let n = self.encoder.hello(session, model, &mut self.buf)?;
         Ok(self.buf[..n].to_vec())
     }
 

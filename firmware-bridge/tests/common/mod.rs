@@ -9,6 +9,8 @@ use half::f16;
 use policy_core::{Activation, AlignedBuf, Config, Projector};
 use test_support::Init;
 
+#[allow(unused_imports)]
+pub use firmware_bridge::ModelId;
 pub use test_support::Rng;
 
 pub fn small_config(projector: Projector) -> Config {
@@ -123,4 +125,32 @@ pub fn run(
             }
         }
     }
+}
+
+/// Another model's id: `id` with one bit flipped.
+pub fn other(id: firmware_bridge::ModelId) -> firmware_bridge::ModelId {
+    let mut bytes = id.0;
+    bytes[0] ^= 1;
+    firmware_bridge::ModelId(bytes)
+}
+
+/// The unframed packet (seq, message, tag if any, CRC) of one framed packet as the host
+/// sends it (COBS, delimiter last).
+pub fn unframe(framed: &[u8]) -> Vec<u8> {
+    let mut buf = framed[..framed.len() - 1].to_vec();
+    let n = firmware_bridge::framing::decode_in_place(&mut buf).unwrap();
+    buf.truncate(n);
+    buf
+}
+
+/// Frames `packet` again with its CRC recomputed: a mutation that passes the frame check.
+pub fn reseal(packet: &[u8]) -> Vec<u8> {
+    let mut p = packet.to_vec();
+    let n = p.len() - firmware_bridge::crc::CRC_LEN;
+    let crc = firmware_bridge::crc::crc32(&p[..n]);
+    p[n..].copy_from_slice(&crc.to_le_bytes());
+    let mut out = vec![0u8; firmware_bridge::framing::max_encoded_len(p.len()) + 1];
+    let m = firmware_bridge::framing::encode(&p, &mut out).unwrap();
+    out.truncate(m);
+    out
 }

@@ -17,5 +17,6 @@ pub mod extract;
 pub mod inspect;
 pub mod maps;
 pub mod quantize;
+pub mod sign;
 pub mod sim;
 pub mod verify;

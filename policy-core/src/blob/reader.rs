@@ -28,7 +28,7 @@ pub struct Model<'a> {
     /// so the step never compares velocities.
     stop_actions: u64,
     checksum: u32,
-    size: usize,
+    bytes: &'a [u8],
 }
 
 impl<'a> Model<'a> {
@@ -38,11 +38,11 @@ impl<'a> Model<'a> {
     pub fn from_bytes(bytes: &'a [u8]) -> Result<Self, BlobError> {
         let header = Header::parse(bytes)?;
         let tensors = locate(bytes, &header.config)?;
-        Self::from_tensors(header, &tensors, bytes.len())
+        Self::from_tensors(header, &tensors, bytes)
     }
 
     /// The typed views of the located tensors.
-    fn from_tensors(header: Header, t: &Tensors<'a>, size: usize) -> Result<Self, BlobError> {
+    fn from_tensors(header: Header, t: &Tensors<'a>, bytes: &'a [u8]) -> Result<Self, BlobError> {
         let config = header.config;
         let mut gru = [GruLayer::EMPTY; MAX_LAYERS];
         for (layer, g) in gru.iter_mut().enumerate().take(config.num_layers) {
@@ -73,7 +73,7 @@ impl<'a> Model<'a> {
             stop_actions: stop_actions(&actions),
             actions,
             checksum: header.checksum,
-            size,
+            bytes,
         })
     }
 
@@ -88,7 +88,12 @@ impl<'a> Model<'a> {
 
     /// Bytes of the blob (what flash must hold).
     pub fn blob_size(&self) -> usize {
-        self.size
+        self.bytes.len()
+    }
+
+    /// The whole blob as validated, for what identifies or signs it (a hash, a signature).
+    pub fn bytes(&self) -> &'a [u8] {
+        self.bytes
     }
 
     /// The (v, w) velocity pair of an action.
@@ -130,7 +135,7 @@ impl fmt::Debug for Model<'_> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("Model")
             .field("config", &self.config)
-            .field("blob_bytes", &self.size)
+            .field("blob_bytes", &self.bytes.len())
             .field("checksum", &format_args!("{:#010x}", self.checksum))
             .field("requirements", &self.requirements())
             .field("stop_action", &self.stop_action())
