@@ -10,7 +10,9 @@ use host_tools::cmd::extract::{self, ExtractArgs};
 use host_tools::extract::ExtractError;
 use host_tools::vit::bench::random_checkpoint;
 use host_tools::vit::weights_file;
-use host_tools::vit::{map_checkpoint, Layout, Preprocess, VitConfig, VitEncoder, VitError};
+use host_tools::vit::{
+    map_checkpoint, Layout, PosInterp, Preprocess, VitConfig, VitEncoder, VitError,
+};
 
 const F32_TOLERANCE: f32 = 1e-4;
 
@@ -65,6 +67,11 @@ fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
 /// Runs `case` with the checkpoint named by `weights_key` in the manifest; returns the max abs
 /// error over features and summary tokens.
 fn run_case(case: &str, weights_key: &str, dtype: DType) -> f32 {
+    run_with(case, weights_key, case_config(case), dtype).0
+}
+
+/// [`run_case`] with another config; also returns the encoder's position rule.
+fn run_with(case: &str, weights_key: &str, cfg: VitConfig, dtype: DType) -> (f32, String) {
     let m = manifest();
     let entry = &m[case];
     let weights = dir().join(
@@ -72,7 +79,6 @@ fn run_case(case: &str, weights_key: &str, dtype: DType) -> f32 {
             .as_str()
             .unwrap_or_else(|| panic!("{case}: no {weights_key}")),
     );
-    let cfg = case_config(case);
     let enc = VitEncoder::load(cfg.clone(), &weights, dtype)
         .unwrap_or_else(|e| panic!("{case}/{weights_key}: {e}"));
     let refs = candle_core::safetensors::load(
@@ -101,10 +107,11 @@ fn run_case(case: &str, weights_key: &str, dtype: DType) -> f32 {
     let want_summary = expected.i((.., ..n_cls)).unwrap();
     let err = max_abs(&out.features, &want_features).max(max_abs(&out.summary, &want_summary));
     eprintln!(
-        "{case} [{weights_key}, {dtype:?}, layout {}]: max abs error {err:.3e}",
-        enc.layout()
+        "{case} [{weights_key}, {dtype:?}, layout {}, positions {}]: max abs error {err:.3e}",
+        enc.layout(),
+        enc.pos_rule()
     );
-    err
+    (err, enc.pos_rule())
 }
 
 fn assert_f32(case: &str, key: &str) {
@@ -164,6 +171,98 @@ fn interpolation_semantics_are_distinguished() {
         err > 1e-3,
         "offset and size semantics should differ, got {err:e}"
     );
+}
+
+/// The cases at the published grids (a 37 x 37 table read by a 16 x 16 grid, as 224 px does
+/// with a 518 px checkpoint), whose config leaves the rule to the layout: each checkpoint,
+/// the rule its layout must select, and whose rule that is.
+const GRID37: &[(&str, &str, PosInterp, &str)] = &[
+    ("dinov2_g37", "weights", HUB_OFFSET, "torch.hub dinov2"),
+    ("dinov2_timm_g37", "weights", SIZE_AA, "timm"),
+    ("dinov2_hf_g37", "weights", SIZE, "transformers Dinov2Model"),
+    (
+        "dinov2_hf_g37",
+        "weights_v5",
+        SIZE,
+        "transformers Dinov2Model",
+    ),
+    (
+        "dinov2_reg_g37",
+        "weights",
+        SIZE_AA,
+        "torch.hub dinov2 _reg",
+    ),
+    ("dinov2_reg_g37", "weights_timm", SIZE_AA, "timm"),
+    (
+        "dinov2_reg_g37",
+        "weights_hf",
+        SIZE_AA,
+        "transformers Dinov2WithRegistersModel",
+    ),
+    ("dune_g37", "weights", HUB_OFFSET, "DUNE"),
+    ("vc1_g37", "weights", SIZE, "VC-1"),
+];
+
+const HUB_OFFSET: PosInterp = PosInterp::Bicubic {
+    antialias: false,
+    offset: 0.1,
+};
+const SIZE: PosInterp = PosInterp::Bicubic {
+    antialias: false,
+    offset: 0.0,
+};
+const SIZE_AA: PosInterp = PosInterp::Bicubic {
+    antialias: true,
+    offset: 0.0,
+};
+
+#[test]
+fn position_rule_follows_the_layout_at_the_published_grid() {
+    for &(case, key, rule, source) in GRID37 {
+        let cfg = case_config(case);
+        assert_eq!(cfg.pos_interp, PosInterp::FromLayout, "{case}");
+        let (err, got) = run_with(case, key, cfg, DType::F32);
+        assert!(
+            got.starts_with(&format!("{rule} ({source}")),
+            "{case}/{key}: rule {got}, expected {rule} ({source}'s)"
+        );
+        assert!(
+            err < F32_TOLERANCE,
+            "{case}/{key}: max abs error {err:e} >= {F32_TOLERANCE:e}"
+        );
+    }
+}
+
+#[test]
+fn another_layouts_rule_fails_at_the_published_grid() {
+    // The three rules differ by far more than the tolerance at 37 -> 16, so the test above
+    // fails for a checkpoint read with any other layout's rule.
+    for &(case, key, right, _) in GRID37 {
+        for wrong in [HUB_OFFSET, SIZE, SIZE_AA] {
+            if wrong == right {
+                continue;
+            }
+            let cfg = VitConfig {
+                pos_interp: wrong,
+                ..case_config(case)
+            };
+            let (err, _) = run_with(case, key, cfg, DType::F32);
+            assert!(err > 1e-2, "{case}/{key} with {wrong}: only {err:e} off");
+        }
+    }
+}
+
+#[test]
+fn presets_leave_the_position_rule_to_the_layout() {
+    for name in [
+        "dinov2-vits14",
+        "dinov2-vitb14-reg",
+        "dune-vitb14",
+        "vc1-vitb16",
+    ] {
+        let cfg = VitConfig::preset(name).unwrap();
+        assert_eq!(cfg.pos_interp, PosInterp::FromLayout, "{name}");
+    }
 }
 
 #[test]

@@ -490,6 +490,99 @@ def radio_case(w: Writer):
            pth={"state_dict": contiguous(hub), "args": argparse.Namespace(model="vit_base_patch16_224")})
 
 
+# --- the checkpoint-layout rules at the published grids: a 37 x 37 table (518 px / 14) read
+# by a 16 x 16 grid (224 px / 14), where offset, size and antialias all give different values.
+# Patch 4 (64 px) and embed 16 keep the files small; `pos_interp: from_layout` makes candle pick
+# the rule from the checkpoint's layout, as the presets do.
+
+G37_TABLE, G37_PATCH, G37_PX = 37, 4, 64
+FROM_LAYOUT = {"kind": "from_layout"}
+
+
+class embed_dim:
+    """Runs the helpers above (which read the module's E) at another embedding width."""
+
+    def __init__(self, e):
+        self.e = e
+
+    def __enter__(self):
+        global E
+        self.saved, E = E, self.e
+
+    def __exit__(self, *exc):
+        global E
+        E = self.saved
+
+
+@torch.no_grad()
+def grid37_cases(w: Writer):
+    table_px = G37_TABLE * G37_PATCH
+    with embed_dim(16):
+        x01 = images01(31, 1, G37_PX, G37_PX)
+        x = normalise(x01, IMAGENET_MEAN, IMAGENET_STD)
+        cfg = vit_config_json("dinov2", G37_PATCH, (G37_PX, G37_PX), pos_interp=FROM_LAYOUT)
+
+        # No registers: torch.hub (offset 0.1), timm (antialias), transformers (size).
+        m = timm_vit(G37_PATCH, table_px, init_values=1.0)
+        randomise(m, 32)
+        sd = m.state_dict()
+        orig = timm_to_dinov2_orig(sd, 0, 0)
+        ref = dinov2_forward(m, x, orig, antialias=False, offset=0.1)
+        w.case("dinov2_g37", config=cfg, weights=orig, images=x01, reference=ref, num_prefix=1)
+        w.case("dinov2_timm_g37", config=cfg, weights=sd, images=x01, reference=m.forward_features(x),
+               num_prefix=1)
+        hcfg = Dinov2Config(hidden_size=E, num_hidden_layers=DEPTH, num_attention_heads=HEADS,
+                            mlp_ratio=MLP_RATIO, image_size=table_px, patch_size=G37_PATCH,
+                            layer_norm_eps=1e-6, layerscale_value=1.0, attn_implementation="eager")
+        hf = Dinov2Model(hcfg).eval()
+        hf_sd = dinov2_orig_to_hf(orig, DEPTH)
+        hf.load_state_dict(hf_hub_to_v5(hf_sd), strict=True)
+        w.case("dinov2_hf_g37", config=cfg, weights=hf_sd, images=x01,
+               reference=hf(pixel_values=x).last_hidden_state, num_prefix=1,
+               extra_weights=[("v5", hf_hub_to_v5(hf_sd))])
+
+        # 4 registers: torch.hub's _reg models, timm and transformers agree (antialias, size).
+        m = timm_vit(G37_PATCH, table_px, reg_tokens=4, no_embed_class=True, init_values=1.0)
+        randomise(m, 33)
+        sd = m.state_dict()
+        orig = timm_to_dinov2_orig(sd, 34, 4)
+        ref = dinov2_forward(m, x, orig, antialias=True, offset=0.0)
+        assert (ref - m.forward_features(x)).abs().max() < 1e-5, "timm agrees with the _reg rule"
+        hcfg = Dinov2WithRegistersConfig(hidden_size=E, num_hidden_layers=DEPTH, num_attention_heads=HEADS,
+                                         mlp_ratio=MLP_RATIO, image_size=table_px, patch_size=G37_PATCH,
+                                         layer_norm_eps=1e-6, num_register_tokens=4,
+                                         attn_implementation="eager")
+        hf = Dinov2WithRegistersModel(hcfg).eval()
+        hf_sd = dinov2_orig_to_hf(orig, DEPTH)
+        hf.load_state_dict(hf_hub_to_v5(hf_sd), strict=True)
+        assert (ref - hf(pixel_values=x).last_hidden_state).abs().max() < 1e-5, "transformers agrees too"
+        w.case("dinov2_reg_g37", config=dict(cfg, num_registers=4), weights=orig, images=x01, reference=ref,
+               num_prefix=5, extra_weights=[("timm", sd), ("hf", hf_sd)])
+
+        # DUNE: dinov2's plain-model rule (offset 0.1, no antialias) with 4 registers.
+        m = timm_vit(G37_PATCH, table_px, init_values=1.0)
+        randomise(m, 35)
+        orig = timm_to_dinov2_orig(m.state_dict(), 0, 0)
+        orig["register_tokens"] = 0.3 * torch.randn((1, 4, E), generator=torch.Generator().manual_seed(36))
+        ref = dinov2_forward(m, x, orig, antialias=False, offset=0.1)
+        full = {f"encoder.{k}": v for k, v in orig.items()}
+        w.case("dune_g37", config=dict(cfg, family="dune", num_registers=4), weights=full, images=x01,
+               reference=ref, num_prefix=5)
+
+        # VC-1: load_mae_encoder resizes the checkpoint's table once with timm's resize_pos_embed
+        # (no antialias) into a model built for the input size, which then runs without resampling.
+        src = timm_vit(G37_PATCH, table_px, init_values=None)
+        randomise(src, 37)
+        sd = src.state_dict()
+        m = timm_vit(G37_PATCH, G37_PX, init_values=None, dynamic=False)
+        resized = dict(sd, pos_embed=timm.models.vision_transformer.resize_pos_embed(
+            sd["pos_embed"], m.pos_embed, 1, m.patch_embed.grid_size))
+        m.load_state_dict(resized, strict=True)
+        mae = dict(sd, mask_token=torch.zeros(1, 1, 8), **{"decoder_embed.weight": torch.zeros(8, E)})
+        w.case("vc1_g37", config=dict(cfg, family="vc1", layer_scale=False), weights=mae, images=x01,
+               reference=m.forward_features(x), num_prefix=1)
+
+
 def letterbox(x01, size):
     """The paper's preprocessing, as in host-tools/src/vit/preprocess.rs."""
     _, _, h, w = x01.shape
@@ -531,6 +624,7 @@ def main():
     vc1_case(w)
     dinov3_case(w)
     radio_case(w)
+    grid37_cases(w)
     preprocess_case(out, w.manifest)
     w.manifest["_generated_by"] = {
         "script": "host-tools/vit_ref/make_fixtures.py",

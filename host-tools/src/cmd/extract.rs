@@ -51,6 +51,11 @@ pub fn run(args: &ExtractArgs) -> Result<(), ExtractError> {
     let files = collect_images(&args.inputs)?;
     let dtype = if args.half { DType::F16 } else { DType::F32 };
     let encoder = VitEncoder::load(cfg, &args.weights, dtype)?;
+    eprintln!(
+        "{} layout; position table: {}",
+        encoder.layout(),
+        encoder.pos_rule()
+    );
     // The encoder's config: RADIO's mean and std come from its checkpoint.
     let cfg = encoder.config().clone();
     let pre = Preprocess {

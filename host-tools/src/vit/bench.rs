@@ -39,6 +39,8 @@ pub fn random_checkpoint(cfg: &VitConfig) -> Result<TensorMap> {
     put("patch_embed.proj.weight".into(), &[e, 3, p, p], 0.02)?;
     put("patch_embed.proj.bias".into(), &[e], 0.02)?;
     put("cls_token".into(), &[1, 1, e], 0.02)?;
+    // facebookresearch's checkpoints carry it; it selects their position rule.
+    put("mask_token".into(), &[1, e], 0.02)?;
     if cfg.num_registers > 0 {
         put("register_tokens".into(), &[1, cfg.num_registers, e], 0.02)?;
     }

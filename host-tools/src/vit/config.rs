@@ -1,5 +1,6 @@
 //! Encoder configurations: the families, their published sizes, and what differs between them.
 
+use std::fmt;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -54,6 +55,36 @@ pub enum PosInterp {
     Cpe { align_corners: bool },
     /// No absolute positions (DINOv3 uses RoPE).
     None,
+    /// Whatever the code that publishes the checkpoint's layout does
+    /// ([`super::Layout::pos_rule`]); the encoder resolves it when it loads the checkpoint.
+    FromLayout,
+}
+
+impl fmt::Display for PosInterp {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let on_off = |b: bool| if b { "on" } else { "off" };
+        match *self {
+            PosInterp::Bicubic { antialias, offset } if offset > 0.0 => write!(
+                f,
+                "bicubic, scale factor (grid + {offset}) / table, antialias {}",
+                on_off(antialias)
+            ),
+            PosInterp::Bicubic { antialias, .. } => {
+                write!(
+                    f,
+                    "bicubic to the grid size, antialias {}",
+                    on_off(antialias)
+                )
+            }
+            PosInterp::Cpe { align_corners } => write!(
+                f,
+                "bilinear to a square of the longer side, top-left window, align_corners {}",
+                on_off(align_corners)
+            ),
+            PosInterp::None => f.write_str("no position table"),
+            PosInterp::FromLayout => f.write_str("the checkpoint layout's rule"),
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

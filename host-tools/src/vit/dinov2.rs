@@ -19,10 +19,9 @@ pub(super) fn config(size: Size) -> VitConfig {
         num_cls_tokens: 1,
         num_registers: 0,
         layer_scale: true,
-        pos_interp: PosInterp::Bicubic {
-            antialias: false,
-            offset: 0.1,
-        },
+        // torch.hub's scale factor with the 0.1 offset, transformers' size, timm's antialias:
+        // the same weights are published with three rules.
+        pos_interp: PosInterp::FromLayout,
         rope_base: None,
         input_size: [224, 224],
         mean: IMAGENET_MEAN,
@@ -30,14 +29,9 @@ pub(super) fn config(size: Size) -> VitConfig {
     }
 }
 
-/// torch.hub's `*_reg` models are built with antialias on and no offset.
 fn with_registers(size: Size) -> VitConfig {
     VitConfig {
         num_registers: 4,
-        pos_interp: PosInterp::Bicubic {
-            antialias: true,
-            offset: 0.0,
-        },
         ..config(size)
     }
 }

@@ -4,7 +4,8 @@
 use super::config::{Preset, Size, VitConfig};
 use super::{dinov2, Family};
 
-/// DUNE's encoder keeps dinov2's defaults (antialias off, offset 0.1).
+/// DUNE's encoder is dinov2's code with its defaults (antialias off, offset 0.1), whatever
+/// the number of registers: [`super::Layout::pos_rule`] goes by the family.
 fn config(size: Size) -> VitConfig {
     VitConfig {
         family: Family::Dune,

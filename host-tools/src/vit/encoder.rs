@@ -34,6 +34,8 @@ pub struct VitEncoder {
     cfg: VitConfig,
     dtype: DType,
     layout: Layout,
+    /// Whose rule `cfg.pos_interp` is: the layout's publisher, or "the config".
+    pos_rule_source: &'static str,
     patch: Linear,
     /// `(C + R, E)`: CLS/summary tokens (CLS position added) then registers.
     prefix: Tensor,
@@ -116,6 +118,13 @@ impl VitEncoder {
                 });
             }
         }
+        let pos_rule_source = if cfg.pos_interp == PosInterp::FromLayout {
+            let (rule, source) = p.layout.pos_rule(cfg.family, cfg.num_registers);
+            cfg.pos_interp = rule;
+            source
+        } else {
+            "the config"
+        };
         if p.pos.is_none() != matches!(cfg.pos_interp, PosInterp::None) {
             return Err(VitError::Config(format!(
                 "pos_interp {:?} does not fit a checkpoint with{} a position table",
@@ -175,6 +184,7 @@ impl VitEncoder {
         Ok(Self {
             dtype,
             layout: p.layout,
+            pos_rule_source,
             patch: Linear::new(
                 p.patch_w.to_dtype(dtype).ctx("patch dtype")?,
                 patch_b.to_dtype(dtype).ctx("patch dtype")?,
@@ -199,6 +209,12 @@ impl VitEncoder {
     /// Which published layout the checkpoint was read as.
     pub fn layout(&self) -> Layout {
         self.layout
+    }
+
+    /// How the position table is resampled to other grids, and whose rule that is, e.g.
+    /// "bicubic to the grid size, antialias off (transformers Dinov2Model)".
+    pub fn pos_rule(&self) -> String {
+        format!("{} ({})", self.cfg.pos_interp, self.pos_rule_source)
     }
 
     /// Checkpoint keys that were recognised but not used (teacher heads, mask tokens).

@@ -10,7 +10,7 @@
 
 use std::fmt;
 
-use super::config::{Family, VitConfig};
+use super::config::{Family, PosInterp, VitConfig};
 use super::error::{Context, Result, VitError};
 use super::keys::{
     flatten_patch, split_pos, strip_wrapper, take_blocks, tokens2d, BlockNames, Keys,
@@ -71,6 +71,54 @@ impl Layout {
             Layout::TransformersDinov3 => &dinov3::TRANSFORMERS,
             Layout::Transformers5Dinov3 => &dinov3::TRANSFORMERS_5,
             Layout::Radio => &radio::NAMES,
+        }
+    }
+
+    /// How the code that publishes checkpoints in this layout resamples their position table
+    /// to another grid, and that code's name. The same DINOv2 weights come with three rules:
+    /// torch.hub's `interpolate_pos_encoding` (a scale factor with `interpolate_offset` 0.1,
+    /// no antialias; its `_reg` models: to the size, antialias on), timm's
+    /// `resample_abs_pos_embed` (to the size, antialias on) and transformers' `Dinov2Model`
+    /// (to the size, no antialias; `Dinov2WithRegistersModel`: antialias on). VC-1's
+    /// `load_mae_encoder` resizes once with timm's `resize_pos_embed` (no antialias); DUNE runs
+    /// dinov2's code with the plain models' defaults, registers or not.
+    pub fn pos_rule(self, family: Family, num_registers: usize) -> (PosInterp, &'static str) {
+        let size = |antialias| PosInterp::Bicubic {
+            antialias,
+            offset: 0.0,
+        };
+        let hub_offset = PosInterp::Bicubic {
+            antialias: false,
+            offset: 0.1,
+        };
+        match (family, self) {
+            (Family::Radio, _) => (
+                PosInterp::Cpe {
+                    align_corners: false,
+                },
+                "RADIO ViTPatchGenerator (CPE, eval)",
+            ),
+            (Family::Dinov3, _) => (PosInterp::None, "DINOv3 (RoPE)"),
+            (Family::Vc1, _) => (size(false), "VC-1 load_mae_encoder (timm resize_pos_embed)"),
+            (Family::Dune, _) => (hub_offset, "DUNE (dinov2 interpolate_pos_encoding)"),
+            (Family::Dinov2, Layout::TransformersDinov2 | Layout::Transformers5Dinov2) => {
+                if num_registers > 0 {
+                    (size(true), "transformers Dinov2WithRegistersModel")
+                } else {
+                    (size(false), "transformers Dinov2Model")
+                }
+            }
+            (Family::Dinov2, Layout::Timm) => (size(true), "timm resample_abs_pos_embed"),
+            // facebookresearch's own checkpoints carry `mask_token` (timm drops it): without
+            // it and without registers, the checkpoint is timm's.
+            (Family::Dinov2, Layout::FacebookResearchOrTimm) if num_registers == 0 => {
+                (size(true), "timm resample_abs_pos_embed")
+            }
+            (Family::Dinov2, _) if num_registers > 0 => (
+                size(true),
+                "torch.hub dinov2 _reg (interpolate_antialias, no offset)",
+            ),
+            (Family::Dinov2, _) => (hub_offset, "torch.hub dinov2 interpolate_pos_encoding"),
         }
     }
 

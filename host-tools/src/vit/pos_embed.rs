@@ -27,6 +27,9 @@ impl PosGrid {
             PosInterp::None => Err(VitError::Config(
                 "no absolute position grid for this family".into(),
             )),
+            PosInterp::FromLayout => Err(VitError::Config(
+                "pos_interp from_layout is resolved when the checkpoint loads".into(),
+            )),
             PosInterp::Bicubic { antialias, offset } => {
                 // dinov2's early-out: same number of patches and a square image.
                 if gh * gw == self.rows * self.cols && pixels.0 == pixels.1 {

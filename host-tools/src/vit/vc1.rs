@@ -1,7 +1,7 @@
-//! VC-1: an MAE ViT-B/16 in timm's layout (no LayerScale, antialiased positions). Its
-//! checkpoints keep the MAE pre-training decoder next to the encoder.
+//! VC-1: an MAE ViT-B/16 in timm's layout (no LayerScale). Its checkpoints keep the MAE
+//! pre-training decoder next to the encoder.
 
-use super::config::{PosInterp, Preset, Size, VitConfig};
+use super::config::{Preset, Size, VitConfig};
 use super::{dinov2, Family};
 
 fn config(size: Size) -> VitConfig {
@@ -9,10 +9,6 @@ fn config(size: Size) -> VitConfig {
         family: Family::Vc1,
         patch_size: 16,
         layer_scale: false,
-        pos_interp: PosInterp::Bicubic {
-            antialias: true,
-            offset: 0.0,
-        },
         ..dinov2::config(size)
     }
 }
