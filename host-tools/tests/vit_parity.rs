@@ -266,6 +266,30 @@ fn presets_leave_the_position_rule_to_the_layout() {
 }
 
 #[test]
+fn layer_norm_eps_is_visible_on_near_constant_rows() {
+    // The tokens entering the first block have variance ~1e-6 (shrunk patch embedding), so
+    // each family's eps decides the first norm's scale; the presets must use the fixture's.
+    for (case, preset, wrong) in [
+        ("dinov2_eps", "dinov2-vitb14", 1e-5),
+        ("dinov3_eps", "dinov3-vitb16", 1e-6),
+    ] {
+        assert_f32(case, "weights");
+        let cfg = case_config(case);
+        assert_eq!(
+            VitConfig::preset(preset).unwrap().layer_norm_eps,
+            cfg.layer_norm_eps,
+            "{preset}"
+        );
+        let cfg = VitConfig {
+            layer_norm_eps: wrong,
+            ..cfg
+        };
+        let (err, _) = run_with(case, "weights", cfg, DType::F32);
+        assert!(err > 1e-2, "{case} with eps {wrong}: only {err:e} off");
+    }
+}
+
+#[test]
 fn dune_full_checkpoint_safetensors_and_pth() {
     assert_f32("dune", "weights");
     assert_f32("dune", "weights_pth");

@@ -583,6 +583,45 @@ def grid37_cases(w: Writer):
                reference=m.forward_features(x), num_prefix=1)
 
 
+# --- LayerNorm eps: with the default scales every row's variance is near 1 and eps 1e-5 vs
+# 1e-6 moves the output by ~5e-6. Shrinking the patch embedding, positions and prefix tokens
+# makes the rows entering the first block near-constant (variance ~1e-6), where eps decides the
+# first norm's scale by tens of percent.
+
+EPS_SHRINK = 2e-4
+
+
+def shrink(module, names):
+    with torch.no_grad():
+        for n, p in module.named_parameters():
+            if any(n.startswith(k) for k in names):
+                p.mul_(EPS_SHRINK)
+
+
+@torch.no_grad()
+def eps_cases(w: Writer):
+    m = timm_vit(14, 70, init_values=1.0)
+    randomise(m, 41)
+    shrink(m, ["patch_embed.", "pos_embed", "cls_token"])
+    x01 = images01(42, 1, 56, 84)
+    ref = m.forward_features(normalise(x01, IMAGENET_MEAN, IMAGENET_STD))
+    cfg = vit_config_json("dinov2", 14, (56, 84), pos_interp=bicubic(True, 0.0))
+    w.case("dinov2_eps", config=cfg, weights=m.state_dict(), images=x01, reference=ref, num_prefix=1)
+
+    hcfg = DINOv3ViTConfig(hidden_size=E, intermediate_size=MLP_RATIO * E, num_hidden_layers=DEPTH,
+                           num_attention_heads=HEADS, patch_size=16, image_size=64, num_register_tokens=4,
+                           layer_norm_eps=1e-5, rope_theta=100.0, layerscale_value=1.0,
+                           attn_implementation="eager")
+    m = DINOv3ViTModel(hcfg).eval()
+    randomise(m, 43)
+    shrink(m, ["embeddings."])
+    x01 = images01(44, 1, 48, 80)
+    ref = m(pixel_values=normalise(x01, IMAGENET_MEAN, IMAGENET_STD)).last_hidden_state
+    hf_sd = {k: v for k, v in m.state_dict().items() if "inv_freq" not in k}
+    jcfg = vit_config_json("dinov3", 16, (48, 80), num_reg=4, eps=1e-5, pos_interp={"kind": "none"}, rope_base=100.0)
+    w.case("dinov3_eps", config=jcfg, weights=hf_sd, images=x01, reference=ref, num_prefix=5)
+
+
 def letterbox(x01, size):
     """The paper's preprocessing, as in host-tools/src/vit/preprocess.rs."""
     _, _, h, w = x01.shape
@@ -625,6 +664,7 @@ def main():
     dinov3_case(w)
     radio_case(w)
     grid37_cases(w)
+    eps_cases(w)
     preprocess_case(out, w.manifest)
     w.manifest["_generated_by"] = {
         "script": "host-tools/vit_ref/make_fixtures.py",
