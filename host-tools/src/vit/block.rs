@@ -8,7 +8,9 @@ use super::ops;
 use super::params::BlockParams;
 use super::rope::{self, RopeTables};
 
-/// `y = x W^T + b` for `(B, T, in)` inputs; `w_t` is the `(in, out)` transposed view.
+/// `y = x W^T + b` for `(B, T, in)` inputs; `w_t` is `W^T` stored `(in, out)` row-major: gemm's
+/// AVX-512 kernels pack a row-major rhs faster than the transposed view (54 against 44 GFLOPS
+/// on the ViT-B MLP, `bench-vit --matmul`).
 pub struct Linear {
     w_t: Tensor,
     b: Tensor,
@@ -17,7 +19,7 @@ pub struct Linear {
 impl Linear {
     pub fn new(w: Tensor, b: Tensor) -> Result<Self> {
         Ok(Self {
-            w_t: w.t().ctx("linear transpose")?,
+            w_t: w.t().and_then(|t| t.contiguous()).ctx("linear transpose")?,
             b,
         })
     }

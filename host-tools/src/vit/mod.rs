@@ -16,9 +16,11 @@
 //! Output order ([`encoder::DenseTokens`]): patch tokens row-major, then registers; the
 //! CLS/summary tokens separately.
 //!
-//! Speed: the matmuls are candle's (the `gemm` crate); the steps around them run as fused
-//! kernels in [`ops`] (LayerNorm, GELU, softmax, bias and residual in place), which keeps a
-//! ViT-B/14 forward at 224 x 224 below PyTorch eager on one core (`host-tools/vit_ref/bench_vit.py`).
+//! Speed: the matmuls are candle's (the `gemm` crate, with its AVX-512 kernels switched on, see
+//! host-tools' Cargo.toml); the steps around them run as fused kernels in [`ops`] (LayerNorm,
+//! GELU, softmax, bias and residual in place). A ViT-B/14 forward at 224 x 224 is about
+//! PyTorch eager's CPU time on one core (0.92x on Zen 1, 1.01x on an AVX-512 Xeon;
+//! `host-tools/vit_ref/bench_vit.py`).
 //!
 //! Not covered: SwiGLU MLPs (DINOv2 ViT-g, DINOv3 ViT-S+/H+), DINOv3's untied CLS/patch norms
 //! (7B), RADIO's spectral-reparametrised training checkpoints, transformers' `RadioModel`
