@@ -62,6 +62,11 @@ pub fn run(args: &ExtractArgs) -> Result<(), ExtractError> {
     let dtype = if args.half { DType::F16 } else { DType::F32 };
     let encoder = VitEncoder::load(cfg.clone(), &args.weights, dtype)
         .map_err(|e| explain_load_error(e, &args.weights, &args.encoder, &cfg))?;
+    eprintln!(
+        "{} layout; position table: {}",
+        encoder.layout(),
+        encoder.pos_rule()
+    );
     // The encoder's config: RADIO's mean and std come from its checkpoint.
     let cfg = encoder.config().clone();
     let pre = Preprocess {
