@@ -3,6 +3,7 @@
 //! receive buffer, never serde'd one value at a time. `parse` validates every field, so
 //! whatever it returns is in range and finite.
 
+use policy_core::BlobError;
 use serde::{Deserialize, Serialize};
 
 use super::{
@@ -161,6 +162,67 @@ pub enum FaultCode {
     SourceStale {
         source: u16,
     },
+    /// The controller's model blob failed validation at boot: it never drives. `code` names
+    /// the `BlobError` variant ([`blob_error_code`]), `detail` its main number (offset,
+    /// length, tensor id, computed checksum; 0 if none).
+    ModelInvalid {
+        code: u8,
+        detail: u32,
+    },
+}
+
+/// The wire code and detail of a `BlobError` (see [`blob_error_name`]).
+pub fn blob_error_code(e: &BlobError) -> (u8, u32) {
+    let n = |v: usize| u32::try_from(v).unwrap_or(u32::MAX);
+    match *e {
+        BlobError::TooShort { got, .. } => (1, n(got)),
+        BlobError::BadMagic => (2, 0),
+        BlobError::UnsupportedVersion(v) => (3, u32::from(v)),
+        BlobError::SizeMismatch { actual, .. } => (4, n(actual)),
+        BlobError::BadHeaderSize { declared, .. } => (5, n(declared)),
+        BlobError::ChecksumMismatch { computed, .. } => (6, computed),
+        BlobError::Config(_) => (7, 0),
+        BlobError::MisalignedBase => (8, 0),
+        BlobError::BigEndianTarget => (9, 0),
+        BlobError::UnknownTensor { id } => (10, u32::from(id)),
+        BlobError::DuplicateTensor(t) => (11, u32::from(t.0)),
+        BlobError::MissingTensor(t) => (12, u32::from(t.0)),
+        BlobError::WrongDtype { tensor, .. } => (13, u32::from(tensor.0)),
+        BlobError::WrongShape { tensor, .. } => (14, u32::from(tensor.0)),
+        BlobError::WrongLength { tensor, .. } => (15, u32::from(tensor.0)),
+        BlobError::MisalignedTensor { offset, .. } => (16, n(offset)),
+        BlobError::OutOfBounds { end, .. } => (17, n(end)),
+        BlobError::Overlap { tensor } => (18, u32::from(tensor.0)),
+        BlobError::NonZeroReserved { offset } => (19, n(offset)),
+        BlobError::NonFinite { index, .. } => (20, n(index)),
+    }
+}
+
+/// The `BlobError` variant a [`FaultCode::ModelInvalid`] code stands for.
+pub fn blob_error_name(code: u8) -> &'static str {
+    match code {
+        1 => "TooShort",
+        2 => "BadMagic",
+        3 => "UnsupportedVersion",
+        4 => "SizeMismatch",
+        5 => "BadHeaderSize",
+        6 => "ChecksumMismatch",
+        7 => "Config",
+        8 => "MisalignedBase",
+        9 => "BigEndianTarget",
+        10 => "UnknownTensor",
+        11 => "DuplicateTensor",
+        12 => "MissingTensor",
+        13 => "WrongDtype",
+        14 => "WrongShape",
+        15 => "WrongLength",
+        16 => "MisalignedTensor",
+        17 => "OutOfBounds",
+        18 => "Overlap",
+        19 => "NonZeroReserved",
+        20 => "NonFinite",
+        _ => "unknown",
+    }
 }
 
 /// Controller to host.

@@ -1,0 +1,54 @@
+//! Time from SysTick: a 1 kHz interrupt counts milliseconds, and the counter's current value
+//! gives the fraction, so `now_ns` resolves one core clock (used for the cost of a step; under
+//! QEMU's `-icount shift=0` one virtual nanosecond is one emulated instruction).
+
+use core::sync::atomic::{AtomicU32, Ordering};
+
+use cortex_m::peripheral::syst::SystClkSource;
+use cortex_m::peripheral::{SCB, SYST};
+use cortex_m_rt::exception;
+
+static MILLIS: AtomicU32 = AtomicU32::new(0);
+
+pub struct Clock {
+    reload: u32,
+    ns_per_tick_x16: u32,
+}
+
+impl Clock {
+    pub fn start(mut syst: SYST, core_hz: u32) -> Self {
+        let reload = core_hz / 1000 - 1;
+        syst.set_clock_source(SystClkSource::Core);
+        syst.set_reload(reload);
+        syst.clear_current();
+        syst.enable_interrupt();
+        syst.enable_counter();
+        Clock {
+            reload,
+            ns_per_tick_x16: (16_000_000_000u64 / u64::from(core_hz)) as u32,
+        }
+    }
+
+    pub fn now_ms(&self) -> u32 {
+        MILLIS.load(Ordering::Relaxed)
+    }
+
+    /// Nanoseconds since start, to one SysTick count.
+    pub fn now_ns(&self) -> u64 {
+        loop {
+            let ms = MILLIS.load(Ordering::Acquire);
+            let current = SYST::get_current();
+            // A wrap between the reads shows as a changed count or a pending SysTick (reading
+            // COUNTFLAG would clear it, so the pending bit is what is looked at).
+            if MILLIS.load(Ordering::Acquire) == ms && !SCB::is_pendst_pending() {
+                let elapsed = u64::from(self.reload - current.min(self.reload));
+                return u64::from(ms) * 1_000_000 + elapsed * u64::from(self.ns_per_tick_x16) / 16;
+            }
+        }
+    }
+}
+
+#[exception]
+fn SysTick() {
+    MILLIS.fetch_add(1, Ordering::Release);
+}

@@ -1,0 +1,151 @@
+//! navpolicy's safety-controller firmware for a Cortex-M7 (MPS2 AN500) or a Cortex-M55
+//! (MPS3 AN547), as QEMU emulates them. At boot it paints the stack, validates the model blob
+//! (embedded in flash, or placed in the board's large memory by QEMU's loader), prints its
+//! footprint over semihosting, then runs firmware-bridge's `Controller` on the bytes of
+//! UART0, with SysTick as the clock, answering on UART0 and logging its rounds on UART1.
+//! A blob that fails validation is reported on the link (`Fault::ModelInvalid`) and the
+//! firmware never drives. Any panic or fault is reported and exits QEMU non-zero.
+#![no_std]
+#![no_main]
+
+mod blob_source;
+mod board;
+mod clock;
+mod footprint;
+mod log;
+mod rx;
+mod session;
+mod stack;
+mod uart;
+
+use core::panic::PanicInfo;
+
+use cortex_m::peripheral::NVIC;
+use cortex_m_rt::{entry, exception, ExceptionFrame};
+use cortex_m_semihosting::{debug, hprintln};
+use firmware_bridge::wire::{blob_error_code, blob_error_name, FaultCode};
+use firmware_bridge::{Controller, SupervisorConfig};
+use policy_core::Model;
+
+use blob_source::Source;
+
+/// Scratch and hidden state (board.rs sizes it); `main` is its only user.
+static mut ARENA: [f32; board::ARENA_F32] = [0.0; board::ARENA_F32];
+
+#[derive(Clone, Copy)]
+struct Irq(u16);
+
+// SAFETY: `Irq` only ever holds the board's link-UART interrupt number (board.rs), a valid
+// external interrupt of this device.
+unsafe impl cortex_m::interrupt::InterruptNumber for Irq {
+    fn number(self) -> u16 {
+        self.0
+    }
+}
+
+#[entry]
+fn main() -> ! {
+    let stack = stack::StackMeter::paint();
+    let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail("peripherals taken"));
+    let clock = clock::Clock::start(cp.SYST, board::CORE_HZ);
+    rx::link().enable(board::CORE_HZ, true);
+    log::enable();
+    // SAFETY: unmasking the link UART's receive interrupt; its handler (DefaultHandler) only
+    // moves bytes into a queue behind a critical section.
+    unsafe { NVIC::unmask(Irq(board::LINK_RX_IRQ)) };
+    let _ = &mut cp.NVIC;
+
+    hprintln!("navpolicy firmware on {}", board::NAME);
+    let (source, bytes) = blob_source::select();
+    match source {
+        Source::Embedded => {
+            hprintln!(
+                "blob: embedded in flash at {:#010x}, {} bytes",
+                bytes.as_ptr() as usize,
+                bytes.len()
+            );
+        }
+        Source::External { addr } => {
+            hprintln!(
+                "blob: external image at {:#010x}, {} bytes",
+                addr,
+                bytes.len()
+            );
+        }
+    }
+    let model = match Model::from_bytes(bytes) {
+        Ok(m) => m,
+        Err(e) => {
+            let (code, detail) = blob_error_code(&e);
+            hprintln!(
+                "blob invalid: {} ({} {}): never driving",
+                e,
+                blob_error_name(code),
+                detail
+            );
+            session::refuse(FaultCode::ModelInvalid { code, detail }, &clock);
+        }
+    };
+    let req = model.requirements();
+    let c = model.config();
+    hprintln!(
+        "blob ok: checksum {:#010x}, {:?}, P={} E={} H={} layers={}",
+        model.checksum(),
+        c.projector,
+        c.tokens,
+        c.embed_dim,
+        c.hidden_size,
+        c.num_layers
+    );
+    let s = footprint::sections();
+    hprintln!(
+        "footprint text={} rodata={} model={} data={} bss={} scratch={} hidden={} stack_capacity={}",
+        s.text, s.rodata, if matches!(source, Source::Embedded) { bytes.len() } else { 0 },
+        s.data, s.bss, 4 * req.scratch_f32, 4 * req.hidden_f32, stack.capacity()
+    );
+    // SAFETY: the one place ARENA is touched; `main` never returns, so the borrow is unique.
+    let arena: &'static mut [f32] = unsafe { &mut *core::ptr::addr_of_mut!(ARENA) };
+    let Some((scratch, rest)) = arena.split_at_mut_checked(req.scratch_f32) else {
+        fail("arena too small for the scratch")
+    };
+    let Some(hidden) = rest.get_mut(..req.hidden_f32) else {
+        fail("arena too small for the hidden state")
+    };
+    let mut ctl = match Controller::new(&model, hidden, SupervisorConfig::default()) {
+        Ok(c) => c,
+        Err(_) => fail("controller refused the model"),
+    };
+    hprintln!("ready: stack high water {} bytes", stack.high_water());
+    session::run(&mut ctl, scratch, &clock, &stack)
+}
+
+fn fail(why: &str) -> ! {
+    hprintln!("firmware error: {}", why);
+    exit_failure()
+}
+
+/// Ends the QEMU run with a non-zero status (semihosting); without a debugger, halts.
+fn exit_failure() -> ! {
+    debug::exit(debug::EXIT_FAILURE);
+    cortex_m::interrupt::disable();
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+#[exception]
+unsafe fn DefaultHandler(_irqn: i16) {
+    rx::on_interrupt();
+}
+
+#[exception]
+unsafe fn HardFault(ef: &ExceptionFrame) -> ! {
+    hprintln!("hard fault at pc {:#010x}", ef.pc());
+    exit_failure()
+}
+
+#[panic_handler]
+fn panic(info: &PanicInfo) -> ! {
+    hprintln!("panic: {}", info);
+    exit_failure()
+}

@@ -1,0 +1,83 @@
+//! Bytes from the link UART: its receive interrupt moves each byte into a queue; the control
+//! loop moves the queue into one contiguous buffer that `Controller::poll` reads from. When
+//! the queue is full the interrupt is switched off and the byte stays in the UART, so the
+//! host is held back instead of bytes being lost.
+
+use core::cell::RefCell;
+
+use cortex_m::interrupt::{self, Mutex};
+use firmware_bridge::wire::MAX_FRAME;
+use heapless::Deque;
+
+use crate::board;
+use crate::uart::Uart;
+
+const QUEUE: usize = 4096;
+
+static QUEUE_RX: Mutex<RefCell<Deque<u8, QUEUE>>> = Mutex::new(RefCell::new(Deque::new()));
+
+// SAFETY: `board::LINK_UART` is UART0 of this board (board.rs).
+const LINK: Uart = unsafe { Uart::at(board::LINK_UART) };
+
+/// The link UART's receive interrupt (and any other unexpected interrupt) lands here.
+pub fn on_interrupt() {
+    interrupt::free(|cs| {
+        let mut q = QUEUE_RX.borrow(cs).borrow_mut();
+        while !q.is_full() {
+            match LINK.try_read() {
+                Some(b) => {
+                    let _ = q.push_back(b);
+                }
+                None => return,
+            }
+        }
+        LINK.set_rx_interrupt(false);
+    });
+    LINK.clear_rx_interrupt();
+}
+
+pub fn link() -> Uart {
+    LINK
+}
+
+/// Received bytes not yet consumed, in order.
+pub struct RxBuffer {
+    buf: [u8; 2 * MAX_FRAME],
+    len: usize,
+}
+
+impl RxBuffer {
+    pub const fn new() -> Self {
+        RxBuffer {
+            buf: [0; 2 * MAX_FRAME],
+            len: 0,
+        }
+    }
+
+    /// Moves what the interrupt queued into the buffer.
+    pub fn fill(&mut self) {
+        interrupt::free(|cs| {
+            let mut q = QUEUE_RX.borrow(cs).borrow_mut();
+            let room = self.buf.len() - self.len;
+            for slot in self.buf[self.len..].iter_mut().take(room.min(q.len())) {
+                if let Some(b) = q.pop_front() {
+                    *slot = b;
+                    self.len += 1;
+                }
+            }
+            if !q.is_full() {
+                LINK.set_rx_interrupt(true);
+            }
+        });
+    }
+
+    pub fn pending(&self) -> &[u8] {
+        &self.buf[..self.len]
+    }
+
+    pub fn consume(&mut self, n: usize) {
+        let n = n.min(self.len);
+        self.buf.copy_within(n..self.len, 0);
+        self.len -= n;
+    }
+}

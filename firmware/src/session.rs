@@ -1,0 +1,114 @@
+//! The control loop: one round per millisecond, each round polling the controller until it
+//! makes no progress, the uplink after every step and fault, a status every 100 ms.
+//!
+//! Rounds are the unit the host replays (log.rs): a round at `ms` polls with `now = ms`, and
+//! a round late because a step took longer than a millisecond is still run, with its own
+//! `ms`. So the controller sees the same times and the same bytes here and in the replay,
+//! whatever the emulator's speed.
+
+use firmware_bridge::control::UPLINK_FRAMED;
+use firmware_bridge::wire::{FaultCode, Status, Uplink};
+use firmware_bridge::{Controller, Encoder, Faults, Instant, Poll, Workspace};
+
+use crate::clock::Clock;
+use crate::log;
+use crate::rx::{self, RxBuffer};
+use crate::stack::StackMeter;
+
+const STATUS_EVERY_MS: u32 = 100;
+
+/// Whether a poll moved anything; a round ends at the first poll that did not.
+/// `policy-tools hil` replays with the same rule.
+fn progressed(p: &Poll, spent: bool) -> bool {
+    p.consumed > 0 || p.stepped.is_some() || spent
+}
+
+pub fn run(
+    ctl: &mut Controller<'_, '_, '_>,
+    scratch: &mut [f32],
+    clock: &Clock,
+    stack: &StackMeter,
+) -> ! {
+    let link = rx::link();
+    let mut rx = RxBuffer::new();
+    let mut out = [0u8; UPLINK_FRAMED];
+    let mut next = clock.now_ms();
+    log::boot(next);
+    let mut in_round = false;
+    let mut consumed = 0u32;
+    loop {
+        let mut ws = Workspace::new(&mut *scratch);
+        loop {
+            if !in_round {
+                while clock.now_ms() < next {
+                    cortex_m::asm::wfi();
+                }
+                in_round = true;
+                consumed = 0;
+            }
+            rx.fill();
+            let t0 = clock.now_ns();
+            let p = ctl.poll(&mut ws, rx.pending(), Instant::from_millis(u64::from(next)));
+            let ns = clock.now_ns() - t0;
+            rx.consume(p.consumed);
+            consumed += p.consumed as u32;
+            if p.stepped.is_some() {
+                log::step(p.command.frame, ns, stack.high_water() as u32);
+                send(ctl, &Uplink::Command(p.command), &mut out, &link);
+            }
+            if let Some(f) = p.fault {
+                send(ctl, &Uplink::Fault(f), &mut out, &link);
+            }
+            let spent = ws.is_spent();
+            if !progressed(&p, spent) {
+                if consumed > 0 {
+                    log::round(next, consumed);
+                }
+                if next.is_multiple_of(STATUS_EVERY_MS) {
+                    let status = ctl.status();
+                    send(ctl, &Uplink::Status(status), &mut out, &link);
+                }
+                in_round = false;
+                next += 1;
+            }
+            if spent {
+                break;
+            }
+        }
+    }
+}
+
+fn send(ctl: &mut Controller<'_, '_, '_>, msg: &Uplink, out: &mut [u8], link: &crate::uart::Uart) {
+    if let Ok(n) = ctl.encode_uplink(msg, out) {
+        link.write_all(&out[..n]);
+    }
+}
+
+/// A blob that failed validation: no controller, no command ever. The link is drained (so the
+/// host is never blocked) and answered with the fault and a status, every 100 ms, forever.
+pub fn refuse(fault: FaultCode, clock: &Clock) -> ! {
+    let link = rx::link();
+    let mut rx = RxBuffer::new();
+    let mut out = [0u8; UPLINK_FRAMED];
+    let mut uplink: Encoder<{ firmware_bridge::control::UPLINK_PACKET }> = Encoder::new();
+    let mut next = clock.now_ms();
+    loop {
+        while clock.now_ms() < next {
+            cortex_m::asm::wfi();
+        }
+        rx.fill();
+        let n = rx.pending().len();
+        rx.consume(n);
+        let status = Status {
+            mode: 0,
+            faults: Faults::LINK_CLOSED,
+            counters: Default::default(),
+        };
+        for msg in [Uplink::Fault(fault), Uplink::Status(status)] {
+            if let Ok(n) = uplink.encode(&msg, &mut out) {
+                link.write_all(&out[..n]);
+            }
+        }
+        next += STATUS_EVERY_MS;
+    }
+}
