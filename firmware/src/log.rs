@@ -5,8 +5,9 @@
 //! - `B` `ms u32`: the first control round.
 //! - `R` `ms u32, consumed u32`: the round at `ms` consumed that many link bytes (rounds that
 //!   consumed none are not logged; there is one round per millisecond).
-//! - `S` `frame u32, ns u64, stack u32`: a step was taken, the poll took `ns` (SysTick
-//!   time; one instruction per ns under `-icount shift=0`), the stack's high-water mark.
+//! - `S` `ms u32, frame u32, ns u64, stack u32, n u8, logits [f32; n]`: the round at `ms`
+//!   stepped `frame`; that poll took `ns` (SysTick time: one emulated instruction per ns under
+//!   QEMU's `-icount shift=0`); the stack's high-water mark so far; the step's logits.
 
 use crate::board;
 use crate::uart::Uart;
@@ -29,9 +30,15 @@ pub fn round(ms: u32, consumed: u32) {
     LOG.write_all(&consumed.to_le_bytes());
 }
 
-pub fn step(frame: u32, ns: u64, stack: u32) {
+pub fn step(ms: u32, frame: u32, ns: u64, stack: u32, logits: &[f32]) {
     LOG.write_all(b"S");
+    LOG.write_all(&ms.to_le_bytes());
     LOG.write_all(&frame.to_le_bytes());
     LOG.write_all(&ns.to_le_bytes());
     LOG.write_all(&stack.to_le_bytes());
+    let logits = &logits[..logits.len().min(usize::from(u8::MAX))];
+    LOG.write_all(&[logits.len() as u8]);
+    for v in logits {
+        LOG.write_all(&v.to_le_bytes());
+    }
 }

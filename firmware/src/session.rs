@@ -52,8 +52,14 @@ pub fn run(
             let ns = clock.now_ns() - t0;
             rx.consume(p.consumed);
             consumed += p.consumed as u32;
-            if p.stepped.is_some() {
-                log::step(p.command.frame, ns, stack.high_water() as u32);
+            if let Some(step) = &p.stepped {
+                log::step(
+                    next,
+                    p.command.frame,
+                    ns,
+                    stack.high_water() as u32,
+                    step.logits(),
+                );
                 send(ctl, &Uplink::Command(p.command), &mut out, &link);
             }
             if let Some(f) = p.fault {

@@ -10,6 +10,7 @@ pub mod commands;
 pub mod error;
 pub mod extract_cmd;
 pub mod fold;
+pub mod hil;
 pub mod inspect;
 pub mod link;
 pub mod maps;

@@ -32,7 +32,8 @@ impl LinkHost {
         }
     }
 
-    fn send(&mut self, msg: &Downlink<'_>) -> Result<Vec<u8>, ToolError> {
+    /// Any downlink message, framed with the next seq.
+    pub fn send(&mut self, msg: &Downlink<'_>) -> Result<Vec<u8>, ToolError> {
         let n = self.encoder.encode(msg, &mut self.buf).map_err(wire)?;
         Ok(self.buf[..n].to_vec())
     }

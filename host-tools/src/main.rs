@@ -1,12 +1,12 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use host_tools::{bench, commands, extract_cmd, maps_cmd};
+use host_tools::{bench, commands, extract_cmd, hil, maps_cmd};
 
 #[derive(Parser)]
 #[command(
     name = "policy-tools",
-    about = "navpolicy host tools: quantize, verify, inspect, bench, extract, maps"
+    about = "navpolicy host tools: quantize, verify, inspect, bench, extract, maps, hil"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -29,6 +29,8 @@ enum Command {
     BenchVit(extract_cmd::BenchVitArgs),
     /// Draw the projector's maps (PAP attention, LPR magnitudes, CAP attention) over images.
     Maps(maps_cmd::MapsArgs),
+    /// Run the controller firmware under QEMU on a trace and compare with the host (exit as verify).
+    Hil(hil::HilArgs),
 }
 
 fn main() -> ExitCode {
@@ -48,6 +50,7 @@ fn main() -> ExitCode {
         Command::BenchVit(a) => extract_cmd::run_bench(&a)
             .map(|_| true)
             .map_err(|e| e.to_string()),
+        Command::Hil(a) => hil::run(&a).map_err(|e| e.to_string()),
         Command::Maps(a) => maps_cmd::run_cli(&a)
             .map(|_| true)
             .map_err(|e| e.to_string()),

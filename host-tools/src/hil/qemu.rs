@@ -1,0 +1,259 @@
+//! QEMU as a child process: the board, the firmware ELF, UART0 on a loopback TCP socket
+//! (QEMU connects to a port this process listens on), UART1's poll log in a file,
+//! semihosting output captured. Dropping a [`Qemu`] kills the emulator and removes its files,
+//! on every path out of `hil`.
+
+use std::io::{ErrorKind, Read};
+use std::net::{TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use crate::error::ToolError;
+
+/// The two boards the firmware is built for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Board {
+    /// MPS2 AN500, Cortex-M7.
+    #[value(name = "mps2-an500")]
+    Mps2An500,
+    /// MPS3 AN547, Cortex-M55.
+    #[value(name = "mps3-an547")]
+    Mps3An547,
+}
+
+impl Board {
+    pub fn machine(self) -> &'static str {
+        match self {
+            Board::Mps2An500 => "mps2-an500",
+            Board::Mps3An547 => "mps3-an547",
+        }
+    }
+
+    pub fn target_triple(self) -> &'static str {
+        match self {
+            Board::Mps2An500 => "thumbv7em-none-eabihf",
+            Board::Mps3An547 => "thumbv8m.main-none-eabihf",
+        }
+    }
+
+    /// Where the firmware looks for a loader-placed blob image (firmware/src/board.rs) and
+    /// how large that memory is.
+    pub fn blob_slot(self) -> (u64, usize) {
+        match self {
+            Board::Mps2An500 => (0x6000_0000, 16 << 20),
+            Board::Mps3An547 => (0x7000_0000, 256 << 20),
+        }
+    }
+
+    /// The firmware as `scripts/test.sh` builds it.
+    pub fn default_firmware(self) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../firmware/target")
+            .join(self.target_triple())
+            .join("release/navpolicy-firmware")
+    }
+}
+
+/// The header the firmware expects before a loader-placed blob (firmware/src/blob_source.rs).
+pub const SLOT_HEADER: usize = 64;
+const SLOT_MAGIC: &[u8; 4] = b"NPBX";
+
+/// A slot image: header, then the blob.
+pub fn slot_image(blob: &[u8]) -> Vec<u8> {
+    let mut img = vec![0u8; SLOT_HEADER];
+    img[..4].copy_from_slice(SLOT_MAGIC);
+    img[4..8].copy_from_slice(&(blob.len() as u32).to_le_bytes());
+    img.extend_from_slice(blob);
+    img
+}
+
+pub struct QemuConfig<'a> {
+    pub qemu: &'a Path,
+    pub board: Board,
+    pub firmware: &'a Path,
+    /// A blob to place in the board's large memory with QEMU's loader.
+    pub slot_blob: Option<&'a [u8]>,
+    /// `-icount shift=0`: one virtual nanosecond per emulated instruction.
+    pub icount: bool,
+}
+
+/// The emulator process and its files; killed and removed when dropped.
+struct Process {
+    child: Child,
+    dir: PathBuf,
+    console: Arc<Mutex<String>>,
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+impl Process {
+    fn console(&self) -> String {
+        self.console.lock().map(|c| c.clone()).unwrap_or_default()
+    }
+
+    fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        self.child.try_wait().ok().flatten()
+    }
+
+    /// Waits for QEMU to connect its first serial port to `listener`.
+    fn accept(&mut self, listener: &TcpListener) -> Result<TcpStream, ToolError> {
+        let io = |e| ToolError::io(Path::new("tcp"), e);
+        listener.set_nonblocking(true).map_err(io)?;
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            match listener.accept() {
+                Ok((s, _)) => {
+                    s.set_nonblocking(false).map_err(io)?;
+                    s.set_nodelay(true).map_err(io)?;
+                    return Ok(s);
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock => {}
+                Err(e) => return Err(io(e)),
+            }
+            if let Some(status) = self.exited() {
+                return Err(ToolError::Usage(format!(
+                    "QEMU exited ({status}) before connecting its serial port:\n{}",
+                    self.console()
+                )));
+            }
+            if Instant::now() > deadline {
+                return Err(ToolError::Usage(format!(
+                    "QEMU did not connect its serial port within 20 s:\n{}",
+                    self.console()
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+/// A running emulator with its link socket. Killed (and its files removed) when dropped.
+pub struct Qemu {
+    process: Process,
+    pub link: TcpStream,
+}
+
+impl Qemu {
+    pub fn start(cfg: &QemuConfig<'_>) -> Result<Self, ToolError> {
+        if !cfg.firmware.is_file() {
+            return Err(ToolError::Usage(format!(
+                "no firmware at {} (build it with scripts/test.sh, or pass --firmware)",
+                cfg.firmware.display()
+            )));
+        }
+        if let Some(blob) = cfg.slot_blob {
+            let (addr, size) = cfg.board.blob_slot();
+            if blob.len() + SLOT_HEADER > size {
+                return Err(ToolError::Usage(format!(
+                    "the blob ({} bytes) does not fit {}'s blob memory ({size} bytes at {addr:#x})",
+                    blob.len(),
+                    cfg.board.machine(),
+                )));
+            }
+        }
+        let dir = std::env::temp_dir().join(format!(
+            "navpolicy-hil-{}-{}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos())
+                .unwrap_or(0)
+        ));
+        std::fs::create_dir_all(&dir).map_err(|e| ToolError::io(&dir, e))?;
+        let tcp = |e| ToolError::io(Path::new("tcp"), e);
+        let listener = TcpListener::bind("127.0.0.1:0").map_err(tcp)?;
+        let port = listener.local_addr().map_err(tcp)?.port();
+        let mut cmd = Command::new(cfg.qemu);
+        cmd.args(["-M", cfg.board.machine(), "-nographic", "-monitor", "none"])
+            .args(["-semihosting-config", "enable=on,target=native"])
+            .arg("-serial")
+            .arg(format!("tcp:127.0.0.1:{port}"))
+            .arg("-serial")
+            .arg(format!("file:{}", dir.join("poll.log").display()))
+            .arg("-kernel")
+            .arg(cfg.firmware);
+        if cfg.icount {
+            cmd.args(["-icount", "shift=0"]);
+        }
+        if let Some(blob) = cfg.slot_blob {
+            let img = dir.join("slot.bin");
+            std::fs::write(&img, slot_image(blob)).map_err(|e| ToolError::io(&img, e))?;
+            cmd.arg("-device").arg(format!(
+                "loader,file={},addr={:#x}",
+                img.display(),
+                cfg.board.blob_slot().0
+            ));
+        }
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let mut child = match cmd.spawn() {
+            Ok(c) => c,
+            Err(e) => {
+                let _ = std::fs::remove_dir_all(&dir);
+                return Err(ToolError::io(cfg.qemu, e));
+            }
+        };
+        let console = Arc::new(Mutex::new(String::new()));
+        let pipes: Vec<Box<dyn Read + Send>> = [
+            child
+                .stdout
+                .take()
+                .map(|p| Box::new(p) as Box<dyn Read + Send>),
+            child
+                .stderr
+                .take()
+                .map(|p| Box::new(p) as Box<dyn Read + Send>),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        for mut pipe in pipes {
+            let console = Arc::clone(&console);
+            std::thread::spawn(move || {
+                let mut buf = [0u8; 4096];
+                while let Ok(n) = pipe.read(&mut buf) {
+                    if n == 0 {
+                        break;
+                    }
+                    if let Ok(mut c) = console.lock() {
+                        c.push_str(&String::from_utf8_lossy(&buf[..n]));
+                    }
+                }
+            });
+        }
+        // From here on, dropping `process` kills QEMU on any error.
+        let mut process = Process {
+            child,
+            dir,
+            console,
+        };
+        let link = process.accept(&listener)?;
+        Ok(Qemu { process, link })
+    }
+
+    /// Semihosting output and QEMU's own messages so far.
+    pub fn console(&self) -> String {
+        self.process.console()
+    }
+
+    /// The exit status, if QEMU has exited (the firmware exits only on a panic or fault).
+    pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        self.process.exited()
+    }
+
+    /// Kills QEMU and returns the poll log it wrote.
+    pub fn stop(&mut self) -> Vec<u8> {
+        let _ = self.process.child.kill();
+        let _ = self.process.child.wait();
+        std::fs::read(self.process.dir.join("poll.log")).unwrap_or_default()
+    }
+}

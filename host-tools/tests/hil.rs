@@ -1,0 +1,200 @@
+//! `policy-tools hil`: the controller firmware under QEMU against policy-core on the host.
+//!
+//! Needs `qemu-system-arm` and the firmware for both boards (`scripts/test.sh` installs and
+//! builds them). Without them a test is skipped with a loud message, except under CI=true,
+//! where it fails: CI must run them.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::Value;
+
+const BOARDS: [(&str, &str); 2] = [
+    ("mps2-an500", "thumbv7em-none-eabihf"),
+    ("mps3-an547", "thumbv8m.main-none-eabihf"),
+];
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn firmware(triple: &str) -> PathBuf {
+    root()
+        .join("firmware/target")
+        .join(triple)
+        .join("release/navpolicy-firmware")
+}
+
+/// Whether QEMU and the firmware are here; if not, skips loudly, or fails under CI.
+fn ready(test: &str) -> bool {
+    let qemu = Command::new("qemu-system-arm")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    let missing: Vec<String> = BOARDS
+        .iter()
+        .map(|(_, t)| firmware(t))
+        .filter(|p| !p.is_file())
+        .map(|p| p.display().to_string())
+        .chain((!qemu).then(|| "qemu-system-arm".to_string()))
+        .collect();
+    if missing.is_empty() {
+        return true;
+    }
+    let msg = format!(
+        "{test}: missing {} (run scripts/test.sh, which installs QEMU and builds the firmware)",
+        missing.join(", ")
+    );
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("{msg}");
+    }
+    eprintln!("\n!!!!!!!! SKIPPED: {msg} !!!!!!!!\n");
+    false
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("policy-tools-hil-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+/// The demo blob, quantised as `scripts/test.sh` does for the firmware's flash.
+fn demo_blob() -> PathBuf {
+    let path = tmp("demo.blob");
+    if !path.is_file() {
+        let demo = root().join("weights/fixtures/demo");
+        let q = Command::new(env!("CARGO_BIN_EXE_policy-tools"))
+            .arg("quantize")
+            .arg(demo.join("checkpoint.safetensors"))
+            .arg("--config")
+            .arg(demo.join("config.json"))
+            .arg("-o")
+            .arg(tmp(&format!("demo.blob.{:?}", std::thread::current().id())))
+            .output()
+            .unwrap();
+        assert!(q.status.success(), "{}", String::from_utf8_lossy(&q.stderr));
+        let _ = std::fs::rename(
+            tmp(&format!("demo.blob.{:?}", std::thread::current().id())),
+            &path,
+        );
+    }
+    path
+}
+
+fn demo_trace() -> PathBuf {
+    root().join("weights/fixtures/demo/trace.safetensors")
+}
+
+/// Runs `hil` and returns its exit status, its JSON report and its stdout.
+fn hil(board: &str, blob: &Path, extra: &[&str], name: &str) -> (Option<i32>, Value, String) {
+    let json = tmp(&format!("{name}.json"));
+    let out = Command::new(env!("CARGO_BIN_EXE_policy-tools"))
+        .args(["hil", "--board", board])
+        .arg(blob)
+        .arg(demo_trace())
+        .arg("--json")
+        .arg(&json)
+        .args(extra)
+        .output()
+        .unwrap();
+    let stdout = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report = std::fs::read_to_string(&json)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(Value::Null);
+    (out.status.code(), report, stdout)
+}
+
+fn assert_on_target_equals_host(report: &Value, out: &str, min_steps: u64) {
+    let host = report["host_steps"].as_u64().unwrap_or(0);
+    assert!(host >= min_steps, "only {host} steps compared\n{out}");
+    assert_eq!(report["target_steps"], report["host_steps"], "{out}");
+    assert_eq!(report["actions_equal"].as_u64(), Some(host), "{out}");
+    assert_eq!(report["commands_equal"].as_u64(), Some(host), "{out}");
+    assert_eq!(report["frame_mismatches"], serde_json::json!([]), "{out}");
+    assert_eq!(report["unanswered"], serde_json::json!([]), "{out}");
+    assert_eq!(report["pass"], true, "{out}");
+}
+
+#[test]
+fn demo_trace_on_both_boards_equals_the_host() {
+    if !ready("demo_trace_on_both_boards_equals_the_host") {
+        return;
+    }
+    let blob = demo_blob();
+    for (board, _) in BOARDS {
+        let (code, report, out) = hil(board, &blob, &["--embedded"], &format!("demo-{board}"));
+        assert_eq!(code, Some(0), "{out}");
+        // The trace's 200 frames, less those after a stop action (no episode until a goal).
+        assert_on_target_equals_host(&report, &out, 150);
+        assert!(
+            report["footprint"]["model"].as_u64().unwrap_or(0) > 0,
+            "{out}"
+        );
+        assert!(
+            report["stack_high_water"].as_u64().unwrap_or(0) > 0,
+            "{out}"
+        );
+    }
+}
+
+#[test]
+fn bottleneck_path_from_the_board_memory_equals_the_host() {
+    if !ready("bottleneck_path_from_the_board_memory_equals_the_host") {
+        return;
+    }
+    // The blob through QEMU's loader into the M55's DDR, the PAP maps computed on the host.
+    let (code, report, out) = hil(
+        "mps3-an547",
+        &demo_blob(),
+        &["--bottleneck", "--steps", "60"],
+        "bottleneck",
+    );
+    assert_eq!(code, Some(0), "{out}");
+    assert_on_target_equals_host(&report, &out, 40);
+    assert!(out.contains("external image"), "{out}");
+}
+
+#[test]
+fn corrupt_blob_is_reported_and_never_drives() {
+    if !ready("corrupt_blob_is_reported_and_never_drives") {
+        return;
+    }
+    let mut bytes = std::fs::read(demo_blob()).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x40;
+    let corrupt = tmp("corrupt.blob");
+    std::fs::write(&corrupt, &bytes).unwrap();
+    for (board, _) in BOARDS {
+        let (code, report, out) = hil(board, &corrupt, &[], &format!("corrupt-{board}"));
+        assert_eq!(code, Some(2), "{out}");
+        assert_eq!(report["blob_refused"], true, "{out}");
+        assert_eq!(report["same_error"], true, "{out}");
+        assert_eq!(report["host_code"]["name"], "ChecksumMismatch", "{out}");
+        assert_eq!(report["commands"], 0, "{out}");
+        assert!(out.contains("blob invalid"), "{out}");
+    }
+}
+
+#[test]
+fn garbage_then_a_valid_session_recovers() {
+    if !ready("garbage_then_a_valid_session_recovers") {
+        return;
+    }
+    let (code, report, out) = hil(
+        "mps2-an500",
+        &demo_blob(),
+        &["--embedded", "--garbage", "1048576", "--steps", "60"],
+        "garbage",
+    );
+    assert_eq!(code, Some(0), "{out}");
+    assert!(
+        report["bytes_sent"].as_u64().unwrap_or(0) > 1 << 20,
+        "{out}"
+    );
+    assert_on_target_equals_host(&report, &out, 40);
+}

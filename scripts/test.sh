@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# The test command (README, .ci/run): installs what the firmware tests need when it is missing
+# (the two Cortex-M targets, qemu-system-arm; idempotent and quick when already there), builds
+# the host and the thumb targets, the firmware for both boards, then runs every test, the
+# QEMU ones included (host-tools/tests/hil.rs).
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+cd "$root"
+targets=(thumbv7em-none-eabihf thumbv8m.main-none-eabihf)
+
+installed=$(rustup target list --installed)
+for t in "${targets[@]}"; do
+    grep -qx "$t" <<<"$installed" || rustup target add "$t"
+done
+if ! command -v qemu-system-arm >/dev/null; then
+    sudo=""
+    [ "$(id -u)" -eq 0 ] || sudo="sudo"
+    export DEBIAN_FRONTEND=noninteractive
+    $sudo apt-get install -y --no-install-recommends qemu-system-arm \
+        || { $sudo apt-get update && $sudo apt-get install -y --no-install-recommends qemu-system-arm; }
+fi
+qemu-system-arm --version | head -1
+
+echo "== host build"
+cargo test --workspace --no-run
+
+echo "== the demo blob for the firmware's flash"
+mkdir -p target/demo
+demo=weights/fixtures/demo
+target/debug/policy-tools quantize "$demo/checkpoint.safetensors" --config "$demo/config.json" \
+    -o target/demo/demo.blob >/dev/null
+
+echo "== no_std crates for thumbv7em-none-eabihf"
+cargo build -p policy-core --no-default-features --target thumbv7em-none-eabihf
+cargo build -p firmware-bridge --target thumbv7em-none-eabihf
+cargo build -p firmware-bridge --features defmt --target thumbv7em-none-eabihf
+
+echo "== firmware"
+(
+    cd firmware
+    export NAVPOLICY_FIRMWARE_BLOB="$root/target/demo/demo.blob"
+    cargo build --release --features mps2-an500 --target thumbv7em-none-eabihf
+    cargo build --release --features mps3-an547 --target thumbv8m.main-none-eabihf
+)
+
+echo "== tests (the QEMU ones included)"
+cargo test --workspace
