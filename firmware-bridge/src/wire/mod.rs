@@ -14,8 +14,8 @@ mod message;
 mod packet;
 
 pub use message::{
-    blob_error_code, blob_error_name, BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, Goal, Heartbeat, Hello,
-    LidarSummary, LinkCounters, Odometry, Status, Uplink, LIDAR_NO_RETURN,
+    blob_error_code, blob_error_name, BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk,
+    Goal, Heartbeat, Hello, LidarSummary, LinkCounters, Odometry, Status, Uplink, LIDAR_NO_RETURN,
 };
 pub use packet::{Packet, SEQ_LEN};
 
