@@ -1,6 +1,7 @@
 //! Where the model comes from: the blob embedded in flash, or an image QEMU's loader placed
-//! in the board's large memory (`policy-tools hil` does that): a 64-byte header, magic
-//! `NPBX` and the blob's byte length as little-endian u32s, then the blob.
+//! in the board's large memory (`policy-tools hil` does that): a 64-byte header of
+//! little-endian u32s (magic `NPBX`, the blob's byte length or 0 for the embedded blob, the
+//! number of benchmark steps to run at boot or 0), then the blob.
 
 use policy_core::AlignedBlob;
 
@@ -21,18 +22,31 @@ pub enum Source {
     External { addr: usize },
 }
 
+pub fn embedded_len() -> usize {
+    EMBEDDED_LEN
+}
+
+fn header_word(i: usize) -> u32 {
+    let header = board::EXTERNAL_SLOT as *const u32;
+    // SAFETY: the slot is RAM in this board's memory map (board.rs), word aligned, and the
+    // header's words are inside it; reading has no side effects. QEMU zeroes it unless its
+    // loader put an image there.
+    unsafe { core::ptr::read_volatile(header.add(i)) }
+}
+
+/// Benchmark steps the loader's header asks for (0: none).
+pub fn bench_steps() -> u32 {
+    if header_word(0) == SLOT_MAGIC {
+        header_word(2)
+    } else {
+        0
+    }
+}
+
 /// The blob to run and where it is.
 pub fn select() -> (Source, &'static [u8]) {
-    let header = board::EXTERNAL_SLOT as *const u32;
-    // SAFETY: the slot is RAM in this board's memory map (board.rs), word aligned; reading
-    // it has no side effects. QEMU zeroes it unless its loader put an image there.
-    let (magic, len) = unsafe {
-        (
-            core::ptr::read_volatile(header),
-            core::ptr::read_volatile(header.add(1)) as usize,
-        )
-    };
-    if magic == SLOT_MAGIC && len <= board::EXTERNAL_SLOT_BYTES - SLOT_HEADER {
+    let (magic, len) = (header_word(0), header_word(1) as usize);
+    if magic == SLOT_MAGIC && len > 0 && len <= board::EXTERNAL_SLOT_BYTES - SLOT_HEADER {
         let addr = board::EXTERNAL_SLOT + SLOT_HEADER;
         // SAFETY: `len` bytes from `addr` lie inside the slot (checked above); nothing writes
         // the slot while the firmware runs, so a shared 'static view is sound.

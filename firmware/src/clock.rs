@@ -11,9 +11,13 @@ use cortex_m_rt::exception;
 static MILLIS: AtomicU32 = AtomicU32::new(0);
 
 pub struct Clock {
+    syst: SYST,
     reload: u32,
     ns_per_tick_x16: u32,
 }
+
+/// SysTick's full 24-bit range, for [`Clock::free_running`].
+const FULL_RANGE: u32 = 0x00FF_FFFF;
 
 impl Clock {
     pub fn start(mut syst: SYST, core_hz: u32) -> Self {
@@ -24,9 +28,31 @@ impl Clock {
         syst.enable_interrupt();
         syst.enable_counter();
         Clock {
+            syst,
             reload,
             ns_per_tick_x16: (16_000_000_000u64 / u64::from(core_hz)) as u32,
         }
+    }
+
+    /// Stops the millisecond tick and lets SysTick count down its whole 24-bit range: one
+    /// register then times an interval exactly (to a core clock), with no interrupt racing
+    /// the read. For the benchmark, which needs no clock otherwise; intervals must stay below
+    /// 2^24 core clocks (0.67 s on the AN500, 0.52 s on the AN547).
+    pub fn free_running(&mut self) {
+        self.syst.disable_interrupt();
+        self.syst.set_reload(FULL_RANGE);
+        self.syst.clear_current();
+    }
+
+    /// The free-running count (it counts down).
+    pub fn ticks(&self) -> u32 {
+        SYST::get_current()
+    }
+
+    /// Nanoseconds between two [`Self::ticks`] readings, `earlier` first.
+    pub fn ticks_to_ns(&self, earlier: u32, later: u32) -> u64 {
+        let ticks = earlier.wrapping_sub(later) & FULL_RANGE;
+        u64::from(ticks) * u64::from(self.ns_per_tick_x16) / 16
     }
 
     pub fn now_ms(&self) -> u32 {

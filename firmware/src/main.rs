@@ -8,6 +8,7 @@
 #![no_std]
 #![no_main]
 
+mod bench;
 mod blob_source;
 mod board;
 mod clock;
@@ -47,7 +48,7 @@ unsafe impl cortex_m::interrupt::InterruptNumber for Irq {
 fn main() -> ! {
     let stack = stack::StackMeter::paint();
     let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail("peripherals taken"));
-    let clock = clock::Clock::start(cp.SYST, board::CORE_HZ);
+    let mut clock = clock::Clock::start(cp.SYST, board::CORE_HZ);
     rx::link().enable(board::CORE_HZ, true);
     log::enable();
     // SAFETY: unmasking the link UART's receive interrupt; its handler (DefaultHandler) only
@@ -99,8 +100,8 @@ fn main() -> ! {
     );
     let s = footprint::sections();
     hprintln!(
-        "footprint text={} rodata={} model={} data={} bss={} scratch={} hidden={} stack_capacity={}",
-        s.text, s.rodata, if matches!(source, Source::Embedded) { bytes.len() } else { 0 },
+        "footprint text={} rodata={} model={} blob={} data={} bss={} scratch={} hidden={} stack_capacity={}",
+        s.text, s.rodata, blob_source::embedded_len(), bytes.len(),
         s.data, s.bss, 4 * req.scratch_f32, 4 * req.hidden_f32, stack.capacity()
     );
     // SAFETY: the one place ARENA is touched; `main` never returns, so the borrow is unique.
@@ -111,6 +112,11 @@ fn main() -> ! {
     let Some(hidden) = rest.get_mut(..req.hidden_f32) else {
         fail("arena too small for the hidden state")
     };
+    let bench_steps = blob_source::bench_steps();
+    if bench_steps > 0 {
+        bench::run(&model, scratch, hidden, &mut clock, &stack, bench_steps);
+        debug::exit(debug::EXIT_SUCCESS);
+    }
     let mut ctl = match Controller::new(&model, hidden, SupervisorConfig::default()) {
         Ok(c) => c,
         Err(_) => fail("controller refused the model"),

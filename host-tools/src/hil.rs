@@ -74,6 +74,10 @@ pub struct HilArgs {
     /// Run QEMU with `-icount shift=0` and report each step's emulated instruction count.
     #[arg(long)]
     pub icount: bool,
+    /// Instead of a session: the firmware runs this many steps over pseudo-random tokens at
+    /// boot, with no link in the way, reports each one's cost and exits (use with --icount).
+    #[arg(long, default_value_t = 0)]
+    pub bench: u32,
     /// Tokens per feature chunk.
     #[arg(long, default_value_t = 4)]
     pub tokens_per_chunk: usize,
@@ -321,11 +325,15 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
         firmware: &firmware,
         slot_blob: (!a.embedded).then_some(blob.as_slice()),
         icount: a.icount,
+        bench_steps: a.bench,
     };
     let model = match Model::from_bytes(blob_bytes(&words)) {
         Ok(m) => m,
         Err(e) => return refused_blob(a, &label, &cfg, &e),
     };
+    if a.bench > 0 {
+        return bench(a, &label, &cfg, &model);
+    }
     let c = *model.config();
     let dims = TraceDims::of(&c);
     let frame_bytes = 2 * c.tokens * c.embed_dim;
@@ -451,6 +459,53 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
         write_json(path, &j)?;
     }
     Ok(pass)
+}
+
+/// `--bench`: the firmware's own step benchmark at boot (firmware/src/bench.rs).
+fn bench(
+    a: &HilArgs,
+    label: &str,
+    cfg: &QemuConfig<'_>,
+    model: &Model<'_>,
+) -> Result<bool, ToolError> {
+    let mut qemu = Qemu::start(cfg)?;
+    let status = qemu.wait_exit(Duration::from_secs(a.step_timeout * u64::from(a.bench)));
+    let console = qemu.console();
+    println!("hil --bench {label} on {}", a.board.machine());
+    for line in console
+        .lines()
+        .filter(|l| is_boot_line(l) || l.starts_with("bench"))
+    {
+        println!("firmware: {line}");
+    }
+    let summary = console
+        .lines()
+        .find(|l| l.starts_with("bench steps="))
+        .map(|l| {
+            l.split_whitespace()
+                .filter_map(|kv| kv.split_once('='))
+                .filter_map(|(k, v)| v.parse::<u64>().ok().map(|n| (k.to_string(), json!(n))))
+                .collect::<serde_json::Map<_, _>>()
+        });
+    let ok = status.is_some_and(|s| s.success()) && summary.is_some();
+    let unit = if a.icount {
+        "emulated instructions (QEMU -icount shift=0; not cycles)"
+    } else {
+        "ns of emulated time (host-speed dependent; use --icount)"
+    };
+    println!(
+        "unit of ns_*: {unit}; model checksum {:#010x}",
+        model.checksum()
+    );
+    println!("hil --bench: {}", if ok { "PASS" } else { "FAIL" });
+    if let Some(path) = &a.json {
+        write_json(
+            path,
+            &json!({"board": a.board.machine(), "blob": label, "footprint": footprint(&console),
+                    "bench": summary, "icount": a.icount, "pass": ok}),
+        )?;
+    }
+    Ok(ok)
 }
 
 /// The firmware's boot report on the semihosting console.

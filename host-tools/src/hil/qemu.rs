@@ -60,11 +60,13 @@ impl Board {
 pub const SLOT_HEADER: usize = 64;
 const SLOT_MAGIC: &[u8; 4] = b"NPBX";
 
-/// A slot image: header, then the blob.
-pub fn slot_image(blob: &[u8]) -> Vec<u8> {
+/// A slot image: the header (magic, blob length or 0 for the embedded blob, benchmark steps
+/// to run at boot or 0), then the blob.
+pub fn slot_image(blob: &[u8], bench_steps: u32) -> Vec<u8> {
     let mut img = vec![0u8; SLOT_HEADER];
     img[..4].copy_from_slice(SLOT_MAGIC);
     img[4..8].copy_from_slice(&(blob.len() as u32).to_le_bytes());
+    img[8..12].copy_from_slice(&bench_steps.to_le_bytes());
     img.extend_from_slice(blob);
     img
 }
@@ -77,6 +79,8 @@ pub struct QemuConfig<'a> {
     pub slot_blob: Option<&'a [u8]>,
     /// `-icount shift=0`: one virtual nanosecond per emulated instruction.
     pub icount: bool,
+    /// Benchmark steps the firmware runs at boot, then exits (0: none, run the link).
+    pub bench_steps: u32,
 }
 
 /// The emulator process and its files; killed and removed when dropped.
@@ -183,9 +187,10 @@ impl Qemu {
         if cfg.icount {
             cmd.args(["-icount", "shift=0"]);
         }
-        if let Some(blob) = cfg.slot_blob {
+        if cfg.slot_blob.is_some() || cfg.bench_steps > 0 {
             let img = dir.join("slot.bin");
-            std::fs::write(&img, slot_image(blob)).map_err(|e| ToolError::io(&img, e))?;
+            let image = slot_image(cfg.slot_blob.unwrap_or(&[]), cfg.bench_steps);
+            std::fs::write(&img, image).map_err(|e| ToolError::io(&img, e))?;
             cmd.arg("-device").arg(format!(
                 "loader,file={},addr={:#x}",
                 img.display(),
@@ -248,6 +253,20 @@ impl Qemu {
     /// The exit status, if QEMU has exited (the firmware exits only on a panic or fault).
     pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
         self.process.exited()
+    }
+
+    /// Waits up to `timeout` for QEMU to exit by itself; its status if it did.
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Some(s) = self.exited() {
+                // Let the console threads take the last output.
+                std::thread::sleep(Duration::from_millis(100));
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        None
     }
 
     /// Kills QEMU and returns the poll log it wrote.

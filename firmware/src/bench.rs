@@ -1,0 +1,82 @@
+//! The cost of one step with no link in the way: `steps` policy steps over pseudo-random
+//! tokens, timed with SysTick running free (under QEMU's `-icount shift=0` one nanosecond is
+//! one emulated instruction: an instruction count, not cycles, to within one SysTick count,
+//! 40 / 31 instructions, per timed interval). Only `begin_frame`, `push` and `step` are timed;
+//! making the tokens is not. Prints one line per step and a summary over semihosting.
+
+use cortex_m_semihosting::hprintln;
+use policy_core::{Episode, Features, Model, Odometry, PolarGoal};
+
+use crate::clock::Clock;
+use crate::stack::StackMeter;
+
+/// Largest embedding the benchmark's token buffer takes.
+const MAX_EMBED: usize = 1024;
+
+pub fn run(
+    model: &Model<'_>,
+    scratch: &mut [f32],
+    hidden: &mut [f32],
+    clock: &mut Clock,
+    stack: &StackMeter,
+    steps: u32,
+) {
+    let c = *model.config();
+    let e = c.embed_dim;
+    let Ok(mut episode) = Episode::new(&c, hidden) else {
+        hprintln!("bench: no episode for this config");
+        return;
+    };
+    if episode.start(PolarGoal { r: 5.0, phi: 0.0 }).is_err() || e > MAX_EMBED {
+        hprintln!("bench: cannot run this config");
+        return;
+    }
+    clock.free_running();
+    let mut token = [0f32; MAX_EMBED];
+    let mut state = 0x2545_F491u32;
+    let (mut total, mut min, mut max) = (0u64, u64::MAX, 0u64);
+    for k in 0..steps {
+        let mut ns = 0u64;
+        let t0 = clock.ticks();
+        let Ok(mut frame) = model.begin_frame(scratch) else {
+            hprintln!("bench: begin_frame refused");
+            return;
+        };
+        ns += clock.ticks_to_ns(t0, clock.ticks());
+        for _ in 0..c.tokens {
+            for v in token[..e].iter_mut() {
+                // xorshift32, mapped to [-2, 2): ViT-like magnitudes.
+                state ^= state << 13;
+                state ^= state >> 17;
+                state ^= state << 5;
+                *v = (state >> 8) as f32 / (1u32 << 22) as f32 - 2.0;
+            }
+            let t = clock.ticks();
+            let pushed = frame.push(Features::F32(&token[..e]));
+            ns += clock.ticks_to_ns(t, clock.ticks());
+            if pushed.is_err() {
+                hprintln!("bench: push refused");
+                return;
+            }
+        }
+        let t = clock.ticks();
+        let out = frame.step(&mut episode, &Odometry::default());
+        ns += clock.ticks_to_ns(t, clock.ticks());
+        let Ok(out) = out else {
+            hprintln!("bench: step refused");
+            return;
+        };
+        hprintln!("bench step {} ns={} action={}", k, ns, out.action);
+        total += ns;
+        min = min.min(ns);
+        max = max.max(ns);
+    }
+    hprintln!(
+        "bench steps={} ns_min={} ns_mean={} ns_max={} stack_high_water={}",
+        steps,
+        min,
+        total / u64::from(steps.max(1)),
+        max,
+        stack.high_water()
+    );
+}
