@@ -129,8 +129,8 @@ fn demo_trace_on_both_boards_equals_the_host() {
     for (board, _) in BOARDS {
         let (code, report, out) = hil(board, &blob, &["--embedded"], &format!("demo-{board}"));
         assert_eq!(code, Some(0), "{out}");
-        // The trace's 200 frames, less those after a stop action (no episode until a goal).
-        assert_on_target_equals_host(&report, &out, 150);
+        // The trace's 200 frames, less the 34 after a stop action (no episode until a goal).
+        assert_on_target_equals_host(&report, &out, 166);
         assert!(
             report["footprint"]["model"].as_u64().unwrap_or(0) > 0,
             "{out}"
