@@ -11,6 +11,7 @@ pub mod cpu_time;
 pub mod error;
 pub mod extract;
 pub mod fold;
+pub mod hil;
 pub mod inspect;
 pub mod link;
 pub mod maps;
