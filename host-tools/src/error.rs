@@ -12,6 +12,7 @@ use firmware_bridge::wire::WireError;
 use policy_core::blob::TensorId;
 use policy_core::{BlobError, StepError};
 
+use crate::hil::HilError;
 use crate::model_config::SpecError;
 use crate::trace::TraceError;
 use crate::trainer_checkpoint::CheckpointError;
@@ -77,6 +78,9 @@ pub enum ToolError {
     /// The controller's end of the link refused what the host sent.
     #[error("link: {0}")]
     LinkRefused(#[source] LinkError),
+    /// `hil`: QEMU, the firmware or the link to it.
+    #[error("hil: {0}")]
+    Hil(#[from] HilError),
     #[error("verify report as JSON: {0}")]
     ReportJson(#[source] serde_json::Error),
     /// `bench --torch PYTHON`: the Python could not be started.

@@ -2,7 +2,6 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use host_tools::cmd;
-use host_tools::hil;
 
 #[derive(Parser)]
 #[command(
@@ -31,7 +30,7 @@ enum Command {
     /// Draw the projector's maps (PAP attention, LPR magnitudes, CAP attention) over images.
     Maps(cmd::maps::MapsArgs),
     /// Run the controller firmware under QEMU on a trace and compare with the host (exit as verify).
-    Hil(hil::HilArgs),
+    Hil(cmd::hil::HilArgs),
 }
 
 /// Exit status: 0 success, 1 a check failed (verify), 2 bad input (any error).
@@ -46,7 +45,7 @@ fn main() -> ExitCode {
         Command::Extract(a) => passed(cmd::extract::run(&a).map_err(|e| e.to_string())),
         Command::BenchVit(a) => passed(cmd::bench_vit::run(&a).map_err(|e| e.to_string())),
         Command::Maps(a) => passed(cmd::maps::run(&a).map_err(|e| e.to_string())),
-        Command::Hil(a) => hil::run(&a).map_err(|e| e.to_string()),
+        Command::Hil(a) => cmd::hil::run(&a).map_err(|e| e.to_string()),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -10,6 +10,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use super::HilError;
 use crate::error::ToolError;
 
 /// The two boards the firmware is built for.
@@ -109,30 +110,30 @@ impl Process {
 
     /// Waits for QEMU to connect its first serial port to `listener`.
     fn accept(&mut self, listener: &TcpListener) -> Result<TcpStream, ToolError> {
-        let io = |e| ToolError::io(Path::new("tcp"), e);
-        listener.set_nonblocking(true).map_err(io)?;
+        listener.set_nonblocking(true).map_err(HilError::Socket)?;
         let deadline = Instant::now() + Duration::from_secs(20);
         loop {
             match listener.accept() {
                 Ok((s, _)) => {
-                    s.set_nonblocking(false).map_err(io)?;
-                    s.set_nodelay(true).map_err(io)?;
+                    s.set_nonblocking(false).map_err(HilError::Socket)?;
+                    s.set_nodelay(true).map_err(HilError::Socket)?;
                     return Ok(s);
                 }
                 Err(e) if e.kind() == ErrorKind::WouldBlock => {}
-                Err(e) => return Err(io(e)),
+                Err(e) => return Err(HilError::Socket(e).into()),
             }
             if let Some(status) = self.exited() {
-                return Err(ToolError::Usage(format!(
-                    "QEMU exited ({status}) before connecting its serial port:\n{}",
-                    self.console()
-                )));
+                return Err(HilError::ExitedBeforeConnect {
+                    status,
+                    console: self.console(),
+                }
+                .into());
             }
             if Instant::now() > deadline {
-                return Err(ToolError::Usage(format!(
-                    "QEMU did not connect its serial port within 20 s:\n{}",
-                    self.console()
-                )));
+                return Err(HilError::NoConnect {
+                    console: self.console(),
+                }
+                .into());
             }
             std::thread::sleep(Duration::from_millis(10));
         }
@@ -148,19 +149,21 @@ pub struct Qemu {
 impl Qemu {
     pub fn start(cfg: &QemuConfig<'_>) -> Result<Self, ToolError> {
         if !cfg.firmware.is_file() {
-            return Err(ToolError::Usage(format!(
-                "no firmware at {} (build it with scripts/test.sh, or pass --firmware)",
-                cfg.firmware.display()
-            )));
+            return Err(HilError::NoFirmware {
+                path: cfg.firmware.to_path_buf(),
+            }
+            .into());
         }
         if let Some(blob) = cfg.slot_blob {
             let (addr, size) = cfg.board.blob_slot();
             if blob.len() + SLOT_HEADER > size {
-                return Err(ToolError::Usage(format!(
-                    "the blob ({} bytes) does not fit {}'s blob memory ({size} bytes at {addr:#x})",
-                    blob.len(),
-                    cfg.board.machine(),
-                )));
+                return Err(HilError::BlobTooLarge {
+                    bytes: blob.len(),
+                    board: cfg.board.machine(),
+                    size,
+                    addr,
+                }
+                .into());
             }
         }
         let dir = std::env::temp_dir().join(format!(
@@ -172,9 +175,8 @@ impl Qemu {
                 .unwrap_or(0)
         ));
         std::fs::create_dir_all(&dir).map_err(|e| ToolError::io(&dir, e))?;
-        let tcp = |e| ToolError::io(Path::new("tcp"), e);
-        let listener = TcpListener::bind("127.0.0.1:0").map_err(tcp)?;
-        let port = listener.local_addr().map_err(tcp)?.port();
+        let listener = TcpListener::bind("127.0.0.1:0").map_err(HilError::Socket)?;
+        let port = listener.local_addr().map_err(HilError::Socket)?.port();
         let mut cmd = Command::new(cfg.qemu);
         cmd.args(["-M", cfg.board.machine(), "-nographic", "-monitor", "none"])
             .args(["-semihosting-config", "enable=on,target=native"])

@@ -8,6 +8,7 @@ use firmware_bridge::wire::Command;
 use firmware_bridge::{Controller, Instant, Poll, SupervisorConfig, Workspace};
 use policy_core::{Model, StepOutput};
 
+use super::HilError;
 use crate::error::ToolError;
 
 /// One step the firmware logged.
@@ -37,7 +38,7 @@ fn take<const N: usize>(b: &[u8], at: &mut usize) -> Option<[u8; N]> {
 
 impl PollLog {
     /// Parses the log; a record cut short at the end (QEMU killed mid-write) is ignored.
-    pub fn parse(b: &[u8]) -> Result<Self, ToolError> {
+    pub fn parse(b: &[u8]) -> Result<Self, HilError> {
         let mut log = PollLog::default();
         let mut at = 0;
         let u32_at = |at: &mut usize| take::<4>(b, at).map(u32::from_le_bytes);
@@ -84,12 +85,7 @@ impl PollLog {
                         logits,
                     });
                 }
-                other => {
-                    return Err(ToolError::Usage(format!(
-                        "firmware poll log: unknown record tag {other:#04x} at byte {}",
-                        at - 1
-                    )))
-                }
+                tag => return Err(HilError::PollLogTag { tag, at: at - 1 }),
             }
         }
         Ok(log)
@@ -128,8 +124,7 @@ pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Vec<Hos
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
-    let mut ctl = Controller::new(model, &mut hidden, SupervisorConfig::default())
-        .map_err(|e| ToolError::Step(e.to_string()))?;
+    let mut ctl = Controller::new(model, &mut hidden, SupervisorConfig::default())?;
     let mut steps = Vec::new();
     let mut cursor = 0usize;
     let mut ms = boot;
@@ -160,9 +155,12 @@ pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Vec<Hos
             let spent = ws.is_spent();
             if !progressed(&p, spent) {
                 if used != budget {
-                    return Err(ToolError::Usage(format!(
-                        "replay diverged at {ms} ms: the firmware's round consumed {budget} bytes, the host's {used}"
-                    )));
+                    return Err(HilError::ReplayDiverged {
+                        ms,
+                        firmware: budget,
+                        host: used,
+                    }
+                    .into());
                 }
                 ms += 1;
                 used = 0;

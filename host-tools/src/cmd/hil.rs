@@ -1,0 +1,218 @@
+//! `policy-tools hil`: the controller firmware under QEMU on a trace, against policy-core on
+//! the host for the same blob and bytes (see [`crate::hil`]), with `verify`'s trainer-parity
+//! report on the same trace. Exit status as `verify`: 0 pass, 1 a check failed, 2 bad input
+//! (including a blob the firmware refused, which is then reported).
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use clap::Args;
+use policy_core::{AlignedBuf, Model};
+use serde_json::{json, Value};
+use test_support::{random_blob, Init};
+
+use crate::blob_file::{read_blob, write_atomic};
+use crate::error::ToolError;
+use crate::hil::{self, Board, HilError, QemuConfig, SessionOptions};
+use crate::trace::{Trace, TraceDims};
+use crate::verify::{self, Tolerances};
+
+#[derive(Args, Debug)]
+pub struct HilArgs {
+    #[arg(long, value_enum)]
+    pub board: Board,
+    #[arg(required_unless_present = "paper")]
+    pub blob: Option<PathBuf>,
+    #[arg(required_unless_present = "paper")]
+    pub trace: Option<PathBuf>,
+    /// Instead of BLOB and TRACE: a paper-size config as `bench` names it (cap_k4, pap_k4,
+    /// lpr_d4, ...) with random weights and random features (`--steps`, default 3); there is
+    /// no trainer to compare with, only the host.
+    #[arg(long, conflicts_with_all = ["blob", "trace"])]
+    pub paper: Option<String>,
+    /// Also write the report as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// The firmware ELF (default: firmware/target/<triple>/release/navpolicy-firmware).
+    #[arg(long)]
+    pub firmware: Option<PathBuf>,
+    #[arg(long, default_value = "qemu-system-arm")]
+    pub qemu: PathBuf,
+    /// Run the blob embedded in the firmware's flash instead of placing BLOB in the board's
+    /// large memory (BLOB must then be the same blob: the Hello carries its checksum).
+    #[arg(long)]
+    pub embedded: bool,
+    /// Send each frame's projector bottleneck, computed on the host, instead of its features.
+    #[arg(long)]
+    pub bottleneck: bool,
+    /// Only the first N steps of the trace.
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Random bytes sent before the session, as a line might carry (the link must recover).
+    #[arg(long, default_value_t = 0)]
+    pub garbage: usize,
+    /// Run QEMU with `-icount shift=0` and report each step's emulated instruction count.
+    #[arg(long)]
+    pub icount: bool,
+    /// Instead of a session: the firmware runs this many steps over pseudo-random tokens at
+    /// boot, with no link in the way, reports each one's cost and exits (use with --icount).
+    #[arg(long, default_value_t = 0)]
+    pub bench: u32,
+    /// Tokens per feature chunk.
+    #[arg(long, default_value_t = 4)]
+    pub tokens_per_chunk: usize,
+    /// Seconds to wait for the firmware's answer to one frame.
+    #[arg(long, default_value_t = 120)]
+    pub step_timeout: u64,
+}
+
+/// Returns whether every check passed.
+pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
+    let (blob, label) = match (&a.paper, &a.blob) {
+        (Some(name), _) => {
+            let (_, config) = crate::bench::paper_configs()
+                .into_iter()
+                .find(|(n, _)| n == name)
+                .ok_or_else(|| HilError::NoPaperConfig { name: name.clone() })?;
+            (
+                AlignedBuf::from_bytes(&random_blob(&config, 7, &Init::FAN_IN)),
+                format!("paper-size {name} (random weights)"),
+            )
+        }
+        (None, Some(path)) => (read_blob(path)?, path.display().to_string()),
+        (None, None) => return Err(HilError::NoBlob.into()),
+    };
+    let firmware = a
+        .firmware
+        .clone()
+        .unwrap_or_else(|| a.board.default_firmware());
+    let cfg = QemuConfig {
+        qemu: &a.qemu,
+        board: a.board,
+        firmware: &firmware,
+        slot_blob: (!a.embedded).then_some(blob.as_bytes()),
+        icount: a.icount,
+        bench_steps: a.bench,
+    };
+    let model = match Model::from_bytes(blob.as_bytes()) {
+        Ok(m) => m,
+        Err(error) => return refused(a, &label, &cfg, error),
+    };
+    if a.bench > 0 {
+        return bench(a, &label, &cfg, &model);
+    }
+    let c = *model.config();
+    let dims = TraceDims::of(&c);
+    let (mut trace, trace_label) = match &a.trace {
+        Some(path) => (Trace::load(path, &dims)?, path.display().to_string()),
+        None => (
+            hil::synthetic_trace(&c, a.steps.unwrap_or(3)),
+            "random frames".to_string(),
+        ),
+    };
+    if let Some(n) = a.steps {
+        hil::truncate(&mut trace, n, &dims);
+    }
+    let opts = SessionOptions {
+        bottleneck: a.bottleneck,
+        garbage: a.garbage,
+        tokens_per_chunk: a.tokens_per_chunk,
+        step_timeout: Duration::from_secs(a.step_timeout),
+    };
+    let run = hil::run_trace(&cfg, &model, &trace, &opts)?;
+    let trainer = match a.trace {
+        Some(_) => Some(verify::run(&model, &trace, Tolerances::default())?),
+        None => None,
+    };
+    println!("hil {label} on {} against {trace_label}", a.board.machine());
+    for line in run.console.lines().filter(|l| hil::is_boot_line(l)) {
+        println!("firmware: {line}");
+    }
+    print!("{}", run.report.table());
+    if let Some(t) = &trainer {
+        println!("\n== trainer parity of policy-core on the host (verify)");
+        print!("{}", t.table());
+    }
+    let pass = run.report.passed() && trainer.as_ref().is_none_or(|t| t.passed());
+    println!("\nhil: {}", if pass { "PASS" } else { "FAIL" });
+    if let Some(path) = &a.json {
+        let mut j = run.report.json();
+        j["trainer_parity"] = trainer.as_ref().map_or(Value::Null, |t| t.json());
+        j["pass"] = json!(pass);
+        write_json(path, &j)?;
+    }
+    Ok(pass)
+}
+
+/// `--bench`: the firmware's own step benchmark at boot.
+fn bench(
+    a: &HilArgs,
+    label: &str,
+    cfg: &QemuConfig<'_>,
+    model: &Model<'_>,
+) -> Result<bool, ToolError> {
+    let timeout = Duration::from_secs(a.step_timeout * u64::from(a.bench));
+    let run = hil::bench(cfg, timeout)?;
+    println!("hil --bench {label} on {}", a.board.machine());
+    for line in run
+        .console
+        .lines()
+        .filter(|l| hil::is_boot_line(l) || l.starts_with("bench"))
+    {
+        println!("firmware: {line}");
+    }
+    let unit = if a.icount {
+        "emulated instructions (QEMU -icount shift=0; not cycles)"
+    } else {
+        "ns of emulated time (host-speed dependent; use --icount)"
+    };
+    println!(
+        "unit of ns_*: {unit}; model checksum {:#010x}",
+        model.checksum()
+    );
+    let ok = run.passed();
+    println!("hil --bench: {}", if ok { "PASS" } else { "FAIL" });
+    if let Some(path) = &a.json {
+        write_json(
+            path,
+            &json!({"board": a.board.machine(), "blob": label,
+                    "footprint": hil::footprint(&run.console),
+                    "bench": run.summary, "icount": a.icount, "pass": ok}),
+        )?;
+    }
+    Ok(ok)
+}
+
+/// A blob the host refuses: the firmware's refusal is reported, then exit 2 (bad input), or
+/// 1 if the firmware did not refuse it the same way or commanded anything.
+fn refused(
+    a: &HilArgs,
+    label: &str,
+    cfg: &QemuConfig<'_>,
+    error: policy_core::BlobError,
+) -> Result<bool, ToolError> {
+    if a.embedded {
+        return Err(HilError::RefusedEmbedded {
+            label: label.to_string(),
+            error,
+        }
+        .into());
+    }
+    let r = hil::refusal(cfg, &error)?;
+    print!("{}", r.table(label));
+    if let Some(path) = &a.json {
+        write_json(path, &r.json())?;
+    }
+    if !r.passed() {
+        return Ok(false);
+    }
+    Err(ToolError::Blob {
+        path: a.blob.clone(),
+        error,
+    })
+}
+
+fn write_json(path: &Path, j: &Value) -> Result<(), ToolError> {
+    let text = serde_json::to_string_pretty(j).map_err(ToolError::ReportJson)?;
+    write_atomic(path, text.as_bytes())
+}

@@ -1,0 +1,259 @@
+//! The on-target report: each step the firmware took against the host replay of the same
+//! bytes (actions, supervised commands, logits), with the firmware's footprint, step cost and
+//! stack, as a table and as JSON.
+
+use std::collections::BTreeMap;
+
+use firmware_bridge::wire::{Command, FaultCode};
+use serde_json::{json, Value};
+
+use super::replay::{HostStep, PollLog, TargetStep};
+use super::{footprint, Board, Uplinks};
+use crate::trace::Trace;
+
+/// On-target against the host replay, step by step.
+pub struct Report {
+    board: &'static str,
+    footprint: Value,
+    icount: bool,
+    bytes_sent: usize,
+    steps_sent: usize,
+    target_steps: usize,
+    host_steps: usize,
+    /// Frames stepped on one side only.
+    frame_mismatches: Vec<u32>,
+    actions_equal: usize,
+    commands_equal: usize,
+    uplink_commands_equal: usize,
+    logits_bit_identical: usize,
+    logits_max_abs_diff: f64,
+    first_difference: Option<String>,
+    unanswered: Vec<usize>,
+    step_cost: Vec<u64>,
+    stack_high_water: u32,
+    faults: Vec<String>,
+    undecodable: usize,
+}
+
+/// Faults by kind, e.g. `FrameDropped(reason 5) x2`.
+fn fault_summary(faults: &[FaultCode]) -> Vec<String> {
+    let mut counts: BTreeMap<String, usize> = Default::default();
+    for f in faults {
+        let key = match f {
+            FaultCode::FrameDropped { reason, .. } => format!("FrameDropped(reason {reason})"),
+            FaultCode::SourceStale { source } => format!("SourceStale({source:#06x})"),
+            other => format!("{other:?}"),
+        };
+        *counts.entry(key).or_default() += 1;
+    }
+    counts
+        .into_iter()
+        .map(|(k, n)| format!("{k} x{n}"))
+        .collect()
+}
+
+impl Report {
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn new(
+        board: Board,
+        icount: bool,
+        console: &str,
+        log: &PollLog,
+        host: &[HostStep],
+        uplinks: &Uplinks,
+        trace: &Trace,
+        unanswered: Vec<usize>,
+        bytes_sent: usize,
+    ) -> Self {
+        let mut r = Report {
+            board: board.machine(),
+            footprint: footprint(console),
+            icount,
+            bytes_sent,
+            steps_sent: trace.steps,
+            target_steps: log.steps.len(),
+            host_steps: host.len(),
+            frame_mismatches: Vec::new(),
+            actions_equal: 0,
+            commands_equal: 0,
+            uplink_commands_equal: 0,
+            logits_bit_identical: 0,
+            logits_max_abs_diff: 0.0,
+            first_difference: None,
+            unanswered,
+            step_cost: log.steps.iter().map(|s| s.ns).collect(),
+            stack_high_water: log
+                .steps
+                .iter()
+                .map(|s| s.stack_high_water)
+                .max()
+                .unwrap_or(0),
+            faults: fault_summary(&uplinks.faults),
+            undecodable: uplinks.undecodable,
+        };
+        let by_frame: BTreeMap<u32, &TargetStep> = log.steps.iter().map(|s| (s.frame, s)).collect();
+        let uplink_by_frame: BTreeMap<u32, &Command> =
+            uplinks.commands.iter().map(|c| (c.frame, c)).collect();
+        for h in host {
+            let Some(t) = by_frame.get(&h.frame) else {
+                r.frame_mismatches.push(h.frame);
+                continue;
+            };
+            let action = u8::try_from(h.output.action).unwrap_or(u8::MAX);
+            let up = uplink_by_frame.get(&h.frame);
+            if up.is_some_and(|c| c.action == action) {
+                r.actions_equal += 1;
+            }
+            let bits = |c: &Command| (c.action, c.v.to_bits(), c.w.to_bits());
+            if up.is_some_and(|c| bits(c) == bits(&h.command)) {
+                r.commands_equal += 1;
+                r.uplink_commands_equal += 1;
+            }
+            let diff = t
+                .logits
+                .iter()
+                .zip(h.output.logits())
+                .map(|(a, b)| (f64::from(*a) - f64::from(*b)).abs())
+                .fold(0.0, f64::max);
+            r.logits_max_abs_diff = r.logits_max_abs_diff.max(diff);
+            if t.logits.iter().map(|v| v.to_bits()).eq(h
+                .output
+                .logits()
+                .iter()
+                .map(|v| v.to_bits()))
+            {
+                r.logits_bit_identical += 1;
+            }
+            if r.first_difference.is_none() && up.map(|c| bits(c)) != Some(bits(&h.command)) {
+                r.first_difference = Some(format!(
+                    "frame {}: target command {:?}, host {:?}, logits max abs diff {diff:.3e}",
+                    h.frame,
+                    up.map(|c| (c.action, c.v, c.w)),
+                    (h.command.action, h.command.v, h.command.w)
+                ));
+            }
+        }
+        for t in &log.steps {
+            if !host.iter().any(|h| h.frame == t.frame) {
+                r.frame_mismatches.push(t.frame);
+            }
+        }
+        r
+    }
+
+    pub fn passed(&self) -> bool {
+        self.host_steps > 0
+            && self.target_steps == self.host_steps
+            && self.frame_mismatches.is_empty()
+            && self.actions_equal == self.host_steps
+            && self.commands_equal == self.host_steps
+            && self.unanswered.is_empty()
+    }
+
+    fn cost(&self) -> (u64, u64, u64) {
+        let mut v = self.step_cost.clone();
+        v.sort_unstable();
+        let med = v.get(v.len() / 2).copied().unwrap_or(0);
+        (
+            v.first().copied().unwrap_or(0),
+            med,
+            v.last().copied().unwrap_or(0),
+        )
+    }
+
+    pub fn table(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let pct = |k: usize| 100.0 * k as f64 / self.host_steps.max(1) as f64;
+        let _ = writeln!(
+            s,
+            "board {}, firmware footprint {}",
+            self.board, self.footprint
+        );
+        let _ = writeln!(
+            s,
+            "{} frames sent ({} link bytes); stepped: {} on the target, {} in the host replay",
+            self.steps_sent, self.bytes_sent, self.target_steps, self.host_steps
+        );
+        let _ = writeln!(
+            s,
+            "on-target actions equal to the host:           {:>6.2}% ({} of {})",
+            pct(self.actions_equal),
+            self.actions_equal,
+            self.host_steps
+        );
+        let _ = writeln!(
+            s,
+            "supervised commands bit-identical to the host: {:>6.2}% ({} of {})",
+            pct(self.commands_equal),
+            self.commands_equal,
+            self.host_steps
+        );
+        let _ = writeln!(
+            s,
+            "logits bit-identical: {} of {}; max abs difference {:.3e} (host: AVX2+FMA kernels, target: portable kernels; the sums round in a different order)",
+            self.logits_bit_identical, self.host_steps, self.logits_max_abs_diff
+        );
+        if let Some(d) = &self.first_difference {
+            let _ = writeln!(s, "first difference: {d}");
+        }
+        if !self.frame_mismatches.is_empty() {
+            let _ = writeln!(
+                s,
+                "frames stepped on one side only: {:?}",
+                self.frame_mismatches
+            );
+        }
+        if !self.unanswered.is_empty() {
+            let _ = writeln!(
+                s,
+                "frames the firmware never answered: {:?}",
+                self.unanswered
+            );
+        }
+        let (lo, med, hi) = self.cost();
+        let unit = if self.icount {
+            "emulated instructions (QEMU -icount shift=0; not cycles)"
+        } else {
+            "ns of emulated SysTick time (host-speed dependent; use --icount)"
+        };
+        let _ = writeln!(
+            s,
+            "cost of the poll that stepped: min {lo} / median {med} / max {hi} {unit}"
+        );
+        let _ = writeln!(s, "deepest stack used: {} bytes", self.stack_high_water);
+        let _ = writeln!(
+            s,
+            "uplink faults: {}; undecodable uplink frames: {}",
+            if self.faults.is_empty() {
+                "none".to_string()
+            } else {
+                self.faults.join(", ")
+            },
+            self.undecodable
+        );
+        let _ = writeln!(
+            s,
+            "\non-target vs host: {}",
+            if self.passed() { "PASS" } else { "FAIL" }
+        );
+        s
+    }
+
+    pub fn json(&self) -> Value {
+        let (lo, med, hi) = self.cost();
+        json!({
+            "board": self.board, "footprint": self.footprint,
+            "frames_sent": self.steps_sent, "bytes_sent": self.bytes_sent,
+            "target_steps": self.target_steps, "host_steps": self.host_steps,
+            "actions_equal": self.actions_equal, "commands_equal": self.commands_equal,
+            "logits_bit_identical": self.logits_bit_identical,
+            "logits_max_abs_diff": self.logits_max_abs_diff,
+            "frame_mismatches": self.frame_mismatches, "unanswered": self.unanswered,
+            "step_cost": {"unit": if self.icount { "instructions" } else { "virtual_ns" }, "min": lo, "median": med, "max": hi},
+            "stack_high_water": self.stack_high_water,
+            "faults": self.faults, "undecodable": self.undecodable,
+            "on_target_pass": self.passed(),
+        })
+    }
+}
