@@ -2,7 +2,8 @@
 //! tokens, timed with SysTick running free (under QEMU's `-icount shift=0` one nanosecond is
 //! one emulated instruction: an instruction count, not cycles, to within one SysTick count,
 //! 40 / 31 instructions, per timed interval). Only `begin_frame`, `push` and `step` are timed;
-//! making the tokens is not. Prints one line per step and a summary over semihosting.
+//! making the tokens is not. Prints one line per step and a summary over semihosting, with the
+//! number of f16 values the kernels widen differently from `half` (0 expected).
 
 use cortex_m_semihosting::hprintln;
 use policy_core::{Episode, Features, Model, Odometry, PolarGoal};
@@ -31,6 +32,8 @@ pub fn run(
         hprintln!("bench: cannot run this config");
         return;
     }
+    // Not timed: every f16 through the kernels' conversion (the FPU's, where it has one).
+    let widening_mismatches = policy_core::bench_support::f16_widening_mismatches();
     clock.free_running();
     let mut token = [0f32; MAX_EMBED];
     let mut state = 0x2545_F491u32;
@@ -72,11 +75,12 @@ pub fn run(
         max = max.max(ns);
     }
     hprintln!(
-        "bench steps={} ns_min={} ns_mean={} ns_max={} stack_high_water={}",
+        "bench steps={} ns_min={} ns_mean={} ns_max={} stack_high_water={} f16_widening_mismatches={}",
         steps,
         min,
         total / u64::from(steps.max(1)),
         max,
-        stack.high_water()
+        stack.high_water(),
+        widening_mismatches
     );
 }

@@ -198,3 +198,46 @@ fn garbage_then_a_valid_session_recovers() {
     );
     assert_on_target_equals_host(&report, &out, 40);
 }
+
+#[test]
+fn bench_on_both_boards_widens_every_f16_like_half() {
+    if !ready("bench_on_both_boards_widens_every_f16_like_half") {
+        return;
+    }
+    // The firmware's boot benchmark: one step under -icount, and every f16 through the
+    // kernels' conversion (the FPU's VCVTB/VCVTT on both cores) against `half`'s.
+    let blob = demo_blob();
+    for (board, _) in BOARDS {
+        let json = tmp(&format!("bench-{board}.json"));
+        let out = Command::new(env!("CARGO_BIN_EXE_policy-tools"))
+            .args([
+                "hil",
+                "--board",
+                board,
+                "--embedded",
+                "--bench",
+                "1",
+                "--icount",
+            ])
+            .arg(&blob)
+            .arg(demo_trace())
+            .arg("--json")
+            .arg(&json)
+            .output()
+            .unwrap();
+        let text = format!(
+            "{}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert_eq!(out.status.code(), Some(0), "{text}");
+        let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        assert_eq!(report["pass"], true, "{text}");
+        assert_eq!(report["bench"]["steps"], 1, "{text}");
+        assert!(
+            report["bench"]["ns_mean"].as_u64().unwrap_or(0) > 0,
+            "{text}"
+        );
+        assert_eq!(report["bench"]["f16_widening_mismatches"], 0, "{text}");
+    }
+}

@@ -62,6 +62,12 @@ pub mod bench_support {
     pub fn read_floor(bytes: &[u8]) -> u64 {
         crate::kernels::xor_read(bytes)
     }
+
+    /// How many f16 values the kernels widen differently from `half`'s software conversion
+    /// (0 expected): the on-target check of the FPU conversion the Cortex-M kernels use.
+    pub fn f16_widening_mismatches() -> u32 {
+        crate::kernels::f16_widening_mismatches()
+    }
 }
 
 /// A blob embedded in firmware with `include_bytes!`, aligned so its tensors can be read in

@@ -7,6 +7,8 @@
 //! lengths instead of reading past them.
 
 pub(crate) mod exp;
+#[cfg(arm_f16_convert)]
+mod f16_arm;
 #[cfg(target_arch = "x86_64")]
 mod gemm_x86;
 #[cfg(target_arch = "x86_64")]
@@ -149,4 +151,39 @@ pub fn all_finite(v: &[f32]) -> bool {
         return x86::all_finite(v);
     }
     portable::all_finite(v)
+}
+
+/// How many f16 bit patterns the kernels widen to other f32 bits than `half`'s software
+/// conversion: all 65,536 through [`f16_le_to_f32`], and every finite one in each lane of a
+/// [`gemv`] row (four accumulator lanes and the tail) against a one-hot `x`. 0 on a correct
+/// build; the firmware's benchmark runs it on the target, where the FPU converts.
+pub fn f16_widening_mismatches() -> u32 {
+    let mut bad = 0;
+    let mut bytes = [0u8; 512];
+    let mut out = [0f32; 256];
+    for high in 0..=255u16 {
+        let bits = |i: usize| (high << 8) | i as u16;
+        for (i, b) in bytes.chunks_exact_mut(2).enumerate() {
+            b.copy_from_slice(&bits(i).to_le_bytes());
+        }
+        f16_le_to_f32(&bytes, &mut out);
+        for (i, v) in out.iter().enumerate() {
+            let h = f16::from_bits(bits(i));
+            bad += u32::from(v.to_bits() != h.to_f32().to_bits());
+            if !h.is_finite() {
+                continue;
+            }
+            for lane in 0..5 {
+                let mut w = [f16::ZERO; 5];
+                let mut x = [0f32; 5];
+                w[lane] = h;
+                x[lane] = 1.0;
+                let mut y = [0f32];
+                gemv(&w, 1, 5, &x, &[], &mut y);
+                // + 0.0: the row's sum adds the other lanes' +0 (turning -0 into +0).
+                bad += u32::from(y[0].to_bits() != (h.to_f32() + 0.0).to_bits());
+            }
+        }
+    }
+    bad
 }

@@ -1,22 +1,54 @@
 //! Portable kernels: plain Rust, four independent f32 accumulators per dot product (the same
-//! association as the SIMD path's lanes, so results agree closely), any target.
+//! association as the SIMD path's lanes, so results agree closely), any target. They are what
+//! a Cortex-M runs, so the inner loops are written for an in-order FPU: fixed-size chunks (no
+//! bounds checks), four independent sums, and f16 widened by the FPU where it can
+//! ([`super::f16_arm`]), the same bits as `half`'s software conversion.
 
 use half::f16;
+
+#[cfg(arm_f16_convert)]
+use super::f16_arm;
+
+/// Four f16 widened to f32.
+#[inline(always)]
+fn widen4(w: &[f16; 4]) -> [f32; 4] {
+    #[cfg(arm_f16_convert)]
+    {
+        let word = |i: usize| u32::from(w[i].to_bits()) | (u32::from(w[i + 1].to_bits()) << 16);
+        let [a, b] = f16_arm::widen_pair(word(0));
+        let [c, d] = f16_arm::widen_pair(word(2));
+        [a, b, c, d]
+    }
+    #[cfg(not(arm_f16_convert))]
+    w.map(f16::to_f32)
+}
+
+/// One f16 widened to f32.
+#[inline(always)]
+fn widen(h: f16) -> f32 {
+    #[cfg(arm_f16_convert)]
+    {
+        f16_arm::widen_pair(u32::from(h.to_bits()))[0]
+    }
+    #[cfg(not(arm_f16_convert))]
+    h.to_f32()
+}
 
 pub fn dot_f16(w: &[f16], x: &[f32]) -> f32 {
     let n = w.len().min(x.len());
     let (w, x) = (&w[..n], &x[..n]);
     let mut acc = [0f32; 4];
-    let mut wc = w.chunks_exact(4);
-    let mut xc = x.chunks_exact(4);
-    for (a, b) in (&mut wc).zip(&mut xc) {
+    let (wc, wt) = w.as_chunks::<4>();
+    let (xc, xt) = x.as_chunks::<4>();
+    for (a, b) in wc.iter().zip(xc) {
+        let a = widen4(a);
         for l in 0..4 {
-            acc[l] += a[l].to_f32() * b[l];
+            acc[l] += a[l] * b[l];
         }
     }
     let mut sum = (acc[0] + acc[1]) + (acc[2] + acc[3]);
-    for (a, b) in wc.remainder().iter().zip(xc.remainder()) {
-        sum += a.to_f32() * b;
+    for (a, b) in wt.iter().zip(xt) {
+        sum += widen(*a) * b;
     }
     sum
 }
@@ -43,15 +75,15 @@ pub fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [0f32; 4];
-    let mut ac = a.chunks_exact(4);
-    let mut bc = b.chunks_exact(4);
-    for (p, q) in (&mut ac).zip(&mut bc) {
+    let (ac, at) = a.as_chunks::<4>();
+    let (bc, bt) = b.as_chunks::<4>();
+    for (p, q) in ac.iter().zip(bc) {
         for l in 0..4 {
             acc[l] += p[l] * q[l];
         }
     }
     let mut sum = (acc[0] + acc[1]) + (acc[2] + acc[3]);
-    for (p, q) in ac.remainder().iter().zip(bc.remainder()) {
+    for (p, q) in at.iter().zip(bt) {
         sum += p * q;
     }
     sum
@@ -64,8 +96,25 @@ pub fn scale_add(y: &mut [f32], s: f32, a: f32, x: &[f32]) {
 }
 
 pub fn f16_le_to_f32(src: &[u8], dst: &mut [f32]) {
-    for (d, c) in dst.iter_mut().zip(src.chunks_exact(2)) {
-        *d = f16::from_le_bytes([c[0], c[1]]).to_f32();
+    let n = dst.len().min(src.len() / 2);
+    let (src, dst) = (&src[..2 * n], &mut dst[..n]);
+    let (sc, st) = src.as_chunks::<4>();
+    let (dc, dt) = dst.as_chunks_mut::<2>();
+    for (d, s) in dc.iter_mut().zip(sc) {
+        #[cfg(arm_f16_convert)]
+        {
+            *d = f16_arm::widen_pair(u32::from_le_bytes(*s));
+        }
+        #[cfg(not(arm_f16_convert))]
+        {
+            *d = [
+                f16::from_le_bytes([s[0], s[1]]).to_f32(),
+                f16::from_le_bytes([s[2], s[3]]).to_f32(),
+            ];
+        }
+    }
+    for (d, s) in dt.iter_mut().zip(st.as_chunks::<2>().0) {
+        *d = widen(f16::from_le_bytes(*s));
     }
 }
 

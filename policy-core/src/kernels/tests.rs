@@ -132,6 +132,21 @@ fn gemv_clamps_to_short_buffers() {
 }
 
 #[test]
+fn f16_widening_is_halfs_conversion_bit_for_bit() {
+    assert_eq!(kernels::f16_widening_mismatches(), 0);
+    let bytes: Vec<u8> = (0..=u16::MAX).flat_map(u16::to_le_bytes).collect();
+    // One value short: the pairwise path and its tail.
+    for n in [65536, 65535] {
+        let mut out = vec![f32::NAN; n];
+        portable::f16_le_to_f32(&bytes, &mut out);
+        for (i, v) in out.iter().enumerate() {
+            let want = f16::from_bits(i as u16).to_f32();
+            assert_eq!(v.to_bits(), want.to_bits(), "f16 {i:#06x}");
+        }
+    }
+}
+
+#[test]
 fn xor_read_matches_portable_and_a_plain_fold() {
     let mut rng = Rng::new(5);
     for len in [
