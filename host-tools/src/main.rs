@@ -7,7 +7,7 @@ use host_tools::cmd;
 #[command(
     name = "policy-tools",
     version,
-    about = "navpolicy host tools: quantize, verify, inspect, bench, extract, bench-vit, maps"
+    about = "navpolicy host tools: quantize, verify, inspect, bench, extract, bench-vit, maps, hil, sim, keygen, sign"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -34,6 +34,8 @@ enum Command {
     Sim(cmd::sim::SimArgs),
     #[command(flatten)]
     Signing(cmd::sign::SigningCommand),
+    /// Run the controller firmware under QEMU on a trace and compare with the host (exit as verify).
+    Hil(cmd::hil::HilArgs),
 }
 
 /// Exit status: 0 success, 1 a check failed (verify), 2 bad input (any error).
@@ -50,6 +52,7 @@ fn main() -> ExitCode {
         Command::Maps(a) => passed(cmd::maps::run(&a).map_err(|e| e.to_string())),
         Command::Sim(a) => passed(cmd::sim::run(&a).map_err(|e| e.to_string())),
         Command::Signing(c) => cmd::sign::run(&c).map_err(|e| e.to_string()),
+        Command::Hil(a) => cmd::hil::run(&a).map_err(|e| e.to_string()),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -16,8 +16,9 @@ mod packet;
 
 pub use codes::{DropReason, Mode, StepErrorKind};
 pub use message::{
-    BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, FrameDrop, Goal, Heartbeat, Hello,
-    LidarSummary, LinkCounters, Odometry, Status, Uplink, LIDAR_NO_RETURN,
+    blob_error_code, blob_error_name, BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk,
+    FrameDrop, Goal, Heartbeat, Hello, LidarSummary, LinkCounters, Odometry, Status, Uplink,
+    LIDAR_NO_RETURN,
 };
 pub use packet::{Packet, SEQ_LEN};
 

@@ -1,0 +1,44 @@
+//! The poll log, on the second UART (QEMU writes it to a file): what `policy-tools hil`
+//! needs to replay this controller on the host exactly, and the cost of each step.
+//!
+//! Records, little-endian, a tag byte first:
+//! - `B` `ms u32`: the first control round.
+//! - `R` `ms u32, consumed u32`: the round at `ms` consumed that many link bytes (rounds that
+//!   consumed none are not logged; there is one round per millisecond).
+//! - `S` `ms u32, frame u32, ns u64, stack u32, n u8, logits [f32; n]`: the round at `ms`
+//!   stepped `frame`; that poll took `ns` (SysTick time: one emulated instruction per ns under
+//!   QEMU's `-icount shift=0`); the stack's high-water mark so far; the step's logits.
+
+use crate::board;
+use crate::uart::Uart;
+
+// SAFETY: `board::LOG_UART` is UART1 of this board (board.rs).
+const LOG: Uart = unsafe { Uart::at(board::LOG_UART) };
+
+pub fn enable() {
+    LOG.enable(board::CORE_HZ, false);
+}
+
+pub fn boot(ms: u32) {
+    LOG.write_all(b"B");
+    LOG.write_all(&ms.to_le_bytes());
+}
+
+pub fn round(ms: u32, consumed: u32) {
+    LOG.write_all(b"R");
+    LOG.write_all(&ms.to_le_bytes());
+    LOG.write_all(&consumed.to_le_bytes());
+}
+
+pub fn step(ms: u32, frame: u32, ns: u64, stack: u32, logits: &[f32]) {
+    LOG.write_all(b"S");
+    LOG.write_all(&ms.to_le_bytes());
+    LOG.write_all(&frame.to_le_bytes());
+    LOG.write_all(&ns.to_le_bytes());
+    LOG.write_all(&stack.to_le_bytes());
+    let logits = &logits[..logits.len().min(usize::from(u8::MAX))];
+    LOG.write_all(&[logits.len() as u8]);
+    for v in logits {
+        LOG.write_all(&v.to_le_bytes());
+    }
+}

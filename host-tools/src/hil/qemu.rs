@@ -1,0 +1,280 @@
+//! QEMU as a child process: the board, the firmware ELF, UART0 on a loopback TCP socket
+//! (QEMU connects to a port this process listens on), UART1's poll log in a file,
+//! semihosting output captured. Dropping a [`Qemu`] kills the emulator and removes its files,
+//! on every path out of `hil`.
+
+use std::io::{ErrorKind, Read};
+use std::net::{TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use super::HilError;
+use crate::error::ToolError;
+
+/// The two boards the firmware is built for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Board {
+    /// MPS2 AN500, Cortex-M7.
+    #[value(name = "mps2-an500")]
+    Mps2An500,
+    /// MPS3 AN547, Cortex-M55.
+    #[value(name = "mps3-an547")]
+    Mps3An547,
+}
+
+impl Board {
+    pub fn machine(self) -> &'static str {
+        match self {
+            Board::Mps2An500 => "mps2-an500",
+            Board::Mps3An547 => "mps3-an547",
+        }
+    }
+
+    pub fn target_triple(self) -> &'static str {
+        match self {
+            Board::Mps2An500 => "thumbv7em-none-eabihf",
+            Board::Mps3An547 => "thumbv8m.main-none-eabihf",
+        }
+    }
+
+    /// Where the firmware looks for a loader-placed blob image (firmware/src/board.rs) and
+    /// how large that memory is.
+    pub fn blob_slot(self) -> (u64, usize) {
+        match self {
+            Board::Mps2An500 => (0x6000_0000, 16 << 20),
+            Board::Mps3An547 => (0x7000_0000, 256 << 20),
+        }
+    }
+
+    /// The firmware as `scripts/test.sh` builds it.
+    pub fn default_firmware(self) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../firmware/target")
+            .join(self.target_triple())
+            .join("release/navpolicy-firmware")
+    }
+}
+
+/// The header the firmware expects before a loader-placed blob (firmware/src/blob_source.rs).
+pub const SLOT_HEADER: usize = 64;
+const SLOT_MAGIC: &[u8; 4] = b"NPBX";
+
+/// A slot image: the header (magic, blob length or 0 for the embedded blob, benchmark steps
+/// to run at boot or 0), then the blob.
+pub fn slot_image(blob: &[u8], bench_steps: u32) -> Vec<u8> {
+    let mut img = vec![0u8; SLOT_HEADER];
+    img[..4].copy_from_slice(SLOT_MAGIC);
+    img[4..8].copy_from_slice(&(blob.len() as u32).to_le_bytes());
+    img[8..12].copy_from_slice(&bench_steps.to_le_bytes());
+    img.extend_from_slice(blob);
+    img
+}
+
+pub struct QemuConfig<'a> {
+    pub qemu: &'a Path,
+    pub board: Board,
+    pub firmware: &'a Path,
+    /// A blob to place in the board's large memory with QEMU's loader.
+    pub slot_blob: Option<&'a [u8]>,
+    /// `-icount shift=0`: one virtual nanosecond per emulated instruction.
+    pub icount: bool,
+    /// Benchmark steps the firmware runs at boot, then exits (0: none, run the link).
+    pub bench_steps: u32,
+}
+
+/// The emulator process and its files; killed and removed when dropped.
+struct Process {
+    child: Child,
+    dir: PathBuf,
+    console: Arc<Mutex<String>>,
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+impl Process {
+    fn console(&self) -> String {
+        self.console.lock().map(|c| c.clone()).unwrap_or_default()
+    }
+
+    fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        self.child.try_wait().ok().flatten()
+    }
+
+    /// Waits for QEMU to connect its first serial port to `listener`.
+    fn accept(&mut self, listener: &TcpListener) -> Result<TcpStream, ToolError> {
+        listener.set_nonblocking(true).map_err(HilError::Socket)?;
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            match listener.accept() {
+                Ok((s, _)) => {
+                    s.set_nonblocking(false).map_err(HilError::Socket)?;
+                    s.set_nodelay(true).map_err(HilError::Socket)?;
+                    return Ok(s);
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock => {}
+                Err(e) => return Err(HilError::Socket(e).into()),
+            }
+            if let Some(status) = self.exited() {
+                return Err(HilError::ExitedBeforeConnect {
+                    status,
+                    console: self.console(),
+                }
+                .into());
+            }
+            if Instant::now() > deadline {
+                return Err(HilError::NoConnect {
+                    console: self.console(),
+                }
+                .into());
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+/// A running emulator with its link socket. Killed (and its files removed) when dropped.
+pub struct Qemu {
+    process: Process,
+    pub link: TcpStream,
+}
+
+impl Qemu {
+    pub fn start(cfg: &QemuConfig<'_>) -> Result<Self, ToolError> {
+        if !cfg.firmware.is_file() {
+            return Err(HilError::NoFirmware {
+                path: cfg.firmware.to_path_buf(),
+            }
+            .into());
+        }
+        if let Some(blob) = cfg.slot_blob {
+            let (addr, size) = cfg.board.blob_slot();
+            if blob.len() + SLOT_HEADER > size {
+                return Err(HilError::BlobTooLarge {
+                    bytes: blob.len(),
+                    board: cfg.board.machine(),
+                    size,
+                    addr,
+                }
+                .into());
+            }
+        }
+        let dir = std::env::temp_dir().join(format!(
+            "navpolicy-hil-{}-{}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos())
+                .unwrap_or(0)
+        ));
+        std::fs::create_dir_all(&dir).map_err(|e| ToolError::io(&dir, e))?;
+        let listener = TcpListener::bind("127.0.0.1:0").map_err(HilError::Socket)?;
+        let port = listener.local_addr().map_err(HilError::Socket)?.port();
+        let mut cmd = Command::new(cfg.qemu);
+        cmd.args(["-M", cfg.board.machine(), "-nographic", "-monitor", "none"])
+            .args(["-semihosting-config", "enable=on,target=native"])
+            .arg("-serial")
+            .arg(format!("tcp:127.0.0.1:{port}"))
+            .arg("-serial")
+            .arg(format!("file:{}", dir.join("poll.log").display()))
+            .arg("-kernel")
+            .arg(cfg.firmware);
+        if cfg.icount {
+            cmd.args(["-icount", "shift=0"]);
+        }
+        if cfg.slot_blob.is_some() || cfg.bench_steps > 0 {
+            let img = dir.join("slot.bin");
+            let image = slot_image(cfg.slot_blob.unwrap_or(&[]), cfg.bench_steps);
+            std::fs::write(&img, image).map_err(|e| ToolError::io(&img, e))?;
+            cmd.arg("-device").arg(format!(
+                "loader,file={},addr={:#x}",
+                img.display(),
+                cfg.board.blob_slot().0
+            ));
+        }
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let mut child = match cmd.spawn() {
+            Ok(c) => c,
+            Err(e) => {
+                let _ = std::fs::remove_dir_all(&dir);
+                return Err(ToolError::io(cfg.qemu, e));
+            }
+        };
+        let console = Arc::new(Mutex::new(String::new()));
+        let pipes: Vec<Box<dyn Read + Send>> = [
+            child
+                .stdout
+                .take()
+                .map(|p| Box::new(p) as Box<dyn Read + Send>),
+            child
+                .stderr
+                .take()
+                .map(|p| Box::new(p) as Box<dyn Read + Send>),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        for mut pipe in pipes {
+            let console = Arc::clone(&console);
+            std::thread::spawn(move || {
+                let mut buf = [0u8; 4096];
+                while let Ok(n) = pipe.read(&mut buf) {
+                    if n == 0 {
+                        break;
+                    }
+                    if let Ok(mut c) = console.lock() {
+                        c.push_str(&String::from_utf8_lossy(&buf[..n]));
+                    }
+                }
+            });
+        }
+        // From here on, dropping `process` kills QEMU on any error.
+        let mut process = Process {
+            child,
+            dir,
+            console,
+        };
+        let link = process.accept(&listener)?;
+        Ok(Qemu { process, link })
+    }
+
+    /// Semihosting output and QEMU's own messages so far.
+    pub fn console(&self) -> String {
+        self.process.console()
+    }
+
+    /// The exit status, if QEMU has exited (the firmware exits only on a panic or fault).
+    pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        self.process.exited()
+    }
+
+    /// Waits up to `timeout` for QEMU to exit by itself; its status if it did.
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Some(s) = self.exited() {
+                // Let the console threads take the last output.
+                std::thread::sleep(Duration::from_millis(100));
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        None
+    }
+
+    /// Kills QEMU and returns the poll log it wrote.
+    pub fn stop(&mut self) -> Vec<u8> {
+        let _ = self.process.child.kill();
+        let _ = self.process.child.wait();
+        std::fs::read(self.process.dir.join("poll.log")).unwrap_or_default()
+    }
+}
