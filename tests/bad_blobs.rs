@@ -1,10 +1,16 @@
 //! A bad blob is a clear error that names what is wrong, never a panic and never a model.
 
-use policy_core::blob::{TensorId, CHECKSUM_START, ENTRY_SIZE, TABLE_OFFSET};
+use policy_core::blob::{
+    expected_tensors, write, Dtype, TensorData, TensorId, CHECKSUM_START, ENTRY_SIZE,
+    FORMAT_VERSION, TABLE_OFFSET,
+};
 use policy_core::checksum::crc32;
-use policy_core::{AlignedBuf, AttentionScore, BlobError, Config, Model, Projector};
+use policy_core::{
+    AlignedBuf, AttentionScore, BlobError, Config, Episode, Features, Model, Odometry, PolarGoal,
+    Projector,
+};
 use proptest::prelude::*;
-use test_support::{random_blob, Init};
+use test_support::{random_blob, random_frame, Init};
 
 fn small_config() -> Config {
     Config {
@@ -76,6 +82,181 @@ fn wrong_magic_and_version() {
     b[8..10].copy_from_slice(&7u16.to_le_bytes());
     reseal(&mut b);
     assert_eq!(load(&b), Err(BlobError::UnsupportedVersion(7)));
+    let err = BlobError::UnsupportedVersion(7).to_string();
+    assert!(err.contains("policy-tools quantize"), "{err}");
+}
+
+/// A version-1 blob (every tensor at its default dtype, the layout unchanged) still loads,
+/// and steps exactly as the same bytes marked version 2; version 1 knows no int8 or f32
+/// matrices.
+#[test]
+fn version_1_blobs_load_and_refuse_the_new_dtypes() {
+    let v2 = blob();
+    assert_eq!(v2[8..10], FORMAT_VERSION.to_le_bytes());
+    let mut v1 = v2.clone();
+    v1[8..10].copy_from_slice(&1u16.to_le_bytes());
+    reseal(&mut v1);
+    let (a, b) = (AlignedBuf::from_bytes(&v1), AlignedBuf::from_bytes(&v2));
+    let (m1, m2) = (
+        Model::from_bytes(a.as_bytes()).unwrap(),
+        Model::from_bytes(b.as_bytes()).unwrap(),
+    );
+    assert_eq!((m1.format_version(), m2.format_version()), (1, 2));
+    let frame = random_frame(&small_config(), 4);
+    assert_eq!(step_once(&m1, &frame), step_once(&m2, &frame));
+
+    let plan = int8_everywhere(&small_config(), 7);
+    let mut bytes = write(&small_config(), &plan).unwrap();
+    bytes[8..10].copy_from_slice(&1u16.to_le_bytes());
+    reseal(&mut bytes);
+    let err = load(&bytes).unwrap_err();
+    assert!(
+        matches!(err, BlobError::WrongDtype { found: 3, .. }),
+        "{err}"
+    );
+}
+
+/// Every weight matrix as int8 (per-row scales), the rest f32, from `seed`.
+fn int8_everywhere(config: &Config, seed: u64) -> Vec<(TensorId, TensorData)> {
+    let mut rng = test_support::Rng::new(seed);
+    expected_tensors(config)
+        .as_slice()
+        .iter()
+        .map(|s| {
+            let (rows, cols) = (s.rows, s.cols);
+            let data = match s.dtype {
+                Dtype::F16 => TensorData::I8 {
+                    rows,
+                    cols,
+                    values: (0..rows * cols)
+                        .map(|_| (rng.below(255) as i32 - 127) as i8)
+                        .collect(),
+                    scales: (0..rows)
+                        .map(|_| 0.002 + 0.01 * rng.uniform().abs())
+                        .collect(),
+                },
+                _ => TensorData::F32 {
+                    rows,
+                    cols,
+                    values: (0..rows * cols).map(|_| 0.1 * rng.uniform()).collect(),
+                },
+            };
+            (s.id, data)
+        })
+        .collect()
+}
+
+/// The same weights as int8 and as f32 holding the int8 values times their scales exactly:
+/// a step of each agrees within f32 rounding, for every projector kind (so every matrix view
+/// reads int8 rows as the spec says: values first, then the row scales).
+#[test]
+fn int8_matrices_step_as_their_dequantised_f32() {
+    use policy_core::AttentionScore::Cosine;
+    for projector in [
+        Projector::CrossAttention {
+            queries: 2,
+            heads: 2,
+        },
+        Projector::PureAttention {
+            queries: 2,
+            score: Cosine,
+        },
+        Projector::LinearPatchwise { dim: 3 },
+        Projector::Pca { components: 2 },
+        Projector::SelfAttention {
+            qk_dim: 4,
+            value_dim: 2,
+        },
+    ] {
+        let config = Config {
+            projector,
+            ..small_config()
+        };
+        let int8 = int8_everywhere(&config, 11);
+        let wide: Vec<(TensorId, TensorData)> = int8
+            .iter()
+            .map(|(id, d)| match d {
+                TensorData::I8 {
+                    rows,
+                    cols,
+                    values,
+                    scales,
+                } => (
+                    *id,
+                    TensorData::F32 {
+                        rows: *rows,
+                        cols: *cols,
+                        values: values
+                            .iter()
+                            .enumerate()
+                            .map(|(i, q)| scales[i / cols] * *q as f32)
+                            .collect(),
+                    },
+                ),
+                other => (*id, other.clone()),
+            })
+            .collect();
+        let (a, b) = (
+            AlignedBuf::from_bytes(&write(&config, &int8).unwrap()),
+            AlignedBuf::from_bytes(&write(&config, &wide).unwrap()),
+        );
+        let (mq, mw) = (
+            Model::from_bytes(a.as_bytes()).unwrap(),
+            Model::from_bytes(b.as_bytes()).unwrap(),
+        );
+        assert!(a.as_bytes().len() < b.as_bytes().len());
+        let frame = random_frame(&config, 5);
+        let (lq, lw) = (step_once(&mq, &frame), step_once(&mw, &frame));
+        for (i, (x, y)) in lq.iter().zip(&lw).enumerate() {
+            let tol = 1e-4 * (1.0 + y.abs());
+            assert!(
+                (x - y).abs() <= tol,
+                "{projector:?} logit {i}: int8 {x} f32 {y}"
+            );
+        }
+    }
+}
+
+/// The non-finite scale of an int8 row is refused, naming the tensor and the row.
+#[test]
+fn int8_scales_must_be_finite() {
+    let config = small_config();
+    let mut tensors = int8_everywhere(&config, 3);
+    for (id, d) in &mut tensors {
+        if let (TensorId::OUT_WEIGHT, TensorData::I8 { scales, .. }) = (*id, d) {
+            scales[4] = f32::INFINITY;
+        }
+    }
+    let bytes = write(&config, &tensors).unwrap();
+    let err = load(&bytes).unwrap_err();
+    assert_eq!(
+        err,
+        BlobError::NonFiniteScale {
+            tensor: TensorId::OUT_WEIGHT,
+            row: 4
+        }
+    );
+    assert!(err.to_string().contains("proj.out_weight"), "{err}");
+}
+
+/// The logits of one step from the start of an episode.
+fn step_once(model: &Model<'_>, frame: &[f32]) -> Vec<f32> {
+    let req = model.requirements();
+    let mut scratch = vec![0f32; req.scratch_f32];
+    let mut hidden = vec![0f32; req.hidden_f32];
+    let mut episode = Episode::new(model.config(), &mut hidden).unwrap();
+    episode.start(PolarGoal { r: 5.0, phi: 0.3 }).unwrap();
+    let odom = Odometry {
+        x: 0.1,
+        y: 0.0,
+        theta: 0.0,
+        v: 0.2,
+        w: 0.0,
+    };
+    let out = model
+        .step(&mut scratch, &mut episode, Features::F32(frame), &odom)
+        .unwrap();
+    out.logits().to_vec()
 }
 
 #[test]
@@ -111,11 +292,31 @@ fn wrong_shape_names_the_tensor() {
 #[test]
 fn wrong_dtype_missing_unknown_and_misaligned_tensors() {
     let mut b = blob();
-    b[entry(1) + 2] = 2; // out_weight claims f32
+    b[entry(1) + 2] = 9; // out_weight claims a dtype that does not exist
     reseal(&mut b);
     assert!(matches!(
         load(&b),
         Err(BlobError::WrongDtype {
+            tensor: TensorId::OUT_WEIGHT,
+            ..
+        })
+    ));
+    let mut b = blob();
+    b[entry(0) + 2] = 1; // the score vectors claim f16: they are f32 in every plan
+    reseal(&mut b);
+    assert!(matches!(
+        load(&b),
+        Err(BlobError::WrongDtype {
+            tensor: TensorId::SCORE_VECTORS,
+            ..
+        })
+    ));
+    let mut b = blob();
+    b[entry(1) + 2] = 2; // out_weight claims f32 (allowed) with the length of f16
+    reseal(&mut b);
+    assert!(matches!(
+        load(&b),
+        Err(BlobError::WrongLength {
             tensor: TensorId::OUT_WEIGHT,
             ..
         })

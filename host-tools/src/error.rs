@@ -62,6 +62,9 @@ pub enum ToolError {
         tensor: String,
         count: usize,
     },
+    /// A precision plan that cannot be written: each entry names a tensor and why.
+    #[error("precision plan refused: {}", .tensors.join("; "))]
+    PlanRefused { tensors: Vec<String> },
     /// Folding produced a tensor the blob layout of the config has no place for.
     #[error("blob: folded tensor {tensor} is not in the blob layout")]
     NotInBlobLayout { tensor: TensorId },

@@ -2,7 +2,7 @@
 
 use std::fmt::Write;
 
-use policy_core::blob::{expected_tensors, TensorId};
+use policy_core::blob::TensorId;
 use policy_core::{Model, Projector};
 
 /// A tensor's full name, with its GRU layer where it has one.
@@ -76,12 +76,13 @@ pub fn report(model: &Model<'_>) -> String {
         "\n{:<22} {:>5} {:>8} {:>8} {:>12}",
         "tensor", "dtype", "rows", "cols", "bytes"
     );
-    for t in expected_tensors(c).as_slice() {
+    let _ = writeln!(s, "format version {}", model.format_version());
+    for t in model.tensor_table().as_slice() {
         let _ = writeln!(
             s,
             "{:<22} {:>5} {:>8} {:>8} {:>12}",
             tensor_name(t.id),
-            format!("{:?}", t.dtype).to_lowercase(),
+            t.dtype.name(),
             t.rows,
             t.cols,
             t.bytes()

@@ -85,7 +85,8 @@ fn blob(c: &Config, set: &[(TensorId, Vec<f32>)]) -> Vec<u8> {
                     cols: s.cols,
                     values,
                 },
-                Dtype::F16 => TensorData::F16 {
+                // (No tensor's default dtype is int8.)
+                Dtype::F16 | Dtype::I8 => TensorData::F16 {
                     rows: s.rows,
                     cols: s.cols,
                     values: values.into_iter().map(f16::from_f32).collect(),

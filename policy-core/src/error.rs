@@ -121,6 +121,11 @@ pub enum BlobError {
         tensor: TensorId,
         index: usize,
     },
+    /// An int8 tensor's row scale that is Inf or NaN.
+    NonFiniteScale {
+        tensor: TensorId,
+        row: usize,
+    },
 }
 
 impl From<ConfigError> for BlobError {
@@ -140,7 +145,12 @@ impl fmt::Display for BlobError {
             }
             BlobError::BadMagic => write!(f, "not a navpolicy blob (bad magic at byte 0)"),
             BlobError::UnsupportedVersion(v) => {
-                write!(f, "blob format version {v} is not supported (expected 1)")
+                write!(
+                    f,
+                    "blob format version {v} is not supported (this reader takes versions \
+                     1 and 2): regenerate the blob from its checkpoint with \
+                     `policy-tools quantize CHECKPOINT --config CONFIG -o BLOB`"
+                )
             }
             BlobError::SizeMismatch { declared, actual } => {
                 write!(f, "blob header declares {declared} bytes but {actual} were given (truncated or padded)")
@@ -175,7 +185,9 @@ impl fmt::Display for BlobError {
             } => {
                 write!(
                     f,
-                    "tensor {tensor}: dtype code {found}, expected {expected}"
+                    "tensor {tensor}: dtype code {found} is not allowed for it (its default \
+                     is {expected}; weight matrices are 1 f16, or from format version 2 also \
+                     2 f32 or 3 int8; biases, score vectors and actions are 2 f32)"
                 )
             }
             BlobError::WrongShape {
@@ -218,6 +230,12 @@ impl fmt::Display for BlobError {
             }
             BlobError::NonFinite { tensor, index } => {
                 write!(f, "tensor {tensor}: element {index} is not finite")
+            }
+            BlobError::NonFiniteScale { tensor, row } => {
+                write!(
+                    f,
+                    "tensor {tensor}: the int8 scale of row {row} is not finite"
+                )
             }
         }
     }

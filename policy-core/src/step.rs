@@ -4,7 +4,7 @@
 //! refused step leaves it exactly as it was.
 
 use crate::blob::{GruLayer, Model};
-use crate::config::{Config, AUX_OUTPUTS, GOAL_INPUTS, MAX_ACTIONS, ODOM_INPUTS};
+use crate::config::{Config, AUX_OUTPUTS, MAX_ACTIONS};
 use crate::episode::{Episode, Odometry, StepPlan};
 use crate::error::StepError;
 use crate::kernels;
@@ -268,14 +268,7 @@ fn run_from_bottleneck(
     let layout = ScratchLayout::new(c);
     let r = layout.split(scratch);
     let out = &model.out;
-    kernels::gemv(
-        out.weight.data,
-        out.weight.rows,
-        out.weight.cols,
-        r.bottleneck,
-        out.bias,
-        r.visual,
-    );
+    out.weight.gemv(r.bottleneck, out.bias, r.visual);
     let Regions {
         visual,
         gru_in,
@@ -323,32 +316,16 @@ fn encode_inputs(model: &Model<'_>, plan: &StepPlan, out: &mut [f32]) {
     let (odom, rest) = out.split_at_mut(c.odom_dim);
     let (action, goal) = rest.split_at_mut(c.action_embed_dim);
     let m = &model.odom;
-    kernels::gemv(
-        m.weight.data,
-        c.odom_dim,
-        ODOM_INPUTS,
-        &plan.odom_input,
-        m.bias,
-        odom,
-    );
+    m.weight.gemv(&plan.odom_input, m.bias, odom);
     activate(c.activation, odom);
     // Row `num_actions` of the embedding is "no previous action".
     let row = plan
         .previous_action
         .map_or(c.num_actions, |a| a.min(c.num_actions));
-    let row = model.action_embedding.row(row);
-    for (o, v) in action.iter_mut().zip(row) {
-        *o = v.to_f32();
-    }
+    model.action_embedding.row_into(row, action);
     let m = &model.goal;
-    kernels::gemv(
-        m.weight.data,
-        c.goal_dim,
-        GOAL_INPUTS,
-        &plan.goal_input,
-        m.bias,
-        &mut goal[..c.goal_dim],
-    );
+    m.weight
+        .gemv(&plan.goal_input, m.bias, &mut goal[..c.goal_dim]);
     activate(c.activation, &mut goal[..c.goal_dim]);
 }
 
@@ -362,9 +339,9 @@ fn gru_cell(
     h_new: &mut [f32],
 ) {
     let h = h_new.len();
-    kernels::gemv(g.w_ih.data, 3 * h, g.w_ih.cols, x, g.b_ih, gi);
+    g.w_ih.gemv(x, g.b_ih, &mut gi[..3 * h]);
     match h_prev {
-        Some(prev) => kernels::gemv(g.w_hh.data, 3 * h, h, prev, g.b_hh, gh),
+        Some(prev) => g.w_hh.gemv(prev, g.b_hh, &mut gh[..3 * h]),
         // A zero hidden state (after a reset) contributes only its bias.
         None => gh.copy_from_slice(&g.b_hh[..3 * h]),
     }
@@ -397,26 +374,12 @@ fn heads(model: &Model<'_>, c: &Config, top: &[f32], reset: bool) -> Result<Step
     let mut logits = [0f32; MAX_ACTIONS];
     let a = c.num_actions;
     let p = &model.policy;
-    kernels::gemv(
-        p.weight.data,
-        a,
-        c.hidden_size,
-        top,
-        p.bias,
-        &mut logits[..a],
-    );
+    p.weight.gemv(top, p.bias, &mut logits[..a]);
     let mut aux_goal = [0f32; AUX_OUTPUTS];
-    kernels::gemv(
-        model.aux.weight.data,
-        AUX_OUTPUTS,
-        c.hidden_size,
-        top,
-        model.aux.bias,
-        &mut aux_goal,
-    );
+    model.aux.weight.gemv(top, model.aux.bias, &mut aux_goal);
     let value = model.value.map(|v| {
         let mut out = [0f32; 1];
-        kernels::gemv(v.weight.data, 1, c.hidden_size, top, v.bias, &mut out);
+        v.weight.gemv(top, v.bias, &mut out);
         out[0]
     });
     if logits[..a]

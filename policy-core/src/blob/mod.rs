@@ -11,7 +11,7 @@ mod writer;
 
 pub use reader::Model;
 pub use record::{decode_config, encode_config};
-pub(crate) use views::{GruLayer, Linear, MatF16, MatF32, Tensors};
+pub(crate) use views::{GruLayer, Linear, Mat, MatF32, Tensors};
 #[cfg(feature = "std")]
 pub use writer::{write, TensorData};
 
@@ -76,7 +76,12 @@ pub mod field {
 }
 
 pub const MAGIC: [u8; 8] = *b"NAVPOLB\0";
-pub const FORMAT_VERSION: u16 = 1;
+/// Version 2 lets every weight matrix choose its dtype (f16, f32, or int8 with per-row
+/// scales); version 1 fixed each tensor's dtype by its id and had no int8. A version-1 blob
+/// is a version-2 blob with every tensor at its default dtype, so the reader takes both.
+pub const FORMAT_VERSION: u16 = 2;
+/// The oldest format version the reader still takes.
+pub const OLDEST_READABLE_VERSION: u16 = 1;
 /// Bytes covered by the checksum start here (everything after the checksum field).
 pub const CHECKSUM_START: usize = field::CHECKSUM.end;
 pub const CONFIG_OFFSET: usize = field::CONFIG.start;
@@ -89,18 +94,57 @@ pub const TENSOR_ALIGN: usize = 64;
 pub const MAX_TENSORS: usize = 48;
 
 /// Element type of a stored tensor.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Dtype {
     F16 = 1,
     F32 = 2,
+    /// Symmetric int8 with one f32 scale per row: `w[r, c] = scale[r] * q[r, c]`. The
+    /// `rows x cols` bytes come first, zero-padded to a multiple of 4, then `rows` f32 scales.
+    I8 = 3,
 }
 
 impl Dtype {
-    pub const fn size(self) -> usize {
-        match self {
-            Dtype::F16 => 2,
-            Dtype::F32 => 4,
+    pub const fn from_u8(b: u8) -> Option<Self> {
+        match b {
+            1 => Some(Dtype::F16),
+            2 => Some(Dtype::F32),
+            3 => Some(Dtype::I8),
+            _ => None,
         }
+    }
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            Dtype::F16 => "f16",
+            Dtype::F32 => "f32",
+            Dtype::I8 => "int8",
+        }
+    }
+
+    /// Bytes of a `rows x cols` tensor stored as `self`; `None` on overflow.
+    pub const fn bytes(self, rows: usize, cols: usize) -> Option<usize> {
+        let Some(n) = rows.checked_mul(cols) else {
+            return None;
+        };
+        match self {
+            Dtype::F16 => n.checked_mul(2),
+            Dtype::F32 => n.checked_mul(4),
+            Dtype::I8 => match (n.checked_add(3), rows.checked_mul(4)) {
+                (Some(padded), Some(scales)) => (padded / 4 * 4).checked_add(scales),
+                _ => None,
+            },
+        }
+    }
+
+    /// Where the scales of an int8 tensor of `elements` values start in its bytes.
+    pub const fn i8_scales_at(elements: usize) -> usize {
+        elements.div_ceil(4) * 4
+    }
+}
+
+impl fmt::Display for Dtype {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
     }
 }
 
@@ -215,8 +259,28 @@ pub struct TensorSpec {
 }
 
 impl TensorSpec {
+    /// Bytes at the spec's dtype (the reader checked it fits a u32 before building one).
     pub const fn bytes(&self) -> usize {
-        self.rows * self.cols * self.dtype.size()
+        match self.dtype.bytes(self.rows, self.cols) {
+            Some(n) => n,
+            None => usize::MAX,
+        }
+    }
+
+    /// Whether the tensor may be stored as `dtype` in a blob of format `version`. Weight
+    /// matrices (default f16) choose f16, f32 or int8 from version 2; biases, the folded
+    /// score vectors and the action table stay f32 (small, and exact where it matters).
+    pub const fn accepts(&self, dtype: Dtype, version: u16) -> bool {
+        match (self.dtype, dtype) {
+            (Dtype::F16, Dtype::F16) | (Dtype::F32, Dtype::F32) => true,
+            (Dtype::F16, Dtype::F32 | Dtype::I8) => version >= 2,
+            _ => false,
+        }
+    }
+
+    /// The same tensor stored as `dtype`.
+    pub const fn with_dtype(self, dtype: Dtype) -> Self {
+        TensorSpec { dtype, ..self }
     }
 }
 
@@ -234,6 +298,13 @@ impl TensorList {
 
     pub fn position(&self, id: TensorId) -> Option<usize> {
         self.as_slice().iter().position(|s| s.id == id)
+    }
+
+    /// Changes the dtype of the tensor at `slot` (the reader records what the table says).
+    pub(crate) fn set_dtype(&mut self, slot: usize, dtype: Dtype) {
+        if let Some(spec) = self.items[..self.len].get_mut(slot) {
+            spec.dtype = dtype;
+        }
     }
 
     pub(crate) fn push(&mut self, id: TensorId, dtype: Dtype, rows: usize, cols: usize) {
@@ -312,16 +383,18 @@ pub const fn entry_offset(i: usize) -> usize {
     field::TABLE + ENTRY_SIZE * i
 }
 
-/// Total blob size for a config, in the canonical layout the writer produces. Checked so that
-/// a config too large for u32 offsets is an error, not a wrap.
+/// Total blob size for a config, in the canonical layout the writer produces, every tensor at
+/// its default dtype. Checked so that a config too large for u32 offsets is an error, not a
+/// wrap.
 pub fn blob_size(c: &Config) -> Option<usize> {
-    let list = expected_tensors(c);
-    let mut end = align_up(header_size(list.as_slice().len()));
-    for spec in list.as_slice() {
-        let bytes = spec
-            .rows
-            .checked_mul(spec.cols)?
-            .checked_mul(spec.dtype.size())?;
+    blob_size_of(expected_tensors(c).as_slice())
+}
+
+/// Total blob size for these tensors at their dtypes, in the writer's layout.
+pub fn blob_size_of(specs: &[TensorSpec]) -> Option<usize> {
+    let mut end = align_up(header_size(specs.len()));
+    for spec in specs {
+        let bytes = spec.dtype.bytes(spec.rows, spec.cols)?;
         end = align_up(end.checked_add(bytes)?);
     }
     (end <= u32::MAX as usize).then_some(end)

@@ -4,8 +4,8 @@
 use core::fmt;
 
 use super::table::{locate, Header};
-use super::views::{GruLayer, Linear, MatF16, MatF32, Tensors};
-use super::TensorId;
+use super::views::{GruLayer, Linear, Mat, MatF32, Tensors};
+use super::{expected_tensors, Dtype, TensorId, TensorList, MAX_TENSORS};
 use crate::config::{Config, MAX_ACTIONS, MAX_LAYERS};
 use crate::error::BlobError;
 use crate::projector::ProjectorWeights;
@@ -17,7 +17,7 @@ pub struct Model<'a> {
     pub(crate) projector: ProjectorWeights<'a>,
     pub(crate) out: Linear<'a>,
     pub(crate) odom: Linear<'a>,
-    pub(crate) action_embedding: MatF16<'a>,
+    pub(crate) action_embedding: Mat<'a>,
     pub(crate) goal: Linear<'a>,
     pub(crate) gru: [GruLayer<'a>; MAX_LAYERS],
     pub(crate) policy: Linear<'a>,
@@ -28,6 +28,10 @@ pub struct Model<'a> {
     /// so the step never compares velocities.
     stop_actions: u64,
     checksum: u32,
+    version: u16,
+    /// The stored dtype of each tensor, in [`expected_tensors`] order (48 bytes rather than
+    /// a whole table: a model sits on an MCU's stack).
+    dtypes: [Dtype; MAX_TENSORS],
     size: usize,
 }
 
@@ -37,18 +41,22 @@ impl<'a> Model<'a> {
     /// panics, whatever the bytes.
     pub fn from_bytes(bytes: &'a [u8]) -> Result<Self, BlobError> {
         let header = Header::parse(bytes)?;
-        let tensors = locate(bytes, &header.config)?;
+        let tensors = locate(bytes, &header)?;
         Self::from_tensors(header, &tensors, bytes.len())
     }
 
     /// The typed views of the located tensors.
     fn from_tensors(header: Header, t: &Tensors<'a>, size: usize) -> Result<Self, BlobError> {
         let config = header.config;
+        let mut dtypes = [Dtype::F32; MAX_TENSORS];
+        for (d, spec) in dtypes.iter_mut().zip(t.list().as_slice()) {
+            *d = spec.dtype;
+        }
         let mut gru = [GruLayer::EMPTY; MAX_LAYERS];
         for (layer, g) in gru.iter_mut().enumerate().take(config.num_layers) {
             *g = GruLayer {
-                w_ih: t.mat_f16(TensorId::gru_w_ih(layer))?,
-                w_hh: t.mat_f16(TensorId::gru_w_hh(layer))?,
+                w_ih: t.mat(TensorId::gru_w_ih(layer))?,
+                w_hh: t.mat(TensorId::gru_w_hh(layer))?,
                 b_ih: t.bias(TensorId::gru_b_ih(layer))?,
                 b_hh: t.bias(TensorId::gru_b_hh(layer))?,
             };
@@ -64,7 +72,7 @@ impl<'a> Model<'a> {
             projector: config.projector.weights(t)?,
             out: t.linear(TensorId::OUT_WEIGHT, TensorId::OUT_BIAS)?,
             odom: t.linear(TensorId::ODOM_WEIGHT, TensorId::ODOM_BIAS)?,
-            action_embedding: t.mat_f16(TensorId::ACTION_EMBEDDING)?,
+            action_embedding: t.mat(TensorId::ACTION_EMBEDDING)?,
             goal: t.linear(TensorId::GOAL_WEIGHT, TensorId::GOAL_BIAS)?,
             gru,
             policy: t.linear(TensorId::POLICY_WEIGHT, TensorId::POLICY_BIAS)?,
@@ -73,6 +81,8 @@ impl<'a> Model<'a> {
             stop_actions: stop_actions(&actions),
             actions,
             checksum: header.checksum,
+            version: header.version,
+            dtypes,
             size,
         })
     }
@@ -84,6 +94,20 @@ impl<'a> Model<'a> {
     /// The blob's CRC-32, as stored (and verified) in its header.
     pub fn checksum(&self) -> u32 {
         self.checksum
+    }
+
+    /// The blob's format version (1 or 2).
+    pub fn format_version(&self) -> u16 {
+        self.version
+    }
+
+    /// Every tensor with its shape and stored dtype, in blob order.
+    pub fn tensor_table(&self) -> TensorList {
+        let mut table = expected_tensors(&self.config);
+        for (slot, d) in self.dtypes.iter().enumerate().take(table.as_slice().len()) {
+            table.set_dtype(slot, *d);
+        }
+        table
     }
 
     /// Bytes of the blob (what flash must hold).
@@ -144,7 +168,7 @@ mod tests {
     use std::vec::Vec;
 
     use super::*;
-    use crate::blob::{expected_tensors, write, Dtype, TensorData};
+    use crate::blob::{write, TensorData};
     use crate::config::{AttentionScore, Projector};
 
     /// A small PAP blob whose action table is `actions`, every weight 0.01; 4-aligned.
@@ -184,6 +208,7 @@ mod tests {
                         cols,
                         values: std::vec![0.01; n],
                     },
+                    (_, Dtype::I8) => unreachable!("no default dtype is int8"),
                 };
                 (s.id, data)
             })

@@ -8,7 +8,7 @@ use super::views::Tensors;
 use super::{
     decode_config, entry_offset, expected_tensors, header_size, read_u16, read_u32, Dtype,
     TensorId, TensorSpec, CHECKSUM_START, CONFIG_SIZE, FORMAT_VERSION, MAGIC, MAX_TENSORS,
-    TENSOR_ALIGN,
+    OLDEST_READABLE_VERSION, TENSOR_ALIGN,
 };
 use crate::checksum::crc32;
 use crate::config::Config;
@@ -18,6 +18,7 @@ use crate::error::BlobError;
 pub(super) struct Header {
     pub config: Config,
     pub checksum: u32,
+    pub version: u16,
 }
 
 impl Header {
@@ -37,7 +38,7 @@ impl Header {
             return Err(BlobError::BadMagic);
         }
         let version = read_u16(bytes, field::VERSION);
-        if version != FORMAT_VERSION {
+        if !(OLDEST_READABLE_VERSION..=FORMAT_VERSION).contains(&version) {
             return Err(BlobError::UnsupportedVersion(version));
         }
         let declared = read_u32(bytes, field::TOTAL_SIZE);
@@ -60,6 +61,7 @@ impl Header {
         Ok(Header {
             config: decode_config(&record)?,
             checksum: stored,
+            version,
         })
     }
 }
@@ -94,22 +96,27 @@ impl Entry {
         })
     }
 
-    /// Checks the entry against its spec and returns the tensor's bytes; `prev_end` is where
-    /// the previous tensor (or the header) ended.
+    /// Checks the entry against its spec (at the default dtype) and returns the spec at the
+    /// stored dtype and the tensor's bytes; `prev_end` is where the previous tensor (or the
+    /// header) ended.
     fn check<'a>(
         &self,
         spec: &TensorSpec,
+        version: u16,
         bytes: &'a [u8],
         prev_end: usize,
-    ) -> Result<&'a [u8], BlobError> {
+    ) -> Result<(TensorSpec, &'a [u8]), BlobError> {
         let id = self.id;
-        if self.dtype != spec.dtype as u8 {
-            return Err(BlobError::WrongDtype {
-                tensor: id,
-                expected: spec.dtype as u8,
-                found: self.dtype,
-            });
-        }
+        let spec = match Dtype::from_u8(self.dtype) {
+            Some(d) if spec.accepts(d, version) => spec.with_dtype(d),
+            _ => {
+                return Err(BlobError::WrongDtype {
+                    tensor: id,
+                    expected: spec.dtype as u8,
+                    found: self.dtype,
+                })
+            }
+        };
         if (self.rows, self.cols) != (spec.rows, spec.cols) {
             return Err(BlobError::WrongShape {
                 tensor: id,
@@ -134,7 +141,7 @@ impl Entry {
             return Err(BlobError::Overlap { tensor: id });
         }
         match self.offset.checked_add(self.len) {
-            Some(end) if end <= bytes.len() => Ok(&bytes[self.offset..end]),
+            Some(end) if end <= bytes.len() => Ok((spec, &bytes[self.offset..end])),
             _ => Err(BlobError::OutOfBounds {
                 tensor: id,
                 end: self.offset.saturating_add(self.len),
@@ -146,9 +153,10 @@ impl Entry {
 
 /// Reads the tensor table: every tensor `config` implies exactly once, each checked against
 /// its spec and for finite values.
-pub(super) fn locate<'a>(bytes: &'a [u8], config: &Config) -> Result<Tensors<'a>, BlobError> {
-    let expected = expected_tensors(config);
-    let specs = expected.as_slice();
+pub(super) fn locate<'a>(bytes: &'a [u8], head: &Header) -> Result<Tensors<'a>, BlobError> {
+    let mut expected = expected_tensors(&head.config);
+    let defaults = expected;
+    let specs = defaults.as_slice();
     let count = read_u32(bytes, field::TENSOR_COUNT);
     if count > MAX_TENSORS {
         return Err(BlobError::BadHeaderSize {
@@ -182,14 +190,15 @@ pub(super) fn locate<'a>(bytes: &'a [u8], config: &Config) -> Result<Tensors<'a>
             return Err(BlobError::DuplicateTensor(e.id));
         }
         seen |= 1 << slot;
-        let tensor = e.check(&specs[slot], bytes, prev_end)?;
+        let (stored, tensor) = e.check(&specs[slot], head.version, bytes, prev_end)?;
+        expected.set_dtype(slot, stored.dtype);
         prev_end = e.offset + e.len;
         found[slot] = tensor;
     }
     if let Some(missing) = specs.iter().enumerate().find(|(i, _)| seen & (1 << i) == 0) {
         return Err(BlobError::MissingTensor(missing.1.id));
     }
-    for (spec, bytes) in specs.iter().zip(&found) {
+    for (spec, bytes) in expected.as_slice().iter().zip(&found) {
         check_finite(spec, bytes)?;
     }
     Ok(Tensors::new(expected, found))
@@ -202,6 +211,20 @@ fn check_finite(spec: &TensorSpec, bytes: &[u8]) -> Result<(), BlobError> {
         Dtype::F32 => bytes
             .chunks_exact(4)
             .position(|c| !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite()),
+        // Int8 values are always finite; each row's scale must be finite too.
+        Dtype::I8 => {
+            let at = Dtype::i8_scales_at(spec.rows * spec.cols).min(bytes.len());
+            let bad_row = bytes[at..]
+                .chunks_exact(4)
+                .position(|c| !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite());
+            if let Some(row) = bad_row {
+                return Err(BlobError::NonFiniteScale {
+                    tensor: spec.id,
+                    row,
+                });
+            }
+            None
+        }
     };
     match bad {
         Some(index) => Err(BlobError::NonFinite {

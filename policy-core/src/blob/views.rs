@@ -5,6 +5,7 @@ use half::f16;
 
 use super::{Dtype, TensorId, TensorList, TensorSpec, MAX_TENSORS};
 use crate::error::BlobError;
+use crate::kernels;
 
 /// A row-major f16 matrix borrowed from the blob.
 #[derive(Clone, Copy, Debug)]
@@ -49,25 +50,121 @@ impl<'a> MatF32<'a> {
     }
 }
 
+/// A row-major int8 matrix with one f32 scale per row, borrowed from the blob.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct MatI8<'a> {
+    pub data: &'a [i8],
+    pub scales: &'a [f32],
+    pub rows: usize,
+    pub cols: usize,
+}
+
+/// A weight matrix at the dtype its blob chose. The match costs one branch per product, not
+/// per element, so the f16 path keeps its speed.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Mat<'a> {
+    F16(MatF16<'a>),
+    F32(MatF32<'a>),
+    I8(MatI8<'a>),
+}
+
+impl<'a> Mat<'a> {
+    pub const EMPTY: Self = Mat::F16(MatF16::EMPTY);
+
+    pub fn rows(&self) -> usize {
+        match self {
+            Mat::F16(m) => m.rows,
+            Mat::F32(m) => m.rows,
+            Mat::I8(m) => m.rows,
+        }
+    }
+
+    pub fn cols(&self) -> usize {
+        match self {
+            Mat::F16(m) => m.cols,
+            Mat::F32(m) => m.cols,
+            Mat::I8(m) => m.cols,
+        }
+    }
+
+    /// Rows `start..start + n` as a matrix of their own (in range: the caller's shapes come
+    /// from the validated config).
+    pub fn rows_slice(&self, start: usize, n: usize) -> Mat<'a> {
+        match *self {
+            Mat::F16(m) => Mat::F16(m.rows_slice(start, n)),
+            Mat::F32(m) => Mat::F32(MatF32 {
+                data: &m.data[start * m.cols..(start + n) * m.cols],
+                rows: n,
+                cols: m.cols,
+            }),
+            Mat::I8(m) => Mat::I8(MatI8 {
+                data: &m.data[start * m.cols..(start + n) * m.cols],
+                scales: &m.scales[start..start + n],
+                rows: n,
+                cols: m.cols,
+            }),
+        }
+    }
+
+    /// Row `r` widened to f32 into `out` (as far as both reach).
+    pub fn row_into(&self, r: usize, out: &mut [f32]) {
+        match self {
+            Mat::F16(m) => out
+                .iter_mut()
+                .zip(m.row(r))
+                .for_each(|(o, v)| *o = v.to_f32()),
+            Mat::F32(m) => out.iter_mut().zip(m.row(r)).for_each(|(o, v)| *o = *v),
+            Mat::I8(m) => {
+                let s = m.scales[r];
+                let row = &m.data[r * m.cols..(r + 1) * m.cols];
+                out.iter_mut()
+                    .zip(row)
+                    .for_each(|(o, &q)| *o = s * q as f32);
+            }
+        }
+    }
+
+    /// `y = W x + bias` (an empty `bias` means zero).
+    #[inline]
+    pub fn gemv(&self, x: &[f32], bias: &[f32], y: &mut [f32]) {
+        match self {
+            Mat::F16(m) => kernels::gemv(m.data, m.rows, m.cols, x, bias, y),
+            Mat::F32(m) => kernels::gemv_f32(m.data, m.rows, m.cols, x, bias, y),
+            Mat::I8(m) => kernels::gemv_i8(m.data, m.scales, m.rows, m.cols, x, bias, y),
+        }
+    }
+
+    /// `y[v * ldy + r] = bias[r] + W_r . x_v` for the `n` vectors laid one after the other in
+    /// `x`.
+    #[inline]
+    pub fn gemm(&self, x: &[f32], n: usize, bias: &[f32], y: &mut [f32], ldy: usize) {
+        match self {
+            Mat::F16(m) => kernels::gemm(m.data, m.rows, m.cols, x, n, bias, y, ldy),
+            Mat::F32(m) => kernels::gemm_f32(m.data, m.rows, m.cols, x, n, bias, y, ldy),
+            Mat::I8(m) => kernels::gemm_i8(m.data, m.scales, m.rows, m.cols, x, n, bias, y, ldy),
+        }
+    }
+}
+
 /// `y = W x + b`.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Linear<'a> {
-    pub weight: MatF16<'a>,
+    pub weight: Mat<'a>,
     pub bias: &'a [f32],
 }
 
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct GruLayer<'a> {
-    pub w_ih: MatF16<'a>,
-    pub w_hh: MatF16<'a>,
+    pub w_ih: Mat<'a>,
+    pub w_hh: Mat<'a>,
     pub b_ih: &'a [f32],
     pub b_hh: &'a [f32],
 }
 
 impl GruLayer<'_> {
     pub const EMPTY: Self = GruLayer {
-        w_ih: MatF16::EMPTY,
-        w_hh: MatF16::EMPTY,
+        w_ih: Mat::EMPTY,
+        w_hh: Mat::EMPTY,
         b_ih: &[],
         b_hh: &[],
     };
@@ -86,6 +183,11 @@ impl<'a> Tensors<'a> {
         Tensors { expected, bytes }
     }
 
+    /// The tensors at their stored dtypes.
+    pub fn list(&self) -> TensorList {
+        self.expected
+    }
+
     fn get(&self, id: TensorId, dtype: Dtype) -> Result<(TensorSpec, &'a [u8]), BlobError> {
         let slot = self
             .expected
@@ -102,7 +204,7 @@ impl<'a> Tensors<'a> {
         Ok((spec, self.bytes[slot]))
     }
 
-    pub fn mat_f16(&self, id: TensorId) -> Result<MatF16<'a>, BlobError> {
+    fn mat_f16(&self, id: TensorId) -> Result<MatF16<'a>, BlobError> {
         let (spec, bytes) = self.get(id, Dtype::F16)?;
         // Alignment was checked (4-aligned base, 64-aligned offsets), so the cast cannot fail;
         // the error path only guards against a bug, it is not reachable from input.
@@ -112,6 +214,39 @@ impl<'a> Tensors<'a> {
             data,
             rows: spec.rows,
             cols: spec.cols,
+        })
+    }
+
+    fn mat_i8(&self, id: TensorId) -> Result<MatI8<'a>, BlobError> {
+        let (spec, bytes) = self.get(id, Dtype::I8)?;
+        let n = spec.rows * spec.cols;
+        let at = Dtype::i8_scales_at(n);
+        let (values, scales) = (bytes.get(..n), bytes.get(at..));
+        let (Some(values), Some(scales)) = (values, scales) else {
+            return Err(BlobError::WrongLength {
+                tensor: id,
+                expected: spec.bytes(),
+                found: bytes.len(),
+            });
+        };
+        Ok(MatI8 {
+            data: bytemuck::cast_slice(values),
+            scales: bytemuck::try_cast_slice(scales).map_err(|_| BlobError::MisalignedBase)?,
+            rows: spec.rows,
+            cols: spec.cols,
+        })
+    }
+
+    /// A weight matrix at whatever dtype the blob stores it.
+    pub fn mat(&self, id: TensorId) -> Result<Mat<'a>, BlobError> {
+        let slot = self
+            .expected
+            .position(id)
+            .ok_or(BlobError::MissingTensor(id))?;
+        Ok(match self.expected.as_slice()[slot].dtype {
+            Dtype::F16 => Mat::F16(self.mat_f16(id)?),
+            Dtype::F32 => Mat::F32(self.mat_f32(id)?),
+            Dtype::I8 => Mat::I8(self.mat_i8(id)?),
         })
     }
 
@@ -132,7 +267,7 @@ impl<'a> Tensors<'a> {
 
     pub fn linear(&self, weight: TensorId, bias: TensorId) -> Result<Linear<'a>, BlobError> {
         Ok(Linear {
-            weight: self.mat_f16(weight)?,
+            weight: self.mat(weight)?,
             bias: self.bias(bias)?,
         })
     }

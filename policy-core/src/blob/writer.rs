@@ -8,8 +8,8 @@ use half::f16;
 
 use super::field::{self, entry};
 use super::{
-    align_up, encode_config, entry_offset, expected_tensors, header_size, put, Dtype, TensorId,
-    CHECKSUM_START, FORMAT_VERSION, MAGIC,
+    align_up, blob_size_of, encode_config, entry_offset, expected_tensors, header_size, put, Dtype,
+    TensorId, CHECKSUM_START, FORMAT_VERSION, MAGIC,
 };
 use crate::checksum::crc32;
 use crate::config::Config;
@@ -28,6 +28,13 @@ pub enum TensorData {
         cols: usize,
         values: Vec<f32>,
     },
+    /// `w[r, c] = scales[r] * values[r * cols + c]`.
+    I8 {
+        rows: usize,
+        cols: usize,
+        values: Vec<i8>,
+        scales: Vec<f32>,
+    },
 }
 
 impl TensorData {
@@ -35,32 +42,49 @@ impl TensorData {
         match self {
             TensorData::F16 { .. } => Dtype::F16,
             TensorData::F32 { .. } => Dtype::F32,
+            TensorData::I8 { .. } => Dtype::I8,
         }
     }
 
     fn shape(&self) -> (usize, usize) {
         match self {
-            TensorData::F16 { rows, cols, .. } | TensorData::F32 { rows, cols, .. } => {
-                (*rows, *cols)
-            }
+            TensorData::F16 { rows, cols, .. }
+            | TensorData::F32 { rows, cols, .. }
+            | TensorData::I8 { rows, cols, .. } => (*rows, *cols),
         }
     }
 
-    fn len(&self) -> usize {
+    /// Whether the values (and, for int8, the scales) fill the shape.
+    fn fills_shape(&self) -> bool {
+        let (rows, cols) = self.shape();
+        let n = rows * cols;
         match self {
-            TensorData::F16 { values, .. } => values.len(),
-            TensorData::F32 { values, .. } => values.len(),
+            TensorData::F16 { values, .. } => values.len() == n,
+            TensorData::F32 { values, .. } => values.len() == n,
+            TensorData::I8 { values, scales, .. } => values.len() == n && scales.len() == rows,
+        }
+    }
+
+    /// Bytes the values given take at the tensor's dtype (what a wrong-length error reports).
+    fn given_bytes(&self) -> usize {
+        match self {
+            TensorData::F16 { values, .. } => 2 * values.len(),
+            TensorData::F32 { values, .. } => 4 * values.len(),
+            TensorData::I8 { values, scales, .. } => {
+                Dtype::i8_scales_at(values.len()) + 4 * scales.len()
+            }
         }
     }
 }
 
 /// Serialises `tensors` for `config`. Every tensor the config implies must be given exactly
-/// once with its dtype and shape; the errors name the offending tensor.
+/// once with its shape, at a dtype its spec accepts (weight matrices: f16, f32 or int8; the
+/// rest f32); the errors name the offending tensor.
 pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<u8>, BlobError> {
     config.validate()?;
-    let total = super::blob_size(config).ok_or(BlobError::Config(ConfigError::TooLarge))?;
-    let expected = expected_tensors(config);
-    let expected = expected.as_slice();
+    let mut stored = expected_tensors(config);
+    let defaults = stored;
+    let expected = defaults.as_slice();
     for (id, _) in tensors {
         if !expected.iter().any(|s| s.id == *id) {
             return Err(BlobError::UnknownTensor { id: id.0 });
@@ -69,23 +93,14 @@ pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<
             return Err(BlobError::DuplicateTensor(*id));
         }
     }
-    let mut out = std::vec![0u8; total];
-    let header = header_size(expected.len());
-    put(&mut out, field::MAGIC, &MAGIC);
-    put(&mut out, field::VERSION, &FORMAT_VERSION.to_le_bytes());
-    put(&mut out, field::HEADER_SIZE, &(header as u16).to_le_bytes());
-    put(&mut out, field::TOTAL_SIZE, &(total as u32).to_le_bytes());
-    put(&mut out, field::CONFIG, &encode_config(config));
-    let count = expected.len() as u32;
-    put(&mut out, field::TENSOR_COUNT, &count.to_le_bytes());
-    let mut offset = align_up(header);
-    for (i, spec) in expected.iter().enumerate() {
+    let mut chosen = Vec::with_capacity(expected.len());
+    for (slot, spec) in expected.iter().enumerate() {
         let data = tensors
             .iter()
             .find(|(id, _)| *id == spec.id)
             .map(|(_, d)| d)
             .ok_or(BlobError::MissingTensor(spec.id))?;
-        if data.dtype() != spec.dtype {
+        if !spec.accepts(data.dtype(), FORMAT_VERSION) {
             return Err(BlobError::WrongDtype {
                 tensor: spec.id,
                 expected: spec.dtype as u8,
@@ -99,14 +114,29 @@ pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<
                 found: data.shape(),
             });
         }
-        if data.len() != spec.rows * spec.cols {
-            let size = spec.dtype.size();
+        let spec = spec.with_dtype(data.dtype());
+        if !data.fills_shape() {
             return Err(BlobError::WrongLength {
                 tensor: spec.id,
                 expected: spec.bytes(),
-                found: data.len() * size,
+                found: data.given_bytes(),
             });
         }
+        stored.set_dtype(slot, spec.dtype);
+        chosen.push((spec, data));
+    }
+    let total = blob_size_of(stored.as_slice()).ok_or(BlobError::Config(ConfigError::TooLarge))?;
+    let mut out = std::vec![0u8; total];
+    let header = header_size(expected.len());
+    put(&mut out, field::MAGIC, &MAGIC);
+    put(&mut out, field::VERSION, &FORMAT_VERSION.to_le_bytes());
+    put(&mut out, field::HEADER_SIZE, &(header as u16).to_le_bytes());
+    put(&mut out, field::TOTAL_SIZE, &(total as u32).to_le_bytes());
+    put(&mut out, field::CONFIG, &encode_config(config));
+    let count = expected.len() as u32;
+    put(&mut out, field::TENSOR_COUNT, &count.to_le_bytes());
+    let mut offset = align_up(header);
+    for (i, (spec, data)) in chosen.iter().enumerate() {
         let at = entry_offset(i);
         let range = |r: core::ops::Range<usize>| at + r.start..at + r.end;
         put(&mut out, range(entry::ID), &spec.id.0.to_le_bytes());
@@ -137,6 +167,15 @@ pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<
             }
             TensorData::F32 { values, .. } => {
                 for (chunk, v) in dst.chunks_exact_mut(4).zip(values) {
+                    chunk.copy_from_slice(&v.to_le_bytes());
+                }
+            }
+            TensorData::I8 { values, scales, .. } => {
+                let (q, s) = dst.split_at_mut(Dtype::i8_scales_at(values.len()));
+                for (b, v) in q.iter_mut().zip(values) {
+                    *b = *v as u8;
+                }
+                for (chunk, v) in s.chunks_exact_mut(4).zip(scales) {
                     chunk.copy_from_slice(&v.to_le_bytes());
                 }
             }

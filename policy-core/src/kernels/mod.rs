@@ -11,17 +11,22 @@ pub(crate) mod exp;
 mod gemm_x86;
 #[cfg(target_arch = "x86_64")]
 mod gemv_x86;
+pub(crate) mod int8_portable;
+#[cfg(target_arch = "x86_64")]
+mod int8_x86;
 #[cfg(target_arch = "x86_64")]
 mod pool_x86;
 pub(crate) mod portable;
 #[cfg(test)]
 mod tests;
+mod wide;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod x86;
 
 use half::f16;
 
 pub use exp::{exp_shifted, sigmoid_in_place, tanh_in_place};
+pub use wide::{gemm_f32, gemv_f32};
 
 /// Which implementation the dispatching kernels use.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -149,4 +154,46 @@ pub fn all_finite(v: &[f32]) -> bool {
         return x86::all_finite(v);
     }
     portable::all_finite(v)
+}
+
+/// `y[r] = bias[r] + scales[r] * sum_c q[r, c] x[c]` for a `rows x cols` int8 matrix with
+/// per-row scales (f32 activations and accumulation). An empty `bias` means zero.
+#[inline]
+pub fn gemv_i8(
+    q: &[i8],
+    scales: &[f32],
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if x86::available() {
+        // SAFETY: the features were detected.
+        return unsafe { int8_x86::gemv_i8(q, scales, rows, cols, x, bias, y) };
+    }
+    int8_portable::gemv_i8(q, scales, rows, cols, x, bias, y)
+}
+
+/// [`gemv_i8`] against `n` vectors at once: `y[v * ldy + r] = bias[r] + scales[r] q_r . x_v`.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn gemm_i8(
+    q: &[i8],
+    scales: &[f32],
+    rows: usize,
+    cols: usize,
+    x: &[f32],
+    n: usize,
+    bias: &[f32],
+    y: &mut [f32],
+    ldy: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if x86::available() {
+        // SAFETY: the features were detected.
+        return unsafe { int8_x86::gemm_i8(q, scales, rows, cols, x, n, bias, y, ldy) };
+    }
+    int8_portable::gemm_i8(q, scales, rows, cols, x, n, bias, y, ldy)
 }

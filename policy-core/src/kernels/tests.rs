@@ -17,7 +17,7 @@ use std::{println, vec};
 
 use half::f16;
 
-use super::portable;
+use super::{int8_portable, portable};
 use crate::kernels;
 use test_support::Rng;
 
@@ -400,6 +400,132 @@ fn all_finite_finds_every_bad_value() {
                     "portable, len {len}: {bad} at {at}"
                 );
             }
+        }
+    }
+}
+
+/// Int8 rows: each value anywhere in [-127, 127], now and then the extremes.
+fn int8_matrix(rng: &mut Rng, rows: usize, cols: usize) -> (Vec<i8>, Vec<f32>) {
+    let q = (0..rows * cols)
+        .map(|_| match rng.below(8) {
+            0 => 127,
+            1 => -127,
+            _ => (rng.below(255) as i32 - 127) as i8,
+        })
+        .collect();
+    let scales = (0..rows).map(|_| rng.uniform().abs() * 1e-2).collect();
+    (q, scales)
+}
+
+/// Both paths widen every int8 exactly and round each product `q * x` at most once, then
+/// differ in the association of the sum: at most `2 (n + 1) u sum |q x|` apart before the
+/// scale (as for f16), which then multiplies both sums alike (one more rounding each), plus
+/// the bias's addition: the bound below is that, on `|s| sum |q x| + |bias|`.
+fn check_int8(rng: &mut Rng, rows: usize, cols: usize, n: usize) {
+    let (q, scales) = int8_matrix(rng, rows, cols);
+    let x: Vec<f32> = (0..n * cols).map(|_| rng.uniform() * 2.0).collect();
+    let bias: Vec<f32> = (0..rows).map(|_| rng.uniform()).collect();
+    let (mut fast, mut slow) = (vec![f32::NAN; n * rows], vec![f32::NAN; n * rows]);
+    if n == 1 {
+        kernels::gemv_i8(&q, &scales, rows, cols, &x, &bias, &mut fast);
+        int8_portable::gemv_i8(&q, &scales, rows, cols, &x, &bias, &mut slow);
+    } else {
+        kernels::gemm_i8(&q, &scales, rows, cols, &x, n, &bias, &mut fast, rows);
+        int8_portable::gemm_i8(&q, &scales, rows, cols, &x, n, &bias, &mut slow, rows);
+    }
+    for v in 0..n {
+        for r in 0..rows {
+            let row = &q[r * cols..(r + 1) * cols];
+            let xv = &x[v * cols..(v + 1) * cols];
+            let mag: f32 = row.iter().zip(xv).map(|(a, b)| (*a as f32 * b).abs()).sum();
+            let scale = scales[r] * mag + bias[r].abs();
+            let (f, s) = (fast[v * rows + r], slow[v * rows + r]);
+            assert!(
+                close(f, s, cols + 3, scale),
+                "int8 {rows}x{cols} n={n} row {r} vector {v}: fast {f} portable {s}"
+            );
+            // The result is the scaled int8 product: against f64, within the same bound.
+            let exact = scales[r] as f64
+                * row
+                    .iter()
+                    .zip(xv)
+                    .map(|(a, b)| *a as f64 * *b as f64)
+                    .sum::<f64>()
+                + bias[r] as f64;
+            assert!(
+                close(s, exact as f32, cols + 3, scale),
+                "int8 {rows}x{cols} row {r}: portable {s} exact {exact}"
+            );
+        }
+    }
+}
+
+#[test]
+fn int8_gemv_matches_portable_and_f64() {
+    let mut rng = Rng::new(11);
+    for _ in 0..200 {
+        let rows = 1 + rng.below(40);
+        let cols = 1 + rng.below(300);
+        check_int8(&mut rng, rows, cols, 1);
+    }
+    for (rows, cols) in [(3072, 1184), (1024, 3072), (3, 4097)] {
+        check_int8(&mut rng, rows, cols, 1);
+    }
+}
+
+#[test]
+fn int8_gemm_matches_portable_and_gemv() {
+    let mut rng = Rng::new(12);
+    for _ in 0..100 {
+        let rows = 1 + rng.below(20);
+        let cols = 1 + rng.below(200);
+        let n = 2 + rng.below(7);
+        check_int8(&mut rng, rows, cols, n);
+    }
+    // Each column of the GEMM is that vector's GEMV (same kernel family, same association).
+    let (rows, cols, n) = (9, 77, 5);
+    let (q, scales) = int8_matrix(&mut rng, rows, cols);
+    let x: Vec<f32> = (0..n * cols).map(|_| rng.uniform()).collect();
+    let mut y = vec![0.0; n * rows];
+    int8_portable::gemm_i8(&q, &scales, rows, cols, &x, n, &[], &mut y, rows);
+    for v in 0..n {
+        let mut one = vec![0.0; rows];
+        int8_portable::gemv_i8(&q, &scales, rows, cols, &x[v * cols..], &[], &mut one);
+        assert_eq!(&y[v * rows..(v + 1) * rows], &one[..], "vector {v}");
+    }
+}
+
+#[test]
+fn int8_kernels_clamp_to_short_buffers() {
+    let mut rng = Rng::new(13);
+    let (q, scales) = int8_matrix(&mut rng, 8, 40);
+    let x = vec![1.0; 40];
+    // Fewer outputs than rows, and a matrix shorter than its shape: no panic, no write past.
+    let mut y = vec![0.0; 3];
+    kernels::gemv_i8(&q, &scales, 8, 40, &x, &[], &mut y);
+    let mut y = vec![7.0; 8];
+    kernels::gemv_i8(&q[..100], &scales, 8, 40, &x, &[], &mut y);
+    let mut y = vec![0.0; 5];
+    kernels::gemm_i8(&q, &scales, 8, 40, &x, 1, &[], &mut y, 8);
+}
+
+#[test]
+fn f32_weight_products_match_f64() {
+    let mut rng = Rng::new(14);
+    let (rows, cols, n) = (7, 131, 3);
+    let w: Vec<f32> = (0..rows * cols).map(|_| rng.uniform()).collect();
+    let x: Vec<f32> = (0..n * cols).map(|_| rng.uniform()).collect();
+    let bias: Vec<f32> = (0..rows).map(|_| rng.uniform()).collect();
+    let mut y = vec![0.0; n * rows];
+    kernels::gemm_f32(&w, rows, cols, &x, n, &bias, &mut y, rows);
+    for v in 0..n {
+        let mut one = vec![0.0; rows];
+        kernels::gemv_f32(&w, rows, cols, &x[v * cols..], &bias, &mut one);
+        assert_eq!(&y[v * rows..(v + 1) * rows], &one[..]);
+        for r in 0..rows {
+            let (exact, mag) = dot64(&w[r * cols..(r + 1) * cols], &x[v * cols..(v + 1) * cols]);
+            let bound = 2.0 * (cols + 1) as f64 * f32::EPSILON as f64 * (mag + 1.0);
+            assert!((one[r] as f64 - exact - bias[r] as f64).abs() <= bound);
         }
     }
 }

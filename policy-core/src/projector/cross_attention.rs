@@ -14,7 +14,7 @@
 use core::fmt;
 
 use super::{check_readouts, Kind, KindRecord, ProjectorWeights, Stream};
-use crate::blob::{Dtype, MatF16, MatF32, TensorId, TensorList, Tensors};
+use crate::blob::{Dtype, Mat, MatF32, TensorId, TensorList, Tensors};
 use crate::config::{Config, Projector, MAX_HEADS};
 use crate::error::{BlobError, ConfigError};
 use crate::kernels;
@@ -96,7 +96,7 @@ impl Kind for CrossAttention {
             queries: self.queries,
             heads: self.heads,
             scores: t.mat_f32(TensorId::SCORE_VECTORS)?,
-            value: t.mat_f16(TensorId::VALUE_WEIGHT)?,
+            value: t.mat(TensorId::VALUE_WEIGHT)?,
         }))
     }
 
@@ -115,7 +115,7 @@ pub(crate) struct Weights<'a> {
     pub queries: usize,
     pub heads: usize,
     pub scores: MatF32<'a>,
-    pub value: MatF16<'a>,
+    pub value: Mat<'a>,
 }
 
 /// Work layout: `max[R] | sum[R] | score[R * BLOCK] | pooled[R * E]`, R = queries x heads,
@@ -164,7 +164,7 @@ impl Stream for Weights<'_> {
         for h in 0..heads {
             let block = self.value.rows_slice(h * hd, hd);
             let g = &pooled[h * k * e..(h + 1) * k * e];
-            kernels::gemm(block.data, hd, e, g, k, &[], &mut bottleneck[h * hd..], e);
+            block.gemm(g, k, &[], &mut bottleneck[h * hd..], e);
         }
     }
 }

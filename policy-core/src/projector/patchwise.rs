@@ -6,7 +6,6 @@ use super::{ProjectorWeights, Stream};
 use crate::blob::{Linear, TensorId, Tensors};
 use crate::config::Config;
 use crate::error::BlobError;
-use crate::kernels;
 
 /// The per-token map.
 #[derive(Clone, Copy, Debug)]
@@ -33,13 +32,13 @@ impl Stream for Weights<'_> {
         _: &mut [f32],
     ) {
         let reduce = &self.reduce;
-        let (d, e) = (reduce.weight.rows, reduce.weight.cols);
+        let (d, e) = (reduce.weight.rows(), reduce.weight.cols());
         if e == 0 {
             return;
         }
         let n = tokens.len() / e;
         let out = &mut bottleneck[index * d..(index + n) * d];
-        kernels::gemm(reduce.weight.data, d, e, tokens, n, reduce.bias, out, d);
+        reduce.weight.gemm(tokens, n, reduce.bias, out, d);
     }
 
     /// Every token's values are final as soon as it is in.

@@ -138,7 +138,7 @@ impl Stream for Weights<'_> {
         let (q, k, v, _) = split(self, c.tokens, work);
         for (m, out, width) in [(&self.query, q, d), (&self.key, k, d), (&self.value, v, dv)] {
             let out = &mut out[index * width..(index + n) * width];
-            kernels::gemm(m.weight.data, width, e, tokens, n, m.bias, out, width);
+            m.weight.gemm(tokens, n, m.bias, out, width);
         }
     }
 
