@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use host_tools::model_config::ModelSpec;
-use host_tools::quantize::quantize;
+use host_tools::quantize::{quantize, quantize_with, Plan, Precision};
 use host_tools::trace::{Trace, TraceDims};
 use host_tools::trainer_checkpoint::Checkpoint;
 use host_tools::verify::{self, Tolerances};
@@ -112,4 +112,43 @@ fn checkpoint_problems_name_the_tensor() {
     );
     let err = quantize(&spec, &extra).err().unwrap().to_string();
     assert!(err.contains("unexpected tensor `projector.extra`"), "{err}");
+}
+
+/// The default int8 plan on every committed fixture: a smaller blob that loads, whose int8
+/// tensors are the ones the plan names, replayed against the trainer's trace with verify's
+/// default tolerances. Prints each fixture's verdict (the table is in the failure message).
+#[test]
+fn int8_plan_verifies_on_every_fixture() {
+    let mut failed = Vec::new();
+    for dir in fixtures() {
+        let name = dir.file_name().unwrap().to_string_lossy().into_owned();
+        let spec = ModelSpec::load(&dir.join("config.json")).unwrap();
+        let ckpt = Checkpoint::load(&dir.join("checkpoint.safetensors")).unwrap();
+        let f16 = quantize(&spec, &ckpt).unwrap();
+        let plan = Plan::for_precision(&spec.config, Precision::Int8);
+        let q = quantize_with(&spec, &ckpt, &plan).unwrap();
+        assert!(
+            q.blob.len() < f16.blob.len(),
+            "{name}: int8 blob not smaller"
+        );
+        let blob = AlignedBuf::from_bytes(&q.blob);
+        let model = Model::from_bytes(blob.as_bytes()).unwrap();
+        let table = model.tensor_table();
+        for (id, dtype) in &plan.dtypes {
+            let stored = table.as_slice().iter().find(|s| s.id == *id).unwrap();
+            assert_eq!(stored.dtype, *dtype, "{name}: {id}");
+        }
+        let trace = Trace::load(&dir.join("trace.safetensors"), &dims(&model)).unwrap();
+        let report = verify::run(&model, &trace, Tolerances::default()).unwrap();
+        println!(
+            "{name}: int8 {} of f16 {} bytes, verify {}",
+            q.blob.len(),
+            f16.blob.len(),
+            if report.passed() { "passes" } else { "FAILS" }
+        );
+        if !report.passed() {
+            failed.push(format!("{name}:\n{}", report.table()));
+        }
+    }
+    assert!(failed.is_empty(), "{}", failed.join("\n"));
 }

@@ -9,13 +9,16 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
+use policy_core::blob::{expected_tensors, Dtype, TensorData, TensorId};
 use policy_core::{
     AlignedBuf, AttentionScore, Config, Episode, Features, Model, Odometry, PolarGoal, Projector,
 };
-use test_support::{random_blob, random_frame, Init};
+use test_support::{random_blob, random_frame, Init, PAPER_ACTIONS};
 
 use crate::blob_file::load_model;
 use crate::error::ToolError;
+use crate::quantize::Plan;
+pub use crate::quantize::Precision;
 
 /// The paper's configurations.
 pub fn paper_configs() -> Vec<(&'static str, Config)> {
@@ -82,9 +85,75 @@ pub struct Measured {
     pub blob_bytes: usize,
 }
 
-/// Times `steps` steps of `config` on a random blob.
+/// Times `steps` steps of `config` on a random blob (every matrix f16).
 pub fn measure(config: &Config, steps: usize) -> Result<Measured, ToolError> {
-    let blob = random_blob(config, 7, &Init::FAN_IN);
+    measure_blob(config, random_blob(config, 7, &Init::FAN_IN), steps)
+}
+
+/// Times `steps` steps of `config` on a random blob at `precision`'s plan.
+pub fn measure_at(
+    config: &Config,
+    precision: Precision,
+    steps: usize,
+) -> Result<Measured, ToolError> {
+    match precision {
+        Precision::F16 => measure(config, steps),
+        Precision::Int8 => measure_blob(config, random_int8_blob(config, 7)?, steps),
+    }
+}
+
+/// A random blob at the default int8 plan: int8 values uniform over the whole range with a
+/// trainer-like per-row scale (rows of +-1/sqrt(fan-in)), the other tensors as in
+/// `random_blob`.
+fn random_int8_blob(config: &Config, seed: u64) -> Result<Vec<u8>, ToolError> {
+    let plan = Plan::default_int8(config);
+    let mut rng = test_support::Rng::new(seed);
+    let tensors = expected_tensors(config)
+        .as_slice()
+        .iter()
+        .map(|s| {
+            let (rows, cols, n) = (s.rows, s.cols, s.rows * s.cols);
+            let bound = 1.0 / (cols.max(1) as f32).sqrt();
+            let dtype = plan
+                .dtypes
+                .iter()
+                .find(|(id, _)| *id == s.id)
+                .map_or(s.dtype, |(_, d)| *d);
+            let data = match (s.id, dtype) {
+                (TensorId::ACTIONS, _) => TensorData::F32 {
+                    rows,
+                    cols,
+                    values: (0..rows).flat_map(|a| PAPER_ACTIONS[a % 28]).collect(),
+                },
+                (_, Dtype::I8) => TensorData::I8 {
+                    rows,
+                    cols,
+                    values: (0..n)
+                        .map(|_| (rng.below(255) as i32 - 127) as i8)
+                        .collect(),
+                    scales: vec![bound / 127.0; rows],
+                },
+                (_, Dtype::F16) => TensorData::F16 {
+                    rows,
+                    cols,
+                    values: (0..n)
+                        .map(|_| half::f16::from_f32(rng.symmetric(bound)))
+                        .collect(),
+                },
+                (_, Dtype::F32) => TensorData::F32 {
+                    rows,
+                    cols,
+                    values: (0..n).map(|_| rng.symmetric(bound)).collect(),
+                },
+            };
+            (s.id, data)
+        })
+        .collect::<Vec<_>>();
+    Ok(policy_core::blob::write(config, &tensors)?)
+}
+
+/// Times `steps` steps of `config` on `blob`.
+fn measure_blob(config: &Config, blob: Vec<u8>, steps: usize) -> Result<Measured, ToolError> {
     let aligned = AlignedBuf::from_bytes(&blob);
     let model: Model<'_> = load_model(&aligned, std::path::Path::new("<bench>"))?;
     let req = model.requirements();

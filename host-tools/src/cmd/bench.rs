@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use clap::Args;
 use serde_json::json;
 
-use crate::bench::{measure, paper_configs, torch_step_ms};
+use crate::bench::{measure_at, paper_configs, torch_step_ms, Precision};
 use crate::error::ToolError;
 
 #[derive(Args, Debug)]
@@ -24,6 +24,9 @@ pub struct BenchArgs {
     /// A Python with torch: also time PyTorch eager f32 on the same step.
     #[arg(long)]
     pub torch: Option<PathBuf>,
+    /// Weight precision of the benchmarked blobs: f16 everywhere or the default int8 plan.
+    #[arg(long, value_enum, default_value_t = Precision::F16)]
+    pub precision: Precision,
 }
 
 pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
@@ -45,7 +48,7 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
         if a.only.as_deref().is_some_and(|o| !name.contains(o)) {
             continue;
         }
-        let m = measure(&config, a.steps.max(1))?;
+        let m = measure_at(&config, a.precision, a.steps.max(1))?;
         let torch = match &a.torch {
             Some(py) => Some(torch_step_ms(py, name, &config, 50)?),
             None => None,
@@ -54,7 +57,7 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
         if a.json {
             println!(
                 "{}",
-                json!({"config": name, "median_step_ms": m.step_ms, "read_weights_ms": m.read_ms,
+                json!({"config": name, "precision": format!("{:?}", a.precision).to_lowercase(), "median_step_ms": m.step_ms, "read_weights_ms": m.read_ms,
                        "step_over_read": ratio, "blob_bytes": m.blob_bytes,
                        "min_step_ms": m.step_min_ms, "min_read_ms": m.read_min_ms,
                        "backend": format!("{:?}", policy_core::backend()),
