@@ -28,6 +28,16 @@ fn bridge_cap() -> Config {
     }
 }
 
+/// The blob as format version 1 wrote it (the CRCs below were recorded then): the version
+/// field back to 1 and the header checksum resealed; every other byte is the writer's.
+fn as_version_1(mut blob: Vec<u8>) -> Vec<u8> {
+    assert_eq!(blob[8..10], policy_core::blob::FORMAT_VERSION.to_le_bytes());
+    blob[8..10].copy_from_slice(&1u16.to_le_bytes());
+    let crc = crc32(&blob[policy_core::blob::CHECKSUM_START..]);
+    blob[16..20].copy_from_slice(&crc.to_le_bytes());
+    blob
+}
+
 fn bridge_init(stop_bias: f32) -> Init {
     Init {
         f16_gain: 2.0,
@@ -45,7 +55,7 @@ fn bridge_blobs_are_unchanged() {
         (5, 50.0, 0x475e_d88d),
         (21, -3.0, 0xde50_e14f),
     ] {
-        let blob = random_blob(&bridge_cap(), seed, &bridge_init(bias));
+        let blob = as_version_1(random_blob(&bridge_cap(), seed, &bridge_init(bias)));
         assert_eq!(blob.len(), 41_408, "seed {seed}");
         assert_eq!(crc32(&blob), crc, "seed {seed}, stop bias {bias}");
     }
@@ -57,7 +67,7 @@ fn fan_in_blob_and_frame_of_a_paper_config_are_unchanged() {
         queries: 1,
         score: AttentionScore::Dot,
     });
-    let blob = random_blob(&c, 7, &Init::FAN_IN);
+    let blob = as_version_1(random_blob(&c, 7, &Init::FAN_IN));
     assert_eq!(blob.len(), 26_797_440);
     assert_eq!(crc32(&blob), 0xbf21_391e);
     let frame: Vec<u8> = random_frame(&c, 11)
