@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use host_tools::model_config::ModelSpec;
-use host_tools::quantize::quantize;
+use host_tools::quantize::{quantize, quantize_with, Plan, Precision};
 use host_tools::trace::{Trace, TraceDims};
 use host_tools::trainer_checkpoint::Checkpoint;
 use host_tools::verify::{self, Tolerances};
@@ -112,4 +112,52 @@ fn checkpoint_problems_name_the_tensor() {
     );
     let err = quantize(&spec, &extra).err().unwrap().to_string();
     assert!(err.contains("unexpected tensor `projector.extra`"), "{err}");
+}
+
+/// The default int8 plan on every committed fixture: a smaller blob that loads, whose tensors
+/// are stored at the dtypes the plan names, and that replays the trainer's trace as a slightly
+/// perturbed f16 model would (hidden state within 2% relative L2, no reset mismatch): a wrong
+/// int8 layout or kernel would be far off. Whether it passes verify's default tolerances is
+/// printed, not asserted: as measured (issue 11), it does not on these fixtures (logits max abs
+/// 0.09-0.29 against 0.05, and a few near-tie actions flip); choosing per-tensor dtypes from a
+/// trace (`--precision auto`) is the later step.
+#[test]
+fn int8_plan_loads_and_tracks_the_trace_on_every_fixture() {
+    for dir in fixtures() {
+        let name = dir.file_name().unwrap().to_string_lossy().into_owned();
+        let spec = ModelSpec::load(&dir.join("config.json")).unwrap();
+        let ckpt = Checkpoint::load(&dir.join("checkpoint.safetensors")).unwrap();
+        let f16 = quantize(&spec, &ckpt).unwrap();
+        let plan = Plan::for_precision(&spec.config, Precision::Int8);
+        let q = quantize_with(&spec, &ckpt, &plan).unwrap();
+        assert!(
+            q.blob.len() < f16.blob.len(),
+            "{name}: int8 blob not smaller"
+        );
+        let blob = AlignedBuf::from_bytes(&q.blob);
+        let model = Model::from_bytes(blob.as_bytes()).unwrap();
+        let table = model.tensor_table();
+        for (id, dtype) in &plan.dtypes {
+            let stored = table.as_slice().iter().find(|s| s.id == *id).unwrap();
+            assert_eq!(stored.dtype, *dtype, "{name}: {id}");
+        }
+        let trace = Trace::load(&dir.join("trace.safetensors"), &dims(&model)).unwrap();
+        let report = verify::run(&model, &trace, Tolerances::default()).unwrap();
+        println!(
+            "{name}: int8 {} of f16 {} bytes, verify {}, logits max abs {:.3e}, agreement {:.4}",
+            q.blob.len(),
+            f16.blob.len(),
+            if report.passed() { "passes" } else { "fails" },
+            report.logits.max_abs,
+            report.agreement
+        );
+        assert!(report.reset_mismatches.is_empty(), "{name}");
+        for (layer, (rel, step)) in report.hidden_rel_l2_max.iter().enumerate() {
+            assert!(
+                *rel < 2e-2,
+                "{name}: int8 hidden[{layer}] rel L2 {rel} at step {step}\n{}",
+                report.table()
+            );
+        }
+    }
 }

@@ -223,6 +223,7 @@ pub fn blob_error_code(e: &BlobError) -> (u8, u32) {
         BlobError::Overlap { tensor } => (18, u32::from(tensor.0)),
         BlobError::NonZeroReserved { offset } => (19, n(offset)),
         BlobError::NonFinite { index, .. } => (20, n(index)),
+        BlobError::NonFiniteScale { tensor, .. } => (21, u32::from(tensor.0)),
     }
 }
 
@@ -249,6 +250,7 @@ pub fn blob_error_name(code: u8) -> &'static str {
         18 => "Overlap",
         19 => "NonZeroReserved",
         20 => "NonFinite",
+        21 => "NonFiniteScale",
         _ => "unknown",
     }
 }

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use clap::Args;
 use serde_json::json;
 
-use crate::bench::{check_torch, measure, paper_configs, torch_step_ms};
+use crate::bench::{check_torch, measure_at, paper_configs, torch_step_ms, Precision};
 use crate::error::ToolError;
 
 /// What the table's columns mean (bench --help).
@@ -38,6 +38,9 @@ pub struct BenchArgs {
     /// eager f32 on the same step.
     #[arg(long)]
     pub torch: Option<PathBuf>,
+    /// Weight precision of the benchmarked blobs: f16 everywhere or the default int8 plan.
+    #[arg(long, value_enum, default_value_t = Precision::F16)]
+    pub precision: Precision,
 }
 
 pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
@@ -69,7 +72,7 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
         );
     }
     for (name, config) in configs {
-        let m = measure(&config, a.steps)?;
+        let m = measure_at(&config, a.precision, a.steps)?;
         let torch = match &a.torch {
             Some(py) => Some(torch_step_ms(py, name, &config, 50)?),
             None => None,
@@ -78,7 +81,7 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
         if a.json {
             println!(
                 "{}",
-                json!({"config": name, "median_step_ms": m.step_ms, "read_weights_ms": m.read_ms,
+                json!({"config": name, "precision": format!("{:?}", a.precision).to_lowercase(), "median_step_ms": m.step_ms, "read_weights_ms": m.read_ms,
                        "step_over_read": ratio, "blob_bytes": m.blob_bytes,
                        "min_step_ms": m.step_min_ms, "min_read_ms": m.read_min_ms,
                        "backend": format!("{:?}", policy_core::backend()),

@@ -91,7 +91,10 @@ pub fn refusal(cfg: &QemuConfig<'_>, host_error: &BlobError) -> Result<Refusal, 
     let mut s = Session::start(cfg)?;
     // None of this may move the robot.
     let mut open = vec![0u8];
-    open.extend(s.host.hello(1, firmware_bridge::ModelId([0; firmware_bridge::identity::MODEL_ID_LEN]))?);
+    open.extend(s.host.hello(
+        1,
+        firmware_bridge::ModelId([0; firmware_bridge::identity::MODEL_ID_LEN]),
+    )?);
     open.extend(s.host.goal(5.0, 0.0)?);
     s.send(&open)?;
     for _ in 0..5 {
