@@ -64,3 +64,39 @@ fn status_command_and_faults_reach_the_host() {
     assert_eq!(s.counters.refused_before_hello, 1);
     assert_eq!(s.counters.packets_ok, 2);
 }
+
+/// What firmware sends for a blob it refused at boot: the `BlobError`'s code and detail,
+/// framed and parsed back, naming the variant.
+#[test]
+fn a_refused_blob_reaches_the_host_as_model_invalid() {
+    use firmware_bridge::encoder::Encoder;
+    use firmware_bridge::wire::{blob_error_code, blob_error_name};
+
+    let mut bytes = bytes_of(&random_blob(&cap(), 8, 0.0)).to_vec();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x40;
+    let words = bytes_to_words(&bytes);
+    let err = match Model::from_bytes(&bytemuck::cast_slice::<u32, u8>(&words)[..bytes.len()]) {
+        Ok(_) => panic!("a flipped bit passed validation"),
+        Err(e) => e,
+    };
+    let (code, detail) = blob_error_code(&err);
+    assert_eq!(blob_error_name(code), "ChecksumMismatch");
+    let policy_core::BlobError::ChecksumMismatch { computed, .. } = err else {
+        panic!("{err}")
+    };
+    assert_eq!(detail, computed);
+    let msg = Uplink::Fault(FaultCode::ModelInvalid { code, detail });
+    let mut enc: Encoder<{ firmware_bridge::control::UPLINK_PACKET }> = Encoder::new();
+    let mut out = [0u8; UPLINK_FRAMED];
+    let n = enc.encode(&msg, &mut out).unwrap();
+    let mut acc = Accumulator::<UPLINK_FRAMED>::new();
+    assert_eq!(acc.feed(&out[..n]), (n, Fed::Frame));
+    assert_eq!(parse_uplink(acc.frame().unwrap()).unwrap(), (0, msg));
+}
+
+fn bytes_to_words(b: &[u8]) -> Vec<u32> {
+    let mut w = vec![0u32; b.len().div_ceil(4)];
+    bytemuck::cast_slice_mut::<u32, u8>(&mut w)[..b.len()].copy_from_slice(b);
+    w
+}

@@ -86,6 +86,12 @@ pub struct HilArgs {
     pub step_timeout: u64,
 }
 
+/// A failure of the run itself (QEMU, the link, the firmware, the inputs): exit 2, as
+/// every `ToolError`. The one place hil builds an error from a message.
+pub(crate) fn hil_error(msg: impl Into<String>) -> ToolError {
+    ToolError::Usage(msg.into())
+}
+
 /// Feature chunks between two keepalives (odometry, lidar, heartbeat).
 const KEEPALIVE_EVERY_CHUNKS: usize = 2;
 
@@ -139,9 +145,10 @@ struct Session {
 impl Session {
     fn send(&mut self, bytes: &[u8]) -> Result<(), ToolError> {
         self.sent.extend_from_slice(bytes);
-        self.qemu.link.write_all(bytes).map_err(|e| {
-            ToolError::Usage(format!("link to QEMU closed: {e}\n{}", self.qemu.console()))
-        })
+        self.qemu
+            .link
+            .write_all(bytes)
+            .map_err(|e| hil_error(format!("link to QEMU closed: {e}\n{}", self.qemu.console())))
     }
 
     fn ms(&self) -> u32 {
@@ -170,7 +177,7 @@ impl Session {
         let mut last_keepalive = Instant::now();
         while Instant::now() < deadline {
             if let Some(status) = self.qemu.exited() {
-                return Err(ToolError::Usage(format!(
+                return Err(hil_error(format!(
                     "the firmware exited ({status}) mid-session:\n{}",
                     self.qemu.console()
                 )));
@@ -190,7 +197,7 @@ impl Session {
                 Ok(None) => self.uplinks.undecodable += 1,
                 Err(mpsc::RecvTimeoutError::Timeout) => {}
                 Err(mpsc::RecvTimeoutError::Disconnected) => {
-                    return Err(ToolError::Usage(format!(
+                    return Err(hil_error(format!(
                         "the link closed mid-session:\n{}",
                         self.qemu.console()
                     )))
@@ -220,7 +227,7 @@ fn send_chunks(
 ) -> Result<(), ToolError> {
     let chunk_bytes = 2 * embed_dim * tokens_per_chunk.max(1);
     let count = u16::try_from(features.len().div_ceil(chunk_bytes))
-        .map_err(|_| ToolError::Usage("too many chunks per frame".into()))?;
+        .map_err(|_| hil_error("too many chunks per frame"))?;
     for (index, data) in (0..count).zip(features.chunks(chunk_bytes)) {
         if index > 0 && usize::from(index) % KEEPALIVE_EVERY_CHUNKS == 0 {
             s.keepalive(odom)?;
@@ -298,7 +305,7 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
             let (_, config) = crate::bench::paper_configs()
                 .into_iter()
                 .find(|(n, _)| n == name)
-                .ok_or_else(|| ToolError::Usage(format!("no paper config `{name}`")))?;
+                .ok_or_else(|| hil_error(format!("no paper config `{name}`")))?;
             (
                 synthetic::random_blob(&config, 7),
                 format!("paper-size {name} (random weights)"),
@@ -308,11 +315,7 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
             std::fs::read(path).map_err(|e| ToolError::io(path, e))?,
             path.display().to_string(),
         ),
-        (None, None) => {
-            return Err(ToolError::Usage(
-                "hil needs BLOB and TRACE, or --paper".into(),
-            ))
-        }
+        (None, None) => return Err(hil_error("hil needs BLOB and TRACE, or --paper")),
     };
     let words = aligned_words(&blob);
     let firmware = a
@@ -353,7 +356,7 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
     let link = qemu
         .link
         .try_clone()
-        .map_err(|e| ToolError::Usage(format!("link socket: {e}")))?;
+        .map_err(|e| hil_error(format!("link socket: {e}")))?;
     std::thread::spawn(move || reader(link, tx));
     let mut s = Session {
         qemu,
@@ -390,12 +393,12 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
         if a.bottleneck {
             let mut f = model
                 .begin_frame(&mut bn_scratch)
-                .map_err(|e| ToolError::Step(e.to_string()))?;
+                .map_err(|e| hil_error(e.to_string()))?;
             f.push(Features::F16Le(features))
-                .map_err(|e| ToolError::Step(format!("step {t}: {e}")))?;
+                .map_err(|e| hil_error(format!("step {t}: {e}")))?;
             let p = f
                 .finish()
-                .map_err(|e| ToolError::Step(format!("step {t}: {e}")))?;
+                .map_err(|e| hil_error(format!("step {t}: {e}")))?;
             let b = s.host.bottleneck(t as u32, p.bottleneck())?;
             s.send(&b)?;
         } else {
@@ -524,7 +527,7 @@ fn is_boot_line(l: &str) -> bool {
 }
 
 fn write_json(path: &std::path::Path, j: &Value) -> Result<(), ToolError> {
-    let text = serde_json::to_string_pretty(j).map_err(|e| ToolError::Usage(e.to_string()))?;
+    let text = serde_json::to_string_pretty(j).map_err(|e| hil_error(e.to_string()))?;
     write_atomic(path, text.as_bytes())
 }
 
@@ -537,7 +540,7 @@ fn refused_blob(
     host_err: &policy_core::BlobError,
 ) -> Result<bool, ToolError> {
     if a.embedded {
-        return Err(ToolError::Blob(format!(
+        return Err(hil_error(format!(
             "{label}: {host_err} (a refused blob is tested through the board's blob memory; drop --embedded)"
         )));
     }
@@ -546,7 +549,7 @@ fn refused_blob(
     let link = qemu
         .link
         .try_clone()
-        .map_err(|e| ToolError::Usage(format!("link socket: {e}")))?;
+        .map_err(|e| hil_error(format!("link socket: {e}")))?;
     std::thread::spawn(move || reader(link, tx));
     let mut s = Session {
         qemu,
@@ -617,7 +620,7 @@ fn refused_blob(
     if !same || commands != 0 {
         return Ok(false);
     }
-    Err(ToolError::Blob(format!("{label}: {host_err}")))
+    Err(hil_error(format!("{label}: {host_err}")))
 }
 
 /// On-target against the host replay, step by step.

@@ -10,6 +10,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use super::hil_error;
 use crate::error::ToolError;
 
 /// The two boards the firmware is built for.
@@ -123,13 +124,13 @@ impl Process {
                 Err(e) => return Err(io(e)),
             }
             if let Some(status) = self.exited() {
-                return Err(ToolError::Usage(format!(
+                return Err(hil_error(format!(
                     "QEMU exited ({status}) before connecting its serial port:\n{}",
                     self.console()
                 )));
             }
             if Instant::now() > deadline {
-                return Err(ToolError::Usage(format!(
+                return Err(hil_error(format!(
                     "QEMU did not connect its serial port within 20 s:\n{}",
                     self.console()
                 )));
@@ -148,7 +149,7 @@ pub struct Qemu {
 impl Qemu {
     pub fn start(cfg: &QemuConfig<'_>) -> Result<Self, ToolError> {
         if !cfg.firmware.is_file() {
-            return Err(ToolError::Usage(format!(
+            return Err(hil_error(format!(
                 "no firmware at {} (build it with scripts/test.sh, or pass --firmware)",
                 cfg.firmware.display()
             )));
@@ -156,7 +157,7 @@ impl Qemu {
         if let Some(blob) = cfg.slot_blob {
             let (addr, size) = cfg.board.blob_slot();
             if blob.len() + SLOT_HEADER > size {
-                return Err(ToolError::Usage(format!(
+                return Err(hil_error(format!(
                     "the blob ({} bytes) does not fit {}'s blob memory ({size} bytes at {addr:#x})",
                     blob.len(),
                     cfg.board.machine(),

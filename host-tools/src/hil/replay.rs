@@ -8,6 +8,7 @@ use firmware_bridge::wire::Command;
 use firmware_bridge::{Controller, Instant, Poll, SupervisorConfig, Workspace};
 use policy_core::{Model, StepOutput};
 
+use super::hil_error;
 use crate::error::ToolError;
 
 /// One step the firmware logged.
@@ -85,7 +86,7 @@ impl PollLog {
                     });
                 }
                 other => {
-                    return Err(ToolError::Usage(format!(
+                    return Err(hil_error(format!(
                         "firmware poll log: unknown record tag {other:#04x} at byte {}",
                         at - 1
                     )))
@@ -129,7 +130,7 @@ pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Vec<Hos
     let mut scratch = vec![0f32; req.scratch_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
     let mut ctl = Controller::new(model, &mut hidden, SupervisorConfig::default())
-        .map_err(|e| ToolError::Step(e.to_string()))?;
+        .map_err(|e| hil_error(e.to_string()))?;
     let mut steps = Vec::new();
     let mut cursor = 0usize;
     let mut ms = boot;
@@ -160,7 +161,7 @@ pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Vec<Hos
             let spent = ws.is_spent();
             if !progressed(&p, spent) {
                 if used != budget {
-                    return Err(ToolError::Usage(format!(
+                    return Err(hil_error(format!(
                         "replay diverged at {ms} ms: the firmware's round consumed {budget} bytes, the host's {used}"
                     )));
                 }
