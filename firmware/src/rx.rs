@@ -56,6 +56,9 @@ impl RxBuffer {
 
     /// Moves what the interrupt queued into the buffer.
     pub fn fill(&mut self) {
+        // A byte that arrived while the queue was full waits in the UART with its interrupt
+        // already cleared: no interrupt will come for it, so it is read here.
+        on_interrupt();
         interrupt::free(|cs| {
             let mut q = QUEUE_RX.borrow(cs).borrow_mut();
             let room = self.buf.len() - self.len;

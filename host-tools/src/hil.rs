@@ -645,6 +645,7 @@ struct Report {
     stack_high_water: u32,
     faults: Vec<String>,
     undecodable: usize,
+    last_status: Option<Status>,
 }
 
 /// Faults by kind, e.g. `FrameDropped(reason 5) x2`.
@@ -700,6 +701,7 @@ impl Report {
                 .max()
                 .unwrap_or(0),
             faults: fault_summary(&uplinks.faults),
+            last_status: uplinks.statuses.last().copied(),
             undecodable: uplinks.undecodable,
         };
         let by_frame: std::collections::BTreeMap<u32, &TargetStep> =
@@ -844,6 +846,9 @@ impl Report {
             },
             self.undecodable
         );
+        if let Some(st) = &self.last_status {
+            let _ = writeln!(s, "last status from the firmware: {st:?}");
+        }
         let _ = writeln!(
             s,
             "\non-target vs host: {}",
