@@ -155,3 +155,34 @@ fn the_host_tells_a_nan_chunk_from_a_ragged_one() {
     // Whole finite tokens: no fault.
     assert_eq!(fault_of_chunk(&tokens), None);
 }
+
+/// What firmware sends for a blob it refused at boot: the `BlobError`'s code and detail,
+/// framed and read back by the host, naming the variant.
+#[test]
+fn a_refused_blob_reaches_the_host_as_model_invalid() {
+    use firmware_bridge::encoder::Encoder;
+    use firmware_bridge::wire::{blob_error_code, blob_error_name};
+
+    let mut bytes = random_blob(&cap(), 8, 0.0).as_bytes().to_vec();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x40;
+    let aligned = policy_core::AlignedBuf::from_bytes(&bytes);
+    let err = match Model::from_bytes(aligned.as_bytes()) {
+        Ok(_) => panic!("a flipped bit passed validation"),
+        Err(e) => e,
+    };
+    let (code, detail) = blob_error_code(&err);
+    assert_eq!(blob_error_name(code), "ChecksumMismatch");
+    let policy_core::BlobError::ChecksumMismatch { computed, .. } = err else {
+        panic!("{err}")
+    };
+    assert_eq!(detail, computed);
+    let msg = Uplink::Fault(FaultCode::ModelInvalid { code, detail });
+    let mut enc: Encoder<{ firmware_bridge::control::UPLINK_PACKET }> = Encoder::new();
+    let mut out = [0u8; UPLINK_FRAMED];
+    let n = enc.encode(&msg, &mut out).unwrap();
+    match UplinkReader::new().read(&out[..n]).as_slice() {
+        [Ok((0, got))] => assert_eq!(*got, msg),
+        other => panic!("uplink read {other:?}"),
+    }
+}
