@@ -33,12 +33,24 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ToolError> {
     if path.is_dir() {
         return Err(output(std::io::ErrorKind::IsADirectory.into()));
     }
+    if let Some(e) = missing_folder(path) {
+        return Err(output(e));
+    }
     let tmp = temp_path(path);
     std::fs::write(&tmp, bytes).map_err(output)?;
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
         output(e)
     })
+}
+
+/// The folder an output would go into, when it does not exist: named in the error rather than
+/// a bare "no such file or directory" (outputs are never written into folders made on the fly,
+/// so a mistyped path does not scatter files).
+fn missing_folder(path: &Path) -> Option<std::io::Error> {
+    let folder = path.parent().filter(|p| !p.as_os_str().is_empty())?;
+    (!folder.is_dir())
+        .then(|| std::io::Error::other(format!("the folder {} does not exist", folder.display())))
 }
 
 /// Fails as `write_atomic` would, before a command does its work: a report or blob that cannot
@@ -50,6 +62,9 @@ pub fn check_writable(path: &Path) -> Result<(), ToolError> {
     };
     if path.is_dir() {
         return Err(output(std::io::ErrorKind::IsADirectory.into()));
+    }
+    if let Some(e) = missing_folder(path) {
+        return Err(output(e));
     }
     let tmp = temp_path(path);
     std::fs::write(&tmp, []).map_err(output)?;

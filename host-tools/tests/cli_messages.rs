@@ -107,6 +107,10 @@ fn an_unwritable_output_is_named_as_given_and_found_before_the_checks() {
         err.contains("cannot write /nonexistent-dir/out.blob"),
         "{err}"
     );
+    assert!(
+        err.contains("the folder /nonexistent-dir does not exist"),
+        "{err}"
+    );
     assert!(!err.contains(".tmp"), "{err}");
 
     let blob = lpr_blob("json_target.blob");

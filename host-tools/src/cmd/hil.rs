@@ -19,10 +19,13 @@ use crate::verify::{self, Tolerances};
 
 #[derive(Args, Debug)]
 pub struct HilArgs {
+    /// The QEMU board: mps2-an500 (Cortex-M7) or mps3-an547 (Cortex-M55).
     #[arg(long, value_enum)]
     pub board: Board,
+    /// The blob the firmware runs (from `policy-tools quantize`).
     #[arg(required_unless_present = "paper")]
     pub blob: Option<PathBuf>,
+    /// The trainer trace whose frames are streamed to the firmware.
     #[arg(required_unless_present = "paper")]
     pub trace: Option<PathBuf>,
     /// Instead of BLOB and TRACE: a paper-size config as `bench` names it (cap_k4, pap_k4,
@@ -36,6 +39,7 @@ pub struct HilArgs {
     /// The firmware ELF (default: firmware/target/<triple>/release/navpolicy-firmware).
     #[arg(long)]
     pub firmware: Option<PathBuf>,
+    /// The QEMU executable to start.
     #[arg(long, default_value = "qemu-system-arm")]
     pub qemu: PathBuf,
     /// Run the blob embedded in the firmware's flash instead of placing BLOB in the board's

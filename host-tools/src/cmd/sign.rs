@@ -49,6 +49,7 @@ pub struct KeygenArgs {
 
 #[derive(Args, Debug)]
 pub struct SignArgs {
+    /// The blob to sign (the blob itself is not changed).
     pub blob: PathBuf,
     /// The secret key file (from `keygen`).
     #[arg(long)]
@@ -60,6 +61,7 @@ pub struct SignArgs {
 
 #[derive(Args, Debug)]
 pub struct CheckSignatureArgs {
+    /// The blob whose detached signature is checked.
     pub blob: PathBuf,
     /// The public key file (from `keygen`).
     #[arg(long)]
