@@ -6,7 +6,6 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use policy_core::{AlignedBuf, Model};
-use sha2::{Digest, Sha256};
 
 use crate::error::ToolError;
 
@@ -114,10 +113,8 @@ pub fn load_model<'a>(blob: &'a AlignedBuf, path: &Path) -> Result<Model<'a>, To
     })
 }
 
-/// A file's identity in reports: the SHA-256 of its bytes, lowercase hex.
+/// A blob's identity in reports: the model id the controller checks in the Hello (the SHA-256
+/// of the blob's bytes, `firmware_bridge::ModelId`), lowercase hex.
 pub fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
+    format!("{:x}", firmware_bridge::ModelId::of(bytes))
 }
