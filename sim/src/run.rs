@@ -122,6 +122,46 @@ fn agent_for(
     })
 }
 
+/// The metrics of one finished episode (SR, SPL, SCT, contacts, speed, interventions).
+pub fn episode_result(
+    index: usize,
+    world: &World,
+    spec: &EpisodeSpec,
+    plant: &Plant<'_>,
+    ending: &Ending,
+    sim: &SimConfig,
+    min_time: &MinTime,
+) -> EpisodeResult {
+    let success = ending.stopped && ending.final_distance <= sim.episode.success_radius;
+    let length = plant.robot.travelled;
+    let c_star = min_time.for_length(spec.geodesic);
+    let (spl, sct) = spl_sct(success, length, spec.geodesic, ending.time, c_star);
+    let s = spec.start.translation.vector;
+    EpisodeResult {
+        index,
+        map: world.name.clone(),
+        start: [s.x, s.y, spec.start.rotation.angle()],
+        goal: [spec.goal.x, spec.goal.y],
+        geodesic: spec.geodesic,
+        success,
+        final_distance: ending.final_distance,
+        stopped: ending.stopped,
+        steps: ending.steps,
+        time: ending.time,
+        path_length: length,
+        min_time: c_star,
+        spl,
+        sct,
+        contacts: plant.robot.contacts,
+        mean_speed: if ending.time > 0.0 {
+            length / ending.time
+        } else {
+            0.0
+        },
+        interventions: plant.trace.iter().filter(|t| t.intervened).count() as u32,
+    }
+}
+
 /// Runs `rc.episodes` episodes over `worlds`, calling `on_episode` after each.
 pub fn run(
     worlds: &[World],
@@ -161,34 +201,7 @@ pub fn run(
                 run_reference(&mut plant, agent.as_mut(), &table, rc.supervisor, max_steps)
             }
         };
-        let success = ending.stopped && ending.final_distance <= rc.sim.episode.success_radius;
-        let length = plant.robot.travelled;
-        let c_star = min_time.for_length(spec.geodesic);
-        let (spl, sct) = spl_sct(success, length, spec.geodesic, ending.time, c_star);
-        let s = spec.start.translation.vector;
-        let result = EpisodeResult {
-            index: i,
-            map: world.name.clone(),
-            start: [s.x, s.y, spec.start.rotation.angle()],
-            goal: [spec.goal.x, spec.goal.y],
-            geodesic: spec.geodesic,
-            success,
-            final_distance: ending.final_distance,
-            stopped: ending.stopped,
-            steps: ending.steps,
-            time: ending.time,
-            path_length: length,
-            min_time: c_star,
-            spl,
-            sct,
-            contacts: plant.robot.contacts,
-            mean_speed: if ending.time > 0.0 {
-                length / ending.time
-            } else {
-                0.0
-            },
-            interventions: plant.trace.iter().filter(|t| t.intervened).count() as u32,
-        };
+        let result = episode_result(i, world, &spec, &plant, &ending, &rc.sim, &min_time);
         on_episode(&EpisodeRun {
             world,
             spec: &spec,
