@@ -1,0 +1,156 @@
+//! # navsim (Python)
+//!
+//! The Rust simulator (`sim/`) from Python, for training and evaluating the lidar agent in
+//! `host-tools/trainer_ref/`. Nothing is re-implemented: worlds come from sim's generator,
+//! episodes from sim's sampler with sim::run's substreams, every step runs sim's supervised
+//! loop, the expert is sim's, and the metrics are sim's `EpisodeResult`.
+//!
+//! `Worlds(map_seeds).run(episodes, policy, beams, expert)` runs a batch of episodes in
+//! lock-step; `policy(slots, ranges, odometry, goal, expert)` is called once per agent step
+//! with the active episodes (arrays as little-endian f32 bytes) and returns their actions.
+
+pub mod batch;
+pub mod scan;
+
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyBytes;
+use sim::config::SimConfig;
+use sim::episode::World;
+use sim::world::generate::{generate, GeneratorConfig};
+
+use batch::{run_batch, Decide, EpisodeRef, StepBatch};
+
+fn f32_bytes<'py>(py: Python<'py>, v: &[f32]) -> Bound<'py, PyBytes> {
+    let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+    PyBytes::new(py, &bytes)
+}
+
+struct PyPolicy<'py> {
+    py: Python<'py>,
+    policy: &'py Bound<'py, PyAny>,
+}
+
+impl Decide for PyPolicy<'_> {
+    type Error = PyErr;
+
+    fn decide(&mut self, b: &StepBatch<'_>) -> PyResult<Vec<usize>> {
+        let py = self.py;
+        self.policy
+            .call1((
+                b.slots.to_vec(),
+                f32_bytes(py, b.ranges),
+                f32_bytes(py, b.odometry),
+                f32_bytes(py, b.goal),
+                b.expert.map(<[usize]>::to_vec),
+            ))?
+            .extract()
+    }
+}
+
+/// Generated floor plans (sim's generator, named `gen{seed}` as `policy-tools sim` names
+/// them) and the simulation config.
+#[pyclass(module = "navsim")]
+struct Worlds {
+    worlds: Vec<World>,
+    sim: SimConfig,
+}
+
+#[pymethods]
+impl Worlds {
+    #[new]
+    #[pyo3(signature = (map_seeds, config_json = None))]
+    fn new(map_seeds: Vec<u64>, config_json: Option<&str>) -> PyResult<Self> {
+        let sim = match config_json {
+            Some(text) => SimConfig::from_json(text)
+                .map_err(|e| PyValueError::new_err(format!("sim config: {e}")))?,
+            None => SimConfig::default(),
+        };
+        let worlds = map_seeds
+            .iter()
+            .map(|&seed| {
+                World::new(
+                    format!("gen{seed}"),
+                    generate(seed, &GeneratorConfig::default()),
+                    &sim.robot,
+                )
+            })
+            .collect();
+        Ok(Worlds { worlds, sim })
+    }
+
+    fn __len__(&self) -> usize {
+        self.worlds.len()
+    }
+
+    fn config_json(&self) -> String {
+        self.sim.to_json()
+    }
+
+    /// The sim's lidar beam count (the policy's beams must divide it).
+    fn sim_beams(&self) -> usize {
+        self.sim.lidar.beams
+    }
+
+    /// World `index`'s true grid: (width, height, resolution, origin x, origin y, one byte
+    /// per cell row-major from the origin's corner, 1 = occupied).
+    fn grid<'py>(
+        &self,
+        py: Python<'py>,
+        index: usize,
+    ) -> PyResult<(usize, usize, f64, f64, f64, Bound<'py, PyBytes>)> {
+        let w = self
+            .worlds
+            .get(index)
+            .ok_or_else(|| PyValueError::new_err(format!("world {index}: no such world")))?;
+        let g = &w.grid;
+        let cells: Vec<u8> = (0..g.height() as isize)
+            .flat_map(|y| (0..g.width() as isize).map(move |x| (x, y)))
+            .map(|c| u8::from(g.is_occupied(c)))
+            .collect();
+        let o = g.origin();
+        Ok((
+            g.width(),
+            g.height(),
+            g.resolution(),
+            o.x,
+            o.y,
+            PyBytes::new(py, &cells),
+        ))
+    }
+
+    /// Runs `episodes` ((world, seed, index) each) to the end; returns the outcomes as JSON.
+    #[pyo3(signature = (episodes, policy, beams, expert = false))]
+    fn run(
+        &self,
+        py: Python<'_>,
+        episodes: Vec<(usize, u64, u64)>,
+        policy: Bound<'_, PyAny>,
+        beams: usize,
+        expert: bool,
+    ) -> PyResult<String> {
+        let refs: Vec<EpisodeRef> = episodes
+            .iter()
+            .map(|&(world, seed, index)| EpisodeRef { world, seed, index })
+            .collect();
+        let mut decide = PyPolicy {
+            py,
+            policy: &policy,
+        };
+        match run_batch(&self.worlds, &self.sim, &refs, beams, expert, &mut decide) {
+            Ok(out) => serde_json::to_string(&out)
+                .map_err(|e| PyValueError::new_err(format!("outcomes: {e}"))),
+            Err(batch::BatchError::Decide(e)) => Err(e),
+            Err(e) => Err(PyValueError::new_err(e.to_string())),
+        }
+    }
+}
+
+#[pymodule]
+fn navsim(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Worlds>()?;
+    m.add("REWARD_PROGRESS", batch::REWARD_PROGRESS)?;
+    m.add("REWARD_SLACK", batch::REWARD_SLACK)?;
+    m.add("REWARD_COLLISION", batch::REWARD_COLLISION)?;
+    Ok(())
+}
