@@ -1,0 +1,51 @@
+#!/usr/bin/env python3
+"""The learning curve of a train_lidar.py run: validation SR / SPL and the imitation loss and
+accuracy against wall-clock minutes, from its train_log.jsonl.
+
+    /work/wt/venv/bin/python host-tools/trainer_ref/plot_lidar_training.py weights/lidar_agent
+"""
+
+import json
+import os
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def main(folder: str) -> int:
+    with open(os.path.join(folder, "train_log.jsonl")) as f:
+        recs = [json.loads(line) for line in f if line.strip()]
+    it = [r for r in recs if r["event"] == "iter"]
+    val = [r for r in recs if r["event"] == "validation"]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    ax1.plot([r["minutes"] for r in val], [r["sr"] for r in val], "o-", label="validation SR")
+    ax1.plot([r["minutes"] for r in val], [r["spl"] for r in val], "s-", label="validation SPL")
+    ax1.plot([r["minutes"] for r in it], [r["beta"] for r in it], ":", color="gray",
+             label="DAgger beta")
+    ax1.set_xlabel("minutes")
+    ax1.set_ylim(0, 1.02)
+    ax1.grid(alpha=0.3)
+    ax1.legend(loc="lower right")
+    ax1.set_title("closed loop, unseen validation maps")
+    ax2.plot([r["minutes"] for r in it], [r["loss"] for r in it], label="cross-entropy")
+    ax2.set_xlabel("minutes")
+    ax2.set_ylabel("loss")
+    ax3 = ax2.twinx()
+    ax3.plot([r["minutes"] for r in it], [r["rollout_agreement"] for r in it], color="C2",
+             label="agent = expert on visited states")
+    ax3.set_ylim(0, 1)
+    ax2.grid(alpha=0.3)
+    ax2.set_title("imitation of the expert (DAgger)")
+    fig.legend(loc="lower center", ncol=3, fontsize=8)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    out = os.path.join(folder, "learning_curve.png")
+    fig.savefig(out, dpi=90)
+    print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1]))
