@@ -147,6 +147,68 @@ class SelfAttentionPooling(nn.Module):
         return self.fc(pooled.reshape(pooled.shape[0], -1))  # token-major
 
 
+class LidarCnn(nn.Module):
+    """Lidar: a 1D CNN over the 360-degree scan, circular padding (the scan wraps around).
+
+    Input (B, beams, 1) ranges in metres, beam i at angle -pi + (i + 0.5) 2pi / beams in the
+    robot frame (x forward, y left), no return = the max range, at the link's precision
+    (`link_ranges`). The (B, C, L) output of the last conv is flattened channel-major.
+    """
+
+    def __init__(self, embed_dim: int, tokens: int, visual_dim: int, channels: list,
+                 kernels: list, strides: list, act: str = "relu"):
+        super().__init__()
+        if embed_dim != 1:
+            raise ValueError(f"embed_dim: a lidar scan has 1 value per beam, not {embed_dim}")
+        if not (len(channels) == len(kernels) == len(strides)) or not channels:
+            raise ValueError("projector.channels/kernels/strides: equal, non-zero lengths")
+        self.convs = nn.ModuleList()
+        c_in, length = 1, tokens
+        for i, (c_out, k, s) in enumerate(zip(channels, kernels, strides)):
+            if k % 2 != 1 or s < 1 or c_out < 1:
+                raise ValueError(f"projector layer {i}: kernel {k} must be odd, stride {s} "
+                                 f"and channels {c_out} positive")
+            if k // 2 > length:
+                raise ValueError(f"projector layer {i}: kernel {k} pads more than the "
+                                 f"length {length} it wraps (circular padding)")
+            self.convs.append(nn.Conv1d(c_in, c_out, k, stride=s, padding=k // 2,
+                                        padding_mode="circular"))
+            c_in, length = c_out, conv_length(length, k, s)
+        self.act = activation(act)
+        self.out_length = length
+        self.fc = nn.Linear(c_in * length, visual_dim)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        x = features.transpose(1, 2)  # (B, 1, beams)
+        for conv in self.convs:
+            x = self.act(conv(x))
+        return self.fc(x.flatten(1))  # channel-major
+
+
+def conv_length(length: int, kernel: int, stride: int) -> int:
+    """Output length of a conv with padding kernel // 2 on both sides."""
+    return (length + 2 * (kernel // 2) - kernel) // stride + 1
+
+
+# The link carries ranges as u16 millimetres (firmware-bridge's scan message).
+LINK_MAX_RANGE_M = 65.535
+
+
+def link_ranges(ranges_m: torch.Tensor) -> torch.Tensor:
+    """Ranges as the deployed policy sees them: rounded to whole mm, clipped to u16 mm."""
+    return (torch.round(ranges_m * 1000.0) / 1000.0).clamp(0.0, LINK_MAX_RANGE_M)
+
+
+def downsample_scan(ranges_m: torch.Tensor, beams: int) -> torch.Tensor:
+    """A sim scan (..., N) to the agent's `beams` (N a multiple of beams): beam i is the
+    nearest return of sim beams [f i, f i + f), f = N / beams, whose sector is centred on
+    beam i's angle under the same convention. f = 1 is the identity."""
+    n = ranges_m.shape[-1]
+    if beams < 1 or n % beams != 0:
+        raise ValueError(f"scan of {n} beams does not reduce to {beams}")
+    return ranges_m.reshape(*ranges_m.shape[:-1], beams, n // beams).amin(dim=-1)
+
+
 def build_projector(cfg: dict) -> nn.Module:
     p = cfg["projector"]
     kind = p["kind"]
@@ -161,6 +223,9 @@ def build_projector(cfg: dict) -> nn.Module:
         return PCAProjection(e, t, v, p["components"])
     if kind == "sap":
         return SelfAttentionPooling(e, t, v, p["qk_dim"], p["value_dim"])
+    if kind == "lidar":
+        return LidarCnn(e, t, v, list(p["channels"]), list(p["kernels"]), list(p["strides"]),
+                        cfg.get("activation", "relu"))
     raise ValueError(f"projector.kind: unknown kind {kind!r}")
 
 
@@ -238,19 +303,22 @@ def build_agent(cfg: dict) -> NavigationAgent:
     return NavigationAgent(cfg).eval()
 
 
-def make_config(kind: str = "cap", *, tokens: int = 256, embed_dim: int = 768,
+def make_config(kind: str = "cap", *, tokens: Optional[int] = None,
+                embed_dim: Optional[int] = None,
                 visual_dim: int = 1024, odom_dim: int = 64, action_embed_dim: int = 32,
                 goal_dim: int = 64, hidden_size: int = 1024, num_layers: int = 2,
                 activation: str = "relu", has_value_head: bool = True,
                 reset_radius: float = 2.0, **projector) -> dict:
     """A config.json dict (weights/README.md section 1). Projector parameters by keyword:
-    cap: queries, heads; pap: queries, score; lpr: dim; pca: components; sap: qk_dim, value_dim."""
+    cap: queries, heads; pap: queries, score; lpr: dim; pca: components; sap: qk_dim, value_dim;
+    lidar: channels, kernels, strides (tokens = beams, default 72; embed_dim = 1)."""
     defaults = {
         "cap": {"queries": 4, "heads": 4},
         "pap": {"queries": 4, "score": "dot"},
         "lpr": {"dim": 4},
         "pca": {"components": 8},
         "sap": {"qk_dim": 64, "value_dim": 4},
+        "lidar": {"channels": [8, 16, 16], "kernels": [5, 5, 3], "strides": [2, 2, 2]},
     }
     if kind not in defaults:
         raise ValueError(f"projector.kind: unknown kind {kind!r}")
@@ -259,6 +327,12 @@ def make_config(kind: str = "cap", *, tokens: int = 256, embed_dim: int = 768,
         p[key] = projector.pop(key, default)
     if projector:
         raise ValueError(f"unknown projector parameters for {kind}: {sorted(projector)}")
+    if kind == "lidar":
+        p = {k: list(v) if isinstance(v, (list, tuple)) else v for k, v in p.items()}
+    if tokens is None:
+        tokens = 72 if kind == "lidar" else 256
+    if embed_dim is None:
+        embed_dim = 1 if kind == "lidar" else 768
     return {
         "projector": p,
         "tokens": tokens, "embed_dim": embed_dim, "visual_dim": visual_dim,
