@@ -38,7 +38,7 @@ fn to_f64_frame(frame: &[f32], e: usize) -> Vec<Vec<f64>> {
 
 fn arb_config() -> impl Strategy<Value = policy_core::Config> {
     (
-        0u8..6,
+        0u8..7,
         prop::sample::select(vec![8usize, 16, 24]),
         1usize..13,
         1usize..5,

@@ -247,6 +247,18 @@ pub fn torch_step_ms(
             ("--qk-dim", qk_dim.to_string()),
             ("--value-dim", value_dim.to_string()),
         ],
+        Projector::Lidar { convs } => {
+            let list = |f: fn(&policy_core::Conv1d) -> usize| {
+                let v: Vec<String> = convs.layers().iter().map(|l| f(l).to_string()).collect();
+                v.join(",")
+            };
+            vec![
+                ("--channels", list(|l| l.channels)),
+                ("--kernels", list(|l| l.kernel)),
+                ("--strides", list(|l| l.stride)),
+                ("--tokens", config.tokens.to_string()),
+            ]
+        }
     };
     for (flag, value) in params {
         kind_args.extend([flag.to_string(), value]);

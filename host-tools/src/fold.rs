@@ -6,7 +6,7 @@
 //! the one place host-side folding looks at which kind a config has.
 
 use policy_core::blob::TensorId;
-use policy_core::{AttentionScore, Config, Projector};
+use policy_core::{AttentionScore, Config, ConvStack, Projector};
 
 use crate::error::ToolError;
 use crate::model_config::ModelSpec;
@@ -92,6 +92,7 @@ pub fn kind_fold(p: &Projector) -> Box<dyn KindFold> {
         Projector::SelfAttention { qk_dim, value_dim } => {
             Box::new(SelfAttention { qk_dim, value_dim })
         }
+        Projector::Lidar { convs } => Box::new(Lidar { convs }),
     }
 }
 
@@ -340,6 +341,48 @@ impl KindFold for SelfAttention {
             copy(TensorId::OUT_WEIGHT, fc_w),
             bias(TensorId::OUT_BIAS, fc_b),
         ])
+    }
+}
+
+/// Lidar: the convolutions as they are, `(c_out, c_in, k)` read row-major as
+/// `(c_out, c_in k)`; nothing of them is independent of the scan.
+struct Lidar {
+    convs: ConvStack,
+}
+
+impl KindFold for Lidar {
+    fn checkpoint_tensors(&self, _: &Config) -> Vec<CheckpointTensor> {
+        let mut c_in = 1;
+        let mut out = Vec::new();
+        for (i, conv) in self.convs.layers().iter().enumerate() {
+            let c_out = conv.channels;
+            out.push(named(
+                &format!("projector.convs.{i}.weight"),
+                &[c_out, c_in, conv.kernel],
+            ));
+            out.push(named(&format!("projector.convs.{i}.bias"), &[c_out]));
+            c_in = c_out;
+        }
+        out
+    }
+
+    fn fold(
+        &self,
+        _: &Config,
+        ckpt: &Checkpoint,
+        fc_w: &Array,
+        fc_b: &Array,
+    ) -> Result<Vec<Folded>, ToolError> {
+        let mut out = Vec::new();
+        for i in 0..self.convs.layers().len() {
+            let w = ckpt.get(&format!("projector.convs.{i}.weight"))?;
+            let b = ckpt.get(&format!("projector.convs.{i}.bias"))?;
+            out.push(copy(TensorId::lidar_conv_weight(i), w));
+            out.push(bias(TensorId::lidar_conv_bias(i), b));
+        }
+        out.push(copy(TensorId::OUT_WEIGHT, fc_w));
+        out.push(bias(TensorId::OUT_BIAS, fc_b));
+        Ok(out)
     }
 }
 

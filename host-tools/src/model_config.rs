@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use policy_core::{Activation, AttentionScore, Config, ConfigError, Projector};
+use policy_core::{Activation, AttentionScore, Config, ConfigError, Conv1d, ConvStack, Projector};
 use serde::Deserialize;
 
 use crate::error::ToolError;
@@ -39,6 +39,13 @@ pub enum SpecError {
     /// A binary file given as the config.
     #[error("not UTF-8 text: a JSON config was expected")]
     NotUtf8,
+    #[error("projector: channels, kernels and strides have {channels}, {kernels} and {strides} entries; they must be equal and at most {max}")]
+    ConvLayers {
+        channels: usize,
+        kernels: usize,
+        strides: usize,
+        max: usize,
+    },
     #[error("action table has a non-finite velocity")]
     NonFiniteAction,
 }
@@ -118,6 +125,39 @@ enum RawProjector {
         #[serde(default = "four")]
         value_dim: usize,
     },
+    Lidar {
+        channels: Vec<usize>,
+        kernels: Vec<usize>,
+        strides: Vec<usize>,
+    },
+}
+
+/// The lidar encoder's layers from config.json's three parallel lists.
+fn conv_stack(
+    channels: &[usize],
+    kernels: &[usize],
+    strides: &[usize],
+) -> Result<ConvStack, SpecError> {
+    let layers: Vec<Conv1d> = channels
+        .iter()
+        .zip(kernels)
+        .zip(strides)
+        .map(|((&channels, &kernel), &stride)| Conv1d {
+            channels,
+            kernel,
+            stride,
+        })
+        .collect();
+    let mismatch = SpecError::ConvLayers {
+        channels: channels.len(),
+        kernels: kernels.len(),
+        strides: strides.len(),
+        max: policy_core::config::MAX_CONV_LAYERS,
+    };
+    if kernels.len() != channels.len() || strides.len() != channels.len() {
+        return Err(mismatch);
+    }
+    ConvStack::new(&layers).ok_or(mismatch)
 }
 
 /// A config and its action table: what the trainer chose.
@@ -145,6 +185,13 @@ impl ModelSpec {
             RawProjector::Sap { qk_dim, value_dim } => {
                 Projector::SelfAttention { qk_dim, value_dim }
             }
+            RawProjector::Lidar {
+                channels,
+                kernels,
+                strides,
+            } => Projector::Lidar {
+                convs: conv_stack(&channels, &kernels, &strides)?,
+            },
         };
         let activation = match raw.activation.as_str() {
             "relu" => Activation::Relu,

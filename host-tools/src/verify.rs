@@ -599,6 +599,13 @@ pub fn config_json(c: &Config) -> Value {
         Projector::SelfAttention { qk_dim, value_dim } => {
             json!({"kind": "sap", "qk_dim": qk_dim, "value_dim": value_dim})
         }
+        Projector::Lidar { convs } => {
+            let layers = convs.layers();
+            json!({"kind": "lidar",
+                "channels": layers.iter().map(|l| l.channels).collect::<Vec<_>>(),
+                "kernels": layers.iter().map(|l| l.kernel).collect::<Vec<_>>(),
+                "strides": layers.iter().map(|l| l.stride).collect::<Vec<_>>()})
+        }
     };
     let activation = match c.activation {
         Activation::Relu => "relu",

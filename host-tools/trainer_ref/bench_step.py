@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", help="config.json (overrides the projector options below)")
-    ap.add_argument("--kind", default="cap", choices=["cap", "pap", "lpr", "pca", "sap"])
+    ap.add_argument("--kind", default="cap", choices=["cap", "pap", "lpr", "pca", "sap", "lidar"])
     ap.add_argument("--queries", type=int)
     ap.add_argument("--heads", type=int)
     ap.add_argument("--score", choices=["dot", "cosine"])
@@ -36,6 +36,11 @@ def main(argv=None) -> int:
     ap.add_argument("--components", type=int)
     ap.add_argument("--qk-dim", type=int)
     ap.add_argument("--value-dim", type=int)
+    ints = lambda s: [int(x) for x in s.split(",")]  # noqa: E731
+    ap.add_argument("--channels", type=ints, help="lidar: comma-separated, one per conv")
+    ap.add_argument("--kernels", type=ints)
+    ap.add_argument("--strides", type=ints)
+    ap.add_argument("--tokens", type=int, help="lidar: beams")
     ap.add_argument("--steps", type=int, default=200, help="timed steps")
     ap.add_argument("--warmup", type=int, default=20)
     ap.add_argument("--threads", type=int, default=1)
@@ -50,9 +55,11 @@ def main(argv=None) -> int:
     else:
         names = {"queries": args.queries, "heads": args.heads, "score": args.score,
                  "dim": args.dim, "components": args.components, "qk_dim": args.qk_dim,
-                 "value_dim": args.value_dim}
+                 "value_dim": args.value_dim, "channels": args.channels,
+                 "kernels": args.kernels, "strides": args.strides, "tokens": args.tokens}
         allowed = {"cap": ("queries", "heads"), "pap": ("queries", "score"), "lpr": ("dim",),
-                   "pca": ("components",), "sap": ("qk_dim", "value_dim")}[args.kind]
+                   "pca": ("components",), "sap": ("qk_dim", "value_dim"),
+                   "lidar": ("channels", "kernels", "strides", "tokens")}[args.kind]
         given = {k: v for k, v in names.items() if v is not None}
         bad = set(given) - set(allowed)
         if bad:

@@ -19,6 +19,12 @@ pub const MAX_EMBED: usize = 4096;
 pub const MAX_WIDTH: usize = 8192;
 pub const MAX_READOUTS: usize = 64;
 pub const MAX_HEADS: usize = 64;
+/// Lidar encoder limits: conv layers, channels per layer, kernel width, stride (the record
+/// stores each kernel and stride in a byte and each channel count in a u16).
+pub const MAX_CONV_LAYERS: usize = 4;
+pub const MAX_CONV_CHANNELS: usize = 256;
+pub const MAX_CONV_KERNEL: usize = 63;
+pub const MAX_CONV_STRIDE: usize = 16;
 
 /// How PAP scores a token against a query.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -27,6 +33,56 @@ pub enum AttentionScore {
     Dot,
     /// `logit_scale * cos(q, F_p)`, the supplementary's variant.
     Cosine,
+}
+
+/// One 1D convolution of the lidar encoder: `channels` outputs, an odd `kernel` padded by
+/// `kernel / 2` on both sides (circularly), `stride`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Conv1d {
+    pub channels: usize,
+    pub kernel: usize,
+    pub stride: usize,
+}
+
+impl Conv1d {
+    /// Output length over `length` inputs: `floor((L + 2 (k / 2) - k) / s) + 1`.
+    pub const fn output_length(&self, length: usize) -> usize {
+        match (length + 2 * (self.kernel / 2)).checked_sub(self.kernel) {
+            Some(span) if self.stride > 0 => span / self.stride + 1,
+            _ => 0,
+        }
+    }
+}
+
+/// The lidar encoder's convolutions, in order (at most [`MAX_CONV_LAYERS`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvStack {
+    layers: [Conv1d; MAX_CONV_LAYERS],
+    len: usize,
+}
+
+impl ConvStack {
+    /// The stack of `layers`; `None` for more than [`MAX_CONV_LAYERS`] (the values are
+    /// checked by [`Config::validate`]).
+    pub fn new(layers: &[Conv1d]) -> Option<Self> {
+        let mut out = ConvStack {
+            layers: [Conv1d::default(); MAX_CONV_LAYERS],
+            len: layers.len(),
+        };
+        out.layers.get_mut(..layers.len())?.copy_from_slice(layers);
+        Some(out)
+    }
+
+    pub fn layers(&self) -> &[Conv1d] {
+        &self.layers[..self.len.min(MAX_CONV_LAYERS)]
+    }
+
+    /// (channels, length) after the last layer, for a scan of `beams`.
+    pub fn output(&self, beams: usize) -> (usize, usize) {
+        self.layers()
+            .iter()
+            .fold((1, beams), |(_, l), c| (c.channels, c.output_length(l)))
+    }
 }
 
 /// The projector between the ViT tokens and the GRU, with its own parameters. Each kind's
@@ -46,6 +102,9 @@ pub enum Projector {
     Pca { components: usize },
     /// SAP: self-attention over the tokens, values of `value_dim` per token. Needs the whole frame.
     SelfAttention { qk_dim: usize, value_dim: usize },
+    /// Lidar: a 1D CNN with circular padding over a scan of P beams (E = 1 range each), the
+    /// last conv's output flattened channel-major. Needs the whole scan.
+    Lidar { convs: ConvStack },
 }
 
 /// Activation of the odometry and goal MLPs.

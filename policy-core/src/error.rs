@@ -25,6 +25,13 @@ pub enum ConfigError {
     BadResetRadius,
     /// The blob would exceed the 4 GiB a u32 offset can address.
     TooLarge,
+    /// A lidar conv layer's `field` (channels, kernel, stride) is not what the kind allows.
+    BadConvLayer {
+        layer: usize,
+        field: &'static str,
+        value: usize,
+        expected: &'static str,
+    },
 }
 
 impl fmt::Display for ConfigError {
@@ -50,6 +57,15 @@ impl fmt::Display for ConfigError {
                 write!(f, "config: reset_radius must be finite and >= 0")
             }
             ConfigError::TooLarge => write!(f, "config: the model would not fit a 4 GiB blob"),
+            ConfigError::BadConvLayer {
+                layer,
+                field,
+                value,
+                expected,
+            } => write!(
+                f,
+                "config: lidar conv layer {layer} `{field}` is {value}, expected {expected}"
+            ),
         }
     }
 }

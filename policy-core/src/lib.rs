@@ -48,7 +48,7 @@ mod step;
 #[cfg(feature = "std")]
 pub use aligned_buf::AlignedBuf;
 pub use blob::Model;
-pub use config::{Activation, AttentionScore, Config, Projector};
+pub use config::{Activation, AttentionScore, Config, Conv1d, ConvStack, Projector};
 pub use episode::{Episode, Odometry, PolarGoal};
 pub use error::{BlobError, ConfigError, StepError};
 pub use kernels::{backend, Backend};

@@ -7,7 +7,7 @@ pub mod reference;
 
 use host_tools::model_config::ModelSpec;
 use host_tools::trainer_checkpoint::{expected_names, Array, Checkpoint};
-use policy_core::{Activation, AttentionScore, Config, Projector};
+use policy_core::{Activation, AttentionScore, Config, Conv1d, ConvStack, Projector};
 use test_support::Rng;
 
 fn f16_round(x: f64) -> f64 {
@@ -58,8 +58,33 @@ pub fn vit_like_frame(config: &Config, rng: &mut Rng) -> Vec<f32> {
 /// value head).
 pub type Draw = (u8, usize, usize, usize, usize, usize, u8, bool);
 
+/// A lidar encoder of 1..=3 convs drawn from `k`, over `beams`: kernels narrowed where the
+/// circular padding would exceed the input (as PyTorch refuses it).
+fn lidar_convs(k: usize, beams: usize) -> ConvStack {
+    let mut len = beams;
+    let layers: Vec<Conv1d> = (0..1 + k % 3)
+        .map(|i| {
+            let kernel = [5, 3, 1, 7][(k + i) % 4].min(2 * len + 1);
+            let conv = Conv1d {
+                channels: [3, k + 1, 2 * k, 4][(k + i) % 4],
+                kernel,
+                stride: [1, 2, 3][(k + 2 * i) % 3],
+            };
+            len = conv.output_length(len);
+            conv
+        })
+        .collect();
+    ConvStack::new(&layers).expect("at most 3 layers")
+}
+
 pub fn config_from((kind, e, p, k, h, layers, act, value): Draw) -> Config {
-    let projector = match kind % 6 {
+    // The lidar encoder reads one range per beam; its scans are longer than a ViT frame.
+    let (e, p) = if kind % 7 == 6 {
+        (1, 6 * p + 2)
+    } else {
+        (e, p)
+    };
+    let projector = match kind % 7 {
         0 => Projector::CrossAttention {
             queries: k,
             heads: [1, 2, 4][k % 3],
@@ -74,9 +99,12 @@ pub fn config_from((kind, e, p, k, h, layers, act, value): Draw) -> Config {
         },
         3 => Projector::LinearPatchwise { dim: k },
         4 => Projector::Pca { components: k },
-        _ => Projector::SelfAttention {
+        5 => Projector::SelfAttention {
             qk_dim: [4, 16, 6][k % 3],
             value_dim: k,
+        },
+        _ => Projector::Lidar {
+            convs: lidar_convs(k, p),
         },
     };
     Config {

@@ -207,6 +207,38 @@ impl<'a> Reference<'a> {
                 }
                 out
             }
+            Projector::Lidar { convs } => {
+                // nn.Conv1d with padding_mode="circular", straight from its definition:
+                // y[o, l] = b[o] + sum_{i, j} w[o, i, j] x[i, (l s + j - k/2) mod L].
+                let mut x: Vec<Vec<f64>> = vec![frame.iter().map(|f| f[0]).collect()];
+                for (n, conv) in convs.layers().iter().enumerate() {
+                    let w = self.t(&format!("projector.convs.{n}.weight"));
+                    let b = self.t(&format!("projector.convs.{n}.bias"));
+                    let (k, s, len) = (conv.kernel as i64, conv.stride as i64, x[0].len() as i64);
+                    let out_len = (len + 2 * (k / 2) - k) / s + 1;
+                    let c_in = x.len();
+                    let y: Vec<Vec<f64>> = (0..conv.channels)
+                        .map(|o| {
+                            let pre: Vec<f64> = (0..out_len)
+                                .map(|l| {
+                                    let mut acc = b.data[o];
+                                    for (i, xi) in x.iter().enumerate() {
+                                        for j in 0..k {
+                                            let pos = (l * s + j - k / 2).rem_euclid(len);
+                                            let wi = (o * c_in + i) * k as usize + j as usize;
+                                            acc += w.data[wi] * xi[pos as usize];
+                                        }
+                                    }
+                                    acc
+                                })
+                                .collect();
+                            act(c.activation, pre)
+                        })
+                        .collect();
+                    x = y;
+                }
+                x.concat() // channel-major, as x.flatten(1)
+            }
         }
     }
 

@@ -155,5 +155,6 @@ fn describe_projector(p: &Projector) -> String {
         Projector::LinearPatchwise { dim } => format!("LPR D={dim}"),
         Projector::Pca { components } => format!("PCA C={components}"),
         Projector::SelfAttention { qk_dim, value_dim } => format!("SAP qk={qk_dim}, v={value_dim}"),
+        Projector::Lidar { convs } => format!("lidar CNN, {} conv layers", convs.layers().len()),
     }
 }

@@ -118,9 +118,11 @@ impl MapKind {
                 dim: components,
             }),
             Projector::CrossAttention { heads, .. } => Ok(MapKind::CapHeadMean { heads }),
-            p @ Projector::SelfAttention { .. } => Err(MapsError::NoMaps {
-                projector: p.name(),
-            }),
+            p @ (Projector::SelfAttention { .. } | Projector::Lidar { .. }) => {
+                Err(MapsError::NoMaps {
+                    projector: p.name(),
+                })
+            }
         }
     }
 

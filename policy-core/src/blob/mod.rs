@@ -17,7 +17,7 @@ pub use writer::{write, TensorData};
 
 use core::fmt;
 
-use crate::config::{Config, AUX_OUTPUTS, GOAL_INPUTS, MAX_LAYERS, ODOM_INPUTS};
+use crate::config::{Config, AUX_OUTPUTS, GOAL_INPUTS, MAX_CONV_LAYERS, MAX_LAYERS, ODOM_INPUTS};
 
 /// Byte ranges of the header fields (weights/README.md, section 5), little-endian.
 pub mod field {
@@ -178,6 +178,31 @@ impl TensorId {
     pub const VALUE_HEAD_BIAS: Self = Self(0x0025);
     pub const ACTIONS: Self = Self(0x0026);
 
+    /// The lidar encoder's conv `layer`: weight (c_out, c_in k), bias (1, c_out).
+    pub const fn lidar_conv_weight(layer: usize) -> Self {
+        Self(0x0040 + 2 * layer as u16)
+    }
+    pub const fn lidar_conv_bias(layer: usize) -> Self {
+        Self(0x0041 + 2 * layer as u16)
+    }
+
+    /// The conv layer of a lidar encoder tensor.
+    pub const fn lidar_layer(self) -> Option<usize> {
+        if self.0 >= 0x0040 && self.0 < 0x0040 + 2 * MAX_CONV_LAYERS as u16 {
+            Some(((self.0 - 0x0040) / 2) as usize)
+        } else {
+            None
+        }
+    }
+
+    /// The layer a per-layer tensor (GRU, lidar conv) belongs to.
+    pub const fn layer(self) -> Option<usize> {
+        match self.gru_layer() {
+            Some(l) => Some(l),
+            None => self.lidar_layer(),
+        }
+    }
+
     pub const fn gru_w_ih(layer: usize) -> Self {
         Self(0x0100 + 4 * layer as u16)
     }
@@ -208,6 +233,13 @@ impl TensorId {
                 1 => "gru.w_hh",
                 2 => "gru.b_ih",
                 _ => "gru.b_hh",
+            };
+        }
+        if self.lidar_layer().is_some() {
+            return if self.0.is_multiple_of(2) {
+                "lidar.conv_weight"
+            } else {
+                "lidar.conv_bias"
             };
         }
         match self.0 {
@@ -242,7 +274,7 @@ impl TensorId {
 
 impl fmt::Display for TensorId {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self.gru_layer() {
+        match self.layer() {
             Some(layer) => write!(f, "`{}` of layer {layer} ({:#06x})", self.name(), self.0),
             None => write!(f, "`{}` ({:#06x})", self.name(), self.0),
         }
@@ -308,7 +340,7 @@ impl TensorList {
     }
 
     pub(crate) fn push(&mut self, id: TensorId, dtype: Dtype, rows: usize, cols: usize) {
-        // MAX_TENSORS bounds every config (at most 8 projector + 11 fixed + 4 per layer).
+        // MAX_TENSORS bounds every config (at most 10 projector + 11 fixed + 4 per layer).
         if let Some(slot) = self.items.get_mut(self.len) {
             *slot = TensorSpec {
                 id,

@@ -1,5 +1,6 @@
 //! The 64-byte config record (weights/README.md, section 5): the common fields here, the
-//! projector's part (kind code, flags, readouts, heads, qk_dim) from its kind.
+//! projector's part (kind code, flags, readouts, heads, qk_dim, and for the lidar encoder the
+//! last 8 bytes) from its kind.
 
 use super::field::record as f;
 use super::{blob_size, put, read_u32, CONFIG_OFFSET, CONFIG_SIZE};
@@ -32,6 +33,7 @@ pub fn encode_config(c: &Config) -> [u8; CONFIG_SIZE] {
     for (at, v) in fields {
         put(&mut out, at, &(v as u32).to_le_bytes());
     }
+    put(&mut out, f::RESERVED, &kind.extra);
     put(&mut out, f::RESET_RADIUS, &c.reset_radius.to_le_bytes());
     out
 }
@@ -55,11 +57,14 @@ pub fn decode_config(b: &[u8; CONFIG_SIZE]) -> Result<Config, BlobError> {
         }
         .into());
     }
+    let mut extra = [0u8; 8];
+    extra.copy_from_slice(&b[f::RESERVED]);
     let record = KindRecord {
         flags: proj_flags,
         readouts: read_u32(b, f::READOUTS),
         heads: read_u32(b, f::HEADS),
         qk_dim: read_u32(b, f::QK_DIM),
+        extra,
     };
     let projector = kind
         .ok_or(ConfigError::UnknownProjector(code))?
@@ -82,7 +87,12 @@ pub fn decode_config(b: &[u8; CONFIG_SIZE]) -> Result<Config, BlobError> {
         has_value_head: b[f::FLAGS] & 1 != 0,
         reset_radius: f32::from_bits(read_u32(b, f::RESET_RADIUS) as u32),
     };
-    if let Some(offset) = f::RESERVED.into_iter().find(|&i| b[i] != 0) {
+    let reserved = if kind.is_some_and(|k| k.uses_extra) {
+        0..0
+    } else {
+        f::RESERVED
+    };
+    if let Some(offset) = reserved.into_iter().find(|&i| b[i] != 0) {
         return Err(BlobError::NonZeroReserved {
             offset: CONFIG_OFFSET + offset,
         });

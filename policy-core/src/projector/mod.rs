@@ -11,6 +11,7 @@
 //! one arm in each of the two dispatches and one line in [`KINDS`]; the compiler points at each.
 
 mod cross_attention;
+mod lidar;
 mod linear_patchwise;
 mod patchwise;
 mod pca;
@@ -24,6 +25,7 @@ use crate::config::{Config, Projector, MAX_READOUTS};
 use crate::error::{BlobError, ConfigError};
 
 pub(crate) use cross_attention::CrossAttention;
+pub(crate) use lidar::Lidar;
 pub(crate) use linear_patchwise::LinearPatchwise;
 pub(crate) use pca::Pca;
 pub(crate) use pure_attention::PureAttention;
@@ -39,6 +41,8 @@ pub(crate) struct KindRecord {
     pub readouts: usize,
     pub heads: usize,
     pub qk_dim: usize,
+    /// The record's last 8 bytes: zero (reserved) for every kind but the lidar encoder.
+    pub extra: [u8; 8],
 }
 
 impl KindRecord {
@@ -49,6 +53,7 @@ impl KindRecord {
             readouts,
             heads: 1,
             qk_dim: 0,
+            extra: [0; 8],
         }
     }
 
@@ -102,6 +107,8 @@ pub(crate) trait Kind: Copy + Into<Projector> {
     const FLAGS: u8 = 0;
     /// Whether tokens can be consumed one at a time.
     const STREAMS: bool = true;
+    /// Whether the record's last 8 bytes hold parameters (else they must be zero).
+    const USES_EXTRA: bool = false;
 
     /// Width of the bottleneck, the vector the final linear layer reads.
     fn bottleneck(&self, c: &Config) -> usize;
@@ -143,6 +150,10 @@ macro_rules! with_kind {
                 let $k = SelfAttention { qk_dim, value_dim };
                 $body
             }
+            Projector::Lidar { convs } => {
+                let $k = Lidar { convs };
+                $body
+            }
         }
     };
 }
@@ -152,6 +163,7 @@ macro_rules! with_kind {
 pub(crate) struct KindEntry {
     pub code: u8,
     pub flags: u8,
+    pub uses_extra: bool,
     decode: fn(&KindRecord) -> Result<Projector, ConfigError>,
 }
 
@@ -169,17 +181,19 @@ const fn entry<K: Kind>() -> KindEntry {
     KindEntry {
         code: K::CODE,
         flags: K::FLAGS,
+        uses_extra: K::USES_EXTRA,
         decode: decode_as::<K>,
     }
 }
 
 /// Every kind by blob code: what decoding reads, from the same constants `code()` returns.
-const KINDS: [KindEntry; 5] = [
+const KINDS: [KindEntry; 6] = [
     entry::<CrossAttention>(),
     entry::<PureAttention>(),
     entry::<LinearPatchwise>(),
     entry::<Pca>(),
     entry::<SelfAttention>(),
+    entry::<Lidar>(),
 ];
 
 fn kind_const<K: Kind>(_: &K) -> (u8, &'static str, bool) {
@@ -201,7 +215,8 @@ impl Projector {
         with_kind!(*self, k => kind_const(&k).1)
     }
 
-    /// Whether tokens can be consumed one at a time. SAP compares every token with every other.
+    /// Whether tokens can be consumed one at a time. SAP compares every token with every other;
+    /// the lidar encoder's circular padding joins the scan's two ends.
     pub fn streams(&self) -> bool {
         with_kind!(*self, k => kind_const(&k).2)
     }
@@ -264,6 +279,7 @@ pub(crate) enum ProjectorWeights<'a> {
     /// LPR and PCA are the same at run time: a linear map per token.
     Patchwise(patchwise::Weights<'a>),
     SelfAttention(self_attention::Weights<'a>),
+    Lidar(lidar::Weights<'a>),
 }
 
 impl ProjectorWeights<'_> {
@@ -273,6 +289,7 @@ impl ProjectorWeights<'_> {
             ProjectorWeights::PureAttention(w) => w,
             ProjectorWeights::Patchwise(w) => w,
             ProjectorWeights::SelfAttention(w) => w,
+            ProjectorWeights::Lidar(w) => w,
         }
     }
 
@@ -301,30 +318,35 @@ mod tests {
     use super::*;
     use crate::config::AttentionScore;
 
-    const SAMPLES: [Projector; 6] = [
-        Projector::CrossAttention {
-            queries: 3,
-            heads: 2,
-        },
-        Projector::PureAttention {
-            queries: 2,
-            score: AttentionScore::Dot,
-        },
-        Projector::PureAttention {
-            queries: 5,
-            score: AttentionScore::Cosine,
-        },
-        Projector::LinearPatchwise { dim: 7 },
-        Projector::Pca { components: 6 },
-        Projector::SelfAttention {
-            qk_dim: 9,
-            value_dim: 4,
-        },
-    ];
+    fn samples() -> [Projector; 7] {
+        [
+            Projector::CrossAttention {
+                queries: 3,
+                heads: 2,
+            },
+            Projector::PureAttention {
+                queries: 2,
+                score: AttentionScore::Dot,
+            },
+            Projector::PureAttention {
+                queries: 5,
+                score: AttentionScore::Cosine,
+            },
+            Projector::LinearPatchwise { dim: 7 },
+            Projector::Pca { components: 6 },
+            Projector::SelfAttention {
+                qk_dim: 9,
+                value_dim: 4,
+            },
+            Projector::Lidar {
+                convs: lidar::tests::sample(),
+            },
+        ]
+    }
 
     #[test]
     fn every_kind_decodes_what_it_encodes_under_its_own_code() {
-        for p in SAMPLES {
+        for p in samples() {
             let entry = Projector::from_code(p.code()).expect("a code of the table");
             assert_eq!(entry.decode(&p.encode()), Ok(p), "{p:?}");
             assert_eq!(p.encode().flags & !entry.flags, 0, "{p:?}");
@@ -340,6 +362,6 @@ mod tests {
             }
         }
         assert!(Projector::from_code(0).is_none());
-        assert!(Projector::from_code(6).is_none());
+        assert!(Projector::from_code(7).is_none());
     }
 }
