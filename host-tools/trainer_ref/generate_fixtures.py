@@ -340,13 +340,15 @@ def sample_goal(rng, goal_range, radius, want_inside: bool):
     return np.float32(r), np.float32(rng.uniform(-math.pi, math.pi))
 
 
-def generate(spec: FixtureSpec, out_dir: str, log=print) -> dict:
+def generate(spec: FixtureSpec, out_dir: str, log=print, make_world=FeatureWorld) -> dict:
+    """Writes the fixture; `make_world(rng, tokens, embed_dim)` renders the observations (the
+    ViT-like FeatureWorld, or generate_lidar_fixture.py's scans)."""
     torch.manual_seed(spec.seed)
     rng = np.random.default_rng(spec.seed)
     cfg = spec.config
     t0 = time.time()
     model = build_agent(cfg)
-    world = FeatureWorld(rng, cfg["tokens"], cfg["embed_dim"])
+    world = make_world(rng, cfg["tokens"], cfg["embed_dim"])
     init_stats = realistic_init(model, cfg, calibration_frames(world, rng, 48), rng)
     model.eval()
 
