@@ -18,7 +18,7 @@
 //! }
 //! ```
 
-use policy_core::{Episode, Features, Frame, Model, PolarGoal, StepError, StepOutput};
+use policy_core::{Episode, Features, Frame, Model, PolarGoal, Projector, StepError, StepOutput};
 
 use crate::encoder::{framed_len, Encoder};
 use crate::fault_queue::{FaultQueue, FAULT_QUEUE};
@@ -29,8 +29,8 @@ use crate::supervisor::{Faults, Source, Supervisor, SupervisorConfig};
 use crate::time::Instant;
 pub use crate::wire::Mode;
 use crate::wire::{
-    BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, LinkCounters, Status,
-    StepErrorKind, Uplink, WireError, MAX_BOTTLENECK_VALUES,
+    BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, LinkCounters, Scan, Status,
+    StepErrorKind, Uplink, WireError, MAX_BOTTLENECK_VALUES, MAX_SCAN_BEAMS,
 };
 
 /// The scratch buffer, lent to the controller for one frame.
@@ -99,7 +99,8 @@ struct Core<'m, 'w, 'h> {
     target: Option<(f32, f32)>,
     last_frame: u32,
     last_action: u8,
-    bottleneck: [f32; MAX_BOTTLENECK_VALUES],
+    /// A host-computed bottleneck, or a scan's ranges in metres, widened from the wire.
+    bottleneck: [f32; MAX_INPUT_VALUES],
     frames_stepped: u32,
     frames_dropped: u32,
     stepped: Option<StepOutput>,
@@ -119,6 +120,13 @@ pub struct Controller<'m, 'w, 'h> {
 
 const STALE_BITS: u16 =
     Faults::FRAME_STALE | Faults::ODOMETRY_STALE | Faults::HEARTBEAT_STALE | Faults::LIDAR_STALE;
+
+/// f32 values of the largest bottleneck or scan.
+const MAX_INPUT_VALUES: usize = if MAX_BOTTLENECK_VALUES > MAX_SCAN_BEAMS {
+    MAX_BOTTLENECK_VALUES
+} else {
+    MAX_SCAN_BEAMS
+};
 
 /// Largest uplink packet (a `Status` with its counters).
 pub const UPLINK_PACKET: usize = 96;
@@ -145,7 +153,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
                 target: None,
                 last_frame: 0,
                 last_action: Command::NO_ACTION,
-                bottleneck: [0.0; MAX_BOTTLENECK_VALUES],
+                bottleneck: [0.0; MAX_INPUT_VALUES],
                 frames_stepped: 0,
                 frames_dropped: 0,
                 stepped: None,
@@ -337,6 +345,7 @@ impl<'m, 'w> Core<'m, 'w, '_> {
             Downlink::Hello(_) => Flow::Continue,
             Downlink::FeatureChunk(c) => self.on_chunk(&c, ws, now),
             Downlink::Bottleneck(b) => self.on_bottleneck(&b, ws, now),
+            Downlink::Scan(s) => self.on_scan(&s, ws, now),
             Downlink::Odometry(o) => {
                 self.odom = o.into();
                 self.supervisor.feed(Source::Odometry, now);
@@ -384,6 +393,13 @@ impl<'m, 'w> Core<'m, 'w, '_> {
     where
         'm: 's,
     {
+        if self.takes_scans() {
+            // Counted once per frame, at its first chunk; the rest are part of that drop.
+            if c.index == 0 {
+                self.drop_frame(c.frame, DropReason::WrongInput);
+            }
+            return Flow::Continue;
+        }
         if c.index == 0 {
             if let Some(old) = self.reassembly.abort() {
                 self.abandon(ws, old, DropReason::MissingChunk);
@@ -480,6 +496,50 @@ impl<'m, 'w> Core<'m, 'w, '_> {
             }
             Err(e) => {
                 self.refuse_frame(b.frame, e);
+                Flow::Continue
+            }
+        }
+    }
+
+    /// Whether the model's observation is a lidar scan rather than ViT features.
+    fn takes_scans(&self) -> bool {
+        matches!(self.model.config().projector, Projector::Lidar { .. })
+    }
+
+    /// A lidar agent's whole observation in one message: widened to metres, then one step.
+    fn on_scan(&mut self, s: &Scan<'_>, ws: &mut Workspace<'_, 'w>, now: Instant) -> Flow {
+        if !self.takes_scans() {
+            self.drop_frame(s.frame, DropReason::WrongInput);
+            return Flow::Continue;
+        }
+        if let Some(old) = self.reassembly.abort() {
+            self.abandon(ws, old, DropReason::MissingChunk);
+        }
+        let Workspace::Idle(scratch) = ws else {
+            *ws = Workspace::Spent;
+            return Flow::Hold;
+        };
+        if !self.ready(now) {
+            self.drop_frame(s.frame, DropReason::NotReady);
+            return Flow::Continue;
+        }
+        let n = s.beams().min(self.bottleneck.len());
+        for (dst, m) in self.bottleneck.iter_mut().zip(s.ranges_m()) {
+            *dst = m;
+        }
+        let ranges = self.bottleneck.get(..n).unwrap_or(&[]);
+        match self.model.step(
+            scratch,
+            &mut self.episode,
+            Features::F32(ranges),
+            &self.odom,
+        ) {
+            Ok(out) => {
+                self.on_step(s.frame, out, now);
+                Flow::Return
+            }
+            Err(e) => {
+                self.refuse_frame(s.frame, e);
                 Flow::Continue
             }
         }

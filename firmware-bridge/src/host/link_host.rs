@@ -4,7 +4,9 @@ use std::vec::Vec;
 
 use crate::encoder::{HostEncoder, MAX_FRAMED};
 use crate::identity::ModelId;
-use crate::wire::{BottleneckFrame, Downlink, Goal, Heartbeat, LidarSummary, Odometry, WireError};
+use crate::wire::{
+    BottleneckFrame, Downlink, Goal, Heartbeat, LidarSummary, Odometry, Scan, WireError,
+};
 
 /// Numbers, encodes and frames the host's messages; each call returns the framed bytes of one
 /// packet (or, for a feature frame, of all its chunks), ready to send.
@@ -103,6 +105,15 @@ impl LinkHost {
     ) -> Result<Vec<u8>, WireError> {
         self.feature_packets(frame, features, embed_dim, tokens_per_chunk)
             .map(|p| p.concat())
+    }
+
+    /// A lidar agent's scan, ranges in millimetres (the agent's beam count, in beam order).
+    pub fn scan(&mut self, frame: u32, ranges_mm: &[u16]) -> Result<Vec<u8>, WireError> {
+        let data: Vec<u8> = ranges_mm.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.send(&Downlink::Scan(Scan {
+            frame,
+            ranges_mm: &data,
+        }))
     }
 
     /// The projector's bottleneck computed on the host (PAP maps, LPR values).

@@ -79,6 +79,8 @@ wire_code! {
         NotReady = 5,
         /// The caller gave no fresh workspace for the frame.
         NoWorkspace = 6,
+        /// Not the blob's observation: features for a lidar blob, a scan for a ViT blob.
+        WrongInput = 7,
     }
 }
 
@@ -129,6 +131,7 @@ impl fmt::Display for DropReason {
             DropReason::Refused => "policy-core refused it",
             DropReason::NotReady => "no episode running or odometry stale",
             DropReason::NoWorkspace => "no fresh workspace",
+            DropReason::WrongInput => "not the model's observation (features vs lidar scan)",
         })
     }
 }

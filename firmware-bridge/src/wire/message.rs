@@ -10,7 +10,7 @@ use crate::identity::ModelId;
 
 use super::{
     DropReason, Mode, StepErrorKind, WireError, LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_CHUNKS,
-    MAX_CHUNK_BYTES, SCHEMA_VERSION,
+    MAX_CHUNK_BYTES, MAX_SCAN_BYTES, SCHEMA_VERSION,
 };
 
 /// Opens the link; the first packet the controller accepts. Also resets sequence tracking, so
@@ -97,6 +97,30 @@ pub struct LidarSummary {
     pub ranges_mm: [u16; LIDAR_SECTORS],
 }
 
+/// A lidar agent's observation (weights/README.md, "The lidar scan"): the agent's B ranges,
+/// u16 millimetres little-endian, beam `i` at `-pi + (i + 0.5) 2pi / B` in the robot frame, no
+/// return = the lidar's max range. The controller feeds `mm / 1000` (f32) to the model, the
+/// same numbers the trainer's `link_ranges` gives.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Scan<'a> {
+    pub frame: u32,
+    pub ranges_mm: &'a [u8],
+}
+
+impl Scan<'_> {
+    /// Beams in the scan.
+    pub fn beams(&self) -> usize {
+        self.ranges_mm.len() / 2
+    }
+
+    /// Range of each beam in metres, in order.
+    pub fn ranges_m(&self) -> impl Iterator<Item = f32> + '_ {
+        self.ranges_mm
+            .chunks_exact(2)
+            .map(|b| f32::from(u16::from_le_bytes([b[0], b[1]])) / 1000.0)
+    }
+}
+
 /// Keeps the link alive when the host has nothing else to say.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Heartbeat {
@@ -115,6 +139,9 @@ pub enum Downlink<'a> {
     Goal(Goal),
     Lidar(LidarSummary),
     Heartbeat(Heartbeat),
+    /// Last, so the older variants keep their tags.
+    #[serde(borrow)]
+    Scan(Scan<'a>),
 }
 
 /// The velocity the wheels were given, after the supervisor.
@@ -398,6 +425,21 @@ impl<'a> Downlink<'a> {
                 if b.data.is_empty() || b.data.len() % 4 != 0 {
                     return Err(WireError::BadField {
                         field: "bottleneck.data",
+                    });
+                }
+                Ok(())
+            }
+            Downlink::Scan(s) => {
+                if s.ranges_mm.len() > MAX_SCAN_BYTES {
+                    return Err(WireError::PayloadTooLarge {
+                        field: "scan.ranges_mm",
+                        len: s.ranges_mm.len(),
+                        max: MAX_SCAN_BYTES,
+                    });
+                }
+                if s.ranges_mm.is_empty() || s.ranges_mm.len() % 2 != 0 {
+                    return Err(WireError::BadField {
+                        field: "scan.ranges_mm",
                     });
                 }
                 Ok(())

@@ -17,7 +17,7 @@ mod packet;
 pub use codes::{DropReason, Mode, StepErrorKind};
 pub use message::{
     blob_error_code, blob_error_name, BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk,
-    FrameDrop, Goal, Heartbeat, Hello, LidarSummary, LinkCounters, Odometry, Status, Uplink,
+    FrameDrop, Goal, Heartbeat, Hello, LidarSummary, LinkCounters, Odometry, Scan, Status, Uplink,
     LIDAR_NO_RETURN,
 };
 pub use packet::{Packet, SEQ_LEN};
@@ -29,7 +29,8 @@ use core::fmt;
 /// the uplink's code bytes are validated on decode.
 /// 3: `Hello` and `FaultCode::ModelMismatch` name the model by its SHA-256
 /// ([`crate::identity::ModelId`]) instead of its CRC-32; `LinkCounters` counts `bad_tags`.
-pub const SCHEMA_VERSION: u16 = 3;
+/// 4: `Downlink::Scan`, a lidar agent's observation, and `DropReason::WrongInput`.
+pub const SCHEMA_VERSION: u16 = 4;
 
 /// Sectors of a [`LidarSummary`], evenly spaced over the full turn.
 pub const LIDAR_SECTORS: usize = 16;
@@ -42,6 +43,15 @@ pub const MAX_BOTTLENECK_BYTES: usize = 8192;
 
 /// f32 values of the largest bottleneck.
 pub const MAX_BOTTLENECK_VALUES: usize = MAX_BOTTLENECK_BYTES / 4;
+
+/// Beams of one [`Scan`], at most: one packet, no reassembly (a 2048-beam scan is 4 KiB of
+/// u16, half the bottleneck payload that sizes [`MAX_PACKET`], so it fits with room to spare).
+/// A lidar agent's B comes from its blob (72 in the default `make_config`: 144 bytes, about
+/// 13 ms at 115200 baud, well inside a 3 Hz step).
+pub const MAX_SCAN_BEAMS: usize = 2048;
+
+/// Largest [`Scan`] payload: [`MAX_SCAN_BEAMS`] u16.
+pub const MAX_SCAN_BYTES: usize = 2 * MAX_SCAN_BEAMS;
 
 /// Chunks of one feature frame, at most.
 pub const MAX_CHUNKS: u16 = 1024;
