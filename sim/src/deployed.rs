@@ -8,14 +8,20 @@
 //! seeded random P x E frame (test-support's `random_frame`, as f16) instead of a rendered
 //! view through a ViT. The loop, the link, the supervisor and the dynamics are the real ones;
 //! what the policy decides is not meaningful until a trained blob and the ViT path are in.
+//!
+//! A lidar agent (a blob of the `lidar` projector kind) gets the real observation instead: at
+//! each agent step, the latest simulated scan reduced to the blob's beam count and sent as a
+//! `Scan` in u16 millimetres (`agent_scan`), so a trained lidar blob drives through the same
+//! link, controller and supervisor it would on the robot.
 
 use std::fmt;
 
-use firmware_bridge::wire::{Downlink, Goal, Heartbeat, Odometry, WireError};
+use firmware_bridge::wire::{Downlink, Goal, Heartbeat, Odometry, Scan, WireError};
 use firmware_bridge::{Controller, Mode, SupervisorConfig, Workspace};
 use half::f16;
-use policy_core::{Model, StepError};
+use policy_core::{Model, Projector, StepError};
 
+use crate::agent_scan::agent_scan_mm;
 use crate::config::TICKS_PER_STEP;
 use crate::host_link::{HostLink, LinkFaults, Wire};
 use crate::plant::Plant;
@@ -25,6 +31,11 @@ use crate::reference::Ending;
 pub enum PolicyError {
     Model(StepError),
     Wire(WireError),
+    /// The sim's lidar beams do not reduce to the lidar blob's.
+    ScanBeams {
+        sim: usize,
+        agent: usize,
+    },
 }
 
 impl fmt::Display for PolicyError {
@@ -32,6 +43,11 @@ impl fmt::Display for PolicyError {
         match self {
             PolicyError::Model(e) => write!(f, "policy: {e:?}"),
             PolicyError::Wire(e) => write!(f, "link encoding: {e:?}"),
+            PolicyError::ScanBeams { sim, agent } => write!(
+                f,
+                "the sim's {sim} lidar beams are not a multiple of the blob's {agent} \
+                 (set lidar.beams in the sim config)"
+            ),
         }
     }
 }
@@ -51,6 +67,16 @@ pub fn synthetic_features(model: &Model<'_>, seed: u64, frame: u32) -> Vec<u8> {
         .collect()
 }
 
+/// A policy step the controller took, with what the host had sent for it: a lidar agent's
+/// scan and the odometry sent just before it (empty for a ViT agent's synthetic features).
+#[derive(Clone, Debug, PartialEq)]
+pub struct DeployedStep {
+    pub frame: u32,
+    pub scan_mm: Vec<u16>,
+    pub odometry: Odometry,
+    pub action: usize,
+}
+
 /// One episode with the policy in the loop; `seed` draws the features and the link faults.
 pub fn run_policy(
     plant: &mut Plant<'_>,
@@ -60,6 +86,30 @@ pub fn run_policy(
     faults: LinkFaults,
     seed: u64,
 ) -> Result<Ending, PolicyError> {
+    run_policy_recorded(
+        plant,
+        model,
+        supervisor,
+        max_steps,
+        faults,
+        seed,
+        &mut Vec::new(),
+    )
+}
+
+/// [`run_policy`], appending every step the controller took to `steps`.
+pub fn run_policy_recorded(
+    plant: &mut Plant<'_>,
+    model: &Model<'_>,
+    supervisor: SupervisorConfig,
+    max_steps: u32,
+    faults: LinkFaults,
+    seed: u64,
+    steps_taken: &mut Vec<DeployedStep>,
+) -> Result<Ending, PolicyError> {
+    let lidar_agent = matches!(model.config().projector, Projector::Lidar { .. });
+    // What was sent per frame (lidar agent): the scan and the odometry before it.
+    let mut sent: Vec<(Vec<u16>, Odometry)> = Vec::new();
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
@@ -89,7 +139,8 @@ pub fn run_policy(
     let mut cursor = 0;
     let mut arrive = |plant: &mut Plant<'_>,
                       wire: &mut Wire,
-                      frames_sent: &mut u32|
+                      frames_sent: &mut u32,
+                      sent: &mut Vec<(Vec<u16>, Odometry)>|
      -> Result<(), PolicyError> {
         let o = plant.odometry();
         let odom = Odometry {
@@ -114,7 +165,22 @@ pub fn run_policy(
                     .map_err(PolicyError::Wire)?,
             );
         }
-        if plant.ticks().is_multiple_of(u64::from(TICKS_PER_STEP)) {
+        if plant.ticks().is_multiple_of(u64::from(TICKS_PER_STEP)) && lidar_agent {
+            let beams = model.config().tokens;
+            let ranges = plant.last_ranges();
+            let mm = agent_scan_mm(ranges, beams).ok_or(PolicyError::ScanBeams {
+                sim: ranges.len(),
+                agent: beams,
+            })?;
+            let data: Vec<u8> = mm.iter().flat_map(|r| r.to_le_bytes()).collect();
+            let msg = Downlink::Scan(Scan {
+                frame: *frames_sent,
+                ranges_mm: &data,
+            });
+            wire.send(&host.send(&msg).map_err(PolicyError::Wire)?);
+            sent.push((mm, odom));
+            *frames_sent += 1;
+        } else if plant.ticks().is_multiple_of(u64::from(TICKS_PER_STEP)) {
             let features = synthetic_features(model, seed, *frames_sent);
             for p in host
                 .features(*frames_sent, &features, embed)
@@ -126,14 +192,25 @@ pub fn run_policy(
         }
         Ok(())
     };
-    arrive(plant, &mut wire, &mut frames_sent)?;
+    arrive(plant, &mut wire, &mut frames_sent, &mut sent)?;
     let mut steps = 0u32;
     loop {
         let mut ws = Workspace::new(&mut scratch);
         while !ws.is_spent() {
             let p = ctl.poll(&mut ws, &wire.bytes[cursor..], plant.now());
             cursor += p.consumed;
-            if p.stepped.is_some() {
+            if let Some(out) = p.stepped {
+                let frame = p.command.frame;
+                let (scan_mm, odometry) = sent
+                    .get(frame as usize)
+                    .cloned()
+                    .unwrap_or((Vec::new(), Odometry::default()));
+                steps_taken.push(DeployedStep {
+                    frame,
+                    scan_mm,
+                    odometry,
+                    action: out.action,
+                });
                 steps += 1;
                 if ctl.mode() == Mode::Stopped {
                     return Ok(Ending {
@@ -157,7 +234,7 @@ pub fn run_policy(
                 }
                 wire.bytes.clear();
                 cursor = 0;
-                arrive(plant, &mut wire, &mut frames_sent)?;
+                arrive(plant, &mut wire, &mut frames_sent, &mut sent)?;
             }
         }
     }

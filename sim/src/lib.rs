@@ -7,6 +7,7 @@
 //! supervisor fed from the simulated lidar, exactly as on the robot.
 
 pub mod agent;
+pub mod agent_scan;
 pub mod config;
 pub mod deployed;
 pub mod episode;

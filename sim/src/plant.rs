@@ -37,6 +37,8 @@ pub struct Plant<'a> {
     pub trace: Vec<TickRecord>,
     /// The latest scan and the tick it was taken at.
     last_scan: Option<(u64, LidarSummary)>,
+    /// The latest scan's ranges (m), for a lidar agent's observation.
+    last_ranges: Vec<f64>,
 }
 
 impl<'a> Plant<'a> {
@@ -55,6 +57,7 @@ impl<'a> Plant<'a> {
             tick: 0,
             trace: Vec::new(),
             last_scan: None,
+            last_ranges: Vec::new(),
         }
     }
 
@@ -100,7 +103,14 @@ impl<'a> Plant<'a> {
             &self.config.lidar,
             &mut self.rng,
         );
-        lidar::summarize(&ranges, self.config.lidar.max_range)
+        let summary = lidar::summarize(&ranges, self.config.lidar.max_range);
+        self.last_ranges = ranges;
+        summary
+    }
+
+    /// The ranges (m) of the latest scan, beam order of `lidar::scan` (empty before one).
+    pub fn last_ranges(&self) -> &[f64] {
+        &self.last_ranges
     }
 
     pub fn odometry(&self) -> OdometryReading {

@@ -1,0 +1,143 @@
+//! A lidar blob through the deployed path: the sim's scan, reduced to the blob's beams, goes
+//! over the link as a `Scan`, the controller (supervisor on) steps on it, and every action it
+//! took equals policy-core stepped directly on the same scan and odometry. Runs repeat
+//! exactly.
+
+use policy_core::{
+    Activation, AlignedBuf, Config, Conv1d, ConvStack, Episode, Features, Model, PolarGoal,
+    Projector,
+};
+use sim::config::SimConfig;
+use sim::deployed::{run_policy_recorded, DeployedStep};
+use sim::episode::{sample, World};
+use sim::host_link::LinkFaults;
+use sim::noise::substream;
+use sim::plant::Plant;
+use sim::reference::Ending;
+use sim::world::generate::{generate, GeneratorConfig};
+use test_support::Init;
+
+const BEAMS: usize = 72;
+
+fn lidar_blob() -> AlignedBuf {
+    let conv = |channels, kernel, stride| Conv1d {
+        channels,
+        kernel,
+        stride,
+    };
+    let config = Config {
+        projector: Projector::Lidar {
+            convs: ConvStack::new(&[conv(4, 5, 2), conv(8, 5, 2), conv(8, 3, 2)]).unwrap(),
+        },
+        tokens: BEAMS,
+        embed_dim: 1,
+        visual_dim: 32,
+        odom_dim: 8,
+        num_actions: 28,
+        action_embed_dim: 8,
+        goal_dim: 8,
+        hidden_size: 32,
+        num_layers: 2,
+        activation: Activation::Relu,
+        has_value_head: true,
+        reset_radius: 2.0,
+    };
+    let init = Init {
+        f16_gain: 2.0,
+        f32_bound: Some(0.5),
+        stop_bias: -20.0,
+    };
+    AlignedBuf::from_bytes(&test_support::random_blob(&config, 11, &init))
+}
+
+fn episode(
+    model: &Model<'_>,
+    world: &World,
+    sim: &SimConfig,
+    i: u64,
+) -> (Ending, Vec<DeployedStep>, PolarGoal) {
+    let mut rng = substream(5, 3 * i);
+    let spec = sample(world, &sim.episode, &mut rng).expect("an episode");
+    let mut plant = Plant::new(world, &spec, sim, substream(5, 3 * i + 1));
+    let mut steps = Vec::new();
+    let ending = run_policy_recorded(
+        &mut plant,
+        model,
+        sim.supervisor(),
+        30,
+        LinkFaults::default(),
+        i,
+        &mut steps,
+    )
+    .unwrap();
+    let d = spec.goal - spec.start.translation.vector;
+    let phi = d.y.atan2(d.x) - spec.start.rotation.angle();
+    let goal = PolarGoal {
+        r: d.norm() as f32,
+        phi: phi.sin().atan2(phi.cos()) as f32,
+    };
+    (ending, steps, goal)
+}
+
+#[test]
+fn a_lidar_blob_drives_on_the_scan_exactly_as_policy_core_steps() {
+    let blob = lidar_blob();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
+    let sim = SimConfig::default();
+    let world = World::new("g", generate(4, &GeneratorConfig::default()), &sim.robot);
+    let req = model.requirements();
+    let mut total = 0;
+    for i in 0..3 {
+        let (ending, steps, goal) = episode(&model, &world, &sim, i);
+        let (again, steps_again, _) = episode(&model, &world, &sim, i);
+        assert_eq!(steps, steps_again, "episode {i} repeats");
+        assert_eq!(ending.steps, again.steps);
+        assert_eq!(ending.time, again.time);
+        assert!(steps.len() >= 10, "episode {i}: only {} steps", steps.len());
+        // policy-core on the same inputs, in the same order.
+        let mut scratch = vec![0f32; req.scratch_f32];
+        let mut hidden = vec![0f32; req.hidden_f32];
+        let mut ep = Episode::new(model.config(), &mut hidden).unwrap();
+        ep.start(goal).unwrap();
+        for s in &steps {
+            assert_eq!(s.scan_mm.len(), BEAMS);
+            let metres: Vec<f32> = s.scan_mm.iter().map(|&mm| f32::from(mm) / 1000.0).collect();
+            let out = model
+                .step(
+                    &mut scratch,
+                    &mut ep,
+                    Features::F32(&metres),
+                    &s.odometry.into(),
+                )
+                .unwrap();
+            assert_eq!(out.action, s.action, "episode {i}, frame {}", s.frame);
+        }
+        // The scans vary along the way, so the policy's input really is the lidar.
+        assert!(steps.windows(2).any(|w| w[0].scan_mm != w[1].scan_mm));
+        total += steps.len();
+    }
+    assert!(total >= 30);
+}
+
+#[test]
+fn a_sim_lidar_that_does_not_reduce_to_the_blob_is_an_error() {
+    let blob = lidar_blob();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
+    let mut sim = SimConfig::default();
+    sim.lidar.beams = 100;
+    let world = World::new("g", generate(4, &GeneratorConfig::default()), &sim.robot);
+    let mut rng = substream(5, 0);
+    let spec = sample(&world, &sim.episode, &mut rng).unwrap();
+    let mut plant = Plant::new(&world, &spec, &sim, substream(5, 1));
+    let err = run_policy_recorded(
+        &mut plant,
+        &model,
+        sim.supervisor(),
+        5,
+        LinkFaults::default(),
+        0,
+        &mut Vec::new(),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("100 lidar beams"), "{err}");
+}
