@@ -8,8 +8,12 @@
 //! `Worlds(map_seeds).run(episodes, policy, beams, expert)` runs a batch of episodes in
 //! lock-step; `policy(slots, ranges, odometry, goal, expert)` is called once per agent step
 //! with the active episodes (arrays as little-endian f32 bytes) and returns their actions.
+//! `Worlds.run_deployed(blob, ...)` runs a blob through the deployed path (`sim::run`, what
+//! `policy-tools sim --blob` runs), and `replay_blob(blob, ...)` steps policy-core on recorded
+//! states, for the action agreement between the trainer and the blob.
 
 pub mod batch;
+pub mod replay;
 pub mod scan;
 
 use pyo3::exceptions::PyValueError;
@@ -119,6 +123,53 @@ impl Worlds {
         ))
     }
 
+    /// The blob through the deployed path (host link, firmware-bridge's controller with the
+    /// supervisor, policy-core), `sim::run` as `policy-tools sim --blob` runs it: episode i
+    /// on world i % len from `seed`'s substreams. Returns the report as JSON; with `png`, a
+    /// picture of each of the first `pictures` episodes goes into that folder.
+    #[pyo3(signature = (blob, seed, episodes, drop = 0.0, corrupt = 0.0, png = None, pictures = 0))]
+    #[allow(clippy::too_many_arguments)]
+    fn run_deployed(
+        &self,
+        blob: &[u8],
+        seed: u64,
+        episodes: usize,
+        drop: f32,
+        corrupt: f32,
+        png: Option<String>,
+        pictures: usize,
+    ) -> PyResult<String> {
+        let buf = policy_core::AlignedBuf::from_bytes(blob);
+        let model = policy_core::Model::from_bytes(buf.as_bytes())
+            .map_err(|e| PyValueError::new_err(format!("blob: {e}")))?;
+        let rc = sim::run::RunConfig {
+            sim: self.sim,
+            supervisor: self.sim.supervisor(),
+            agent: sim::run::AgentKind::Policy,
+            episodes,
+            seed,
+            link_faults: sim::host_link::LinkFaults { drop, corrupt },
+        };
+        let v_max = rc.supervisor.limits.v_max;
+        let mut png_error = None;
+        let report = sim::run::run(&self.worlds, &rc, Some(&model), |ep| {
+            if let Some(dir) = &png {
+                if ep.result.index < pictures {
+                    let path = std::path::Path::new(dir)
+                        .join(format!("episode_{:04}.png", ep.result.index));
+                    if let Err(e) = sim::render::episode_picture(ep, v_max).save(&path) {
+                        png_error.get_or_insert(format!("{}: {e}", path.display()));
+                    }
+                }
+            }
+        })
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+        if let Some(e) = png_error {
+            return Err(PyValueError::new_err(e));
+        }
+        Ok(report.to_json())
+    }
+
     /// Runs `episodes` ((world, seed, index) each) to the end; returns the outcomes as JSON.
     #[pyo3(signature = (episodes, policy, beams, expert = false))]
     fn run(
@@ -146,9 +197,52 @@ impl Worlds {
     }
 }
 
+fn f32s(name: &str, bytes: &[u8], per_row: usize, rows: usize) -> PyResult<Vec<f32>> {
+    if bytes.len() != 4 * per_row * rows {
+        return Err(PyValueError::new_err(format!(
+            "{name}: {} bytes, expected {rows} x {per_row} f32",
+            bytes.len()
+        )));
+    }
+    Ok(bytes
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect())
+}
+
+/// Steps policy-core (the blob) on recorded states: per step the link ranges (f32 m, as the
+/// controller widens the Scan), the raw odometry, the episode's polar goal, whether it starts
+/// an episode, and the previous action fed (teacher forcing; `num_actions` for none). Returns
+/// policy-core's action per step.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+fn replay_blob(
+    blob: &[u8],
+    ranges: &[u8],
+    odometry: &[u8],
+    goal: &[u8],
+    episode_start: Vec<bool>,
+    prev_action: Vec<usize>,
+) -> PyResult<Vec<usize>> {
+    let t = episode_start.len();
+    let buf = policy_core::AlignedBuf::from_bytes(blob);
+    let model = policy_core::Model::from_bytes(buf.as_bytes())
+        .map_err(|e| PyValueError::new_err(format!("blob: {e}")))?;
+    let beams = model.config().tokens;
+    let steps = replay::Steps {
+        ranges: &f32s("ranges", ranges, beams, t)?,
+        odometry: &f32s("odometry", odometry, 5, t)?,
+        goal: &f32s("goal", goal, 2, t)?,
+        episode_start: &episode_start,
+        prev_action: &prev_action,
+    };
+    replay::replay(&model, &steps).map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
 #[pymodule]
 fn navsim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Worlds>()?;
+    m.add_function(wrap_pyfunction!(replay_blob, m)?)?;
     m.add("REWARD_PROGRESS", batch::REWARD_PROGRESS)?;
     m.add("REWARD_SLACK", batch::REWARD_SLACK)?;
     m.add("REWARD_COLLISION", batch::REWARD_COLLISION)?;
