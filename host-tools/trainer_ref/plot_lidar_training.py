@@ -1,10 +1,12 @@
 #!/usr/bin/env python3
-"""The learning curve of a train_lidar.py run: validation SR / SPL and the imitation loss and
-accuracy against wall-clock minutes, from its train_log.jsonl.
+"""The learning curve of train_lidar.py runs: validation SR / SPL and the imitation loss and
+accuracy against wall-clock minutes, from train_log_run*.jsonl in the folder (runs that each
+started from the previous one's checkpoint, chained end to end), else train_log.jsonl.
 
     /work/wt/venv/bin/python host-tools/trainer_ref/plot_lidar_training.py weights/lidar_agent
 """
 
+import glob
 import json
 import os
 import sys
@@ -16,8 +18,17 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 
 def main(folder: str) -> int:
-    with open(os.path.join(folder, "train_log.jsonl")) as f:
-        recs = [json.loads(line) for line in f if line.strip()]
+    files = sorted(glob.glob(os.path.join(folder, "train_log_run*.jsonl"))) or \
+        [os.path.join(folder, "train_log.jsonl")]
+    recs, offset, starts = [], 0.0, []
+    for path in files:
+        with open(path) as f:
+            run = [json.loads(line) for line in f if line.strip()]
+        starts.append(offset)
+        for r in run:
+            r["minutes"] = r.get("minutes", 0.0) + offset
+        offset = max(r["minutes"] for r in run)
+        recs += run
     it = [r for r in recs if r["event"] == "iter"]
     val = [r for r in recs if r["event"] == "validation"]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
@@ -25,7 +36,10 @@ def main(folder: str) -> int:
     ax1.plot([r["minutes"] for r in val], [r["spl"] for r in val], "s-", label="validation SPL")
     ax1.plot([r["minutes"] for r in it], [r["beta"] for r in it], ":", color="gray",
              label="DAgger beta")
-    ax1.set_xlabel("minutes")
+    for x in starts[1:]:
+        ax1.axvline(x, color="k", lw=0.5, alpha=0.4)
+        ax2.axvline(x, color="k", lw=0.5, alpha=0.4)
+    ax1.set_xlabel("minutes (runs chained; vertical lines: restarts)")
     ax1.set_ylim(0, 1.02)
     ax1.grid(alpha=0.3)
     ax1.legend(loc="lower right")
