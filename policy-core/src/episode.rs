@@ -103,7 +103,9 @@ impl<'h> Episode<'h> {
         self.goal_input = [goal.r, c, s];
         self.origin = Pose::default();
         // Already within the radius at the start: the goal was just given relative to here.
-        self.reset_done = goal.r < self.reset_radius;
+        // The same f32 distance as the reset rule, from the start pose (the origin): `goal.r`
+        // itself can sit an ulp on the other side of the radius from the goal point's norm.
+        self.reset_done = self.within_radius(0.0, 0.0);
         self.previous_action = None;
         Ok(())
     }
@@ -139,6 +141,14 @@ impl<'h> Episode<'h> {
         Ok(())
     }
 
+    /// Whether the f32 distance from `(x, y)` (start frame) to the goal point is below the
+    /// reset radius: the one definition both the start and the reset rule use.
+    fn within_radius(&self, x: f32, y: f32) -> bool {
+        let (gx, gy) = self.goal_point;
+        let (dx, dy) = (gx - x, gy - y);
+        sqrt(dx * dx + dy * dy) < self.reset_radius
+    }
+
     /// Decides the reset and the encoder inputs for a step at `odom`, changing nothing.
     pub(crate) fn plan(&self, odom: &Odometry) -> Result<StepPlan, StepError> {
         if !self.started {
@@ -149,7 +159,7 @@ impl<'h> Episode<'h> {
         }
         let (gx, gy) = self.goal_point;
         let (dx, dy) = (gx - odom.x, gy - odom.y);
-        let reset = !self.reset_done && sqrt(dx * dx + dy * dy) < self.reset_radius;
+        let reset = !self.reset_done && self.within_radius(odom.x, odom.y);
         let (origin, goal_input, previous_action) = if reset {
             let here = Pose {
                 x: odom.x,
@@ -201,5 +211,143 @@ impl<'h> Episode<'h> {
             self.goal_input = plan.goal_input;
         }
         self.previous_action = Some(action);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{Config, Projector};
+
+    /// Not the paper's 2.0: at a power of two the goal point's norm cannot round to the ulp
+    /// above (it is twice the ulp below), and every boundary case is wanted here.
+    const RADIUS: f32 = 3.0;
+
+    fn config() -> Config {
+        config_with(RADIUS)
+    }
+
+    fn config_with(reset_radius: f32) -> Config {
+        Config {
+            reset_radius,
+            ..Config::paper(Projector::Pca { components: 4 })
+        }
+    }
+
+    /// The f32 norm of the goal point `(r cos phi, r sin phi)`, as the contract computes it.
+    fn goal_norm(r: f32, phi: f32) -> f32 {
+        let (gx, gy) = (r * libm::cosf(phi), r * libm::sinf(phi));
+        sqrt(gx * gx + gy * gy)
+    }
+
+    /// The first `phi = k / 1000` whose goal point at `r` has exactly the norm `norm`.
+    fn phi_with_norm(r: f32, norm: f32) -> f32 {
+        (1..100_000)
+            .map(|k| k as f32 / 1000.0)
+            .find(|&phi| goal_norm(r, phi) == norm)
+            .expect("some heading rounds the goal point's norm to `norm`")
+    }
+
+    const AT_START: Odometry = Odometry {
+        x: 0.0,
+        y: 0.0,
+        theta: 0.0,
+        v: 0.0,
+        w: 0.0,
+    };
+
+    /// `reset_done` after the start, and whether a step still at the start pose resets.
+    fn start_then_first_step(goal: PolarGoal) -> (bool, bool) {
+        start_then_first_step_with(RADIUS, goal)
+    }
+
+    fn start_then_first_step_with(radius: f32, goal: PolarGoal) -> (bool, bool) {
+        let c = config_with(radius);
+        let mut hidden = [0f32; 2 * 1024];
+        let mut episode = Episode::new(&c, &mut hidden).unwrap();
+        episode.start(goal).unwrap();
+        let first = episode.plan(&AT_START).unwrap();
+        (episode.reset_done(), first.reset)
+    }
+
+    /// Whether a step at `odom` resets, in an episode just started towards `goal`.
+    fn resets_at(goal: PolarGoal, odom: Odometry) -> bool {
+        let c = config();
+        let mut hidden = [0f32; 2 * 1024];
+        let mut episode = Episode::new(&c, &mut hidden).unwrap();
+        episode.start(goal).unwrap();
+        episode.plan(&odom).unwrap().reset
+    }
+
+    /// Halfway to the goal point: well within the radius.
+    fn halfway(goal: PolarGoal) -> Odometry {
+        Odometry {
+            x: 0.5 * goal.r * libm::cosf(goal.phi),
+            y: 0.5 * goal.r * libm::sinf(goal.phi),
+            ..AT_START
+        }
+    }
+
+    const ULP_BELOW: f32 = f32::from_bits(RADIUS.to_bits() - 1);
+    const ULP_ABOVE: f32 = f32::from_bits(RADIUS.to_bits() + 1);
+
+    #[test]
+    fn goal_point_exactly_on_the_radius_is_outside() {
+        // `r` one ulp inside the radius, but the goal point's f32 norm exactly on it: the start
+        // is outside (`r < radius` said inside), so the reset fires when the robot gets close.
+        let phi = phi_with_norm(ULP_BELOW, RADIUS);
+        let goal = PolarGoal { r: ULP_BELOW, phi };
+        assert_eq!(start_then_first_step(goal), (false, false), "phi {phi}");
+        assert!(resets_at(goal, halfway(goal)), "phi {phi}");
+        // And with `r` on the radius too (phi = 0: the goal point is exactly (3, 0)).
+        let goal = PolarGoal {
+            r: RADIUS,
+            phi: 0.0,
+        };
+        assert_eq!(goal_norm(RADIUS, 0.0), RADIUS);
+        assert_eq!(start_then_first_step(goal), (false, false));
+        assert!(resets_at(goal, halfway(goal)));
+    }
+
+    #[test]
+    fn goal_one_ulp_inside_counts_as_reset_at_the_start() {
+        // `r` exactly the radius, but the goal point's f32 norm one ulp below it: the start
+        // counts as already reset (`r < radius` said outside), so neither the first step at
+        // the start nor any later one resets.
+        let phi = phi_with_norm(RADIUS, ULP_BELOW);
+        let goal = PolarGoal { r: RADIUS, phi };
+        assert_eq!(start_then_first_step(goal), (true, false), "phi {phi}");
+        assert!(!resets_at(goal, halfway(goal)), "phi {phi}");
+        // The same at the paper's radius.
+        let paper = 2.0;
+        let phi = phi_with_norm(paper, f32::from_bits(paper.to_bits() - 1));
+        let goal = PolarGoal { r: paper, phi };
+        assert_eq!(start_then_first_step_with(paper, goal), (true, false));
+    }
+
+    #[test]
+    fn goal_one_ulp_outside_is_reset_on_arrival() {
+        for r in [RADIUS, ULP_ABOVE] {
+            let phi = phi_with_norm(r, ULP_ABOVE);
+            let goal = PolarGoal { r, phi };
+            assert_eq!(
+                start_then_first_step(goal),
+                (false, false),
+                "r {r} phi {phi}"
+            );
+            assert!(resets_at(goal, halfway(goal)), "r {r} phi {phi}");
+        }
+    }
+
+    #[test]
+    fn no_goal_resets_on_the_first_step_at_the_start_pose() {
+        // Whatever `r` and `phi`, the start and the reset rule agree: a step at the start pose
+        // never resets (the goal was just given relative to here).
+        for k in 0..4000 {
+            let r = f32::from_bits(RADIUS.to_bits() - 20 + (k % 40));
+            let phi = (k as f32) * 0.0157 - 31.4;
+            let (_, reset) = start_then_first_step(PolarGoal { r, phi });
+            assert!(!reset, "r {r:e} phi {phi}");
+        }
     }
 }

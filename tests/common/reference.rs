@@ -318,11 +318,13 @@ pub struct ReferenceEpisode {
 
 impl ReferenceEpisode {
     pub fn start(r: f64, phi: f64, radius: f64) -> Self {
+        let goal_point = (r * phi.cos(), r * phi.sin());
         ReferenceEpisode {
-            goal_point: (r * phi.cos(), r * phi.sin()),
+            goal_point,
             goal_input: [r, phi.cos(), phi.sin()],
             origin: (0.0, 0.0, 0.0),
-            reset_done: r < radius,
+            // The reset rule's distance, from the start pose (the origin).
+            reset_done: goal_point.0.hypot(goal_point.1) < radius,
             radius,
         }
     }
