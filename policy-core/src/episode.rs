@@ -1,13 +1,18 @@
 //! Episode logic: the static goal, odometry relative to the episode's origin, and the paper's
 //! reset within `reset_radius` of the goal (weights/README.md, section 3). The hidden state is
 //! the caller's buffer; the episode only changes it when a whole step succeeded.
+//!
+//! Odometry comes either relative to the episode start ([`Episode::start`], what the trainer
+//! sees) or absolute, in whatever frame the robot's odometry keeps ([`Episode::start_at`]):
+//! then the episode expresses every pose in the start pose's frame itself, and the rules of
+//! section 3 apply to that unchanged.
 
 use crate::config::Config;
 use crate::error::StepError;
 use crate::math::sqrt;
 
-/// Robot odometry relative to the episode start: position (m), heading (rad), linear (m/s)
-/// and angular (rad/s) velocity.
+/// Robot odometry: position (m), heading (rad), linear (m/s) and angular (rad/s) velocity;
+/// relative to the episode start, or absolute after [`Episode::start_at`].
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Odometry {
     pub x: f32,
@@ -32,11 +37,32 @@ pub struct PolarGoal {
     pub phi: f32,
 }
 
+/// A planar pose: position (m) and heading (rad).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-struct Pose {
-    x: f32,
-    y: f32,
-    theta: f32,
+pub struct Pose {
+    pub x: f32,
+    pub y: f32,
+    pub theta: f32,
+}
+
+impl Pose {
+    pub fn is_finite(&self) -> bool {
+        [self.x, self.y, self.theta].iter().all(|v| v.is_finite())
+    }
+
+    /// `odom` expressed in this pose's frame (weights/README.md section 3, absolute
+    /// odometry). The heading is not wrapped here: the encoder's input wraps it once.
+    fn relative(&self, odom: &Odometry) -> Odometry {
+        let (s, c) = (libm::sinf(self.theta), libm::cosf(self.theta));
+        let (dx, dy) = (odom.x - self.x, odom.y - self.y);
+        Odometry {
+            x: c * dx + s * dy,
+            y: -s * dx + c * dy,
+            theta: odom.theta - self.theta,
+            v: odom.v,
+            w: odom.w,
+        }
+    }
 }
 
 /// What the next step feeds the model, decided before anything changes.
@@ -57,6 +83,8 @@ pub struct Episode<'h> {
     goal_point: (f32, f32),
     goal_input: [f32; 3],
     origin: Pose,
+    /// The start pose in the odometry's frame, when odometry is absolute.
+    anchor: Option<Pose>,
     reset_done: bool,
     previous_action: Option<usize>,
     num_actions: usize,
@@ -84,6 +112,7 @@ impl<'h> Episode<'h> {
             goal_point: (0.0, 0.0),
             goal_input: [0.0, 1.0, 0.0],
             origin: Pose::default(),
+            anchor: None,
             reset_done: false,
             previous_action: None,
             num_actions: config.num_actions,
@@ -91,11 +120,30 @@ impl<'h> Episode<'h> {
         })
     }
 
-    /// Starts an episode towards `goal`: hidden state zero, no previous action.
+    /// Starts an episode towards `goal`: hidden state zero, no previous action. The
+    /// odometry of its steps is relative to the start pose (reads zero at the start).
     pub fn start(&mut self, goal: PolarGoal) -> Result<(), StepError> {
+        self.start_anchored(goal, None)
+    }
+
+    /// Starts an episode towards `goal`, given relative to `start`, a pose in the robot's
+    /// odometry frame: the odometry of its steps is absolute in that frame, and the episode
+    /// re-anchors it at `start` itself. Started at the zero pose, it steps exactly as
+    /// [`Episode::start`] does.
+    pub fn start_at(&mut self, goal: PolarGoal, start: Pose) -> Result<(), StepError> {
+        if !start.is_finite() {
+            return Err(StepError::NonFiniteInput {
+                input: "start pose",
+            });
+        }
+        self.start_anchored(goal, Some(start))
+    }
+
+    fn start_anchored(&mut self, goal: PolarGoal, anchor: Option<Pose>) -> Result<(), StepError> {
         if !(goal.r.is_finite() && goal.phi.is_finite()) {
             return Err(StepError::NonFiniteInput { input: "goal" });
         }
+        self.anchor = anchor;
         let (s, c) = (libm::sinf(goal.phi), libm::cosf(goal.phi));
         self.hidden.fill(0.0);
         self.started = true;
@@ -157,6 +205,14 @@ impl<'h> Episode<'h> {
         if !odom.is_finite() {
             return Err(StepError::NonFiniteInput { input: "odometry" });
         }
+        let relative = self.anchor.map(|a| a.relative(odom));
+        if !relative.as_ref().is_none_or(Odometry::is_finite) {
+            // Finite poses far apart enough to overflow their difference.
+            return Err(StepError::NonFiniteInput {
+                input: "odometry relative to the start pose",
+            });
+        }
+        let odom = relative.as_ref().unwrap_or(odom);
         let (gx, gy) = self.goal_point;
         let (dx, dy) = (gx - odom.x, gy - odom.y);
         let reset = !self.reset_done && self.within_radius(odom.x, odom.y);

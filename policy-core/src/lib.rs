@@ -49,7 +49,7 @@ mod step;
 pub use aligned_buf::AlignedBuf;
 pub use blob::Model;
 pub use config::{Activation, AttentionScore, Config, Projector};
-pub use episode::{Episode, Odometry, PolarGoal};
+pub use episode::{Episode, Odometry, PolarGoal, Pose};
 pub use error::{BlobError, ConfigError, StepError};
 pub use kernels::{backend, Backend};
 pub use sizing::Requirements;
