@@ -343,17 +343,13 @@ impl<'m, 'w> Core<'m, 'w, '_> {
                 Flow::Continue
             }
             Downlink::Goal(g) => {
-                match self.episode.start(PolarGoal { r: g.r, phi: g.phi }) {
-                    Ok(()) => {
-                        self.mode = Mode::Running;
-                        self.target = None;
-                        self.last_action = Command::action_code(self.episode.previous_action());
-                        // A frame seen before this goal says nothing about the new episode.
-                        self.supervisor.forget(Source::Frame);
-                        info!("episode started, goal r {}", g.r);
-                    }
-                    Err(_) => warn!("goal refused"),
-                }
+                let started = self.episode.start(PolarGoal { r: g.r, phi: g.phi });
+                self.on_episode_start(started, g.r);
+                Flow::Continue
+            }
+            Downlink::AnchoredGoal(g) => {
+                let started = self.episode.start_at(g.goal(), g.start());
+                self.on_episode_start(started, g.r);
                 Flow::Continue
             }
             Downlink::Lidar(scan) => {
@@ -364,6 +360,20 @@ impl<'m, 'w> Core<'m, 'w, '_> {
                 self.supervisor.feed(Source::Heartbeat, now);
                 Flow::Continue
             }
+        }
+    }
+
+    fn on_episode_start(&mut self, started: Result<(), StepError>, r: f32) {
+        match started {
+            Ok(()) => {
+                self.mode = Mode::Running;
+                self.target = None;
+                self.last_action = Command::action_code(self.episode.previous_action());
+                // A frame seen before this goal says nothing about the new episode.
+                self.supervisor.forget(Source::Frame);
+                info!("episode started, goal r {}", r);
+            }
+            Err(_) => warn!("goal refused"),
         }
     }
 

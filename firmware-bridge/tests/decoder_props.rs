@@ -10,8 +10,8 @@ use firmware_bridge::framing::{Accumulator, Fed};
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::link::{Received, Receiver};
 use firmware_bridge::wire::{
-    Downlink, DropReason, FaultCode, FeatureChunk, Goal, Heartbeat, LidarSummary, LinkCounters,
-    Mode, Odometry, Packet, Status, StepErrorKind, Uplink, WireError, MAX_FRAME,
+    AnchoredGoal, Downlink, DropReason, FaultCode, FeatureChunk, Goal, Heartbeat, LidarSummary,
+    LinkCounters, Mode, Odometry, Packet, Status, StepErrorKind, Uplink, WireError, MAX_FRAME,
 };
 use firmware_bridge::{Controller, HostEncoder, Instant, SupervisorConfig, Workspace};
 use policy_core::{AlignedBuf, Model};
@@ -70,7 +70,7 @@ fn feed(prefix: bool, bytes: &[u8], split: usize) -> bool {
 
 fn arb_downlink() -> impl Strategy<Value = (u8, Vec<u8>, [f32; 5], [u16; 16], u32, u16, u16)> {
     (
-        0u8..6,
+        0u8..7,
         proptest::collection::vec(any::<u8>(), 1..200).prop_map(|mut v| {
             if v.len() % 2 == 1 {
                 v.pop();
@@ -225,6 +225,7 @@ proptest! {
             2 => Downlink::Goal(Goal { r: f[0].abs(), phi: f[1] }),
             3 => Downlink::Lidar(LidarSummary { ranges_mm: ranges }),
             4 => Downlink::Heartbeat(Heartbeat { host_time_ms: frame }),
+            5 => Downlink::AnchoredGoal(AnchoredGoal { r: f[0].abs(), phi: f[1], start_x: f[2], start_y: f[3], start_theta: f[4] }),
             _ => Downlink::Hello(firmware_bridge::wire::Hello::new(frame, ModelId::of(&frame.to_le_bytes()))),
         };
         let mut enc = HostEncoder::new();
@@ -260,5 +261,79 @@ proptest! {
             prop_assert!(!accepted, "corruption accepted");
             rest = &rest[n..];
         }
+    }
+}
+
+#[test]
+fn schema_4_appends_the_anchored_goal_and_keeps_older_messages_bytes() {
+    // postcard's variant index is the first byte: every schema-3 message keeps its bytes.
+    let mut out = [0u8; 64];
+    let n = Downlink::Goal(Goal { r: 2.5, phi: 0.1 })
+        .emit(&mut out)
+        .unwrap();
+    assert_eq!(out[0], 4);
+    let mut want = vec![4u8];
+    want.extend(2.5f32.to_le_bytes());
+    want.extend(0.1f32.to_le_bytes());
+    assert_eq!(&out[..n], &want[..]);
+    let anchored = AnchoredGoal {
+        r: 2.5,
+        phi: 0.1,
+        start_x: -3.0,
+        start_y: 4.0,
+        start_theta: 1.5,
+    };
+    let n = Downlink::AnchoredGoal(anchored).emit(&mut out).unwrap();
+    assert_eq!((out[0], n), (7, 1 + 5 * 4));
+    assert_eq!(
+        Downlink::parse(&out[..n]),
+        Ok(Downlink::AnchoredGoal(anchored))
+    );
+}
+
+#[test]
+fn an_anchored_goal_with_a_bad_field_is_refused_by_name() {
+    let good = AnchoredGoal {
+        r: 2.5,
+        phi: 0.1,
+        start_x: -3.0,
+        start_y: 4.0,
+        start_theta: 1.5,
+    };
+    let cases = [
+        (
+            AnchoredGoal {
+                start_theta: f32::NAN,
+                ..good
+            },
+            WireError::NonFinite {
+                field: "anchored_goal.start",
+            },
+        ),
+        (
+            AnchoredGoal {
+                phi: f32::INFINITY,
+                ..good
+            },
+            WireError::NonFinite {
+                field: "anchored_goal",
+            },
+        ),
+        (
+            AnchoredGoal { r: -1.0, ..good },
+            WireError::BadField {
+                field: "anchored_goal.r",
+            },
+        ),
+    ];
+    let mut out = [0u8; 64];
+    for (bad, err) in cases {
+        assert_eq!(Downlink::AnchoredGoal(bad).emit(&mut out), Err(err));
+        // The same bytes, hand-encoded, are refused on parse as well.
+        let mut body = vec![7u8];
+        for v in [bad.r, bad.phi, bad.start_x, bad.start_y, bad.start_theta] {
+            body.extend(v.to_le_bytes());
+        }
+        assert_eq!(Downlink::parse(&body), Err(err));
     }
 }

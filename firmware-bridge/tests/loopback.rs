@@ -8,7 +8,7 @@ use firmware_bridge::control::Poll;
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::wire::Odometry;
 use firmware_bridge::{Controller, Mode, SupervisorConfig};
-use policy_core::{Episode, Features, Model, PolarGoal, StepOutput};
+use policy_core::{Episode, Features, Model, PolarGoal, Pose, StepOutput};
 use test_support::STOP_ACTION;
 
 /// The host's projector bottleneck, from a frame's f16 features.
@@ -31,6 +31,9 @@ struct CleanHost {
     robot: Robot,
     last_odom: Odometry,
     bottleneck_of: Option<BottleneckFn>,
+    /// Where the episode starts in the odometry frame: with one, the goal is an
+    /// `AnchoredGoal` and the odometry sent is absolute; without, a `Goal` and relative.
+    start: Option<Pose>,
     tokens_per_chunk: usize,
     next_frame: u32,
     /// (features, odometry at the time the frame was sent)
@@ -43,10 +46,17 @@ impl Scenario for CleanHost {
     fn arrive(&mut self, now: u64, wire: &mut Vec<u8>) {
         if now == 0 {
             wire.extend(self.host.hello(7, self.model_id).unwrap());
-            wire.extend(self.host.goal(GOAL.r, GOAL.phi).unwrap());
+            let goal = match self.start {
+                Some(start) => self.host.anchored_goal(GOAL.r, GOAL.phi, start),
+                None => self.host.goal(GOAL.r, GOAL.phi),
+            };
+            wire.extend(goal.unwrap());
         }
         if now.is_multiple_of(20) {
-            self.last_odom = self.robot.odom;
+            self.last_odom = match self.start {
+                Some(start) => absolute(start, self.robot.odom),
+                None => self.robot.odom,
+            };
             wire.extend(self.host.odometry(self.last_odom).unwrap());
         }
         if now.is_multiple_of(50) {
@@ -98,6 +108,7 @@ fn new_host(config: policy_core::Config, model_id: ModelId) -> CleanHost {
         robot: Robot::default(),
         last_odom: Odometry::default(),
         bottleneck_of: None,
+        start: None,
         tokens_per_chunk: 3,
         next_frame: 0,
         sent: Vec::new(),
@@ -106,12 +117,31 @@ fn new_host(config: policy_core::Config, model_id: ModelId) -> CleanHost {
     }
 }
 
-fn reference(model: &Model<'_>, sent: &[(Vec<u8>, Odometry)]) -> Vec<StepOutput> {
+/// The robot's relative pose `rel` as the absolute odometry of a robot that started at `start`.
+fn absolute(start: Pose, rel: Odometry) -> Odometry {
+    let (s, c) = f64::from(start.theta).sin_cos();
+    let (x, y) = (f64::from(rel.x), f64::from(rel.y));
+    Odometry {
+        x: (f64::from(start.x) + c * x - s * y) as f32,
+        y: (f64::from(start.y) + s * x + c * y) as f32,
+        theta: start.theta + rel.theta,
+        ..rel
+    }
+}
+
+fn reference(
+    model: &Model<'_>,
+    sent: &[(Vec<u8>, Odometry)],
+    start: Option<Pose>,
+) -> Vec<StepOutput> {
     let req = model.requirements();
     let mut scratch = vec![0.0; req.scratch_f32];
     let mut hidden = vec![0.0; req.hidden_f32];
     let mut episode = Episode::new(model.config(), &mut hidden).unwrap();
-    episode.start(GOAL).unwrap();
+    match start {
+        Some(pose) => episode.start_at(GOAL, pose).unwrap(),
+        None => episode.start(GOAL).unwrap(),
+    }
     let mut out = Vec::new();
     for (features, odom) in sent {
         let s = model
@@ -131,6 +161,10 @@ fn reference(model: &Model<'_>, sent: &[(Vec<u8>, Odometry)]) -> Vec<StepOutput>
 }
 
 fn check_parity(projector_config: policy_core::Config, bottleneck: bool) {
+    check_parity_from(projector_config, bottleneck, None)
+}
+
+fn check_parity_from(projector_config: policy_core::Config, bottleneck: bool, start: Option<Pose>) {
     let blob = random_blob(&projector_config, 11, -4.0);
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let req = model.requirements();
@@ -138,6 +172,7 @@ fn check_parity(projector_config: policy_core::Config, bottleneck: bool) {
     let mut hidden = vec![0.0; req.hidden_f32];
     let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
     let mut host = new_host(projector_config, ModelId::of_model(&model));
+    host.start = start;
     if bottleneck {
         // The host runs the projector's bottleneck (here: policy-core itself, as host-tools
         // would), and ships the f32 values.
@@ -153,7 +188,7 @@ fn check_parity(projector_config: policy_core::Config, bottleneck: bool) {
     }
     // 20 s: about 60 frames.
     run(&mut ctl, &mut scratch, &mut host, TICK_MS, 20_000);
-    let want = reference(&model, &host.sent);
+    let want = reference(&model, &host.sent, start);
     assert!(want.len() >= 10, "only {} reference steps", want.len());
     let got = &host.steps;
     assert_eq!(got.len(), want.len(), "steps taken");
@@ -186,6 +221,17 @@ fn pap_features_step_exactly_like_policy_core() {
 #[test]
 fn host_bottleneck_frames_step_exactly_like_policy_core() {
     check_parity(pap(), true);
+}
+
+#[test]
+fn an_anchored_goal_takes_absolute_odometry_like_policy_core() {
+    // A robot whose odometry reads (-41.3, 17.9, 2.2 rad) when the episode starts.
+    let start = Pose {
+        x: -41.3,
+        y: 17.9,
+        theta: 2.2,
+    };
+    check_parity_from(cap(), false, Some(start));
 }
 
 #[test]

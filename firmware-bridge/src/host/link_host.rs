@@ -4,7 +4,9 @@ use std::vec::Vec;
 
 use crate::encoder::{HostEncoder, MAX_FRAMED};
 use crate::identity::ModelId;
-use crate::wire::{BottleneckFrame, Downlink, Goal, Heartbeat, LidarSummary, Odometry, WireError};
+use crate::wire::{
+    AnchoredGoal, BottleneckFrame, Downlink, Goal, Heartbeat, LidarSummary, Odometry, WireError,
+};
 
 /// Numbers, encodes and frames the host's messages; each call returns the framed bytes of one
 /// packet (or, for a feature frame, of all its chunks), ready to send.
@@ -56,8 +58,26 @@ impl LinkHost {
         self.send(&Downlink::Goal(Goal { r, phi }))
     }
 
-    /// Odometry relative to the episode start: a wire [`Odometry`], or `[x, y, theta, v, w]`
-    /// as a trace stores it.
+    /// Starts a new episode with this polar goal, relative to `start` in the odometry frame:
+    /// the episode's odometry is then absolute, re-anchored by the controller.
+    pub fn anchored_goal(
+        &mut self,
+        r: f32,
+        phi: f32,
+        start: policy_core::Pose,
+    ) -> Result<Vec<u8>, WireError> {
+        self.send(&Downlink::AnchoredGoal(AnchoredGoal {
+            r,
+            phi,
+            start_x: start.x,
+            start_y: start.y,
+            start_theta: start.theta,
+        }))
+    }
+
+    /// Odometry relative to the episode start (after [`Self::goal`]) or absolute (after
+    /// [`Self::anchored_goal`]): a wire [`Odometry`], or `[x, y, theta, v, w]` as a trace
+    /// stores it.
     pub fn odometry(&mut self, odom: impl Into<Odometry>) -> Result<Vec<u8>, WireError> {
         self.send(&Downlink::Odometry(odom.into()))
     }

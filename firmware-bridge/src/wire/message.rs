@@ -51,7 +51,9 @@ pub struct BottleneckFrame<'a> {
     pub data: &'a [u8],
 }
 
-/// Odometry relative to the episode start, as `policy_core::Odometry`.
+/// Odometry, as `policy_core::Odometry`: relative to the episode start in an episode a
+/// [`Goal`] started (schemas up to 3 had only that), absolute in the robot's odometry frame in
+/// one an [`AnchoredGoal`] started.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Odometry {
     pub x: f32,
@@ -87,6 +89,35 @@ pub struct Goal {
     pub phi: f32,
 }
 
+/// A new episode's static goal, polar, relative to `start`, a pose in the robot's odometry
+/// frame (typically the latest odometry sent): the episode's [`Odometry`] is then absolute in
+/// that frame, and the controller re-anchors it at `start` itself (`Episode::start_at`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct AnchoredGoal {
+    pub r: f32,
+    pub phi: f32,
+    pub start_x: f32,
+    pub start_y: f32,
+    pub start_theta: f32,
+}
+
+impl AnchoredGoal {
+    pub fn goal(&self) -> policy_core::PolarGoal {
+        policy_core::PolarGoal {
+            r: self.r,
+            phi: self.phi,
+        }
+    }
+
+    pub fn start(&self) -> policy_core::Pose {
+        policy_core::Pose {
+            x: self.start_x,
+            y: self.start_y,
+            theta: self.start_theta,
+        }
+    }
+}
+
 /// Range in a [`LidarSummary`] sector that means "no return within range".
 pub const LIDAR_NO_RETURN: u16 = u16::MAX;
 
@@ -115,6 +146,8 @@ pub enum Downlink<'a> {
     Goal(Goal),
     Lidar(LidarSummary),
     Heartbeat(Heartbeat),
+    /// Appended (schema 4), so every older message keeps its variant index and bytes.
+    AnchoredGoal(AnchoredGoal),
 }
 
 /// The velocity the wheels were given, after the supervisor.
@@ -407,6 +440,19 @@ impl<'a> Downlink<'a> {
                 finite("goal", &[g.r, g.phi])?;
                 if g.r < 0.0 {
                     return Err(WireError::BadField { field: "goal.r" });
+                }
+                Ok(())
+            }
+            Downlink::AnchoredGoal(g) => {
+                finite("anchored_goal", &[g.r, g.phi])?;
+                finite(
+                    "anchored_goal.start",
+                    &[g.start_x, g.start_y, g.start_theta],
+                )?;
+                if g.r < 0.0 {
+                    return Err(WireError::BadField {
+                        field: "anchored_goal.r",
+                    });
                 }
                 Ok(())
             }

@@ -16,9 +16,9 @@ mod packet;
 
 pub use codes::{DropReason, Mode, StepErrorKind};
 pub use message::{
-    blob_error_code, blob_error_name, BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk,
-    FrameDrop, Goal, Heartbeat, Hello, LidarSummary, LinkCounters, Odometry, Status, Uplink,
-    LIDAR_NO_RETURN,
+    blob_error_code, blob_error_name, AnchoredGoal, BottleneckFrame, Command, Downlink, FaultCode,
+    FeatureChunk, FrameDrop, Goal, Heartbeat, Hello, LidarSummary, LinkCounters, Odometry, Status,
+    Uplink, LIDAR_NO_RETURN,
 };
 pub use packet::{Packet, SEQ_LEN};
 
@@ -29,7 +29,9 @@ use core::fmt;
 /// the uplink's code bytes are validated on decode.
 /// 3: `Hello` and `FaultCode::ModelMismatch` name the model by its SHA-256
 /// ([`crate::identity::ModelId`]) instead of its CRC-32; `LinkCounters` counts `bad_tags`.
-pub const SCHEMA_VERSION: u16 = 3;
+/// 4: `Downlink::AnchoredGoal` (appended variant 7) starts an episode whose odometry is
+/// absolute; `Goal` keeps its meaning (odometry relative to the episode start).
+pub const SCHEMA_VERSION: u16 = 4;
 
 /// Sectors of a [`LidarSummary`], evenly spaced over the full turn.
 pub const LIDAR_SECTORS: usize = 16;
