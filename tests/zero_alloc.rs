@@ -98,5 +98,18 @@ fn paper_size_steps_do_not_allocate() {
             });
             assert_eq!(n, 0, "{:?}: a streamed step allocated {n} times", projector);
         }
+        // The step split over two cores (here both halves on this one).
+        let mut products = vec![0f32; req.products_f32];
+        let (_, n) = counted(|| {
+            let hh = model
+                .hidden_products(&episode, &odom, &mut products)
+                .unwrap();
+            model
+                .project(&mut scratch, Features::F32(&frame))
+                .unwrap()
+                .step_with(&mut episode, &odom, &hh)
+                .unwrap()
+        });
+        assert_eq!(n, 0, "{:?}: a two-core step allocated {n} times", projector);
     }
 }

@@ -89,6 +89,8 @@ pub struct Episode<'h> {
     previous_action: Option<usize>,
     num_actions: usize,
     reset_radius: f32,
+    /// Counts starts and committed steps (wrapping): which hidden state products were for.
+    generation: u32,
 }
 
 fn wrap_angle(a: f32) -> f32 {
@@ -117,6 +119,7 @@ impl<'h> Episode<'h> {
             previous_action: None,
             num_actions: config.num_actions,
             reset_radius: config.reset_radius,
+            generation: 0,
         })
     }
 
@@ -144,6 +147,7 @@ impl<'h> Episode<'h> {
             return Err(StepError::NonFiniteInput { input: "goal" });
         }
         self.anchor = anchor;
+        self.generation = self.generation.wrapping_add(1);
         let (s, c) = (libm::sinf(goal.phi), libm::cosf(goal.phi));
         self.hidden.fill(0.0);
         self.started = true;
@@ -267,6 +271,13 @@ impl<'h> Episode<'h> {
             self.goal_input = plan.goal_input;
         }
         self.previous_action = Some(action);
+        self.generation = self.generation.wrapping_add(1);
+    }
+
+    /// Which hidden state this is: the buffer's address and the generation. Products of the
+    /// hidden state computed elsewhere (`two_core`) are used only for the same identity.
+    pub(crate) fn identity(&self) -> (usize, u32) {
+        (self.hidden.as_ptr() as usize, self.generation)
     }
 }
 

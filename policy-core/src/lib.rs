@@ -44,6 +44,7 @@ mod math;
 mod projector;
 pub mod sizing;
 mod step;
+mod two_core;
 
 #[cfg(feature = "std")]
 pub use aligned_buf::AlignedBuf;
@@ -54,6 +55,7 @@ pub use error::{BlobError, ConfigError, StepError};
 pub use kernels::{backend, Backend};
 pub use sizing::Requirements;
 pub use step::{Features, Frame, Projected, StepOutput};
+pub use two_core::HiddenProducts;
 
 /// What a benchmark measures a step against: reading the weights once is the physical floor
 /// of a step (`policy-tools bench` on the host; on a controller, the flash's read rate).

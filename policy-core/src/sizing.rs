@@ -13,6 +13,9 @@ pub struct Requirements {
     pub scratch_f32: usize,
     /// f32 values of the episode's hidden state (layers x H).
     pub hidden_f32: usize,
+    /// f32 values of the second core's hidden-to-hidden products (layers x 3H), for a step
+    /// split over two cores (`Model::hidden_products`).
+    pub products_f32: usize,
     /// Bytes of the blob, for flash.
     pub blob_bytes: usize,
 }
@@ -22,6 +25,7 @@ impl Requirements {
         Requirements {
             scratch_f32: ScratchLayout::new(c).total,
             hidden_f32: c.num_layers * c.hidden_size,
+            products_f32: c.num_layers * 3 * c.hidden_size,
             blob_bytes: blob_size(c).unwrap_or(usize::MAX),
         }
     }

@@ -10,6 +10,7 @@ use crate::error::StepError;
 use crate::kernels;
 use crate::math::{activate, argmax};
 use crate::sizing::{Regions, Requirements, ScratchLayout};
+use crate::two_core::{HiddenProducts, ProductsKey};
 
 /// A frame's features, in either form a host sends.
 #[derive(Clone, Copy, Debug)]
@@ -167,7 +168,7 @@ pub struct Projected<'s, 'w> {
     scratch: &'s mut [f32],
 }
 
-impl Projected<'_, '_> {
+impl<'s, 'w> Projected<'s, 'w> {
     /// The projector's bottleneck: CAP K x E pooled values, PAP K x P attention maps
     /// (query-major), LPR/PCA P x D values and SAP P x value_dim (token-major).
     pub fn bottleneck(&self) -> &[f32] {
@@ -175,9 +176,13 @@ impl Projected<'_, '_> {
         &self.scratch[layout.bottleneck]
     }
 
+    pub(crate) fn into_parts(self) -> (&'s Model<'w>, &'s mut [f32]) {
+        (self.model, self.scratch)
+    }
+
     /// Runs encoders, GRU and heads on the projected frame.
     pub fn step(self, episode: &mut Episode<'_>, odom: &Odometry) -> Result<StepOutput, StepError> {
-        run_from_bottleneck(self.model, self.scratch, episode, odom)
+        run_from_bottleneck(self.model, self.scratch, episode, odom, None)
     }
 }
 
@@ -253,18 +258,21 @@ impl<'w> Model<'w> {
         }
         let layout = ScratchLayout::new(&self.config);
         scratch[layout.bottleneck].copy_from_slice(bottleneck);
-        run_from_bottleneck(self, scratch, episode, odom)
+        run_from_bottleneck(self, scratch, episode, odom, None)
     }
 }
 
-fn run_from_bottleneck(
+pub(crate) fn run_from_bottleneck(
     model: &Model<'_>,
     scratch: &mut [f32],
     episode: &mut Episode<'_>,
     odom: &Odometry,
+    products: Option<&HiddenProducts<'_>>,
 ) -> Result<StepOutput, StepError> {
     let c = &model.config;
     let plan = episode.plan(odom)?;
+    // Products computed for another episode state are not used: computed again here below.
+    let products = products.filter(|p| p.key == ProductsKey::of(model, episode, &plan));
     let layout = ScratchLayout::new(c);
     let r = layout.split(scratch);
     let out = &model.out;
@@ -289,14 +297,15 @@ fn run_from_bottleneck(
             &done[(layer - 1) * h..]
         };
         let h_prev = previous.map(|p| &p[layer * h..(layer + 1) * h]);
-        gru_cell(
-            &model.gru[layer],
-            x,
-            h_prev,
-            gates_ih,
-            gates_hh,
-            &mut rest[..h],
-        );
+        let g = &model.gru[layer];
+        let gh: &[f32] = match products {
+            Some(p) => &p.gates[layer * 3 * h..(layer + 1) * 3 * h],
+            None => {
+                hidden_product(g, h_prev, &mut gates_hh[..3 * h]);
+                gates_hh
+            }
+        };
+        gru_cell(g, x, h_prev, gates_ih, gh, &mut rest[..h]);
     }
     let top = &new_hidden[(c.num_layers - 1) * h..];
     let output = heads(model, c, top, plan.reset)?;
@@ -329,22 +338,28 @@ fn encode_inputs(model: &Model<'_>, plan: &StepPlan, out: &mut [f32]) {
     activate(c.activation, &mut goal[..c.goal_dim]);
 }
 
-/// One `nn.GRU` layer: gates r, z, n; `b_hn` stays inside the reset product.
+/// `W_hh h + b_hh` of one layer into `gh` (3H): all a layer needs of the previous hidden
+/// state, hence what a second core can compute while the projector runs.
+pub(crate) fn hidden_product(g: &GruLayer<'_>, h_prev: Option<&[f32]>, gh: &mut [f32]) {
+    match h_prev {
+        Some(prev) => g.w_hh.gemv(prev, g.b_hh, gh),
+        // A zero hidden state (after a reset) contributes only its bias.
+        None => gh.copy_from_slice(&g.b_hh[..gh.len()]),
+    }
+}
+
+/// One `nn.GRU` layer: gates r, z, n; `b_hn` stays inside the reset product. `gh` holds the
+/// layer's [`hidden_product`].
 fn gru_cell(
     g: &GruLayer<'_>,
     x: &[f32],
     h_prev: Option<&[f32]>,
     gi: &mut [f32],
-    gh: &mut [f32],
+    gh: &[f32],
     h_new: &mut [f32],
 ) {
     let h = h_new.len();
     g.w_ih.gemv(x, g.b_ih, &mut gi[..3 * h]);
-    match h_prev {
-        Some(prev) => g.w_hh.gemv(prev, g.b_hh, &mut gh[..3 * h]),
-        // A zero hidden state (after a reset) contributes only its bias.
-        None => gh.copy_from_slice(&g.b_hh[..3 * h]),
-    }
     // The gates, a whole vector at a time (the activations vectorise): gi becomes
     // [reset | update | candidate].
     let (gi_rz, gi_n) = gi[..3 * h].split_at_mut(2 * h);
