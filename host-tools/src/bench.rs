@@ -1,5 +1,6 @@
 //! Step timing for `policy-tools bench` and `benches/step.rs`: the paper's configurations at
-//! full size (E=768, P=256, H=1024), one thread. Per config: the median step time, and the
+//! full size (E=768, P=256, H=1024), on one thread or split over two (policy-core's
+//! `Model::hidden_products` on a second thread while the first projects the frame). Per config: the median step time, and the
 //! median time to read the blob's bytes once, measured in the same run, since reading the
 //! weights is the physical floor of a step; and, through `trainer_ref/bench_step.py`, the
 //! PyTorch eager f32 step of the same config.
@@ -12,6 +13,7 @@ use std::time::Instant;
 use policy_core::blob::{expected_tensors, Dtype, TensorData, TensorId};
 use policy_core::{
     AlignedBuf, AttentionScore, Config, Episode, Features, Model, Odometry, PolarGoal, Projector,
+    StepError, StepOutput,
 };
 use test_support::{random_blob, random_frame, Init, PAPER_ACTIONS};
 
@@ -87,7 +89,7 @@ pub struct Measured {
 
 /// Times `steps` steps of `config` on a random blob (every matrix f16).
 pub fn measure(config: &Config, steps: usize) -> Result<Measured, ToolError> {
-    measure_blob(config, random_blob(config, 7, &Init::FAN_IN), steps)
+    measure_blob(config, random_blob(config, 7, &Init::FAN_IN), steps, 1)
 }
 
 /// Times `steps` steps of `config` on a random blob at `precision`'s plan.
@@ -96,10 +98,22 @@ pub fn measure_at(
     precision: Precision,
     steps: usize,
 ) -> Result<Measured, ToolError> {
-    match precision {
-        Precision::F16 => measure(config, steps),
-        Precision::Int8 => measure_blob(config, random_int8_blob(config, 7)?, steps),
-    }
+    measure_on_threads(config, precision, steps, 1)
+}
+
+/// Times `steps` steps of `config` at `precision` on `threads` threads (1, or 2: the step
+/// split over two cores, a scoped thread spawned per step as a host caller would).
+pub fn measure_on_threads(
+    config: &Config,
+    precision: Precision,
+    steps: usize,
+    threads: usize,
+) -> Result<Measured, ToolError> {
+    let blob = match precision {
+        Precision::F16 => random_blob(config, 7, &Init::FAN_IN),
+        Precision::Int8 => random_int8_blob(config, 7)?,
+    };
+    measure_blob(config, blob, steps, threads)
 }
 
 /// A random blob at the default int8 plan: int8 values uniform over the whole range with a
@@ -152,12 +166,41 @@ fn random_int8_blob(config: &Config, seed: u64) -> Result<Vec<u8>, ToolError> {
     Ok(policy_core::blob::write(config, &tensors)?)
 }
 
-/// Times `steps` steps of `config` on `blob`.
-fn measure_blob(config: &Config, blob: Vec<u8>, steps: usize) -> Result<Measured, ToolError> {
+/// One step split over two threads: the hidden-to-hidden products on a scoped thread while
+/// this one projects the frame; bit-identical to `Model::step`.
+pub fn step_two_threads(
+    model: &Model<'_>,
+    scratch: &mut [f32],
+    products: &mut [f32],
+    episode: &mut Episode<'_>,
+    features: Features<'_>,
+    odom: &Odometry,
+) -> Result<StepOutput, StepError> {
+    let shared = &*episode;
+    let (hh, projected) = std::thread::scope(|s| {
+        let second = s.spawn(|| model.hidden_products(shared, odom, products));
+        let projected = model.project(scratch, features);
+        // policy-core never panics; a panic there is a bug worth seeing whole.
+        let hh = second
+            .join()
+            .unwrap_or_else(|e| std::panic::resume_unwind(e));
+        (hh, projected)
+    });
+    projected?.step_with(episode, odom, &hh?)
+}
+
+/// Times `steps` steps of `config` on `blob`, on `threads` threads (1 or 2).
+fn measure_blob(
+    config: &Config,
+    blob: Vec<u8>,
+    steps: usize,
+    threads: usize,
+) -> Result<Measured, ToolError> {
     let aligned = AlignedBuf::from_bytes(&blob);
     let model: Model<'_> = load_model(&aligned, std::path::Path::new("<bench>"))?;
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
+    let mut products = vec![0f32; req.products_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
     let mut episode = Episode::new(config, &mut hidden)?;
     episode.start(PolarGoal { r: 50.0, phi: 0.5 })?;
@@ -173,12 +216,19 @@ fn measure_blob(config: &Config, blob: Vec<u8>, steps: usize) -> Result<Measured
     let mut read_times = Vec::with_capacity(steps);
     for i in 0..steps + 5 {
         let t0 = Instant::now();
-        let out = model.step(
-            &mut scratch,
-            &mut episode,
-            Features::F32(black_box(&frame)),
-            &odom,
-        )?;
+        let features = Features::F32(black_box(&frame));
+        let out = if threads == 2 {
+            step_two_threads(
+                &model,
+                &mut scratch,
+                &mut products,
+                &mut episode,
+                features,
+                &odom,
+            )?
+        } else {
+            model.step(&mut scratch, &mut episode, features, &odom)?
+        };
         black_box(out);
         let t1 = Instant::now();
         black_box(read_once(black_box(aligned.as_bytes())));
@@ -276,4 +326,61 @@ pub fn torch_step_ms(
     v["median_step_ms"]
         .as_f64()
         .ok_or_else(|| ToolError::TorchNoMedian { line: line.into() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn two_thread_steps_equal_one_thread_steps() {
+        let config = Config {
+            tokens: 8,
+            embed_dim: 16,
+            visual_dim: 20,
+            hidden_size: 32,
+            ..Config::paper(Projector::CrossAttention {
+                queries: 2,
+                heads: 4,
+            })
+        };
+        let blob = AlignedBuf::from_bytes(&random_blob(&config, 3, &Init::FAN_IN));
+        let model = Model::from_bytes(blob.as_bytes()).unwrap();
+        let req = model.requirements();
+        let frame = random_frame(&config, 4);
+        let run = |threads: usize| {
+            let mut scratch = vec![0f32; req.scratch_f32];
+            let mut products = vec![0f32; req.products_f32];
+            let mut hidden = vec![0f32; req.hidden_f32];
+            let mut episode = Episode::new(&config, &mut hidden).unwrap();
+            episode.start(PolarGoal { r: 3.0, phi: 0.2 }).unwrap();
+            let mut outputs = Vec::new();
+            for t in 0..6 {
+                let odom = Odometry {
+                    x: 0.3 * t as f32,
+                    ..Odometry::default()
+                };
+                let features = Features::F32(&frame);
+                outputs.push(if threads == 2 {
+                    step_two_threads(
+                        &model,
+                        &mut scratch,
+                        &mut products,
+                        &mut episode,
+                        features,
+                        &odom,
+                    )
+                    .unwrap()
+                } else {
+                    model
+                        .step(&mut scratch, &mut episode, features, &odom)
+                        .unwrap()
+                });
+            }
+            (outputs, episode.hidden().to_vec())
+        };
+        let one = run(1);
+        assert!(one.0.iter().any(|o| o.reset));
+        assert_eq!(run(2), one);
+    }
 }

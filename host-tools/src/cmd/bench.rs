@@ -7,13 +7,13 @@ use std::path::PathBuf;
 use clap::Args;
 use serde_json::json;
 
-use crate::bench::{check_torch, measure_at, paper_configs, torch_step_ms, Precision};
+use crate::bench::{check_torch, measure_on_threads, paper_configs, torch_step_ms, Precision};
 use crate::error::ToolError;
 
 /// What the table's columns mean (bench --help).
 pub const COLUMNS: &str = "\
 Columns of the table (one row per config; JSON lines with --json carry the same):
-  step ms    median wall time of one policy-core step (projector, GRU, heads), one thread
+  step ms    median wall time of one policy-core step (projector, GRU, heads), on --threads
   read ms    median time to read the blob's weights once: the memory-bandwidth floor of a step
   step/read  step ms / read ms: how close the step is to that floor (1.0 is the floor)
   min s/r    the same ratio from the fastest step and the fastest read
@@ -41,6 +41,11 @@ pub struct BenchArgs {
     /// Weight precision of the benchmarked blobs: f16 everywhere or the default int8 plan.
     #[arg(long, value_enum, default_value_t = Precision::F16)]
     pub precision: Precision,
+    /// Threads per step: 1, or 2 (the GRU's hidden-to-hidden products on a second thread
+    /// while the first runs the projector; the same results bit for bit). The read floor
+    /// stays one core's.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=2))]
+    pub threads: u8,
 }
 
 pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
@@ -58,7 +63,11 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
         check_torch(py)?;
     }
     if !a.json {
-        println!("backend: {:?}", policy_core::backend());
+        println!(
+            "backend: {:?}, {} thread(s) per step",
+            policy_core::backend(),
+            a.threads
+        );
         println!(
             "{:<8} {:>11} {:>11} {:>12} {:>10} {:>10} {:>11} {:>9}",
             "config",
@@ -72,7 +81,7 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
         );
     }
     for (name, config) in configs {
-        let m = measure_at(&config, a.precision, a.steps)?;
+        let m = measure_on_threads(&config, a.precision, a.steps, usize::from(a.threads))?;
         let torch = match &a.torch {
             Some(py) => Some(torch_step_ms(py, name, &config, 50)?),
             None => None,
@@ -82,7 +91,7 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
             println!(
                 "{}",
                 json!({"config": name, "precision": format!("{:?}", a.precision).to_lowercase(), "median_step_ms": m.step_ms, "read_weights_ms": m.read_ms,
-                       "step_over_read": ratio, "blob_bytes": m.blob_bytes,
+                       "step_over_read": ratio, "blob_bytes": m.blob_bytes, "threads": a.threads,
                        "min_step_ms": m.step_min_ms, "min_read_ms": m.read_min_ms,
                        "backend": format!("{:?}", policy_core::backend()),
                        "torch_eager_f32_ms": torch, "speedup_vs_torch": torch.map(|t| t / m.step_ms)})
