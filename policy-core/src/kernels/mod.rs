@@ -13,9 +13,11 @@ mod f16_arm;
 mod gemm_x86;
 #[cfg(target_arch = "x86_64")]
 mod gemv_x86;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod int8_avx512;
 pub(crate) mod int8_portable;
 #[cfg(target_arch = "x86_64")]
-mod int8_x86;
+pub(crate) mod int8_x86;
 #[cfg(target_arch = "x86_64")]
 mod pool_x86;
 pub(crate) mod portable;
@@ -205,6 +207,11 @@ pub fn gemv_i8(
     bias: &[f32],
     y: &mut [f32],
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if int8_avx512::available() {
+        // SAFETY: the feature was detected.
+        return unsafe { int8_avx512::gemv_i8(q, scales, rows, cols, x, bias, y) };
+    }
     #[cfg(target_arch = "x86_64")]
     if x86::available() {
         // SAFETY: the features were detected.

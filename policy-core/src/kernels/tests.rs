@@ -437,12 +437,19 @@ fn int8_matrix(rng: &mut Rng, rows: usize, cols: usize) -> (Vec<i8>, Vec<f32>) {
 /// scale (as for f16), which then multiplies both sums alike (one more rounding each), plus
 /// the bias's addition: the bound below is that, on `|s| sum |q x| + |bias|`.
 fn check_int8(rng: &mut Rng, rows: usize, cols: usize, n: usize) {
+    check_int8_with(rng, rows, cols, n, kernels::gemv_i8)
+}
+
+type GemvI8 = fn(&[i8], &[f32], usize, usize, &[f32], &[f32], &mut [f32]);
+
+/// [`check_int8`] with `gemv` as the fast GEMV.
+fn check_int8_with(rng: &mut Rng, rows: usize, cols: usize, n: usize, gemv: GemvI8) {
     let (q, scales) = int8_matrix(rng, rows, cols);
     let x: Vec<f32> = (0..n * cols).map(|_| rng.uniform() * 2.0).collect();
     let bias: Vec<f32> = (0..rows).map(|_| rng.uniform()).collect();
     let (mut fast, mut slow) = (vec![f32::NAN; n * rows], vec![f32::NAN; n * rows]);
     if n == 1 {
-        kernels::gemv_i8(&q, &scales, rows, cols, &x, &bias, &mut fast);
+        gemv(&q, &scales, rows, cols, &x, &bias, &mut fast);
         int8_portable::gemv_i8(&q, &scales, rows, cols, &x, &bias, &mut slow);
     } else {
         kernels::gemm_i8(&q, &scales, rows, cols, &x, n, &bias, &mut fast, rows);
@@ -485,6 +492,35 @@ fn int8_gemv_matches_portable_and_f64() {
     }
     for (rows, cols) in [(3072, 1184), (1024, 3072), (3, 4097)] {
         check_int8(&mut rng, rows, cols, 1);
+    }
+}
+
+/// Each x86 int8 GEMV the CPU can run, not only the one dispatched to, against the portable
+/// twin (the dispatch prefers AVX-512 where present, which would leave AVX2 untested).
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn int8_gemv_avx2_and_avx512_match_portable() {
+    use super::{int8_avx512, int8_x86, x86};
+    fn avx2(q: &[i8], s: &[f32], r: usize, c: usize, x: &[f32], b: &[f32], y: &mut [f32]) {
+        // SAFETY: only called after `x86::available()`.
+        unsafe { int8_x86::gemv_i8(q, s, r, c, x, b, y) }
+    }
+    fn avx512(q: &[i8], s: &[f32], r: usize, c: usize, x: &[f32], b: &[f32], y: &mut [f32]) {
+        // SAFETY: only called after `int8_avx512::available()`.
+        unsafe { int8_avx512::gemv_i8(q, s, r, c, x, b, y) }
+    }
+    let kernels: [(bool, GemvI8); 2] =
+        [(x86::available(), avx2), (int8_avx512::available(), avx512)];
+    let mut rng = Rng::new(13);
+    for (_, gemv) in kernels.into_iter().filter(|(ok, _)| *ok) {
+        for _ in 0..200 {
+            let rows = 1 + rng.below(40);
+            let cols = 1 + rng.below(300);
+            check_int8_with(&mut rng, rows, cols, 1, gemv);
+        }
+        for (rows, cols) in [(3072, 1184), (1024, 3072), (3, 4097), (5, 64), (7, 63)] {
+            check_int8_with(&mut rng, rows, cols, 1, gemv);
+        }
     }
 }
 
