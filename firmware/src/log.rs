@@ -3,11 +3,18 @@
 //!
 //! Records, little-endian, a tag byte first:
 //! - `B` `ms u32`: the first control round.
-//! - `R` `ms u32, consumed u32`: the round at `ms` consumed that many link bytes (rounds that
-//!   consumed none are not logged; there is one round per millisecond).
+//! - `P` `ms u32, consumed u32, polls u32`: the round at `ms` made progress in `polls` polls
+//!   (each consumed bytes, stepped, or spent the workspace; the round's last poll, which did
+//!   none of these, is not counted) and consumed `consumed` link bytes in all. Rounds without
+//!   progress are not logged; there is one round per millisecond.
 //! - `S` `ms u32, frame u32, ns u64, stack u32, n u8, logits [f32; n]`: the round at `ms`
 //!   stepped `frame`; that poll took `ns` (SysTick time: one emulated instruction per ns under
 //!   QEMU's `-icount shift=0`); the stack's high-water mark so far; the step's logits.
+//! - `C` `ms u32, v f32, w f32, faults u16`: the supervised wheel command and the supervisor's
+//!   fault bits at the end of the round at `ms`, whenever they differ (bitwise) from the
+//!   last `C` (the first round always logs one).
+//!
+//! Within a round the records come in the order `S`, `P`, `C`.
 
 use crate::board;
 use crate::uart::Uart;
@@ -24,10 +31,19 @@ pub fn boot(ms: u32) {
     LOG.write_all(&ms.to_le_bytes());
 }
 
-pub fn round(ms: u32, consumed: u32) {
-    LOG.write_all(b"R");
+pub fn round(ms: u32, consumed: u32, polls: u32) {
+    LOG.write_all(b"P");
     LOG.write_all(&ms.to_le_bytes());
     LOG.write_all(&consumed.to_le_bytes());
+    LOG.write_all(&polls.to_le_bytes());
+}
+
+pub fn supervised(ms: u32, v: f32, w: f32, faults: u16) {
+    LOG.write_all(b"C");
+    LOG.write_all(&ms.to_le_bytes());
+    LOG.write_all(&v.to_le_bytes());
+    LOG.write_all(&w.to_le_bytes());
+    LOG.write_all(&faults.to_le_bytes());
 }
 
 pub fn step(ms: u32, frame: u32, ns: u64, stack: u32, logits: &[f32]) {

@@ -3,8 +3,12 @@
 //!
 //! Rounds are the unit the host replays (log.rs): a round at `ms` polls with `now = ms`, and
 //! a round late because a step took longer than a millisecond is still run, with its own
-//! `ms`. So the controller sees the same times and the same bytes here and in the replay,
-//! whatever the emulator's speed.
+//! `ms`. A round takes the link bytes that are there when it starts and no others (bytes
+//! arriving during it wait for the next round), so how its bytes split between its polls
+//! follows from the controller's state and those bytes alone, not from when the emulator
+//! delivered them. The log gives each round's byte and poll counts and every change of the
+//! supervised output, so the replay can feed the host's controller the same bytes in the same
+//! polls at the same times and check that it decides the same, round by round.
 
 use firmware_bridge::control::UPLINK_FRAMED;
 use firmware_bridge::wire::{FaultCode, Status, Uplink};
@@ -36,6 +40,8 @@ pub fn run(
     log::boot(next);
     let mut in_round = false;
     let mut consumed = 0u32;
+    let mut polls = 0u32;
+    let mut logged: Option<RoundEnd> = None;
     loop {
         let mut ws = Workspace::new(&mut *scratch);
         loop {
@@ -45,8 +51,9 @@ pub fn run(
                 }
                 in_round = true;
                 consumed = 0;
+                polls = 0;
+                rx.fill();
             }
-            rx.fill();
             let t0 = clock.now_ns();
             let p = ctl.poll(&mut ws, rx.pending(), Instant::from_millis(u64::from(next)));
             let ns = clock.now_ns() - t0;
@@ -66,9 +73,16 @@ pub fn run(
                 send(ctl, &Uplink::Fault(f), &mut out, &link);
             }
             let spent = ws.is_spent();
-            if !progressed(&p, spent) {
-                if consumed > 0 {
-                    log::round(next, consumed);
+            if progressed(&p, spent) {
+                polls += 1;
+            } else {
+                if polls > 0 {
+                    log::round(next, consumed, polls);
+                }
+                let end = RoundEnd::of(&p);
+                if logged != Some(end) {
+                    log::supervised(next, p.command.v, p.command.w, p.faults.0);
+                    logged = Some(end);
                 }
                 if next.is_multiple_of(STATUS_EVERY_MS) {
                     let status = ctl.status();
@@ -80,6 +94,24 @@ pub fn run(
             if spent {
                 break;
             }
+        }
+    }
+}
+
+/// The supervised output a round ended with, as bits (a change is what the log records).
+#[derive(Clone, Copy, PartialEq)]
+struct RoundEnd {
+    v: u32,
+    w: u32,
+    faults: u16,
+}
+
+impl RoundEnd {
+    fn of(p: &Poll) -> Self {
+        RoundEnd {
+            v: p.command.v.to_bits(),
+            w: p.command.w.to_bits(),
+            faults: p.faults.0,
         }
     }
 }

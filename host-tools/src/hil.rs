@@ -5,9 +5,13 @@
 //! firmware's embedded one is used), opens the link with a Hello, streams the trace frame by
 //! frame (feature chunks, or the projector's bottleneck computed on the host) with odometry,
 //! the goal, a clear lidar scan and heartbeats, and collects every uplink. The host then
-//! replays the same bytes at the firmware's logged times through firmware-bridge's
-//! `Controller` over policy-core, and the [`Report`] compares, per step, the on-target action,
-//! supervised command and logits with the host's. A blob the host refuses must be refused by
+//! replays the same bytes in the firmware's logged rounds (the same bytes per round, the same
+//! polls, the same millisecond) through firmware-bridge's `Controller` over policy-core
+//! ([`replay`]), and the [`Report`] compares, per step, the on-target action, supervised
+//! command and logits with the host's, and every change of the supervised output over the
+//! whole session. The replay is the firmware's own timeline recomputed, so the comparison
+//! does not depend on how fast the emulator ran: QEMU's clock (host time without `-icount`)
+//! only decides which bytes fall in which round, and the log says that. A blob the host refuses must be refused by
 //! the firmware too ([`refusal`]); `--bench` runs the firmware's own step benchmark ([`bench`]).
 
 mod error;
@@ -123,13 +127,18 @@ impl Session {
     }
 
     /// Odometry, a clear scan and a heartbeat: what keeps every watchdog fed.
-    fn keepalive(&mut self, odom: [f32; 5]) -> Result<(), ToolError> {
+    fn keepalive_bytes(&mut self, odom: [f32; 5]) -> Result<Vec<u8>, ToolError> {
         let clear = LidarSummary {
             ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
         };
         let mut b = self.host.odometry(odom)?;
         b.extend(self.host.lidar(clear)?);
         b.extend(self.host.heartbeat(self.ms())?);
+        Ok(b)
+    }
+
+    fn keepalive(&mut self, odom: [f32; 5]) -> Result<(), ToolError> {
+        let b = self.keepalive_bytes(odom)?;
         self.send(&b)
     }
 
@@ -181,11 +190,14 @@ impl Session {
         Ok(false)
     }
 
-    /// One frame as feature chunks of `tokens_per_chunk` tokens. The UART delivers ~25 KB/s
-    /// under QEMU, so a frame takes longer than the odometry deadline (200 ms): the watchdog
-    /// inputs ride between the chunks, as a host on a slow link sends them.
-    fn send_chunks(
+    /// One frame as feature chunks of `tokens_per_chunk` tokens, appended to `out`. The UART
+    /// delivers ~25 KB/s under QEMU, so a frame takes longer than the odometry deadline
+    /// (200 ms): the watchdog inputs ride between the chunks, as a host on a slow link sends
+    /// them, and once more right before the last chunk, whose arrival is when the firmware
+    /// checks that odometry is fresh.
+    fn chunks(
         &mut self,
+        out: &mut Vec<u8>,
         frame: u32,
         features: &[u8],
         embed_dim: usize,
@@ -200,8 +212,9 @@ impl Session {
             tokens_per_chunk,
         })?;
         for (index, data) in (0..count).zip(features.chunks(chunk_bytes)) {
-            if index > 0 && usize::from(index) % KEEPALIVE_EVERY_CHUNKS == 0 {
-                self.keepalive(odom)?;
+            let last = index + 1 == count;
+            if index > 0 && (usize::from(index) % KEEPALIVE_EVERY_CHUNKS == 0 || last) {
+                out.extend(self.keepalive_bytes(odom)?);
             }
             let chunk = FeatureChunk {
                 frame,
@@ -209,8 +222,7 @@ impl Session {
                 count,
                 data,
             };
-            let b = self.host.send(&Downlink::FeatureChunk(chunk))?;
-            self.send(&b)?;
+            out.extend(self.host.send(&Downlink::FeatureChunk(chunk))?);
         }
         Ok(())
     }
@@ -254,23 +266,26 @@ pub fn run_trace(
             step: Some(t),
             error,
         };
+        // The whole frame in one write: the host being descheduled half-way through cannot
+        // then hold back its last bytes while the firmware's clock runs on.
+        let mut out = Vec::new();
         if trace.episode_start[t] {
             let [r, phi] = trace.goal[t];
-            let g = s.host.goal(r, phi)?;
-            s.send(&g)?;
+            out.extend(s.host.goal(r, phi)?);
         }
         let odom = trace.odometry[t];
-        s.keepalive(odom)?;
+        out.extend(s.keepalive_bytes(odom)?);
         let features = &trace.features[t * frame_bytes..(t + 1) * frame_bytes];
         if opts.bottleneck {
             let mut f = model.begin_frame(&mut bn_scratch).map_err(at_step)?;
             f.push(Features::F16Le(features)).map_err(at_step)?;
             let p = f.finish().map_err(at_step)?;
-            let b = s.host.bottleneck(t as u32, p.bottleneck())?;
-            s.send(&b)?;
+            out.extend(s.host.bottleneck(t as u32, p.bottleneck())?);
         } else {
-            s.send_chunks(t as u32, features, c.embed_dim, opts.tokens_per_chunk, odom)?;
+            let (embed, tokens) = (c.embed_dim, opts.tokens_per_chunk);
+            s.chunks(&mut out, t as u32, features, embed, tokens, odom)?;
         }
+        s.send(&out)?;
         let frame = t as u32;
         let answered = s.collect(opts.step_timeout, Some(odom), |m| match m {
             Uplink::Command(cmd) => cmd.frame == frame && cmd.action != u8::MAX,
@@ -285,13 +300,13 @@ pub fn run_trace(
     let log_bytes = s.qemu.stop();
     let console = s.qemu.console();
     let log = PollLog::parse(&log_bytes)?;
-    let host_steps = replay::replay(model, &s.sent, &log)?;
+    let replay = replay::replay(model, &s.sent, &log)?;
     let report = Report::new(
         cfg.board,
         cfg.icount,
         &console,
         &log,
-        &host_steps,
+        &replay,
         &s.uplinks,
         trace,
         unanswered,

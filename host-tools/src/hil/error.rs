@@ -51,10 +51,13 @@ pub enum HilError {
     },
     #[error("firmware poll log: unknown record tag {tag:#04x} at byte {at}")]
     PollLogTag { tag: u8, at: usize },
-    #[error("replay diverged at {ms} ms: the firmware's round consumed {firmware} bytes, the host's {host}")]
+    /// An `R` record: a firmware from before the per-round poll counts (rebuild it).
+    #[error("firmware poll log: an `R` round record at byte {at}, from a firmware older than this host's replay (rebuild it with scripts/test.sh)")]
+    PollLogOutdated { at: usize },
+    #[error("replay diverged at {ms} ms: the firmware's round consumed {} bytes in {} polls, the host's {} bytes in {} polls", .firmware.consumed, .firmware.polls, .host.consumed, .host.polls)]
     ReplayDiverged {
         ms: u32,
-        firmware: usize,
-        host: usize,
+        firmware: super::replay::Round,
+        host: super::replay::Round,
     },
 }

@@ -1,6 +1,9 @@
 //! The firmware's poll log (firmware/src/log.rs) and the host replay: firmware-bridge's
-//! `Controller` over policy-core on the host, fed the same bytes at the same times, round by
-//! round, as the firmware logged them.
+//! `Controller` over policy-core on the host, fed the same bytes in the same polls at the same
+//! times, round by round, as the firmware logged them. The replay checks every round's byte
+//! and poll counts as it goes and records every change of its supervised output, which
+//! [`super::Report`] compares with the firmware's: the host's decisions are then the
+//! firmware's own timeline recomputed, not a second run that happens to agree.
 
 use std::collections::BTreeMap;
 
@@ -22,12 +25,50 @@ pub struct TargetStep {
     pub logits: Vec<f32>,
 }
 
+/// What one round did with the link: bytes consumed, in how many polls that progressed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Round {
+    pub consumed: u32,
+    pub polls: u32,
+}
+
+/// The supervised output at the end of a round: the wheel command and the fault bits.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Supervised {
+    pub ms: u32,
+    pub v: f32,
+    pub w: f32,
+    pub faults: u16,
+}
+
+impl Supervised {
+    /// Equal bit for bit (so -0.0 and 0.0 differ, as they would on the wheels' bus).
+    pub fn same_bits(&self, other: &Supervised) -> bool {
+        (self.ms, self.v.to_bits(), self.w.to_bits(), self.faults)
+            == (other.ms, other.v.to_bits(), other.w.to_bits(), other.faults)
+    }
+
+    fn of(ms: u32, p: &Poll) -> Self {
+        Supervised {
+            ms,
+            v: p.command.v,
+            w: p.command.w,
+            faults: p.faults.0,
+        }
+    }
+}
+
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct PollLog {
     pub boot_ms: Option<u32>,
-    /// Link bytes consumed by the round at each millisecond (absent: none).
-    pub rounds: BTreeMap<u32, u32>,
+    /// The rounds that made progress, by millisecond (absent: one poll, no progress).
+    pub rounds: BTreeMap<u32, Round>,
     pub steps: Vec<TargetStep>,
+    /// Every change of the supervised output, in order.
+    pub supervised: Vec<Supervised>,
+    /// The last round whose records are all in the log (QEMU is killed at any instant, so
+    /// the round it was in may be cut short).
+    pub complete_until: Option<u32>,
 }
 
 fn take<const N: usize>(b: &[u8], at: &mut usize) -> Option<[u8; N]> {
@@ -42,20 +83,41 @@ impl PollLog {
         let mut log = PollLog::default();
         let mut at = 0;
         let u32_at = |at: &mut usize| take::<4>(b, at).map(u32::from_le_bytes);
+        let f32_at = |at: &mut usize| take::<4>(b, at).map(f32::from_le_bytes);
+        // The millisecond of the last record read, and whether it ended its round.
+        let mut last: Option<(u32, bool)> = None;
         while at < b.len() {
             let tag = b[at];
+            let tag_at = at;
             at += 1;
             match tag {
                 b'B' => match u32_at(&mut at) {
-                    Some(ms) => log.boot_ms = Some(ms),
+                    Some(ms) => {
+                        log.boot_ms = Some(ms);
+                        last = Some((ms, false));
+                    }
                     None => break,
                 },
-                b'R' => match (u32_at(&mut at), u32_at(&mut at)) {
-                    (Some(ms), Some(n)) => {
-                        log.rounds.insert(ms, n);
+                b'P' => match (u32_at(&mut at), u32_at(&mut at), u32_at(&mut at)) {
+                    (Some(ms), Some(consumed), Some(polls)) => {
+                        log.rounds.insert(ms, Round { consumed, polls });
+                        last = Some((ms, false));
                     }
                     _ => break,
                 },
+                b'C' => {
+                    let rec = (
+                        u32_at(&mut at),
+                        f32_at(&mut at),
+                        f32_at(&mut at),
+                        take::<2>(b, &mut at).map(u16::from_le_bytes),
+                    );
+                    let (Some(ms), Some(v), Some(w), Some(faults)) = rec else {
+                        break;
+                    };
+                    log.supervised.push(Supervised { ms, v, w, faults });
+                    last = Some((ms, true));
+                }
                 b'S' => {
                     let head = (
                         u32_at(&mut at),
@@ -84,10 +146,23 @@ impl PollLog {
                         stack_high_water: stack,
                         logits,
                     });
+                    last = Some((ms, false));
                 }
-                tag => return Err(HilError::PollLogTag { tag, at: at - 1 }),
+                b'R' => return Err(HilError::PollLogOutdated { at: tag_at }),
+                tag => return Err(HilError::PollLogTag { tag, at: tag_at }),
             }
         }
+        // A round's records end with its `C`, when it has one; without it the round may have
+        // been cut (or merely kept its output), so only the rounds before it count.
+        log.complete_until = last.and_then(
+            |(ms, ended)| {
+                if ended {
+                    Some(ms)
+                } else {
+                    ms.checked_sub(1)
+                }
+            },
+        );
         Ok(log)
     }
 }
@@ -107,45 +182,51 @@ fn progressed(p: &Poll, spent: bool) -> bool {
     p.consumed > 0 || p.stepped.is_some() || spent
 }
 
+/// What the host's controller did over the firmware's timeline.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Replay {
+    pub steps: Vec<HostStep>,
+    /// Every change of the supervised output, as the firmware logs its own.
+    pub supervised: Vec<Supervised>,
+    /// Rounds replayed (one per millisecond the log covers).
+    pub rounds: u32,
+}
+
 /// Replays `stream` (every byte the host sent, in order) through a host `Controller`, one
-/// round per millisecond from the log's first round to its last, each round offered exactly
-/// the bytes the firmware's round consumed.
-pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Vec<HostStep>, ToolError> {
-    let Some(boot) = log.boot_ms else {
-        return Ok(Vec::new());
+/// round per millisecond from the log's first round to its last complete one, each round
+/// offered exactly the bytes the firmware's round consumed. The firmware's round had only the
+/// bytes there at its start, so its polls took them as the host's do; a round that consumes
+/// other bytes or takes other polls than the firmware's is an error, not a difference.
+pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Replay, ToolError> {
+    let (Some(boot), Some(last)) = (log.boot_ms, log.complete_until) else {
+        return Ok(Replay::default());
     };
-    let last = log
-        .rounds
-        .keys()
-        .copied()
-        .chain(log.steps.iter().map(|s| s.ms))
-        .max()
-        .unwrap_or(boot);
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
     let mut ctl = Controller::new(model, &mut hidden, SupervisorConfig::default())?;
-    let mut steps = Vec::new();
+    let mut out = Replay::default();
     let mut cursor = 0usize;
     let mut ms = boot;
-    let mut used = 0usize;
+    let mut done = Round::default();
     'rounds: loop {
         let mut ws = Workspace::new(&mut scratch);
         loop {
             if ms > last {
                 break 'rounds;
             }
-            let budget = log.rounds.get(&ms).copied().unwrap_or(0) as usize;
-            let end = (cursor + budget.saturating_sub(used)).min(stream.len());
+            let want = log.rounds.get(&ms).copied().unwrap_or_default();
+            let end =
+                (cursor + want.consumed.saturating_sub(done.consumed) as usize).min(stream.len());
             let p = ctl.poll(
                 &mut ws,
                 &stream[cursor..end],
                 Instant::from_millis(u64::from(ms)),
             );
             cursor += p.consumed;
-            used += p.consumed;
+            done.consumed += p.consumed as u32;
             if let Some(output) = p.stepped {
-                steps.push(HostStep {
+                out.steps.push(HostStep {
                     ms,
                     frame: p.command.frame,
                     output,
@@ -153,22 +234,38 @@ pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Vec<Hos
                 });
             }
             let spent = ws.is_spent();
-            if !progressed(&p, spent) {
-                if used != budget {
+            let moved = progressed(&p, spent);
+            if moved {
+                done.polls += 1;
+            }
+            if done.polls > want.polls || !moved {
+                if done != want {
                     return Err(HilError::ReplayDiverged {
                         ms,
-                        firmware: budget,
-                        host: used,
+                        firmware: want,
+                        host: done,
                     }
                     .into());
                 }
+                let now = Supervised::of(ms, &p);
+                if out.supervised.last().is_none_or(|s| {
+                    (s.v.to_bits(), s.w.to_bits(), s.faults)
+                        != (now.v.to_bits(), now.w.to_bits(), now.faults)
+                }) {
+                    out.supervised.push(now);
+                }
+                out.rounds += 1;
                 ms += 1;
-                used = 0;
+                done = Round::default();
             }
             if spent {
                 break;
             }
         }
     }
-    Ok(steps)
+    Ok(out)
 }
+
+#[cfg(test)]
+#[path = "replay_tests.rs"]
+mod tests;

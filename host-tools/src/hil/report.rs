@@ -1,5 +1,6 @@
 //! The on-target report: each step the firmware took against the host replay of the same
-//! bytes (actions, supervised commands, logits), with the firmware's footprint, step cost and
+//! bytes (actions, supervised commands, logits), every change of the supervised output over
+//! the whole session against the replay's, with the firmware's footprint, step cost and
 //! stack, as a table and as JSON.
 
 use std::collections::BTreeMap;
@@ -7,7 +8,7 @@ use std::collections::BTreeMap;
 use firmware_bridge::wire::{Command, FaultCode};
 use serde_json::{json, Value};
 
-use super::replay::{HostStep, PollLog, TargetStep};
+use super::replay::{PollLog, Replay, Supervised, TargetStep};
 use super::{footprint, Board, Uplinks};
 use crate::trace::Trace;
 
@@ -28,6 +29,14 @@ pub struct Report {
     logits_bit_identical: usize,
     logits_max_abs_diff: f64,
     first_difference: Option<String>,
+    rounds_replayed: u32,
+    /// Changes of the supervised output (wheel command, fault bits) the firmware logged, and
+    /// the host's over the same rounds.
+    supervised_target: usize,
+    supervised_host: usize,
+    /// How many of them agree, in order, bit for bit, before the first that does not.
+    supervised_equal: usize,
+    first_supervised_difference: Option<String>,
     unanswered: Vec<usize>,
     step_cost: Vec<u64>,
     stack_high_water: u32,
@@ -59,19 +68,44 @@ impl Report {
         icount: bool,
         console: &str,
         log: &PollLog,
-        host: &[HostStep],
+        replay: &Replay,
         uplinks: &Uplinks,
         trace: &Trace,
         unanswered: Vec<usize>,
         bytes_sent: usize,
     ) -> Self {
+        let host = &replay.steps;
+        // Steps in a round the log has only in part (QEMU killed mid-round) were not replayed.
+        let covered = |ms: u32| log.complete_until.is_some_and(|last| ms <= last);
+        let target: Vec<&TargetStep> = log.steps.iter().filter(|s| covered(s.ms)).collect();
+        let target_supervised: Vec<&Supervised> =
+            log.supervised.iter().filter(|s| covered(s.ms)).collect();
+        let supervised_equal = target_supervised
+            .iter()
+            .zip(&replay.supervised)
+            .take_while(|(t, h)| t.same_bits(h))
+            .count();
+        let first_supervised_difference = (supervised_equal < target_supervised.len()
+            || supervised_equal < replay.supervised.len())
+        .then(|| {
+            let show = |s: Option<&Supervised>| {
+                s.map_or("nothing".to_string(), |s| {
+                    format!("{} ms v {} w {} faults {:#06x}", s.ms, s.v, s.w, s.faults)
+                })
+            };
+            format!(
+                "change {supervised_equal}: target {}, host {}",
+                show(target_supervised.get(supervised_equal).copied()),
+                show(replay.supervised.get(supervised_equal))
+            )
+        });
         let mut r = Report {
             board: board.machine(),
             footprint: footprint(console),
             icount,
             bytes_sent,
             steps_sent: trace.steps,
-            target_steps: log.steps.len(),
+            target_steps: target.len(),
             host_steps: host.len(),
             frame_mismatches: Vec::new(),
             actions_equal: 0,
@@ -80,18 +114,18 @@ impl Report {
             logits_bit_identical: 0,
             logits_max_abs_diff: 0.0,
             first_difference: None,
+            rounds_replayed: replay.rounds,
+            supervised_target: target_supervised.len(),
+            supervised_host: replay.supervised.len(),
+            supervised_equal,
+            first_supervised_difference,
             unanswered,
-            step_cost: log.steps.iter().map(|s| s.ns).collect(),
-            stack_high_water: log
-                .steps
-                .iter()
-                .map(|s| s.stack_high_water)
-                .max()
-                .unwrap_or(0),
+            step_cost: target.iter().map(|s| s.ns).collect(),
+            stack_high_water: target.iter().map(|s| s.stack_high_water).max().unwrap_or(0),
             faults: fault_summary(&uplinks.faults),
             undecodable: uplinks.undecodable,
         };
-        let by_frame: BTreeMap<u32, &TargetStep> = log.steps.iter().map(|s| (s.frame, s)).collect();
+        let by_frame: BTreeMap<u32, &TargetStep> = target.iter().map(|s| (s.frame, *s)).collect();
         let uplink_by_frame: BTreeMap<u32, &Command> =
             uplinks.commands.iter().map(|c| (c.frame, c)).collect();
         for h in host {
@@ -133,7 +167,7 @@ impl Report {
                 ));
             }
         }
-        for t in &log.steps {
+        for t in &target {
             if !host.iter().any(|h| h.frame == t.frame) {
                 r.frame_mismatches.push(t.frame);
             }
@@ -147,6 +181,9 @@ impl Report {
             && self.frame_mismatches.is_empty()
             && self.actions_equal == self.host_steps
             && self.commands_equal == self.host_steps
+            && self.supervised_target > 0
+            && self.supervised_equal == self.supervised_target
+            && self.supervised_equal == self.supervised_host
             && self.unanswered.is_empty()
     }
 
@@ -196,6 +233,14 @@ impl Report {
         );
         if let Some(d) = &self.first_difference {
             let _ = writeln!(s, "first difference: {d}");
+        }
+        let _ = writeln!(
+            s,
+            "supervised output over {} rounds (1 ms each): {} changes on the target, {} in the host replay, {} equal bit for bit",
+            self.rounds_replayed, self.supervised_target, self.supervised_host, self.supervised_equal
+        );
+        if let Some(d) = &self.first_supervised_difference {
+            let _ = writeln!(s, "first supervised difference: {d}");
         }
         if !self.frame_mismatches.is_empty() {
             let _ = writeln!(
@@ -249,6 +294,9 @@ impl Report {
             "actions_equal": self.actions_equal, "commands_equal": self.commands_equal,
             "logits_bit_identical": self.logits_bit_identical,
             "logits_max_abs_diff": self.logits_max_abs_diff,
+            "rounds_replayed": self.rounds_replayed,
+            "supervised_changes": {"target": self.supervised_target, "host": self.supervised_host,
+                                   "equal": self.supervised_equal},
             "frame_mismatches": self.frame_mismatches, "unanswered": self.unanswered,
             "step_cost": {"unit": if self.icount { "instructions" } else { "virtual_ns" }, "min": lo, "median": med, "max": hi},
             "stack_high_water": self.stack_high_water,

@@ -1,0 +1,270 @@
+//! The replay against firmware/src/session.rs's loop run on the host, with the link's bytes
+//! arriving at uneven times: the log it writes must replay to the same steps and the same
+//! supervised output, bit for bit, and a log whose polls do not follow from its rounds' bytes
+//! must be refused.
+
+use firmware_bridge::wire::{Downlink, FeatureChunk, LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
+use firmware_bridge::{Controller, Instant, ModelId, SupervisorConfig, Workspace};
+use policy_core::{Activation, AlignedBuf, Config, Model, Projector};
+use test_support::{Init, Rng};
+
+use super::{progressed, replay, PollLog};
+use crate::error::ToolError;
+use crate::hil::HilError;
+
+fn config() -> Config {
+    Config {
+        projector: Projector::PureAttention {
+            queries: 4,
+            score: policy_core::AttentionScore::Dot,
+        },
+        tokens: 16,
+        embed_dim: 32,
+        visual_dim: 32,
+        odom_dim: 8,
+        num_actions: 28,
+        action_embed_dim: 8,
+        goal_dim: 8,
+        hidden_size: 32,
+        num_layers: 2,
+        activation: Activation::Relu,
+        has_value_head: true,
+        reset_radius: 2.0,
+    }
+}
+
+fn blob() -> AlignedBuf {
+    let init = Init {
+        f16_gain: 2.0,
+        f32_bound: Some(0.5),
+        stop_bias: -4.0,
+    };
+    AlignedBuf::from_bytes(&test_support::random_blob(&config(), 3, &init))
+}
+
+/// A session's bytes, as `hil` sends them, cut into the pieces that arrive together: each
+/// piece with the millisecond it arrives at. Keepalives stop for a while now and then, so the
+/// watchdog fires and the limiter ramps both ways.
+fn session(model: &Model<'_>, frames: u32, seed: u64) -> Vec<(u32, Vec<u8>)> {
+    let c = model.config();
+    let mut host = firmware_bridge::host::LinkHost::new();
+    let mut rng = Rng::new(seed);
+    let mut bytes = vec![0u8];
+    bytes.extend(host.hello(1, ModelId::of_model(model)).unwrap());
+    bytes.extend(host.goal(5.0, 0.3).unwrap());
+    let clear = LidarSummary {
+        ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
+    };
+    let mut pieces = Vec::new();
+    let mut ms = 3u32;
+    for frame in 0..frames {
+        let odom = [0.1 * frame as f32, 0.0, 0.0, 0.4, 0.0];
+        bytes.extend(host.odometry(odom).unwrap());
+        bytes.extend(host.lidar(clear).unwrap());
+        bytes.extend(host.heartbeat(ms).unwrap());
+        let features: Vec<u8> = (0..c.tokens * c.embed_dim)
+            .flat_map(|_| half::f16::from_f32(rng.symmetric(1.0)).to_le_bytes())
+            .collect();
+        let chunk_bytes = 2 * c.embed_dim * 4;
+        let count = features.len().div_ceil(chunk_bytes) as u16;
+        for (index, data) in (0..count).zip(features.chunks(chunk_bytes)) {
+            let chunk = FeatureChunk {
+                frame,
+                index,
+                count,
+                data,
+            };
+            bytes.extend(host.send(&Downlink::FeatureChunk(chunk)).unwrap());
+        }
+        // The frame's bytes trickle in: 0 to 40 bytes a millisecond, as QEMU's UART delivers.
+        let mut at = 0;
+        while at < bytes.len() {
+            let n = rng.below(41).min(bytes.len() - at);
+            pieces.push((ms, bytes[at..at + n].to_vec()));
+            at += n;
+            ms += 1;
+        }
+        bytes.clear();
+        // A pause: sometimes past the odometry deadline (200 ms), so the robot is stopped.
+        ms += if rng.chance(0.3) { 250 } else { 30 };
+    }
+    pieces.push((ms + 400, Vec::new()));
+    pieces
+}
+
+/// firmware/src/session.rs and log.rs on the host. A round takes the bytes that arrived
+/// before it; `refill_mid_round` also hands each poll after the first the next millisecond's
+/// bytes early, as the firmware did when it refilled before every poll.
+fn firmware(model: &Model<'_>, pieces: &[(u32, Vec<u8>)], refill_mid_round: bool) -> Vec<u8> {
+    let req = model.requirements();
+    let mut scratch = vec![0f32; req.scratch_f32];
+    let mut hidden = vec![0f32; req.hidden_f32];
+    let mut ctl = Controller::new(model, &mut hidden, SupervisorConfig::default()).unwrap();
+    let last = pieces.last().map_or(0, |p| p.0);
+    let mut arriving = pieces.iter().peekable();
+    let mut pending: Vec<u8> = Vec::new();
+    let mut log = vec![b'B'];
+    log.extend(0u32.to_le_bytes());
+    let mut logged: Option<(u32, u32, u16)> = None;
+    let (mut ms, mut consumed, mut polls) = (0u32, 0u32, 0u32);
+    let mut in_round = false;
+    while ms <= last {
+        let mut ws = Workspace::new(&mut scratch);
+        loop {
+            if !in_round {
+                in_round = true;
+                (consumed, polls) = (0, 0);
+                while let Some((_, b)) = arriving.next_if(|p| p.0 <= ms) {
+                    pending.extend(b);
+                }
+            } else if refill_mid_round {
+                if let Some((_, b)) = arriving.next_if(|p| p.0 == ms + 1) {
+                    pending.extend(b);
+                }
+            }
+            let p = ctl.poll(&mut ws, &pending, Instant::from_millis(u64::from(ms)));
+            pending.drain(..p.consumed);
+            consumed += p.consumed as u32;
+            if let Some(step) = &p.stepped {
+                log.push(b'S');
+                for v in [ms, p.command.frame] {
+                    log.extend(v.to_le_bytes());
+                }
+                log.extend(0u64.to_le_bytes());
+                log.extend(0u32.to_le_bytes());
+                log.push(step.logits().len() as u8);
+                for v in step.logits() {
+                    log.extend(v.to_le_bytes());
+                }
+            }
+            let spent = ws.is_spent();
+            if progressed(&p, spent) {
+                polls += 1;
+            } else {
+                if polls > 0 {
+                    log.push(b'P');
+                    for v in [ms, consumed, polls] {
+                        log.extend(v.to_le_bytes());
+                    }
+                }
+                let end = (p.command.v.to_bits(), p.command.w.to_bits(), p.faults.0);
+                if logged != Some(end) {
+                    log.push(b'C');
+                    log.extend(ms.to_le_bytes());
+                    log.extend(p.command.v.to_le_bytes());
+                    log.extend(p.command.w.to_le_bytes());
+                    log.extend(p.faults.0.to_le_bytes());
+                    logged = Some(end);
+                }
+                in_round = false;
+                ms += 1;
+                if ms > last {
+                    break;
+                }
+            }
+            if spent {
+                break;
+            }
+        }
+    }
+    log
+}
+
+#[test]
+fn the_replay_recomputes_the_firmware_timeline_bit_for_bit() {
+    let blob = blob();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
+    for seed in 1..4 {
+        let pieces = session(&model, 12, seed);
+        let stream: Vec<u8> = pieces.iter().flat_map(|p| p.1.clone()).collect();
+        let log = PollLog::parse(&firmware(&model, &pieces, false)).unwrap();
+        let host = replay(&model, &stream, &log).unwrap();
+        assert!(
+            log.steps.len() >= 10,
+            "seed {seed}: {} steps",
+            log.steps.len()
+        );
+        assert_eq!(host.steps.len(), log.steps.len(), "seed {seed}");
+        for (h, t) in host.steps.iter().zip(&log.steps) {
+            assert_eq!((h.ms, h.frame), (t.ms, t.frame), "seed {seed}");
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(h.output.logits()), bits(&t.logits), "seed {seed}");
+        }
+        // Ramps up, stops on stale odometry, ramps again: many changes, all the same.
+        assert!(
+            log.supervised.len() > 100,
+            "seed {seed}: {}",
+            log.supervised.len()
+        );
+        assert!(log.supervised.iter().any(|s| s.faults != 0 && s.ms > 100));
+        assert!(log.supervised.iter().any(|s| s.v > 0.0));
+        assert_eq!(host.supervised.len(), log.supervised.len(), "seed {seed}");
+        for (h, t) in host.supervised.iter().zip(&log.supervised) {
+            assert!(h.same_bits(t), "seed {seed}: host {h:?}, target {t:?}");
+        }
+        assert_eq!(Some(host.rounds), log.complete_until.map(|m| m + 1));
+    }
+}
+
+#[test]
+fn polls_that_took_bytes_arriving_mid_round_are_refused() {
+    let blob = blob();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
+    let pieces = session(&model, 6, 7);
+    let stream: Vec<u8> = pieces.iter().flat_map(|p| p.1.clone()).collect();
+    let log = PollLog::parse(&firmware(&model, &pieces, true)).unwrap();
+    match replay(&model, &stream, &log) {
+        Err(ToolError::Hil(HilError::ReplayDiverged { firmware, host, .. })) => {
+            assert_ne!(firmware, host);
+        }
+        other => panic!("expected a divergence, got {:?}", other.map(|r| r.rounds)),
+    }
+}
+
+#[test]
+fn a_log_cut_anywhere_replays_its_complete_rounds() {
+    let blob = blob();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
+    let pieces = session(&model, 3, 11);
+    let stream: Vec<u8> = pieces.iter().flat_map(|p| p.1.clone()).collect();
+    let bytes = firmware(&model, &pieces, false);
+    let full = replay(&model, &stream, &PollLog::parse(&bytes).unwrap()).unwrap();
+    // Every cut in the records of the last frame and its ramp down.
+    let from = bytes.len().saturating_sub(1500);
+    for cut in from..bytes.len() {
+        let log = PollLog::parse(&bytes[..cut]).unwrap();
+        let host = replay(&model, &stream, &log).unwrap();
+        assert!(host.supervised.len() <= full.supervised.len(), "cut {cut}");
+        let covered = log
+            .supervised
+            .iter()
+            .filter(|s| log.complete_until.is_some_and(|last| s.ms <= last));
+        assert!(
+            covered.zip(&host.supervised).all(|(t, h)| t.same_bits(h)),
+            "cut {cut}"
+        );
+        assert!(
+            host.supervised
+                .iter()
+                .zip(&full.supervised)
+                .all(|(a, b)| a.same_bits(b)),
+            "cut {cut}"
+        );
+    }
+}
+
+#[test]
+fn a_log_from_an_older_firmware_is_named_as_such() {
+    let mut b = vec![b'B'];
+    b.extend(7u32.to_le_bytes());
+    b.push(b'R');
+    b.extend([0; 8]);
+    assert!(matches!(
+        PollLog::parse(&b),
+        Err(HilError::PollLogOutdated { at: 5 })
+    ));
+    assert!(matches!(
+        PollLog::parse(&[b'B', 0, 0, 0, 0, b'x']),
+        Err(HilError::PollLogTag { tag: b'x', at: 5 })
+    ));
+}
