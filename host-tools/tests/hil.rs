@@ -85,15 +85,9 @@ fn demo_trace() -> PathBuf {
     root().join("weights/fixtures/demo/trace.safetensors")
 }
 
-/// One emulator at a time: without `-icount` QEMU's SysTick follows the host's clock, and two
-/// emulators (plus the test harness) on a 2-core machine starve each other into watchdog
-/// timeouts that have nothing to do with the code under test.
-static ONE_QEMU: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 /// Runs `hil` and returns its exit status, its JSON report and its stdout.
 fn hil(board: &str, blob: &Path, extra: &[&str], name: &str) -> (Option<i32>, Value, String) {
     let json = tmp(&format!("{name}.json"));
-    let _one = ONE_QEMU.lock().unwrap_or_else(|e| e.into_inner());
     let out = Command::new(env!("CARGO_BIN_EXE_policy-tools"))
         .args(["hil", "--board", board])
         .arg(blob)
@@ -115,21 +109,24 @@ fn hil(board: &str, blob: &Path, extra: &[&str], name: &str) -> (Option<i32>, Va
     (out.status.code(), report, stdout)
 }
 
+/// Every step the firmware took is the host's, and so is every supervised output it gave:
+/// the replay recomputes the firmware's own rounds (its bytes, polls and milliseconds, from
+/// its poll log), so nothing here depends on how fast QEMU ran.
 fn assert_on_target_equals_host(report: &Value, out: &str, min_steps: u64) {
     let host = report["host_steps"].as_u64().unwrap_or(0);
     assert!(host >= min_steps, "only {host} steps compared\n{out}");
     assert_eq!(report["target_steps"], report["host_steps"], "{out}");
     assert_eq!(report["actions_equal"].as_u64(), Some(host), "{out}");
-    // Supervised commands: the host replays the target's rounds at its logged times, but
-    // without -icount QEMU's SysTick follows the host clock and an odd watchdog/limiter tick
-    // can land on the other side of a round (seen: 55 of 60, 165 of 166 equal). Known flaky,
-    // tracked in the closing note; the actions (the floor) must all agree.
-    let commands = report["commands_equal"].as_u64().unwrap_or(0);
-    assert!(
-        10 * commands >= 9 * host,
-        "{commands} of {host} commands equal\n{out}"
-    );
+    assert_eq!(report["commands_equal"].as_u64(), Some(host), "{out}");
+    assert_eq!(report["frame_mismatches"], serde_json::json!([]), "{out}");
+    let changes = &report["supervised_changes"];
+    let target = changes["target"].as_u64().unwrap_or(0);
+    // Each step ramps the wheels over tens of rounds: far more changes than steps.
+    assert!(target > host, "only {target} supervised changes\n{out}");
+    assert_eq!(changes["host"].as_u64(), Some(target), "{out}");
+    assert_eq!(changes["equal"].as_u64(), Some(target), "{out}");
     assert_eq!(report["unanswered"], serde_json::json!([]), "{out}");
+    assert_eq!(report["on_target_pass"], true, "{out}");
 }
 
 #[test]
@@ -138,9 +135,20 @@ fn demo_trace_on_both_boards_equals_the_host() {
         return;
     }
     let blob = demo_blob();
-    for (board, _) in BOARDS {
-        let (code, report, out) = hil(board, &blob, &["--embedded"], &format!("demo-{board}"));
-        assert!(matches!(code, Some(0 | 1)), "{out}");
+    // Both boards at once: the comparison does not depend on the emulators' speed.
+    let runs: Vec<_> = std::thread::scope(|s| {
+        let runs: Vec<_> = BOARDS
+            .iter()
+            .map(|(board, _)| {
+                let blob = &blob;
+                s.spawn(move || hil(board, blob, &["--embedded"], &format!("demo-{board}")))
+            })
+            .collect();
+        runs.into_iter().map(|r| r.join().unwrap()).collect()
+    });
+    for (code, report, out) in runs {
+        assert_eq!(code, Some(0), "{out}");
+        assert_eq!(report["pass"], true, "{out}");
         // The trace's 200 frames, less the 34 after a stop action (no episode until a goal).
         assert_on_target_equals_host(&report, &out, 166);
         assert!(
@@ -166,7 +174,7 @@ fn bottleneck_path_from_the_board_memory_equals_the_host() {
         &["--bottleneck", "--steps", "60"],
         "bottleneck",
     );
-    assert!(matches!(code, Some(0 | 1)), "{out}");
+    assert_eq!(code, Some(0), "{out}");
     assert_on_target_equals_host(&report, &out, 40);
     assert!(out.contains("external image"), "{out}");
 }
@@ -221,7 +229,6 @@ fn bench_on_both_boards_widens_every_f16_like_half() {
     let blob = demo_blob();
     for (board, _) in BOARDS {
         let json = tmp(&format!("bench-{board}.json"));
-        let _one = ONE_QEMU.lock().unwrap_or_else(|e| e.into_inner());
         let out = Command::new(env!("CARGO_BIN_EXE_policy-tools"))
             .args([
                 "hil",
