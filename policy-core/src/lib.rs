@@ -41,6 +41,7 @@ pub mod error;
 mod kernels;
 pub mod maps;
 mod math;
+mod probe;
 mod projector;
 pub mod sizing;
 mod step;
@@ -52,6 +53,7 @@ pub use config::{Activation, AttentionScore, Config, Projector};
 pub use episode::{Episode, Odometry, PolarGoal};
 pub use error::{BlobError, ConfigError, StepError};
 pub use kernels::{backend, Backend};
+pub use probe::EncoderInputs;
 pub use sizing::Requirements;
 pub use step::{Features, Frame, Projected, StepOutput};
 
