@@ -99,6 +99,12 @@ pub fn measure_at(
     match precision {
         Precision::F16 => measure(config, steps),
         Precision::Int8 => measure_blob(config, random_int8_blob(config, 7)?, steps),
+        // No trace to measure a random blob on: the documented default auto plan.
+        Precision::Auto => measure_blob(
+            config,
+            random_plan_blob(config, &Plan::default_auto(config), 7)?,
+            steps,
+        ),
     }
 }
 
@@ -106,7 +112,11 @@ pub fn measure_at(
 /// trainer-like per-row scale (rows of +-1/sqrt(fan-in)), the other tensors as in
 /// `random_blob`.
 fn random_int8_blob(config: &Config, seed: u64) -> Result<Vec<u8>, ToolError> {
-    let plan = Plan::default_int8(config);
+    random_plan_blob(config, &Plan::default_int8(config), seed)
+}
+
+/// A random blob at `plan`, int8 tensors as in `random_int8_blob`.
+fn random_plan_blob(config: &Config, plan: &Plan, seed: u64) -> Result<Vec<u8>, ToolError> {
     let mut rng = test_support::Rng::new(seed);
     let tensors = expected_tensors(config)
         .as_slice()

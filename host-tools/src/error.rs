@@ -107,6 +107,9 @@ pub enum ToolError {
     /// A precision plan that cannot be written: each entry names a tensor and why.
     #[error("precision plan refused: {}", .tensors.join("; "))]
     PlanRefused { tensors: Vec<String> },
+    /// `verify --config` describes another model than the blob.
+    #[error("config {}: describes another model than the blob; give the blob's own config.json", .path.display())]
+    ConfigNotOfBlob { path: PathBuf },
     /// Folding produced a tensor the blob layout of the config has no place for.
     #[error("blob: folded tensor {tensor} is not in the blob layout")]
     NotInBlobLayout { tensor: TensorId },

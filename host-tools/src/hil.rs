@@ -353,6 +353,12 @@ pub fn truncate(trace: &mut Trace, steps: usize, d: &TraceDims) {
         v.truncate(t);
     }
     trace.hidden.truncate(t * d.num_layers * d.hidden_size);
+    if let Some(v) = trace.odom_input.as_mut() {
+        v.truncate(t);
+    }
+    if let Some(v) = trace.goal_input.as_mut() {
+        v.truncate(t);
+    }
 }
 
 /// A trace of random frames for `config` (no trainer outputs: nothing to compare them with).
@@ -374,6 +380,8 @@ pub fn synthetic_trace(c: &policy_core::Config, steps: usize) -> Trace {
         aux_goal: vec![[0.0; 2]; steps],
         value: c.has_value_head.then(|| vec![0.0; steps]),
         hidden: vec![0.0; steps * c.num_layers * c.hidden_size],
+        odom_input: None,
+        goal_input: None,
     }
 }
 

@@ -38,12 +38,13 @@ enum Command {
     Hil(cmd::hil::HilArgs),
 }
 
-/// Exit status: 0 success, 1 a check failed (verify), 2 bad input (any error).
+/// Exit status: 0 success, 1 a check failed (verify, a quantize plan refused on its trace), 2
+/// bad input (any error).
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let passed = |r: Result<(), String>| r.map(|()| true);
     let result: Result<bool, String> = match cli.command {
-        Command::Quantize(a) => passed(cmd::quantize::run(&a).map_err(|e| e.to_string())),
+        Command::Quantize(a) => cmd::quantize::run(&a).map_err(|e| e.to_string()),
         Command::Verify(a) => cmd::verify::run(&a).map_err(|e| e.to_string()),
         Command::Inspect(a) => passed(cmd::inspect::run(&a).map_err(|e| e.to_string())),
         Command::Bench(a) => passed(cmd::bench::run(&a).map_err(|e| e.to_string())),

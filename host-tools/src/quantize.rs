@@ -6,7 +6,7 @@ use policy_core::blob::{expected_tensors, Dtype, TensorData, TensorId, TensorSpe
 use policy_core::{Config, Projector};
 
 use crate::error::ToolError;
-use crate::fold::fold;
+use crate::fold::{fold, Folded};
 use crate::inspect::tensor_name;
 use crate::model_config::ModelSpec;
 use crate::trainer_checkpoint::Checkpoint;
@@ -42,6 +42,9 @@ pub enum Precision {
     F16,
     /// The default int8 plan ([`Plan::default_int8`]).
     Int8,
+    /// Chosen per tensor by measured sensitivity on a trace (`--trace`; `crate::auto_plan`),
+    /// or without a trace the documented default ([`Plan::default_auto`]).
+    Auto,
 }
 
 /// A dtype for every tensor the config implies.
@@ -87,14 +90,53 @@ impl Plan {
         plan
     }
 
+    /// Every weight matrix f32 (the widest plan, the reference `auto` and the stage bisection
+    /// measure against); biases and the rest f32 as always.
+    pub fn f32(c: &Config) -> Plan {
+        let mut plan = Plan::f16(c);
+        for (_, dtype) in &mut plan.dtypes {
+            *dtype = Dtype::F32;
+        }
+        plan
+    }
+
+    /// `--precision auto` without a trace: f16 everywhere, except SAP's query and key
+    /// weights in f32 (their products are attention scores that feed an exp; f16 rounding of
+    /// them already moves heavy-tailed scores by ~1). No tensor goes to int8 without a trace
+    /// to measure it on: on the committed fixtures no int8 tensor is safe on every one of
+    /// them (weights/README.md, "Precision plans").
+    pub fn default_auto(c: &Config) -> Plan {
+        let mut plan = Plan::f16(c);
+        if matches!(c.projector, Projector::SelfAttention { .. }) {
+            plan.set(TensorId::SAP_QUERY_WEIGHT, Dtype::F32);
+            plan.set(TensorId::SAP_KEY_WEIGHT, Dtype::F32);
+        }
+        plan
+    }
+
     pub fn for_precision(c: &Config, p: Precision) -> Plan {
         match p {
             Precision::F16 => Plan::f16(c),
             Precision::Int8 => Plan::default_int8(c),
+            Precision::Auto => Plan::default_auto(c),
         }
     }
 
-    fn dtype(&self, id: TensorId) -> Option<Dtype> {
+    /// Sets `id`'s dtype (a tensor the plan does not hold is left out).
+    pub fn set(&mut self, id: TensorId, dtype: Dtype) {
+        if let Some((_, d)) = self.dtypes.iter_mut().find(|(t, _)| *t == id) {
+            *d = dtype;
+        }
+    }
+
+    /// The same plan with `id` at `dtype`.
+    pub fn with(&self, id: TensorId, dtype: Dtype) -> Plan {
+        let mut p = self.clone();
+        p.set(id, dtype);
+        p
+    }
+
+    pub fn dtype(&self, id: TensorId) -> Option<Dtype> {
         self.dtypes.iter().find(|(t, _)| *t == id).map(|(_, d)| *d)
     }
 }
@@ -113,7 +155,16 @@ pub fn quantize_with(
     ckpt: &Checkpoint,
     plan: &Plan,
 ) -> Result<Quantized, ToolError> {
-    let folded = fold(spec, ckpt)?;
+    quantize_folded(spec, &fold(spec, ckpt)?, plan)
+}
+
+/// [`quantize_with`] from tensors already folded (a plan search rounds the same fold many
+/// times).
+pub fn quantize_folded(
+    spec: &ModelSpec,
+    folded: &[Folded],
+    plan: &Plan,
+) -> Result<Quantized, ToolError> {
     let specs = expected_tensors(&spec.config);
     let mut refused = Vec::new();
     for s in specs.as_slice() {

@@ -53,6 +53,9 @@ pub struct Trace {
     pub value: Option<Vec<f32>>,
     /// T x L x H.
     pub hidden: Vec<f32>,
+    /// What the trainer's encoders received, when the trace records it.
+    pub odom_input: Option<Vec<[f32; 5]>>,
+    pub goal_input: Option<Vec<[f32; 3]>>,
 }
 
 /// Dimensions a trace must have.
@@ -186,6 +189,15 @@ impl Trace {
             "hidden",
             view(&st, "hidden", Dtype::F32, &[t, d.num_layers, d.hidden_size])?,
         )?;
+        // Optional: older traces do not record them.
+        let recorded = |name: &'static str, cols: usize| -> Result<Option<Vec<f32>>, TraceError> {
+            match st.tensor(name) {
+                Ok(_) => Ok(Some(f32s(name, view(&st, name, Dtype::F32, &[t, cols])?)?)),
+                Err(_) => Ok(None),
+            }
+        };
+        let odom_input = recorded("odom_input", 5)?.map(|v| pairs::<5>(&v));
+        let goal_input = recorded("goal_input", 3)?.map(|v| pairs::<3>(&v));
         if t > 0 && !episode_start[0] {
             return Err(TraceError::FirstStepNotStart);
         }
@@ -201,6 +213,8 @@ impl Trace {
             aux_goal,
             value,
             hidden,
+            odom_input,
+            goal_input,
         })
     }
 }

@@ -3,11 +3,12 @@
 
 use std::path::{Path, PathBuf};
 
-use policy_core::{Activation, AttentionScore, Config, Episode, Features, Model, Odometry};
-use policy_core::{PolarGoal, Projector};
+use policy_core::{Activation, AttentionScore, Config, Model, Projector};
 use serde_json::{json, Value};
 
 use crate::error::ToolError;
+use crate::input_check::InputCheck;
+use crate::replay::replay;
 use crate::trace::Trace;
 
 /// Pass/fail thresholds, each with a default a CI run can override.
@@ -171,6 +172,8 @@ pub struct Report {
     pub disagreements: Vec<Disagreement>,
     /// Steps where the reset rule fired on one side only.
     pub reset_mismatches: Vec<usize>,
+    /// The trace's recorded encoder inputs against policy-core's (when the trace has them).
+    pub inputs: Option<InputCheck>,
     pub tolerances: Tolerances,
 }
 
@@ -193,12 +196,7 @@ fn argmax(v: &[f32]) -> usize {
 /// Replays `trace` through `model`.
 pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<Report, ToolError> {
     let c = *model.config();
-    let req = model.requirements();
     let (a, h, l) = (c.num_actions, c.hidden_size, c.num_layers);
-    let mut scratch = vec![0f32; req.scratch_f32];
-    let mut hidden = vec![0f32; req.hidden_f32];
-    let mut episode = Episode::new(&c, &mut hidden)?;
-    let frame_bytes = 2 * c.tokens * c.embed_dim;
     let mut r = Report {
         steps: trace.steps,
         episodes: 0,
@@ -212,32 +210,22 @@ pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<R
         agreement: 1.0,
         disagreements: Vec::new(),
         reset_mismatches: Vec::new(),
+        inputs: None,
         tolerances,
     };
+    let recorded_inputs = trace.odom_input.as_ref().zip(trace.goal_input.as_ref());
+    let mut inputs = recorded_inputs.map(|_| InputCheck::default());
     let mut growth: Vec<(f64, f64, usize)> = Vec::new();
     let mut since_start = 0usize;
-    for t in 0..trace.steps {
-        let step_err = |error| ToolError::Step {
-            step: Some(t),
-            error,
-        };
+    replay(model, trace, |s| {
+        let (t, out) = (s.t, s.out);
         if trace.episode_start[t] {
-            let [r0, phi] = trace.goal[t];
-            episode.start(PolarGoal { r: r0, phi }).map_err(step_err)?;
             r.episodes += 1;
             since_start = 0;
         }
-        // The trainer's "none" is the embedding's extra row, index num_actions.
-        let prev = trace.prev_action[t];
-        episode
-            .set_previous_action((prev != c.num_actions).then_some(prev))
-            .map_err(step_err)?;
-        let [x, y, theta, v, w] = trace.odometry[t];
-        let odom = Odometry { x, y, theta, v, w };
-        let features = Features::F16Le(&trace.features[t * frame_bytes..(t + 1) * frame_bytes]);
-        let out = model
-            .step(&mut scratch, &mut episode, features, &odom)
-            .map_err(step_err)?;
+        if let (Some(check), Some((odom, goal))) = (inputs.as_mut(), recorded_inputs) {
+            check.add(t, &s.inputs, &odom[t], &goal[t]);
+        }
         if out.reset != trace.reset[t] {
             r.reset_mismatches.push(t);
         }
@@ -263,7 +251,7 @@ pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<R
             });
         }
         for layer in 0..l {
-            let ours = &episode.hidden()[layer * h..(layer + 1) * h];
+            let ours = &s.hidden[layer * h..(layer + 1) * h];
             let theirs = &trace.hidden[(t * l + layer) * h..(t * l + layer + 1) * h];
             r.hidden[layer].add(ours, theirs);
             let num: f64 = ours
@@ -294,7 +282,8 @@ pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<R
             }
         }
         since_start += 1;
-    }
+    })?;
+    r.inputs = inputs;
     r.agreement = 1.0 - r.disagreements.len() as f64 / trace.steps.max(1) as f64;
     r.hidden_growth = growth
         .iter()
@@ -395,6 +384,13 @@ impl Report {
             );
         }
         le("reset mismatches", self.reset_mismatches.len() as f64, 0.0);
+        if let Some(inputs) = &self.inputs {
+            le(
+                "encoder input steps differing",
+                inputs.diverging_steps as f64,
+                0.0,
+            );
+        }
         let mut ge = |name: &str, measured: f64, limit: f64| {
             v.push(Check {
                 name: name.into(),
@@ -473,6 +469,9 @@ impl Report {
                 d.step, d.ours, d.trainer, d.margin
             );
         }
+        if let Some(inputs) = &self.inputs {
+            let _ = writeln!(s, "\n{}", inputs.summary());
+        }
         let _ = writeln!(
             s,
             "\nhidden-state error growth (top layer, relative L2, by steps since start/reset):"
@@ -530,6 +529,7 @@ impl Report {
             "action_agreement": self.agreement,
             "disagreements": self.disagreements.iter().map(|d| json!({"step": d.step, "ours": d.ours, "trainer": d.trainer, "trainer_margin": d.margin})).collect::<Vec<_>>(),
             "reset_mismatches": self.reset_mismatches,
+            "encoder_inputs": self.inputs.as_ref().map(|i| i.json()),
             "checks": self.checks().iter().map(|c| json!({"name": c.name, "measured": c.measured, "limit": c.limit, "bound": c.bound.name(), "pass": c.pass})).collect::<Vec<_>>(),
             "pass": self.passed(),
         })

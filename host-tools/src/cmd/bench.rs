@@ -38,7 +38,8 @@ pub struct BenchArgs {
     /// eager f32 on the same step.
     #[arg(long)]
     pub torch: Option<PathBuf>,
-    /// Weight precision of the benchmarked blobs: f16 everywhere or the default int8 plan.
+    /// Weight precision of the benchmarked blobs: f16 everywhere, the default int8 plan, or the
+    /// default auto plan (no trace: random weights).
     #[arg(long, value_enum, default_value_t = Precision::F16)]
     pub precision: Precision,
 }

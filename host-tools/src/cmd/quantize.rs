@@ -1,16 +1,22 @@
 //! `policy-tools quantize`: a trainer checkpoint and its config -> the firmware blob, and a
 //! table of the rounding error per tensor.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::Args;
 use policy_core::{AttentionScore, Projector};
 
+use serde_json::json;
+
+use crate::auto_plan::{self, Outcome};
 use crate::blob_file::{check_writable, looks_like_blob, refuse_input_as_output, write_atomic};
 use crate::error::ToolError;
+use crate::fold::fold;
 use crate::model_config::ModelSpec;
 use crate::quantize::{quantize_with, Plan, Precision};
+use crate::trace::{Trace, TraceDims};
 use crate::trainer_checkpoint::{Checkpoint, CheckpointError};
+use crate::verify::Tolerances;
 
 #[derive(Args, Debug)]
 pub struct QuantizeArgs {
@@ -22,9 +28,17 @@ pub struct QuantizeArgs {
     /// Output blob; an existing file there must be a blob (or give --force).
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Weight precision: f16 everywhere, or the default int8 plan (weights/README.md).
+    /// Weight precision: f16 everywhere, the default int8 plan, or auto: chosen per tensor on
+    /// --trace (without one, the documented default plan; weights/README.md).
     #[arg(long, value_enum, default_value_t = Precision::F16)]
     pub precision: Precision,
+    /// A trainer trace of this model: auto measures each tensor's sensitivity on it and picks
+    /// the smallest plan that passes verify; int8 is refused (exit 1) unless it passes.
+    #[arg(long)]
+    pub trace: Option<PathBuf>,
+    /// Write the per-tensor table (dtype, bytes, sensitivity) and the verdict as JSON (with --trace).
+    #[arg(long, requires = "trace")]
+    pub plan_json: Option<PathBuf>,
     /// Replace an existing output file that is not a blob (never one of the inputs).
     #[arg(long)]
     pub force: bool,
@@ -32,10 +46,18 @@ pub struct QuantizeArgs {
 
 /// Refuses an output that is one of the inputs, or an existing file other than a blob.
 fn check_output(a: &QuantizeArgs) -> Result<(), ToolError> {
-    refuse_input_as_output(
-        &a.output,
-        &[("checkpoint", &a.checkpoint), ("config", &a.config)],
-    )?;
+    let mut inputs = vec![
+        ("checkpoint", a.checkpoint.as_path()),
+        ("config", &a.config),
+    ];
+    if let Some(t) = &a.trace {
+        inputs.push(("trace", t));
+    }
+    refuse_input_as_output(&a.output, &inputs)?;
+    if let Some(p) = &a.plan_json {
+        refuse_input_as_output(p, &inputs)?;
+        check_writable(p)?;
+    }
     if a.output.is_file() && !a.force && !looks_like_blob(&a.output) {
         return Err(ToolError::OutputNotBlob {
             path: a.output.clone(),
@@ -44,11 +66,18 @@ fn check_output(a: &QuantizeArgs) -> Result<(), ToolError> {
     check_writable(&a.output)
 }
 
-pub fn run(a: &QuantizeArgs) -> Result<(), ToolError> {
+/// Returns false (exit 1) when a plan measured on `--trace` is refused.
+pub fn run(a: &QuantizeArgs) -> Result<bool, ToolError> {
     check_output(a)?;
     let spec = ModelSpec::load(&a.config)?;
     let ckpt = Checkpoint::load(&a.checkpoint)?;
-    let plan = Plan::for_precision(&spec.config, a.precision);
+    let mut plan = Plan::for_precision(&spec.config, a.precision);
+    if let Some(path) = &a.trace {
+        match measured_plan(a, path, &spec, &ckpt, &plan)? {
+            Some(p) => plan = p,
+            None => return Ok(false),
+        }
+    }
     let q = quantize_with(&spec, &ckpt, &plan)
         .map_err(|e| summarised(e, &spec, &ckpt).in_file(&a.checkpoint))?;
     write_atomic(&a.output, &q.blob)?;
@@ -73,7 +102,53 @@ pub fn run(a: &QuantizeArgs) -> Result<(), ToolError> {
         q.blob.len(),
         a.output.display()
     );
-    Ok(())
+    Ok(true)
+}
+
+/// The plan measured on the trace at `path` (auto: chosen; a fixed plan: checked), its table
+/// printed and written to `--plan-json`; `None` when it is refused (printed with the tensors).
+fn measured_plan(
+    a: &QuantizeArgs,
+    path: &Path,
+    spec: &ModelSpec,
+    ckpt: &Checkpoint,
+    fixed: &Plan,
+) -> Result<Option<Plan>, ToolError> {
+    let folded = fold(spec, ckpt).map_err(|e| summarised(e, spec, ckpt).in_file(&a.checkpoint))?;
+    let trace = Trace::load(path, &TraceDims::of(&spec.config))?;
+    let outcome = match a.precision {
+        Precision::Auto => auto_plan::choose(spec, &folded, &trace, Tolerances::default())?,
+        _ => auto_plan::check_fixed(spec, &folded, &trace, Tolerances::default(), fixed)?,
+    };
+    print!("{}", outcome.table());
+    if let Some(p) = &a.plan_json {
+        let mut v = outcome.json();
+        v["trace"] = json!(path.display().to_string());
+        v["precision"] = json!(format!("{:?}", a.precision).to_lowercase());
+        let text = serde_json::to_string_pretty(&v).map_err(ToolError::ReportJson)?;
+        write_atomic(p, text.as_bytes())?;
+        println!("plan: {}", p.display());
+    }
+    match outcome {
+        Outcome::Plan(m) => {
+            println!(
+                "verify on {}: PASS ({} bytes, f16 {} bytes)\n",
+                path.display(),
+                m.blob.len(),
+                m.f16_bytes
+            );
+            Ok(Some(m.plan))
+        }
+        Outcome::Refused(r) => {
+            eprintln!(
+                "refused: {}{}{}",
+                r.reason,
+                if r.tensors.is_empty() { "" } else { ": " },
+                r.tensors.join("; ")
+            );
+            Ok(None)
+        }
+    }
 }
 
 /// A checkpoint that does not fit the config gets a first line saying how they differ.

@@ -1,15 +1,21 @@
 //! `policy-tools verify`: replays a trainer trace through the blob and prints the parity
 //! table; the exit status says whether every check passed (0) or one failed (1).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::Args;
 
 use crate::blob_file::{
     check_writable, load_model, read_blob, refuse_input_as_output, write_atomic,
 };
+use policy_core::{AlignedBuf, Model};
+
 use crate::error::ToolError;
+use crate::model_config::ModelSpec;
+use crate::quantize::{quantize_with, Plan};
+use crate::stage_bisect::{self, Bisection};
 use crate::trace::{Trace, TraceDims};
+use crate::trainer_checkpoint::Checkpoint;
 use crate::verify::{self, Provenance, Tolerances};
 
 #[derive(Args, Debug)]
@@ -33,6 +39,13 @@ pub struct VerifyArgs {
     /// Most top-2 logit margin of the trainer at a step where the actions differ (a near tie).
     #[arg(long, default_value_t = Tolerances::default().near_tie_margin, value_parser = non_negative, allow_hyphen_values = true)]
     pub near_tie: f64,
+    /// The blob's trainer checkpoint: on a failed check, recompute with its f32 weights stage
+    /// by stage and name the first diverging stage and the tensors to widen (with --config).
+    #[arg(long, requires = "config")]
+    pub checkpoint: Option<PathBuf>,
+    /// The checkpoint's config.json (with --checkpoint).
+    #[arg(long, requires = "checkpoint")]
+    pub config: Option<PathBuf>,
 }
 
 /// A finite tolerance >= 0.
@@ -72,15 +85,55 @@ pub fn run(a: &VerifyArgs) -> Result<bool, ToolError> {
         near_tie_margin: a.near_tie,
         ..Tolerances::default()
     };
-    let report = verify::run(&model, &trace, tolerances)?;
+    let report = verify::run(&model, &trace, tolerances.clone())?;
     println!("verify {} against {}", a.blob.display(), a.trace.display());
     print!("{}", report.table());
+    let bisection = match (&a.checkpoint, &a.config) {
+        (Some(ckpt), Some(config)) if !report.passed() => {
+            let b = bisect_against(&model, ckpt, config, &trace, &tolerances)?;
+            print!("{}", b.table());
+            Some(b)
+        }
+        (None, _) if !report.passed() => {
+            println!(
+                "(give --checkpoint and --config to find the first diverging stage and the tensors to widen)"
+            );
+            None
+        }
+        _ => None,
+    };
     if let Some(path) = &a.json {
         let provenance = Provenance::new(&a.blob, words.as_bytes(), model.config(), &a.trace);
-        let text = serde_json::to_string_pretty(&report.json_with(&provenance))
-            .map_err(ToolError::ReportJson)?;
+        let mut v = report.json_with(&provenance);
+        if let Some(b) = &bisection {
+            v["bisection"] = b.json();
+        }
+        let text = serde_json::to_string_pretty(&v).map_err(ToolError::ReportJson)?;
         write_atomic(path, text.as_bytes())?;
         println!("report: {}", path.display());
     }
     Ok(report.passed())
+}
+
+/// The stage bisection against the checkpoint's f32 weights (which must be the blob's model).
+fn bisect_against(
+    model: &Model<'_>,
+    ckpt: &Path,
+    config: &Path,
+    trace: &Trace,
+    tolerances: &Tolerances,
+) -> Result<Bisection, ToolError> {
+    let spec = ModelSpec::load(config)?;
+    if spec.config != *model.config() {
+        return Err(ToolError::ConfigNotOfBlob {
+            path: config.to_path_buf(),
+        });
+    }
+    let checkpoint = Checkpoint::load(ckpt)?;
+    let wide =
+        quantize_with(&spec, &checkpoint, &Plan::f32(&spec.config)).map_err(|e| e.in_file(ckpt))?;
+    let buf = AlignedBuf::from_bytes(&wide.blob);
+    let reference =
+        Model::from_bytes(buf.as_bytes()).map_err(|error| ToolError::Blob { path: None, error })?;
+    stage_bisect::bisect(model, &reference, trace, tolerances)
 }
