@@ -21,7 +21,7 @@ use crate::model_config::ModelSpec;
 use crate::quantize::{quantize_folded, Plan};
 use crate::replay::{max_abs, record, rel_l2, Recording};
 use crate::trace::Trace;
-use crate::verify::{self, Report, Tolerances};
+use crate::verify::{self, near_one, Bound, Report, Tolerances};
 
 /// How far one rounding moves the outputs.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -303,9 +303,10 @@ pub fn failed_checks(r: &Report) -> String {
     r.checks()
         .iter()
         .filter(|c| !c.pass)
-        .map(|c| {
-            let op = if c.measured > c.limit { ">" } else { "<" };
-            format!("{} {:.3e} {op} {:.3e}", c.name, c.measured, c.limit)
+        .map(|c| match c.bound {
+            Bound::Max => format!("{} {:.3e} > {:.3e}", c.name, c.measured, c.limit),
+            // Shares and cosines near 1 need their digits.
+            Bound::Min => format!("{} {} < {}", c.name, near_one(c.measured), c.limit),
         })
         .collect::<Vec<_>>()
         .join(", ")
