@@ -14,6 +14,7 @@ use policy_core::{BlobError, StepError};
 
 use crate::hil::HilError;
 use crate::model_config::SpecError;
+use crate::name_map::NameMapError;
 use crate::trace::TraceError;
 use crate::trainer_checkpoint::CheckpointError;
 
@@ -82,6 +83,8 @@ pub enum ToolError {
         #[source]
         source: Box<CheckpointError>,
     },
+    #[error("name map: {0}")]
+    NameMap(#[from] NameMapError),
     #[error("trace: {}: {source}", .path.display())]
     Trace {
         path: PathBuf,
@@ -392,7 +395,10 @@ mod tests {
             panic!("{err:?}");
         };
         assert!(list.contains(&Mismatch::Unexpected {
-            name: "projector.extra".into()
+            name: "projector.extra".into(),
+            shape: vec![1],
+            trainer_name: None,
+            closest: Some(("projector.fc.bias".into(), vec![8])),
         }));
         assert!(list.contains(&Mismatch::Missing {
             name: "projector.reduce.weight".into(),

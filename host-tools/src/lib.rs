@@ -6,6 +6,8 @@
 
 pub mod bench;
 pub mod blob_file;
+pub mod checkpoint_file;
+pub mod checkpoint_listing;
 pub mod cmd;
 pub mod cpu_time;
 pub mod error;
@@ -16,6 +18,7 @@ pub mod inspect;
 pub mod link;
 pub mod maps;
 pub mod model_config;
+pub mod name_map;
 pub mod quantize;
 pub mod trace;
 pub mod trainer_checkpoint;

@@ -7,7 +7,7 @@ use host_tools::cmd;
 #[command(
     name = "policy-tools",
     version,
-    about = "navpolicy host tools: quantize, verify, inspect, bench, extract, bench-vit, maps, hil, sim, keygen, sign"
+    about = "navpolicy host tools: checkpoint, quantize, verify, inspect, bench, extract, bench-vit, maps, hil, sim, keygen, sign"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -16,6 +16,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// List a trainer checkpoint's tensors and how each maps onto the contract (exit 1: misfit).
+    Checkpoint(cmd::checkpoint::CheckpointArgs),
     /// Fold and quantise a trainer checkpoint into the firmware blob.
     Quantize(cmd::quantize::QuantizeArgs),
     /// Replay a trainer trace through policy-core and compare (exit 0 pass, 1 fail, 2 bad input).
@@ -38,11 +40,12 @@ enum Command {
     Hil(cmd::hil::HilArgs),
 }
 
-/// Exit status: 0 success, 1 a check failed (verify), 2 bad input (any error).
+/// Exit status: 0 success, 1 a check failed (verify, checkpoint), 2 bad input (any error).
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let passed = |r: Result<(), String>| r.map(|()| true);
     let result: Result<bool, String> = match cli.command {
+        Command::Checkpoint(a) => cmd::checkpoint::run(&a).map_err(|e| e.to_string()),
         Command::Quantize(a) => passed(cmd::quantize::run(&a).map_err(|e| e.to_string())),
         Command::Verify(a) => cmd::verify::run(&a).map_err(|e| e.to_string()),
         Command::Inspect(a) => passed(cmd::inspect::run(&a).map_err(|e| e.to_string())),

@@ -1,15 +1,17 @@
 //! The trainer's checkpoint: a state dict read from `.safetensors` or a PyTorch `.pt`/`.pth`
-//! (candle reads both), held as f64 arrays for folding, and checked against the names and
-//! shapes the config implies (weights/README.md, section 2).
+//! (`checkpoint_file`), renamed onto the contract (`name_map`), held as f64 arrays for folding,
+//! and checked against the names and shapes the config implies (weights/README.md, section 2).
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Tensor};
 use policy_core::config::{AUX_OUTPUTS, GOAL_INPUTS, ODOM_INPUTS};
 
+use crate::checkpoint_file::{StateDict, STATE_DICT_KEYS};
 use crate::error::ToolError;
 use crate::model_config::ModelSpec;
+use crate::name_map::{closest, NameMap, Rename};
 
 /// Why a checkpoint was rejected; each names the tensor at fault.
 #[derive(Debug, thiserror::Error)]
@@ -22,6 +24,17 @@ pub enum CheckpointError {
         "unknown checkpoint extension `{0}` (expected .safetensors, or a PyTorch .pt, .pth or .bin)"
     )]
     Extension(String),
+    #[error(
+        "no state dict: the file's top level holds no tensors, and none of {:?} does",
+        STATE_DICT_KEYS
+    )]
+    NoStateDict,
+    #[error("tensors `{first}` and `{second}` both map onto `{name}`")]
+    Duplicate {
+        name: String,
+        first: String,
+        second: String,
+    },
     #[error("tensor `{name}`: {source}")]
     Unreadable {
         name: String,
@@ -48,8 +61,42 @@ pub enum Mismatch {
         got: Vec<usize>,
         expected: Vec<usize>,
     },
-    #[error("unexpected tensor `{name}` (not used by this config)")]
-    Unexpected { name: String },
+    #[error("{}", Unexpected { name, shape, trainer_name, closest })]
+    Unexpected {
+        name: String,
+        shape: Vec<usize>,
+        /// The trainer's name, where a name map renamed it.
+        trainer_name: Option<String>,
+        /// The missing contract tensor it most resembles: same shape first, then name.
+        closest: Option<(String, Vec<usize>)>,
+    },
+}
+
+/// `unexpected tensor `x` (shape [..], the trainer's `y`; not used by this config; closest
+/// contract name `z`, shape [..])`.
+struct Unexpected<'a> {
+    name: &'a str,
+    shape: &'a [usize],
+    trainer_name: &'a Option<String>,
+    closest: &'a Option<(String, Vec<usize>)>,
+}
+
+impl std::fmt::Display for Unexpected<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "unexpected tensor `{}` (shape {:?}",
+            self.name, self.shape
+        )?;
+        if let Some(t) = self.trainer_name {
+            write!(f, ", the trainer's `{t}`")?;
+        }
+        f.write_str("; not used by this config")?;
+        if let Some((n, s)) = self.closest {
+            write!(f, "; closest contract name `{n}`, shape {s:?}")?;
+        }
+        f.write_str(")")
+    }
 }
 
 /// The mismatches, `; `-separated.
@@ -93,10 +140,12 @@ impl Array {
     }
 }
 
-/// A state dict by tensor name.
+/// A state dict by contract name.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Checkpoint {
     pub tensors: BTreeMap<String, Array>,
+    /// The trainer's name of each tensor a name map renamed (by contract name).
+    pub trainer_names: BTreeMap<String, String>,
 }
 
 fn to_array(name: &str, t: &Tensor) -> Result<Array, CheckpointError> {
@@ -119,44 +168,52 @@ fn to_array(name: &str, t: &Tensor) -> Result<Array, CheckpointError> {
 }
 
 impl Checkpoint {
-    /// Reads `.safetensors`, or a PyTorch pickle (`.pt`, `.pth`, `.bin`) by extension.
+    /// Reads `.safetensors`, or a PyTorch pickle (`.pt`, `.pth`, `.bin`) by extension, under
+    /// the names it was saved with (wrapper prefixes removed).
     pub fn load(path: &Path) -> Result<Self, ToolError> {
-        Self::read(path).map_err(|e| e.in_file(path))
+        Self::load_mapped(path, None)
     }
 
-    fn read(path: &Path) -> Result<Self, ToolError> {
-        let ext = path
-            .extension()
-            .and_then(|e| e.to_str())
-            .unwrap_or("")
-            .to_ascii_lowercase();
-        let pairs: Vec<(String, Tensor)> = match ext.as_str() {
-            "safetensors" => {
-                let bytes =
-                    std::fs::read(path).map_err(|e| ToolError::input("checkpoint", path, e))?;
-                candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
-                    .map_err(CheckpointError::Safetensors)?
-                    .into_iter()
-                    .collect()
+    /// As `load`, with the trainer's names mapped onto the contract by `names`.
+    pub fn load_mapped(path: &Path, names: Option<&NameMap>) -> Result<Self, ToolError> {
+        StateDict::read(path)
+            .and_then(|sd| Ok(Self::from_state_dict(sd, names)?))
+            .map_err(|e| e.in_file(path))
+    }
+
+    /// Renames (and drops the ignored), converts to f64, and puts a "no previous action" row
+    /// that the trainer keeps first where the contract keeps it: last.
+    pub fn from_state_dict(
+        sd: StateDict,
+        names: Option<&NameMap>,
+    ) -> Result<Self, CheckpointError> {
+        let mut ckpt = Checkpoint::default();
+        let mut from: BTreeMap<String, String> = BTreeMap::new();
+        for (trainer, t) in sd.tensors {
+            let name = match names.map(|m| m.rename(&trainer)) {
+                Some(Rename::Ignored) => continue,
+                Some(Rename::To(n)) => n,
+                None => trainer.clone(),
+            };
+            if let Some(first) = from.get(&name) {
+                return Err(CheckpointError::Duplicate {
+                    name,
+                    first: first.clone(),
+                    second: trainer,
+                });
             }
-            "pt" | "pth" | "bin" => {
-                // candle's pickle reader would report a missing file as a bad zip.
-                let meta =
-                    std::fs::metadata(path).map_err(|e| ToolError::input("checkpoint", path, e))?;
-                if meta.is_dir() {
-                    let e = std::io::ErrorKind::IsADirectory.into();
-                    return Err(ToolError::input("checkpoint", path, e));
-                }
-                candle_core::pickle::read_all(path).map_err(CheckpointError::Pickle)?
+            let mut a = to_array(&trainer, &t)?;
+            if names.is_some_and(|m| m.no_action_row_first(&name)) && a.rows() > 1 {
+                let c = a.cols();
+                a.data.rotate_left(c);
             }
-            other => return Err(CheckpointError::Extension(other.into()).into()),
-        };
-        let mut tensors = BTreeMap::new();
-        for (name, t) in pairs {
-            let a = to_array(&name, &t)?;
-            tensors.insert(name, a);
+            if trainer != name {
+                ckpt.trainer_names.insert(name.clone(), trainer.clone());
+            }
+            from.insert(name.clone(), trainer);
+            ckpt.tensors.insert(name, a);
         }
-        Ok(Checkpoint { tensors })
+        Ok(ckpt)
     }
 
     pub fn get(&self, name: &str) -> Result<&Array, CheckpointError> {
@@ -184,9 +241,25 @@ impl Checkpoint {
                 Some(_) => {}
             }
         }
-        for name in self.tensors.keys() {
+        let missing: Vec<(&str, &[usize])> = expected
+            .iter()
+            .filter(|(n, _)| !self.tensors.contains_key(n))
+            .map(|(n, s)| (n.as_str(), s.as_slice()))
+            .collect();
+        for (name, a) in &self.tensors {
             if !expected.iter().any(|(n, _)| n == name) {
-                problems.push(Mismatch::Unexpected { name: name.clone() });
+                let trainer_name = self.trainer_names.get(name).cloned();
+                let near = closest(
+                    trainer_name.as_deref().unwrap_or(name),
+                    &a.shape,
+                    missing.iter().copied(),
+                );
+                problems.push(Mismatch::Unexpected {
+                    name: name.clone(),
+                    shape: a.shape.clone(),
+                    trainer_name,
+                    closest: near.map(|(n, s)| (n.to_string(), s.to_vec())),
+                });
             }
         }
         if problems.is_empty() {

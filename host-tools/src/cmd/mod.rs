@@ -1,6 +1,7 @@
 //! The `policy-tools` subcommands, one module each, named for it: its clap arguments and a
 //! `run` that does the command and prints what it did. The work itself lives in the library
-//! modules they call (`quantize`, `verify`, `inspect`, `bench`, `extract`, `vit`, `maps`, `hil`).
+//! modules they call (`quantize`, `verify`, `inspect`, `checkpoint_listing`, `bench`, `extract`, `vit`, `maps`,
+//! `hil`).
 
 /// A count that must be at least 1 (`--steps`, `--iters`, ...).
 pub fn at_least_one(s: &str) -> Result<usize, String> {
@@ -13,6 +14,7 @@ pub fn at_least_one(s: &str) -> Result<usize, String> {
 
 pub mod bench;
 pub mod bench_vit;
+pub mod checkpoint;
 pub mod extract;
 pub mod hil;
 pub mod inspect;

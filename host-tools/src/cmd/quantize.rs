@@ -1,7 +1,7 @@
 //! `policy-tools quantize`: a trainer checkpoint and its config -> the firmware blob, and a
 //! table of the rounding error per tensor.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::Args;
 use policy_core::{AttentionScore, Projector};
@@ -9,6 +9,7 @@ use policy_core::{AttentionScore, Projector};
 use crate::blob_file::{check_writable, looks_like_blob, refuse_input_as_output, write_atomic};
 use crate::error::ToolError;
 use crate::model_config::ModelSpec;
+use crate::name_map::NameMap;
 use crate::quantize::{quantize_with, Plan, Precision};
 use crate::trainer_checkpoint::{Checkpoint, CheckpointError};
 
@@ -19,6 +20,9 @@ pub struct QuantizeArgs {
     /// The agent's config.json (weights/README.md, section 1).
     #[arg(long)]
     pub config: PathBuf,
+    /// Map of the trainer's tensor names onto the contract (TOML; weights/names/).
+    #[arg(long)]
+    pub names: Option<PathBuf>,
     /// Output blob; an existing file there must be a blob (or give --force).
     #[arg(short, long)]
     pub output: PathBuf,
@@ -32,10 +36,12 @@ pub struct QuantizeArgs {
 
 /// Refuses an output that is one of the inputs, or an existing file other than a blob.
 fn check_output(a: &QuantizeArgs) -> Result<(), ToolError> {
-    refuse_input_as_output(
-        &a.output,
-        &[("checkpoint", &a.checkpoint), ("config", &a.config)],
-    )?;
+    let mut inputs: Vec<(&'static str, &Path)> =
+        vec![("checkpoint", &a.checkpoint), ("config", &a.config)];
+    if let Some(n) = &a.names {
+        inputs.push(("name map", n));
+    }
+    refuse_input_as_output(&a.output, &inputs)?;
     if a.output.is_file() && !a.force && !looks_like_blob(&a.output) {
         return Err(ToolError::OutputNotBlob {
             path: a.output.clone(),
@@ -47,7 +53,8 @@ fn check_output(a: &QuantizeArgs) -> Result<(), ToolError> {
 pub fn run(a: &QuantizeArgs) -> Result<(), ToolError> {
     check_output(a)?;
     let spec = ModelSpec::load(&a.config)?;
-    let ckpt = Checkpoint::load(&a.checkpoint)?;
+    let names = a.names.as_deref().map(NameMap::load).transpose()?;
+    let ckpt = Checkpoint::load_mapped(&a.checkpoint, names.as_ref())?;
     let plan = Plan::for_precision(&spec.config, a.precision);
     let q = quantize_with(&spec, &ckpt, &plan)
         .map_err(|e| summarised(e, &spec, &ckpt).in_file(&a.checkpoint))?;
