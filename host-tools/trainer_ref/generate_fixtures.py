@@ -25,12 +25,15 @@ import numpy as np
 import torch
 from safetensors.torch import save_file
 
+REPO = os.path.abspath(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+# The trace writer is the package trainers install (`pip install ./python`): one writer.
+sys.path.insert(0, os.path.join(REPO, "python"))
 from episode import Episode, distance_to_goal  # noqa: E402
 from model import NavigationAgent, STOP_ACTION, build_agent, make_config  # noqa: E402
+from navpolicy_trace import TraceRecorder  # noqa: E402
 from world import FeatureWorld, Robot  # noqa: E402
 
-REPO = os.path.abspath(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 DEFAULT_OUT = os.path.join(REPO, "weights", "fixtures")
 
 SMALL_DEFAULTS = dict(visual_dim=64, odom_dim=16, action_embed_dim=8, goal_dim=16,
@@ -351,7 +354,7 @@ def generate(spec: FixtureSpec, out_dir: str, log=print) -> dict:
     model.eval()
 
     episodes: List[EpisodeRecord] = []
-    features = np.empty((spec.steps, cfg["tokens"], cfg["embed_dim"]), dtype=np.float16)
+    recorder = TraceRecorder(cfg, max_steps=spec.steps)
     total = 0
     retries = 0
     idx = 0
@@ -365,16 +368,17 @@ def generate(spec: FixtureSpec, out_dir: str, log=print) -> dict:
             if rec.min_margin > 2e-3:
                 break
             retries += 1
-        # features go straight into the (T, P, E) buffer: at paper size it is 0.8 GB
+        # An accepted episode goes to the recorder step by step, the last one cut at T; the
+        # features go straight into its (T, P, E) buffer: at paper size it is 0.8 GB.
         n = min(len(rec), spec.steps - total)
-        features[total:total + n] = np.stack(rec.rows.pop("features")[:n])
+        for k in range(n):
+            recorder.step(**{name: rows[k] for name, rows in rec.rows.items()})
+        rec.rows.pop("features")
         episodes.append(rec)
         total += len(rec)
         idx += 1
 
-    trace = {"features": features}
-    for k in episodes[0].rows:
-        trace[k] = np.concatenate([np.stack(e.rows[k]) for e in episodes])[: spec.steps]
+    trace = recorder.arrays()
     t_len = spec.steps
     assert all(v.shape[0] == t_len for v in trace.values())
 
@@ -421,7 +425,8 @@ def generate(spec: FixtureSpec, out_dir: str, log=print) -> dict:
         "hidden_std": float(trace["hidden"].std()),
         "hidden_absmax": float(np.abs(trace["hidden"]).max()),
         "logit_std_over_actions": float(trace["logits"].std(1).mean()),
-        "feature_absmax": float(max(np.abs(f.astype(np.float32)).max() for f in features)),
+        "feature_absmax": float(max(np.abs(f.astype(np.float32)).max()
+                                    for f in trace["features"])),
         "init": {k: round(v, 5) for k, v in init_stats.items()},
     }
     # One metadata key: safetensors writes several keys in hash order, which would make the
@@ -430,8 +435,7 @@ def generate(spec: FixtureSpec, out_dir: str, log=print) -> dict:
         "generator": "host-tools/trainer_ref/generate_fixtures.py", "name": spec.name,
         "seed": spec.seed, "episodes": n_eps, "resets": n_resets,
         "registers": world.registers}, sort_keys=True)}
-    tensors = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in trace.items()}
-    save_file(tensors, os.path.join(out_dir, "trace.safetensors"), metadata=meta)
+    recorder.save(os.path.join(out_dir, "trace.safetensors"), metadata=meta)
     summary["seconds"] = round(time.time() - t0, 2)
     summary["bytes"] = {f: os.path.getsize(os.path.join(out_dir, f))
                         for f in sorted(os.listdir(out_dir))}
