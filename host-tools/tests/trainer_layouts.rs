@@ -82,6 +82,19 @@ fn every_habitat_layout_quantises_to_the_contract_layouts_blob() {
             "{layout}: blob bytes differ from the contract layout's"
         );
     }
+    // The README's third command: the habitat checkpoint's blob passes the trainer's trace.
+    let v = tools()
+        .arg("verify")
+        .arg(tmp("checkpoint.pth.blob"))
+        .arg(repo("weights/fixtures/cap_k4_value/trace.safetensors"))
+        .output()
+        .unwrap();
+    assert_eq!(
+        v.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&v.stdout)
+    );
 }
 
 #[test]
