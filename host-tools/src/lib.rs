@@ -7,6 +7,8 @@
 pub mod auto_plan;
 pub mod bench;
 pub mod blob_file;
+pub mod checkpoint_file;
+pub mod checkpoint_listing;
 pub mod cmd;
 pub mod cpu_time;
 pub mod error;
@@ -18,6 +20,7 @@ pub mod inspect;
 pub mod link;
 pub mod maps;
 pub mod model_config;
+pub mod name_map;
 pub mod quantize;
 pub mod replay;
 pub mod stage_bisect;

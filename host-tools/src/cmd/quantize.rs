@@ -13,6 +13,7 @@ use crate::blob_file::{check_writable, looks_like_blob, refuse_input_as_output, 
 use crate::error::ToolError;
 use crate::fold::fold;
 use crate::model_config::ModelSpec;
+use crate::name_map::NameMap;
 use crate::quantize::{quantize_with, Plan, Precision};
 use crate::trace::{Trace, TraceDims};
 use crate::trainer_checkpoint::{Checkpoint, CheckpointError};
@@ -25,6 +26,9 @@ pub struct QuantizeArgs {
     /// The agent's config.json (weights/README.md, section 1).
     #[arg(long)]
     pub config: PathBuf,
+    /// Map of the trainer's tensor names onto the contract (TOML; weights/names/).
+    #[arg(long)]
+    pub names: Option<PathBuf>,
     /// Output blob; an existing file there must be a blob (or give --force).
     #[arg(short, long)]
     pub output: PathBuf,
@@ -46,10 +50,11 @@ pub struct QuantizeArgs {
 
 /// Refuses an output that is one of the inputs, or an existing file other than a blob.
 fn check_output(a: &QuantizeArgs) -> Result<(), ToolError> {
-    let mut inputs = vec![
-        ("checkpoint", a.checkpoint.as_path()),
-        ("config", &a.config),
-    ];
+    let mut inputs: Vec<(&'static str, &Path)> =
+        vec![("checkpoint", &a.checkpoint), ("config", &a.config)];
+    if let Some(n) = &a.names {
+        inputs.push(("name map", n));
+    }
     if let Some(t) = &a.trace {
         inputs.push(("trace", t));
     }
@@ -70,7 +75,8 @@ fn check_output(a: &QuantizeArgs) -> Result<(), ToolError> {
 pub fn run(a: &QuantizeArgs) -> Result<bool, ToolError> {
     check_output(a)?;
     let spec = ModelSpec::load(&a.config)?;
-    let ckpt = Checkpoint::load(&a.checkpoint)?;
+    let names = a.names.as_deref().map(NameMap::load).transpose()?;
+    let ckpt = Checkpoint::load_mapped(&a.checkpoint, names.as_ref())?;
     let mut plan = Plan::for_precision(&spec.config, a.precision);
     if let Some(path) = &a.trace {
         match measured_plan(a, path, &spec, &ckpt, &plan)? {
