@@ -330,7 +330,7 @@ fn an_anchored_goal_with_a_bad_field_is_refused_by_name() {
     for (bad, err) in cases {
         assert_eq!(Downlink::AnchoredGoal(bad).emit(&mut out), Err(err));
         // The same bytes, hand-encoded, are refused on parse as well.
-        let mut body = vec![7u8];
+        let mut body = vec![8u8];
         for v in [bad.r, bad.phi, bad.start_x, bad.start_y, bad.start_theta] {
             body.extend(v.to_le_bytes());
         }

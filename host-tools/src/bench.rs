@@ -112,6 +112,8 @@ pub fn measure_on_threads(
     let blob = match precision {
         Precision::F16 => random_blob(config, 7, &Init::FAN_IN),
         Precision::Int8 => random_int8_blob(config, 7)?,
+        // No trace to measure a random blob on: the documented default auto plan.
+        Precision::Auto => random_plan_blob(config, &Plan::default_auto(config), 7)?,
     };
     measure_blob(config, blob, steps, threads)
 }
@@ -120,7 +122,11 @@ pub fn measure_on_threads(
 /// trainer-like per-row scale (rows of +-1/sqrt(fan-in)), the other tensors as in
 /// `random_blob`.
 fn random_int8_blob(config: &Config, seed: u64) -> Result<Vec<u8>, ToolError> {
-    let plan = Plan::default_int8(config);
+    random_plan_blob(config, &Plan::default_int8(config), seed)
+}
+
+/// A random blob at `plan`, int8 tensors as in `random_int8_blob`.
+fn random_plan_blob(config: &Config, plan: &Plan, seed: u64) -> Result<Vec<u8>, ToolError> {
     let mut rng = test_support::Rng::new(seed);
     let tensors = expected_tensors(config)
         .as_slice()
@@ -297,6 +303,18 @@ pub fn torch_step_ms(
             ("--qk-dim", qk_dim.to_string()),
             ("--value-dim", value_dim.to_string()),
         ],
+        Projector::Lidar { convs } => {
+            let list = |f: fn(&policy_core::Conv1d) -> usize| {
+                let v: Vec<String> = convs.layers().iter().map(|l| f(l).to_string()).collect();
+                v.join(",")
+            };
+            vec![
+                ("--channels", list(|l| l.channels)),
+                ("--kernels", list(|l| l.kernel)),
+                ("--strides", list(|l| l.stride)),
+                ("--tokens", config.tokens.to_string()),
+            ]
+        }
     };
     for (flag, value) in params {
         kind_args.extend([flag.to_string(), value]);
