@@ -284,7 +284,7 @@ fn schema_4_appends_the_anchored_goal_and_keeps_older_messages_bytes() {
         start_theta: 1.5,
     };
     let n = Downlink::AnchoredGoal(anchored).emit(&mut out).unwrap();
-    assert_eq!((out[0], n), (7, 1 + 5 * 4));
+    assert_eq!((out[0], n), (8, 1 + 5 * 4));
     assert_eq!(
         Downlink::parse(&out[..n]),
         Ok(Downlink::AnchoredGoal(anchored))
