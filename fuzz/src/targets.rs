@@ -5,7 +5,9 @@ use std::sync::OnceLock;
 
 use firmware_bridge::supervisor::Limits;
 use firmware_bridge::{Controller, Instant, ModelId, SupervisorConfig, Workspace};
-use policy_core::blob::{CHECKSUM_START, FORMAT_VERSION, MAGIC};
+use policy_core::blob::{
+    align_up, entry_offset, header_size, Dtype, CHECKSUM_START, FORMAT_VERSION, MAGIC,
+};
 use policy_core::checksum::crc32;
 use policy_core::{AlignedBuf, Episode, Features, Model, Odometry, PolarGoal};
 
@@ -27,14 +29,50 @@ pub fn resealed_blob(bytes: &[u8]) -> Vec<u8> {
     b
 }
 
-/// Loads `data` as a blob, as given and re-sealed; steps any model that loads.
+/// Loads `data` as a blob, as given and re-sealed; steps any model that loads, after checking
+/// that it is in the spec's one canonical layout.
 pub fn blob(data: &[u8]) {
     for bytes in [data.to_vec(), resealed_blob(data)] {
         let aligned = AlignedBuf::from_bytes(&bytes);
         if let Ok(model) = Model::from_bytes(aligned.as_bytes()) {
+            assert_canonical(&model);
             step_model(&model, data);
         }
     }
+}
+
+/// The spec's layout rules (weights/README.md, "One canonical byte string per model"),
+/// checked from the bytes alone: entries in the config's order, each tensor at the previous
+/// end rounded up to 64, zero padding (int8's before its scales too), nothing after the last
+/// tensor's padding.
+fn assert_canonical(model: &Model<'_>) {
+    let b = model.bytes();
+    let specs = model.tensor_table();
+    let word = |at: usize| u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]]) as usize;
+    let mut end = header_size(specs.as_slice().len());
+    for (i, spec) in specs.as_slice().iter().enumerate() {
+        let at = entry_offset(i);
+        assert_eq!(
+            u16::from_le_bytes([b[at], b[at + 1]]),
+            spec.id.0,
+            "entry {i}"
+        );
+        let (offset, len) = (word(at + 12), word(at + 16));
+        assert_eq!(offset, align_up(end), "{} starts off the layout", spec.id);
+        assert!(
+            b[end..offset].iter().all(|&x| x == 0),
+            "padding before {}",
+            spec.id
+        );
+        if spec.dtype == Dtype::I8 {
+            let n = spec.rows * spec.cols;
+            let pad = &b[offset + n..offset + Dtype::i8_scales_at(n)];
+            assert!(pad.iter().all(|&x| x == 0), "int8 padding of {}", spec.id);
+        }
+        end = offset + len;
+    }
+    assert_eq!(b.len(), align_up(end), "the blob's end");
+    assert!(b[end..].iter().all(|&x| x == 0), "final padding");
 }
 
 /// A few steps with features and odometry drawn from `data`: streamed frames, and the

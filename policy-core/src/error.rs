@@ -116,6 +116,37 @@ pub enum BlobError {
     NonZeroReserved {
         offset: usize,
     },
+    /// A padding byte that is not zero (`offset` from the blob start); `after` is the tensor
+    /// the padding follows, `None` for the padding after the tensor table.
+    NonZeroPadding {
+        offset: usize,
+        after: Option<TensorId>,
+    },
+    /// The padding of an int8 tensor between its values and its row scales is not zero.
+    NonZeroScalePadding {
+        tensor: TensorId,
+        offset: usize,
+    },
+    /// A tensor that does not start where the canonical layout puts it: right after the
+    /// previous tensor (or the tensor table), rounded up to 64.
+    Gap {
+        tensor: TensorId,
+        offset: usize,
+        expected: usize,
+    },
+    /// Tensor-table entry `entry` lists `tensor`, which the config's order puts before
+    /// `after`, the tensor of the entry before it.
+    OutOfOrder {
+        tensor: TensorId,
+        entry: usize,
+        after: TensorId,
+    },
+    /// The blob does not end where the canonical layout does: the last tensor's end rounded
+    /// up to 64 (bytes trail it, or the final padding is cut).
+    NonCanonicalSize {
+        size: usize,
+        expected: usize,
+    },
     /// A weight that is Inf or NaN (an f16 overflow at export, or corruption).
     NonFinite {
         tensor: TensorId,
@@ -228,6 +259,51 @@ impl fmt::Display for BlobError {
             BlobError::NonZeroReserved { offset } => {
                 write!(f, "blob: reserved byte at offset {offset} is not zero")
             }
+            BlobError::NonZeroPadding {
+                offset,
+                after: Some(tensor),
+            } => write!(
+                f,
+                "blob: padding byte at offset {offset}, after tensor {tensor}, is not zero \
+                 (padding must be zero)"
+            ),
+            BlobError::NonZeroPadding {
+                offset,
+                after: None,
+            } => write!(
+                f,
+                "blob: padding byte at offset {offset}, after the tensor table, is not zero \
+                 (padding must be zero)"
+            ),
+            BlobError::NonZeroScalePadding { tensor, offset } => write!(
+                f,
+                "tensor {tensor}: padding byte at offset {offset}, between the int8 values \
+                 and the row scales, is not zero (padding must be zero)"
+            ),
+            BlobError::Gap {
+                tensor,
+                offset,
+                expected,
+            } => write!(
+                f,
+                "tensor {tensor} starts at offset {offset}, expected {expected}: the previous \
+                 tensor's end (or the tensor table's) rounded up to 64, with no gap"
+            ),
+            BlobError::OutOfOrder {
+                tensor,
+                entry,
+                after,
+            } => write!(
+                f,
+                "tensor-table entry {entry} (offset {}) is tensor {tensor}, which the \
+                 config orders before tensor {after} of the entry before it",
+                crate::blob::entry_offset(*entry)
+            ),
+            BlobError::NonCanonicalSize { size, expected } => write!(
+                f,
+                "blob is {size} bytes, expected {expected}: it must end where the padding \
+                 after its last tensor ends, at the next multiple of 64"
+            ),
             BlobError::NonFinite { tensor, index } => {
                 write!(f, "tensor {tensor}: element {index} is not finite")
             }

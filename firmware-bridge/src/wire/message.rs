@@ -224,6 +224,11 @@ pub fn blob_error_code(e: &BlobError) -> (u8, u32) {
         BlobError::NonZeroReserved { offset } => (19, n(offset)),
         BlobError::NonFinite { index, .. } => (20, n(index)),
         BlobError::NonFiniteScale { tensor, .. } => (21, u32::from(tensor.0)),
+        BlobError::NonZeroPadding { offset, .. } => (22, n(offset)),
+        BlobError::NonZeroScalePadding { offset, .. } => (23, n(offset)),
+        BlobError::Gap { offset, .. } => (24, n(offset)),
+        BlobError::OutOfOrder { tensor, .. } => (25, u32::from(tensor.0)),
+        BlobError::NonCanonicalSize { expected, .. } => (26, n(expected)),
     }
 }
 
@@ -251,6 +256,11 @@ pub fn blob_error_name(code: u8) -> &'static str {
         19 => "NonZeroReserved",
         20 => "NonFinite",
         21 => "NonFiniteScale",
+        22 => "NonZeroPadding",
+        23 => "NonZeroScalePadding",
+        24 => "Gap",
+        25 => "OutOfOrder",
+        26 => "NonCanonicalSize",
         _ => "unknown",
     }
 }

@@ -37,8 +37,11 @@ pub struct Model<'a> {
 
 impl<'a> Model<'a> {
     /// Validates `bytes` as a blob: magic, version, size, checksum, config, and every tensor's
-    /// dtype, shape, offset, alignment and values. Nothing is read out of bounds and nothing
-    /// panics, whatever the bytes.
+    /// dtype, shape, offset, alignment and values. Only the canonical layout loads (table
+    /// entries in the config's order, each tensor at the previous end rounded up to 64, every
+    /// padding byte zero, nothing after the last tensor's padding; weights/README.md, section
+    /// 5), so one model has one byte string and one hash. Nothing is read out of bounds and
+    /// nothing panics, whatever the bytes.
     pub fn from_bytes(bytes: &'a [u8]) -> Result<Self, BlobError> {
         let header = Header::parse(bytes)?;
         let tensors = locate(bytes, &header)?;

@@ -1,13 +1,20 @@
 //! The first two stages of reading a blob: the fixed header (magic, version, size, checksum,
 //! config record) and the tensor table, which locates every tensor the config implies and
-//! checks it against its spec. Nothing is read out of bounds and nothing panics, whatever
-//! the bytes.
+//! checks it against its spec and against the canonical layout. Nothing is read out of
+//! bounds and nothing panics, whatever the bytes.
+//!
+//! **One canonical byte string per model.** A model is identified by a hash of its blob's
+//! bytes, so the reader takes exactly the layout the writer produces and nothing else: table
+//! entries in the config's tensor order, each tensor at the previous one's end (the table's,
+//! for the first) rounded up to 64, every padding byte zero (also inside an int8 tensor,
+//! between its values and its scales), and the blob ending at the last tensor's end rounded
+//! up to 64. Version-1 blobs are held to the same rules: their writer produced this layout.
 
 use super::field::{self, entry};
 use super::views::Tensors;
 use super::{
-    decode_config, entry_offset, expected_tensors, header_size, read_u16, read_u32, Dtype,
-    TensorId, TensorSpec, CHECKSUM_START, CONFIG_SIZE, FORMAT_VERSION, MAGIC, MAX_TENSORS,
+    align_up, decode_config, entry_offset, expected_tensors, header_size, read_u16, read_u32,
+    Dtype, TensorId, TensorSpec, CHECKSUM_START, CONFIG_SIZE, FORMAT_VERSION, MAGIC, MAX_TENSORS,
     OLDEST_READABLE_VERSION, TENSOR_ALIGN,
 };
 use crate::checksum::crc32;
@@ -140,15 +147,46 @@ impl Entry {
         if self.offset < prev_end {
             return Err(BlobError::Overlap { tensor: id });
         }
-        match self.offset.checked_add(self.len) {
-            Some(end) if end <= bytes.len() => Ok((spec, &bytes[self.offset..end])),
-            _ => Err(BlobError::OutOfBounds {
+        let tensor = match self.offset.checked_add(self.len) {
+            Some(end) if end <= bytes.len() => &bytes[self.offset..end],
+            _ => {
+                return Err(BlobError::OutOfBounds {
+                    tensor: id,
+                    end: self.offset.saturating_add(self.len),
+                    size: bytes.len(),
+                })
+            }
+        };
+        // Aligned and not before `prev_end`, so at or past the canonical offset.
+        let expected = align_up(prev_end);
+        if self.offset != expected {
+            return Err(BlobError::Gap {
                 tensor: id,
-                end: self.offset.saturating_add(self.len),
-                size: bytes.len(),
-            }),
+                offset: self.offset,
+                expected,
+            });
         }
+        if spec.dtype == Dtype::I8 {
+            let values = spec.rows * spec.cols;
+            let padding = values..Dtype::i8_scales_at(values);
+            if let Some(at) = first_non_zero(tensor, padding) {
+                return Err(BlobError::NonZeroScalePadding {
+                    tensor: id,
+                    offset: self.offset + at,
+                });
+            }
+        }
+        Ok((spec, tensor))
     }
+}
+
+/// The first index in `range` whose byte is not zero (a range past the end reads as zero).
+fn first_non_zero(bytes: &[u8], range: core::ops::Range<usize>) -> Option<usize> {
+    let start = range.start;
+    bytes
+        .get(range)
+        .and_then(|s| s.iter().position(|&b| b != 0))
+        .map(|i| start + i)
 }
 
 /// Reads the tensor table: every tensor `config` implies exactly once, each checked against
@@ -181,6 +219,7 @@ pub(super) fn locate<'a>(bytes: &'a [u8], head: &Header) -> Result<Tensors<'a>, 
     let mut found: [&'a [u8]; MAX_TENSORS] = [&[]; MAX_TENSORS];
     let mut seen = 0u64;
     let mut prev_end = header;
+    let mut prev: Option<(usize, TensorId)> = None;
     for i in 0..count {
         let e = Entry::read(bytes, i)?;
         let Some(slot) = expected.position(e.id) else {
@@ -190,13 +229,43 @@ pub(super) fn locate<'a>(bytes: &'a [u8], head: &Header) -> Result<Tensors<'a>, 
             return Err(BlobError::DuplicateTensor(e.id));
         }
         seen |= 1 << slot;
+        // Slots only increase; with every tensor present (checked below) that is the
+        // config's order exactly.
+        if let Some((_, after)) = prev.filter(|&(s, _)| s > slot) {
+            return Err(BlobError::OutOfOrder {
+                tensor: e.id,
+                entry: i,
+                after,
+            });
+        }
+        let padding_after = prev.map(|(_, id)| id);
+        prev = Some((slot, e.id));
         let (stored, tensor) = e.check(&specs[slot], head.version, bytes, prev_end)?;
+        if let Some(offset) = first_non_zero(bytes, prev_end..e.offset) {
+            return Err(BlobError::NonZeroPadding {
+                offset,
+                after: padding_after,
+            });
+        }
         expected.set_dtype(slot, stored.dtype);
         prev_end = e.offset + e.len;
         found[slot] = tensor;
     }
     if let Some(missing) = specs.iter().enumerate().find(|(i, _)| seen & (1 << i) == 0) {
         return Err(BlobError::MissingTensor(missing.1.id));
+    }
+    let end = align_up(prev_end);
+    if let Some(offset) = first_non_zero(bytes, prev_end..end.min(bytes.len())) {
+        return Err(BlobError::NonZeroPadding {
+            offset,
+            after: prev.map(|(_, id)| id),
+        });
+    }
+    if bytes.len() != end {
+        return Err(BlobError::NonCanonicalSize {
+            size: bytes.len(),
+            expected: end,
+        });
     }
     for (spec, bytes) in expected.as_slice().iter().zip(&found) {
         check_finite(spec, bytes)?;
