@@ -43,5 +43,19 @@ echo "== firmware"
     cargo build --release --features mps3-an547 --target thumbv8m.main-none-eabihf
 )
 
+echo "== signed firmware (mps2-an500 only; host-tools/tests/hil_signed.rs): a test key pair, the demo blob signed with it"
+mkdir -p target/signed
+[[ -f target/signed/test.key ]] || target/debug/policy-tools keygen target/signed/test >/dev/null
+target/debug/policy-tools sign target/demo/demo.blob --key target/signed/test.key \
+    -o target/signed/demo.blob.sig >/dev/null
+(
+    cd firmware
+    export NAVPOLICY_FIRMWARE_BLOB="$root/target/demo/demo.blob"
+    export NAVPOLICY_FIRMWARE_PUBLIC_KEY="$root/target/signed/test.pub"
+    export NAVPOLICY_FIRMWARE_SIGNATURE="$root/target/signed/demo.blob.sig"
+    cargo build --release --features mps2-an500,signed-blobs --target thumbv7em-none-eabihf \
+        --target-dir target/signed
+)
+
 echo "== tests (the QEMU ones included)"
 cargo test --workspace

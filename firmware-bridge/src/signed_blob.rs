@@ -59,6 +59,18 @@ impl fmt::Display for SignatureError {
 #[cfg(feature = "std")]
 impl std::error::Error for SignatureError {}
 
+/// The `Fault::ModelInvalid` code and detail of a refused signature: codes from
+/// [`crate::wire::SIGNATURE_REFUSED`] on, after every `BlobError` code (`wire::blob_error_name`
+/// names them), the detail the signature's length for `WrongLength`, else 0.
+pub fn signature_error_code(e: &SignatureError) -> (u8, u32) {
+    let base = crate::wire::SIGNATURE_REFUSED;
+    match *e {
+        SignatureError::WrongLength { got } => (base, u32::try_from(got).unwrap_or(u32::MAX)),
+        SignatureError::BadPublicKey => (base + 1, 0),
+        SignatureError::Invalid => (base + 2, 0),
+    }
+}
+
 /// The message a blob's signature signs: [`SIGNING_CONTEXT`] then the blob's SHA-256.
 pub fn signed_message(id: &ModelId) -> [u8; SIGNED_MESSAGE_LEN] {
     let mut m = [0u8; SIGNED_MESSAGE_LEN];

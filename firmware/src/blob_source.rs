@@ -1,7 +1,9 @@
 //! Where the model comes from: the blob embedded in flash, or an image QEMU's loader placed
 //! in the board's large memory (`policy-tools hil` does that): a 64-byte header of
-//! little-endian u32s (magic `NPBX`, the blob's byte length or 0 for the embedded blob, the
-//! number of benchmark steps to run at boot or 0), then the blob.
+//! little-endian u32s (magic `NPBX`, the byte length of what follows or 0 for the embedded
+//! blob, the number of benchmark steps to run at boot or 0), then the blob. Firmware built
+//! with `signed-blobs` reads the blob's detached signature right after it in the image (the
+//! blob's own header declares where the blob ends).
 
 use policy_core::AlignedBlob;
 
@@ -40,6 +42,23 @@ pub fn bench_steps() -> u32 {
         header_word(2)
     } else {
         0
+    }
+}
+
+/// The blob and its detached signature: the embedded blob's from build time, an image's
+/// after its blob. An image too short for its blob's declared size has no signature (and a
+/// blob that cannot load).
+#[cfg(feature = "signed-blobs")]
+pub fn signed(source: &Source, payload: &'static [u8]) -> (&'static [u8], &'static [u8]) {
+    match source {
+        Source::Embedded => (payload, crate::signature::EMBEDDED_SIGNATURE),
+        Source::External { .. } => {
+            let declared = payload
+                .get(policy_core::blob::field::TOTAL_SIZE)
+                .and_then(|b| b.try_into().ok())
+                .map_or(usize::MAX, |b| u32::from_le_bytes(b) as usize);
+            payload.split_at_checked(declared).unwrap_or((payload, &[]))
+        }
     }
 }
 

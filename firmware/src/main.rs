@@ -4,7 +4,8 @@
 //! footprint over semihosting, then runs firmware-bridge's `Controller` on the bytes of
 //! UART0, with SysTick as the clock, answering on UART0 and logging its rounds on UART1.
 //! A blob that fails validation is reported on the link (`Fault::ModelInvalid`) and the
-//! firmware never drives. Any panic or fault is reported and exits QEMU non-zero.
+//! firmware never drives. Built with `signed-blobs`, it first checks the blob's Ed25519
+//! signature against a compiled-in public key and refuses to run a blob that fails it. Any panic or fault is reported and exits QEMU non-zero.
 #![no_std]
 #![no_main]
 
@@ -16,6 +17,8 @@ mod footprint;
 mod log;
 mod rx;
 mod session;
+#[cfg(feature = "signed-blobs")]
+mod signature;
 mod stack;
 mod uart;
 
@@ -74,6 +77,13 @@ fn main() -> ! {
             );
         }
     }
+    // Signed builds check the signature before parsing anything of the blob.
+    #[cfg(feature = "signed-blobs")]
+    let bytes = {
+        let (blob, sig) = blob_source::signed(&source, bytes);
+        signature::require(blob, sig);
+        blob
+    };
     let model = match Model::from_bytes(bytes) {
         Ok(m) => m,
         Err(e) => {

@@ -232,7 +232,11 @@ pub fn blob_error_code(e: &BlobError) -> (u8, u32) {
     }
 }
 
-/// The `BlobError` variant a [`FaultCode::ModelInvalid`] code stands for.
+/// The first [`FaultCode::ModelInvalid`] code of a refused blob signature (feature
+/// `signed-blobs`, `signed_blob::signature_error_code`); the codes below it are `BlobError`s.
+pub const SIGNATURE_REFUSED: u8 = 64;
+
+/// The `BlobError` (or signature refusal) a [`FaultCode::ModelInvalid`] code stands for.
 pub fn blob_error_name(code: u8) -> &'static str {
     match code {
         1 => "TooShort",
@@ -261,6 +265,9 @@ pub fn blob_error_name(code: u8) -> &'static str {
         24 => "Gap",
         25 => "OutOfOrder",
         26 => "NonCanonicalSize",
+        64 => "SignatureWrongLength",
+        65 => "SignatureBadPublicKey",
+        66 => "SignatureInvalid",
         _ => "unknown",
     }
 }

@@ -18,7 +18,7 @@ pub use codes::{DropReason, Mode, StepErrorKind};
 pub use message::{
     blob_error_code, blob_error_name, BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk,
     FrameDrop, Goal, Heartbeat, Hello, LidarSummary, LinkCounters, Odometry, Status, Uplink,
-    LIDAR_NO_RETURN,
+    LIDAR_NO_RETURN, SIGNATURE_REFUSED,
 };
 pub use packet::{Packet, SEQ_LEN};
 
