@@ -284,10 +284,19 @@ pub fn blob_error_code(e: &BlobError) -> (u8, u32) {
         BlobError::NonZeroReserved { offset } => (19, n(offset)),
         BlobError::NonFinite { index, .. } => (20, n(index)),
         BlobError::NonFiniteScale { tensor, .. } => (21, u32::from(tensor.0)),
+        BlobError::NonZeroPadding { offset, .. } => (22, n(offset)),
+        BlobError::NonZeroScalePadding { offset, .. } => (23, n(offset)),
+        BlobError::Gap { offset, .. } => (24, n(offset)),
+        BlobError::OutOfOrder { tensor, .. } => (25, u32::from(tensor.0)),
+        BlobError::NonCanonicalSize { expected, .. } => (26, n(expected)),
     }
 }
 
-/// The `BlobError` variant a [`FaultCode::ModelInvalid`] code stands for.
+/// The first [`FaultCode::ModelInvalid`] code of a refused blob signature (feature
+/// `signed-blobs`, `signed_blob::signature_error_code`); the codes below it are `BlobError`s.
+pub const SIGNATURE_REFUSED: u8 = 64;
+
+/// The `BlobError` (or signature refusal) a [`FaultCode::ModelInvalid`] code stands for.
 pub fn blob_error_name(code: u8) -> &'static str {
     match code {
         1 => "TooShort",
@@ -311,6 +320,14 @@ pub fn blob_error_name(code: u8) -> &'static str {
         19 => "NonZeroReserved",
         20 => "NonFinite",
         21 => "NonFiniteScale",
+        22 => "NonZeroPadding",
+        23 => "NonZeroScalePadding",
+        24 => "Gap",
+        25 => "OutOfOrder",
+        26 => "NonCanonicalSize",
+        64 => "SignatureWrongLength",
+        65 => "SignatureBadPublicKey",
+        66 => "SignatureInvalid",
         _ => "unknown",
     }
 }
