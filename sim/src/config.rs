@@ -57,6 +57,35 @@ impl Default for LidarConfig {
     }
 }
 
+/// The forward RGB camera of the egocentric view. No values are published for the paper's
+/// robot: 160 x 120 is its camera's resolution; 70 degrees horizontal is a common robot RGB
+/// camera's (a RealSense D435's colour sensor has 69); 0.6 m is a camera on a small indoor
+/// robot's mast; 2.5 m is an office ceiling.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct CameraConfig {
+    pub width: u32,
+    pub height: u32,
+    /// Horizontal field of view (degrees); square pixels, so the vertical one follows.
+    pub hfov_deg: f64,
+    /// Height of the optical centre above the floor (m); the optical axis is level.
+    pub height_m: f64,
+    /// Height of the walls, where the ceiling is (m).
+    pub wall_height: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        CameraConfig {
+            width: 160,
+            height: 120,
+            hfov_deg: 70.0,
+            height_m: 0.6,
+            wall_height: 2.5,
+        }
+    }
+}
+
 /// Noise on the wheel odometry the agent sees (the metrics use the true pose).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -136,6 +165,7 @@ pub struct SimConfig {
     pub odometry: OdometryConfig,
     pub episode: EpisodeConfig,
     pub zones: ZonesConfig,
+    pub camera: CameraConfig,
 }
 
 impl SimConfig {

@@ -8,6 +8,7 @@
 
 pub mod agent;
 pub mod config;
+pub mod cost;
 pub mod deployed;
 pub mod episode;
 pub mod host_link;
@@ -20,4 +21,6 @@ pub mod reference;
 pub mod render;
 pub mod robot;
 pub mod run;
+pub mod sector_scan;
+pub mod view;
 pub mod world;

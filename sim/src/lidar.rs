@@ -55,9 +55,25 @@ pub fn cast(grid: &Grid, origin: Vector2<f64>, dir: Vector2<f64>, max: f64) -> f
     }
 }
 
-/// [`cast`] leaping through free space by the clearance map (`world::clearance`), walking
-/// cell by cell only within a few cells of an obstacle: the same ranges, at a fraction of
-/// the cost in open rooms.
+/// `v.floor() as isize` without the libm call: x86-64's baseline has no SSE4.1 rounding
+/// instruction, so `f64::floor` is a function call, and the ray walk takes two per step.
+#[inline]
+fn floor_cell(v: f64) -> isize {
+    let i = v as isize;
+    if (i as f64) > v {
+        i - 1
+    } else {
+        i
+    }
+}
+
+/// Leaps shorter than this (cells) are not worth leaving the cell walk for.
+const MIN_LEAP: f64 = 1.5;
+
+/// [`cast`] leaping through free space by the clearance map (`world::clearance`, zero exactly
+/// on occupied cells), walking cell by cell only within a few cells of an obstacle: the same
+/// ranges (any leap is conservative, so the first occupied cell on the ray is the one the
+/// plain walk finds), at a fraction of the cost. All in cell units, one division per ray.
 pub fn cast_with_clearance(
     grid: &Grid,
     clearance: &[f32],
@@ -65,28 +81,81 @@ pub fn cast_with_clearance(
     dir: Vector2<f64>,
     max: f64,
 ) -> f64 {
+    let (width, height) = (grid.width(), grid.height());
+    if clearance.len() != width * height {
+        return cast(grid, origin, dir, max);
+    }
     let res = grid.resolution();
-    let width = grid.width();
-    let mut t = 0.0;
-    while t < max {
-        let p = origin + dir * t;
-        let (x, y) = grid.cell_of(p);
-        if grid.is_occupied((x, y)) {
-            return t;
+    let inv_res = 1.0 / res;
+    let q = (origin - grid.origin()) * inv_res;
+    let limit = max * inv_res;
+    // The cell's clearance in cells, or None outside the grid (which counts as occupied);
+    // a negative index wraps to a huge one, so one comparison per axis bounds it.
+    let clearance_at = |x: isize, y: isize| -> Option<f64> {
+        let (x, y) = (x as usize, y as usize);
+        if x >= width || y >= height {
+            return None;
         }
-        let c = f64::from(clearance[y as usize * width + x as usize]);
-        // From p (within half a diagonal of the centre) to any point of an occupied cell
-        // (within half a diagonal of its centre): a leap this long cannot enter one.
-        let safe = c - res * std::f64::consts::SQRT_2;
-        if safe > 0.5 * res {
+        Some(f64::from(clearance[y * width + x]) * inv_res)
+    };
+    let step = (
+        if dir.x > 0.0 { 1 } else { -1 },
+        if dir.y > 0.0 { 1 } else { -1 },
+    );
+    let t_delta = (1.0 / dir.x.abs(), 1.0 / dir.y.abs());
+    let mut t = 0.0;
+    'leap: while t < limit {
+        let (px, py) = (q.x + dir.x * t, q.y + dir.y * t);
+        let mut cell = (floor_cell(px), floor_cell(py));
+        let c = match clearance_at(cell.0, cell.1) {
+            Some(c) if c > 0.0 => c,
+            _ => return t * res,
+        };
+        // From p (within half a diagonal of its cell's centre) to any point of an occupied
+        // cell (within half a diagonal of that centre): a leap this long cannot enter one.
+        let safe = c - std::f64::consts::SQRT_2;
+        if safe > MIN_LEAP {
             t += safe;
-        } else {
-            let span = (2.0 * res).min(max - t);
-            let r = cast(grid, p, dir, span);
-            if r < span {
-                return t + r;
+            continue;
+        }
+        // The cell walk from p until a hit, the limit, or room to leap again.
+        let boundary = |p: f64, c: isize, d: f64| {
+            if d > 0.0 {
+                (c as f64 + 1.0 - p) / d
+            } else if d < 0.0 {
+                (c as f64 - p) / d
+            } else {
+                f64::INFINITY
             }
-            t += span;
+        };
+        let mut t_max = (
+            t + boundary(px, cell.0, dir.x),
+            t + boundary(py, cell.1, dir.y),
+        );
+        loop {
+            let entered = if t_max.0 < t_max.1 {
+                cell.0 += step.0;
+                let e = t_max.0;
+                t_max.0 += t_delta.0;
+                e
+            } else {
+                cell.1 += step.1;
+                let e = t_max.1;
+                t_max.1 += t_delta.1;
+                e
+            };
+            if entered > limit {
+                return max;
+            }
+            match clearance_at(cell.0, cell.1) {
+                Some(c) if c > 0.0 => {
+                    if c - std::f64::consts::SQRT_2 > 2.0 * MIN_LEAP {
+                        t = entered;
+                        continue 'leap;
+                    }
+                }
+                _ => return entered * res,
+            }
         }
     }
     max

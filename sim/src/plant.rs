@@ -10,8 +10,8 @@ use test_support::Rng;
 
 use crate::config::{SimConfig, PHYSICS_HZ};
 use crate::episode::{EpisodeSpec, World};
-use crate::lidar;
 use crate::robot::{OdometryReading, Robot};
+use crate::sector_scan;
 
 /// One physics tick as it happened.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -33,6 +33,9 @@ pub struct Plant<'a> {
     pub robot: Robot,
     config: SimConfig,
     rng: Rng,
+    /// The lidar's range noise on its own stream: how many draws a scan makes depends on the
+    /// geometry, and must not shift the odometry's noise.
+    lidar_rng: Rng,
     tick: u64,
     pub trace: Vec<TickRecord>,
     /// The latest scan and the tick it was taken at.
@@ -40,7 +43,8 @@ pub struct Plant<'a> {
 }
 
 impl<'a> Plant<'a> {
-    pub fn new(world: &'a World, spec: &'a EpisodeSpec, config: &SimConfig, rng: Rng) -> Self {
+    pub fn new(world: &'a World, spec: &'a EpisodeSpec, config: &SimConfig, mut rng: Rng) -> Self {
+        let lidar_rng = Rng::new(rng.next_u64());
         Plant {
             world,
             spec,
@@ -52,10 +56,15 @@ impl<'a> Plant<'a> {
             ),
             config: *config,
             rng,
+            lidar_rng,
             tick: 0,
             trace: Vec::new(),
             last_scan: None,
         }
+    }
+
+    pub fn config(&self) -> &SimConfig {
+        &self.config
     }
 
     pub fn ticks(&self) -> u64 {
@@ -91,16 +100,16 @@ impl<'a> Plant<'a> {
         (s, true)
     }
 
-    /// A lidar scan at the true pose now, summarised for the supervisor.
+    /// A lidar scan at the true pose now, summarised for the supervisor (cast sector by
+    /// sector: the loop needs only the summary).
     pub fn scan(&mut self) -> LidarSummary {
-        let ranges = lidar::scan(
+        sector_scan::scan_summary(
             &self.world.grid,
             &self.world.clearance,
             &self.robot.pose,
             &self.config.lidar,
-            &mut self.rng,
-        );
-        lidar::summarize(&ranges, self.config.lidar.max_range)
+            &mut self.lidar_rng,
+        )
     }
 
     pub fn odometry(&self) -> OdometryReading {
