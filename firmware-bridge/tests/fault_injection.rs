@@ -13,85 +13,10 @@ use firmware_bridge::supervisor::Limits;
 use firmware_bridge::wire::Odometry;
 use firmware_bridge::{Controller, SupervisorConfig};
 use policy_core::{Config, Model};
+// The injector the simulation's link uses too.
+use test_support::{FaultInjector, FaultRates as Rates};
 
 const TICK_MS: u64 = 10;
-
-#[derive(Clone, Copy, Debug)]
-struct Rates {
-    drop: f32,
-    corrupt: f32,
-    duplicate: f32,
-    reorder: f32,
-    delay: f32,
-    garbage: f32,
-}
-
-/// Applies the faults to each packet on its way to the wire.
-struct FaultInjector {
-    rates: Rates,
-    rng: Rng,
-    /// Packets held back: (release time, bytes).
-    delayed: Vec<(u64, Vec<u8>)>,
-    /// A packet waiting to go out after the next one.
-    swapped: Option<Vec<u8>>,
-    injected: [u32; 6],
-}
-
-impl FaultInjector {
-    fn send(&mut self, now: u64, mut packet: Vec<u8>, wire: &mut Vec<u8>) {
-        let r = self.rates;
-        if self.rng.chance(r.drop) {
-            self.injected[0] += 1;
-            return;
-        }
-        if self.rng.chance(r.corrupt) {
-            self.injected[1] += 1;
-            let at = self.rng.below(packet.len());
-            packet[at] ^= 1 << self.rng.below(8);
-        }
-        if self.rng.chance(r.delay) {
-            self.injected[4] += 1;
-            let hold = 30 + self.rng.below(400) as u64;
-            self.delayed.push((now + hold, packet));
-            return;
-        }
-        if self.rng.chance(r.garbage) {
-            self.injected[5] += 1;
-            for _ in 0..1 + self.rng.below(40) {
-                wire.push(self.rng.next_u64() as u8);
-            }
-        }
-        let duplicate = self.rng.chance(r.duplicate);
-        if let Some(earlier) = self.swapped.take() {
-            wire.extend(&packet);
-            wire.extend(earlier);
-        } else if self.rng.chance(r.reorder) {
-            self.injected[3] += 1;
-            self.swapped = Some(packet.clone());
-            return;
-        } else {
-            wire.extend(&packet);
-        }
-        if duplicate {
-            self.injected[2] += 1;
-            wire.extend(packet);
-        }
-    }
-
-    fn release(&mut self, now: u64, wire: &mut Vec<u8>) {
-        let (due, later): (Vec<_>, Vec<_>) = self.delayed.drain(..).partition(|(t, _)| *t <= now);
-        self.delayed = later;
-        for (_, p) in due {
-            wire.extend(p);
-        }
-    }
-
-    /// An outage: nothing in flight arrives.
-    fn cut(&mut self) {
-        self.delayed.clear();
-        self.swapped = None;
-    }
-}
 
 struct FaultyHost {
     host: LinkHost,
@@ -234,13 +159,7 @@ fn run_with_faults(rates: Rates, seconds: u64, seed: u64) -> Outcome {
     let stop_ms = (sup.limits.stop_time_secs() * 1000.0).ceil() as u64;
     let mut host = FaultyHost {
         host: LinkHost::new(),
-        inject: FaultInjector {
-            rates,
-            rng: Rng::new(seed),
-            delayed: Vec::new(),
-            swapped: None,
-            injected: [0; 6],
-        },
+        inject: FaultInjector::new(rates, Rng::new(seed)),
         rng: Rng::new(seed ^ 0xABCD),
         config,
         model_id: ModelId::of_model(&model),

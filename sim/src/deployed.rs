@@ -4,10 +4,12 @@
 //! zones) -> the simulated wheels, with the controller polled at the 30 Hz physics rate and
 //! the scratch lent per frame as firmware does.
 //!
-//! The features are synthetic: no trained visual agent exists yet, so each agent step sends a
-//! seeded random P x E frame (test-support's `random_frame`, as f16) instead of a rendered
-//! view through a ViT. The loop, the link, the supervisor and the dynamics are the real ones;
-//! what the policy decides is not meaningful until a trained blob and the ViT path are in.
+//! The features come from a [`FeatureSource`]. By default they are synthetic: no trained
+//! visual agent exists yet, so each agent step sends a seeded random P x E frame
+//! (test-support's `random_frame`, as f16). host-tools' `ViewEncoder` sends the rendered
+//! egocentric view through a candle ViT instead (`policy-tools sim --encoder`). The loop, the
+//! link, the supervisor and the dynamics are the real ones either way; what the policy
+//! decides is not meaningful until a trained blob is in.
 
 use std::fmt;
 
@@ -25,6 +27,11 @@ use crate::reference::Ending;
 pub enum PolicyError {
     Model(StepError),
     Wire(WireError),
+    /// The feature source (the host's encoder) failed on frame `frame`.
+    Features {
+        frame: u32,
+        message: String,
+    },
 }
 
 impl fmt::Display for PolicyError {
@@ -32,6 +39,9 @@ impl fmt::Display for PolicyError {
         match self {
             PolicyError::Model(e) => write!(f, "policy: {e:?}"),
             PolicyError::Wire(e) => write!(f, "link encoding: {e:?}"),
+            PolicyError::Features { frame, message } => {
+                write!(f, "features of frame {frame}: {message}")
+            }
         }
     }
 }
@@ -51,6 +61,25 @@ pub fn synthetic_features(model: &Model<'_>, seed: u64, frame: u32) -> Vec<u8> {
         .collect()
 }
 
+/// What the host sends as frame `frame`'s features (P x E little-endian f16), from the
+/// plant as it is when the frame is captured: the synthetic frames, or a rendered view
+/// through a ViT (host-tools' `ViewEncoder`).
+pub trait FeatureSource {
+    fn features(&mut self, plant: &Plant<'_>, frame: u32) -> Result<Vec<u8>, String>;
+}
+
+/// [`synthetic_features`] as a source.
+pub struct Synthetic<'m, 'b> {
+    pub model: &'m Model<'b>,
+    pub seed: u64,
+}
+
+impl FeatureSource for Synthetic<'_, '_> {
+    fn features(&mut self, _: &Plant<'_>, frame: u32) -> Result<Vec<u8>, String> {
+        Ok(synthetic_features(self.model, self.seed, frame))
+    }
+}
+
 /// One episode with the policy in the loop; `seed` draws the features and the link faults.
 pub fn run_policy(
     plant: &mut Plant<'_>,
@@ -59,6 +88,28 @@ pub fn run_policy(
     max_steps: u32,
     faults: LinkFaults,
     seed: u64,
+) -> Result<Ending, PolicyError> {
+    let mut source = Synthetic { model, seed };
+    run_policy_with(
+        plant,
+        model,
+        supervisor,
+        max_steps,
+        faults,
+        seed,
+        &mut source,
+    )
+}
+
+/// [`run_policy`] with the features from `source`; `seed` draws the link faults.
+pub fn run_policy_with(
+    plant: &mut Plant<'_>,
+    model: &Model<'_>,
+    supervisor: SupervisorConfig,
+    max_steps: u32,
+    faults: LinkFaults,
+    seed: u64,
+    source: &mut dyn FeatureSource,
 ) -> Result<Ending, PolicyError> {
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
@@ -91,6 +142,7 @@ pub fn run_policy(
                       wire: &mut Wire,
                       frames_sent: &mut u32|
      -> Result<(), PolicyError> {
+        wire.clock(plant.now().micros() / 1000);
         let o = plant.odometry();
         let odom = Odometry {
             x: o.x as f32,
@@ -115,7 +167,13 @@ pub fn run_policy(
             );
         }
         if plant.ticks().is_multiple_of(u64::from(TICKS_PER_STEP)) {
-            let features = synthetic_features(model, seed, *frames_sent);
+            let features =
+                source
+                    .features(plant, *frames_sent)
+                    .map_err(|message| PolicyError::Features {
+                        frame: *frames_sent,
+                        message,
+                    })?;
             for p in host
                 .features(*frames_sent, &features, embed)
                 .map_err(PolicyError::Wire)?

@@ -1,14 +1,14 @@
 //! The host end of the link inside the simulation, on firmware-bridge's own encoder (the one
-//! its decoder is tested against), and a fault injector on the wire in the manner of
-//! smoltcp's `FaultInjector` and the bridge's fault-injection test: each packet is dropped or
-//! has one bit flipped with the configured probabilities. Hello and goal are exempt, standing
-//! for the acknowledged, retried session set-up a real host does.
+//! its decoder is tested against), and the wire through test-support's `FaultInjector`, the
+//! one firmware-bridge's fault-injection test drives (drop, corrupt, duplicate, reorder,
+//! delay, garbage per packet). Hello and goal are exempt, standing for the acknowledged,
+//! retried session set-up a real host does.
 
 use firmware_bridge::encoder::MAX_FRAMED;
 use firmware_bridge::wire::{Downlink, WireError, MAX_CHUNK_BYTES};
 use firmware_bridge::{HostEncoder, ModelId};
 use serde::Serialize;
-use test_support::Rng;
+use test_support::{FaultInjector, FaultRates, Injected, Rng};
 
 pub struct HostLink {
     encoder: HostEncoder,
@@ -60,14 +60,24 @@ impl HostLink {
     }
 }
 
-/// Per-packet fault probabilities (`--link-faults drop=0.01,corrupt=0.001`).
+/// Per-packet fault probabilities (`--link-faults drop=0.01,corrupt=0.001`), with the
+/// meanings of test-support's `FaultInjector`, the one firmware-bridge's fault-injection
+/// test drives.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct LinkFaults {
     pub drop: f32,
     pub corrupt: f32,
+    pub duplicate: f32,
+    pub reorder: f32,
+    /// Held back 30 to 430 ms.
+    pub delay: f32,
+    /// Stray bytes before the packet.
+    pub garbage: f32,
 }
 
 impl LinkFaults {
+    pub const KEYS: &'static str = "drop, corrupt, duplicate, reorder, delay, garbage";
+
     pub fn parse(s: &str) -> Result<Self, String> {
         let mut f = LinkFaults::default();
         for part in s.split(',').filter(|p| !p.is_empty()) {
@@ -79,34 +89,52 @@ impl LinkFaults {
                 .ok()
                 .filter(|p: &f32| (0.0..=1.0).contains(p))
                 .ok_or_else(|| format!("link fault `{k}`: `{v}` is not a probability"))?;
-            match k {
-                "drop" => f.drop = p,
-                "corrupt" => f.corrupt = p,
-                _ => return Err(format!("link fault `{k}`: known are drop, corrupt")),
-            }
+            let slot = match k {
+                "drop" => &mut f.drop,
+                "corrupt" => &mut f.corrupt,
+                "duplicate" => &mut f.duplicate,
+                "reorder" => &mut f.reorder,
+                "delay" => &mut f.delay,
+                "garbage" => &mut f.garbage,
+                _ => return Err(format!("link fault `{k}`: known are {}", Self::KEYS)),
+            };
+            *slot = p;
         }
         Ok(f)
     }
+
+    fn rates(&self) -> FaultRates {
+        FaultRates {
+            drop: self.drop,
+            corrupt: self.corrupt,
+            duplicate: self.duplicate,
+            reorder: self.reorder,
+            delay: self.delay,
+            garbage: self.garbage,
+        }
+    }
 }
 
-/// The wire between host and controller.
+/// The wire between host and controller: what arrives this tick, through the injector.
 pub struct Wire {
-    faults: LinkFaults,
-    rng: Rng,
+    injector: FaultInjector,
+    now_ms: u64,
     pub bytes: Vec<u8>,
-    pub dropped: u32,
-    pub corrupted: u32,
 }
 
 impl Wire {
     pub fn new(faults: LinkFaults, seed: u64) -> Self {
         Wire {
-            faults,
-            rng: Rng::new(seed),
+            injector: FaultInjector::new(faults.rates(), Rng::new(seed)),
+            now_ms: 0,
             bytes: Vec::new(),
-            dropped: 0,
-            corrupted: 0,
         }
+    }
+
+    /// Advances the wire's clock; delayed packets now due arrive.
+    pub fn clock(&mut self, now_ms: u64) {
+        self.now_ms = now_ms;
+        self.injector.release(now_ms, &mut self.bytes);
     }
 
     /// Sends a packet that the session protocol would retry until delivered.
@@ -115,17 +143,13 @@ impl Wire {
     }
 
     pub fn send(&mut self, packet: &[u8]) {
-        if self.faults.drop > 0.0 && self.rng.chance(self.faults.drop) {
-            self.dropped += 1;
-            return;
-        }
-        let start = self.bytes.len();
-        self.bytes.extend_from_slice(packet);
-        if self.faults.corrupt > 0.0 && self.rng.chance(self.faults.corrupt) && !packet.is_empty() {
-            let i = start + self.rng.below(packet.len());
-            self.bytes[i] ^= 1 << self.rng.below(8);
-            self.corrupted += 1;
-        }
+        self.injector
+            .send(self.now_ms, packet.to_vec(), &mut self.bytes);
+    }
+
+    /// Faults injected so far: [drop, corrupt, duplicate, reorder, delay, garbage].
+    pub fn injected(&self) -> Injected {
+        self.injector.injected
     }
 }
 
@@ -139,11 +163,18 @@ mod tests {
             LinkFaults::parse("drop=0.1,corrupt=0.01").unwrap(),
             LinkFaults {
                 drop: 0.1,
-                corrupt: 0.01
+                corrupt: 0.01,
+                ..LinkFaults::default()
             }
         );
+        assert_eq!(
+            LinkFaults::parse("delay=0.5,reorder=0.25,duplicate=1,garbage=0")
+                .unwrap()
+                .delay,
+            0.5
+        );
         assert!(LinkFaults::parse("drop=2").is_err());
-        assert!(LinkFaults::parse("delay=0.1").is_err());
+        assert!(LinkFaults::parse("jitter=0.1").is_err());
         assert_eq!(LinkFaults::parse("").unwrap(), LinkFaults::default());
     }
 }

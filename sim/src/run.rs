@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use crate::agent::{ActionTable, Agent, Expert, RandomAgent, StopAgent};
 use crate::config::SimConfig;
-use crate::deployed::{run_policy, PolicyError};
+use crate::deployed::{run_policy_with, FeatureSource, PolicyError, Synthetic};
 use crate::episode::{sample, EpisodeSpec, World};
 use crate::host_link::LinkFaults;
 use crate::metrics::{spl_sct, Aggregate, EpisodeResult, MinTime};
@@ -127,6 +127,17 @@ pub fn run(
     worlds: &[World],
     rc: &RunConfig,
     model: Option<&Model<'_>>,
+    on_episode: impl FnMut(&EpisodeRun<'_>),
+) -> Result<Report, SimError> {
+    run_with_features(worlds, rc, model, None, on_episode)
+}
+
+/// [`run`] with the policy's features from `features` (synthetic ones when `None`).
+pub fn run_with_features(
+    worlds: &[World],
+    rc: &RunConfig,
+    model: Option<&Model<'_>>,
+    mut features: Option<&mut dyn FeatureSource>,
     mut on_episode: impl FnMut(&EpisodeRun<'_>),
 ) -> Result<Report, SimError> {
     if worlds.is_empty() {
@@ -146,13 +157,20 @@ pub fn run(
         let ending: Ending = match rc.agent {
             AgentKind::Policy => {
                 let model = model.ok_or(SimError::NoModel)?;
-                run_policy(
+                let seed = rc.seed ^ i as u64;
+                let mut synthetic = Synthetic { model, seed };
+                let source: &mut dyn FeatureSource = match features.as_deref_mut() {
+                    Some(f) => f,
+                    None => &mut synthetic,
+                };
+                run_policy_with(
                     &mut plant,
                     model,
                     rc.supervisor,
                     max_steps,
                     rc.link_faults,
-                    rc.seed ^ i as u64,
+                    seed,
+                    source,
                 )
                 .map_err(SimError::Policy)?
             }

@@ -111,6 +111,17 @@ fn limits_hold_over_a_faulty_link() {
     let (steps, _) = check_limits(LinkFaults {
         drop: 0.05,
         corrupt: 0.02,
+        ..LinkFaults::default()
+    });
+    assert!(steps > 0);
+    // Every fault the bridge's injector knows, delays and reordering included.
+    let (steps, _) = check_limits(LinkFaults {
+        drop: 0.05,
+        corrupt: 0.02,
+        duplicate: 0.05,
+        reorder: 0.05,
+        delay: 0.05,
+        garbage: 0.02,
     });
     assert!(steps > 0);
 }
