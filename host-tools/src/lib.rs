@@ -17,6 +17,7 @@ pub mod link;
 pub mod maps;
 pub mod model_config;
 pub mod quantize;
+pub mod sim_view;
 pub mod trace;
 pub mod trainer_checkpoint;
 pub mod verify;

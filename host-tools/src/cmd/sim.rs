@@ -9,10 +9,12 @@ use std::time::Instant;
 use clap::{Args, ValueEnum};
 use policy_core::{AlignedBuf, Model};
 use sim::config::SimConfig;
+use sim::deployed::FeatureSource;
 use sim::episode::World;
 use sim::host_link::LinkFaults;
 use sim::render::{contact_sheet, episode_picture};
-use sim::run::{run as run_episodes, AgentKind, Report, RunConfig};
+use sim::run::{run_with_features, AgentKind, Report, RunConfig};
+use sim::view::{render, textures::Textures};
 use sim::world::generate::{generate, GeneratorConfig};
 use sim::world::map_server;
 
@@ -56,9 +58,23 @@ pub struct SimArgs {
     /// A top-down picture per episode and a contact sheet, into this folder.
     #[arg(long)]
     pub png: Option<PathBuf>,
-    /// Link faults for the policy's link: `drop=P,corrupt=P` (per packet).
+    /// Link faults for the policy's link, per packet: `drop=P,corrupt=P,duplicate=P,reorder=P,delay=P,garbage=P` (any subset).
     #[arg(long, value_parser = LinkFaults::parse)]
     pub link_faults: Option<LinkFaults>,
+    /// Run the RGB path: the rendered view through this ViT (as `policy-tools extract`
+    /// names it) to the blob's projector, instead of synthetic features. Needs --weights.
+    #[arg(long, requires = "weights")]
+    pub encoder: Option<String>,
+    /// The ViT checkpoint for --encoder.
+    #[arg(long, requires = "encoder")]
+    pub weights: Option<PathBuf>,
+    /// JSON `VitConfig` overriding the --encoder preset (as extract's --config).
+    #[arg(long, requires = "encoder")]
+    pub vit_config: Option<PathBuf>,
+    /// Time the simulation's own cost per agent step (physics, lidar, supervisor; no agent)
+    /// next to a paper-size CAP K=4 policy step, print one line, and exit.
+    #[arg(long)]
+    pub bench: bool,
 }
 
 fn load_worlds(a: &SimArgs, config: &SimConfig) -> Result<Vec<World>, Box<dyn Error>> {
@@ -123,6 +139,36 @@ fn print_table(r: &Report, seconds: f64, steps: u64) {
     );
 }
 
+/// `--bench`: the sim's own cost per agent step against a paper-size policy step, both on
+/// this machine now.
+fn bench(worlds: &[World], config: &SimConfig) -> Result<(), Box<dyn Error>> {
+    let world = worlds.first().ok_or("no world to time")?;
+    let cost = sim::cost::measure(world, config, 20, 100)
+        .ok_or_else(|| format!("map {}: no episode in the geodesic range", world.name))?;
+    let (name, paper) = crate::bench::paper_configs()
+        .into_iter()
+        .find(|(n, _)| *n == "cap_k4")
+        .ok_or("no cap_k4 config")?;
+    let policy = crate::bench::measure(&paper, 100)?;
+    // The sim's CPU time (the machine may be shared) against the policy's fastest step (the
+    // least disturbed by other load): both what the code costs on an idle core.
+    let sim_us = cost.cpu_us.unwrap_or(cost.wall_us);
+    let episodes_per_s = 1e6 / (sim_us * f64::from(config.episode.max_steps));
+    println!(
+        "sim {sim_us:.1} us CPU ({:.1} us wall) per agent step, {:.2} lidar summaries of {} beams; \
+         policy {name} step {:.3} ms (median {:.3}); sim / policy {:.1}%; \
+         {episodes_per_s:.1} sim-only episodes/s of {} steps",
+        cost.wall_us,
+        cost.scans_per_step,
+        config.lidar.beams,
+        policy.step_min_ms,
+        policy.step_ms,
+        100.0 * sim_us / (policy.step_min_ms * 1e3),
+        config.episode.max_steps,
+    );
+    Ok(())
+}
+
 pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
     if let Some(path) = &a.write_config {
         std::fs::write(path, SimConfig::default().to_json())?;
@@ -152,6 +198,21 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
         AgentArg::Policy => AgentKind::Policy,
     };
     let worlds = load_worlds(a, &config)?;
+    if a.bench {
+        return bench(&worlds, &config);
+    }
+    let mut encoder = match (&a.encoder, &a.weights) {
+        (Some(name), Some(weights)) => {
+            let e = crate::sim_view::ViewEncoder::load(name, weights, a.vit_config.as_deref())?;
+            let model = model
+                .as_ref()
+                .ok_or("--encoder feeds the policy: it needs --blob")?;
+            e.check(model)
+                .map_err(|m| format!("--encoder {name}: {m}"))?;
+            Some(e)
+        }
+        _ => None,
+    };
     let rc = RunConfig {
         sim: config,
         supervisor: config.supervisor(),
@@ -175,13 +236,25 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
     let mut successes = 0usize;
     let v_max = rc.supervisor.limits.v_max;
     let started = Instant::now();
-    let report = run_episodes(&worlds, &rc, model.as_ref(), |ep| {
+    let features = encoder.as_mut().map(|e| e as &mut dyn FeatureSource);
+    let report = run_with_features(&worlds, &rc, model.as_ref(), features, |ep| {
         steps += u64::from(ep.result.steps);
         successes += usize::from(ep.result.success);
         if let Some(dir) = &a.png {
             let img = episode_picture(ep, v_max);
             let path = dir.join(format!("episode_{:04}.png", ep.result.index));
             if let Err(e) = img.save(&path) {
+                png_error.get_or_insert(format!("{}: {e}", path.display()));
+            }
+            // What the camera sees at the start.
+            let view = render(
+                &ep.world.grid,
+                &ep.spec.start,
+                &rc.sim.camera,
+                &Textures::for_world(&ep.world.name),
+            );
+            let path = dir.join(format!("episode_{:04}_view.png", ep.result.index));
+            if let Err(e) = view.save(&path) {
                 png_error.get_or_insert(format!("{}: {e}", path.display()));
             }
             if pictures.len() < 48 {

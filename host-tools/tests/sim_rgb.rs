@@ -1,0 +1,183 @@
+//! The RGB path of `policy-tools sim`: the rendered view -> the candle ViT (the repo's small
+//! random-weight DINOv2 fixture) -> the features a CAP blob of that shape expects -> link ->
+//! Controller. A short closed-loop run is deterministic, its features are `extract`'s on the
+//! same rendered image, and the CLI runs the path end to end.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use half::f16;
+use host_tools::sim_view::{view_of, ViewEncoder};
+use policy_core::{Activation, AlignedBuf, Config, Model, Projector};
+use safetensors::SafeTensors;
+use sim::config::{EpisodeConfig, SimConfig};
+use sim::deployed::FeatureSource;
+use sim::episode::{sample, World};
+use sim::plant::Plant;
+use sim::run::{run_with_features, AgentKind, RunConfig};
+use sim::world::generate::{generate, GeneratorConfig};
+use test_support::{Init, Rng};
+
+fn vit(file: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../weights/vit")
+        .join(file)
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("policy-tools-sim-rgb-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn encoder() -> ViewEncoder {
+    ViewEncoder::load(
+        "dinov2-fixture",
+        &vit("dinov2.safetensors"),
+        Some(&vit("dinov2_config.json")),
+    )
+    .unwrap()
+}
+
+/// A CAP K=2 blob for the fixture ViT's frames: 56 x 84 input, 14-pixel patches, no
+/// registers -> 4 x 6 = 24 tokens of 32.
+fn blob() -> AlignedBuf {
+    let config = Config {
+        projector: Projector::CrossAttention {
+            queries: 2,
+            heads: 2,
+        },
+        tokens: 24,
+        embed_dim: 32,
+        visual_dim: 32,
+        odom_dim: 8,
+        num_actions: 28,
+        action_embed_dim: 8,
+        goal_dim: 8,
+        hidden_size: 32,
+        num_layers: 2,
+        activation: Activation::Relu,
+        has_value_head: true,
+        reset_radius: 2.0,
+    };
+    let init = Init {
+        f16_gain: 2.0,
+        f32_bound: Some(0.5),
+        stop_bias: -20.0,
+    };
+    AlignedBuf::from_bytes(&test_support::random_blob(&config, 11, &init))
+}
+
+fn sim_config() -> SimConfig {
+    SimConfig {
+        episode: EpisodeConfig {
+            max_steps: 12,
+            ..Default::default()
+        },
+        ..SimConfig::default()
+    }
+}
+
+#[test]
+fn a_closed_loop_run_through_the_vit_is_deterministic() {
+    let blob = blob();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
+    let sim = sim_config();
+    let worlds = vec![World::new(
+        "gen3",
+        generate(3, &GeneratorConfig::default()),
+        &sim.robot,
+    )];
+    let rc = RunConfig {
+        supervisor: sim.supervisor(),
+        sim,
+        agent: AgentKind::Policy,
+        episodes: 2,
+        seed: 5,
+        link_faults: Default::default(),
+    };
+    let mut e = encoder();
+    e.check(&model).unwrap();
+    let mut run = || {
+        run_with_features(&worlds, &rc, Some(&model), Some(&mut e), |_| {})
+            .unwrap()
+            .to_json()
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(a, b);
+    // The policy did step on the ViT's features, and not as on the synthetic ones.
+    let synthetic = sim::run::run(&worlds, &rc, Some(&model), |_| {})
+        .unwrap()
+        .to_json();
+    assert!(a.contains("\"steps\""));
+    assert_ne!(a, synthetic, "the ViT path changed nothing");
+}
+
+#[test]
+fn the_loops_features_are_extracts_on_the_same_rendered_image() {
+    let sim = sim_config();
+    let world = World::new("gen4", generate(4, &GeneratorConfig::default()), &sim.robot);
+    let spec = sample(&world, &sim.episode, &mut Rng::new(1)).unwrap();
+    let plant = Plant::new(&world, &spec, &sim, Rng::new(2));
+    let mut e = encoder();
+    let in_loop = e.features(&plant, 0).unwrap();
+
+    let png = tmp("view.png");
+    view_of(&plant).save(&png).unwrap();
+    let out = tmp("view_features.safetensors");
+    let status = Command::new(env!("CARGO_BIN_EXE_policy-tools"))
+        .args(["extract", "--encoder", "dinov2-fixture", "--weights"])
+        .arg(vit("dinov2.safetensors"))
+        .arg("--config")
+        .arg(vit("dinov2_config.json"))
+        .arg(&png)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "{status:?}");
+    let bytes = std::fs::read(&out).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let f = st.tensor("features").unwrap();
+    assert_eq!(f.shape(), &[1, 24, 32]);
+    let extracted: Vec<u8> = f
+        .data()
+        .chunks_exact(4)
+        .flat_map(|c| {
+            let v = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+            f16::from_f32(v).to_le_bytes()
+        })
+        .collect();
+    assert_eq!(in_loop.len(), 24 * 32 * 2);
+    assert_eq!(in_loop, extracted);
+}
+
+#[test]
+fn the_cli_runs_the_rgb_path_and_refuses_a_mismatched_blob() {
+    let blob_path = tmp("rgb.blob");
+    std::fs::write(&blob_path, blob().as_bytes()).unwrap();
+    let config = tmp("sim_config.json");
+    std::fs::write(&config, sim_config().to_json()).unwrap();
+    let run = |weights: &str, vit_config: &str| {
+        Command::new(env!("CARGO_BIN_EXE_policy-tools"))
+            .args(["sim", "--episodes", "1", "--generate", "1", "--blob"])
+            .arg(&blob_path)
+            .arg("--config")
+            .arg(&config)
+            .args(["--encoder", &format!("{}-fixture", &weights[..6])])
+            .arg("--weights")
+            .arg(vit(weights))
+            .arg("--vit-config")
+            .arg(vit(vit_config))
+            .output()
+            .unwrap()
+    };
+    let ok = run("dinov2.safetensors", "dinov2_config.json");
+    assert!(ok.status.success(), "{ok:?}");
+    assert!(String::from_utf8_lossy(&ok.stdout).contains("| SR |"));
+    // DINOv3's fixture gives 3 x 5 patches + 4 registers = 19 tokens: refused, by name.
+    let bad = run("dinov3.safetensors", "dinov3_config.json");
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("24 tokens") && err.contains("19"), "{err}");
+}
