@@ -70,53 +70,95 @@ fn floor_cell(v: f64) -> isize {
 /// Leaps shorter than this (cells) are not worth leaving the cell walk for.
 const MIN_LEAP: f64 = 1.5;
 
-/// [`cast`] leaping through free space by the clearance map (`world::clearance`, zero exactly
-/// on occupied cells), walking cell by cell only within a few cells of an obstacle: the same
-/// ranges (any leap is conservative, so the first occupied cell on the ray is the one the
-/// plain walk finds), at a fraction of the cost. All in cell units, one division per ray.
-pub fn cast_with_clearance(
-    grid: &Grid,
-    clearance: &[f32],
+/// The clearance map as the ray walk reads it: in cells, zero exactly on occupied cells.
+pub(crate) struct Field<'a> {
+    clearance: &'a [f32],
+    width: usize,
+    height: usize,
     origin: Vector2<f64>,
-    dir: Vector2<f64>,
-    max: f64,
-) -> f64 {
-    let (width, height) = (grid.width(), grid.height());
-    if clearance.len() != width * height {
-        return cast(grid, origin, dir, max);
+    res: f64,
+    inv_res: f64,
+}
+
+impl<'a> Field<'a> {
+    /// `None` if `clearance` is not `grid`'s.
+    pub(crate) fn new(grid: &Grid, clearance: &'a [f32]) -> Option<Self> {
+        let (width, height) = (grid.width(), grid.height());
+        (clearance.len() == width * height).then(|| Field {
+            clearance,
+            width,
+            height,
+            origin: grid.origin(),
+            res: grid.resolution(),
+            inv_res: 1.0 / grid.resolution(),
+        })
     }
-    let res = grid.resolution();
-    let inv_res = 1.0 / res;
-    let q = (origin - grid.origin()) * inv_res;
-    let limit = max * inv_res;
-    // The cell's clearance in cells, or None outside the grid (which counts as occupied);
-    // a negative index wraps to a huge one, so one comparison per axis bounds it.
-    let clearance_at = |x: isize, y: isize| -> Option<f64> {
+
+    pub(crate) fn resolution(&self) -> f64 {
+        self.res
+    }
+
+    /// The cell's clearance in cells, or None outside the grid (which counts as occupied);
+    /// a negative index wraps to a huge one, so one comparison per axis bounds it.
+    #[inline]
+    fn at(&self, x: isize, y: isize) -> Option<f64> {
         let (x, y) = (x as usize, y as usize);
-        if x >= width || y >= height {
+        if x >= self.width || y >= self.height {
             return None;
         }
-        Some(f64::from(clearance[y * width + x]) * inv_res)
-    };
-    let step = (
-        if dir.x > 0.0 { 1 } else { -1 },
-        if dir.y > 0.0 { 1 } else { -1 },
-    );
-    let t_delta = (1.0 / dir.x.abs(), 1.0 / dir.y.abs());
-    let mut t = 0.0;
-    'leap: while t < limit {
-        let (px, py) = (q.x + dir.x * t, q.y + dir.y * t);
+        Some(f64::from(self.clearance[y * self.width + x]) * self.inv_res)
+    }
+}
+
+/// One ray's walk, in cell units, advanced a leap at a time so that a scan can interleave
+/// several: each leap is a chain of dependent loads, and the core overlaps independent ones.
+pub(crate) struct Ray {
+    q: (f64, f64),
+    dir: (f64, f64),
+    step: (isize, isize),
+    t_delta: (f64, f64),
+    /// How far the ray is known to be free (cells).
+    t: f64,
+}
+
+impl Ray {
+    pub(crate) fn new(field: &Field<'_>, origin: Vector2<f64>, dir: Vector2<f64>) -> Self {
+        let q = (origin - field.origin) * field.inv_res;
+        Ray {
+            q: (q.x, q.y),
+            dir: (dir.x, dir.y),
+            step: (
+                if dir.x > 0.0 { 1 } else { -1 },
+                if dir.y > 0.0 { 1 } else { -1 },
+            ),
+            t_delta: (1.0 / dir.x.abs(), 1.0 / dir.y.abs()),
+            t: 0.0,
+        }
+    }
+
+    /// One leap, or the cell walk up to the next leap. `Some(t)`: the ray entered an occupied
+    /// cell at `t` (cells); `Some(infinity)`: no hit within `limit` (cells); `None`: not
+    /// done yet.
+    #[inline]
+    pub(crate) fn advance(&mut self, f: &Field<'_>, limit: f64) -> Option<f64> {
+        if self.t >= limit {
+            return Some(f64::INFINITY);
+        }
+        let (px, py) = (
+            self.q.0 + self.dir.0 * self.t,
+            self.q.1 + self.dir.1 * self.t,
+        );
         let mut cell = (floor_cell(px), floor_cell(py));
-        let c = match clearance_at(cell.0, cell.1) {
+        let c = match f.at(cell.0, cell.1) {
             Some(c) if c > 0.0 => c,
-            _ => return t * res,
+            _ => return Some(self.t),
         };
         // From p (within half a diagonal of its cell's centre) to any point of an occupied
         // cell (within half a diagonal of that centre): a leap this long cannot enter one.
         let safe = c - std::f64::consts::SQRT_2;
         if safe > MIN_LEAP {
-            t += safe;
-            continue;
+            self.t += safe;
+            return None;
         }
         // The cell walk from p until a hit, the limit, or room to leap again.
         let boundary = |p: f64, c: isize, d: f64| {
@@ -129,36 +171,58 @@ pub fn cast_with_clearance(
             }
         };
         let mut t_max = (
-            t + boundary(px, cell.0, dir.x),
-            t + boundary(py, cell.1, dir.y),
+            self.t + boundary(px, cell.0, self.dir.0),
+            self.t + boundary(py, cell.1, self.dir.1),
         );
         loop {
             let entered = if t_max.0 < t_max.1 {
-                cell.0 += step.0;
+                cell.0 += self.step.0;
                 let e = t_max.0;
-                t_max.0 += t_delta.0;
+                t_max.0 += self.t_delta.0;
                 e
             } else {
-                cell.1 += step.1;
+                cell.1 += self.step.1;
                 let e = t_max.1;
-                t_max.1 += t_delta.1;
+                t_max.1 += self.t_delta.1;
                 e
             };
             if entered > limit {
-                return max;
+                return Some(f64::INFINITY);
             }
-            match clearance_at(cell.0, cell.1) {
+            match f.at(cell.0, cell.1) {
                 Some(c) if c > 0.0 => {
                     if c - std::f64::consts::SQRT_2 > 2.0 * MIN_LEAP {
-                        t = entered;
-                        continue 'leap;
+                        self.t = entered;
+                        return None;
                     }
                 }
-                _ => return entered * res,
+                _ => return Some(entered),
             }
         }
     }
-    max
+}
+
+/// [`cast`] leaping through free space by the clearance map (`world::clearance`, zero exactly
+/// on occupied cells), walking cell by cell only within a few cells of an obstacle: the same
+/// ranges (any leap is conservative, so the first occupied cell on the ray is the one the
+/// plain walk finds), at a fraction of the cost. All in cell units, one division per ray.
+pub fn cast_with_clearance(
+    grid: &Grid,
+    clearance: &[f32],
+    origin: Vector2<f64>,
+    dir: Vector2<f64>,
+    max: f64,
+) -> f64 {
+    let Some(field) = Field::new(grid, clearance) else {
+        return cast(grid, origin, dir, max);
+    };
+    let limit = max * field.inv_res;
+    let mut ray = Ray::new(&field, origin, dir);
+    loop {
+        if let Some(t) = ray.advance(&field, limit) {
+            return if t.is_finite() { t * field.res } else { max };
+        }
+    }
 }
 
 /// One scan: `beams` ranges, beam `i` at angle `-pi + (i + 0.5) * 2pi / beams` in the robot

@@ -14,7 +14,7 @@ use nalgebra::{Isometry2, Vector2};
 use test_support::Rng;
 
 use crate::config::LidarConfig;
-use crate::lidar::cast_with_clearance;
+use crate::lidar::{scan, summarize, Field, Ray};
 use crate::noise::gaussian;
 use crate::world::Grid;
 
@@ -26,6 +26,9 @@ const STACK_BEAMS: usize = 128;
 
 /// The first pass casts every this many beams of a sector.
 const SPARSE: usize = 4;
+
+/// Rays in flight at once.
+const LANES: usize = 4;
 
 /// The summary of one scan at `pose`: beam `i` at `-pi + (i + 0.5) * 2pi / beams` as in
 /// `lidar::scan`, sector `i * 16 / beams`, millimetres, `LIDAR_NO_RETURN` where no beam of
@@ -44,6 +47,12 @@ pub fn scan_summary(
     if n == 0 {
         return out;
     }
+    let Some(field) = Field::new(grid, clearance) else {
+        // Not this grid's clearance map: the full scan's summary.
+        return summarize(&scan(grid, clearance, pose, c, rng), c.max_range);
+    };
+    let res = field.resolution();
+    let inv_res = 1.0 / res;
     let origin = pose.translation.vector;
     let margin = 2.0 * NOISE_BOUND_SIGMAS * c.noise_std.abs();
     // Beam directions by rotating the first one: one sin/cos pair per scan instead of one
@@ -71,21 +80,39 @@ pub fn scan_summary(
             dir = Vector2::new(cs * dir.x - ss * dir.y, ss * dir.x + cs * dir.y);
         }
         // Every SPARSE-th beam first: the sector's nearest return is then roughly known, and
-        // the others stop where they could no longer beat it.
+        // the others stop where they could no longer beat it. LANES rays at a time, advanced
+        // in turn.
         let mut nearest = c.max_range;
         for pass in 0..2 {
-            for (i, b) in beams.iter_mut().enumerate() {
-                if (i % SPARSE == 0) != (pass == 0) {
-                    continue;
+            let mut todo = (0..beams.len()).filter(|i| (i % SPARSE == 0) == (pass == 0));
+            loop {
+                let mut lanes: [Option<(usize, Ray)>; LANES] = [const { None }; LANES];
+                for lane in lanes.iter_mut() {
+                    *lane = todo
+                        .next()
+                        .map(|i| (i, Ray::new(&field, origin, beams[i].1)));
                 }
-                let limit = c.max_range.min(nearest + margin);
-                let r = cast_with_clearance(grid, clearance, origin, b.1, limit);
-                b.0 = if r < limit {
-                    nearest = nearest.min(r);
-                    r
-                } else {
-                    f64::INFINITY
-                };
+                if lanes[0].is_none() {
+                    break;
+                }
+                let mut active = lanes.iter().filter(|l| l.is_some()).count();
+                while active > 0 {
+                    for lane in lanes.iter_mut() {
+                        let Some((i, ray)) = lane else { continue };
+                        let limit = c.max_range.min(nearest + margin);
+                        if let Some(t) = ray.advance(&field, limit * inv_res) {
+                            let r = t * res;
+                            beams[*i].0 = if r < limit {
+                                nearest = nearest.min(r);
+                                r
+                            } else {
+                                f64::INFINITY
+                            };
+                            *lane = None;
+                            active -= 1;
+                        }
+                    }
+                }
             }
         }
         let ranges = beams.iter().map(|b| b.0);
@@ -109,7 +136,6 @@ pub fn scan_summary(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::lidar::{scan, summarize};
 
     fn world(seed: u64) -> (Grid, Vec<f32>) {
         let g = crate::world::generate::generate(seed, &Default::default());
