@@ -23,6 +23,7 @@ pub mod model_config;
 pub mod name_map;
 pub mod quantize;
 pub mod replay;
+pub mod sim_view;
 pub mod stage_bisect;
 pub mod trace;
 pub mod trainer_checkpoint;

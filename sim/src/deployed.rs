@@ -4,10 +4,11 @@
 //! zones) -> the simulated wheels, with the controller polled at the 30 Hz physics rate and
 //! the scratch lent per frame as firmware does.
 //!
-//! The features are synthetic: no trained visual agent exists yet, so each agent step sends a
-//! seeded random P x E frame (test-support's `random_frame`, as f16) instead of a rendered
-//! view through a ViT. The loop, the link, the supervisor and the dynamics are the real ones;
-//! what the policy decides is not meaningful until a trained blob and the ViT path are in.
+//! The features come from a [`FeatureSource`]. By default they are synthetic: no trained
+//! visual agent exists yet, so each agent step sends a seeded random P x E frame
+//! (test-support's `random_frame`, as f16). host-tools' `ViewEncoder` sends the rendered
+//! egocentric view through a candle ViT instead (`policy-tools sim --encoder`). The loop, the
+//! link, the supervisor and the dynamics are the real ones either way.
 //!
 //! A lidar agent (a blob of the `lidar` projector kind) gets the real observation instead: at
 //! each agent step, the latest simulated scan reduced to the blob's beam count and sent as a
@@ -36,6 +37,11 @@ pub enum PolicyError {
         sim: usize,
         agent: usize,
     },
+    /// The feature source (the host's encoder) failed on frame `frame`.
+    Features {
+        frame: u32,
+        message: String,
+    },
 }
 
 impl fmt::Display for PolicyError {
@@ -48,6 +54,9 @@ impl fmt::Display for PolicyError {
                 "the sim's {sim} lidar beams are not a multiple of the blob's {agent} \
                  (set lidar.beams in the sim config)"
             ),
+            PolicyError::Features { frame, message } => {
+                write!(f, "features of frame {frame}: {message}")
+            }
         }
     }
 }
@@ -77,6 +86,25 @@ pub struct DeployedStep {
     pub action: usize,
 }
 
+/// What the host sends as frame `frame`'s features (P x E little-endian f16), from the
+/// plant as it is when the frame is captured: the synthetic frames, or a rendered view
+/// through a ViT (host-tools' `ViewEncoder`).
+pub trait FeatureSource {
+    fn features(&mut self, plant: &Plant<'_>, frame: u32) -> Result<Vec<u8>, String>;
+}
+
+/// [`synthetic_features`] as a source.
+pub struct Synthetic<'m, 'b> {
+    pub model: &'m Model<'b>,
+    pub seed: u64,
+}
+
+impl FeatureSource for Synthetic<'_, '_> {
+    fn features(&mut self, _: &Plant<'_>, frame: u32) -> Result<Vec<u8>, String> {
+        Ok(synthetic_features(self.model, self.seed, frame))
+    }
+}
+
 /// One episode with the policy in the loop; `seed` draws the features and the link faults.
 pub fn run_policy(
     plant: &mut Plant<'_>,
@@ -86,13 +114,15 @@ pub fn run_policy(
     faults: LinkFaults,
     seed: u64,
 ) -> Result<Ending, PolicyError> {
-    run_policy_recorded(
+    let mut source = Synthetic { model, seed };
+    drive(
         plant,
         model,
         supervisor,
         max_steps,
         faults,
         seed,
+        &mut source,
         &mut Vec::new(),
     )
 }
@@ -105,9 +135,60 @@ pub fn run_policy_recorded(
     max_steps: u32,
     faults: LinkFaults,
     seed: u64,
+    steps: &mut Vec<DeployedStep>,
+) -> Result<Ending, PolicyError> {
+    let mut source = Synthetic { model, seed };
+    drive(
+        plant,
+        model,
+        supervisor,
+        max_steps,
+        faults,
+        seed,
+        &mut source,
+        steps,
+    )
+}
+
+/// [`run_policy`] with the features from `source`; `seed` draws the link faults.
+pub fn run_policy_with(
+    plant: &mut Plant<'_>,
+    model: &Model<'_>,
+    supervisor: SupervisorConfig,
+    max_steps: u32,
+    faults: LinkFaults,
+    seed: u64,
+    source: &mut dyn FeatureSource,
+) -> Result<Ending, PolicyError> {
+    drive(
+        plant,
+        model,
+        supervisor,
+        max_steps,
+        faults,
+        seed,
+        source,
+        &mut Vec::new(),
+    )
+}
+
+/// The loop: features from `source` (a lidar blob gets the scan instead), every step the
+/// controller took appended to `steps_taken`.
+#[allow(clippy::too_many_arguments)]
+fn drive(
+    plant: &mut Plant<'_>,
+    model: &Model<'_>,
+    supervisor: SupervisorConfig,
+    max_steps: u32,
+    faults: LinkFaults,
+    seed: u64,
+    source: &mut dyn FeatureSource,
     steps_taken: &mut Vec<DeployedStep>,
 ) -> Result<Ending, PolicyError> {
     let lidar_agent = matches!(model.config().projector, Projector::Lidar { .. });
+    if lidar_agent {
+        plant.keep_ranges();
+    }
     // What was sent per frame (lidar agent): the scan and the odometry before it.
     let mut sent: Vec<(Vec<u16>, Odometry)> = Vec::new();
     let req = model.requirements();
@@ -142,6 +223,7 @@ pub fn run_policy_recorded(
                       frames_sent: &mut u32,
                       sent: &mut Vec<(Vec<u16>, Odometry)>|
      -> Result<(), PolicyError> {
+        wire.clock(plant.now().micros() / 1000);
         let o = plant.odometry();
         let odom = Odometry {
             x: o.x as f32,
@@ -181,7 +263,13 @@ pub fn run_policy_recorded(
             sent.push((mm, odom));
             *frames_sent += 1;
         } else if plant.ticks().is_multiple_of(u64::from(TICKS_PER_STEP)) {
-            let features = synthetic_features(model, seed, *frames_sent);
+            let features =
+                source
+                    .features(plant, *frames_sent)
+                    .map_err(|message| PolicyError::Features {
+                        frame: *frames_sent,
+                        message,
+                    })?;
             for p in host
                 .features(*frames_sent, &features, embed)
                 .map_err(PolicyError::Wire)?
