@@ -14,6 +14,7 @@ use policy_core::{BlobError, StepError};
 
 use crate::hil::HilError;
 use crate::model_config::SpecError;
+use crate::name_map::NameMapError;
 use crate::trace::TraceError;
 use crate::trainer_checkpoint::CheckpointError;
 
@@ -82,6 +83,8 @@ pub enum ToolError {
         #[source]
         source: Box<CheckpointError>,
     },
+    #[error("name map: {0}")]
+    NameMap(#[from] NameMapError),
     #[error("trace: {}: {source}", .path.display())]
     Trace {
         path: PathBuf,
@@ -107,6 +110,9 @@ pub enum ToolError {
     /// A precision plan that cannot be written: each entry names a tensor and why.
     #[error("precision plan refused: {}", .tensors.join("; "))]
     PlanRefused { tensors: Vec<String> },
+    /// `verify --config` describes another model than the blob.
+    #[error("config {}: describes another model than the blob; give the blob's own config.json", .path.display())]
+    ConfigNotOfBlob { path: PathBuf },
     /// Folding produced a tensor the blob layout of the config has no place for.
     #[error("blob: folded tensor {tensor} is not in the blob layout")]
     NotInBlobLayout { tensor: TensorId },
@@ -392,7 +398,10 @@ mod tests {
             panic!("{err:?}");
         };
         assert!(list.contains(&Mismatch::Unexpected {
-            name: "projector.extra".into()
+            name: "projector.extra".into(),
+            shape: vec![1],
+            trainer_name: None,
+            closest: Some(("projector.fc.bias".into(), vec![8])),
         }));
         assert!(list.contains(&Mismatch::Missing {
             name: "projector.reduce.weight".into(),

@@ -8,7 +8,7 @@ the start), the polar goal from the start pose, and the expert's action when ask
 encoder inputs and the reset rule come from `episode.py` (weights/README.md section 3, the
 same rules as `policy-core::episode`). Build the binding with
 
-    cd sim-py && /work/wt/venv/bin/maturin develop --release
+    cd sim-py && maturin develop --release
 """
 
 from __future__ import annotations

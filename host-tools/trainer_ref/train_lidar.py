@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Train the privileged lidar agent in navsim: imitation of the sim's expert with DAgger.
 
-    cd sim-py && /work/wt/venv/bin/maturin develop --release   # the binding, once
-    /work/wt/venv/bin/python host-tools/trainer_ref/train_lidar.py --out weights/lidar_agent
+    cd sim-py && maturin develop --release   # the binding, once
+    python host-tools/trainer_ref/train_lidar.py --out weights/lidar_agent
 
 Each iteration runs a batch of episodes on training maps in lock-step; the executed action is
 the expert's with probability beta (decaying to 0 over the first part of the run) and the

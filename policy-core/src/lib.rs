@@ -41,19 +41,23 @@ pub mod error;
 mod kernels;
 pub mod maps;
 mod math;
+mod probe;
 mod projector;
 pub mod sizing;
 mod step;
+mod two_core;
 
 #[cfg(feature = "std")]
 pub use aligned_buf::AlignedBuf;
 pub use blob::Model;
 pub use config::{Activation, AttentionScore, Config, Conv1d, ConvStack, Projector};
-pub use episode::{Episode, Odometry, PolarGoal};
+pub use episode::{Episode, Odometry, PolarGoal, Pose};
 pub use error::{BlobError, ConfigError, StepError};
 pub use kernels::{backend, Backend};
+pub use probe::EncoderInputs;
 pub use sizing::Requirements;
 pub use step::{Features, Frame, Projected, StepOutput};
+pub use two_core::HiddenProducts;
 
 /// What a benchmark measures a step against: reading the weights once is the physical floor
 /// of a step (`policy-tools bench` on the host; on a controller, the flash's read rate).

@@ -9,6 +9,7 @@
 pub mod agent;
 pub mod agent_scan;
 pub mod config;
+pub mod cost;
 pub mod deployed;
 pub mod episode;
 pub mod host_link;
@@ -21,4 +22,6 @@ pub mod reference;
 pub mod render;
 pub mod robot;
 pub mod run;
+pub mod sector_scan;
+pub mod view;
 pub mod world;

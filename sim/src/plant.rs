@@ -12,6 +12,7 @@ use crate::config::{SimConfig, PHYSICS_HZ};
 use crate::episode::{EpisodeSpec, World};
 use crate::lidar;
 use crate::robot::{OdometryReading, Robot};
+use crate::sector_scan;
 
 /// One physics tick as it happened.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -33,16 +34,22 @@ pub struct Plant<'a> {
     pub robot: Robot,
     config: SimConfig,
     rng: Rng,
+    /// The lidar's range noise on its own stream: how many draws a scan makes depends on the
+    /// geometry, and must not shift the odometry's noise.
+    lidar_rng: Rng,
     tick: u64,
     pub trace: Vec<TickRecord>,
     /// The latest scan and the tick it was taken at.
     last_scan: Option<(u64, LidarSummary)>,
-    /// The latest scan's ranges (m), for a lidar agent's observation.
+    /// The latest scan's ranges (m), for a lidar agent's observation, kept only when
+    /// `keep_ranges` is set (the supervisor alone needs only the sector summary).
     last_ranges: Vec<f64>,
+    keep_ranges: bool,
 }
 
 impl<'a> Plant<'a> {
-    pub fn new(world: &'a World, spec: &'a EpisodeSpec, config: &SimConfig, rng: Rng) -> Self {
+    pub fn new(world: &'a World, spec: &'a EpisodeSpec, config: &SimConfig, mut rng: Rng) -> Self {
+        let lidar_rng = Rng::new(rng.next_u64());
         Plant {
             world,
             spec,
@@ -54,11 +61,17 @@ impl<'a> Plant<'a> {
             ),
             config: *config,
             rng,
+            lidar_rng,
             tick: 0,
             trace: Vec::new(),
             last_scan: None,
             last_ranges: Vec::new(),
+            keep_ranges: false,
         }
+    }
+
+    pub fn config(&self) -> &SimConfig {
+        &self.config
     }
 
     pub fn ticks(&self) -> u64 {
@@ -94,21 +107,38 @@ impl<'a> Plant<'a> {
         (s, true)
     }
 
-    /// A lidar scan at the true pose now, summarised for the supervisor.
+    /// A lidar scan at the true pose now, summarised for the supervisor (cast sector by
+    /// sector: the loop needs only the summary).
     pub fn scan(&mut self) -> LidarSummary {
-        let ranges = lidar::scan(
+        if self.keep_ranges {
+            let ranges = lidar::scan(
+                &self.world.grid,
+                &self.world.clearance,
+                &self.robot.pose,
+                &self.config.lidar,
+                &mut self.lidar_rng,
+            );
+            let summary = lidar::summarize(&ranges, self.config.lidar.max_range);
+            self.last_ranges = ranges;
+            return summary;
+        }
+        sector_scan::scan_summary(
             &self.world.grid,
             &self.world.clearance,
             &self.robot.pose,
             &self.config.lidar,
-            &mut self.rng,
-        );
-        let summary = lidar::summarize(&ranges, self.config.lidar.max_range);
-        self.last_ranges = ranges;
-        summary
+            &mut self.lidar_rng,
+        )
     }
 
-    /// The ranges (m) of the latest scan, beam order of `lidar::scan` (empty before one).
+    /// Keep every scan's full ranges from now on (a lidar agent observes them): each scan is
+    /// then cast beam by beam and the supervisor's summary made from those same ranges.
+    pub fn keep_ranges(&mut self) {
+        self.keep_ranges = true;
+    }
+
+    /// The ranges (m) of the latest scan, beam order of `lidar::scan` (empty before one, or
+    /// without [`Plant::keep_ranges`]).
     pub fn last_ranges(&self) -> &[f64] {
         &self.last_ranges
     }

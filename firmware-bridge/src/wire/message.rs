@@ -51,7 +51,9 @@ pub struct BottleneckFrame<'a> {
     pub data: &'a [u8],
 }
 
-/// Odometry relative to the episode start, as `policy_core::Odometry`.
+/// Odometry, as `policy_core::Odometry`: relative to the episode start in an episode a
+/// [`Goal`] started (schemas up to 3 had only that), absolute in the robot's odometry frame in
+/// one an [`AnchoredGoal`] started.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Odometry {
     pub x: f32,
@@ -85,6 +87,35 @@ impl From<[f32; 5]> for Odometry {
 pub struct Goal {
     pub r: f32,
     pub phi: f32,
+}
+
+/// A new episode's static goal, polar, relative to `start`, a pose in the robot's odometry
+/// frame (typically the latest odometry sent): the episode's [`Odometry`] is then absolute in
+/// that frame, and the controller re-anchors it at `start` itself (`Episode::start_at`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct AnchoredGoal {
+    pub r: f32,
+    pub phi: f32,
+    pub start_x: f32,
+    pub start_y: f32,
+    pub start_theta: f32,
+}
+
+impl AnchoredGoal {
+    pub fn goal(&self) -> policy_core::PolarGoal {
+        policy_core::PolarGoal {
+            r: self.r,
+            phi: self.phi,
+        }
+    }
+
+    pub fn start(&self) -> policy_core::Pose {
+        policy_core::Pose {
+            x: self.start_x,
+            y: self.start_y,
+            theta: self.start_theta,
+        }
+    }
 }
 
 /// Range in a [`LidarSummary`] sector that means "no return within range".
@@ -142,6 +173,8 @@ pub enum Downlink<'a> {
     /// Last, so the older variants keep their tags.
     #[serde(borrow)]
     Scan(Scan<'a>),
+    /// Appended after `Scan` (schema 4), so every older message keeps its variant index and bytes.
+    AnchoredGoal(AnchoredGoal),
 }
 
 /// The velocity the wheels were given, after the supervisor.
@@ -251,10 +284,19 @@ pub fn blob_error_code(e: &BlobError) -> (u8, u32) {
         BlobError::NonZeroReserved { offset } => (19, n(offset)),
         BlobError::NonFinite { index, .. } => (20, n(index)),
         BlobError::NonFiniteScale { tensor, .. } => (21, u32::from(tensor.0)),
+        BlobError::NonZeroPadding { offset, .. } => (22, n(offset)),
+        BlobError::NonZeroScalePadding { offset, .. } => (23, n(offset)),
+        BlobError::Gap { offset, .. } => (24, n(offset)),
+        BlobError::OutOfOrder { tensor, .. } => (25, u32::from(tensor.0)),
+        BlobError::NonCanonicalSize { expected, .. } => (26, n(expected)),
     }
 }
 
-/// The `BlobError` variant a [`FaultCode::ModelInvalid`] code stands for.
+/// The first [`FaultCode::ModelInvalid`] code of a refused blob signature (feature
+/// `signed-blobs`, `signed_blob::signature_error_code`); the codes below it are `BlobError`s.
+pub const SIGNATURE_REFUSED: u8 = 64;
+
+/// The `BlobError` (or signature refusal) a [`FaultCode::ModelInvalid`] code stands for.
 pub fn blob_error_name(code: u8) -> &'static str {
     match code {
         1 => "TooShort",
@@ -278,6 +320,14 @@ pub fn blob_error_name(code: u8) -> &'static str {
         19 => "NonZeroReserved",
         20 => "NonFinite",
         21 => "NonFiniteScale",
+        22 => "NonZeroPadding",
+        23 => "NonZeroScalePadding",
+        24 => "Gap",
+        25 => "OutOfOrder",
+        26 => "NonCanonicalSize",
+        64 => "SignatureWrongLength",
+        65 => "SignatureBadPublicKey",
+        66 => "SignatureInvalid",
         _ => "unknown",
     }
 }
@@ -449,6 +499,19 @@ impl<'a> Downlink<'a> {
                 finite("goal", &[g.r, g.phi])?;
                 if g.r < 0.0 {
                     return Err(WireError::BadField { field: "goal.r" });
+                }
+                Ok(())
+            }
+            Downlink::AnchoredGoal(g) => {
+                finite("anchored_goal", &[g.r, g.phi])?;
+                finite(
+                    "anchored_goal.start",
+                    &[g.start_x, g.start_y, g.start_theta],
+                )?;
+                if g.r < 0.0 {
+                    return Err(WireError::BadField {
+                        field: "anchored_goal.r",
+                    });
                 }
                 Ok(())
             }
