@@ -148,7 +148,11 @@ impl Worlds {
             agent: sim::run::AgentKind::Policy,
             episodes,
             seed,
-            link_faults: sim::host_link::LinkFaults { drop, corrupt },
+            link_faults: sim::host_link::LinkFaults {
+                drop,
+                corrupt,
+                ..Default::default()
+            },
         };
         let v_max = rc.supervisor.limits.v_max;
         let mut png_error = None;
