@@ -3,5 +3,6 @@
 # CI has no torch.
 set -e
 cd "$(dirname "$0")/.."
-PY=${PY:-/work/wt/venv/bin/python}
+# The venv of scripts/setup_venv.sh (NAVPOLICY_VENV, default .venv at the repository root).
+PY=${PY:-${NAVPOLICY_VENV:-$(cd .. && pwd)/.venv}/bin/python}
 PYTHONPATH=. exec "$PY" -m unittest discover -s tests -v
