@@ -114,15 +114,13 @@ pub fn run_policy(
     faults: LinkFaults,
     seed: u64,
 ) -> Result<Ending, PolicyError> {
-    let mut source = Synthetic { model, seed };
-    drive(
+    run_policy_recorded(
         plant,
         model,
         supervisor,
         max_steps,
         faults,
         seed,
-        &mut source,
         &mut Vec::new(),
     )
 }
