@@ -81,5 +81,14 @@ fn long_run() {
         r.elapsed.as_secs_f64(),
         r.per_second()
     );
-    assert_eq!(r.panics, 0, "first: {:?}", r.first_panic);
+    if let Some(input) = &r.first_panic {
+        // The input itself, to reproduce the panic with.
+        let path = std::env::temp_dir().join(format!("navpolicy-fuzz-{name}-seed{seed}.bin"));
+        let _ = std::fs::write(&path, input);
+        panic!(
+            "{} panics; the first input is in {}",
+            r.panics,
+            path.display()
+        );
+    }
 }

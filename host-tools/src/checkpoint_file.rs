@@ -110,14 +110,13 @@ fn read_pickle(path: &Path) -> Result<(Container, Tensors), ToolError> {
         let e = std::io::ErrorKind::IsADirectory.into();
         return Err(ToolError::input("checkpoint", path, e));
     }
-    let top =
-        candle_core::pickle::read_all_with_key(path, None).map_err(CheckpointError::Pickle)?;
+    let top = read_pickle_key(path, None).map_err(CheckpointError::Pickle)?;
     if !top.is_empty() {
         return Ok((Container::Pickle { key: None }, top));
     }
     for key in STATE_DICT_KEYS {
         // An absent key is an error from candle; the next key may be there.
-        if let Ok(t) = candle_core::pickle::read_all_with_key(path, Some(key)) {
+        if let Ok(t) = read_pickle_key(path, Some(key)) {
             if !t.is_empty() {
                 let key = Some(key.to_string());
                 return Ok((Container::Pickle { key }, t));
@@ -125,6 +124,25 @@ fn read_pickle(path: &Path) -> Result<(Container, Tensors), ToolError> {
         }
     }
     Err(CheckpointError::NoStateDict.into())
+}
+
+/// candle's pickle reader on one key. It indexes the pickle's tuples without checking their
+/// length (`rebuild_args`), so a malformed file can make it panic; the fuzz target found one
+/// within seconds. A malformed file is an error like any other here: the panic is caught and
+/// reported with candle's message.
+fn read_pickle_key(path: &Path, key: Option<&str>) -> candle_core::Result<Tensors> {
+    std::panic::catch_unwind(|| candle_core::pickle::read_all_with_key(path, key)).unwrap_or_else(
+        |panic| {
+            let why = panic
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| panic.downcast_ref::<&str>().copied())
+                .unwrap_or("no message");
+            Err(candle_core::Error::Msg(format!(
+                "malformed pickle (candle's reader gave up: {why})"
+            )))
+        },
+    )
 }
 
 /// Removes each wrapper prefix that every name carries, repeatedly (DDP around a PPO agent is
@@ -174,5 +192,35 @@ mod tests {
         let (s, out) = strip_wrappers(names(&["module.a", "b"]));
         assert!(s.is_empty());
         assert_eq!(out[0].0, "module.a");
+    }
+
+    /// A PyTorch zip whose `data.pkl` is `pickle`.
+    fn torch_zip(pickle: &[u8]) -> Vec<u8> {
+        use std::io::Write;
+        let mut zip = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+        let stored = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Stored);
+        zip.start_file("archive/data.pkl", stored).unwrap();
+        zip.write_all(pickle).unwrap();
+        zip.finish().unwrap().into_inner()
+    }
+
+    /// `{"w": torch._utils._rebuild_tensor_v2(0, 0, 0)}`: three arguments where PyTorch writes
+    /// six. candle's reader indexes the fourth without a check and panics; this is the
+    /// checkpoint fuzz target's finding, which must be an error that names the file.
+    #[test]
+    fn a_short_tensor_rebuild_is_an_error_not_a_panic() {
+        let mut p = b"\x80\x02}X\x01\x00\x00\x00w".to_vec();
+        p.extend_from_slice(b"ctorch._utils\n_rebuild_tensor_v2\n");
+        p.extend_from_slice(b"K\x00K\x00K\x00\x87Rs.");
+        let path = std::env::temp_dir().join(format!("short-rebuild-{}.pt", std::process::id()));
+        std::fs::write(&path, torch_zip(&p)).unwrap();
+        let got = crate::trainer_checkpoint::Checkpoint::load(&path);
+        let _ = std::fs::remove_file(&path);
+        let e = got
+            .expect_err("a malformed pickle must be refused")
+            .to_string();
+        assert!(e.contains("malformed pickle"), "{e}");
+        assert!(e.contains("short-rebuild"), "the error names the file: {e}");
     }
 }
