@@ -12,14 +12,12 @@ use serde::Serialize;
 use sim::agent::{ActionTable, Agent, Expert, Observation};
 use sim::config::SimConfig;
 use sim::episode::{sample, EpisodeSpec, World};
-use sim::lidar;
 use sim::metrics::{EpisodeResult, MinTime};
 use sim::noise::substream;
 use sim::plant::Plant;
 use sim::reference::{Ending, SupervisedLoop};
 use sim::run::episode_result;
 use sim::world::DistanceField;
-use test_support::Rng;
 
 use crate::scan::policy_scan;
 
@@ -144,7 +142,6 @@ struct Slot<'w> {
     world: &'w World,
     plant: Plant<'w>,
     lp: SupervisedLoop,
-    scan_rng: Rng,
     goal: [f32; 2],
     geodesic: f64,
     out: Outcome,
@@ -206,7 +203,10 @@ pub fn run_batch<D: Decide>(
         .iter()
         .zip(episodes)
         .map(|((world, spec), e)| {
-            let plant = Plant::new(world, spec, sim, substream(e.seed, 3 * e.index + 1));
+            let mut plant = Plant::new(world, spec, sim, substream(e.seed, 3 * e.index + 1));
+            // The policy sees the plant's latest 10 Hz scan, as on the deployed path
+            // (`sim::deployed`): the same ranges the supervisor's summary is made from.
+            plant.keep_ranges();
             let d = spec.goal - spec.start.translation.vector;
             let goal = [
                 d.norm() as f32,
@@ -218,8 +218,6 @@ pub fn run_batch<D: Decide>(
                 geodesic: geodesic_near(&spec.field, spec.start.translation.vector),
                 plant,
                 lp: SupervisedLoop::new(&table, supervisor, sim.episode.max_steps),
-                // A stream of its own, so the policy's scan leaves the plant's noise as it is.
-                scan_rng: substream(e.seed, 3 * e.index + 2),
                 goal,
                 out: Outcome {
                     result: None,
@@ -262,14 +260,7 @@ pub fn run_batch<D: Decide>(
                 continue;
             };
             let pose = s.plant.robot.pose;
-            let full = lidar::scan(
-                &s.world.grid,
-                &s.world.clearance,
-                &pose,
-                &sim.lidar,
-                &mut s.scan_rng,
-            );
-            ranges.extend(policy_scan(&full, beams).unwrap_or_default());
+            ranges.extend(policy_scan(s.plant.last_ranges(), beams).unwrap_or_default());
             let o = s.plant.odometry();
             odometry.extend([o.x, o.y, o.theta, o.v, o.w].map(|v| v as f32));
             goal.extend(s.goal);

@@ -1,12 +1,42 @@
-//! The binding's episodes are sim::run's: the expert driven through `run_batch` (in one
-//! lock-step batch) gives the very results `policy-tools sim --agent expert` reports.
+//! The binding's episodes are sim's: the expert driven through `run_batch` (in one lock-step
+//! batch) gives the very results of sim's own episode loop (`run_reference`, what
+//! `policy-tools sim --agent expert` runs), on the same substreams, with the plant keeping its
+//! full scans as the deployed lidar agent's plant does (`sim::deployed`).
 
 use navsim::batch::{run_batch, Decide, EpisodeRef, StepBatch};
+use sim::agent::{ActionTable, Expert};
 use sim::config::SimConfig;
-use sim::episode::World;
-use sim::host_link::LinkFaults;
-use sim::run::{run, AgentKind, RunConfig};
+use sim::episode::{sample, World};
+use sim::metrics::{EpisodeResult, MinTime};
+use sim::noise::substream;
+use sim::plant::Plant;
+use sim::reference::run_reference;
+use sim::run::episode_result;
 use sim::world::generate::{generate, GeneratorConfig};
+
+/// `sim::run`'s expert loop over `episodes`, the plant keeping its ranges.
+fn reference(worlds: &[World], sim: &SimConfig, seed: u64, episodes: usize) -> Vec<EpisodeResult> {
+    let table = ActionTable::paper();
+    let supervisor = sim.supervisor();
+    let min_time = MinTime::new(&sim.motion, &supervisor.limits, 120.0);
+    (0..episodes)
+        .map(|i| {
+            let world = &worlds[i % worlds.len()];
+            let spec = sample(world, &sim.episode, &mut substream(seed, 3 * i as u64)).unwrap();
+            let mut plant = Plant::new(world, &spec, sim, substream(seed, 3 * i as u64 + 1));
+            plant.keep_ranges();
+            let mut expert = Expert::new(table.clone(), sim.episode.success_radius).unwrap();
+            let ending = run_reference(
+                &mut plant,
+                &mut expert,
+                &table,
+                supervisor,
+                sim.episode.max_steps,
+            );
+            episode_result(i, world, &spec, &plant, &ending, sim, &min_time)
+        })
+        .collect()
+}
 
 struct FollowExpert {
     calls: usize,
@@ -37,15 +67,7 @@ fn expert_through_the_batch_equals_sim_run() {
             )
         })
         .collect();
-    let rc = RunConfig {
-        sim,
-        supervisor: sim.supervisor(),
-        agent: AgentKind::Expert,
-        episodes: 6,
-        seed,
-        link_faults: LinkFaults::default(),
-    };
-    let reference = run(&worlds, &rc, None, |_| {}).unwrap();
+    let reference = reference(&worlds, &sim, seed, 6);
     let episodes: Vec<EpisodeRef> = (0..6)
         .map(|i| EpisodeRef {
             world: i % 3,
@@ -55,12 +77,12 @@ fn expert_through_the_batch_equals_sim_run() {
         .collect();
     let mut d = FollowExpert { calls: 0 };
     let out = run_batch(&worlds, &sim, &episodes, 72, true, &mut d).unwrap();
-    for (o, r) in out.iter().zip(&reference.episodes) {
+    for (o, r) in out.iter().zip(&reference) {
         assert_eq!(o.result.as_ref(), Some(r));
         assert_eq!(o.actions, o.expert);
         assert_eq!(o.rewards.len(), r.steps as usize);
     }
-    let longest = reference.episodes.iter().map(|r| r.steps).max().unwrap();
+    let longest = reference.iter().map(|r| r.steps).max().unwrap();
     assert_eq!(d.calls, longest as usize);
     // The progress reward sums to about 2.5 x the geodesic of a successful episode.
     let o = &out[0];
