@@ -4,19 +4,18 @@
 //! builds them). Without them a test is skipped with a loud message, except under CI=true,
 //! where it fails: CI must run them.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use common::root;
 use serde_json::Value;
 
 const BOARDS: [(&str, &str); 2] = [
     ("mps2-an500", "thumbv7em-none-eabihf"),
     ("mps3-an547", "thumbv8m.main-none-eabihf"),
 ];
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
 
 fn firmware(triple: &str) -> PathBuf {
     root()
@@ -25,37 +24,18 @@ fn firmware(triple: &str) -> PathBuf {
         .join("release/navpolicy-firmware")
 }
 
-/// Whether QEMU and the firmware are here; if not, skips loudly, or fails under CI.
+/// Whether QEMU and the firmware for both boards are here (`common::ready`).
 fn ready(test: &str) -> bool {
-    let qemu = Command::new("qemu-system-arm")
-        .arg("--version")
-        .output()
-        .is_ok_and(|o| o.status.success());
-    let missing: Vec<String> = BOARDS
-        .iter()
-        .map(|(_, t)| firmware(t))
-        .filter(|p| !p.is_file())
-        .map(|p| p.display().to_string())
-        .chain((!qemu).then(|| "qemu-system-arm".to_string()))
-        .collect();
-    if missing.is_empty() {
-        return true;
-    }
-    let msg = format!(
-        "{test}: missing {} (run scripts/test.sh, which installs QEMU and builds the firmware)",
-        missing.join(", ")
-    );
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("{msg}");
-    }
-    eprintln!("\n!!!!!!!! SKIPPED: {msg} !!!!!!!!\n");
-    false
+    let images: Vec<PathBuf> = BOARDS.iter().map(|(_, t)| firmware(t)).collect();
+    common::ready(
+        test,
+        &images,
+        "run scripts/test.sh, which installs QEMU and builds the firmware",
+    )
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("policy-tools-hil-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    common::tmp("policy-tools-hil", name)
 }
 
 /// The demo blob, quantised as `scripts/test.sh` does for the firmware's flash.

@@ -7,10 +7,13 @@
 //! Without QEMU or the signed firmware a test is skipped with a loud message, except under
 //! CI=true, where it fails.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use common::root;
 use firmware_bridge::host::UplinkReader;
 use firmware_bridge::wire::{blob_error_name, FaultCode, Uplink, SIGNATURE_REFUSED};
 use host_tools::cmd::sign::{read_secret_key, sign_blob};
@@ -22,10 +25,6 @@ use serde_json::Value;
 const BOARD: Board = Board::Mps2An500;
 /// What the firmware's `signature::EXIT_REFUSED` makes QEMU exit with.
 const EXIT_REFUSED: i32 = 3;
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
 
 fn firmware() -> PathBuf {
     root()
@@ -44,39 +43,21 @@ fn signed_dir() -> PathBuf {
 }
 
 fn ready(test: &str) -> bool {
-    let qemu = Command::new("qemu-system-arm")
-        .arg("--version")
-        .output()
-        .is_ok_and(|o| o.status.success());
-    let missing: Vec<String> = [
+    let needed = [
         firmware(),
         demo_blob(),
         signed_dir().join("demo.blob.sig"),
         signed_dir().join("test.key"),
-    ]
-    .into_iter()
-    .filter(|p| !p.is_file())
-    .map(|p| p.display().to_string())
-    .chain((!qemu).then(|| "qemu-system-arm".to_string()))
-    .collect();
-    if missing.is_empty() {
-        return true;
-    }
-    let msg = format!(
-        "{test}: missing {} (run scripts/test.sh, which builds the signed firmware)",
-        missing.join(", ")
-    );
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("{msg}");
-    }
-    eprintln!("\n!!!!!!!! SKIPPED: {msg} !!!!!!!!\n");
-    false
+    ];
+    common::ready(
+        test,
+        &needed,
+        "run scripts/test.sh, which builds the signed firmware",
+    )
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("policy-tools-hil-signed-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    common::tmp("policy-tools-hil-signed", name)
 }
 
 /// One emulator at a time (see hil.rs: two starve each other on a 2-core machine).
