@@ -8,7 +8,7 @@ use std::process::Command;
 
 use half::f16;
 use host_tools::sim_view::{view_of, ViewEncoder};
-use policy_core::{Activation, AlignedBuf, Config, Model, Projector};
+use policy_core::{AlignedBuf, Model, Projector};
 use safetensors::SafeTensors;
 use sim::config::{EpisodeConfig, SimConfig};
 use sim::deployed::FeatureSource;
@@ -42,30 +42,15 @@ fn encoder() -> ViewEncoder {
 /// A CAP K=2 blob for the fixture ViT's frames: 56 x 84 input, 14-pixel patches, no
 /// registers -> 4 x 6 = 24 tokens of 32.
 fn blob() -> AlignedBuf {
-    let config = Config {
-        projector: Projector::CrossAttention {
+    let config = test_support::small_agent(
+        Projector::CrossAttention {
             queries: 2,
             heads: 2,
         },
-        tokens: 24,
-        embed_dim: 32,
-        visual_dim: 32,
-        odom_dim: 8,
-        num_actions: 28,
-        action_embed_dim: 8,
-        goal_dim: 8,
-        hidden_size: 32,
-        num_layers: 2,
-        activation: Activation::Relu,
-        has_value_head: true,
-        reset_radius: 2.0,
-    };
-    let init = Init {
-        f16_gain: 2.0,
-        f32_bound: Some(0.5),
-        stop_bias: -20.0,
-    };
-    AlignedBuf::from_bytes(&test_support::random_blob(&config, 11, &init))
+        24,
+        32,
+    );
+    AlignedBuf::from_bytes(&test_support::random_blob(&config, 11, &Init::DRIVING))
 }
 
 fn sim_config() -> SimConfig {

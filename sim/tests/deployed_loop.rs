@@ -3,7 +3,7 @@
 //! limits hold at every physics tick, the policy really steps, and link faults only cost
 //! frames.
 
-use policy_core::{Activation, AlignedBuf, Config, Model, Projector};
+use policy_core::{AlignedBuf, Model, Projector};
 use sim::config::{SimConfig, DT};
 use sim::episode::World;
 use sim::host_link::LinkFaults;
@@ -12,31 +12,15 @@ use sim::world::generate::{generate, GeneratorConfig};
 use test_support::Init;
 
 fn small_model() -> AlignedBuf {
-    let config = Config {
-        projector: Projector::CrossAttention {
+    let config = test_support::small_agent(
+        Projector::CrossAttention {
             queries: 2,
             heads: 2,
         },
-        tokens: 16,
-        embed_dim: 32,
-        visual_dim: 32,
-        odom_dim: 8,
-        num_actions: 28,
-        action_embed_dim: 8,
-        goal_dim: 8,
-        hidden_size: 32,
-        num_layers: 2,
-        activation: Activation::Relu,
-        has_value_head: true,
-        reset_radius: 2.0,
-    };
-    let init = Init {
-        f16_gain: 2.0,
-        f32_bound: Some(0.5),
-        // A random policy that rarely stops, so episodes run long enough to drive.
-        stop_bias: -20.0,
-    };
-    AlignedBuf::from_bytes(&test_support::random_blob(&config, 7, &init))
+        16,
+        32,
+    );
+    AlignedBuf::from_bytes(&test_support::random_blob(&config, 7, &Init::DRIVING))
 }
 
 fn check_limits(faults: LinkFaults) -> (u32, usize) {

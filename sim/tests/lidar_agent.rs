@@ -3,10 +3,7 @@
 //! took equals policy-core stepped directly on the same scan and odometry. Runs repeat
 //! exactly.
 
-use policy_core::{
-    Activation, AlignedBuf, Config, Conv1d, ConvStack, Episode, Features, Model, PolarGoal,
-    Projector,
-};
+use policy_core::{AlignedBuf, Conv1d, ConvStack, Episode, Features, Model, PolarGoal, Projector};
 use sim::config::SimConfig;
 use sim::deployed::{run_policy_recorded, DeployedStep};
 use sim::episode::{sample, World};
@@ -25,29 +22,9 @@ fn lidar_blob() -> AlignedBuf {
         kernel,
         stride,
     };
-    let config = Config {
-        projector: Projector::Lidar {
-            convs: ConvStack::new(&[conv(4, 5, 2), conv(8, 5, 2), conv(8, 3, 2)]).unwrap(),
-        },
-        tokens: BEAMS,
-        embed_dim: 1,
-        visual_dim: 32,
-        odom_dim: 8,
-        num_actions: 28,
-        action_embed_dim: 8,
-        goal_dim: 8,
-        hidden_size: 32,
-        num_layers: 2,
-        activation: Activation::Relu,
-        has_value_head: true,
-        reset_radius: 2.0,
-    };
-    let init = Init {
-        f16_gain: 2.0,
-        f32_bound: Some(0.5),
-        stop_bias: -20.0,
-    };
-    AlignedBuf::from_bytes(&test_support::random_blob(&config, 11, &init))
+    let convs = ConvStack::new(&[conv(4, 5, 2), conv(8, 5, 2), conv(8, 3, 2)]).unwrap();
+    let config = test_support::small_agent(Projector::Lidar { convs }, BEAMS, 1);
+    AlignedBuf::from_bytes(&test_support::random_blob(&config, 11, &Init::DRIVING))
 }
 
 fn episode(

@@ -11,5 +11,5 @@ mod model;
 mod rng;
 
 pub use fault_injector::{FaultInjector, FaultRates, Injected};
-pub use model::{random_blob, random_frame, Init, PAPER_ACTIONS, STOP_ACTION};
+pub use model::{random_blob, random_frame, small_agent, Init, PAPER_ACTIONS, STOP_ACTION};
 pub use rng::Rng;

@@ -3,7 +3,7 @@
 
 use half::f16;
 use policy_core::blob::{expected_tensors, Dtype, TensorData, TensorId};
-use policy_core::Config;
+use policy_core::{Activation, Config, Projector};
 
 use crate::Rng;
 
@@ -45,6 +45,14 @@ impl Init {
         stop_bias: 0.0,
     };
 
+    /// A random policy that drives: larger weights than a trainer's, so its actions vary,
+    /// and it rarely stops, so episodes run long enough to move.
+    pub const DRIVING: Init = Init {
+        f16_gain: 2.0,
+        f32_bound: Some(0.5),
+        stop_bias: -20.0,
+    };
+
     fn bound(&self, dtype: Dtype, fan_in: usize) -> f32 {
         let fan_in_bound = 1.0 / (fan_in.max(1) as f32).sqrt();
         match (dtype, self.f32_bound) {
@@ -53,6 +61,26 @@ impl Init {
             // (No tensor's default dtype is int8.)
             (Dtype::F16 | Dtype::I8, _) => self.f16_gain * fan_in_bound,
         }
+    }
+}
+
+/// The small agent the closed-loop tests drive with: `projector` over `tokens` x `embed_dim`
+/// features, visual width 32, H = 32, 2 layers, the paper's 28 actions, a value head.
+pub fn small_agent(projector: Projector, tokens: usize, embed_dim: usize) -> Config {
+    Config {
+        projector,
+        tokens,
+        embed_dim,
+        visual_dim: 32,
+        odom_dim: 8,
+        num_actions: 28,
+        action_embed_dim: 8,
+        goal_dim: 8,
+        hidden_size: 32,
+        num_layers: 2,
+        activation: Activation::Relu,
+        has_value_head: true,
+        reset_radius: 2.0,
     }
 }
 
