@@ -9,12 +9,11 @@
 use core::arch::x86_64::*;
 
 use super::int8_portable::{self, finish};
+use super::int8_rows::{self, Rows, STREAMS};
 use super::x86::hsum;
 
 /// Columns per iteration: four groups of eight, two accumulators per row.
 const BLOCK: usize = 32;
-/// Row blocks streamed at once.
-const STREAMS: usize = 4;
 /// Prefetch distance in bytes ahead of each row stream.
 const PREFETCH: usize = 512;
 
@@ -91,21 +90,10 @@ pub(super) unsafe fn gemv_i8(
     bias: &[f32],
     y: &mut [f32],
 ) {
-    let rows = rows.min(y.len());
-    let fits = rows.checked_mul(cols).is_some_and(|n| n <= q.len()) && x.len() >= cols;
-    if cols == 0 || !fits {
-        return int8_portable::gemv_i8(q, scales, rows, cols, x, bias, y);
-    }
-    let main = cols / BLOCK * BLOCK;
-    let blk = rows / STREAMS;
-    // SAFETY (both loops): every listed row is below `rows`, inside `q` and `y` (checked
-    // above), and `x` has `cols` values.
-    for r in 0..blk {
-        unsafe { rows_at_once::<STREAMS>(q, scales, cols, main, r, blk, x, bias, y) };
-    }
-    for r in blk * STREAMS..rows {
-        unsafe { rows_at_once::<1>(q, scales, cols, main, r, 1, x, bias, y) };
-    }
+    let (streams, single): (Rows, Rows) = (rows_at_once::<STREAMS>, rows_at_once::<1>);
+    // SAFETY: the features are there (our contract); `int8_rows::gemv` checks the shapes
+    // that `rows_at_once` relies on.
+    unsafe { int8_rows::gemv(q, scales, rows, cols, x, bias, y, BLOCK, streams, single) }
 }
 
 /// One row against `V` vectors: each group of weights is widened once and used `V` times.

@@ -17,6 +17,8 @@ mod gemv_x86;
 pub(crate) mod int8_avx512;
 pub(crate) mod int8_portable;
 #[cfg(target_arch = "x86_64")]
+mod int8_rows;
+#[cfg(target_arch = "x86_64")]
 pub(crate) mod int8_x86;
 #[cfg(target_arch = "x86_64")]
 mod pool_x86;
