@@ -155,17 +155,23 @@ def main(argv=None) -> int:
                     help="a: (a), the agreement, the fixture and the expert; deployed: (b), (c)")
     ap.add_argument("--table", action="store_true", help="print the table from --out")
     ap.add_argument("--agreement", default="n/a")
+    ap.add_argument("--sim-config", help="navsim SimConfig JSON (default: the paper's "
+                    "ground-truth positioning, lidar_sim.PAPER_SIM; '{}' is navsim's default "
+                    "drifting wheel odometry)")
     args = ap.parse_args(argv)
     if args.table:
         print(table(args.out, args.agreement))
         return 0
 
     import navsim
-    from lidar_sim import run_episodes, run_expert
+    from lidar_sim import PAPER_SIM, run_episodes, run_expert
     torch.set_num_threads(1)
     os.makedirs(args.out, exist_ok=True)
     agent = load_agent(args.checkpoint)
-    worlds = navsim.Worlds([args.seed + k for k in range(args.maps)])
+    sim_config = args.sim_config if args.sim_config is not None else json.dumps(PAPER_SIM)
+    worlds = navsim.Worlds([args.seed + k for k in range(args.maps)], sim_config)
+    with open(os.path.join(args.out, "sim_config.json"), "w") as f:
+        f.write(worlds.config_json() + "\n")
     episodes = [(i % args.maps, args.seed, i) for i in range(args.episodes)]
     if args.part == "deployed":
         with open(args.blob, "rb") as f:

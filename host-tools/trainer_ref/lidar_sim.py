@@ -24,6 +24,13 @@ import navsim
 from episode import Episode
 from model import NavigationAgent, link_ranges
 
+# The paper's simulation protocol: ground-truth positioning (its odometry is exact), success
+# within 0.2 m. navsim's default wheel odometry drifts (2 % scale noise, a 0.005 rad/s yaw
+# bias): over the expert's own episodes that puts the odometric goal more than 0.2 m from the
+# true one in 57 % of them, so no agent that finds the goal by odometry could stop within
+# 0.2 m of it that often. The evaluation reports both.
+PAPER_SIM = {"odometry": {"scale_std": 0.0, "yaw_bias": 0.0}}
+
 
 @dataclass
 class StepRecord:

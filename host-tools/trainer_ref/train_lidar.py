@@ -31,12 +31,21 @@ from safetensors.torch import save_file
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import navsim  # noqa: E402
-from lidar_sim import EpisodeLog, run_episodes  # noqa: E402
+from lidar_sim import PAPER_SIM, EpisodeLog, run_episodes  # noqa: E402
 from model import NavigationAgent, make_config  # noqa: E402
 
 VALIDATION_MAP_SEED = 800_000
 TRAIN_EPISODE_SEED = 1_000_000
 GAMMA = 0.99
+# Label smoothing: the expert's turn choice flips between neighbouring turn rates on small
+# changes of the state; this share of the label goes to each neighbour at the same speed.
+NEIGHBOUR_SHARE = 0.1
+# The auxiliary target (the goal in the robot frame, from the odometry; `aux_target`) resolves
+# distances of the order of this length.
+AUX_NEAR_M = 0.5
+# Steps closer than this to the goal (by odometry) weigh `--near-goal-weight` times in the
+# imitation loss: the last metre decides success (stop within 0.2 m, not at 0.4 m).
+NEAR_GOAL_M = 1.0
 
 
 def agent_config(args) -> dict:
@@ -52,7 +61,7 @@ class Segment:
     a segment start, else the state the agent had there when the episode was collected (the
     stored-state form of truncated backpropagation through time)."""
 
-    def __init__(self, steps, returns, h0):
+    def __init__(self, steps, returns, h0, goal):
         self.h0 = np.asarray(h0, dtype=np.float32)
         self.ranges = np.stack([s.ranges for s in steps]).astype(np.float32)
         self.odom = np.stack([s.odom_input for s in steps]).astype(np.float32)
@@ -60,9 +69,47 @@ class Segment:
         self.prev = np.array([s.prev_action for s in steps], dtype=np.int64)
         self.label = np.array([s.expert for s in steps], dtype=np.int64)
         self.ret = np.asarray(returns, dtype=np.float32)
+        d = np.stack([goal_in_robot_frame(s.odometry, goal) for s in steps])
+        self.aux = aux_target(d)
+        self.near = (np.linalg.norm(d, axis=-1) < NEAR_GOAL_M).astype(np.float32)
 
     def __len__(self):
         return len(self.label)
+
+
+def goal_in_robot_frame(odometry, goal) -> np.ndarray:
+    """Where the goal is from the robot, as its odometry says (x forward, y left, m). `goal`
+    is the polar goal (r, phi) from the start, `odometry` x, y, theta relative to the start."""
+    r, phi = goal
+    dx = r * np.cos(phi) - odometry[0]
+    dy = r * np.sin(phi) - odometry[1]
+    c, s = np.cos(odometry[2]), np.sin(odometry[2])
+    return np.array([c * dx + s * dy, -s * dx + c * dy], dtype=np.float32)
+
+
+def aux_target(d: np.ndarray) -> np.ndarray:
+    """The auxiliary head's target for the goal vector `d` (..., 2): its direction, with a
+    length d / (d + AUX_NEAR_M) that saturates far away and resolves the last metre finely,
+    where the agent must tell 0.15 m (stop) from 0.4 m (not yet)."""
+    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    return (d / (n + AUX_NEAR_M)).astype(np.float32)
+
+
+def soft_targets(num_actions: int, stop: int, share: float) -> torch.Tensor:
+    """(A, A): row a is the training target for expert action a: 1 - (its neighbours' shares)
+    on a, `share` on each neighbouring turn rate at the same speed (7 turn rates per speed,
+    PAPER_ACTIONS' order); the stop action neither gives nor takes any."""
+    t = torch.zeros(num_actions, num_actions)
+    for a in range(num_actions):
+        if a == stop:
+            t[a, a] = 1.0
+            continue
+        row, col = divmod(a, 7)
+        near = [row * 7 + c for c in (col - 1, col + 1) if 0 <= c < 7 and row * 7 + c != stop]
+        for n in near:
+            t[a, n] = share
+        t[a, a] = 1.0 - share * len(near)
+    return t
 
 
 def segments_of(log: EpisodeLog, window: int) -> List[Segment]:
@@ -78,7 +125,7 @@ def segments_of(log: EpisodeLog, window: int) -> List[Segment]:
         for w in range(a, b, window):
             e = min(b, w + window)
             h0 = np.zeros_like(log.steps[w].hidden_in) if w == a else log.steps[w].hidden_in
-            out.append(Segment(log.steps[w:e], ret[w:e], h0))
+            out.append(Segment(log.steps[w:e], ret[w:e], h0, log.goal))
     return out
 
 
@@ -93,11 +140,14 @@ def sequence_forward(agent: NavigationAgent, batch: List[Segment]):
     prev = np.full((t_max, n), agent.no_action, dtype=np.int64)
     label = np.zeros((t_max, n), dtype=np.int64)
     ret = np.zeros((t_max, n), dtype=np.float32)
+    aux = np.zeros((t_max, n, 2), dtype=np.float32)
+    near = np.zeros((t_max, n), dtype=np.float32)
     mask = np.zeros((t_max, n), dtype=np.float32)
     for j, s in enumerate(batch):
         t = len(s)
         ranges[:t, j], odom[:t, j], goal[:t, j] = s.ranges, s.odom, s.goal
         prev[:t, j], label[:t, j], ret[:t, j], mask[:t, j] = s.prev, s.label, s.ret, 1.0
+        aux[:t, j], near[:t, j] = s.aux, s.near
     feats = torch.from_numpy(ranges).reshape(t_max * n, b, 1)
     x = torch.cat([
         agent.projector(feats).reshape(t_max, n, -1),
@@ -109,13 +159,14 @@ def sequence_forward(agent: NavigationAgent, batch: List[Segment]):
     out, _ = agent.memory(x, h0)
     logits = agent.policy_head(out)
     value = agent.value_head(out)[..., 0]
-    return logits, value, torch.from_numpy(label), torch.from_numpy(ret), torch.from_numpy(mask)
+    return (logits, value, agent.aux_head(out), torch.from_numpy(label), torch.from_numpy(ret),
+            torch.from_numpy(aux), torch.from_numpy(near), torch.from_numpy(mask))
 
 
 def check_sequence_matches_step(agent: NavigationAgent, seg: Segment) -> float:
     """The one-call training forward equals NavigationAgent's step by step (max |d logit|)."""
     with torch.no_grad():
-        logits, _, _, _, _ = sequence_forward(agent, [seg])
+        logits = sequence_forward(agent, [seg])[0]
         h = torch.from_numpy(seg.h0)
         worst = 0.0
         for t in range(len(seg)):
@@ -175,7 +226,17 @@ def main(argv=None) -> int:
     ap.add_argument("--channels", type=int, nargs="+", default=[16, 32, 32])
     ap.add_argument("--kernels", type=int, nargs="+", default=[5, 5, 3])
     ap.add_argument("--strides", type=int, nargs="+", default=[2, 2, 2])
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--aux-weight", type=float, default=1.0,
+                    help="weight of the auxiliary loss (the goal in the robot frame)")
+    ap.add_argument("--near-goal-weight", type=float, default=3.0)
+    ap.add_argument("--train-success-radius", type=float,
+                    help="the training episodes' success radius (m), which the expert's stop "
+                    "radius (3/4 of it) follows: below the protocol's 0.2 m the agent learns to "
+                    "stop with a margin; validation keeps the protocol's")
+    ap.add_argument("--neighbour-share", type=float, default=NEIGHBOUR_SHARE)
+    ap.add_argument("--sim-config", default=json.dumps(PAPER_SIM),
+                    help="navsim SimConfig JSON (default: the paper's ground-truth positioning)")
     ap.add_argument("--init", help="a checkpoint.safetensors to start from")
     args = ap.parse_args(argv)
 
@@ -198,9 +259,14 @@ def main(argv=None) -> int:
         print(json.dumps(rec), flush=True)
 
     t0 = time.time()
-    train_worlds = navsim.Worlds(list(range(1, args.maps + 1)),
-                                 json.dumps({"episode": {"max_steps": args.max_steps}}))
-    val_worlds = navsim.Worlds(list(range(VALIDATION_MAP_SEED, VALIDATION_MAP_SEED + 16)))
+    sim_config = json.loads(args.sim_config)
+    train_config = dict(sim_config)
+    train_config["episode"] = {**sim_config.get("episode", {}), "max_steps": args.max_steps}
+    if args.train_success_radius is not None:
+        train_config["episode"]["success_radius"] = args.train_success_radius
+    train_worlds = navsim.Worlds(list(range(1, args.maps + 1)), json.dumps(train_config))
+    val_worlds = navsim.Worlds(list(range(VALIDATION_MAP_SEED, VALIDATION_MAP_SEED + 16)),
+                               json.dumps(sim_config))
     val_episodes = [(i % 16, VALIDATION_MAP_SEED, i) for i in range(args.validation_episodes)]
     params = sum(p.numel() for p in agent.parameters())
     log({"event": "start", "params": params, "config": cfg, "args": vars(args),
@@ -209,6 +275,7 @@ def main(argv=None) -> int:
     opt = torch.optim.Adam(agent.parameters(), lr=args.lr)
     weight = torch.ones(agent.num_actions)
     weight[3] = args.stop_weight
+    targets = soft_targets(agent.num_actions, 3, args.neighbour_share)
     buffer: List[List[Segment]] = []
     budget = args.minutes * 60.0
     best_sr = -1.0
@@ -237,30 +304,39 @@ def main(argv=None) -> int:
             checked = True
 
         tt = time.time()
+        # The learning rate falls linearly with the budget spent, to a tenth at the end.
+        for g in opt.param_groups:
+            g["lr"] = args.lr * (1.0 - 0.9 * min(1.0, (time.time() - t0) / budget))
         agent.train()
         flat = [s for ep in buffer for s in ep]
-        losses, accs = [], []
+        losses, accs, aux_losses = [], [], []
         for _ in range(args.updates):
             pick = rng.choice(len(flat), size=min(args.minibatch, len(flat)), replace=False)
-            logits, value, label, ret, mask = sequence_forward(agent, [flat[i] for i in pick])
-            ce = F.cross_entropy(logits.reshape(-1, agent.num_actions), label.reshape(-1),
-                                 weight=weight, reduction="none")
+            logits, value, aux, label, ret, aux_goal, near, mask = sequence_forward(
+                agent, [flat[i] for i in pick])
             m = mask.reshape(-1)
-            loss_pi = (ce * m).sum() / m.sum()
+            step_w = m * (1.0 + (args.near_goal_weight - 1.0) * near.reshape(-1))
+            flat_label = label.reshape(-1)
+            logp = F.log_softmax(logits.reshape(-1, agent.num_actions), dim=-1)
+            ce = -(targets[flat_label] * logp).sum(-1) * weight[flat_label]
+            loss_pi = (ce * step_w).sum() / step_w.sum()
             loss_v = (((value - ret) ** 2).reshape(-1) * m).sum() / m.sum()
-            loss = loss_pi + 0.1 * loss_v
+            loss_aux = (((aux - aux_goal) ** 2).sum(-1).reshape(-1) * m).sum() / m.sum()
+            loss = loss_pi + 0.1 * loss_v + args.aux_weight * loss_aux
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(agent.parameters(), 1.0)
             opt.step()
             losses.append(loss_pi.item())
+            aux_losses.append(loss_aux.item())
             accs.append(float(((logits.argmax(-1) == label).float().reshape(-1) * m).sum()
                               / m.sum()))
         train_s = time.time() - tt
         rec = {"event": "iter", "iter": it, "beta": round(beta, 3), "steps": steps,
                "collect_s": round(collect_s, 1), "train_s": round(train_s, 1),
                "buffer_episodes": len(buffer), "rollout_agreement": round(float(agree), 4),
-               "loss": round(float(np.mean(losses)), 4), "acc": round(float(np.mean(accs)), 4)}
+               "loss": round(float(np.mean(losses)), 4),
+               "aux_loss": round(float(np.mean(aux_losses)), 5), "acc": round(float(np.mean(accs)), 4)}
         rec.update({"rollout_" + k: v for k, v in summarize(logs).items() if k != "episodes"})
         log(rec)
         it += 1
