@@ -56,7 +56,9 @@ pub fn run(
             }
             let t0 = clock.now_ns();
             let p = ctl.poll(&mut ws, rx.pending(), Instant::from_millis(u64::from(next)));
-            let ns = clock.now_ns() - t0;
+            // Saturating: QEMU's SysTick can read a little behind across a stall of the host, so
+            // two reads are not always ordered (one poll once showed 2^64 - 159 us).
+            let ns = clock.now_ns().saturating_sub(t0);
             rx.consume(p.consumed);
             consumed += p.consumed as u32;
             if let Some(step) = &p.stepped {
