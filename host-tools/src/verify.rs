@@ -17,6 +17,11 @@ pub struct Tolerances {
     pub logits_max_abs: f64,
     pub aux_max_abs: f64,
     pub value_max_abs: f64,
+    /// The value is in the units of the return (with the paper's reward, up to ~30 over a
+    /// 12 m path): it may be off by this share of the trace's largest |value| where that is
+    /// more than `value_max_abs`. It is a linear readout of the top hidden state, whose own
+    /// error is bounded relatively (`hidden_rel_l2`), and it never reaches the robot.
+    pub value_rel: f64,
     /// Per step and layer: |h - h_ref| / |h_ref|.
     pub hidden_rel_l2: f64,
     pub min_cosine: f64,
@@ -32,6 +37,7 @@ impl Default for Tolerances {
             logits_max_abs: 5e-2,
             aux_max_abs: 5e-2,
             value_max_abs: 5e-2,
+            value_rel: 1e-2,
             hidden_rel_l2: 1e-2,
             min_cosine: 0.9999,
             action_agreement: 0.995,
@@ -61,6 +67,8 @@ pub struct ErrorStats {
     /// The largest `|ours - ref| / |ref|` over elements with `|ref|` at least
     /// [`REL_FLOOR_SHARE`] of their step's largest `|ref|`.
     pub max_rel_large: f64,
+    /// The largest |reference| element.
+    pub ref_max_abs: f64,
     sum_sq: f64,
     dot: f64,
     norm_ours: f64,
@@ -78,6 +86,7 @@ impl ErrorStats {
             let err = (a - b).abs();
             self.count += 1;
             self.max_abs = self.max_abs.max(err);
+            self.ref_max_abs = self.ref_max_abs.max(b.abs());
             self.sum_abs += err;
             if b.abs() >= floor && b != 0.0 {
                 self.max_rel_large = self.max_rel_large.max(err / b.abs());
@@ -345,6 +354,12 @@ pub fn near_one(x: f64) -> String {
     }
 }
 
+/// The most a value may be off: `value_max_abs`, or `value_rel` of the trace's largest |value|
+/// where that is more (see [`Tolerances::value_rel`]).
+pub fn value_limit(t: &Tolerances, value: &ErrorStats) -> f64 {
+    t.value_max_abs.max(t.value_rel * value.ref_max_abs)
+}
+
 impl Report {
     pub fn checks(&self) -> Vec<Check> {
         let t = &self.tolerances;
@@ -361,7 +376,7 @@ impl Report {
         le("logits max abs", self.logits.max_abs, t.logits_max_abs);
         le("aux_goal max abs", self.aux_goal.max_abs, t.aux_max_abs);
         if let Some(s) = &self.value {
-            le("value max abs", s.max_abs, t.value_max_abs);
+            le("value max abs", s.max_abs, value_limit(t, s));
         }
         for (layer, (rel, _)) in self.hidden_rel_l2_max.iter().enumerate() {
             le(
@@ -637,6 +652,20 @@ mod tests {
         assert_eq!(e.max_rel_l2_step, 1);
         assert!((e.max_rel_l2 - 1.0).abs() < 1e-12);
         assert_eq!(e.steps, 2);
+    }
+
+    #[test]
+    fn the_value_limit_scales_with_the_returns_only_past_the_absolute_one() {
+        let t = Tolerances::default();
+        let mut small = ErrorStats::default();
+        small.add(&[1.07], &[1.0]);
+        assert_eq!(value_limit(&t, &small), t.value_max_abs);
+        let mut large = ErrorStats::default();
+        large.add(&[20.07], &[20.0]);
+        large.add(&[-25.0], &[-25.0]);
+        assert!((value_limit(&t, &large) - 0.25).abs() < 1e-9);
+        assert!(large.max_abs <= value_limit(&t, &large));
+        assert!(small.max_abs > value_limit(&t, &small));
     }
 
     #[test]

@@ -5,14 +5,26 @@
     python host-tools/trainer_ref/train_lidar.py --out weights/lidar_agent
 
 Each iteration runs a batch of episodes on training maps in lock-step; the executed action is
-the expert's with probability beta (decaying to 0 over the first part of the run) and the
-agent's argmax otherwise, and every visited state is labelled with the expert's action
-(DAgger). The episodes go to a buffer; the agent is trained on it by cross-entropy over whole
-episode segments (a segment starts at the episode start or at the reset near the goal, where
-the hidden state is zero), full backpropagation through time. The value head regresses the
-discounted return of the paper's reward. Validation runs the agent alone on maps used neither
-here nor in the evaluation. Map seeds: training 1..maps, validation 800000.., the evaluation's
-900000.. (README).
+the expert's with probability beta (decaying to 0 over the first iterations) and the agent's
+argmax otherwise, and every visited state is labelled with the expert's action (DAgger). The
+episodes go to a buffer; the agent is trained on it over windows of episode segments (a
+segment starts at the episode start or at the reset near the goal, where the hidden state is
+zero; later windows start from the hidden state stored at collection):
+
+- cross-entropy against the expert's action, smoothed onto the neighbouring turn rates at the
+  same speed (`--neighbour-share`; the stop action keeps a hard label, weighted
+  `--stop-weight`), steps in the last metre to the goal weighted `--near-goal-weight`;
+- the auxiliary head regresses where the goal is in the robot frame by odometry
+  (`aux_target`: direction, and a length that resolves the last metre), weighted the same way:
+  deciding the stop needs the distance to a few centimetres;
+- the value head regresses the discounted return of the paper's reward (0.1 x).
+
+The simulation protocol is the paper's (ground-truth positioning, `lidar_sim.PAPER_SIM`);
+`--train-success-radius` narrows the training episodes' success radius, and with it the
+expert's stop radius (3/4 of it), so that the agent learns to stop with a margin inside the
+protocol's 0.2 m. Validation runs the agent alone, under the protocol, on maps used neither
+here nor in the evaluation. Map seeds: training 1..maps, validation 800000.., the
+evaluation's 900000.. (README).
 """
 
 from __future__ import annotations
@@ -321,7 +333,9 @@ def main(argv=None) -> int:
             ce = -(targets[flat_label] * logp).sum(-1) * weight[flat_label]
             loss_pi = (ce * step_w).sum() / step_w.sum()
             loss_v = (((value - ret) ** 2).reshape(-1) * m).sum() / m.sum()
-            loss_aux = (((aux - aux_goal) ** 2).sum(-1).reshape(-1) * m).sum() / m.sum()
+            # Weighted like the imitation loss: the last metre is where the agent must know
+            # the distance to a few centimetres (the stop), far away the direction will do.
+            loss_aux = (((aux - aux_goal) ** 2).sum(-1).reshape(-1) * step_w).sum() / step_w.sum()
             loss = loss_pi + 0.1 * loss_v + args.aux_weight * loss_aux
             opt.zero_grad()
             loss.backward()
