@@ -10,27 +10,16 @@
 //! differs. The row scale multiplies the finished sum, as in the portable kernel.
 
 use core::arch::x86_64::*;
-use core::sync::atomic::{AtomicU8, Ordering};
 
+use super::detected::Detected;
 use super::int8_portable::{self, finish};
 use super::int8_rows::{self, Rows, STREAMS};
 
-const UNKNOWN: u8 = 0;
-const YES: u8 = 1;
-const NO: u8 = 2;
-static DETECTED: AtomicU8 = AtomicU8::new(UNKNOWN);
+static DETECTED: Detected = Detected::new();
 
 /// Whether this CPU runs the AVX-512F kernel.
 pub fn available() -> bool {
-    match DETECTED.load(Ordering::Relaxed) {
-        YES => true,
-        NO => false,
-        _ => {
-            let yes = detect();
-            DETECTED.store(if yes { YES } else { NO }, Ordering::Relaxed);
-            yes
-        }
-    }
+    DETECTED.get(detect)
 }
 
 #[cfg(feature = "std")]

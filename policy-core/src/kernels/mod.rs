@@ -6,6 +6,8 @@
 //! slices; the callers (the model) guarantee the shapes, and every kernel clamps to the given
 //! lengths instead of reading past them.
 
+#[cfg(target_arch = "x86_64")]
+mod detected;
 pub(crate) mod exp;
 #[cfg(arm_f16_convert)]
 mod f16_arm;

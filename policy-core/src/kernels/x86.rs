@@ -6,28 +6,17 @@
 //! only ever read and write inside the slices they were given.
 
 use core::arch::x86_64::*;
-use core::sync::atomic::{AtomicU8, Ordering};
 
 use half::f16;
 
+use super::detected::Detected;
 use super::portable;
 
-const UNKNOWN: u8 = 0;
-const YES: u8 = 1;
-const NO: u8 = 2;
-static DETECTED: AtomicU8 = AtomicU8::new(UNKNOWN);
+static DETECTED: Detected = Detected::new();
 
 /// Whether this CPU runs the AVX2 + FMA + F16C kernels.
 pub fn available() -> bool {
-    match DETECTED.load(Ordering::Relaxed) {
-        YES => true,
-        NO => false,
-        _ => {
-            let yes = detect();
-            DETECTED.store(if yes { YES } else { NO }, Ordering::Relaxed);
-            yes
-        }
-    }
+    DETECTED.get(detect)
 }
 
 #[cfg(feature = "std")]
