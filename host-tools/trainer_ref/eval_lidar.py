@@ -63,6 +63,17 @@ def results_of(path: str) -> List[dict]:
     return data
 
 
+def failures(name: str, results: List[dict]) -> str:
+    """How the failed episodes ended: at the step limit, or stopped outside the radius."""
+    failed = [r for r in results if not r["success"]]
+    cut = [r for r in failed if not r["stopped"]]
+    short = [r["final_distance"] for r in failed if r["stopped"]]
+    near = sum(d < 0.5 for d in short)
+    median = f", median {np.median(short):.2f} m, {near} within 0.5 m" if short else ""
+    return (f"{name} failures: {len(failed)}; at the step limit {len(cut)}; stopped outside "
+            f"the success radius {len(short)}{median}")
+
+
 def table(folder: str, agreement: str) -> str:
     lines = ["| agent | episodes | SR | SPL | SCT | contacts / episode | episodes with contact |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
@@ -75,6 +86,10 @@ def table(folder: str, agreement: str) -> str:
             lines.append(row(name, results_of(p)))
     lines.append("")
     lines.append(f"Per-step action agreement (a) vs policy-core on (a)'s states: {agreement}")
+    for name, file in [("(b)", "b.json"), ("(c)", "c.json")]:
+        p = os.path.join(folder, file)
+        if os.path.exists(p):
+            lines.append(failures(name, results_of(p)))
     return "\n".join(lines)
 
 
