@@ -15,7 +15,7 @@ use policy_core::{
     AlignedBuf, AttentionScore, Config, Episode, Features, Model, Odometry, PolarGoal, Projector,
     StepError, StepOutput,
 };
-use test_support::{random_blob, random_frame, Init, PAPER_ACTIONS};
+use seeded::{random_blob, random_frame, Init, PAPER_ACTIONS};
 
 use crate::blob_file::load_model;
 use crate::error::ToolError;
@@ -127,7 +127,7 @@ fn random_int8_blob(config: &Config, seed: u64) -> Result<Vec<u8>, ToolError> {
 
 /// A random blob at `plan`, int8 tensors as in `random_int8_blob`.
 fn random_plan_blob(config: &Config, plan: &Plan, seed: u64) -> Result<Vec<u8>, ToolError> {
-    let mut rng = test_support::Rng::new(seed);
+    let mut rng = seeded::Rng::new(seed);
     let tensors = expected_tensors(config)
         .as_slice()
         .iter()

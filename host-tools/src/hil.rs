@@ -30,8 +30,8 @@ use firmware_bridge::wire::{
     LIDAR_SECTORS,
 };
 use policy_core::{Features, Model};
+use seeded::Rng;
 use serde_json::{json, Value};
-use test_support::Rng;
 
 use crate::error::ToolError;
 use crate::trace::{Trace, TraceDims};
@@ -379,7 +379,7 @@ pub fn truncate(trace: &mut Trace, steps: usize, d: &TraceDims) {
 /// A trace of random frames for `config` (no trainer outputs: nothing to compare them with).
 pub fn synthetic_trace(c: &policy_core::Config, steps: usize) -> Trace {
     let features = (0..steps)
-        .flat_map(|t| test_support::random_frame(c, 1000 + t as u64))
+        .flat_map(|t| seeded::random_frame(c, 1000 + t as u64))
         .flat_map(|v| half::f16::from_f32(v).to_le_bytes())
         .collect();
     Trace {

@@ -148,7 +148,7 @@ impl Worlds {
             agent: sim::run::AgentKind::Policy,
             episodes,
             seed,
-            link_faults: sim::host_link::LinkFaults {
+            link_faults: link_model::FaultRates {
                 drop,
                 corrupt,
                 ..Default::default()

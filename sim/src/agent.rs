@@ -13,7 +13,7 @@ use firmware_bridge::supervisor::{Source, Supervisor};
 use firmware_bridge::wire::LidarSummary;
 use firmware_bridge::Instant;
 use nalgebra::Isometry2;
-use test_support::Rng;
+use seeded::Rng;
 
 use crate::config::{DT, TICKS_PER_STEP};
 use crate::episode::{EpisodeSpec, World};
@@ -31,10 +31,7 @@ impl ActionTable {
     /// The paper's 28 actions, v-major.
     pub fn paper() -> Self {
         ActionTable {
-            actions: test_support::PAPER_ACTIONS
-                .iter()
-                .map(|a| (a[0], a[1]))
-                .collect(),
+            actions: seeded::PAPER_ACTIONS.iter().map(|a| (a[0], a[1])).collect(),
         }
     }
 

@@ -3,8 +3,8 @@
 //! (`policy-tools sim --bench` times both in one run).
 
 use firmware_bridge::supervisor::{Source, Supervisor};
+use seeded::Rng;
 use serde::Serialize;
-use test_support::Rng;
 
 use crate::config::{SimConfig, TICKS_PER_STEP};
 use crate::episode::{sample, World};

@@ -6,7 +6,7 @@
 //!
 //! The features come from a [`FeatureSource`]. By default they are synthetic: no trained
 //! visual agent exists yet, so each agent step sends a seeded random P x E frame
-//! (test-support's `random_frame`, as f16). host-tools' `ViewEncoder` sends the rendered
+//! (seeded's `random_frame`, as f16). host-tools' `ViewEncoder` sends the rendered
 //! egocentric view through a candle ViT instead (`policy-tools sim --encoder`). The loop, the
 //! link, the supervisor and the dynamics are the real ones either way.
 //!
@@ -20,11 +20,12 @@ use std::fmt;
 use firmware_bridge::wire::{Downlink, Goal, Heartbeat, Odometry, Scan, WireError};
 use firmware_bridge::{Controller, Mode, SupervisorConfig, Workspace};
 use half::f16;
+use link_model::{FaultRates, Wire};
 use policy_core::{Model, Projector, StepError};
 
 use crate::agent_scan::agent_scan_mm;
 use crate::config::TICKS_PER_STEP;
-use crate::host_link::{HostLink, LinkFaults, Wire};
+use crate::host_link::HostLink;
 use crate::plant::Plant;
 use crate::reference::Ending;
 
@@ -69,7 +70,7 @@ fn wrap(a: f64) -> f64 {
 
 /// The synthetic features of one frame: P x E little-endian f16.
 pub fn synthetic_features(model: &Model<'_>, seed: u64, frame: u32) -> Vec<u8> {
-    let values = test_support::random_frame(model.config(), seed ^ (u64::from(frame) << 32));
+    let values = seeded::random_frame(model.config(), seed ^ (u64::from(frame) << 32));
     values
         .iter()
         .flat_map(|&v| f16::from_f32(v).to_le_bytes())
@@ -111,7 +112,7 @@ pub fn run_policy(
     model: &Model<'_>,
     supervisor: SupervisorConfig,
     max_steps: u32,
-    faults: LinkFaults,
+    faults: FaultRates,
     seed: u64,
 ) -> Result<Ending, PolicyError> {
     run_policy_recorded(
@@ -131,7 +132,7 @@ pub fn run_policy_recorded(
     model: &Model<'_>,
     supervisor: SupervisorConfig,
     max_steps: u32,
-    faults: LinkFaults,
+    faults: FaultRates,
     seed: u64,
     steps: &mut Vec<DeployedStep>,
 ) -> Result<Ending, PolicyError> {
@@ -154,7 +155,7 @@ pub fn run_policy_with(
     model: &Model<'_>,
     supervisor: SupervisorConfig,
     max_steps: u32,
-    faults: LinkFaults,
+    faults: FaultRates,
     seed: u64,
     source: &mut dyn FeatureSource,
 ) -> Result<Ending, PolicyError> {
@@ -178,7 +179,7 @@ fn drive(
     model: &Model<'_>,
     supervisor: SupervisorConfig,
     max_steps: u32,
-    faults: LinkFaults,
+    faults: FaultRates,
     seed: u64,
     source: &mut dyn FeatureSource,
     steps_taken: &mut Vec<DeployedStep>,

@@ -2,7 +2,7 @@
 //! goal drawn on free space with a geodesic distance in the configured range.
 
 use nalgebra::{Isometry2, Vector2};
-use test_support::Rng;
+use seeded::Rng;
 
 use crate::config::{EpisodeConfig, RobotConfig};
 use crate::world::{path_length, DistanceField, Grid};

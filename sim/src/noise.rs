@@ -1,6 +1,6 @@
 //! Gaussian draws on the workspace's seeded splitmix64 stream.
 
-use test_support::Rng;
+use seeded::Rng;
 
 /// A standard normal draw (Box-Muller; one of the pair is discarded to keep the stream simple).
 pub fn gaussian(rng: &mut Rng) -> f64 {

@@ -5,8 +5,8 @@
 use firmware_bridge::supervisor::Faults;
 use firmware_bridge::wire::LidarSummary;
 use firmware_bridge::Instant;
+use seeded::Rng;
 use serde::Serialize;
-use test_support::Rng;
 
 use crate::config::{SimConfig, PHYSICS_HZ};
 use crate::episode::{EpisodeSpec, World};

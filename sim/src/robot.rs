@@ -9,7 +9,7 @@
 //! true pose.
 
 use nalgebra::{Isometry2, Vector2};
-use test_support::Rng;
+use seeded::Rng;
 
 use crate::config::{OdometryConfig, DT};
 use crate::motion::MotionConfig;

@@ -6,6 +6,7 @@
 use std::fmt;
 
 use firmware_bridge::supervisor::SupervisorConfig;
+use link_model::FaultRates;
 use policy_core::Model;
 use serde::Serialize;
 
@@ -13,7 +14,6 @@ use crate::agent::{ActionTable, Agent, Expert, RandomAgent, StopAgent};
 use crate::config::SimConfig;
 use crate::deployed::{run_policy_with, FeatureSource, PolicyError, Synthetic};
 use crate::episode::{sample, EpisodeSpec, World};
-use crate::host_link::LinkFaults;
 use crate::metrics::{spl_sct, Aggregate, EpisodeResult, MinTime};
 use crate::noise::substream;
 use crate::plant::{Plant, TickRecord};
@@ -46,7 +46,8 @@ pub struct RunConfig {
     pub agent: AgentKind,
     pub episodes: usize,
     pub seed: u64,
-    pub link_faults: LinkFaults,
+    /// The policy's link (`--link-faults`).
+    pub link_faults: FaultRates,
 }
 
 #[derive(Debug)]

@@ -11,7 +11,7 @@
 
 use firmware_bridge::wire::{LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
 use nalgebra::{Isometry2, Vector2};
-use test_support::Rng;
+use seeded::Rng;
 
 use crate::config::LidarConfig;
 use crate::lidar::{scan, summarize, Field, Ray};

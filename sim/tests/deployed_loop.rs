@@ -3,10 +3,10 @@
 //! limits hold at every physics tick, the policy really steps, and link faults only cost
 //! frames.
 
+use link_model::FaultRates;
 use policy_core::{AlignedBuf, Model, Projector};
 use sim::config::{SimConfig, DT};
 use sim::episode::World;
-use sim::host_link::LinkFaults;
 use sim::run::{run, AgentKind, RunConfig};
 use sim::world::generate::{generate, GeneratorConfig};
 use test_support::Init;
@@ -23,7 +23,7 @@ fn small_model() -> AlignedBuf {
     AlignedBuf::from_bytes(&test_support::random_blob(&config, 7, &Init::DRIVING))
 }
 
-fn check_limits(faults: LinkFaults) -> (u32, usize) {
+fn check_limits(faults: FaultRates) -> (u32, usize) {
     let blob = small_model();
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let sim = SimConfig {
@@ -85,21 +85,21 @@ fn check_limits(faults: LinkFaults) -> (u32, usize) {
 
 #[test]
 fn supervisor_limits_hold_at_every_tick_in_closed_loop() {
-    let (steps, moving) = check_limits(LinkFaults::default());
+    let (steps, moving) = check_limits(FaultRates::default());
     assert!(steps >= 30, "policy stepped {steps} times");
     assert!(moving > 100, "the robot hardly moved ({moving} ticks)");
 }
 
 #[test]
 fn limits_hold_over_a_faulty_link() {
-    let (steps, _) = check_limits(LinkFaults {
+    let (steps, _) = check_limits(FaultRates {
         drop: 0.05,
         corrupt: 0.02,
-        ..LinkFaults::default()
+        ..FaultRates::default()
     });
     assert!(steps > 0);
     // Every fault the bridge's injector knows, delays and reordering included.
-    let (steps, _) = check_limits(LinkFaults {
+    let (steps, _) = check_limits(FaultRates {
         drop: 0.05,
         corrupt: 0.02,
         duplicate: 0.05,

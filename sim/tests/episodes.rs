@@ -2,11 +2,11 @@
 //! agent never does, the expert drives a straight free line at SPL 1, and the same seed
 //! gives the same JSON.
 
+use link_model::FaultRates;
 use nalgebra::{Isometry2, Vector2};
 use sim::agent::{ActionTable, Expert};
 use sim::config::SimConfig;
 use sim::episode::{EpisodeSpec, World};
-use sim::host_link::LinkFaults;
 use sim::plant::Plant;
 use sim::reference::run_reference;
 use sim::run::{run, AgentKind, RunConfig};
@@ -34,7 +34,7 @@ fn config(agent: AgentKind, episodes: usize, seed: u64) -> RunConfig {
         agent,
         episodes,
         seed,
-        link_faults: LinkFaults::default(),
+        link_faults: FaultRates::default(),
     }
 }
 

@@ -3,11 +3,11 @@
 //! took equals policy-core stepped directly on the same scan and odometry. Runs repeat
 //! exactly.
 
+use link_model::FaultRates;
 use policy_core::{AlignedBuf, Conv1d, ConvStack, Episode, Features, Model, PolarGoal, Projector};
 use sim::config::SimConfig;
 use sim::deployed::{run_policy_recorded, DeployedStep};
 use sim::episode::{sample, World};
-use sim::host_link::LinkFaults;
 use sim::noise::substream;
 use sim::plant::Plant;
 use sim::reference::Ending;
@@ -42,7 +42,7 @@ fn episode(
         model,
         sim.supervisor(),
         30,
-        LinkFaults::default(),
+        FaultRates::default(),
         i,
         &mut steps,
     )
@@ -111,7 +111,7 @@ fn a_sim_lidar_that_does_not_reduce_to_the_blob_is_an_error() {
         &model,
         sim.supervisor(),
         5,
-        LinkFaults::default(),
+        FaultRates::default(),
         0,
         &mut Vec::new(),
     )

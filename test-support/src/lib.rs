@@ -1,15 +1,32 @@
-//! Seeded data for navpolicy's tests and benchmarks: a splitmix64 [`Rng`], random blobs of a
-//! given shape ([`random_blob`]), random frames ([`random_frame`]), and a link
-//! [`FaultInjector`].
+//! Test helpers shared by navpolicy's tests: the small agent the closed-loop and link tests
+//! drive with ([`small_agent`]), and, so that a test names one crate, the seeded streams
+//! (`seeded`: [`Rng`], [`random_blob`], [`random_frame`]) and the link fault model
+//! (`link-model`: [`FaultInjector`], [`FaultRates`]) that production code uses too.
 //!
-//! The same seed gives the same bytes on every machine: expected values and proptest
-//! regressions in the tests were recorded against these streams, so changing how a value is
-//! drawn (even the order of two draws) invalidates them.
+//! Nothing here is a dependency of production code: what `policy-tools`, the simulation and
+//! the link need lives in those crates.
 
-mod fault_injector;
-mod model;
-mod rng;
+pub use link_model::{FaultInjector, FaultRates, Injected};
+pub use seeded::{random_blob, random_frame, Init, Rng, PAPER_ACTIONS, STOP_ACTION};
 
-pub use fault_injector::{FaultInjector, FaultRates, Injected};
-pub use model::{random_blob, random_frame, small_agent, Init, PAPER_ACTIONS, STOP_ACTION};
-pub use rng::Rng;
+use policy_core::{Activation, Config, Projector};
+
+/// The small agent the closed-loop tests drive with: `projector` over `tokens` x `embed_dim`
+/// features, visual width 32, H = 32, 2 layers, the paper's 28 actions, a value head.
+pub fn small_agent(projector: Projector, tokens: usize, embed_dim: usize) -> Config {
+    Config {
+        projector,
+        tokens,
+        embed_dim,
+        visual_dim: 32,
+        odom_dim: 8,
+        num_actions: 28,
+        action_embed_dim: 8,
+        goal_dim: 8,
+        hidden_size: 32,
+        num_layers: 2,
+        activation: Activation::Relu,
+        has_value_head: true,
+        reset_radius: 2.0,
+    }
+}

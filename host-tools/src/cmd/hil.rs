@@ -8,8 +8,8 @@ use std::time::Duration;
 
 use clap::Args;
 use policy_core::{AlignedBuf, Model};
+use seeded::{random_blob, Init};
 use serde_json::{json, Value};
-use test_support::{random_blob, Init};
 
 use crate::blob_file::{read_blob, write_atomic};
 use crate::error::ToolError;

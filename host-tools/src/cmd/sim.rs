@@ -7,11 +7,11 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::{Args, ValueEnum};
+use link_model::FaultRates;
 use policy_core::{AlignedBuf, Model};
 use sim::config::SimConfig;
 use sim::deployed::FeatureSource;
 use sim::episode::World;
-use sim::host_link::LinkFaults;
 use sim::render::{contact_sheet, episode_picture};
 use sim::run::{run_with_features, AgentKind, Report, RunConfig};
 use sim::view::{render, textures::Textures};
@@ -59,8 +59,8 @@ pub struct SimArgs {
     #[arg(long)]
     pub png: Option<PathBuf>,
     /// Link faults for the policy's link, per packet: `drop=P,corrupt=P,duplicate=P,reorder=P,delay=P,garbage=P` (any subset).
-    #[arg(long, value_parser = LinkFaults::parse)]
-    pub link_faults: Option<LinkFaults>,
+    #[arg(long, value_parser = FaultRates::parse)]
+    pub link_faults: Option<FaultRates>,
     /// Run the RGB path: the rendered view through this ViT (as `policy-tools extract`
     /// names it) to the blob's projector, instead of synthetic features. Needs --weights.
     #[arg(long, requires = "weights")]

@@ -4,7 +4,7 @@
 //! generated plans that is about a room's size.
 
 use image::Rgb;
-use test_support::Rng;
+use seeded::Rng;
 
 /// Side of a texture region (m).
 pub const REGION: f64 = 3.0;

@@ -4,7 +4,7 @@
 //! off the walls so it never closes a door. The same seed gives the same map.
 
 use nalgebra::Vector2;
-use test_support::Rng;
+use seeded::Rng;
 
 use super::grid::Grid;
 

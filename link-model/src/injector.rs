@@ -1,23 +1,15 @@
 //! Link faults in the manner of smoltcp's `FaultInjector`: each packet on its way to the wire
 //! is dropped, corrupted (one bit), delayed, preceded by stray garbage bytes, swapped with the
-//! next one, or duplicated, at set rates. Shared by firmware-bridge's fault-injection test and
-//! the simulation's link, so both mean the same thing by a rate.
+//! next one, or duplicated, at set rates. firmware-bridge's fault-injection test and the
+//! simulation's wire both drive it, so both mean the same thing by a rate.
 //!
 //! The dice are thrown in a fixed order per packet (drop, corrupt, delay, garbage,
-//! duplicate, reorder); the bridge test's outcomes were recorded against that order.
+//! duplicate, reorder); the bridge test's outcomes and the sim's committed evaluation were
+//! recorded against that order.
 
-use crate::Rng;
+use seeded::Rng;
 
-/// Per-packet probabilities.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct FaultRates {
-    pub drop: f32,
-    pub corrupt: f32,
-    pub duplicate: f32,
-    pub reorder: f32,
-    pub delay: f32,
-    pub garbage: f32,
-}
+use crate::FaultRates;
 
 /// What was injected: [drop, corrupt, duplicate, reorder, delay, garbage].
 pub type Injected = [u32; 6];

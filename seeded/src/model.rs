@@ -1,9 +1,9 @@
-//! Random models and inputs of a given shape, for tests and benchmarks that need a valid blob
-//! but not a trained one.
+//! Random models and inputs of a given shape, for the benchmarks, `hil --paper` and the tests
+//! that need a valid blob but not a trained one.
 
 use half::f16;
 use policy_core::blob::{expected_tensors, Dtype, TensorData, TensorId};
-use policy_core::{Activation, Config, Projector};
+use policy_core::Config;
 
 use crate::Rng;
 
@@ -61,26 +61,6 @@ impl Init {
             // (No tensor's default dtype is int8.)
             (Dtype::F16 | Dtype::I8, _) => self.f16_gain * fan_in_bound,
         }
-    }
-}
-
-/// The small agent the closed-loop tests drive with: `projector` over `tokens` x `embed_dim`
-/// features, visual width 32, H = 32, 2 layers, the paper's 28 actions, a value head.
-pub fn small_agent(projector: Projector, tokens: usize, embed_dim: usize) -> Config {
-    Config {
-        projector,
-        tokens,
-        embed_dim,
-        visual_dim: 32,
-        odom_dim: 8,
-        num_actions: 28,
-        action_embed_dim: 8,
-        goal_dim: 8,
-        hidden_size: 32,
-        num_layers: 2,
-        activation: Activation::Relu,
-        has_value_head: true,
-        reset_radius: 2.0,
     }
 }
 
