@@ -1,8 +1,8 @@
 //! The policy agent through the real deployment path: the host side (features, odometry,
-//! lidar summary, heartbeat, the goal, encoded by firmware-bridge's encoder onto a possibly
-//! faulty wire) -> firmware-bridge's `Controller` (policy-core step, watchdog, limiter, lidar
-//! zones) -> the simulated wheels, with the controller polled at the 30 Hz physics rate and
-//! the scratch lent per frame as firmware does.
+//! lidar summary, heartbeat, the goal, framed by firmware-bridge's host end, `LinkHost`, onto
+//! link-model's possibly faulty `Wire`) -> firmware-bridge's `Controller` (policy-core step,
+//! watchdog, limiter, lidar zones) -> the simulated wheels, with the controller polled at the
+//! 30 Hz physics rate and the scratch lent per frame as firmware does.
 //!
 //! The features come from a [`FeatureSource`]. By default they are synthetic: no trained
 //! visual agent exists yet, so each agent step sends a seeded random P x E frame
@@ -17,6 +17,7 @@
 
 use std::fmt;
 
+use firmware_bridge::host::LinkHost;
 use firmware_bridge::wire::{Downlink, Goal, Heartbeat, Odometry, Scan, WireError};
 use firmware_bridge::{Controller, Mode, SupervisorConfig, Workspace};
 use half::f16;
@@ -25,7 +26,6 @@ use policy_core::{Model, Projector, StepError};
 
 use crate::agent_scan::agent_scan_mm;
 use crate::config::TICKS_PER_STEP;
-use crate::host_link::HostLink;
 use crate::plant::Plant;
 use crate::reference::Ending;
 
@@ -194,7 +194,7 @@ fn drive(
     let mut scratch = vec![0f32; req.scratch_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
     let mut ctl = Controller::new(model, &mut hidden, supervisor).map_err(PolicyError::Model)?;
-    let mut host = HostLink::new();
+    let mut host = LinkHost::new();
     let mut wire = Wire::new(faults, seed ^ 0x6c69_6e6b);
     let embed = model.config().embed_dim;
 
@@ -269,8 +269,9 @@ fn drive(
                         frame: *frames_sent,
                         message,
                     })?;
+            let tokens = LinkHost::max_tokens_per_chunk(embed);
             for p in host
-                .features(*frames_sent, &features, embed)
+                .feature_packets(*frames_sent, &features, embed, tokens)
                 .map_err(PolicyError::Wire)?
             {
                 wire.send(&p);

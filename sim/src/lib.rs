@@ -12,7 +12,6 @@ pub mod config;
 pub mod cost;
 pub mod deployed;
 pub mod episode;
-pub mod host_link;
 pub mod lidar;
 pub mod metrics;
 pub mod motion;

@@ -6,11 +6,13 @@ use crate::encoder::{HostEncoder, MAX_FRAMED};
 use crate::identity::ModelId;
 use crate::wire::{
     AnchoredGoal, BottleneckFrame, Downlink, Goal, Heartbeat, LidarSummary, Odometry, Scan,
-    WireError,
+    WireError, MAX_CHUNK_BYTES,
 };
 
 /// Numbers, encodes and frames the host's messages; each call returns the framed bytes of one
-/// packet (or, for a feature frame, of all its chunks), ready to send.
+/// packet (or, for a feature frame, of each of its chunks), ready to send. It does no I/O:
+/// whatever carries the bytes (a UART, a TCP socket to QEMU, the simulation's faulty wire)
+/// gets them packet by packet, so a fault model can act on whole packets.
 pub struct LinkHost {
     encoder: HostEncoder,
     buf: Vec<u8>,
@@ -91,6 +93,12 @@ impl LinkHost {
         self.send(&Downlink::Lidar(scan))
     }
 
+    /// The most tokens of `embed_dim` f16 values one feature chunk holds (at least 1): the
+    /// fewest chunks, and packets, per frame.
+    pub fn max_tokens_per_chunk(embed_dim: usize) -> usize {
+        (MAX_CHUNK_BYTES / (2 * embed_dim.max(1))).max(1)
+    }
+
     /// One frame of extracted features (P x E little-endian f16, token-major) as chunks of
     /// `tokens_per_chunk` tokens of `embed_dim` values: one framed packet per chunk.
     pub fn feature_packets(
@@ -142,5 +150,71 @@ impl LinkHost {
             frame,
             data: &data,
         }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::framing::decode_in_place;
+    use crate::wire::Packet;
+
+    /// The messages of framed packets, as the controller's receiver reads them.
+    fn chunks_of(packets: &[Vec<u8>]) -> Vec<(u32, u16, u16, usize)> {
+        packets
+            .iter()
+            .map(|framed| {
+                let mut buf = framed[..framed.len() - 1].to_vec();
+                let n = decode_in_place(&mut buf).unwrap();
+                let p = Packet::new_checked(&buf[..n]).unwrap();
+                match Downlink::parse(p.message()).unwrap() {
+                    Downlink::FeatureChunk(c) => (c.frame, c.index, c.count, c.data.len()),
+                    other => panic!("{other:?}"),
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_fullest_chunk_fits_and_one_more_token_would_not() {
+        for embed in [1, 32, 64, 384, 768, 1000, 1024, 3072] {
+            let t = LinkHost::max_tokens_per_chunk(embed);
+            assert!(t * 2 * embed <= MAX_CHUNK_BYTES, "E = {embed}: {t} tokens");
+            assert!(
+                (t + 1) * 2 * embed > MAX_CHUNK_BYTES,
+                "E = {embed}: {t} tokens"
+            );
+        }
+        // Wider than a chunk holds: one token, which the encoder then refuses by name.
+        assert_eq!(LinkHost::max_tokens_per_chunk(4096), 1);
+        let err = LinkHost::new()
+            .feature_packets(0, &std::vec![0; 2 * 4096], 4096, 1)
+            .unwrap_err();
+        assert!(matches!(
+            err,
+            WireError::PayloadTooLarge {
+                field: "chunk.data",
+                ..
+            }
+        ));
+    }
+
+    #[test]
+    fn a_paper_frame_goes_as_64_full_chunks_in_order() {
+        let features = std::vec![0u8; 2 * 256 * 768];
+        let tokens = LinkHost::max_tokens_per_chunk(768);
+        let packets = LinkHost::new()
+            .feature_packets(9, &features, 768, tokens)
+            .unwrap();
+        let expected: Vec<_> = (0..64).map(|i| (9, i, 64, MAX_CHUNK_BYTES)).collect();
+        assert_eq!(chunks_of(&packets), expected);
+        // A frame that is not whole chunks ends in a short one.
+        let packets = LinkHost::new()
+            .feature_packets(1, &features[..2 * 10 * 768], 768, tokens)
+            .unwrap();
+        assert_eq!(
+            chunks_of(&packets),
+            [(1, 0, 3, 6144), (1, 1, 3, 6144), (1, 2, 3, 3072)]
+        );
     }
 }

@@ -1,5 +1,7 @@
 //! The host end of the link (feature `std`): what a host computer sends to the controller and
-//! reads back, and a reader of recorded downlink logs. Everything here is built on the code the
+//! reads back, and a reader of recorded downlink logs. It is the only one: `policy-tools hil`
+//! (to the firmware under QEMU) and the simulation (`sim::deployed`, through link-model's
+//! faulty wire) both send with it. Everything here is built on the code the
 //! controller itself runs ([`crate::encoder`], [`crate::link::Receiver`],
 //! [`crate::reassembly::Reassembly`]), so the two ends cannot drift apart. It allocates, which
 //! is why it is behind a feature the controller never enables.
