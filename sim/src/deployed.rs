@@ -18,8 +18,8 @@
 use std::fmt;
 
 use firmware_bridge::host::LinkHost;
-use firmware_bridge::wire::{Downlink, Goal, Heartbeat, Odometry, Scan, WireError};
-use firmware_bridge::{Controller, Mode, SupervisorConfig, Workspace};
+use firmware_bridge::wire::{Odometry, WireError};
+use firmware_bridge::{Controller, Mode, ModelId, SupervisorConfig, Workspace};
 use half::f16;
 use link_model::{FaultRates, Wire};
 use policy_core::{Model, Projector, StepError};
@@ -64,6 +64,12 @@ impl fmt::Display for PolicyError {
 
 impl std::error::Error for PolicyError {}
 
+impl From<WireError> for PolicyError {
+    fn from(e: WireError) -> Self {
+        PolicyError::Wire(e)
+    }
+}
+
 fn wrap(a: f64) -> f64 {
     a.sin().atan2(a.cos())
 }
@@ -106,123 +112,133 @@ impl FeatureSource for Synthetic<'_, '_> {
     }
 }
 
-/// One episode with the policy in the loop; `seed` draws the features and the link faults.
-pub fn run_policy(
-    plant: &mut Plant<'_>,
-    model: &Model<'_>,
-    supervisor: SupervisorConfig,
-    max_steps: u32,
-    faults: FaultRates,
-    seed: u64,
-) -> Result<Ending, PolicyError> {
-    run_policy_recorded(
-        plant,
-        model,
-        supervisor,
-        max_steps,
-        faults,
-        seed,
-        &mut Vec::new(),
-    )
+/// One episode of the deployed path, as set up: the policy, its supervisor, the step limit,
+/// and the link's faults.
+#[derive(Clone, Copy)]
+pub struct Deployment<'m, 'b> {
+    pub model: &'m Model<'b>,
+    pub supervisor: SupervisorConfig,
+    /// Agent steps before the episode is cut off.
+    pub max_steps: u32,
+    pub faults: FaultRates,
+    /// Draws the link's faults.
+    pub seed: u64,
 }
 
-/// [`run_policy`], appending every step the controller took to `steps`.
-pub fn run_policy_recorded(
-    plant: &mut Plant<'_>,
-    model: &Model<'_>,
-    supervisor: SupervisorConfig,
-    max_steps: u32,
-    faults: FaultRates,
-    seed: u64,
-    steps: &mut Vec<DeployedStep>,
-) -> Result<Ending, PolicyError> {
-    let mut source = Synthetic { model, seed };
-    drive(
-        plant,
-        model,
-        supervisor,
-        max_steps,
-        faults,
-        seed,
-        &mut source,
-        steps,
-    )
+/// What a deployed episode did.
+#[derive(Clone, Debug)]
+pub struct Deployed {
+    pub ending: Ending,
+    /// Every policy step the controller took, in order.
+    pub steps: Vec<DeployedStep>,
 }
 
-/// [`run_policy`] with the features from `source`; `seed` draws the link faults.
-pub fn run_policy_with(
-    plant: &mut Plant<'_>,
-    model: &Model<'_>,
-    supervisor: SupervisorConfig,
-    max_steps: u32,
-    faults: FaultRates,
-    seed: u64,
-    source: &mut dyn FeatureSource,
-) -> Result<Ending, PolicyError> {
-    drive(
-        plant,
-        model,
-        supervisor,
-        max_steps,
-        faults,
-        seed,
-        source,
-        &mut Vec::new(),
-    )
-}
-
-/// The loop: features from `source` (a lidar blob gets the scan instead), every step the
-/// controller took appended to `steps_taken`.
-#[allow(clippy::too_many_arguments)]
-fn drive(
-    plant: &mut Plant<'_>,
-    model: &Model<'_>,
-    supervisor: SupervisorConfig,
-    max_steps: u32,
-    faults: FaultRates,
-    seed: u64,
-    source: &mut dyn FeatureSource,
-    steps_taken: &mut Vec<DeployedStep>,
-) -> Result<Ending, PolicyError> {
-    let lidar_agent = matches!(model.config().projector, Projector::Lidar { .. });
-    if lidar_agent {
-        plant.keep_ranges();
+impl Deployment<'_, '_> {
+    /// Runs the episode `plant` holds with the policy in the loop: the host sends the
+    /// features from `source` (a lidar blob gets the scan instead), the controller steps on
+    /// what arrives, the wheels get its supervised command at every physics tick.
+    pub fn run(
+        &self,
+        plant: &mut Plant<'_>,
+        source: &mut dyn FeatureSource,
+    ) -> Result<Deployed, PolicyError> {
+        let model = self.model;
+        let lidar_agent = matches!(model.config().projector, Projector::Lidar { .. });
+        if lidar_agent {
+            plant.keep_ranges();
+        }
+        let req = model.requirements();
+        let mut scratch = vec![0f32; req.scratch_f32];
+        let mut hidden = vec![0f32; req.hidden_f32];
+        let mut ctl =
+            Controller::new(model, &mut hidden, self.supervisor).map_err(PolicyError::Model)?;
+        let mut host = SimHost::open(self, lidar_agent, source, plant)?;
+        host.arrive(plant)?;
+        let mut steps = Vec::new();
+        let last_tick = u64::from(self.max_steps) * u64::from(TICKS_PER_STEP);
+        let mut cursor = 0;
+        loop {
+            let mut ws = Workspace::new(&mut scratch);
+            while !ws.is_spent() {
+                let p = ctl.poll(&mut ws, &host.wire.bytes[cursor..], plant.now());
+                cursor += p.consumed;
+                if let Some(out) = p.stepped {
+                    steps.push(host.step_taken(p.command.frame, out.action));
+                    if ctl.mode() == Mode::Stopped {
+                        let ending = Ending {
+                            stopped: true,
+                            steps: steps.len() as u32,
+                            time: plant.seconds(),
+                            final_distance: plant.goal_distance(),
+                        };
+                        return Ok(Deployed { ending, steps });
+                    }
+                }
+                if cursor == host.wire.bytes.len() {
+                    // The tick's input is consumed: the wheels get this tick's command.
+                    plant.step((p.command.v, p.command.w), p.faults);
+                    if plant.ticks() >= last_tick {
+                        let ending = Ending {
+                            stopped: false,
+                            steps: host.frames_sent,
+                            time: plant.seconds(),
+                            final_distance: plant.goal_distance(),
+                        };
+                        return Ok(Deployed { ending, steps });
+                    }
+                    host.wire.bytes.clear();
+                    cursor = 0;
+                    host.arrive(plant)?;
+                }
+            }
+        }
     }
-    // What was sent per frame (lidar agent): the scan and the odometry before it.
-    let mut sent: Vec<(Vec<u16>, Odometry)> = Vec::new();
-    let req = model.requirements();
-    let mut scratch = vec![0f32; req.scratch_f32];
-    let mut hidden = vec![0f32; req.hidden_f32];
-    let mut ctl = Controller::new(model, &mut hidden, supervisor).map_err(PolicyError::Model)?;
-    let mut host = LinkHost::new();
-    let mut wire = Wire::new(faults, seed ^ 0x6c69_6e6b);
-    let embed = model.config().embed_dim;
+}
 
-    // Session and goal: polar, relative to the start pose.
-    wire.send_reliably(
-        &host
-            .hello(1, firmware_bridge::ModelId::of_model(model))
-            .map_err(PolicyError::Wire)?,
-    );
-    let d = plant.spec.goal - plant.spec.start.translation.vector;
-    let goal = Goal {
-        r: d.norm() as f32,
-        phi: wrap(d.y.atan2(d.x) - plant.spec.start.rotation.angle()) as f32,
-    };
-    wire.send_reliably(
-        &host
-            .send(&Downlink::Goal(goal))
-            .map_err(PolicyError::Wire)?,
-    );
+/// The robot's host computer in the loop: it reads the plant's sensors, frames what the
+/// controller needs with the one host end of the link, and sends it down the wire.
+struct SimHost<'a, 'm, 'b> {
+    model: &'m Model<'b>,
+    lidar_agent: bool,
+    source: &'a mut dyn FeatureSource,
+    host: LinkHost,
+    wire: Wire,
+    frames_sent: u32,
+    /// What was sent per frame (lidar agent): the scan and the odometry before it.
+    sent: Vec<(Vec<u16>, Odometry)>,
+}
 
-    let mut frames_sent = 0u32;
-    let mut cursor = 0;
-    let mut arrive = |plant: &mut Plant<'_>,
-                      wire: &mut Wire,
-                      frames_sent: &mut u32,
-                      sent: &mut Vec<(Vec<u16>, Odometry)>|
-     -> Result<(), PolicyError> {
-        wire.clock(plant.now().micros() / 1000);
+impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
+    /// The session and the goal (polar, relative to the start pose), past the faults.
+    fn open(
+        d: &Deployment<'m, 'b>,
+        lidar_agent: bool,
+        source: &'a mut dyn FeatureSource,
+        plant: &Plant<'_>,
+    ) -> Result<Self, PolicyError> {
+        let mut host = LinkHost::new();
+        let mut wire = Wire::new(d.faults, d.seed ^ 0x6c69_6e6b);
+        wire.send_reliably(&host.hello(1, ModelId::of_model(d.model))?);
+        let to_goal = plant.spec.goal - plant.spec.start.translation.vector;
+        let r = to_goal.norm() as f32;
+        let phi = wrap(to_goal.y.atan2(to_goal.x) - plant.spec.start.rotation.angle()) as f32;
+        wire.send_reliably(&host.goal(r, phi)?);
+        Ok(SimHost {
+            model: d.model,
+            lidar_agent,
+            source,
+            host,
+            wire,
+            frames_sent: 0,
+            sent: Vec::new(),
+        })
+    }
+
+    /// What the host sends at this physics tick: odometry and a heartbeat always, the lidar
+    /// summary when the lidar has a new scan, and at each agent step the next frame (the
+    /// lidar agent's scan, or features from the source).
+    fn arrive(&mut self, plant: &mut Plant<'_>) -> Result<(), PolicyError> {
+        self.wire.clock(plant.now().micros() / 1000);
         let o = plant.odometry();
         let odom = Odometry {
             x: o.x as f32,
@@ -231,99 +247,53 @@ fn drive(
             v: o.v as f32,
             w: o.w as f32,
         };
-        let (scan, new) = plant.lidar();
+        let (summary, new) = plant.lidar();
         let ms = (plant.now().micros() / 1000) as u32;
-        for msg in [
-            Downlink::Odometry(odom),
-            Downlink::Heartbeat(Heartbeat { host_time_ms: ms }),
-        ] {
-            wire.send(&host.send(&msg).map_err(PolicyError::Wire)?);
-        }
+        self.wire.send(&self.host.odometry(odom)?);
+        self.wire.send(&self.host.heartbeat(ms)?);
         if new {
-            wire.send(
-                &host
-                    .send(&Downlink::Lidar(scan))
-                    .map_err(PolicyError::Wire)?,
-            );
+            self.wire.send(&self.host.lidar(summary)?);
         }
-        if plant.ticks().is_multiple_of(u64::from(TICKS_PER_STEP)) && lidar_agent {
-            let beams = model.config().tokens;
+        if !plant.ticks().is_multiple_of(u64::from(TICKS_PER_STEP)) {
+            return Ok(());
+        }
+        let frame = self.frames_sent;
+        if self.lidar_agent {
+            let beams = self.model.config().tokens;
             let ranges = plant.last_ranges();
             let mm = agent_scan_mm(ranges, beams).ok_or(PolicyError::ScanBeams {
                 sim: ranges.len(),
                 agent: beams,
             })?;
-            let data: Vec<u8> = mm.iter().flat_map(|r| r.to_le_bytes()).collect();
-            let msg = Downlink::Scan(Scan {
-                frame: *frames_sent,
-                ranges_mm: &data,
-            });
-            wire.send(&host.send(&msg).map_err(PolicyError::Wire)?);
-            sent.push((mm, odom));
-            *frames_sent += 1;
-        } else if plant.ticks().is_multiple_of(u64::from(TICKS_PER_STEP)) {
-            let features =
-                source
-                    .features(plant, *frames_sent)
-                    .map_err(|message| PolicyError::Features {
-                        frame: *frames_sent,
-                        message,
-                    })?;
+            self.wire.send(&self.host.scan(frame, &mm)?);
+            self.sent.push((mm, odom));
+        } else {
+            let features = self
+                .source
+                .features(plant, frame)
+                .map_err(|message| PolicyError::Features { frame, message })?;
+            let embed = self.model.config().embed_dim;
             let tokens = LinkHost::max_tokens_per_chunk(embed);
-            for p in host
-                .feature_packets(*frames_sent, &features, embed, tokens)
-                .map_err(PolicyError::Wire)?
-            {
-                wire.send(&p);
+            for p in self.host.feature_packets(frame, &features, embed, tokens)? {
+                self.wire.send(&p);
             }
-            *frames_sent += 1;
         }
+        self.frames_sent += 1;
         Ok(())
-    };
-    arrive(plant, &mut wire, &mut frames_sent, &mut sent)?;
-    let mut steps = 0u32;
-    loop {
-        let mut ws = Workspace::new(&mut scratch);
-        while !ws.is_spent() {
-            let p = ctl.poll(&mut ws, &wire.bytes[cursor..], plant.now());
-            cursor += p.consumed;
-            if let Some(out) = p.stepped {
-                let frame = p.command.frame;
-                let (scan_mm, odometry) = sent
-                    .get(frame as usize)
-                    .cloned()
-                    .unwrap_or((Vec::new(), Odometry::default()));
-                steps_taken.push(DeployedStep {
-                    frame,
-                    scan_mm,
-                    odometry,
-                    action: out.action,
-                });
-                steps += 1;
-                if ctl.mode() == Mode::Stopped {
-                    return Ok(Ending {
-                        stopped: true,
-                        steps,
-                        time: plant.seconds(),
-                        final_distance: plant.goal_distance(),
-                    });
-                }
-            }
-            if cursor == wire.bytes.len() {
-                // The tick's input is consumed: the wheels get this tick's command.
-                plant.step((p.command.v, p.command.w), p.faults);
-                if plant.ticks() >= u64::from(max_steps) * u64::from(TICKS_PER_STEP) {
-                    return Ok(Ending {
-                        stopped: false,
-                        steps: frames_sent,
-                        time: plant.seconds(),
-                        final_distance: plant.goal_distance(),
-                    });
-                }
-                wire.bytes.clear();
-                cursor = 0;
-                arrive(plant, &mut wire, &mut frames_sent, &mut sent)?;
-            }
+    }
+
+    /// The record of a step the controller took on `frame`.
+    fn step_taken(&self, frame: u32, action: usize) -> DeployedStep {
+        let (scan_mm, odometry) = self
+            .sent
+            .get(frame as usize)
+            .cloned()
+            .unwrap_or((Vec::new(), Odometry::default()));
+        DeployedStep {
+            frame,
+            scan_mm,
+            odometry,
+            action,
         }
     }
 }

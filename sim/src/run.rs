@@ -12,7 +12,7 @@ use serde::Serialize;
 
 use crate::agent::{ActionTable, Agent, Expert, RandomAgent, StopAgent};
 use crate::config::SimConfig;
-use crate::deployed::{run_policy_with, FeatureSource, PolicyError, Synthetic};
+use crate::deployed::{Deployment, FeatureSource, PolicyError, Synthetic};
 use crate::episode::{sample, EpisodeSpec, World};
 use crate::metrics::{spl_sct, Aggregate, EpisodeResult, MinTime};
 use crate::noise::substream;
@@ -204,16 +204,17 @@ pub fn run_with_features(
                     Some(f) => f,
                     None => &mut synthetic,
                 };
-                run_policy_with(
-                    &mut plant,
+                let deployment = Deployment {
                     model,
-                    rc.supervisor,
+                    supervisor: rc.supervisor,
                     max_steps,
-                    rc.link_faults,
+                    faults: rc.link_faults,
                     seed,
-                    source,
-                )
-                .map_err(SimError::Policy)?
+                };
+                deployment
+                    .run(&mut plant, source)
+                    .map_err(SimError::Policy)?
+                    .ending
             }
             kind => {
                 let mut agent = agent_for(kind, &table, rc, i)?;

@@ -3,10 +3,9 @@
 //! took equals policy-core stepped directly on the same scan and odometry. Runs repeat
 //! exactly.
 
-use link_model::FaultRates;
 use policy_core::{AlignedBuf, Conv1d, ConvStack, Episode, Features, Model, PolarGoal, Projector};
 use sim::config::SimConfig;
-use sim::deployed::{run_policy_recorded, DeployedStep};
+use sim::deployed::{Deployed, DeployedStep, Deployment, PolicyError, Synthetic};
 use sim::episode::{sample, World};
 use sim::noise::substream;
 use sim::plant::Plant;
@@ -27,6 +26,24 @@ fn lidar_blob() -> AlignedBuf {
     AlignedBuf::from_bytes(&test_support::random_blob(&config, 11, &Init::DRIVING))
 }
 
+/// The deployed path on a clean link, `seed` for its (unused) dice.
+fn deploy(
+    plant: &mut Plant<'_>,
+    model: &Model<'_>,
+    sim: &SimConfig,
+    max_steps: u32,
+    seed: u64,
+) -> Result<Deployed, PolicyError> {
+    let deployment = Deployment {
+        model,
+        supervisor: sim.supervisor(),
+        max_steps,
+        faults: Default::default(),
+        seed,
+    };
+    deployment.run(plant, &mut Synthetic { model, seed })
+}
+
 fn episode(
     model: &Model<'_>,
     world: &World,
@@ -36,17 +53,7 @@ fn episode(
     let mut rng = substream(5, 3 * i);
     let spec = sample(world, &sim.episode, &mut rng).expect("an episode");
     let mut plant = Plant::new(world, &spec, sim, substream(5, 3 * i + 1));
-    let mut steps = Vec::new();
-    let ending = run_policy_recorded(
-        &mut plant,
-        model,
-        sim.supervisor(),
-        30,
-        FaultRates::default(),
-        i,
-        &mut steps,
-    )
-    .unwrap();
+    let Deployed { ending, steps } = deploy(&mut plant, model, sim, 30, i).unwrap();
     let d = spec.goal - spec.start.translation.vector;
     let phi = d.y.atan2(d.x) - spec.start.rotation.angle();
     let goal = PolarGoal {
@@ -106,15 +113,6 @@ fn a_sim_lidar_that_does_not_reduce_to_the_blob_is_an_error() {
     let mut rng = substream(5, 0);
     let spec = sample(&world, &sim.episode, &mut rng).unwrap();
     let mut plant = Plant::new(&world, &spec, &sim, substream(5, 1));
-    let err = run_policy_recorded(
-        &mut plant,
-        &model,
-        sim.supervisor(),
-        5,
-        FaultRates::default(),
-        0,
-        &mut Vec::new(),
-    )
-    .unwrap_err();
+    let err = deploy(&mut plant, &model, &sim, 5, 0).unwrap_err();
     assert!(err.to_string().contains("100 lidar beams"), "{err}");
 }
