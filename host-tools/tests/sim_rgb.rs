@@ -12,10 +12,11 @@ use policy_core::{AlignedBuf, Model, Projector};
 use safetensors::SafeTensors;
 use sim::config::{EpisodeConfig, SimConfig};
 use sim::deployed::FeatureSource;
-use sim::episode::{sample, World};
+use sim::episode::sample;
 use sim::plant::Plant;
 use sim::run::{run_with_features, AgentKind, RunConfig};
 use sim::world::generate::{generate, GeneratorConfig};
+use sim::world::World;
 use test_support::{Init, Rng};
 
 fn vit(file: &str) -> PathBuf {

@@ -11,13 +11,14 @@ use nalgebra::Vector2;
 use serde::Serialize;
 use sim::agent::{ActionTable, Agent, Expert, Observation};
 use sim::config::SimConfig;
-use sim::episode::{sample, EpisodeSpec, World};
+use sim::episode::{sample, EpisodeSpec};
 use sim::metrics::{EpisodeResult, MinTime};
 use sim::noise::substream;
 use sim::plant::Plant;
 use sim::reference::{Ending, SupervisedLoop};
 use sim::run::episode_result;
 use sim::world::DistanceField;
+use sim::world::World;
 
 use crate::scan::policy_scan;
 

@@ -20,8 +20,8 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyBytes;
 use sim::config::SimConfig;
-use sim::episode::World;
 use sim::world::generate::{generate, GeneratorConfig};
+use sim::world::World;
 
 use batch::{run_batch, Decide, EpisodeRef, StepBatch};
 

@@ -6,13 +6,14 @@
 use navsim::batch::{run_batch, Decide, EpisodeRef, StepBatch};
 use sim::agent::{ActionTable, Expert};
 use sim::config::SimConfig;
-use sim::episode::{sample, World};
+use sim::episode::sample;
 use sim::metrics::{EpisodeResult, MinTime};
 use sim::noise::substream;
 use sim::plant::Plant;
 use sim::reference::run_reference;
 use sim::run::episode_result;
 use sim::world::generate::{generate, GeneratorConfig};
+use sim::world::World;
 
 /// `sim::run`'s expert loop over `episodes`, the plant keeping its ranges.
 fn reference(worlds: &[World], sim: &SimConfig, seed: u64, episodes: usize) -> Vec<EpisodeResult> {

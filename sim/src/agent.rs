@@ -16,10 +16,11 @@ use nalgebra::Isometry2;
 use seeded::Rng;
 
 use crate::config::{DT, TICKS_PER_STEP};
-use crate::episode::{EpisodeSpec, World};
+use crate::episode::EpisodeSpec;
 use crate::motion::integrate;
 use crate::robot::Robot;
 use crate::world::path_length;
+use crate::world::World;
 
 /// (v, w) per action, from the blob (or the paper's table).
 #[derive(Clone, Debug, PartialEq)]

@@ -7,8 +7,9 @@ use seeded::Rng;
 use serde::Serialize;
 
 use crate::config::{SimConfig, TICKS_PER_STEP};
-use crate::episode::{sample, World};
+use crate::episode::sample;
 use crate::plant::Plant;
+use crate::world::World;
 
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct SimCost {

@@ -1,36 +1,11 @@
-//! Episodes: a world (the true grid and its inflated copy for planning), and a start pose and
-//! goal drawn on free space with a geodesic distance in the configured range.
+//! Episodes: a start pose and goal drawn on a world's free space with a geodesic distance in
+//! the configured range.
 
 use nalgebra::{Isometry2, Vector2};
 use seeded::Rng;
 
-use crate::config::{EpisodeConfig, RobotConfig};
-use crate::world::{path_length, DistanceField, Grid};
-
-/// A map and its configuration space.
-#[derive(Clone, Debug)]
-pub struct World {
-    pub name: String,
-    pub grid: Grid,
-    pub inflated: Grid,
-    /// Inflated by the radius alone: where the centre can be at all.
-    pub footprint: Grid,
-    /// Distance from each cell to the nearest obstacle, for the lidar.
-    pub clearance: Vec<f32>,
-}
-
-impl World {
-    pub fn new(name: impl Into<String>, grid: Grid, robot: &RobotConfig) -> Self {
-        let inflated = grid.inflate(robot.radius + robot.planning_margin);
-        World {
-            name: name.into(),
-            clearance: crate::world::clearance::distance_transform(&grid),
-            footprint: grid.inflate(robot.radius),
-            grid,
-            inflated,
-        }
-    }
-}
+use crate::config::EpisodeConfig;
+use crate::world::{path_length, DistanceField, World};
 
 /// One episode's task and what the metrics need from the planner.
 #[derive(Clone, Debug)]

@@ -9,10 +9,11 @@ use seeded::Rng;
 use serde::Serialize;
 
 use crate::config::{SimConfig, PHYSICS_HZ};
-use crate::episode::{EpisodeSpec, World};
+use crate::episode::EpisodeSpec;
 use crate::lidar;
 use crate::robot::{OdometryReading, Robot};
 use crate::sector_scan;
+use crate::world::World;
 
 /// One physics tick as it happened.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]

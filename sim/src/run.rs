@@ -13,11 +13,12 @@ use serde::Serialize;
 use crate::agent::{ActionTable, Agent, Expert, RandomAgent, StopAgent};
 use crate::config::SimConfig;
 use crate::deployed::{Deployment, FeatureSource, PolicyError, Synthetic};
-use crate::episode::{sample, EpisodeSpec, World};
+use crate::episode::{sample, EpisodeSpec};
 use crate::metrics::{spl_sct, Aggregate, EpisodeResult, MinTime};
 use crate::noise::substream;
 use crate::plant::{Plant, TickRecord};
 use crate::reference::{run_reference, Ending};
+use crate::world::World;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]

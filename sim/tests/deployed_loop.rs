@@ -6,9 +6,9 @@
 use link_model::FaultRates;
 use policy_core::{AlignedBuf, Model, Projector};
 use sim::config::{SimConfig, DT};
-use sim::episode::World;
 use sim::run::{run, AgentKind, RunConfig};
 use sim::world::generate::{generate, GeneratorConfig};
+use sim::world::World;
 use test_support::Init;
 
 fn small_model() -> AlignedBuf {

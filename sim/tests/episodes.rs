@@ -6,11 +6,12 @@ use link_model::FaultRates;
 use nalgebra::{Isometry2, Vector2};
 use sim::agent::{ActionTable, Expert};
 use sim::config::SimConfig;
-use sim::episode::{EpisodeSpec, World};
+use sim::episode::EpisodeSpec;
 use sim::plant::Plant;
 use sim::reference::run_reference;
 use sim::run::{run, AgentKind, RunConfig};
 use sim::world::generate::{generate, GeneratorConfig};
+use sim::world::World;
 use sim::world::{path_length, DistanceField, Grid};
 use test_support::Rng;
 

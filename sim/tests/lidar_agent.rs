@@ -6,11 +6,12 @@
 use policy_core::{AlignedBuf, Conv1d, ConvStack, Episode, Features, Model, PolarGoal, Projector};
 use sim::config::SimConfig;
 use sim::deployed::{Deployed, DeployedStep, Deployment, PolicyError, Synthetic};
-use sim::episode::{sample, World};
+use sim::episode::sample;
 use sim::noise::substream;
 use sim::plant::Plant;
 use sim::reference::Ending;
 use sim::world::generate::{generate, GeneratorConfig};
+use sim::world::World;
 use test_support::Init;
 
 const BEAMS: usize = 72;

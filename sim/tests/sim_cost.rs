@@ -5,9 +5,10 @@
 
 use sim::config::SimConfig;
 use sim::cost::{measure, thread_cpu_seconds};
-use sim::episode::{sample, World};
+use sim::episode::sample;
 use sim::plant::Plant;
 use sim::world::generate::{generate, GeneratorConfig};
+use sim::world::World;
 use test_support::Rng;
 
 #[test]

@@ -11,12 +11,12 @@ use link_model::FaultRates;
 use policy_core::{AlignedBuf, Model};
 use sim::config::SimConfig;
 use sim::deployed::FeatureSource;
-use sim::episode::World;
 use sim::render::{contact_sheet, episode_picture};
 use sim::run::{run_with_features, AgentKind, Report, RunConfig};
 use sim::view::{render, textures::Textures};
 use sim::world::generate::{generate, GeneratorConfig};
 use sim::world::map_server;
+use sim::world::World;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum AgentArg {
