@@ -95,7 +95,17 @@ impl Reassembly {
 
 #[cfg(test)]
 mod tests {
+    use std::vec::Vec;
+
     use super::*;
+
+    fn push(first: bool, last: bool) -> Verdict {
+        Verdict::Push { first, last }
+    }
+
+    fn dropped(frame: u32, reason: DropReason) -> Verdict {
+        Verdict::Drop { frame, reason }
+    }
 
     fn chunk(frame: u32, index: u16, count: u16) -> FeatureChunk<'static> {
         FeatureChunk {
@@ -106,69 +116,54 @@ mod tests {
         }
     }
 
+    /// Feeds `(frame, index, count, what it must decide)` in order to `r`.
+    fn check(r: &mut Reassembly, steps: &[(u32, u16, u16, Verdict)]) {
+        for (k, &(frame, index, count, want)) in steps.iter().enumerate() {
+            let got = r.on_chunk(&chunk(frame, index, count));
+            assert_eq!(got, want, "step {k}: chunk {index}/{count} of {frame}");
+        }
+    }
+
     #[test]
     fn in_order_chunks_complete_a_frame() {
         let mut r = Reassembly::new();
-        assert_eq!(
-            r.on_chunk(&chunk(7, 0, 3)),
-            Verdict::Push {
-                first: true,
-                last: false
-            }
-        );
-        assert_eq!(
-            r.on_chunk(&chunk(7, 1, 3)),
-            Verdict::Push {
-                first: false,
-                last: false
-            }
-        );
-        assert_eq!(
-            r.on_chunk(&chunk(7, 2, 3)),
-            Verdict::Push {
-                first: false,
-                last: true
-            }
-        );
+        let got: Vec<Verdict> = [(7, 0, 3), (7, 1, 3), (7, 2, 3), (8, 0, 1)]
+            .iter()
+            .map(|&(frame, index, count)| r.on_chunk(&chunk(frame, index, count)))
+            .collect();
+        // A one-chunk frame (8) starts and ends at once.
+        let (first, middle, last) = (push(true, false), push(false, false), push(false, true));
+        assert_eq!(got, [first, middle, last, push(true, true)]);
         assert_eq!(r.in_progress(), None);
     }
 
     #[test]
     fn gaps_duplicates_and_strays_drop_the_frame() {
+        use DropReason::{DuplicateChunk, Inconsistent, MissingChunk};
         let mut r = Reassembly::new();
-        r.on_chunk(&chunk(1, 0, 4));
-        assert_eq!(
-            r.on_chunk(&chunk(1, 2, 4)),
-            Verdict::Drop {
-                frame: 1,
-                reason: DropReason::MissingChunk
-            }
+        check(
+            &mut r,
+            &[
+                (1, 0, 4, push(true, false)),
+                (1, 2, 4, dropped(1, MissingChunk)),
+                (1, 3, 4, Verdict::Orphan),
+                (2, 0, 4, push(true, false)),
+                (2, 1, 4, push(false, false)),
+                (2, 1, 4, dropped(2, DuplicateChunk)),
+                (3, 0, 4, push(true, false)),
+                (3, 1, 5, dropped(3, Inconsistent)),
+                (4, 0, 4, push(true, false)),
+                (5, 1, 4, dropped(4, MissingChunk)),
+                (5, 2, 4, Verdict::Orphan),
+            ],
         );
-        assert_eq!(r.on_chunk(&chunk(1, 3, 4)), Verdict::Orphan);
-        r.on_chunk(&chunk(2, 0, 4));
-        r.on_chunk(&chunk(2, 1, 4));
+        assert_eq!(r.in_progress(), None);
+        // What the caller abandons is gone: its next chunk is an orphan.
+        check(&mut r, &[(6, 0, 2, push(true, false))]);
         assert_eq!(
-            r.on_chunk(&chunk(2, 1, 4)),
-            Verdict::Drop {
-                frame: 2,
-                reason: DropReason::DuplicateChunk
-            }
+            (r.in_progress(), r.abort(), r.in_progress()),
+            (Some(6), Some(6), None)
         );
-        r.on_chunk(&chunk(3, 0, 4));
-        assert_eq!(
-            r.on_chunk(&chunk(3, 1, 5)),
-            Verdict::Drop {
-                frame: 3,
-                reason: DropReason::Inconsistent
-            }
-        );
-        r.on_chunk(&chunk(4, 0, 4));
-        assert_eq!(
-            r.on_chunk(&chunk(5, 1, 4)),
-            Verdict::Drop {
-                frame: 4,
-                reason: DropReason::MissingChunk
-            }
-        );
+        check(&mut r, &[(6, 1, 2, Verdict::Orphan)]);
     }
 }

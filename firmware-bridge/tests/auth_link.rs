@@ -9,8 +9,7 @@ use firmware_bridge::auth::{LinkKey, TAG_LEN};
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::link::{LinkError, Received, Receiver};
 use firmware_bridge::wire::{Downlink, Packet};
-use firmware_bridge::{Controller, Instant, Mode, SupervisorConfig, Workspace};
-use policy_core::Model;
+use firmware_bridge::{Instant, Mode, Workspace};
 use proptest::prelude::*;
 
 const KEY: LinkKey = LinkKey::new([7; 32]);
@@ -77,28 +76,24 @@ fn a_keyed_session_is_accepted_and_packets_carry_a_tag() {
 
 #[test]
 fn the_controller_acts_only_on_tagged_packets() {
-    let blob = random_blob(&cap(), 8, 0.0);
-    let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    let req = model.requirements();
-    let mut scratch = vec![0.0; req.scratch_f32];
-    let mut hidden = vec![0.0; req.hidden_f32];
-    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
-    ctl.set_link_key(KEY, None);
-    let mut ws = Workspace::new(&mut scratch);
-    // Without the key (CRC fine, no tag): nothing opens, no goal starts.
-    let mut plain = LinkHost::new();
-    let mut input = plain.hello(1, ModelId::of_model(&model)).unwrap();
-    input.extend(plain.goal(3.0, 0.0).unwrap());
-    ctl.poll(&mut ws, &input, Instant::from_millis(0));
-    assert_eq!(ctl.mode(), Mode::AwaitingGoal);
-    assert_eq!(ctl.counters().packets_ok, 0);
-    // With it: the goal starts an episode.
-    let mut host = keyed_host(KEY);
-    let mut input = host.hello(1, ModelId::of_model(&model)).unwrap();
-    input.extend(host.goal(3.0, 0.0).unwrap());
-    ctl.poll(&mut ws, &input, Instant::from_millis(10));
-    assert_eq!(ctl.mode(), Mode::Running);
-    assert_eq!(ctl.counters().packets_ok, 2);
+    with_controller(&cap(), 8, 0.0, |ctl, scratch, id| {
+        ctl.set_link_key(KEY, None);
+        let mut ws = Workspace::new(scratch);
+        // Without the key (CRC fine, no tag): nothing opens, no goal starts.
+        let mut plain = LinkHost::new();
+        let mut input = plain.hello(1, id).unwrap();
+        input.extend(plain.goal(3.0, 0.0).unwrap());
+        ctl.poll(&mut ws, &input, Instant::from_millis(0));
+        assert_eq!(ctl.mode(), Mode::AwaitingGoal);
+        assert_eq!(ctl.counters().packets_ok, 0);
+        // With it: the goal starts an episode.
+        let mut host = keyed_host(KEY);
+        let mut input = host.hello(1, id).unwrap();
+        input.extend(host.goal(3.0, 0.0).unwrap());
+        ctl.poll(&mut ws, &input, Instant::from_millis(10));
+        assert_eq!(ctl.mode(), Mode::Running);
+        assert_eq!(ctl.counters().packets_ok, 2);
+    })
 }
 
 #[test]

@@ -13,7 +13,7 @@ use firmware_bridge::wire::{
     AnchoredGoal, Downlink, DropReason, FaultCode, FeatureChunk, Goal, Heartbeat, LidarSummary,
     LinkCounters, Mode, Odometry, Packet, Status, StepErrorKind, Uplink, WireError, MAX_FRAME,
 };
-use firmware_bridge::{Controller, HostEncoder, Instant, SupervisorConfig, Workspace};
+use firmware_bridge::{HostEncoder, Instant, Workspace};
 use policy_core::{AlignedBuf, Model};
 use proptest::prelude::*;
 use std::sync::OnceLock;
@@ -28,10 +28,8 @@ fn blob() -> &'static AlignedBuf {
 /// stepped the policy or commanded motion.
 fn feed(prefix: bool, bytes: &[u8], split: usize) -> bool {
     let model = Model::from_bytes(blob().as_bytes()).unwrap();
-    let req = model.requirements();
-    let mut scratch = vec![0.0; req.scratch_f32];
-    let mut hidden = vec![0.0; req.hidden_f32];
-    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
+    let (mut scratch, mut hidden) = buffers(&model);
+    let mut ctl = controller(&model, &mut hidden);
     let mut input = Vec::new();
     if prefix {
         let mut host = LinkHost::new();
@@ -206,12 +204,7 @@ proptest! {
     fn arbitrary_message_bodies_parse_without_panic(
         bytes in proptest::collection::vec(any::<u8>(), 0..300),
     ) {
-        if let Ok(msg) = Downlink::parse(&bytes) {
-            // Whatever parses re-encodes to the same message.
-            let mut out = vec![0u8; 400];
-            let n = msg.emit(&mut out).unwrap();
-            prop_assert_eq!(Downlink::parse(&out[..n]).unwrap(), msg);
-        }
+        downlink_reemits_itself(&bytes);
         let _ = Packet::new_checked(&bytes);
     }
 

@@ -151,9 +151,7 @@ fn run_with_faults(rates: Rates, seconds: u64, seed: u64) -> Outcome {
     let config = cap();
     let blob = random_blob(&config, 21, -3.0);
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    let req = model.requirements();
-    let mut scratch = vec![0.0; req.scratch_f32];
-    let mut hidden = vec![0.0; req.hidden_f32];
+    let (mut scratch, mut hidden) = buffers(&model);
     let sup = SupervisorConfig::default();
     let mut ctl = Controller::new(&model, &mut hidden, sup).unwrap();
     let stop_ms = (sup.limits.stop_time_secs() * 1000.0).ceil() as u64;
@@ -226,14 +224,7 @@ fn light_faults_over_ten_minutes() {
 
 #[test]
 fn heavy_faults_over_five_minutes() {
-    let r = Rates {
-        drop: 0.05,
-        corrupt: 0.05,
-        duplicate: 0.05,
-        reorder: 0.05,
-        delay: 0.05,
-        garbage: 0.05,
-    };
+    let r = Rates::all(0.05);
     let o = run_with_faults(r, 300, 2);
     assert!(o.steps > 0 && o.dropped > o.frames_sent / 10);
     assert!(o.outages >= 19);
@@ -241,14 +232,7 @@ fn heavy_faults_over_five_minutes() {
 
 #[test]
 fn hostile_link_over_two_minutes() {
-    let r = Rates {
-        drop: 0.2,
-        corrupt: 0.2,
-        duplicate: 0.2,
-        reorder: 0.2,
-        delay: 0.2,
-        garbage: 0.2,
-    };
+    let r = Rates::all(0.2);
     let o = run_with_faults(r, 120, 3);
     assert!(o.outages >= 7);
 }

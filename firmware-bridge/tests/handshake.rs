@@ -8,7 +8,7 @@ use firmware_bridge::host::LinkHost;
 use firmware_bridge::link::{LinkError, Received, Receiver};
 use firmware_bridge::supervisor::Faults;
 use firmware_bridge::wire::{Downlink, FaultCode, Hello, Odometry, SCHEMA_VERSION};
-use firmware_bridge::{Controller, Instant, SupervisorConfig, Workspace};
+use firmware_bridge::{Instant, Workspace};
 use policy_core::blob::{encode_config, CHECKSUM_START, CONFIG_OFFSET, CONFIG_SIZE, TABLE_OFFSET};
 use policy_core::checksum::crc32;
 use policy_core::{AlignedBuf, Model};
@@ -89,34 +89,30 @@ fn a_hello_of_the_open_session_is_checked_and_a_bad_one_closes_the_link() {
 
 #[test]
 fn the_controller_raises_the_fault_of_a_bad_hello_in_the_open_session() {
-    let blob = random_blob(&cap(), 8, 0.0);
-    let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    let req = model.requirements();
-    let mut scratch = vec![0.0; req.scratch_f32];
-    let mut hidden = vec![0.0; req.hidden_f32];
-    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
-    let mut host = LinkHost::new();
-    let mut ws = Workspace::new(&mut scratch);
-    let input = host.hello(5, ModelId::of_model(&model)).unwrap();
-    let p = ctl.poll(&mut ws, &input, Instant::from_millis(0));
-    assert_eq!(p.consumed, input.len());
-    assert!(!p.faults.contains(Faults::LINK_CLOSED), "{:?}", p.faults);
-    let mut input = hello(&mut host, 99, 5, other(ModelId::of_model(&model)));
-    input.extend(host.odometry(Odometry::default()).unwrap());
-    let p = ctl.poll(&mut ws, &input, Instant::from_millis(10));
-    assert_eq!(
-        p.fault,
-        Some(FaultCode::SchemaMismatch {
-            got: 99,
-            expected: SCHEMA_VERSION
-        })
-    );
-    assert!(p.faults.contains(Faults::LINK_CLOSED), "{:?}", p.faults);
-    assert_eq!(
-        ctl.counters().packets_ok,
-        1,
-        "the odometry after it was refused"
-    );
+    with_controller(&cap(), 8, 0.0, |ctl, scratch, id| {
+        let mut host = LinkHost::new();
+        let mut ws = Workspace::new(scratch);
+        let input = host.hello(5, id).unwrap();
+        let p = ctl.poll(&mut ws, &input, Instant::from_millis(0));
+        assert_eq!(p.consumed, input.len());
+        assert!(!p.faults.contains(Faults::LINK_CLOSED), "{:?}", p.faults);
+        let mut input = hello(&mut host, 99, 5, other(id));
+        input.extend(host.odometry(Odometry::default()).unwrap());
+        let p = ctl.poll(&mut ws, &input, Instant::from_millis(10));
+        assert_eq!(
+            p.fault,
+            Some(FaultCode::SchemaMismatch {
+                got: 99,
+                expected: SCHEMA_VERSION
+            })
+        );
+        assert!(p.faults.contains(Faults::LINK_CLOSED), "{:?}", p.faults);
+        assert_eq!(
+            ctl.counters().packets_ok,
+            1,
+            "the odometry after it was refused"
+        );
+    })
 }
 
 /// Overwrites `bytes[at..at + 4]` so that `crc32(bytes[from..])` is `target`. CRC-32 is
@@ -194,10 +190,8 @@ fn a_blob_forged_to_keep_its_crc_is_refused_by_the_handshake() {
 
     // Either way round: the controller runs one, the host announces the other.
     for (runs, announced) in [(&forged, &genuine), (&genuine, &forged)] {
-        let req = runs.requirements();
-        let mut scratch = vec![0.0; req.scratch_f32];
-        let mut hidden = vec![0.0; req.hidden_f32];
-        let mut ctl = Controller::new(runs, &mut hidden, SupervisorConfig::default()).unwrap();
+        let (mut scratch, mut hidden) = buffers(runs);
+        let mut ctl = controller(runs, &mut hidden);
         let mut host = LinkHost::new();
         let mut input = host.hello(1, ModelId::of_model(announced)).unwrap();
         input.extend(host.goal(5.0, 0.0).unwrap());

@@ -7,7 +7,7 @@ use common::*;
 use firmware_bridge::control::Poll;
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::wire::Odometry;
-use firmware_bridge::{Controller, Mode, SupervisorConfig};
+use firmware_bridge::Mode;
 use policy_core::{Episode, Features, Model, PolarGoal, Pose, StepOutput};
 use test_support::STOP_ACTION;
 
@@ -134,9 +134,7 @@ fn reference(
     sent: &[(Vec<u8>, Odometry)],
     start: Option<Pose>,
 ) -> Vec<StepOutput> {
-    let req = model.requirements();
-    let mut scratch = vec![0.0; req.scratch_f32];
-    let mut hidden = vec![0.0; req.hidden_f32];
+    let (mut scratch, mut hidden) = buffers(model);
     let mut episode = Episode::new(model.config(), &mut hidden).unwrap();
     match start {
         Some(pose) => episode.start_at(GOAL, pose).unwrap(),
@@ -167,10 +165,8 @@ fn check_parity(projector_config: policy_core::Config, bottleneck: bool) {
 fn check_parity_from(projector_config: policy_core::Config, bottleneck: bool, start: Option<Pose>) {
     let blob = random_blob(&projector_config, 11, -4.0);
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    let req = model.requirements();
-    let mut scratch = vec![0.0; req.scratch_f32];
-    let mut hidden = vec![0.0; req.hidden_f32];
-    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
+    let (mut scratch, mut hidden) = buffers(&model);
+    let mut ctl = controller(&model, &mut hidden);
     let mut host = new_host(projector_config, ModelId::of_model(&model));
     host.start = start;
     if bottleneck {
@@ -239,10 +235,8 @@ fn the_stop_action_ends_the_episode_and_the_robot_stands() {
     let config = cap();
     let blob = random_blob(&config, 5, 50.0);
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    let req = model.requirements();
-    let mut scratch = vec![0.0; req.scratch_f32];
-    let mut hidden = vec![0.0; req.hidden_f32];
-    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
+    let (mut scratch, mut hidden) = buffers(&model);
+    let mut ctl = controller(&model, &mut hidden);
     let mut host = new_host(config, ModelId::of_model(&model));
     run(&mut ctl, &mut scratch, &mut host, TICK_MS, 3_000);
     assert_eq!(host.steps.len(), 1, "no steps after the stop action");

@@ -13,7 +13,7 @@ use firmware_bridge::wire::{
     Downlink, DropReason, FaultCode, Odometry, Packet, Scan, WireError, MAX_FRAME, MAX_SCAN_BEAMS,
     MAX_SCAN_BYTES,
 };
-use firmware_bridge::{Controller, HostEncoder, Instant, SupervisorConfig, Workspace};
+use firmware_bridge::{HostEncoder, Instant, Workspace};
 use policy_core::{Config, Conv1d, ConvStack, Episode, Features, Model, PolarGoal, Projector};
 use proptest::prelude::*;
 
@@ -73,34 +73,30 @@ fn session(
     config: &Config,
     tail: impl FnOnce(&mut LinkHost) -> Vec<u8>,
 ) -> (Vec<policy_core::StepOutput>, Vec<FaultCode>, u32) {
-    let blob = random_blob(config, 7, -4.0);
-    let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    let req = model.requirements();
-    let mut scratch = vec![0f32; req.scratch_f32];
-    let mut hidden = vec![0f32; req.hidden_f32];
-    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
-    let mut host = LinkHost::new();
-    let mut wire = host.hello(1, ModelId::of_model(&model)).unwrap();
-    wire.extend(host.goal(4.0, 0.3).unwrap());
-    wire.extend(host.odometry(Odometry::default()).unwrap());
-    wire.extend(host.lidar(clear_scan()).unwrap());
-    wire.extend(host.heartbeat(0).unwrap());
-    wire.extend(tail(&mut host));
-    let (mut steps, mut faults) = (Vec::new(), Vec::new());
-    let mut cursor = 0;
-    for _ in 0..64 {
-        let mut ws = Workspace::new(&mut scratch);
-        let p = ctl.poll(&mut ws, &wire[cursor..], Instant::from_millis(10));
-        cursor += p.consumed;
-        steps.extend(p.stepped);
-        while let Some(f) = ctl.take_fault() {
-            faults.push(f);
+    with_controller(config, 7, -4.0, |ctl, scratch, id| {
+        let mut host = LinkHost::new();
+        let mut wire = host.hello(1, id).unwrap();
+        wire.extend(host.goal(4.0, 0.3).unwrap());
+        wire.extend(host.odometry(Odometry::default()).unwrap());
+        wire.extend(host.lidar(clear_scan()).unwrap());
+        wire.extend(host.heartbeat(0).unwrap());
+        wire.extend(tail(&mut host));
+        let (mut steps, mut faults) = (Vec::new(), Vec::new());
+        let mut cursor = 0;
+        for _ in 0..64 {
+            let mut ws = Workspace::new(scratch);
+            let p = ctl.poll(&mut ws, &wire[cursor..], Instant::from_millis(10));
+            cursor += p.consumed;
+            steps.extend(p.stepped);
+            while let Some(f) = ctl.take_fault() {
+                faults.push(f);
+            }
+            if cursor == wire.len() {
+                break;
+            }
         }
-        if cursor == wire.len() {
-            break;
-        }
-    }
-    (steps, faults, ctl.counters().frames_dropped)
+        (steps, faults, ctl.counters().frames_dropped)
+    })
 }
 
 fn dropped(faults: &[FaultCode]) -> Vec<DropReason> {
@@ -174,11 +170,7 @@ proptest! {
     ) {
         let mut bytes = vec![7u8];
         bytes.extend(&body);
-        if let Ok(msg) = Downlink::parse(&bytes) {
-            let mut out = vec![0u8; 800];
-            let n = msg.emit(&mut out).unwrap();
-            prop_assert_eq!(Downlink::parse(&out[..n]).unwrap(), msg);
-        }
+        downlink_reemits_itself(&bytes);
     }
 
     /// The controller's step on a scan is policy-core's step on the same ranges in metres.
@@ -192,9 +184,7 @@ proptest! {
         prop_assert_eq!(steps.len(), 1);
         let blob = random_blob(&config, 7, -4.0);
         let model = Model::from_bytes(blob.as_bytes()).unwrap();
-        let req = model.requirements();
-        let mut scratch = vec![0f32; req.scratch_f32];
-        let mut hidden = vec![0f32; req.hidden_f32];
+        let (mut scratch, mut hidden) = buffers(&model);
         let mut episode = Episode::new(&config, &mut hidden).unwrap();
         episode.start(PolarGoal { r: 4.0, phi: 0.3 }).unwrap();
         let metres: Vec<f32> = ranges.iter().map(|&mm| f32::from(mm) / 1000.0).collect();

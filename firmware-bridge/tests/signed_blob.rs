@@ -8,7 +8,7 @@ use ed25519_dalek::{Signer, SigningKey};
 use firmware_bridge::signed_blob::{
     signed_message, verify_signed_blob, SignatureError, SIGNATURE_LEN,
 };
-use policy_core::{Activation, Config, Projector};
+use policy_core::{Activation, AlignedBuf, Config, Projector};
 
 fn key(seed: u8) -> SigningKey {
     SigningKey::from_bytes(&[seed; 32])
@@ -17,6 +17,30 @@ fn key(seed: u8) -> SigningKey {
 /// What `policy-tools sign` writes into `BLOB.sig`.
 fn sign(blob: &[u8], key: &SigningKey) -> [u8; SIGNATURE_LEN] {
     key.sign(&signed_message(&ModelId::of(blob))).to_bytes()
+}
+
+/// A random blob for `config` from `seed`, its signature by `key(key_seed)` and that key's
+/// public half; the signature verifies.
+fn signed(config: &Config, seed: u64, key_seed: u8) -> (AlignedBuf, [u8; SIGNATURE_LEN], [u8; 32]) {
+    let k = key(key_seed);
+    let public = k.verifying_key().to_bytes();
+    let blob = random_blob(config, seed, 0.0);
+    let sig = sign(blob.as_bytes(), &k);
+    assert_eq!(verify_signed_blob(blob.as_bytes(), &sig, &public), Ok(()));
+    (blob, sig, public)
+}
+
+/// With `flip` xored into byte `at` of `blob`, the signature does not verify; `blob` is left
+/// as it was.
+fn assert_flip_refused(blob: &mut [u8], at: usize, flip: u8, sig: &[u8], public: &[u8; 32]) {
+    blob[at] ^= flip;
+    assert_eq!(
+        verify_signed_blob(blob, sig, public),
+        Err(SignatureError::Invalid),
+        "byte {at} of {} flipped by {flip:#04x}",
+        blob.len()
+    );
+    blob[at] ^= flip;
 }
 
 /// The smallest model the reader takes, so every byte can be flipped in turn.
@@ -40,23 +64,12 @@ fn tiny() -> Config {
 
 #[test]
 fn a_signed_blob_verifies_and_a_flipped_byte_anywhere_is_refused() {
-    let k = key(1);
-    let public = k.verifying_key().to_bytes();
-    let blob = random_blob(&tiny(), 5, 0.0);
+    let (blob, sig, public) = signed(&tiny(), 5, 1);
     let blob = blob.as_bytes();
-    let sig = sign(blob, &k);
-    assert_eq!(verify_signed_blob(blob, &sig, &public), Ok(()));
     let mut bad = blob.to_vec();
     for at in 0..bad.len() {
         for flip in [0x01u8, 0x80] {
-            bad[at] ^= flip;
-            assert_eq!(
-                verify_signed_blob(&bad, &sig, &public),
-                Err(SignatureError::Invalid),
-                "byte {at} of {} flipped by {flip:#04x}",
-                bad.len()
-            );
-            bad[at] ^= flip;
+            assert_flip_refused(&mut bad, at, flip, &sig, &public);
         }
     }
     // A byte more or less is another blob too.
@@ -67,12 +80,8 @@ fn a_signed_blob_verifies_and_a_flipped_byte_anywhere_is_refused() {
 
 #[test]
 fn sampled_flips_in_a_larger_blob_are_refused() {
-    let k = key(2);
-    let public = k.verifying_key().to_bytes();
-    let blob = random_blob(&cap(), 6, 0.0);
+    let (blob, sig, public) = signed(&cap(), 6, 2);
     let blob = blob.as_bytes();
-    let sig = sign(blob, &k);
-    assert_eq!(verify_signed_blob(blob, &sig, &public), Ok(()));
     let mut rng = Rng::new(7);
     let mut bad = blob.to_vec();
     // The header and table in full, then positions drawn over the whole blob, the last byte.
@@ -82,13 +91,7 @@ fn sampled_flips_in_a_larger_blob_are_refused() {
         .collect();
     for at in sampled {
         let flip = 1u8 << rng.below(8);
-        bad[at] ^= flip;
-        assert_eq!(
-            verify_signed_blob(&bad, &sig, &public),
-            Err(SignatureError::Invalid),
-            "byte {at}"
-        );
-        bad[at] ^= flip;
+        assert_flip_refused(&mut bad, at, flip, &sig, &public);
     }
 }
 

@@ -10,116 +10,108 @@ use firmware_bridge::supervisor::Faults;
 use firmware_bridge::wire::{
     Downlink, DropReason, FaultCode, FeatureChunk, FrameDrop, Odometry, StepErrorKind, Uplink,
 };
-use firmware_bridge::{Controller, Instant, SupervisorConfig, Workspace};
+use firmware_bridge::{Instant, Workspace};
 use half::f16;
 use policy_core::Model;
 
 #[test]
 fn status_command_and_faults_reach_the_host() {
-    let blob = random_blob(&cap(), 8, 0.0);
-    let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    let req = model.requirements();
-    let mut scratch = vec![0.0; req.scratch_f32];
-    let mut hidden = vec![0.0; req.hidden_f32];
-    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
-    let mut host = LinkHost::new();
-    let mut input = host.hello(4, other(ModelId::of_model(&model))).unwrap();
-    input.extend(host.hello(5, ModelId::of_model(&model)).unwrap());
-    input.extend(host.odometry(Odometry::default()).unwrap());
-    let mut ws = Workspace::new(&mut scratch);
-    let mut faults = Vec::new();
-    let mut rest: &[u8] = &input;
-    while !rest.is_empty() {
-        let p = ctl.poll(&mut ws, rest, Instant::from_millis(0));
-        faults.extend(p.fault);
-        rest = &rest[p.consumed..];
-    }
-    assert!(matches!(faults[0], FaultCode::ModelMismatch { .. }));
-    // Odometry goes stale 200 ms later: reported once.
-    let p = ctl.poll(&mut ws, &[], Instant::from_millis(300));
-    assert_eq!(
-        p.fault,
-        Some(FaultCode::SourceStale {
-            source: Faults::ODOMETRY_STALE
-        })
-    );
-    assert_eq!(
-        ctl.poll(&mut ws, &[], Instant::from_millis(310)).fault,
-        None
-    );
-    // The queue kept what `Poll::fault` could not: the sources never heard from went stale in
-    // the first poll too, behind the model mismatch.
-    assert_eq!(ctl.take_fault(), Some(faults[0]));
-    assert_eq!(
-        ctl.take_fault(),
-        Some(FaultCode::SourceStale {
-            source: Faults::FRAME_STALE | Faults::HEARTBEAT_STALE | Faults::LIDAR_STALE
-        })
-    );
-    assert_eq!(
-        ctl.take_fault(),
-        Some(FaultCode::SourceStale {
-            source: Faults::ODOMETRY_STALE
-        })
-    );
-    assert_eq!(ctl.take_fault(), None);
-    assert_eq!(ctl.faults_lost(), 0);
+    with_controller(&cap(), 8, 0.0, |ctl, scratch, id| {
+        let mut host = LinkHost::new();
+        let mut input = host.hello(4, other(id)).unwrap();
+        input.extend(host.hello(5, id).unwrap());
+        input.extend(host.odometry(Odometry::default()).unwrap());
+        let mut ws = Workspace::new(scratch);
+        let mut faults = Vec::new();
+        let mut rest: &[u8] = &input;
+        while !rest.is_empty() {
+            let p = ctl.poll(&mut ws, rest, Instant::from_millis(0));
+            faults.extend(p.fault);
+            rest = &rest[p.consumed..];
+        }
+        assert!(matches!(faults[0], FaultCode::ModelMismatch { .. }));
+        // Odometry goes stale 200 ms later: reported once.
+        let p = ctl.poll(&mut ws, &[], Instant::from_millis(300));
+        assert_eq!(
+            p.fault,
+            Some(FaultCode::SourceStale {
+                source: Faults::ODOMETRY_STALE
+            })
+        );
+        assert_eq!(
+            ctl.poll(&mut ws, &[], Instant::from_millis(310)).fault,
+            None
+        );
+        // The queue kept what `Poll::fault` could not: the sources never heard from went stale in
+        // the first poll too, behind the model mismatch.
+        assert_eq!(ctl.take_fault(), Some(faults[0]));
+        assert_eq!(
+            ctl.take_fault(),
+            Some(FaultCode::SourceStale {
+                source: Faults::FRAME_STALE | Faults::HEARTBEAT_STALE | Faults::LIDAR_STALE
+            })
+        );
+        assert_eq!(
+            ctl.take_fault(),
+            Some(FaultCode::SourceStale {
+                source: Faults::ODOMETRY_STALE
+            })
+        );
+        assert_eq!(ctl.take_fault(), None);
+        assert_eq!(ctl.faults_lost(), 0);
 
-    let mut out = [0u8; UPLINK_FRAMED];
-    let mut reader = UplinkReader::new();
-    let status = Uplink::Status(ctl.status());
-    let command = Uplink::Command(ctl.command());
-    for (seq, msg) in [status, command, Uplink::Fault(faults[0])]
-        .iter()
-        .enumerate()
-    {
-        let n = ctl.encode_uplink(msg, &mut out).unwrap();
-        // Split mid-packet: nothing until the delimiter arrives.
-        assert_eq!(reader.read(&out[..n / 2]), []);
-        assert_eq!(reader.read(&out[n / 2..n]), [Ok((seq as u32, *msg))]);
-    }
-    let Uplink::Status(s) = status else { panic!() };
-    assert_eq!(s.counters.refused_before_hello, 1);
-    assert_eq!(s.counters.packets_ok, 2);
+        let mut out = [0u8; UPLINK_FRAMED];
+        let mut reader = UplinkReader::new();
+        let status = Uplink::Status(ctl.status());
+        let command = Uplink::Command(ctl.command());
+        for (seq, msg) in [status, command, Uplink::Fault(faults[0])]
+            .iter()
+            .enumerate()
+        {
+            let n = ctl.encode_uplink(msg, &mut out).unwrap();
+            // Split mid-packet: nothing until the delimiter arrives.
+            assert_eq!(reader.read(&out[..n / 2]), []);
+            assert_eq!(reader.read(&out[n / 2..n]), [Ok((seq as u32, *msg))]);
+        }
+        let Uplink::Status(s) = status else { panic!() };
+        assert_eq!(s.counters.refused_before_hello, 1);
+        assert_eq!(s.counters.packets_ok, 2);
+    })
 }
 
 /// The fault a frame's chunk raises when it arrives in an open, running session.
 fn fault_of_chunk(data: &[u8]) -> Option<FaultCode> {
-    let blob = random_blob(&cap(), 8, 0.0);
-    let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    let req = model.requirements();
-    let mut scratch = vec![0.0; req.scratch_f32];
-    let mut hidden = vec![0.0; req.hidden_f32];
-    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
-    let mut host = LinkHost::new();
-    let mut input = host.hello(1, ModelId::of_model(&model)).unwrap();
-    input.extend(host.goal(3.0, 0.0).unwrap());
-    input.extend(host.odometry(Odometry::default()).unwrap());
-    let chunk = FeatureChunk {
-        frame: 42,
-        index: 0,
-        count: 2,
-        data,
-    };
-    input.extend(host.send(&Downlink::FeatureChunk(chunk)).unwrap());
-    let mut ws = Workspace::new(&mut scratch);
-    let mut fault = None;
-    let mut rest: &[u8] = &input;
-    while !rest.is_empty() && !ws.is_spent() {
-        let p = ctl.poll(&mut ws, rest, Instant::from_millis(0));
-        // Only frame faults: the sources never fed go stale meanwhile.
-        fault = fault.or(p
-            .fault
-            .filter(|f| matches!(f, FaultCode::FrameDropped { .. })));
-        rest = &rest[p.consumed..];
-    }
-    // The fault as the host reads it back.
-    let mut out = [0u8; UPLINK_FRAMED];
-    let n = ctl.encode_uplink(&Uplink::Fault(fault?), &mut out).unwrap();
-    match UplinkReader::new().read(&out[..n]).as_slice() {
-        [Ok((_, Uplink::Fault(f)))] => Some(*f),
-        other => panic!("uplink read {other:?}"),
-    }
+    with_controller(&cap(), 8, 0.0, |ctl, scratch, id| {
+        let mut host = LinkHost::new();
+        let mut input = host.hello(1, id).unwrap();
+        input.extend(host.goal(3.0, 0.0).unwrap());
+        input.extend(host.odometry(Odometry::default()).unwrap());
+        let chunk = FeatureChunk {
+            frame: 42,
+            index: 0,
+            count: 2,
+            data,
+        };
+        input.extend(host.send(&Downlink::FeatureChunk(chunk)).unwrap());
+        let mut ws = Workspace::new(scratch);
+        let mut fault = None;
+        let mut rest: &[u8] = &input;
+        while !rest.is_empty() && !ws.is_spent() {
+            let p = ctl.poll(&mut ws, rest, Instant::from_millis(0));
+            // Only frame faults: the sources never fed go stale meanwhile.
+            fault = fault.or(p
+                .fault
+                .filter(|f| matches!(f, FaultCode::FrameDropped { .. })));
+            rest = &rest[p.consumed..];
+        }
+        // The fault as the host reads it back.
+        let mut out = [0u8; UPLINK_FRAMED];
+        let n = ctl.encode_uplink(&Uplink::Fault(fault?), &mut out).unwrap();
+        match UplinkReader::new().read(&out[..n]).as_slice() {
+            [Ok((_, Uplink::Fault(f)))] => Some(*f),
+            other => panic!("uplink read {other:?}"),
+        }
+    })
 }
 
 #[test]

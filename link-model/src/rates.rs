@@ -57,6 +57,18 @@ impl FaultRates {
     /// The keys [`Self::parse`] knows, as its messages list them.
     pub const KEYS: &'static str = "drop, corrupt, duplicate, reorder, delay, garbage";
 
+    /// Every kind of fault at rate `p`.
+    pub const fn all(p: f32) -> Self {
+        FaultRates {
+            drop: p,
+            corrupt: p,
+            duplicate: p,
+            reorder: p,
+            delay: p,
+            garbage: p,
+        }
+    }
+
     /// `drop=0.01,corrupt=0.001` (any subset of [`Self::KEYS`]; the rest stay 0).
     pub fn parse(s: &str) -> Result<Self, RatesError> {
         let mut f = FaultRates::default();
@@ -113,6 +125,8 @@ mod tests {
             }
         );
         assert_eq!(FaultRates::parse("").unwrap(), FaultRates::default());
+        let spec = "drop=0.2,corrupt=0.2,duplicate=0.2,reorder=0.2,delay=0.2,garbage=0.2";
+        assert_eq!(FaultRates::parse(spec).unwrap(), FaultRates::all(0.2));
     }
 
     #[test]

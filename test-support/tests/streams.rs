@@ -3,29 +3,19 @@
 //! they moved here), so a change to how anything is drawn fails here first.
 
 use policy_core::checksum::crc32;
-use policy_core::{Activation, AttentionScore, Config, Projector};
-use test_support::{random_blob, random_frame, Init, Rng, PAPER_ACTIONS, STOP_ACTION};
+use policy_core::{AttentionScore, Config, Projector};
+use test_support::{random_blob, random_frame, small_agent, Init, Rng, PAPER_ACTIONS, STOP_ACTION};
 
 /// The firmware-bridge tests' model (their `common::cap()`) and their draw.
 fn bridge_cap() -> Config {
-    Config {
-        projector: Projector::CrossAttention {
+    small_agent(
+        Projector::CrossAttention {
             queries: 2,
             heads: 2,
         },
-        tokens: 16,
-        embed_dim: 32,
-        visual_dim: 32,
-        odom_dim: 8,
-        num_actions: 28,
-        action_embed_dim: 8,
-        goal_dim: 8,
-        hidden_size: 32,
-        num_layers: 2,
-        activation: Activation::Relu,
-        has_value_head: true,
-        reset_radius: 2.0,
-    }
+        16,
+        32,
+    )
 }
 
 /// The blob as format version 1 wrote it (the CRCs below were recorded then): the version

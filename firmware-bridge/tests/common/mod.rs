@@ -3,32 +3,19 @@
 #![allow(dead_code)]
 
 use firmware_bridge::control::Poll;
-use firmware_bridge::wire::{LidarSummary, Odometry, LIDAR_NO_RETURN, LIDAR_SECTORS};
-use firmware_bridge::{Controller, Instant, Workspace};
+use firmware_bridge::wire::{Downlink, LidarSummary, Odometry, LIDAR_NO_RETURN, LIDAR_SECTORS};
+use firmware_bridge::{Controller, Instant, SupervisorConfig, Workspace};
 use half::f16;
-use policy_core::{Activation, AlignedBuf, Config, Projector};
+use policy_core::{AlignedBuf, Config, Model, Projector};
 use test_support::Init;
 
 #[allow(unused_imports)]
 pub use firmware_bridge::ModelId;
 pub use test_support::Rng;
 
+/// The small agent of test-support (16 tokens of 32) with `projector`.
 pub fn small_config(projector: Projector) -> Config {
-    Config {
-        projector,
-        tokens: 16,
-        embed_dim: 32,
-        visual_dim: 32,
-        odom_dim: 8,
-        num_actions: 28,
-        action_embed_dim: 8,
-        goal_dim: 8,
-        hidden_size: 32,
-        num_layers: 2,
-        activation: Activation::Relu,
-        has_value_head: true,
-        reset_radius: 2.0,
-    }
+    test_support::small_agent(projector, 16, 32)
 }
 
 pub fn cap() -> Config {
@@ -55,6 +42,36 @@ pub fn random_blob(config: &Config, seed: u64, stop_bias: f32) -> AlignedBuf {
         stop_bias,
     };
     AlignedBuf::from_bytes(&test_support::random_blob(config, seed, &init))
+}
+
+/// The buffers a controller (or policy-core stepped directly) over `model` borrows:
+/// `(scratch, hidden)`, zeroed.
+pub fn buffers(model: &Model<'_>) -> (Vec<f32>, Vec<f32>) {
+    let req = model.requirements();
+    (vec![0.0; req.scratch_f32], vec![0.0; req.hidden_f32])
+}
+
+/// A controller over `model` with the default supervisor, its hidden state in `hidden`.
+pub fn controller<'m, 'w, 'h>(
+    model: &'m Model<'w>,
+    hidden: &'h mut [f32],
+) -> Controller<'m, 'w, 'h> {
+    Controller::new(model, hidden, SupervisorConfig::default()).unwrap()
+}
+
+/// Runs `test` on a controller (default supervisor) over the [`random_blob`] of `config`, with
+/// the scratch it lends per frame and the model's id for the Hello.
+pub fn with_controller<R>(
+    config: &Config,
+    seed: u64,
+    stop_bias: f32,
+    test: impl FnOnce(&mut Controller<'_, '_, '_>, &mut [f32], ModelId) -> R,
+) -> R {
+    let blob = random_blob(config, seed, stop_bias);
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
+    let (mut scratch, mut hidden) = buffers(&model);
+    let mut ctl = controller(&model, &mut hidden);
+    test(&mut ctl, &mut scratch, ModelId::of_model(&model))
 }
 
 /// One frame's features, P x E f16 little-endian.
@@ -132,6 +149,16 @@ pub fn other(id: firmware_bridge::ModelId) -> firmware_bridge::ModelId {
     let mut bytes = id.0;
     bytes[0] ^= 1;
     firmware_bridge::ModelId(bytes)
+}
+
+/// Whatever parses as a downlink body re-emits to the same message (a panic otherwise, which
+/// proptest reports with the input, shrunk).
+pub fn downlink_reemits_itself(bytes: &[u8]) {
+    if let Ok(msg) = Downlink::parse(bytes) {
+        let mut out = vec![0u8; 2 * bytes.len() + 64];
+        let n = msg.emit(&mut out).unwrap();
+        assert_eq!(Downlink::parse(&out[..n]).unwrap(), msg);
+    }
 }
 
 /// The unframed packet (seq, message, tag if any, CRC) of one framed packet as the host
