@@ -77,6 +77,14 @@ pub struct Poll {
     pub fault: Option<FaultCode>,
 }
 
+/// What a whole-observation message holds: the projector's bottleneck computed on the host,
+/// or a lidar agent's scan (its projector runs here).
+#[derive(Clone, Copy)]
+enum Whole {
+    Bottleneck,
+    Scan,
+}
+
 /// What handling one message asks of the poll loop.
 enum Flow {
     Continue,
@@ -479,36 +487,10 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         ws: &mut Workspace<'_, 'w>,
         now: Instant,
     ) -> Flow {
-        if let Some(old) = self.reassembly.abort() {
-            self.abandon(ws, old, DropReason::MissingChunk);
-        }
-        let Workspace::Idle(scratch) = ws else {
-            // Streaming with no tokens yet, or spent: step once the scratch is lent again.
-            *ws = Workspace::Spent;
-            return Flow::Hold;
-        };
-        if !self.ready(now) {
-            self.drop_frame(b.frame, DropReason::NotReady);
-            return Flow::Continue;
-        }
-        let n = b.data.len() / 4;
-        for (dst, src) in self.bottleneck.iter_mut().zip(b.data.chunks_exact(4)) {
-            *dst = f32::from_le_bytes([src[0], src[1], src[2], src[3]]);
-        }
-        let values = self.bottleneck.get(..n).unwrap_or(&[]);
-        match self
-            .model
-            .step_bottleneck(scratch, &mut self.episode, values, &self.odom)
-        {
-            Ok(out) => {
-                self.on_step(b.frame, out, now);
-                Flow::Return
-            }
-            Err(e) => {
-                self.refuse_frame(b.frame, e);
-                Flow::Continue
-            }
-        }
+        let values = b.data.chunks_exact(4);
+        let n = values.len();
+        let values = values.map(|v| f32::from_le_bytes([v[0], v[1], v[2], v[3]]));
+        self.on_whole(b.frame, Whole::Bottleneck, values, n, ws, now)
     }
 
     /// Whether the model's observation is a lidar scan rather than ViT features.
@@ -522,34 +504,51 @@ impl<'m, 'w> Core<'m, 'w, '_> {
             self.drop_frame(s.frame, DropReason::WrongInput);
             return Flow::Continue;
         }
+        let n = s.beams().min(self.bottleneck.len());
+        self.on_whole(s.frame, Whole::Scan, s.ranges_m(), n, ws, now)
+    }
+
+    /// A whole observation in one message (`n` of `values` used): it abandons a frame in
+    /// progress, waits for a fresh workspace, and steps once if the controller is ready.
+    fn on_whole(
+        &mut self,
+        frame: u32,
+        kind: Whole,
+        values: impl Iterator<Item = f32>,
+        n: usize,
+        ws: &mut Workspace<'_, 'w>,
+        now: Instant,
+    ) -> Flow {
         if let Some(old) = self.reassembly.abort() {
             self.abandon(ws, old, DropReason::MissingChunk);
         }
         let Workspace::Idle(scratch) = ws else {
+            // Streaming with no tokens yet, or spent: step once the scratch is lent again.
             *ws = Workspace::Spent;
             return Flow::Hold;
         };
         if !self.ready(now) {
-            self.drop_frame(s.frame, DropReason::NotReady);
+            self.drop_frame(frame, DropReason::NotReady);
             return Flow::Continue;
         }
-        let n = s.beams().min(self.bottleneck.len());
-        for (dst, m) in self.bottleneck.iter_mut().zip(s.ranges_m()) {
-            *dst = m;
+        for (dst, v) in self.bottleneck.iter_mut().zip(values) {
+            *dst = v;
         }
-        let ranges = self.bottleneck.get(..n).unwrap_or(&[]);
-        match self.model.step(
-            scratch,
-            &mut self.episode,
-            Features::F32(ranges),
-            &self.odom,
-        ) {
+        let values = self.bottleneck.get(..n).unwrap_or(&[]);
+        let (episode, odom) = (&mut self.episode, &self.odom);
+        let stepped = match kind {
+            Whole::Bottleneck => self.model.step_bottleneck(scratch, episode, values, odom),
+            Whole::Scan => self
+                .model
+                .step(scratch, episode, Features::F32(values), odom),
+        };
+        match stepped {
             Ok(out) => {
-                self.on_step(s.frame, out, now);
+                self.on_step(frame, out, now);
                 Flow::Return
             }
             Err(e) => {
-                self.refuse_frame(s.frame, e);
+                self.refuse_frame(frame, e);
                 Flow::Continue
             }
         }

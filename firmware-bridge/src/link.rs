@@ -234,46 +234,37 @@ impl State {
     }
 
     /// With a link key: whether `tag` is the packet's, in the session a Hello opens or the
-    /// open one; a Hello must also open a session newer than the last.
-    #[cfg(feature = "auth-link")]
+    /// open one; a Hello must also open a session newer than the last. Without a key (or the
+    /// `auth-link` feature), every packet passes.
     fn authenticate(
         &mut self,
         p: &Packet<'_>,
         msg: &Downlink<'_>,
         tag: &[u8],
     ) -> Result<(), LinkError> {
-        let Some(auth) = self.auth.as_ref() else {
-            return Ok(());
-        };
-        let hello = match msg {
-            Downlink::Hello(h) => Some(h.session),
-            _ => None,
-        };
-        // A packet of no session yet cannot be checked; it is refused as before the Hello.
-        let Some(session) = hello.or(self.session) else {
-            return Ok(());
-        };
-        if !auth.key.verify(session, p.body(), tag) {
-            bump(&mut self.counters.bad_tags);
-            warn!("bad tag on seq {}", p.seq());
-            return Err(LinkError::BadTag { seq: p.seq() });
-        }
-        if let (Some(s), Some(last)) = (hello, auth.last_session) {
-            if self.session != Some(s) && !newer(s, last) {
-                bump(&mut self.counters.stale_or_duplicate);
-                return Err(LinkError::StaleSession { session: s, last });
+        #[cfg(feature = "auth-link")]
+        if let Some(auth) = self.auth.as_ref() {
+            let hello = match msg {
+                Downlink::Hello(h) => Some(h.session),
+                _ => None,
+            };
+            // A packet of no session yet cannot be checked; it is refused as before the Hello.
+            if let Some(session) = hello.or(self.session) {
+                if !auth.key.verify(session, p.body(), tag) {
+                    bump(&mut self.counters.bad_tags);
+                    warn!("bad tag on seq {}", p.seq());
+                    return Err(LinkError::BadTag { seq: p.seq() });
+                }
+                if let (Some(s), Some(last)) = (hello, auth.last_session) {
+                    if self.session != Some(s) && !newer(s, last) {
+                        bump(&mut self.counters.stale_or_duplicate);
+                        return Err(LinkError::StaleSession { session: s, last });
+                    }
+                }
             }
         }
-        Ok(())
-    }
-
-    #[cfg(not(feature = "auth-link"))]
-    fn authenticate(
-        &mut self,
-        _: &Packet<'_>,
-        _: &Downlink<'_>,
-        _: &[u8],
-    ) -> Result<(), LinkError> {
+        #[cfg(not(feature = "auth-link"))]
+        let _ = (p, msg, tag);
         Ok(())
     }
 

@@ -3,31 +3,26 @@
 //! type-checked, so a log line cannot rot). Arguments must be plain values both sides format:
 //! integers, floats, `&str`.
 
-macro_rules! debug {
-    ($($t:tt)*) => {{
+/// One log line at `$level` (a defmt macro's name), or nothing without defmt.
+macro_rules! log_at {
+    ($level:ident, $($t:tt)*) => {{
         #[cfg(feature = "defmt")]
-        ::defmt::debug!($($t)*);
+        ::defmt::$level!($($t)*);
         #[cfg(not(feature = "defmt"))]
         discard!($($t)*);
     }};
+}
+
+macro_rules! debug {
+    ($($t:tt)*) => { log_at!(debug, $($t)*) };
 }
 
 macro_rules! info {
-    ($($t:tt)*) => {{
-        #[cfg(feature = "defmt")]
-        ::defmt::info!($($t)*);
-        #[cfg(not(feature = "defmt"))]
-        discard!($($t)*);
-    }};
+    ($($t:tt)*) => { log_at!(info, $($t)*) };
 }
 
 macro_rules! warn {
-    ($($t:tt)*) => {{
-        #[cfg(feature = "defmt")]
-        ::defmt::warn!($($t)*);
-        #[cfg(not(feature = "defmt"))]
-        discard!($($t)*);
-    }};
+    ($($t:tt)*) => { log_at!(warn, $($t)*) };
 }
 
 /// Evaluates nothing at run time but keeps the arguments borrowed, so unused-variable lints

@@ -9,21 +9,31 @@ pub struct Instant(u64);
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub struct Duration(u64);
 
+/// What both are: a count of microseconds, saturating at its ends.
+macro_rules! microseconds {
+    ($t:ident) => {
+        impl $t {
+            pub const ZERO: $t = $t(0);
+
+            pub const fn from_micros(us: u64) -> Self {
+                $t(us)
+            }
+
+            pub const fn from_millis(ms: u64) -> Self {
+                $t(ms.saturating_mul(1000))
+            }
+
+            pub const fn micros(self) -> u64 {
+                self.0
+            }
+        }
+    };
+}
+
+microseconds!(Instant);
+microseconds!(Duration);
+
 impl Instant {
-    pub const ZERO: Instant = Instant(0);
-
-    pub const fn from_micros(us: u64) -> Self {
-        Instant(us)
-    }
-
-    pub const fn from_millis(ms: u64) -> Self {
-        Instant(ms.saturating_mul(1000))
-    }
-
-    pub const fn micros(self) -> u64 {
-        self.0
-    }
-
     /// Time from `earlier` to `self`; zero if the clock went backwards (a caller bug, which
     /// then freezes the limiter rather than letting it jump).
     pub const fn since(self, earlier: Instant) -> Duration {
@@ -36,20 +46,6 @@ impl Instant {
 }
 
 impl Duration {
-    pub const ZERO: Duration = Duration(0);
-
-    pub const fn from_micros(us: u64) -> Self {
-        Duration(us)
-    }
-
-    pub const fn from_millis(ms: u64) -> Self {
-        Duration(ms.saturating_mul(1000))
-    }
-
-    pub const fn micros(self) -> u64 {
-        self.0
-    }
-
     pub fn as_secs_f32(self) -> f32 {
         self.0 as f32 * 1e-6
     }

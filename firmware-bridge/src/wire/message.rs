@@ -408,6 +408,22 @@ fn finite(field: &'static str, values: &[f32]) -> Result<(), WireError> {
     }
 }
 
+/// A payload of whole values of `unit` bytes (f16, f32, u16 millimetres): at least one, at
+/// most `max` bytes.
+fn payload(field: &'static str, data: &[u8], max: usize, unit: usize) -> Result<(), WireError> {
+    if data.len() > max {
+        return Err(WireError::PayloadTooLarge {
+            field,
+            len: data.len(),
+            max,
+        });
+    }
+    if data.is_empty() || !data.len().is_multiple_of(unit) {
+        return Err(WireError::BadField { field });
+    }
+    Ok(())
+}
+
 fn decode<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, WireError> {
     let (value, rest) = postcard::take_from_bytes(bytes).map_err(|_| WireError::Malformed)?;
     if !rest.is_empty() {
@@ -422,20 +438,38 @@ fn encode<T: Serialize>(value: &T, out: &mut [u8]) -> Result<usize, WireError> {
         .map_err(|_| WireError::BufferTooSmall)
 }
 
-impl<'a> Downlink<'a> {
+/// `parse` (decode, then `check`) and `emit` (`check`, then encode) for a message type: what
+/// one end emits, the other parses, and neither end emits what it would refuse.
+macro_rules! checked_codec {
+    ($(#[$doc:meta])* impl $(<$lt:lifetime>)? for $t:ty) => {
+        impl$(<$lt>)? $t {
+            $(#[$doc])*
+            pub fn parse(bytes: &$($lt)? [u8]) -> Result<Self, WireError> {
+                let msg: Self = decode(bytes)?;
+                msg.check()?;
+                Ok(msg)
+            }
+
+            /// Encodes the message; refuses one `parse` would refuse.
+            pub fn emit(&self, out: &mut [u8]) -> Result<usize, WireError> {
+                self.check()?;
+                encode(self, out)
+            }
+        }
+    };
+}
+
+checked_codec! {
     /// Decodes and validates a message body.
-    pub fn parse(bytes: &'a [u8]) -> Result<Self, WireError> {
-        let msg: Downlink<'a> = decode(bytes)?;
-        msg.check()?;
-        Ok(msg)
-    }
+    impl<'a> for Downlink<'a>
+}
 
-    /// Encodes the message; refuses one `parse` would refuse.
-    pub fn emit(&self, out: &mut [u8]) -> Result<usize, WireError> {
-        self.check()?;
-        encode(self, out)
-    }
+checked_codec! {
+    /// Decodes and validates a message body: finite velocities, defined codes.
+    impl for Uplink
+}
 
+impl Downlink<'_> {
     fn check(&self) -> Result<(), WireError> {
         match self {
             Downlink::Hello(_) | Downlink::Lidar(_) | Downlink::Heartbeat(_) => Ok(()),
@@ -450,50 +484,10 @@ impl<'a> Downlink<'a> {
                         field: "chunk.index",
                     });
                 }
-                if c.data.len() > MAX_CHUNK_BYTES {
-                    return Err(WireError::PayloadTooLarge {
-                        field: "chunk.data",
-                        len: c.data.len(),
-                        max: MAX_CHUNK_BYTES,
-                    });
-                }
-                if c.data.is_empty() || c.data.len() % 2 != 0 {
-                    return Err(WireError::BadField {
-                        field: "chunk.data",
-                    });
-                }
-                Ok(())
+                payload("chunk.data", c.data, MAX_CHUNK_BYTES, 2)
             }
-            Downlink::Bottleneck(b) => {
-                if b.data.len() > MAX_BOTTLENECK_BYTES {
-                    return Err(WireError::PayloadTooLarge {
-                        field: "bottleneck.data",
-                        len: b.data.len(),
-                        max: MAX_BOTTLENECK_BYTES,
-                    });
-                }
-                if b.data.is_empty() || b.data.len() % 4 != 0 {
-                    return Err(WireError::BadField {
-                        field: "bottleneck.data",
-                    });
-                }
-                Ok(())
-            }
-            Downlink::Scan(s) => {
-                if s.ranges_mm.len() > MAX_SCAN_BYTES {
-                    return Err(WireError::PayloadTooLarge {
-                        field: "scan.ranges_mm",
-                        len: s.ranges_mm.len(),
-                        max: MAX_SCAN_BYTES,
-                    });
-                }
-                if s.ranges_mm.is_empty() || s.ranges_mm.len() % 2 != 0 {
-                    return Err(WireError::BadField {
-                        field: "scan.ranges_mm",
-                    });
-                }
-                Ok(())
-            }
+            Downlink::Bottleneck(b) => payload("bottleneck.data", b.data, MAX_BOTTLENECK_BYTES, 4),
+            Downlink::Scan(s) => payload("scan.ranges_mm", s.ranges_mm, MAX_SCAN_BYTES, 2),
             Downlink::Odometry(o) => finite("odometry", &[o.x, o.y, o.theta, o.v, o.w]),
             Downlink::Goal(g) => {
                 finite("goal", &[g.r, g.phi])?;
@@ -520,19 +514,6 @@ impl<'a> Downlink<'a> {
 }
 
 impl Uplink {
-    /// Decodes and validates a message body: finite velocities, defined codes.
-    pub fn parse(bytes: &[u8]) -> Result<Self, WireError> {
-        let msg: Uplink = decode(bytes)?;
-        msg.check()?;
-        Ok(msg)
-    }
-
-    /// Encodes the message; refuses one `parse` would refuse.
-    pub fn emit(&self, out: &mut [u8]) -> Result<usize, WireError> {
-        self.check()?;
-        encode(self, out)
-    }
-
     fn check(&self) -> Result<(), WireError> {
         match self {
             Uplink::Command(c) => finite("command", &[c.v, c.w]),
