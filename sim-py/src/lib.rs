@@ -143,16 +143,12 @@ impl Worlds {
         let model = policy_core::Model::from_bytes(buf.as_bytes())
             .map_err(|e| PyValueError::new_err(format!("blob: {e}")))?;
         let rc = sim::run::RunConfig {
-            sim: self.sim,
-            supervisor: self.sim.supervisor(),
-            agent: sim::run::AgentKind::Policy,
-            episodes,
-            seed,
             link_faults: link_model::FaultRates {
                 drop,
                 corrupt,
                 ..Default::default()
             },
+            ..sim::run::RunConfig::new(self.sim, sim::run::AgentKind::Policy, episodes, seed)
         };
         let v_max = rc.supervisor.limits.v_max;
         let mut png_error = None;

@@ -8,48 +8,22 @@ use seeded::Rng;
 
 use crate::config::LidarConfig;
 use crate::noise::gaussian;
+use crate::world::cell_walk::{CellWalk, Direction};
 use crate::world::Grid;
 
 /// Distance from `origin` along unit `dir` to the first occupied cell, up to `max`.
 pub fn cast(grid: &Grid, origin: Vector2<f64>, dir: Vector2<f64>, max: f64) -> f64 {
-    let res = grid.resolution();
-    let q = (origin - grid.origin()) / res;
-    let mut cell = (q.x.floor() as isize, q.y.floor() as isize);
-    if grid.is_occupied(cell) {
+    let Some(mut walk) = CellWalk::through(grid, origin, dir) else {
         return 0.0;
-    }
-    let step = (dir.x.signum() as isize, dir.y.signum() as isize);
-    let next_boundary = |p: f64, c: isize, d: f64| {
-        if d > 0.0 {
-            (c as f64 + 1.0 - p) / d
-        } else if d < 0.0 {
-            (c as f64 - p) / d
-        } else {
-            f64::INFINITY
-        }
     };
-    let mut t_max = Vector2::new(
-        next_boundary(q.x, cell.0, dir.x),
-        next_boundary(q.y, cell.1, dir.y),
-    );
-    let t_delta = Vector2::new(1.0 / dir.x.abs(), 1.0 / dir.y.abs());
+    let res = grid.resolution();
     let limit = max / res;
     loop {
-        let t = if t_max.x < t_max.y {
-            cell.0 += step.0;
-            let t = t_max.x;
-            t_max.x += t_delta.x;
-            t
-        } else {
-            cell.1 += step.1;
-            let t = t_max.y;
-            t_max.y += t_delta.y;
-            t
-        };
+        let (t, _) = walk.advance();
         if t > limit {
             return max;
         }
-        if grid.is_occupied(cell) {
+        if grid.is_occupied(walk.cell) {
             return t * res;
         }
     }
@@ -114,9 +88,7 @@ impl<'a> Field<'a> {
 /// several: each leap is a chain of dependent loads, and the core overlaps independent ones.
 pub(crate) struct Ray {
     q: (f64, f64),
-    dir: (f64, f64),
-    step: (isize, isize),
-    t_delta: (f64, f64),
+    direction: Direction,
     /// How far the ray is known to be free (cells).
     t: f64,
 }
@@ -126,12 +98,7 @@ impl Ray {
         let q = (origin - field.origin) * field.inv_res;
         Ray {
             q: (q.x, q.y),
-            dir: (dir.x, dir.y),
-            step: (
-                if dir.x > 0.0 { 1 } else { -1 },
-                if dir.y > 0.0 { 1 } else { -1 },
-            ),
-            t_delta: (1.0 / dir.x.abs(), 1.0 / dir.y.abs()),
+            direction: Direction::new((dir.x, dir.y)),
             t: 0.0,
         }
     }
@@ -144,11 +111,9 @@ impl Ray {
         if self.t >= limit {
             return Some(f64::INFINITY);
         }
-        let (px, py) = (
-            self.q.0 + self.dir.0 * self.t,
-            self.q.1 + self.dir.1 * self.t,
-        );
-        let mut cell = (floor_cell(px), floor_cell(py));
+        let dir = self.direction.dir;
+        let (px, py) = (self.q.0 + dir.0 * self.t, self.q.1 + dir.1 * self.t);
+        let cell = (floor_cell(px), floor_cell(py));
         let c = match f.at(cell.0, cell.1) {
             Some(c) if c > 0.0 => c,
             _ => return Some(self.t),
@@ -161,35 +126,13 @@ impl Ray {
             return None;
         }
         // The cell walk from p until a hit, the limit, or room to leap again.
-        let boundary = |p: f64, c: isize, d: f64| {
-            if d > 0.0 {
-                (c as f64 + 1.0 - p) / d
-            } else if d < 0.0 {
-                (c as f64 - p) / d
-            } else {
-                f64::INFINITY
-            }
-        };
-        let mut t_max = (
-            self.t + boundary(px, cell.0, self.dir.0),
-            self.t + boundary(py, cell.1, self.dir.1),
-        );
+        let mut walk = self.direction.walk_from((px, py), cell).starting_at(self.t);
         loop {
-            let entered = if t_max.0 < t_max.1 {
-                cell.0 += self.step.0;
-                let e = t_max.0;
-                t_max.0 += self.t_delta.0;
-                e
-            } else {
-                cell.1 += self.step.1;
-                let e = t_max.1;
-                t_max.1 += self.t_delta.1;
-                e
-            };
+            let (entered, _) = walk.advance();
             if entered > limit {
                 return Some(f64::INFINITY);
             }
-            match f.at(cell.0, cell.1) {
+            match f.at(walk.cell.0, walk.cell.1) {
                 Some(c) if c > 0.0 => {
                     if c - std::f64::consts::SQRT_2 > 2.0 * MIN_LEAP {
                         self.t = entered;

@@ -51,6 +51,21 @@ pub struct RunConfig {
     pub link_faults: FaultRates,
 }
 
+impl RunConfig {
+    /// `episodes` episodes of `agent` from `seed` in `sim`, under the supervisor `sim`
+    /// configures, over a clean link.
+    pub fn new(sim: SimConfig, agent: AgentKind, episodes: usize, seed: u64) -> Self {
+        RunConfig {
+            sim,
+            supervisor: sim.supervisor(),
+            agent,
+            episodes,
+            seed,
+            link_faults: FaultRates::default(),
+        }
+    }
+}
+
 #[derive(Debug)]
 pub enum SimError {
     /// No start/goal pair in range could be drawn on this map.

@@ -39,12 +39,8 @@ fn check_limits(faults: FaultRates) -> (u32, usize) {
         &sim.robot,
     )];
     let rc = RunConfig {
-        supervisor: sim.supervisor(),
-        sim,
-        agent: AgentKind::Policy,
-        episodes: 3,
-        seed: 9,
         link_faults: faults,
+        ..RunConfig::new(sim, AgentKind::Policy, 3, 9)
     };
     let l = rc.supervisor.limits;
     let mut ticks = 0;

@@ -2,7 +2,6 @@
 //! agent never does, the expert drives a straight free line at SPL 1, and the same seed
 //! gives the same JSON.
 
-use link_model::FaultRates;
 use nalgebra::{Isometry2, Vector2};
 use sim::agent::{ActionTable, Expert};
 use sim::config::SimConfig;
@@ -29,14 +28,7 @@ fn worlds(n: u64) -> Vec<World> {
 }
 
 fn config(agent: AgentKind, episodes: usize, seed: u64) -> RunConfig {
-    RunConfig {
-        sim: SimConfig::default(),
-        supervisor: SimConfig::default().supervisor(),
-        agent,
-        episodes,
-        seed,
-        link_faults: FaultRates::default(),
-    }
+    RunConfig::new(SimConfig::default(), agent, episodes, seed)
 }
 
 #[test]

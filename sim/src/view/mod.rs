@@ -10,6 +10,7 @@ use image::RgbImage;
 use nalgebra::{Isometry2, Vector2};
 
 use crate::config::CameraConfig;
+use crate::world::cell_walk::CellWalk;
 use crate::world::Grid;
 use textures::{Surface, Textures};
 
@@ -42,44 +43,17 @@ pub fn column_angle(c: &CameraConfig, x: u32) -> f64 {
 
 /// The first occupied cell along the ray: distance, hit point, coordinate along the face.
 fn cast_face(grid: &Grid, origin: Vector2<f64>, dir: Vector2<f64>) -> (f64, Vector2<f64>, f64) {
-    let res = grid.resolution();
-    let q = (origin - grid.origin()) / res;
-    let mut cell = (q.x.floor() as isize, q.y.floor() as isize);
-    if grid.is_occupied(cell) {
+    let Some(mut walk) = CellWalk::through(grid, origin, dir) else {
         return (0.0, origin, 0.0);
-    }
-    let step = (
-        if dir.x > 0.0 { 1 } else { -1 },
-        if dir.y > 0.0 { 1 } else { -1 },
-    );
-    let boundary = |p: f64, c: isize, d: f64| {
-        if d > 0.0 {
-            (c as f64 + 1.0 - p) / d
-        } else if d < 0.0 {
-            (c as f64 - p) / d
-        } else {
-            f64::INFINITY
-        }
     };
-    let mut t_max = (boundary(q.x, cell.0, dir.x), boundary(q.y, cell.1, dir.y));
-    let t_delta = (1.0 / dir.x.abs(), 1.0 / dir.y.abs());
+    let res = grid.resolution();
     let limit = FAR / res;
     loop {
-        let (t, x_face) = if t_max.0 < t_max.1 {
-            cell.0 += step.0;
-            let t = t_max.0;
-            t_max.0 += t_delta.0;
-            (t, true)
-        } else {
-            cell.1 += step.1;
-            let t = t_max.1;
-            t_max.1 += t_delta.1;
-            (t, false)
-        };
+        let (t, x_face) = walk.advance();
         if t.is_nan() || t > limit {
             return (FAR, origin + dir * FAR, 0.0);
         }
-        if grid.is_occupied(cell) {
+        if grid.is_occupied(walk.cell) {
             let hit = origin + dir * (t * res);
             // A face across x runs along y, and the other way round.
             let along = if x_face { hit.y } else { hit.x };

@@ -2,6 +2,7 @@
 //! from (the procedural generator, ROS `map_server` files) and the geodesic distances on its
 //! inflated copy.
 
+pub(crate) mod cell_walk;
 pub mod clearance;
 pub mod generate;
 pub mod geodesic;
