@@ -5,14 +5,14 @@
 
 use std::path::Path;
 
-use host_tools::model_config::ModelSpec;
-use host_tools::quantize::{quantize_with, Plan, Precision};
-use host_tools::trainer_checkpoint::Checkpoint;
+use checkpoint_import::model_config::ModelSpec;
+use checkpoint_import::trainer_checkpoint::Checkpoint;
 use policy_core::blob::{
     align_up, expected_tensors, write, Dtype, TensorData, TensorId, CHECKSUM_START, ENTRY_SIZE,
 };
 use policy_core::checksum::crc32;
 use policy_core::{AlignedBuf, AttentionScore, BlobError, Config, Model, Projector};
+use quantize::{quantize_with, Plan, Precision};
 use test_support::{random_blob, Init};
 
 fn small_config() -> Config {

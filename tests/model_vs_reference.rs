@@ -14,9 +14,9 @@ mod common;
 
 use common::reference::{Reference, ReferenceEpisode};
 use common::{config_from, random_checkpoint, spec_for, vit_like_frame};
-use host_tools::quantize::quantize;
 use policy_core::{AlignedBuf, Episode, Features, Model, Odometry, PolarGoal, Projector};
 use proptest::prelude::*;
+use quantize::quantize;
 use test_support::Rng;
 
 fn max_err(ours: &[f32], reference: &[f64]) -> (f64, f64) {

@@ -5,16 +5,16 @@
 
 use std::path::{Path, PathBuf};
 
-use host_tools::auto_plan::{self, Outcome};
-use host_tools::fold::fold;
-use host_tools::model_config::ModelSpec;
-use host_tools::quantize::{quantize_folded, Plan};
-use host_tools::stage_bisect::{bisect, Stage};
-use host_tools::trace::{Trace, TraceDims};
-use host_tools::trainer_checkpoint::Checkpoint;
-use host_tools::verify::{self, Tolerances};
+use checkpoint_import::fold::fold;
+use checkpoint_import::model_config::ModelSpec;
+use checkpoint_import::trainer_checkpoint::Checkpoint;
 use policy_core::blob::{Dtype, TensorId};
 use policy_core::{AlignedBuf, Model};
+use quantize::auto_plan::{self, Outcome};
+use quantize::{quantize_folded, Plan};
+use trace_parity::stage_bisect::{bisect, Stage};
+use trace_parity::trace::{Trace, TraceDims};
+use trace_parity::verify::{self, Tolerances};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("weights")
@@ -37,7 +37,7 @@ fn small_fixtures() -> Vec<PathBuf> {
 struct Fixture {
     name: String,
     spec: ModelSpec,
-    folded: Vec<host_tools::fold::Folded>,
+    folded: Vec<checkpoint_import::fold::Folded>,
     trace: Trace,
 }
 

@@ -5,11 +5,11 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+use checkpoint_import::model_config::ModelSpec;
+use checkpoint_import::trainer_checkpoint::Checkpoint;
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::wire::{LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
 use firmware_bridge::ModelId;
-use host_tools::model_config::ModelSpec;
-use host_tools::trainer_checkpoint::Checkpoint;
 use policy_core::{Activation, Config, Model, Projector};
 use test_support::Rng;
 
@@ -45,9 +45,7 @@ pub fn blobs() -> Vec<Vec<u8>> {
         .filter_map(|d| {
             let spec = ModelSpec::load(&d.join("config.json")).ok()?;
             let ckpt = Checkpoint::load(&d.join("checkpoint.safetensors")).ok()?;
-            host_tools::quantize::quantize(&spec, &ckpt)
-                .ok()
-                .map(|q| q.blob)
+            quantize::quantize(&spec, &ckpt).ok().map(|q| q.blob)
         })
         .collect()
 }

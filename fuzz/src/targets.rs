@@ -208,7 +208,7 @@ pub fn checkpoint(data: &[u8]) {
     if std::fs::write(&path, bytes).is_err() {
         return;
     }
-    let loaded = host_tools::trainer_checkpoint::Checkpoint::load(&path);
+    let loaded = checkpoint_import::trainer_checkpoint::Checkpoint::load(&path);
     let _ = std::fs::remove_file(&path);
     let Ok(ckpt) = loaded else {
         return;
@@ -216,7 +216,7 @@ pub fn checkpoint(data: &[u8]) {
     let specs = crate::seeds::specs();
     let spec = &specs[(kind as usize >> 1) % specs.len()];
     if ckpt.check(spec).is_ok() {
-        if let Ok(q) = host_tools::quantize::quantize(spec, &ckpt) {
+        if let Ok(q) = quantize::quantize(spec, &ckpt) {
             let aligned = AlignedBuf::from_bytes(&q.blob);
             assert!(
                 Model::from_bytes(aligned.as_bytes()).is_ok(),
@@ -233,6 +233,6 @@ pub fn trace(data: &[u8]) {
     };
     let specs = crate::seeds::specs();
     let spec = &specs[kind as usize % specs.len()];
-    let dims = host_tools::trace::TraceDims::of(&spec.config);
-    let _ = host_tools::trace::Trace::parse(bytes, &dims);
+    let dims = trace_parity::trace::TraceDims::of(&spec.config);
+    let _ = trace_parity::trace::Trace::parse(bytes, &dims);
 }

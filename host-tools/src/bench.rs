@@ -17,10 +17,10 @@ use policy_core::{
 };
 use test_support::{random_blob, random_frame, Init, PAPER_ACTIONS};
 
-use crate::blob_file::load_model;
 use crate::error::ToolError;
-use crate::quantize::Plan;
-pub use crate::quantize::Precision;
+use blob_files::load_model;
+use quantize::Plan;
+pub use quantize::Precision;
 
 /// The paper's configurations.
 pub fn paper_configs() -> Vec<(&'static str, Config)> {

@@ -476,8 +476,8 @@ impl FeatureFile {
         // Written as any file the user asks for: atomically, with the user's umask.
         let bytes =
             safetensors::tensor::serialize(views, Some(meta)).map_err(|e| werr(e.to_string()))?;
-        crate::blob_file::write_atomic(path, &bytes).map_err(|e| match e {
-            crate::error::ToolError::Output { source, .. } => werr(source.to_string()),
+        host_files::write_atomic(path, &bytes).map_err(|e| match e {
+            host_files::FileError::Output { source, .. } => werr(source.to_string()),
             other => werr(other.to_string()),
         })
     }

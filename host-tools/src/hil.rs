@@ -34,7 +34,7 @@ use serde_json::{json, Value};
 use test_support::Rng;
 
 use crate::error::ToolError;
-use crate::trace::{Trace, TraceDims};
+use trace_parity::{Trace, TraceDims};
 
 pub use error::HilError;
 pub use qemu::{slot_image, Board, QemuConfig, SLOT_HEADER};

@@ -13,13 +13,13 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use blob_files::signing::{read_secret_key, sign_blob};
+use checkpoint_import::model_config::ModelSpec;
+use checkpoint_import::trainer_checkpoint::Checkpoint;
 use common::root;
 use firmware_bridge::host::UplinkReader;
 use firmware_bridge::wire::{blob_error_name, FaultCode, Uplink, SIGNATURE_REFUSED};
-use host_tools::cmd::sign::{read_secret_key, sign_blob};
 use host_tools::hil::{slot_image, Board};
-use host_tools::model_config::ModelSpec;
-use host_tools::trainer_checkpoint::Checkpoint;
 use serde_json::Value;
 
 const BOARD: Board = Board::Mps2An500;
@@ -240,7 +240,7 @@ fn a_valid_signature_over_another_blob_is_refused() {
     let dir = root().join("weights/fixtures/lpr_d4");
     let spec = ModelSpec::load(&dir.join("config.json")).unwrap();
     let ckpt = Checkpoint::load(&dir.join("checkpoint.safetensors")).unwrap();
-    let other = host_tools::quantize::quantize(&spec, &ckpt).unwrap().blob;
+    let other = quantize::quantize(&spec, &ckpt).unwrap().blob;
     let key = read_secret_key(&signed_dir().join("test.key")).unwrap();
     let other_sig = sign_blob(&other, &key);
     let blob = std::fs::read(demo_blob()).unwrap();

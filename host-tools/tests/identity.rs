@@ -26,7 +26,7 @@ fn inspect_shows_the_sha256_of_the_whole_blob() {
     let bytes = test_support::random_blob(&config, 3, &Init::FAN_IN);
     let blob = AlignedBuf::from_bytes(&bytes);
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    let report = host_tools::inspect::report(&model);
+    let report = blob_files::inspect::report(&model);
     let id = ModelId::of(&bytes);
     assert!(
         report.contains(&format!("identity       sha256:{id:x}")),

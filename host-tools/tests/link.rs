@@ -5,14 +5,14 @@
 
 use std::path::Path;
 
+use checkpoint_import::model_config::ModelSpec;
+use checkpoint_import::trainer_checkpoint::Checkpoint;
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::wire::{LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
 use firmware_bridge::{Controller, Instant, ModelId, SupervisorConfig, Workspace};
-use host_tools::model_config::ModelSpec;
-use host_tools::quantize::quantize;
-use host_tools::trace::{Trace, TraceDims};
-use host_tools::trainer_checkpoint::Checkpoint;
 use policy_core::{AlignedBuf, Episode, Features, Model, Odometry, PolarGoal, StepOutput};
+use quantize::quantize;
+use trace_parity::trace::{Trace, TraceDims};
 
 const TICK_MS: u64 = 10;
 const FRAME_MS: u64 = 330;

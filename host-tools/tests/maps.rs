@@ -6,13 +6,13 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use checkpoint_import::model_config::ModelSpec;
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::ModelId;
 use half::f16;
 use host_tools::maps::render::{colormap, LEGEND_HEIGHT};
 use host_tools::maps::sources::{self, Payload};
 use host_tools::maps::{self, Layout, MapKind, MapsError};
-use host_tools::model_config::ModelSpec;
 use image::{Rgb, RgbImage};
 use policy_core::blob::{expected_tensors, write, Dtype, TensorData, TensorId};
 use policy_core::{Activation, AlignedBuf, AttentionScore, Config, Features, Model, Projector};

@@ -5,8 +5,8 @@
 
 pub mod reference;
 
-use host_tools::model_config::ModelSpec;
-use host_tools::trainer_checkpoint::{expected_names, Array, Checkpoint};
+use checkpoint_import::model_config::ModelSpec;
+use checkpoint_import::trainer_checkpoint::{expected_names, Array, Checkpoint};
 use policy_core::{Activation, AttentionScore, Config, Conv1d, ConvStack, Projector};
 use test_support::Rng;
 

@@ -4,8 +4,8 @@
 
 use std::collections::BTreeMap;
 
-use host_tools::model_config::ModelSpec;
-use host_tools::trainer_checkpoint::{Array, Checkpoint};
+use checkpoint_import::model_config::ModelSpec;
+use checkpoint_import::trainer_checkpoint::{Array, Checkpoint};
 use policy_core::{Activation, AttentionScore, Projector};
 
 pub struct Reference<'a> {

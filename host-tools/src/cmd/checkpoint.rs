@@ -5,11 +5,10 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::checkpoint_file::StateDict;
-use crate::checkpoint_listing;
+use checkpoint_import::checkpoint_file::StateDict;
+use checkpoint_import::{checkpoint_listing, ImportError, ModelSpec, NameMap};
+
 use crate::error::ToolError;
-use crate::model_config::ModelSpec;
-use crate::name_map::NameMap;
 
 #[derive(Args, Debug)]
 pub struct CheckpointArgs {
@@ -30,7 +29,7 @@ pub fn run(a: &CheckpointArgs) -> Result<bool, ToolError> {
     let spec = a.config.as_deref().map(ModelSpec::load).transpose()?;
     let sd = StateDict::read(&a.checkpoint).map_err(|e| e.in_file(&a.checkpoint))?;
     let listing = checkpoint_listing::list(sd, names.as_ref(), spec.as_ref())
-        .map_err(|e| ToolError::from(e).in_file(&a.checkpoint))?;
+        .map_err(|e| ImportError::from(e).in_file(&a.checkpoint))?;
     println!("checkpoint {}", a.checkpoint.display());
     if let Some(n) = &a.names {
         println!("names: {}", n.display());

@@ -11,11 +11,12 @@ use policy_core::{AlignedBuf, Model};
 use serde_json::{json, Value};
 use test_support::{random_blob, Init};
 
-use crate::blob_file::{read_blob, write_atomic};
 use crate::error::ToolError;
 use crate::hil::{self, Board, HilError, QemuConfig, SessionOptions};
-use crate::trace::{Trace, TraceDims};
-use crate::verify::{self, Tolerances};
+use blob_files::read_blob;
+use host_files::write_atomic;
+use trace_parity::verify::{self, Tolerances};
+use trace_parity::{Trace, TraceDims};
 
 #[derive(Args, Debug)]
 pub struct HilArgs {
@@ -218,5 +219,5 @@ fn refused(
 
 fn write_json(path: &Path, j: &Value) -> Result<(), ToolError> {
     let text = serde_json::to_string_pretty(j).map_err(ToolError::ReportJson)?;
-    write_atomic(path, text.as_bytes())
+    Ok(write_atomic(path, text.as_bytes())?)
 }

@@ -4,9 +4,9 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::blob_file::{load_model, read_blob};
+use blob_files::{inspect, load_model, read_blob};
+
 use crate::error::ToolError;
-use crate::inspect;
 
 #[derive(Args, Debug)]
 pub struct InspectArgs {

@@ -10,12 +10,12 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use policy_core::Model;
 
-use crate::blob_file::read_blob;
 use crate::extract::encoder_config;
 use crate::maps::render::Upsample;
 use crate::maps::sources::{self, InputFrames};
 use crate::maps::{self, DrawOptions, Layout, MapKind, MapsError, Picture};
 use crate::vit::VitConfig;
+use blob_files::read_blob;
 
 #[derive(Args, Debug, Clone)]
 pub struct MapsArgs {

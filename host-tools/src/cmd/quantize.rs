@@ -3,21 +3,17 @@
 
 use std::path::{Path, PathBuf};
 
+use blob_files::looks_like_blob;
+use checkpoint_import::misfit::summarised;
+use checkpoint_import::{fold, Checkpoint, ModelSpec, NameMap};
 use clap::Args;
-use policy_core::{AttentionScore, Projector};
-
+use host_files::{check_writable, refuse_input_as_output, write_atomic};
+use quantize::auto_plan::{self, Outcome};
+use quantize::{quantize_with, Plan, Precision};
 use serde_json::json;
+use trace_parity::{Tolerances, Trace, TraceDims};
 
-use crate::auto_plan::{self, Outcome};
-use crate::blob_file::{check_writable, looks_like_blob, refuse_input_as_output, write_atomic};
 use crate::error::ToolError;
-use crate::fold::fold;
-use crate::model_config::ModelSpec;
-use crate::name_map::NameMap;
-use crate::quantize::{quantize_with, Plan, Precision};
-use crate::trace::{Trace, TraceDims};
-use crate::trainer_checkpoint::{Checkpoint, CheckpointError};
-use crate::verify::Tolerances;
 
 #[derive(Args, Debug)]
 pub struct QuantizeArgs {
@@ -68,7 +64,7 @@ fn check_output(a: &QuantizeArgs) -> Result<(), ToolError> {
             path: a.output.clone(),
         });
     }
-    check_writable(&a.output)
+    Ok(check_writable(&a.output)?)
 }
 
 /// Returns false (exit 1) when a plan measured on `--trace` is refused.
@@ -84,8 +80,10 @@ pub fn run(a: &QuantizeArgs) -> Result<bool, ToolError> {
             None => return Ok(false),
         }
     }
-    let q = quantize_with(&spec, &ckpt, &plan)
-        .map_err(|e| summarised(e, &spec, &ckpt).in_file(&a.checkpoint))?;
+    let q = quantize_with(&spec, &ckpt, &plan).map_err(|e| {
+        e.map_import(|e| summarised(e, &spec, &ckpt))
+            .in_file(&a.checkpoint)
+    })?;
     write_atomic(&a.output, &q.blob)?;
     println!(
         "{:<22} {:>5} {:>10} {:>12} {:>12} {:>9}",
@@ -154,88 +152,5 @@ fn measured_plan(
             );
             Ok(None)
         }
-    }
-}
-
-/// A checkpoint that does not fit the config gets a first line saying how they differ.
-fn summarised(e: ToolError, spec: &ModelSpec, ckpt: &Checkpoint) -> ToolError {
-    match e {
-        ToolError::Checkpoint { path, source }
-            if matches!(*source, CheckpointError::Mismatch(_)) =>
-        {
-            ToolError::CheckpointMismatch {
-                path,
-                summary: mismatch_summary(spec, ckpt),
-                source,
-            }
-        }
-        other => other,
-    }
-}
-
-/// `config says CAP K=4, H=40, 2 layers; checkpoint has PAP K=4, H=40, 2 layers tensors`.
-pub fn mismatch_summary(spec: &ModelSpec, ckpt: &Checkpoint) -> String {
-    let c = &spec.config;
-    let ours = format!(
-        "{}, H={}, {} layer(s)",
-        describe_projector(&c.projector),
-        c.hidden_size,
-        c.num_layers
-    );
-    let shape = |name: &str| ckpt.tensors.get(name).map(|a| a.shape.clone());
-    let first = |name: &str| shape(name).and_then(|s| s.first().copied());
-    let has = |name: &str| ckpt.tensors.contains_key(name);
-    let theirs_projector = if has("projector.attention.in_proj_weight") {
-        format!("CAP K={}", first("projector.queries").unwrap_or(0))
-    } else if has("projector.queries") {
-        let score = if has("projector.logit_scale") {
-            "cosine"
-        } else {
-            "dot"
-        };
-        format!(
-            "PAP K={} ({score})",
-            first("projector.queries").unwrap_or(0)
-        )
-    } else if let Some(d) = first("projector.reduce.weight") {
-        format!("LPR D={d}")
-    } else if let Some(n) = first("projector.components") {
-        format!("PCA C={n}")
-    } else if let Some(qk) = first("projector.query.weight") {
-        format!(
-            "SAP qk={qk}, v={}",
-            first("projector.value.weight").unwrap_or(0)
-        )
-    } else {
-        "no known projector".to_string()
-    };
-    let layers = (0..)
-        .take_while(|k| has(&format!("memory.weight_hh_l{k}")))
-        .count();
-    let hidden = shape("memory.weight_hh_l0")
-        .and_then(|s| s.get(1).copied())
-        .map_or("?".to_string(), |h| h.to_string());
-    let theirs = format!("{theirs_projector}, H={hidden}, {layers} layer(s)");
-    if ours == theirs {
-        format!("config says {ours}, as does the checkpoint, but tensors differ:")
-    } else {
-        format!("config says {ours}; checkpoint has {theirs} tensors:")
-    }
-}
-
-fn describe_projector(p: &Projector) -> String {
-    match *p {
-        Projector::CrossAttention { queries, .. } => format!("CAP K={queries}"),
-        Projector::PureAttention { queries, score } => {
-            let score = match score {
-                AttentionScore::Dot => "dot",
-                AttentionScore::Cosine => "cosine",
-            };
-            format!("PAP K={queries} ({score})")
-        }
-        Projector::LinearPatchwise { dim } => format!("LPR D={dim}"),
-        Projector::Pca { components } => format!("PCA C={components}"),
-        Projector::SelfAttention { qk_dim, value_dim } => format!("SAP qk={qk_dim}, v={value_dim}"),
-        Projector::Lidar { convs } => format!("lidar CNN, {} conv layers", convs.layers().len()),
     }
 }

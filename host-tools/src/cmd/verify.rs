@@ -5,18 +5,16 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 
-use crate::blob_file::{
-    check_writable, load_model, read_blob, refuse_input_as_output, write_atomic,
-};
+use blob_files::{load_model, read_blob};
+use checkpoint_import::{Checkpoint, ModelSpec};
+use host_files::{check_writable, refuse_input_as_output, write_atomic};
 use policy_core::{AlignedBuf, Model};
+use quantize::{quantize_with, Plan};
+use trace_parity::stage_bisect::{self, Bisection};
+use trace_parity::verify::{self, Provenance, Tolerances};
+use trace_parity::{Trace, TraceDims};
 
 use crate::error::ToolError;
-use crate::model_config::ModelSpec;
-use crate::quantize::{quantize_with, Plan};
-use crate::stage_bisect::{self, Bisection};
-use crate::trace::{Trace, TraceDims};
-use crate::trainer_checkpoint::Checkpoint;
-use crate::verify::{self, Provenance, Tolerances};
 
 #[derive(Args, Debug)]
 pub struct VerifyArgs {
@@ -135,5 +133,5 @@ fn bisect_against(
     let buf = AlignedBuf::from_bytes(&wide.blob);
     let reference =
         Model::from_bytes(buf.as_bytes()).map_err(|error| ToolError::Blob { path: None, error })?;
-    stage_bisect::bisect(model, &reference, trace, tolerances)
+    Ok(stage_bisect::bisect(model, &reference, trace, tolerances)?)
 }

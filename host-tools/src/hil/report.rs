@@ -10,7 +10,7 @@ use serde_json::{json, Value};
 
 use super::replay::{PollLog, Replay, Supervised, TargetStep};
 use super::{footprint, Board, Uplinks};
-use crate::trace::Trace;
+use trace_parity::Trace;
 
 /// On-target against the host replay, step by step.
 pub struct Report {

@@ -6,10 +6,10 @@ use std::path::{Path, PathBuf};
 use policy_core::{Activation, AttentionScore, Config, Model, Projector};
 use serde_json::{json, Value};
 
-use crate::error::ToolError;
 use crate::input_check::InputCheck;
-use crate::replay::replay;
 use crate::trace::Trace;
+use crate::trace_replay::replay;
+use crate::ParityError;
 
 /// Pass/fail thresholds, each with a default a CI run can override.
 #[derive(Clone, Debug, PartialEq)]
@@ -203,7 +203,11 @@ fn argmax(v: &[f32]) -> usize {
 }
 
 /// Replays `trace` through `model`.
-pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<Report, ToolError> {
+pub fn run(
+    model: &Model<'_>,
+    trace: &Trace,
+    tolerances: Tolerances,
+) -> Result<Report, ParityError> {
     let c = *model.config();
     let (a, h, l) = (c.num_actions, c.hidden_size, c.num_layers);
     let mut r = Report {
@@ -572,7 +576,7 @@ impl Provenance {
         let absolute = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
         Provenance {
             blob: absolute(blob),
-            blob_sha256: crate::blob_file::sha256_hex(blob_bytes),
+            blob_sha256: blob_files::sha256_hex(blob_bytes),
             trace: absolute(trace),
             config: config_json(config),
             tool_version: env!("CARGO_PKG_VERSION"),

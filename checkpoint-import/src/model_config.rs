@@ -6,7 +6,7 @@ use std::path::Path;
 use policy_core::{Activation, AttentionScore, Config, ConfigError, Conv1d, ConvStack, Projector};
 use serde::Deserialize;
 
-use crate::error::ToolError;
+use crate::ImportError;
 
 /// policy-core's config error without its own `config: ` prefix: the tool's message already
 /// starts with `config: PATH: `.
@@ -225,9 +225,9 @@ impl ModelSpec {
         })
     }
 
-    pub fn load(path: &Path) -> Result<Self, ToolError> {
-        let bytes = std::fs::read(path).map_err(|e| ToolError::input("config", path, e))?;
-        let config_error = |source| ToolError::Config {
+    pub fn load(path: &Path) -> Result<Self, ImportError> {
+        let bytes = host_files::read_input("config", path)?;
+        let config_error = |source| ImportError::Config {
             path: path.to_path_buf(),
             source,
         };

@@ -8,9 +8,9 @@
 use policy_core::blob::TensorId;
 use policy_core::{AttentionScore, Config, ConvStack, Projector};
 
-use crate::error::ToolError;
 use crate::model_config::ModelSpec;
 use crate::trainer_checkpoint::{Array, Checkpoint};
+use crate::ImportError;
 
 /// A folded tensor in f64, before rounding to its blob dtype.
 #[derive(Clone, Debug, PartialEq)]
@@ -79,7 +79,7 @@ pub trait KindFold {
         ckpt: &Checkpoint,
         fc_w: &Array,
         fc_b: &Array,
-    ) -> Result<Vec<Folded>, ToolError>;
+    ) -> Result<Vec<Folded>, ImportError>;
 }
 
 /// The folding of `p`'s kind.
@@ -120,7 +120,7 @@ impl KindFold for CrossAttention {
         ckpt: &Checkpoint,
         fc_w: &Array,
         fc_b: &Array,
-    ) -> Result<Vec<Folded>, ToolError> {
+    ) -> Result<Vec<Folded>, ImportError> {
         let (queries, heads, e) = (self.queries, self.heads, c.embed_dim);
         let q = ckpt.get("projector.queries")?;
         let w_in = ckpt.get("projector.attention.in_proj_weight")?;
@@ -202,7 +202,7 @@ impl KindFold for PureAttention {
         ckpt: &Checkpoint,
         fc_w: &Array,
         fc_b: &Array,
-    ) -> Result<Vec<Folded>, ToolError> {
+    ) -> Result<Vec<Folded>, ImportError> {
         let (queries, e) = (self.queries, c.embed_dim);
         let q = ckpt.get("projector.queries")?;
         let mut scores = Vec::with_capacity(queries * e);
@@ -253,7 +253,7 @@ impl KindFold for LinearPatchwise {
         ckpt: &Checkpoint,
         fc_w: &Array,
         fc_b: &Array,
-    ) -> Result<Vec<Folded>, ToolError> {
+    ) -> Result<Vec<Folded>, ImportError> {
         Ok(vec![
             copy(
                 TensorId::REDUCE_WEIGHT,
@@ -285,7 +285,7 @@ impl KindFold for Pca {
         ckpt: &Checkpoint,
         fc_w: &Array,
         fc_b: &Array,
-    ) -> Result<Vec<Folded>, ToolError> {
+    ) -> Result<Vec<Folded>, ImportError> {
         let comps = ckpt.get("projector.components")?;
         let mean = ckpt.get("projector.mean")?;
         // C (F - mean) = C F - C mean: the centring is a bias.
@@ -327,7 +327,7 @@ impl KindFold for SelfAttention {
         ckpt: &Checkpoint,
         fc_w: &Array,
         fc_b: &Array,
-    ) -> Result<Vec<Folded>, ToolError> {
+    ) -> Result<Vec<Folded>, ImportError> {
         let g = |n: &str| ckpt.get(n);
         // The 1/sqrt(d) scale stays a run-time f32 multiply: folding it into the f16 query
         // weights would round them a second time.
@@ -372,7 +372,7 @@ impl KindFold for Lidar {
         ckpt: &Checkpoint,
         fc_w: &Array,
         fc_b: &Array,
-    ) -> Result<Vec<Folded>, ToolError> {
+    ) -> Result<Vec<Folded>, ImportError> {
         let mut out = Vec::new();
         for i in 0..self.convs.layers().len() {
             let w = ckpt.get(&format!("projector.convs.{i}.weight"))?;
@@ -387,7 +387,7 @@ impl KindFold for Lidar {
 }
 
 /// Folds and checks. The checkpoint must match the config exactly (see `Checkpoint::check`).
-pub fn fold(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Vec<Folded>, ToolError> {
+pub fn fold(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Vec<Folded>, ImportError> {
     ckpt.check(spec)?;
     let c = &spec.config;
     let fc_w = ckpt.get("projector.fc.weight")?;
@@ -402,7 +402,7 @@ fn fold_shared(
     spec: &ModelSpec,
     ckpt: &Checkpoint,
     out: &mut Vec<Folded>,
-) -> Result<(), ToolError> {
+) -> Result<(), ImportError> {
     let c = &spec.config;
     let g = |n: &str| ckpt.get(n);
     out.push(copy(TensorId::ODOM_WEIGHT, g("odom_encoder.0.weight")?));

@@ -14,14 +14,13 @@ use policy_core::blob::{expected_tensors, Dtype, TensorId};
 use policy_core::{AlignedBuf, Model};
 use serde_json::{json, Value};
 
-use crate::error::ToolError;
-use crate::fold::Folded;
-use crate::inspect::tensor_name;
-use crate::model_config::ModelSpec;
-use crate::quantize::{quantize_folded, Plan};
-use crate::replay::{max_abs, record, rel_l2, Recording};
-use crate::trace::Trace;
-use crate::verify::{self, near_one, Bound, Report, Tolerances};
+use blob_files::tensor_name;
+use checkpoint_import::{Folded, ModelSpec};
+use trace_parity::trace_replay::{max_abs, record, rel_l2, Recording};
+use trace_parity::verify::{self, near_one, Bound, Report, Tolerances};
+use trace_parity::Trace;
+
+use crate::{quantize_folded, Plan, QuantizeError};
 
 /// How far one rounding moves the outputs.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -99,25 +98,22 @@ struct Search<'a> {
 }
 
 impl Search<'_> {
-    fn blob(&self, plan: &Plan) -> Result<Vec<u8>, ToolError> {
+    fn blob(&self, plan: &Plan) -> Result<Vec<u8>, QuantizeError> {
         Ok(quantize_folded(self.spec, self.folded, plan)?.blob)
     }
 
-    fn verify(&self, blob: &[u8]) -> Result<Report, ToolError> {
+    fn verify(&self, blob: &[u8]) -> Result<Report, QuantizeError> {
         let buf = AlignedBuf::from_bytes(blob);
-        let model = Model::from_bytes(buf.as_bytes())
-            .map_err(|error| ToolError::Blob { path: None, error })?;
-        verify::run(&model, self.trace, self.tolerances.clone())
+        let model = Model::from_bytes(buf.as_bytes())?;
+        Ok(verify::run(&model, self.trace, self.tolerances.clone())?)
     }
 
-    fn record(&self, blob: &[u8]) -> Result<Recording, ToolError> {
+    fn record(&self, blob: &[u8]) -> Result<Recording, QuantizeError> {
         let buf = AlignedBuf::from_bytes(blob);
-        let model = Model::from_bytes(buf.as_bytes())
-            .map_err(|error| ToolError::Blob { path: None, error })?;
-        record(&model, self.trace)
+        Ok(record(&Model::from_bytes(buf.as_bytes())?, self.trace)?)
     }
 
-    fn drift(&self, plan: &Plan, wide: &Recording) -> Result<Drift, ToolError> {
+    fn drift(&self, plan: &Plan, wide: &Recording) -> Result<Drift, QuantizeError> {
         let r = self.record(&self.blob(plan)?)?;
         let c = &self.spec.config;
         let h = c.hidden_size;
@@ -135,7 +131,7 @@ impl Search<'_> {
     }
 
     /// Every weight matrix's drift alone in f16 and alone in int8.
-    fn sensitivities(&self) -> Result<Vec<TensorRow>, ToolError> {
+    fn sensitivities(&self) -> Result<Vec<TensorRow>, QuantizeError> {
         let c = &self.spec.config;
         let wide = Plan::f32(c);
         let reference = self.record(&self.blob(&wide)?)?;
@@ -178,7 +174,7 @@ pub fn choose(
     folded: &[Folded],
     trace: &Trace,
     tolerances: Tolerances,
-) -> Result<Outcome, ToolError> {
+) -> Result<Outcome, QuantizeError> {
     let search = Search {
         spec,
         folded,
@@ -246,7 +242,7 @@ pub fn check_fixed(
     trace: &Trace,
     tolerances: Tolerances,
     plan: &Plan,
-) -> Result<Outcome, ToolError> {
+) -> Result<Outcome, QuantizeError> {
     let search = Search {
         spec,
         folded,

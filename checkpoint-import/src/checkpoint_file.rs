@@ -10,9 +10,10 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
+use host_files::FileError;
 
-use crate::error::ToolError;
 use crate::trainer_checkpoint::CheckpointError;
+use crate::ImportError;
 
 /// The keys under which trainers put the state dict, tried in this order when the top level of
 /// a PyTorch file holds no tensors itself.
@@ -44,7 +45,7 @@ pub struct StateDict {
 
 impl StateDict {
     /// Reads `.safetensors`, or a PyTorch pickle (`.pt`, `.pth`, `.bin`) by extension.
-    pub fn read(path: &Path) -> Result<Self, ToolError> {
+    pub fn read(path: &Path) -> Result<Self, ImportError> {
         let ext = path
             .extension()
             .and_then(|e| e.to_str())
@@ -86,8 +87,8 @@ impl StateDict {
 
 type Tensors = Vec<(String, Tensor)>;
 
-fn read_safetensors(path: &Path) -> Result<(Container, Tensors), ToolError> {
-    let bytes = std::fs::read(path).map_err(|e| ToolError::input("checkpoint", path, e))?;
+fn read_safetensors(path: &Path) -> Result<(Container, Tensors), ImportError> {
+    let bytes = host_files::read_input("checkpoint", path)?;
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
         .map_err(|e| CheckpointError::Safetensors(candle_core::Error::wrap(e)))?;
     let metadata = meta
@@ -103,12 +104,12 @@ fn read_safetensors(path: &Path) -> Result<(Container, Tensors), ToolError> {
     Ok((Container::Safetensors { metadata }, tensors))
 }
 
-fn read_pickle(path: &Path) -> Result<(Container, Tensors), ToolError> {
+fn read_pickle(path: &Path) -> Result<(Container, Tensors), ImportError> {
     // candle's pickle reader would report a missing file as a bad zip.
-    let meta = std::fs::metadata(path).map_err(|e| ToolError::input("checkpoint", path, e))?;
+    let meta = std::fs::metadata(path).map_err(|e| FileError::input("checkpoint", path, e))?;
     if meta.is_dir() {
         let e = std::io::ErrorKind::IsADirectory.into();
-        return Err(ToolError::input("checkpoint", path, e));
+        return Err(FileError::input("checkpoint", path, e).into());
     }
     let top = read_pickle_key(path, None).map_err(CheckpointError::Pickle)?;
     if !top.is_empty() {

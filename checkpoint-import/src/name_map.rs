@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::error::ToolError;
+use crate::ImportError;
 
 /// Why a name map was refused.
 #[derive(Debug, thiserror::Error)]
@@ -67,9 +67,9 @@ pub enum Rename {
 }
 
 impl NameMap {
-    pub fn load(path: &Path) -> Result<Self, ToolError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|e| ToolError::input("name map", path, e))?;
+    pub fn load(path: &Path) -> Result<Self, ImportError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| host_files::FileError::input("name map", path, e))?;
         Ok(Self::parse(&text, path)?)
     }
 

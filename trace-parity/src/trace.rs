@@ -4,7 +4,7 @@ use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors};
 
-use crate::error::ToolError;
+use crate::ParityError;
 
 /// Why a trace was rejected; each names the tensor (and step) at fault.
 #[derive(Debug, thiserror::Error)]
@@ -124,9 +124,9 @@ fn pairs<const N: usize>(v: &[f32]) -> Vec<[f32; N]> {
 }
 
 impl Trace {
-    pub fn load(path: &Path, d: &TraceDims) -> Result<Self, ToolError> {
-        let bytes = std::fs::read(path).map_err(|e| ToolError::input("trace", path, e))?;
-        Self::parse(&bytes, d).map_err(|source| ToolError::Trace {
+    pub fn load(path: &Path, d: &TraceDims) -> Result<Self, ParityError> {
+        let bytes = host_files::read_input("trace", path)?;
+        Self::parse(&bytes, d).map_err(|source| ParityError::Trace {
             path: path.to_path_buf(),
             source,
         })

@@ -9,15 +9,15 @@
 //! logits tolerance. The first stage over its share is where the precision was lost; its
 //! narrower-than-f32 tensors are the ones to widen (int8 first, then the larger).
 
+use blob_files::tensor_name;
 use policy_core::blob::{Dtype, TensorId};
 use policy_core::Model;
 use serde_json::{json, Value};
 
-use crate::error::ToolError;
-use crate::inspect::tensor_name;
-use crate::replay::{max_abs, record, rel_l2};
 use crate::trace::Trace;
+use crate::trace_replay::{max_abs, record, rel_l2};
 use crate::verify::{self, Tolerances};
+use crate::ParityError;
 
 /// A part of the step, in data-flow order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -88,7 +88,7 @@ pub fn bisect(
     reference: &Model<'_>,
     trace: &Trace,
     tolerances: &Tolerances,
-) -> Result<Bisection, ToolError> {
+) -> Result<Bisection, ParityError> {
     let c = *model.config();
     let ours = record(model, trace)?;
     let wide = record(reference, trace)?;

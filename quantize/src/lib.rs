@@ -1,15 +1,21 @@
+//! # quantize
+//!
 //! `policy-tools quantize`: checkpoint + config -> folded blob at a precision plan (a dtype per
-//! weight matrix), with a rounding summary per tensor.
+//! weight matrix), with a rounding summary per tensor; and the plan measured on a trace
+//! ([`auto_plan`]). The one crate that knows both the checkpoint (`checkpoint-import`) and the
+//! parity check (`trace-parity`): a measured plan is a plan that passes verify.
+
+pub mod auto_plan;
+mod error;
 
 use half::f16;
 use policy_core::blob::{expected_tensors, Dtype, TensorData, TensorId, TensorSpec};
 use policy_core::{Config, Projector};
 
-use crate::error::ToolError;
-use crate::fold::{fold, Folded};
-use crate::inspect::tensor_name;
-use crate::model_config::ModelSpec;
-use crate::trainer_checkpoint::Checkpoint;
+use blob_files::tensor_name;
+use checkpoint_import::{fold, Checkpoint, Folded, ModelSpec};
+
+pub use error::QuantizeError;
 
 /// Per-tensor rounding statistics.
 #[derive(Clone, Debug, PartialEq)]
@@ -36,7 +42,8 @@ pub struct Quantized {
 }
 
 /// What `--precision` asks for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Precision {
     /// Every weight matrix f16 (the version-1 layout).
     F16,
@@ -142,7 +149,7 @@ impl Plan {
 }
 
 /// Folds, rounds and serialises with every weight matrix f16 (the default).
-pub fn quantize(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Quantized, ToolError> {
+pub fn quantize(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Quantized, QuantizeError> {
     quantize_with(spec, ckpt, &Plan::f16(&spec.config))
 }
 
@@ -154,7 +161,7 @@ pub fn quantize_with(
     spec: &ModelSpec,
     ckpt: &Checkpoint,
     plan: &Plan,
-) -> Result<Quantized, ToolError> {
+) -> Result<Quantized, QuantizeError> {
     quantize_folded(spec, &fold(spec, ckpt)?, plan)
 }
 
@@ -164,7 +171,7 @@ pub fn quantize_folded(
     spec: &ModelSpec,
     folded: &[Folded],
     plan: &Plan,
-) -> Result<Quantized, ToolError> {
+) -> Result<Quantized, QuantizeError> {
     let specs = expected_tensors(&spec.config);
     let mut refused = Vec::new();
     for s in specs.as_slice() {
@@ -175,7 +182,7 @@ pub fn quantize_folded(
         }
     }
     if !refused.is_empty() {
-        return Err(ToolError::PlanRefused { tensors: refused });
+        return Err(QuantizeError::PlanRefused { tensors: refused });
     }
     let mut tensors = Vec::new();
     let mut report = Vec::new();
@@ -184,7 +191,7 @@ pub fn quantize_folded(
             .as_slice()
             .iter()
             .find(|s| s.id == f.id)
-            .ok_or(ToolError::NotInBlobLayout { tensor: f.id })?;
+            .ok_or(QuantizeError::NotInBlobLayout { tensor: f.id })?;
         let dtype = plan.dtype(f.id).unwrap_or(default.dtype);
         let (data, r) = round(&f.values, default.with_dtype(dtype));
         report.push(r);
@@ -196,14 +203,14 @@ pub fn quantize_folded(
     }] = overflowing[..]
     {
         // One f16 tensor: the error callers (and scripts) already know.
-        return Err(ToolError::F16Overflow {
+        return Err(QuantizeError::F16Overflow {
             path: None,
             tensor: only.name.clone(),
             count: only.overflows,
         });
     }
     if !overflowing.is_empty() {
-        return Err(ToolError::PlanRefused {
+        return Err(QuantizeError::PlanRefused {
             tensors: overflowing
                 .iter()
                 .map(|r| format!("{}: {} values overflow {}", r.name, r.overflows, r.dtype))

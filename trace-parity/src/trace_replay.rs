@@ -4,8 +4,8 @@
 
 use policy_core::{EncoderInputs, Episode, Features, Model, Odometry, PolarGoal, StepOutput};
 
-use crate::error::ToolError;
 use crate::trace::Trace;
+use crate::ParityError;
 
 /// What one replayed step shows of its stages.
 pub struct StepView<'a> {
@@ -24,7 +24,7 @@ pub fn replay(
     model: &Model<'_>,
     trace: &Trace,
     mut each: impl FnMut(StepView<'_>),
-) -> Result<(), ToolError> {
+) -> Result<(), ParityError> {
     let c = *model.config();
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
@@ -32,7 +32,7 @@ pub fn replay(
     let mut episode = Episode::new(&c, &mut hidden)?;
     let frame_bytes = 2 * c.tokens * c.embed_dim;
     for t in 0..trace.steps {
-        let step_err = |error| ToolError::Step {
+        let step_err = |error| ParityError::Step {
             step: Some(t),
             error,
         };
@@ -76,7 +76,7 @@ pub struct Recording {
 }
 
 /// Replays `trace` and keeps every step's projector output, hidden state and logits.
-pub fn record(model: &Model<'_>, trace: &Trace) -> Result<Recording, ToolError> {
+pub fn record(model: &Model<'_>, trace: &Trace) -> Result<Recording, ParityError> {
     let mut r = Recording::default();
     replay(model, trace, |s| {
         r.steps += 1;

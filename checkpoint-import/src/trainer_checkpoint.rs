@@ -9,9 +9,9 @@ use candle_core::{DType, Tensor};
 use policy_core::config::{AUX_OUTPUTS, GOAL_INPUTS, ODOM_INPUTS};
 
 use crate::checkpoint_file::{StateDict, STATE_DICT_KEYS};
-use crate::error::ToolError;
 use crate::model_config::ModelSpec;
 use crate::name_map::{closest, NameMap, Rename};
+use crate::ImportError;
 
 /// Why a checkpoint was rejected; each names the tensor at fault.
 #[derive(Debug, thiserror::Error)]
@@ -170,12 +170,12 @@ fn to_array(name: &str, t: &Tensor) -> Result<Array, CheckpointError> {
 impl Checkpoint {
     /// Reads `.safetensors`, or a PyTorch pickle (`.pt`, `.pth`, `.bin`) by extension, under
     /// the names it was saved with (wrapper prefixes removed).
-    pub fn load(path: &Path) -> Result<Self, ToolError> {
+    pub fn load(path: &Path) -> Result<Self, ImportError> {
         Self::load_mapped(path, None)
     }
 
     /// As `load`, with the trainer's names mapped onto the contract by `names`.
-    pub fn load_mapped(path: &Path, names: Option<&NameMap>) -> Result<Self, ToolError> {
+    pub fn load_mapped(path: &Path, names: Option<&NameMap>) -> Result<Self, ImportError> {
         StateDict::read(path)
             .and_then(|sd| Ok(Self::from_state_dict(sd, names)?))
             .map_err(|e| e.in_file(path))
