@@ -2,7 +2,7 @@
 //! full size (E=768, P=256, H=1024), on one thread or split over two (policy-core's
 //! `Model::hidden_products` on a second thread while the first projects the frame). Per config: the median step time, and the
 //! median time to read the blob's bytes once, measured in the same run, since reading the
-//! weights is the physical floor of a step; and, through `trainer_ref/bench_step.py`, the
+//! weights is the physical floor of a step; and, through `trainer/bench_step.py`, the
 //! PyTorch eager f32 step of the same config.
 
 use std::hint::black_box;
@@ -254,7 +254,7 @@ fn measure_blob(
     })
 }
 
-/// Median step time of PyTorch eager f32 on the same config, from `trainer_ref/bench_step.py`
+/// Median step time of PyTorch eager f32 on the same config, from `trainer/bench_step.py`
 /// run by `python` (which must have torch).
 /// Fails with [`ToolError::TorchMissing`] when `python` cannot import torch, before any timing.
 pub fn check_torch(python: &Path) -> Result<(), ToolError> {
@@ -280,7 +280,7 @@ pub fn torch_step_ms(
     config: &Config,
     steps: usize,
 ) -> Result<f64, ToolError> {
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/trainer_ref/bench_step.py");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../trainer/bench_step.py");
     let mut kind_args: Vec<String> = vec!["--kind".into(), config.projector.name().into()];
     let params: Vec<(&str, String)> = match config.projector {
         Projector::CrossAttention { queries, heads } => vec![

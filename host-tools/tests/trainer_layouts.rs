@@ -1,5 +1,5 @@
 //! Checkpoints as trainers save them: the habitat-baselines-style layouts in weights/habitat/
-//! (host-tools/trainer_ref/habitat_layout.py: the cap_k4_value fixture renamed, wrapped with
+//! (trainer/habitat_layout.py: the cap_k4_value fixture renamed, wrapped with
 //! optimizer state and config, DDP's `module.`, a PPO agent's `actor_critic.`, safetensors
 //! with metadata) quantise through weights/names/habitat_baselines.toml to the very blob of the
 //! contract-layout checkpoint; an unmatched name is reported with its closest contract name.

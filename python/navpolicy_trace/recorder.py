@@ -1,7 +1,7 @@
 """`TraceRecorder`: one step of the agent at a time in, `trace.safetensors` out.
 
 The one writer of the trace format (weights/README.md, section 4): navpolicy's own fixture
-generator (host-tools/trainer_ref/generate_fixtures.py) records its traces through it too.
+generator (trainer/generate_fixtures.py) records its traces through it too.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ from safetensors.numpy import load_file
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.abspath(os.path.join(HERE, "..", ".."))
 FIXTURES = os.path.join(REPO, "weights", "fixtures")
-sys.path.insert(0, os.path.join(REPO, "host-tools", "trainer_ref"))
+sys.path.insert(0, os.path.join(REPO, "trainer"))
 from episode import Episode  # noqa: E402
 from model import build_agent  # noqa: E402
 

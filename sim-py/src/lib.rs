@@ -1,7 +1,7 @@
 //! # navsim (Python)
 //!
 //! The Rust simulator (`sim/`) from Python, for training and evaluating the lidar agent in
-//! `host-tools/trainer_ref/`. Nothing is re-implemented: worlds come from sim's generator,
+//! `trainer/`. Nothing is re-implemented: worlds come from sim's generator,
 //! episodes from sim's sampler with sim::run's substreams, every step runs sim's supervised
 //! loop, the expert is sim's, and the metrics are sim's `EpisodeResult`.
 //!

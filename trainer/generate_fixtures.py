@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from safetensors.torch import save_file
 
-REPO = os.path.abspath(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
+REPO = os.path.abspath(os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 # The trace writer is the package trainers install (`pip install ./python`): one writer.
 sys.path.insert(0, os.path.join(REPO, "python"))
@@ -432,7 +432,9 @@ def generate(spec: FixtureSpec, out_dir: str, log=print, make_world=FeatureWorld
         "init": {k: round(v, 5) for k, v in init_stats.items()},
     }
     # One metadata key: safetensors writes several keys in hash order, which would make the
-    # file bytes differ between otherwise identical runs.
+    # file bytes differ between otherwise identical runs. "generator" is the script's path when
+    # the committed fixtures were made (it lived in host-tools/ then): kept, so that a fixture
+    # made again is byte-identical to the committed one.
     meta = {"fixture": json.dumps({
         "generator": "host-tools/trainer_ref/generate_fixtures.py", "name": spec.name,
         "seed": spec.seed, "episodes": n_eps, "resets": n_resets,

@@ -4,7 +4,7 @@ where the odometry says the robot ended (relative to the start) and where it tru
 episode, under a sim config (default: navsim's own, drifting odometry). The lidar agent's
 README quotes its share above 0.2 m, the success radius.
 
-    python host-tools/trainer_ref/odometry_drift.py --episodes 40
+    python trainer/odometry_drift.py --episodes 40
 """
 
 import argparse

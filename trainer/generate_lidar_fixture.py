@@ -8,7 +8,7 @@ trainer reaches through the binding; a fixture only needs plausible, seeded rang
 millimetres (`model.link_ranges`), then stored as the trace's f16 features. The model steps on
 exactly the stored f16 values, so `policy-tools verify` replays what the trainer saw.
 
-    python host-tools/trainer_ref/generate_lidar_fixture.py
+    python trainer/generate_lidar_fixture.py
 """
 
 from __future__ import annotations

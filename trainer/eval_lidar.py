@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Closed-loop evaluation of the lidar agent on maps never used in training.
 
-    python host-tools/trainer_ref/eval_lidar.py \
+    python trainer/eval_lidar.py \
         --checkpoint weights/lidar_agent --out /tmp/lidar_eval
 
 runs, on the episodes `policy-tools sim --seed 900000 --generate 50 --episodes 500` runs

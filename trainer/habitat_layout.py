@@ -31,7 +31,7 @@ from typing import Dict
 import torch
 from safetensors.torch import load_file, save_file
 
-REPO = os.path.abspath(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
+REPO = os.path.abspath(os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 SOURCE = os.path.join(REPO, "weights", "fixtures", "cap_k4_value")
 OUT = os.path.join(REPO, "weights", "habitat")
 SEED = 1701

@@ -2,7 +2,7 @@
 """Train the privileged lidar agent in navsim: imitation of the sim's expert with DAgger.
 
     cd sim-py && maturin develop --release   # the binding, once
-    python host-tools/trainer_ref/train_lidar.py --out weights/lidar_agent
+    python trainer/train_lidar.py --out weights/lidar_agent
 
 Each iteration runs a batch of episodes on training maps in lock-step; the executed action is
 the expert's with probability beta (decaying to 0 over the first iterations) and the agent's

@@ -3,7 +3,7 @@
 accuracy against wall-clock minutes, from train_log_run*.jsonl in the folder (runs that each
 started from the previous one's checkpoint, chained end to end), else train_log.jsonl.
 
-    python host-tools/trainer_ref/plot_lidar_training.py weights/lidar_agent
+    python trainer/plot_lidar_training.py weights/lidar_agent
 """
 
 import glob
