@@ -16,7 +16,7 @@ use policy_core::{BlobError, StepError};
 use quantize::QuantizeError;
 use trace_parity::{AtStep, ParityError};
 
-use crate::hil::HilError;
+use hil::{HilError, RunError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ToolError {
@@ -61,6 +61,8 @@ pub enum ToolError {
     /// `hil`: QEMU, the firmware or the link to it.
     #[error("hil: {0}")]
     Hil(#[from] HilError),
+    #[error(transparent)]
+    HilRun(#[from] RunError),
     #[error("verify report as JSON: {0}")]
     ReportJson(#[source] serde_json::Error),
     /// `bench --torch PYTHON`: the Python could not be started.

@@ -9,7 +9,6 @@ pub mod cmd;
 pub mod cpu_time;
 pub mod error;
 pub mod extract;
-pub mod hil;
 pub mod maps;
 pub mod sim_view;
 pub mod vit;

@@ -19,7 +19,7 @@ use checkpoint_import::trainer_checkpoint::Checkpoint;
 use common::root;
 use firmware_bridge::host::UplinkReader;
 use firmware_bridge::wire::{blob_error_name, FaultCode, Uplink, SIGNATURE_REFUSED};
-use host_tools::hil::{slot_image, Board};
+use hil::{slot_image, Board};
 use serde_json::Value;
 
 const BOARD: Board = Board::Mps2An500;

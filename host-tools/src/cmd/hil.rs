@@ -12,8 +12,8 @@ use serde_json::{json, Value};
 use test_support::{random_blob, Init};
 
 use crate::error::ToolError;
-use crate::hil::{self, Board, HilError, QemuConfig, SessionOptions};
 use blob_files::read_blob;
+use hil::{self, Board, HilError, QemuConfig, SessionOptions};
 use host_files::write_atomic;
 use trace_parity::verify::{self, Tolerances};
 use trace_parity::{Trace, TraceDims};

@@ -8,7 +8,7 @@ use policy_core::BlobError;
 use serde_json::{json, Value};
 
 use super::{QemuConfig, Session};
-use crate::error::ToolError;
+use crate::RunError as ToolError;
 
 /// What the firmware did with a blob the host refused.
 pub struct Refusal {

@@ -9,8 +9,8 @@ use policy_core::{Activation, AlignedBuf, Config, Model, Projector};
 use test_support::{Init, Rng};
 
 use super::{progressed, replay, PollLog};
-use crate::error::ToolError;
-use crate::hil::HilError;
+use crate::HilError;
+use crate::RunError as ToolError;
 
 fn config() -> Config {
     Config {

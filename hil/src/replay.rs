@@ -12,7 +12,7 @@ use firmware_bridge::{Controller, Instant, Poll, SupervisorConfig, Workspace};
 use policy_core::{Model, StepOutput};
 
 use super::HilError;
-use crate::error::ToolError;
+use crate::RunError as ToolError;
 
 /// One step the firmware logged.
 #[derive(Clone, Debug, PartialEq)]

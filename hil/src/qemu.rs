@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use super::HilError;
-use crate::error::ToolError;
+use crate::RunError as ToolError;
 
 /// The two boards the firmware is built for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]

@@ -19,6 +19,7 @@ mod qemu;
 mod refusal;
 mod replay;
 mod report;
+mod run_error;
 
 use std::io::{Read, Write};
 use std::sync::mpsc;
@@ -33,13 +34,14 @@ use policy_core::{Features, Model};
 use serde_json::{json, Value};
 use test_support::Rng;
 
-use crate::error::ToolError;
+use crate::RunError as ToolError;
 use trace_parity::{Trace, TraceDims};
 
 pub use error::HilError;
 pub use qemu::{slot_image, Board, QemuConfig, SLOT_HEADER};
 pub use refusal::{refusal, Refusal};
 pub use report::Report;
+pub use run_error::RunError;
 
 use qemu::Qemu;
 use replay::PollLog;
