@@ -7,8 +7,8 @@
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use host_tools::bench::paper_configs;
 use policy_core::{AlignedBuf, Episode, Features, Model, Odometry, PolarGoal};
+use step_bench::paper_configs;
 use test_support::{random_blob, random_frame, Init};
 
 fn steps(c: &mut Criterion) {

@@ -14,6 +14,7 @@ use firmware_bridge::wire::WireError;
 use host_files::{FileError, InFile};
 use policy_core::{BlobError, StepError};
 use quantize::QuantizeError;
+use step_bench::BenchError;
 use trace_parity::{AtStep, ParityError};
 
 use hil::{HilError, RunError};
@@ -63,6 +64,8 @@ pub enum ToolError {
     Hil(#[from] HilError),
     #[error(transparent)]
     HilRun(#[from] RunError),
+    #[error(transparent)]
+    Bench(#[from] BenchError),
     #[error("verify report as JSON: {0}")]
     ReportJson(#[source] serde_json::Error),
     /// `bench --torch PYTHON`: the Python could not be started.

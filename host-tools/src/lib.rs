@@ -4,7 +4,6 @@
 //! folding and f16 quantisation into the firmware blob, trainer-parity verification, blob
 //! inspection, benchmarks, and candle ViT feature extraction.
 
-pub mod bench;
 pub mod cmd;
 pub mod cpu_time;
 pub mod error;

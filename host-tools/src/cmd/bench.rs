@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use clap::Args;
 use serde_json::json;
 
-use crate::bench::{check_torch, measure_on_threads, paper_configs, torch_step_ms, Precision};
 use crate::error::ToolError;
+use step_bench::{check_torch, measure_on_threads, paper_configs, torch_step_ms, Precision};
 
 /// What the table's columns mean (bench --help).
 pub const COLUMNS: &str = "\

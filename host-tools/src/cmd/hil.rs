@@ -75,7 +75,7 @@ pub struct HilArgs {
 pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
     let (blob, label) = match (&a.paper, &a.blob) {
         (Some(name), _) => {
-            let (_, config) = crate::bench::paper_configs()
+            let (_, config) = step_bench::paper_configs()
                 .into_iter()
                 .find(|(n, _)| n == name)
                 .ok_or_else(|| HilError::NoPaperConfig { name: name.clone() })?;

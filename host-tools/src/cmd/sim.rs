@@ -145,11 +145,11 @@ fn bench(worlds: &[World], config: &SimConfig) -> Result<(), Box<dyn Error>> {
     let world = worlds.first().ok_or("no world to time")?;
     let cost = sim::cost::measure(world, config, 20, 100)
         .ok_or_else(|| format!("map {}: no episode in the geodesic range", world.name))?;
-    let (name, paper) = crate::bench::paper_configs()
+    let (name, paper) = step_bench::paper_configs()
         .into_iter()
         .find(|(n, _)| *n == "cap_k4")
         .ok_or("no cap_k4 config")?;
-    let policy = crate::bench::measure(&paper, 100)?;
+    let policy = step_bench::measure(&paper, 100)?;
     // The sim's CPU time (the machine may be shared) against the policy's fastest step (the
     // least disturbed by other load): both what the code costs on an idle core.
     let sim_us = cost.cpu_us.unwrap_or(cost.wall_us);

@@ -5,6 +5,8 @@
 //! weights is the physical floor of a step; and, through `trainer/bench_step.py`, the
 //! PyTorch eager f32 step of the same config.
 
+mod error;
+
 use std::hint::black_box;
 use std::path::Path;
 use std::process::Command;
@@ -17,10 +19,12 @@ use policy_core::{
 };
 use test_support::{random_blob, random_frame, Init, PAPER_ACTIONS};
 
-use crate::error::ToolError;
 use blob_files::load_model;
 use quantize::Plan;
 pub use quantize::Precision;
+
+use crate::BenchError as ToolError;
+pub use error::BenchError;
 
 /// The paper's configurations.
 pub fn paper_configs() -> Vec<(&'static str, Config)> {
