@@ -1,7 +1,12 @@
+//! `policy-tools`: the navpolicy host tools. One module per subcommand in `cmd/` (its clap
+//! arguments and a `run`); the work is the library crates' (see ARCHITECTURE.md).
+
+mod cmd;
+mod error;
+
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use host_tools::cmd;
 
 #[derive(Parser)]
 #[command(

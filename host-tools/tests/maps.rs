@@ -1,4 +1,4 @@
-//! `policy-tools maps` and `host_tools::maps`: known synthetic cases whose peak must land in a
+//! `policy-tools maps` and `attention_maps`: known synthetic cases whose peak must land in a
 //! known patch of the PNG, file counts and picture sizes, the three sources (images through
 //! the encoder, a features file, a bridge log), CAP's head-averaged map against a direct
 //! softmax, and clear errors (exit status 2) for inputs that cannot be drawn.
@@ -6,13 +6,13 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use attention_maps::render::{colormap, LEGEND_HEIGHT};
+use attention_maps::sources::{self, Payload};
+use attention_maps::{self as maps, Layout, MapKind, MapsError};
 use checkpoint_import::model_config::ModelSpec;
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::ModelId;
 use half::f16;
-use host_tools::maps::render::{colormap, LEGEND_HEIGHT};
-use host_tools::maps::sources::{self, Payload};
-use host_tools::maps::{self, Layout, MapKind, MapsError};
 use image::{Rgb, RgbImage};
 use policy_core::blob::{expected_tensors, write, Dtype, TensorData, TensorId};
 use policy_core::{Activation, AlignedBuf, AttentionScore, Config, Features, Model, Projector};
@@ -405,8 +405,7 @@ fn unreadable_image_and_sap_blob_are_clear_errors() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("not_an_image.png"), "{}", stderr(&o));
     let lib = sources::from_images(
-        host_tools::vit::VitConfig::load("x", Some(&repo("weights/vit/dinov2_config.json")))
-            .unwrap(),
+        vit::load("x", Some(&repo("weights/vit/dinov2_config.json"))).unwrap(),
         &repo("weights/vit/dinov2.safetensors"),
         false,
         std::slice::from_ref(&bad),

@@ -7,7 +7,6 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use half::f16;
-use host_tools::sim_view::{view_of, ViewEncoder};
 use policy_core::{AlignedBuf, Model, Projector};
 use safetensors::SafeTensors;
 use sim::config::{EpisodeConfig, SimConfig};
@@ -16,6 +15,7 @@ use sim::episode::{sample, World};
 use sim::plant::Plant;
 use sim::run::{run_with_features, AgentKind, RunConfig};
 use sim::world::generate::{generate, GeneratorConfig};
+use sim_camera::{view_of, ViewEncoder};
 use test_support::{Init, Rng};
 
 fn vit(file: &str) -> PathBuf {

@@ -1,10 +1,10 @@
 //! `policy-tools bench-vit`: one ViT forward pass timed on random weights (see
-//! [`crate::vit::bench`]); with `--matmul`, the block's matmuls alone first.
+//! `vit::bench`); with `--matmul`, the block's matmuls alone first.
 
 use candle_core::DType;
 
-use crate::vit::bench::{time_forward, time_matmuls};
-use crate::vit::{VitConfig, VitError};
+use vit::bench::{time_forward, time_matmuls};
+use vit::VitError;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct BenchVitArgs {
@@ -31,7 +31,7 @@ pub struct BenchVitArgs {
 
 /// Prints one line, `candle_ms_per_forward <median>`, that `vit_ref/bench_vit.py` reads.
 pub fn run(args: &BenchVitArgs) -> Result<(), VitError> {
-    let cfg = VitConfig::preset(&args.encoder)?;
+    let cfg = vit::preset(&args.encoder)?;
     if args.matmul {
         let m = time_matmuls(&cfg, args.size, args.iters * 4)?;
         let (t, e) = (m.tokens, m.embed_dim);

@@ -1,14 +1,9 @@
 //! `policy-tools extract`: dense ViT features of images or folders of images, written to a
-//! `.safetensors` file (see [`crate::extract`]), with a progress bar.
+//! `.safetensors` file (see `vit::extract`), with a progress bar.
 
 use std::path::PathBuf;
 
-use candle_core::DType;
-
-use crate::extract::{
-    collect_images, decode_batch, encoder_config, explain_load_error, ExtractError, FeatureFile,
-};
-use crate::vit::{Preprocess, VitConfig, VitEncoder, VitError};
+use vit::extract::{extract, ExtractError, ExtractRequest, Progress};
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct ExtractArgs {
@@ -51,66 +46,50 @@ fn progress_bar(images: usize) -> indicatif::ProgressBar {
 /// Writes the features of every readable image; the unreadable ones make it an error
 /// ([`ExtractError::UnreadableImages`]) after the file is written.
 pub fn run(args: &ExtractArgs) -> Result<(), ExtractError> {
-    let cfg: VitConfig = encoder_config(&args.encoder, args.config.as_deref())?;
-    let files = collect_images(&args.inputs)?;
-    if args.weights.is_dir() {
-        return Err(ExtractError::Vit(VitError::Checkpoint {
-            path: args.weights.clone(),
-            message: "is a directory, expected a checkpoint file".into(),
-        }));
-    }
-    let dtype = if args.half { DType::F16 } else { DType::F32 };
-    let encoder = VitEncoder::load(cfg.clone(), &args.weights, dtype)
-        .map_err(|e| explain_load_error(e, &args.weights, &args.encoder, &cfg))?;
-    eprintln!(
-        "{} layout; position table: {}",
-        encoder.layout(),
-        encoder.pos_rule()
-    );
-    // The encoder's config: RADIO's mean and std come from its checkpoint.
-    let cfg = encoder.config().clone();
-    let pre = Preprocess {
-        size: cfg.input_size,
-        mean: cfg.mean,
-        std: cfg.std,
+    let req = ExtractRequest {
+        encoder: args.encoder.clone(),
+        weights: args.weights.clone(),
+        config: args.config.clone(),
+        inputs: args.inputs.clone(),
+        output: args.output.clone(),
+        batch_size: args.batch_size,
+        half: args.half,
     };
-
-    let bar = progress_bar(files.len());
-    let mut failures: Vec<(PathBuf, String)> = Vec::new();
-    let mut file = FeatureFile::new(args.half);
-    for chunk in files.chunks(args.batch_size.max(1)) {
-        if let Some((x, names)) = decode_batch(chunk, &pre, &mut failures)? {
-            file.push(&encoder.forward(&x)?, names)?;
+    let mut bar = None;
+    let written = extract(&req, |p| match p {
+        Progress::Loaded { encoder, images } => {
+            eprintln!(
+                "{} layout; position table: {}",
+                encoder.layout(),
+                encoder.pos_rule()
+            );
+            bar = Some(progress_bar(images));
         }
-        bar.inc(chunk.len() as u64);
+        Progress::Images(n) => {
+            if let Some(b) = &bar {
+                b.inc(n as u64);
+            }
+        }
+        Progress::Written(w) => {
+            if let Some(b) = bar.take() {
+                b.finish_and_clear();
+            }
+            let (rows, cols) = w.grid;
+            println!(
+                "wrote {} frame(s) x {} tokens ({rows}x{cols} patches + {} registers) x {} \
+                 {} features, and {} summary token(s) per frame, to {}",
+                w.frames,
+                w.tokens,
+                w.registers,
+                w.embed_dim,
+                if args.half { "f16" } else { "f32" },
+                w.summary_tokens,
+                args.output.display()
+            );
+        }
+    });
+    if let Some(b) = bar {
+        b.finish_and_clear();
     }
-    bar.finish_and_clear();
-
-    if file.images().is_empty() {
-        return Err(ExtractError::NoneReadable {
-            output: args.output.clone(),
-            failures,
-        });
-    }
-    let failed: Vec<PathBuf> = failures.iter().map(|(p, _)| p.clone()).collect();
-    file.write(&args.output, &args.encoder, &cfg, &failed)?;
-    if let Some((tokens, summary, (rows, cols))) = file.shape() {
-        println!(
-            "wrote {} frame(s) x {tokens} tokens ({rows}x{cols} patches + {} registers) x {} \
-             {} features, and {summary} summary token(s) per frame, to {}",
-            file.images().len(),
-            cfg.num_registers,
-            cfg.embed_dim,
-            if args.half { "f16" } else { "f32" },
-            args.output.display()
-        );
-    }
-    if !failures.is_empty() {
-        return Err(ExtractError::UnreadableImages {
-            written: file.images().len(),
-            output: args.output.clone(),
-            failures,
-        });
-    }
-    Ok(())
+    written.map(|_| ())
 }

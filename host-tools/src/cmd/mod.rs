@@ -1,7 +1,7 @@
 //! The `policy-tools` subcommands, one module each, named for it: its clap arguments and a
 //! `run` that does the command and prints what it did. The work itself lives in the library
-//! modules they call (`quantize`, `verify`, `inspect`, `checkpoint_listing`, `bench`, `extract`, `vit`, `maps`,
-//! `hil`).
+//! crates they call (`checkpoint-import`, `quantize`, `trace-parity`, `blob-files`,
+//! `step-bench`, `vit`, `attention-maps`, `sim-camera`, `hil`).
 
 /// A count that must be at least 1 (`--steps`, `--iters`, ...).
 pub fn at_least_one(s: &str) -> Result<usize, String> {

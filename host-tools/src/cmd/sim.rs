@@ -203,7 +203,7 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
     }
     let mut encoder = match (&a.encoder, &a.weights) {
         (Some(name), Some(weights)) => {
-            let e = crate::sim_view::ViewEncoder::load(name, weights, a.vit_config.as_deref())?;
+            let e = sim_camera::ViewEncoder::load(name, weights, a.vit_config.as_deref())?;
             let model = model
                 .as_ref()
                 .ok_or("--encoder feeds the policy: it needs --blob")?;
