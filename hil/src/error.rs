@@ -57,7 +57,7 @@ pub enum HilError {
     #[error("replay diverged at {ms} ms: the firmware's round consumed {} bytes in {} polls, the host's {} bytes in {} polls", .firmware.consumed, .firmware.polls, .host.consumed, .host.polls)]
     ReplayDiverged {
         ms: u32,
-        firmware: super::replay::Round,
-        host: super::replay::Round,
+        firmware: super::poll_replay::Round,
+        host: super::poll_replay::Round,
     },
 }

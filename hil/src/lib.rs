@@ -1,5 +1,5 @@
 //! The controller firmware under QEMU against policy-core on the host (`policy-tools hil`;
-//! the CLI is [`crate::cmd::hil`]).
+//! the CLI is `host-tools/src/cmd/hil.rs`).
 //!
 //! Starts QEMU with the board's firmware (and the blob in the board's large memory, unless the
 //! firmware's embedded one is used), opens the link with a Hello, streams the trace frame by
@@ -7,7 +7,7 @@
 //! the goal, a clear lidar scan and heartbeats, and collects every uplink. The host then
 //! replays the same bytes in the firmware's logged rounds (the same bytes per round, the same
 //! polls, the same millisecond) through firmware-bridge's `Controller` over policy-core
-//! ([`replay`]), and the [`Report`] compares, per step, the on-target action, supervised
+//! ([`poll_replay`]), and the [`Report`] compares, per step, the on-target action, supervised
 //! command and logits with the host's, and every change of the supervised output over the
 //! whole session. The replay is the firmware's own timeline recomputed, so the comparison
 //! does not depend on how fast the emulator ran: QEMU's clock (host time without `-icount`)
@@ -15,9 +15,9 @@
 //! the firmware too ([`refusal`]); `--bench` runs the firmware's own step benchmark ([`bench`]).
 
 mod error;
+mod poll_replay;
 mod qemu;
 mod refusal;
-mod replay;
 mod report;
 mod run_error;
 
@@ -43,8 +43,8 @@ pub use refusal::{refusal, Refusal};
 pub use report::Report;
 pub use run_error::RunError;
 
+use poll_replay::PollLog;
 use qemu::Qemu;
-use replay::PollLog;
 
 /// How the host drives a session.
 #[derive(Clone, Debug)]
@@ -302,7 +302,7 @@ pub fn run_trace(
     let log_bytes = s.qemu.stop();
     let console = s.qemu.console();
     let log = PollLog::parse(&log_bytes)?;
-    let replay = replay::replay(model, &s.sent, &log)?;
+    let replay = poll_replay::replay(model, &s.sent, &log)?;
     let report = Report::new(
         cfg.board,
         cfg.icount,

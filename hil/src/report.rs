@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use firmware_bridge::wire::{Command, FaultCode};
 use serde_json::{json, Value};
 
-use super::replay::{PollLog, Replay, Supervised, TargetStep};
+use super::poll_replay::{PollLog, Replay, Supervised, TargetStep};
 use super::{footprint, Board, Uplinks};
 use trace_parity::Trace;
 

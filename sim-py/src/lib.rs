@@ -13,7 +13,7 @@
 //! states, for the action agreement between the trainer and the blob.
 
 pub mod batch;
-pub mod replay;
+pub mod state_replay;
 pub mod scan;
 
 use pyo3::exceptions::PyValueError;
@@ -233,14 +233,14 @@ fn replay_blob(
     let model = policy_core::Model::from_bytes(buf.as_bytes())
         .map_err(|e| PyValueError::new_err(format!("blob: {e}")))?;
     let beams = model.config().tokens;
-    let steps = replay::Steps {
+    let steps = state_replay::Steps {
         ranges: &f32s("ranges", ranges, beams, t)?,
         odometry: &f32s("odometry", odometry, 5, t)?,
         goal: &f32s("goal", goal, 2, t)?,
         episode_start: &episode_start,
         prev_action: &prev_action,
     };
-    replay::replay(&model, &steps).map_err(|e| PyValueError::new_err(e.to_string()))
+    state_replay::replay(&model, &steps).map_err(|e| PyValueError::new_err(e.to_string()))
 }
 
 #[pymodule]

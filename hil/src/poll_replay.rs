@@ -267,5 +267,5 @@ pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Replay,
 }
 
 #[cfg(test)]
-#[path = "replay_tests.rs"]
+#[path = "poll_replay_tests.rs"]
 mod tests;
