@@ -1,7 +1,8 @@
 //! Where the model comes from: the blob embedded in flash, or an image QEMU's loader placed
 //! in the board's large memory (`policy-tools hil` does that): a 64-byte header of
 //! little-endian u32s (magic `NPBX`, the byte length of what follows or 0 for the embedded
-//! blob, the number of benchmark steps to run at boot or 0), then the blob. Firmware built
+//! blob, the number of benchmark steps to run at boot or 0, the link: 0 UART0, 1 the
+//! lockstep FIFOs), then the blob. Without a header the link is UART0. Firmware built
 //! with `signed-blobs` reads the blob's detached signature right after it in the image (the
 //! blob's own header declares where the blob ends).
 
@@ -34,6 +35,26 @@ fn header_word(i: usize) -> u32 {
     // header's words are inside it; reading has no side effects. QEMU zeroes it unless its
     // loader put an image there.
     unsafe { core::ptr::read_volatile(header.add(i)) }
+}
+
+/// The transport the loader's header asks for (transport.rs).
+pub enum Link {
+    Uart,
+    Lockstep,
+}
+
+/// The header's link word, if it is not one this firmware knows.
+pub struct UnknownLink(pub u32);
+
+pub fn link() -> Result<Link, UnknownLink> {
+    if header_word(0) != SLOT_MAGIC {
+        return Ok(Link::Uart);
+    }
+    match header_word(3) {
+        0 => Ok(Link::Uart),
+        1 => Ok(Link::Lockstep),
+        other => Err(UnknownLink(other)),
+    }
 }
 
 /// Benchmark steps the loader's header asks for (0: none).

@@ -1,8 +1,9 @@
 //! navpolicy's safety-controller firmware for a Cortex-M7 (MPS2 AN500) or a Cortex-M55
 //! (MPS3 AN547), as QEMU emulates them. At boot it paints the stack, validates the model blob
 //! (embedded in flash, or placed in the board's large memory by QEMU's loader), prints its
-//! footprint over semihosting, then runs firmware-bridge's `Controller` on the bytes of
-//! UART0, with SysTick as the clock, answering on UART0 and logging its rounds on UART1.
+//! footprint over semihosting, then runs firmware-bridge's `Controller` on the link's bytes
+//! (UART0, or the lockstep FIFOs over semihosting when the loader's header asks for them),
+//! with SysTick as the clock, answering on the link and logging its rounds on UART1.
 //! A blob that fails validation is reported on the link (`Fault::ModelInvalid`) and the
 //! firmware never drives. Built with `signed-blobs`, it first checks the blob's Ed25519
 //! signature against a compiled-in public key and refuses to run a blob that fails it. Any panic or fault is reported and exits QEMU non-zero.
@@ -14,12 +15,14 @@ mod blob_source;
 mod board;
 mod clock;
 mod footprint;
+mod lockstep;
 mod log;
 mod rx;
 mod session;
 #[cfg(feature = "signed-blobs")]
 mod signature;
 mod stack;
+mod transport;
 mod uart;
 
 use core::panic::PanicInfo;
@@ -31,7 +34,8 @@ use firmware_bridge::wire::{blob_error_code, blob_error_name, FaultCode};
 use firmware_bridge::{Controller, SupervisorConfig};
 use policy_core::Model;
 
-use blob_source::Source;
+use blob_source::{Link, Source, UnknownLink};
+use transport::Transport;
 
 /// Scratch and hidden state (board.rs sizes it); `main` is its only user.
 static mut ARENA: [f32; board::ARENA_F32] = [0.0; board::ARENA_F32];
@@ -50,16 +54,44 @@ unsafe impl cortex_m::interrupt::InterruptNumber for Irq {
 #[entry]
 fn main() -> ! {
     let stack = stack::StackMeter::paint();
-    let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail("peripherals taken"));
-    let mut clock = clock::Clock::start(cp.SYST, board::CORE_HZ);
-    rx::link().enable(board::CORE_HZ, true);
+    let cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail("peripherals taken"));
+    let clock = clock::Clock::start(cp.SYST, board::CORE_HZ);
     log::enable();
+    hprintln!("navpolicy firmware on {}", board::NAME);
+    match blob_source::link() {
+        Ok(Link::Uart) => over_uart(stack, clock),
+        Ok(Link::Lockstep) => over_lockstep(stack, clock),
+        Err(UnknownLink(word)) => {
+            hprintln!(
+                "firmware error: the slot header asks for link {} (0 UART0, 1 lockstep)",
+                word
+            );
+            exit_failure()
+        }
+    }
+}
+
+// One function per transport, so that only the one in use takes stack.
+#[inline(never)]
+fn over_uart(stack: stack::StackMeter, clock: clock::Clock) -> ! {
+    let mut link = rx::UartLink::enable();
     // SAFETY: unmasking the link UART's receive interrupt; its handler (DefaultHandler) only
     // moves bytes into a queue behind a critical section.
     unsafe { NVIC::unmask(Irq(board::LINK_RX_IRQ)) };
-    let _ = &mut cp.NVIC;
+    hprintln!("link: UART0");
+    boot(&mut link, stack, clock)
+}
 
-    hprintln!("navpolicy firmware on {}", board::NAME);
+#[inline(never)]
+fn over_lockstep(stack: stack::StackMeter, clock: clock::Clock) -> ! {
+    let fifos = lockstep::open_fifos().unwrap_or_else(|e| fail_lockstep(e));
+    let mut link = lockstep::LockstepLink::new(fifos);
+    hprintln!("link: lockstep (semihosting FIFOs)");
+    boot(&mut link, stack, clock)
+}
+
+/// Everything after the transport is chosen: the blob, its checks, then the control loop.
+fn boot(link: &mut dyn Transport, stack: stack::StackMeter, mut clock: clock::Clock) -> ! {
     let (source, bytes) = blob_source::select();
     match source {
         Source::Embedded => {
@@ -81,7 +113,7 @@ fn main() -> ! {
     #[cfg(feature = "signed-blobs")]
     let bytes = {
         let (blob, sig) = blob_source::signed(&source, bytes);
-        signature::require(blob, sig);
+        signature::require(blob, sig, link);
         blob
     };
     let model = match Model::from_bytes(bytes) {
@@ -94,7 +126,7 @@ fn main() -> ! {
                 blob_error_name(code),
                 detail
             );
-            session::refuse(FaultCode::ModelInvalid { code, detail }, &clock);
+            session::refuse(FaultCode::ModelInvalid { code, detail }, &clock, link);
         }
     };
     let req = model.requirements();
@@ -132,11 +164,17 @@ fn main() -> ! {
         Err(_) => fail("controller refused the model"),
     };
     hprintln!("ready: stack high water {} bytes", stack.high_water());
-    session::run(&mut ctl, scratch, &clock, &stack)
+    session::run(&mut ctl, scratch, &clock, &stack, link)
 }
 
 fn fail(why: &str) -> ! {
     hprintln!("firmware error: {}", why);
+    exit_failure()
+}
+
+/// The lockstep link cannot go on (lockstep.rs): the run ends.
+fn fail_lockstep(e: lockstep::LockstepError) -> ! {
+    hprintln!("firmware error: lockstep link: {}", e);
     exit_failure()
 }
 

@@ -1,7 +1,7 @@
-//! Bytes from the link UART: its receive interrupt moves each byte into a queue; the control
-//! loop moves the queue into one contiguous buffer that `Controller::poll` reads from. When
-//! the queue is full the interrupt is switched off and the byte stays in the UART, so the
-//! host is held back instead of bytes being lost.
+//! The UART transport: the link UART's receive interrupt moves each byte into a queue; a
+//! round's `fill` moves the queue into one contiguous buffer that `Controller::poll` reads
+//! from. When the queue is full the interrupt is switched off and the byte stays in the UART,
+//! so the host is held back instead of bytes being lost.
 
 use core::cell::RefCell;
 
@@ -10,6 +10,7 @@ use firmware_bridge::wire::MAX_FRAME;
 use heapless::Deque;
 
 use crate::board;
+use crate::transport::Transport;
 use crate::uart::Uart;
 
 const QUEUE: usize = 4096;
@@ -36,26 +37,26 @@ pub fn on_interrupt() {
     LINK.clear_rx_interrupt();
 }
 
-pub fn link() -> Uart {
-    LINK
-}
-
-/// Received bytes not yet consumed, in order.
-pub struct RxBuffer {
+/// UART0 as the link: received bytes not yet consumed, in order.
+pub struct UartLink {
     buf: [u8; 2 * MAX_FRAME],
     len: usize,
 }
 
-impl RxBuffer {
-    pub const fn new() -> Self {
-        RxBuffer {
+impl UartLink {
+    /// Enables UART0 with its receive interrupt (unmasked in main.rs).
+    pub fn enable() -> Self {
+        LINK.enable(board::CORE_HZ, true);
+        UartLink {
             buf: [0; 2 * MAX_FRAME],
             len: 0,
         }
     }
+}
 
+impl Transport for UartLink {
     /// Moves what the interrupt queued into the buffer.
-    pub fn fill(&mut self) {
+    fn fill(&mut self, _ms: u32) {
         // A byte that arrived while the queue was full waits in the UART with its interrupt
         // already cleared: no interrupt will come for it, so it is read here.
         on_interrupt();
@@ -74,13 +75,17 @@ impl RxBuffer {
         });
     }
 
-    pub fn pending(&self) -> &[u8] {
+    fn pending(&self) -> &[u8] {
         &self.buf[..self.len]
     }
 
-    pub fn consume(&mut self, n: usize) {
+    fn consume(&mut self, n: usize) {
         let n = n.min(self.len);
         self.buf.copy_within(n..self.len, 0);
         self.len -= n;
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        LINK.write_all(bytes);
     }
 }

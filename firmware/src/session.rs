@@ -16,8 +16,8 @@ use firmware_bridge::{Controller, Encoder, Faults, Instant, Poll, Workspace};
 
 use crate::clock::Clock;
 use crate::log;
-use crate::rx::{self, RxBuffer};
 use crate::stack::StackMeter;
+use crate::transport::Transport;
 
 const STATUS_EVERY_MS: u32 = 100;
 
@@ -32,9 +32,8 @@ pub fn run(
     scratch: &mut [f32],
     clock: &Clock,
     stack: &StackMeter,
+    link: &mut dyn Transport,
 ) -> ! {
-    let link = rx::link();
-    let mut rx = RxBuffer::new();
     let mut out = [0u8; UPLINK_FRAMED];
     let mut next = clock.now_ms();
     log::boot(next);
@@ -52,14 +51,18 @@ pub fn run(
                 in_round = true;
                 consumed = 0;
                 polls = 0;
-                rx.fill();
+                link.fill(next);
             }
             let t0 = clock.now_ns();
-            let p = ctl.poll(&mut ws, rx.pending(), Instant::from_millis(u64::from(next)));
+            let p = ctl.poll(
+                &mut ws,
+                link.pending(),
+                Instant::from_millis(u64::from(next)),
+            );
             // Saturating: QEMU's SysTick can read a little behind across a stall of the host, so
             // two reads are not always ordered (one poll once showed 2^64 - 159 us).
             let ns = clock.now_ns().saturating_sub(t0);
-            rx.consume(p.consumed);
+            link.consume(p.consumed);
             consumed += p.consumed as u32;
             if let Some(step) = &p.stepped {
                 log::step(
@@ -69,10 +72,10 @@ pub fn run(
                     stack.high_water() as u32,
                     step.logits(),
                 );
-                send(ctl, &Uplink::Command(p.command), &mut out, &link);
+                send(ctl, &Uplink::Command(p.command), &mut out, link);
             }
             if let Some(f) = p.fault {
-                send(ctl, &Uplink::Fault(f), &mut out, &link);
+                send(ctl, &Uplink::Fault(f), &mut out, link);
             }
             let spent = ws.is_spent();
             if progressed(&p, spent) {
@@ -88,7 +91,7 @@ pub fn run(
                 }
                 if next.is_multiple_of(STATUS_EVERY_MS) {
                     let status = ctl.status();
-                    send(ctl, &Uplink::Status(status), &mut out, &link);
+                    send(ctl, &Uplink::Status(status), &mut out, link);
                 }
                 in_round = false;
                 next += 1;
@@ -118,17 +121,15 @@ impl RoundEnd {
     }
 }
 
-fn send(ctl: &mut Controller<'_, '_, '_>, msg: &Uplink, out: &mut [u8], link: &crate::uart::Uart) {
+fn send(ctl: &mut Controller<'_, '_, '_>, msg: &Uplink, out: &mut [u8], link: &mut dyn Transport) {
     if let Ok(n) = ctl.encode_uplink(msg, out) {
-        link.write_all(&out[..n]);
+        link.write(&out[..n]);
     }
 }
 
 /// A blob that failed validation: no controller, no command ever. The link is drained (so the
 /// host is never blocked) and answered with the fault and a status, every 100 ms, forever.
-pub fn refuse(fault: FaultCode, clock: &Clock) -> ! {
-    let link = rx::link();
-    let mut rx = RxBuffer::new();
+pub fn refuse(fault: FaultCode, clock: &Clock, link: &mut dyn Transport) -> ! {
     let mut out = [0u8; UPLINK_FRAMED];
     let mut uplink: Encoder<{ firmware_bridge::control::UPLINK_PACKET }> = Encoder::new();
     let mut next = clock.now_ms();
@@ -136,9 +137,9 @@ pub fn refuse(fault: FaultCode, clock: &Clock) -> ! {
         while clock.now_ms() < next {
             cortex_m::asm::wfi();
         }
-        rx.fill();
-        let n = rx.pending().len();
-        rx.consume(n);
+        link.fill(next);
+        let n = link.pending().len();
+        link.consume(n);
         let status = Status {
             mode: 0,
             faults: Faults::LINK_CLOSED,
@@ -146,7 +147,7 @@ pub fn refuse(fault: FaultCode, clock: &Clock) -> ! {
         };
         for msg in [Uplink::Fault(fault), Uplink::Status(status)] {
             if let Ok(n) = uplink.encode(&msg, &mut out) {
-                link.write_all(&out[..n]);
+                link.write(&out[..n]);
             }
         }
         next += STATUS_EVERY_MS;

@@ -11,7 +11,7 @@ use firmware_bridge::signed_blob::{
 use firmware_bridge::wire::{FaultCode, Status, Uplink};
 use firmware_bridge::{Encoder, Faults};
 
-use crate::rx;
+use crate::transport::Transport;
 
 /// NAVPOLICY_FIRMWARE_PUBLIC_KEY, 32 bytes (build.rs checked the length).
 const PUBLIC_KEY: [u8; PUBLIC_KEY_LEN] =
@@ -25,9 +25,9 @@ pub static EMBEDDED_SIGNATURE: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "
 pub const EXIT_REFUSED: usize = 3;
 
 /// Verifies `signature` over `blob`; on a refusal, reports it and never returns.
-pub fn require(blob: &[u8], signature: &[u8]) {
+pub fn require(blob: &[u8], signature: &[u8], link: &mut dyn Transport) {
     if let Err(e) = verify_signed_blob(blob, signature, &PUBLIC_KEY) {
-        refuse(&e);
+        refuse(&e, link);
     }
     hprintln!("signature ok: the blob verifies against the compiled-in key");
 }
@@ -35,10 +35,9 @@ pub fn require(blob: &[u8], signature: &[u8]) {
 /// The refusal on the console and, once, a `Fault::ModelInvalid` (the signature's code) and a
 /// `Status` on the link; then the exit. No controller exists, so no command is ever sent: the
 /// wheels stay at zero. Where no semihosting host ends the run, the core halts.
-fn refuse(e: &SignatureError) -> ! {
+fn refuse(e: &SignatureError, link: &mut dyn Transport) -> ! {
     let (code, detail) = signature_error_code(e);
     hprintln!("signature refused: {}: never driving", e);
-    let link = rx::link();
     let mut out = [0u8; UPLINK_FRAMED];
     let mut uplink: Encoder<UPLINK_PACKET> = Encoder::new();
     let status = Status {
@@ -51,7 +50,7 @@ fn refuse(e: &SignatureError) -> ! {
         Uplink::Status(status),
     ] {
         if let Ok(n) = uplink.encode(&msg, &mut out) {
-            link.write_all(&out[..n]);
+            link.write(&out[..n]);
         }
     }
     exit_with(EXIT_REFUSED);
