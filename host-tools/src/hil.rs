@@ -10,11 +10,15 @@
 //! ([`replay`]), and the [`Report`] compares, per step, the on-target action, supervised
 //! command and logits with the host's, and every change of the supervised output over the
 //! whole session. The replay is the firmware's own timeline recomputed, so the comparison
-//! does not depend on how fast the emulator ran: QEMU's clock (host time without `-icount`)
-//! only decides which bytes fall in which round, and the log says that. A blob the host refuses must be refused by
-//! the firmware too ([`refusal`]); `--bench` runs the firmware's own step benchmark ([`bench`]).
+//! does not depend on how fast the emulator ran: over the UART, QEMU's clock (host time
+//! without `-icount`) only decides which bytes fall in which round, and the log says that. On
+//! the lockstep link ([`lockstep`], the default) not even that: the host answers the
+//! firmware's rounds in its own time, so the session is the same on any machine. A blob the
+//! host refuses must be refused by the firmware too ([`refusal`]); `--bench` runs the
+//! firmware's own step benchmark ([`bench`]).
 
 mod error;
+mod lockstep;
 mod qemu;
 mod refusal;
 mod replay;
@@ -37,11 +41,13 @@ use crate::error::ToolError;
 use crate::trace::{Trace, TraceDims};
 
 pub use error::HilError;
-pub use qemu::{slot_image, Board, QemuConfig, SLOT_HEADER};
+pub use lockstep::{BAUD, ROUNDS_PER_ANSWER};
+pub use qemu::{slot_image, Board, QemuConfig, Transport, SLOT_HEADER};
 pub use refusal::{refusal, Refusal};
 pub use report::Report;
 
-use qemu::Qemu;
+use lockstep::Lockstep;
+use qemu::{HostEnd, Qemu};
 use replay::PollLog;
 
 /// How the host drives a session.
@@ -68,7 +74,7 @@ struct Uplinks {
     undecodable: usize,
 }
 
-/// Reads the link in a thread: each uplink packet, or `None` for one that did not decode.
+/// Reads the UART link in a thread: each uplink packet, or `None` for one that did not decode.
 fn reader(mut link: std::net::TcpStream, tx: mpsc::Sender<Option<Uplink>>) {
     let mut uplink = UplinkReader::new();
     let mut buf = [0u8; 4096];
@@ -84,46 +90,183 @@ fn reader(mut link: std::net::TcpStream, tx: mpsc::Sender<Option<Uplink>>) {
     }
 }
 
+/// The host's end of the firmware's link, and the clock the host acts on.
+enum Wire {
+    /// Host time since the session started; uplinks from a reader thread.
+    Uart {
+        link: std::net::TcpStream,
+        rx: mpsc::Receiver<Option<Uplink>>,
+        started: Instant,
+    },
+    /// The firmware's time: the host acts at the rounds it asks at.
+    Lockstep {
+        end: Lockstep,
+        uplink: UplinkReader,
+        /// The round the firmware waits at.
+        ms: u32,
+    },
+}
+
 /// The host end of one session: sends, and keeps every byte it sent for the replay.
 struct Session {
     qemu: Qemu,
+    wire: Wire,
     host: LinkHost,
     sent: Vec<u8>,
-    rx: mpsc::Receiver<Option<Uplink>>,
     uplinks: Uplinks,
-    started: Instant,
+    /// How long the host waits for the firmware's next round (lockstep) before giving up.
+    stall_timeout: Duration,
 }
 
 impl Session {
-    /// Starts QEMU and the thread that reads its uplink.
-    fn start(cfg: &QemuConfig<'_>) -> Result<Self, ToolError> {
-        let qemu = Qemu::start(cfg)?;
-        let (tx, rx) = mpsc::channel();
-        let link = qemu.link.try_clone().map_err(HilError::Socket)?;
-        std::thread::spawn(move || reader(link, tx));
+    /// Starts QEMU (and, over the UART, the thread that reads its uplink).
+    fn start(cfg: &QemuConfig<'_>, stall_timeout: Duration) -> Result<Self, ToolError> {
+        let (qemu, end) = Qemu::start(cfg)?;
+        let wire = match end {
+            HostEnd::Uart(link) => {
+                let (tx, rx) = mpsc::channel();
+                let reading = link.try_clone().map_err(HilError::Socket)?;
+                std::thread::spawn(move || reader(reading, tx));
+                Wire::Uart {
+                    link,
+                    rx,
+                    started: Instant::now(),
+                }
+            }
+            HostEnd::Lockstep(end) => Wire::Lockstep {
+                end,
+                uplink: UplinkReader::new(),
+                ms: 0,
+            },
+        };
         Ok(Session {
             qemu,
+            wire,
             host: LinkHost::new(),
             sent: Vec::new(),
-            rx,
             uplinks: Uplinks::default(),
-            started: Instant::now(),
+            stall_timeout,
         })
     }
 
     fn send(&mut self, bytes: &[u8]) -> Result<(), ToolError> {
         self.sent.extend_from_slice(bytes);
-        self.qemu.link.write_all(bytes).map_err(|source| {
-            HilError::LinkWrite {
-                source,
-                console: self.qemu.console(),
+        match &mut self.wire {
+            Wire::Uart { link, .. } => link.write_all(bytes).map_err(|source| {
+                HilError::LinkWrite {
+                    source,
+                    console: self.qemu.console(),
+                }
+                .into()
+            }),
+            Wire::Lockstep { end, .. } => {
+                end.send(bytes);
+                Ok(())
             }
-            .into()
-        })
+        }
     }
 
+    /// The host's time in ms: the firmware's round in lockstep, since the start otherwise.
     fn ms(&self) -> u32 {
-        self.started.elapsed().as_millis() as u32
+        match &self.wire {
+            Wire::Uart { started, .. } => started.elapsed().as_millis() as u32,
+            Wire::Lockstep { ms, .. } => *ms,
+        }
+    }
+
+    /// Waits for the next moment the host acts: over the UART, an uplink or 20 ms; in
+    /// lockstep, the firmware's next round (after answering the one it waits at). Returns the
+    /// uplinks that came since, also kept in `uplinks`.
+    fn tick(&mut self) -> Result<Vec<Uplink>, ToolError> {
+        if let Some(status) = self.qemu.exited() {
+            return Err(HilError::FirmwareExited {
+                status,
+                console: self.qemu.console(),
+            }
+            .into());
+        }
+        let mut got: Vec<Option<Uplink>> = Vec::new();
+        match &mut self.wire {
+            Wire::Uart { rx, .. } => match rx.recv_timeout(Duration::from_millis(20)) {
+                Ok(first) => {
+                    got.push(first);
+                    got.extend(rx.try_iter());
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => {}
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    return Err(HilError::LinkClosed {
+                        console: self.qemu.console(),
+                    }
+                    .into())
+                }
+            },
+            Wire::Lockstep { end, uplink, ms } => {
+                let (round, bytes) = end.next_round(&mut self.qemu, self.stall_timeout)?;
+                *ms = round;
+                got.extend(
+                    uplink
+                        .read(&bytes)
+                        .into_iter()
+                        .map(|p| p.ok().map(|(_, m)| m)),
+                );
+            }
+        }
+        let mut new = Vec::with_capacity(got.len());
+        for msg in got {
+            match msg {
+                Some(m) => {
+                    match &m {
+                        Uplink::Command(c) => self.uplinks.commands.push(*c),
+                        Uplink::Status(s) => self.uplinks.statuses.push(*s),
+                        Uplink::Fault(f) => self.uplinks.faults.push(*f),
+                    }
+                    new.push(m);
+                }
+                None => self.uplinks.undecodable += 1,
+            }
+        }
+        Ok(new)
+    }
+
+    /// The last round the poll log holds whole, when the transport knows it: in lockstep every
+    /// round before the one the firmware waits at.
+    fn log_complete_until(&self) -> Option<u32> {
+        match &self.wire {
+            Wire::Uart { .. } => None,
+            Wire::Lockstep { ms, .. } => ms.checked_sub(1),
+        }
+    }
+
+    /// Waits until a status says the controller accepted the Hello (its first good packet):
+    /// over a UART the noise before it can take long to drain (~25 KB/s, less on a busy host),
+    /// and a frame sent before then would be timed from too early. Gives up only when the
+    /// controller's counters stand still for `timeout_ms`: while noise drains, its framing and
+    /// CRC errors grow.
+    fn await_hello(&mut self, timeout_ms: u32) -> Result<(), ToolError> {
+        let mut seen: Option<firmware_bridge::wire::LinkCounters> = None;
+        let mut moved_at = self.ms();
+        loop {
+            let new = self.tick()?;
+            let now = self.ms();
+            for m in &new {
+                if let Uplink::Status(st) = m {
+                    if st.counters.packets_ok > 0 {
+                        return Ok(());
+                    }
+                    if seen != Some(st.counters) {
+                        seen = Some(st.counters);
+                        moved_at = now;
+                    }
+                }
+            }
+            if now.saturating_sub(moved_at) >= timeout_ms {
+                return Err(HilError::NoHello {
+                    seconds: timeout_ms / 1000,
+                    console: self.qemu.console(),
+                }
+                .into());
+            }
+        }
     }
 
     /// Odometry, a clear scan and a heartbeat: what keeps every watchdog fed.
@@ -142,59 +285,11 @@ impl Session {
         self.send(&b)
     }
 
-    /// Collects uplinks until `done` says so or `timeout` passes; returns whether `done` did.
-    fn collect(
-        &mut self,
-        timeout: Duration,
-        keepalive: Option<[f32; 5]>,
-        mut done: impl FnMut(&Uplink) -> bool,
-    ) -> Result<bool, ToolError> {
-        let deadline = Instant::now() + timeout;
-        let mut last_keepalive = Instant::now();
-        while Instant::now() < deadline {
-            if let Some(status) = self.qemu.exited() {
-                return Err(HilError::FirmwareExited {
-                    status,
-                    console: self.qemu.console(),
-                }
-                .into());
-            }
-            match self.rx.recv_timeout(Duration::from_millis(20)) {
-                Ok(Some(msg)) => {
-                    let hit = done(&msg);
-                    match msg {
-                        Uplink::Command(c) => self.uplinks.commands.push(c),
-                        Uplink::Status(s) => self.uplinks.statuses.push(s),
-                        Uplink::Fault(f) => self.uplinks.faults.push(f),
-                    }
-                    if hit {
-                        return Ok(true);
-                    }
-                }
-                Ok(None) => self.uplinks.undecodable += 1,
-                Err(mpsc::RecvTimeoutError::Timeout) => {}
-                Err(mpsc::RecvTimeoutError::Disconnected) => {
-                    return Err(HilError::LinkClosed {
-                        console: self.qemu.console(),
-                    }
-                    .into())
-                }
-            }
-            if let Some(odom) = keepalive {
-                if last_keepalive.elapsed() >= Duration::from_millis(100) {
-                    self.keepalive(odom)?;
-                    last_keepalive = Instant::now();
-                }
-            }
-        }
-        Ok(false)
-    }
-
-    /// One frame as feature chunks of `tokens_per_chunk` tokens, appended to `out`. The UART
-    /// delivers ~25 KB/s under QEMU, so a frame takes longer than the odometry deadline
-    /// (200 ms): the watchdog inputs ride between the chunks, as a host on a slow link sends
-    /// them, and once more right before the last chunk, whose arrival is when the firmware
-    /// checks that odometry is fresh.
+    /// One frame as feature chunks of `tokens_per_chunk` tokens, appended to `out`. QEMU's UART
+    /// delivers ~25 KB/s, the lockstep line 92 KB/s, so a large frame takes longer than the
+    /// odometry deadline (200 ms): the watchdog inputs ride between the chunks, as a host on a
+    /// slow link sends them, and once more right before the last chunk, whose arrival is when
+    /// the firmware checks that odometry is fresh.
     fn chunks(
         &mut self,
         out: &mut Vec<u8>,
@@ -233,10 +328,34 @@ pub struct HilRun {
     pub report: Report,
     /// The firmware's semihosting console (its boot report).
     pub console: String,
+    /// The firmware's poll log as it wrote it (firmware/src/log.rs).
+    pub poll_log: Vec<u8>,
+    /// The session's length in the host's time, QEMU's start to its stop.
+    pub wall: Duration,
 }
+
+/// Whether `m` answers `frame`: its command, or its drop.
+fn answers(m: &Uplink, frame: u32) -> bool {
+    match m {
+        Uplink::Command(cmd) => cmd.frame == frame && cmd.action != u8::MAX,
+        Uplink::Fault(FaultCode::FrameDropped { frame: f, .. }) => *f == frame,
+        _ => false,
+    }
+}
+
+/// How long the host keeps the session up after the last frame's answer, in its ms.
+const LINGER_MS: u32 = 300;
+/// The keepalive period while the host waits for an answer, in its ms.
+const KEEPALIVE_MS: u32 = 100;
 
 /// Streams `trace` to the firmware QEMU runs as `cfg` says, then replays the same bytes on
 /// the host and compares step by step. QEMU is stopped on every path out.
+///
+/// The schedule, in the host's ms (the firmware's own in lockstep): once a status says the
+/// Hello was accepted, a frame goes out at the first moment the host acts after the previous
+/// frame's answer (its command or its drop),
+/// whole, with odometry, lidar and a heartbeat before it and between its chunks; a keepalive
+/// every 100 ms while the host waits; a frame unanswered after `step_timeout` is given up.
 pub fn run_trace(
     cfg: &QemuConfig<'_>,
     model: &Model<'_>,
@@ -245,65 +364,91 @@ pub fn run_trace(
 ) -> Result<HilRun, ToolError> {
     let c = *model.config();
     let frame_bytes = 2 * c.tokens * c.embed_dim;
-    let mut s = Session::start(cfg)?;
+    let started = Instant::now();
+    let mut s = Session::start(cfg, opts.step_timeout)?;
+    let mut open = Vec::new();
     if opts.garbage > 0 {
         let mut rng = Rng::new(0x6A7B_A6E5);
-        let junk: Vec<u8> = (0..opts.garbage).map(|_| rng.next_u64() as u8).collect();
-        for part in junk.chunks(64 * 1024) {
-            s.send(part)?;
-        }
+        open.extend((0..opts.garbage).map(|_| rng.next_u64() as u8));
     }
     // A delimiter first: whatever came before (a line's noise) ends here.
-    let mut open = vec![0u8];
+    open.push(0);
     open.extend(s.host.hello(1, firmware_bridge::ModelId::of_model(model))?);
-    s.send(&open)?;
+    for part in open.chunks(64 * 1024) {
+        s.send(part)?;
+    }
+    let timeout_ms = u32::try_from(opts.step_timeout.as_millis()).unwrap_or(u32::MAX);
+    s.await_hello(timeout_ms)?;
 
     let req = model.requirements();
     let mut bn_scratch = vec![0f32; req.scratch_f32];
     let mut unanswered = Vec::new();
-    for t in 0..trace.steps {
-        let at_step = |error| ToolError::Step {
-            step: Some(t),
-            error,
-        };
-        // The whole frame in one write: the host being descheduled half-way through cannot
-        // then hold back its last bytes while the firmware's clock runs on.
-        let mut out = Vec::new();
-        if trace.episode_start[t] {
-            let [r, phi] = trace.goal[t];
-            out.extend(s.host.goal(r, phi)?);
+    let mut next = 0usize;
+    // The frame waited for, since when; when the last one was answered.
+    let mut waiting: Option<(usize, u32)> = None;
+    let mut last_keepalive = 0u32;
+    let mut finished: Option<u32> = None;
+    loop {
+        let new = s.tick()?;
+        let now = s.ms();
+        if let Some((t, since)) = waiting {
+            if new.iter().any(|m| answers(m, t as u32)) {
+                waiting = None;
+            } else if now.saturating_sub(since) >= timeout_ms {
+                unanswered.push(t);
+                waiting = None;
+            }
         }
-        let odom = trace.odometry[t];
-        out.extend(s.keepalive_bytes(odom)?);
-        let features = &trace.features[t * frame_bytes..(t + 1) * frame_bytes];
-        if opts.bottleneck {
-            let mut f = model.begin_frame(&mut bn_scratch).map_err(at_step)?;
-            f.push(Features::F16Le(features)).map_err(at_step)?;
-            let p = f.finish().map_err(at_step)?;
-            out.extend(s.host.bottleneck(t as u32, p.bottleneck())?);
-        } else {
-            let (embed, tokens) = (c.embed_dim, opts.tokens_per_chunk);
-            s.chunks(&mut out, t as u32, features, embed, tokens, odom)?;
-        }
-        s.send(&out)?;
-        let frame = t as u32;
-        let answered = s.collect(opts.step_timeout, Some(odom), |m| match m {
-            Uplink::Command(cmd) => cmd.frame == frame && cmd.action != u8::MAX,
-            Uplink::Fault(FaultCode::FrameDropped { frame: f, .. }) => *f == frame,
-            _ => false,
-        })?;
-        if !answered {
-            unanswered.push(t);
+        if waiting.is_none() && next < trace.steps {
+            let t = next;
+            let at_step = |error| ToolError::Step {
+                step: Some(t),
+                error,
+            };
+            // The whole frame in one write: the host being descheduled half-way through cannot
+            // then hold back its last bytes while the firmware's clock runs on.
+            let mut out = Vec::new();
+            if trace.episode_start[t] {
+                let [r, phi] = trace.goal[t];
+                out.extend(s.host.goal(r, phi)?);
+            }
+            let odom = trace.odometry[t];
+            out.extend(s.keepalive_bytes(odom)?);
+            let features = &trace.features[t * frame_bytes..(t + 1) * frame_bytes];
+            if opts.bottleneck {
+                let mut f = model.begin_frame(&mut bn_scratch).map_err(at_step)?;
+                f.push(Features::F16Le(features)).map_err(at_step)?;
+                let p = f.finish().map_err(at_step)?;
+                out.extend(s.host.bottleneck(t as u32, p.bottleneck())?);
+            } else {
+                let (embed, tokens) = (c.embed_dim, opts.tokens_per_chunk);
+                s.chunks(&mut out, t as u32, features, embed, tokens, odom)?;
+            }
+            s.send(&out)?;
+            waiting = Some((t, now));
+            last_keepalive = now;
+            next += 1;
+        } else if let Some((t, _)) = waiting {
+            if now.saturating_sub(last_keepalive) >= KEEPALIVE_MS {
+                s.keepalive(trace.odometry[t])?;
+                last_keepalive = now;
+            }
+        } else if now.saturating_sub(*finished.get_or_insert(now)) >= LINGER_MS {
+            break;
         }
     }
-    s.collect(Duration::from_millis(300), None, |_| false)?;
+    let complete_until = s.log_complete_until();
     let log_bytes = s.qemu.stop();
+    let wall = started.elapsed();
     let console = s.qemu.console();
-    let log = PollLog::parse(&log_bytes)?;
+    let mut log = PollLog::parse(&log_bytes)?;
+    if complete_until.is_some() {
+        log.complete_until = complete_until;
+    }
     let replay = replay::replay(model, &s.sent, &log)?;
     let report = Report::new(
         cfg.board,
-        cfg.icount,
+        cfg.icount(),
         &console,
         &log,
         &replay,
@@ -312,7 +457,12 @@ pub fn run_trace(
         unanswered,
         s.sent.len(),
     );
-    Ok(HilRun { report, console })
+    Ok(HilRun {
+        report,
+        console,
+        poll_log: log_bytes,
+        wall,
+    })
 }
 
 /// The firmware's own step benchmark at boot (firmware/src/bench.rs).
@@ -332,7 +482,7 @@ impl BenchRun {
 
 /// Runs the firmware as `cfg` says (`cfg.bench_steps` > 0) until it exits, or `timeout`.
 pub fn bench(cfg: &QemuConfig<'_>, timeout: Duration) -> Result<BenchRun, ToolError> {
-    let mut qemu = Qemu::start(cfg)?;
+    let (mut qemu, _end) = Qemu::start(cfg)?;
     let status = qemu.wait_exit(timeout);
     let console = qemu.console();
     let summary = console
@@ -422,6 +572,8 @@ pub fn is_boot_line(l: &str) -> bool {
         "blob",
         "footprint",
         "ready",
+        "link",
+        "signature",
         "panic",
         "hard fault",
         "firmware error",

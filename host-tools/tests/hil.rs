@@ -1,15 +1,19 @@
 //! `policy-tools hil`: the controller firmware under QEMU against policy-core on the host.
 //!
+//! The sessions run on the lockstep link (`hil`'s default: the host answers in the firmware's
+//! time), so every step count here is exact, whatever the machine's load; one test stays on
+//! the UART to keep the path a robot's serial line takes covered.
+//!
 //! Needs `qemu-system-arm` and the firmware for both boards (`scripts/test.sh` installs and
-//! builds them). Without them a test is skipped with a loud message, except under CI=true,
-//! where it fails: CI must run them.
+//! builds them). Without them a test is skipped with a loud message, except under
+//! `scripts/test.sh` or CI=true, where it fails (`common::ready`).
 
 mod common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::root;
+use common::{assert_lockstep_steps, assert_on_target_equals_host, frames_that_step, root};
 use serde_json::Value;
 
 const BOARDS: [(&str, &str); 2] = [
@@ -89,33 +93,14 @@ fn hil(board: &str, blob: &Path, extra: &[&str], name: &str) -> (Option<i32>, Va
     (out.status.code(), report, stdout)
 }
 
-/// Every step the firmware took is the host's, and so is every supervised output it gave:
-/// the replay recomputes the firmware's own rounds (its bytes, polls and milliseconds, from
-/// its poll log), so nothing here depends on how fast QEMU ran.
-fn assert_on_target_equals_host(report: &Value, out: &str, min_steps: u64) {
-    let host = report["host_steps"].as_u64().unwrap_or(0);
-    assert!(host >= min_steps, "only {host} steps compared\n{out}");
-    assert_eq!(report["target_steps"], report["host_steps"], "{out}");
-    assert_eq!(report["actions_equal"].as_u64(), Some(host), "{out}");
-    assert_eq!(report["commands_equal"].as_u64(), Some(host), "{out}");
-    assert_eq!(report["frame_mismatches"], serde_json::json!([]), "{out}");
-    let changes = &report["supervised_changes"];
-    let target = changes["target"].as_u64().unwrap_or(0);
-    // Each step ramps the wheels over tens of rounds: far more changes than steps.
-    assert!(target > host, "only {target} supervised changes\n{out}");
-    assert_eq!(changes["host"].as_u64(), Some(target), "{out}");
-    assert_eq!(changes["equal"].as_u64(), Some(target), "{out}");
-    assert_eq!(report["unanswered"], serde_json::json!([]), "{out}");
-    assert_eq!(report["on_target_pass"], true, "{out}");
-}
-
 #[test]
 fn demo_trace_on_both_boards_equals_the_host() {
     if !ready("demo_trace_on_both_boards_equals_the_host") {
         return;
     }
     let blob = demo_blob();
-    // Both boards at once: the comparison does not depend on the emulators' speed.
+    // Both boards at once, starving each other on two cores: neither the comparison nor the
+    // step count depends on the emulators' speed.
     let runs: Vec<_> = std::thread::scope(|s| {
         let runs: Vec<_> = BOARDS
             .iter()
@@ -126,11 +111,13 @@ fn demo_trace_on_both_boards_equals_the_host() {
             .collect();
         runs.into_iter().map(|r| r.join().unwrap()).collect()
     });
+    // The trace's 200 frames less those after a stop action (no episode until a goal): 34.
+    let expected = frames_that_step(&blob, &demo_trace(), 200);
+    assert_eq!(expected, 166);
     for (code, report, out) in runs {
         assert_eq!(code, Some(0), "{out}");
         assert_eq!(report["pass"], true, "{out}");
-        // The trace's 200 frames, less the 34 after a stop action (no episode until a goal).
-        assert_on_target_equals_host(&report, &out, 166);
+        assert_lockstep_steps(&report, &out, expected);
         assert!(
             report["footprint"]["model"].as_u64().unwrap_or(0) > 0,
             "{out}"
@@ -148,15 +135,21 @@ fn bottleneck_path_from_the_board_memory_equals_the_host() {
         return;
     }
     // The blob through QEMU's loader into the M55's DDR, the PAP maps computed on the host.
+    let blob = demo_blob();
     let (code, report, out) = hil(
         "mps3-an547",
-        &demo_blob(),
+        &blob,
         &["--bottleneck", "--steps", "60"],
         "bottleneck",
     );
     assert_eq!(code, Some(0), "{out}");
-    assert_on_target_equals_host(&report, &out, 40);
+    // Every one of the 60 frames (the trace's first stop comes later): on a loaded machine
+    // the UART once delivered only 29-32 of them in time.
+    let expected = frames_that_step(&blob, &demo_trace(), 60);
+    assert_eq!(expected, 60);
+    assert_lockstep_steps(&report, &out, expected);
     assert!(out.contains("external image"), "{out}");
+    assert!(out.contains("link: lockstep"), "{out}");
 }
 
 #[test]
@@ -180,6 +173,10 @@ fn corrupt_blob_is_reported_and_never_drives() {
     }
 }
 
+/// The UART path (`--link uart`, a robot's serial line): how many frames arrive in time
+/// depends on how fast QEMU runs beside the other tests, so this asserts what does not: the
+/// link recovers from 1 MiB of noise, at least one frame steps, and every step and supervised
+/// output the firmware logged is the host's replay of the same rounds.
 #[test]
 fn garbage_then_a_valid_session_recovers() {
     if !ready("garbage_then_a_valid_session_recovers") {
@@ -188,15 +185,129 @@ fn garbage_then_a_valid_session_recovers() {
     let (code, report, out) = hil(
         "mps2-an500",
         &demo_blob(),
-        &["--embedded", "--garbage", "1048576", "--steps", "60"],
+        &[
+            "--embedded",
+            "--link",
+            "uart",
+            "--garbage",
+            "1048576",
+            "--steps",
+            "60",
+        ],
         "garbage",
     );
     assert_eq!(code, Some(0), "{out}");
+    assert!(out.contains("link: UART0"), "{out}");
     assert!(
         report["bytes_sent"].as_u64().unwrap_or(0) > 1 << 20,
         "{out}"
     );
-    assert_on_target_equals_host(&report, &out, 40);
+    assert_on_target_equals_host(&report, &out, 1);
+}
+
+/// Busy threads on every core until dropped.
+struct Hogs {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<u64>>,
+}
+
+impl Hogs {
+    fn start() -> Self {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+        let threads = (0..cores)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let mut spins = 0u64;
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        spins = std::hint::black_box(spins.wrapping_add(1));
+                    }
+                    spins
+                })
+            })
+            .collect();
+        Hogs { stop, threads }
+    }
+}
+
+impl Drop for Hogs {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The lockstep session is a function of the trace: run once as it comes, then with every
+/// core busy (a spinning thread per core) and `hil` and its QEMU at the lowest priority
+/// (`nice -n 19`, where `nice` exists), the firmware writes the same poll log, byte for byte:
+/// every round's bytes and polls, every step's frame, cost in instructions, stack and logits,
+/// every change of the supervised output.
+#[test]
+fn a_lockstep_session_is_the_same_on_a_loaded_machine() {
+    if !ready("a_lockstep_session_is_the_same_on_a_loaded_machine") {
+        return;
+    }
+    let blob = demo_blob();
+    let nice = Command::new("nice")
+        .arg("true")
+        .status()
+        .is_ok_and(|s| s.success());
+    let run = |name: &str, starved: bool| {
+        let (json, log) = (tmp(&format!("{name}.json")), tmp(&format!("{name}.log")));
+        let mut cmd = if starved && nice {
+            let mut c = Command::new("nice");
+            c.args(["-n", "19"]).arg(env!("CARGO_BIN_EXE_policy-tools"));
+            c
+        } else {
+            Command::new(env!("CARGO_BIN_EXE_policy-tools"))
+        };
+        let out = cmd
+            .args([
+                "hil",
+                "--board",
+                "mps2-an500",
+                "--embedded",
+                "--steps",
+                "12",
+            ])
+            .arg(&blob)
+            .arg(demo_trace())
+            .arg("--json")
+            .arg(&json)
+            .arg("--poll-log")
+            .arg(&log)
+            .output()
+            .unwrap();
+        let text = format!(
+            "{}
+{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert_eq!(out.status.code(), Some(0), "{name}: {text}");
+        let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        (std::fs::read(&log).unwrap(), report, text)
+    };
+    let (calm, calm_report, calm_out) = run("calm", false);
+    let (starved, starved_report, starved_out) = {
+        let _hogs = Hogs::start();
+        run("starved", true)
+    };
+    let expected = frames_that_step(&blob, &demo_trace(), 12);
+    assert_lockstep_steps(&calm_report, &calm_out, expected);
+    assert_lockstep_steps(&starved_report, &starved_out, expected);
+    assert!(calm.len() > 1000, "{} bytes of poll log", calm.len());
+    assert!(
+        calm == starved,
+        "the poll logs differ ({} and {} bytes, first at byte {:?})",
+        calm.len(),
+        starved.len(),
+        calm.iter().zip(&starved).position(|(a, b)| a != b)
+    );
+    assert_eq!(calm_report["step_cost"], starved_report["step_cost"]);
 }
 
 #[test]

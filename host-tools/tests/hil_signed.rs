@@ -1,11 +1,12 @@
 //! Firmware built with `signed-blobs` (mps2-an500 only, as `scripts/test.sh` builds it with a
-//! test key in `target/signed/`): a correctly signed blob boots and steps like the host; a
+//! test key in `target/signed/`): a correctly signed blob boots and steps like the host (a
+//! lockstep `hil` session: exactly the frames the trace implies, every one the host's); a
 //! flipped byte in the blob, a valid signature over another blob and a truncated signature
 //! are each refused at boot: a `signature refused` line, a `Fault::ModelInvalid` with the
 //! signature's code on the link, no command, QEMU's exit status 3.
 //!
 //! Without QEMU or the signed firmware a test is skipped with a loud message, except under
-//! CI=true, where it fails.
+//! `scripts/test.sh` or CI=true, where it fails (`common::ready`).
 
 mod common;
 
@@ -13,11 +14,11 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::root;
+use common::{assert_lockstep_steps, frames_that_step, root};
 use firmware_bridge::host::UplinkReader;
 use firmware_bridge::wire::{blob_error_name, FaultCode, Uplink, SIGNATURE_REFUSED};
 use host_tools::cmd::sign::{read_secret_key, sign_blob};
-use host_tools::hil::{slot_image, Board};
+use host_tools::hil::{slot_image, Board, Transport};
 use host_tools::model_config::ModelSpec;
 use host_tools::trainer_checkpoint::Checkpoint;
 use serde_json::Value;
@@ -76,7 +77,7 @@ struct Boot {
 fn boot(payload: &[u8], name: &str, timeout: Duration) -> Boot {
     let _one = ONE_QEMU.lock().unwrap_or_else(|e| e.into_inner());
     let (image, link) = (tmp(&format!("{name}.img")), tmp(&format!("{name}.link")));
-    std::fs::write(&image, slot_image(payload, 0)).unwrap();
+    std::fs::write(&image, slot_image(payload, 0, Transport::Uart)).unwrap();
     let mut child = Command::new("qemu-system-arm")
         .args(["-M", BOARD.machine(), "-nographic", "-monitor", "none"])
         .args(["-semihosting-config", "enable=on,target=native"])
@@ -191,12 +192,14 @@ fn a_correctly_signed_blob_boots_and_steps() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(matches!(out.status.code(), Some(0 | 1)), "{shown}");
+    // 0: every check passed (1 would be a failed comparison, not a pass).
+    assert_eq!(out.status.code(), Some(0), "{shown}");
+    assert!(shown.contains("signature ok"), "{shown}");
     let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    let host = report["host_steps"].as_u64().unwrap_or(0);
-    assert!(host >= 20, "only {host} steps\n{shown}");
-    assert_eq!(report["target_steps"], report["host_steps"], "{shown}");
-    assert_eq!(report["actions_equal"].as_u64(), Some(host), "{shown}");
+    assert_eq!(report["pass"], true, "{shown}");
+    let trace = root().join("weights/fixtures/demo/trace.safetensors");
+    let expected = frames_that_step(&demo_blob(), &trace, 40);
+    assert_lockstep_steps(&report, &shown, expected);
 
     // The same blob and signature from the board's memory: verified, parsed, ready to drive.
     let blob = std::fs::read(demo_blob()).unwrap();

@@ -13,7 +13,7 @@ use test_support::{random_blob, Init};
 
 use crate::blob_file::{read_blob, write_atomic};
 use crate::error::ToolError;
-use crate::hil::{self, Board, HilError, QemuConfig, SessionOptions};
+use crate::hil::{self, Board, HilError, QemuConfig, SessionOptions, Transport};
 use crate::trace::{Trace, TraceDims};
 use crate::verify::{self, Tolerances};
 
@@ -55,9 +55,22 @@ pub struct HilArgs {
     /// Random bytes sent before the session, as a line might carry (the link must recover).
     #[arg(long, default_value_t = 0)]
     pub garbage: usize,
-    /// Run QEMU with `-icount shift=0` and report each step's emulated instruction count.
+    /// The firmware's link. `lockstep` (the default): the link's bytes go through semihosting
+    /// FIFOs, QEMU runs with `-icount shift=0,sleep=off` and the host answers in the firmware's
+    /// time, as a 921600-baud line and a host acting every 10 ms would: the session, its step
+    /// count and its poll log are the same on any machine, however loaded. `uart`: UART0 on a
+    /// TCP socket, as a serial line on a robot; QEMU delivers its bytes as fast as the host
+    /// runs it (~25 KB/s), so which frames step can depend on the host's speed (the
+    /// host-target comparison never does).
+    #[arg(long, value_enum, default_value = "lockstep")]
+    pub link: Transport,
+    /// Run QEMU with `-icount shift=0` and report each step's emulated instruction count
+    /// (always so with `--link lockstep`).
     #[arg(long)]
     pub icount: bool,
+    /// Also write the firmware's poll log (firmware/src/log.rs) as it wrote it.
+    #[arg(long)]
+    pub poll_log: Option<PathBuf>,
     /// Instead of a session: the firmware runs this many steps over pseudo-random tokens at
     /// boot, with no link in the way, reports each one's cost and exits (use with --icount).
     #[arg(long, default_value_t = 0)]
@@ -65,7 +78,9 @@ pub struct HilArgs {
     /// Tokens per feature chunk.
     #[arg(long, default_value_t = 4)]
     pub tokens_per_chunk: usize,
-    /// Seconds to wait for the firmware's answer to one frame.
+    /// Seconds to wait for the firmware's answer to one frame: of the firmware's time with
+    /// `--link lockstep` (where the host also gives up on a firmware silent for this long of
+    /// its own time), of the host's with `--link uart`.
     #[arg(long, default_value_t = 120)]
     pub step_timeout: u64,
 }
@@ -96,6 +111,8 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
         firmware: &firmware,
         slot_blob: (!a.embedded).then_some(blob.as_bytes()),
         icount: a.icount,
+        // The benchmark runs at boot, before any link is used.
+        transport: if a.bench > 0 { Transport::Uart } else { a.link },
         bench_steps: a.bench,
     };
     let model = match Model::from_bytes(blob.as_bytes()) {
@@ -124,6 +141,9 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
         step_timeout: Duration::from_secs(a.step_timeout),
     };
     let run = hil::run_trace(&cfg, &model, &trace, &opts)?;
+    if let Some(path) = &a.poll_log {
+        write_atomic(path, &run.poll_log)?;
+    }
     let trainer = match a.trace {
         Some(_) => Some(verify::run(&model, &trace, Tolerances::default())?),
         None => None,
@@ -133,6 +153,12 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
         println!("firmware: {line}");
     }
     print!("{}", run.report.table());
+    println!(
+        "session: {} ms of the firmware's time in {:.1} s of the host's ({:?} link)",
+        run.report.rounds_replayed(),
+        run.wall.as_secs_f64(),
+        cfg.transport
+    );
     if let Some(t) = &trainer {
         println!("\n== trainer parity of policy-core on the host (verify)");
         print!("{}", t.table());
@@ -142,6 +168,8 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
     if let Some(path) = &a.json {
         let mut j = run.report.json();
         j["trainer_parity"] = trainer.as_ref().map_or(Value::Null, |t| t.json());
+        j["link"] = json!(format!("{:?}", cfg.transport).to_lowercase());
+        j["session_wall_seconds"] = json!(run.wall.as_secs_f64());
         j["pass"] = json!(pass);
         write_json(path, &j)?;
     }

@@ -41,6 +41,8 @@ pub enum HilError {
     },
     #[error("the firmware exited ({status}) mid-session:\n{console}")]
     FirmwareExited { status: ExitStatus, console: String },
+    #[error("the controller never reported the Hello accepted (its counters stood still for {seconds} s):\n{console}")]
+    NoHello { seconds: u32, console: String },
     #[error("the link closed mid-session:\n{console}")]
     LinkClosed { console: String },
     #[error("frame {frame}: {chunks} feature chunks of {tokens_per_chunk} tokens, more than a frame may have (65535)")]
@@ -49,6 +51,22 @@ pub enum HilError {
         chunks: usize,
         tokens_per_chunk: usize,
     },
+    #[error("lockstep FIFO {}: {source}", .path.display())]
+    Fifo {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("lockstep link: reading the firmware's FIFO: {0}")]
+    LockstepRead(#[source] std::io::Error),
+    #[error("lockstep link: writing the firmware's FIFO: {0}")]
+    LockstepWrite(#[source] std::io::Error),
+    #[error("lockstep link: the reader of the firmware's FIFO stopped")]
+    LockstepStopped,
+    #[error("lockstep link: the firmware wrote an unknown record tag {tag:#04x} (a firmware of another version? rebuild it with scripts/test.sh)")]
+    LockstepRecord { tag: u8 },
+    #[error("lockstep link: no round from the firmware within {seconds} s (a firmware without the lockstep link? rebuild it with scripts/test.sh, or pass --link uart):\n{console}")]
+    LockstepSilent { seconds: u64, console: String },
     #[error("firmware poll log: unknown record tag {tag:#04x} at byte {at}")]
     PollLogTag { tag: u8, at: usize },
     /// An `R` record: a firmware from before the per-round poll counts (rebuild it).

@@ -1,7 +1,7 @@
-//! QEMU as a child process: the board, the firmware ELF, UART0 on a loopback TCP socket
-//! (QEMU connects to a port this process listens on), UART1's poll log in a file,
-//! semihosting output captured. Dropping a [`Qemu`] kills the emulator and removes its files,
-//! on every path out of `hil`.
+//! QEMU as a child process: the board, the firmware ELF, the link (UART0 on a loopback TCP
+//! socket QEMU connects to, or the lockstep FIFOs in QEMU's working directory), UART1's poll
+//! log in a file, semihosting output captured. Dropping a [`Qemu`] kills the emulator and
+//! removes its files, on every path out of `hil`.
 
 use std::io::{ErrorKind, Read};
 use std::net::{TcpListener, TcpStream};
@@ -10,6 +10,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use super::lockstep::{self, Lockstep};
 use super::HilError;
 use crate::error::ToolError;
 
@@ -57,17 +58,39 @@ impl Board {
     }
 }
 
+/// How the firmware's link reaches the host (firmware/src/transport.rs); the slot header
+/// tells the firmware which.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Transport {
+    /// UART0, as a serial line on a robot: QEMU delivers its bytes as fast as the host runs
+    /// it, so which round a byte lands in depends on the host's speed.
+    Uart,
+    /// The lockstep FIFOs over semihosting, QEMU under `-icount shift=0,sleep=off`: the host
+    /// answers in the firmware's time, so the whole run is a function of the trace.
+    Lockstep,
+}
+
+impl Transport {
+    fn slot_code(self) -> u32 {
+        match self {
+            Transport::Uart => 0,
+            Transport::Lockstep => 1,
+        }
+    }
+}
+
 /// The header the firmware expects before a loader-placed blob (firmware/src/blob_source.rs).
 pub const SLOT_HEADER: usize = 64;
 const SLOT_MAGIC: &[u8; 4] = b"NPBX";
 
 /// A slot image: the header (magic, blob length or 0 for the embedded blob, benchmark steps
-/// to run at boot or 0), then the blob.
-pub fn slot_image(blob: &[u8], bench_steps: u32) -> Vec<u8> {
+/// to run at boot or 0, the transport), then the blob.
+pub fn slot_image(blob: &[u8], bench_steps: u32, transport: Transport) -> Vec<u8> {
     let mut img = vec![0u8; SLOT_HEADER];
     img[..4].copy_from_slice(SLOT_MAGIC);
     img[4..8].copy_from_slice(&(blob.len() as u32).to_le_bytes());
     img[8..12].copy_from_slice(&bench_steps.to_le_bytes());
+    img[12..16].copy_from_slice(&transport.slot_code().to_le_bytes());
     img.extend_from_slice(blob);
     img
 }
@@ -78,8 +101,10 @@ pub struct QemuConfig<'a> {
     pub firmware: &'a Path,
     /// A blob to place in the board's large memory with QEMU's loader.
     pub slot_blob: Option<&'a [u8]>,
-    /// `-icount shift=0`: one virtual nanosecond per emulated instruction.
+    /// `-icount shift=0`: one virtual nanosecond per emulated instruction (always so with the
+    /// lockstep transport).
     pub icount: bool,
+    pub transport: Transport,
     /// Benchmark steps the firmware runs at boot, then exits (0: none, run the link).
     pub bench_steps: u32,
 }
@@ -140,14 +165,32 @@ impl Process {
     }
 }
 
-/// A running emulator with its link socket. Killed (and its files removed) when dropped.
+/// The host's end of the firmware's link.
+pub enum HostEnd {
+    Uart(TcpStream),
+    Lockstep(Lockstep),
+}
+
+/// The host's end before QEMU connects to it.
+enum PendingEnd {
+    Uart(TcpListener),
+    Lockstep(Lockstep),
+}
+
+/// A running emulator. Killed (and its files removed) when dropped.
 pub struct Qemu {
     process: Process,
-    pub link: TcpStream,
+}
+
+impl QemuConfig<'_> {
+    /// Whether emulated time is executed instructions.
+    pub fn icount(&self) -> bool {
+        self.icount || self.transport == Transport::Lockstep
+    }
 }
 
 impl Qemu {
-    pub fn start(cfg: &QemuConfig<'_>) -> Result<Self, ToolError> {
+    pub fn start(cfg: &QemuConfig<'_>) -> Result<(Self, HostEnd), ToolError> {
         if !cfg.firmware.is_file() {
             return Err(HilError::NoFirmware {
                 path: cfg.firmware.to_path_buf(),
@@ -175,24 +218,61 @@ impl Qemu {
                 .unwrap_or(0)
         ));
         std::fs::create_dir_all(&dir).map_err(|e| ToolError::io(&dir, e))?;
-        let listener = TcpListener::bind("127.0.0.1:0").map_err(HilError::Socket)?;
-        let port = listener.local_addr().map_err(HilError::Socket)?.port();
-        let mut cmd = Command::new(cfg.qemu);
+        // What fails before QEMU runs leaves no folder behind.
+        let cleanup = |e: ToolError| {
+            let _ = std::fs::remove_dir_all(&dir);
+            e
+        };
+        // QEMU runs in `dir` (the lockstep FIFOs' names are relative): paths given relative
+        // to this process's folder are made absolute; a bare program name stays a PATH lookup.
+        let absolute = |p: &Path| std::path::absolute(p).map_err(|e| ToolError::io(p, e));
+        let firmware = absolute(cfg.firmware).map_err(cleanup)?;
+        let qemu = if cfg.qemu.components().count() > 1 {
+            absolute(cfg.qemu).map_err(cleanup)?
+        } else {
+            cfg.qemu.to_path_buf()
+        };
+        let mut cmd = Command::new(&qemu);
         cmd.args(["-M", cfg.board.machine(), "-nographic", "-monitor", "none"])
             .args(["-semihosting-config", "enable=on,target=native"])
-            .arg("-serial")
-            .arg(format!("tcp:127.0.0.1:{port}"))
-            .arg("-serial")
+            .current_dir(&dir);
+        // UART0 first: the link (or nothing, in lockstep); UART1: the poll log.
+        let pending = match cfg.transport {
+            Transport::Uart => {
+                let listener = TcpListener::bind("127.0.0.1:0")
+                    .map_err(|e| cleanup(HilError::Socket(e).into()))?;
+                let port = listener
+                    .local_addr()
+                    .map_err(|e| cleanup(HilError::Socket(e).into()))?
+                    .port();
+                cmd.arg("-serial").arg(format!("tcp:127.0.0.1:{port}"));
+                PendingEnd::Uart(listener)
+            }
+            Transport::Lockstep => {
+                let end = lockstep::make_fifos(&dir).and_then(|()| Lockstep::open(&dir));
+                cmd.args(["-serial", "null"]);
+                PendingEnd::Lockstep(end.map_err(|e| cleanup(e.into()))?)
+            }
+        };
+        cmd.arg("-serial")
             .arg(format!("file:{}", dir.join("poll.log").display()))
             .arg("-kernel")
-            .arg(cfg.firmware);
-        if cfg.icount {
-            cmd.args(["-icount", "shift=0"]);
+            .arg(&firmware);
+        match (cfg.transport, cfg.icount) {
+            // Emulated time is instructions, and an idle core jumps to its next timer instead
+            // of waiting for the host's clock: nothing of the host's speed remains.
+            (Transport::Lockstep, _) => {
+                cmd.args(["-icount", "shift=0,sleep=off"]);
+            }
+            (Transport::Uart, true) => {
+                cmd.args(["-icount", "shift=0"]);
+            }
+            (Transport::Uart, false) => {}
         }
-        if cfg.slot_blob.is_some() || cfg.bench_steps > 0 {
+        if cfg.slot_blob.is_some() || cfg.bench_steps > 0 || cfg.transport != Transport::Uart {
             let img = dir.join("slot.bin");
-            let image = slot_image(cfg.slot_blob.unwrap_or(&[]), cfg.bench_steps);
-            std::fs::write(&img, image).map_err(|e| ToolError::io(&img, e))?;
+            let image = slot_image(cfg.slot_blob.unwrap_or(&[]), cfg.bench_steps, cfg.transport);
+            std::fs::write(&img, image).map_err(|e| cleanup(ToolError::io(&img, e)))?;
             cmd.arg("-device").arg(format!(
                 "loader,file={},addr={:#x}",
                 img.display(),
@@ -243,8 +323,11 @@ impl Qemu {
             dir,
             console,
         };
-        let link = process.accept(&listener)?;
-        Ok(Qemu { process, link })
+        let end = match pending {
+            PendingEnd::Uart(listener) => HostEnd::Uart(process.accept(&listener)?),
+            PendingEnd::Lockstep(lockstep) => HostEnd::Lockstep(lockstep),
+        };
+        Ok((Qemu { process }, end))
     }
 
     /// Semihosting output and QEMU's own messages so far.

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use firmware_bridge::wire::{blob_error_code, blob_error_name, FaultCode, Uplink};
+use firmware_bridge::wire::{blob_error_code, blob_error_name, FaultCode};
 use policy_core::BlobError;
 use serde_json::{json, Value};
 
@@ -86,9 +86,12 @@ impl Refusal {
 }
 
 /// Opens a session with the firmware QEMU runs as `cfg` says (the refused blob in the board's
-/// blob memory), the way a host would, goal and inputs included, and records what it reports.
+/// blob memory), the way a host would, goal and inputs included, and records what it reports:
+/// at least a second of keepalives, then until the first `ModelInvalid` (10 s at most).
 pub fn refusal(cfg: &QemuConfig<'_>, host_error: &BlobError) -> Result<Refusal, ToolError> {
-    let mut s = Session::start(cfg)?;
+    const AT_LEAST_MS: u32 = 1000;
+    const AT_MOST_MS: u32 = 11_000;
+    let mut s = Session::start(cfg, Duration::from_secs(60))?;
     // None of this may move the robot.
     let mut open = vec![0u8];
     open.extend(s.host.hello(
@@ -97,13 +100,25 @@ pub fn refusal(cfg: &QemuConfig<'_>, host_error: &BlobError) -> Result<Refusal, 
     )?);
     open.extend(s.host.goal(5.0, 0.0)?);
     s.send(&open)?;
-    for _ in 0..5 {
-        s.keepalive([0.0; 5])?;
-        s.collect(Duration::from_millis(200), None, |_| false)?;
+    let mut start = None;
+    let mut last_keepalive = 0;
+    loop {
+        s.tick()?;
+        let now = s.ms();
+        let since = now.saturating_sub(*start.get_or_insert(now));
+        let reported = s
+            .uplinks
+            .faults
+            .iter()
+            .any(|f| matches!(f, FaultCode::ModelInvalid { .. }));
+        if (since >= AT_LEAST_MS && reported) || since >= AT_MOST_MS {
+            break;
+        }
+        if now.saturating_sub(last_keepalive) >= 100 {
+            s.keepalive([0.0; 5])?;
+            last_keepalive = now;
+        }
     }
-    s.collect(Duration::from_secs(10), Some([0.0; 5]), |m| {
-        matches!(m, Uplink::Fault(FaultCode::ModelInvalid { .. }))
-    })?;
     let console = s.qemu.console();
     let reported = s
         .uplinks

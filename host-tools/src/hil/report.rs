@@ -175,6 +175,11 @@ impl Report {
         r
     }
 
+    /// Rounds (firmware milliseconds) the replay covered.
+    pub fn rounds_replayed(&self) -> u32 {
+        self.rounds_replayed
+    }
+
     pub fn passed(&self) -> bool {
         self.host_steps > 0
             && self.target_steps == self.host_steps
