@@ -55,10 +55,11 @@ pub struct HilArgs {
     /// Random bytes sent before the session, as a line might carry (the link must recover).
     #[arg(long, default_value_t = 0)]
     pub garbage: usize,
-    /// The firmware's link. `lockstep` (the default): the link's bytes go through semihosting
-    /// FIFOs, QEMU runs with `-icount shift=0,sleep=off` and the host answers in the firmware's
-    /// time, as a 921600-baud line and a host acting every 10 ms would: the session, its step
-    /// count and its poll log are the same on any machine, however loaded. `uart`: UART0 on a
+    /// The firmware's link. `lockstep` (the default, because a result should not depend on
+    /// the machine it was measured on): the link's bytes go through semihosting FIFOs, QEMU
+    /// runs with `-icount shift=0,sleep=off` and the host answers in the firmware's time, as
+    /// a 921600-baud line and a host acting every 10 ms would: the session, its step count
+    /// and its poll log are the same on any machine, however loaded. `uart`: UART0 on a
     /// TCP socket, as a serial line on a robot; QEMU delivers its bytes as fast as the host
     /// runs it (~25 KB/s), so which frames step can depend on the host's speed (the
     /// host-target comparison never does).
@@ -79,8 +80,8 @@ pub struct HilArgs {
     #[arg(long, default_value_t = 4)]
     pub tokens_per_chunk: usize,
     /// Seconds to wait for the firmware's answer to one frame: of the firmware's time with
-    /// `--link lockstep` (where the host also gives up on a firmware silent for this long of
-    /// its own time), of the host's with `--link uart`.
+    /// `--link lockstep` (where the host also gives up on a firmware that asks for nothing for
+    /// this long of the host's time), of the host's with `--link uart`.
     #[arg(long, default_value_t = 120)]
     pub step_timeout: u64,
 }
