@@ -6,7 +6,7 @@
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::time::{Duration, Instant};
 
-use test_support::Rng;
+use seeded::Rng;
 
 /// Applies the edit script `script` to `packets` (framed, as the host sent them). Each op is
 /// five bytes `[op, packet, pos_lo, pos_hi, value]`; `op & 7` picks the edit, `op & 0x80`

@@ -132,11 +132,7 @@ fn session() -> &'static Session {
     static SESSION: OnceLock<Session> = OnceLock::new();
     SESSION.get_or_init(|| {
         let config = crate::seeds::link_config();
-        let blob = AlignedBuf::from_bytes(&test_support::random_blob(
-            &config,
-            21,
-            &test_support::Init::FAN_IN,
-        ));
+        let blob = AlignedBuf::from_bytes(&seeded::random_blob(&config, 21, &seeded::Init::FAN_IN));
         let model = Model::from_bytes(blob.as_bytes()).expect("the session's model loads");
         let packets = crate::seeds::record_session(&model, 22);
         Session { blob, packets }
@@ -208,7 +204,7 @@ pub fn checkpoint(data: &[u8]) {
     if std::fs::write(&path, bytes).is_err() {
         return;
     }
-    let loaded = host_tools::trainer_checkpoint::Checkpoint::load(&path);
+    let loaded = checkpoint_import::trainer_checkpoint::Checkpoint::load(&path);
     let _ = std::fs::remove_file(&path);
     let Ok(ckpt) = loaded else {
         return;
@@ -216,7 +212,7 @@ pub fn checkpoint(data: &[u8]) {
     let specs = crate::seeds::specs();
     let spec = &specs[(kind as usize >> 1) % specs.len()];
     if ckpt.check(spec).is_ok() {
-        if let Ok(q) = host_tools::quantize::quantize(spec, &ckpt) {
+        if let Ok(q) = quantize::quantize(spec, &ckpt) {
             let aligned = AlignedBuf::from_bytes(&q.blob);
             assert!(
                 Model::from_bytes(aligned.as_bytes()).is_ok(),
@@ -233,6 +229,6 @@ pub fn trace(data: &[u8]) {
     };
     let specs = crate::seeds::specs();
     let spec = &specs[kind as usize % specs.len()];
-    let dims = host_tools::trace::TraceDims::of(&spec.config);
-    let _ = host_tools::trace::Trace::parse(bytes, &dims);
+    let dims = trace_parity::trace::TraceDims::of(&spec.config);
+    let _ = trace_parity::trace::Trace::parse(bytes, &dims);
 }
