@@ -1,17 +1,24 @@
-//! The control-loop step: bytes in, a supervised velocity out.
+//! The control-loop step: bytes in, a supervised velocity out, and the decision clock.
 //!
-//! policy-core's [`Frame`] borrows the scratch buffer for as long as a frame streams in, and
-//! gives it back only by being dropped. So the caller owns the scratch and lends it per frame
-//! through a [`Workspace`]; when a frame is complete (or dropped), the workspace is spent and
-//! the caller lends the scratch again. A new `begin_frame` resets the projector, so a frame
-//! dropped half-way leaves nothing behind.
+//! [`Controller::poll`] takes the link's bytes in (streaming feature chunks into the
+//! projector, keeping the freshest complete observation and the latest odometry), says
+//! whether a decision is due ([`Poll::due`], [`crate::decision`]), and computes the supervised
+//! command. It never runs the policy step: the caller does, with [`Controller::decide`], on
+//! the host and in tests right away, on the firmware later in a task below the supervisor's
+//! (issue 25). [`Controller::poll_and_decide`] is both in one call, for the simple callers.
+//!
+//! policy-core's [`Frame`] borrows the scratch buffer for as long as a frame streams in (and
+//! waits, complete, for its decision), and gives it back only by being dropped. So the caller
+//! owns the scratch and lends it per frame through a [`Workspace`]; when a frame is stepped
+//! (or dropped), the workspace is spent and the caller lends the scratch again. A new
+//! `begin_frame` resets the projector, so a frame dropped half-way leaves nothing behind.
 //!
 //! ```ignore
 //! let mut scratch = [0f32; SCRATCH];
 //! loop {
 //!     let mut ws = Workspace::new(&mut scratch);
 //!     while !ws.is_spent() {
-//!         let poll = controller.poll(&mut ws, rx.pending(), clock.now());
+//!         let poll = controller.poll_and_decide(&mut ws, rx.pending(), clock.now());
 //!         rx.consume(poll.consumed);
 //!         wheels.set(poll.command.v, poll.command.w);
 //!     }
@@ -20,13 +27,14 @@
 
 use policy_core::{Episode, Features, Frame, Model, PolarGoal, Projector, StepError, StepOutput};
 
+use crate::decision::{newer, DecisionClock, DecisionConfig, Held, Outcome};
 use crate::encoder::{framed_len, Encoder};
 use crate::fault_queue::{FaultQueue, FAULT_QUEUE};
 use crate::identity::ModelId;
 use crate::link::{LinkError, Received, Receiver};
 use crate::reassembly::{DropReason, Reassembly, Verdict};
 use crate::supervisor::{Faults, Source, Supervisor, SupervisorConfig};
-use crate::time::Instant;
+use crate::time::{Duration, Instant};
 pub use crate::wire::Mode;
 use crate::wire::{
     BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, LinkCounters, Scan, Status,
@@ -39,6 +47,8 @@ pub enum Workspace<'s, 'w> {
     Idle(&'s mut [f32]),
     /// A feature frame is streaming in.
     Streaming(Frame<'s, 'w>),
+    /// A feature frame is complete and waits for its decision.
+    Complete(Frame<'s, 'w>),
     /// Used up: lend the scratch again.
     Spent,
 }
@@ -57,7 +67,7 @@ impl<'s> Workspace<'s, '_> {
         match self {
             Workspace::Idle(_) => true,
             Workspace::Streaming(f) => f.tokens() == 0,
-            Workspace::Spent => false,
+            Workspace::Complete(_) | Workspace::Spent => false,
         }
     }
 }
@@ -70,25 +80,57 @@ pub struct Poll {
     /// The supervised command for the wheels, always finite and within the limits.
     pub command: Command,
     pub faults: Faults,
-    /// The policy step taken in this poll, if any (at most one: poll returns after a step).
+    /// A decision due now: run it with [`Controller::decide`]. `poll` reports it at every
+    /// call until it is taken or its window closes.
+    pub due: Option<Decision>,
+    /// The policy step taken in this call ([`Controller::poll_and_decide`] only; at most one),
+    /// and the decision it took.
     pub stepped: Option<StepOutput>,
+    pub decided: Option<Decision>,
     /// The latest fault raised in this poll; every fault also waits in
     /// [`Controller::take_fault`]'s queue.
     pub fault: Option<FaultCode>,
 }
 
-/// What a whole-observation message holds: the projector's bottleneck computed on the host,
-/// or a lidar agent's scan (its projector runs here).
-#[derive(Clone, Copy)]
-enum Whole {
+/// A decision due: which observation and which odometry reading to step on. Everything the
+/// step needs besides the observation itself, which stays where it is (the scan or
+/// bottleneck in the controller, a streamed frame in the [`Workspace`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Decision {
+    /// The decision's index in the episode (0 at the goal).
+    pub index: u32,
+    /// The observation's id (`frame` of its chunks, scan or bottleneck).
+    pub observation: u32,
+    /// How long ago the observation completed.
+    pub age: Duration,
+    /// The [`crate::wire::Odometry::seq`] of the reading used, and the reading.
+    pub odometry_seq: u32,
+    pub odometry: policy_core::Odometry,
+}
+
+/// What kind of observation is held: a streamed feature frame (in the workspace), the
+/// projector's bottleneck computed on the host, or a lidar agent's scan (its projector runs
+/// here); the latter two as values in the controller.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kind {
+    Features,
     Bottleneck,
     Scan,
+}
+
+/// The complete observation waiting for a decision.
+#[derive(Clone, Copy, Debug)]
+struct Observation {
+    held: Held,
+    kind: Kind,
+    /// Values of `Core::bottleneck` in use (whole observations).
+    values: usize,
 }
 
 /// What handling one message asks of the poll loop.
 enum Flow {
     Continue,
-    /// Return to the caller (a step was taken, or the workspace is spent).
+    /// Return to the caller (the workspace is spent).
     Return,
     /// Return, and hand the same message out again once a fresh workspace is lent.
     Hold,
@@ -103,10 +145,23 @@ struct Core<'m, 'w, 'h> {
     supervisor: Supervisor,
     mode: Mode,
     odom: policy_core::Odometry,
+    odom_seq: u32,
     /// The policy's latest velocity, while an episode runs.
     target: Option<(f32, f32)>,
     last_frame: u32,
+    /// The odometry reading the last decision used.
+    last_odom_seq: u32,
     last_action: u8,
+    clock: DecisionClock,
+    /// The freshest complete observation not yet decided on.
+    held: Option<Observation>,
+    /// The last observation stepped on in this session: nothing older or equal steps.
+    last_stepped: Option<u32>,
+    /// The session whose episodes are counted, and the episode last started in it.
+    session: Option<u32>,
+    episode_id: Option<u32>,
+    decisions_missed: u32,
+    superseded: u32,
     /// A host-computed bottleneck, or a scan's ranges in metres, widened from the wire.
     bottleneck: [f32; MAX_INPUT_VALUES],
     frames_stepped: u32,
@@ -128,6 +183,10 @@ pub struct Controller<'m, 'w, 'h> {
 
 const STALE_BITS: u16 =
     Faults::FRAME_STALE | Faults::ODOMETRY_STALE | Faults::HEARTBEAT_STALE | Faults::LIDAR_STALE;
+
+/// The forced stops that withhold a decision (every stopping fault but a stale frame).
+const FORCED_STOP: u16 =
+    Faults::ODOMETRY_STALE | Faults::HEARTBEAT_STALE | Faults::LIDAR_STALE | Faults::LINK_CLOSED;
 
 /// f32 values of the largest bottleneck or scan.
 const MAX_INPUT_VALUES: usize = if MAX_BOTTLENECK_VALUES > MAX_SCAN_BEAMS {
@@ -158,9 +217,18 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
                 supervisor: Supervisor::new(config),
                 mode: Mode::AwaitingGoal,
                 odom: policy_core::Odometry::default(),
+                odom_seq: 0,
                 target: None,
                 last_frame: 0,
+                last_odom_seq: 0,
                 last_action: Command::NO_ACTION,
+                clock: DecisionClock::new(DecisionConfig::default()),
+                held: None,
+                last_stepped: None,
+                session: None,
+                episode_id: None,
+                decisions_missed: 0,
+                superseded: 0,
                 bottleneck: [0.0; MAX_INPUT_VALUES],
                 frames_stepped: 0,
                 frames_dropped: 0,
@@ -170,6 +238,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
             },
             command: Command {
                 frame: 0,
+                odometry: 0,
                 action: Command::NO_ACTION,
                 v: 0.0,
                 w: 0.0,
@@ -177,6 +246,17 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
             faults: Faults(Faults::LINK_CLOSED),
             uplink: Encoder::new(),
         })
+    }
+
+    /// The same controller deciding on `config`'s clock instead of the default (3 Hz, 250 ms,
+    /// a 100 ms window).
+    pub fn with_decisions(mut self, config: DecisionConfig) -> Self {
+        self.core.clock = DecisionClock::new(config);
+        self
+    }
+
+    pub fn decision_config(&self) -> &DecisionConfig {
+        self.core.clock.config()
     }
 
     /// Accepts only downlink packets tagged with `key` from now on, and only a Hello of a
@@ -214,6 +294,8 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
         LinkCounters {
             frames_stepped: self.core.frames_stepped,
             frames_dropped: self.core.frames_dropped,
+            decisions_missed: self.core.decisions_missed,
+            observations_superseded: self.core.superseded,
             ..*self.rx.counters()
         }
     }
@@ -222,14 +304,119 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
         Status {
             mode: self.core.mode.code(),
             faults: self.faults.0,
+            session: self.core.session.unwrap_or(0),
+            episode: self.core.episode_id.unwrap_or(0),
             counters: self.counters(),
         }
     }
 
-    /// One control-loop step at `now`: consumes `input` up to the next policy step (or until
-    /// the workspace is spent), then computes the supervised command. Call it at the control
-    /// rate even without input: that is what ramps the robot down when inputs stop.
+    /// The episode last started in this session (its [`crate::wire::Goal::episode`]).
+    pub fn episode_id(&self) -> Option<u32> {
+        self.core.episode_id
+    }
+
+    /// One control-loop step at `now`: consumes `input` (until it is used up or the workspace
+    /// is spent), says whether a decision is due ([`Poll::due`]; the caller runs it with
+    /// [`Self::decide`]), then computes the supervised command. It never runs the policy
+    /// step. Call it at the control rate even without input: that is what ramps the robot
+    /// down when inputs stop, and what closes a decision's window.
     pub fn poll<'s>(&mut self, ws: &mut Workspace<'s, 'w>, input: &[u8], now: Instant) -> Poll
+    where
+        'm: 's,
+    {
+        let consumed = self.intake(ws, input, now);
+        let due = self.due(now);
+        self.supervise(consumed, due, now)
+    }
+
+    /// [`Self::poll`], and the due decision taken at once, before the command is computed (so
+    /// it drives from this call on): the synchronous loop of the host, the tests and today's
+    /// firmware.
+    pub fn poll_and_decide<'s>(
+        &mut self,
+        ws: &mut Workspace<'s, 'w>,
+        input: &[u8],
+        now: Instant,
+    ) -> Poll
+    where
+        'm: 's,
+    {
+        let consumed = self.intake(ws, input, now);
+        let mut due = self.due(now);
+        let mut decided = None;
+        if let Some(d) = due {
+            if self.decide(ws, &d, now).is_some() {
+                (due, decided) = (None, Some(d));
+            }
+        }
+        Poll {
+            decided,
+            ..self.supervise(consumed, due, now)
+        }
+    }
+
+    /// Runs the policy step of decision `d` (from [`Poll::due`]) on its observation with its
+    /// odometry. `None` if the observation is no longer held (a newer one replaced it since),
+    /// if `ws` cannot host the step (a whole observation needs an idle workspace, a streamed
+    /// frame is in the one it completed in: lend a fresh one and poll again), or if
+    /// policy-core refused it (dropped, counted and reported as a frame refusal). The new
+    /// target drives from the next [`Self::poll`].
+    pub fn decide<'s>(
+        &mut self,
+        ws: &mut Workspace<'s, 'w>,
+        d: &Decision,
+        now: Instant,
+    ) -> Option<StepOutput>
+    where
+        'm: 's,
+    {
+        let held = self.core.held.filter(|h| h.held.id == d.observation)?;
+        let model: &'s Model<'w> = self.core.model;
+        let core = &mut self.core;
+        let stepped = match held.kind {
+            Kind::Features => {
+                let Workspace::Complete(_) = ws else {
+                    return None;
+                };
+                let Workspace::Complete(frame) = core::mem::replace(ws, Workspace::Spent) else {
+                    return None;
+                };
+                frame.step(&mut core.episode, &d.odometry)
+            }
+            Kind::Bottleneck | Kind::Scan => {
+                let Workspace::Idle(scratch) = ws else {
+                    return None;
+                };
+                let values = core.bottleneck.get(..held.values).unwrap_or(&[]);
+                if held.kind == Kind::Bottleneck {
+                    model.step_bottleneck(scratch, &mut core.episode, values, &d.odometry)
+                } else {
+                    model.step(
+                        scratch,
+                        &mut core.episode,
+                        Features::F32(values),
+                        &d.odometry,
+                    )
+                }
+            }
+        };
+        core.held = None;
+        match stepped {
+            Ok(out) => {
+                core.clock.taken();
+                core.on_step(d, out, now);
+                core.stepped = Some(out);
+                Some(out)
+            }
+            Err(e) => {
+                core.refuse_frame(d.observation, e);
+                None
+            }
+        }
+    }
+
+    /// Consumes `input` until it is used up or the workspace is spent; returns the bytes taken.
+    fn intake<'s>(&mut self, ws: &mut Workspace<'s, 'w>, input: &[u8], now: Instant) -> usize
     where
         'm: 's,
     {
@@ -257,6 +444,46 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
                 }
             }
         }
+        consumed
+    }
+
+    /// The decision clock's verdict at `now`: a decision due, or none (a missed one counted
+    /// and reported).
+    fn due(&mut self, now: Instant) -> Option<Decision> {
+        let core = &mut self.core;
+        if core.mode != Mode::Running {
+            return None;
+        }
+        // A step while the wheels are forced to stop would feed back an action they never
+        // run. A stale frame is what a step cures, and the zones are the paper's safety layer,
+        // which training simulates: neither withholds a decision.
+        let faults = core.supervisor.faults(self.rx.is_open(), now);
+        let forced = faults.0 & FORCED_STOP != 0;
+        let held = core.held.map(|h| h.held);
+        match core.clock.check(held.as_ref(), forced, now) {
+            Outcome::Wait => None,
+            Outcome::Due { index, age } => Some(Decision {
+                index,
+                observation: held.map_or(0, |h| h.id),
+                age,
+                odometry_seq: core.odom_seq,
+                odometry: core.odom,
+            }),
+            Outcome::Missed {
+                first,
+                count,
+                reason,
+            } => {
+                core.decisions_missed = core.decisions_missed.wrapping_add(count);
+                core.raise(FaultCode::decision_missed(first, reason));
+                debug!("decision {} missed ({})", first, reason.code());
+                None
+            }
+        }
+    }
+
+    /// The supervised command at `now`, and what the call did.
+    fn supervise(&mut self, consumed: usize, due: Option<Decision>, now: Instant) -> Poll {
         let target = match self.core.mode {
             Mode::Running => self.core.target,
             Mode::AwaitingGoal | Mode::Stopped => None,
@@ -274,6 +501,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
         self.faults = s.faults;
         self.command = Command {
             frame: self.core.last_frame,
+            odometry: self.core.last_odom_seq,
             action: self.core.last_action,
             v: s.v,
             w: s.w,
@@ -282,7 +510,9 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
             consumed,
             command: self.command,
             faults: s.faults,
+            due,
             stepped: self.core.stepped,
+            decided: None,
             fault: self.core.fault,
         }
     }
@@ -338,11 +568,33 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         warn!("policy-core refused frame {} ({})", frame, kind.code());
     }
 
-    /// Whether a completed frame may be stepped on.
-    fn ready(&self, now: Instant) -> bool {
-        self.mode == Mode::Running
-            && self.episode.is_started()
-            && self.supervisor.is_fresh(Source::Odometry, now)
+    /// Whether a completed observation may wait for a decision: an episode runs and it is
+    /// newer than the last one held or stepped on.
+    fn admit(&mut self, frame: u32) -> bool {
+        if self.mode != Mode::Running || !self.episode.is_started() {
+            self.drop_frame(frame, DropReason::NotReady);
+            return false;
+        }
+        let older = |last: Option<u32>| last.is_some_and(|l| !newer(frame, l));
+        if older(self.last_stepped) || older(self.held.map(|h| h.held.id)) {
+            self.drop_frame(frame, DropReason::Outdated);
+            return false;
+        }
+        true
+    }
+
+    /// A newer observation replaces the held one (the freshest wins).
+    fn hold(&mut self, held: Observation) {
+        if self.held.is_some() {
+            self.superseded = self.superseded.wrapping_add(1);
+        }
+        self.held = Some(held);
+    }
+
+    /// Whether a goal's episode id starts a new episode: the first of the session, or newer
+    /// than the current one. A repeat, a reordered or replayed goal changes nothing.
+    fn starts_episode(&self, episode: u32) -> bool {
+        self.episode_id.is_none_or(|cur| newer(episode, cur))
     }
 
     fn handle<'s>(&mut self, msg: Downlink<'_>, ws: &mut Workspace<'s, 'w>, now: Instant) -> Flow
@@ -350,23 +602,37 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         'm: 's,
     {
         match msg {
-            Downlink::Hello(_) => Flow::Continue,
+            Downlink::Hello(h) => {
+                if self.session != Some(h.session) {
+                    // A new host: its episode and observation ids start afresh.
+                    self.session = Some(h.session);
+                    self.episode_id = None;
+                    self.last_stepped = None;
+                    self.held = None;
+                }
+                Flow::Continue
+            }
             Downlink::FeatureChunk(c) => self.on_chunk(&c, ws, now),
             Downlink::Bottleneck(b) => self.on_bottleneck(&b, ws, now),
             Downlink::Scan(s) => self.on_scan(&s, ws, now),
             Downlink::Odometry(o) => {
                 self.odom = o.into();
+                self.odom_seq = o.seq;
                 self.supervisor.feed(Source::Odometry, now);
                 Flow::Continue
             }
             Downlink::Goal(g) => {
-                let started = self.episode.start(PolarGoal { r: g.r, phi: g.phi });
-                self.on_episode_start(started, g.r);
+                if self.starts_episode(g.episode) {
+                    let started = self.episode.start(PolarGoal { r: g.r, phi: g.phi });
+                    self.on_episode_start(started, g.episode, now);
+                }
                 Flow::Continue
             }
             Downlink::AnchoredGoal(g) => {
-                let started = self.episode.start_at(g.goal(), g.start());
-                self.on_episode_start(started, g.r);
+                if self.starts_episode(g.episode) {
+                    let started = self.episode.start_at(g.goal(), g.start());
+                    self.on_episode_start(started, g.episode, now);
+                }
                 Flow::Continue
             }
             Downlink::Lidar(scan) => {
@@ -380,15 +646,18 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         }
     }
 
-    fn on_episode_start(&mut self, started: Result<(), StepError>, r: f32) {
+    fn on_episode_start(&mut self, started: Result<(), StepError>, episode: u32, now: Instant) {
         match started {
             Ok(()) => {
                 self.mode = Mode::Running;
+                self.episode_id = Some(episode);
                 self.target = None;
                 self.last_action = Command::action_code(self.episode.previous_action());
                 // A frame seen before this goal says nothing about the new episode.
                 self.supervisor.forget(Source::Frame);
-                info!("episode started, goal r {}", r);
+                self.held = None;
+                self.clock.start(now);
+                info!("episode {} started", episode);
             }
             Err(_) => warn!("goal refused"),
         }
@@ -422,6 +691,13 @@ impl<'m, 'w> Core<'m, 'w, '_> {
             if let Some(old) = self.reassembly.abort() {
                 self.abandon(ws, old, DropReason::MissingChunk);
             }
+            if let Workspace::Complete(_) = ws {
+                // The frame waiting for its decision gives way to the newer one.
+                *ws = Workspace::Spent;
+                self.superseded = self.superseded.wrapping_add(1);
+                self.held = None;
+                return Flow::Hold;
+            }
             if !ws.is_fresh() {
                 *ws = Workspace::Spent;
                 return Flow::Hold;
@@ -451,7 +727,7 @@ impl<'m, 'w> Core<'m, 'w, '_> {
                 }
             },
             Workspace::Streaming(frame) => frame,
-            Workspace::Spent => {
+            Workspace::Complete(_) | Workspace::Spent => {
                 self.reassembly.abort();
                 self.drop_frame(c.frame, DropReason::NoWorkspace);
                 return Flow::Return;
@@ -470,15 +746,19 @@ impl<'m, 'w> Core<'m, 'w, '_> {
             *ws = Workspace::Streaming(frame);
             return Flow::Continue;
         }
-        if !self.ready(now) {
-            self.drop_frame(c.frame, DropReason::NotReady);
+        if !self.admit(c.frame) {
             return Flow::Return;
         }
-        match frame.step(&mut self.episode, &self.odom) {
-            Ok(out) => self.on_step(c.frame, out, now),
-            Err(e) => self.refuse_frame(c.frame, e),
-        }
-        Flow::Return
+        *ws = Workspace::Complete(frame);
+        self.hold(Observation {
+            held: Held {
+                id: c.frame,
+                completed: now,
+            },
+            kind: Kind::Features,
+            values: 0,
+        });
+        Flow::Continue
     }
 
     fn on_bottleneck(
@@ -490,7 +770,7 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         let values = b.data.chunks_exact(4);
         let n = values.len();
         let values = values.map(|v| f32::from_le_bytes([v[0], v[1], v[2], v[3]]));
-        self.on_whole(b.frame, Whole::Bottleneck, values, n, ws, now)
+        self.on_whole(b.frame, Kind::Bottleneck, values, n, ws, now)
     }
 
     /// Whether the model's observation is a lidar scan rather than ViT features.
@@ -505,15 +785,15 @@ impl<'m, 'w> Core<'m, 'w, '_> {
             return Flow::Continue;
         }
         let n = s.beams().min(self.bottleneck.len());
-        self.on_whole(s.frame, Whole::Scan, s.ranges_m(), n, ws, now)
+        self.on_whole(s.frame, Kind::Scan, s.ranges_m(), n, ws, now)
     }
 
     /// A whole observation in one message (`n` of `values` used): it abandons a frame in
-    /// progress, waits for a fresh workspace, and steps once if the controller is ready.
+    /// progress (and gives way over a complete one), and is held for the next decision.
     fn on_whole(
         &mut self,
         frame: u32,
-        kind: Whole,
+        kind: Kind,
         values: impl Iterator<Item = f32>,
         n: usize,
         ws: &mut Workspace<'_, 'w>,
@@ -522,47 +802,41 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         if let Some(old) = self.reassembly.abort() {
             self.abandon(ws, old, DropReason::MissingChunk);
         }
-        let Workspace::Idle(scratch) = ws else {
-            // Streaming with no tokens yet, or spent: step once the scratch is lent again.
-            *ws = Workspace::Spent;
-            return Flow::Hold;
-        };
-        if !self.ready(now) {
-            self.drop_frame(frame, DropReason::NotReady);
+        if !self.admit(frame) {
             return Flow::Continue;
+        }
+        if let Workspace::Complete(_) = ws {
+            *ws = Workspace::Spent;
         }
         for (dst, v) in self.bottleneck.iter_mut().zip(values) {
             *dst = v;
         }
-        let values = self.bottleneck.get(..n).unwrap_or(&[]);
-        let (episode, odom) = (&mut self.episode, &self.odom);
-        let stepped = match kind {
-            Whole::Bottleneck => self.model.step_bottleneck(scratch, episode, values, odom),
-            Whole::Scan => self
-                .model
-                .step(scratch, episode, Features::F32(values), odom),
-        };
-        match stepped {
-            Ok(out) => {
-                self.on_step(frame, out, now);
-                Flow::Return
-            }
-            Err(e) => {
-                self.refuse_frame(frame, e);
-                Flow::Continue
-            }
+        self.hold(Observation {
+            held: Held {
+                id: frame,
+                completed: now,
+            },
+            kind,
+            values: n,
+        });
+        if ws.is_spent() {
+            Flow::Return
+        } else {
+            Flow::Continue
         }
     }
 
-    fn on_step(&mut self, frame: u32, out: StepOutput, now: Instant) {
+    fn on_step(&mut self, d: &Decision, out: StepOutput, now: Instant) {
         self.frames_stepped = self.frames_stepped.wrapping_add(1);
         self.supervisor.feed(Source::Frame, now);
-        self.last_frame = frame;
+        self.last_frame = d.observation;
+        self.last_odom_seq = d.odometry_seq;
+        self.last_stepped = Some(d.observation);
         self.last_action = Command::action_code(self.episode.previous_action());
-        self.stepped = Some(out);
         if self.model.is_stop(out.action) {
             // The stop action ends the episode (the paper's success condition).
             self.mode = Mode::Stopped;
+            self.clock.stop();
             self.target = None;
             info!("stop action: episode over");
         } else {

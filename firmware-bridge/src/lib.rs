@@ -12,6 +12,7 @@
 //! - [`identity`]: a model's id, the SHA-256 of its blob, carried in the Hello.
 //! - [`link`]: handshake and sequence numbers; [`reassembly`]: which chunks make a frame.
 //! - [`supervisor`]: watchdog, limiter, lidar zones.
+//! - [`decision`]: the decision clock (when the policy steps, on which observation).
 //! - [`control`]: the control-loop step tying them to policy-core; [`fault_queue`]: faults
 //!   waiting for the uplink.
 //! - [`encoder`]: the sending side, used by the controller's uplink and by the host.
@@ -33,6 +34,7 @@ mod log;
 pub mod auth;
 pub mod control;
 pub mod crc;
+pub mod decision;
 pub mod encoder;
 pub mod fault_queue;
 pub mod framing;
@@ -47,7 +49,8 @@ pub mod supervisor;
 pub mod time;
 pub mod wire;
 
-pub use control::{Controller, Mode, Poll, Workspace};
+pub use control::{Controller, Decision, Mode, Poll, Workspace};
+pub use decision::DecisionConfig;
 pub use encoder::{Encoder, HostEncoder};
 pub use identity::ModelId;
 pub use supervisor::{Faults, SupervisorConfig};

@@ -153,6 +153,8 @@ impl Receiver {
                     bad_tags: 0,
                     frames_stepped: 0,
                     frames_dropped: 0,
+                    decisions_missed: 0,
+                    observations_superseded: 0,
                 },
                 #[cfg(feature = "auth-link")]
                 auth: None,

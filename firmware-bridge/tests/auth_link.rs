@@ -34,7 +34,7 @@ fn keyed_host(key: LinkKey) -> LinkHost {
 fn session(host: &mut LinkHost, session: u32) -> Vec<Vec<u8>> {
     let mut p = vec![
         host.hello(session, model_id()).unwrap(),
-        host.goal(4.0, 0.5).unwrap(),
+        host.goal(1, 4.0, 0.5).unwrap(),
     ];
     for i in 0..4 {
         p.push(host.odometry([0.1 * i as f32, 0.0, 0.0, 0.2, 0.0]).unwrap());
@@ -82,15 +82,15 @@ fn the_controller_acts_only_on_tagged_packets() {
         // Without the key (CRC fine, no tag): nothing opens, no goal starts.
         let mut plain = LinkHost::new();
         let mut input = plain.hello(1, id).unwrap();
-        input.extend(plain.goal(3.0, 0.0).unwrap());
-        ctl.poll(&mut ws, &input, Instant::from_millis(0));
+        input.extend(plain.goal(1, 3.0, 0.0).unwrap());
+        ctl.poll_and_decide(&mut ws, &input, Instant::from_millis(0));
         assert_eq!(ctl.mode(), Mode::AwaitingGoal);
         assert_eq!(ctl.counters().packets_ok, 0);
         // With it: the goal starts an episode.
         let mut host = keyed_host(KEY);
         let mut input = host.hello(1, id).unwrap();
-        input.extend(host.goal(3.0, 0.0).unwrap());
-        ctl.poll(&mut ws, &input, Instant::from_millis(10));
+        input.extend(host.goal(1, 3.0, 0.0).unwrap());
+        ctl.poll_and_decide(&mut ws, &input, Instant::from_millis(10));
         assert_eq!(ctl.mode(), Mode::Running);
         assert_eq!(ctl.counters().packets_ok, 2);
     })

@@ -26,7 +26,7 @@ fn a_log_yields_the_frames_the_controller_would_step_on() {
     // Before the Hello: refused, not counted as frames.
     log.extend(host.bottleneck(1, &vec![0.5; c.bottleneck()]).unwrap());
     log.extend(host.hello(3, ModelId::of_model(&model)).unwrap());
-    log.extend(host.goal(3.0, 0.2).unwrap());
+    log.extend(host.goal(1, 3.0, 0.2).unwrap());
     log.extend(host.odometry(Odometry::default()).unwrap());
     // Frame 10: whole, in three-token chunks.
     let f10 = random_features(&mut rng, &c);

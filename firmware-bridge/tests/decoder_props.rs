@@ -34,7 +34,7 @@ fn feed(prefix: bool, bytes: &[u8], split: usize) -> bool {
     if prefix {
         let mut host = LinkHost::new();
         input.extend(host.hello(1, ModelId::of_model(&model)).unwrap());
-        input.extend(host.goal(2.5, 0.1).unwrap());
+        input.extend(host.goal(1, 2.5, 0.1).unwrap());
         input.extend(host.odometry(Odometry::default()).unwrap());
         input.extend(host.lidar(clear_scan()).unwrap());
         input.extend(host.heartbeat(0).unwrap());
@@ -52,7 +52,7 @@ fn feed(prefix: bool, bytes: &[u8], split: usize) -> bool {
             let Some(bytes) = pieces.get(piece) else {
                 break 'outer;
             };
-            let p = ctl.poll(&mut ws, &bytes[cursor..], Instant::from_millis(now));
+            let p = ctl.poll_and_decide(&mut ws, &bytes[cursor..], Instant::from_millis(now));
             cursor += p.consumed;
             moved |= p.stepped.is_some() || p.command.v != 0.0 || p.command.w != 0.0;
             assert!(p.command.v.is_finite() && p.command.w.is_finite());
@@ -125,11 +125,11 @@ proptest! {
     ) {
         // Emitted raw (postcard straight), so that invalid codes reach the decoder.
         let raw = |msg: &Uplink| {
-            let mut out = [0u8; 96];
+            let mut out = [0u8; 128];
             let n = postcard::to_slice(msg, &mut out).unwrap().len();
             out[..n].to_vec()
         };
-        let status = Uplink::Status(Status { mode, faults, counters: LinkCounters::default() });
+        let status = Uplink::Status(Status { mode, faults, session: frame, episode: frame ^ 1, counters: LinkCounters::default() });
         match Uplink::parse(&raw(&status)) {
             Ok(m) => {
                 prop_assert_eq!(m, status);
@@ -145,7 +145,7 @@ proptest! {
         };
         let parsed = Uplink::parse(&raw(&fault));
         prop_assert_eq!(parsed.is_ok(), valid, "{:?}", parsed);
-        let mut out = [0u8; 96];
+        let mut out = [0u8; 128];
         prop_assert_eq!(fault.emit(&mut out).is_ok(), valid, "emit refuses what parse refuses");
         if let Ok(m) = parsed {
             prop_assert_eq!(m, fault);
@@ -214,11 +214,11 @@ proptest! {
     ) {
         let msg = match kind {
             0 => Downlink::FeatureChunk(FeatureChunk { frame, index: index % count, count, data: &data }),
-            1 => Downlink::Odometry(Odometry { x: f[0], y: f[1], theta: f[2], v: f[3], w: f[4] }),
-            2 => Downlink::Goal(Goal { r: f[0].abs(), phi: f[1] }),
+            1 => Downlink::Odometry(Odometry { seq: frame, x: f[0], y: f[1], theta: f[2], v: f[3], w: f[4] }),
+            2 => Downlink::Goal(Goal { episode: frame, r: f[0].abs(), phi: f[1] }),
             3 => Downlink::Lidar(LidarSummary { ranges_mm: ranges }),
             4 => Downlink::Heartbeat(Heartbeat { host_time_ms: frame }),
-            5 => Downlink::AnchoredGoal(AnchoredGoal { r: f[0].abs(), phi: f[1], start_x: f[2], start_y: f[3], start_theta: f[4] }),
+            5 => Downlink::AnchoredGoal(AnchoredGoal { episode: frame, r: f[0].abs(), phi: f[1], start_x: f[2], start_y: f[3], start_theta: f[4] }),
             _ => Downlink::Hello(firmware_bridge::wire::Hello::new(frame, ModelId::of(&frame.to_le_bytes()))),
         };
         let mut enc = HostEncoder::new();
@@ -258,18 +258,23 @@ proptest! {
 }
 
 #[test]
-fn schema_4_appends_the_anchored_goal_and_keeps_older_messages_bytes() {
-    // postcard's variant index is the first byte: every schema-3 message keeps its bytes.
+fn goals_carry_their_episode_id_first_and_the_anchored_goal_keeps_variant_8() {
+    // postcard's variant index is the first byte, then the episode id (schema 5) as a varint.
     let mut out = [0u8; 64];
-    let n = Downlink::Goal(Goal { r: 2.5, phi: 0.1 })
-        .emit(&mut out)
-        .unwrap();
+    let n = Downlink::Goal(Goal {
+        episode: 300,
+        r: 2.5,
+        phi: 0.1,
+    })
+    .emit(&mut out)
+    .unwrap();
     assert_eq!(out[0], 4);
-    let mut want = vec![4u8];
+    let mut want = vec![4u8, 0xAC, 0x02];
     want.extend(2.5f32.to_le_bytes());
     want.extend(0.1f32.to_le_bytes());
     assert_eq!(&out[..n], &want[..]);
     let anchored = AnchoredGoal {
+        episode: 1,
         r: 2.5,
         phi: 0.1,
         start_x: -3.0,
@@ -277,7 +282,7 @@ fn schema_4_appends_the_anchored_goal_and_keeps_older_messages_bytes() {
         start_theta: 1.5,
     };
     let n = Downlink::AnchoredGoal(anchored).emit(&mut out).unwrap();
-    assert_eq!((out[0], n), (8, 1 + 5 * 4));
+    assert_eq!((out[0], n), (8, 1 + 1 + 5 * 4));
     assert_eq!(
         Downlink::parse(&out[..n]),
         Ok(Downlink::AnchoredGoal(anchored))
@@ -287,6 +292,7 @@ fn schema_4_appends_the_anchored_goal_and_keeps_older_messages_bytes() {
 #[test]
 fn an_anchored_goal_with_a_bad_field_is_refused_by_name() {
     let good = AnchoredGoal {
+        episode: 1,
         r: 2.5,
         phi: 0.1,
         start_x: -3.0,
@@ -323,7 +329,7 @@ fn an_anchored_goal_with_a_bad_field_is_refused_by_name() {
     for (bad, err) in cases {
         assert_eq!(Downlink::AnchoredGoal(bad).emit(&mut out), Err(err));
         // The same bytes, hand-encoded, are refused on parse as well.
-        let mut body = vec![8u8];
+        let mut body = vec![8u8, 1];
         for v in [bad.r, bad.phi, bad.start_x, bad.start_y, bad.start_theta] {
             body.extend(v.to_le_bytes());
         }

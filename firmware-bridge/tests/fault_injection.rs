@@ -30,6 +30,8 @@ struct FaultyHost {
     /// Silence from the odometry deadline plus a full-speed stop.
     outage_stop_ms: u64,
     next_frame: u32,
+    /// The id of the last episode started.
+    episode: u32,
     last_arrival: u64,
     outage_start: Option<u64>,
     prev: Option<(u64, f32, f32)>,
@@ -59,7 +61,9 @@ impl Scenario for FaultyHost {
         }
         if now.is_multiple_of(12_000) || now == 100 {
             // A new episode after every outage (and the first one).
-            packets.push(self.host.goal(4.0, self.rng.symmetric(3.0)).unwrap());
+            self.episode += 1;
+            let phi = self.rng.symmetric(3.0);
+            packets.push(self.host.goal(self.episode, 4.0, phi).unwrap());
         }
         if now.is_multiple_of(20) {
             let o = self.robot.odom;
@@ -166,6 +170,7 @@ fn run_with_faults(rates: Rates, seconds: u64, seed: u64) -> Outcome {
         time_to_stop_ms: (sup.time_to_stop_secs() * 1000.0).ceil() as u64 + TICK_MS,
         outage_stop_ms: (sup.deadlines.odometry.micros() / 1000) + stop_ms + 2 * TICK_MS,
         next_frame: 0,
+        episode: 0,
         last_arrival: 0,
         outage_start: None,
         prev: None,

@@ -93,12 +93,12 @@ fn the_controller_raises_the_fault_of_a_bad_hello_in_the_open_session() {
         let mut host = LinkHost::new();
         let mut ws = Workspace::new(scratch);
         let input = host.hello(5, id).unwrap();
-        let p = ctl.poll(&mut ws, &input, Instant::from_millis(0));
+        let p = ctl.poll_and_decide(&mut ws, &input, Instant::from_millis(0));
         assert_eq!(p.consumed, input.len());
         assert!(!p.faults.contains(Faults::LINK_CLOSED), "{:?}", p.faults);
         let mut input = hello(&mut host, 99, 5, other(id));
         input.extend(host.odometry(Odometry::default()).unwrap());
-        let p = ctl.poll(&mut ws, &input, Instant::from_millis(10));
+        let p = ctl.poll_and_decide(&mut ws, &input, Instant::from_millis(10));
         assert_eq!(
             p.fault,
             Some(FaultCode::SchemaMismatch {
@@ -194,9 +194,9 @@ fn a_blob_forged_to_keep_its_crc_is_refused_by_the_handshake() {
         let mut ctl = controller(runs, &mut hidden);
         let mut host = LinkHost::new();
         let mut input = host.hello(1, ModelId::of_model(announced)).unwrap();
-        input.extend(host.goal(5.0, 0.0).unwrap());
+        input.extend(host.goal(1, 5.0, 0.0).unwrap());
         let mut ws = Workspace::new(&mut scratch);
-        let p = ctl.poll(&mut ws, &input, Instant::from_millis(0));
+        let p = ctl.poll_and_decide(&mut ws, &input, Instant::from_millis(0));
         assert_eq!(
             p.fault,
             Some(FaultCode::ModelMismatch {

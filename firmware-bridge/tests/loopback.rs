@@ -36,8 +36,12 @@ struct CleanHost {
     start: Option<Pose>,
     tokens_per_chunk: usize,
     next_frame: u32,
-    /// (features, odometry at the time the frame was sent)
-    sent: Vec<(Vec<u8>, Odometry)>,
+    /// Every frame's features, by id.
+    sent: Vec<Vec<u8>>,
+    /// Every odometry reading sent, by seq (the host end numbers them from 1).
+    odometry: Vec<Odometry>,
+    /// (frame, odometry seq) of every decision the controller took.
+    decided: Vec<(u32, u32)>,
     steps: Vec<StepOutput>,
     commands: Vec<(f32, f32)>,
 }
@@ -47,8 +51,8 @@ impl Scenario for CleanHost {
         if now == 0 {
             wire.extend(self.host.hello(7, self.model_id).unwrap());
             let goal = match self.start {
-                Some(start) => self.host.anchored_goal(GOAL.r, GOAL.phi, start),
-                None => self.host.goal(GOAL.r, GOAL.phi),
+                Some(start) => self.host.anchored_goal(1, GOAL.r, GOAL.phi, start),
+                None => self.host.goal(1, GOAL.r, GOAL.phi),
             };
             wire.extend(goal.unwrap());
         }
@@ -58,6 +62,11 @@ impl Scenario for CleanHost {
                 None => self.robot.odom,
             };
             wire.extend(self.host.odometry(self.last_odom).unwrap());
+            assert_eq!(
+                self.host.last_odometry_seq() as usize,
+                self.odometry.len() + 1
+            );
+            self.odometry.push(self.last_odom);
         }
         if now.is_multiple_of(50) {
             wire.extend(self.host.lidar(clear_scan()).unwrap());
@@ -84,14 +93,20 @@ impl Scenario for CleanHost {
                     wire.extend(chunks.unwrap());
                 }
             }
-            // The bridge steps with the last odometry report before the frame.
-            self.sent.push((features, self.last_odom));
+            self.sent.push(features);
         }
     }
 
     fn observe(&mut self, _now: u64, poll: &Poll) {
         if let Some(s) = poll.stepped {
             self.steps.push(s);
+            let d = poll.decided.expect("a step names its decision");
+            // The command says which observation and which reading the decision used.
+            assert_eq!(
+                (poll.command.frame, poll.command.odometry),
+                (d.observation, d.odometry_seq)
+            );
+            self.decided.push((d.observation, d.odometry_seq));
         }
         self.commands.push((poll.command.v, poll.command.w));
         self.robot
@@ -112,6 +127,8 @@ fn new_host(config: policy_core::Config, model_id: ModelId) -> CleanHost {
         tokens_per_chunk: 3,
         next_frame: 0,
         sent: Vec::new(),
+        odometry: Vec::new(),
+        decided: Vec::new(),
         steps: Vec::new(),
         commands: Vec::new(),
     }
@@ -129,11 +146,9 @@ fn absolute(start: Pose, rel: Odometry) -> Odometry {
     }
 }
 
-fn reference(
-    model: &Model<'_>,
-    sent: &[(Vec<u8>, Odometry)],
-    start: Option<Pose>,
-) -> Vec<StepOutput> {
+/// policy-core stepped directly on what the controller decided on: each decision's frame and
+/// odometry reading, as the host sent them.
+fn reference(model: &Model<'_>, host: &CleanHost, start: Option<Pose>) -> Vec<StepOutput> {
     let (mut scratch, mut hidden) = buffers(model);
     let mut episode = Episode::new(model.config(), &mut hidden).unwrap();
     match start {
@@ -141,13 +156,15 @@ fn reference(
         None => episode.start(GOAL).unwrap(),
     }
     let mut out = Vec::new();
-    for (features, odom) in sent {
+    for &(frame, seq) in &host.decided {
+        let features = &host.sent[frame as usize];
+        let odom = host.odometry[seq as usize - 1];
         let s = model
             .step(
                 &mut scratch,
                 &mut episode,
                 Features::F16Le(features),
-                &(*odom).into(),
+                &odom.into(),
             )
             .unwrap();
         out.push(s);
@@ -184,10 +201,16 @@ fn check_parity_from(projector_config: policy_core::Config, bottleneck: bool, st
     }
     // 20 s: about 60 frames.
     run(&mut ctl, &mut scratch, &mut host, TICK_MS, 20_000);
-    let want = reference(&model, &host.sent, start);
+    let want = reference(&model, &host, start);
     assert!(want.len() >= 10, "only {} reference steps", want.len());
     let got = &host.steps;
     assert_eq!(got.len(), want.len(), "steps taken");
+    // Every frame was decided on, once, in order (frames every 330 ms against decisions every
+    // 333 ms: each is due within 250 ms of its frame), with the newest reading.
+    let frames: Vec<u32> = host.decided.iter().map(|d| d.0).collect();
+    let expected: Vec<u32> = (0..frames.len() as u32).collect();
+    assert_eq!(frames, expected);
+    assert!(host.decided.iter().all(|&(_, seq)| seq > 0));
     for (i, (g, w)) in got.iter().zip(&want).enumerate() {
         assert_eq!(g, w, "step {i} differs");
     }
@@ -196,6 +219,9 @@ fn check_parity_from(projector_config: policy_core::Config, bottleneck: bool, st
     assert_eq!(want.iter().filter(|s| s.reset).count(), 1, "one reset");
     let c = ctl.counters();
     assert_eq!(c.frames_dropped, 0);
+    // Only the first decision, due at the goal before any frame, finds nothing to step on
+    // (unless the stop action ended the episode before the last frame).
+    assert_eq!(c.decisions_missed, 1);
     assert_eq!(c.crc_errors + c.framing_errors + c.malformed + c.lost, 0);
     // The robot moved (the commands were not all zero) and the supervisor kept the limits.
     assert!(host.commands.iter().any(|&(v, _)| v > 0.1));

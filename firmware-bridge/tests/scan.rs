@@ -14,23 +14,8 @@ use firmware_bridge::wire::{
     MAX_SCAN_BYTES,
 };
 use firmware_bridge::{HostEncoder, Instant, Workspace};
-use policy_core::{Config, Conv1d, ConvStack, Episode, Features, Model, PolarGoal, Projector};
+use policy_core::{Config, Episode, Features, Model, PolarGoal};
 use proptest::prelude::*;
-
-fn lidar() -> Config {
-    let conv = |channels, kernel, stride| Conv1d {
-        channels,
-        kernel,
-        stride,
-    };
-    Config {
-        tokens: 36,
-        embed_dim: 1,
-        ..small_config(Projector::Lidar {
-            convs: ConvStack::new(&[conv(4, 5, 2), conv(8, 3, 2)]).unwrap(),
-        })
-    }
-}
 
 fn mm_bytes(ranges_mm: &[u16]) -> Vec<u8> {
     ranges_mm.iter().flat_map(|r| r.to_le_bytes()).collect()
@@ -76,7 +61,7 @@ fn session(
     with_controller(config, 7, -4.0, |ctl, scratch, id| {
         let mut host = LinkHost::new();
         let mut wire = host.hello(1, id).unwrap();
-        wire.extend(host.goal(4.0, 0.3).unwrap());
+        wire.extend(host.goal(1, 4.0, 0.3).unwrap());
         wire.extend(host.odometry(Odometry::default()).unwrap());
         wire.extend(host.lidar(clear_scan()).unwrap());
         wire.extend(host.heartbeat(0).unwrap());
@@ -85,7 +70,7 @@ fn session(
         let mut cursor = 0;
         for _ in 0..64 {
             let mut ws = Workspace::new(scratch);
-            let p = ctl.poll(&mut ws, &wire[cursor..], Instant::from_millis(10));
+            let p = ctl.poll_and_decide(&mut ws, &wire[cursor..], Instant::from_millis(10));
             cursor += p.consumed;
             steps.extend(p.stepped);
             while let Some(f) = ctl.take_fault() {

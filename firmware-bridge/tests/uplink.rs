@@ -25,13 +25,13 @@ fn status_command_and_faults_reach_the_host() {
         let mut faults = Vec::new();
         let mut rest: &[u8] = &input;
         while !rest.is_empty() {
-            let p = ctl.poll(&mut ws, rest, Instant::from_millis(0));
+            let p = ctl.poll_and_decide(&mut ws, rest, Instant::from_millis(0));
             faults.extend(p.fault);
             rest = &rest[p.consumed..];
         }
         assert!(matches!(faults[0], FaultCode::ModelMismatch { .. }));
         // Odometry goes stale 200 ms later: reported once.
-        let p = ctl.poll(&mut ws, &[], Instant::from_millis(300));
+        let p = ctl.poll_and_decide(&mut ws, &[], Instant::from_millis(300));
         assert_eq!(
             p.fault,
             Some(FaultCode::SourceStale {
@@ -39,7 +39,8 @@ fn status_command_and_faults_reach_the_host() {
             })
         );
         assert_eq!(
-            ctl.poll(&mut ws, &[], Instant::from_millis(310)).fault,
+            ctl.poll_and_decide(&mut ws, &[], Instant::from_millis(310))
+                .fault,
             None
         );
         // The queue kept what `Poll::fault` could not: the sources never heard from went stale in
@@ -84,7 +85,7 @@ fn fault_of_chunk(data: &[u8]) -> Option<FaultCode> {
     with_controller(&cap(), 8, 0.0, |ctl, scratch, id| {
         let mut host = LinkHost::new();
         let mut input = host.hello(1, id).unwrap();
-        input.extend(host.goal(3.0, 0.0).unwrap());
+        input.extend(host.goal(1, 3.0, 0.0).unwrap());
         input.extend(host.odometry(Odometry::default()).unwrap());
         let chunk = FeatureChunk {
             frame: 42,
@@ -97,7 +98,7 @@ fn fault_of_chunk(data: &[u8]) -> Option<FaultCode> {
         let mut fault = None;
         let mut rest: &[u8] = &input;
         while !rest.is_empty() && !ws.is_spent() {
-            let p = ctl.poll(&mut ws, rest, Instant::from_millis(0));
+            let p = ctl.poll_and_decide(&mut ws, rest, Instant::from_millis(0));
             // Only frame faults: the sources never fed go stale meanwhile.
             fault = fault.or(p
                 .fault

@@ -54,7 +54,7 @@ pub fn run(
                 link.fill(next);
             }
             let t0 = clock.now_ns();
-            let p = ctl.poll(
+            let p = ctl.poll_and_decide(
                 &mut ws,
                 link.pending(),
                 Instant::from_millis(u64::from(next)),
@@ -143,6 +143,8 @@ pub fn refuse(fault: FaultCode, clock: &Clock, link: &mut dyn Transport) -> ! {
         let status = Status {
             mode: 0,
             faults: Faults::LINK_CLOSED,
+            session: 0,
+            episode: 0,
             counters: Default::default(),
         };
         for msg in [Uplink::Fault(fault), Uplink::Status(status)] {

@@ -43,6 +43,8 @@ fn refuse(e: &SignatureError, link: &mut dyn Transport) -> ! {
     let status = Status {
         mode: 0,
         faults: Faults::LINK_CLOSED,
+        session: 0,
+        episode: 0,
         counters: Default::default(),
     };
     for msg in [

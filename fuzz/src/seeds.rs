@@ -111,7 +111,7 @@ pub fn record_session(model: &Model<'_>, seed: u64) -> Vec<Vec<u8>> {
     let id = ModelId::of_model(model);
     let mut p = vec![
         host.hello(1, id).expect("hello"),
-        host.goal(4.0, 0.3).expect("goal"),
+        host.goal(1, 4.0, 0.3).expect("goal"),
         host.lidar(LidarSummary {
             ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
         })

@@ -3,8 +3,11 @@
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
+use firmware_bridge::control::UPLINK_FRAMED;
+use firmware_bridge::framing::decode_in_place;
 use firmware_bridge::supervisor::Limits;
-use firmware_bridge::{Controller, Instant, ModelId, SupervisorConfig, Workspace};
+use firmware_bridge::wire::Uplink;
+use firmware_bridge::{Controller, Decision, Instant, ModelId, SupervisorConfig, Workspace};
 use policy_core::blob::{
     align_up, entry_offset, header_size, Dtype, CHECKSUM_START, FORMAT_VERSION, MAGIC,
 };
@@ -141,9 +144,16 @@ fn session() -> &'static Session {
 
 /// Applies the edit script `data` to a recorded session (byte edits re-seal the CRC unless
 /// the op says not to; packets dropped, duplicated, swapped, truncated) and feeds the result
-/// to a controller, polling at the control rate. The command must stay finite and within
-/// the limits whatever arrives.
+/// to a controller, polling at the control rate, through the split API (`poll`, then
+/// `decide` on what it says is due, after a forged decision it must refuse) or the
+/// synchronous one, as the script's first byte picks. The command must stay finite and
+/// within the limits whatever arrives, no observation id steps twice or out of order, and the
+/// status it reports must decode on the host as it was.
 pub fn link(data: &[u8]) {
+    let split = data.first().is_some_and(|b| b & 1 == 1);
+    let mut last_stepped: Option<u32> = None;
+    let mut last_session = 0;
+    let mut out = vec![0u8; UPLINK_FRAMED];
     let s = session();
     let model = Model::from_bytes(s.blob.as_bytes()).expect("the session's model loads");
     let stream = crate::mutate::edit_session(&s.packets, data);
@@ -159,7 +169,40 @@ pub fn link(data: &[u8]) {
         let mut idle = 0;
         while idle < 4 {
             let mut ws = Workspace::new(&mut scratch);
-            let p = ctl.poll(&mut ws, rest, Instant::from_millis(now));
+            let at = Instant::from_millis(now);
+            let (p, stepped) = if split {
+                let p = ctl.poll(&mut ws, rest, at);
+                let stepped = p.due.and_then(|d| {
+                    // A decision for another observation than the one held never steps.
+                    let forged = Decision {
+                        observation: d.observation.wrapping_add(1),
+                        ..d
+                    };
+                    assert!(
+                        ctl.decide(&mut ws, &forged, at).is_none(),
+                        "forged decision"
+                    );
+                    ctl.decide(&mut ws, &d, at).map(|_| d.observation)
+                });
+                (p, stepped)
+            } else {
+                let p = ctl.poll_and_decide(&mut ws, rest, at);
+                (p, p.decided.map(|d| d.observation))
+            };
+            // A new session restarts the observation ids.
+            let session = ctl.status().session;
+            if session != last_session {
+                (last_session, last_stepped) = (session, None);
+            }
+            if let Some(id) = stepped {
+                if let Some(last) = last_stepped {
+                    assert!(
+                        (id.wrapping_sub(last) as i32) > 0,
+                        "stepped {id} after {last}"
+                    );
+                }
+                last_stepped = Some(id);
+            }
             now += 5;
             let (v, w) = (p.command.v, p.command.w);
             assert!(v.is_finite() && w.is_finite(), "command {v} {w}");
@@ -174,6 +217,14 @@ pub fn link(data: &[u8]) {
             }
             while ctl.take_fault().is_some() {}
         }
+        let status = ctl.status();
+        let n = ctl
+            .encode_uplink(&Uplink::Status(status), &mut out)
+            .expect("a status encodes");
+        let mut framed = out[..n.saturating_sub(1)].to_vec();
+        let len = decode_in_place(&mut framed).expect("the uplink unframes");
+        let (_, back) = firmware_bridge::encoder::parse_uplink(&framed[..len]).expect("decodes");
+        assert_eq!(back, Uplink::Status(status));
     }
 }
 

@@ -412,7 +412,8 @@ pub fn run_trace(
             let mut out = Vec::new();
             if trace.episode_start[t] {
                 let [r, phi] = trace.goal[t];
-                out.extend(s.host.goal(r, phi)?);
+                // The step index names the episode: each start is newer than the last.
+                out.extend(s.host.goal(t as u32 + 1, r, phi)?);
             }
             let odom = trace.odometry[t];
             out.extend(s.keepalive_bytes(odom)?);

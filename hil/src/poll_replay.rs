@@ -218,7 +218,7 @@ pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Replay,
             let want = log.rounds.get(&ms).copied().unwrap_or_default();
             let end =
                 (cursor + want.consumed.saturating_sub(done.consumed) as usize).min(stream.len());
-            let p = ctl.poll(
+            let p = ctl.poll_and_decide(
                 &mut ws,
                 &stream[cursor..end],
                 Instant::from_millis(u64::from(ms)),

@@ -51,7 +51,7 @@ fn session(model: &Model<'_>, frames: u32, seed: u64) -> Vec<(u32, Vec<u8>)> {
     let mut rng = Rng::new(seed);
     let mut bytes = vec![0u8];
     bytes.extend(host.hello(1, ModelId::of_model(model)).unwrap());
-    bytes.extend(host.goal(5.0, 0.3).unwrap());
+    bytes.extend(host.goal(1, 5.0, 0.3).unwrap());
     let clear = LidarSummary {
         ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
     };
@@ -122,7 +122,7 @@ fn firmware(model: &Model<'_>, pieces: &[(u32, Vec<u8>)], refill_mid_round: bool
                     pending.extend(b);
                 }
             }
-            let p = ctl.poll(&mut ws, &pending, Instant::from_millis(u64::from(ms)));
+            let p = ctl.poll_and_decide(&mut ws, &pending, Instant::from_millis(u64::from(ms)));
             pending.drain(..p.consumed);
             consumed += p.consumed as u32;
             if let Some(step) = &p.stepped {

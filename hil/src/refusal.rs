@@ -98,7 +98,7 @@ pub fn refusal(cfg: &QemuConfig<'_>, host_error: &BlobError) -> Result<Refusal, 
         1,
         firmware_bridge::ModelId([0; firmware_bridge::identity::MODEL_ID_LEN]),
     )?);
-    open.extend(s.host.goal(5.0, 0.0)?);
+    open.extend(s.host.goal(1, 5.0, 0.0)?);
     s.send(&open)?;
     let mut start = None;
     let mut last_keepalive = 0;

@@ -54,7 +54,7 @@ fn trace_streamed_through_the_bridge_steps_like_policy_core() {
         let mut wire = Vec::new();
         if now == 0 {
             wire.extend(host.hello(1, ModelId::of_model(&model)).unwrap());
-            wire.extend(host.goal(r, phi).unwrap());
+            wire.extend(host.goal(1, r, phi).unwrap());
         }
         // Odometry of the step whose frame goes out next.
         let odom = trace.odometry[sent.min(steps - 1)];
@@ -78,7 +78,7 @@ fn trace_streamed_through_the_bridge_steps_like_policy_core() {
             let mut progress = false;
             let mut ws = Workspace::new(&mut scratch);
             while !ws.is_spent() && cursor < wire.len() {
-                let p = ctl.poll(&mut ws, &wire[cursor..], Instant::from_millis(now));
+                let p = ctl.poll_and_decide(&mut ws, &wire[cursor..], Instant::from_millis(now));
                 cursor += p.consumed;
                 progress |= p.consumed > 0 || p.stepped.is_some();
                 stepped.extend(p.stepped);

@@ -80,6 +80,7 @@ fn a_closed_loop_run_through_the_vit_is_deterministic() {
         agent: AgentKind::Policy,
         episodes: 2,
         seed: 5,
+        line: None,
         link_faults: Default::default(),
     };
     let mut e = encoder();

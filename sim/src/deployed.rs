@@ -10,18 +10,25 @@
 //! egocentric view through a candle ViT instead (`policy-tools sim --encoder`). The loop, the
 //! link, the supervisor and the dynamics are the real ones either way.
 //!
-//! A lidar agent (a blob of the `lidar` projector kind) gets the real observation instead: at
-//! each agent step, the latest simulated scan reduced to the blob's beam count and sent as a
-//! `Scan` in u16 millimetres (`agent_scan`), so a trained lidar blob drives through the same
-//! link, controller and supervisor it would on the robot.
+//! A lidar agent (a blob of the `lidar` projector kind) gets the real observation instead: every
+//! simulated scan (the lidar's 10 Hz), reduced to the blob's beam count and sent as a `Scan` in
+//! u16 millimetres (`agent_scan`), so a trained lidar blob drives through the same link,
+//! controller and supervisor it would on the robot. The controller owns the decision clock
+//! (firmware-bridge's `decision`): it decides every 333 ms on the freshest scan, so a lost scan
+//! means a 100 ms older one, not a skipped decision.
+//!
+//! Nothing crosses the link reliably: the Hello and the goal go through the same faulty wire
+//! as everything else and are resent every 100 ms until the controller's `Status`, read back
+//! through a faulty uplink, reports the session and the episode.
 
 use std::fmt;
 
-use firmware_bridge::host::LinkHost;
-use firmware_bridge::wire::{Odometry, WireError};
-use firmware_bridge::{Controller, Mode, ModelId, SupervisorConfig, Workspace};
+use firmware_bridge::control::UPLINK_FRAMED;
+use firmware_bridge::host::{LinkHost, UplinkReader};
+use firmware_bridge::wire::{Odometry, Uplink, WireError};
+use firmware_bridge::{Controller, Decision, Faults, Mode, ModelId, SupervisorConfig, Workspace};
 use half::f16;
-use link_model::{FaultRates, Wire};
+use link_model::{FaultRates, LineSpec, Wire};
 use policy_core::{Model, Projector, StepError};
 
 use crate::agent_scan::agent_scan_mm;
@@ -83,8 +90,9 @@ pub fn synthetic_features(model: &Model<'_>, seed: u64, frame: u32) -> Vec<u8> {
         .collect()
 }
 
-/// A policy step the controller took, with what the host had sent for it: a lidar agent's
-/// scan and the odometry sent just before it (empty for a ViT agent's synthetic features).
+/// A policy step the controller took, with what it stepped on: a lidar agent's scan as the
+/// host sent it (empty for a ViT agent's features) and the odometry reading the decision used
+/// (its `seq` the host's).
 #[derive(Clone, Debug, PartialEq)]
 pub struct DeployedStep {
     pub frame: u32,
@@ -92,6 +100,15 @@ pub struct DeployedStep {
     pub odometry: Odometry,
     pub action: usize,
 }
+
+/// How often the host resends its Hello and goal until the controller's status reports them,
+/// and how often the controller sends its status: 100 ms, three physics ticks.
+const RETRY_TICKS: u64 = 3;
+
+/// The lidar's scan period (10 Hz) and the camera's frame period (the agent's 3 Hz): an
+/// observation that would arrive later than this after its capture is not sent.
+const SCAN_PERIOD_US: u64 = 100_000;
+const FRAME_PERIOD_US: u64 = 333_333;
 
 /// What the host sends as frame `frame`'s features (P x E little-endian f16), from the
 /// plant as it is when the frame is captured: the synthetic frames, or a rendered view
@@ -121,6 +138,8 @@ pub struct Deployment<'m, 'b> {
     /// Agent steps before the episode is cut off.
     pub max_steps: u32,
     pub faults: FaultRates,
+    /// The physical line under the faults, both ways (`None`: an instant pipe).
+    pub line: Option<LineSpec>,
     /// Draws the link's faults.
     pub seed: u64,
 }
@@ -135,7 +154,7 @@ pub struct Deployed {
 
 impl Deployment<'_, '_> {
     /// Runs the episode `plant` holds with the policy in the loop: the host sends the
-    /// features from `source` (a lidar blob gets the scan instead), the controller steps on
+    /// features from `source` (a lidar blob gets the scan instead), the controller decides on
     /// what arrives, the wheels get its supervised command at every physics tick.
     pub fn run(
         &self,
@@ -152,18 +171,19 @@ impl Deployment<'_, '_> {
         let mut hidden = vec![0f32; req.hidden_f32];
         let mut ctl =
             Controller::new(model, &mut hidden, self.supervisor).map_err(PolicyError::Model)?;
-        let mut host = SimHost::open(self, lidar_agent, source, plant)?;
+        let mut host = SimHost::open(self, lidar_agent, source, plant);
         host.arrive(plant)?;
         let mut steps = Vec::new();
         let last_tick = u64::from(self.max_steps) * u64::from(TICKS_PER_STEP);
         let mut cursor = 0;
+        let mut out = vec![0u8; UPLINK_FRAMED];
         loop {
             let mut ws = Workspace::new(&mut scratch);
             while !ws.is_spent() {
-                let p = ctl.poll(&mut ws, &host.wire.bytes[cursor..], plant.now());
+                let p = ctl.poll_and_decide(&mut ws, &host.wire.bytes[cursor..], plant.now());
                 cursor += p.consumed;
-                if let Some(out) = p.stepped {
-                    steps.push(host.step_taken(p.command.frame, out.action));
+                if let (Some(out), Some(d)) = (p.stepped, p.decided) {
+                    steps.push(host.step_taken(&d, out.action));
                     if ctl.mode() == Mode::Stopped {
                         let ending = Ending {
                             stopped: true,
@@ -175,12 +195,19 @@ impl Deployment<'_, '_> {
                     }
                 }
                 if cursor == host.wire.bytes.len() {
-                    // The tick's input is consumed: the wheels get this tick's command.
+                    // The tick's input is consumed: the wheels get this tick's command, and
+                    // every 100 ms the status goes up the link.
+                    if plant.ticks().is_multiple_of(RETRY_TICKS) {
+                        let status = Uplink::Status(ctl.status());
+                        if let Ok(n) = ctl.encode_uplink(&status, &mut out) {
+                            host.uplink.send(out.get(..n).unwrap_or(&[]));
+                        }
+                    }
                     plant.step((p.command.v, p.command.w), p.faults);
                     if plant.ticks() >= last_tick {
                         let ending = Ending {
                             stopped: false,
-                            steps: host.frames_sent,
+                            steps: self.max_steps,
                             time: plant.seconds(),
                             final_distance: plant.goal_distance(),
                         };
@@ -195,52 +222,99 @@ impl Deployment<'_, '_> {
     }
 }
 
+/// The session this host opens, and the episode it starts.
+const SESSION: u32 = 1;
+const EPISODE: u32 = 1;
+
 /// The robot's host computer in the loop: it reads the plant's sensors, frames what the
-/// controller needs with the one host end of the link, and sends it down the wire.
+/// controller needs with the one host end of the link, sends it down the wire, and reads the
+/// controller's status back.
 struct SimHost<'a, 'm, 'b> {
     model: &'m Model<'b>,
     lidar_agent: bool,
     source: &'a mut dyn FeatureSource,
     host: LinkHost,
+    model_id: ModelId,
+    /// The goal, polar, relative to the start pose.
+    goal: (f32, f32),
     wire: Wire,
+    /// The controller's uplink, as faulty as the downlink.
+    uplink: Wire,
+    reader: UplinkReader,
+    /// Whether a status has reported the session open, and the episode running.
+    session_open: bool,
+    episode_started: bool,
     frames_sent: u32,
-    /// What was sent per frame (lidar agent): the scan and the odometry before it.
-    sent: Vec<(Vec<u16>, Odometry)>,
+    /// Observations not sent because the line would have delivered them later than the next
+    /// one is taken (a sane host does not queue what will be stale).
+    frames_skipped: u32,
+    /// The scan sent as each frame (lidar agent).
+    sent: Vec<Vec<u16>>,
 }
 
 impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
-    /// The session and the goal (polar, relative to the start pose), past the faults.
     fn open(
         d: &Deployment<'m, 'b>,
         lidar_agent: bool,
         source: &'a mut dyn FeatureSource,
         plant: &Plant<'_>,
-    ) -> Result<Self, PolicyError> {
-        let mut host = LinkHost::new();
-        let mut wire = Wire::new(d.faults, d.seed ^ 0x6c69_6e6b);
-        wire.send_reliably(&host.hello(1, ModelId::of_model(d.model))?);
+    ) -> Self {
         let to_goal = plant.spec.goal - plant.spec.start.translation.vector;
         let r = to_goal.norm() as f32;
         let phi = wrap(to_goal.y.atan2(to_goal.x) - plant.spec.start.rotation.angle()) as f32;
-        wire.send_reliably(&host.goal(r, phi)?);
-        Ok(SimHost {
+        SimHost {
             model: d.model,
             lidar_agent,
             source,
-            host,
-            wire,
+            host: LinkHost::new(),
+            model_id: ModelId::of_model(d.model),
+            goal: (r, phi),
+            wire: Wire::with_line(d.faults, d.line, d.seed ^ 0x6c69_6e6b),
+            uplink: Wire::with_line(d.faults, d.line, d.seed ^ 0x7570_6c6b),
+            reader: UplinkReader::new(),
+            session_open: false,
+            episode_started: false,
             frames_sent: 0,
+            frames_skipped: 0,
             sent: Vec::new(),
-        })
+        }
     }
 
-    /// What the host sends at this physics tick: odometry and a heartbeat always, the lidar
-    /// summary when the lidar has a new scan, and at each agent step the next frame (the
-    /// lidar agent's scan, or features from the source).
+    /// What the status read back says: the session open, the episode started.
+    fn read_uplink(&mut self) {
+        let bytes = std::mem::take(&mut self.uplink.bytes);
+        for msg in self.reader.read(&bytes) {
+            if let Ok((_, Uplink::Status(s))) = msg {
+                let open = s.faults & Faults::LINK_CLOSED == 0 && s.session == SESSION;
+                self.session_open |= open;
+                self.episode_started |=
+                    open && s.mode != Mode::AwaitingGoal.code() && s.episode == EPISODE;
+            }
+        }
+    }
+
+    /// What the host sends at this physics tick: the Hello and the goal every 100 ms until the
+    /// status reports them, odometry and a heartbeat always, the lidar summary when the lidar
+    /// has a new scan, and the observations: every new scan (lidar agent), or at each agent
+    /// step features from the source.
     fn arrive(&mut self, plant: &mut Plant<'_>) -> Result<(), PolicyError> {
-        self.wire.clock(plant.now().micros() / 1000);
+        let now_us = plant.now().micros();
+        let now_ms = now_us / 1000;
+        self.uplink.clock_us(now_us);
+        self.read_uplink();
+        self.wire.clock_us(now_us);
+        if plant.ticks().is_multiple_of(RETRY_TICKS) {
+            if !self.session_open {
+                self.wire.send(&self.host.hello(SESSION, self.model_id)?);
+            }
+            if !self.episode_started {
+                let (r, phi) = self.goal;
+                self.wire.send(&self.host.goal(EPISODE, r, phi)?);
+            }
+        }
         let o = plant.odometry();
         let odom = Odometry {
+            seq: 0,
             x: o.x as f32,
             y: o.y as f32,
             theta: o.theta as f32,
@@ -248,51 +322,80 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
             w: o.w as f32,
         };
         let (summary, new) = plant.lidar();
-        let ms = (plant.now().micros() / 1000) as u32;
+        let ms = now_ms as u32;
         self.wire.send(&self.host.odometry(odom)?);
         self.wire.send(&self.host.heartbeat(ms)?);
         if new {
             self.wire.send(&self.host.lidar(summary)?);
         }
+        if self.lidar_agent {
+            if new {
+                let frame = self.frames_sent;
+                let beams = self.model.config().tokens;
+                let ranges = plant.last_ranges();
+                let mm = agent_scan_mm(ranges, beams).ok_or(PolicyError::ScanBeams {
+                    sim: ranges.len(),
+                    agent: beams,
+                })?;
+                let packet = self.host.scan(frame, &mm)?;
+                if self.too_late(now_us, packet.len(), SCAN_PERIOD_US) {
+                    return Ok(());
+                }
+                self.wire.send(&packet);
+                self.sent.push(mm);
+                self.frames_sent += 1;
+            }
+            return Ok(());
+        }
         if !plant.ticks().is_multiple_of(u64::from(TICKS_PER_STEP)) {
             return Ok(());
         }
         let frame = self.frames_sent;
-        if self.lidar_agent {
-            let beams = self.model.config().tokens;
-            let ranges = plant.last_ranges();
-            let mm = agent_scan_mm(ranges, beams).ok_or(PolicyError::ScanBeams {
-                sim: ranges.len(),
-                agent: beams,
-            })?;
-            self.wire.send(&self.host.scan(frame, &mm)?);
-            self.sent.push((mm, odom));
-        } else {
-            let features = self
-                .source
-                .features(plant, frame)
-                .map_err(|message| PolicyError::Features { frame, message })?;
-            let embed = self.model.config().embed_dim;
-            let tokens = LinkHost::max_tokens_per_chunk(embed);
-            for p in self.host.feature_packets(frame, &features, embed, tokens)? {
-                self.wire.send(&p);
-            }
+        let features = self
+            .source
+            .features(plant, frame)
+            .map_err(|message| PolicyError::Features { frame, message })?;
+        let embed = self.model.config().embed_dim;
+        let tokens = LinkHost::max_tokens_per_chunk(embed);
+        let packets = self.host.feature_packets(frame, &features, embed, tokens)?;
+        let bytes = packets.iter().map(Vec::len).sum();
+        if self.too_late(now_us, bytes, FRAME_PERIOD_US) {
+            return Ok(());
+        }
+        for p in packets {
+            self.wire.send(&p);
         }
         self.frames_sent += 1;
         Ok(())
     }
 
-    /// The record of a step the controller took on `frame`.
-    fn step_taken(&self, frame: u32, action: usize) -> DeployedStep {
-        let (scan_mm, odometry) = self
-            .sent
-            .get(frame as usize)
-            .cloned()
-            .unwrap_or((Vec::new(), Odometry::default()));
+    /// Whether an observation of `bytes` bytes sent at `now_us` would arrive after the next
+    /// one is taken, `period_us` later: then it is not sent (and the ids stay dense: the
+    /// next observation takes its id).
+    fn too_late(&mut self, now_us: u64, bytes: usize, period_us: u64) -> bool {
+        let late = self.wire.arrival_us(bytes) > now_us + period_us;
+        self.frames_skipped += u32::from(late);
+        late
+    }
+
+    /// The record of decision `d`, whose step chose `action`.
+    fn step_taken(&self, d: &Decision, action: usize) -> DeployedStep {
+        let o = d.odometry;
         DeployedStep {
-            frame,
-            scan_mm,
-            odometry,
+            frame: d.observation,
+            scan_mm: self
+                .sent
+                .get(d.observation as usize)
+                .cloned()
+                .unwrap_or_default(),
+            odometry: Odometry {
+                seq: d.odometry_seq,
+                x: o.x,
+                y: o.y,
+                theta: o.theta,
+                v: o.v,
+                w: o.w,
+            },
             action,
         }
     }

@@ -6,7 +6,7 @@
 use std::fmt;
 
 use firmware_bridge::supervisor::SupervisorConfig;
-use link_model::FaultRates;
+use link_model::{FaultRates, LineSpec};
 use policy_core::Model;
 use serde::Serialize;
 
@@ -47,8 +47,10 @@ pub struct RunConfig {
     pub agent: AgentKind,
     pub episodes: usize,
     pub seed: u64,
-    /// The policy's link (`--link-faults`).
+    /// The policy's link: per-packet faults (`--link-faults`) and the physical line under
+    /// them (`--link`; `None`: an instant pipe).
     pub link_faults: FaultRates,
+    pub line: Option<LineSpec>,
 }
 
 impl RunConfig {
@@ -62,6 +64,7 @@ impl RunConfig {
             episodes,
             seed,
             link_faults: FaultRates::default(),
+            line: None,
         }
     }
 }
@@ -225,6 +228,7 @@ pub fn run_with_features(
                     supervisor: rc.supervisor,
                     max_steps,
                     faults: rc.link_faults,
+                    line: rc.line,
                     seed,
                 };
                 deployment

@@ -39,6 +39,7 @@ fn check_limits(faults: FaultRates) -> (u32, usize) {
         &sim.robot,
     )];
     let rc = RunConfig {
+        line: None,
         link_faults: faults,
         ..RunConfig::new(sim, AgentKind::Policy, 3, 9)
     };

@@ -39,6 +39,7 @@ fn deploy(
         model,
         supervisor: sim.supervisor(),
         max_steps,
+        line: None,
         faults: Default::default(),
         seed,
     };

@@ -16,6 +16,8 @@ use crate::wire::{
 pub struct LinkHost {
     encoder: HostEncoder,
     buf: Vec<u8>,
+    /// The seq the next odometry reading gets.
+    odometry_seq: u32,
 }
 
 impl Default for LinkHost {
@@ -29,6 +31,7 @@ impl LinkHost {
         LinkHost {
             encoder: HostEncoder::new(),
             buf: std::vec![0; MAX_FRAMED],
+            odometry_seq: 1,
         }
     }
 
@@ -56,20 +59,23 @@ impl LinkHost {
         Ok(self.buf.get(..n).unwrap_or(&[]).to_vec())
     }
 
-    /// Starts a new episode with this polar goal, relative to the current pose.
-    pub fn goal(&mut self, r: f32, phi: f32) -> Result<Vec<u8>, WireError> {
-        self.send(&Downlink::Goal(Goal { r, phi }))
+    /// Starts episode `episode` with this polar goal, relative to the current pose. Resend it
+    /// (the same id) until `Status::episode` reports it: a repeat changes nothing.
+    pub fn goal(&mut self, episode: u32, r: f32, phi: f32) -> Result<Vec<u8>, WireError> {
+        self.send(&Downlink::Goal(Goal { episode, r, phi }))
     }
 
     /// Starts a new episode with this polar goal, relative to `start` in the odometry frame:
     /// the episode's odometry is then absolute, re-anchored by the controller.
     pub fn anchored_goal(
         &mut self,
+        episode: u32,
         r: f32,
         phi: f32,
         start: policy_core::Pose,
     ) -> Result<Vec<u8>, WireError> {
         self.send(&Downlink::AnchoredGoal(AnchoredGoal {
+            episode,
             r,
             phi,
             start_x: start.x,
@@ -80,9 +86,21 @@ impl LinkHost {
 
     /// Odometry relative to the episode start (after [`Self::goal`]) or absolute (after
     /// [`Self::anchored_goal`]): a wire [`Odometry`], or `[x, y, theta, v, w]` as a trace
-    /// stores it.
+    /// stores it. The host end numbers the readings (the `seq` given is replaced); see
+    /// [`Self::last_odometry_seq`].
     pub fn odometry(&mut self, odom: impl Into<Odometry>) -> Result<Vec<u8>, WireError> {
-        self.send(&Downlink::Odometry(odom.into()))
+        let odom = Odometry {
+            seq: self.odometry_seq,
+            ..odom.into()
+        };
+        let bytes = self.send(&Downlink::Odometry(odom))?;
+        self.odometry_seq = self.odometry_seq.wrapping_add(1);
+        Ok(bytes)
+    }
+
+    /// The seq of the last odometry reading framed (0 before any).
+    pub fn last_odometry_seq(&self) -> u32 {
+        self.odometry_seq.wrapping_sub(1)
     }
 
     pub fn heartbeat(&mut self, host_time_ms: u32) -> Result<Vec<u8>, WireError> {

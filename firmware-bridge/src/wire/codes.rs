@@ -75,12 +75,36 @@ wire_code! {
         Inconsistent = 3,
         /// policy-core refused a chunk or the finished frame; `refusal` says why.
         Refused = 4,
-        /// The frame completed but no episode is running, or odometry is stale.
+        /// The frame completed but no episode is running.
         NotReady = 5,
         /// The caller gave no fresh workspace for the frame.
         NoWorkspace = 6,
         /// Not the blob's observation: features for a lidar blob, a scan for a ViT blob.
         WrongInput = 7,
+        /// The observation's id is not newer than the last one held or stepped on (a
+        /// duplicate, reordered or replayed observation; schema 5).
+        Outdated = 8,
+    }
+}
+
+wire_code! {
+    /// Why a due decision was not taken (`FaultCode::DecisionMissed::reason`, schema 5).
+    pub enum MissReason in "fault.miss" {
+        /// No complete observation newer than the last stepped one and younger than the
+        /// bound arrived before the decision's window closed.
+        NoFreshObservation = 1,
+        /// The supervisor was forcing a stop (closed link, stale odometry, heartbeat or lidar)
+        /// for the whole window: a step then would feed back an action the wheels never run.
+        ForcedStop = 2,
+    }
+}
+
+impl fmt::Display for MissReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            MissReason::NoFreshObservation => "no fresh observation within the window",
+            MissReason::ForcedStop => "the supervisor forced a stop throughout the window",
+        })
     }
 }
 
@@ -129,9 +153,10 @@ impl fmt::Display for DropReason {
             DropReason::DuplicateChunk => "a chunk arrived twice",
             DropReason::Inconsistent => "the chunk count changed within the frame",
             DropReason::Refused => "policy-core refused it",
-            DropReason::NotReady => "no episode running or odometry stale",
+            DropReason::NotReady => "no episode running",
             DropReason::NoWorkspace => "no fresh workspace",
             DropReason::WrongInput => "not the model's observation (features vs lidar scan)",
+            DropReason::Outdated => "not newer than the last observation held or stepped",
         })
     }
 }

@@ -9,8 +9,8 @@ use serde::{Deserialize, Serialize};
 use crate::identity::ModelId;
 
 use super::{
-    DropReason, Mode, StepErrorKind, WireError, LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_CHUNKS,
-    MAX_CHUNK_BYTES, MAX_SCAN_BYTES, SCHEMA_VERSION,
+    DropReason, MissReason, Mode, StepErrorKind, WireError, LIDAR_SECTORS, MAX_BOTTLENECK_BYTES,
+    MAX_CHUNKS, MAX_CHUNK_BYTES, MAX_SCAN_BYTES, SCHEMA_VERSION,
 };
 
 /// Opens the link; the first packet the controller accepts. Also resets sequence tracking, so
@@ -56,6 +56,9 @@ pub struct BottleneckFrame<'a> {
 /// one an [`AnchoredGoal`] started.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Odometry {
+    /// Set by the host, one more per reading sent (schema 5): a [`Command`] names the reading
+    /// its decision used.
+    pub seq: u32,
     pub x: f32,
     pub y: f32,
     pub theta: f32,
@@ -75,16 +78,27 @@ impl From<Odometry> for policy_core::Odometry {
     }
 }
 
-/// `[x, y, theta, v, w]`, the order traces store odometry in.
+/// `[x, y, theta, v, w]`, the order traces store odometry in (seq 0: the host end numbers it).
 impl From<[f32; 5]> for Odometry {
     fn from([x, y, theta, v, w]: [f32; 5]) -> Self {
-        Odometry { x, y, theta, v, w }
+        Odometry {
+            seq: 0,
+            x,
+            y,
+            theta,
+            v,
+            w,
+        }
     }
 }
 
 /// A new episode's static goal, polar, relative to the current pose.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Goal {
+    /// The episode this goal starts (schema 5): a goal whose id is not newer than the current
+    /// episode's (a repeat, a reordered or replayed one) changes nothing, so the host can
+    /// resend it until `Status::episode` reports it.
+    pub episode: u32,
     pub r: f32,
     pub phi: f32,
 }
@@ -94,6 +108,8 @@ pub struct Goal {
 /// that frame, and the controller re-anchors it at `start` itself (`Episode::start_at`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct AnchoredGoal {
+    /// As [`Goal::episode`].
+    pub episode: u32,
     pub r: f32,
     pub phi: f32,
     pub start_x: f32,
@@ -180,8 +196,10 @@ pub enum Downlink<'a> {
 /// The velocity the wheels were given, after the supervisor.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Command {
-    /// The last frame the policy stepped on.
+    /// The observation (frame, scan or bottleneck id) the last decision stepped on.
     pub frame: u32,
+    /// The [`Odometry::seq`] of the reading that decision used (schema 5).
+    pub odometry: u32,
     /// The policy's action for that frame ([`Command::NO_ACTION`] before any).
     pub action: u8,
     pub v: f32,
@@ -215,6 +233,12 @@ pub struct LinkCounters {
     pub bad_tags: u32,
     pub frames_stepped: u32,
     pub frames_dropped: u32,
+    /// Decisions due that were not taken (schema 5): no fresh observation in the window, or a
+    /// forced stop throughout it (each also raises [`FaultCode::DecisionMissed`]).
+    pub decisions_missed: u32,
+    /// Complete observations replaced by a newer one before a decision used them: the host
+    /// sends at sensor rate, the controller decides at the agent's.
+    pub observations_superseded: u32,
 }
 
 /// Where the controller is, and which faults hold it.
@@ -224,6 +248,11 @@ pub struct Status {
     pub mode: u8,
     /// `supervisor::Faults` bits.
     pub faults: u16,
+    /// The open session (`Hello::session`; meaningless while `faults` says the link is
+    /// closed), so a host can resend its Hello until it is reported (schema 5).
+    pub session: u32,
+    /// The episode last started ([`Goal::episode`]; meaningless in `AwaitingGoal`).
+    pub episode: u32,
     pub counters: LinkCounters,
 }
 
@@ -256,6 +285,12 @@ pub enum FaultCode {
     ModelInvalid {
         code: u8,
         detail: u32,
+    },
+    /// Decision `decision` of the running episode (0 at the goal) was not taken:
+    /// [`MissReason`]'s code (schema 5, appended).
+    DecisionMissed {
+        decision: u32,
+        reason: u8,
     },
 }
 
@@ -339,6 +374,14 @@ impl FaultCode {
             frame,
             reason: reason.code(),
             refusal: 0,
+        }
+    }
+
+    /// A due decision not taken.
+    pub const fn decision_missed(decision: u32, reason: MissReason) -> Self {
+        FaultCode::DecisionMissed {
+            decision,
+            reason: reason.code(),
         }
     }
 
@@ -518,6 +561,9 @@ impl Uplink {
         match self {
             Uplink::Command(c) => finite("command", &[c.v, c.w]),
             Uplink::Status(s) => Mode::try_from(s.mode).map(|_| ()),
+            Uplink::Fault(FaultCode::DecisionMissed { reason, .. }) => {
+                MissReason::try_from(*reason).map(|_| ())
+            }
             Uplink::Fault(f) => match f.dropped() {
                 Some(codes) => codes.map(|_| ()),
                 None => Ok(()),

@@ -14,7 +14,7 @@ mod codes;
 mod message;
 mod packet;
 
-pub use codes::{DropReason, Mode, StepErrorKind};
+pub use codes::{DropReason, MissReason, Mode, StepErrorKind};
 pub use message::{
     blob_error_code, blob_error_name, AnchoredGoal, BottleneckFrame, Command, Downlink, FaultCode,
     FeatureChunk, FrameDrop, Goal, Heartbeat, Hello, LidarSummary, LinkCounters, Odometry, Scan,
@@ -32,7 +32,12 @@ use core::fmt;
 /// 4: `Downlink::Scan` (appended variant 7), a lidar agent's observation, and
 /// `DropReason::WrongInput`; `Downlink::AnchoredGoal` (appended variant 8) starts an episode
 /// whose odometry is absolute; `Goal` keeps its meaning (odometry relative to the episode start).
-pub const SCHEMA_VERSION: u16 = 4;
+/// 5: the controller owns the decision clock and episodes are idempotent: `Odometry` carries
+/// the host's `seq`, `Goal`/`AnchoredGoal` an `episode` id, `Command` the odometry `seq` its
+/// decision used, `Status` the open `session` and the current `episode`, `LinkCounters`
+/// `decisions_missed` and `observations_superseded`; `FaultCode::DecisionMissed` (appended)
+/// and `DropReason::Outdated`.
+pub const SCHEMA_VERSION: u16 = 5;
 
 /// Sectors of a [`LidarSummary`], evenly spaced over the full turn.
 pub const LIDAR_SECTORS: usize = 16;

@@ -18,6 +18,22 @@ pub fn small_config(projector: Projector) -> Config {
     test_support::small_agent(projector, 16, 32)
 }
 
+/// A small lidar agent: 36 beams through two circular convolutions.
+pub fn lidar() -> Config {
+    let conv = |channels, kernel, stride| policy_core::Conv1d {
+        channels,
+        kernel,
+        stride,
+    };
+    Config {
+        tokens: 36,
+        embed_dim: 1,
+        ..small_config(Projector::Lidar {
+            convs: policy_core::ConvStack::new(&[conv(4, 5, 2), conv(8, 3, 2)]).unwrap(),
+        })
+    }
+}
+
 pub fn cap() -> Config {
     small_config(Projector::CrossAttention {
         queries: 2,
@@ -128,7 +144,7 @@ pub fn run(
     loop {
         let mut ws = Workspace::new(scratch);
         while !ws.is_spent() {
-            let p = ctl.poll(&mut ws, &wire[cursor..], Instant::from_millis(now));
+            let p = ctl.poll_and_decide(&mut ws, &wire[cursor..], Instant::from_millis(now));
             cursor += p.consumed;
             scenario.observe(now, &p);
             if cursor == wire.len() {

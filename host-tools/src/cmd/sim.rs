@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::{Args, ValueEnum};
-use link_model::FaultRates;
+use link_model::{FaultRates, LineSpec};
 use policy_core::{AlignedBuf, Model};
 use sim::config::SimConfig;
 use sim::deployed::FeatureSource;
@@ -61,6 +61,12 @@ pub struct SimArgs {
     /// Link faults for the policy's link, per packet: `drop=P,corrupt=P,duplicate=P,reorder=P,delay=P,garbage=P` (any subset).
     #[arg(long, value_parser = FaultRates::parse)]
     pub link_faults: Option<FaultRates>,
+    /// The physical line under the packet faults, both ways: `baud=BPS` (8N1, 10 bits a byte:
+    /// bytes queue and take time), `ber=P` (independent bit errors), `burst=N,gap=M`
+    /// (Gilbert-Elliott bursts: mean N packets destroyed, mean M between). Any subset, e.g.
+    /// `baud=115200,ber=1e-6,burst=10,gap=490`. Without it the link is an instant pipe.
+    #[arg(long, value_parser = LineSpec::parse)]
+    pub link: Option<LineSpec>,
     /// Run the RGB path: the rendered view through this ViT (as `policy-tools extract`
     /// names it) to the blob's projector, instead of synthetic features. Needs --weights.
     #[arg(long, requires = "weights")]
@@ -220,6 +226,7 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
         episodes: a.episodes,
         seed: a.seed,
         link_faults: a.link_faults.unwrap_or_default(),
+        line: a.link,
     };
     if let Some(dir) = &a.png {
         std::fs::create_dir_all(dir)?;
