@@ -53,7 +53,7 @@ pub use blob::Model;
 pub use config::{Activation, AttentionScore, Config, Conv1d, ConvStack, Projector};
 pub use episode::{Episode, Odometry, PolarGoal, Pose};
 pub use error::{BlobError, ConfigError, StepError};
-pub use kernels::{backend, Backend};
+pub use kernels::{backend, Backend, PerDtype, Target};
 pub use probe::EncoderInputs;
 pub use sizing::Requirements;
 pub use step::{Features, Frame, Projected, StepOutput};

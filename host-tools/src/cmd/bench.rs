@@ -65,7 +65,7 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
     }
     if !a.json {
         println!(
-            "backend: {:?}, {} thread(s) per step",
+            "backend: {}\n{} thread(s) per step",
             policy_core::backend(),
             a.threads
         );
@@ -94,7 +94,7 @@ pub fn run(a: &BenchArgs) -> Result<(), ToolError> {
                 json!({"config": name, "precision": format!("{:?}", a.precision).to_lowercase(), "median_step_ms": m.step_ms, "read_weights_ms": m.read_ms,
                        "step_over_read": ratio, "blob_bytes": m.blob_bytes, "threads": a.threads,
                        "min_step_ms": m.step_min_ms, "min_read_ms": m.read_min_ms,
-                       "backend": format!("{:?}", policy_core::backend()),
+                       "backend": policy_core::backend().to_string(),
                        "torch_eager_f32_ms": torch, "speedup_vs_torch": torch.map(|t| t / m.step_ms)})
             );
         } else {

@@ -5,59 +5,14 @@ use half::f16;
 
 use super::{Dtype, TensorId, TensorList, TensorSpec, MAX_TENSORS};
 use crate::error::BlobError;
-use crate::kernels;
+use crate::kernels::{self, Matrix};
 
 /// A row-major f16 matrix borrowed from the blob.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct MatF16<'a> {
-    pub data: &'a [f16],
-    pub rows: usize,
-    pub cols: usize,
-}
-
-impl<'a> MatF16<'a> {
-    pub const EMPTY: Self = MatF16 {
-        data: &[],
-        rows: 0,
-        cols: 0,
-    };
-
-    pub fn row(&self, r: usize) -> &'a [f16] {
-        &self.data[r * self.cols..(r + 1) * self.cols]
-    }
-
-    /// Rows `start..start + n` as a matrix of their own.
-    pub fn rows_slice(&self, start: usize, n: usize) -> MatF16<'a> {
-        MatF16 {
-            data: &self.data[start * self.cols..(start + n) * self.cols],
-            rows: n,
-            cols: self.cols,
-        }
-    }
-}
-
+pub(crate) type MatF16<'a> = Matrix<'a, f16>;
 /// A row-major f32 matrix borrowed from the blob.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct MatF32<'a> {
-    pub data: &'a [f32],
-    pub rows: usize,
-    pub cols: usize,
-}
-
-impl<'a> MatF32<'a> {
-    pub fn row(&self, r: usize) -> &'a [f32] {
-        &self.data[r * self.cols..(r + 1) * self.cols]
-    }
-}
-
+pub(crate) type MatF32<'a> = Matrix<'a, f32>;
 /// A row-major int8 matrix with one f32 scale per row, borrowed from the blob.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct MatI8<'a> {
-    pub data: &'a [i8],
-    pub scales: &'a [f32],
-    pub rows: usize,
-    pub cols: usize,
-}
+pub(crate) type MatI8<'a> = Matrix<'a, i8>;
 
 /// A weight matrix at the dtype its blob chose. The match costs one branch per product, not
 /// per element, so the f16 path keeps its speed.
@@ -69,7 +24,7 @@ pub(crate) enum Mat<'a> {
 }
 
 impl<'a> Mat<'a> {
-    pub const EMPTY: Self = Mat::F16(MatF16::EMPTY);
+    pub const EMPTY: Self = Mat::F16(Matrix::EMPTY);
 
     pub fn rows(&self) -> usize {
         match self {
@@ -90,19 +45,10 @@ impl<'a> Mat<'a> {
     /// Rows `start..start + n` as a matrix of their own (in range: the caller's shapes come
     /// from the validated config).
     pub fn rows_slice(&self, start: usize, n: usize) -> Mat<'a> {
-        match *self {
+        match self {
             Mat::F16(m) => Mat::F16(m.rows_slice(start, n)),
-            Mat::F32(m) => Mat::F32(MatF32 {
-                data: &m.data[start * m.cols..(start + n) * m.cols],
-                rows: n,
-                cols: m.cols,
-            }),
-            Mat::I8(m) => Mat::I8(MatI8 {
-                data: &m.data[start * m.cols..(start + n) * m.cols],
-                scales: &m.scales[start..start + n],
-                rows: n,
-                cols: m.cols,
-            }),
+            Mat::F32(m) => Mat::F32(m.rows_slice(start, n)),
+            Mat::I8(m) => Mat::I8(m.rows_slice(start, n)),
         }
     }
 
@@ -116,9 +62,8 @@ impl<'a> Mat<'a> {
             Mat::F32(m) => out.iter_mut().zip(m.row(r)).for_each(|(o, v)| *o = *v),
             Mat::I8(m) => {
                 let s = m.scales[r];
-                let row = &m.data[r * m.cols..(r + 1) * m.cols];
                 out.iter_mut()
-                    .zip(row)
+                    .zip(m.row(r))
                     .for_each(|(o, &q)| *o = s * q as f32);
             }
         }
@@ -128,9 +73,9 @@ impl<'a> Mat<'a> {
     #[inline]
     pub fn gemv(&self, x: &[f32], bias: &[f32], y: &mut [f32]) {
         match self {
-            Mat::F16(m) => kernels::gemv(m.data, m.rows, m.cols, x, bias, y),
-            Mat::F32(m) => kernels::gemv_f32(m.data, m.rows, m.cols, x, bias, y),
-            Mat::I8(m) => kernels::gemv_i8(m.data, m.scales, m.rows, m.cols, x, bias, y),
+            Mat::F16(m) => kernels::gemv(m, x, bias, y),
+            Mat::F32(m) => kernels::gemv(m, x, bias, y),
+            Mat::I8(m) => kernels::gemv(m, x, bias, y),
         }
     }
 
@@ -139,9 +84,9 @@ impl<'a> Mat<'a> {
     #[inline]
     pub fn gemm(&self, x: &[f32], n: usize, bias: &[f32], y: &mut [f32], ldy: usize) {
         match self {
-            Mat::F16(m) => kernels::gemm(m.data, m.rows, m.cols, x, n, bias, y, ldy),
-            Mat::F32(m) => kernels::gemm_f32(m.data, m.rows, m.cols, x, n, bias, y, ldy),
-            Mat::I8(m) => kernels::gemm_i8(m.data, m.scales, m.rows, m.cols, x, n, bias, y, ldy),
+            Mat::F16(m) => kernels::gemm(m, x, n, bias, y, ldy),
+            Mat::F32(m) => kernels::gemm(m, x, n, bias, y, ldy),
+            Mat::I8(m) => kernels::gemm(m, x, n, bias, y, ldy),
         }
     }
 }
@@ -210,11 +155,7 @@ impl<'a> Tensors<'a> {
         // the error path only guards against a bug, it is not reachable from input.
         let data: &[f16] =
             bytemuck::try_cast_slice(bytes).map_err(|_| BlobError::MisalignedBase)?;
-        Ok(MatF16 {
-            data,
-            rows: spec.rows,
-            cols: spec.cols,
-        })
+        Ok(Matrix::new(data, spec.rows, spec.cols))
     }
 
     fn mat_i8(&self, id: TensorId) -> Result<MatI8<'a>, BlobError> {
@@ -229,12 +170,12 @@ impl<'a> Tensors<'a> {
                 found: bytes.len(),
             });
         };
-        Ok(MatI8 {
-            data: bytemuck::cast_slice(values),
-            scales: bytemuck::try_cast_slice(scales).map_err(|_| BlobError::MisalignedBase)?,
-            rows: spec.rows,
-            cols: spec.cols,
-        })
+        Ok(Matrix::scaled(
+            bytemuck::cast_slice(values),
+            bytemuck::try_cast_slice(scales).map_err(|_| BlobError::MisalignedBase)?,
+            spec.rows,
+            spec.cols,
+        ))
     }
 
     /// A weight matrix at whatever dtype the blob stores it.
@@ -254,11 +195,7 @@ impl<'a> Tensors<'a> {
         let (spec, bytes) = self.get(id, Dtype::F32)?;
         let data: &[f32] =
             bytemuck::try_cast_slice(bytes).map_err(|_| BlobError::MisalignedBase)?;
-        Ok(MatF32 {
-            data,
-            rows: spec.rows,
-            cols: spec.cols,
-        })
+        Ok(Matrix::new(data, spec.rows, spec.cols))
     }
 
     pub fn bias(&self, id: TensorId) -> Result<&'a [f32], BlobError> {

@@ -83,13 +83,9 @@ pub fn tanh(x: f32) -> f32 {
     }
 }
 
-/// `v[i] = exp(v[i] - shift)`; returns the sum of the results.
+/// `v[i] = exp(v[i] - shift)`; returns the sum of the results (the portable twin; the
+/// model calls the table's choice, `kernels::exp_shifted`).
 pub fn exp_shifted(v: &mut [f32], shift: f32) -> f32 {
-    #[cfg(target_arch = "x86_64")]
-    if super::x86::available() {
-        // SAFETY: the features were detected.
-        return unsafe { avx2::exp_shifted(v, shift) };
-    }
     let mut sum = 0.0;
     for x in v.iter_mut() {
         *x = exp(*x - shift);
@@ -99,25 +95,15 @@ pub fn exp_shifted(v: &mut [f32], shift: f32) -> f32 {
 }
 
 pub fn sigmoid_in_place(v: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if super::x86::available() {
-        // SAFETY: the features were detected.
-        return unsafe { avx2::sigmoid_in_place(v) };
-    }
     v.iter_mut().for_each(|x| *x = sigmoid(*x));
 }
 
 pub fn tanh_in_place(v: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if super::x86::available() {
-        // SAFETY: the features were detected.
-        return unsafe { avx2::tanh_in_place(v) };
-    }
     v.iter_mut().for_each(|x| *x = tanh(*x));
 }
 
 #[cfg(target_arch = "x86_64")]
-mod avx2 {
+pub(crate) mod avx2 {
     //! The same operations, eight lanes at a time; tails go through the scalar twin.
     use core::arch::x86_64::*;
 
@@ -159,7 +145,7 @@ mod avx2 {
     }
 
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn exp_shifted(v: &mut [f32], shift: f32) -> f32 {
+    pub(crate) unsafe fn exp_shifted(v: &mut [f32], shift: f32) -> f32 {
         let n = v.len();
         let p = v.as_mut_ptr();
         let s = _mm256_set1_ps(shift);
@@ -201,7 +187,7 @@ mod avx2 {
     }
 
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn sigmoid_in_place(v: &mut [f32]) {
+    pub(crate) unsafe fn sigmoid_in_place(v: &mut [f32]) {
         let n = v.len();
         let p = v.as_mut_ptr();
         let mut i = 0;
@@ -224,7 +210,7 @@ mod avx2 {
     }
 
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn tanh_in_place(v: &mut [f32]) {
+    pub(crate) unsafe fn tanh_in_place(v: &mut [f32]) {
         let n = v.len();
         let p = v.as_mut_ptr();
         let mut i = 0;

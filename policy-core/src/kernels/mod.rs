@@ -1,167 +1,171 @@
-//! The numeric kernels: f16 weights, f32 activations, f32 accumulation.
+//! The numeric kernels: f16, f32 or int8 weights (per-row scales), f32 activations, f32
+//! accumulation.
 //!
-//! Each kernel has a portable implementation (`portable`) and, on x86-64, an AVX2 + FMA + F16C
-//! one (`x86`). The dispatching functions here pick the fast path when the CPU has it: detected
-//! at run time with `std`, fixed by the target features on `no_std`. Matrices are row-major
-//! slices; the callers (the model) guarantee the shapes, and every kernel clamps to the given
-//! lengths instead of reading past them.
+//! Three axes, each written once:
+//! - **operations**, one skeleton each, generic over the weight type ([`Weight`]: f16, f32,
+//!   int8): the GEMV (`gemv.rs`: clamping, shape check, portable fallback, the once-per-call
+//!   preparation of `x`, the row-block driver), the GEMM and its tile driver (`gemm.rs`), the
+//!   attention scores and pooling (`attention.rs`), the conversions and checks (below);
+//! - **targets** ([`Target`], `target.rs`): the one place that asks the CPU what it has
+//!   (cached cpuid with `std`, the build's target features without, `build.rs`'s `cfg`s on
+//!   a Cortex-M);
+//! - **kernels**, one per (operation, weight type, target), which supply only their inner
+//!   loop ([`gemv::RowKernel`]: the sums of a few rows; [`gemm::TileKernel`]: a tile's sums;
+//!   [`attention::ScoreKernel`]), listed best first in the table (`table.rs`, ggml's per-type
+//!   `vec_dot` table), the portable twin (`portable.rs`) last. A call runs the first kernel
+//!   whose target the machine has, and [`backend`] reports exactly that choice.
+//!
+//! Matrices are row-major slices; the callers (the model) guarantee the shapes, and every
+//! skeleton clamps to the given lengths (falling back to the portable loop) instead of
+//! reading past them. Each kernel keeps its own summation order, so results are bit for bit
+//! what that kernel has always given; `tests.rs` checks every kernel of every table this
+//! machine can run against its portable twin.
+//!
+//! # Adding a kernel
+//! A Cortex-M DSP-extension int8 GEMV, say (a NEON f16 one is the same with `RowKernel<f16>`,
+//! `aarch64/` and `Target::Neon`):
+//! 1. the kernel file `arm/dsp_int8.rs` (with its `mod` line in `arm/mod.rs`): a type that
+//!    implements [`gemv::RowKernel<i8>`] — `BLOCK` (columns per step), `STREAMED` (far-apart
+//!    rows at once or one by one), `with_x` (prepare `x` once per call: a quantised copy,
+//!    for integer activations), `rows::<N>` (the sums of `N` rows, the columns past `main`
+//!    included), each `unsafe` block with its `// SAFETY:`;
+//! 2. one line in `table.rs`, in `impl Tables for i8`'s `GEMV` list, above the kernels it
+//!    beats: `#[cfg(arm_dsp)] Kernel { target: Target::ArmDsp, run: gemv::<i8,
+//!    arm::dsp_int8::I8Dsp> },`.
+//!
+//! The skeleton, the dispatch, the report and the test against the portable twin then cover
+//! it (the test runs every runnable kernel of every table; on a Cortex-M, the firmware's
+//! on-target comparison). The targets the issues ahead need are declared in [`Target`] with
+//! their detection: `ArmDsp` / `ArmMve` from `build.rs`'s `arm_dsp` / `arm_mve`, `Neon`,
+//! `NeonFp16`, `NeonDotprod` at run time on AArch64.
 
-#[cfg(target_arch = "x86_64")]
-mod detected;
+#[cfg(any(arm_f16_convert, arm_dsp, arm_mve))]
+mod arm;
+mod attention;
 pub(crate) mod exp;
-#[cfg(arm_f16_convert)]
-mod f16_arm;
-#[cfg(target_arch = "x86_64")]
-mod gemm_x86;
-#[cfg(target_arch = "x86_64")]
-mod gemv_x86;
-#[cfg(target_arch = "x86_64")]
-pub(crate) mod int8_avx512;
-pub(crate) mod int8_portable;
-#[cfg(target_arch = "x86_64")]
-mod int8_rows;
-#[cfg(target_arch = "x86_64")]
-pub(crate) mod int8_x86;
-#[cfg(target_arch = "x86_64")]
-mod pool_x86;
-pub(crate) mod portable;
+mod gemm;
+mod gemv;
+mod matrix;
+mod portable;
+mod table;
+mod target;
 #[cfg(test)]
 mod tests;
-mod wide;
 #[cfg(target_arch = "x86_64")]
-pub(crate) mod x86;
+mod x86;
 
 use half::f16;
 
-pub use exp::{exp_shifted, sigmoid_in_place, tanh_in_place};
-pub use wide::{gemm_f32, gemv_f32};
+pub(crate) use matrix::Matrix;
+pub(crate) use table::Tables;
+pub use table::{backend, Backend, PerDtype};
+pub use target::Target;
 
-/// Which implementation the dispatching kernels use.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Backend {
-    Portable,
-    /// AVX2, FMA and F16C on x86-64.
-    Avx2F16c,
-}
-
-/// The backend the dispatching kernels use on this machine.
-pub fn backend() -> Backend {
-    #[cfg(target_arch = "x86_64")]
-    if x86::available() {
-        return Backend::Avx2F16c;
-    }
-    Backend::Portable
-}
-
-/// `y[r] = bias[r] + sum_c w[r, c] x[c]` for a `rows x cols` f16 matrix. An empty `bias` means
-/// zero.
+/// `y[r] = bias[r] + W_r . x` (int8: `bias[r] + scale[r] * (q_r . x)`) for the rows `y` has
+/// room for. An empty `bias` means zero.
 #[inline]
-pub fn gemv(w: &[f16], rows: usize, cols: usize, x: &[f32], bias: &[f32], y: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if x86::available() {
-        return x86::gemv(w, rows, cols, x, bias, y);
-    }
-    portable::gemv(w, rows, cols, x, bias, y)
-}
-
-/// `sum_i a[i] b[i]` in f32.
-#[inline]
-pub fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
-    #[cfg(target_arch = "x86_64")]
-    if x86::available() {
-        return x86::dot_f32(a, b);
-    }
-    portable::dot_f32(a, b)
-}
-
-/// `y = s * y + a * x`: the rescaled accumulation of an online softmax, one token at a time;
-/// the model uses [`pool`], tested against this.
-#[cfg(test)]
-#[inline]
-pub fn scale_add(y: &mut [f32], s: f32, a: f32, x: &[f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if x86::available() {
-        return x86::scale_add(y, s, a, x);
-    }
-    portable::scale_add(y, s, a, x)
-}
-
-/// Converts little-endian f16 bytes to f32 (`dst.len()` values, `src.len() == 2 * dst.len()`).
-#[inline]
-pub fn f16_le_to_f32(src: &[u8], dst: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if x86::available() {
-        return x86::f16_le_to_f32(src, dst);
-    }
-    portable::f16_le_to_f32(src, dst)
-}
-
-/// XOR of every 8-byte word of `bytes`: reads each byte once, as fast as this core can, the
-/// floor a step over the same weights is measured against (see `policy-tools bench`).
-#[inline]
-pub fn xor_read(bytes: &[u8]) -> u64 {
-    #[cfg(target_arch = "x86_64")]
-    if x86::available() {
-        return x86::xor_read(bytes);
-    }
-    portable::xor_read(bytes)
-}
-
-/// `out[i * n + j] = a_i . b_j` for the `k`-long rows of `a` and `b` (n = rows of `b`): the
-/// attention scores of several queries against a block of tokens.
-#[inline]
-pub fn scores(a: &[f32], b: &[f32], k: usize, out: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if x86::available() {
-        // SAFETY: the features were detected.
-        return unsafe { pool_x86::scores(a, b, k, out) };
-    }
-    portable::scores(a, b, k, out)
-}
-
-/// For each token t in turn, `g = s[t] * g + w[t] * b_t` (a missing `s[t]` is 1) over the
-/// `g.len()`-long rows of `b`: an online softmax's pooling of a block of tokens, the same
-/// arithmetic as one [`scale_add`] per token.
-#[inline]
-pub fn pool(g: &mut [f32], s: &[f32], w: &[f32], b: &[f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if x86::available() {
-        // SAFETY: the features were detected.
-        return unsafe { pool_x86::pool(g, s, w, b) };
-    }
-    portable::pool(g, s, w, b)
+pub(crate) fn gemv<W: Tables>(m: &Matrix<'_, W>, x: &[f32], bias: &[f32], y: &mut [f32]) {
+    let (_, kernel) = W::GEMV.pick();
+    // SAFETY: the table picked a kernel whose target this machine has.
+    unsafe { kernel(m, x, bias, y) }
 }
 
 /// `y[v * ldy + r] = bias[r] + W_r . x_v` for the `n` vectors `x_v` laid one after the other
-/// in `x` (each `cols` long): a `rows x cols` f16 matrix against several vectors at once.
-#[allow(clippy::too_many_arguments)]
+/// in `x` (each `cols` long): one matrix against several vectors at once.
 #[inline]
-pub fn gemm(
-    w: &[f16],
-    rows: usize,
-    cols: usize,
+pub(crate) fn gemm<W: Tables>(
+    m: &Matrix<'_, W>,
     x: &[f32],
     n: usize,
     bias: &[f32],
     y: &mut [f32],
     ldy: usize,
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if x86::available() {
-        // SAFETY: the features were detected.
-        return unsafe { gemm_x86::gemm(w, rows, cols, x, n, bias, y, ldy) };
-    }
-    portable::gemm(w, rows, cols, x, n, bias, y, ldy)
+    let (_, kernel) = W::GEMM.pick();
+    // SAFETY: the table picked a kernel whose target this machine has.
+    unsafe { kernel(m, x, n, bias, y, ldy) }
+}
+
+/// `sum_i a[i] b[i]` in f32 over the common length.
+#[inline]
+pub fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let (_, kernel) = table::DOT_F32.pick();
+    // SAFETY: the table picked a kernel whose target this machine has.
+    unsafe { kernel(&a[..n], &b[..n]) }
+}
+
+/// `out[i * n + j] = a_i . b_j` for the `k`-long rows of `a` and `b` (n = rows of `b`): the
+/// attention scores of several queries against a block of tokens.
+#[inline]
+pub fn scores(a: &[f32], b: &[f32], k: usize, out: &mut [f32]) {
+    let (_, kernel) = table::SCORES.pick();
+    // SAFETY: the table picked a kernel whose target this machine has.
+    unsafe { kernel(a, b, k, out) }
+}
+
+/// For each token t in turn, `g = s[t] * g + w[t] * b_t` (a missing `s[t]` is 1) over the
+/// `g.len()`-long rows of `b`: an online softmax's pooling of a block of tokens, the same
+/// arithmetic as one scale-and-add per token.
+#[inline]
+pub fn pool(g: &mut [f32], s: &[f32], w: &[f32], b: &[f32]) {
+    let (_, kernel) = table::POOL.pick();
+    // SAFETY: the table picked a kernel whose target this machine has.
+    unsafe { kernel(g, s, w, b) }
+}
+
+/// Converts little-endian f16 bytes to f32 (as many values as both `src` and `dst` hold).
+#[inline]
+pub fn f16_le_to_f32(src: &[u8], dst: &mut [f32]) {
+    let n = dst.len().min(src.len() / 2);
+    let (_, kernel) = table::F16_TO_F32.pick();
+    // SAFETY: the table picked a kernel whose target this machine has.
+    unsafe { kernel(&src[..2 * n], &mut dst[..n]) }
+}
+
+/// XOR of every little-endian 8-byte word of `bytes` (a last partial word zero-padded): reads
+/// each byte once, as fast as this core can (`READ_STREAMS` far-apart streams, then the
+/// rest), the floor a step over the same weights is measured against (`policy-tools bench`).
+#[inline]
+pub fn xor_read(bytes: &[u8]) -> u64 {
+    let part = bytes.len() / portable::READ_STREAMS / 64 * 64;
+    let (_, kernel) = table::XOR_PARTS.pick();
+    // SAFETY: the table picked a kernel whose target this machine has; `READ_STREAMS * part
+    // <= bytes.len()` and `part` is a multiple of 64, as the kernels require.
+    let parts = unsafe { kernel(bytes, part) };
+    parts ^ portable::xor_words(&bytes[portable::READ_STREAMS * part..])
+}
+
+/// `v[i] = exp(v[i] - shift)` (Cephes' `expf`, see `exp.rs`); returns the sum of the results.
+#[inline]
+pub fn exp_shifted(v: &mut [f32], shift: f32) -> f32 {
+    let (_, kernel) = table::EXP_SHIFTED.pick();
+    // SAFETY: the table picked a kernel whose target this machine has.
+    unsafe { kernel(v, shift) }
+}
+
+/// `v[i] = 1 / (1 + exp(-v[i]))`.
+#[inline]
+pub fn sigmoid_in_place(v: &mut [f32]) {
+    let (_, kernel) = table::SIGMOID.pick();
+    // SAFETY: the table picked a kernel whose target this machine has.
+    unsafe { kernel(v) }
+}
+
+/// `v[i] = tanh(v[i])`.
+#[inline]
+pub fn tanh_in_place(v: &mut [f32]) {
+    let (_, kernel) = table::TANH.pick();
+    // SAFETY: the table picked a kernel whose target this machine has.
+    unsafe { kernel(v) }
 }
 
 /// Whether every value is finite: the check of each incoming token.
 #[inline]
 pub fn all_finite(v: &[f32]) -> bool {
-    #[cfg(target_arch = "x86_64")]
-    if x86::available() {
-        return x86::all_finite(v);
-    }
-    portable::all_finite(v)
+    let (_, kernel) = table::ALL_FINITE.pick();
+    // SAFETY: the table picked a kernel whose target this machine has.
+    unsafe { kernel(v) }
 }
 
 /// How many f16 bit patterns the kernels widen to other f32 bits than `half`'s software
@@ -190,58 +194,11 @@ pub fn f16_widening_mismatches() -> u32 {
                 w[lane] = h;
                 x[lane] = 1.0;
                 let mut y = [0f32];
-                gemv(&w, 1, 5, &x, &[], &mut y);
+                gemv(&Matrix::new(&w, 1, 5), &x, &[], &mut y);
                 // + 0.0: the row's sum adds the other lanes' +0 (turning -0 into +0).
                 bad += u32::from(y[0].to_bits() != (h.to_f32() + 0.0).to_bits());
             }
         }
     }
     bad
-}
-
-/// `y[r] = bias[r] + scales[r] * sum_c q[r, c] x[c]` for a `rows x cols` int8 matrix with
-/// per-row scales (f32 activations and accumulation). An empty `bias` means zero.
-#[inline]
-pub fn gemv_i8(
-    q: &[i8],
-    scales: &[f32],
-    rows: usize,
-    cols: usize,
-    x: &[f32],
-    bias: &[f32],
-    y: &mut [f32],
-) {
-    #[cfg(target_arch = "x86_64")]
-    if int8_avx512::available() {
-        // SAFETY: the feature was detected.
-        return unsafe { int8_avx512::gemv_i8(q, scales, rows, cols, x, bias, y) };
-    }
-    #[cfg(target_arch = "x86_64")]
-    if x86::available() {
-        // SAFETY: the features were detected.
-        return unsafe { int8_x86::gemv_i8(q, scales, rows, cols, x, bias, y) };
-    }
-    int8_portable::gemv_i8(q, scales, rows, cols, x, bias, y)
-}
-
-/// [`gemv_i8`] against `n` vectors at once: `y[v * ldy + r] = bias[r] + scales[r] q_r . x_v`.
-#[allow(clippy::too_many_arguments)]
-#[inline]
-pub fn gemm_i8(
-    q: &[i8],
-    scales: &[f32],
-    rows: usize,
-    cols: usize,
-    x: &[f32],
-    n: usize,
-    bias: &[f32],
-    y: &mut [f32],
-    ldy: usize,
-) {
-    #[cfg(target_arch = "x86_64")]
-    if x86::available() {
-        // SAFETY: the features were detected.
-        return unsafe { int8_x86::gemm_i8(q, scales, rows, cols, x, n, bias, y, ldy) };
-    }
-    int8_portable::gemm_i8(q, scales, rows, cols, x, n, bias, y, ldy)
 }

@@ -1,13 +1,73 @@
 //! Portable kernels: plain Rust, four independent f32 accumulators per dot product (the same
-//! association as the SIMD path's lanes, so results agree closely), any target. They are what
-//! a Cortex-M runs, so the inner loops are written for an in-order FPU: fixed-size chunks (no
-//! bounds checks), four independent sums, and f16 widened by the FPU where it can
-//! ([`super::f16_arm`]), the same bits as `half`'s software conversion.
+//! association as the SIMD path's lanes, so results agree closely), any target: the twin of
+//! every other kernel, and the `Portable` line of every table. They are what a Cortex-M runs
+//! today, so the inner loops are written for an in-order FPU: fixed-size chunks (no bounds
+//! checks), four independent sums, f16 widened by the FPU where it can
+//! ([`super::arm::f16_widen`]), the same bits as `half`'s software conversion, and each int8
+//! widened exactly to f32 (`vcvt` from an integer register), the row scale applied once,
+//! after the sum.
 
 use half::f16;
 
 #[cfg(arm_f16_convert)]
-use super::f16_arm;
+use super::arm::f16_widen as f16_arm;
+use super::attention::ScoreKernel;
+use super::gemm::TileKernel;
+use super::gemv::RowKernel;
+use super::matrix::{Matrix, Weight};
+
+/// The portable kernel of every operation: each output one [`Weight::dot`].
+pub(crate) struct Portable;
+
+impl<W: Weight> RowKernel<W> for Portable {
+    const BLOCK: usize = 1;
+    const STREAMED: bool = false;
+    type X<'x> = &'x [f32];
+
+    unsafe fn with_x<R>(_: &Matrix<'_, W>, x: &[f32], _: usize, f: impl FnOnce(&&[f32]) -> R) -> R {
+        f(&x)
+    }
+
+    unsafe fn rows<const N: usize>(
+        m: &Matrix<'_, W>,
+        _: usize,
+        first: usize,
+        stride: usize,
+        x: &&[f32],
+    ) -> [f32; N] {
+        core::array::from_fn(|k| W::dot(m.row(first + k * stride), x))
+    }
+}
+
+impl<W: Weight> TileKernel<W> for Portable {
+    unsafe fn tile<const R: usize, const V: usize>(
+        m: &Matrix<'_, W>,
+        r0: usize,
+        x: &[f32],
+        v0: usize,
+    ) -> [[f32; V]; R] {
+        let c = m.cols;
+        core::array::from_fn(|i| {
+            let row = m.row(r0 + i);
+            core::array::from_fn(|j| W::dot(row, &x[(v0 + j) * c..(v0 + j + 1) * c]))
+        })
+    }
+}
+
+impl ScoreKernel for Portable {
+    unsafe fn tile<const M: usize, const N: usize>(
+        a: &[f32],
+        b: &[f32],
+        k: usize,
+        i0: usize,
+        j0: usize,
+    ) -> [[f32; N]; M] {
+        core::array::from_fn(|i| {
+            let ai = &a[(i0 + i) * k..(i0 + i + 1) * k];
+            core::array::from_fn(|j| dot_f32(ai, &b[(j0 + j) * k..(j0 + j + 1) * k]))
+        })
+    }
+}
 
 /// Four f16 widened to f32.
 #[inline(always)]
@@ -53,22 +113,23 @@ pub fn dot_f16(w: &[f16], x: &[f32]) -> f32 {
     sum
 }
 
-pub fn gemv(w: &[f16], rows: usize, cols: usize, x: &[f32], bias: &[f32], y: &mut [f32]) {
-    let rows = rows.min(y.len());
-    if cols == 0 {
-        for (r, out) in y.iter_mut().enumerate().take(rows) {
-            *out = bias.get(r).copied().unwrap_or(0.0);
+/// `sum_c q[c] x[c]` in f32, four accumulators, the tail added last.
+pub fn dot_i8(q: &[i8], x: &[f32]) -> f32 {
+    let n = q.len().min(x.len());
+    let (q, x) = (&q[..n], &x[..n]);
+    let mut acc = [0f32; 4];
+    let mut qc = q.chunks_exact(4);
+    let mut xc = x.chunks_exact(4);
+    for (a, b) in (&mut qc).zip(&mut xc) {
+        for l in 0..4 {
+            acc[l] += f32::from(a[l]) * b[l];
         }
-        return;
     }
-    for (r, (row, out)) in w
-        .chunks_exact(cols)
-        .zip(y.iter_mut())
-        .enumerate()
-        .take(rows)
-    {
-        *out = dot_f16(row, x) + bias.get(r).copied().unwrap_or(0.0);
+    let mut sum = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for (a, b) in qc.remainder().iter().zip(xc.remainder()) {
+        sum += f32::from(*a) * b;
     }
+    sum
 }
 
 pub fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
@@ -122,10 +183,10 @@ pub fn f16_le_to_f32(src: &[u8], dst: &mut [f32]) {
 /// memory bandwidth, several far-apart ones do.
 pub const READ_STREAMS: usize = 8;
 
-/// XOR of every little-endian 8-byte word of `bytes` (a last partial word zero-padded): a
-/// value that needs every byte read once, read in `READ_STREAMS` far-apart streams.
-pub fn xor_read(bytes: &[u8]) -> u64 {
-    let part = bytes.len() / READ_STREAMS / 64 * 64;
+/// The XOR of the little-endian 8-byte words of the `READ_STREAMS` parts of `part` bytes
+/// that start `bytes`, read in far-apart streams (as far as `bytes` reaches).
+pub fn xor_parts(bytes: &[u8], part: usize) -> u64 {
+    let part = part.min(bytes.len() / READ_STREAMS) / 64 * 64;
     let mut acc = [[0u64; 8]; READ_STREAMS];
     let parts: [&[u8]; READ_STREAMS] = core::array::from_fn(|s| &bytes[s * part..(s + 1) * part]);
     let mut i = 0;
@@ -137,8 +198,7 @@ pub fn xor_read(bytes: &[u8]) -> u64 {
         }
         i += 64;
     }
-    let words = acc.iter().flatten().fold(0, |x, y| x ^ y);
-    words ^ xor_words(&bytes[READ_STREAMS * part..])
+    acc.iter().flatten().fold(0, |x, y| x ^ y)
 }
 
 /// XOR of the little-endian 8-byte words of `bytes`, a last partial word zero-padded.
@@ -154,7 +214,7 @@ pub fn xor_words(bytes: &[u8]) -> u64 {
 }
 
 /// `out[i * n + j] = a_i . b_j` for the `k`-long rows of `a` (m of them) and `b` (n), as far
-/// as `out` reaches.
+/// as `out` reaches: the scores skeleton's fallback.
 pub fn scores(a: &[f32], b: &[f32], k: usize, out: &mut [f32]) {
     if k == 0 {
         return;
@@ -178,31 +238,6 @@ pub fn pool(g: &mut [f32], s: &[f32], w: &[f32], b: &[f32]) {
     }
     for (t, (wt, bt)) in w.iter().zip(b.chunks_exact(k)).enumerate() {
         scale_add(g, s.get(t).copied().unwrap_or(1.0), *wt, bt);
-    }
-}
-
-/// `y[v * ldy + r] = bias[r] + W_r . x_v` for the `n` vectors `x_v` (each `cols` long, one
-/// after the other in `x`): one f16 matrix against several vectors, as far as `y` reaches.
-#[allow(clippy::too_many_arguments)]
-pub fn gemm(
-    w: &[f16],
-    rows: usize,
-    cols: usize,
-    x: &[f32],
-    n: usize,
-    bias: &[f32],
-    y: &mut [f32],
-    ldy: usize,
-) {
-    if cols == 0 {
-        return;
-    }
-    for (v, xv) in x.chunks_exact(cols).take(n).enumerate() {
-        for (r, row) in w.chunks_exact(cols).take(rows).enumerate() {
-            if let Some(o) = y.get_mut(v * ldy + r) {
-                *o = dot_f16(row, xv) + bias.get(r).copied().unwrap_or(0.0);
-            }
-        }
     }
 }
 

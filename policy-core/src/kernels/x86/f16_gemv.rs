@@ -14,20 +14,22 @@
 //!   refuses) would come out finite on the integer route.
 //! - **Memory-level parallelism.** A single sequential stream reaches ~15 GB/s here, several
 //!   far-apart streams ~24 GB/s. The rows are cut into four blocks and one row of each block
-//!   is computed at once, with a software prefetch a few cache lines ahead in each stream.
+//!   is computed at once (the GEMV skeleton's row-block driver), with a software prefetch a
+//!   few cache lines ahead in each stream.
 
-use super::x86::hsum;
 use core::arch::x86_64::*;
 use core::mem::MaybeUninit;
 
 use half::f16;
 
+use super::hsum;
+use crate::kernels::gemv::RowKernel;
+use crate::kernels::matrix::Matrix;
+
 /// Columns handled per iteration: 16 by `vcvtph2ps`, 16 by the integer route.
 const BLOCK: usize = 32;
 /// The longest `x` the integer route copies (16 KiB of stack); longer rows use `vcvtph2ps`.
 pub(super) const MAX_SCALED: usize = 4096;
-/// Row blocks streamed at once.
-const STREAMS: usize = 4;
 /// Prefetch distance in bytes ahead of each row stream.
 const PREFETCH: usize = 1024;
 /// The bits of `2^112` as an f32, and the bound on `|x|` that keeps `x * 2^112` finite.
@@ -139,13 +141,13 @@ unsafe fn tail(row: &[f16], x: &[f32], main: usize, cols: usize) -> f32 {
     }
 }
 
-/// `y[r] = bias[r] + W[r] . x` for the `N` rows `first + k * stride`, all columns, the main
-/// part through `block` against `xb`.
+/// The sums `W[r] . x` of the `N` rows `first + k * stride`, all columns, the main part
+/// through `block` against `xb`.
 ///
 /// # Safety
 /// The CPU features are available; `w` holds `rows * cols` halves with every listed row
 /// inside, `x` and `xb` at least `cols` values (`xb` prepared for `block` up to `main`),
-/// `y` every listed row, and `main <= cols` is a multiple of 32.
+/// and `main <= cols` is a multiple of 32.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 #[target_feature(enable = "avx2,fma,f16c")]
@@ -157,12 +159,10 @@ unsafe fn rows_at_once<const N: usize, const MIXED: bool>(
     stride: usize,
     x: &[f32],
     xb: *const f32,
-    bias: &[f32],
-    y: &mut [f32],
-) {
-    // SAFETY: row `first + k * stride` is inside `w` and `y` for `k < N` (the caller's
-    // contract); column offsets stay below `main <= cols`. Prefetches may point past the
-    // matrix: they are built with `wrapping_add` and never dereferenced.
+) -> [f32; N] {
+    // SAFETY: row `first + k * stride` is inside `w` for `k < N` (the caller's contract);
+    // column offsets stay below `main <= cols`. Prefetches may point past the matrix: they
+    // are built with `wrapping_add` and never dereferenced.
     unsafe {
         let wp = w.as_ptr() as *const u16;
         let ptr: [*const u16; N] = core::array::from_fn(|k| wp.add((first + k * stride) * cols));
@@ -181,60 +181,68 @@ unsafe fn rows_at_once<const N: usize, const MIXED: bool>(
             }
             c += BLOCK;
         }
-        for (k, a) in acc.iter().enumerate() {
+        core::array::from_fn(|k| {
             let r = first + k * stride;
             let row = &w[r * cols..(r + 1) * cols];
-            let s = hsum(*a) + tail(row, x, main, cols);
-            y[r] = s + bias.get(r).copied().unwrap_or(0.0);
-        }
+            hsum(acc[k]) + tail(row, x, main, cols)
+        })
     }
 }
 
-/// `y = W x + b` for a `rows x cols` f16 matrix.
-///
-/// # Safety
-/// AVX2, FMA and F16C are available; `w` holds at least `rows * cols` halves, `x` at least
-/// `cols` values and `y` at least `rows`.
-#[target_feature(enable = "avx2,fma,f16c")]
-pub(super) unsafe fn gemv(
-    w: &[f16],
-    rows: usize,
-    cols: usize,
-    x: &[f32],
-    bias: &[f32],
-    y: &mut [f32],
-) {
-    let main = cols / BLOCK * BLOCK;
-    let mut scaled = [MaybeUninit::<f32>::uninit(); MAX_SCALED];
-    // Small matrices do not repay the copy of `x`.
-    let mixed = main <= MAX_SCALED
-        && rows >= 8
-        // SAFETY: the features are available, `x` has `cols >= main` values, `scaled` room
-        // for `MAX_SCALED >= main`, and `main` is a multiple of 32.
-        && unsafe { scale_x(x, main, &mut scaled) };
-    let xb = if mixed {
-        scaled.as_ptr() as *const f32
-    } else {
-        x.as_ptr()
-    };
-    let blk = rows / STREAMS;
-    // SAFETY (both loops): the rows listed are below `rows`, within `w` and `y`; `xb` is
-    // `scaled`, filled up to `main`, when `mixed`, else `x`, which has `cols` values.
-    for r in 0..blk {
-        unsafe {
-            if mixed {
-                rows_at_once::<STREAMS, true>(w, cols, main, r, blk, x, xb, bias, y)
-            } else {
-                rows_at_once::<STREAMS, false>(w, cols, main, r, blk, x, xb, bias, y)
-            }
-        }
+/// `x` as the kernel reads it: `xb` the scaled copy when `mixed`, else `x` itself.
+pub(crate) struct Prepared<'x> {
+    x: &'x [f32],
+    xb: *const f32,
+    mixed: bool,
+}
+
+/// The f16 GEMV on AVX2 + FMA + F16C.
+pub(crate) struct F16Avx2;
+
+impl RowKernel<f16> for F16Avx2 {
+    const BLOCK: usize = BLOCK;
+    const STREAMED: bool = true;
+    type X<'x> = Prepared<'x>;
+
+    #[target_feature(enable = "avx2,fma,f16c")]
+    unsafe fn with_x<R>(
+        m: &Matrix<'_, f16>,
+        x: &[f32],
+        main: usize,
+        f: impl FnOnce(&Prepared<'_>) -> R,
+    ) -> R {
+        let mut scaled = [MaybeUninit::<f32>::uninit(); MAX_SCALED];
+        // Small matrices do not repay the copy of `x`.
+        let mixed = main <= MAX_SCALED
+            && m.rows >= 8
+            // SAFETY: the features are available, `x` has `cols >= main` values, `scaled`
+            // room for `MAX_SCALED >= main`, and `main` is a multiple of 32.
+            && unsafe { scale_x(x, main, &mut scaled) };
+        let xb = if mixed {
+            scaled.as_ptr() as *const f32
+        } else {
+            x.as_ptr()
+        };
+        f(&Prepared { x, xb, mixed })
     }
-    for r in blk * STREAMS..rows {
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma,f16c")]
+    unsafe fn rows<const N: usize>(
+        m: &Matrix<'_, f16>,
+        main: usize,
+        first: usize,
+        stride: usize,
+        x: &Prepared<'_>,
+    ) -> [f32; N] {
+        let (w, cols) = (m.data, m.cols);
+        // SAFETY: the listed rows are inside `w` (the caller's contract); `xb` is `scaled`,
+        // filled up to `main`, when `mixed`, else `x`, which has `cols` values.
         unsafe {
-            if mixed {
-                rows_at_once::<1, true>(w, cols, main, r, 1, x, xb, bias, y)
+            if x.mixed {
+                rows_at_once::<N, true>(w, cols, main, first, stride, x.x, x.xb)
             } else {
-                rows_at_once::<1, false>(w, cols, main, r, 1, x, xb, bias, y)
+                rows_at_once::<N, false>(w, cols, main, first, stride, x.x, x.xb)
             }
         }
     }
