@@ -1,5 +1,5 @@
 //! Tells the kernels whether to widen f16 on the FPU (`VCVTB` / `VCVTT`, see
-//! `src/kernels/f16_arm.rs`): on an M-profile hard-float target built for a core whose FPU
+//! `src/kernels/arm/f16_widen.rs`): on an M-profile hard-float target built for a core whose FPU
 //! rustc lets inline assembly use (its `sreg` class needs the double-precision `vfp2`
 //! feature, which `target-cpu=cortex-m7`, `cortex-m55` and `cortex-m85` imply). The
 //! instructions themselves are on every M-profile FPU (FPv4-SP on, e.g., the M4 too), but

@@ -3,7 +3,7 @@
 
 use core::fmt;
 
-use crate::blob::TensorId;
+use crate::blob::tensor_id::TensorId;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConfigError {
@@ -313,7 +313,7 @@ impl fmt::Display for BlobError {
                 f,
                 "tensor-table entry {entry} (offset {}) is tensor {tensor}, which the \
                  config orders before tensor {after} of the entry before it",
-                crate::blob::entry_offset(*entry)
+                crate::blob::layout::entry_offset(*entry)
             ),
             BlobError::NonCanonicalSize { size, expected } => write!(
                 f,

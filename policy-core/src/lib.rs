@@ -36,31 +36,37 @@ mod aligned_buf;
 pub mod blob;
 pub mod checksum;
 pub mod config;
-pub mod episode;
-pub mod error;
+mod episode;
+mod error;
 mod kernels;
+mod limits;
 pub mod maps;
 mod math;
+mod model;
 mod probe;
 mod projector;
-pub mod sizing;
+mod recurrent;
+mod sizing;
 mod step;
 mod two_core;
 
 #[cfg(feature = "std")]
 pub use aligned_buf::AlignedBuf;
-pub use blob::Model;
 pub use config::{Activation, AttentionScore, Config, Conv1d, ConvStack, Projector};
 pub use episode::{Episode, Odometry, PolarGoal, Pose};
 pub use error::{BlobError, ConfigError, StepError};
 pub use kernels::{backend, Backend, PerDtype, Target};
+pub use model::Model;
 pub use probe::EncoderInputs;
+pub use recurrent::{HiddenProducts, StepOutput};
 pub use sizing::Requirements;
-pub use step::{Features, Frame, Projected, StepOutput};
-pub use two_core::HiddenProducts;
+pub use step::{Features, Frame, Projected};
 
 /// What a benchmark measures a step against: reading the weights once is the physical floor
-/// of a step (`policy-tools bench` on the host; on a controller, the flash's read rate).
+/// of a step (`policy-tools bench` on the host; on a controller, the flash's read rate). Not
+/// part of the runtime: only with the `bench` feature (host-tools, the firmware's benchmark
+/// mode and the root package's Criterion benches turn it on).
+#[cfg(feature = "bench")]
 pub mod bench_support {
     /// XOR of every 8-byte word of `bytes`: reads each byte once, as fast as this core can.
     pub fn read_floor(bytes: &[u8]) -> u64 {

@@ -10,9 +10,9 @@
 
 use core::fmt;
 
-use crate::blob::Model;
 use crate::error::StepError;
 use crate::kernels;
+use crate::model::Model;
 use crate::projector::ProjectorWeights;
 use crate::step::Features;
 

@@ -3,9 +3,9 @@
 //! inputs the next step would use, and the projector's output left in the scratch by the last
 //! step. Nothing here changes an episode or a model.
 
-use crate::blob::Model;
 use crate::episode::{Episode, Odometry};
 use crate::error::StepError;
+use crate::model::Model;
 use crate::sizing::ScratchLayout;
 
 /// What the state encoders receive at a step (the trainer's `odom_input` and `goal_input`).

@@ -26,37 +26,13 @@
 //! On a dual-core MCU or under an RTOS the second core runs [`Model::hidden_products`] the
 //! same way, while the first streams the frame in through [`Model::begin_frame`].
 
-use crate::blob::Model;
-use crate::episode::{Episode, Odometry, StepPlan};
+use crate::episode::{Episode, Odometry};
 use crate::error::StepError;
-use crate::step::{hidden_product, run_from_bottleneck, Projected, StepOutput};
-
-/// The hidden-to-hidden products of every GRU layer (layers x 3H), for one episode state.
-#[derive(Debug)]
-pub struct HiddenProducts<'p> {
-    pub(crate) gates: &'p [f32],
-    pub(crate) key: ProductsKey,
-}
-
-/// What products were computed for: the blob, the episode's hidden state and whether the
-/// step resets (then the products are just the biases).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) struct ProductsKey {
-    blob: (usize, usize),
-    hidden: (usize, u32),
-    reset: bool,
-}
-
-impl ProductsKey {
-    pub(crate) fn of(model: &Model<'_>, episode: &Episode<'_>, plan: &StepPlan) -> Self {
-        let blob = model.bytes();
-        ProductsKey {
-            blob: (blob.as_ptr() as usize, blob.len()),
-            hidden: episode.identity(),
-            reset: plan.reset,
-        }
-    }
-}
+use crate::model::Model;
+use crate::recurrent::{
+    hidden_product, run_from_bottleneck, HiddenProducts, ProductsKey, StepOutput,
+};
+use crate::step::Projected;
 
 impl Model<'_> {
     /// The second core's half of the next step at `odom`: `W_hh h + b_hh` of every layer

@@ -2,11 +2,12 @@
 //! projector's part (kind code, flags, readouts, heads, qk_dim, and for the lidar encoder the
 //! last 8 bytes) from its kind.
 
-use super::field::record as f;
-use super::{blob_size, put, read_u32, CONFIG_OFFSET, CONFIG_SIZE};
+use super::layout::field::record as f;
+use super::layout::{put, read_u32, CONFIG_OFFSET, CONFIG_SIZE};
+use super::tensors::blob_size;
 use crate::config::{Activation, Config, Projector};
 use crate::error::{BlobError, ConfigError};
-use crate::projector::KindRecord;
+use crate::projector::kind::KindRecord;
 
 /// Encodes the 64-byte config record.
 pub fn encode_config(c: &Config) -> [u8; CONFIG_SIZE] {

@@ -10,19 +10,21 @@
 //! between its values and its scales), and the blob ending at the last tensor's end rounded
 //! up to 64. Version-1 blobs are held to the same rules: their writer produced this layout.
 
-use super::field::{self, entry};
-use super::views::Tensors;
-use super::{
-    align_up, decode_config, entry_offset, expected_tensors, header_size, read_u16, read_u32,
-    Dtype, TensorId, TensorSpec, CHECKSUM_START, CONFIG_SIZE, FORMAT_VERSION, MAGIC, MAX_TENSORS,
-    OLDEST_READABLE_VERSION, TENSOR_ALIGN,
+use super::layout::field::{self, entry};
+use super::layout::{
+    align_up, entry_offset, header_size, read_u16, read_u32, CHECKSUM_START, CONFIG_SIZE,
+    FORMAT_VERSION, MAGIC, MAX_TENSORS, OLDEST_READABLE_VERSION, TENSOR_ALIGN,
 };
+use super::record::decode_config;
+use super::tensor_id::TensorId;
+use super::tensors::{expected_tensors, Dtype, TensorSpec};
+use super::views::Tensors;
 use crate::checksum::crc32;
 use crate::config::Config;
 use crate::error::BlobError;
 
 /// What the fixed header says, once it checked out.
-pub(super) struct Header {
+pub(crate) struct Header {
     pub config: Config,
     pub checksum: u32,
     pub version: u16,
@@ -191,7 +193,7 @@ fn first_non_zero(bytes: &[u8], range: core::ops::Range<usize>) -> Option<usize>
 
 /// Reads the tensor table: every tensor `config` implies exactly once, each checked against
 /// its spec and for finite values.
-pub(super) fn locate<'a>(bytes: &'a [u8], head: &Header) -> Result<Tensors<'a>, BlobError> {
+pub(crate) fn locate<'a>(bytes: &'a [u8], head: &Header) -> Result<Tensors<'a>, BlobError> {
     let mut expected = expected_tensors(&head.config);
     let defaults = expected;
     let specs = defaults.as_slice();

@@ -3,7 +3,9 @@
 
 use half::f16;
 
-use super::{Dtype, TensorId, TensorList, TensorSpec, MAX_TENSORS};
+use super::layout::MAX_TENSORS;
+use super::tensor_id::TensorId;
+use super::tensors::{Dtype, TensorList, TensorSpec};
 use crate::error::BlobError;
 use crate::kernels::{self, Matrix};
 

@@ -6,11 +6,13 @@ use std::vec::Vec;
 
 use half::f16;
 
-use super::field::{self, entry};
-use super::{
-    align_up, blob_size_of, encode_config, entry_offset, expected_tensors, header_size, put, Dtype,
-    TensorId, CHECKSUM_START, FORMAT_VERSION, MAGIC,
+use super::layout::field::{self, entry};
+use super::layout::{
+    align_up, entry_offset, header_size, put, CHECKSUM_START, FORMAT_VERSION, MAGIC,
 };
+use super::record::encode_config;
+use super::tensor_id::TensorId;
+use super::tensors::{blob_size_of, expected_tensors, Dtype};
 use crate::checksum::crc32;
 use crate::config::Config;
 use crate::error::{BlobError, ConfigError};

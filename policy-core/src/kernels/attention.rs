@@ -4,7 +4,7 @@
 //! tokens (each kernel a single pass, nothing to share).
 
 use super::gemm::{drive, Tiles};
-use super::portable;
+use super::portable::{self, dot_f32, Portable};
 
 /// One target's score tile.
 pub(crate) trait ScoreKernel {
@@ -21,6 +21,22 @@ pub(crate) trait ScoreKernel {
         i0: usize,
         j0: usize,
     ) -> [[f32; N]; M];
+}
+
+/// The portable twin: each score one portable dot product.
+impl ScoreKernel for Portable {
+    unsafe fn tile<const M: usize, const N: usize>(
+        a: &[f32],
+        b: &[f32],
+        k: usize,
+        i0: usize,
+        j0: usize,
+    ) -> [[f32; N]; M] {
+        core::array::from_fn(|i| {
+            let ai = &a[(i0 + i) * k..(i0 + i + 1) * k];
+            core::array::from_fn(|j| dot_f32(ai, &b[(j0 + j) * k..(j0 + j + 1) * k]))
+        })
+    }
 }
 
 /// One target's pooling: for each token t in turn, `g = s[t] * g + w[t] * b_t` (a missing

@@ -109,6 +109,10 @@ pub(crate) mod avx2 {
 
     use super::*;
 
+    /// `exp` of eight lanes.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn exp8(x: __m256) -> __m256 {
@@ -144,6 +148,10 @@ pub(crate) mod avx2 {
         _mm256_blendv_ps(y, _mm256_set1_ps(f32::INFINITY), over)
     }
 
+    /// [`super::exp_shifted`], eight values at a time.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[target_feature(enable = "avx2,fma")]
     pub(crate) unsafe fn exp_shifted(v: &mut [f32], shift: f32) -> f32 {
         let n = v.len();
@@ -173,6 +181,9 @@ pub(crate) mod avx2 {
 
     /// `f` on a tail shorter than eight, through a padded copy: every value goes through the
     /// same vector code, so none depends on where in a slice it sits.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn lanewise(tail: &mut [f32], f: impl Fn(__m256) -> __m256) {
@@ -186,6 +197,10 @@ pub(crate) mod avx2 {
         tail[..n].copy_from_slice(&lanes[..n]);
     }
 
+    /// [`super::sigmoid_in_place`], eight values at a time.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[target_feature(enable = "avx2,fma")]
     pub(crate) unsafe fn sigmoid_in_place(v: &mut [f32]) {
         let n = v.len();
@@ -201,6 +216,10 @@ pub(crate) mod avx2 {
         lanewise(&mut v[i..], |x| sigmoid8(x));
     }
 
+    /// `sigmoid` of eight lanes.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn sigmoid8(x: __m256) -> __m256 {
@@ -209,6 +228,10 @@ pub(crate) mod avx2 {
         _mm256_div_ps(one, _mm256_add_ps(one, e))
     }
 
+    /// [`super::tanh_in_place`], eight values at a time.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[target_feature(enable = "avx2,fma")]
     pub(crate) unsafe fn tanh_in_place(v: &mut [f32]) {
         let n = v.len();
@@ -224,6 +247,10 @@ pub(crate) mod avx2 {
         lanewise(&mut v[i..], |x| tanh8(x));
     }
 
+    /// `tanh` of eight lanes.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn tanh8(x: __m256) -> __m256 {

@@ -7,6 +7,7 @@
 //! columns in the kernel's order, whatever tile it was computed in.
 
 use super::matrix::{Matrix, Weight};
+use super::portable::Portable;
 
 /// Rows and vectors per full tile: each weight loaded once for four vectors.
 const TILE_ROWS: usize = 2;
@@ -27,6 +28,35 @@ pub(crate) trait TileKernel<W: Weight> {
     ) -> [[f32; V]; R];
 }
 
+/// The portable twin: each output one [`Weight::dot`].
+impl<W: Weight> TileKernel<W> for Portable {
+    unsafe fn tile<const R: usize, const V: usize>(
+        m: &Matrix<'_, W>,
+        r0: usize,
+        x: &[f32],
+        v0: usize,
+    ) -> [[f32; V]; R] {
+        dot_tile(m, r0, x, v0, W::dot)
+    }
+}
+
+/// A tile whose every output is one `dot(W_r, x_v)` (the portable kernels', and the f32 one
+/// on x86): the rows and vectors inside `m` and `x`, as [`TileKernel::tile`] requires.
+#[inline(always)]
+pub(crate) fn dot_tile<W, const R: usize, const V: usize>(
+    m: &Matrix<'_, W>,
+    r0: usize,
+    x: &[f32],
+    v0: usize,
+    dot: impl Fn(&[W], &[f32]) -> f32,
+) -> [[f32; V]; R] {
+    let c = m.cols;
+    core::array::from_fn(|i| {
+        let row = m.row(r0 + i);
+        core::array::from_fn(|j| dot(row, &x[(v0 + j) * c..(v0 + j + 1) * c]))
+    })
+}
+
 /// Something computed tile by tile over `rows x vectors`.
 pub(crate) trait Tiles {
     /// Rows `r0..r0 + R` against vectors `v0..v0 + V`.
@@ -43,14 +73,19 @@ pub(crate) trait Tiles {
 /// # Safety
 /// Every tile inside `rows x vectors` is sound to compute with `t`.
 pub(crate) unsafe fn drive<T: Tiles>(t: &mut T, rows: usize, vectors: usize) {
-    // SAFETY (every call): the tiles stay inside `rows x vectors` (our contract).
+    /// The tiles of rows `r..r + R`.
+    ///
+    /// # Safety
+    /// Those rows are inside the shapes `t` was checked against.
     unsafe fn row_tiles<T: Tiles, const R: usize>(t: &mut T, r: usize, vectors: usize) {
         let mut v = 0;
         while v + TILE_VECTORS <= vectors {
+            // SAFETY: vectors `v..v + 4` are below `vectors`; the rows are our contract.
             unsafe { t.tile::<R, TILE_VECTORS>(r, v) };
             v += TILE_VECTORS;
         }
         while v < vectors {
+            // SAFETY: vector `v` is below `vectors`; the rows are our contract.
             unsafe { t.tile::<R, 1>(r, v) };
             v += 1;
         }

@@ -4,6 +4,7 @@
 //! rows.
 
 use super::matrix::{Matrix, Weight};
+use super::portable::Portable;
 
 /// Far-apart rows a streamed kernel computes at once: one sequential stream does not reach a
 /// core's memory bandwidth, four keep the prefetchers busy.
@@ -45,6 +46,27 @@ pub(crate) trait RowKernel<W: Weight> {
         stride: usize,
         x: &Self::X<'_>,
     ) -> [f32; N];
+}
+
+/// The portable twin: each row one [`Weight::dot`].
+impl<W: Weight> RowKernel<W> for Portable {
+    const BLOCK: usize = 1;
+    const STREAMED: bool = false;
+    type X<'x> = &'x [f32];
+
+    unsafe fn with_x<R>(_: &Matrix<'_, W>, x: &[f32], _: usize, f: impl FnOnce(&&[f32]) -> R) -> R {
+        f(&x)
+    }
+
+    unsafe fn rows<const N: usize>(
+        m: &Matrix<'_, W>,
+        _: usize,
+        first: usize,
+        stride: usize,
+        x: &&[f32],
+    ) -> [f32; N] {
+        core::array::from_fn(|k| W::dot(m.row(first + k * stride), x))
+    }
 }
 
 /// `y[r] = finish(W_r . x)` for the rows `y` has room for.

@@ -54,8 +54,6 @@ mod tests;
 #[cfg(target_arch = "x86_64")]
 mod x86;
 
-use half::f16;
-
 pub(crate) use matrix::Matrix;
 pub(crate) use table::Tables;
 pub use table::{backend, Backend, PerDtype};
@@ -123,6 +121,7 @@ pub fn f16_le_to_f32(src: &[u8], dst: &mut [f32]) {
     unsafe { kernel(&src[..2 * n], &mut dst[..n]) }
 }
 
+#[cfg(any(feature = "bench", test))]
 /// XOR of every little-endian 8-byte word of `bytes` (a last partial word zero-padded): reads
 /// each byte once, as fast as this core can (`READ_STREAMS` far-apart streams, then the
 /// rest), the floor a step over the same weights is measured against (`policy-tools bench`).
@@ -168,11 +167,13 @@ pub fn all_finite(v: &[f32]) -> bool {
     unsafe { kernel(v) }
 }
 
+#[cfg(any(feature = "bench", test))]
 /// How many f16 bit patterns the kernels widen to other f32 bits than `half`'s software
 /// conversion: all 65,536 through [`f16_le_to_f32`], and every finite one in each lane of a
 /// [`gemv`] row (four accumulator lanes and the tail) against a one-hot `x`. 0 on a correct
 /// build; the firmware's benchmark runs it on the target, where the FPU converts.
 pub fn f16_widening_mismatches() -> u32 {
+    use half::f16;
     let mut bad = 0;
     let mut bytes = [0u8; 512];
     let mut out = [0f32; 256];

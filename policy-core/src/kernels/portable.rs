@@ -11,63 +11,11 @@ use half::f16;
 
 #[cfg(arm_f16_convert)]
 use super::arm::f16_widen as f16_arm;
-use super::attention::ScoreKernel;
-use super::gemm::TileKernel;
-use super::gemv::RowKernel;
-use super::matrix::{Matrix, Weight};
 
-/// The portable kernel of every operation: each output one [`Weight::dot`].
+/// The portable kernel of every operation: each output one dot product (its `RowKernel`,
+/// `TileKernel` and `ScoreKernel` sit with those traits, in `gemv.rs`, `gemm.rs` and
+/// `attention.rs`).
 pub(crate) struct Portable;
-
-impl<W: Weight> RowKernel<W> for Portable {
-    const BLOCK: usize = 1;
-    const STREAMED: bool = false;
-    type X<'x> = &'x [f32];
-
-    unsafe fn with_x<R>(_: &Matrix<'_, W>, x: &[f32], _: usize, f: impl FnOnce(&&[f32]) -> R) -> R {
-        f(&x)
-    }
-
-    unsafe fn rows<const N: usize>(
-        m: &Matrix<'_, W>,
-        _: usize,
-        first: usize,
-        stride: usize,
-        x: &&[f32],
-    ) -> [f32; N] {
-        core::array::from_fn(|k| W::dot(m.row(first + k * stride), x))
-    }
-}
-
-impl<W: Weight> TileKernel<W> for Portable {
-    unsafe fn tile<const R: usize, const V: usize>(
-        m: &Matrix<'_, W>,
-        r0: usize,
-        x: &[f32],
-        v0: usize,
-    ) -> [[f32; V]; R] {
-        let c = m.cols;
-        core::array::from_fn(|i| {
-            let row = m.row(r0 + i);
-            core::array::from_fn(|j| W::dot(row, &x[(v0 + j) * c..(v0 + j + 1) * c]))
-        })
-    }
-}
-
-impl ScoreKernel for Portable {
-    unsafe fn tile<const M: usize, const N: usize>(
-        a: &[f32],
-        b: &[f32],
-        k: usize,
-        i0: usize,
-        j0: usize,
-    ) -> [[f32; N]; M] {
-        core::array::from_fn(|i| {
-            let ai = &a[(i0 + i) * k..(i0 + i + 1) * k];
-            core::array::from_fn(|j| dot_f32(ai, &b[(j0 + j) * k..(j0 + j + 1) * k]))
-        })
-    }
-}
 
 /// Four f16 widened to f32.
 #[inline(always)]
@@ -201,6 +149,7 @@ pub fn xor_parts(bytes: &[u8], part: usize) -> u64 {
     acc.iter().flatten().fold(0, |x, y| x ^ y)
 }
 
+#[cfg(any(feature = "bench", test))]
 /// XOR of the little-endian 8-byte words of `bytes`, a last partial word zero-padded.
 pub fn xor_words(bytes: &[u8]) -> u64 {
     let mut chunks = bytes.chunks_exact(8);

@@ -532,13 +532,14 @@ fn all_finite_finds_every_bad_value() {
     for len in [0, 1, 7, 31, 32, 33, 100, 768] {
         let v: Vec<f32> = (0..len).map(|_| rng.uniform() * 1e30).collect();
         for (t, k) in table::ALL_FINITE.runnable() {
-            // SAFETY (both calls): a runnable kernel.
-            assert!(unsafe { k(&v) }, "{t} len {len}");
+            // SAFETY: a runnable kernel.
+            let finite = |x: &[f32]| unsafe { k(x) };
+            assert!(finite(&v), "{t} len {len}");
             for at in 0..len {
                 for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
                     let mut w = v.clone();
                     w[at] = bad;
-                    assert!(!unsafe { k(&w) }, "{t} len {len}: {bad} at {at}");
+                    assert!(!finite(&w), "{t} len {len}: {bad} at {at}");
                 }
             }
         }

@@ -13,8 +13,10 @@
 
 use core::fmt;
 
-use super::{check_readouts, Kind, KindRecord, ProjectorWeights, Stream};
-use crate::blob::{Dtype, Mat, MatF32, TensorId, TensorList, Tensors};
+use super::kind::{check_readouts, Kind, KindRecord, Stream};
+use crate::blob::tensor_id::TensorId;
+use crate::blob::tensors::{Dtype, TensorList};
+use crate::blob::views::{Mat, MatF32, Tensors};
 use crate::config::{Config, Projector, MAX_HEADS};
 use crate::error::{BlobError, ConfigError};
 use crate::kernels;
@@ -91,13 +93,15 @@ impl Kind for CrossAttention {
         })
     }
 
-    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<ProjectorWeights<'a>, BlobError> {
-        Ok(ProjectorWeights::CrossAttention(Weights {
+    type Weights<'a> = Weights<'a>;
+
+    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<Weights<'a>, BlobError> {
+        Ok(Weights {
             queries: self.queries,
             heads: self.heads,
             scores: t.mat_f32(TensorId::SCORE_VECTORS)?,
             value: t.mat(TensorId::VALUE_WEIGHT)?,
-        }))
+        })
     }
 
     fn describe(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

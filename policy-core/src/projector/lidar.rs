@@ -14,8 +14,10 @@
 
 use core::fmt;
 
-use super::{Kind, KindRecord, ProjectorWeights, Stream};
-use crate::blob::{Dtype, Linear, TensorId, TensorList, Tensors};
+use super::kind::{Kind, KindRecord, Stream};
+use crate::blob::tensor_id::TensorId;
+use crate::blob::tensors::{Dtype, TensorList};
+use crate::blob::views::{Linear, Tensors};
 use crate::config::{
     Config, Conv1d, ConvStack, Projector, MAX_CONV_CHANNELS, MAX_CONV_KERNEL, MAX_CONV_LAYERS,
     MAX_CONV_STRIDE,
@@ -190,15 +192,17 @@ impl Kind for Lidar {
         Ok(Lidar { convs })
     }
 
-    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<ProjectorWeights<'a>, BlobError> {
+    type Weights<'a> = Weights<'a>;
+
+    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<Weights<'a>, BlobError> {
         let mut convs = [None; MAX_CONV_LAYERS];
         for (i, slot) in convs.iter_mut().enumerate().take(self.convs.layers().len()) {
             *slot = Some(t.linear(TensorId::lidar_conv_weight(i), TensorId::lidar_conv_bias(i))?);
         }
-        Ok(ProjectorWeights::Lidar(Weights {
+        Ok(Weights {
             layers: self.convs,
             convs,
-        }))
+        })
     }
 
     fn describe(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

@@ -3,8 +3,11 @@
 
 use core::fmt;
 
-use super::{check_readouts, patchwise, Kind, KindRecord, ProjectorWeights};
-use crate::blob::{Dtype, TensorId, TensorList, Tensors};
+use super::kind::{check_readouts, Kind, KindRecord};
+use super::patchwise;
+use crate::blob::tensor_id::TensorId;
+use crate::blob::tensors::{Dtype, TensorList};
+use crate::blob::views::Tensors;
 use crate::config::{Config, Projector};
 use crate::error::{BlobError, ConfigError};
 
@@ -52,7 +55,9 @@ impl Kind for LinearPatchwise {
         Ok(LinearPatchwise { dim: r.readouts })
     }
 
-    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<ProjectorWeights<'a>, BlobError> {
+    type Weights<'a> = patchwise::Weights<'a>;
+
+    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<patchwise::Weights<'a>, BlobError> {
         patchwise::weights(t)
     }
 

@@ -7,10 +7,12 @@
 //! The rest of the crate asks [`Projector`] (for the config) or [`ProjectorWeights`] (for a
 //! loaded model), and each of those matches on the kind in exactly one place here:
 //! [`with_kind!`] and [`ProjectorWeights`]'s dispatch. A new kind is a module implementing
-//! [`Kind`] (and its weights' [`Stream`]), a variant of `Projector` and of `ProjectorWeights`,
-//! one arm in each of the two dispatches and one line in [`KINDS`]; the compiler points at each.
+//! [`Kind`] (and its weights' [`Stream`], both in `kind.rs`), a variant of `Projector` and of
+//! `ProjectorWeights` (with its `From`), one arm in each of the two dispatches and one line in
+//! [`KINDS`]; the compiler points at each.
 
 mod cross_attention;
+pub(crate) mod kind;
 mod lidar;
 mod linear_patchwise;
 mod patchwise;
@@ -20,9 +22,11 @@ mod self_attention;
 
 use core::fmt;
 
-use crate::blob::{TensorList, Tensors};
-use crate::config::{Config, Projector, MAX_READOUTS};
+use crate::blob::tensors::TensorList;
+use crate::blob::views::Tensors;
+use crate::config::{Config, Projector};
 use crate::error::{BlobError, ConfigError};
+use kind::{Kind, KindRecord, Stream};
 
 pub(crate) use cross_attention::CrossAttention;
 pub(crate) use lidar::Lidar;
@@ -30,101 +34,6 @@ pub(crate) use linear_patchwise::LinearPatchwise;
 pub(crate) use pca::Pca;
 pub(crate) use pure_attention::PureAttention;
 pub(crate) use self_attention::SelfAttention;
-
-/// The projector's part of the config record (weights/README.md, section 5): what a kind
-/// stores of its parameters. Fields a kind does not use hold their neutral value (1 head, no
-/// query/key width, no flags), and its decoder refuses anything else.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) struct KindRecord {
-    pub flags: u8,
-    /// K for CAP/PAP, D for LPR, C for PCA, value_dim for SAP.
-    pub readouts: usize,
-    pub heads: usize,
-    pub qk_dim: usize,
-    /// The record's last 8 bytes: zero (reserved) for every kind but the lidar encoder.
-    pub extra: [u8; 8],
-}
-
-impl KindRecord {
-    /// A kind that stores only its readout count.
-    pub const fn readouts(readouts: usize) -> Self {
-        KindRecord {
-            flags: 0,
-            readouts,
-            heads: 1,
-            qk_dim: 0,
-            extra: [0; 8],
-        }
-    }
-
-    /// Refuses a head count other than one (a single-head kind).
-    pub fn expect_one_head(&self) -> Result<(), ConfigError> {
-        if self.heads == 1 {
-            Ok(())
-        } else {
-            Err(ConfigError::OutOfRange {
-                field: "heads",
-                value: self.heads,
-                max: 1,
-            })
-        }
-    }
-
-    /// Refuses a query/key width (a kind without self-attention).
-    pub fn expect_no_qk_dim(&self) -> Result<(), ConfigError> {
-        if self.qk_dim == 0 {
-            Ok(())
-        } else {
-            Err(ConfigError::OutOfRange {
-                field: "qk_dim",
-                value: self.qk_dim,
-                max: 0,
-            })
-        }
-    }
-}
-
-/// Refuses a readout count (queries, dims, components) outside `1..=MAX_READOUTS`.
-pub(crate) fn check_readouts(field: &'static str, value: usize) -> Result<(), ConfigError> {
-    if value == 0 || value > MAX_READOUTS {
-        Err(ConfigError::OutOfRange {
-            field,
-            value,
-            max: MAX_READOUTS,
-        })
-    } else {
-        Ok(())
-    }
-}
-
-/// One projector kind, with its parameters as fields.
-pub(crate) trait Kind: Copy + Into<Projector> {
-    /// Blob code (config record byte 0).
-    const CODE: u8;
-    /// Short name, as in config.json.
-    const NAME: &'static str;
-    /// Bits of the record's projector-flags byte the kind defines.
-    const FLAGS: u8 = 0;
-    /// Whether tokens can be consumed one at a time.
-    const STREAMS: bool = true;
-    /// Whether the record's last 8 bytes hold parameters (else they must be zero).
-    const USES_EXTRA: bool = false;
-
-    /// Width of the bottleneck, the vector the final linear layer reads.
-    fn bottleneck(&self, c: &Config) -> usize;
-    /// f32 values of the work area the kind's weights stream into.
-    fn work_len(&self, c: &Config) -> usize;
-    /// Checks the parameters (the config's common fields are already in range).
-    fn validate(&self, c: &Config) -> Result<(), ConfigError>;
-    /// Appends the kind's tensors (before the shared `proj.out_*`), in blob order.
-    fn tensors(&self, c: &Config, list: &mut TensorList);
-    fn encode(&self) -> KindRecord;
-    fn decode(record: &KindRecord) -> Result<Self, ConfigError>;
-    /// Its weights, views of the tensors it listed.
-    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<ProjectorWeights<'a>, BlobError>;
-    /// A line for people (`policy-tools inspect`).
-    fn describe(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result;
-}
 
 /// Runs `$body` with `$k` bound to the kind of the `Projector` `$p`, as its own struct.
 macro_rules! with_kind {
@@ -242,7 +151,7 @@ impl Projector {
     }
 
     pub(crate) fn weights<'a>(&self, t: &Tensors<'a>) -> Result<ProjectorWeights<'a>, BlobError> {
-        with_kind!(*self, k => k.weights(t))
+        with_kind!(*self, k => k.weights(t).map(ProjectorWeights::from))
     }
 }
 
@@ -251,23 +160,6 @@ impl fmt::Display for Projector {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         with_kind!(*self, k => k.describe(f))
     }
-}
-
-/// What a kind's weights do with a frame.
-pub(crate) trait Stream {
-    /// Clears the accumulators before the first token of a frame.
-    fn begin(&self, _work: &mut [f32]) {}
-    /// Folds tokens `index..` (whole tokens of E finite values each) into the frame.
-    fn push(
-        &self,
-        c: &Config,
-        index: usize,
-        tokens: &[f32],
-        bottleneck: &mut [f32],
-        work: &mut [f32],
-    );
-    /// Turns the accumulated state into the bottleneck vector.
-    fn finish(&self, c: &Config, bottleneck: &mut [f32], work: &mut [f32]);
 }
 
 /// A loaded projector: its kind's weights, which carry the kind's parameters, so weights and
@@ -280,6 +172,36 @@ pub(crate) enum ProjectorWeights<'a> {
     Patchwise(patchwise::Weights<'a>),
     SelfAttention(self_attention::Weights<'a>),
     Lidar(lidar::Weights<'a>),
+}
+
+impl<'a> From<cross_attention::Weights<'a>> for ProjectorWeights<'a> {
+    fn from(w: cross_attention::Weights<'a>) -> Self {
+        ProjectorWeights::CrossAttention(w)
+    }
+}
+
+impl<'a> From<pure_attention::Weights<'a>> for ProjectorWeights<'a> {
+    fn from(w: pure_attention::Weights<'a>) -> Self {
+        ProjectorWeights::PureAttention(w)
+    }
+}
+
+impl<'a> From<patchwise::Weights<'a>> for ProjectorWeights<'a> {
+    fn from(w: patchwise::Weights<'a>) -> Self {
+        ProjectorWeights::Patchwise(w)
+    }
+}
+
+impl<'a> From<self_attention::Weights<'a>> for ProjectorWeights<'a> {
+    fn from(w: self_attention::Weights<'a>) -> Self {
+        ProjectorWeights::SelfAttention(w)
+    }
+}
+
+impl<'a> From<lidar::Weights<'a>> for ProjectorWeights<'a> {
+    fn from(w: lidar::Weights<'a>) -> Self {
+        ProjectorWeights::Lidar(w)
+    }
 }
 
 impl ProjectorWeights<'_> {

@@ -2,8 +2,9 @@
 //! (PCA's components with the centring folded into the bias), written token-major into the
 //! bottleneck.
 
-use super::{ProjectorWeights, Stream};
-use crate::blob::{Linear, TensorId, Tensors};
+use super::kind::Stream;
+use crate::blob::tensor_id::TensorId;
+use crate::blob::views::{Linear, Tensors};
 use crate::config::Config;
 use crate::error::BlobError;
 
@@ -14,10 +15,10 @@ pub(crate) struct Weights<'a> {
 }
 
 /// The weights of a patchwise kind: `proj.reduce_weight` and `proj.reduce_bias`.
-pub(super) fn weights<'a>(t: &Tensors<'a>) -> Result<ProjectorWeights<'a>, BlobError> {
-    Ok(ProjectorWeights::Patchwise(Weights {
+pub(super) fn weights<'a>(t: &Tensors<'a>) -> Result<Weights<'a>, BlobError> {
+    Ok(Weights {
         reduce: t.linear(TensorId::REDUCE_WEIGHT, TensorId::REDUCE_BIAS)?,
-    }))
+    })
 }
 
 impl Stream for Weights<'_> {

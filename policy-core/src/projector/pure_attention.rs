@@ -4,8 +4,10 @@
 
 use core::fmt;
 
-use super::{check_readouts, Kind, KindRecord, ProjectorWeights, Stream};
-use crate::blob::{Dtype, MatF32, TensorId, TensorList, Tensors};
+use super::kind::{check_readouts, Kind, KindRecord, Stream};
+use crate::blob::tensor_id::TensorId;
+use crate::blob::tensors::{Dtype, TensorList};
+use crate::blob::views::{MatF32, Tensors};
 use crate::config::{AttentionScore, Config, Projector};
 use crate::error::{BlobError, ConfigError};
 use crate::kernels;
@@ -88,12 +90,14 @@ impl Kind for PureAttention {
         })
     }
 
-    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<ProjectorWeights<'a>, BlobError> {
-        Ok(ProjectorWeights::PureAttention(Weights {
+    type Weights<'a> = Weights<'a>;
+
+    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<Weights<'a>, BlobError> {
+        Ok(Weights {
             queries: self.queries,
             score: self.score,
             scores: t.mat_f32(TensorId::SCORE_VECTORS)?,
-        }))
+        })
     }
 
     fn describe(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

@@ -5,8 +5,10 @@
 
 use core::fmt;
 
-use super::{check_readouts, Kind, KindRecord, ProjectorWeights, Stream};
-use crate::blob::{Dtype, Linear, TensorId, TensorList, Tensors};
+use super::kind::{check_readouts, Kind, KindRecord, Stream};
+use crate::blob::tensor_id::TensorId;
+use crate::blob::tensors::{Dtype, TensorList};
+use crate::blob::views::{Linear, Tensors};
 use crate::config::{Config, Projector, MAX_EMBED};
 use crate::error::{BlobError, ConfigError};
 use crate::kernels;
@@ -83,14 +85,16 @@ impl Kind for SelfAttention {
         })
     }
 
-    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<ProjectorWeights<'a>, BlobError> {
-        Ok(ProjectorWeights::SelfAttention(Weights {
+    type Weights<'a> = Weights<'a>;
+
+    fn weights<'a>(&self, t: &Tensors<'a>) -> Result<Weights<'a>, BlobError> {
+        Ok(Weights {
             qk_dim: self.qk_dim,
             value_dim: self.value_dim,
             query: t.linear(TensorId::SAP_QUERY_WEIGHT, TensorId::SAP_QUERY_BIAS)?,
             key: t.linear(TensorId::SAP_KEY_WEIGHT, TensorId::SAP_KEY_BIAS)?,
             value: t.linear(TensorId::SAP_VALUE_WEIGHT, TensorId::SAP_VALUE_BIAS)?,
-        }))
+        })
     }
 
     fn describe(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

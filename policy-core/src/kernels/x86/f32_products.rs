@@ -6,7 +6,7 @@
 use core::arch::x86_64::*;
 
 use super::hsum;
-use crate::kernels::gemm::TileKernel;
+use crate::kernels::gemm::{dot_tile, TileKernel};
 use crate::kernels::gemv::RowKernel;
 use crate::kernels::matrix::Matrix;
 
@@ -83,11 +83,7 @@ impl TileKernel<f32> for F32Avx2 {
         x: &[f32],
         v0: usize,
     ) -> [[f32; V]; R] {
-        let c = m.cols;
-        core::array::from_fn(|i| {
-            let row = m.row(r0 + i);
-            // SAFETY: the features are on (this function's own).
-            core::array::from_fn(|j| unsafe { dot(row, &x[(v0 + j) * c..(v0 + j + 1) * c]) })
-        })
+        // SAFETY: the features are on (this function's own).
+        dot_tile(m, r0, x, v0, |w, x| unsafe { dot(w, x) })
     }
 }

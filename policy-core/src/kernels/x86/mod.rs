@@ -13,6 +13,9 @@ pub(crate) mod vector;
 use core::arch::x86_64::*;
 
 /// The sum of a vector's eight lanes (one reduction, shared by every x86 kernel).
+///
+/// # Safety
+/// AVX2 and FMA are available.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 pub(crate) fn hsum(v: __m256) -> f32 {

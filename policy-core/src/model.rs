@@ -1,11 +1,15 @@
-//! Validates a blob once and exposes its tensors in place (zero-copy): the header, then the
-//! tensor table, then the typed views the step reads.
+//! The model: a blob validated once, its tensors exposed in place (zero-copy) as the typed
+//! views the step reads. Its uses have files of their own: the step (`step.rs`), the
+//! attention maps (`maps.rs`), the encoder probe (`probe.rs`) and the two-core split
+//! (`two_core.rs`).
 
 use core::fmt;
 
-use super::table::{locate, Header};
-use super::views::{GruLayer, Linear, Mat, MatF32, Tensors};
-use super::{expected_tensors, Dtype, TensorId, TensorList, MAX_TENSORS};
+use crate::blob::layout::MAX_TENSORS;
+use crate::blob::table::{locate, Header};
+use crate::blob::tensor_id::TensorId;
+use crate::blob::tensors::{expected_tensors, Dtype, TensorList};
+use crate::blob::views::{GruLayer, Linear, Mat, MatF32, Tensors};
 use crate::config::{Config, MAX_ACTIONS, MAX_LAYERS};
 use crate::error::BlobError;
 use crate::projector::ProjectorWeights;
