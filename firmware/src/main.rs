@@ -149,11 +149,19 @@ fn exit_failure() -> ! {
     }
 }
 
+/// Every interrupt without a handler of its own: only the link UART's receive is unmasked.
+///
+/// # Safety
+/// Called by the hardware only, as `cortex-m-rt` requires of an exception handler.
 #[exception]
 unsafe fn DefaultHandler(_irqn: i16) {
     rx::on_interrupt();
 }
 
+/// Reports the faulting address and exits QEMU with a failure.
+///
+/// # Safety
+/// Called by the hardware only, with the frame it stacked.
 #[exception]
 unsafe fn HardFault(ef: &ExceptionFrame) -> ! {
     hprintln!("hard fault at pc {:#010x}", ef.pc());
