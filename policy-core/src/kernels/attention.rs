@@ -55,6 +55,7 @@ struct Scores<'a, K> {
 }
 
 impl<K: ScoreKernel> Tiles for Scores<'_, K> {
+    #[inline(always)]
     unsafe fn tile<const R: usize, const V: usize>(&mut self, i0: usize, j0: usize) {
         // SAFETY: the tile is inside the checked shapes (the driver's contract).
         let s = unsafe { K::tile::<R, V>(self.a, self.b, self.k, i0, j0) };
@@ -68,8 +69,13 @@ impl<K: ScoreKernel> Tiles for Scores<'_, K> {
 
 /// `out[i * n + j] = a_i . b_j` for the `k`-long rows of `a` (m of them) and `b` (n).
 ///
+/// A SIMD kernel's table entry is a `target_feature` function of its own that calls this
+/// (inlined there, with the tile driver): a score tile is a few dozen FMAs (SAP's `k` is the
+/// query/key width), too little to pay a call per tile.
+///
 /// # Safety
 /// `K`'s target is available.
+#[inline(always)]
 pub(crate) unsafe fn scores<K: ScoreKernel>(a: &[f32], b: &[f32], k: usize, out: &mut [f32]) {
     if k == 0 {
         return;

@@ -70,13 +70,18 @@ pub(crate) trait Tiles {
 /// Every tile of `rows x vectors`: full 2 x 4 tiles, then the leftover vectors of each row
 /// pair one by one, then the last row (if `rows` is odd) the same way.
 ///
+/// Inlined into its caller, so that under a kernel's `target_feature` entry (the scores') the
+/// tiles inline too.
+///
 /// # Safety
 /// Every tile inside `rows x vectors` is sound to compute with `t`.
+#[inline(always)]
 pub(crate) unsafe fn drive<T: Tiles>(t: &mut T, rows: usize, vectors: usize) {
     /// The tiles of rows `r..r + R`.
     ///
     /// # Safety
     /// Those rows are inside the shapes `t` was checked against.
+    #[inline(always)]
     unsafe fn row_tiles<T: Tiles, const R: usize>(t: &mut T, r: usize, vectors: usize) {
         let mut v = 0;
         while v + TILE_VECTORS <= vectors {

@@ -160,7 +160,7 @@ pub(crate) static SCORES: Table<ScoresFn> = Table {
         #[cfg(target_arch = "x86_64")]
         Kernel {
             target: Target::Avx2,
-            run: scores::<x86::attention::ScoresAvx2>,
+            run: x86::attention::scores,
         },
     ],
     portable: scores::<Portable>,

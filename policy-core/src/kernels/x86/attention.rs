@@ -5,7 +5,17 @@
 use core::arch::x86_64::*;
 
 use super::hsum;
-use crate::kernels::attention::ScoreKernel;
+use crate::kernels::attention::{self, ScoreKernel};
+
+/// The scores skeleton under AVX2 + FMA, its tiles inlined.
+///
+/// # Safety
+/// AVX2 and FMA are available.
+#[target_feature(enable = "avx2,fma")]
+pub(crate) unsafe fn scores(a: &[f32], b: &[f32], k: usize, out: &mut [f32]) {
+    // SAFETY: the features are on (this function's own), which is the skeleton's contract.
+    unsafe { attention::scores::<ScoresAvx2>(a, b, k, out) }
+}
 
 /// The score tile on AVX2 + FMA: one accumulator per score, columns in order, the same
 /// reduction whatever the tile.

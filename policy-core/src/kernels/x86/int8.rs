@@ -147,15 +147,23 @@ unsafe fn rows_at_once<L: Lanes, const N: usize>(
 ) -> [f32; N] {
     let (q, cols, w) = (m.data, m.cols, L::LANES);
     // SAFETY: rows and columns as the caller promised; prefetch addresses are built with
-    // `wrapping_add` and never dereferenced.
+    // `wrapping_add` and never dereferenced. (Plain loops, no closures: a closure would not
+    // inherit the entry point's `target_feature`s, and its intrinsics would not inline.)
     unsafe {
-        let ptr: [*const i8; N] =
-            core::array::from_fn(|k| q.as_ptr().add((first + k * stride) * cols));
+        let mut ptr = [q.as_ptr(); N];
+        for (k, p) in ptr.iter_mut().enumerate() {
+            *p = q.as_ptr().add((first + k * stride) * cols);
+        }
         let xp = x.as_ptr();
         let mut acc = [[L::zero(); 2]; N];
         let mut c = 0;
         while c < main {
-            let xv: [L::V; 4] = core::array::from_fn(|k| L::load(xp.add(c + w * k)));
+            let xv = [
+                L::load(xp.add(c)),
+                L::load(xp.add(c + w)),
+                L::load(xp.add(c + 2 * w)),
+                L::load(xp.add(c + 3 * w)),
+            ];
             for k in 0..N {
                 let p = ptr[k].add(c);
                 _mm_prefetch(p.wrapping_add(PREFETCH), _MM_HINT_T0);
@@ -166,11 +174,13 @@ unsafe fn rows_at_once<L: Lanes, const N: usize>(
             }
             c += 4 * w;
         }
-        core::array::from_fn(|k| {
+        let mut sums = [0f32; N];
+        for (k, s) in sums.iter_mut().enumerate() {
             let r = first + k * stride;
             let row = &q[r * cols + main..(r + 1) * cols];
-            L::reduce(acc[k][0], acc[k][1]) + dot_i8(row, &x[main..])
-        })
+            *s = L::reduce(acc[k][0], acc[k][1]) + dot_i8(row, &x[main..]);
+        }
+        sums
     }
 }
 
