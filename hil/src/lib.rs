@@ -1,0 +1,585 @@
+//! The controller firmware under QEMU against policy-core on the host (`policy-tools hil`;
+//! the CLI is `host-tools/src/cmd/hil.rs`).
+//!
+//! Starts QEMU with the board's firmware (and the blob in the board's large memory, unless the
+//! firmware's embedded one is used), opens the link with a Hello, streams the trace frame by
+//! frame (feature chunks, or the projector's bottleneck computed on the host) with odometry,
+//! the goal, a clear lidar scan and heartbeats, and collects every uplink. The host then
+//! replays the same bytes in the firmware's logged rounds (the same bytes per round, the same
+//! polls, the same millisecond) through firmware-bridge's `Controller` over policy-core
+//! ([`poll_replay`]), and the [`Report`] compares, per step, the on-target action, supervised
+//! command and logits with the host's, and every change of the supervised output over the
+//! whole session. The replay is the firmware's own timeline recomputed, so the comparison
+//! does not depend on how fast the emulator ran: over the UART, QEMU's clock (host time
+//! without `-icount`) only decides which bytes fall in which round, and the log says that. On
+//! the lockstep link ([`lockstep`], the default) not even that: the host answers the
+//! firmware's rounds in its own time, so the session is the same on any machine. A blob the
+//! host refuses must be refused by the firmware too ([`refusal`]); `--bench` runs the
+//! firmware's own step benchmark ([`bench`]).
+
+mod error;
+mod lockstep;
+mod poll_replay;
+mod qemu;
+mod refusal;
+mod report;
+mod run_error;
+
+use std::io::{Read, Write};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use firmware_bridge::host::{LinkHost, UplinkReader};
+use firmware_bridge::wire::{
+    Command, Downlink, FaultCode, FeatureChunk, LidarSummary, Status, Uplink, LIDAR_NO_RETURN,
+    LIDAR_SECTORS,
+};
+use policy_core::{Features, Model};
+use serde_json::{json, Value};
+use test_support::Rng;
+
+use crate::RunError as ToolError;
+use trace_parity::{Trace, TraceDims};
+
+pub use error::HilError;
+pub use lockstep::{BAUD, ROUNDS_PER_ANSWER};
+pub use qemu::{slot_image, Board, QemuConfig, Transport, SLOT_HEADER};
+pub use refusal::{refusal, Refusal};
+pub use report::Report;
+pub use run_error::RunError;
+
+use lockstep::Lockstep;
+use poll_replay::PollLog;
+use qemu::{HostEnd, Qemu};
+
+/// How the host drives a session.
+#[derive(Clone, Debug)]
+pub struct SessionOptions {
+    /// Send each frame's projector bottleneck, computed on the host, instead of its features.
+    pub bottleneck: bool,
+    /// Random bytes sent before the session (the link must recover).
+    pub garbage: usize,
+    pub tokens_per_chunk: usize,
+    /// How long to wait for the firmware's answer to one frame.
+    pub step_timeout: Duration,
+}
+
+/// Feature chunks between two keepalives (odometry, lidar, heartbeat).
+const KEEPALIVE_EVERY_CHUNKS: usize = 2;
+
+/// What the firmware said on the link.
+#[derive(Default)]
+struct Uplinks {
+    commands: Vec<Command>,
+    statuses: Vec<Status>,
+    faults: Vec<FaultCode>,
+    undecodable: usize,
+}
+
+/// Reads the UART link in a thread: each uplink packet, or `None` for one that did not decode.
+fn reader(mut link: std::net::TcpStream, tx: mpsc::Sender<Option<Uplink>>) {
+    let mut uplink = UplinkReader::new();
+    let mut buf = [0u8; 4096];
+    while let Ok(n) = link.read(&mut buf) {
+        if n == 0 {
+            break;
+        }
+        for packet in uplink.read(&buf[..n]) {
+            if tx.send(packet.ok().map(|(_, m)| m)).is_err() {
+                return;
+            }
+        }
+    }
+}
+
+/// The host's end of the firmware's link, and the clock the host acts on.
+enum Wire {
+    /// Host time since the session started; uplinks from a reader thread.
+    Uart {
+        link: std::net::TcpStream,
+        rx: mpsc::Receiver<Option<Uplink>>,
+        started: Instant,
+    },
+    /// The firmware's time: the host acts at the rounds it asks at.
+    Lockstep {
+        end: Lockstep,
+        uplink: UplinkReader,
+        /// The round the firmware waits at.
+        ms: u32,
+    },
+}
+
+/// The host end of one session: sends, and keeps every byte it sent for the replay.
+struct Session {
+    qemu: Qemu,
+    wire: Wire,
+    host: LinkHost,
+    sent: Vec<u8>,
+    uplinks: Uplinks,
+    /// How long the host waits for the firmware's next round (lockstep) before giving up.
+    stall_timeout: Duration,
+}
+
+impl Session {
+    /// Starts QEMU (and, over the UART, the thread that reads its uplink).
+    fn start(cfg: &QemuConfig<'_>, stall_timeout: Duration) -> Result<Self, ToolError> {
+        let (qemu, end) = Qemu::start(cfg)?;
+        let wire = match end {
+            HostEnd::Uart(link) => {
+                let (tx, rx) = mpsc::channel();
+                let reading = link.try_clone().map_err(HilError::Socket)?;
+                std::thread::spawn(move || reader(reading, tx));
+                Wire::Uart {
+                    link,
+                    rx,
+                    started: Instant::now(),
+                }
+            }
+            HostEnd::Lockstep(end) => Wire::Lockstep {
+                end,
+                uplink: UplinkReader::new(),
+                ms: 0,
+            },
+        };
+        Ok(Session {
+            qemu,
+            wire,
+            host: LinkHost::new(),
+            sent: Vec::new(),
+            uplinks: Uplinks::default(),
+            stall_timeout,
+        })
+    }
+
+    fn send(&mut self, bytes: &[u8]) -> Result<(), ToolError> {
+        self.sent.extend_from_slice(bytes);
+        match &mut self.wire {
+            Wire::Uart { link, .. } => link.write_all(bytes).map_err(|source| {
+                HilError::LinkWrite {
+                    source,
+                    console: self.qemu.console(),
+                }
+                .into()
+            }),
+            Wire::Lockstep { end, .. } => {
+                end.send(bytes);
+                Ok(())
+            }
+        }
+    }
+
+    /// The host's time in ms: the firmware's round in lockstep, since the start otherwise.
+    fn ms(&self) -> u32 {
+        match &self.wire {
+            Wire::Uart { started, .. } => started.elapsed().as_millis() as u32,
+            Wire::Lockstep { ms, .. } => *ms,
+        }
+    }
+
+    /// Waits for the next moment the host acts: over the UART, an uplink or 20 ms; in
+    /// lockstep, the firmware's next round (after answering the one it waits at). Returns the
+    /// uplinks that came since, also kept in `uplinks`.
+    fn tick(&mut self) -> Result<Vec<Uplink>, ToolError> {
+        if let Some(status) = self.qemu.exited() {
+            return Err(HilError::FirmwareExited {
+                status,
+                console: self.qemu.console(),
+            }
+            .into());
+        }
+        let mut got: Vec<Option<Uplink>> = Vec::new();
+        match &mut self.wire {
+            Wire::Uart { rx, .. } => match rx.recv_timeout(Duration::from_millis(20)) {
+                Ok(first) => {
+                    got.push(first);
+                    got.extend(rx.try_iter());
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => {}
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    return Err(HilError::LinkClosed {
+                        console: self.qemu.console(),
+                    }
+                    .into())
+                }
+            },
+            Wire::Lockstep { end, uplink, ms } => {
+                let (round, bytes) = end.next_round(&mut self.qemu, self.stall_timeout)?;
+                *ms = round;
+                got.extend(
+                    uplink
+                        .read(&bytes)
+                        .into_iter()
+                        .map(|p| p.ok().map(|(_, m)| m)),
+                );
+            }
+        }
+        let mut new = Vec::with_capacity(got.len());
+        for msg in got {
+            match msg {
+                Some(m) => {
+                    match &m {
+                        Uplink::Command(c) => self.uplinks.commands.push(*c),
+                        Uplink::Status(s) => self.uplinks.statuses.push(*s),
+                        Uplink::Fault(f) => self.uplinks.faults.push(*f),
+                    }
+                    new.push(m);
+                }
+                None => self.uplinks.undecodable += 1,
+            }
+        }
+        Ok(new)
+    }
+
+    /// The last round the poll log holds whole, when the transport knows it: in lockstep every
+    /// round before the one the firmware waits at.
+    fn log_complete_until(&self) -> Option<u32> {
+        match &self.wire {
+            Wire::Uart { .. } => None,
+            Wire::Lockstep { ms, .. } => ms.checked_sub(1),
+        }
+    }
+
+    /// Waits until a status says the controller accepted the Hello (its first good packet):
+    /// over a UART the noise before it can take long to drain (~25 KB/s, less on a busy host),
+    /// and a frame sent before then would be timed from too early. Gives up only when the
+    /// controller's counters stand still for `timeout_ms`: while noise drains, its framing and
+    /// CRC errors grow.
+    fn await_hello(&mut self, timeout_ms: u32) -> Result<(), ToolError> {
+        let mut seen: Option<firmware_bridge::wire::LinkCounters> = None;
+        let mut moved_at = self.ms();
+        loop {
+            let new = self.tick()?;
+            let now = self.ms();
+            for m in &new {
+                if let Uplink::Status(st) = m {
+                    if st.counters.packets_ok > 0 {
+                        return Ok(());
+                    }
+                    if seen != Some(st.counters) {
+                        seen = Some(st.counters);
+                        moved_at = now;
+                    }
+                }
+            }
+            if now.saturating_sub(moved_at) >= timeout_ms {
+                return Err(HilError::NoHello {
+                    seconds: timeout_ms / 1000,
+                    console: self.qemu.console(),
+                }
+                .into());
+            }
+        }
+    }
+
+    /// Odometry, a clear scan and a heartbeat: what keeps every watchdog fed.
+    fn keepalive_bytes(&mut self, odom: [f32; 5]) -> Result<Vec<u8>, ToolError> {
+        let clear = LidarSummary {
+            ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
+        };
+        let mut b = self.host.odometry(odom)?;
+        b.extend(self.host.lidar(clear)?);
+        b.extend(self.host.heartbeat(self.ms())?);
+        Ok(b)
+    }
+
+    fn keepalive(&mut self, odom: [f32; 5]) -> Result<(), ToolError> {
+        let b = self.keepalive_bytes(odom)?;
+        self.send(&b)
+    }
+
+    /// One frame as feature chunks of `tokens_per_chunk` tokens, appended to `out`. QEMU's UART
+    /// delivers ~25 KB/s, the lockstep line 92 KB/s, so a large frame takes longer than the
+    /// odometry deadline (200 ms): the watchdog inputs ride between the chunks, as a host on a
+    /// slow link sends them, and once more right before the last chunk, whose arrival is when
+    /// the firmware checks that odometry is fresh.
+    fn chunks(
+        &mut self,
+        out: &mut Vec<u8>,
+        frame: u32,
+        features: &[u8],
+        embed_dim: usize,
+        tokens_per_chunk: usize,
+        odom: [f32; 5],
+    ) -> Result<(), ToolError> {
+        let chunk_bytes = 2 * embed_dim * tokens_per_chunk.max(1);
+        let chunks = features.len().div_ceil(chunk_bytes);
+        let count = u16::try_from(chunks).map_err(|_| HilError::TooManyChunks {
+            frame,
+            chunks,
+            tokens_per_chunk,
+        })?;
+        for (index, data) in (0..count).zip(features.chunks(chunk_bytes)) {
+            let last = index + 1 == count;
+            if index > 0 && (usize::from(index) % KEEPALIVE_EVERY_CHUNKS == 0 || last) {
+                out.extend(self.keepalive_bytes(odom)?);
+            }
+            let chunk = FeatureChunk {
+                frame,
+                index,
+                count,
+                data,
+            };
+            out.extend(self.host.send(&Downlink::FeatureChunk(chunk))?);
+        }
+        Ok(())
+    }
+}
+
+/// A session on the target and what came of it.
+pub struct HilRun {
+    pub report: Report,
+    /// The firmware's semihosting console (its boot report).
+    pub console: String,
+    /// The firmware's poll log as it wrote it (firmware/src/log.rs).
+    pub poll_log: Vec<u8>,
+    /// The session's length in the host's time, QEMU's start to its stop.
+    pub wall: Duration,
+}
+
+/// Whether `m` answers `frame`: its command, or its drop.
+fn answers(m: &Uplink, frame: u32) -> bool {
+    match m {
+        Uplink::Command(cmd) => cmd.frame == frame && cmd.action != u8::MAX,
+        Uplink::Fault(FaultCode::FrameDropped { frame: f, .. }) => *f == frame,
+        _ => false,
+    }
+}
+
+/// How long the host keeps the session up after the last frame's answer, in its ms.
+const LINGER_MS: u32 = 300;
+/// The keepalive period while the host waits for an answer, in its ms.
+const KEEPALIVE_MS: u32 = 100;
+
+/// Streams `trace` to the firmware QEMU runs as `cfg` says, then replays the same bytes on
+/// the host and compares step by step. QEMU is stopped on every path out.
+///
+/// The schedule, in the host's ms (the firmware's own in lockstep): once a status says the
+/// Hello was accepted, a frame goes out at the first moment the host acts after the previous
+/// frame's answer (its command or its drop),
+/// whole, with odometry, lidar and a heartbeat before it and between its chunks; a keepalive
+/// every 100 ms while the host waits; a frame unanswered after `step_timeout` is given up.
+pub fn run_trace(
+    cfg: &QemuConfig<'_>,
+    model: &Model<'_>,
+    trace: &Trace,
+    opts: &SessionOptions,
+) -> Result<HilRun, ToolError> {
+    let c = *model.config();
+    let frame_bytes = 2 * c.tokens * c.embed_dim;
+    let started = Instant::now();
+    let mut s = Session::start(cfg, opts.step_timeout)?;
+    let mut open = Vec::new();
+    if opts.garbage > 0 {
+        let mut rng = Rng::new(0x6A7B_A6E5);
+        open.extend((0..opts.garbage).map(|_| rng.next_u64() as u8));
+    }
+    // A delimiter first: whatever came before (a line's noise) ends here.
+    open.push(0);
+    open.extend(s.host.hello(1, firmware_bridge::ModelId::of_model(model))?);
+    for part in open.chunks(64 * 1024) {
+        s.send(part)?;
+    }
+    let timeout_ms = u32::try_from(opts.step_timeout.as_millis()).unwrap_or(u32::MAX);
+    s.await_hello(timeout_ms)?;
+
+    let req = model.requirements();
+    let mut bn_scratch = vec![0f32; req.scratch_f32];
+    let mut unanswered = Vec::new();
+    let mut next = 0usize;
+    // The frame waited for, since when; when the last one was answered.
+    let mut waiting: Option<(usize, u32)> = None;
+    let mut last_keepalive = 0u32;
+    let mut finished: Option<u32> = None;
+    loop {
+        let new = s.tick()?;
+        let now = s.ms();
+        if let Some((t, since)) = waiting {
+            if new.iter().any(|m| answers(m, t as u32)) {
+                waiting = None;
+            } else if now.saturating_sub(since) >= timeout_ms {
+                unanswered.push(t);
+                waiting = None;
+            }
+        }
+        if waiting.is_none() && next < trace.steps {
+            let t = next;
+            let at_step = |error| ToolError::Step {
+                step: Some(t),
+                error,
+            };
+            // The whole frame in one write: the host being descheduled half-way through cannot
+            // then hold back its last bytes while the firmware's clock runs on.
+            let mut out = Vec::new();
+            if trace.episode_start[t] {
+                let [r, phi] = trace.goal[t];
+                out.extend(s.host.goal(r, phi)?);
+            }
+            let odom = trace.odometry[t];
+            out.extend(s.keepalive_bytes(odom)?);
+            let features = &trace.features[t * frame_bytes..(t + 1) * frame_bytes];
+            if opts.bottleneck {
+                let mut f = model.begin_frame(&mut bn_scratch).map_err(at_step)?;
+                f.push(Features::F16Le(features)).map_err(at_step)?;
+                let p = f.finish().map_err(at_step)?;
+                out.extend(s.host.bottleneck(t as u32, p.bottleneck())?);
+            } else {
+                let (embed, tokens) = (c.embed_dim, opts.tokens_per_chunk);
+                s.chunks(&mut out, t as u32, features, embed, tokens, odom)?;
+            }
+            s.send(&out)?;
+            waiting = Some((t, now));
+            last_keepalive = now;
+            next += 1;
+        } else if let Some((t, _)) = waiting {
+            if now.saturating_sub(last_keepalive) >= KEEPALIVE_MS {
+                s.keepalive(trace.odometry[t])?;
+                last_keepalive = now;
+            }
+        } else if now.saturating_sub(*finished.get_or_insert(now)) >= LINGER_MS {
+            break;
+        }
+    }
+    let complete_until = s.log_complete_until();
+    let log_bytes = s.qemu.stop();
+    let wall = started.elapsed();
+    let console = s.qemu.console();
+    let mut log = PollLog::parse(&log_bytes)?;
+    if complete_until.is_some() {
+        log.complete_until = complete_until;
+    }
+    let replay = poll_replay::replay(model, &s.sent, &log)?;
+    let report = Report::new(
+        cfg.board,
+        cfg.icount(),
+        &console,
+        &log,
+        &replay,
+        &s.uplinks,
+        trace,
+        unanswered,
+        s.sent.len(),
+    );
+    Ok(HilRun {
+        report,
+        console,
+        poll_log: log_bytes,
+        wall,
+    })
+}
+
+/// The firmware's own step benchmark at boot (firmware/src/bench.rs).
+pub struct BenchRun {
+    /// The `bench steps=...` summary line's numbers, if the firmware printed it.
+    pub summary: Option<serde_json::Map<String, Value>>,
+    /// Whether the firmware exited by itself, successfully.
+    pub exited_ok: bool,
+    pub console: String,
+}
+
+impl BenchRun {
+    pub fn passed(&self) -> bool {
+        self.exited_ok && self.summary.is_some()
+    }
+}
+
+/// Runs the firmware as `cfg` says (`cfg.bench_steps` > 0) until it exits, or `timeout`.
+pub fn bench(cfg: &QemuConfig<'_>, timeout: Duration) -> Result<BenchRun, ToolError> {
+    let (mut qemu, _end) = Qemu::start(cfg)?;
+    let status = qemu.wait_exit(timeout);
+    let console = qemu.console();
+    let summary = console
+        .lines()
+        .find(|l| l.starts_with("bench steps="))
+        .map(|l| {
+            l.split_whitespace()
+                .filter_map(|kv| kv.split_once('='))
+                .filter_map(|(k, v)| v.parse::<u64>().ok().map(|n| (k.to_string(), json!(n))))
+                .collect()
+        });
+    Ok(BenchRun {
+        summary,
+        exited_ok: status.is_some_and(|s| s.success()),
+        console,
+    })
+}
+
+/// `trace` cut to its first `steps` steps.
+pub fn truncate(trace: &mut Trace, steps: usize, d: &TraceDims) {
+    let frame_bytes = 2 * d.tokens * d.embed_dim;
+    let t = steps.min(trace.steps);
+    trace.steps = t;
+    trace.features.truncate(t * frame_bytes);
+    trace.odometry.truncate(t);
+    trace.episode_start.truncate(t);
+    trace.goal.truncate(t);
+    trace.prev_action.truncate(t);
+    trace.reset.truncate(t);
+    trace.logits.truncate(t * d.num_actions);
+    trace.aux_goal.truncate(t);
+    if let Some(v) = trace.value.as_mut() {
+        v.truncate(t);
+    }
+    trace.hidden.truncate(t * d.num_layers * d.hidden_size);
+    if let Some(v) = trace.odom_input.as_mut() {
+        v.truncate(t);
+    }
+    if let Some(v) = trace.goal_input.as_mut() {
+        v.truncate(t);
+    }
+}
+
+/// A trace of random frames for `config` (no trainer outputs: nothing to compare them with).
+pub fn synthetic_trace(c: &policy_core::Config, steps: usize) -> Trace {
+    let features = (0..steps)
+        .flat_map(|t| test_support::random_frame(c, 1000 + t as u64))
+        .flat_map(|v| half::f16::from_f32(v).to_le_bytes())
+        .collect();
+    Trace {
+        steps,
+        features,
+        odometry: vec![[0.0; 5]; steps],
+        episode_start: (0..steps).map(|t| t == 0).collect(),
+        // Far enough that the reset rule never fires.
+        goal: vec![[5.0, 0.0]; steps],
+        prev_action: vec![0; steps],
+        reset: vec![false; steps],
+        logits: vec![0.0; steps * c.num_actions],
+        aux_goal: vec![[0.0; 2]; steps],
+        value: c.has_value_head.then(|| vec![0.0; steps]),
+        hidden: vec![0.0; steps * c.num_layers * c.hidden_size],
+        odom_input: None,
+        goal_input: None,
+    }
+}
+
+/// The footprint line the firmware prints at boot (`footprint key=value ...`).
+pub fn footprint(console: &str) -> Value {
+    let mut m = serde_json::Map::new();
+    if let Some(line) = console.lines().find(|l| l.starts_with("footprint ")) {
+        for kv in line.split_whitespace().skip(1) {
+            if let Some((k, v)) = kv.split_once('=') {
+                if let Ok(n) = v.parse::<u64>() {
+                    m.insert(k.to_string(), json!(n));
+                }
+            }
+        }
+    }
+    Value::Object(m)
+}
+
+/// The firmware's boot report on the semihosting console.
+pub fn is_boot_line(l: &str) -> bool {
+    [
+        "navpolicy firmware",
+        "blob",
+        "footprint",
+        "ready",
+        "link",
+        "signature",
+        "panic",
+        "hard fault",
+        "firmware error",
+    ]
+    .iter()
+    .any(|p| l.starts_with(p))
+}
