@@ -239,6 +239,62 @@ fn int8_scales_must_be_finite() {
     assert!(err.to_string().contains("proj.out_weight"), "{err}");
 }
 
+/// int8 codes are -127..=127 (weights/README.md): the writer refuses -128 and the reader
+/// refuses a blob holding it, naming the tensor and the value's index; the extremes +-127
+/// load.
+#[test]
+fn int8_code_minus_128_is_refused_by_the_writer_and_the_reader() {
+    let config = small_config();
+    let mut tensors = int8_everywhere(&config, 5);
+    for (id, d) in &mut tensors {
+        if let TensorData::I8 { values, .. } = d {
+            values[0] = -127;
+            values[1] = 127;
+            if *id == TensorId::OUT_WEIGHT {
+                values[3] = i8::MIN;
+            }
+        }
+    }
+    assert_eq!(
+        write(&config, &tensors).unwrap_err(),
+        BlobError::Int8OutOfRange {
+            tensor: TensorId::OUT_WEIGHT,
+            index: 3
+        }
+    );
+    for (id, d) in &mut tensors {
+        if let (TensorId::OUT_WEIGHT, TensorData::I8 { values, .. }) = (*id, d) {
+            values[3] = -127;
+        }
+    }
+    let mut bytes = write(&config, &tensors).unwrap();
+    assert_eq!(load(&bytes), Ok(()), "-127 and 127 are codes");
+    // The same bytes with one value turned into -128 (0x80), re-sealed.
+    let aligned = AlignedBuf::from_bytes(&bytes);
+    let model = Model::from_bytes(aligned.as_bytes()).unwrap();
+    let slot = model
+        .tensor_table()
+        .as_slice()
+        .iter()
+        .position(|s| s.id == TensorId::OUT_WEIGHT)
+        .unwrap();
+    let at = entry(slot) + 12;
+    let offset = u32::from_le_bytes(bytes[at..at + 4].try_into().unwrap()) as usize;
+    assert_eq!(bytes[offset + 3] as i8, -127);
+    bytes[offset + 3] = 0x80;
+    reseal(&mut bytes);
+    let err = load(&bytes).unwrap_err();
+    assert_eq!(
+        err,
+        BlobError::Int8OutOfRange {
+            tensor: TensorId::OUT_WEIGHT,
+            index: 3
+        }
+    );
+    assert!(err.to_string().contains("proj.out_weight"), "{err}");
+    assert!(err.to_string().contains("-127..=127"), "{err}");
+}
+
 /// The logits of one step from the start of an episode.
 fn step_once(model: &Model<'_>, frame: &[f32]) -> Vec<f32> {
     let req = model.requirements();

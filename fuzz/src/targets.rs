@@ -43,8 +43,8 @@ pub fn blob(data: &[u8]) {
 
 /// The spec's layout rules (weights/README.md, "One canonical byte string per model"),
 /// checked from the bytes alone: entries in the config's order, each tensor at the previous
-/// end rounded up to 64, zero padding (int8's before its scales too), nothing after the last
-/// tensor's padding.
+/// end rounded up to 64, zero padding (int8's before its scales too), int8 codes in
+/// -127..=127, nothing after the last tensor's padding.
 fn assert_canonical(model: &Model<'_>) {
     let b = model.bytes();
     let specs = model.tensor_table();
@@ -68,6 +68,8 @@ fn assert_canonical(model: &Model<'_>) {
             let n = spec.rows * spec.cols;
             let pad = &b[offset + n..offset + Dtype::i8_scales_at(n)];
             assert!(pad.iter().all(|&x| x == 0), "int8 padding of {}", spec.id);
+            let codes = &b[offset..offset + n];
+            assert!(!codes.contains(&0x80), "int8 code -128 in {}", spec.id);
         }
         end = offset + len;
     }

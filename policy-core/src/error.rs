@@ -173,6 +173,12 @@ pub enum BlobError {
         tensor: TensorId,
         row: usize,
     },
+    /// An int8 value of -128: codes are symmetric, -127..=127, so that `-q` is a code too and
+    /// the kernels' integer sums have the bound `127 * |x|` per term.
+    Int8OutOfRange {
+        tensor: TensorId,
+        index: usize,
+    },
 }
 
 impl From<ConfigError> for BlobError {
@@ -329,6 +335,11 @@ impl fmt::Display for BlobError {
                     "tensor {tensor}: the int8 scale of row {row} is not finite"
                 )
             }
+            BlobError::Int8OutOfRange { tensor, index } => write!(
+                f,
+                "tensor {tensor}: int8 value {index} is -128, outside the symmetric code \
+                 range -127..=127"
+            ),
         }
     }
 }

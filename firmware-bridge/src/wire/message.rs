@@ -289,6 +289,7 @@ pub fn blob_error_code(e: &BlobError) -> (u8, u32) {
         BlobError::Gap { offset, .. } => (24, n(offset)),
         BlobError::OutOfOrder { tensor, .. } => (25, u32::from(tensor.0)),
         BlobError::NonCanonicalSize { expected, .. } => (26, n(expected)),
+        BlobError::Int8OutOfRange { index, .. } => (27, n(index)),
     }
 }
 
@@ -325,6 +326,7 @@ pub fn blob_error_name(code: u8) -> &'static str {
         24 => "Gap",
         25 => "OutOfOrder",
         26 => "NonCanonicalSize",
+        27 => "Int8OutOfRange",
         64 => "SignatureWrongLength",
         65 => "SignatureBadPublicKey",
         66 => "SignatureInvalid",

@@ -190,7 +190,7 @@ fn first_non_zero(bytes: &[u8], range: core::ops::Range<usize>) -> Option<usize>
 }
 
 /// Reads the tensor table: every tensor `config` implies exactly once, each checked against
-/// its spec and for finite values.
+/// its spec and for its values (finite; int8 codes in -127..=127).
 pub(super) fn locate<'a>(bytes: &'a [u8], head: &Header) -> Result<Tensors<'a>, BlobError> {
     let mut expected = expected_tensors(&head.config);
     let defaults = expected;
@@ -268,20 +268,28 @@ pub(super) fn locate<'a>(bytes: &'a [u8], head: &Header) -> Result<Tensors<'a>, 
         });
     }
     for (spec, bytes) in expected.as_slice().iter().zip(&found) {
-        check_finite(spec, bytes)?;
+        check_values(spec, bytes)?;
     }
     Ok(Tensors::new(expected, found))
 }
 
-fn check_finite(spec: &TensorSpec, bytes: &[u8]) -> Result<(), BlobError> {
+fn check_values(spec: &TensorSpec, bytes: &[u8]) -> Result<(), BlobError> {
     let bad = match spec.dtype {
         // An f16 is Inf or NaN when all five exponent bits are set.
         Dtype::F16 => bytes.chunks_exact(2).position(|c| c[1] & 0x7C == 0x7C),
         Dtype::F32 => bytes
             .chunks_exact(4)
             .position(|c| !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite()),
-        // Int8 values are always finite; each row's scale must be finite too.
+        // Int8 values are always finite but must be codes (-127..=127); each row's scale must
+        // be finite.
         Dtype::I8 => {
+            let values = (spec.rows * spec.cols).min(bytes.len());
+            if let Some(index) = bytes[..values].iter().position(|&b| b == i8::MIN as u8) {
+                return Err(BlobError::Int8OutOfRange {
+                    tensor: spec.id,
+                    index,
+                });
+            }
             let at = Dtype::i8_scales_at(spec.rows * spec.cols).min(bytes.len());
             let bad_row = bytes[at..]
                 .chunks_exact(4)

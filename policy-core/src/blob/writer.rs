@@ -78,8 +78,8 @@ impl TensorData {
 }
 
 /// Serialises `tensors` for `config`. Every tensor the config implies must be given exactly
-/// once with its shape, at a dtype its spec accepts (weight matrices: f16, f32 or int8; the
-/// rest f32); the errors name the offending tensor.
+/// once with its shape, at a dtype its spec accepts (weight matrices: f16, f32 or int8 with
+/// codes in -127..=127; the rest f32); the errors name the offending tensor.
 pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<u8>, BlobError> {
     config.validate()?;
     let mut stored = expected_tensors(config);
@@ -121,6 +121,14 @@ pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<
                 expected: spec.bytes(),
                 found: data.given_bytes(),
             });
+        }
+        if let TensorData::I8 { values, .. } = data {
+            if let Some(index) = values.iter().position(|&q| q == i8::MIN) {
+                return Err(BlobError::Int8OutOfRange {
+                    tensor: spec.id,
+                    index,
+                });
+            }
         }
         stored.set_dtype(slot, spec.dtype);
         chosen.push((spec, data));
