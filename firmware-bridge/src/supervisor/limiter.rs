@@ -4,7 +4,14 @@
 //! factor for both axes, until no axis exceeds its acceleration (or, when slowing, its
 //! deceleration) limit. Non-finite targets are read as zero, so NaN or Inf never reaches the
 //! wheels.
+//!
+//! Both bounds hold exactly, not within rounding: every command is inside the velocity
+//! limits bit for bit, and its change from the previous command is at most `rate * dt` in
+//! exact arithmetic (`rate` the axis's acceleration limit when speeding up away from zero,
+//! its deceleration limit otherwise; `dt` the elapsed [`Duration::as_secs_f32`]).
 
+#[cfg(doc)]
+use crate::time::Duration;
 use crate::time::Instant;
 
 /// Limits per axis; `v` is linear (m/s), `w` angular (rad/s). Acceleration limits are
@@ -75,14 +82,48 @@ fn finite_or_zero(x: f32) -> f32 {
 }
 
 /// The velocity change an axis may make in `dt`: accelerating away from zero, or decelerating
-/// (towards zero or through it).
-fn allowed_change(current: f32, target: f32, accel: f32, decel: f32, dt: f32) -> f32 {
+/// (towards zero or through it). In f64, where the product of two f32 is exact.
+fn allowed_change(current: f32, target: f32, accel: f32, decel: f32, dt: f32) -> f64 {
     let speeding_up = target.abs() >= current.abs() && current * target >= 0.0;
-    if speeding_up {
-        accel * dt
-    } else {
-        decel * dt
+    let rate = if speeding_up { accel } else { decel };
+    f64::from(rate) * f64::from(dt)
+}
+
+/// Whether `|to - from| <= max` in exact arithmetic. `to - from` is computed in f64 with its
+/// rounding error (Knuth's TwoSum: `s + e` is the exact difference), so a difference that
+/// rounds onto `max` is judged by the part rounding dropped.
+fn change_within(from: f32, to: f32, max: f64) -> bool {
+    let (a, b) = (f64::from(to), -f64::from(from));
+    let s = a + b;
+    let a_part = s - b;
+    let e = (a - a_part) + (b - (s - a_part));
+    let (s, e) = if s < 0.0 { (-s, -e) } else { (s, e) };
+    s < max || (s == max && e <= 0.0)
+}
+
+/// `proposed`, or the value nearest it whose change from `current` is within `max` exactly.
+/// `current + k * d` rounds (by up to half an ulp of the result), and so does the snap to the
+/// target: either can land just past `max`. The result lies between `current` and
+/// `proposed`, so it keeps every bound both of them keep (the velocity limits).
+fn within_change(current: f32, proposed: f32, max: f64) -> f32 {
+    if change_within(current, proposed, max) {
+        return proposed;
     }
+    let c = f64::from(current);
+    let mut v = f64::from(proposed).max(c - max).min(c + max) as f32;
+    // The f64 bounds and the cast to f32 round too, by less than an ulp of `v`: one step
+    // towards `current` absorbs that. `current` itself is always within (a change of zero).
+    for _ in 0..2 {
+        if change_within(current, v, max) {
+            return v;
+        }
+        v = if v > current {
+            v.next_down()
+        } else {
+            v.next_up()
+        };
+    }
+    current
 }
 
 impl Limiter {
@@ -138,17 +179,16 @@ impl Limiter {
         let (dv, dw) = (tv - self.v, tw - self.w);
         let max_dv = allowed_change(self.v, tv, l.v_accel, l.v_decel, dt);
         let max_dw = allowed_change(self.w, tw, l.w_accel, l.w_decel, dt);
-        let mut k = 1.0f32;
-        if dv.abs() > max_dv {
-            k = k.min(max_dv / dv.abs());
+        let mut k = 1.0f64;
+        if f64::from(dv.abs()) > max_dv {
+            k = k.min(max_dv / f64::from(dv.abs()));
         }
-        if dw.abs() > max_dw {
-            k = k.min(max_dw / dw.abs());
+        if f64::from(dw.abs()) > max_dw {
+            k = k.min(max_dw / f64::from(dw.abs()));
         }
-        // The common factor keeps the direction of the change; the per-axis clamps only
-        // absorb rounding.
-        let v = (self.v + k * dv).clamp(self.v - max_dv, self.v + max_dv);
-        let w = (self.w + k * dw).clamp(self.w - max_dw, self.w + max_dw);
+        // The common factor keeps the direction of the change.
+        let k = k as f32;
+        let (v, w) = (self.v + k * dv, self.w + k * dw);
         // Snap to the target when within rounding, so a stop ends at exactly zero.
         let v = if (v - tv).abs() <= f32::EPSILON {
             tv
@@ -160,8 +200,11 @@ impl Limiter {
         } else {
             w
         };
-        // Clamped last, so nothing after it can put a value back past a limit.
-        (self.v, self.w) = self.within_limits(v, w);
+        // Inside the velocity limits, then within the change allowed: each moves the value
+        // towards the previous command, which keeps both bounds, so neither undoes the other.
+        let (v, w) = self.within_limits(v, w);
+        self.v = within_change(self.v, v, max_dv);
+        self.w = within_change(self.w, w, max_dw);
         (self.v, self.w)
     }
 }
