@@ -8,7 +8,7 @@ use common::*;
 use firmware_bridge::auth::{LinkKey, TAG_LEN};
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::link::{LinkError, Received, Receiver};
-use firmware_bridge::wire::{Downlink, Packet};
+use firmware_bridge::wire::{Downlink, Packet, WireError};
 use firmware_bridge::{Controller, Instant, Mode, SupervisorConfig, Workspace};
 use policy_core::Model;
 use proptest::prelude::*;
@@ -73,6 +73,43 @@ fn a_keyed_session_is_accepted_and_packets_carry_a_tag() {
     let plain = LinkHost::new().heartbeat(0).unwrap();
     let tagged = keyed_host(KEY).heartbeat(0).unwrap();
     assert_eq!(unframe(&tagged).len(), unframe(&plain).len() + TAG_LEN);
+}
+
+/// A host holding the key could tag two spellings of one message (an over-long varint) under
+/// one seq: only the canonical one is accepted, so a message has one byte string and one tag
+/// (what a replay check or a dedup by bytes compares).
+#[test]
+fn a_tagged_over_long_encoding_is_refused_and_the_canonical_one_accepted() {
+    let mut host = keyed_host(KEY);
+    let mut rx = keyed_rx();
+    assert_eq!(
+        outcomes(&mut rx, &[host.hello(3, model_id()).unwrap()]),
+        vec![Ok(0)]
+    );
+    let seq = host.next_seq();
+    let tagged = |message: &[u8]| {
+        let mut packet = vec![0u8; 64];
+        let n = Packet::emit_sealed(
+            seq,
+            &mut packet,
+            |out| {
+                out[..message.len()].copy_from_slice(message);
+                Ok(message.len())
+            },
+            |body| KEY.tag(3, body),
+        )
+        .unwrap();
+        let mut framed = vec![0u8; 128];
+        let m = firmware_bridge::framing::encode(&packet[..n], &mut framed).unwrap();
+        framed[..m].to_vec()
+    };
+    // Heartbeat (variant 6) at host time 5, its time spelled in two bytes.
+    assert_eq!(
+        outcomes(&mut rx, &[tagged(&[6, 0x85, 0x00])]),
+        vec![Err(LinkError::Wire(WireError::NonCanonical { offset: 1 }))]
+    );
+    assert_eq!(rx.counters().malformed, 1);
+    assert_eq!(outcomes(&mut rx, &[tagged(&[6, 5])]), vec![Ok(seq)]);
 }
 
 #[test]

@@ -88,6 +88,99 @@ fn arb_downlink() -> impl Strategy<Value = (u8, Vec<u8>, [f32; 5], [u16; 16], u3
     )
 }
 
+/// One downlink message of each kind from `arb_downlink`'s draw.
+fn sample_message(
+    kind: u8,
+    data: &[u8],
+    f: [f32; 5],
+    ranges: [u16; 16],
+    frame: u32,
+    count: u16,
+    index: u16,
+) -> Downlink<'_> {
+    match kind {
+        0 => Downlink::FeatureChunk(FeatureChunk {
+            frame,
+            index: index % count,
+            count,
+            data,
+        }),
+        1 => Downlink::Odometry(Odometry {
+            x: f[0],
+            y: f[1],
+            theta: f[2],
+            v: f[3],
+            w: f[4],
+        }),
+        2 => Downlink::Goal(Goal {
+            r: f[0].abs(),
+            phi: f[1],
+        }),
+        3 => Downlink::Lidar(LidarSummary { ranges_mm: ranges }),
+        4 => Downlink::Heartbeat(Heartbeat {
+            host_time_ms: frame,
+        }),
+        5 => Downlink::AnchoredGoal(AnchoredGoal {
+            r: f[0].abs(),
+            phi: f[1],
+            start_x: f[2],
+            start_y: f[3],
+            start_theta: f[4],
+        }),
+        _ => Downlink::Hello(firmware_bridge::wire::Hello::new(
+            frame,
+            ModelId::of(&frame.to_le_bytes()),
+        )),
+    }
+}
+
+/// The fuzzer's case: a heartbeat whose time is spelled in two bytes instead of one decodes
+/// to the same message, and is refused naming the byte where it leaves the canonical form;
+/// so are an over-long chunk length and an over-long uplink field.
+#[test]
+fn over_long_varints_are_refused_naming_the_byte() {
+    let mut out = [0u8; 64];
+    let n = Downlink::Heartbeat(Heartbeat { host_time_ms: 5 })
+        .emit(&mut out)
+        .unwrap();
+    assert_eq!(&out[..n], &[6, 5]);
+    assert_eq!(
+        Downlink::parse(&[6, 0x85, 0x00]),
+        Err(WireError::NonCanonical { offset: 1 })
+    );
+    let err = Downlink::parse(&[6, 0x85, 0x80, 0x00]).unwrap_err();
+    assert_eq!(err, WireError::NonCanonical { offset: 1 });
+    assert!(err.to_string().contains("byte 1"), "{err}");
+
+    let chunk = Downlink::FeatureChunk(FeatureChunk {
+        frame: 1,
+        index: 0,
+        count: 1,
+        data: &[1, 2],
+    });
+    let n = chunk.emit(&mut out).unwrap();
+    assert_eq!(&out[..n], &[1, 1, 0, 1, 2, 1, 2]);
+    assert_eq!(
+        Downlink::parse(&[1, 1, 0, 1, 0x82, 0x00, 1, 2]),
+        Err(WireError::NonCanonical { offset: 4 })
+    );
+
+    let status = Uplink::Status(Status {
+        mode: Mode::ALL[0].into(),
+        faults: 3,
+        counters: LinkCounters::default(),
+    });
+    let n = status.emit(&mut out).unwrap();
+    let mut long = out[..n].to_vec();
+    long[2] |= 0x80;
+    long.insert(3, 0);
+    assert_eq!(long[2], 0x83, "the faults field");
+    assert_eq!(
+        Uplink::parse(&long),
+        Err(WireError::NonCanonical { offset: 2 })
+    );
+}
+
 /// Every byte value: a variant that encodes back to the same byte, or `UnknownCode` naming
 /// the field. Exhaustive over all 256 values, for each code.
 #[test]
@@ -159,9 +252,10 @@ proptest! {
         bytes in proptest::collection::vec(any::<u8>(), 0..120),
     ) {
         if let Ok(msg) = Uplink::parse(&bytes) {
+            // Whatever parses is the canonical encoding: emit writes the same bytes.
             let mut out = vec![0u8; 200];
             let n = msg.emit(&mut out).unwrap();
-            prop_assert_eq!(Uplink::parse(&out[..n]).unwrap(), msg);
+            prop_assert_eq!(&out[..n], &bytes[..]);
         }
     }
 
@@ -207,27 +301,46 @@ proptest! {
         bytes in proptest::collection::vec(any::<u8>(), 0..300),
     ) {
         if let Ok(msg) = Downlink::parse(&bytes) {
-            // Whatever parses re-encodes to the same message.
+            // Whatever parses is the canonical encoding: emit writes the same bytes.
             let mut out = vec![0u8; 400];
             let n = msg.emit(&mut out).unwrap();
-            prop_assert_eq!(Downlink::parse(&out[..n]).unwrap(), msg);
+            prop_assert_eq!(&out[..n], &bytes[..]);
         }
         let _ = Packet::new_checked(&bytes);
+    }
+
+    /// Every byte below 0x80 spelled over-long (`b | 0x80, 0x00` is `b` as a varint): where it
+    /// ended a varint (the variant tag, an integer, a length) the message decodes to the same
+    /// value and is refused as non-canonical; anywhere else it fails to decode. Never accepted.
+    #[test]
+    fn an_over_long_varint_anywhere_is_refused(
+        (kind, data, f, ranges, frame, count, index) in arb_downlink(),
+    ) {
+        let msg = sample_message(kind, &data, f, ranges, frame, count, index);
+        let mut out = vec![0u8; 400];
+        let n = msg.emit(&mut out).unwrap();
+        let canonical = &out[..n];
+        for at in (0..n).filter(|&i| canonical[i] < 0x80) {
+            let mut long = canonical[..at].to_vec();
+            long.extend([canonical[at] | 0x80, 0x00]);
+            long.extend(&canonical[at + 1..]);
+            match Downlink::parse(&long) {
+                Ok(m) => prop_assert!(false, "byte {} over-long accepted as {:?}", at, m),
+                Err(WireError::NonCanonical { offset }) => prop_assert!(offset <= at),
+                Err(_) => {}
+            }
+        }
+        // The variant tag is always a varint: its over-long form decodes, and is refused there.
+        let mut long = vec![canonical[0] | 0x80, 0x00];
+        long.extend(&canonical[1..]);
+        prop_assert_eq!(Downlink::parse(&long), Err(WireError::NonCanonical { offset: 0 }));
     }
 
     #[test]
     fn messages_survive_the_link(
         (kind, data, f, ranges, frame, count, index) in arb_downlink(),
     ) {
-        let msg = match kind {
-            0 => Downlink::FeatureChunk(FeatureChunk { frame, index: index % count, count, data: &data }),
-            1 => Downlink::Odometry(Odometry { x: f[0], y: f[1], theta: f[2], v: f[3], w: f[4] }),
-            2 => Downlink::Goal(Goal { r: f[0].abs(), phi: f[1] }),
-            3 => Downlink::Lidar(LidarSummary { ranges_mm: ranges }),
-            4 => Downlink::Heartbeat(Heartbeat { host_time_ms: frame }),
-            5 => Downlink::AnchoredGoal(AnchoredGoal { r: f[0].abs(), phi: f[1], start_x: f[2], start_y: f[3], start_theta: f[4] }),
-            _ => Downlink::Hello(firmware_bridge::wire::Hello::new(frame, ModelId::of(&frame.to_le_bytes()))),
-        };
+        let msg = sample_message(kind, &data, f, ranges, frame, count, index);
         let mut enc = HostEncoder::new();
         let mut out = vec![0u8; MAX_FRAMED];
         let n = enc.encode(&msg, &mut out).unwrap();

@@ -410,10 +410,15 @@ fn finite(field: &'static str, values: &[f32]) -> Result<(), WireError> {
     }
 }
 
-fn decode<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, WireError> {
+/// Decodes a whole body, which must be the value's one canonical encoding
+/// ([`super::canonical`]).
+fn decode<'a, T: Deserialize<'a> + Serialize>(bytes: &'a [u8]) -> Result<T, WireError> {
     let (value, rest) = postcard::take_from_bytes(bytes).map_err(|_| WireError::Malformed)?;
     if !rest.is_empty() {
         return Err(WireError::TrailingBytes { count: rest.len() });
+    }
+    if let Some(offset) = super::canonical::first_difference(&value, bytes) {
+        return Err(WireError::NonCanonical { offset });
     }
     Ok(value)
 }

@@ -1,6 +1,8 @@
 //! The bytes on the link, kept apart from any protocol state (as smoltcp's `wire/`):
 //! [`Packet`] is a zero-copy view of one unframed packet (sequence number, body, CRC), and
 //! [`Downlink`] / [`Uplink`] are the validated messages, whose `parse` and `emit` never panic.
+//! `parse` takes only the canonical encoding, the one `emit` writes, so a message has exactly
+//! one byte string (see `canonical.rs` for why that matters on the authenticated link).
 //!
 //! One packet, before COBS framing:
 //!
@@ -10,6 +12,7 @@
 //! +-----------+----------------------------+-----------+
 //! ```
 
+mod canonical;
 mod codes;
 mod message;
 mod packet;
@@ -100,6 +103,9 @@ pub enum WireError {
     BufferTooSmall,
     /// A one-byte code names nothing this schema defines.
     UnknownCode { field: &'static str, code: u8 },
+    /// The body decodes, but is not the message's canonical encoding (an over-long varint in a
+    /// tag, an integer or a length): it first differs from it at byte `offset` of the message.
+    NonCanonical { offset: usize },
 }
 
 impl fmt::Display for WireError {
@@ -119,6 +125,11 @@ impl fmt::Display for WireError {
                 write!(f, "`{field}` holds {len} bytes, the limit is {max}")
             }
             WireError::BufferTooSmall => write!(f, "output buffer too small for the packet"),
+            WireError::NonCanonical { offset } => write!(
+                f,
+                "message byte {offset} differs from the message's canonical encoding (an \
+                 over-long varint?): a message has one byte string"
+            ),
             WireError::UnknownCode { field, code } => {
                 write!(
                     f,
