@@ -76,6 +76,46 @@ fn every_fixture_verifies() {
     }
 }
 
+/// The default plan (`quantize` without `--precision`, the safe plan) is f16 everywhere for
+/// every projector but SAP, so every fixture's blob but SAP's is byte-identical to the f16
+/// blob it was before the default changed (the demo's, PAP, among them); SAP's keeps its
+/// query and key weights in f32 and nothing else differs.
+#[test]
+fn the_default_plan_is_f16_everywhere_except_sap_query_and_key() {
+    use policy_core::blob::{Dtype, TensorId};
+    let mut saw_sap = false;
+    for dir in fixtures() {
+        let name = dir.file_name().unwrap().to_string_lossy().into_owned();
+        let spec = ModelSpec::load(&dir.join("config.json")).unwrap();
+        let ckpt = Checkpoint::load(&dir.join("checkpoint.safetensors")).unwrap();
+        let default = quantize(&spec, &ckpt).unwrap().blob;
+        let f16 = Plan::f16(&spec.config);
+        let sap = matches!(
+            spec.config.projector,
+            policy_core::Projector::SelfAttention { .. }
+        );
+        if !sap {
+            assert_eq!(Plan::safe(&spec.config), f16, "{name}");
+            let f16_blob = quantize_with(&spec, &ckpt, &f16).unwrap().blob;
+            assert!(default == f16_blob, "{name}: the default blob changed");
+            continue;
+        }
+        saw_sap = true;
+        let blob = AlignedBuf::from_bytes(&default);
+        let model = Model::from_bytes(blob.as_bytes()).unwrap();
+        for stored in model.tensor_table().as_slice() {
+            let wide = [TensorId::SAP_QUERY_WEIGHT, TensorId::SAP_KEY_WEIGHT].contains(&stored.id);
+            let expected = if wide {
+                Dtype::F32
+            } else {
+                f16.dtype(stored.id).unwrap()
+            };
+            assert_eq!(stored.dtype, expected, "{name}: {}", stored.id);
+        }
+    }
+    assert!(saw_sap, "no SAP fixture");
+}
+
 #[test]
 fn a_wrong_weight_fails_verification() {
     let dir = &fixtures()[0];

@@ -112,7 +112,7 @@ fn heavy_tailed_sap_trace_is_heavy_tailed_and_wide_scores_pass() {
         .fold(0f32, f32::max);
     assert!(peak > 500.0, "feature |x| max {peak}: not heavy-tailed");
     let f16 = verify_plan(&f, &Plan::f16(&f.spec.config), Tolerances::default());
-    let wide_scores = Plan::default_auto(&f.spec.config);
+    let wide_scores = Plan::safe(&f.spec.config);
     assert_eq!(
         wide_scores.dtype(TensorId::SAP_KEY_WEIGHT),
         Some(Dtype::F32)
@@ -236,4 +236,155 @@ fn zeroed_encoder_inputs_fail_at_the_first_step_that_differs() {
             .table()
             .contains(&format!("first diverging step {first_nonzero}")));
     }
+}
+
+/// An agent no fixture is: a SAP config drawn from `seed` (tokens, width, query/key and value
+/// widths, hidden size, activation), fan-in weights as a trainer initialises them, and
+/// ViT-like heavy-tailed features (a few channels x`channel_gain`, a few patch tokens with a
+/// x8 norm, as `trainer_ref/generate_heavy_tailed.py` makes them). Its trace is the model
+/// with every weight matrix in f32, replayed on those features with sampled previous actions
+/// (as PPO's rollouts record them): the trainer's numbers up to f32 rounding.
+fn unseen_heavy_tailed_sap(seed: u64, channel_gain: f32) -> Fixture {
+    use policy_core::blob::expected_tensors;
+    use policy_core::{Activation, Config, Projector};
+    let mut rng = test_support::Rng::new(seed);
+    let pick = |rng: &mut test_support::Rng, from: &[usize]| from[rng.below(from.len())];
+    let config = Config {
+        projector: Projector::SelfAttention {
+            qk_dim: pick(&mut rng, &[16, 24, 32]),
+            value_dim: pick(&mut rng, &[2, 4]),
+        },
+        tokens: pick(&mut rng, &[24, 36, 40, 52]),
+        embed_dim: pick(&mut rng, &[48, 64, 80]),
+        activation: [Activation::Relu, Activation::Gelu][rng.below(2)],
+        hidden_size: pick(&mut rng, &[32, 48]),
+        ..test_support::small_agent(Projector::Pca { components: 1 }, 1, 1)
+    };
+    let actions = test_support::PAPER_ACTIONS.to_vec();
+    let folded: Vec<host_tools::fold::Folded> = expected_tensors(&config)
+        .as_slice()
+        .iter()
+        .map(|s| {
+            let bound = 1.0 / (s.cols.max(1) as f32).sqrt();
+            let values = if s.id == TensorId::ACTIONS {
+                actions.iter().flatten().map(|&v| f64::from(v)).collect()
+            } else {
+                (0..s.rows * s.cols)
+                    .map(|_| f64::from(rng.symmetric(bound)))
+                    .collect()
+            };
+            host_tools::fold::Folded {
+                id: s.id,
+                rows: s.rows,
+                cols: s.cols,
+                values,
+            }
+        })
+        .collect();
+    let spec = ModelSpec { config, actions };
+    let (p, e) = (config.tokens, config.embed_dim);
+    let heavy_channels: Vec<usize> = (0..3).map(|_| rng.below(e)).collect();
+    let heavy_tokens: Vec<usize> = (0..2).map(|_| rng.below(p)).collect();
+    let (episodes, length) = (4, 50);
+    let steps = episodes * length;
+    let features = (0..steps * p * e)
+        .map(|i| {
+            let (token, channel) = ((i / e) % p, i % e);
+            let mut x = 2.0 * rng.uniform();
+            if heavy_channels.contains(&channel) {
+                x *= channel_gain;
+            }
+            if heavy_tokens.contains(&token) {
+                x *= 8.0;
+            }
+            x
+        })
+        .flat_map(|x| half::f16::from_f32(x).to_le_bytes())
+        .collect();
+    let mut trace = host_tools::trace::Trace {
+        steps,
+        features,
+        odometry: vec![[0.0; 5]; steps],
+        episode_start: vec![false; steps],
+        goal: vec![[0.0; 2]; steps],
+        prev_action: vec![0; steps],
+        reset: vec![false; steps],
+        logits: Vec::new(),
+        aux_goal: Vec::new(),
+        value: None,
+        hidden: Vec::new(),
+        odom_input: None,
+        goal_input: None,
+    };
+    for t in 0..steps {
+        let k = t % length;
+        trace.episode_start[t] = k == 0;
+        trace.goal[t] = [4.0 + rng.unit(), 0.5 * rng.uniform()];
+        // Driving towards the goal, so the reset within 2 m fires in every episode.
+        trace.odometry[t] = [0.12 * k as f32, 0.0, 0.0, 0.4, 0.0];
+        trace.prev_action[t] = if k == 0 {
+            config.num_actions
+        } else {
+            rng.below(config.num_actions)
+        };
+    }
+    let reference = quantize_folded(&spec, &folded, &Plan::f32(&config))
+        .unwrap()
+        .blob;
+    let buf = AlignedBuf::from_bytes(&reference);
+    let model = Model::from_bytes(buf.as_bytes()).unwrap();
+    let rec = host_tools::replay::record(&model, &trace).unwrap();
+    let mut outputs = Vec::new();
+    host_tools::replay::replay(&model, &trace, |s| {
+        outputs.push((s.out.aux_goal, s.out.value, s.out.reset))
+    })
+    .unwrap();
+    trace.logits = rec.logits;
+    trace.hidden = rec.hidden;
+    trace.aux_goal = outputs.iter().map(|o| o.0).collect();
+    trace.value = Some(outputs.iter().map(|o| o.1.unwrap()).collect());
+    trace.reset = outputs.iter().map(|o| o.2).collect();
+    Fixture {
+        name: format!("unseen SAP seed {seed}"),
+        spec,
+        folded,
+        trace,
+    }
+}
+
+/// Issue 22, item 9: `quantize` without `--precision` (the safe plan) passes verify on SAP
+/// agents none of the fixtures is, with ViT-like heavy-tailed features, where f16 everywhere
+/// (the default before) fails on most of them, their SAP query/key scores moved by f16
+/// rounding.
+#[test]
+fn the_default_plan_passes_unseen_heavy_tailed_sap_agents_where_f16_fails() {
+    let worst = |r: &verify::Report| r.hidden_rel_l2_max.iter().map(|h| h.0).fold(0.0, f64::max);
+    let mut f16_failures = Vec::new();
+    for seed in 1..=6 {
+        let f = unseen_heavy_tailed_sap(seed, 50.0);
+        let c = f.spec.config;
+        let safe = verify_plan(&f, &Plan::safe(&c), Tolerances::default());
+        let f16 = verify_plan(&f, &Plan::f16(&c), Tolerances::default());
+        println!(
+            "{} ({:?}, P={}, E={}, H={}): safe plan {} (hidden rel L2 {:.3e}), f16 everywhere {} ({:.3e})",
+            f.name,
+            c.projector,
+            c.tokens,
+            c.embed_dim,
+            c.hidden_size,
+            if safe.passed() { "passes" } else { "fails" },
+            worst(&safe),
+            if f16.passed() { "passes" } else { "fails" },
+            worst(&f16),
+        );
+        assert!(safe.passed(), "{}:\n{}", f.name, safe.table());
+        if !f16.passed() {
+            f16_failures.push(seed);
+        }
+    }
+    assert!(
+        f16_failures.len() >= 4,
+        "f16 everywhere fails only on seeds {f16_failures:?}: the features are not heavy-tailed \
+         enough to show what the safe plan is for"
+    );
 }

@@ -112,8 +112,8 @@ pub fn measure_on_threads(
     let blob = match precision {
         Precision::F16 => random_blob(config, 7, &Init::FAN_IN),
         Precision::Int8 => random_int8_blob(config, 7)?,
-        // No trace to measure a random blob on: the documented default auto plan.
-        Precision::Auto => random_plan_blob(config, &Plan::default_auto(config), 7)?,
+        // No trace to measure a random blob on: the safe plan, as auto without a trace.
+        Precision::Auto => random_plan_blob(config, &Plan::safe(config), 7)?,
     };
     measure_blob(config, blob, steps, threads)
 }

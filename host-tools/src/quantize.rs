@@ -35,15 +35,15 @@ pub struct Quantized {
     pub report: Vec<TensorReport>,
 }
 
-/// What `--precision` asks for.
+/// What `--precision` asks for; without it, `quantize` writes [`Plan::safe`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Precision {
-    /// Every weight matrix f16 (the version-1 layout).
+    /// Every weight matrix f16 (the version-1 layout), SAP's query and key weights too.
     F16,
     /// The default int8 plan ([`Plan::default_int8`]).
     Int8,
     /// Chosen per tensor by measured sensitivity on a trace (`--trace`; `crate::auto_plan`),
-    /// or without a trace the documented default ([`Plan::default_auto`]).
+    /// or without a trace the safe plan ([`Plan::safe`]).
     Auto,
 }
 
@@ -100,12 +100,14 @@ impl Plan {
         plan
     }
 
-    /// `--precision auto` without a trace: f16 everywhere, except SAP's query and key
-    /// weights in f32 (their products are attention scores that feed an exp; f16 rounding of
-    /// them already moves heavy-tailed scores by ~1). No tensor goes to int8 without a trace
+    /// The safe plan, what `quantize` writes by default (and `--precision auto` without a
+    /// trace): f16 everywhere, except SAP's query and key weights in f32 (their products are
+    /// attention scores that feed an exp; f16 rounding of them already moves heavy-tailed
+    /// scores by ~1, and SAP agents on ViT-like features fail verify in f16). For every other
+    /// projector it is [`Plan::f16`], byte for byte. No tensor goes to int8 without a trace
     /// to measure it on: on the committed fixtures no int8 tensor is safe on every one of
     /// them (weights/README.md, "Precision plans").
-    pub fn default_auto(c: &Config) -> Plan {
+    pub fn safe(c: &Config) -> Plan {
         let mut plan = Plan::f16(c);
         if matches!(c.projector, Projector::SelfAttention { .. }) {
             plan.set(TensorId::SAP_QUERY_WEIGHT, Dtype::F32);
@@ -118,7 +120,7 @@ impl Plan {
         match p {
             Precision::F16 => Plan::f16(c),
             Precision::Int8 => Plan::default_int8(c),
-            Precision::Auto => Plan::default_auto(c),
+            Precision::Auto => Plan::safe(c),
         }
     }
 
@@ -139,11 +141,27 @@ impl Plan {
     pub fn dtype(&self, id: TensorId) -> Option<Dtype> {
         self.dtypes.iter().find(|(t, _)| *t == id).map(|(_, d)| *d)
     }
+
+    /// The tensors this plan stores narrower than [`Plan::safe`] does: what the plan risks
+    /// without a trace to show it passes (empty for `f16` on every projector but SAP).
+    pub fn narrower_than_safe(&self, c: &Config) -> Vec<TensorId> {
+        let safe = Plan::safe(c);
+        let width = |d: Dtype| match d {
+            Dtype::I8 => 1,
+            Dtype::F16 => 2,
+            Dtype::F32 => 4,
+        };
+        self.dtypes
+            .iter()
+            .filter(|(id, d)| safe.dtype(*id).is_some_and(|s| width(*d) < width(s)))
+            .map(|(id, _)| *id)
+            .collect()
+    }
 }
 
-/// Folds, rounds and serialises with every weight matrix f16 (the default).
+/// Folds, rounds and serialises at the default plan, [`Plan::safe`].
 pub fn quantize(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Quantized, ToolError> {
-    quantize_with(spec, ckpt, &Plan::f16(&spec.config))
+    quantize_with(spec, ckpt, &Plan::safe(&spec.config))
 }
 
 /// Folds, rounds to `plan` and serialises. Refused, with every offending tensor named: a

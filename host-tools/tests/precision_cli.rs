@@ -129,3 +129,69 @@ fn verify_with_the_checkpoint_names_the_first_diverging_stage() {
     );
     assert!(!report["bisection"]["widen"].as_array().unwrap().is_empty());
 }
+
+/// `quantize` as run plain, without --precision: the safe plan (SAP's query and key weights in
+/// f32, the rest f16) with no note; asking for f16 on SAP writes f16 and names the two tensors
+/// on stderr as unmeasured; on PAP (the demo's projector) the safe plan is f16 everywhere, the
+/// same bytes, and no note.
+#[test]
+fn the_plain_command_writes_the_safe_plan() {
+    let plain = |dir: &Path, out: &Path, precision: Option<&str>| {
+        let mut c = tools();
+        c.arg("quantize")
+            .arg(dir.join("checkpoint.safetensors"))
+            .arg("--config")
+            .arg(dir.join("config.json"))
+            .arg("-o")
+            .arg(out);
+        if let Some(p) = precision {
+            c.arg("--precision").arg(p);
+        }
+        let o = c.output().unwrap();
+        assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+        (
+            std::fs::read(out).unwrap(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let inspect = |blob: &Path| {
+        let o = tools().arg("inspect").arg(blob).output().unwrap();
+        assert!(o.status.success(), "{}", text(&o));
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let dtype_of = |table: &str, tensor: &str| {
+        table
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(tensor))
+            .and_then(|l| {
+                l.split_whitespace()
+                    .find(|w| ["f16", "f32", "int8"].contains(w))
+            })
+            .map(str::to_string)
+            .unwrap_or_else(|| panic!("{tensor} not in\n{table}"))
+    };
+    let sap = fixture("sap");
+    let (safe, note) = plain(&sap, &tmp("sap-default.blob"), None);
+    assert!(note.is_empty(), "{note}");
+    let table = inspect(&tmp("sap-default.blob"));
+    assert_eq!(dtype_of(&table, "sap.query_weight"), "f32", "{table}");
+    assert_eq!(dtype_of(&table, "sap.key_weight"), "f32", "{table}");
+    assert_eq!(dtype_of(&table, "sap.value_weight"), "f16", "{table}");
+    let (f16, note) = plain(&sap, &tmp("sap-f16.blob"), Some("f16"));
+    assert!(f16.len() < safe.len());
+    assert!(
+        note.contains("sap.query_weight f16 (safe: f32)")
+            && note.contains("sap.key_weight f16 (safe: f32)")
+            && note.contains("--trace"),
+        "{note}"
+    );
+    let (auto, _) = plain(&sap, &tmp("sap-auto.blob"), Some("auto"));
+    assert!(auto == safe, "auto without a trace is the safe plan");
+
+    let pap = fixture("demo");
+    let (default, note) = plain(&pap, &tmp("demo-default.blob"), None);
+    assert!(note.is_empty(), "{note}");
+    let (f16, note) = plain(&pap, &tmp("demo-f16.blob"), Some("f16"));
+    assert!(note.is_empty(), "{note}");
+    assert!(default == f16, "PAP: the safe plan is f16 everywhere");
+}

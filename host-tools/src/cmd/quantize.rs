@@ -12,6 +12,7 @@ use crate::auto_plan::{self, Outcome};
 use crate::blob_file::{check_writable, looks_like_blob, refuse_input_as_output, write_atomic};
 use crate::error::ToolError;
 use crate::fold::fold;
+use crate::inspect::tensor_name;
 use crate::model_config::ModelSpec;
 use crate::name_map::NameMap;
 use crate::quantize::{quantize_with, Plan, Precision};
@@ -32,10 +33,12 @@ pub struct QuantizeArgs {
     /// Output blob; an existing file there must be a blob (or give --force).
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Weight precision: f16 everywhere, the default int8 plan, or auto: chosen per tensor on
-    /// --trace (without one, the documented default plan; weights/README.md).
-    #[arg(long, value_enum, default_value_t = Precision::F16)]
-    pub precision: Precision,
+    /// Weight precision. Without it, the safe plan: f16, except SAP's query and key weights
+    /// in f32 (their scores feed an exp). f16: every weight matrix f16; int8: the default
+    /// int8 plan; auto: chosen per tensor on --trace (without one, the safe plan).
+    /// weights/README.md, "Precision plans".
+    #[arg(long, value_enum)]
+    pub precision: Option<Precision>,
     /// A trainer trace of this model: auto measures each tensor's sensitivity on it and picks
     /// the smallest plan that passes verify; int8 is refused (exit 1) unless it passes.
     #[arg(long)]
@@ -77,7 +80,13 @@ pub fn run(a: &QuantizeArgs) -> Result<bool, ToolError> {
     let spec = ModelSpec::load(&a.config)?;
     let names = a.names.as_deref().map(NameMap::load).transpose()?;
     let ckpt = Checkpoint::load_mapped(&a.checkpoint, names.as_ref())?;
-    let mut plan = Plan::for_precision(&spec.config, a.precision);
+    let mut plan = match a.precision {
+        Some(p) => Plan::for_precision(&spec.config, p),
+        None => Plan::safe(&spec.config),
+    };
+    if a.trace.is_none() {
+        warn_unmeasured(&plan, &spec.config);
+    }
     if let Some(path) = &a.trace {
         match measured_plan(a, path, &spec, &ckpt, &plan)? {
             Some(p) => plan = p,
@@ -123,14 +132,17 @@ fn measured_plan(
     let folded = fold(spec, ckpt).map_err(|e| summarised(e, spec, ckpt).in_file(&a.checkpoint))?;
     let trace = Trace::load(path, &TraceDims::of(&spec.config))?;
     let outcome = match a.precision {
-        Precision::Auto => auto_plan::choose(spec, &folded, &trace, Tolerances::default())?,
+        Some(Precision::Auto) => auto_plan::choose(spec, &folded, &trace, Tolerances::default())?,
         _ => auto_plan::check_fixed(spec, &folded, &trace, Tolerances::default(), fixed)?,
     };
     print!("{}", outcome.table());
     if let Some(p) = &a.plan_json {
         let mut v = outcome.json();
         v["trace"] = json!(path.display().to_string());
-        v["precision"] = json!(format!("{:?}", a.precision).to_lowercase());
+        v["precision"] = match a.precision {
+            Some(p) => json!(format!("{p:?}").to_lowercase()),
+            None => json!("safe"),
+        };
         let text = serde_json::to_string_pretty(&v).map_err(ToolError::ReportJson)?;
         write_atomic(p, text.as_bytes())?;
         println!("plan: {}", p.display());
@@ -154,6 +166,28 @@ fn measured_plan(
             );
             Ok(None)
         }
+    }
+}
+
+/// A plan asked for without a trace that stores tensors narrower than the safe plan is
+/// written as asked, with a note on stderr naming them: nothing has measured them.
+fn warn_unmeasured(plan: &Plan, c: &policy_core::Config) {
+    let narrower: Vec<String> = plan
+        .narrower_than_safe(c)
+        .into_iter()
+        .map(|id| {
+            let (ours, safe) = (plan.dtype(id), Plan::safe(c).dtype(id));
+            let name = |d: Option<policy_core::blob::Dtype>| d.map_or("?", |d| d.name());
+            format!("{} {} (safe: {})", tensor_name(id), name(ours), name(safe))
+        })
+        .collect();
+    if !narrower.is_empty() {
+        eprintln!(
+            "note: unmeasured, this plan stores {} narrower than the default safe plan; it may \
+             fail verify (SAP's query/key in f16 do on heavy-tailed features): give --trace \
+             TRACE to check it on a trainer trace, or leave out --precision",
+            narrower.join(", ")
+        );
     }
 }
 
