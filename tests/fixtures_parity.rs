@@ -211,3 +211,44 @@ fn int8_plan_loads_and_tracks_the_trace_on_every_fixture() {
         }
     }
 }
+
+/// verify's value limit is per element (`value_atol + value_rtol * |trainer|`): the trained
+/// lidar agent, whose returns reach 14.7, passes as quantised, and fails with its value head
+/// 1 % off either way, on the value check alone (under the old limit, 1 % of the trace's
+/// largest |value|, the head scaled by 1.01 passed).
+#[test]
+fn a_value_head_one_percent_off_fails_verification() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/fixtures/lidar_agent");
+    let spec = ModelSpec::load(&dir.join("config.json")).unwrap();
+    let ckpt = Checkpoint::load(&dir.join("checkpoint.safetensors")).unwrap();
+    let report_with = |scale: f64| {
+        let mut ckpt = ckpt.clone();
+        for name in ["value_head.weight", "value_head.bias"] {
+            let t = ckpt.tensors.get_mut(name).unwrap();
+            t.data.iter_mut().for_each(|x| *x *= scale);
+        }
+        let blob = AlignedBuf::from_bytes(&quantize(&spec, &ckpt).unwrap().blob);
+        let model = Model::from_bytes(blob.as_bytes()).unwrap();
+        let trace = Trace::load(&dir.join("trace.safetensors"), &dims(&model)).unwrap();
+        verify::run(&model, &trace, Tolerances::default()).unwrap()
+    };
+    let as_trained = report_with(1.0);
+    assert!(as_trained.passed(), "{}", as_trained.table());
+    assert!(as_trained.value.as_ref().unwrap().ref_max_abs > 10.0);
+    for scale in [1.01, 0.99] {
+        let r = report_with(scale);
+        let failed: Vec<String> = r
+            .checks()
+            .into_iter()
+            .filter(|c| !c.pass)
+            .map(|c| c.name)
+            .collect();
+        assert_eq!(
+            failed,
+            [verify::VALUE_CHECK],
+            "value head x{scale}:\n{}",
+            r.table()
+        );
+        assert!(r.table().contains(&verify::value_rule(&r.tolerances)));
+    }
+}

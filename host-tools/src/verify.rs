@@ -16,12 +16,17 @@ use crate::trace::Trace;
 pub struct Tolerances {
     pub logits_max_abs: f64,
     pub aux_max_abs: f64,
-    pub value_max_abs: f64,
-    /// The value is in the units of the return (with the paper's reward, up to ~30 over a
-    /// 12 m path): it may be off by this share of the trace's largest |value| where that is
-    /// more than `value_max_abs`. It is a linear readout of the top hidden state, whose own
-    /// error is bounded relatively (`hidden_rel_l2`), and it never reaches the robot.
-    pub value_rel: f64,
+    /// The value, per element as numpy's `allclose`: `|ours - trainer| <= value_atol +
+    /// value_rtol * |trainer|`. The value is in units of the return (with the paper's reward
+    /// up to ~30 over a 12 m path), so a step's allowance grows with its own value, not with
+    /// the trace's largest one.
+    pub value_atol: f64,
+    /// See `value_atol`. It is a linear readout of the top hidden state, so its error follows
+    /// that state's (bounded by `hidden_rel_l2`): the trained lidar agent's f16 blob, its top
+    /// layer 0.79 % off at step 226, moves that step's value of 5.539 by 0.070, the most any
+    /// committed fixture needs (3.6e-3 beyond `value_atol`); its value head scaled by 1.01 or
+    /// 0.99 needs 6.6e-3 or 1.3e-2, and fails.
+    pub value_rtol: f64,
     /// Per step and layer: |h - h_ref| / |h_ref|.
     pub hidden_rel_l2: f64,
     pub min_cosine: f64,
@@ -36,8 +41,8 @@ impl Default for Tolerances {
         Tolerances {
             logits_max_abs: 5e-2,
             aux_max_abs: 5e-2,
-            value_max_abs: 5e-2,
-            value_rel: 1e-2,
+            value_atol: 5e-2,
+            value_rtol: 5e-3,
             hidden_rel_l2: 1e-2,
             min_cosine: 0.9999,
             action_agreement: 0.995,
@@ -141,6 +146,41 @@ impl ErrorStats {
     }
 }
 
+/// The worst element against a per-element limit `atol + rtol * |trainer|` (numpy's
+/// `allclose` rule).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Closeness {
+    /// The largest `|ours - trainer| / (atol + rtol * |trainer|)`: at most 1 passes.
+    pub worst_share: f64,
+    /// Where it is, and the two values there.
+    pub step: usize,
+    pub ours: f64,
+    pub trainer: f64,
+}
+
+impl Closeness {
+    pub fn add(&mut self, step: usize, ours: f32, trainer: f32, atol: f64, rtol: f64) {
+        let (a, b) = (f64::from(ours), f64::from(trainer));
+        let err = (a - b).abs();
+        let allowed = atol + rtol * b.abs();
+        let share = if allowed > 0.0 {
+            err / allowed
+        } else if err > 0.0 {
+            f64::INFINITY
+        } else {
+            0.0
+        };
+        if share > self.worst_share {
+            *self = Closeness {
+                worst_share: share,
+                step,
+                ours: a,
+                trainer: b,
+            };
+        }
+    }
+}
+
 /// One step where the actions differ.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Disagreement {
@@ -172,6 +212,8 @@ pub struct Report {
     pub logits: ErrorStats,
     pub aux_goal: ErrorStats,
     pub value: Option<ErrorStats>,
+    /// The value against `value_atol + value_rtol * |trainer|`, element by element.
+    pub value_close: Option<Closeness>,
     pub hidden: Vec<ErrorStats>,
     /// Per layer: the worst step's relative L2 error and that step.
     pub hidden_rel_l2_max: Vec<(f64, usize)>,
@@ -213,6 +255,7 @@ pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<R
         logits: ErrorStats::default(),
         aux_goal: ErrorStats::default(),
         value: trace.value.as_ref().map(|_| ErrorStats::default()),
+        value_close: trace.value.as_ref().map(|_| Closeness::default()),
         hidden: vec![ErrorStats::default(); l],
         hidden_rel_l2_max: vec![(0.0, 0); l],
         hidden_growth: Vec::new(),
@@ -245,10 +288,15 @@ pub fn run(model: &Model<'_>, trace: &Trace, tolerances: Tolerances) -> Result<R
         let ref_logits = &trace.logits[t * a..(t + 1) * a];
         r.logits.add(out.logits(), ref_logits);
         r.aux_goal.add(&out.aux_goal, &trace.aux_goal[t]);
-        if let (Some(stats), Some(values), Some(ours)) =
-            (r.value.as_mut(), trace.value.as_ref(), out.value)
-        {
+        if let (Some(stats), Some(close), Some(values), Some(ours)) = (
+            r.value.as_mut(),
+            r.value_close.as_mut(),
+            trace.value.as_ref(),
+            out.value,
+        ) {
             stats.add(&[ours], &values[t..t + 1]);
+            let tol = &r.tolerances;
+            close.add(t, ours, values[t], tol.value_atol, tol.value_rtol);
         }
         let trainer_action = argmax(ref_logits);
         if out.action != trainer_action {
@@ -354,10 +402,15 @@ pub fn near_one(x: f64) -> String {
     }
 }
 
-/// The most a value may be off: `value_max_abs`, or `value_rel` of the trace's largest |value|
-/// where that is more (see [`Tolerances::value_rel`]).
-pub fn value_limit(t: &Tolerances, value: &ErrorStats) -> f64 {
-    t.value_max_abs.max(t.value_rel * value.ref_max_abs)
+/// The name of the value's check in the table and the JSON.
+pub const VALUE_CHECK: &str = "value |error| / limit (worst)";
+
+/// The value's per-element rule with `t`'s numbers, as the report prints it.
+pub fn value_rule(t: &Tolerances) -> String {
+    format!(
+        "|ours - trainer| <= {:.1e} + {:.1e} * |trainer|, per element (numpy's allclose)",
+        t.value_atol, t.value_rtol
+    )
 }
 
 impl Report {
@@ -375,8 +428,8 @@ impl Report {
         };
         le("logits max abs", self.logits.max_abs, t.logits_max_abs);
         le("aux_goal max abs", self.aux_goal.max_abs, t.aux_max_abs);
-        if let Some(s) = &self.value {
-            le("value max abs", s.max_abs, value_limit(t, s));
+        if let Some(c) = &self.value_close {
+            le(VALUE_CHECK, c.worst_share, 1.0);
         }
         for (layer, (rel, _)) in self.hidden_rel_l2_max.iter().enumerate() {
             le(
@@ -523,6 +576,19 @@ impl Report {
                 if c.pass { "ok" } else { "FAIL" }
             );
         }
+        if let Some(c) = &self.value_close {
+            let t = &self.tolerances;
+            let _ = writeln!(
+                s,
+                "value limit: {}; worst at step {}: trainer {:.4}, ours {:.4}, off by {:.3e} of {:.3e}",
+                value_rule(t),
+                c.step,
+                c.trainer,
+                c.ours,
+                (c.ours - c.trainer).abs(),
+                t.value_atol + t.value_rtol * c.trainer.abs()
+            );
+        }
         if self.disagreements.is_empty() {
             let _ = writeln!(
                 s,
@@ -538,6 +604,11 @@ impl Report {
             "steps": self.steps, "episodes": self.episodes, "resets": self.resets,
             "logits": self.logits.json(), "aux_goal": self.aux_goal.json(),
             "value": self.value.as_ref().map(|v| v.json()),
+            "value_rule": self.value_close.as_ref().map(|c| json!({
+                "rule": value_rule(&self.tolerances),
+                "atol": self.tolerances.value_atol, "rtol": self.tolerances.value_rtol,
+                "worst": {"share_of_limit": c.worst_share, "step": c.step, "ours": c.ours, "trainer": c.trainer},
+            })),
             "hidden": self.hidden.iter().map(|h| h.json()).collect::<Vec<_>>(),
             "hidden_rel_l2_max": self.hidden_rel_l2_max.iter().map(|(r, s)| json!({"rel_l2": r, "step": s})).collect::<Vec<_>>(),
             "hidden_growth": self.hidden_growth.iter().enumerate().map(|(i, b)| json!({"from_step": i * GROWTH_BUCKET, "steps": b.steps, "mean_rel_l2": b.mean, "max_rel_l2": b.max})).collect::<Vec<_>>(),
@@ -654,18 +725,35 @@ mod tests {
         assert_eq!(e.steps, 2);
     }
 
+    /// Per element: 0.07 off is fine at a value of 20 but not at 1, although the trace's
+    /// largest value (which the old limit scaled with) is the same; and every value 1 % off
+    /// fails once a value is large enough for the relative part to matter.
     #[test]
-    fn the_value_limit_scales_with_the_returns_only_past_the_absolute_one() {
+    fn the_value_limit_is_per_element_absolute_plus_relative() {
         let t = Tolerances::default();
-        let mut small = ErrorStats::default();
-        small.add(&[1.07], &[1.0]);
-        assert_eq!(value_limit(&t, &small), t.value_max_abs);
-        let mut large = ErrorStats::default();
-        large.add(&[20.07], &[20.0]);
-        large.add(&[-25.0], &[-25.0]);
-        assert!((value_limit(&t, &large) - 0.25).abs() < 1e-9);
-        assert!(large.max_abs <= value_limit(&t, &large));
-        assert!(small.max_abs > value_limit(&t, &small));
+        let share = |pairs: &[(f32, f32)]| {
+            let mut c = Closeness::default();
+            for (step, &(ours, trainer)) in pairs.iter().enumerate() {
+                c.add(step, ours, trainer, t.value_atol, t.value_rtol);
+            }
+            c
+        };
+        let c = share(&[(20.07, 20.0), (-25.0, -25.0), (1.02, 1.0)]);
+        assert!(c.worst_share <= 1.0, "{c:?}");
+        assert_eq!(c.step, 0);
+        assert!(
+            (c.worst_share - 0.07 / (0.05 + 0.005 * 20.0)).abs() < 1e-4,
+            "{c:?}"
+        );
+        let c = share(&[(20.0, 20.0), (-25.0, -25.0), (1.07, 1.0)]);
+        assert!(c.worst_share > 1.0, "{c:?}");
+        assert_eq!((c.step, c.trainer), (2, 1.0));
+        let returns = [0.5f32, 3.0, 12.0, 20.0, -25.0];
+        let one_percent: Vec<(f32, f32)> = returns.iter().map(|&v| (1.01 * v, v)).collect();
+        let c = share(&one_percent);
+        assert!(c.worst_share > 1.0, "{c:?}");
+        assert_eq!(c.trainer, -25.0);
+        assert_eq!(share(&[(0.0, 0.0)]).worst_share, 0.0);
     }
 
     #[test]

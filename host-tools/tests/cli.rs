@@ -87,6 +87,52 @@ fn quantize_verify_inspect_round_trip() {
     );
 }
 
+/// The value's limit is per element, and the report says so: the rule with its numbers in the
+/// text and in the JSON, next to the worst element's share of its limit.
+#[test]
+fn verify_prints_the_value_rule_in_text_and_json() {
+    let dir = fixture("cap_k4_value");
+    let blob = tmp("cap_k4_value.blob");
+    assert!(quantize(&dir, &blob).status.success());
+    let json = tmp("value-report.json");
+    let v = tools()
+        .arg("verify")
+        .arg(&blob)
+        .arg(dir.join("trace.safetensors"))
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&v.stdout);
+    assert_eq!(v.status.code(), Some(0), "{out}");
+    let rule = "|ours - trainer| <= 5.0e-2 + 5.0e-3 * |trainer|, per element (numpy's allclose)";
+    assert!(
+        out.contains(&format!("value limit: {rule}; worst at step ")),
+        "{out}"
+    );
+    assert!(out.contains("value |error| / limit (worst)"), "{out}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let r = &report["value_rule"];
+    assert_eq!(r["rule"], rule, "{r}");
+    assert_eq!(
+        (r["atol"].as_f64(), r["rtol"].as_f64()),
+        (Some(0.05), Some(0.005))
+    );
+    let share = r["worst"]["share_of_limit"].as_f64().unwrap();
+    assert!(share > 0.0 && share <= 1.0, "{r}");
+    let check = report["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == "value |error| / limit (worst)")
+        .unwrap();
+    assert_eq!(
+        (check["measured"].as_f64(), check["limit"].as_f64()),
+        (Some(share), Some(1.0))
+    );
+}
+
 #[test]
 fn bad_inputs_exit_2_and_leave_nothing_behind() {
     let dir = fixture("lpr_d4");
