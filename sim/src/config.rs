@@ -15,7 +15,7 @@ pub const TICKS_PER_STEP: u32 = PHYSICS_HZ / AGENT_HZ;
 pub const DT: f64 = 1.0 / PHYSICS_HZ as f64;
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct RobotConfig {
     /// The footprint's radius (m).
     pub radius: f64,
@@ -34,7 +34,7 @@ impl Default for RobotConfig {
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct LidarConfig {
     /// Beams over 360 degrees, the first pointing backwards (-pi), counter-clockwise.
     pub beams: usize,
@@ -62,7 +62,7 @@ impl Default for LidarConfig {
 /// camera's (a RealSense D435's colour sensor has 69); 0.6 m is a camera on a small indoor
 /// robot's mast; 2.5 m is an office ceiling.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct CameraConfig {
     pub width: u32,
     pub height: u32,
@@ -88,7 +88,7 @@ impl Default for CameraConfig {
 
 /// Noise on the wheel odometry the agent sees (the metrics use the true pose).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct OdometryConfig {
     /// Relative standard deviation of the measured v and w per tick.
     pub scale_std: f64,
@@ -106,7 +106,7 @@ impl Default for OdometryConfig {
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct EpisodeConfig {
     /// Geodesic start-goal distance range (m).
     pub min_geodesic: f64,
@@ -134,7 +134,7 @@ impl Default for EpisodeConfig {
 /// lateral distance of about `h / 0.765`: with the stop zone's 0.22 m that is 0.29 m, inside
 /// the planner's 0.35 m clearance, so a robot on its path is never held by a wall beside it.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct ZonesConfig {
     pub stop_length: f32,
     pub stop_half_width: f32,
@@ -156,8 +156,29 @@ impl Default for ZonesConfig {
     }
 }
 
+/// Why a config file's text is not a [`SimConfig`]: the field's path (`odometry.scale_std`;
+/// `.` for the top level) and serde's message (which names an unknown key and the keys
+/// expected there).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ConfigError {
+    pub path: String,
+    pub message: String,
+}
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.path == "." {
+            write!(f, "{}", self.message)
+        } else {
+            write!(f, "field `{}`: {}", self.path, self.message)
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
     pub motion: MotionConfig,
     pub robot: RobotConfig,
@@ -189,8 +210,21 @@ impl SimConfig {
         }
     }
 
-    pub fn from_json(text: &str) -> Result<Self, serde_json::Error> {
-        serde_json::from_str(text)
+    /// Parses a config file's text. Every key must be one the config has (a typo is an
+    /// error naming it and the keys known there, not a silently ignored key and a run on the
+    /// defaults); a value of the wrong type is named by its path (`odometry.scale_std`).
+    pub fn from_json(text: &str) -> Result<Self, ConfigError> {
+        let mut de = serde_json::Deserializer::from_str(text);
+        let config: SimConfig =
+            serde_path_to_error::deserialize(&mut de).map_err(|e| ConfigError {
+                path: e.path().to_string(),
+                message: e.inner().to_string(),
+            })?;
+        de.end().map_err(|e| ConfigError {
+            path: ".".into(),
+            message: e.to_string(),
+        })?;
+        Ok(config)
     }
 
     pub fn to_json(&self) -> String {
@@ -210,5 +244,39 @@ mod tests {
         assert_eq!(partial.robot.radius, 0.3);
         assert_eq!(partial.robot.planning_margin, c.robot.planning_margin);
         assert_eq!(partial.motion, c.motion);
+    }
+
+    #[test]
+    fn an_unknown_key_is_refused_naming_it_and_the_known_ones() {
+        let e = SimConfig::from_json(r#"{"odometri": {"scale_std": 0.0}}"#).unwrap_err();
+        let text = e.to_string();
+        assert!(text.contains("unknown field `odometri`"), "{text}");
+        assert!(
+            text.contains("`odometry`") && text.contains("`camera`"),
+            "{text}"
+        );
+        let e = SimConfig::from_json(r#"{"odometry": {"scale": 0.0}}"#).unwrap_err();
+        assert_eq!(e.path, "odometry.scale");
+        assert!(
+            e.to_string()
+                .contains("unknown field `scale`, expected `scale_std` or `yaw_bias`"),
+            "{e}"
+        );
+        let e =
+            SimConfig::from_json(r#"{"motion": {"linear": {"brake": {"damp": 1}}}}"#).unwrap_err();
+        assert_eq!(e.path, "motion.linear.brake.damp", "{e}");
+    }
+
+    #[test]
+    fn a_wrong_type_names_the_field_path() {
+        let e = SimConfig::from_json(r#"{"odometry": {"scale_std": "0.1"}}"#).unwrap_err();
+        assert_eq!(e.path, "odometry.scale_std");
+        assert!(
+            e.to_string()
+                .starts_with("field `odometry.scale_std`: invalid type"),
+            "{e}"
+        );
+        let e = SimConfig::from_json(r#"{"episode": {"max_steps": 300}} x"#).unwrap_err();
+        assert!(e.to_string().contains("trailing characters"), "{e}");
     }
 }

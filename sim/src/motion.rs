@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 
 /// One second-order response `x'' + 2 zeta omega x' + omega^2 x = omega^2 u`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Response {
     /// Natural frequency omega (rad/s).
     pub natural_freq: f64,
@@ -25,6 +26,7 @@ pub struct Response {
 /// One channel: the response when speeding up, the response when braking, and the largest
 /// acceleration the drive delivers either way (magnitudes, units/s^2).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ChannelConfig {
     pub accelerate: Response,
     pub brake: Response,
@@ -33,7 +35,7 @@ pub struct ChannelConfig {
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct MotionConfig {
     /// Linear velocity channel (m/s).
     pub linear: ChannelConfig,

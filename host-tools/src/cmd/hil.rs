@@ -11,7 +11,7 @@ use policy_core::{AlignedBuf, Model};
 use serde_json::{json, Value};
 use test_support::{random_blob, Init};
 
-use crate::blob_file::{read_blob, write_atomic};
+use crate::blob_file::{check_writable, read_blob, write_atomic};
 use crate::error::ToolError;
 use crate::hil::{self, Board, HilError, QemuConfig, SessionOptions};
 use crate::trace::{Trace, TraceDims};
@@ -72,6 +72,10 @@ pub struct HilArgs {
 
 /// Returns whether every check passed.
 pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
+    // Before minutes of emulation, not after them.
+    if let Some(path) = &a.json {
+        check_writable(path)?;
+    }
     let (blob, label) = match (&a.paper, &a.blob) {
         (Some(name), _) => {
             let (_, config) = crate::bench::paper_configs()

@@ -93,11 +93,38 @@ pub fn run(cmd: &SigningCommand) -> Result<bool, ToolError> {
                     Ok(true)
                 }
                 Err(e) => {
-                    println!("REFUSED: {e}");
+                    println!("REFUSED: {}", refusal(&e, &a.blob, &a.public_key, &sig));
                     Ok(false)
                 }
             }
         }
+    }
+}
+
+/// Why the check refused, in the files this command was given (the firmware's own message
+/// speaks of its compiled-in key).
+fn refusal(
+    e: &firmware_bridge::signed_blob::SignatureError,
+    blob: &Path,
+    public_key: &Path,
+    sig: &Path,
+) -> String {
+    use firmware_bridge::signed_blob::SignatureError;
+    match e {
+        SignatureError::WrongLength { got } => format!(
+            "{}: {got} bytes, an Ed25519 signature is {SIGNATURE_LEN}",
+            sig.display()
+        ),
+        SignatureError::BadPublicKey => {
+            format!("{}: not an Ed25519 public key", public_key.display())
+        }
+        SignatureError::Invalid => format!(
+            "{} does not verify as {}'s signature under the public key in {} (the blob \
+             changed after signing, another key signed it, or the signature is another blob's)",
+            sig.display(),
+            blob.display(),
+            public_key.display()
+        ),
     }
 }
 

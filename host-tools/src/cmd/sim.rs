@@ -80,7 +80,8 @@ pub struct SimArgs {
 fn load_worlds(a: &SimArgs, config: &SimConfig) -> Result<Vec<World>, Box<dyn Error>> {
     match &a.maps {
         Some(dir) => {
-            let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
+            let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+                .map_err(|e| format!("--maps {}: {e}", dir.display()))?
                 .filter_map(|e| e.ok().map(|e| e.path()))
                 .filter(|p| p.extension().is_some_and(|x| x == "yaml" || x == "yml"))
                 .collect();
@@ -170,22 +171,34 @@ fn bench(worlds: &[World], config: &SimConfig) -> Result<(), Box<dyn Error>> {
 }
 
 pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
+    // Every error names the file it is about: a bare "No such file or directory" does not.
+    let at = |p: &Path| {
+        let p = p.display().to_string();
+        move |e: std::io::Error| format!("{p}: {e}")
+    };
     if let Some(path) = &a.write_config {
-        std::fs::write(path, SimConfig::default().to_json())?;
+        std::fs::write(path, SimConfig::default().to_json()).map_err(at(path))?;
         return Ok(());
     }
     let config = match &a.config {
-        Some(p) => SimConfig::from_json(&std::fs::read_to_string(p)?)?,
+        Some(p) => {
+            let text = std::fs::read_to_string(p).map_err(at(p))?;
+            SimConfig::from_json(&text).map_err(|e| format!("--config {}: {e}", p.display()))?
+        }
         None => SimConfig::default(),
     };
     let blob = a
         .blob
         .as_ref()
-        .map(|p| std::fs::read(p).map(|b| AlignedBuf::from_bytes(&b)))
+        .map(|p| {
+            std::fs::read(p)
+                .map(|b| (p, AlignedBuf::from_bytes(&b)))
+                .map_err(at(p))
+        })
         .transpose()?;
     let model = blob
         .as_ref()
-        .map(|b| Model::from_bytes(b.as_bytes()).map_err(|e| format!("blob: {e}")))
+        .map(|(p, b)| Model::from_bytes(b.as_bytes()).map_err(|e| format!("{}: {e}", p.display())))
         .transpose()?;
     let agent = match a.agent.unwrap_or(if model.is_some() {
         AgentArg::Policy
@@ -222,7 +235,7 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
         link_faults: a.link_faults.unwrap_or_default(),
     };
     if let Some(dir) = &a.png {
-        std::fs::create_dir_all(dir)?;
+        std::fs::create_dir_all(dir).map_err(at(dir))?;
     }
     let bar = indicatif::ProgressBar::new(a.episodes as u64);
     if let Ok(style) = indicatif::ProgressStyle::with_template(
@@ -274,11 +287,13 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
     }
     if let Some(dir) = &a.png {
         let sheet = contact_sheet(&pictures, 320, 6);
-        let path: &Path = dir.as_ref();
-        sheet.save(path.join("contact_sheet.png"))?;
+        let path = dir.join("contact_sheet.png");
+        sheet
+            .save(&path)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
     }
     if let Some(path) = &a.json {
-        std::fs::write(path, report.to_json())?;
+        std::fs::write(path, report.to_json()).map_err(at(path))?;
     }
     print_table(&report, seconds, steps);
     Ok(())
