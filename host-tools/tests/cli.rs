@@ -32,6 +32,18 @@ fn quantize(fixture_dir: &Path, out: &Path) -> std::process::Output {
         .unwrap()
 }
 
+/// `verify BLOB FIXTURE/trace.safetensors --json JSON`.
+fn verify_json(blob: &Path, fixture_dir: &Path, json: &Path) -> std::process::Output {
+    tools()
+        .arg("verify")
+        .arg(blob)
+        .arg(fixture_dir.join("trace.safetensors"))
+        .arg("--json")
+        .arg(json)
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn quantize_verify_inspect_round_trip() {
     let dir = fixture("pap_k4_dot");
@@ -45,14 +57,7 @@ fn quantize_verify_inspect_round_trip() {
     );
 
     let json = tmp("report.json");
-    let v = tools()
-        .arg("verify")
-        .arg(&blob)
-        .arg(dir.join("trace.safetensors"))
-        .arg("--json")
-        .arg(&json)
-        .output()
-        .unwrap();
+    let v = verify_json(&blob, &dir, &json);
     assert_eq!(
         v.status.code(),
         Some(0),
@@ -95,14 +100,7 @@ fn verify_prints_the_value_rule_in_text_and_json() {
     let blob = tmp("cap_k4_value.blob");
     assert!(quantize(&dir, &blob).status.success());
     let json = tmp("value-report.json");
-    let v = tools()
-        .arg("verify")
-        .arg(&blob)
-        .arg(dir.join("trace.safetensors"))
-        .arg("--json")
-        .arg(&json)
-        .output()
-        .unwrap();
+    let v = verify_json(&blob, &dir, &json);
     let out = String::from_utf8_lossy(&v.stdout);
     assert_eq!(v.status.code(), Some(0), "{out}");
     let rule = "|ours - trainer| <= 5.0e-2 + 5.0e-3 * |trainer|, per element (numpy's allclose)";

@@ -45,6 +45,21 @@ fn sim(args: &[&str]) -> (Option<i32>, String, String) {
         .args(args))
 }
 
+/// The demo model quantised into the temp folder as `name`.
+fn demo_blob(name: &str) -> PathBuf {
+    let demo = repo("weights/fixtures/demo");
+    let blob = tmp(name);
+    let (code, _, err) = run(tools()
+        .arg("quantize")
+        .arg(demo.join("checkpoint.safetensors"))
+        .arg("--config")
+        .arg(demo.join("config.json"))
+        .arg("-o")
+        .arg(&blob));
+    assert_eq!(code, Some(0), "{err}");
+    blob
+}
+
 fn config_file(name: &str, json: &str) -> String {
     let path = tmp(name);
     std::fs::write(&path, json).unwrap();
@@ -127,15 +142,7 @@ fn hil_names_what_is_missing_before_starting_qemu() {
     assert_eq!(code, Some(2));
     assert!(err.contains("no paper config `cap_k9`"), "{err}");
     let demo = repo("weights/fixtures/demo");
-    let blob = tmp("demo.blob");
-    let (code, _, err) = run(tools()
-        .arg("quantize")
-        .arg(demo.join("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(demo.join("config.json"))
-        .arg("-o")
-        .arg(&blob));
-    assert_eq!(code, Some(0), "{err}");
+    let blob = demo_blob("demo.blob");
     let hil = |extra: &[&str]| {
         run(tools()
             .args(["hil", "--board", "mps2-an500"])
@@ -159,16 +166,7 @@ fn hil_names_what_is_missing_before_starting_qemu() {
 
 #[test]
 fn signing_errors_name_the_key_file_and_a_refusal_names_the_key_given() {
-    let blob = tmp("signed.blob");
-    let demo = repo("weights/fixtures/demo");
-    let (code, _, err) = run(tools()
-        .arg("quantize")
-        .arg(demo.join("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(demo.join("config.json"))
-        .arg("-o")
-        .arg(&blob));
-    assert_eq!(code, Some(0), "{err}");
+    let blob = demo_blob("signed.blob");
     let (ours, other) = (tmp("ours"), tmp("other"));
     for name in [&ours, &other] {
         let (code, _, err) = run(tools().arg("keygen").arg(name).arg("--force"));
