@@ -5,16 +5,16 @@
 
 use std::path::{Path, PathBuf};
 
-use host_tools::auto_plan::{self, Outcome};
-use host_tools::fold::fold;
-use host_tools::model_config::ModelSpec;
-use host_tools::quantize::{quantize_folded, Plan};
-use host_tools::stage_bisect::{bisect, Stage};
-use host_tools::trace::{Trace, TraceDims};
-use host_tools::trainer_checkpoint::Checkpoint;
-use host_tools::verify::{self, Tolerances};
+use checkpoint_import::fold::fold;
+use checkpoint_import::model_config::ModelSpec;
+use checkpoint_import::trainer_checkpoint::Checkpoint;
 use policy_core::blob::{Dtype, TensorId};
 use policy_core::{AlignedBuf, Model};
+use quantize::auto_plan::{self, Outcome};
+use quantize::{quantize_folded, Plan};
+use trace_parity::stage_bisect::{bisect, Stage};
+use trace_parity::trace::{Trace, TraceDims};
+use trace_parity::verify::{self, Tolerances};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("weights")
@@ -37,7 +37,7 @@ fn small_fixtures() -> Vec<PathBuf> {
 struct Fixture {
     name: String,
     spec: ModelSpec,
-    folded: Vec<host_tools::fold::Folded>,
+    folded: Vec<checkpoint_import::fold::Folded>,
     trace: Trace,
 }
 
@@ -261,7 +261,7 @@ fn unseen_heavy_tailed_sap(seed: u64, channel_gain: f32) -> Fixture {
         ..test_support::small_agent(Projector::Pca { components: 1 }, 1, 1)
     };
     let actions = test_support::PAPER_ACTIONS.to_vec();
-    let folded: Vec<host_tools::fold::Folded> = expected_tensors(&config)
+    let folded: Vec<checkpoint_import::fold::Folded> = expected_tensors(&config)
         .as_slice()
         .iter()
         .map(|s| {
@@ -273,7 +273,7 @@ fn unseen_heavy_tailed_sap(seed: u64, channel_gain: f32) -> Fixture {
                     .map(|_| f64::from(rng.symmetric(bound)))
                     .collect()
             };
-            host_tools::fold::Folded {
+            checkpoint_import::fold::Folded {
                 id: s.id,
                 rows: s.rows,
                 cols: s.cols,
@@ -301,7 +301,7 @@ fn unseen_heavy_tailed_sap(seed: u64, channel_gain: f32) -> Fixture {
         })
         .flat_map(|x| half::f16::from_f32(x).to_le_bytes())
         .collect();
-    let mut trace = host_tools::trace::Trace {
+    let mut trace = trace_parity::trace::Trace {
         steps,
         features,
         odometry: vec![[0.0; 5]; steps],
@@ -333,9 +333,9 @@ fn unseen_heavy_tailed_sap(seed: u64, channel_gain: f32) -> Fixture {
         .blob;
     let buf = AlignedBuf::from_bytes(&reference);
     let model = Model::from_bytes(buf.as_bytes()).unwrap();
-    let rec = host_tools::replay::record(&model, &trace).unwrap();
+    let rec = trace_parity::trace_replay::record(&model, &trace).unwrap();
     let mut outputs = Vec::new();
-    host_tools::replay::replay(&model, &trace, |s| {
+    trace_parity::trace_replay::replay(&model, &trace, |s| {
         outputs.push((s.out.aux_goal, s.out.value, s.out.reset))
     })
     .unwrap();
