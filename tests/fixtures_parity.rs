@@ -76,6 +76,46 @@ fn every_fixture_verifies() {
     }
 }
 
+/// The default plan (`quantize` without `--precision`, the safe plan) is f16 everywhere for
+/// every projector but SAP, so every fixture's blob but SAP's is byte-identical to the f16
+/// blob it was before the default changed (the demo's, PAP, among them); SAP's keeps its
+/// query and key weights in f32 and nothing else differs.
+#[test]
+fn the_default_plan_is_f16_everywhere_except_sap_query_and_key() {
+    use policy_core::blob::{Dtype, TensorId};
+    let mut saw_sap = false;
+    for dir in fixtures() {
+        let name = dir.file_name().unwrap().to_string_lossy().into_owned();
+        let spec = ModelSpec::load(&dir.join("config.json")).unwrap();
+        let ckpt = Checkpoint::load(&dir.join("checkpoint.safetensors")).unwrap();
+        let default = quantize(&spec, &ckpt).unwrap().blob;
+        let f16 = Plan::f16(&spec.config);
+        let sap = matches!(
+            spec.config.projector,
+            policy_core::Projector::SelfAttention { .. }
+        );
+        if !sap {
+            assert_eq!(Plan::safe(&spec.config), f16, "{name}");
+            let f16_blob = quantize_with(&spec, &ckpt, &f16).unwrap().blob;
+            assert!(default == f16_blob, "{name}: the default blob changed");
+            continue;
+        }
+        saw_sap = true;
+        let blob = AlignedBuf::from_bytes(&default);
+        let model = Model::from_bytes(blob.as_bytes()).unwrap();
+        for stored in model.tensor_table().as_slice() {
+            let wide = [TensorId::SAP_QUERY_WEIGHT, TensorId::SAP_KEY_WEIGHT].contains(&stored.id);
+            let expected = if wide {
+                Dtype::F32
+            } else {
+                f16.dtype(stored.id).unwrap()
+            };
+            assert_eq!(stored.dtype, expected, "{name}: {}", stored.id);
+        }
+    }
+    assert!(saw_sap, "no SAP fixture");
+}
+
 #[test]
 fn a_wrong_weight_fails_verification() {
     let dir = &fixtures()[0];
@@ -169,5 +209,46 @@ fn int8_plan_loads_and_tracks_the_trace_on_every_fixture() {
                 report.table()
             );
         }
+    }
+}
+
+/// verify's value limit is per element (`value_atol + value_rtol * |trainer|`): the trained
+/// lidar agent, whose returns reach 14.7, passes as quantised, and fails with its value head
+/// 1 % off either way, on the value check alone (under the old limit, 1 % of the trace's
+/// largest |value|, the head scaled by 1.01 passed).
+#[test]
+fn a_value_head_one_percent_off_fails_verification() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/fixtures/lidar_agent");
+    let spec = ModelSpec::load(&dir.join("config.json")).unwrap();
+    let ckpt = Checkpoint::load(&dir.join("checkpoint.safetensors")).unwrap();
+    let report_with = |scale: f64| {
+        let mut ckpt = ckpt.clone();
+        for name in ["value_head.weight", "value_head.bias"] {
+            let t = ckpt.tensors.get_mut(name).unwrap();
+            t.data.iter_mut().for_each(|x| *x *= scale);
+        }
+        let blob = AlignedBuf::from_bytes(&quantize(&spec, &ckpt).unwrap().blob);
+        let model = Model::from_bytes(blob.as_bytes()).unwrap();
+        let trace = Trace::load(&dir.join("trace.safetensors"), &dims(&model)).unwrap();
+        verify::run(&model, &trace, Tolerances::default()).unwrap()
+    };
+    let as_trained = report_with(1.0);
+    assert!(as_trained.passed(), "{}", as_trained.table());
+    assert!(as_trained.value.as_ref().unwrap().ref_max_abs > 10.0);
+    for scale in [1.01, 0.99] {
+        let r = report_with(scale);
+        let failed: Vec<String> = r
+            .checks()
+            .into_iter()
+            .filter(|c| !c.pass)
+            .map(|c| c.name)
+            .collect();
+        assert_eq!(
+            failed,
+            [verify::VALUE_CHECK],
+            "value head x{scale}:\n{}",
+            r.table()
+        );
+        assert!(r.table().contains(&verify::value_rule(&r.tolerances)));
     }
 }

@@ -289,6 +289,7 @@ pub fn blob_error_code(e: &BlobError) -> (u8, u32) {
         BlobError::Gap { offset, .. } => (24, n(offset)),
         BlobError::OutOfOrder { tensor, .. } => (25, u32::from(tensor.0)),
         BlobError::NonCanonicalSize { expected, .. } => (26, n(expected)),
+        BlobError::Int8OutOfRange { index, .. } => (27, n(index)),
     }
 }
 
@@ -325,6 +326,7 @@ pub fn blob_error_name(code: u8) -> &'static str {
         24 => "Gap",
         25 => "OutOfOrder",
         26 => "NonCanonicalSize",
+        27 => "Int8OutOfRange",
         64 => "SignatureWrongLength",
         65 => "SignatureBadPublicKey",
         66 => "SignatureInvalid",
@@ -408,10 +410,15 @@ fn finite(field: &'static str, values: &[f32]) -> Result<(), WireError> {
     }
 }
 
-fn decode<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, WireError> {
+/// Decodes a whole body, which must be the value's one canonical encoding
+/// ([`super::canonical`]).
+fn decode<'a, T: Deserialize<'a> + Serialize>(bytes: &'a [u8]) -> Result<T, WireError> {
     let (value, rest) = postcard::take_from_bytes(bytes).map_err(|_| WireError::Malformed)?;
     if !rest.is_empty() {
         return Err(WireError::TrailingBytes { count: rest.len() });
+    }
+    if let Some(offset) = super::canonical::first_difference(&value, bytes) {
+        return Err(WireError::NonCanonical { offset });
     }
     Ok(value)
 }
