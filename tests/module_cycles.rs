@@ -5,7 +5,7 @@
 //! read, changed or tested without the others.
 //!
 //! Every crate's components are printed (`cargo test --test module_cycles -- --nocapture`);
-//! only the crates in [`ENFORCED`] fail the test for now.
+//! any knot, in any crate, fails the test.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs;
@@ -17,22 +17,22 @@ use syn::visit::Visit;
 /// The largest import circle allowed, in files.
 const MAX_FILES: usize = 3;
 
-/// The crates whose knots fail the test (`None`: every crate).
-const ENFORCED: Option<&[&str]> = Some(&["policy-core"]);
-
-/// Every crate of the repository: the root package, the workspace members, and the two
-/// crates with workspaces of their own.
-const CRATES: &[&str] = &[
-    ".",
-    "policy-core",
-    "firmware-bridge",
-    "host-tools",
-    "sim",
-    "test-support",
-    "fuzz",
-    "firmware",
-    "sim-py",
-];
+/// Every crate of the repository: the root package and every top-level directory with a
+/// `Cargo.toml` and a `src/` (workspace members and the crates with workspaces of their own,
+/// `firmware/` and `sim-py/`), found on disk so that a new crate cannot be left out.
+fn crates(repo: &Path) -> Vec<String> {
+    let mut names = vec![".".to_string()];
+    let mut dirs: Vec<String> = fs::read_dir(repo)
+        .unwrap_or_else(|e| panic!("{}: {e}", repo.display()))
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().join("Cargo.toml").is_file() && e.path().join("src").is_dir())
+        .filter_map(|e| e.file_name().into_string().ok())
+        .filter(|n| n != "target")
+        .collect();
+    dirs.sort();
+    names.extend(dirs);
+    names
+}
 
 /// A module path from the crate root (`[]` is the root).
 type ModPath = Vec<String>;
@@ -338,11 +338,11 @@ fn components(edges: &[BTreeSet<usize>]) -> Vec<Vec<usize>> {
 }
 
 /// Each crate's import circles, as lists of files relative to the repository.
-fn circles(repo: &Path) -> Vec<(&'static str, Vec<Vec<String>>)> {
-    CRATES
-        .iter()
-        .map(|&name| {
-            let c = Crate::load(&repo.join(name));
+fn circles(repo: &Path) -> Vec<(String, Vec<Vec<String>>)> {
+    crates(repo)
+        .into_iter()
+        .map(|name| {
+            let c = Crate::load(&repo.join(&name));
             let rel = |i: usize| {
                 let p = &c.files[i];
                 p.strip_prefix(repo).unwrap_or(p).display().to_string()
@@ -372,8 +372,7 @@ fn no_crate_has_an_import_circle_of_more_than_three_files() {
         println!("{name}: {} import circle(s)", comps.len());
         for comp in &comps {
             println!("  {} files: {}", comp.len(), comp.join(" "));
-            let enforced = ENFORCED.is_none_or(|e| e.contains(&name));
-            if comp.len() > MAX_FILES && enforced {
+            if comp.len() > MAX_FILES {
                 knots.push(format!("{name}: {}", comp.join(" ")));
             }
         }

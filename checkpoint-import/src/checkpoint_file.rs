@@ -12,8 +12,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor};
 use host_files::FileError;
 
-use crate::trainer_checkpoint::CheckpointError;
-use crate::ImportError;
+use crate::error::{CheckpointError, ImportError};
 
 /// The keys under which trainers put the state dict, tried in this order when the top level of
 /// a PyTorch file holds no tensors itself.
@@ -124,7 +123,10 @@ fn read_pickle(path: &Path) -> Result<(Container, Tensors), ImportError> {
             }
         }
     }
-    Err(CheckpointError::NoStateDict.into())
+    Err(CheckpointError::NoStateDict {
+        keys: &STATE_DICT_KEYS,
+    }
+    .into())
 }
 
 /// candle's pickle reader on one key. It indexes the pickle's tuples without checking their

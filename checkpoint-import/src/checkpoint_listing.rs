@@ -5,9 +5,10 @@
 use std::fmt::Write as _;
 
 use crate::checkpoint_file::{dtype_name, StateDict};
+use crate::error::{CheckpointError, Mismatch};
 use crate::model_config::ModelSpec;
 use crate::name_map::{NameMap, Rename};
-use crate::trainer_checkpoint::{Checkpoint, CheckpointError, Mismatch};
+use crate::trainer_checkpoint::Checkpoint;
 
 /// The contract's modules (weights/README.md, section 2); a name outside them cannot fit any
 /// config.

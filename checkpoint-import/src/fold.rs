@@ -8,9 +8,9 @@
 use policy_core::blob::TensorId;
 use policy_core::{AttentionScore, Config, ConvStack, Projector};
 
+use crate::error::ImportError;
 use crate::model_config::ModelSpec;
 use crate::trainer_checkpoint::{Array, Checkpoint};
-use crate::ImportError;
 
 /// A folded tensor in f64, before rounding to its blob dtype.
 #[derive(Clone, Debug, PartialEq)]

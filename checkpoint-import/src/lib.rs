@@ -9,110 +9,25 @@
 
 pub mod checkpoint_file;
 pub mod checkpoint_listing;
+pub mod error;
 pub mod fold;
 pub mod misfit;
 pub mod model_config;
 pub mod name_map;
 pub mod trainer_checkpoint;
 
-use std::fmt;
-use std::path::{Path, PathBuf};
-
-use host_files::{FileError, InFile};
-
+pub use error::{CheckpointError, ImportError, Mismatch, NameMapError, SpecError};
 pub use fold::{fold, Folded};
-pub use model_config::{ModelSpec, SpecError};
-pub use name_map::{NameMap, NameMapError};
-pub use trainer_checkpoint::{Array, Checkpoint, CheckpointError, Mismatch};
+pub use model_config::ModelSpec;
+pub use name_map::NameMap;
+pub use trainer_checkpoint::{Array, Checkpoint};
 
 /// Why a config, a name map or a checkpoint was refused; each names its file and what in it is
 /// at fault.
-#[derive(Debug, thiserror::Error)]
-pub enum ImportError {
-    #[error(transparent)]
-    File(#[from] FileError),
-    /// The agent's config.json.
-    #[error("config: {}: {source}", .path.display())]
-    Config {
-        path: PathBuf,
-        #[source]
-        source: SpecError,
-    },
-    /// A checkpoint tensor is missing, extra, misshapen or unreadable (boxed: candle's errors
-    /// are large).
-    #[error("checkpoint: {}{source}", InFile(.path))]
-    Checkpoint {
-        path: Option<PathBuf>,
-        #[source]
-        source: Box<CheckpointError>,
-    },
-    /// The checkpoint does not fit the config: `summary` says first what differs.
-    #[error("checkpoint: {}{summary}\n{}", InFile(.path), Listed(.source))]
-    CheckpointMismatch {
-        path: Option<PathBuf>,
-        summary: String,
-        #[source]
-        source: Box<CheckpointError>,
-    },
-    #[error("name map: {0}")]
-    NameMap(#[from] NameMapError),
-}
-
-impl ImportError {
-    /// Names the checkpoint file a checkpoint error came from, where it does not say yet.
-    pub fn in_file(self, file: &Path) -> Self {
-        let named = |path: Option<PathBuf>| path.or_else(|| Some(file.to_path_buf()));
-        match self {
-            ImportError::Checkpoint { path, source } => ImportError::Checkpoint {
-                path: named(path),
-                source,
-            },
-            ImportError::CheckpointMismatch {
-                path,
-                summary,
-                source,
-            } => ImportError::CheckpointMismatch {
-                path: named(path),
-                summary,
-                source,
-            },
-            other => other,
-        }
-    }
-}
-
-impl From<CheckpointError> for ImportError {
-    fn from(source: CheckpointError) -> Self {
-        ImportError::Checkpoint {
-            path: None,
-            source: Box::new(source),
-        }
-    }
-}
-
-/// A checkpoint's mismatches one per line (other checkpoint errors as they are).
-struct Listed<'a>(&'a CheckpointError);
-
-impl fmt::Display for Listed<'_> {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self.0 {
-            CheckpointError::Mismatch(list) => {
-                for (i, m) in list.iter().enumerate() {
-                    if i > 0 {
-                        writeln!(f)?;
-                    }
-                    write!(f, "  {m}")?;
-                }
-                Ok(())
-            }
-            other => write!(f, "{other}"),
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use std::error::Error;
+    use std::path::{Path, PathBuf};
 
     use super::*;
 

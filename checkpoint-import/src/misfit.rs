@@ -4,9 +4,9 @@
 
 use policy_core::{AttentionScore, Projector};
 
+use crate::error::{CheckpointError, ImportError};
 use crate::model_config::ModelSpec;
-use crate::trainer_checkpoint::{Checkpoint, CheckpointError};
-use crate::ImportError;
+use crate::trainer_checkpoint::Checkpoint;
 
 /// A checkpoint that does not fit the config gets a first line saying how they differ.
 pub fn summarised(e: ImportError, spec: &ModelSpec, ckpt: &Checkpoint) -> ImportError {

@@ -3,52 +3,10 @@
 
 use std::path::Path;
 
-use policy_core::{Activation, AttentionScore, Config, ConfigError, Conv1d, ConvStack, Projector};
+use policy_core::{Activation, AttentionScore, Config, Conv1d, ConvStack, Projector};
 use serde::Deserialize;
 
-use crate::ImportError;
-
-/// policy-core's config error without its own `config: ` prefix: the tool's message already
-/// starts with `config: PATH: `.
-struct WithoutPrefix<'a>(&'a ConfigError);
-
-impl std::fmt::Display for WithoutPrefix<'_> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let text = self.0.to_string();
-        let text = text.strip_prefix("config: ").unwrap_or(&text);
-        let text = text
-            .strip_prefix("config field")
-            .map_or(text.to_string(), |t| format!("field{t}"));
-        f.write_str(&text)
-    }
-}
-
-/// Why a config.json was rejected.
-#[derive(Debug, thiserror::Error)]
-pub enum SpecError {
-    /// Not JSON, or not of the schema (serde names the field and the line).
-    #[error("{0}")]
-    Json(#[from] serde_json::Error),
-    #[error("unknown PAP score `{0}` (dot, cosine)")]
-    UnknownScore(String),
-    #[error("unknown activation `{0}`")]
-    UnknownActivation(String),
-    /// policy-core's check of the dimensions (names the field).
-    #[error("{}", WithoutPrefix(.0))]
-    Invalid(ConfigError),
-    /// A binary file given as the config.
-    #[error("not UTF-8 text: a JSON config was expected")]
-    NotUtf8,
-    #[error("projector: channels, kernels and strides have {channels}, {kernels} and {strides} entries; they must be equal and at most {max}")]
-    ConvLayers {
-        channels: usize,
-        kernels: usize,
-        strides: usize,
-        max: usize,
-    },
-    #[error("action table has a non-finite velocity")]
-    NonFiniteAction,
-}
+use crate::error::{ImportError, SpecError};
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]

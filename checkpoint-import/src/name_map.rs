@@ -13,24 +13,11 @@
 //! ```
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::Deserialize;
 
-use crate::ImportError;
-
-/// Why a name map was refused.
-#[derive(Debug, thiserror::Error)]
-pub enum NameMapError {
-    #[error("{}: line {line}: not a name map: {message}", .path.display())]
-    Syntax {
-        path: PathBuf,
-        line: usize,
-        message: String,
-    },
-    #[error("{}: [prefix] has an empty trainer prefix", .path.display())]
-    EmptyPrefix { path: PathBuf },
-}
+use crate::error::{ImportError, NameMapError};
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -17,6 +17,7 @@
 //! host refuses must be refused by the firmware too ([`refusal`]); `--bench` runs the
 //! firmware's own step benchmark ([`bench`]).
 
+mod console;
 mod error;
 mod lockstep;
 mod poll_replay;
@@ -24,23 +25,18 @@ mod qemu;
 mod refusal;
 mod report;
 mod run_error;
+mod session;
 
-use std::io::{Read, Write};
-use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use firmware_bridge::host::{LinkHost, UplinkReader};
-use firmware_bridge::wire::{
-    Command, Downlink, FaultCode, FeatureChunk, LidarSummary, Status, Uplink, LIDAR_NO_RETURN,
-    LIDAR_SECTORS,
-};
+use firmware_bridge::wire::{FaultCode, Uplink};
 use policy_core::{Features, Model};
 use serde_json::{json, Value};
 use test_support::Rng;
 
-use crate::RunError as ToolError;
 use trace_parity::{Trace, TraceDims};
 
+pub use console::{footprint, is_boot_line};
 pub use error::HilError;
 pub use lockstep::{BAUD, ROUNDS_PER_ANSWER};
 pub use qemu::{slot_image, Board, QemuConfig, Transport, SLOT_HEADER};
@@ -48,9 +44,9 @@ pub use refusal::{refusal, Refusal};
 pub use report::Report;
 pub use run_error::RunError;
 
-use lockstep::Lockstep;
 use poll_replay::PollLog;
-use qemu::{HostEnd, Qemu};
+use qemu::Qemu;
+use session::Session;
 
 /// How the host drives a session.
 #[derive(Clone, Debug)]
@@ -62,267 +58,6 @@ pub struct SessionOptions {
     pub tokens_per_chunk: usize,
     /// How long to wait for the firmware's answer to one frame.
     pub step_timeout: Duration,
-}
-
-/// Feature chunks between two keepalives (odometry, lidar, heartbeat).
-const KEEPALIVE_EVERY_CHUNKS: usize = 2;
-
-/// What the firmware said on the link.
-#[derive(Default)]
-struct Uplinks {
-    commands: Vec<Command>,
-    statuses: Vec<Status>,
-    faults: Vec<FaultCode>,
-    undecodable: usize,
-}
-
-/// Reads the UART link in a thread: each uplink packet, or `None` for one that did not decode.
-fn reader(mut link: std::net::TcpStream, tx: mpsc::Sender<Option<Uplink>>) {
-    let mut uplink = UplinkReader::new();
-    let mut buf = [0u8; 4096];
-    while let Ok(n) = link.read(&mut buf) {
-        if n == 0 {
-            break;
-        }
-        for packet in uplink.read(&buf[..n]) {
-            if tx.send(packet.ok().map(|(_, m)| m)).is_err() {
-                return;
-            }
-        }
-    }
-}
-
-/// The host's end of the firmware's link, and the clock the host acts on.
-enum Wire {
-    /// Host time since the session started; uplinks from a reader thread.
-    Uart {
-        link: std::net::TcpStream,
-        rx: mpsc::Receiver<Option<Uplink>>,
-        started: Instant,
-    },
-    /// The firmware's time: the host acts at the rounds it asks at.
-    Lockstep {
-        end: Lockstep,
-        uplink: UplinkReader,
-        /// The round the firmware waits at.
-        ms: u32,
-    },
-}
-
-/// The host end of one session: sends, and keeps every byte it sent for the replay.
-struct Session {
-    qemu: Qemu,
-    wire: Wire,
-    host: LinkHost,
-    sent: Vec<u8>,
-    uplinks: Uplinks,
-    /// How long the host waits for the firmware's next round (lockstep) before giving up.
-    stall_timeout: Duration,
-}
-
-impl Session {
-    /// Starts QEMU (and, over the UART, the thread that reads its uplink).
-    fn start(cfg: &QemuConfig<'_>, stall_timeout: Duration) -> Result<Self, ToolError> {
-        let (qemu, end) = Qemu::start(cfg)?;
-        let wire = match end {
-            HostEnd::Uart(link) => {
-                let (tx, rx) = mpsc::channel();
-                let reading = link.try_clone().map_err(HilError::Socket)?;
-                std::thread::spawn(move || reader(reading, tx));
-                Wire::Uart {
-                    link,
-                    rx,
-                    started: Instant::now(),
-                }
-            }
-            HostEnd::Lockstep(end) => Wire::Lockstep {
-                end,
-                uplink: UplinkReader::new(),
-                ms: 0,
-            },
-        };
-        Ok(Session {
-            qemu,
-            wire,
-            host: LinkHost::new(),
-            sent: Vec::new(),
-            uplinks: Uplinks::default(),
-            stall_timeout,
-        })
-    }
-
-    fn send(&mut self, bytes: &[u8]) -> Result<(), ToolError> {
-        self.sent.extend_from_slice(bytes);
-        match &mut self.wire {
-            Wire::Uart { link, .. } => link.write_all(bytes).map_err(|source| {
-                HilError::LinkWrite {
-                    source,
-                    console: self.qemu.console(),
-                }
-                .into()
-            }),
-            Wire::Lockstep { end, .. } => {
-                end.send(bytes);
-                Ok(())
-            }
-        }
-    }
-
-    /// The host's time in ms: the firmware's round in lockstep, since the start otherwise.
-    fn ms(&self) -> u32 {
-        match &self.wire {
-            Wire::Uart { started, .. } => started.elapsed().as_millis() as u32,
-            Wire::Lockstep { ms, .. } => *ms,
-        }
-    }
-
-    /// Waits for the next moment the host acts: over the UART, an uplink or 20 ms; in
-    /// lockstep, the firmware's next round (after answering the one it waits at). Returns the
-    /// uplinks that came since, also kept in `uplinks`.
-    fn tick(&mut self) -> Result<Vec<Uplink>, ToolError> {
-        if let Some(status) = self.qemu.exited() {
-            return Err(HilError::FirmwareExited {
-                status,
-                console: self.qemu.console(),
-            }
-            .into());
-        }
-        let mut got: Vec<Option<Uplink>> = Vec::new();
-        match &mut self.wire {
-            Wire::Uart { rx, .. } => match rx.recv_timeout(Duration::from_millis(20)) {
-                Ok(first) => {
-                    got.push(first);
-                    got.extend(rx.try_iter());
-                }
-                Err(mpsc::RecvTimeoutError::Timeout) => {}
-                Err(mpsc::RecvTimeoutError::Disconnected) => {
-                    return Err(HilError::LinkClosed {
-                        console: self.qemu.console(),
-                    }
-                    .into())
-                }
-            },
-            Wire::Lockstep { end, uplink, ms } => {
-                let (round, bytes) = end.next_round(&mut self.qemu, self.stall_timeout)?;
-                *ms = round;
-                got.extend(
-                    uplink
-                        .read(&bytes)
-                        .into_iter()
-                        .map(|p| p.ok().map(|(_, m)| m)),
-                );
-            }
-        }
-        let mut new = Vec::with_capacity(got.len());
-        for msg in got {
-            match msg {
-                Some(m) => {
-                    match &m {
-                        Uplink::Command(c) => self.uplinks.commands.push(*c),
-                        Uplink::Status(s) => self.uplinks.statuses.push(*s),
-                        Uplink::Fault(f) => self.uplinks.faults.push(*f),
-                    }
-                    new.push(m);
-                }
-                None => self.uplinks.undecodable += 1,
-            }
-        }
-        Ok(new)
-    }
-
-    /// The last round the poll log holds whole, when the transport knows it: in lockstep every
-    /// round before the one the firmware waits at.
-    fn log_complete_until(&self) -> Option<u32> {
-        match &self.wire {
-            Wire::Uart { .. } => None,
-            Wire::Lockstep { ms, .. } => ms.checked_sub(1),
-        }
-    }
-
-    /// Waits until a status says the controller accepted the Hello (its first good packet):
-    /// over a UART the noise before it can take long to drain (~25 KB/s, less on a busy host),
-    /// and a frame sent before then would be timed from too early. Gives up only when the
-    /// controller's counters stand still for `timeout_ms`: while noise drains, its framing and
-    /// CRC errors grow.
-    fn await_hello(&mut self, timeout_ms: u32) -> Result<(), ToolError> {
-        let mut seen: Option<firmware_bridge::wire::LinkCounters> = None;
-        let mut moved_at = self.ms();
-        loop {
-            let new = self.tick()?;
-            let now = self.ms();
-            for m in &new {
-                if let Uplink::Status(st) = m {
-                    if st.counters.packets_ok > 0 {
-                        return Ok(());
-                    }
-                    if seen != Some(st.counters) {
-                        seen = Some(st.counters);
-                        moved_at = now;
-                    }
-                }
-            }
-            if now.saturating_sub(moved_at) >= timeout_ms {
-                return Err(HilError::NoHello {
-                    seconds: timeout_ms / 1000,
-                    console: self.qemu.console(),
-                }
-                .into());
-            }
-        }
-    }
-
-    /// Odometry, a clear scan and a heartbeat: what keeps every watchdog fed.
-    fn keepalive_bytes(&mut self, odom: [f32; 5]) -> Result<Vec<u8>, ToolError> {
-        let clear = LidarSummary {
-            ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
-        };
-        let mut b = self.host.odometry(odom)?;
-        b.extend(self.host.lidar(clear)?);
-        b.extend(self.host.heartbeat(self.ms())?);
-        Ok(b)
-    }
-
-    fn keepalive(&mut self, odom: [f32; 5]) -> Result<(), ToolError> {
-        let b = self.keepalive_bytes(odom)?;
-        self.send(&b)
-    }
-
-    /// One frame as feature chunks of `tokens_per_chunk` tokens, appended to `out`. QEMU's UART
-    /// delivers ~25 KB/s, the lockstep line 92 KB/s, so a large frame takes longer than the
-    /// odometry deadline (200 ms): the watchdog inputs ride between the chunks, as a host on a
-    /// slow link sends them, and once more right before the last chunk, whose arrival is when
-    /// the firmware checks that odometry is fresh.
-    fn chunks(
-        &mut self,
-        out: &mut Vec<u8>,
-        frame: u32,
-        features: &[u8],
-        embed_dim: usize,
-        tokens_per_chunk: usize,
-        odom: [f32; 5],
-    ) -> Result<(), ToolError> {
-        let chunk_bytes = 2 * embed_dim * tokens_per_chunk.max(1);
-        let chunks = features.len().div_ceil(chunk_bytes);
-        let count = u16::try_from(chunks).map_err(|_| HilError::TooManyChunks {
-            frame,
-            chunks,
-            tokens_per_chunk,
-        })?;
-        for (index, data) in (0..count).zip(features.chunks(chunk_bytes)) {
-            let last = index + 1 == count;
-            if index > 0 && (usize::from(index) % KEEPALIVE_EVERY_CHUNKS == 0 || last) {
-                out.extend(self.keepalive_bytes(odom)?);
-            }
-            let chunk = FeatureChunk {
-                frame,
-                index,
-                count,
-                data,
-            };
-            out.extend(self.host.send(&Downlink::FeatureChunk(chunk))?);
-        }
-        Ok(())
-    }
 }
 
 /// A session on the target and what came of it.
@@ -363,7 +98,7 @@ pub fn run_trace(
     model: &Model<'_>,
     trace: &Trace,
     opts: &SessionOptions,
-) -> Result<HilRun, ToolError> {
+) -> Result<HilRun, RunError> {
     let c = *model.config();
     let frame_bytes = 2 * c.tokens * c.embed_dim;
     let started = Instant::now();
@@ -403,7 +138,7 @@ pub fn run_trace(
         }
         if waiting.is_none() && next < trace.steps {
             let t = next;
-            let at_step = |error| ToolError::Step {
+            let at_step = |error| RunError::Step {
                 step: Some(t),
                 error,
             };
@@ -483,7 +218,7 @@ impl BenchRun {
 }
 
 /// Runs the firmware as `cfg` says (`cfg.bench_steps` > 0) until it exits, or `timeout`.
-pub fn bench(cfg: &QemuConfig<'_>, timeout: Duration) -> Result<BenchRun, ToolError> {
+pub fn bench(cfg: &QemuConfig<'_>, timeout: Duration) -> Result<BenchRun, RunError> {
     let (mut qemu, _end) = Qemu::start(cfg)?;
     let status = qemu.wait_exit(timeout);
     let console = qemu.console();
@@ -550,36 +285,4 @@ pub fn synthetic_trace(c: &policy_core::Config, steps: usize) -> Trace {
         odom_input: None,
         goal_input: None,
     }
-}
-
-/// The footprint line the firmware prints at boot (`footprint key=value ...`).
-pub fn footprint(console: &str) -> Value {
-    let mut m = serde_json::Map::new();
-    if let Some(line) = console.lines().find(|l| l.starts_with("footprint ")) {
-        for kv in line.split_whitespace().skip(1) {
-            if let Some((k, v)) = kv.split_once('=') {
-                if let Ok(n) = v.parse::<u64>() {
-                    m.insert(k.to_string(), json!(n));
-                }
-            }
-        }
-    }
-    Value::Object(m)
-}
-
-/// The firmware's boot report on the semihosting console.
-pub fn is_boot_line(l: &str) -> bool {
-    [
-        "navpolicy firmware",
-        "blob",
-        "footprint",
-        "ready",
-        "link",
-        "signature",
-        "panic",
-        "hard fault",
-        "firmware error",
-    ]
-    .iter()
-    .any(|p| l.starts_with(p))
 }

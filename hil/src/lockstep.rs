@@ -17,8 +17,8 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use super::qemu::Qemu;
-use super::HilError;
+use crate::error::HilError;
+use crate::qemu::Qemu;
 
 pub const UP_FIFO: &str = "navpolicy-up.fifo";
 pub const DOWN_FIFO: &str = "navpolicy-down.fifo";

@@ -11,8 +11,8 @@ use firmware_bridge::wire::Command;
 use firmware_bridge::{Controller, Instant, Poll, SupervisorConfig, Workspace};
 use policy_core::{Model, StepOutput};
 
-use super::HilError;
-use crate::RunError as ToolError;
+use crate::error::HilError;
+use crate::run_error::RunError;
 
 /// One step the firmware logged.
 #[derive(Clone, Debug, PartialEq)]
@@ -197,7 +197,7 @@ pub struct Replay {
 /// offered exactly the bytes the firmware's round consumed. The firmware's round had only the
 /// bytes there at its start, so its polls took them as the host's do; a round that consumes
 /// other bytes or takes other polls than the firmware's is an error, not a difference.
-pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Replay, ToolError> {
+pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Replay, RunError> {
     let (Some(boot), Some(last)) = (log.boot_ms, log.complete_until) else {
         return Ok(Replay::default());
     };

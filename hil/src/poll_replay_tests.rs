@@ -9,8 +9,8 @@ use policy_core::{Activation, AlignedBuf, Config, Model, Projector};
 use test_support::{Init, Rng};
 
 use super::{progressed, replay, PollLog};
-use crate::HilError;
-use crate::RunError as ToolError;
+use crate::error::HilError;
+use crate::run_error::RunError;
 
 fn config() -> Config {
     Config {
@@ -214,7 +214,7 @@ fn polls_that_took_bytes_arriving_mid_round_are_refused() {
     let stream: Vec<u8> = pieces.iter().flat_map(|p| p.1.clone()).collect();
     let log = PollLog::parse(&firmware(&model, &pieces, true)).unwrap();
     match replay(&model, &stream, &log) {
-        Err(ToolError::Hil(HilError::ReplayDiverged { firmware, host, .. })) => {
+        Err(RunError::Hil(HilError::ReplayDiverged { firmware, host, .. })) => {
             assert_ne!(firmware, host);
         }
         other => panic!("expected a divergence, got {:?}", other.map(|r| r.rounds)),

@@ -10,9 +10,9 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use super::lockstep::{self, Lockstep};
-use super::HilError;
-use crate::RunError as ToolError;
+use crate::error::HilError;
+use crate::lockstep::{self, Lockstep};
+use crate::run_error::RunError;
 
 /// The two boards the firmware is built for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -134,7 +134,7 @@ impl Process {
     }
 
     /// Waits for QEMU to connect its first serial port to `listener`.
-    fn accept(&mut self, listener: &TcpListener) -> Result<TcpStream, ToolError> {
+    fn accept(&mut self, listener: &TcpListener) -> Result<TcpStream, RunError> {
         listener.set_nonblocking(true).map_err(HilError::Socket)?;
         let deadline = Instant::now() + Duration::from_secs(20);
         loop {
@@ -190,7 +190,7 @@ impl QemuConfig<'_> {
 }
 
 impl Qemu {
-    pub fn start(cfg: &QemuConfig<'_>) -> Result<(Self, HostEnd), ToolError> {
+    pub fn start(cfg: &QemuConfig<'_>) -> Result<(Self, HostEnd), RunError> {
         if !cfg.firmware.is_file() {
             return Err(HilError::NoFirmware {
                 path: cfg.firmware.to_path_buf(),
@@ -217,15 +217,15 @@ impl Qemu {
                 .map(|d| d.as_nanos())
                 .unwrap_or(0)
         ));
-        std::fs::create_dir_all(&dir).map_err(|e| ToolError::io(&dir, e))?;
+        std::fs::create_dir_all(&dir).map_err(|e| RunError::io(&dir, e))?;
         // What fails before QEMU runs leaves no folder behind.
-        let cleanup = |e: ToolError| {
+        let cleanup = |e: RunError| {
             let _ = std::fs::remove_dir_all(&dir);
             e
         };
         // QEMU runs in `dir` (the lockstep FIFOs' names are relative): paths given relative
         // to this process's folder are made absolute; a bare program name stays a PATH lookup.
-        let absolute = |p: &Path| std::path::absolute(p).map_err(|e| ToolError::io(p, e));
+        let absolute = |p: &Path| std::path::absolute(p).map_err(|e| RunError::io(p, e));
         let firmware = absolute(cfg.firmware).map_err(cleanup)?;
         let qemu = if cfg.qemu.components().count() > 1 {
             absolute(cfg.qemu).map_err(cleanup)?
@@ -272,7 +272,7 @@ impl Qemu {
         if cfg.slot_blob.is_some() || cfg.bench_steps > 0 || cfg.transport != Transport::Uart {
             let img = dir.join("slot.bin");
             let image = slot_image(cfg.slot_blob.unwrap_or(&[]), cfg.bench_steps, cfg.transport);
-            std::fs::write(&img, image).map_err(|e| cleanup(ToolError::io(&img, e)))?;
+            std::fs::write(&img, image).map_err(|e| cleanup(RunError::io(&img, e)))?;
             cmd.arg("-device").arg(format!(
                 "loader,file={},addr={:#x}",
                 img.display(),
@@ -286,7 +286,7 @@ impl Qemu {
             Ok(c) => c,
             Err(e) => {
                 let _ = std::fs::remove_dir_all(&dir);
-                return Err(ToolError::io(cfg.qemu, e));
+                return Err(RunError::io(cfg.qemu, e));
             }
         };
         let console = Arc::new(Mutex::new(String::new()));

@@ -7,8 +7,9 @@ use firmware_bridge::wire::{blob_error_code, blob_error_name, FaultCode};
 use policy_core::BlobError;
 use serde_json::{json, Value};
 
-use super::{QemuConfig, Session};
-use crate::RunError as ToolError;
+use crate::qemu::QemuConfig;
+use crate::run_error::RunError;
+use crate::session::Session;
 
 /// What the firmware did with a blob the host refused.
 pub struct Refusal {
@@ -88,7 +89,7 @@ impl Refusal {
 /// Opens a session with the firmware QEMU runs as `cfg` says (the refused blob in the board's
 /// blob memory), the way a host would, goal and inputs included, and records what it reports:
 /// at least a second of keepalives, then until the first `ModelInvalid` (10 s at most).
-pub fn refusal(cfg: &QemuConfig<'_>, host_error: &BlobError) -> Result<Refusal, ToolError> {
+pub fn refusal(cfg: &QemuConfig<'_>, host_error: &BlobError) -> Result<Refusal, RunError> {
     const AT_LEAST_MS: u32 = 1000;
     const AT_MOST_MS: u32 = 11_000;
     let mut s = Session::start(cfg, Duration::from_secs(60))?;

@@ -8,8 +8,10 @@ use std::collections::BTreeMap;
 use firmware_bridge::wire::{Command, FaultCode};
 use serde_json::{json, Value};
 
-use super::poll_replay::{PollLog, Replay, Supervised, TargetStep};
-use super::{footprint, Board, Uplinks};
+use crate::console::footprint;
+use crate::poll_replay::{PollLog, Replay, Supervised, TargetStep};
+use crate::qemu::Board;
+use crate::session::Uplinks;
 use trace_parity::Trace;
 
 /// On-target against the host replay, step by step.

@@ -10,7 +10,7 @@ use host_files::FileError;
 use policy_core::StepError;
 use trace_parity::AtStep;
 
-use crate::HilError;
+use crate::error::HilError;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {

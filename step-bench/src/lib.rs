@@ -23,7 +23,6 @@ use blob_files::load_model;
 use quantize::Plan;
 pub use quantize::Precision;
 
-use crate::BenchError as ToolError;
 pub use error::BenchError;
 
 /// The paper's configurations.
@@ -92,7 +91,7 @@ pub struct Measured {
 }
 
 /// Times `steps` steps of `config` on a random blob (every matrix f16).
-pub fn measure(config: &Config, steps: usize) -> Result<Measured, ToolError> {
+pub fn measure(config: &Config, steps: usize) -> Result<Measured, BenchError> {
     measure_blob(config, random_blob(config, 7, &Init::FAN_IN), steps, 1)
 }
 
@@ -101,7 +100,7 @@ pub fn measure_at(
     config: &Config,
     precision: Precision,
     steps: usize,
-) -> Result<Measured, ToolError> {
+) -> Result<Measured, BenchError> {
     measure_on_threads(config, precision, steps, 1)
 }
 
@@ -112,7 +111,7 @@ pub fn measure_on_threads(
     precision: Precision,
     steps: usize,
     threads: usize,
-) -> Result<Measured, ToolError> {
+) -> Result<Measured, BenchError> {
     let blob = match precision {
         Precision::F16 => random_blob(config, 7, &Init::FAN_IN),
         Precision::Int8 => random_int8_blob(config, 7)?,
@@ -125,12 +124,12 @@ pub fn measure_on_threads(
 /// A random blob at the default int8 plan: int8 values uniform over the whole range with a
 /// trainer-like per-row scale (rows of +-1/sqrt(fan-in)), the other tensors as in
 /// `random_blob`.
-fn random_int8_blob(config: &Config, seed: u64) -> Result<Vec<u8>, ToolError> {
+fn random_int8_blob(config: &Config, seed: u64) -> Result<Vec<u8>, BenchError> {
     random_plan_blob(config, &Plan::default_int8(config), seed)
 }
 
 /// A random blob at `plan`, int8 tensors as in `random_int8_blob`.
-fn random_plan_blob(config: &Config, plan: &Plan, seed: u64) -> Result<Vec<u8>, ToolError> {
+fn random_plan_blob(config: &Config, plan: &Plan, seed: u64) -> Result<Vec<u8>, BenchError> {
     let mut rng = test_support::Rng::new(seed);
     let tensors = expected_tensors(config)
         .as_slice()
@@ -205,7 +204,7 @@ fn measure_blob(
     blob: Vec<u8>,
     steps: usize,
     threads: usize,
-) -> Result<Measured, ToolError> {
+) -> Result<Measured, BenchError> {
     let aligned = AlignedBuf::from_bytes(&blob);
     let model: Model<'_> = load_model(&aligned, std::path::Path::new("<bench>"))?;
     let req = model.requirements();
@@ -260,19 +259,19 @@ fn measure_blob(
 
 /// Median step time of PyTorch eager f32 on the same config, from `trainer/bench_step.py`
 /// run by `python` (which must have torch).
-/// Fails with [`ToolError::TorchMissing`] when `python` cannot import torch, before any timing.
-pub fn check_torch(python: &Path) -> Result<(), ToolError> {
+/// Fails with [`BenchError::TorchMissing`] when `python` cannot import torch, before any timing.
+pub fn check_torch(python: &Path) -> Result<(), BenchError> {
     let out = Command::new(python)
         .args(["-c", "import torch"])
         .output()
-        .map_err(|source| ToolError::TorchSpawn {
+        .map_err(|source| BenchError::TorchSpawn {
             python: python.to_path_buf(),
             source,
         })?;
     if out.status.success() {
         Ok(())
     } else {
-        Err(ToolError::TorchMissing {
+        Err(BenchError::TorchMissing {
             python: python.to_path_buf(),
         })
     }
@@ -283,7 +282,7 @@ pub fn torch_step_ms(
     name: &str,
     config: &Config,
     steps: usize,
-) -> Result<f64, ToolError> {
+) -> Result<f64, BenchError> {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../trainer/bench_step.py");
     let mut kind_args: Vec<String> = vec!["--kind".into(), config.projector.name().into()];
     let params: Vec<(&str, String)> = match config.projector {
@@ -328,12 +327,12 @@ pub fn torch_step_ms(
         .args(&kind_args)
         .args(["--steps", &steps.to_string(), "--threads", "1"])
         .output()
-        .map_err(|source| ToolError::TorchSpawn {
+        .map_err(|source| BenchError::TorchSpawn {
             python: python.to_path_buf(),
             source,
         })?;
     if !out.status.success() {
-        return Err(ToolError::TorchFailed {
+        return Err(BenchError::TorchFailed {
             config: name.into(),
             stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
         });
@@ -344,10 +343,10 @@ pub fn torch_step_ms(
         .rev()
         .find(|l| l.trim_start().starts_with('{'))
         .unwrap_or("{}");
-    let v: serde_json::Value = serde_json::from_str(line).map_err(ToolError::TorchOutput)?;
+    let v: serde_json::Value = serde_json::from_str(line).map_err(BenchError::TorchOutput)?;
     v["median_step_ms"]
         .as_f64()
-        .ok_or_else(|| ToolError::TorchNoMedian { line: line.into() })
+        .ok_or_else(|| BenchError::TorchNoMedian { line: line.into() })
 }
 
 #[cfg(test)]

@@ -8,64 +8,23 @@
 //! itself is built by whoever holds the checkpoint (`quantize`'s f32 plan): this crate compares
 //! models, it never reads a checkpoint.
 
+pub mod error;
 pub mod input_check;
 pub mod stage_bisect;
 pub mod trace;
 pub mod trace_replay;
 pub mod verify;
 
-use std::fmt;
-use std::path::PathBuf;
-
-use host_files::FileError;
-use policy_core::StepError;
-
-pub use trace::{Trace, TraceDims, TraceError};
+pub use error::{AtStep, ParityError, TraceError};
+pub use trace::{Trace, TraceDims};
 pub use verify::Tolerances;
-
-/// Why a trace could not be read or replayed; each names the file or the step.
-#[derive(Debug, thiserror::Error)]
-pub enum ParityError {
-    #[error(transparent)]
-    File(#[from] FileError),
-    #[error("trace: {}: {source}", .path.display())]
-    Trace {
-        path: PathBuf,
-        #[source]
-        source: TraceError,
-    },
-    /// policy-core refused a step (`step` is the trace step, where there is one). policy-core's
-    /// errors are held as values, not as `source()`: that `no_std` crate does not implement
-    /// `Error` for them.
-    #[error("step: {}{error}", AtStep(.step))]
-    Step {
-        step: Option<usize>,
-        error: StepError,
-    },
-}
-
-impl From<StepError> for ParityError {
-    fn from(error: StepError) -> Self {
-        ParityError::Step { step: None, error }
-    }
-}
-
-/// `step N: `, or nothing.
-pub struct AtStep<'a>(pub &'a Option<usize>);
-
-impl fmt::Display for AtStep<'_> {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self.0 {
-            Some(t) => write!(f, "step {t}: "),
-            None => Ok(()),
-        }
-    }
-}
 
 #[cfg(test)]
 mod tests {
     use std::error::Error;
     use std::path::Path;
+
+    use host_files::FileError;
 
     use super::*;
 

@@ -14,10 +14,10 @@ use policy_core::blob::{Dtype, TensorId};
 use policy_core::Model;
 use serde_json::{json, Value};
 
+use crate::error::ParityError;
 use crate::trace::Trace;
 use crate::trace_replay::{max_abs, record, rel_l2};
 use crate::verify::{self, Tolerances};
-use crate::ParityError;
 
 /// A part of the step, in data-flow order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -4,38 +4,7 @@ use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors};
 
-use crate::ParityError;
-
-/// Why a trace was rejected; each names the tensor (and step) at fault.
-#[derive(Debug, thiserror::Error)]
-pub enum TraceError {
-    #[error("not a readable safetensors file: {0}")]
-    Unreadable(#[source] safetensors::SafeTensorError),
-    #[error("missing tensor `{0}`")]
-    Missing(&'static str),
-    #[error("tensor `{name}` is {got:?}, expected {expected:?}")]
-    WrongDtype {
-        name: &'static str,
-        got: Dtype,
-        expected: Dtype,
-    },
-    #[error("tensor `{name}` has shape {got:?}, expected {expected:?}")]
-    WrongShape {
-        name: &'static str,
-        got: Vec<usize>,
-        expected: Vec<usize>,
-    },
-    #[error("tensor `{name}` has NaN or Inf at element {index}")]
-    NonFinite { name: &'static str, index: usize },
-    #[error("tensor `features` has NaN or Inf at step {step}, token {token}")]
-    NonFiniteFeature { step: usize, token: usize },
-    #[error("`prev_action` at step {step} is {value}, outside 0..={max}")]
-    ActionOutOfRange { step: usize, value: i64, max: usize },
-    #[error("tensor `logits` has no steps")]
-    NoSteps,
-    #[error("the first step must start an episode (`episode_start[0]` = 1)")]
-    FirstStepNotStart,
-}
+use crate::error::{ParityError, TraceError};
 
 /// A trace, checked against the model's dimensions.
 #[derive(Clone, Debug)]

@@ -4,8 +4,8 @@
 
 use policy_core::{EncoderInputs, Episode, Features, Model, Odometry, PolarGoal, StepOutput};
 
+use crate::error::ParityError;
 use crate::trace::Trace;
-use crate::ParityError;
 
 /// What one replayed step shows of its stages.
 pub struct StepView<'a> {

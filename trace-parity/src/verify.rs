@@ -6,10 +6,10 @@ use std::path::{Path, PathBuf};
 use policy_core::{Activation, AttentionScore, Config, Model, Projector};
 use serde_json::{json, Value};
 
+use crate::error::ParityError;
 use crate::input_check::InputCheck;
 use crate::trace::Trace;
 use crate::trace_replay::replay;
-use crate::ParityError;
 
 /// Pass/fail thresholds, each with a default a CI run can override.
 #[derive(Clone, Debug, PartialEq)]

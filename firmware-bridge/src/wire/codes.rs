@@ -6,7 +6,7 @@ use core::fmt;
 
 use policy_core::StepError;
 
-use super::WireError;
+use super::error::WireError;
 
 /// A fieldless enum with explicit wire codes, `u8::from`, `TryFrom<u8>` and a list of all
 /// variants (for exhaustive tests).

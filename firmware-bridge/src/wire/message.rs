@@ -8,9 +8,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::identity::ModelId;
 
-use super::{
-    DropReason, Mode, StepErrorKind, WireError, LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_CHUNKS,
-    MAX_CHUNK_BYTES, MAX_SCAN_BYTES, SCHEMA_VERSION,
+use super::codes::{DropReason, Mode, StepErrorKind};
+use super::error::WireError;
+use super::limits::{
+    LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_CHUNKS, MAX_CHUNK_BYTES, MAX_SCAN_BYTES,
+    SCHEMA_VERSION,
 };
 
 /// Opens the link; the first packet the controller accepts. Also resets sequence tracking, so

@@ -1,10 +1,8 @@
 //! Zero-copy view of one unframed packet: `seq u32le | message | crc32le`.
 
-use super::WireError;
+use super::error::WireError;
+use super::limits::SEQ_LEN;
 use crate::crc::{self, CRC_LEN};
-
-/// Bytes of the sequence number.
-pub const SEQ_LEN: usize = 4;
 
 /// A packet whose length and CRC were checked; its accessors cannot fail.
 #[derive(Clone, Copy, Debug)]

@@ -1,0 +1,56 @@
+//! The schema's version and its compile-time sizes: what every buffer on both ends of the
+//! link is sized by.
+
+/// Bytes of the sequence number that starts every packet.
+pub const SEQ_LEN: usize = 4;
+
+/// Version of this message schema; a [`Hello`](super::Hello) with any other value is refused.
+/// 2: `FaultCode::FrameDropped` carries a `refusal` byte (the policy-core error's kind), and
+/// the uplink's code bytes are validated on decode.
+/// 3: `Hello` and `FaultCode::ModelMismatch` name the model by its SHA-256
+/// ([`crate::identity::ModelId`]) instead of its CRC-32; `LinkCounters` counts `bad_tags`.
+/// 4: `Downlink::Scan` (appended variant 7), a lidar agent's observation, and
+/// `DropReason::WrongInput`; `Downlink::AnchoredGoal` (appended variant 8) starts an episode
+/// whose odometry is absolute; `Goal` keeps its meaning (odometry relative to the episode start).
+pub const SCHEMA_VERSION: u16 = 4;
+
+/// Sectors of a [`LidarSummary`](super::LidarSummary), evenly spaced over the full turn.
+pub const LIDAR_SECTORS: usize = 16;
+
+/// Largest feature payload of one [`FeatureChunk`](super::FeatureChunk): four 768-wide f16 tokens.
+pub const MAX_CHUNK_BYTES: usize = 6144;
+
+/// Largest [`BottleneckFrame`](super::BottleneckFrame) payload (f32 little-endian): 2048 values, e.g. PAP K=8 x P=256.
+pub const MAX_BOTTLENECK_BYTES: usize = 8192;
+
+/// f32 values of the largest bottleneck.
+pub const MAX_BOTTLENECK_VALUES: usize = MAX_BOTTLENECK_BYTES / 4;
+
+/// Beams of one [`Scan`](super::Scan), at most: one packet, no reassembly (a 2048-beam scan is 4 KiB of
+/// u16, half the bottleneck payload that sizes [`MAX_PACKET`], so it fits with room to spare).
+/// A lidar agent's B comes from its blob (72 in the default `make_config`: 144 bytes, about
+/// 13 ms at 115200 baud, well inside a 3 Hz step).
+pub const MAX_SCAN_BEAMS: usize = 2048;
+
+/// Largest [`Scan`](super::Scan) payload: [`MAX_SCAN_BEAMS`] u16.
+pub const MAX_SCAN_BYTES: usize = 2 * MAX_SCAN_BEAMS;
+
+/// Chunks of one feature frame, at most.
+pub const MAX_CHUNKS: u16 = 1024;
+
+/// Postcard overhead of the largest message beyond its payload (variant tag, varints, length).
+const MESSAGE_OVERHEAD: usize = 24;
+
+/// Bytes of the authentication tag on a downlink packet (feature `auth-link`), 0 without.
+#[cfg(feature = "auth-link")]
+pub const TAG_ROOM: usize = crate::auth::TAG_LEN;
+/// Bytes of the authentication tag on a downlink packet (feature `auth-link`), 0 without.
+#[cfg(not(feature = "auth-link"))]
+pub const TAG_ROOM: usize = 0;
+
+/// Largest unframed packet: sequence number, message, tag (if any), CRC.
+pub const MAX_PACKET: usize =
+    SEQ_LEN + MESSAGE_OVERHEAD + MAX_BOTTLENECK_BYTES + TAG_ROOM + crate::crc::CRC_LEN;
+
+/// Largest framed packet on the wire, delimiter excluded: what a receive buffer must hold.
+pub const MAX_FRAME: usize = crate::framing::max_encoded_len(MAX_PACKET);

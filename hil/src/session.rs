@@ -1,0 +1,279 @@
+//! The host end of one session with the firmware under QEMU: the wire (the UART over TCP with
+//! a reader thread, or the lockstep FIFOs), what the host sent (kept byte for byte for the
+//! replay), and what came back.
+
+use std::io::{Read, Write};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use firmware_bridge::host::{LinkHost, UplinkReader};
+use firmware_bridge::wire::{
+    Command, Downlink, FaultCode, FeatureChunk, LidarSummary, Status, Uplink, LIDAR_NO_RETURN,
+    LIDAR_SECTORS,
+};
+
+use crate::error::HilError;
+use crate::lockstep::Lockstep;
+use crate::qemu::{HostEnd, Qemu, QemuConfig};
+use crate::run_error::RunError;
+
+/// Feature chunks between two keepalives (odometry, lidar, heartbeat).
+pub(crate) const KEEPALIVE_EVERY_CHUNKS: usize = 2;
+
+/// What the firmware said on the link.
+#[derive(Default)]
+pub(crate) struct Uplinks {
+    pub(crate) commands: Vec<Command>,
+    pub(crate) statuses: Vec<Status>,
+    pub(crate) faults: Vec<FaultCode>,
+    pub(crate) undecodable: usize,
+}
+
+/// Reads the UART link in a thread: each uplink packet, or `None` for one that did not decode.
+pub(crate) fn reader(mut link: std::net::TcpStream, tx: mpsc::Sender<Option<Uplink>>) {
+    let mut uplink = UplinkReader::new();
+    let mut buf = [0u8; 4096];
+    while let Ok(n) = link.read(&mut buf) {
+        if n == 0 {
+            break;
+        }
+        for packet in uplink.read(&buf[..n]) {
+            if tx.send(packet.ok().map(|(_, m)| m)).is_err() {
+                return;
+            }
+        }
+    }
+}
+
+/// The host's end of the firmware's link, and the clock the host acts on.
+pub(crate) enum Wire {
+    /// Host time since the session started; uplinks from a reader thread.
+    Uart {
+        link: std::net::TcpStream,
+        rx: mpsc::Receiver<Option<Uplink>>,
+        started: Instant,
+    },
+    /// The firmware's time: the host acts at the rounds it asks at.
+    Lockstep {
+        end: Lockstep,
+        uplink: UplinkReader,
+        /// The round the firmware waits at.
+        ms: u32,
+    },
+}
+
+/// The host end of one session: sends, and keeps every byte it sent for the replay.
+pub(crate) struct Session {
+    pub(crate) qemu: Qemu,
+    pub(crate) wire: Wire,
+    pub(crate) host: LinkHost,
+    pub(crate) sent: Vec<u8>,
+    pub(crate) uplinks: Uplinks,
+    /// How long the host waits for the firmware's next round (lockstep) before giving up.
+    pub(crate) stall_timeout: Duration,
+}
+
+impl Session {
+    /// Starts QEMU (and, over the UART, the thread that reads its uplink).
+    pub(crate) fn start(cfg: &QemuConfig<'_>, stall_timeout: Duration) -> Result<Self, RunError> {
+        let (qemu, end) = Qemu::start(cfg)?;
+        let wire = match end {
+            HostEnd::Uart(link) => {
+                let (tx, rx) = mpsc::channel();
+                let reading = link.try_clone().map_err(HilError::Socket)?;
+                std::thread::spawn(move || reader(reading, tx));
+                Wire::Uart {
+                    link,
+                    rx,
+                    started: Instant::now(),
+                }
+            }
+            HostEnd::Lockstep(end) => Wire::Lockstep {
+                end,
+                uplink: UplinkReader::new(),
+                ms: 0,
+            },
+        };
+        Ok(Session {
+            qemu,
+            wire,
+            host: LinkHost::new(),
+            sent: Vec::new(),
+            uplinks: Uplinks::default(),
+            stall_timeout,
+        })
+    }
+
+    pub(crate) fn send(&mut self, bytes: &[u8]) -> Result<(), RunError> {
+        self.sent.extend_from_slice(bytes);
+        match &mut self.wire {
+            Wire::Uart { link, .. } => link.write_all(bytes).map_err(|source| {
+                HilError::LinkWrite {
+                    source,
+                    console: self.qemu.console(),
+                }
+                .into()
+            }),
+            Wire::Lockstep { end, .. } => {
+                end.send(bytes);
+                Ok(())
+            }
+        }
+    }
+
+    /// The host's time in ms: the firmware's round in lockstep, since the start otherwise.
+    pub(crate) fn ms(&self) -> u32 {
+        match &self.wire {
+            Wire::Uart { started, .. } => started.elapsed().as_millis() as u32,
+            Wire::Lockstep { ms, .. } => *ms,
+        }
+    }
+
+    /// Waits for the next moment the host acts: over the UART, an uplink or 20 ms; in
+    /// lockstep, the firmware's next round (after answering the one it waits at). Returns the
+    /// uplinks that came since, also kept in `uplinks`.
+    pub(crate) fn tick(&mut self) -> Result<Vec<Uplink>, RunError> {
+        if let Some(status) = self.qemu.exited() {
+            return Err(HilError::FirmwareExited {
+                status,
+                console: self.qemu.console(),
+            }
+            .into());
+        }
+        let mut got: Vec<Option<Uplink>> = Vec::new();
+        match &mut self.wire {
+            Wire::Uart { rx, .. } => match rx.recv_timeout(Duration::from_millis(20)) {
+                Ok(first) => {
+                    got.push(first);
+                    got.extend(rx.try_iter());
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => {}
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    return Err(HilError::LinkClosed {
+                        console: self.qemu.console(),
+                    }
+                    .into())
+                }
+            },
+            Wire::Lockstep { end, uplink, ms } => {
+                let (round, bytes) = end.next_round(&mut self.qemu, self.stall_timeout)?;
+                *ms = round;
+                got.extend(
+                    uplink
+                        .read(&bytes)
+                        .into_iter()
+                        .map(|p| p.ok().map(|(_, m)| m)),
+                );
+            }
+        }
+        let mut new = Vec::with_capacity(got.len());
+        for msg in got {
+            match msg {
+                Some(m) => {
+                    match &m {
+                        Uplink::Command(c) => self.uplinks.commands.push(*c),
+                        Uplink::Status(s) => self.uplinks.statuses.push(*s),
+                        Uplink::Fault(f) => self.uplinks.faults.push(*f),
+                    }
+                    new.push(m);
+                }
+                None => self.uplinks.undecodable += 1,
+            }
+        }
+        Ok(new)
+    }
+
+    /// The last round the poll log holds whole, when the transport knows it: in lockstep every
+    /// round before the one the firmware waits at.
+    pub(crate) fn log_complete_until(&self) -> Option<u32> {
+        match &self.wire {
+            Wire::Uart { .. } => None,
+            Wire::Lockstep { ms, .. } => ms.checked_sub(1),
+        }
+    }
+
+    /// Waits until a status says the controller accepted the Hello (its first good packet):
+    /// over a UART the noise before it can take long to drain (~25 KB/s, less on a busy host),
+    /// and a frame sent before then would be timed from too early. Gives up only when the
+    /// controller's counters stand still for `timeout_ms`: while noise drains, its framing and
+    /// CRC errors grow.
+    pub(crate) fn await_hello(&mut self, timeout_ms: u32) -> Result<(), RunError> {
+        let mut seen: Option<firmware_bridge::wire::LinkCounters> = None;
+        let mut moved_at = self.ms();
+        loop {
+            let new = self.tick()?;
+            let now = self.ms();
+            for m in &new {
+                if let Uplink::Status(st) = m {
+                    if st.counters.packets_ok > 0 {
+                        return Ok(());
+                    }
+                    if seen != Some(st.counters) {
+                        seen = Some(st.counters);
+                        moved_at = now;
+                    }
+                }
+            }
+            if now.saturating_sub(moved_at) >= timeout_ms {
+                return Err(HilError::NoHello {
+                    seconds: timeout_ms / 1000,
+                    console: self.qemu.console(),
+                }
+                .into());
+            }
+        }
+    }
+
+    /// Odometry, a clear scan and a heartbeat: what keeps every watchdog fed.
+    pub(crate) fn keepalive_bytes(&mut self, odom: [f32; 5]) -> Result<Vec<u8>, RunError> {
+        let clear = LidarSummary {
+            ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
+        };
+        let mut b = self.host.odometry(odom)?;
+        b.extend(self.host.lidar(clear)?);
+        b.extend(self.host.heartbeat(self.ms())?);
+        Ok(b)
+    }
+
+    pub(crate) fn keepalive(&mut self, odom: [f32; 5]) -> Result<(), RunError> {
+        let b = self.keepalive_bytes(odom)?;
+        self.send(&b)
+    }
+
+    /// One frame as feature chunks of `tokens_per_chunk` tokens, appended to `out`. QEMU's UART
+    /// delivers ~25 KB/s, the lockstep line 92 KB/s, so a large frame takes longer than the
+    /// odometry deadline (200 ms): the watchdog inputs ride between the chunks, as a host on a
+    /// slow link sends them, and once more right before the last chunk, whose arrival is when
+    /// the firmware checks that odometry is fresh.
+    pub(crate) fn chunks(
+        &mut self,
+        out: &mut Vec<u8>,
+        frame: u32,
+        features: &[u8],
+        embed_dim: usize,
+        tokens_per_chunk: usize,
+        odom: [f32; 5],
+    ) -> Result<(), RunError> {
+        let chunk_bytes = 2 * embed_dim * tokens_per_chunk.max(1);
+        let chunks = features.len().div_ceil(chunk_bytes);
+        let count = u16::try_from(chunks).map_err(|_| HilError::TooManyChunks {
+            frame,
+            chunks,
+            tokens_per_chunk,
+        })?;
+        for (index, data) in (0..count).zip(features.chunks(chunk_bytes)) {
+            let last = index + 1 == count;
+            if index > 0 && (usize::from(index) % KEEPALIVE_EVERY_CHUNKS == 0 || last) {
+                out.extend(self.keepalive_bytes(odom)?);
+            }
+            let chunk = FeatureChunk {
+                frame,
+                index,
+                count,
+                data,
+            };
+            out.extend(self.host.send(&Downlink::FeatureChunk(chunk))?);
+        }
+        Ok(())
+    }
+}
