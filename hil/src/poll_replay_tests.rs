@@ -9,8 +9,8 @@ use policy_core::{Activation, AlignedBuf, Config, Model, Projector};
 use seeded::{Init, Rng};
 
 use super::{progressed, replay, PollLog};
-use crate::HilError;
-use crate::RunError as ToolError;
+use crate::error::HilError;
+use crate::run_error::RunError;
 
 fn config() -> Config {
     Config {
@@ -175,7 +175,8 @@ fn the_replay_recomputes_the_firmware_timeline_bit_for_bit() {
     let blob = blob();
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
     for seed in 1..4 {
-        let pieces = session(&model, 12, seed);
+        // Frames come faster than the 3 Hz decisions: many are superseded, so 40 of them.
+        let pieces = session(&model, 40, seed);
         let stream: Vec<u8> = pieces.iter().flat_map(|p| p.1.clone()).collect();
         let log = PollLog::parse(&firmware(&model, &pieces, false)).unwrap();
         let host = replay(&model, &stream, &log).unwrap();
@@ -214,7 +215,7 @@ fn polls_that_took_bytes_arriving_mid_round_are_refused() {
     let stream: Vec<u8> = pieces.iter().flat_map(|p| p.1.clone()).collect();
     let log = PollLog::parse(&firmware(&model, &pieces, true)).unwrap();
     match replay(&model, &stream, &log) {
-        Err(ToolError::Hil(HilError::ReplayDiverged { firmware, host, .. })) => {
+        Err(RunError::Hil(HilError::ReplayDiverged { firmware, host, .. })) => {
             assert_ne!(firmware, host);
         }
         other => panic!("expected a divergence, got {:?}", other.map(|r| r.rounds)),

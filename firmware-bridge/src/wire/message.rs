@@ -8,9 +8,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::identity::ModelId;
 
-use super::{
-    DropReason, MissReason, Mode, StepErrorKind, WireError, LIDAR_SECTORS, MAX_BOTTLENECK_BYTES,
-    MAX_CHUNKS, MAX_CHUNK_BYTES, MAX_SCAN_BYTES, SCHEMA_VERSION,
+use super::codes::{DropReason, MissReason, Mode, StepErrorKind};
+use super::error::WireError;
+use super::limits::{
+    LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_CHUNKS, MAX_CHUNK_BYTES, MAX_SCAN_BYTES,
+    SCHEMA_VERSION,
 };
 
 /// Opens the link; the first packet the controller accepts. Also resets sequence tracking, so
@@ -324,6 +326,7 @@ pub fn blob_error_code(e: &BlobError) -> (u8, u32) {
         BlobError::Gap { offset, .. } => (24, n(offset)),
         BlobError::OutOfOrder { tensor, .. } => (25, u32::from(tensor.0)),
         BlobError::NonCanonicalSize { expected, .. } => (26, n(expected)),
+        BlobError::Int8OutOfRange { index, .. } => (27, n(index)),
     }
 }
 
@@ -360,6 +363,7 @@ pub fn blob_error_name(code: u8) -> &'static str {
         24 => "Gap",
         25 => "OutOfOrder",
         26 => "NonCanonicalSize",
+        27 => "Int8OutOfRange",
         64 => "SignatureWrongLength",
         65 => "SignatureBadPublicKey",
         66 => "SignatureInvalid",
@@ -467,10 +471,15 @@ fn payload(field: &'static str, data: &[u8], max: usize, unit: usize) -> Result<
     Ok(())
 }
 
-fn decode<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, WireError> {
+/// Decodes a whole body, which must be the value's one canonical encoding
+/// ([`super::canonical`]).
+fn decode<'a, T: Deserialize<'a> + Serialize>(bytes: &'a [u8]) -> Result<T, WireError> {
     let (value, rest) = postcard::take_from_bytes(bytes).map_err(|_| WireError::Malformed)?;
     if !rest.is_empty() {
         return Err(WireError::TrailingBytes { count: rest.len() });
+    }
+    if let Some(offset) = super::canonical::first_difference(&value, bytes) {
+        return Err(WireError::NonCanonical { offset });
     }
     Ok(value)
 }

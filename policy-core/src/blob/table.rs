@@ -10,19 +10,21 @@
 //! between its values and its scales), and the blob ending at the last tensor's end rounded
 //! up to 64. Version-1 blobs are held to the same rules: their writer produced this layout.
 
-use super::field::{self, entry};
-use super::views::Tensors;
-use super::{
-    align_up, decode_config, entry_offset, expected_tensors, header_size, read_u16, read_u32,
-    Dtype, TensorId, TensorSpec, CHECKSUM_START, CONFIG_SIZE, FORMAT_VERSION, MAGIC, MAX_TENSORS,
-    OLDEST_READABLE_VERSION, TENSOR_ALIGN,
+use super::layout::field::{self, entry};
+use super::layout::{
+    align_up, entry_offset, header_size, read_u16, read_u32, CHECKSUM_START, CONFIG_SIZE,
+    FORMAT_VERSION, MAGIC, MAX_TENSORS, OLDEST_READABLE_VERSION, TENSOR_ALIGN,
 };
+use super::record::decode_config;
+use super::tensor_id::TensorId;
+use super::tensors::{expected_tensors, Dtype, TensorSpec};
+use super::views::Tensors;
 use crate::checksum::crc32;
 use crate::config::Config;
 use crate::error::BlobError;
 
 /// What the fixed header says, once it checked out.
-pub(super) struct Header {
+pub(crate) struct Header {
     pub config: Config,
     pub checksum: u32,
     pub version: u16,
@@ -190,8 +192,8 @@ fn first_non_zero(bytes: &[u8], range: core::ops::Range<usize>) -> Option<usize>
 }
 
 /// Reads the tensor table: every tensor `config` implies exactly once, each checked against
-/// its spec and for finite values.
-pub(super) fn locate<'a>(bytes: &'a [u8], head: &Header) -> Result<Tensors<'a>, BlobError> {
+/// its spec and for its values (finite; int8 codes in -127..=127).
+pub(crate) fn locate<'a>(bytes: &'a [u8], head: &Header) -> Result<Tensors<'a>, BlobError> {
     let mut expected = expected_tensors(&head.config);
     let defaults = expected;
     let specs = defaults.as_slice();
@@ -268,20 +270,28 @@ pub(super) fn locate<'a>(bytes: &'a [u8], head: &Header) -> Result<Tensors<'a>, 
         });
     }
     for (spec, bytes) in expected.as_slice().iter().zip(&found) {
-        check_finite(spec, bytes)?;
+        check_values(spec, bytes)?;
     }
     Ok(Tensors::new(expected, found))
 }
 
-fn check_finite(spec: &TensorSpec, bytes: &[u8]) -> Result<(), BlobError> {
+fn check_values(spec: &TensorSpec, bytes: &[u8]) -> Result<(), BlobError> {
     let bad = match spec.dtype {
         // An f16 is Inf or NaN when all five exponent bits are set.
         Dtype::F16 => bytes.chunks_exact(2).position(|c| c[1] & 0x7C == 0x7C),
         Dtype::F32 => bytes
             .chunks_exact(4)
             .position(|c| !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite()),
-        // Int8 values are always finite; each row's scale must be finite too.
+        // Int8 values are always finite but must be codes (-127..=127); each row's scale must
+        // be finite.
         Dtype::I8 => {
+            let values = (spec.rows * spec.cols).min(bytes.len());
+            if let Some(index) = bytes[..values].iter().position(|&b| b == i8::MIN as u8) {
+                return Err(BlobError::Int8OutOfRange {
+                    tensor: spec.id,
+                    index,
+                });
+            }
             let at = Dtype::i8_scales_at(spec.rows * spec.cols).min(bytes.len());
             let bad_row = bytes[at..]
                 .chunks_exact(4)

@@ -6,11 +6,13 @@ use std::vec::Vec;
 
 use half::f16;
 
-use super::field::{self, entry};
-use super::{
-    align_up, blob_size_of, encode_config, entry_offset, expected_tensors, header_size, put, Dtype,
-    TensorId, CHECKSUM_START, FORMAT_VERSION, MAGIC,
+use super::layout::field::{self, entry};
+use super::layout::{
+    align_up, entry_offset, header_size, put, CHECKSUM_START, FORMAT_VERSION, MAGIC,
 };
+use super::record::encode_config;
+use super::tensor_id::TensorId;
+use super::tensors::{blob_size_of, expected_tensors, Dtype};
 use crate::checksum::crc32;
 use crate::config::Config;
 use crate::error::{BlobError, ConfigError};
@@ -78,8 +80,8 @@ impl TensorData {
 }
 
 /// Serialises `tensors` for `config`. Every tensor the config implies must be given exactly
-/// once with its shape, at a dtype its spec accepts (weight matrices: f16, f32 or int8; the
-/// rest f32); the errors name the offending tensor.
+/// once with its shape, at a dtype its spec accepts (weight matrices: f16, f32 or int8 with
+/// codes in -127..=127; the rest f32); the errors name the offending tensor.
 pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<u8>, BlobError> {
     config.validate()?;
     let mut stored = expected_tensors(config);
@@ -121,6 +123,14 @@ pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<
                 expected: spec.bytes(),
                 found: data.given_bytes(),
             });
+        }
+        if let TensorData::I8 { values, .. } = data {
+            if let Some(index) = values.iter().position(|&q| q == i8::MIN) {
+                return Err(BlobError::Int8OutOfRange {
+                    tensor: spec.id,
+                    index,
+                });
+            }
         }
         stored.set_dtype(slot, spec.dtype);
         chosen.push((spec, data));
