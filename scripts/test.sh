@@ -61,4 +61,4 @@ echo "== tests (the QEMU ones included)"
 # QEMU and every firmware are there now: a QEMU test that finds one missing fails, not skips
 # (host-tools/tests/common/mod.rs).
 export NAVPOLICY_REQUIRE_QEMU=1
-cargo test --workspace
+cargo test --workspace --no-fail-fast
