@@ -83,13 +83,9 @@ pub fn tanh(x: f32) -> f32 {
     }
 }
 
-/// `v[i] = exp(v[i] - shift)`; returns the sum of the results.
+/// `v[i] = exp(v[i] - shift)`; returns the sum of the results (the portable twin; the
+/// model calls the table's choice, `kernels::exp_shifted`).
 pub fn exp_shifted(v: &mut [f32], shift: f32) -> f32 {
-    #[cfg(target_arch = "x86_64")]
-    if super::x86::available() {
-        // SAFETY: the features were detected.
-        return unsafe { avx2::exp_shifted(v, shift) };
-    }
     let mut sum = 0.0;
     for x in v.iter_mut() {
         *x = exp(*x - shift);
@@ -99,30 +95,24 @@ pub fn exp_shifted(v: &mut [f32], shift: f32) -> f32 {
 }
 
 pub fn sigmoid_in_place(v: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if super::x86::available() {
-        // SAFETY: the features were detected.
-        return unsafe { avx2::sigmoid_in_place(v) };
-    }
     v.iter_mut().for_each(|x| *x = sigmoid(*x));
 }
 
 pub fn tanh_in_place(v: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if super::x86::available() {
-        // SAFETY: the features were detected.
-        return unsafe { avx2::tanh_in_place(v) };
-    }
     v.iter_mut().for_each(|x| *x = tanh(*x));
 }
 
 #[cfg(target_arch = "x86_64")]
-mod avx2 {
+pub(crate) mod avx2 {
     //! The same operations, eight lanes at a time; tails go through the scalar twin.
     use core::arch::x86_64::*;
 
     use super::*;
 
+    /// `exp` of eight lanes.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn exp8(x: __m256) -> __m256 {
@@ -158,8 +148,12 @@ mod avx2 {
         _mm256_blendv_ps(y, _mm256_set1_ps(f32::INFINITY), over)
     }
 
+    /// [`super::exp_shifted`], eight values at a time.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn exp_shifted(v: &mut [f32], shift: f32) -> f32 {
+    pub(crate) unsafe fn exp_shifted(v: &mut [f32], shift: f32) -> f32 {
         let n = v.len();
         let p = v.as_mut_ptr();
         let s = _mm256_set1_ps(shift);
@@ -187,6 +181,9 @@ mod avx2 {
 
     /// `f` on a tail shorter than eight, through a padded copy: every value goes through the
     /// same vector code, so none depends on where in a slice it sits.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn lanewise(tail: &mut [f32], f: impl Fn(__m256) -> __m256) {
@@ -200,8 +197,12 @@ mod avx2 {
         tail[..n].copy_from_slice(&lanes[..n]);
     }
 
+    /// [`super::sigmoid_in_place`], eight values at a time.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn sigmoid_in_place(v: &mut [f32]) {
+    pub(crate) unsafe fn sigmoid_in_place(v: &mut [f32]) {
         let n = v.len();
         let p = v.as_mut_ptr();
         let mut i = 0;
@@ -215,6 +216,10 @@ mod avx2 {
         lanewise(&mut v[i..], |x| sigmoid8(x));
     }
 
+    /// `sigmoid` of eight lanes.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn sigmoid8(x: __m256) -> __m256 {
@@ -223,8 +228,12 @@ mod avx2 {
         _mm256_div_ps(one, _mm256_add_ps(one, e))
     }
 
+    /// [`super::tanh_in_place`], eight values at a time.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn tanh_in_place(v: &mut [f32]) {
+    pub(crate) unsafe fn tanh_in_place(v: &mut [f32]) {
         let n = v.len();
         let p = v.as_mut_ptr();
         let mut i = 0;
@@ -238,6 +247,10 @@ mod avx2 {
         lanewise(&mut v[i..], |x| tanh8(x));
     }
 
+    /// `tanh` of eight lanes.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are available.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn tanh8(x: __m256) -> __m256 {
