@@ -14,7 +14,7 @@ use serde_json::{json, Value};
 use crate::error::ToolError;
 use blob_files::read_blob;
 use hil::{self, Board, HilError, QemuConfig, SessionOptions, Transport};
-use host_files::write_atomic;
+use host_files::{check_writable, write_atomic};
 use trace_parity::verify::{self, Tolerances};
 use trace_parity::{Trace, TraceDims};
 
@@ -89,6 +89,10 @@ pub struct HilArgs {
 
 /// Returns whether every check passed.
 pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
+    // Before minutes of emulation, not after them.
+    if let Some(path) = &a.json {
+        check_writable(path)?;
+    }
     let (blob, label) = match (&a.paper, &a.blob) {
         (Some(name), _) => {
             let (_, config) = step_bench::paper_configs()
