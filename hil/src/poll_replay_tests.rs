@@ -5,32 +5,16 @@
 
 use firmware_bridge::wire::{Downlink, FeatureChunk, LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
 use firmware_bridge::{Controller, Instant, ModelId, SupervisorConfig, Workspace};
-use policy_core::{Activation, AlignedBuf, Config, Model, Projector};
-use seeded::{Init, Rng};
+use policy_core::{AlignedBuf, Config, Model, Projector};
+use test_support::{small_agent, Init, Rng};
 
 use super::{progressed, replay, PollLog};
 use crate::HilError;
 use crate::RunError as ToolError;
 
 fn config() -> Config {
-    Config {
-        projector: Projector::PureAttention {
-            queries: 4,
-            score: policy_core::AttentionScore::Dot,
-        },
-        tokens: 16,
-        embed_dim: 32,
-        visual_dim: 32,
-        odom_dim: 8,
-        num_actions: 28,
-        action_embed_dim: 8,
-        goal_dim: 8,
-        hidden_size: 32,
-        num_layers: 2,
-        activation: Activation::Relu,
-        has_value_head: true,
-        reset_radius: 2.0,
-    }
+    let score = policy_core::AttentionScore::Dot;
+    small_agent(Projector::PureAttention { queries: 4, score }, 16, 32)
 }
 
 fn blob() -> AlignedBuf {
@@ -39,7 +23,7 @@ fn blob() -> AlignedBuf {
         f32_bound: Some(0.5),
         stop_bias: -4.0,
     };
-    AlignedBuf::from_bytes(&seeded::random_blob(&config(), 3, &init))
+    AlignedBuf::from_bytes(&test_support::random_blob(&config(), 3, &init))
 }
 
 /// A session's bytes, as `hil` sends them, cut into the pieces that arrive together: each

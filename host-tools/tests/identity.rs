@@ -3,25 +3,14 @@
 use std::process::Command;
 
 use firmware_bridge::ModelId;
-use policy_core::{Activation, AlignedBuf, Config, Model, Projector};
-use test_support::Init;
+use policy_core::{AlignedBuf, Config, Model, Projector};
+use test_support::{small_agent, Init};
 
 #[test]
 fn inspect_shows_the_sha256_of_the_whole_blob() {
     let config = Config {
-        projector: Projector::LinearPatchwise { dim: 4 },
-        tokens: 16,
-        embed_dim: 32,
-        visual_dim: 32,
-        odom_dim: 8,
-        num_actions: 28,
-        action_embed_dim: 8,
-        goal_dim: 8,
-        hidden_size: 32,
-        num_layers: 2,
-        activation: Activation::Relu,
         has_value_head: false,
-        reset_radius: 2.0,
+        ..small_agent(Projector::LinearPatchwise { dim: 4 }, 16, 32)
     };
     let bytes = test_support::random_blob(&config, 3, &Init::FAN_IN);
     let blob = AlignedBuf::from_bytes(&bytes);

@@ -5,8 +5,8 @@ use std::os::unix::fs::PermissionsExt;
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
-use policy_core::{Activation, Config, Projector};
-use test_support::Init;
+use policy_core::{Config, Projector};
+use test_support::{small_agent, Init};
 
 fn tools(args: &[&std::ffi::OsStr]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_policy-tools"))
@@ -23,19 +23,8 @@ fn tmp(name: &str) -> PathBuf {
 
 fn blob() -> Vec<u8> {
     let config = Config {
-        projector: Projector::Pca { components: 4 },
-        tokens: 16,
-        embed_dim: 32,
-        visual_dim: 32,
-        odom_dim: 8,
-        num_actions: 28,
-        action_embed_dim: 8,
-        goal_dim: 8,
-        hidden_size: 32,
-        num_layers: 2,
-        activation: Activation::Relu,
         has_value_head: false,
-        reset_radius: 2.0,
+        ..small_agent(Projector::Pca { components: 4 }, 16, 32)
     };
     test_support::random_blob(&config, 11, &Init::FAN_IN)
 }
