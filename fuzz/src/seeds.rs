@@ -11,7 +11,7 @@ use firmware_bridge::host::LinkHost;
 use firmware_bridge::wire::{LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
 use firmware_bridge::ModelId;
 use policy_core::{Activation, Config, Model, Projector};
-use test_support::Rng;
+use seeded::Rng;
 
 pub fn fixtures_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures")

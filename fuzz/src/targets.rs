@@ -134,11 +134,7 @@ fn session() -> &'static Session {
     static SESSION: OnceLock<Session> = OnceLock::new();
     SESSION.get_or_init(|| {
         let config = crate::seeds::link_config();
-        let blob = AlignedBuf::from_bytes(&test_support::random_blob(
-            &config,
-            21,
-            &test_support::Init::FAN_IN,
-        ));
+        let blob = AlignedBuf::from_bytes(&seeded::random_blob(&config, 21, &seeded::Init::FAN_IN));
         let model = Model::from_bytes(blob.as_bytes()).expect("the session's model loads");
         let packets = crate::seeds::record_session(&model, 22);
         Session { blob, packets }

@@ -11,10 +11,11 @@ use policy_core::{AlignedBuf, Model, Projector};
 use safetensors::SafeTensors;
 use sim::config::{EpisodeConfig, SimConfig};
 use sim::deployed::FeatureSource;
-use sim::episode::{sample, World};
+use sim::episode::sample;
 use sim::plant::Plant;
 use sim::run::{run_with_features, AgentKind, RunConfig};
 use sim::world::generate::{generate, GeneratorConfig};
+use sim::world::World;
 use sim_camera::{view_of, ViewEncoder};
 use test_support::{Init, Rng};
 

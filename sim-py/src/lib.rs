@@ -20,8 +20,8 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyBytes;
 use sim::config::SimConfig;
-use sim::episode::World;
 use sim::world::generate::{generate, GeneratorConfig};
+use sim::world::World;
 
 use batch::{run_batch, Decide, EpisodeRef, StepBatch};
 
@@ -143,16 +143,12 @@ impl Worlds {
         let model = policy_core::Model::from_bytes(buf.as_bytes())
             .map_err(|e| PyValueError::new_err(format!("blob: {e}")))?;
         let rc = sim::run::RunConfig {
-            sim: self.sim,
-            supervisor: self.sim.supervisor(),
-            agent: sim::run::AgentKind::Policy,
-            episodes,
-            seed,
-            link_faults: sim::host_link::LinkFaults {
+            link_faults: link_model::FaultRates {
                 drop,
                 corrupt,
                 ..Default::default()
             },
+            ..sim::run::RunConfig::new(self.sim, sim::run::AgentKind::Policy, episodes, seed)
         };
         let v_max = rc.supervisor.limits.v_max;
         let mut png_error = None;

@@ -13,13 +13,14 @@ use firmware_bridge::supervisor::{Source, Supervisor};
 use firmware_bridge::wire::LidarSummary;
 use firmware_bridge::Instant;
 use nalgebra::Isometry2;
-use test_support::Rng;
+use seeded::Rng;
 
 use crate::config::{DT, TICKS_PER_STEP};
-use crate::episode::{EpisodeSpec, World};
+use crate::episode::EpisodeSpec;
 use crate::motion::integrate;
 use crate::robot::Robot;
 use crate::world::path_length;
+use crate::world::World;
 
 /// (v, w) per action, from the blob (or the paper's table).
 #[derive(Clone, Debug, PartialEq)]
@@ -31,10 +32,7 @@ impl ActionTable {
     /// The paper's 28 actions, v-major.
     pub fn paper() -> Self {
         ActionTable {
-            actions: test_support::PAPER_ACTIONS
-                .iter()
-                .map(|a| (a[0], a[1]))
-                .collect(),
+            actions: seeded::PAPER_ACTIONS.iter().map(|a| (a[0], a[1])).collect(),
         }
     }
 

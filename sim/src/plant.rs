@@ -5,14 +5,15 @@
 use firmware_bridge::supervisor::Faults;
 use firmware_bridge::wire::LidarSummary;
 use firmware_bridge::Instant;
+use seeded::Rng;
 use serde::Serialize;
-use test_support::Rng;
 
 use crate::config::{SimConfig, PHYSICS_HZ};
-use crate::episode::{EpisodeSpec, World};
+use crate::episode::EpisodeSpec;
 use crate::lidar;
 use crate::robot::{OdometryReading, Robot};
 use crate::sector_scan;
+use crate::world::World;
 
 /// One physics tick as it happened.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]

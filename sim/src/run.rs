@@ -6,18 +6,19 @@
 use std::fmt;
 
 use firmware_bridge::supervisor::SupervisorConfig;
+use link_model::FaultRates;
 use policy_core::Model;
 use serde::Serialize;
 
 use crate::agent::{ActionTable, Agent, Expert, RandomAgent, StopAgent};
 use crate::config::SimConfig;
-use crate::deployed::{run_policy_with, FeatureSource, PolicyError, Synthetic};
-use crate::episode::{sample, EpisodeSpec, World};
-use crate::host_link::LinkFaults;
+use crate::deployed::{Deployment, FeatureSource, PolicyError, Synthetic};
+use crate::episode::{sample, EpisodeSpec};
 use crate::metrics::{spl_sct, Aggregate, EpisodeResult, MinTime};
 use crate::noise::substream;
 use crate::plant::{Plant, TickRecord};
 use crate::reference::{run_reference, Ending};
+use crate::world::World;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -46,7 +47,23 @@ pub struct RunConfig {
     pub agent: AgentKind,
     pub episodes: usize,
     pub seed: u64,
-    pub link_faults: LinkFaults,
+    /// The policy's link (`--link-faults`).
+    pub link_faults: FaultRates,
+}
+
+impl RunConfig {
+    /// `episodes` episodes of `agent` from `seed` in `sim`, under the supervisor `sim`
+    /// configures, over a clean link.
+    pub fn new(sim: SimConfig, agent: AgentKind, episodes: usize, seed: u64) -> Self {
+        RunConfig {
+            sim,
+            supervisor: sim.supervisor(),
+            agent,
+            episodes,
+            seed,
+            link_faults: FaultRates::default(),
+        }
+    }
 }
 
 #[derive(Debug)]
@@ -203,16 +220,17 @@ pub fn run_with_features(
                     Some(f) => f,
                     None => &mut synthetic,
                 };
-                run_policy_with(
-                    &mut plant,
+                let deployment = Deployment {
                     model,
-                    rc.supervisor,
+                    supervisor: rc.supervisor,
                     max_steps,
-                    rc.link_faults,
+                    faults: rc.link_faults,
                     seed,
-                    source,
-                )
-                .map_err(SimError::Policy)?
+                };
+                deployment
+                    .run(&mut plant, source)
+                    .map_err(SimError::Policy)?
+                    .ending
             }
             kind => {
                 let mut agent = agent_for(kind, &table, rc, i)?;

@@ -5,12 +5,12 @@
 use nalgebra::{Isometry2, Vector2};
 use sim::agent::{ActionTable, Expert};
 use sim::config::SimConfig;
-use sim::episode::{EpisodeSpec, World};
-use sim::host_link::LinkFaults;
+use sim::episode::EpisodeSpec;
 use sim::plant::Plant;
 use sim::reference::run_reference;
 use sim::run::{run, AgentKind, RunConfig};
 use sim::world::generate::{generate, GeneratorConfig};
+use sim::world::World;
 use sim::world::{path_length, DistanceField, Grid};
 use test_support::Rng;
 
@@ -28,14 +28,7 @@ fn worlds(n: u64) -> Vec<World> {
 }
 
 fn config(agent: AgentKind, episodes: usize, seed: u64) -> RunConfig {
-    RunConfig {
-        sim: SimConfig::default(),
-        supervisor: SimConfig::default().supervisor(),
-        agent,
-        episodes,
-        seed,
-        link_faults: LinkFaults::default(),
-    }
+    RunConfig::new(SimConfig::default(), agent, episodes, seed)
 }
 
 #[test]
