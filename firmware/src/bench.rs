@@ -3,7 +3,11 @@
 //! one emulated instruction: an instruction count, not cycles, to within one SysTick count,
 //! 40 / 31 instructions, per timed interval). Only `begin_frame`, `push` and `step` are timed;
 //! making the tokens is not. Prints one line per step and a summary over semihosting, with the
-//! number of f16 values the kernels widen differently from `half` (0 expected).
+//! number of f16 values the kernels widen differently from `half` (0 expected). Before the
+//! steps: the on-target check of the int8 kernels against their portable twins
+//! (`bench int8_check ...`: mismatches and bound violations, 0 expected), and one timed GEMV
+//! of the first GRU layer's `W_hh` (`bench gru_gemv ...`: 3H x H, the shape that dominates a
+//! step), in whatever dtype the blob has.
 
 use cortex_m_semihosting::hprintln;
 use policy_core::{Episode, Features, Model, Odometry, PolarGoal};
@@ -34,7 +38,17 @@ pub fn run(
     }
     // Not timed: every f16 through the kernels' conversion (the FPU's, where it has one).
     let widening_mismatches = policy_core::bench_support::f16_widening_mismatches();
+    let check = policy_core::bench_support::int8_kernel_check();
+    hprintln!(
+        "bench int8_check kernels={} outputs={} mismatches={} beyond_bound={}",
+        check.kernels,
+        check.outputs,
+        check.mismatches,
+        check.beyond_bound
+    );
+    hprintln!("bench backend {}", policy_core::backend());
     clock.free_running();
+    gru_gemv(model, scratch, clock);
     let mut token = [0f32; MAX_EMBED];
     let mut state = 0x2545_F491u32;
     let (mut total, mut min, mut max) = (0u64, u64::MAX, 0u64);
@@ -82,5 +96,36 @@ pub fn run(
         max,
         stack.high_water(),
         widening_mismatches
+    );
+}
+
+/// One GEMV of the first GRU layer's `W_hh` over a pseudo-random `x` (in the scratch), timed.
+fn gru_gemv(model: &Model<'_>, scratch: &mut [f32], clock: &mut Clock) {
+    let h = model.config().hidden_size;
+    let Some((x, rest)) = scratch.split_at_mut_checked(h) else {
+        hprintln!("bench gru_gemv: scratch too small");
+        return;
+    };
+    let Some(y) = rest.get_mut(..3 * h) else {
+        hprintln!("bench gru_gemv: scratch too small");
+        return;
+    };
+    let mut state = 0x1234_5679u32;
+    for v in x.iter_mut() {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        *v = (state >> 8) as f32 / (1u32 << 23) as f32 - 1.0;
+    }
+    let t = clock.ticks();
+    let (rows, cols) = policy_core::bench_support::gru_hidden_gemv(model, x, y);
+    let ns = clock.ticks_to_ns(t, clock.ticks());
+    hprintln!(
+        "bench gru_gemv rows={} cols={} macs={} ns={} y0={}",
+        rows,
+        cols,
+        rows * cols,
+        ns,
+        y.first().copied().unwrap_or(0.0)
     );
 }

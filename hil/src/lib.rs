@@ -469,7 +469,9 @@ pub fn run_trace(
 
 /// The firmware's own step benchmark at boot (firmware/src/bench.rs).
 pub struct BenchRun {
-    /// The `bench steps=...` summary line's numbers, if the firmware printed it.
+    /// The `bench steps=...` summary line's numbers, if the firmware printed it, with the
+    /// on-target int8 kernel check (`int8_check`) and the GRU GEMV (`gru_gemv`) lines'
+    /// numbers as objects of their own.
     pub summary: Option<serde_json::Map<String, Value>>,
     /// Whether the firmware exited by itself, successfully.
     pub exited_ok: bool,
@@ -477,9 +479,23 @@ pub struct BenchRun {
 }
 
 impl BenchRun {
+    /// The firmware exited by itself after its summary, and its int8 kernels gave their
+    /// portable twins' results (no mismatch, no output beyond the bound).
     pub fn passed(&self) -> bool {
-        self.exited_ok && self.summary.is_some()
+        let check = self.summary.as_ref().and_then(|s| s.get("int8_check"));
+        let zero = |k: &str| check.is_some_and(|c| c[k] == 0);
+        self.exited_ok && self.summary.is_some() && zero("mismatches") && zero("beyond_bound")
     }
+}
+
+/// The `key=number` pairs of the console line starting with `prefix`.
+fn numbers(console: &str, prefix: &str) -> Option<serde_json::Map<String, Value>> {
+    console.lines().find(|l| l.starts_with(prefix)).map(|l| {
+        l.split_whitespace()
+            .filter_map(|kv| kv.split_once('='))
+            .filter_map(|(k, v)| v.parse::<u64>().ok().map(|n| (k.to_string(), json!(n))))
+            .collect()
+    })
 }
 
 /// Runs the firmware as `cfg` says (`cfg.bench_steps` > 0) until it exits, or `timeout`.
@@ -487,15 +503,17 @@ pub fn bench(cfg: &QemuConfig<'_>, timeout: Duration) -> Result<BenchRun, ToolEr
     let (mut qemu, _end) = Qemu::start(cfg)?;
     let status = qemu.wait_exit(timeout);
     let console = qemu.console();
-    let summary = console
-        .lines()
-        .find(|l| l.starts_with("bench steps="))
-        .map(|l| {
-            l.split_whitespace()
-                .filter_map(|kv| kv.split_once('='))
-                .filter_map(|(k, v)| v.parse::<u64>().ok().map(|n| (k.to_string(), json!(n))))
-                .collect()
-        });
+    let summary = numbers(&console, "bench steps=").map(|mut s| {
+        for (key, prefix) in [
+            ("int8_check", "bench int8_check "),
+            ("gru_gemv", "bench gru_gemv "),
+        ] {
+            if let Some(n) = numbers(&console, prefix) {
+                s.insert(key.to_string(), Value::Object(n));
+            }
+        }
+        s
+    });
     Ok(BenchRun {
         summary,
         exited_ok: status.is_some_and(|s| s.success()),

@@ -350,5 +350,15 @@ fn bench_on_both_boards_widens_every_f16_like_half() {
             "{text}"
         );
         assert_eq!(report["bench"]["f16_widening_mismatches"], 0, "{text}");
+        // The int8 kernels on the core (M7: the DSP one; M55: Helium and the DSP one) against
+        // their portable integer twin, 186 GEMV and 18 GEMM outputs each: every one the twin's bits.
+        let check = &report["bench"]["int8_check"];
+        let kernels = if board == "mps2-an500" { 1 } else { 2 };
+        assert_eq!(check["kernels"], kernels, "{text}");
+        assert_eq!(check["outputs"], 204 * kernels, "{text}");
+        assert_eq!(check["mismatches"], 0, "{text}");
+        assert_eq!(check["beyond_bound"], 0, "{text}");
+        let gemv = &report["bench"]["gru_gemv"];
+        assert_eq!(gemv["macs"], 3 * 128 * 128, "{text}");
     }
 }

@@ -78,6 +78,20 @@ pub mod bench_support {
     pub fn f16_widening_mismatches() -> u32 {
         crate::kernels::f16_widening_mismatches()
     }
+
+    /// The Cortex-M int8 GEMVs (DSP extension, Helium) against their portable integer twin
+    /// (bit for bit) and that twin against the f32 kernel (within its quantisation bound).
+    #[cfg(arm_dsp)]
+    pub use crate::kernels::{int8_kernel_check, Int8Check};
+
+    /// `y = W_hh x + b_hh` of the first GRU layer (`3H x H`, the step's largest product
+    /// with the input-side one), for a benchmark of one GEMV of the GRU's shape; returns
+    /// its rows and columns (and does nothing past the buffers' lengths).
+    pub fn gru_hidden_gemv(model: &crate::Model<'_>, x: &[f32], y: &mut [f32]) -> (usize, usize) {
+        let g = &model.gru[0];
+        g.w_hh.gemv(x, g.b_hh, y);
+        (g.w_hh.rows(), g.w_hh.cols())
+    }
 }
 
 /// A blob embedded in firmware with `include_bytes!`, aligned so its tensors can be read in

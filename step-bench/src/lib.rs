@@ -113,13 +113,26 @@ pub fn measure_on_threads(
     steps: usize,
     threads: usize,
 ) -> Result<Measured, ToolError> {
-    let blob = match precision {
-        Precision::F16 => random_blob(config, 7, &Init::FAN_IN),
-        Precision::Int8 => random_int8_blob(config, 7)?,
+    measure_blob(
+        config,
+        random_blob_at(config, precision, 7)?,
+        steps,
+        threads,
+    )
+}
+
+/// A random blob of `config` at `precision`'s plan (what `bench` and `hil --paper` run).
+pub fn random_blob_at(
+    config: &Config,
+    precision: Precision,
+    seed: u64,
+) -> Result<Vec<u8>, ToolError> {
+    Ok(match precision {
+        Precision::F16 => random_blob(config, seed, &Init::FAN_IN),
+        Precision::Int8 => random_int8_blob(config, seed)?,
         // No trace to measure a random blob on: the safe plan, as auto without a trace.
-        Precision::Auto => random_plan_blob(config, &Plan::safe(config), 7)?,
-    };
-    measure_blob(config, blob, steps, threads)
+        Precision::Auto => random_plan_blob(config, &Plan::safe(config), seed)?,
+    })
 }
 
 /// A random blob at the default int8 plan: int8 values uniform over the whole range with a

@@ -9,12 +9,12 @@ use std::time::Duration;
 use clap::Args;
 use policy_core::{AlignedBuf, Model};
 use serde_json::{json, Value};
-use test_support::{random_blob, Init};
 
 use crate::error::ToolError;
 use blob_files::read_blob;
 use hil::{self, Board, HilError, QemuConfig, SessionOptions, Transport};
 use host_files::{check_writable, write_atomic};
+use step_bench::Precision;
 use trace_parity::verify::{self, Tolerances};
 use trace_parity::{Trace, TraceDims};
 
@@ -34,6 +34,9 @@ pub struct HilArgs {
     /// no trainer to compare with, only the host.
     #[arg(long, conflicts_with_all = ["blob", "trace"])]
     pub paper: Option<String>,
+    /// With `--paper`: the weights' precision (f16 everywhere, or the default int8 plan).
+    #[arg(long, value_enum, default_value_t = Precision::F16, requires = "paper")]
+    pub precision: Precision,
     /// Also write the report as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -99,9 +102,10 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
                 .into_iter()
                 .find(|(n, _)| n == name)
                 .ok_or_else(|| HilError::NoPaperConfig { name: name.clone() })?;
+            let precision = format!("{:?}", a.precision).to_lowercase();
             (
-                AlignedBuf::from_bytes(&random_blob(&config, 7, &Init::FAN_IN)),
-                format!("paper-size {name} (random weights)"),
+                AlignedBuf::from_bytes(&step_bench::random_blob_at(&config, a.precision, 7)?),
+                format!("paper-size {name} {precision} (random weights)"),
             )
         }
         (None, Some(path)) => (read_blob(path)?, path.display().to_string()),

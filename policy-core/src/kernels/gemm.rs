@@ -6,6 +6,8 @@
 //! A tile's shape never changes a sum: each output is one row against one vector, its
 //! columns in the kernel's order, whatever tile it was computed in.
 
+#[cfg(any(arm_dsp, test))]
+use super::gemv::{gemv, RowKernel};
 use super::matrix::{Matrix, Weight};
 use super::portable::Portable;
 
@@ -170,6 +172,41 @@ pub(crate) unsafe fn gemm<W: Weight, K: TileKernel<W>>(
     // `y[v * ldy + r] <= (n - 1) * ldy + rows - 1 < y.len()` (all checked above); the
     // target is there (our contract).
     unsafe { drive(&mut g, m.rows, n) };
+}
+
+/// The GEMM as one GEMV per vector through the row kernel `K`: for kernels that prepare `x`
+/// per call (the Cortex-M integer kernels quantise each vector with its own scale), so each
+/// vector's outputs are exactly its GEMV's. Same shapes, clamping and fallback as [`gemm`].
+///
+/// # Safety
+/// `K`'s target is available.
+#[cfg(any(arm_dsp, test))]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn gemm_by_rows<W: Weight, K: RowKernel<W>>(
+    m: &Matrix<'_, W>,
+    x: &[f32],
+    n: usize,
+    bias: &[f32],
+    y: &mut [f32],
+    ldy: usize,
+) {
+    if m.cols == 0 {
+        return;
+    }
+    let holds_x = n.checked_mul(m.cols).is_some_and(|p| p <= x.len());
+    let last = n
+        .checked_sub(1)
+        .and_then(|k| k.checked_mul(ldy))
+        .and_then(|k| k.checked_add(m.rows));
+    let holds_y = n == 0 || last.is_some_and(|l| l <= y.len());
+    if !m.holds_rows() || !holds_x || !holds_y {
+        return portable_tiles(m, x, n, bias, y, ldy);
+    }
+    for v in 0..n {
+        let xv = &x[v * m.cols..(v + 1) * m.cols];
+        // SAFETY: the target is there (our contract); `gemv` checks its own shapes.
+        unsafe { gemv::<W, K>(m, xv, bias, &mut y[v * ldy..v * ldy + m.rows]) };
+    }
 }
 
 /// The fallback where the shapes do not fit the slices: each output `W::dot`'s, row by row,

@@ -45,6 +45,10 @@ mod attention;
 pub(crate) mod exp;
 mod gemm;
 mod gemv;
+#[cfg(any(arm_dsp, test))]
+mod int16_activations;
+#[cfg(any(test, all(feature = "bench", arm_dsp)))]
+mod int8_check;
 mod matrix;
 mod portable;
 mod table;
@@ -54,6 +58,8 @@ mod tests;
 #[cfg(target_arch = "x86_64")]
 mod x86;
 
+#[cfg(all(feature = "bench", arm_dsp))]
+pub use int8_check::{int8_kernel_check, Int8Check};
 pub(crate) use matrix::Matrix;
 pub(crate) use table::Tables;
 pub use table::{backend, Backend, PerDtype};

@@ -7,9 +7,13 @@
 
 use half::f16;
 
+#[cfg(any(arm_dsp, arm_mve))]
+use super::arm;
 use super::attention::{scores, Pool};
 use super::exp;
 use super::gemm::gemm;
+#[cfg(arm_dsp)]
+use super::gemm::gemm_by_rows;
 use super::gemv::gemv;
 use super::matrix::{Matrix, Weight};
 use super::portable::{self, Portable};
@@ -117,6 +121,16 @@ impl Tables for f32 {
 impl Tables for i8 {
     const GEMV: Table<GemvFn<i8>> = Table {
         fast: &[
+            #[cfg(arm_mve)]
+            Kernel {
+                target: Target::ArmMve,
+                run: gemv::<i8, arm::mve_int8::I8Mve>,
+            },
+            #[cfg(arm_dsp)]
+            Kernel {
+                target: Target::ArmDsp,
+                run: gemv::<i8, arm::dsp_int8::I8Dsp>,
+            },
             #[cfg(target_arch = "x86_64")]
             Kernel {
                 target: Target::Avx512,
@@ -132,6 +146,16 @@ impl Tables for i8 {
     };
     const GEMM: Table<GemmFn<i8>> = Table {
         fast: &[
+            #[cfg(arm_mve)]
+            Kernel {
+                target: Target::ArmMve,
+                run: gemm_by_rows::<i8, arm::mve_int8::I8Mve>,
+            },
+            #[cfg(arm_dsp)]
+            Kernel {
+                target: Target::ArmDsp,
+                run: gemm_by_rows::<i8, arm::dsp_int8::I8Dsp>,
+            },
             #[cfg(target_arch = "x86_64")]
             Kernel {
                 target: Target::Avx2,

@@ -18,7 +18,7 @@ use std::{println, vec};
 
 use half::f16;
 
-use super::gemv::portable_rows;
+use super::gemv::{gemv, portable_rows};
 use super::matrix::{Matrix, Weight};
 use super::table::{self, GemmFn, GemvFn, Tables};
 use super::{portable, Target};
@@ -720,4 +720,45 @@ fn f32_weight_products_match_f64() {
             }
         }
     }
+}
+
+#[test]
+fn a_gemm_by_rows_is_each_vectors_gemv_and_clamps_like_the_gemm() {
+    use super::gemm::gemm_by_rows;
+    use super::int16_activations::Int16Portable;
+    let mut rng = Rng::new(14);
+    let (rows, cols, n) = (9, 77, 5);
+    let (q, scales) = int8_matrix(&mut rng, rows, cols);
+    let x: Vec<f32> = (0..n * cols).map(|_| rng.uniform()).collect();
+    let bias: Vec<f32> = (0..rows).map(|_| rng.uniform()).collect();
+    let m = Matrix::scaled(&q, &scales, rows, cols);
+    let ldy = rows + 2;
+    let mut y = vec![7.0; n * ldy];
+    // SAFETY: the portable integer twin runs anywhere.
+    unsafe { gemm_by_rows::<i8, Int16Portable>(&m, &x, n, &bias, &mut y, ldy) };
+    for v in 0..n {
+        let mut one = vec![0.0; rows];
+        // SAFETY: as above.
+        unsafe { gemv::<i8, Int16Portable>(&m, &x[v * cols..], &bias, &mut one) };
+        assert_eq!(&y[v * ldy..v * ldy + rows], &one[..], "vector {v}");
+        assert_eq!(&y[v * ldy + rows..(v + 1) * ldy], [7.0; 2], "the gap stays");
+    }
+    // Too short a `y` for the shapes: the portable fallback, as far as `y` reaches.
+    let mut short = vec![0.0; 2 * ldy];
+    let mut want = short.clone();
+    // SAFETY: as above.
+    unsafe { gemm_by_rows::<i8, Int16Portable>(&m, &x, n, &bias, &mut short, ldy) };
+    run_gemm(
+        i8::GEMM.portable,
+        &q,
+        &scales,
+        rows,
+        cols,
+        &x,
+        n,
+        &bias,
+        &mut want,
+        ldy,
+    );
+    assert_eq!(short, want);
 }

@@ -1,0 +1,256 @@
+//! The activation vector as 15-bit integers, for the Cortex-M int8 GEMVs (`arm/dsp_int8.rs`,
+//! `arm/mve_int8.rs`): `SMLAD` and `VMLADAVA` multiply integers, so `x` is quantised once per
+//! GEMV with one scale for the whole vector, `x[c] ~ s * q[c]`, and each row's sum
+//! `sum_c w[c] q[c]` is an exact integer. Written once here, in plain Rust, so the on-target
+//! check (`on_target_check.rs`) and the host tests can recompute every sum bit for bit.
+//!
+//! Why 15 bits and not 16 or 8: an int8 x int8 product stream (CMSIS-NN's) would add an error
+//! of `s/2 ~ max|x| / 254` per activation, as large as the weights' own rounding; 16-bit
+//! activations put it 128 times below. `|q| <= 2^14 - 1` (not `2^15 - 1`) is what keeps a
+//! 32-bit accumulator exact: `1024 * 128 * 16383 < 2^31`, so a kernel may sum [`CHUNK`]
+//! columns in an `i32` (`SMLAD`, `VMLADAVA` wrap silently) before widening to `i64`, for any
+//! int8 weight, -128 included.
+//!
+//! The error against the f32 product, per row: `|sum_c w[c] (x[c] - s q[c])| <= 0.51 s sum_c
+//! |w[c]|` (half a step per activation, plus the rounding of `1 / s`), with `s = max|x| /
+//! 16383`: 2^-15 of the largest activation per unit of weight, far below the int8 weights'
+//! own rounding. Where an activation is not finite, or the vector is longer than
+//! [`MAX_COLS`], the kernels fall back to the f32 products.
+
+use super::gemv::RowKernel;
+use super::matrix::Matrix;
+use super::portable::dot_i8;
+
+/// The largest `|q|`.
+pub(crate) const LEVELS: i32 = (1 << 14) - 1;
+/// Columns a kernel may sum in 32 bits: `CHUNK * 128 * LEVELS < 2^31`.
+pub(crate) const CHUNK: usize = 1024;
+/// The longest vector quantised (the paper's CAP K=4 projection takes 3072): the copy lives
+/// on the stack of one GEMV call, 8 KiB.
+pub(crate) const MAX_COLS: usize = 4096;
+
+/// The stack copy of a quantised `x`, aligned for the DSP kernel's `LDRD`.
+#[repr(C, align(8))]
+pub(crate) struct QuantisedX(pub [i16; MAX_COLS]);
+
+impl QuantisedX {
+    pub const fn new() -> Self {
+        QuantisedX([0; MAX_COLS])
+    }
+}
+
+/// Fills `q[..x.len()]` with `x` as integers and returns the scale `s` (`x[c] ~ s * q[c]`),
+/// or `None` (nothing usable written) when `x` holds a non-finite value, is too long for `q`,
+/// or is so small that `1 / s` overflows.
+pub(crate) fn quantise(x: &[f32], q: &mut [i16]) -> Option<f32> {
+    let q = q.get_mut(..x.len())?;
+    let mut amax = 0f32;
+    for v in x {
+        if !v.is_finite() {
+            return None;
+        }
+        amax = amax.max(v.abs());
+    }
+    if amax == 0.0 {
+        q.fill(0);
+        return Some(0.0);
+    }
+    let inv = LEVELS as f32 / amax;
+    if !inv.is_finite() {
+        return None;
+    }
+    for (qc, v) in q.iter_mut().zip(x) {
+        // Half away from zero; `as` saturates, and `|v * inv| <= LEVELS` up to rounding.
+        let r = (v.abs() * inv + 0.5) as i32;
+        let r = r.min(LEVELS);
+        *qc = if *v < 0.0 { -r as i16 } else { r as i16 };
+    }
+    Some(amax / LEVELS as f32)
+}
+
+/// `sum_c w[c] q[c]`, exactly.
+pub(crate) fn dot(w: &[i8], q: &[i16]) -> i64 {
+    w.iter()
+        .zip(q)
+        .map(|(a, b)| i64::from(*a) * i64::from(*b))
+        .sum()
+}
+
+/// A row's f32 sum from its exact integer one: what every integer kernel returns, so that
+/// they all give the same bits (the row scale and bias follow, in `Weight::finish`).
+#[inline]
+pub(crate) fn to_f32(sum: i64, s: f32) -> f32 {
+    sum as f32 * s
+}
+
+/// `x` as the integer kernels read it.
+pub(crate) enum Activations<'a> {
+    /// Quantised: `x[c] ~ scale * q[c]`, `q` in the kernel's order over the main columns.
+    Int { q: &'a [i16], scale: f32 },
+    /// Not quantisable (a non-finite value, or too long): the f32 products.
+    Float(&'a [f32]),
+}
+
+/// Calls `f` with `x` quantised on the stack (`arrange` then puts it in the kernel's order),
+/// or, where it cannot be, as it is.
+#[inline(always)]
+pub(crate) fn with_quantised<R>(
+    x: &[f32],
+    arrange: impl FnOnce(&mut [i16]),
+    f: impl FnOnce(&Activations<'_>) -> R,
+) -> R {
+    let mut buf = QuantisedX::new();
+    match quantise(x, &mut buf.0) {
+        Some(scale) => {
+            let q = &mut buf.0[..x.len()];
+            arrange(q);
+            f(&Activations::Int { q, scale })
+        }
+        None => f(&Activations::Float(x)),
+    }
+}
+
+#[cfg(arm_dsp)]
+/// Four rows' 32-bit sums over `len` columns (a positive multiple of the kernel's block, at
+/// most [`CHUNK`]) from their start pointers and `x`'s: a kernel's inner loop.
+pub(crate) type Sums4 = unsafe fn([*const i8; 4], *const i16, usize) -> [i32; 4];
+
+/// The integer kernels' rows, their inner loop aside: four rows in [`CHUNK`]s of the main
+/// columns through `sums4`, widened to `i64` and summed; the columns past `main`, and rows
+/// not in a group of four, exactly in plain Rust (`leftover`: a row's main columns against
+/// `q` in the kernel's order). The f32 products where `x` was not quantised.
+///
+/// # Safety
+/// `sums4` is runnable here; rows `first + k * stride` (k < N) are inside `m`; `x` was
+/// prepared for `m`, `main` a multiple of the kernel's block at most `m.cols`.
+#[cfg(arm_dsp)]
+#[inline(always)]
+pub(crate) unsafe fn int_rows<const N: usize>(
+    m: &Matrix<'_, i8>,
+    main: usize,
+    first: usize,
+    stride: usize,
+    x: &Activations<'_>,
+    sums4: Sums4,
+    leftover: fn(&[i8], &[i16]) -> i64,
+) -> [f32; N] {
+    let cols = m.cols;
+    let row = |k: usize| m.row(first + k * stride);
+    let (q, scale) = match x {
+        Activations::Int { q, scale } => (*q, *scale),
+        Activations::Float(x) => return core::array::from_fn(|k| dot_i8(row(k), x)),
+    };
+    let mut sums = [0i64; N];
+    if N == 4 {
+        let mut c0 = 0;
+        while c0 < main {
+            let len = CHUNK.min(main - c0);
+            let at = |k: usize| {
+                m.data
+                    .as_ptr()
+                    .wrapping_add((first + k * stride) * cols + c0)
+            };
+            // SAFETY: the four rows are inside `m` and `q` holds `cols >= main` values (our
+            // contract), so each row's columns `c0..c0 + len` and `q[c0..c0 + len]` exist;
+            // `len` is a positive multiple of the block (`main` and `CHUNK` are), at most
+            // `CHUNK`.
+            let s = unsafe { sums4([at(0), at(1), at(2), at(3)], q.as_ptr().add(c0), len) };
+            for (t, v) in sums.iter_mut().zip(s) {
+                *t += i64::from(v);
+            }
+            c0 += len;
+        }
+    } else {
+        for (k, t) in sums.iter_mut().enumerate() {
+            *t = leftover(&row(k)[..main], &q[..main]);
+        }
+    }
+    for (k, t) in sums.iter_mut().enumerate() {
+        *t += dot(&row(k)[main..], &q[main..cols]);
+    }
+    sums.map(|s| to_f32(s, scale))
+}
+
+/// The portable twin of the integer kernels: the same quantised `x`, each row's sum in
+/// plain Rust. Not in the table (the portable int8 GEMV keeps f32 activations); the
+/// on-target check (`int8_check.rs`) compares every Cortex-M int8 kernel with it.
+pub(crate) struct Int16Portable;
+
+impl RowKernel<i8> for Int16Portable {
+    const BLOCK: usize = 1;
+    const STREAMED: bool = false;
+    type X<'x> = Activations<'x>;
+
+    unsafe fn with_x<R>(
+        m: &Matrix<'_, i8>,
+        x: &[f32],
+        _: usize,
+        f: impl FnOnce(&Activations<'_>) -> R,
+    ) -> R {
+        with_quantised(&x[..m.cols], |_| {}, f)
+    }
+
+    unsafe fn rows<const N: usize>(
+        m: &Matrix<'_, i8>,
+        _: usize,
+        first: usize,
+        stride: usize,
+        x: &Activations<'_>,
+    ) -> [f32; N] {
+        core::array::from_fn(|k| {
+            let row = m.row(first + k * stride);
+            match x {
+                Activations::Int { q, scale } => to_f32(dot(row, q), *scale),
+                Activations::Float(x) => dot_i8(row, x),
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::vec::Vec;
+    use test_support::Rng;
+
+    #[test]
+    fn quantised_vectors_are_within_half_a_step_and_use_the_full_range() {
+        let mut rng = Rng::new(21);
+        let mut q = QuantisedX::new();
+        for n in [1, 7, 64, 1184, MAX_COLS] {
+            let mag = [1e-30f32, 1e-3, 1.0, 3e4][rng.below(4)];
+            let x: Vec<f32> = (0..n).map(|_| rng.uniform() * mag).collect();
+            let s = quantise(&x, &mut q.0).expect("finite and short enough");
+            let amax = x.iter().fold(0f32, |m, v| m.max(v.abs()));
+            assert!(q.0[..n].iter().any(|v| i32::from(*v).abs() == LEVELS));
+            for (v, qc) in x.iter().zip(&q.0[..n]) {
+                assert!(i32::from(*qc).abs() <= LEVELS);
+                let err = (*v as f64 - s as f64 * *qc as f64).abs();
+                assert!(err <= 0.51 * s as f64, "{v} as {qc} * {s}: off by {err}");
+            }
+            assert!((s as f64 * LEVELS as f64 - amax as f64).abs() <= 1e-6 * amax as f64);
+        }
+    }
+
+    #[test]
+    fn non_finite_long_or_tiny_vectors_are_refused_and_zero_is_exact() {
+        let mut q = QuantisedX::new();
+        assert_eq!(quantise(&[1.0, f32::NAN], &mut q.0), None);
+        assert_eq!(quantise(&[f32::INFINITY], &mut q.0), None);
+        assert_eq!(quantise(&[f32::NEG_INFINITY, 0.0], &mut q.0), None);
+        assert_eq!(quantise(&[1e-44], &mut q.0), None);
+        assert_eq!(quantise(&[0.5; MAX_COLS + 1], &mut q.0), None);
+        q.0[..3].fill(9);
+        assert_eq!(quantise(&[0.0, -0.0, 0.0], &mut q.0), Some(0.0));
+        assert_eq!(q.0[..3], [0, 0, 0]);
+    }
+
+    #[test]
+    fn a_chunk_of_extreme_products_fits_in_32_bits() {
+        let worst = CHUNK as i64 * 128 * i64::from(LEVELS);
+        assert!(worst <= i64::from(i32::MAX));
+        let w = [-128i8; CHUNK];
+        let q = [-(LEVELS as i16); CHUNK];
+        assert_eq!(dot(&w, &q), worst);
+    }
+}
