@@ -30,6 +30,10 @@ demo=weights/fixtures/demo
 target/debug/policy-tools quantize "$demo/checkpoint.safetensors" --config "$demo/config.json" \
     -o target/demo/demo.blob >/dev/null
 
+echo "== the demo at the planner's plan (int8 tensors among them) for the int8 firmware tests"
+target/debug/policy-tools quantize "$demo/checkpoint.safetensors" --config "$demo/config.json" \
+    --precision auto --trace "$demo/trace.safetensors" -o target/demo/demo-int8.blob >/dev/null
+
 echo "== no_std crates for thumbv7em-none-eabihf"
 cargo build -p policy-core --no-default-features --target thumbv7em-none-eabihf
 cargo build -p firmware-bridge --target thumbv7em-none-eabihf
@@ -41,6 +45,13 @@ echo "== firmware"
     export NAVPOLICY_FIRMWARE_BLOB="$root/target/demo/demo.blob"
     cargo build --release --features mps2-an500 --target thumbv7em-none-eabihf
     cargo build --release --features mps3-an547 --target thumbv8m.main-none-eabihf
+)
+
+echo "== int8 firmware (mps2-an500, the planner's demo blob in flash; host-tools/tests/hil.rs)"
+(
+    cd firmware
+    export NAVPOLICY_FIRMWARE_BLOB="$root/target/demo/demo-int8.blob"
+    cargo build --release --features mps2-an500 --target thumbv7em-none-eabihf --target-dir target/int8
 )
 
 echo "== signed firmware (mps2-an500 only; host-tools/tests/hil_signed.rs): a test key pair, the demo blob signed with it"

@@ -233,7 +233,7 @@ impl Report {
         );
         let _ = writeln!(
             s,
-            "logits bit-identical: {} of {}; max abs difference {:.3e} (host: AVX2+FMA kernels, target: portable kernels; the sums round in a different order)",
+            "logits bit-identical: {} of {}; max abs difference {:.3e} (each side runs its own kernels: the sums round in a different order, and the Cortex-M int8 products take 15-bit activations)",
             self.logits_bit_identical, self.host_steps, self.logits_max_abs_diff
         );
         if let Some(d) = &self.first_difference {

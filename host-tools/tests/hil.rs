@@ -129,6 +129,60 @@ fn demo_trace_on_both_boards_equals_the_host() {
     }
 }
 
+/// The demo checkpoint at the plan `quantize --precision auto --trace` picks on the demo trace
+/// (int8 GRU hidden-side matrices among others), which `scripts/test.sh` writes, and the
+/// M7 firmware it builds with that blob in flash.
+fn int8_plan_files() -> (PathBuf, PathBuf) {
+    (
+        root().join("target/demo/demo-int8.blob"),
+        root().join("firmware/target/int8/thumbv7em-none-eabihf/release/navpolicy-firmware"),
+    )
+}
+
+#[test]
+fn the_planners_int8_plan_on_both_boards_equals_the_host() {
+    let (blob, m7_firmware) = int8_plan_files();
+    let needed = [blob.clone(), m7_firmware.clone(), firmware(BOARDS[1].1)];
+    let hint = "run scripts/test.sh, which writes the planner's demo blob and builds its firmware";
+    if !common::ready(
+        "the_planners_int8_plan_on_both_boards_equals_the_host",
+        &needed,
+        hint,
+    ) {
+        return;
+    }
+    let bytes = policy_core::AlignedBuf::from_bytes(&std::fs::read(&blob).unwrap());
+    let model = policy_core::Model::from_bytes(bytes.as_bytes()).unwrap();
+    let int8 = model
+        .tensor_table()
+        .as_slice()
+        .iter()
+        .filter(|t| t.dtype == policy_core::blob::Dtype::I8)
+        .count();
+    assert!(int8 >= 2, "the planner's demo plan has {int8} int8 tensors");
+    // The Cortex-M int8 kernels (15-bit activations: not the host's f32 sums) on the M7 from
+    // flash and on the M55 from DDR: every action and supervised command the host's.
+    let m7 = m7_firmware.to_str().unwrap();
+    let runs = std::thread::scope(|s| {
+        let a = s.spawn(|| {
+            hil(
+                "mps2-an500",
+                &blob,
+                &["--embedded", "--firmware", m7],
+                "int8-m7",
+            )
+        });
+        let b = s.spawn(|| hil("mps3-an547", &blob, &[], "int8-m55"));
+        [a.join().unwrap(), b.join().unwrap()]
+    });
+    let expected = frames_that_step(&blob, &demo_trace(), 200);
+    for (code, report, out) in runs {
+        assert_eq!(code, Some(0), "{out}");
+        assert_eq!(report["pass"], true, "{out}");
+        assert_lockstep_steps(&report, &out, expected);
+    }
+}
+
 #[test]
 fn bottleneck_path_from_the_board_memory_equals_the_host() {
     if !ready("bottleneck_path_from_the_board_memory_equals_the_host") {
