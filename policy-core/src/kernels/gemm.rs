@@ -132,6 +132,18 @@ impl<W: Weight, K: TileKernel<W>> Tiles for Gemm<'_, '_, W, K> {
     }
 }
 
+/// Whether `m` holds its rows, `x` its `n` vectors and `y` every `y[v * ldy + r]` (no
+/// overflow): what the kernels' unchecked shapes rely on.
+fn fits<W>(m: &Matrix<'_, W>, x_len: usize, n: usize, y_len: usize, ldy: usize) -> bool {
+    let holds_x = n.checked_mul(m.cols).is_some_and(|p| p <= x_len);
+    let last = n
+        .checked_sub(1)
+        .and_then(|k| k.checked_mul(ldy))
+        .and_then(|k| k.checked_add(m.rows));
+    let holds_y = n == 0 || last.is_some_and(|l| l <= y_len);
+    m.holds_rows() && holds_x && holds_y
+}
+
 /// `y[v * ldy + r] = finish(W_r . x_v)` for the `n` vectors laid one after the other in `x`
 /// (each `cols` long), as far as `y` reaches.
 ///
@@ -149,13 +161,7 @@ pub(crate) unsafe fn gemm<W: Weight, K: TileKernel<W>>(
     if m.cols == 0 {
         return;
     }
-    let holds_x = n.checked_mul(m.cols).is_some_and(|p| p <= x.len());
-    let last = n
-        .checked_sub(1)
-        .and_then(|k| k.checked_mul(ldy))
-        .and_then(|k| k.checked_add(m.rows));
-    let holds_y = n == 0 || last.is_some_and(|l| l <= y.len());
-    if !m.holds_rows() || !holds_x || !holds_y {
+    if !fits(m, x.len(), n, y.len(), ldy) {
         return portable_tiles(m, x, n, bias, y, ldy);
     }
     // (With `ldy < rows` the vectors' outputs overlap in `y`; still in bounds, later ones
@@ -193,13 +199,7 @@ pub(crate) unsafe fn gemm_by_rows<W: Weight, K: RowKernel<W>>(
     if m.cols == 0 {
         return;
     }
-    let holds_x = n.checked_mul(m.cols).is_some_and(|p| p <= x.len());
-    let last = n
-        .checked_sub(1)
-        .and_then(|k| k.checked_mul(ldy))
-        .and_then(|k| k.checked_add(m.rows));
-    let holds_y = n == 0 || last.is_some_and(|l| l <= y.len());
-    if !m.holds_rows() || !holds_x || !holds_y {
+    if !fits(m, x.len(), n, y.len(), ldy) {
         return portable_tiles(m, x, n, bias, y, ldy);
     }
     for v in 0..n {
