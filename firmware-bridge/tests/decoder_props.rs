@@ -305,12 +305,7 @@ proptest! {
     fn arbitrary_message_bodies_parse_without_panic(
         bytes in proptest::collection::vec(any::<u8>(), 0..300),
     ) {
-        if let Ok(msg) = Downlink::parse(&bytes) {
-            // Whatever parses is the canonical encoding: emit writes the same bytes.
-            let mut out = vec![0u8; 400];
-            let n = msg.emit(&mut out).unwrap();
-            prop_assert_eq!(&out[..n], &bytes[..]);
-        }
+        downlink_reemits_itself(&bytes);
         let _ = Packet::new_checked(&bytes);
     }
 

@@ -167,13 +167,13 @@ pub fn other(id: firmware_bridge::ModelId) -> firmware_bridge::ModelId {
     firmware_bridge::ModelId(bytes)
 }
 
-/// Whatever parses as a downlink body re-emits to the same message (a panic otherwise, which
-/// proptest reports with the input, shrunk).
+/// Whatever parses as a downlink body is its canonical encoding: emit writes the same bytes
+/// (a panic otherwise, which proptest reports with the input, shrunk).
 pub fn downlink_reemits_itself(bytes: &[u8]) {
     if let Ok(msg) = Downlink::parse(bytes) {
         let mut out = vec![0u8; 2 * bytes.len() + 64];
         let n = msg.emit(&mut out).unwrap();
-        assert_eq!(Downlink::parse(&out[..n]).unwrap(), msg);
+        assert_eq!(&out[..n], bytes, "{msg:?} re-emits other bytes");
     }
 }
 
