@@ -84,13 +84,20 @@ fn answers(m: &Uplink, frame: u32) -> bool {
 const LINGER_MS: u32 = 300;
 /// The keepalive period while the host waits for an answer, in its ms.
 const KEEPALIVE_MS: u32 = 100;
+/// How long after a frame's answer the next frame goes out, in the host's ms. The controller
+/// decides every 333 ms on an observation at most 250 ms old (firmware-bridge's decision
+/// clock), so a frame sent at once after the answer would be too old at the next decision
+/// and be passed over; sent 200 ms later it completes (the demo's chunks take ~90 ms at the
+/// line's 921600 baud) before or within the next decision's 100 ms window, as a 3 Hz camera's
+/// frame would.
+pub const NEXT_FRAME_AFTER_MS: u32 = 200;
 
 /// Streams `trace` to the firmware QEMU runs as `cfg` says, then replays the same bytes on
 /// the host and compares step by step. QEMU is stopped on every path out.
 ///
 /// The schedule, in the host's ms (the firmware's own in lockstep): once a status says the
-/// Hello was accepted, a frame goes out at the first moment the host acts after the previous
-/// frame's answer (its command or its drop),
+/// Hello was accepted, a frame goes out [`NEXT_FRAME_AFTER_MS`] after the previous frame's
+/// answer (its command or its drop; the first at once),
 /// whole, with odometry, lidar and a heartbeat before it and between its chunks; a keepalive
 /// every 100 ms while the host waits; a frame unanswered after `step_timeout` is given up.
 pub fn run_trace(
@@ -123,6 +130,7 @@ pub fn run_trace(
     let mut next = 0usize;
     // The frame waited for, since when; when the last one was answered.
     let mut waiting: Option<(usize, u32)> = None;
+    let mut send_at = 0u32;
     let mut last_keepalive = 0u32;
     let mut finished: Option<u32> = None;
     loop {
@@ -135,8 +143,11 @@ pub fn run_trace(
                 unanswered.push(t);
                 waiting = None;
             }
+            if waiting.is_none() {
+                send_at = now.saturating_add(NEXT_FRAME_AFTER_MS);
+            }
         }
-        if waiting.is_none() && next < trace.steps {
+        if waiting.is_none() && next < trace.steps && now >= send_at {
             let t = next;
             let at_step = |error| RunError::Step {
                 step: Some(t),
@@ -166,9 +177,11 @@ pub fn run_trace(
             waiting = Some((t, now));
             last_keepalive = now;
             next += 1;
-        } else if let Some((t, _)) = waiting {
+        } else if waiting.is_some() || next < trace.steps {
+            // Waiting for the answer, or for the next frame's time: the odometry of the frame
+            // last sent.
             if now.saturating_sub(last_keepalive) >= KEEPALIVE_MS {
-                s.keepalive(trace.odometry[t])?;
+                s.keepalive(trace.odometry[next.saturating_sub(1)])?;
                 last_keepalive = now;
             }
         } else if now.saturating_sub(*finished.get_or_insert(now)) >= LINGER_MS {

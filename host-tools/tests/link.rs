@@ -15,7 +15,13 @@ use quantize::quantize;
 use trace_parity::trace::{Trace, TraceDims};
 
 const TICK_MS: u64 = 10;
-const FRAME_MS: u64 = 330;
+/// The controller decides every 333,333 us from the goal (firmware-bridge's decision clock);
+/// frame `t` goes out at the first tick after decision `t + 1` falls due, so each one is
+/// complete, fresh and stepped in the poll that receives it (the workspace it completed in
+/// lives for that poll only here).
+fn frame_due_ms(t: usize) -> u64 {
+    (333_333 * (t as u64 + 1)).div_ceil(1000)
+}
 
 #[test]
 fn trace_streamed_through_the_bridge_steps_like_policy_core() {
@@ -50,7 +56,7 @@ fn trace_streamed_through_the_bridge_steps_like_policy_core() {
     let mut stepped: Vec<StepOutput> = Vec::new();
     let mut sent = 0usize;
     let mut now = 0u64;
-    while sent < steps && now < (steps as u64 + 2) * FRAME_MS {
+    while sent < steps && now < frame_due_ms(steps + 2) {
         let mut wire = Vec::new();
         if now == 0 {
             wire.extend(host.hello(1, ModelId::of_model(&model)).unwrap());
@@ -67,7 +73,7 @@ fn trace_streamed_through_the_bridge_steps_like_policy_core() {
         if now.is_multiple_of(200) {
             wire.extend(host.heartbeat(now as u32).unwrap());
         }
-        if now > 0 && now.is_multiple_of(FRAME_MS) {
+        if now >= frame_due_ms(sent) {
             wire.extend(host.odometry(odom).unwrap());
             let f = &trace.features[sent * frame_bytes..(sent + 1) * frame_bytes];
             wire.extend(host.features(sent as u32, f, c.embed_dim, 5).unwrap());
@@ -95,8 +101,11 @@ fn trace_streamed_through_the_bridge_steps_like_policy_core() {
     }
     assert!(
         stepped.len() >= 10,
-        "the bridge stepped only {} frames",
-        stepped.len()
+        "the bridge stepped only {} frames; counters {:?}, status {:?}, fault {:?}",
+        stepped.len(),
+        ctl.counters(),
+        ctl.status(),
+        ctl.take_fault()
     );
     assert_eq!(ctl.counters().frames_dropped, 0);
 
