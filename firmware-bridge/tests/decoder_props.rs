@@ -13,7 +13,7 @@ use firmware_bridge::wire::{
     AnchoredGoal, Downlink, DropReason, FaultCode, FeatureChunk, Goal, Heartbeat, LidarSummary,
     LinkCounters, Mode, Odometry, Packet, Status, StepErrorKind, Uplink, WireError, MAX_FRAME,
 };
-use firmware_bridge::{HostEncoder, Instant, Workspace};
+use firmware_bridge::{Controller, HostEncoder, Instant, SupervisorConfig, Workspace};
 use policy_core::{AlignedBuf, Model};
 use proptest::prelude::*;
 use std::sync::OnceLock;
@@ -28,13 +28,15 @@ fn blob() -> &'static AlignedBuf {
 /// stepped the policy or commanded motion.
 fn feed(prefix: bool, bytes: &[u8], split: usize) -> bool {
     let model = Model::from_bytes(blob().as_bytes()).unwrap();
-    let (mut scratch, mut hidden) = buffers(&model);
-    let mut ctl = controller(&model, &mut hidden);
+    let req = model.requirements();
+    let mut scratch = vec![0.0; req.scratch_f32];
+    let mut hidden = vec![0.0; req.hidden_f32];
+    let mut ctl = Controller::new(&model, &mut hidden, SupervisorConfig::default()).unwrap();
     let mut input = Vec::new();
     if prefix {
         let mut host = LinkHost::new();
         input.extend(host.hello(1, ModelId::of_model(&model)).unwrap());
-        input.extend(host.goal(2.5, 0.1).unwrap());
+        input.extend(host.goal(1, 2.5, 0.1).unwrap());
         input.extend(host.odometry(Odometry::default()).unwrap());
         input.extend(host.lidar(clear_scan()).unwrap());
         input.extend(host.heartbeat(0).unwrap());
@@ -52,7 +54,7 @@ fn feed(prefix: bool, bytes: &[u8], split: usize) -> bool {
             let Some(bytes) = pieces.get(piece) else {
                 break 'outer;
             };
-            let p = ctl.poll(&mut ws, &bytes[cursor..], Instant::from_millis(now));
+            let p = ctl.poll_and_decide(&mut ws, &bytes[cursor..], Instant::from_millis(now));
             cursor += p.consumed;
             moved |= p.stepped.is_some() || p.command.v != 0.0 || p.command.w != 0.0;
             assert!(p.command.v.is_finite() && p.command.w.is_finite());
@@ -104,6 +106,7 @@ fn sample_message(
             data,
         }),
         1 => Downlink::Odometry(Odometry {
+            seq: frame,
             x: f[0],
             y: f[1],
             theta: f[2],
@@ -111,6 +114,7 @@ fn sample_message(
             w: f[4],
         }),
         2 => Downlink::Goal(Goal {
+            episode: frame,
             r: f[0].abs(),
             phi: f[1],
         }),
@@ -119,6 +123,7 @@ fn sample_message(
             host_time_ms: frame,
         }),
         5 => Downlink::AnchoredGoal(AnchoredGoal {
+            episode: frame,
             r: f[0].abs(),
             phi: f[1],
             start_x: f[2],
@@ -166,6 +171,8 @@ fn over_long_varints_are_refused_naming_the_byte() {
     let status = Uplink::Status(Status {
         mode: Mode::ALL[0].into(),
         faults: 3,
+        session: 1,
+        episode: 2,
         counters: LinkCounters::default(),
     });
     let n = status.emit(&mut out).unwrap();
@@ -218,11 +225,11 @@ proptest! {
     ) {
         // Emitted raw (postcard straight), so that invalid codes reach the decoder.
         let raw = |msg: &Uplink| {
-            let mut out = [0u8; 96];
+            let mut out = [0u8; 128];
             let n = postcard::to_slice(msg, &mut out).unwrap().len();
             out[..n].to_vec()
         };
-        let status = Uplink::Status(Status { mode, faults, counters: LinkCounters::default() });
+        let status = Uplink::Status(Status { mode, faults, session: frame, episode: frame ^ 1, counters: LinkCounters::default() });
         match Uplink::parse(&raw(&status)) {
             Ok(m) => {
                 prop_assert_eq!(m, status);
@@ -238,7 +245,7 @@ proptest! {
         };
         let parsed = Uplink::parse(&raw(&fault));
         prop_assert_eq!(parsed.is_ok(), valid, "{:?}", parsed);
-        let mut out = [0u8; 96];
+        let mut out = [0u8; 128];
         prop_assert_eq!(fault.emit(&mut out).is_ok(), valid, "emit refuses what parse refuses");
         if let Ok(m) = parsed {
             prop_assert_eq!(m, fault);
@@ -371,18 +378,23 @@ proptest! {
 }
 
 #[test]
-fn schema_4_appends_the_anchored_goal_and_keeps_older_messages_bytes() {
-    // postcard's variant index is the first byte: every schema-3 message keeps its bytes.
+fn goals_carry_their_episode_id_first_and_the_anchored_goal_keeps_variant_8() {
+    // postcard's variant index is the first byte, then the episode id (schema 5) as a varint.
     let mut out = [0u8; 64];
-    let n = Downlink::Goal(Goal { r: 2.5, phi: 0.1 })
-        .emit(&mut out)
-        .unwrap();
+    let n = Downlink::Goal(Goal {
+        episode: 300,
+        r: 2.5,
+        phi: 0.1,
+    })
+    .emit(&mut out)
+    .unwrap();
     assert_eq!(out[0], 4);
-    let mut want = vec![4u8];
+    let mut want = vec![4u8, 0xAC, 0x02];
     want.extend(2.5f32.to_le_bytes());
     want.extend(0.1f32.to_le_bytes());
     assert_eq!(&out[..n], &want[..]);
     let anchored = AnchoredGoal {
+        episode: 1,
         r: 2.5,
         phi: 0.1,
         start_x: -3.0,
@@ -390,7 +402,7 @@ fn schema_4_appends_the_anchored_goal_and_keeps_older_messages_bytes() {
         start_theta: 1.5,
     };
     let n = Downlink::AnchoredGoal(anchored).emit(&mut out).unwrap();
-    assert_eq!((out[0], n), (8, 1 + 5 * 4));
+    assert_eq!((out[0], n), (8, 1 + 1 + 5 * 4));
     assert_eq!(
         Downlink::parse(&out[..n]),
         Ok(Downlink::AnchoredGoal(anchored))
@@ -400,6 +412,7 @@ fn schema_4_appends_the_anchored_goal_and_keeps_older_messages_bytes() {
 #[test]
 fn an_anchored_goal_with_a_bad_field_is_refused_by_name() {
     let good = AnchoredGoal {
+        episode: 1,
         r: 2.5,
         phi: 0.1,
         start_x: -3.0,
@@ -436,7 +449,7 @@ fn an_anchored_goal_with_a_bad_field_is_refused_by_name() {
     for (bad, err) in cases {
         assert_eq!(Downlink::AnchoredGoal(bad).emit(&mut out), Err(err));
         // The same bytes, hand-encoded, are refused on parse as well.
-        let mut body = vec![8u8];
+        let mut body = vec![8u8, 1];
         for v in [bad.r, bad.phi, bad.start_x, bad.start_y, bad.start_theta] {
             body.extend(v.to_le_bytes());
         }

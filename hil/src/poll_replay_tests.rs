@@ -35,7 +35,7 @@ fn session(model: &Model<'_>, frames: u32, seed: u64) -> Vec<(u32, Vec<u8>)> {
     let mut rng = Rng::new(seed);
     let mut bytes = vec![0u8];
     bytes.extend(host.hello(1, ModelId::of_model(model)).unwrap());
-    bytes.extend(host.goal(5.0, 0.3).unwrap());
+    bytes.extend(host.goal(1, 5.0, 0.3).unwrap());
     let clear = LidarSummary {
         ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
     };
@@ -106,7 +106,7 @@ fn firmware(model: &Model<'_>, pieces: &[(u32, Vec<u8>)], refill_mid_round: bool
                     pending.extend(b);
                 }
             }
-            let p = ctl.poll(&mut ws, &pending, Instant::from_millis(u64::from(ms)));
+            let p = ctl.poll_and_decide(&mut ws, &pending, Instant::from_millis(u64::from(ms)));
             pending.drain(..p.consumed);
             consumed += p.consumed as u32;
             if let Some(step) = &p.stepped {
@@ -159,7 +159,8 @@ fn the_replay_recomputes_the_firmware_timeline_bit_for_bit() {
     let blob = blob();
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
     for seed in 1..4 {
-        let pieces = session(&model, 12, seed);
+        // Frames come faster than the 3 Hz decisions: many are superseded, so 40 of them.
+        let pieces = session(&model, 40, seed);
         let stream: Vec<u8> = pieces.iter().flat_map(|p| p.1.clone()).collect();
         let log = PollLog::parse(&firmware(&model, &pieces, false)).unwrap();
         let host = replay(&model, &stream, &log).unwrap();

@@ -19,7 +19,7 @@ mod limits;
 mod message;
 mod packet;
 
-pub use codes::{DropReason, Mode, StepErrorKind};
+pub use codes::{DropReason, MissReason, Mode, StepErrorKind};
 pub use error::WireError;
 pub use limits::{
     LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_BOTTLENECK_VALUES, MAX_CHUNKS, MAX_CHUNK_BYTES,
