@@ -1,31 +1,21 @@
 //! The `policy-tools` commands as a user runs them: exit status 0 pass, 1 a tolerance failed,
 //! 2 bad input, and no partial output file after an error.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-fn tools() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_policy-tools"))
-}
-
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../weights/fixtures")
-        .join(name)
-}
+use common::cli::{
+    assert_bad_input, assert_contains_all, fixture, quantize_cmd, quantize_fixture, stderr, tools,
+    verify_cmd,
+};
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("policy-tools-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    common::tmp("policy-tools-cli", name)
 }
 
 fn quantize(fixture_dir: &Path, out: &Path) -> std::process::Output {
-    tools()
-        .arg("quantize")
-        .arg(fixture_dir.join("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(fixture_dir.join("config.json"))
+    quantize_fixture(fixture_dir)
         .arg("-o")
         .arg(out)
         .output()
@@ -34,10 +24,7 @@ fn quantize(fixture_dir: &Path, out: &Path) -> std::process::Output {
 
 /// `verify BLOB FIXTURE/trace.safetensors --json JSON`.
 fn verify_json(blob: &Path, fixture_dir: &Path, json: &Path) -> std::process::Output {
-    tools()
-        .arg("verify")
-        .arg(blob)
-        .arg(fixture_dir.join("trace.safetensors"))
+    verify_cmd(blob, fixture_dir.join("trace.safetensors"))
         .arg("--json")
         .arg(json)
         .output()
@@ -49,7 +36,7 @@ fn quantize_verify_inspect_round_trip() {
     let dir = fixture("pap_k4_dot");
     let blob = tmp("pap.blob");
     let q = quantize(&dir, &blob);
-    assert!(q.status.success(), "{}", String::from_utf8_lossy(&q.stderr));
+    assert!(q.status.success(), "{}", stderr(&q));
     let summary = String::from_utf8_lossy(&q.stdout);
     assert!(
         summary.contains("proj.score_vectors") && summary.contains("max abs err"),
@@ -70,10 +57,7 @@ fn quantize_verify_inspect_round_trip() {
     assert!(report["action_agreement"].as_f64().unwrap() >= 0.995);
 
     // An impossible tolerance makes the same run fail with status 1.
-    let strict = tools()
-        .arg("verify")
-        .arg(&blob)
-        .arg(dir.join("trace.safetensors"))
+    let strict = verify_cmd(&blob, dir.join("trace.safetensors"))
         .args(["--logits-tol", "1e-12"])
         .output()
         .unwrap();
@@ -83,13 +67,7 @@ fn quantize_verify_inspect_round_trip() {
     let i = tools().arg("inspect").arg(&blob).output().unwrap();
     let text = String::from_utf8_lossy(&i.stdout);
     assert!(i.status.success());
-    assert!(
-        text.contains("PAP")
-            && text.contains("ram bytes")
-            && text.contains("flash bytes")
-            && text.contains("checksum"),
-        "{text}"
-    );
+    assert_contains_all(&text, &["PAP", "ram bytes", "flash bytes", "checksum"]);
 }
 
 /// The value's limit is per element, and the report says so: the rule with its numbers in the
@@ -139,50 +117,35 @@ fn bad_inputs_exit_2_and_leave_nothing_behind() {
     let cut = tmp("cut.safetensors");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     let out = tmp("never.blob");
-    let q = tools()
-        .arg("quantize")
-        .arg(&cut)
-        .arg("--config")
-        .arg(dir.join("config.json"))
+    let q = quantize_cmd(&cut, dir.join("config.json"))
         .arg("-o")
         .arg(&out)
         .output()
         .unwrap();
-    assert_eq!(q.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&q.stderr).contains("safetensors"));
+    assert_bad_input(&q, "safetensors");
     assert!(!out.exists(), "a failed quantize left {}", out.display());
 
     // A checkpoint for another config: misshapen tensors, named.
-    let q = tools()
-        .arg("quantize")
-        .arg(fixture("lpr_d8").join("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(dir.join("config.json"))
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert_eq!(q.status.code(), Some(2));
-    assert!(
-        String::from_utf8_lossy(&q.stderr).contains("projector.reduce.weight"),
-        "{}",
-        String::from_utf8_lossy(&q.stderr)
-    );
+    let q = quantize_cmd(
+        fixture("lpr_d8").join("checkpoint.safetensors"),
+        dir.join("config.json"),
+    )
+    .arg("-o")
+    .arg(&out)
+    .output()
+    .unwrap();
+    assert_bad_input(&q, "projector.reduce.weight");
 
     // A trace of another model: wrong shapes.
     let blob = tmp("lpr.blob");
     assert!(quantize(&dir, &blob).status.success());
     let json = tmp("never.json");
-    let v = tools()
-        .arg("verify")
-        .arg(&blob)
-        .arg(fixture("lpr_d8").join("trace.safetensors"))
+    let v = verify_cmd(&blob, fixture("lpr_d8").join("trace.safetensors"))
         .arg("--json")
         .arg(&json)
         .output()
         .unwrap();
-    assert_eq!(v.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&v.stderr).contains("shape"));
+    assert_bad_input(&v, "shape");
     assert!(!json.exists());
 
     // A corrupt blob.
@@ -192,8 +155,7 @@ fn bad_inputs_exit_2_and_leave_nothing_behind() {
     let bad = tmp("bad.blob");
     std::fs::write(&bad, &b).unwrap();
     let v = tools().arg("inspect").arg(&bad).output().unwrap();
-    assert_eq!(v.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&v.stderr).contains("checksum"));
+    assert_bad_input(&v, "checksum");
 }
 
 #[test]
@@ -210,16 +172,6 @@ fn nan_in_a_trace_is_bad_input() {
     corrupt[offset..offset + 4].copy_from_slice(&f32::NAN.to_le_bytes());
     let path = tmp("nan_trace.safetensors");
     std::fs::write(&path, &corrupt).unwrap();
-    let v = tools()
-        .arg("verify")
-        .arg(&blob)
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert_eq!(v.status.code(), Some(2));
-    assert!(
-        String::from_utf8_lossy(&v.stderr).contains("odometry"),
-        "{}",
-        String::from_utf8_lossy(&v.stderr)
-    );
+    let v = verify_cmd(&blob, &path).output().unwrap();
+    assert_bad_input(&v, "odometry");
 }

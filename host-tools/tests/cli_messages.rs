@@ -2,50 +2,23 @@
 //! nonsense arguments refused at parse time, outputs that never clobber inputs, and a verify
 //! report that can be traced to what it checked.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::cli::{
+    assert_contains_all, extract_cmd, fixture, quantize_cmd, quantize_fixture, repo, run, tools,
+    verify_cmd,
+};
 use sha2::{Digest, Sha256};
 
-fn tools() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_policy-tools"))
-}
-
-fn repo(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
-}
-
-fn fixture(name: &str) -> PathBuf {
-    repo("weights/fixtures").join(name)
-}
-
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("policy-tools-msg-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
-}
-
-fn run(cmd: &mut Command) -> (Option<i32>, String, String) {
-    let Output {
-        status,
-        stdout,
-        stderr,
-    } = cmd.output().unwrap();
-    (
-        status.code(),
-        String::from_utf8_lossy(&stdout).into_owned(),
-        String::from_utf8_lossy(&stderr).into_owned(),
-    )
+    common::tmp("policy-tools-msg", name)
 }
 
 fn quantize(dir: &Path, out: &Path) -> (Option<i32>, String, String) {
-    run(tools()
-        .arg("quantize")
-        .arg(dir.join("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(dir.join("config.json"))
-        .arg("-o")
-        .arg(out))
+    run(quantize_fixture(dir).arg("-o").arg(out))
 }
 
 fn lpr_blob(name: &str) -> PathBuf {
@@ -61,11 +34,7 @@ fn quantize_never_overwrites_its_input_nor_a_file_that_is_not_a_blob() {
     let ckpt = tmp("input.safetensors");
     std::fs::copy(dir.join("checkpoint.safetensors"), &ckpt).unwrap();
     let before = std::fs::read(&ckpt).unwrap();
-    let (code, _, err) = run(tools()
-        .arg("quantize")
-        .arg(&ckpt)
-        .arg("--config")
-        .arg(dir.join("config.json"))
+    let (code, _, err) = run(quantize_cmd(&ckpt, dir.join("config.json"))
         .arg("-o")
         .arg(&ckpt)
         .arg("--force"));
@@ -82,14 +51,7 @@ fn quantize_never_overwrites_its_input_nor_a_file_that_is_not_a_blob() {
         "{err}"
     );
     assert_eq!(std::fs::read(&notes).unwrap(), b"my notes");
-    let (code, _, err) = run(tools()
-        .arg("quantize")
-        .arg(dir.join("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(dir.join("config.json"))
-        .arg("-o")
-        .arg(&notes)
-        .arg("--force"));
+    let (code, _, err) = run(quantize_fixture(&dir).arg("-o").arg(&notes).arg("--force"));
     assert_eq!(code, Some(0), "{err}");
 
     // A blob is replaced without --force.
@@ -116,19 +78,13 @@ fn an_unwritable_output_is_named_as_given_and_found_before_the_checks() {
     let blob = lpr_blob("json_target.blob");
     // Nor does --json write over the blob it checks.
     let before = std::fs::read(&blob).unwrap();
-    let (code, _, err) = run(tools()
-        .arg("verify")
-        .arg(&blob)
-        .arg(dir.join("trace.safetensors"))
+    let (code, _, err) = run(verify_cmd(&blob, dir.join("trace.safetensors"))
         .arg("--json")
         .arg(&blob));
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("is the blob"), "{err}");
     assert_eq!(std::fs::read(&blob).unwrap(), before);
-    let (code, out, err) = run(tools()
-        .arg("verify")
-        .arg(&blob)
-        .arg(dir.join("trace.safetensors"))
+    let (code, out, err) = run(verify_cmd(&blob, dir.join("trace.safetensors"))
         .args(["--json", "/nonexistent-dir/report.json"]));
     assert_eq!(code, Some(2), "{err}");
     assert!(
@@ -149,7 +105,7 @@ fn impossible_tolerances_are_refused_at_parse_time() {
         ["--logits-tol", "-1"],
         ["--hidden-rel-tol", "inf"],
     ] {
-        let (code, out, err) = run(tools().arg("verify").arg(&blob).arg(&trace).args(args));
+        let (code, out, err) = run(verify_cmd(&blob, &trace).args(args));
         assert_eq!(code, Some(2), "{args:?}: {out}");
         assert!(
             err.contains("invalid value") && err.contains(args[0]),
@@ -227,23 +183,19 @@ fn a_python_without_torch_is_named_with_the_way_to_get_one() {
 fn missing_and_misplaced_inputs_are_named() {
     let dir = fixture("lpr_d4");
     let blob = lpr_blob("named.blob");
-    let (code, _, err) = run(tools()
-        .arg("verify")
-        .arg("nosuch.blob")
-        .arg(dir.join("trace.safetensors")));
+    let (code, _, err) = run(&mut verify_cmd(
+        "nosuch.blob",
+        dir.join("trace.safetensors"),
+    ));
     assert_eq!(code, Some(2));
     assert!(err.contains("blob nosuch.blob: no such file"), "{err}");
-    let (_, _, err) = run(tools().arg("verify").arg(&blob).arg("nosuch.safetensors"));
+    let (_, _, err) = run(&mut verify_cmd(&blob, "nosuch.safetensors"));
     assert!(
         err.contains("trace nosuch.safetensors: no such file"),
         "{err}"
     );
-    let (_, _, err) = run(tools()
-        .arg("quantize")
-        .arg("nosuch.bin")
-        .arg("--config")
-        .arg(dir.join("config.json"))
-        .args(["-o", "x.blob"]));
+    let (_, _, err) =
+        run(quantize_cmd("nosuch.bin", dir.join("config.json")).args(["-o", "x.blob"]));
     assert!(err.contains("checkpoint nosuch.bin: no such file"), "{err}");
     let (_, _, err) = run(tools()
         .args(["maps", "--blob"])
@@ -257,11 +209,7 @@ fn missing_and_misplaced_inputs_are_named() {
     let (code, _, err) = run(tools().arg("inspect").arg(&dir));
     assert_eq!(code, Some(2));
     assert!(err.contains("is a directory, expected a file"), "{err}");
-    let (_, _, err) = run(tools()
-        .arg("quantize")
-        .arg(dir.join("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(&dir)
+    let (_, _, err) = run(quantize_cmd(dir.join("checkpoint.safetensors"), &dir)
         .args(["-o"])
         .arg(tmp("dir.blob")));
     assert!(
@@ -275,21 +223,13 @@ fn checkpoint_extensions_bin_is_a_pytorch_file_and_txt_is_refused() {
     let dir = fixture("lpr_d4");
     let bin = tmp("checkpoint.bin");
     std::fs::copy(dir.join("checkpoint.pt"), &bin).unwrap();
-    let (code, _, err) = run(tools()
-        .arg("quantize")
-        .arg(&bin)
-        .arg("--config")
-        .arg(dir.join("config.json"))
+    let (code, _, err) = run(quantize_cmd(&bin, dir.join("config.json"))
         .arg("-o")
         .arg(tmp("from_bin.blob")));
     assert_eq!(code, Some(0), "{err}");
     let txt = tmp("checkpoint.txt");
     std::fs::copy(dir.join("checkpoint.pt"), &txt).unwrap();
-    let (code, _, err) = run(tools()
-        .arg("quantize")
-        .arg(&txt)
-        .arg("--config")
-        .arg(dir.join("config.json"))
+    let (code, _, err) = run(quantize_cmd(&txt, dir.join("config.json"))
         .arg("-o")
         .arg(tmp("from_txt.blob")));
     assert_eq!(code, Some(2));
@@ -298,14 +238,18 @@ fn checkpoint_extensions_bin_is_a_pytorch_file_and_txt_is_refused() {
 
 #[test]
 fn config_errors_say_first_what_differs_and_only_once_that_it_is_the_config() {
-    let (code, _, err) = run(tools()
-        .arg("quantize")
-        .arg(fixture("lpr_d4").join("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(fixture("pap_k4_dot").join("config.json"))
-        .arg("-o")
-        .arg(tmp("mismatch.blob")));
-    assert_eq!(code, Some(2));
+    // Quantising `fixture`'s checkpoint under `config` is bad input (exit 2): its stderr.
+    let refused = |fixture_name: &str, config: &Path, out: &str| {
+        let checkpoint = fixture(fixture_name).join("checkpoint.safetensors");
+        let (code, _, err) = run(quantize_cmd(checkpoint, config).arg("-o").arg(tmp(out)));
+        assert_eq!(code, Some(2), "{err}");
+        err
+    };
+    let err = refused(
+        "lpr_d4",
+        &fixture("pap_k4_dot").join("config.json"),
+        "mismatch.blob",
+    );
     let first = err.lines().next().unwrap();
     assert!(
         first.contains("config says PAP K=4") && first.contains("checkpoint has LPR D=4"),
@@ -320,54 +264,40 @@ fn config_errors_say_first_what_differs_and_only_once_that_it_is_the_config() {
     let text = std::fs::read_to_string(fixture("cap_k4_value").join("config.json")).unwrap();
     let bad = tmp("heads.json");
     std::fs::write(&bad, text.replacen("\"heads\": 4", "\"heads\": 3", 1)).unwrap();
-    let (code, _, err) = run(tools()
-        .arg("quantize")
-        .arg(fixture("cap_k4_value").join("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(&bad)
-        .arg("-o")
-        .arg(tmp("heads.blob")));
-    assert_eq!(code, Some(2));
+    let err = refused("cap_k4_value", &bad, "heads.blob");
     assert!(err.contains("heads"), "{err}");
     assert_eq!(err.matches("config").count(), 1, "{err}");
 
     let binary = tmp("binary.json");
     std::fs::write(&binary, [0xff, 0xfe, 0x00, 0x81]).unwrap();
-    let (code, _, err) = run(tools()
-        .arg("quantize")
-        .arg(fixture("lpr_d4").join("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(&binary)
-        .arg("-o")
-        .arg(tmp("binary.blob")));
-    assert_eq!(code, Some(2));
+    let err = refused("lpr_d4", &binary, "binary.blob");
     assert!(err.contains("config") && err.contains("not UTF-8"), "{err}");
-    let (code, _, err) = run(tools()
-        .args(["extract", "--encoder", "dinov2-tiny", "--config"])
-        .arg(&binary)
-        .arg("--weights")
-        .arg(repo("weights/vit/dinov2.safetensors"))
-        .arg(repo("weights/vit/camera_160x120.png"))
-        .arg("-o")
-        .arg(tmp("binary.safetensors")));
+    let (code, _, err) = extract(
+        "dinov2-tiny",
+        Some(&binary),
+        "weights/vit/dinov2.safetensors",
+        &repo("weights/vit/camera_160x120.png"),
+        &tmp("binary.safetensors"),
+    );
     assert_eq!(code, Some(2));
     assert!(err.contains("config") && err.contains("not UTF-8"), "{err}");
 }
 
+/// `extract` of `image` with `encoder`, its `config` if any, and the repository's `weights`.
 fn extract(
-    args: &[&str],
+    encoder: &str,
+    config: Option<&Path>,
     weights: &str,
     image: &Path,
     out: &Path,
 ) -> (Option<i32>, String, String) {
-    run(tools()
-        .arg("extract")
-        .args(args)
-        .arg("--weights")
-        .arg(repo(weights))
-        .arg(image)
-        .arg("-o")
-        .arg(out))
+    run(&mut extract_cmd(
+        encoder,
+        config,
+        &repo(weights),
+        image,
+        out,
+    ))
 }
 
 #[test]
@@ -376,9 +306,10 @@ fn extract_with_no_readable_image_writes_nothing_and_says_so() {
     std::fs::write(&broken, b"not a png").unwrap();
     let out = tmp("none.safetensors");
     let config = repo("weights/vit/dinov2_config.json");
-    let config = config.to_str().unwrap();
+    let config = Some(config.as_path());
     let (code, _, err) = extract(
-        &["--encoder", "dinov2-tiny", "--config", config],
+        "dinov2-tiny",
+        config,
         "weights/vit/dinov2.safetensors",
         &broken,
         &out,
@@ -397,49 +328,34 @@ fn extract_refuses_unknown_encoders_and_explains_checkpoints_of_another_model() 
     let image = repo("weights/vit/camera_160x120.png");
     let out = tmp("never.safetensors");
     let config = repo("weights/vit/dinov2_config.json");
-    let config = config.to_str().unwrap();
-    let (code, _, err) = extract(
-        &["--encoder", "nosuch", "--config", config],
-        "weights/vit/dinov2.safetensors",
-        &image,
-        &out,
-    );
-    assert_eq!(code, Some(2));
-    assert!(err.contains("unknown encoder `nosuch`"), "{err}");
-    let (code, _, err) = extract(
-        &["--encoder", "nosuch"],
-        "weights/vit/dinov2.safetensors",
-        &image,
-        &out,
-    );
-    assert_eq!(code, Some(2));
-    assert!(err.contains("unknown encoder `nosuch`"), "{err}");
+    let config = Some(config.as_path());
+    // Every case is bad input (exit 2): its stderr.
+    let refused = |encoder: &str, config: Option<&Path>, weights: &str| {
+        let (code, _, err) = extract(encoder, config, weights, &image, &out);
+        assert_eq!(code, Some(2), "{err}");
+        err
+    };
+    // With a config and without: the name is refused before either is read.
+    for with_config in [config, None] {
+        let err = refused("nosuch", with_config, "weights/vit/dinov2.safetensors");
+        assert!(err.contains("unknown encoder `nosuch`"), "{err}");
+    }
 
     // The tiny test ViT under a published preset: its sizes, and the way out.
-    let (code, _, err) = extract(
-        &["--encoder", "dinov2-vits14"],
-        "weights/vit/dinov2.safetensors",
-        &image,
-        &out,
-    );
-    assert_eq!(code, Some(2));
+    let err = refused("dinov2-vits14", None, "weights/vit/dinov2.safetensors");
     let first = err.lines().next().unwrap();
-    assert!(
-        first.contains("looks like a different model than dinov2-vits14")
-            && first.contains("depth 2, width 32, 0 register(s)")
-            && first.contains("depth 12, width 384")
-            && first.contains("--config"),
-        "{err}"
+    assert_contains_all(
+        first,
+        &[
+            "looks like a different model than dinov2-vits14",
+            "depth 2, width 32, 0 register(s)",
+            "depth 12, width 384",
+            "--config",
+        ],
     );
     assert!(err.contains("(134 more)"), "the key list is cut: {err}");
     // DINOv3 weights under a DINOv2 name: the family is named.
-    let (code, _, err) = extract(
-        &["--encoder", "dinov2-tiny", "--config", config],
-        "weights/vit/dinov3.safetensors",
-        &image,
-        &out,
-    );
-    assert_eq!(code, Some(2));
+    let err = refused("dinov2-tiny", config, "weights/vit/dinov3.safetensors");
     assert!(
         err.lines()
             .next()
@@ -479,10 +395,7 @@ fn the_verify_report_says_what_it_measured_and_what_it_checked() {
     let dir = fixture("lpr_d4");
     let blob = lpr_blob("report.blob");
     let json = tmp("report.json");
-    let (code, table, err) = run(tools()
-        .arg("verify")
-        .arg(&blob)
-        .arg(dir.join("trace.safetensors"))
+    let (code, table, err) = run(verify_cmd(&blob, dir.join("trace.safetensors"))
         .arg("--json")
         .arg(&json));
     assert_eq!(code, Some(0), "{err}");

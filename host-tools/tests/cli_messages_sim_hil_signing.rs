@@ -3,31 +3,14 @@
 //! error names the file, the key or the argument at fault, exit 2 for bad input, and a
 //! refused signature speaks of the key file given.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-fn tools() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_policy-tools"))
-}
-
-fn repo(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
-}
+use common::cli::{fixture, quantize_fixture, repo, run, tools};
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("policy-tools-newer-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
-}
-
-/// Exit code and stderr.
-fn run(cmd: &mut Command) -> (Option<i32>, String, String) {
-    let o = cmd.output().unwrap();
-    (
-        o.status.code(),
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
+    common::tmp("policy-tools-newer", name)
 }
 
 /// A one-episode stop-agent run (the cheapest that reaches every output) with `args`.
@@ -47,15 +30,9 @@ fn sim(args: &[&str]) -> (Option<i32>, String, String) {
 
 /// The demo model quantised into the temp folder as `name`.
 fn demo_blob(name: &str) -> PathBuf {
-    let demo = repo("weights/fixtures/demo");
+    let demo = fixture("demo");
     let blob = tmp(name);
-    let (code, _, err) = run(tools()
-        .arg("quantize")
-        .arg(demo.join("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(demo.join("config.json"))
-        .arg("-o")
-        .arg(&blob));
+    let (code, _, err) = run(quantize_fixture(&demo).arg("-o").arg(&blob));
     assert_eq!(code, Some(0), "{err}");
     blob
 }
@@ -141,7 +118,7 @@ fn hil_names_what_is_missing_before_starting_qemu() {
     let (code, _, err) = run(tools().args(["hil", "--board", "mps2-an500", "--paper", "cap_k9"]));
     assert_eq!(code, Some(2));
     assert!(err.contains("no paper config `cap_k9`"), "{err}");
-    let demo = repo("weights/fixtures/demo");
+    let demo = fixture("demo");
     let blob = demo_blob("demo.blob");
     let hil = |extra: &[&str]| {
         run(tools()

@@ -13,6 +13,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use common::cli::{fixture, quantize_fixture, stderr, text, tools};
 use common::{assert_lockstep_steps, assert_on_target_equals_host, frames_that_step, root};
 use serde_json::Value;
 
@@ -46,17 +47,12 @@ fn tmp(name: &str) -> PathBuf {
 fn demo_blob() -> PathBuf {
     let path = tmp("demo.blob");
     if !path.is_file() {
-        let demo = root().join("weights/fixtures/demo");
-        let q = Command::new(env!("CARGO_BIN_EXE_policy-tools"))
-            .arg("quantize")
-            .arg(demo.join("checkpoint.safetensors"))
-            .arg("--config")
-            .arg(demo.join("config.json"))
+        let q = quantize_fixture(&fixture("demo"))
             .arg("-o")
             .arg(tmp(&format!("demo.blob.{:?}", std::thread::current().id())))
             .output()
             .unwrap();
-        assert!(q.status.success(), "{}", String::from_utf8_lossy(&q.stderr));
+        assert!(q.status.success(), "{}", stderr(&q));
         let _ = std::fs::rename(
             tmp(&format!("demo.blob.{:?}", std::thread::current().id())),
             &path,
@@ -72,7 +68,7 @@ fn demo_trace() -> PathBuf {
 /// Runs `hil` and returns its exit status, its JSON report and its stdout.
 fn hil(board: &str, blob: &Path, extra: &[&str], name: &str) -> (Option<i32>, Value, String) {
     let json = tmp(&format!("{name}.json"));
-    let out = Command::new(env!("CARGO_BIN_EXE_policy-tools"))
+    let out = tools()
         .args(["hil", "--board", board])
         .arg(blob)
         .arg(demo_trace())
@@ -81,11 +77,7 @@ fn hil(board: &str, blob: &Path, extra: &[&str], name: &str) -> (Option<i32>, Va
         .args(extra)
         .output()
         .unwrap();
-    let stdout = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = text(&out);
     let report = std::fs::read_to_string(&json)
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
@@ -316,7 +308,7 @@ fn a_lockstep_session_is_the_same_on_a_loaded_machine() {
             c.args(["-n", "19"]).arg(env!("CARGO_BIN_EXE_policy-tools"));
             c
         } else {
-            Command::new(env!("CARGO_BIN_EXE_policy-tools"))
+            tools()
         };
         let out = cmd
             .args([
@@ -374,7 +366,7 @@ fn bench_on_both_boards_widens_every_f16_like_half() {
     let blob = demo_blob();
     for (board, _) in BOARDS {
         let json = tmp(&format!("bench-{board}.json"));
-        let out = Command::new(env!("CARGO_BIN_EXE_policy-tools"))
+        let out = tools()
             .args([
                 "hil",
                 "--board",
@@ -390,11 +382,7 @@ fn bench_on_both_boards_widens_every_f16_like_half() {
             .arg(&json)
             .output()
             .unwrap();
-        let text = format!(
-            "{}\n{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let text = text(&out);
         assert_eq!(out.status.code(), Some(0), "{text}");
         let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
         assert_eq!(report["pass"], true, "{text}");

@@ -43,6 +43,12 @@ fn signed_dir() -> PathBuf {
     root().join("target/signed")
 }
 
+/// The bytes of the embedded blob and of its signature.
+fn demo_blob_and_signature() -> (Vec<u8>, Vec<u8>) {
+    let sig = std::fs::read(signed_dir().join("demo.blob.sig")).unwrap();
+    (std::fs::read(demo_blob()).unwrap(), sig)
+}
+
 fn ready(test: &str) -> bool {
     let needed = [
         firmware(),
@@ -202,8 +208,7 @@ fn a_correctly_signed_blob_boots_and_steps() {
     assert_lockstep_steps(&report, &shown, expected);
 
     // The same blob and signature from the board's memory: verified, parsed, ready to drive.
-    let blob = std::fs::read(demo_blob()).unwrap();
-    let sig = std::fs::read(signed_dir().join("demo.blob.sig")).unwrap();
+    let (blob, sig) = demo_blob_and_signature();
     let b = boot(
         &signed_payload(&blob, &sig),
         "good",
@@ -220,8 +225,7 @@ fn a_flipped_byte_anywhere_in_the_blob_is_refused() {
     if !ready("a_flipped_byte_anywhere_in_the_blob_is_refused") {
         return;
     }
-    let blob = std::fs::read(demo_blob()).unwrap();
-    let sig = std::fs::read(signed_dir().join("demo.blob.sig")).unwrap();
+    let (blob, sig) = demo_blob_and_signature();
     // The config record, a weight in the middle, the last byte (padding).
     for at in [30, blob.len() / 2, blob.len() - 1] {
         let mut flipped = blob.clone();
@@ -261,8 +265,7 @@ fn a_truncated_signature_is_refused() {
     if !ready("a_truncated_signature_is_refused") {
         return;
     }
-    let blob = std::fs::read(demo_blob()).unwrap();
-    let sig = std::fs::read(signed_dir().join("demo.blob.sig")).unwrap();
+    let (blob, sig) = demo_blob_and_signature();
     for keep in [63, 0] {
         let b = boot(
             &signed_payload(&blob, &sig[..keep]),

@@ -3,6 +3,8 @@
 //! the encoder, a features file, a bridge log), CAP's head-averaged map against a direct
 //! softmax, and clear errors (exit status 2) for inputs that cannot be drawn.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -10,6 +12,7 @@ use attention_maps::render::{colormap, LEGEND_HEIGHT};
 use attention_maps::sources::{self, Payload};
 use attention_maps::{self as maps, Layout, MapKind, MapsError};
 use checkpoint_import::model_config::ModelSpec;
+use common::cli::{assert_bad_input, extract_cmd, repo, stderr, tools};
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::ModelId;
 use half::f16;
@@ -18,22 +21,49 @@ use policy_core::blob::{expected_tensors, write, Dtype, TensorData, TensorId};
 use policy_core::{Activation, AlignedBuf, AttentionScore, Config, Features, Model, Projector};
 use test_support::Rng;
 
-fn tools() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_policy-tools"))
-}
-
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("policy-tools-maps-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    common::tmp("policy-tools-maps", name)
 }
 
-fn repo(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
+/// `maps --blob BLOB`: the source and the rest still to add.
+fn maps_cmd(blob: &Path) -> Command {
+    let mut c = tools();
+    c.args(["maps", "--blob"]).arg(blob);
+    c
 }
 
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
+/// The maps of the synthetic cases' features file over `picture`, with `flags` beside the grid.
+fn maps_of_features(
+    blob: &Path,
+    features: &Path,
+    flags: &[&str],
+    picture: &Path,
+    out: &Path,
+) -> Output {
+    maps_cmd(blob)
+        .arg("--features")
+        .arg(features)
+        .args(["--grid", "4x6", "--registers", "2"])
+        .args(flags)
+        .arg(picture)
+        .arg("-o")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
+/// The maps of `images` through the repository's small DINOv2 under the ViT-S/14 preset.
+fn maps_through_encoder(blob: &Path, images: &[&Path], out: &Path) -> Output {
+    maps_cmd(blob)
+        .args(["--encoder", "dinov2-vits14", "--config"])
+        .arg(repo("weights/vit/dinov2_config.json"))
+        .arg("--weights")
+        .arg(repo("weights/vit/dinov2.safetensors"))
+        .args(images)
+        .arg("-o")
+        .arg(out)
+        .output()
+        .unwrap()
 }
 
 /// Grid of the synthetic cases: 4 x 6 patches then 2 registers, 32-wide tokens.
@@ -59,6 +89,17 @@ fn config(projector: Projector, tokens: usize) -> Config {
         has_value_head: false,
         reset_radius: 2.0,
     }
+}
+
+/// [`config`] of a dot-score PAP with `queries` readouts.
+fn pap_dot_config(queries: usize, tokens: usize) -> Config {
+    config(
+        Projector::PureAttention {
+            queries,
+            score: AttentionScore::Dot,
+        },
+        tokens,
+    )
 }
 
 /// A blob for `c` with small random weights, except the tensors given in `set`.
@@ -99,6 +140,13 @@ fn blob(c: &Config, set: &[(TensorId, Vec<f32>)]) -> Vec<u8> {
     write(c, &tensors).unwrap()
 }
 
+/// [`blob`] of `c` with every weight random, written to the temp file `name`.
+fn blob_file(c: &Config, name: &str) -> PathBuf {
+    let path = tmp(name);
+    std::fs::write(&path, blob(c, &[])).unwrap();
+    path
+}
+
 fn one_hot(i: usize, scale: f32) -> Vec<f32> {
     let mut v = vec![0.0; E];
     v[i] = scale;
@@ -126,13 +174,7 @@ fn frame() -> Vec<f32> {
 const TARGETS: [usize; 2] = [15, 5];
 
 fn pap_blob() -> Vec<u8> {
-    let c = config(
-        Projector::PureAttention {
-            queries: 2,
-            score: AttentionScore::Dot,
-        },
-        TOKENS,
-    );
+    let c = pap_dot_config(2, TOKENS);
     let scores: Vec<f32> = TARGETS.iter().flat_map(|&t| one_hot(t, 12.0)).collect();
     blob(&c, &[(TensorId::SCORE_VECTORS, scores)])
 }
@@ -190,26 +232,13 @@ fn pap_peak_is_in_the_aligned_patch_of_the_png() {
 
     // Opaque colour: a pixel of the top colour is a patch at the map's maximum.
     let out = tmp("pap_peak_opaque");
-    let o = tools()
-        .args(["maps", "--blob"])
-        .arg(&blob_path)
-        .arg("--features")
-        .arg(&feats)
-        .args([
-            "--grid",
-            "4x6",
-            "--registers",
-            "2",
-            "--scale",
-            "1",
-            "--alpha",
-            "1",
-        ])
-        .arg(&bg)
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = maps_of_features(
+        &blob_path,
+        &feats,
+        &["--scale", "1", "--alpha", "1"],
+        &bg,
+        &out,
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     for (k, &target) in TARGETS.iter().enumerate() {
         let img = image::open(out.join(format!("frame0000_map{}.png", k + 1)))
@@ -231,25 +260,7 @@ fn pap_peak_is_in_the_aligned_patch_of_the_png() {
     // Blended over the picture (default alpha, bilinear): the hottest pixel region still lies
     // within the target cell.
     let out = tmp("pap_peak_blend");
-    let o = tools()
-        .args(["maps", "--blob"])
-        .arg(&blob_path)
-        .arg("--features")
-        .arg(&feats)
-        .args([
-            "--grid",
-            "4x6",
-            "--registers",
-            "2",
-            "--scale",
-            "3",
-            "--smooth",
-        ])
-        .arg(&bg)
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = maps_of_features(&blob_path, &feats, &["--scale", "3", "--smooth"], &bg, &out);
     assert!(o.status.success(), "{}", stderr(&o));
     let img = image::open(out.join("frame0000_map1.png"))
         .unwrap()
@@ -314,34 +325,15 @@ fn library_maps_are_policy_cores_bottleneck() {
 #[test]
 fn images_through_the_encoder_give_k_maps_and_a_sheet_each() {
     // The tiny DINOv2 fixture: 56 x 84 input, patch 14 -> 4 x 6 grid, no registers, E = 32.
-    let c = config(
-        Projector::PureAttention {
-            queries: 3,
-            score: AttentionScore::Dot,
-        },
-        24,
-    );
-    let blob_path = tmp("enc.blob");
-    std::fs::write(&blob_path, blob(&c, &[])).unwrap();
+    let c = pap_dot_config(3, 24);
+    let blob_path = blob_file(&c, "enc.blob");
     let a = tmp("a.png");
     let b = tmp("b.png");
     std::fs::copy(repo("weights/vit/camera_160x120.png"), &a).unwrap();
     std::fs::copy(repo("weights/vit/camera_160x120.png"), &b).unwrap();
     let out = tmp("enc_maps");
     let _ = std::fs::remove_dir_all(&out);
-    let o = tools()
-        .args(["maps", "--blob"])
-        .arg(&blob_path)
-        .args(["--encoder", "dinov2-vits14", "--config"])
-        .arg(repo("weights/vit/dinov2_config.json"))
-        .arg("--weights")
-        .arg(repo("weights/vit/dinov2.safetensors"))
-        .arg(&a)
-        .arg(&b)
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = maps_through_encoder(&blob_path, &[&a, &b], &out);
     assert!(o.status.success(), "{}", stderr(&o));
     let mut names: Vec<String> = std::fs::read_dir(&out)
         .unwrap()
@@ -376,34 +368,13 @@ fn images_through_the_encoder_give_k_maps_and_a_sheet_each() {
 
 #[test]
 fn unreadable_image_and_sap_blob_are_clear_errors() {
-    let c = config(
-        Projector::PureAttention {
-            queries: 1,
-            score: AttentionScore::Dot,
-        },
-        24,
-    );
-    let blob_path = tmp("err.blob");
-    std::fs::write(&blob_path, blob(&c, &[])).unwrap();
+    let c = pap_dot_config(1, 24);
+    let blob_path = blob_file(&c, "err.blob");
     let bad = tmp("not_an_image.png");
     std::fs::write(&bad, b"this is text").unwrap();
-    let run = |blob: &Path, image: &Path| {
-        tools()
-            .args(["maps", "--blob"])
-            .arg(blob)
-            .args(["--encoder", "dinov2-vits14", "--config"])
-            .arg(repo("weights/vit/dinov2_config.json"))
-            .arg("--weights")
-            .arg(repo("weights/vit/dinov2.safetensors"))
-            .arg(image)
-            .arg("-o")
-            .arg(tmp("err_out"))
-            .output()
-            .unwrap()
-    };
+    let run = |blob: &Path, image: &Path| maps_through_encoder(blob, &[image], &tmp("err_out"));
     let o = run(&blob_path, &bad);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("not_an_image.png"), "{}", stderr(&o));
+    assert_bad_input(&o, "not_an_image.png");
     let lib = sources::from_images(
         vit::load("x", Some(&repo("weights/vit/dinov2_config.json"))).unwrap(),
         &repo("weights/vit/dinov2.safetensors"),
@@ -424,12 +395,7 @@ fn unreadable_image_and_sap_blob_are_clear_errors() {
     let sap_bytes = blob(&sap, &[]);
     std::fs::write(&sap_path, &sap_bytes).unwrap();
     let o = run(&sap_path, &repo("weights/vit/camera_160x120.png"));
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("sap: it has no per-patch map"),
-        "{}",
-        stderr(&o)
-    );
+    assert_bad_input(&o, "sap: it has no per-patch map");
     let aligned = AlignedBuf::from_bytes(&sap_bytes);
     let model = Model::from_bytes(aligned.as_bytes()).unwrap();
     assert!(matches!(
@@ -442,24 +408,15 @@ fn unreadable_image_and_sap_blob_are_clear_errors() {
     // A features file of the wrong width, and no source at all: exit 2 too.
     let feats = tmp("wrong.safetensors");
     write_features(&feats, &[frame()], None);
-    let o = tools()
-        .args(["maps", "--blob"])
-        .arg(&blob_path)
+    let o = maps_cmd(&blob_path)
         .arg("--features")
         .arg(&feats)
         .arg("-o")
         .arg(tmp("err_out2"))
         .output()
         .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("26 tokens x 32; the blob expects 24 x 32"),
-        "{}",
-        stderr(&o)
-    );
-    let o = tools()
-        .args(["maps", "--blob"])
-        .arg(&blob_path)
+    assert_bad_input(&o, "26 tokens x 32; the blob expects 24 x 32");
+    let o = maps_cmd(&blob_path)
         .arg("-o")
         .arg(tmp("err_out3"))
         .output()
@@ -685,29 +642,21 @@ fn bridge_log_frames_are_drawn_as_sent() {
 
     let out = tmp("bridge_maps");
     let _ = std::fs::remove_dir_all(&out);
-    let o = tools()
-        .args(["maps", "--blob"])
-        .arg(tmp("pap_log.blob"))
-        .arg("--bridge-log")
-        .arg(&log_path)
-        .args(["--grid", "4x6", "--registers", "2", "--scale", "1"])
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let draw = || {
+        maps_cmd(&tmp("pap_log.blob"))
+            .arg("--bridge-log")
+            .arg(&log_path)
+            .args(["--grid", "4x6", "--registers", "2", "--scale", "1"])
+            .arg("-o")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let o = draw();
     // The blob file does not exist yet: a clear error.
     assert_eq!(o.status.code(), Some(2));
     std::fs::write(tmp("pap_log.blob"), &bytes).unwrap();
-    let o = tools()
-        .args(["maps", "--blob"])
-        .arg(tmp("pap_log.blob"))
-        .arg("--bridge-log")
-        .arg(&log_path)
-        .args(["--grid", "4x6", "--registers", "2", "--scale", "1"])
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = draw();
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(std::fs::read_dir(&out).unwrap().count(), 3 * (2 + 2));
     // No picture: a grey canvas of 16 px per cell.
@@ -732,29 +681,25 @@ fn bridge_log_frames_are_drawn_as_sent() {
 fn extract_then_maps_uses_the_files_grid_registers_and_pictures() {
     // DINOv2 with 4 registers: 4 x 6 patches + 4 registers = 28 tokens of 32.
     let c = config(Projector::LinearPatchwise { dim: 3 }, 28);
-    let blob_path = tmp("reg.blob");
-    std::fs::write(&blob_path, blob(&c, &[])).unwrap();
+    let blob_path = blob_file(&c, "reg.blob");
     let img = tmp("cam.png");
     std::fs::copy(repo("weights/vit/camera_160x120.png"), &img).unwrap();
     let feats = tmp("reg_features.safetensors");
-    let o = tools()
-        .args(["extract", "--encoder", "dinov2-vits14-reg", "--config"])
-        .arg(repo("weights/vit/dinov2_reg_config.json"))
-        .arg("--weights")
-        .arg(repo("weights/vit/dinov2_reg.safetensors"))
-        .arg(&img)
-        .arg("-o")
-        .arg(&feats)
-        .output()
-        .unwrap();
+    let o = extract_cmd(
+        "dinov2-vits14-reg",
+        Some(&repo("weights/vit/dinov2_reg_config.json")),
+        &repo("weights/vit/dinov2_reg.safetensors"),
+        &img,
+        &feats,
+    )
+    .output()
+    .unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     let out = tmp("reg_maps");
     let _ = std::fs::remove_dir_all(&out);
     // No --grid, no --registers, no picture: all from the file's metadata; the encoder's
     // geometry (no weights) places the grid on the letterboxed picture.
-    let o = tools()
-        .args(["maps", "--blob"])
-        .arg(&blob_path)
+    let o = maps_cmd(&blob_path)
         .arg("--features")
         .arg(&feats)
         .args(["--encoder", "dinov2-vits14-reg", "--config"])

@@ -1,32 +1,20 @@
 //! `quantize --precision auto|int8 --trace` and `verify --checkpoint --config` as a user runs
 //! them: exit status, the tensors named, the plan's JSON table.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn tools() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_policy-tools"))
-}
-
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../weights/fixtures")
-        .join(name)
-}
+use common::cli::{fixture, quantize_fixture, text, tools, verify_cmd};
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("policy-tools-precision-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    common::tmp("policy-tools-precision", name)
 }
 
 fn quantize(dir: &Path, precision: &str, out: &Path, extra: &[&Path]) -> Output {
-    let mut c = tools();
-    c.arg("quantize")
-        .arg(dir.join("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(dir.join("config.json"))
-        .arg("--precision")
+    let mut c = quantize_fixture(dir);
+    c.arg("--precision")
         .arg(precision)
         .arg("-o")
         .arg(out)
@@ -36,14 +24,6 @@ fn quantize(dir: &Path, precision: &str, out: &Path, extra: &[&Path]) -> Output 
         c.arg("--plan-json").arg(json);
     }
     c.output().unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 #[test]
@@ -66,10 +46,7 @@ fn auto_writes_a_blob_that_verifies_and_its_table() {
             "{t}"
         );
     }
-    let v = tools()
-        .arg("verify")
-        .arg(&blob)
-        .arg(dir.join("trace.safetensors"))
+    let v = verify_cmd(&blob, dir.join("trace.safetensors"))
         .output()
         .unwrap();
     assert_eq!(v.status.code(), Some(0), "{}", text(&v));
@@ -94,11 +71,7 @@ fn int8_with_a_trace_is_refused_naming_tensors_and_writes_nothing() {
 fn verify_with_the_checkpoint_names_the_first_diverging_stage() {
     let dir = fixture("cap_k2");
     let blob = tmp("int8-plain.blob");
-    let q = tools()
-        .arg("quantize")
-        .arg(dir.join("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(dir.join("config.json"))
+    let q = quantize_fixture(&dir)
         .arg("--precision")
         .arg("int8")
         .arg("-o")
@@ -107,10 +80,7 @@ fn verify_with_the_checkpoint_names_the_first_diverging_stage() {
         .unwrap();
     assert!(q.status.success(), "{}", text(&q));
     let json = tmp("verify.json");
-    let v = tools()
-        .arg("verify")
-        .arg(&blob)
-        .arg(dir.join("trace.safetensors"))
+    let v = verify_cmd(&blob, dir.join("trace.safetensors"))
         .arg("--checkpoint")
         .arg(dir.join("checkpoint.safetensors"))
         .arg("--config")
@@ -137,13 +107,8 @@ fn verify_with_the_checkpoint_names_the_first_diverging_stage() {
 #[test]
 fn the_plain_command_writes_the_safe_plan() {
     let plain = |dir: &Path, out: &Path, precision: Option<&str>| {
-        let mut c = tools();
-        c.arg("quantize")
-            .arg(dir.join("checkpoint.safetensors"))
-            .arg("--config")
-            .arg(dir.join("config.json"))
-            .arg("-o")
-            .arg(out);
+        let mut c = quantize_fixture(dir);
+        c.arg("-o").arg(out);
         if let Some(p) = precision {
             c.arg("--precision").arg(p);
         }

@@ -1,24 +1,21 @@
 //! `policy-tools keygen`, `sign`, `check-signature` as a user runs them.
 #![cfg(unix)]
 
+mod common;
+
 use std::os::unix::fs::PermissionsExt;
-use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::path::{Path, PathBuf};
+use std::process::Output;
 
 use policy_core::{Config, Projector};
 use test_support::{small_agent, Init};
 
 fn tools(args: &[&std::ffi::OsStr]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_policy-tools"))
-        .args(args)
-        .output()
-        .unwrap()
+    common::cli::tools().args(args).output().unwrap()
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("policy-tools-sign-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    common::tmp("policy-tools-sign", name)
 }
 
 fn blob() -> Vec<u8> {
@@ -50,12 +47,15 @@ fn keygen_sign_check_and_refusals() {
         Some(2)
     );
 
-    let s = tools(&[
-        "sign".as_ref(),
-        blob_path.as_os_str(),
-        "--key".as_ref(),
-        secret.as_os_str(),
-    ]);
+    let sign = |blob: &Path| {
+        tools(&[
+            "sign".as_ref(),
+            blob.as_os_str(),
+            "--key".as_ref(),
+            secret.as_os_str(),
+        ])
+    };
+    let s = sign(&blob_path);
     assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
     let sig_path = tmp("model.blob.sig");
     let sig = std::fs::read(&sig_path).unwrap();
@@ -89,21 +89,11 @@ fn keygen_sign_check_and_refusals() {
 
     // A secret key others can read is refused; so is signing a blob that does not load.
     std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o644)).unwrap();
-    let s = tools(&[
-        "sign".as_ref(),
-        blob_path.as_os_str(),
-        "--key".as_ref(),
-        secret.as_os_str(),
-    ]);
+    let s = sign(&blob_path);
     assert_eq!(s.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&s.stderr).contains("chmod 600"));
     std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o600)).unwrap();
-    let s = tools(&[
-        "sign".as_ref(),
-        changed_path.as_os_str(),
-        "--key".as_ref(),
-        secret.as_os_str(),
-    ]);
+    let s = sign(&changed_path);
     assert_eq!(
         s.status.code(),
         Some(2),

@@ -3,8 +3,10 @@
 //! Controller. A short closed-loop run is deterministic, its features are `extract`'s on the
 //! same rendered image, and the CLI runs the path end to end.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
+
+use common::cli::{extract_cmd, repo, tools};
+use std::path::PathBuf;
 
 use half::f16;
 use policy_core::{AlignedBuf, Model, Projector};
@@ -20,15 +22,11 @@ use sim_camera::{view_of, ViewEncoder};
 use test_support::{Init, Rng};
 
 fn vit(file: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../weights/vit")
-        .join(file)
+    repo("weights/vit").join(file)
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("policy-tools-sim-rgb-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    common::tmp("policy-tools-sim-rgb", name)
 }
 
 fn encoder() -> ViewEncoder {
@@ -111,16 +109,15 @@ fn the_loops_features_are_extracts_on_the_same_rendered_image() {
     let png = tmp("view.png");
     view_of(&plant).save(&png).unwrap();
     let out = tmp("view_features.safetensors");
-    let status = Command::new(env!("CARGO_BIN_EXE_policy-tools"))
-        .args(["extract", "--encoder", "dinov2-fixture", "--weights"])
-        .arg(vit("dinov2.safetensors"))
-        .arg("--config")
-        .arg(vit("dinov2_config.json"))
-        .arg(&png)
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let status = extract_cmd(
+        "dinov2-fixture",
+        Some(&vit("dinov2_config.json")),
+        &vit("dinov2.safetensors"),
+        &png,
+        &out,
+    )
+    .output()
+    .unwrap();
     assert!(status.status.success(), "{status:?}");
     let bytes = std::fs::read(&out).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
@@ -145,7 +142,7 @@ fn the_cli_runs_the_rgb_path_and_refuses_a_mismatched_blob() {
     let config = tmp("sim_config.json");
     std::fs::write(&config, sim_config().to_json()).unwrap();
     let run = |weights: &str, vit_config: &str| {
-        Command::new(env!("CARGO_BIN_EXE_policy-tools"))
+        tools()
             .args(["sim", "--episodes", "1", "--generate", "1", "--blob"])
             .arg(&blob_path)
             .arg("--config")

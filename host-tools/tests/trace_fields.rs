@@ -1,9 +1,13 @@
 //! A trace a trainer's recorder wrote without one of the fields verify needs is refused as bad
 //! input (exit 2), with the field named; the same trace with every field passes.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
+
+use common::cli::{fixture as fixture_dir, quantize_fixture, stderr, verify_cmd};
 
 use safetensors::tensor::TensorView;
 use safetensors::SafeTensors;
@@ -25,19 +29,11 @@ const REQUIRED: [&str; 10] = [
 ];
 
 fn fixture(file: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../weights/fixtures/cap_k4_value")
-        .join(file)
+    fixture_dir("cap_k4_value").join(file)
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("policy-tools-fields-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
-}
-
-fn tools() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_policy-tools"))
+    common::tmp("policy-tools-fields", name)
 }
 
 /// The fixture trace with `drop` left out (nothing left out for `None`).
@@ -58,29 +54,25 @@ fn trace_without(drop: Option<&str>) -> PathBuf {
 }
 
 fn verify(blob: &Path, trace: &Path) -> Output {
-    tools().arg("verify").arg(blob).arg(trace).output().unwrap()
+    verify_cmd(blob, trace).output().unwrap()
 }
 
 #[test]
 fn verify_names_each_missing_field() {
     let blob = tmp("cap_k4_value.blob");
-    let q = tools()
-        .arg("quantize")
-        .arg(fixture("checkpoint.safetensors"))
-        .arg("--config")
-        .arg(fixture("config.json"))
+    let q = quantize_fixture(&fixture_dir("cap_k4_value"))
         .arg("-o")
         .arg(&blob)
         .output()
         .unwrap();
-    assert!(q.status.success(), "{}", String::from_utf8_lossy(&q.stderr));
+    assert!(q.status.success(), "{}", stderr(&q));
 
     let whole = verify(&blob, &trace_without(None));
     assert_eq!(
         whole.status.code(),
         Some(0),
         "the rewritten whole trace must pass: {}",
-        String::from_utf8_lossy(&whole.stderr)
+        stderr(&whole)
     );
     for field in REQUIRED {
         let v = verify(&blob, &trace_without(Some(field)));

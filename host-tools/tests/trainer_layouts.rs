@@ -4,8 +4,12 @@
 //! with metadata) quantise through weights/names/habitat_baselines.toml to the very blob of the
 //! contract-layout checkpoint; an unmatched name is reported with its closest contract name.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
+
+use common::cli::{fixture, quantize_cmd, repo, stderr, tools, verify_cmd};
 
 const LAYOUTS: [&str; 4] = [
     "checkpoint.pth",
@@ -14,22 +18,12 @@ const LAYOUTS: [&str; 4] = [
     "checkpoint.safetensors",
 ];
 
-fn tools() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_policy-tools"))
-}
-
-fn repo(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
-}
-
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("policy-tools-layouts-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    common::tmp("policy-tools-layouts", name)
 }
 
 fn config() -> PathBuf {
-    repo("weights/fixtures/cap_k4_value/config.json")
+    fixture("cap_k4_value").join("config.json")
 }
 
 fn habitat_map() -> PathBuf {
@@ -37,11 +31,7 @@ fn habitat_map() -> PathBuf {
 }
 
 fn quantize(checkpoint: &Path, names: Option<&Path>, out: &Path) -> Output {
-    let mut c = tools();
-    c.arg("quantize")
-        .arg(checkpoint)
-        .arg("--config")
-        .arg(config());
+    let mut c = quantize_cmd(checkpoint, config());
     if let Some(n) = names {
         c.arg("--names").arg(n);
     }
@@ -55,9 +45,26 @@ fn quantized(checkpoint: &Path, names: Option<&Path>, out: &str) -> Vec<u8> {
         q.status.success(),
         "{}: {}",
         checkpoint.display(),
-        String::from_utf8_lossy(&q.stderr)
+        stderr(&q)
     );
     std::fs::read(out).unwrap()
+}
+
+/// `checkpoint PATH`, with `--names MAP --config CONFIG` where a map is given.
+fn checkpoint(path: &Path, names: Option<&Path>) -> Output {
+    let mut c = tools();
+    c.arg("checkpoint").arg(path);
+    if let Some(n) = names {
+        c.arg("--names").arg(n).arg("--config").arg(config());
+    }
+    c.output().unwrap()
+}
+
+/// The row of the tensor `name` in `checkpoint`'s table.
+fn row_of<'a>(text: &'a str, name: &str) -> &'a str {
+    text.lines()
+        .find(|l| l.starts_with(&format!("{name} ")))
+        .unwrap_or_else(|| panic!("no row of {name} in:\n{text}"))
 }
 
 fn contract_blob() -> Vec<u8> {
@@ -83,12 +90,12 @@ fn every_habitat_layout_quantises_to_the_contract_layouts_blob() {
         );
     }
     // The README's third command: the habitat checkpoint's blob passes the trainer's trace.
-    let v = tools()
-        .arg("verify")
-        .arg(tmp("checkpoint.pth.blob"))
-        .arg(repo("weights/fixtures/cap_k4_value/trace.safetensors"))
-        .output()
-        .unwrap();
+    let v = verify_cmd(
+        tmp("checkpoint.pth.blob"),
+        repo("weights/fixtures/cap_k4_value/trace.safetensors"),
+    )
+    .output()
+    .unwrap();
     assert_eq!(
         v.status.code(),
         Some(0),
@@ -128,7 +135,7 @@ fn without_the_map_each_tensor_is_reported_with_its_closest_contract_name() {
         &tmp("unmapped.blob"),
     );
     assert_eq!(q.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&q.stderr);
+    let err = stderr(&q);
     for (theirs, ours, shape) in [
         (
             "net.state_encoder.rnn.weight_ih_l0",
@@ -169,7 +176,7 @@ fn a_rule_that_renames_wrongly_names_the_trainers_tensor_and_the_closest_fit() {
     let path = repo("weights/habitat/checkpoint.pth");
     let q = quantize(&path, Some(&map), &tmp("broken.blob"));
     assert_eq!(q.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&q.stderr);
+    let err = stderr(&q);
     assert!(
         err.contains(
             "unexpected tensor `value.weight` (shape [1, 40], the trainer's `critic.fc.weight`; \
@@ -182,15 +189,7 @@ fn a_rule_that_renames_wrongly_names_the_trainers_tensor_and_the_closest_fit() {
         "{err}"
     );
 
-    let listed = tools()
-        .arg("checkpoint")
-        .arg(&path)
-        .arg("--names")
-        .arg(&map)
-        .arg("--config")
-        .arg(config())
-        .output()
-        .unwrap();
+    let listed = checkpoint(&path, Some(&map));
     assert_eq!(listed.status.code(), Some(1), "a misfit must exit 1");
     let out = String::from_utf8_lossy(&listed.stdout);
     assert!(
@@ -202,30 +201,17 @@ fn a_rule_that_renames_wrongly_names_the_trainers_tensor_and_the_closest_fit() {
 
 #[test]
 fn checkpoint_lists_names_shapes_dtypes_the_wrapper_and_the_contract_name() {
-    let out = tools()
-        .arg("checkpoint")
-        .arg(repo("weights/habitat/checkpoint_ddp.pth"))
-        .arg("--names")
-        .arg(habitat_map())
-        .arg("--config")
-        .arg(config())
-        .output()
-        .unwrap();
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = checkpoint(
+        &repo("weights/habitat/checkpoint_ddp.pth"),
+        Some(&habitat_map()),
     );
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         text.contains("state dict under \"model_state_dict\", prefix `module.` removed"),
         "{text}"
     );
-    let row = text
-        .lines()
-        .find(|l| l.starts_with("net.state_encoder.rnn.weight_ih_l0 "))
-        .unwrap_or_else(|| panic!("no GRU row in:\n{text}"));
+    let row = row_of(&text, "net.state_encoder.rnn.weight_ih_l0");
     let cols: Vec<&str> = row.split("  ").filter(|c| !c.trim().is_empty()).collect();
     assert_eq!(
         cols.iter().map(|c| c.trim()).collect::<Vec<_>>(),
@@ -240,21 +226,14 @@ fn checkpoint_lists_names_shapes_dtypes_the_wrapper_and_the_contract_name() {
     assert!(text.contains("26 tensors; they fit the config"), "{text}");
 
     // Without a map or config: the names as saved, and which are no contract names.
-    let out = tools()
-        .arg("checkpoint")
-        .arg(repo("weights/habitat/checkpoint.safetensors"))
-        .output()
-        .unwrap();
+    let out = checkpoint(&repo("weights/habitat/checkpoint.safetensors"), None);
     assert_eq!(out.status.code(), Some(0));
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         text.contains("safetensors, metadata keys [\"trainer\"]"),
         "{text}"
     );
-    let row = text
-        .lines()
-        .find(|l| l.starts_with("critic.fc.weight "))
-        .unwrap_or_else(|| panic!("no critic row in:\n{text}"));
+    let row = row_of(&text, "critic.fc.weight");
     assert!(row.contains("not a contract name"), "{row}");
 }
 
@@ -268,6 +247,6 @@ fn a_name_map_that_is_not_one_is_refused_with_its_line() {
         &tmp("typo.blob"),
     );
     assert_eq!(q.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&q.stderr);
+    let err = stderr(&q);
     assert!(err.contains("typo.toml: line 2: not a name map"), "{err}");
 }

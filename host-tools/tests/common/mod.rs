@@ -1,8 +1,11 @@
-//! What the QEMU test files share: the repository root, the check that QEMU and the firmware
-//! images are there (skip loudly, or fail where they must be there), the on-target report's
-//! checks, the step count a trace implies, and a per-process temp folder.
+//! What the test files share: the repository root and a per-process temp folder; for the QEMU
+//! tests the check that QEMU and the firmware images are there (skip loudly, or fail where they
+//! must be there), the on-target report's checks and the step count a trace implies; for the
+//! CLI tests the command lines of [`cli`].
 
 #![allow(dead_code)] // each test file uses its own part
+
+pub mod cli;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
