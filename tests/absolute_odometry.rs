@@ -3,6 +3,9 @@
 //! the same motion as relative odometry: bit for bit where the frame change is exact, within
 //! f32 rounding of the re-anchoring elsewhere.
 
+mod common;
+
+use common::{buffers, step_config};
 use policy_core::{
     AlignedBuf, Config, Episode, Features, Model, Odometry, PolarGoal, Pose, Projector, StepError,
     StepOutput,
@@ -10,16 +13,11 @@ use policy_core::{
 use proptest::prelude::*;
 use test_support::{random_blob, random_frame, Init};
 
+/// [`step_config`] of a PCA over 6 tokens.
 fn config() -> Config {
     Config {
         tokens: 6,
-        embed_dim: 16,
-        visual_dim: 20,
-        odom_dim: 8,
-        action_embed_dim: 4,
-        goal_dim: 8,
-        hidden_size: 12,
-        ..Config::paper(Projector::Pca { components: 4 })
+        ..step_config(Projector::Pca { components: 4 })
     }
 }
 
@@ -31,9 +29,7 @@ fn run(
     start: Option<Pose>,
     odometry: &[Odometry],
 ) -> (Vec<StepOutput>, Vec<f32>) {
-    let req = model.requirements();
-    let mut scratch = vec![0f32; req.scratch_f32];
-    let mut hidden = vec![0f32; req.hidden_f32];
+    let (mut scratch, mut hidden) = buffers(model);
     let mut episode = Episode::new(model.config(), &mut hidden).unwrap();
     match start {
         Some(pose) => episode.start_at(goal, pose).unwrap(),
@@ -92,20 +88,24 @@ fn setup(seed: u64) -> (AlignedBuf, Vec<Vec<f32>>) {
     (blob, frames)
 }
 
+/// A random agent's seed, a goal 2.5 to 4.5 m out in any direction, and the wiggle of the
+/// drive towards it.
+fn drives() -> impl Strategy<Value = (u64, PolarGoal, Vec<f32>)> {
+    let wiggle = prop::collection::vec(-0.2f32..0.2, 1..5);
+    (any::<u64>(), 2.5f32..4.5, -3.1f32..3.1, wiggle)
+        .prop_map(|(seed, r, phi, wiggle)| (seed, PolarGoal { r, phi }, wiggle))
+}
+
 proptest! {
     /// A pure translation by a coarse-grid offset is exact in f32 both ways: the episode
     /// started there gives the very same outputs, resets and hidden state.
     #[test]
     fn translated_start_steps_bit_for_bit(
-        seed in any::<u64>(),
-        r in 2.5f32..4.5,
-        phi in -3.1f32..3.1,
-        wiggle in prop::collection::vec(-0.2f32..0.2, 1..5),
+        (seed, goal, wiggle) in drives(),
         (ox, oy) in (-4096i32..4096, -4096i32..4096),
     ) {
         let (blob, frames) = setup(seed);
         let model = Model::from_bytes(blob.as_bytes()).unwrap();
-        let goal = PolarGoal { r, phi };
         let relative = drive(goal, 12, &wiggle);
         let (x0, y0) = (ox as f32 / 64.0, oy as f32 / 64.0);
         let absolute: Vec<Odometry> = relative
@@ -122,18 +122,14 @@ proptest! {
     /// state within the f32 rounding of re-anchoring poses some hundred metres out.
     #[test]
     fn rotated_start_steps_alike(
-        seed in any::<u64>(),
-        r in 2.5f32..4.5,
-        phi in -3.1f32..3.1,
-        wiggle in prop::collection::vec(-0.2f32..0.2, 1..5),
+        (seed, goal, wiggle) in drives(),
         start in (-300.0f64..300.0, -300.0f64..300.0, -20.0f64..20.0),
     ) {
         let (blob, frames) = setup(seed);
         let model = Model::from_bytes(blob.as_bytes()).unwrap();
-        let goal = PolarGoal { r, phi };
         let relative = drive(goal, 12, &wiggle);
         // Re-anchoring moves a pose by ~1e-5 m: keep clear of the reset radius by more.
-        let (gx, gy) = (r * phi.cos(), r * phi.sin());
+        let (gx, gy) = (goal.r * goal.phi.cos(), goal.r * goal.phi.sin());
         prop_assume!(relative
             .iter()
             .all(|o| ((gx - o.x).hypot(gy - o.y) - 2.0).abs() > 1e-3));
@@ -171,9 +167,7 @@ fn started_at_the_zero_pose_it_is_the_relative_episode() {
 fn non_finite_start_pose_or_overflowing_odometry_is_refused() {
     let (blob, frames) = setup(6);
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    let req = model.requirements();
-    let mut scratch = vec![0f32; req.scratch_f32];
-    let mut hidden = vec![0f32; req.hidden_f32];
+    let (mut scratch, mut hidden) = buffers(&model);
     let mut episode = Episode::new(model.config(), &mut hidden).unwrap();
     let goal = PolarGoal { r: 3.0, phi: 0.0 };
     let bad = Pose {

@@ -1,47 +1,18 @@
 //! A bad blob is a clear error that names what is wrong, never a panic and never a model.
 
-use policy_core::blob::{
-    expected_tensors, write, Dtype, TensorData, TensorId, CHECKSUM_START, ENTRY_SIZE,
-    FORMAT_VERSION, TABLE_OFFSET,
+mod common;
+
+use common::blobs::{
+    edit_loads_consistently, int8_tensors, load, reseal_checksum, small_pap_blob, small_pap_config,
+    Int8Values,
 };
-use policy_core::checksum::crc32;
+use common::buffers;
+use policy_core::blob::{write, TensorData, TensorId, ENTRY_SIZE, FORMAT_VERSION, TABLE_OFFSET};
 use policy_core::{
-    AlignedBuf, AttentionScore, BlobError, Config, Episode, Features, Model, Odometry, PolarGoal,
-    Projector,
+    AlignedBuf, BlobError, Config, Episode, Features, Model, Odometry, PolarGoal, Projector,
 };
 use proptest::prelude::*;
-use test_support::{random_blob, random_frame, Init};
-
-fn small_config() -> Config {
-    Config {
-        tokens: 6,
-        embed_dim: 8,
-        visual_dim: 12,
-        odom_dim: 4,
-        action_embed_dim: 3,
-        goal_dim: 4,
-        hidden_size: 5,
-        ..Config::paper(Projector::PureAttention {
-            queries: 2,
-            score: AttentionScore::Dot,
-        })
-    }
-}
-
-fn blob() -> Vec<u8> {
-    random_blob(&small_config(), 3, &Init::FAN_IN)
-}
-
-/// Re-seals a modified blob so the checksum passes and deeper checks are reached.
-fn reseal(b: &mut [u8]) {
-    let crc = crc32(&b[CHECKSUM_START..]);
-    b[16..20].copy_from_slice(&crc.to_le_bytes());
-}
-
-fn load(b: &[u8]) -> Result<(), BlobError> {
-    let aligned = AlignedBuf::from_bytes(b);
-    Model::from_bytes(aligned.as_bytes()).map(|_| ())
-}
+use test_support::random_frame;
 
 fn entry(i: usize) -> usize {
     TABLE_OFFSET + 4 + ENTRY_SIZE * i
@@ -49,12 +20,12 @@ fn entry(i: usize) -> usize {
 
 #[test]
 fn the_valid_blob_loads() {
-    assert_eq!(load(&blob()), Ok(()));
+    assert_eq!(load(&small_pap_blob()), Ok(()));
 }
 
 #[test]
 fn truncated_at_every_length_is_an_error() {
-    let b = blob();
+    let b = small_pap_blob();
     for len in 0..b.len() {
         match load(&b[..len]) {
             Err(BlobError::TooShort { .. }) | Err(BlobError::SizeMismatch { .. }) => {}
@@ -65,7 +36,7 @@ fn truncated_at_every_length_is_an_error() {
 
 #[test]
 fn every_flipped_byte_is_caught() {
-    let b = blob();
+    let b = small_pap_blob();
     for i in 0..b.len() {
         let mut c = b.clone();
         c[i] ^= 0x5A;
@@ -75,12 +46,12 @@ fn every_flipped_byte_is_caught() {
 
 #[test]
 fn wrong_magic_and_version() {
-    let mut b = blob();
+    let mut b = small_pap_blob();
     b[0] = b'X';
     assert_eq!(load(&b), Err(BlobError::BadMagic));
-    let mut b = blob();
+    let mut b = small_pap_blob();
     b[8..10].copy_from_slice(&7u16.to_le_bytes());
-    reseal(&mut b);
+    reseal_checksum(&mut b);
     assert_eq!(load(&b), Err(BlobError::UnsupportedVersion(7)));
     let err = BlobError::UnsupportedVersion(7).to_string();
     assert!(err.contains("policy-tools quantize"), "{err}");
@@ -91,24 +62,24 @@ fn wrong_magic_and_version() {
 /// matrices.
 #[test]
 fn version_1_blobs_load_and_refuse_the_new_dtypes() {
-    let v2 = blob();
+    let v2 = small_pap_blob();
     assert_eq!(v2[8..10], FORMAT_VERSION.to_le_bytes());
     let mut v1 = v2.clone();
     v1[8..10].copy_from_slice(&1u16.to_le_bytes());
-    reseal(&mut v1);
+    reseal_checksum(&mut v1);
     let (a, b) = (AlignedBuf::from_bytes(&v1), AlignedBuf::from_bytes(&v2));
     let (m1, m2) = (
         Model::from_bytes(a.as_bytes()).unwrap(),
         Model::from_bytes(b.as_bytes()).unwrap(),
     );
     assert_eq!((m1.format_version(), m2.format_version()), (1, 2));
-    let frame = random_frame(&small_config(), 4);
+    let frame = random_frame(&small_pap_config(), 4);
     assert_eq!(step_once(&m1, &frame), step_once(&m2, &frame));
 
-    let plan = int8_everywhere(&small_config(), 7);
-    let mut bytes = write(&small_config(), &plan).unwrap();
+    let plan = int8_everywhere(&small_pap_config(), 7);
+    let mut bytes = write(&small_pap_config(), &plan).unwrap();
     bytes[8..10].copy_from_slice(&1u16.to_le_bytes());
-    reseal(&mut bytes);
+    reseal_checksum(&mut bytes);
     let err = load(&bytes).unwrap_err();
     assert!(
         matches!(err, BlobError::WrongDtype { found: 3, .. }),
@@ -118,32 +89,19 @@ fn version_1_blobs_load_and_refuse_the_new_dtypes() {
 
 /// Every weight matrix as int8 (per-row scales), the rest f32, from `seed`.
 fn int8_everywhere(config: &Config, seed: u64) -> Vec<(TensorId, TensorData)> {
-    let mut rng = test_support::Rng::new(seed);
-    expected_tensors(config)
-        .as_slice()
-        .iter()
-        .map(|s| {
-            let (rows, cols) = (s.rows, s.cols);
-            let data = match s.dtype {
-                Dtype::F16 => TensorData::I8 {
-                    rows,
-                    cols,
-                    values: (0..rows * cols)
-                        .map(|_| (rng.below(255) as i32 - 127) as i8)
-                        .collect(),
-                    scales: (0..rows)
-                        .map(|_| 0.002 + 0.01 * rng.uniform().abs())
-                        .collect(),
-                },
-                _ => TensorData::F32 {
-                    rows,
-                    cols,
-                    values: (0..rows * cols).map(|_| 0.1 * rng.uniform()).collect(),
-                },
-            };
-            (s.id, data)
-        })
-        .collect()
+    struct Drawn(test_support::Rng);
+    impl Int8Values for Drawn {
+        fn code(&mut self) -> i8 {
+            (self.0.below(255) as i32 - 127) as i8
+        }
+        fn scale(&mut self) -> f32 {
+            0.002 + 0.01 * self.0.uniform().abs()
+        }
+        fn wide(&mut self) -> f32 {
+            0.1 * self.0.uniform()
+        }
+    }
+    int8_tensors(config, &mut Drawn(test_support::Rng::new(seed)))
 }
 
 /// The same weights as int8 and as f32 holding the int8 values times their scales exactly:
@@ -170,7 +128,7 @@ fn int8_matrices_step_as_their_dequantised_f32() {
     ] {
         let config = Config {
             projector,
-            ..small_config()
+            ..small_pap_config()
         };
         let int8 = int8_everywhere(&config, 11);
         let wide: Vec<(TensorId, TensorData)> = int8
@@ -220,7 +178,7 @@ fn int8_matrices_step_as_their_dequantised_f32() {
 /// The non-finite scale of an int8 row is refused, naming the tensor and the row.
 #[test]
 fn int8_scales_must_be_finite() {
-    let config = small_config();
+    let config = small_pap_config();
     let mut tensors = int8_everywhere(&config, 3);
     for (id, d) in &mut tensors {
         if let (TensorId::OUT_WEIGHT, TensorData::I8 { scales, .. }) = (*id, d) {
@@ -244,7 +202,7 @@ fn int8_scales_must_be_finite() {
 /// load.
 #[test]
 fn int8_code_minus_128_is_refused_by_the_writer_and_the_reader() {
-    let config = small_config();
+    let config = small_pap_config();
     let mut tensors = int8_everywhere(&config, 5);
     for (id, d) in &mut tensors {
         if let TensorData::I8 { values, .. } = d {
@@ -282,7 +240,7 @@ fn int8_code_minus_128_is_refused_by_the_writer_and_the_reader() {
     let offset = u32::from_le_bytes(bytes[at..at + 4].try_into().unwrap()) as usize;
     assert_eq!(bytes[offset + 3] as i8, -127);
     bytes[offset + 3] = 0x80;
-    reseal(&mut bytes);
+    reseal_checksum(&mut bytes);
     let err = load(&bytes).unwrap_err();
     assert_eq!(
         err,
@@ -297,17 +255,13 @@ fn int8_code_minus_128_is_refused_by_the_writer_and_the_reader() {
 
 /// The logits of one step from the start of an episode.
 fn step_once(model: &Model<'_>, frame: &[f32]) -> Vec<f32> {
-    let req = model.requirements();
-    let mut scratch = vec![0f32; req.scratch_f32];
-    let mut hidden = vec![0f32; req.hidden_f32];
+    let (mut scratch, mut hidden) = buffers(model);
     let mut episode = Episode::new(model.config(), &mut hidden).unwrap();
     episode.start(PolarGoal { r: 5.0, phi: 0.3 }).unwrap();
     let odom = Odometry {
         x: 0.1,
-        y: 0.0,
-        theta: 0.0,
         v: 0.2,
-        w: 0.0,
+        ..Odometry::default()
     };
     let out = model
         .step(&mut scratch, &mut episode, Features::F32(frame), &odom)
@@ -317,7 +271,7 @@ fn step_once(model: &Model<'_>, frame: &[f32]) -> Vec<f32> {
 
 #[test]
 fn checksum_mismatch_reports_both_values() {
-    let mut b = blob();
+    let mut b = small_pap_blob();
     let last = b.len() - 1;
     b[last] ^= 1;
     let err = load(&b).unwrap_err();
@@ -327,12 +281,12 @@ fn checksum_mismatch_reports_both_values() {
 
 #[test]
 fn wrong_shape_names_the_tensor() {
-    let mut b = blob();
+    let mut b = small_pap_blob();
     // The first table entry is the PAP score vectors (K x E): claim one more row.
     let at = entry(0);
     let rows = u32::from_le_bytes(b[at + 4..at + 8].try_into().unwrap());
     b[at + 4..at + 8].copy_from_slice(&(rows + 1).to_le_bytes());
-    reseal(&mut b);
+    reseal_checksum(&mut b);
     let err = load(&b).unwrap_err();
     assert_eq!(
         err,
@@ -347,72 +301,81 @@ fn wrong_shape_names_the_tensor() {
 
 #[test]
 fn wrong_dtype_missing_unknown_and_misaligned_tensors() {
-    let mut b = blob();
-    b[entry(1) + 2] = 9; // out_weight claims a dtype that does not exist
-    reseal(&mut b);
-    assert!(matches!(
-        load(&b),
-        Err(BlobError::WrongDtype {
-            tensor: TensorId::OUT_WEIGHT,
-            ..
-        })
-    ));
-    let mut b = blob();
-    b[entry(0) + 2] = 1; // the score vectors claim f16: they are f32 in every plan
-    reseal(&mut b);
-    assert!(matches!(
-        load(&b),
-        Err(BlobError::WrongDtype {
-            tensor: TensorId::SCORE_VECTORS,
-            ..
-        })
-    ));
-    let mut b = blob();
-    b[entry(1) + 2] = 2; // out_weight claims f32 (allowed) with the length of f16
-    reseal(&mut b);
-    assert!(matches!(
-        load(&b),
-        Err(BlobError::WrongLength {
-            tensor: TensorId::OUT_WEIGHT,
-            ..
-        })
-    ));
+    // A table entry's dtype byte: (entry, dtype, what), refused as a wrong dtype or, where
+    // the dtype is allowed, a wrong length, naming the tensor.
+    let out_weight = TensorId::OUT_WEIGHT;
+    for (i, dtype, what, named, as_length) in [
+        (
+            1,
+            9,
+            "out_weight claims a dtype that does not exist",
+            out_weight,
+            false,
+        ),
+        (
+            0,
+            1,
+            "the score vectors claim f16 (f32 in every plan)",
+            TensorId::SCORE_VECTORS,
+            false,
+        ),
+        (
+            1,
+            2,
+            "out_weight claims f32 (allowed) with the length of f16",
+            out_weight,
+            true,
+        ),
+    ] {
+        let mut b = small_pap_blob();
+        b[entry(i) + 2] = dtype;
+        reseal_checksum(&mut b);
+        match load(&b) {
+            Err(BlobError::WrongDtype { tensor, .. }) if !as_length => {
+                assert_eq!(tensor, named, "{what}")
+            }
+            Err(BlobError::WrongLength { tensor, .. }) if as_length => {
+                assert_eq!(tensor, named, "{what}")
+            }
+            other => panic!("{what}: {other:?}"),
+        }
+    }
 
-    let mut b = blob();
+    let mut b = small_pap_blob();
     b[entry(0)..entry(0) + 2].copy_from_slice(&0x0777u16.to_le_bytes());
-    reseal(&mut b);
+    reseal_checksum(&mut b);
     assert_eq!(load(&b), Err(BlobError::UnknownTensor { id: 0x0777 }));
 
-    let mut b = blob();
+    let mut b = small_pap_blob();
     let first = b[entry(0)..entry(1)].to_vec();
     b[entry(1)..entry(2)].copy_from_slice(&first);
-    reseal(&mut b);
+    reseal_checksum(&mut b);
     assert_eq!(
         load(&b),
         Err(BlobError::DuplicateTensor(TensorId::SCORE_VECTORS))
     );
 
-    let mut b = blob();
+    let mut b = small_pap_blob();
     let at = entry(2) + 12;
     let off = u32::from_le_bytes(b[at..at + 4].try_into().unwrap());
     b[at..at + 4].copy_from_slice(&(off + 2).to_le_bytes());
-    reseal(&mut b);
+    reseal_checksum(&mut b);
     assert!(matches!(load(&b), Err(BlobError::MisalignedTensor { .. })));
 
-    let mut b = blob();
+    let mut b = small_pap_blob();
     let at = entry(3) + 12;
     b[at..at + 4].copy_from_slice(&(u32::MAX - 63).to_le_bytes());
-    reseal(&mut b);
+    reseal_checksum(&mut b);
     assert!(matches!(load(&b), Err(BlobError::OutOfBounds { .. })));
 }
 
 #[test]
 fn nan_weight_is_rejected() {
-    let mut b = blob();
+    let mut b = small_pap_blob();
     let at = entry(0) + 12;
     let off = u32::from_le_bytes(b[at..at + 4].try_into().unwrap()) as usize;
     b[off..off + 4].copy_from_slice(&f32::NAN.to_le_bytes());
-    reseal(&mut b);
+    reseal_checksum(&mut b);
     assert_eq!(
         load(&b),
         Err(BlobError::NonFinite {
@@ -424,7 +387,7 @@ fn nan_weight_is_rejected() {
 
 #[test]
 fn misaligned_base_is_rejected() {
-    let b = blob();
+    let b = small_pap_blob();
     let mut shifted = vec![0u8; b.len() + 1];
     shifted[1..].copy_from_slice(&b);
     let aligned = AlignedBuf::from_bytes(&shifted);
@@ -436,10 +399,10 @@ fn misaligned_base_is_rejected() {
 
 #[test]
 fn config_errors_name_the_field() {
-    let mut b = blob();
+    let mut b = small_pap_blob();
     // tokens (first u32 of the config record) = 0
     b[24..28].copy_from_slice(&0u32.to_le_bytes());
-    reseal(&mut b);
+    reseal_checksum(&mut b);
     let err = load(&b).unwrap_err();
     assert!(err.to_string().contains("tokens"), "{err}");
 }
@@ -451,17 +414,7 @@ proptest! {
     /// panic, and whatever loads still has a consistent config.
     #[test]
     fn resealed_header_edits_never_panic(edits in prop::collection::vec((0usize..400, any::<u8>()), 1..6)) {
-        let mut b = blob();
-        for (at, v) in edits {
-            if CHECKSUM_START + at < b.len() {
-                b[CHECKSUM_START + at] = v;
-            }
-        }
-        reseal(&mut b);
-        let aligned = AlignedBuf::from_bytes(&b);
-        if let Ok(model) = Model::from_bytes(aligned.as_bytes()) {
-            prop_assert!(model.config().validate().is_ok());
-        }
+        edit_loads_consistently(small_pap_blob(), &edits, |_| {})?;
     }
 
     #[test]

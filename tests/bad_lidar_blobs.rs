@@ -1,8 +1,10 @@
 //! The lidar encoder's part of the config record (weights/README.md, section 5): every field
 //! checked, each refusal naming the layer and field, and no edit a panic.
 
-use policy_core::blob::CHECKSUM_START;
-use policy_core::checksum::crc32;
+mod common;
+
+use common::blobs::{edit_loads_consistently, load_config, reseal_checksum, small_config};
+use common::buffers;
 use policy_core::{
     AlignedBuf, BlobError, Config, ConfigError, Conv1d, ConvStack, Episode, Features, Model,
     Odometry, PolarGoal, Projector, StepError,
@@ -27,16 +29,12 @@ fn convs() -> ConvStack {
     ConvStack::new(&[layer(4, 5, 2), layer(6, 3, 2)]).unwrap()
 }
 
+/// [`small_config`] over a scan of 24 beams.
 fn config() -> Config {
     Config {
         tokens: 24,
         embed_dim: 1,
-        visual_dim: 12,
-        odom_dim: 4,
-        action_embed_dim: 3,
-        goal_dim: 4,
-        hidden_size: 5,
-        ..Config::paper(Projector::Lidar { convs: convs() })
+        ..small_config(Projector::Lidar { convs: convs() })
     }
 }
 
@@ -44,22 +42,12 @@ fn blob() -> Vec<u8> {
     random_blob(&config(), 5, &Init::FAN_IN)
 }
 
-fn reseal(b: &mut [u8]) {
-    let crc = crc32(&b[CHECKSUM_START..]);
-    b[16..20].copy_from_slice(&crc.to_le_bytes());
-}
-
-fn load(b: &[u8]) -> Result<Config, BlobError> {
-    let aligned = AlignedBuf::from_bytes(b);
-    Model::from_bytes(aligned.as_bytes()).map(|m| *m.config())
-}
-
 /// The blob with `bytes` written at `at`, re-sealed.
 fn edited(at: usize, bytes: &[u8]) -> Result<Config, BlobError> {
     let mut b = blob();
     b[at..at + bytes.len()].copy_from_slice(bytes);
-    reseal(&mut b);
-    load(&b)
+    reseal_checksum(&mut b);
+    load_config(&b)
 }
 
 fn conv_error(err: Result<Config, BlobError>) -> (usize, &'static str, usize) {
@@ -80,7 +68,7 @@ fn the_record_round_trips_and_the_model_steps_a_whole_scan() {
     assert_eq!(&b[KERNELS..KERNELS + 4], &[5, 3, 0, 0]);
     assert_eq!(&b[STRIDES..STRIDES + 4], &[2, 2, 0, 0]);
     assert_eq!(&b[CHANNELS..CHANNELS + 8], &[4, 0, 6, 0, 0, 0, 0, 0]);
-    assert_eq!(load(&b), Ok(config()));
+    assert_eq!(load_config(&b), Ok(config()));
     let aligned = AlignedBuf::from_bytes(&b);
     let model = Model::from_bytes(aligned.as_bytes()).unwrap();
     // 24 beams -> 12 -> 6 positions of 6 channels.
@@ -167,9 +155,9 @@ fn other_kinds_still_refuse_the_reserved_bytes() {
     };
     let mut b = random_blob(&c, 1, &Init::FAN_IN);
     b[CHANNELS] = 1;
-    reseal(&mut b);
+    reseal_checksum(&mut b);
     assert_eq!(
-        load(&b),
+        load_config(&b),
         Err(BlobError::NonZeroReserved { offset: CHANNELS })
     );
 }
@@ -180,7 +168,7 @@ fn every_flipped_byte_is_caught() {
     for i in 0..b.len() {
         let mut c = b.clone();
         c[i] ^= 0x5A;
-        assert!(load(&c).is_err(), "flip at byte {i} went unnoticed");
+        assert!(load_config(&c).is_err(), "flip at byte {i} went unnoticed");
     }
 }
 
@@ -191,21 +179,12 @@ proptest! {
     /// and a model that loads steps a scan without panicking.
     #[test]
     fn resealed_record_edits_never_panic(edits in prop::collection::vec((0usize..200, any::<u8>()), 1..5)) {
-        let mut b = blob();
-        for (at, v) in edits {
-            b[CHECKSUM_START + at] = v;
-        }
-        reseal(&mut b);
-        let aligned = AlignedBuf::from_bytes(&b);
-        if let Ok(model) = Model::from_bytes(aligned.as_bytes()) {
-            prop_assert!(model.config().validate().is_ok());
-            let req = model.requirements();
-            let mut scratch = vec![0f32; req.scratch_f32];
-            let mut hidden = vec![0f32; req.hidden_f32];
+        edit_loads_consistently(blob(), &edits, |model| {
+            let (mut scratch, mut hidden) = buffers(model);
             let mut episode = Episode::new(model.config(), &mut hidden).unwrap();
             episode.start(PolarGoal { r: 3.0, phi: 0.0 }).unwrap();
             let scan = random_frame(model.config(), 2);
             let _ = model.step(&mut scratch, &mut episode, Features::F32(&scan), &Odometry::default());
-        }
+        })?;
     }
 }

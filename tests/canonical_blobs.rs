@@ -3,50 +3,25 @@
 //! end rounded up to 64, every padding byte zero, the blob ending at its last tensor's padded
 //! end. Each rule has a blob that breaks only it, re-sealed so the checksum passes.
 
+mod common;
+
 use std::path::Path;
 
 use checkpoint_import::model_config::ModelSpec;
 use checkpoint_import::trainer_checkpoint::Checkpoint;
-use policy_core::blob::{
-    align_up, expected_tensors, write, Dtype, TensorData, TensorId, CHECKSUM_START, ENTRY_SIZE,
+use common::blobs::{
+    int8_tensors, load, reseal_checksum, small_pap_blob, small_pap_config, Int8Values,
 };
-use policy_core::checksum::crc32;
-use policy_core::{AlignedBuf, AttentionScore, BlobError, Config, Model, Projector};
+use policy_core::blob::{align_up, write, Dtype, TensorId, ENTRY_SIZE};
+use policy_core::{BlobError, Config};
 use quantize::{quantize_with, Plan, Precision};
-use test_support::{random_blob, Init};
-
-fn small_config() -> Config {
-    Config {
-        tokens: 6,
-        embed_dim: 8,
-        visual_dim: 12,
-        odom_dim: 4,
-        action_embed_dim: 3,
-        goal_dim: 4,
-        hidden_size: 5,
-        ..Config::paper(Projector::PureAttention {
-            queries: 2,
-            score: AttentionScore::Dot,
-        })
-    }
-}
-
-fn blob() -> Vec<u8> {
-    random_blob(&small_config(), 3, &Init::FAN_IN)
-}
 
 /// Fixes the declared size and the checksum of an edited blob, so the layout checks are
 /// what refuses it.
 fn reseal(b: &mut [u8]) {
     let len = b.len() as u32;
     b[12..16].copy_from_slice(&len.to_le_bytes());
-    let crc = crc32(&b[CHECKSUM_START..]);
-    b[16..20].copy_from_slice(&crc.to_le_bytes());
-}
-
-fn load(b: &[u8]) -> Result<(), BlobError> {
-    let aligned = AlignedBuf::from_bytes(b);
-    Model::from_bytes(aligned.as_bytes()).map(|_| ())
+    reseal_checksum(b);
 }
 
 fn u32_at(b: &[u8], at: usize) -> usize {
@@ -90,35 +65,26 @@ fn relayout(b: &[u8], order: &[usize]) -> Vec<u8> {
     out
 }
 
-/// Every weight matrix int8 (value 1, scale 0.01), the rest f32.
+/// Every weight matrix int8 (value 1, scale 0.01), the rest f32 (0.01).
 fn int8_blob(config: &Config) -> Vec<u8> {
-    let tensors: Vec<_> = expected_tensors(config)
-        .as_slice()
-        .iter()
-        .map(|s| {
-            let (rows, cols) = (s.rows, s.cols);
-            let data = match s.dtype {
-                Dtype::F16 => TensorData::I8 {
-                    rows,
-                    cols,
-                    values: vec![1; rows * cols],
-                    scales: vec![0.01; rows],
-                },
-                _ => TensorData::F32 {
-                    rows,
-                    cols,
-                    values: vec![0.01; rows * cols],
-                },
-            };
-            (s.id, data)
-        })
-        .collect();
-    write(config, &tensors).unwrap()
+    struct Constant;
+    impl Int8Values for Constant {
+        fn code(&mut self) -> i8 {
+            1
+        }
+        fn scale(&mut self) -> f32 {
+            0.01
+        }
+        fn wide(&mut self) -> f32 {
+            0.01
+        }
+    }
+    write(config, &int8_tensors(config, &mut Constant)).unwrap()
 }
 
 #[test]
 fn the_writers_layout_is_the_canonical_one() {
-    let b = blob();
+    let b = small_pap_blob();
     let identity: Vec<usize> = (0..table(&b).len()).collect();
     assert_eq!(relayout(&b, &identity), b);
     assert_eq!(load(&b), Ok(()));
@@ -126,7 +92,7 @@ fn the_writers_layout_is_the_canonical_one() {
 
 #[test]
 fn padding_after_the_tensor_table_must_be_zero() {
-    let mut b = blob();
+    let mut b = small_pap_blob();
     let header = entry(table(&b).len());
     assert!(align_up(header) > header, "the test needs padding there");
     b[header + 1] = 0x20;
@@ -147,7 +113,7 @@ fn padding_after_the_tensor_table_must_be_zero() {
 
 #[test]
 fn padding_between_tensors_must_be_zero() {
-    let b = blob();
+    let b = small_pap_blob();
     let entries = table(&b);
     let (id, offset, len) = *entries[..entries.len() - 1]
         .iter()
@@ -170,7 +136,7 @@ fn padding_between_tensors_must_be_zero() {
 
 #[test]
 fn padding_after_the_last_tensor_must_be_zero() {
-    let mut b = blob();
+    let mut b = small_pap_blob();
     let &(id, offset, len) = table(&b).last().unwrap();
     assert_eq!(id, TensorId::ACTIONS);
     assert!(b.len() > offset + len, "the test needs final padding");
@@ -188,7 +154,7 @@ fn padding_after_the_last_tensor_must_be_zero() {
 
 #[test]
 fn int8_padding_before_the_scales_must_be_zero() {
-    let config = small_config();
+    let config = small_pap_config();
     let mut b = int8_blob(&config);
     assert_eq!(load(&b), Ok(()));
     let (_, offset, _) = table(&b)
@@ -217,7 +183,7 @@ fn int8_padding_before_the_scales_must_be_zero() {
 
 #[test]
 fn no_byte_may_trail_the_last_tensors_padding() {
-    let b = blob();
+    let b = small_pap_blob();
     for extra in [1, 64] {
         let mut longer = b.clone();
         longer.resize(b.len() + extra, 0);
@@ -239,7 +205,7 @@ fn no_byte_may_trail_the_last_tensors_padding() {
 
 #[test]
 fn the_final_padding_may_not_be_cut() {
-    let b = blob();
+    let b = small_pap_blob();
     let &(_, offset, len) = table(&b).last().unwrap();
     let mut shorter = b[..offset + len].to_vec();
     reseal(&mut shorter);
@@ -254,7 +220,7 @@ fn the_final_padding_may_not_be_cut() {
 
 #[test]
 fn a_gap_between_tensors_is_refused() {
-    let b = blob();
+    let b = small_pap_blob();
     let entries = table(&b);
     for k in [0, 3, entries.len() - 1] {
         // 64 zero bytes before tensor k's data, every later offset moved with it.
@@ -289,7 +255,7 @@ fn a_gap_between_tensors_is_refused() {
 
 #[test]
 fn tensors_out_of_the_configs_order_are_refused() {
-    let b = blob();
+    let b = small_pap_blob();
     let entries = table(&b);
     let mut order: Vec<usize> = (0..entries.len()).collect();
     order.swap(1, 2);
@@ -308,7 +274,7 @@ fn tensors_out_of_the_configs_order_are_refused() {
 
 #[test]
 fn overlapping_tensors_are_refused() {
-    let mut b = blob();
+    let mut b = small_pap_blob();
     let first = u32_at(&b, entry(0) + 12) as u32;
     b[entry(1) + 12..entry(1) + 16].copy_from_slice(&first.to_le_bytes());
     reseal(&mut b);
@@ -323,7 +289,7 @@ fn overlapping_tensors_are_refused() {
 /// Version-1 blobs are still read, and held to the same layout: their writer produced it.
 #[test]
 fn version_1_blobs_follow_the_same_rules() {
-    let mut v1 = blob();
+    let mut v1 = small_pap_blob();
     v1[8..10].copy_from_slice(&1u16.to_le_bytes());
     reseal(&mut v1);
     assert_eq!(load(&v1), Ok(()));

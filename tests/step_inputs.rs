@@ -1,41 +1,13 @@
 //! Streaming is exact, and bad step inputs are refused with the episode left unchanged.
 
+mod common;
+
+use common::{buffers, step_config as config, STREAMING};
 use policy_core::{
-    AlignedBuf, AttentionScore, Config, Episode, Features, Model, Odometry, PolarGoal, Projector,
-    StepError,
+    AlignedBuf, Config, Episode, Features, Model, Odometry, PolarGoal, Projector, StepError,
 };
 use proptest::prelude::*;
 use test_support::{random_blob, random_frame, Init, Rng};
-
-fn config(projector: Projector) -> Config {
-    Config {
-        tokens: 10,
-        embed_dim: 16,
-        visual_dim: 20,
-        odom_dim: 8,
-        action_embed_dim: 4,
-        goal_dim: 8,
-        hidden_size: 12,
-        ..Config::paper(projector)
-    }
-}
-
-const STREAMING: [Projector; 5] = [
-    Projector::CrossAttention {
-        queries: 2,
-        heads: 4,
-    },
-    Projector::PureAttention {
-        queries: 3,
-        score: AttentionScore::Dot,
-    },
-    Projector::PureAttention {
-        queries: 1,
-        score: AttentionScore::Cosine,
-    },
-    Projector::LinearPatchwise { dim: 4 },
-    Projector::Pca { components: 4 },
-];
 
 fn f16_bytes(v: &[f32]) -> (Vec<f32>, Vec<u8>) {
     let rounded: Vec<f32> = v.iter().map(|x| half::f16::from_f32(*x).to_f32()).collect();
@@ -54,12 +26,10 @@ proptest! {
         let c = config(STREAMING[which]);
         let blob = AlignedBuf::from_bytes(&random_blob(&c, seed, &Init::FAN_IN));
         let model = Model::from_bytes(blob.as_bytes()).unwrap();
-        let req = model.requirements();
         let (frame, bytes) = f16_bytes(&random_frame(&c, seed ^ 3));
         let odom = Odometry { x: 0.3, y: 0.1, theta: 0.2, v: 0.4, w: 1.0 };
         let run = |stream: bool| {
-            let mut scratch = vec![0f32; req.scratch_f32];
-            let mut hidden = vec![0f32; req.hidden_f32];
+            let (mut scratch, mut hidden) = buffers(&model);
             let mut ep = Episode::new(&c, &mut hidden).unwrap();
             ep.start(PolarGoal { r: 6.0, phi: -0.4 }).unwrap();
             let out = if stream {
@@ -93,9 +63,7 @@ fn nan_feature_is_refused_and_changes_nothing() {
     let c = config(STREAMING[1]);
     let (blob, mut frame) = setup(&c);
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    let req = model.requirements();
-    let mut scratch = vec![0f32; req.scratch_f32];
-    let mut hidden = vec![0f32; req.hidden_f32];
+    let (mut scratch, mut hidden) = buffers(&model);
     let mut ep = Episode::new(&c, &mut hidden).unwrap();
     ep.start(PolarGoal { r: 6.0, phi: 0.0 }).unwrap();
     let odom = Odometry::default();
@@ -127,9 +95,7 @@ fn bad_counts_odometry_and_buffers_are_refused() {
     let c = config(STREAMING[0]);
     let (blob, frame) = setup(&c);
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    let req = model.requirements();
-    let mut scratch = vec![0f32; req.scratch_f32];
-    let mut hidden = vec![0f32; req.hidden_f32];
+    let (mut scratch, mut hidden) = buffers(&model);
     let mut ep = Episode::new(&c, &mut hidden).unwrap();
     let odom = Odometry::default();
     assert_eq!(
@@ -164,7 +130,7 @@ fn bad_counts_odometry_and_buffers_are_refused() {
         ep.hidden().iter().all(|h| *h == 0.0),
         "a refused step changed the hidden state"
     );
-    let mut small = vec![0f32; req.scratch_f32 - 1];
+    let mut small = vec![0f32; model.requirements().scratch_f32 - 1];
     assert!(matches!(
         model.step(&mut small, &mut ep, Features::F32(&frame), &odom),
         Err(StepError::BufferTooSmall { .. })

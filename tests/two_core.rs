@@ -2,44 +2,21 @@
 //! projects the frame, then `Projected::step_with`) is bit-identical to the one-core step, for
 //! every projector kind and every weight precision, across starts and the reset near the goal.
 
+mod common;
+
+use common::{buffers, step_config, KINDS};
 use policy_core::blob::{expected_tensors, Dtype, TensorData, TensorId};
 use policy_core::{
-    AlignedBuf, AttentionScore, Config, Episode, Features, HiddenProducts, Model, Odometry,
-    PolarGoal, Projector, StepError, StepOutput,
+    AlignedBuf, Config, Episode, Features, HiddenProducts, Model, Odometry, PolarGoal, Projector,
+    StepError, StepOutput,
 };
 use test_support::{random_frame, Rng, PAPER_ACTIONS};
 
-const KINDS: [Projector; 6] = [
-    Projector::CrossAttention {
-        queries: 2,
-        heads: 4,
-    },
-    Projector::PureAttention {
-        queries: 3,
-        score: AttentionScore::Dot,
-    },
-    Projector::PureAttention {
-        queries: 1,
-        score: AttentionScore::Cosine,
-    },
-    Projector::LinearPatchwise { dim: 4 },
-    Projector::Pca { components: 4 },
-    Projector::SelfAttention {
-        qk_dim: 8,
-        value_dim: 2,
-    },
-];
-
+/// [`step_config`] with a wider GRU.
 fn config(projector: Projector) -> Config {
     Config {
-        tokens: 10,
-        embed_dim: 16,
-        visual_dim: 20,
-        odom_dim: 8,
-        action_embed_dim: 4,
-        goal_dim: 8,
         hidden_size: 24,
-        ..Config::paper(projector)
+        ..step_config(projector)
     }
 }
 
@@ -119,11 +96,10 @@ fn bits(out: &StepOutput, hidden: &[f32]) -> (usize, bool, Vec<u32>, Vec<u32>) {
 
 type Trace = Vec<(usize, bool, Vec<u32>, Vec<u32>)>;
 
-/// Two episodes (a second start halfway) of one-core steps.
-fn one_core(model: &Model<'_>, frames: &[Vec<f32>], odometry: &[Odometry]) -> Trace {
-    let req = model.requirements();
-    let mut scratch = vec![0f32; req.scratch_f32];
-    let mut hidden = vec![0f32; req.hidden_f32];
+/// Two episodes (a second start halfway), each step on one core or split over two threads.
+fn run(model: &Model<'_>, frames: &[Vec<f32>], odometry: &[Odometry], split: bool) -> Trace {
+    let (mut scratch, mut hidden) = buffers(model);
+    let mut products = vec![f32::NAN; model.requirements().products_f32];
     let mut episode = Episode::new(model.config(), &mut hidden).unwrap();
     let mut trace = Vec::new();
     for (t, odom) in odometry.iter().enumerate() {
@@ -131,35 +107,20 @@ fn one_core(model: &Model<'_>, frames: &[Vec<f32>], odometry: &[Odometry]) -> Tr
             episode.start(GOAL).unwrap();
         }
         let frame = Features::F32(&frames[t % frames.len()]);
-        let out = model.step(&mut scratch, &mut episode, frame, odom).unwrap();
-        trace.push(bits(&out, episode.hidden()));
-    }
-    trace
-}
-
-/// The same, each step split over two threads.
-fn two_cores(model: &Model<'_>, frames: &[Vec<f32>], odometry: &[Odometry]) -> Trace {
-    let req = model.requirements();
-    let mut scratch = vec![0f32; req.scratch_f32];
-    let mut products = vec![f32::NAN; req.products_f32];
-    let mut hidden = vec![0f32; req.hidden_f32];
-    let mut episode = Episode::new(model.config(), &mut hidden).unwrap();
-    let mut trace = Vec::new();
-    for (t, odom) in odometry.iter().enumerate() {
-        if t % 8 == 0 {
-            episode.start(GOAL).unwrap();
-        }
-        let frame = Features::F32(&frames[t % frames.len()]);
-        let episode_now = &episode;
-        let (hh, projected) = std::thread::scope(|s| {
-            let second = s.spawn(|| model.hidden_products(episode_now, odom, &mut products));
-            let projected = model.project(&mut scratch, frame);
-            (second.join().unwrap(), projected)
-        });
-        let out = projected
-            .unwrap()
-            .step_with(&mut episode, odom, &hh.unwrap())
-            .unwrap();
+        let out = if split {
+            let episode_now = &episode;
+            let (hh, projected) = std::thread::scope(|s| {
+                let second = s.spawn(|| model.hidden_products(episode_now, odom, &mut products));
+                let projected = model.project(&mut scratch, frame);
+                (second.join().unwrap(), projected)
+            });
+            projected
+                .unwrap()
+                .step_with(&mut episode, odom, &hh.unwrap())
+                .unwrap()
+        } else {
+            model.step(&mut scratch, &mut episode, frame, odom).unwrap()
+        };
         trace.push(bits(&out, episode.hidden()));
     }
     trace
@@ -176,13 +137,13 @@ fn two_core_steps_are_bit_identical_for_every_kind_and_precision() {
         for dtype in [Dtype::F16, Dtype::I8, Dtype::F32] {
             let blob = blob_as(&c, dtype, 7 + k as u64);
             let model = Model::from_bytes(blob.as_bytes()).unwrap();
-            let want = one_core(&model, &frames, &odometry);
+            let want = run(&model, &frames, &odometry, false);
             assert!(
                 want.iter().filter(|s| s.1).count() >= 1,
                 "{projector:?}: the drive resets"
             );
             assert_eq!(
-                two_cores(&model, &frames, &odometry),
+                run(&model, &frames, &odometry, true),
                 want,
                 "{projector:?} {dtype:?}"
             );
@@ -195,12 +156,11 @@ fn products_of_another_state_are_recomputed_not_used() {
     let c = config(KINDS[0]);
     let blob = blob_as(&c, Dtype::F16, 3);
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    let req = model.requirements();
     let frame = random_frame(&c, 1);
     let odom = Odometry::default();
-    let mut scratch = vec![0f32; req.scratch_f32];
-    let (mut h1, mut h2) = (vec![0f32; req.hidden_f32], vec![0f32; req.hidden_f32]);
-    let mut products = vec![0f32; req.products_f32];
+    let (mut scratch, mut h1) = buffers(&model);
+    let mut h2 = h1.clone();
+    let mut products = vec![0f32; model.requirements().products_f32];
     let mut split = Episode::new(&c, &mut h1).unwrap();
     let mut plain = Episode::new(&c, &mut h2).unwrap();
     split.start(GOAL).unwrap();

@@ -1,13 +1,15 @@
 //! Shared pieces of the integration tests: random checkpoints, the config space of the
-//! property tests, the f64 reference.
+//! property tests, one model of each projector kind, a model's buffers, the f64 reference, and
+//! (in [`blobs`]) what the blob-refusal tests share.
 
 #![allow(dead_code)]
 
+pub mod blobs;
 pub mod reference;
 
 use checkpoint_import::model_config::ModelSpec;
 use checkpoint_import::trainer_checkpoint::{expected_names, Array, Checkpoint};
-use policy_core::{Activation, AttentionScore, Config, Conv1d, ConvStack, Projector};
+use policy_core::{Activation, AttentionScore, Config, Conv1d, ConvStack, Model, Projector};
 use test_support::Rng;
 
 fn f16_round(x: f64) -> f64 {
@@ -38,6 +40,51 @@ pub fn random_checkpoint(spec: &ModelSpec, seed: u64) -> Checkpoint {
         ckpt.tensors.insert(name, Array::new(shape, data));
     }
     ckpt
+}
+
+/// One of each projector kind (PAP with both scores), the streaming kinds first, SAP last.
+pub const KINDS: [Projector; 6] = [
+    Projector::CrossAttention {
+        queries: 2,
+        heads: 4,
+    },
+    Projector::PureAttention {
+        queries: 3,
+        score: AttentionScore::Dot,
+    },
+    Projector::PureAttention {
+        queries: 1,
+        score: AttentionScore::Cosine,
+    },
+    Projector::LinearPatchwise { dim: 4 },
+    Projector::Pca { components: 4 },
+    Projector::SelfAttention {
+        qk_dim: 8,
+        value_dim: 2,
+    },
+];
+
+/// The kinds of [`KINDS`] that take tokens one at a time: all but SAP.
+pub const STREAMING: &[Projector] = KINDS.split_at(5).0;
+
+/// The agent the step tests run with `projector`: 10 tokens of 16, a GRU of 12.
+pub fn step_config(projector: Projector) -> Config {
+    Config {
+        tokens: 10,
+        embed_dim: 16,
+        visual_dim: 20,
+        odom_dim: 8,
+        action_embed_dim: 4,
+        goal_dim: 8,
+        hidden_size: 12,
+        ..Config::paper(projector)
+    }
+}
+
+/// The scratch and the hidden state `model` asks for, zeroed.
+pub fn buffers(model: &Model<'_>) -> (Vec<f32>, Vec<f32>) {
+    let req = model.requirements();
+    (vec![0f32; req.scratch_f32], vec![0f32; req.hidden_f32])
 }
 
 /// ViT-like features: smooth per-token values plus a few large outlier channels.
