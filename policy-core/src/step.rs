@@ -7,6 +7,7 @@ use crate::episode::{Episode, Odometry};
 use crate::error::StepError;
 use crate::kernels;
 use crate::model::Model;
+use crate::projector::kind::Areas;
 
 use crate::recurrent::{run_from_bottleneck, StepOutput};
 use crate::sizing::{Requirements, ScratchLayout};
@@ -93,14 +94,21 @@ impl<'s, 'w> Frame<'s, 'w> {
         match chunk {
             // Whole tokens already in f32: the projector takes them as a block.
             Features::F32(v) => {
-                let p = &self.model.projector;
-                p.push(c, self.tokens, v, r.bottleneck, r.work)
+                let areas = Areas {
+                    bottleneck: r.bottleneck,
+                    work: r.work,
+                };
+                self.model.projector.stream().push(c, self.tokens, v, areas)
             }
             Features::F16Le(b) => {
                 for i in 0..n {
                     kernels::f16_le_to_f32(&b[2 * i * e..2 * (i + 1) * e], r.token);
-                    let p = &self.model.projector;
-                    p.push(c, self.tokens + i, r.token, r.bottleneck, r.work);
+                    let areas = Areas {
+                        bottleneck: &mut *r.bottleneck,
+                        work: &mut *r.work,
+                    };
+                    let p = self.model.projector.stream();
+                    p.push(c, self.tokens + i, r.token, areas);
                 }
             }
         }
@@ -120,7 +128,11 @@ impl<'s, 'w> Frame<'s, 'w> {
         }
         let layout = ScratchLayout::new(c);
         let r = layout.split(self.scratch);
-        self.model.projector.finish(c, r.bottleneck, r.work);
+        let areas = Areas {
+            bottleneck: &mut *r.bottleneck,
+            work: r.work,
+        };
+        self.model.projector.stream().finish(c, areas);
         if r.bottleneck.iter().any(|x| !x.is_finite()) {
             return Err(StepError::NumericalFault {
                 output: "projector",
@@ -180,7 +192,7 @@ impl<'w> Model<'w> {
     fn begin_any<'s>(&'s self, scratch: &'s mut [f32]) -> Result<Frame<'s, 'w>, StepError> {
         check_scratch(self, scratch)?;
         let layout = ScratchLayout::new(&self.config);
-        self.projector.begin(&mut scratch[layout.work]);
+        self.projector.stream().begin(&mut scratch[layout.work]);
         Ok(Frame {
             model: self,
             scratch,

@@ -44,11 +44,7 @@ impl TensorId {
 
     /// The conv layer of a lidar encoder tensor.
     pub const fn lidar_layer(self) -> Option<usize> {
-        if self.0 >= 0x0040 && self.0 < 0x0040 + 2 * MAX_CONV_LAYERS as u16 {
-            Some(((self.0 - 0x0040) / 2) as usize)
-        } else {
-            None
-        }
+        self.layer_of_block(0x0040, 2, MAX_CONV_LAYERS)
     }
 
     /// The layer a per-layer tensor (GRU, lidar conv) belongs to.
@@ -74,8 +70,13 @@ impl TensorId {
 
     /// The GRU layer of a GRU tensor.
     pub const fn gru_layer(self) -> Option<usize> {
-        if self.0 >= 0x0100 && self.0 < 0x0100 + 4 * MAX_LAYERS as u16 {
-            Some(((self.0 - 0x0100) / 4) as usize)
+        self.layer_of_block(0x0100, 4, MAX_LAYERS)
+    }
+
+    /// The layer of an id in a block of `layers` layers from `base`, `per_layer` ids each.
+    const fn layer_of_block(self, base: u16, per_layer: u16, layers: usize) -> Option<usize> {
+        if self.0 >= base && self.0 < base + per_layer * layers as u16 {
+            Some(((self.0 - base) / per_layer) as usize)
         } else {
             None
         }

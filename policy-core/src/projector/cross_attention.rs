@@ -13,7 +13,7 @@
 
 use core::fmt;
 
-use super::kind::{check_readouts, Kind, KindRecord, Stream};
+use super::kind::{check_range, check_readouts, Areas, Kind, KindRecord, Stream};
 use crate::blob::tensor_id::TensorId;
 use crate::blob::tensors::{Dtype, TensorList};
 use crate::blob::views::{Mat, MatF32, Tensors};
@@ -56,13 +56,7 @@ impl Kind for CrossAttention {
 
     fn validate(&self, c: &Config) -> Result<(), ConfigError> {
         check_readouts("queries", self.queries)?;
-        if self.heads == 0 || self.heads > MAX_HEADS {
-            return Err(ConfigError::OutOfRange {
-                field: "heads",
-                value: self.heads,
-                max: MAX_HEADS,
-            });
-        }
+        check_range("heads", self.heads, MAX_HEADS)?;
         if !c.embed_dim.is_multiple_of(self.heads) {
             return Err(ConfigError::HeadsDoNotDivide {
                 embed_dim: c.embed_dim,
@@ -141,7 +135,8 @@ impl Stream for Weights<'_> {
     }
 
     /// Folds whole tokens (`tokens.len()` a multiple of E, checked by the caller).
-    fn push(&self, c: &Config, _index: usize, tokens: &[f32], _: &mut [f32], work: &mut [f32]) {
+    fn push(&self, c: &Config, _index: usize, tokens: &[f32], areas: Areas<'_>) {
+        let work = areas.work;
         let e = c.embed_dim;
         if e == 0 {
             return;
@@ -151,7 +146,8 @@ impl Stream for Weights<'_> {
         }
     }
 
-    fn finish(&self, c: &Config, bottleneck: &mut [f32], work: &mut [f32]) {
+    fn finish(&self, c: &Config, areas: Areas<'_>) {
+        let Areas { bottleneck, work } = areas;
         let (k, heads) = (self.queries, self.heads);
         let e = c.embed_dim;
         let hd = e / heads.max(1);

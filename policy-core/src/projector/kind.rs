@@ -37,41 +37,55 @@ impl KindRecord {
 
     /// Refuses a head count other than one (a single-head kind).
     pub fn expect_one_head(&self) -> Result<(), ConfigError> {
-        if self.heads == 1 {
-            Ok(())
-        } else {
-            Err(ConfigError::OutOfRange {
-                field: "heads",
-                value: self.heads,
-                max: 1,
-            })
-        }
+        check_only("heads", self.heads, 1)
     }
 
     /// Refuses a query/key width (a kind without self-attention).
     pub fn expect_no_qk_dim(&self) -> Result<(), ConfigError> {
-        if self.qk_dim == 0 {
-            Ok(())
-        } else {
-            Err(ConfigError::OutOfRange {
-                field: "qk_dim",
-                value: self.qk_dim,
-                max: 0,
-            })
-        }
+        check_only("qk_dim", self.qk_dim, 0)
+    }
+
+    /// The readout count of a single-head kind without self-attention (PAP, LPR, PCA).
+    pub fn single_head_readouts(&self) -> Result<usize, ConfigError> {
+        self.expect_one_head()?;
+        self.expect_no_qk_dim()?;
+        Ok(self.readouts)
+    }
+}
+
+/// Refuses `value` outside `1..=max`, naming `field`.
+pub(crate) fn check_range(
+    field: &'static str,
+    value: usize,
+    max: usize,
+) -> Result<(), ConfigError> {
+    if value == 0 || value > max {
+        Err(ConfigError::OutOfRange { field, value, max })
+    } else {
+        Ok(())
     }
 }
 
 /// Refuses a readout count (queries, dims, components) outside `1..=MAX_READOUTS`.
 pub(crate) fn check_readouts(field: &'static str, value: usize) -> Result<(), ConfigError> {
-    if value == 0 || value > MAX_READOUTS {
+    check_range(field, value, MAX_READOUTS)
+}
+
+/// Refuses `value` other than `only`, the one value `field` may hold here (reported as its
+/// maximum, as the config's other range errors are).
+pub(crate) fn check_only(
+    field: &'static str,
+    value: usize,
+    only: usize,
+) -> Result<(), ConfigError> {
+    if value == only {
+        Ok(())
+    } else {
         Err(ConfigError::OutOfRange {
             field,
             value,
-            max: MAX_READOUTS,
+            max: only,
         })
-    } else {
-        Ok(())
     }
 }
 
@@ -106,19 +120,19 @@ pub(crate) trait Kind: Copy + Into<Projector> {
     fn describe(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result;
 }
 
+/// Where a kind's weights put a frame: the bottleneck (the vector the final linear layer
+/// reads) and the kind's work area ([`Kind::work_len`] values).
+pub(crate) struct Areas<'a> {
+    pub bottleneck: &'a mut [f32],
+    pub work: &'a mut [f32],
+}
+
 /// What a kind's weights do with a frame.
 pub(crate) trait Stream {
     /// Clears the accumulators before the first token of a frame.
     fn begin(&self, _work: &mut [f32]) {}
     /// Folds tokens `index..` (whole tokens of E finite values each) into the frame.
-    fn push(
-        &self,
-        c: &Config,
-        index: usize,
-        tokens: &[f32],
-        bottleneck: &mut [f32],
-        work: &mut [f32],
-    );
+    fn push(&self, c: &Config, index: usize, tokens: &[f32], areas: Areas<'_>);
     /// Turns the accumulated state into the bottleneck vector.
-    fn finish(&self, c: &Config, bottleneck: &mut [f32], work: &mut [f32]);
+    fn finish(&self, c: &Config, areas: Areas<'_>);
 }

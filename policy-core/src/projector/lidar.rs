@@ -14,7 +14,7 @@
 
 use core::fmt;
 
-use super::kind::{Kind, KindRecord, Stream};
+use super::kind::{check_only, check_range, Areas, Kind, KindRecord, Stream};
 use crate::blob::tensor_id::TensorId;
 use crate::blob::tensors::{Dtype, TensorList};
 use crate::blob::views::{Linear, Tensors};
@@ -84,21 +84,10 @@ impl Kind for Lidar {
     }
 
     fn validate(&self, c: &Config) -> Result<(), ConfigError> {
-        if c.embed_dim != 1 {
-            return Err(ConfigError::OutOfRange {
-                field: "embed_dim",
-                value: c.embed_dim,
-                max: 1,
-            });
-        }
+        check_only("embed_dim", c.embed_dim, 1)?;
         let layers = self.convs.layers();
-        if layers.is_empty() {
-            return Err(ConfigError::OutOfRange {
-                field: "conv layers",
-                value: 0,
-                max: MAX_CONV_LAYERS,
-            });
-        }
+        // A ConvStack holds at most MAX_CONV_LAYERS: this refuses an empty one.
+        check_range("conv layers", layers.len(), MAX_CONV_LAYERS)?;
         let mut len = c.tokens;
         for (i, conv) in layers.iter().enumerate() {
             if conv.channels == 0 || conv.channels > MAX_CONV_CHANNELS {
@@ -153,13 +142,7 @@ impl Kind for Lidar {
 
     fn decode(r: &KindRecord) -> Result<Self, ConfigError> {
         let n = r.readouts;
-        if n == 0 || n > MAX_CONV_LAYERS {
-            return Err(ConfigError::OutOfRange {
-                field: "conv layers",
-                value: n,
-                max: MAX_CONV_LAYERS,
-            });
-        }
+        check_range("conv layers", n, MAX_CONV_LAYERS)?;
         let kernels = (r.heads as u32).to_le_bytes();
         let strides = (r.qk_dim as u32).to_le_bytes();
         let mut layers = [Conv1d::default(); MAX_CONV_LAYERS];
@@ -246,13 +229,14 @@ fn gather_windows(
 
 impl Stream for Weights<'_> {
     /// Keeps the ranges (E = 1, so token i is beam i).
-    fn push(&self, _: &Config, index: usize, tokens: &[f32], _: &mut [f32], work: &mut [f32]) {
-        if let Some(scan) = work.get_mut(index..index + tokens.len()) {
+    fn push(&self, _: &Config, index: usize, tokens: &[f32], areas: Areas<'_>) {
+        if let Some(scan) = areas.work.get_mut(index..index + tokens.len()) {
             scan.copy_from_slice(tokens);
         }
     }
 
-    fn finish(&self, c: &Config, bottleneck: &mut [f32], work: &mut [f32]) {
+    fn finish(&self, c: &Config, areas: Areas<'_>) {
+        let Areas { bottleneck, work } = areas;
         let beams = c.tokens;
         let s = sizes(&self.layers, beams);
         if beams == 0 || work.len() < beams + 2 * s.act + s.windows {

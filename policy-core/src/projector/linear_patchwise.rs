@@ -5,8 +5,7 @@ use core::fmt;
 
 use super::kind::{check_readouts, Kind, KindRecord};
 use super::patchwise;
-use crate::blob::tensor_id::TensorId;
-use crate::blob::tensors::{Dtype, TensorList};
+use crate::blob::tensors::TensorList;
 use crate::blob::views::Tensors;
 use crate::config::{Config, Projector};
 use crate::error::{BlobError, ConfigError};
@@ -41,8 +40,7 @@ impl Kind for LinearPatchwise {
     }
 
     fn tensors(&self, c: &Config, list: &mut TensorList) {
-        list.push(TensorId::REDUCE_WEIGHT, Dtype::F16, self.dim, c.embed_dim);
-        list.push(TensorId::REDUCE_BIAS, Dtype::F32, 1, self.dim);
+        patchwise::tensors(self.dim, c, list)
     }
 
     fn encode(&self) -> KindRecord {
@@ -50,9 +48,9 @@ impl Kind for LinearPatchwise {
     }
 
     fn decode(r: &KindRecord) -> Result<Self, ConfigError> {
-        r.expect_one_head()?;
-        r.expect_no_qk_dim()?;
-        Ok(LinearPatchwise { dim: r.readouts })
+        Ok(LinearPatchwise {
+            dim: r.single_head_readouts()?,
+        })
     }
 
     type Weights<'a> = patchwise::Weights<'a>;

@@ -174,38 +174,30 @@ pub(crate) enum ProjectorWeights<'a> {
     Lidar(lidar::Weights<'a>),
 }
 
-impl<'a> From<cross_attention::Weights<'a>> for ProjectorWeights<'a> {
-    fn from(w: cross_attention::Weights<'a>) -> Self {
-        ProjectorWeights::CrossAttention(w)
-    }
+/// Each kind's weights into their variant (what [`Projector::weights`] returns).
+macro_rules! weights_into_variant {
+    ($($module:ident => $variant:ident),* $(,)?) => {
+        $(
+            impl<'a> From<$module::Weights<'a>> for ProjectorWeights<'a> {
+                fn from(w: $module::Weights<'a>) -> Self {
+                    ProjectorWeights::$variant(w)
+                }
+            }
+        )*
+    };
 }
 
-impl<'a> From<pure_attention::Weights<'a>> for ProjectorWeights<'a> {
-    fn from(w: pure_attention::Weights<'a>) -> Self {
-        ProjectorWeights::PureAttention(w)
-    }
-}
-
-impl<'a> From<patchwise::Weights<'a>> for ProjectorWeights<'a> {
-    fn from(w: patchwise::Weights<'a>) -> Self {
-        ProjectorWeights::Patchwise(w)
-    }
-}
-
-impl<'a> From<self_attention::Weights<'a>> for ProjectorWeights<'a> {
-    fn from(w: self_attention::Weights<'a>) -> Self {
-        ProjectorWeights::SelfAttention(w)
-    }
-}
-
-impl<'a> From<lidar::Weights<'a>> for ProjectorWeights<'a> {
-    fn from(w: lidar::Weights<'a>) -> Self {
-        ProjectorWeights::Lidar(w)
-    }
+weights_into_variant! {
+    cross_attention => CrossAttention,
+    pure_attention => PureAttention,
+    patchwise => Patchwise,
+    self_attention => SelfAttention,
+    lidar => Lidar,
 }
 
 impl ProjectorWeights<'_> {
-    fn stream(&self) -> &dyn Stream {
+    /// What the kind's weights do with a frame (`Stream::begin`, `push`, `finish`).
+    pub fn stream(&self) -> &dyn Stream {
         match self {
             ProjectorWeights::CrossAttention(w) => w,
             ProjectorWeights::PureAttention(w) => w,
@@ -213,25 +205,6 @@ impl ProjectorWeights<'_> {
             ProjectorWeights::SelfAttention(w) => w,
             ProjectorWeights::Lidar(w) => w,
         }
-    }
-
-    pub fn begin(&self, work: &mut [f32]) {
-        self.stream().begin(work)
-    }
-
-    pub fn push(
-        &self,
-        c: &Config,
-        index: usize,
-        tokens: &[f32],
-        bottleneck: &mut [f32],
-        work: &mut [f32],
-    ) {
-        self.stream().push(c, index, tokens, bottleneck, work)
-    }
-
-    pub fn finish(&self, c: &Config, bottleneck: &mut [f32], work: &mut [f32]) {
-        self.stream().finish(c, bottleneck, work)
     }
 }
 

@@ -2,8 +2,9 @@
 //! (PCA's components with the centring folded into the bias), written token-major into the
 //! bottleneck.
 
-use super::kind::Stream;
+use super::kind::{Areas, Stream};
 use crate::blob::tensor_id::TensorId;
+use crate::blob::tensors::{Dtype, TensorList};
 use crate::blob::views::{Linear, Tensors};
 use crate::config::Config;
 use crate::error::BlobError;
@@ -12,6 +13,13 @@ use crate::error::BlobError;
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Weights<'a> {
     pub reduce: Linear<'a>,
+}
+
+/// The tensors of a patchwise kind of `d` values per token: the map (f16, D x E), then its
+/// bias (f32; PCA's is `-components . mean`).
+pub(super) fn tensors(d: usize, c: &Config, list: &mut TensorList) {
+    list.push(TensorId::REDUCE_WEIGHT, Dtype::F16, d, c.embed_dim);
+    list.push(TensorId::REDUCE_BIAS, Dtype::F32, 1, d);
 }
 
 /// The weights of a patchwise kind: `proj.reduce_weight` and `proj.reduce_bias`.
@@ -24,24 +32,17 @@ pub(super) fn weights<'a>(t: &Tensors<'a>) -> Result<Weights<'a>, BlobError> {
 impl Stream for Weights<'_> {
     /// Tokens `index..` (whole tokens, `tokens.len()` a multiple of E) into their rows of the
     /// bottleneck, all at once (each weight converted once per four tokens).
-    fn push(
-        &self,
-        _: &Config,
-        index: usize,
-        tokens: &[f32],
-        bottleneck: &mut [f32],
-        _: &mut [f32],
-    ) {
+    fn push(&self, _: &Config, index: usize, tokens: &[f32], areas: Areas<'_>) {
         let reduce = &self.reduce;
         let (d, e) = (reduce.weight.rows(), reduce.weight.cols());
         if e == 0 {
             return;
         }
         let n = tokens.len() / e;
-        let out = &mut bottleneck[index * d..(index + n) * d];
+        let out = &mut areas.bottleneck[index * d..(index + n) * d];
         reduce.weight.gemm(tokens, n, reduce.bias, out, d);
     }
 
     /// Every token's values are final as soon as it is in.
-    fn finish(&self, _: &Config, _: &mut [f32], _: &mut [f32]) {}
+    fn finish(&self, _: &Config, _: Areas<'_>) {}
 }

@@ -5,8 +5,7 @@ use core::fmt;
 
 use super::kind::{check_readouts, Kind, KindRecord};
 use super::patchwise;
-use crate::blob::tensor_id::TensorId;
-use crate::blob::tensors::{Dtype, TensorList};
+use crate::blob::tensors::TensorList;
 use crate::blob::views::Tensors;
 use crate::config::{Config, Projector};
 use crate::error::{BlobError, ConfigError};
@@ -44,13 +43,7 @@ impl Kind for Pca {
 
     /// The components, and `-components . mean` as the bias.
     fn tensors(&self, c: &Config, list: &mut TensorList) {
-        list.push(
-            TensorId::REDUCE_WEIGHT,
-            Dtype::F16,
-            self.components,
-            c.embed_dim,
-        );
-        list.push(TensorId::REDUCE_BIAS, Dtype::F32, 1, self.components);
+        patchwise::tensors(self.components, c, list)
     }
 
     fn encode(&self) -> KindRecord {
@@ -58,10 +51,8 @@ impl Kind for Pca {
     }
 
     fn decode(r: &KindRecord) -> Result<Self, ConfigError> {
-        r.expect_one_head()?;
-        r.expect_no_qk_dim()?;
         Ok(Pca {
-            components: r.readouts,
+            components: r.single_head_readouts()?,
         })
     }
 

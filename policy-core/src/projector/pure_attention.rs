@@ -4,7 +4,7 @@
 
 use core::fmt;
 
-use super::kind::{check_readouts, Kind, KindRecord, Stream};
+use super::kind::{check_readouts, Areas, Kind, KindRecord, Stream};
 use crate::blob::tensor_id::TensorId;
 use crate::blob::tensors::{Dtype, TensorList};
 use crate::blob::views::{MatF32, Tensors};
@@ -77,17 +77,13 @@ impl Kind for PureAttention {
     }
 
     fn decode(r: &KindRecord) -> Result<Self, ConfigError> {
-        r.expect_one_head()?;
-        r.expect_no_qk_dim()?;
+        let queries = r.single_head_readouts()?;
         let score = if r.flags & COSINE != 0 {
             AttentionScore::Cosine
         } else {
             AttentionScore::Dot
         };
-        Ok(PureAttention {
-            queries: r.readouts,
-            score,
-        })
+        Ok(PureAttention { queries, score })
     }
 
     type Weights<'a> = Weights<'a>;
@@ -120,14 +116,8 @@ pub(crate) struct Weights<'a> {
 impl Stream for Weights<'_> {
     /// Scores tokens `index..` (whole tokens) into their columns of the maps; `work` holds one
     /// block of scores (`queries x BLOCK`).
-    fn push(
-        &self,
-        c: &Config,
-        index: usize,
-        tokens: &[f32],
-        bottleneck: &mut [f32],
-        work: &mut [f32],
-    ) {
+    fn push(&self, c: &Config, index: usize, tokens: &[f32], areas: Areas<'_>) {
+        let Areas { bottleneck, work } = areas;
         let queries = self.queries;
         let e = c.embed_dim;
         if e == 0 {
@@ -153,8 +143,8 @@ impl Stream for Weights<'_> {
         }
     }
 
-    fn finish(&self, c: &Config, bottleneck: &mut [f32], _: &mut [f32]) {
-        for map in bottleneck.chunks_exact_mut(c.tokens) {
+    fn finish(&self, c: &Config, areas: Areas<'_>) {
+        for map in areas.bottleneck.chunks_exact_mut(c.tokens) {
             softmax(map);
         }
     }

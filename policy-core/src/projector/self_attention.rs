@@ -5,7 +5,7 @@
 
 use core::fmt;
 
-use super::kind::{check_readouts, Kind, KindRecord, Stream};
+use super::kind::{check_range, check_readouts, Areas, Kind, KindRecord, Stream};
 use crate::blob::tensor_id::TensorId;
 use crate::blob::tensors::{Dtype, TensorList};
 use crate::blob::views::{Linear, Tensors};
@@ -50,14 +50,7 @@ impl Kind for SelfAttention {
 
     fn validate(&self, _: &Config) -> Result<(), ConfigError> {
         check_readouts("value_dim", self.value_dim)?;
-        if self.qk_dim == 0 || self.qk_dim > MAX_EMBED {
-            return Err(ConfigError::OutOfRange {
-                field: "qk_dim",
-                value: self.qk_dim,
-                max: MAX_EMBED,
-            });
-        }
-        Ok(())
+        check_range("qk_dim", self.qk_dim, MAX_EMBED)
     }
 
     fn tensors(&self, c: &Config, list: &mut TensorList) {
@@ -132,7 +125,8 @@ fn split<'a>(
 impl Stream for Weights<'_> {
     /// Projects tokens `index..` (whole tokens) to their rows of Q, K and V, all tokens of the
     /// chunk against each weight matrix at once.
-    fn push(&self, c: &Config, index: usize, tokens: &[f32], _: &mut [f32], work: &mut [f32]) {
+    fn push(&self, c: &Config, index: usize, tokens: &[f32], areas: Areas<'_>) {
+        let work = areas.work;
         let (d, dv) = (self.qk_dim, self.value_dim);
         let e = c.embed_dim;
         if e == 0 {
@@ -146,7 +140,8 @@ impl Stream for Weights<'_> {
         }
     }
 
-    fn finish(&self, c: &Config, bottleneck: &mut [f32], work: &mut [f32]) {
+    fn finish(&self, c: &Config, areas: Areas<'_>) {
+        let Areas { bottleneck, work } = areas;
         let (d, dv) = (self.qk_dim, self.value_dim);
         let p = c.tokens;
         // No validated config has a zero width; the guard keeps `chunks_mut` from panicking.
