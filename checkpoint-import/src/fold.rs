@@ -68,18 +68,36 @@ fn plus(a: &[f64], b: &[f64]) -> Vec<f64> {
     a.iter().zip(b).map(|(a, b)| a + b).collect()
 }
 
+/// The blob's `weight` and `bias` from the state dict's `{layer}.weight` and `{layer}.bias`,
+/// as they are.
+fn linear(
+    ckpt: &Checkpoint,
+    layer: &str,
+    weight: TensorId,
+    bias_id: TensorId,
+) -> Result<[Folded; 2], ImportError> {
+    Ok([
+        copy(weight, ckpt.get(&format!("{layer}.weight"))?),
+        bias(bias_id, ckpt.get(&format!("{layer}.bias"))?),
+    ])
+}
+
 /// How one projector kind comes out of the trainer's checkpoint.
 pub trait KindFold {
     /// The projector's state-dict tensors (`projector.*`), besides the shared `projector.fc`.
     fn checkpoint_tensors(&self, c: &Config) -> Vec<CheckpointTensor>;
-    /// The kind's blob tensors and `proj.out_*`, from its tensors and `fc` (`fc_w`, `fc_b`).
-    fn fold(
-        &self,
-        c: &Config,
-        ckpt: &Checkpoint,
-        fc_w: &Array,
-        fc_b: &Array,
-    ) -> Result<Vec<Folded>, ImportError>;
+    /// The kind's own blob tensors, from its state-dict tensors.
+    fn fold(&self, c: &Config, ckpt: &Checkpoint) -> Result<Vec<Folded>, ImportError>;
+    /// `proj.out_*` from the shared `projector.fc`: as it is, unless the kind folds a linear
+    /// tail of its own into it (CAP's output projection).
+    fn fold_out(&self, _: &Config, ckpt: &Checkpoint) -> Result<[Folded; 2], ImportError> {
+        linear(
+            ckpt,
+            "projector.fc",
+            TensorId::OUT_WEIGHT,
+            TensorId::OUT_BIAS,
+        )
+    }
 }
 
 /// The folding of `p`'s kind.
@@ -114,25 +132,17 @@ impl KindFold for CrossAttention {
         ]
     }
 
-    fn fold(
-        &self,
-        c: &Config,
-        ckpt: &Checkpoint,
-        fc_w: &Array,
-        fc_b: &Array,
-    ) -> Result<Vec<Folded>, ImportError> {
+    fn fold(&self, c: &Config, ckpt: &Checkpoint) -> Result<Vec<Folded>, ImportError> {
         let (queries, heads, e) = (self.queries, self.heads, c.embed_dim);
         let q = ckpt.get("projector.queries")?;
         let w_in = ckpt.get("projector.attention.in_proj_weight")?;
         let b_in = ckpt.get("projector.attention.in_proj_bias")?;
-        let w_o = ckpt.get("projector.attention.out_proj.weight")?;
-        let b_o = ckpt.get("projector.attention.out_proj.bias")?;
         let (w_q, w_k, w_v) = (
             &w_in.data[..e * e],
             &w_in.data[e * e..2 * e * e],
             &w_in.data[2 * e * e..],
         );
-        let (b_q, b_v) = (&b_in.data[..e], &b_in.data[2 * e..]);
+        let b_q = &b_in.data[..e];
         let hd = e / heads;
         let scale = 1.0 / (hd as f64).sqrt();
         // u_{k,h} = W_k,h^T (W_q,h q_k + b_q,h) / sqrt(hd); the b_k term is constant over
@@ -146,6 +156,22 @@ impl KindFold for CrossAttention {
                 scores.extend(u.iter().map(|x| x * scale));
             }
         }
+        Ok(vec![
+            tensor(TensorId::SCORE_VECTORS, queries * heads, e, scores),
+            tensor(TensorId::VALUE_WEIGHT, e, e, w_v.to_vec()),
+        ])
+    }
+
+    /// The output projection `W_o` (and the value bias through it) is linear after the pooling:
+    /// folded into `fc`.
+    fn fold_out(&self, c: &Config, ckpt: &Checkpoint) -> Result<[Folded; 2], ImportError> {
+        let (queries, e) = (self.queries, c.embed_dim);
+        let fc_w = ckpt.get("projector.fc.weight")?;
+        let fc_b = ckpt.get("projector.fc.bias")?;
+        let b_in = ckpt.get("projector.attention.in_proj_bias")?;
+        let w_o = ckpt.get("projector.attention.out_proj.weight")?;
+        let b_o = ckpt.get("projector.attention.out_proj.bias")?;
+        let b_v = &b_in.data[2 * e..];
         // out_weight block k = fc_k . W_o;  out_bias = b_fc + sum_k fc_k (W_o b_v + b_o).
         let v = c.visual_dim;
         let kin = queries * e;
@@ -165,9 +191,7 @@ impl KindFold for CrossAttention {
             .flat_map(|_| const_in.iter().copied())
             .collect();
         let b = plus(&matvec(&fc_w.data, kin, &tiled), &fc_b.data);
-        Ok(vec![
-            tensor(TensorId::SCORE_VECTORS, queries * heads, e, scores),
-            tensor(TensorId::VALUE_WEIGHT, e, e, w_v.to_vec()),
+        Ok([
             tensor(TensorId::OUT_WEIGHT, v, kin, w),
             tensor(TensorId::OUT_BIAS, 1, v, b),
         ])
@@ -196,13 +220,7 @@ impl KindFold for PureAttention {
         t
     }
 
-    fn fold(
-        &self,
-        c: &Config,
-        ckpt: &Checkpoint,
-        fc_w: &Array,
-        fc_b: &Array,
-    ) -> Result<Vec<Folded>, ImportError> {
+    fn fold(&self, c: &Config, ckpt: &Checkpoint) -> Result<Vec<Folded>, ImportError> {
         let (queries, e) = (self.queries, c.embed_dim);
         let q = ckpt.get("projector.queries")?;
         let mut scores = Vec::with_capacity(queries * e);
@@ -226,11 +244,7 @@ impl KindFold for PureAttention {
                 }
             }
         }
-        Ok(vec![
-            tensor(TensorId::SCORE_VECTORS, queries, e, scores),
-            copy(TensorId::OUT_WEIGHT, fc_w),
-            bias(TensorId::OUT_BIAS, fc_b),
-        ])
+        Ok(vec![tensor(TensorId::SCORE_VECTORS, queries, e, scores)])
     }
 }
 
@@ -247,22 +261,14 @@ impl KindFold for LinearPatchwise {
         ]
     }
 
-    fn fold(
-        &self,
-        _: &Config,
-        ckpt: &Checkpoint,
-        fc_w: &Array,
-        fc_b: &Array,
-    ) -> Result<Vec<Folded>, ImportError> {
-        Ok(vec![
-            copy(
-                TensorId::REDUCE_WEIGHT,
-                ckpt.get("projector.reduce.weight")?,
-            ),
-            bias(TensorId::REDUCE_BIAS, ckpt.get("projector.reduce.bias")?),
-            copy(TensorId::OUT_WEIGHT, fc_w),
-            bias(TensorId::OUT_BIAS, fc_b),
-        ])
+    fn fold(&self, _: &Config, ckpt: &Checkpoint) -> Result<Vec<Folded>, ImportError> {
+        let reduce = linear(
+            ckpt,
+            "projector.reduce",
+            TensorId::REDUCE_WEIGHT,
+            TensorId::REDUCE_BIAS,
+        )?;
+        Ok(reduce.into())
     }
 }
 
@@ -279,13 +285,7 @@ impl KindFold for Pca {
         ]
     }
 
-    fn fold(
-        &self,
-        c: &Config,
-        ckpt: &Checkpoint,
-        fc_w: &Array,
-        fc_b: &Array,
-    ) -> Result<Vec<Folded>, ImportError> {
+    fn fold(&self, c: &Config, ckpt: &Checkpoint) -> Result<Vec<Folded>, ImportError> {
         let comps = ckpt.get("projector.components")?;
         let mean = ckpt.get("projector.mean")?;
         // C (F - mean) = C F - C mean: the centring is a bias.
@@ -296,8 +296,6 @@ impl KindFold for Pca {
         Ok(vec![
             copy(TensorId::REDUCE_WEIGHT, comps),
             tensor(TensorId::REDUCE_BIAS, 1, offset.len(), offset),
-            copy(TensorId::OUT_WEIGHT, fc_w),
-            bias(TensorId::OUT_BIAS, fc_b),
         ])
     }
 }
@@ -321,26 +319,30 @@ impl KindFold for SelfAttention {
         ]
     }
 
-    fn fold(
-        &self,
-        _: &Config,
-        ckpt: &Checkpoint,
-        fc_w: &Array,
-        fc_b: &Array,
-    ) -> Result<Vec<Folded>, ImportError> {
-        let g = |n: &str| ckpt.get(n);
+    fn fold(&self, _: &Config, ckpt: &Checkpoint) -> Result<Vec<Folded>, ImportError> {
         // The 1/sqrt(d) scale stays a run-time f32 multiply: folding it into the f16 query
         // weights would round them a second time.
-        Ok(vec![
-            copy(TensorId::SAP_QUERY_WEIGHT, g("projector.query.weight")?),
-            bias(TensorId::SAP_QUERY_BIAS, g("projector.query.bias")?),
-            copy(TensorId::SAP_KEY_WEIGHT, g("projector.key.weight")?),
-            bias(TensorId::SAP_KEY_BIAS, g("projector.key.bias")?),
-            copy(TensorId::SAP_VALUE_WEIGHT, g("projector.value.weight")?),
-            bias(TensorId::SAP_VALUE_BIAS, g("projector.value.bias")?),
-            copy(TensorId::OUT_WEIGHT, fc_w),
-            bias(TensorId::OUT_BIAS, fc_b),
-        ])
+        let mut out = Vec::with_capacity(6);
+        for (layer, weight, bias) in [
+            (
+                "projector.query",
+                TensorId::SAP_QUERY_WEIGHT,
+                TensorId::SAP_QUERY_BIAS,
+            ),
+            (
+                "projector.key",
+                TensorId::SAP_KEY_WEIGHT,
+                TensorId::SAP_KEY_BIAS,
+            ),
+            (
+                "projector.value",
+                TensorId::SAP_VALUE_WEIGHT,
+                TensorId::SAP_VALUE_BIAS,
+            ),
+        ] {
+            out.extend(linear(ckpt, layer, weight, bias)?);
+        }
+        Ok(out)
     }
 }
 
@@ -366,22 +368,16 @@ impl KindFold for Lidar {
         out
     }
 
-    fn fold(
-        &self,
-        _: &Config,
-        ckpt: &Checkpoint,
-        fc_w: &Array,
-        fc_b: &Array,
-    ) -> Result<Vec<Folded>, ImportError> {
+    fn fold(&self, _: &Config, ckpt: &Checkpoint) -> Result<Vec<Folded>, ImportError> {
         let mut out = Vec::new();
         for i in 0..self.convs.layers().len() {
-            let w = ckpt.get(&format!("projector.convs.{i}.weight"))?;
-            let b = ckpt.get(&format!("projector.convs.{i}.bias"))?;
-            out.push(copy(TensorId::lidar_conv_weight(i), w));
-            out.push(bias(TensorId::lidar_conv_bias(i), b));
+            out.extend(linear(
+                ckpt,
+                &format!("projector.convs.{i}"),
+                TensorId::lidar_conv_weight(i),
+                TensorId::lidar_conv_bias(i),
+            )?);
         }
-        out.push(copy(TensorId::OUT_WEIGHT, fc_w));
-        out.push(bias(TensorId::OUT_BIAS, fc_b));
         Ok(out)
     }
 }
@@ -390,12 +386,28 @@ impl KindFold for Lidar {
 pub fn fold(spec: &ModelSpec, ckpt: &Checkpoint) -> Result<Vec<Folded>, ImportError> {
     ckpt.check(spec)?;
     let c = &spec.config;
-    let fc_w = ckpt.get("projector.fc.weight")?;
-    let fc_b = ckpt.get("projector.fc.bias")?;
-    let mut out = kind_fold(&c.projector).fold(c, ckpt, fc_w, fc_b)?;
+    let kind = kind_fold(&c.projector);
+    let mut out = kind.fold(c, ckpt)?;
+    out.extend(kind.fold_out(c, ckpt)?);
     fold_shared(spec, ckpt, &mut out)?;
     Ok(out)
 }
+
+/// The heads' layers in the state dict and their blob tensors, the value head last (a config
+/// may have none).
+const HEADS: [(&str, TensorId, TensorId); 3] = [
+    (
+        "policy_head",
+        TensorId::POLICY_WEIGHT,
+        TensorId::POLICY_BIAS,
+    ),
+    ("aux_head", TensorId::AUX_WEIGHT, TensorId::AUX_BIAS),
+    (
+        "value_head",
+        TensorId::VALUE_HEAD_WEIGHT,
+        TensorId::VALUE_HEAD_BIAS,
+    ),
+];
 
 /// The encoders, the GRU, the heads and the action table: the same for every projector.
 fn fold_shared(
@@ -405,14 +417,22 @@ fn fold_shared(
 ) -> Result<(), ImportError> {
     let c = &spec.config;
     let g = |n: &str| ckpt.get(n);
-    out.push(copy(TensorId::ODOM_WEIGHT, g("odom_encoder.0.weight")?));
-    out.push(bias(TensorId::ODOM_BIAS, g("odom_encoder.0.bias")?));
+    out.extend(linear(
+        ckpt,
+        "odom_encoder.0",
+        TensorId::ODOM_WEIGHT,
+        TensorId::ODOM_BIAS,
+    )?);
     out.push(copy(
         TensorId::ACTION_EMBEDDING,
         g("action_embedding.weight")?,
     ));
-    out.push(copy(TensorId::GOAL_WEIGHT, g("goal_encoder.0.weight")?));
-    out.push(bias(TensorId::GOAL_BIAS, g("goal_encoder.0.bias")?));
+    out.extend(linear(
+        ckpt,
+        "goal_encoder.0",
+        TensorId::GOAL_WEIGHT,
+        TensorId::GOAL_BIAS,
+    )?);
     for l in 0..c.num_layers {
         out.push(copy(
             TensorId::gru_w_ih(l),
@@ -431,13 +451,9 @@ fn fold_shared(
             g(&format!("memory.bias_hh_l{l}"))?,
         ));
     }
-    out.push(copy(TensorId::POLICY_WEIGHT, g("policy_head.weight")?));
-    out.push(bias(TensorId::POLICY_BIAS, g("policy_head.bias")?));
-    out.push(copy(TensorId::AUX_WEIGHT, g("aux_head.weight")?));
-    out.push(bias(TensorId::AUX_BIAS, g("aux_head.bias")?));
-    if c.has_value_head {
-        out.push(copy(TensorId::VALUE_HEAD_WEIGHT, g("value_head.weight")?));
-        out.push(bias(TensorId::VALUE_HEAD_BIAS, g("value_head.bias")?));
+    let heads = if c.has_value_head { 3 } else { 2 };
+    for (layer, weight, bias) in HEADS.into_iter().take(heads) {
+        out.extend(linear(ckpt, layer, weight, bias)?);
     }
     let actions: Vec<f64> = spec
         .actions
