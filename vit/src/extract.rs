@@ -41,6 +41,14 @@ pub enum ExtractError {
     },
 }
 
+/// One line per image that could not be read, with why.
+fn list_failures(f: &mut fmt::Formatter<'_>, failures: &[(PathBuf, String)]) -> fmt::Result {
+    for (p, e) in failures {
+        writeln!(f, "  {}: {e}", p.display())?;
+    }
+    Ok(())
+}
+
 impl fmt::Display for ExtractError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -56,10 +64,7 @@ impl fmt::Display for ExtractError {
                     failures.len(),
                     output.display()
                 )?;
-                for (p, e) in failures {
-                    writeln!(f, "  {}: {e}", p.display())?;
-                }
-                Ok(())
+                list_failures(f, failures)
             }
             ExtractError::WrongCheckpoint { summary, detail } => {
                 write!(f, "{summary}\n  details: {}", Abridged(detail))
@@ -75,10 +80,7 @@ impl fmt::Display for ExtractError {
                     failures.len(),
                     output.display()
                 )?;
-                for (p, e) in failures {
-                    writeln!(f, "  {}: {e}", p.display())?;
-                }
-                Ok(())
+                list_failures(f, failures)
             }
         }
     }

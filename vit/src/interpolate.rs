@@ -33,6 +33,15 @@ fn compute_scale(
     }
 }
 
+/// `area_pixel_compute_source_index`: where output `o` samples the input, in input pixels.
+fn source_coordinate(scale: f32, o: usize, align_corners: bool) -> f32 {
+    if align_corners {
+        scale * o as f32
+    } else {
+        scale * (o as f32 + 0.5) - 0.5
+    }
+}
+
 fn cubic1(x: f32, a: f32) -> f32 {
     ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0
 }
@@ -53,11 +62,7 @@ pub fn bicubic_taps(
     let scale = compute_scale(in_len, out_len, align_corners, scale_factor);
     (0..out_len)
         .map(|o| {
-            let real = if align_corners {
-                scale * o as f32
-            } else {
-                scale * (o as f32 + 0.5) - 0.5
-            };
+            let real = source_coordinate(scale, o, align_corners);
             let base = real.floor();
             let t = real - base;
             let coeffs = [
@@ -126,11 +131,8 @@ pub fn bilinear_taps(
     let scale = compute_scale(in_len, out_len, align_corners, scale_factor);
     (0..out_len)
         .map(|o| {
-            let src = if align_corners {
-                scale * o as f32
-            } else {
-                (scale * (o as f32 + 0.5) - 0.5).max(0.0)
-            };
+            // Bilinear clamps below 0 (corners aligned, it never is).
+            let src = source_coordinate(scale, o, align_corners).max(0.0);
             let i0 = (src as usize).min(in_len - 1);
             let i1 = if i0 + 1 < in_len { i0 + 1 } else { i0 };
             let l1 = src - i0 as f32;

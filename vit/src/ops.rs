@@ -144,18 +144,8 @@ impl InplaceOp1 for GeluErfOp {
 
     fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> candle_core::Result<()> {
         match s {
-            CpuStorage::F32(x) => {
-                for v in contiguous_mut(x, l, "gelu input")?.iter_mut() {
-                    *v = gelu(*v);
-                }
-                Ok(())
-            }
-            CpuStorage::F16(x) => {
-                for v in contiguous_mut(x, l, "gelu input")?.iter_mut() {
-                    *v = f16::from_f32(gelu(v.to_f32()));
-                }
-                Ok(())
-            }
+            CpuStorage::F32(x) => gelu_in_place(contiguous_mut(x, l, "gelu input")?),
+            CpuStorage::F16(x) => gelu_in_place(contiguous_mut(x, l, "gelu input")?),
             other => candle_core::bail!("gelu: unsupported dtype {:?}", other.dtype()),
         }
     }
@@ -200,6 +190,72 @@ fn contiguous_mut<'a, T>(
     }
 }
 
+/// An element type the in-place ops take: computed on in f32, an f16 rounded once when stored.
+trait Elem: Copy {
+    fn get(self) -> f32;
+    fn put(v: f32) -> Self;
+}
+
+impl Elem for f32 {
+    fn get(self) -> f32 {
+        self
+    }
+    fn put(v: f32) -> Self {
+        v
+    }
+}
+
+impl Elem for f16 {
+    fn get(self) -> f32 {
+        self.to_f32()
+    }
+    fn put(v: f32) -> Self {
+        f16::from_f32(v)
+    }
+}
+
+fn gelu_in_place<T: Elem>(x: &mut [T]) -> candle_core::Result<()> {
+    for v in x {
+        *v = T::put(gelu(v.get()));
+    }
+    Ok(())
+}
+
+fn add_bias_rows<T: Elem>(
+    y: &mut [T],
+    ly: &Layout,
+    b: &[T],
+    lb: &Layout,
+) -> candle_core::Result<()> {
+    let y = contiguous_mut(y, ly, "bias-add output")?;
+    let b = contiguous(b, lb, "bias")?;
+    for row in y.chunks_exact_mut(b.len()) {
+        for (v, &bb) in row.iter_mut().zip(b) {
+            *v = T::put(v.get() + bb.get());
+        }
+    }
+    Ok(())
+}
+
+fn residual_rows<T: Elem>(
+    h: &mut [T],
+    lh: &Layout,
+    x: &[T],
+    lx: &Layout,
+    g: &[T],
+    lg: &Layout,
+) -> candle_core::Result<()> {
+    let h = contiguous_mut(h, lh, "residual branch")?;
+    let x = contiguous(x, lx, "residual stream")?;
+    let g = contiguous(g, lg, "layer scale")?;
+    for (hr, xr) in h.chunks_exact_mut(g.len()).zip(x.chunks_exact(g.len())) {
+        for ((hv, &xv), &gv) in hr.iter_mut().zip(xr).zip(g) {
+            *hv = T::put(xv.get() + gv.get() * hv.get());
+        }
+    }
+    Ok(())
+}
+
 /// `y += b` row by row, in place on a linear layer's fresh output.
 struct BiasAddOp;
 
@@ -216,26 +272,8 @@ impl InplaceOp2 for BiasAddOp {
         l2: &Layout,
     ) -> candle_core::Result<()> {
         match (s1, s2) {
-            (CpuStorage::F32(y), CpuStorage::F32(b)) => {
-                let y = contiguous_mut(y, l1, "bias-add output")?;
-                let b = contiguous(b, l2, "bias")?;
-                for row in y.chunks_exact_mut(b.len()) {
-                    for (v, &bb) in row.iter_mut().zip(b) {
-                        *v += bb;
-                    }
-                }
-                Ok(())
-            }
-            (CpuStorage::F16(y), CpuStorage::F16(b)) => {
-                let y = contiguous_mut(y, l1, "bias-add output")?;
-                let b = contiguous(b, l2, "bias")?;
-                for row in y.chunks_exact_mut(b.len()) {
-                    for (v, &bb) in row.iter_mut().zip(b) {
-                        *v = f16::from_f32(v.to_f32() + bb.to_f32());
-                    }
-                }
-                Ok(())
-            }
+            (CpuStorage::F32(y), CpuStorage::F32(b)) => add_bias_rows(y, l1, b, l2),
+            (CpuStorage::F16(y), CpuStorage::F16(b)) => add_bias_rows(y, l1, b, l2),
             (a, b) => candle_core::bail!("bias-add: dtypes {:?} and {:?}", a.dtype(), b.dtype()),
         }
     }
@@ -277,26 +315,10 @@ impl InplaceOp3 for ResidualOp {
     ) -> candle_core::Result<()> {
         match (s1, s2, s3) {
             (CpuStorage::F32(h), CpuStorage::F32(x), CpuStorage::F32(g)) => {
-                let h = contiguous_mut(h, l1, "residual branch")?;
-                let x = contiguous(x, l2, "residual stream")?;
-                let g = contiguous(g, l3, "layer scale")?;
-                for (hr, xr) in h.chunks_exact_mut(g.len()).zip(x.chunks_exact(g.len())) {
-                    for ((hv, &xv), &gv) in hr.iter_mut().zip(xr).zip(g) {
-                        *hv = xv + gv * *hv;
-                    }
-                }
-                Ok(())
+                residual_rows(h, l1, x, l2, g, l3)
             }
             (CpuStorage::F16(h), CpuStorage::F16(x), CpuStorage::F16(g)) => {
-                let h = contiguous_mut(h, l1, "residual branch")?;
-                let x = contiguous(x, l2, "residual stream")?;
-                let g = contiguous(g, l3, "layer scale")?;
-                for (hr, xr) in h.chunks_exact_mut(g.len()).zip(x.chunks_exact(g.len())) {
-                    for ((hv, &xv), &gv) in hr.iter_mut().zip(xr).zip(g) {
-                        *hv = f16::from_f32(xv.to_f32() + gv.to_f32() * hv.to_f32());
-                    }
-                }
-                Ok(())
+                residual_rows(h, l1, x, l2, g, l3)
             }
             (a, _, _) => candle_core::bail!("residual: unsupported dtype {:?}", a.dtype()),
         }

@@ -94,14 +94,18 @@ mod tests {
         }
     }
 
+    /// dinov2's interpolation (no antialiasing) with the scale `offset`.
+    fn bicubic(offset: f64) -> PosInterp {
+        PosInterp::Bicubic {
+            antialias: false,
+            offset,
+        }
+    }
+
     #[test]
     fn same_grid_square_image_is_untouched() {
         let g = ramp(4, 4);
-        let interp = PosInterp::Bicubic {
-            antialias: false,
-            offset: 0.1,
-        };
-        assert_eq!(g.resample(interp, (4, 4), (56, 56)).unwrap(), g.data);
+        assert_eq!(g.resample(bicubic(0.1), (4, 4), (56, 56)).unwrap(), g.data);
     }
 
     #[test]
@@ -123,10 +127,6 @@ mod tests {
     #[test]
     fn offset_that_changes_the_grid_is_an_error() {
         let g = ramp(4, 4);
-        let interp = PosInterp::Bicubic {
-            antialias: false,
-            offset: 1.5,
-        };
-        assert!(g.resample(interp, (2, 2), (28, 28)).is_err());
+        assert!(g.resample(bicubic(1.5), (2, 2), (28, 28)).is_err());
     }
 }

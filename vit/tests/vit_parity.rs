@@ -362,6 +362,17 @@ fn dinov2_map() -> (VitConfig, weights_file::TensorMap) {
     (case_config("dinov2"), map)
 }
 
+/// What mapping the DINOv2 fixture says under its config changed by `change`, which must
+/// make it fail.
+fn refusal_under(change: impl FnOnce(&mut VitConfig)) -> String {
+    let (mut cfg, map) = dinov2_map();
+    change(&mut cfg);
+    match map_checkpoint(map, &cfg) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("the changed config was accepted"),
+    }
+}
+
 #[test]
 fn unknown_keys_are_named() {
     let (cfg, mut map) = dinov2_map();
@@ -395,23 +406,13 @@ fn missing_keys_are_named() {
         Ok(_) => panic!("missing keys were accepted"),
     }
     // A deeper config than the checkpoint: the absent block's keys are listed.
-    let (mut cfg, map) = dinov2_map();
-    cfg.depth = 3;
-    let msg = map_checkpoint(map, &cfg)
-        .err()
-        .expect("depth 3 must fail")
-        .to_string();
+    let msg = refusal_under(|cfg| cfg.depth = 3);
     assert!(msg.contains("blocks.2.attn.qkv.weight"), "{msg}");
 }
 
 #[test]
 fn shape_mismatch_names_the_tensor() {
-    let (mut cfg, map) = dinov2_map();
-    cfg.patch_size = 16;
-    let msg = map_checkpoint(map, &cfg)
-        .err()
-        .expect("wrong patch size must fail")
-        .to_string();
+    let msg = refusal_under(|cfg| cfg.patch_size = 16);
     assert!(
         msg.contains("patch_embed.proj.weight") && msg.contains("[32, 3, 14, 14]"),
         "{msg}"
@@ -452,6 +453,21 @@ fn preprocessing_matches_torch_letterbox() {
     }
 }
 
+/// `extract` of `input` with `encoder` and the manifest's weights and config `fixture`, one
+/// image a batch, in f32, to `output`.
+fn extract_request(encoder: &str, fixture: &str, input: &Path, output: PathBuf) -> ExtractRequest {
+    let m = manifest();
+    ExtractRequest {
+        encoder: encoder.into(),
+        weights: dir().join(m[fixture]["weights"].as_str().unwrap()),
+        config: Some(dir().join(m[fixture]["config"].as_str().unwrap())),
+        inputs: vec![input.to_path_buf()],
+        output,
+        batch_size: 1,
+        half: false,
+    }
+}
+
 #[test]
 fn extract_writes_features_and_lists_unreadable_images() {
     let (image, _) = preprocess_refs();
@@ -462,15 +478,14 @@ fn extract_writes_features_and_lists_unreadable_images() {
     std::fs::copy(&image, inputs.join("sub/b.png")).unwrap();
     std::fs::write(inputs.join("broken.jpg"), b"not a jpeg").unwrap();
     std::fs::write(inputs.join("notes.txt"), b"ignored: not an image").unwrap();
-    let m = manifest();
     let args = ExtractRequest {
-        encoder: "dinov2-tiny".into(),
-        weights: dir().join(m["dinov2_reg"]["weights"].as_str().unwrap()),
-        config: Some(dir().join(m["dinov2_reg"]["config"].as_str().unwrap())),
-        inputs: vec![inputs.clone()],
-        output: tmp.join("features.safetensors"),
         batch_size: 2,
-        half: false,
+        ..extract_request(
+            "dinov2-tiny",
+            "dinov2_reg",
+            &inputs,
+            tmp.join("features.safetensors"),
+        )
     };
     match extract(&args, |_| {}) {
         Err(ExtractError::UnreadableImages {
@@ -538,16 +553,7 @@ fn extract_half_precision_writes_f16() {
     let (image, _) = preprocess_refs();
     let tmp = std::env::temp_dir().join(format!("vit_extract_half_{}", std::process::id()));
     std::fs::create_dir_all(&tmp).unwrap();
-    let m = manifest();
-    let mut args = ExtractRequest {
-        encoder: "dinov3-tiny".into(),
-        weights: dir().join(m["dinov3"]["weights"].as_str().unwrap()),
-        config: Some(dir().join(m["dinov3"]["config"].as_str().unwrap())),
-        inputs: vec![image.clone()],
-        output: tmp.join("f32.safetensors"),
-        batch_size: 1,
-        half: false,
-    };
+    let mut args = extract_request("dinov3-tiny", "dinov3", &image, tmp.join("f32.safetensors"));
     extract(&args, |_| {}).unwrap();
     args.half = true;
     args.output = tmp.join("f16.safetensors");
