@@ -7,8 +7,8 @@
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use policy_core::{AlignedBuf, Episode, Features, Model, Odometry, PolarGoal};
-use step_bench::paper_configs;
+use policy_core::{AlignedBuf, Episode, Features, Model};
+use step_bench::{paper_configs, BENCH_GOAL, BENCH_ODOMETRY};
 use test_support::{random_blob, random_frame, Init};
 
 fn steps(c: &mut Criterion) {
@@ -20,17 +20,9 @@ fn steps(c: &mut Criterion) {
         let mut scratch = vec![0f32; req.scratch_f32];
         let mut hidden = vec![0f32; req.hidden_f32];
         let mut episode = Episode::new(&config, &mut hidden).expect("paper config");
-        episode
-            .start(PolarGoal { r: 50.0, phi: 0.5 })
-            .expect("finite goal");
+        episode.start(BENCH_GOAL).expect("finite goal");
         let frame = random_frame(&config, 11);
-        let odom = Odometry {
-            x: 0.1,
-            y: 0.0,
-            theta: 0.0,
-            v: 0.4,
-            w: 0.0,
-        };
+        let odom = BENCH_ODOMETRY;
 
         let mut group = c.benchmark_group(name);
         group.throughput(Throughput::Bytes(bytes.len() as u64));

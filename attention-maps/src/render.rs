@@ -14,6 +14,18 @@ pub struct Rect {
     pub height: u32,
 }
 
+impl Rect {
+    /// `width` x `height` from the top-left corner.
+    pub fn from_origin(width: u32, height: u32) -> Rect {
+        Rect {
+            x: 0,
+            y: 0,
+            width,
+            height,
+        }
+    }
+}
+
 /// How a cell's value reaches the pixels it covers.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Upsample {
@@ -311,12 +323,7 @@ mod tests {
     #[test]
     fn nearest_blend_paints_only_the_hot_cell_yellow() {
         let mut img = RgbImage::from_pixel(40, 20, Rgb([0, 0, 0]));
-        let rect = Rect {
-            x: 0,
-            y: 0,
-            width: 40,
-            height: 20,
-        };
+        let rect = Rect::from_origin(40, 20);
         let mut cells = vec![Some(0.0); 8];
         cells[5] = Some(2.0); // row 1, col 1 of 2 x 4: pixels x 10..20, y 10..20
         blend_map(&mut img, rect, (2, 4), &cells, 2.0, 1.0, Upsample::Nearest);
@@ -328,12 +335,7 @@ mod tests {
     #[test]
     fn missing_cells_stay_unpainted() {
         let mut img = RgbImage::from_pixel(20, 20, Rgb([9, 9, 9]));
-        let rect = Rect {
-            x: 0,
-            y: 0,
-            width: 20,
-            height: 20,
-        };
+        let rect = Rect::from_origin(20, 20);
         let cells = [Some(1.0), Some(1.0), Some(1.0), None];
         for up in [Upsample::Nearest, Upsample::Bilinear] {
             blend_map(&mut img, rect, (2, 2), &cells, 1.0, 1.0, up);

@@ -102,17 +102,24 @@ pub fn encoder_picture(img: &RgbImage, cfg: &VitConfig, scale: u32) -> Picture {
     );
     let (rows, cols) = cfg.grid();
     Picture {
-        grid: Rect {
-            x: 0,
-            y: 0,
-            width: px(cols * cfg.patch_size, sx).min(canvas.width()),
-            height: px(rows * cfg.patch_size, sy).min(canvas.height()),
-        },
+        grid: Rect::from_origin(
+            px(cols * cfg.patch_size, sx).min(canvas.width()),
+            px(rows * cfg.patch_size, sy).min(canvas.height()),
+        ),
         image: canvas,
         note: format!(
             "the image letterboxed as the encoder sees it ({}x{} input, black padding), x{scale}",
             tw, th
         ),
+    }
+}
+
+/// `image` with the patch grid spread over all of it.
+fn whole_grid(image: RgbImage, note: String) -> Picture {
+    Picture {
+        grid: Rect::from_origin(image.width(), image.height()),
+        image,
+        note,
     }
 }
 
@@ -125,32 +132,17 @@ pub fn plain_picture(img: &RgbImage, scale: u32, what: &str) -> Picture {
         h * scale,
         image::imageops::FilterType::Triangle,
     );
-    Picture {
-        grid: Rect {
-            x: 0,
-            y: 0,
-            width: image.width(),
-            height: image.height(),
-        },
+    whole_grid(
         image,
-        note: format!("{what}, x{scale}, the patch grid spread over the whole picture"),
-    }
+        format!("{what}, x{scale}, the patch grid spread over the whole picture"),
+    )
 }
 
 /// A grey canvas, 16 pixels per cell times `scale`, when there is no picture.
 pub fn blank_picture((rows, cols): (usize, usize), scale: u32) -> Picture {
     let cell = 16 * scale;
     let image = RgbImage::from_pixel(cols as u32 * cell, rows as u32 * cell, image::Rgb([96; 3]));
-    Picture {
-        grid: Rect {
-            x: 0,
-            y: 0,
-            width: image.width(),
-            height: image.height(),
-        },
-        image,
-        note: "no picture (grey canvas)".into(),
-    }
+    whole_grid(image, "no picture (grey canvas)".into())
 }
 
 /// Runs each image through the encoder; features are patch tokens row-major, then registers.

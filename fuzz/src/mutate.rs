@@ -176,6 +176,17 @@ impl Report {
     pub fn per_second(&self) -> f64 {
         self.inputs as f64 / self.elapsed.as_secs_f64().max(1e-9)
     }
+
+    /// The run of `target` as one JSON line (what `fuzz_stable` prints and CI collects).
+    pub fn json_line(&self, target: &str) -> String {
+        format!(
+            "{{\"target\":\"{target}\",\"inputs\":{},\"panics\":{},\"seconds\":{:.1},\"inputs_per_s\":{:.0}}}",
+            self.inputs,
+            self.panics,
+            self.elapsed.as_secs_f64(),
+            self.per_second()
+        )
+    }
 }
 
 /// How long a run goes.

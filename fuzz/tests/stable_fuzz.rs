@@ -74,13 +74,7 @@ fn long_run() {
         Budget::Time(std::time::Duration::from_secs_f64(secs)),
         seed,
     );
-    println!(
-        "{{\"target\":\"{name}\",\"inputs\":{},\"panics\":{},\"seconds\":{:.1},\"inputs_per_s\":{:.0}}}",
-        r.inputs,
-        r.panics,
-        r.elapsed.as_secs_f64(),
-        r.per_second()
-    );
+    println!("{}", r.json_line(&name));
     if let Some(input) = &r.first_panic {
         // The input itself, to reproduce the panic with.
         let path = std::env::temp_dir().join(format!("navpolicy-fuzz-{name}-seed{seed}.bin"));

@@ -97,7 +97,21 @@ struct Search<'a> {
     tolerances: Tolerances,
 }
 
-impl Search<'_> {
+impl<'a> Search<'a> {
+    fn new(
+        spec: &'a ModelSpec,
+        folded: &'a [Folded],
+        trace: &'a Trace,
+        tolerances: Tolerances,
+    ) -> Self {
+        Search {
+            spec,
+            folded,
+            trace,
+            tolerances,
+        }
+    }
+
     fn blob(&self, plan: &Plan) -> Result<Vec<u8>, QuantizeError> {
         Ok(quantize_folded(self.spec, self.folded, plan)?.blob)
     }
@@ -175,12 +189,7 @@ pub fn choose(
     trace: &Trace,
     tolerances: Tolerances,
 ) -> Result<Outcome, QuantizeError> {
-    let search = Search {
-        spec,
-        folded,
-        trace,
-        tolerances,
-    };
+    let search = Search::new(spec, folded, trace, tolerances);
     let c = &spec.config;
     let mut plan = Plan::f32(c);
     let mut blob = search.blob(&plan)?;
@@ -243,12 +252,7 @@ pub fn check_fixed(
     tolerances: Tolerances,
     plan: &Plan,
 ) -> Result<Outcome, QuantizeError> {
-    let search = Search {
-        spec,
-        folded,
-        trace,
-        tolerances,
-    };
+    let search = Search::new(spec, folded, trace, tolerances);
     let blob = search.blob(plan)?;
     let report = search.verify(&blob)?;
     let mut rows = search.sensitivities()?;

@@ -188,6 +188,53 @@ fn random_plan_blob(config: &Config, plan: &Plan, seed: u64) -> Result<Vec<u8>, 
     Ok(policy_core::blob::write(config, &tensors)?)
 }
 
+/// Where a timed episode drives to: 50 m out, so that no timed step resets.
+pub const BENCH_GOAL: PolarGoal = PolarGoal { r: 50.0, phi: 0.5 };
+
+/// The odometry every timed step reads.
+pub const BENCH_ODOMETRY: Odometry = Odometry {
+    x: 0.1,
+    y: 0.0,
+    theta: 0.0,
+    v: 0.4,
+    w: 0.0,
+};
+
+/// The buffers of a model's steps on `threads` threads: one (`Model::step`), or two
+/// ([`step_two_threads`]).
+pub struct Stepper {
+    threads: usize,
+    scratch: Vec<f32>,
+    products: Vec<f32>,
+}
+
+impl Stepper {
+    pub fn new(model: &Model<'_>, threads: usize) -> Self {
+        let req = model.requirements();
+        Stepper {
+            threads,
+            scratch: vec![0f32; req.scratch_f32],
+            products: vec![0f32; req.products_f32],
+        }
+    }
+
+    /// One step of `model` (the model these buffers were sized for).
+    pub fn step(
+        &mut self,
+        model: &Model<'_>,
+        episode: &mut Episode<'_>,
+        features: Features<'_>,
+        odom: &Odometry,
+    ) -> Result<StepOutput, StepError> {
+        let scratch = &mut self.scratch;
+        if self.threads == 2 {
+            step_two_threads(model, scratch, &mut self.products, episode, features, odom)
+        } else {
+            model.step(scratch, episode, features, odom)
+        }
+    }
+}
+
 /// One step split over two threads: the hidden-to-hidden products on a scoped thread while
 /// this one projects the frame; bit-identical to `Model::step`.
 pub fn step_two_threads(
@@ -220,37 +267,18 @@ fn measure_blob(
 ) -> Result<Measured, BenchError> {
     let aligned = AlignedBuf::from_bytes(&blob);
     let model: Model<'_> = load_model(&aligned, std::path::Path::new("<bench>"))?;
-    let req = model.requirements();
-    let mut scratch = vec![0f32; req.scratch_f32];
-    let mut products = vec![0f32; req.products_f32];
-    let mut hidden = vec![0f32; req.hidden_f32];
+    let mut stepper = Stepper::new(&model, threads);
+    let mut hidden = vec![0f32; model.requirements().hidden_f32];
     let mut episode = Episode::new(config, &mut hidden)?;
-    episode.start(PolarGoal { r: 50.0, phi: 0.5 })?;
+    episode.start(BENCH_GOAL)?;
     let frame = random_frame(config, 11);
-    let odom = Odometry {
-        x: 0.1,
-        y: 0.0,
-        theta: 0.0,
-        v: 0.4,
-        w: 0.0,
-    };
+    let odom = BENCH_ODOMETRY;
     let mut step_times = Vec::with_capacity(steps);
     let mut read_times = Vec::with_capacity(steps);
     for i in 0..steps + 5 {
         let t0 = Instant::now();
         let features = Features::F32(black_box(&frame));
-        let out = if threads == 2 {
-            step_two_threads(
-                &model,
-                &mut scratch,
-                &mut products,
-                &mut episode,
-                features,
-                &odom,
-            )?
-        } else {
-            model.step(&mut scratch, &mut episode, features, &odom)?
-        };
+        let out = stepper.step(&model, &mut episode, features, &odom)?;
         black_box(out);
         let t1 = Instant::now();
         black_box(read_once(black_box(aligned.as_bytes())));
@@ -380,12 +408,10 @@ mod tests {
         };
         let blob = AlignedBuf::from_bytes(&random_blob(&config, 3, &Init::FAN_IN));
         let model = Model::from_bytes(blob.as_bytes()).unwrap();
-        let req = model.requirements();
         let frame = random_frame(&config, 4);
         let run = |threads: usize| {
-            let mut scratch = vec![0f32; req.scratch_f32];
-            let mut products = vec![0f32; req.products_f32];
-            let mut hidden = vec![0f32; req.hidden_f32];
+            let mut stepper = Stepper::new(&model, threads);
+            let mut hidden = vec![0f32; model.requirements().hidden_f32];
             let mut episode = Episode::new(&config, &mut hidden).unwrap();
             episode.start(PolarGoal { r: 3.0, phi: 0.2 }).unwrap();
             let mut outputs = Vec::new();
@@ -394,22 +420,8 @@ mod tests {
                     x: 0.3 * t as f32,
                     ..Odometry::default()
                 };
-                let features = Features::F32(&frame);
-                outputs.push(if threads == 2 {
-                    step_two_threads(
-                        &model,
-                        &mut scratch,
-                        &mut products,
-                        &mut episode,
-                        features,
-                        &odom,
-                    )
-                    .unwrap()
-                } else {
-                    model
-                        .step(&mut scratch, &mut episode, features, &odom)
-                        .unwrap()
-                });
+                let out = stepper.step(&model, &mut episode, Features::F32(&frame), &odom);
+                outputs.push(out.unwrap());
             }
             (outputs, episode.hidden().to_vec())
         };

@@ -105,44 +105,40 @@ pub fn bisect(
             }
         })
     };
-    let mut stages = Vec::new();
-    let (e, t) = worst(&|t| {
-        rel_l2(
-            &ours.visual[t * v..(t + 1) * v],
-            &wide.visual[t * v..(t + 1) * v],
-        )
-    });
-    stages.push(StageError {
-        stage: Stage::Projector,
-        metric: "rel_l2",
-        measured: e,
-        step: t,
-        share: tolerances.hidden_rel_l2 / n,
-    });
+    // The stage's worst step by `per_step`, measured by `metric`, against its `share`.
+    let stage = |stage, metric, per_step: &dyn Fn(usize) -> f64, share| {
+        let (measured, step) = worst(per_step);
+        StageError {
+            stage,
+            metric,
+            measured,
+            step,
+            share,
+        }
+    };
+    // Step t's values of a per-step record `n` wide.
+    let step = |t: usize, n: usize| t * n..(t + 1) * n;
+    let mut stages = vec![stage(
+        Stage::Projector,
+        "rel_l2",
+        &|t| rel_l2(&ours.visual[step(t, v)], &wide.visual[step(t, v)]),
+        tolerances.hidden_rel_l2 / n,
+    )];
     for layer in 0..l {
         let at = |t: usize| (t * l + layer) * h..(t * l + layer + 1) * h;
-        let (e, t) = worst(&|t| rel_l2(&ours.hidden[at(t)], &wide.hidden[at(t)]));
-        stages.push(StageError {
-            stage: Stage::Gru(layer),
-            metric: "rel_l2",
-            measured: e,
-            step: t,
-            share: tolerances.hidden_rel_l2 * (layer + 2) as f64 / n,
-        });
+        stages.push(stage(
+            Stage::Gru(layer),
+            "rel_l2",
+            &|t| rel_l2(&ours.hidden[at(t)], &wide.hidden[at(t)]),
+            tolerances.hidden_rel_l2 * (layer + 2) as f64 / n,
+        ));
     }
-    let (e, t) = worst(&|t| {
-        max_abs(
-            &ours.logits[t * a..(t + 1) * a],
-            &wide.logits[t * a..(t + 1) * a],
-        )
-    });
-    stages.push(StageError {
-        stage: Stage::Heads,
-        metric: "max_abs",
-        measured: e,
-        step: t,
-        share: tolerances.logits_max_abs,
-    });
+    stages.push(stage(
+        Stage::Heads,
+        "max_abs",
+        &|t| max_abs(&ours.logits[step(t, a)], &wide.logits[step(t, a)]),
+        tolerances.logits_max_abs,
+    ));
     let first = stages.iter().position(StageError::exceeds);
     let widen = match first {
         Some(i) => to_widen(model, stages[i].stage),

@@ -35,13 +35,7 @@ fn main() -> std::process::ExitCode {
             Budget::Time(Duration::from_secs_f64(secs)),
             seed,
         );
-        println!(
-            "{{\"target\":\"{name}\",\"inputs\":{},\"panics\":{},\"seconds\":{:.1},\"inputs_per_s\":{:.0}}}",
-            r.inputs,
-            r.panics,
-            r.elapsed.as_secs_f64(),
-            r.per_second()
-        );
+        println!("{}", r.json_line(name));
         if let Some(input) = r.first_panic {
             let path = std::env::temp_dir().join(format!("fuzz-{name}-crash.bin"));
             let _ = std::fs::write(&path, input);
