@@ -12,9 +12,9 @@
 //! `policy-tools sim --blob` runs), and `replay_blob(blob, ...)` steps policy-core on recorded
 //! states, for the action agreement between the trainer and the blob.
 
-pub mod batch;
-pub mod state_replay;
-pub mod scan;
+// The driver is sim-batch's (a workspace crate, tested there without Python); this crate is
+// only the PyO3 layer.
+pub use sim_batch::{batch, scan, state_replay};
 
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;

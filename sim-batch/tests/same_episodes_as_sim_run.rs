@@ -3,7 +3,6 @@
 //! `policy-tools sim --agent expert` runs), on the same substreams, with the plant keeping its
 //! full scans as the deployed lidar agent's plant does (`sim::deployed`).
 
-use navsim::batch::{run_batch, Decide, EpisodeRef, StepBatch};
 use sim::agent::{ActionTable, Expert};
 use sim::config::SimConfig;
 use sim::episode::sample;
@@ -14,6 +13,7 @@ use sim::reference::run_reference;
 use sim::run::episode_result;
 use sim::world::generate::{generate, GeneratorConfig};
 use sim::world::World;
+use sim_batch::batch::{run_batch, Decide, EpisodeRef, StepBatch};
 
 /// `sim::run`'s expert loop over `episodes`, the plant keeping its ranges.
 fn reference(worlds: &[World], sim: &SimConfig, seed: u64, episodes: usize) -> Vec<EpisodeResult> {
