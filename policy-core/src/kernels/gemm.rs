@@ -6,7 +6,7 @@
 //! A tile's shape never changes a sum: each output is one row against one vector, its
 //! columns in the kernel's order, whatever tile it was computed in.
 
-#[cfg(any(arm_dsp, test))]
+#[cfg(any(arm_dsp, target_arch = "aarch64", test))]
 use super::gemv::{gemv, RowKernel};
 use super::matrix::{Matrix, Weight};
 use super::portable::Portable;
@@ -186,7 +186,7 @@ pub(crate) unsafe fn gemm<W: Weight, K: TileKernel<W>>(
 ///
 /// # Safety
 /// `K`'s target is available.
-#[cfg(any(arm_dsp, test))]
+#[cfg(any(arm_dsp, target_arch = "aarch64", test))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn gemm_by_rows<W: Weight, K: RowKernel<W>>(
     m: &Matrix<'_, W>,

@@ -1,5 +1,5 @@
 //! The activation vector as 15-bit integers, for the Cortex-M int8 GEMVs (`arm/dsp_int8.rs`,
-//! `arm/mve_int8.rs`): `SMLAD` and `VMLADAVA` multiply integers, so `x` is quantised once per
+//! `arm/mve_int8.rs`) and the AArch64 ones (`aarch64/int8.rs`, `SDOT` / `SMLAL`): `SMLAD` and `VMLADAVA` multiply integers, so `x` is quantised once per
 //! GEMV with one scale for the whole vector, `x[c] ~ s * q[c]`, and each row's sum
 //! `sum_c w[c] q[c]` is an exact integer. Written once here, in plain Rust, so the on-target
 //! check (`on_target_check.rs`) and the host tests can recompute every sum bit for bit.
@@ -17,6 +17,7 @@
 //! own rounding. Where an activation is not finite, or the vector is longer than
 //! [`MAX_COLS`], the kernels fall back to the f32 products.
 
+#[cfg(any(test, all(feature = "bench", arm_dsp)))]
 use super::gemv::RowKernel;
 use super::matrix::Matrix;
 use super::portable::dot_i8;
@@ -110,7 +111,7 @@ pub(crate) fn with_quantised<R>(
     }
 }
 
-#[cfg(arm_dsp)]
+#[cfg(any(arm_dsp, target_arch = "aarch64"))]
 /// Four rows' 32-bit sums over `len` columns (a positive multiple of the kernel's block, at
 /// most [`CHUNK`]) from their start pointers and `x`'s: a kernel's inner loop.
 pub(crate) type Sums4 = unsafe fn([*const i8; 4], *const i16, usize) -> [i32; 4];
@@ -123,7 +124,7 @@ pub(crate) type Sums4 = unsafe fn([*const i8; 4], *const i16, usize) -> [i32; 4]
 /// # Safety
 /// `sums4` is runnable here; rows `first + k * stride` (k < N) are inside `m`; `x` was
 /// prepared for `m`, `main` a multiple of the kernel's block at most `m.cols`.
-#[cfg(arm_dsp)]
+#[cfg(any(arm_dsp, target_arch = "aarch64"))]
 #[inline(always)]
 pub(crate) unsafe fn int_rows<const N: usize>(
     m: &Matrix<'_, i8>,
@@ -173,9 +174,11 @@ pub(crate) unsafe fn int_rows<const N: usize>(
 
 /// The portable twin of the integer kernels: the same quantised `x`, each row's sum in
 /// plain Rust. Not in the table (the portable int8 GEMV keeps f32 activations); the
-/// on-target check (`int8_check.rs`) compares every Cortex-M int8 kernel with it.
+/// check (`int8_check.rs`) compares every int8 kernel that quantises `x` with it.
+#[cfg(any(test, all(feature = "bench", arm_dsp)))]
 pub(crate) struct Int16Portable;
 
+#[cfg(any(test, all(feature = "bench", arm_dsp)))]
 impl RowKernel<i8> for Int16Portable {
     const BLOCK: usize = 1;
     const STREAMED: bool = false;

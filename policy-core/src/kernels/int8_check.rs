@@ -1,6 +1,7 @@
-//! The on-target check of the Cortex-M int8 GEMVs (`arm/dsp_int8.rs`, `arm/mve_int8.rs`),
-//! which `tests.rs` cannot run on the host: every runnable kernel of the int8 GEMV table
-//! that quantises `x` against the portable integer twin (`Int16Portable`), over seeded rows
+//! The check of the int8 GEMVs that quantise `x` (`table::quantises_x`: the Cortex-M ones,
+//! `arm/dsp_int8.rs` and `arm/mve_int8.rs`, which only the core runs, and the AArch64 ones,
+//! `aarch64/int8.rs`, which the host tests run under emulation): every runnable kernel of the
+//! int8 GEMV table that quantises `x` against the portable integer twin (`Int16Portable`), over seeded rows
 //! that hit every path (four-row groups and leftover rows, columns past the main loop, more
 //! than one 32-bit chunk, int8's extremes, the f32 fallback for a non-finite or over-long
 //! `x`, an all-zero `x`). Integer sums are exact, so every output must be the twin's bits;
@@ -11,8 +12,7 @@
 use super::gemv::{gemv, portable_rows};
 use super::int16_activations::{quantise, Int16Portable, QuantisedX};
 use super::matrix::Matrix;
-use super::table::{GemvFn, Tables};
-use super::target::Target;
+use super::table::{quantises_x, GemvFn, Tables};
 
 /// What the check found.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -60,7 +60,7 @@ impl Xorshift {
     }
 }
 
-/// The Cortex-M int8 kernels against their portable twins (see the module docs). Uses
+/// The int8 kernels that quantise `x` against their portable twins (see the module docs). Uses
 /// ~40 KiB of stack.
 pub fn int8_kernel_check() -> Int8Check {
     let mut out = Int8Check::default();
@@ -74,7 +74,7 @@ pub fn int8_kernel_check() -> Int8Check {
         <i8 as Tables>::GEMV
             .fast
             .iter()
-            .filter(|k| matches!(k.target, Target::ArmDsp | Target::ArmMve))
+            .filter(|k| quantises_x(k.target))
             .filter(|k| k.target.available())
     };
     out.kernels = kernels().count() as u32;
@@ -125,7 +125,7 @@ pub fn int8_kernel_check() -> Int8Check {
     let gemms = <i8 as Tables>::GEMM
         .fast
         .iter()
-        .filter(|k| matches!(k.target, Target::ArmDsp | Target::ArmMve))
+        .filter(|k| quantises_x(k.target))
         .filter(|k| k.target.available());
     for k in gemms {
         let mut y = [0f32; 3 * 6];
@@ -180,11 +180,27 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_integer_twin_is_within_its_bound_of_the_f32_kernel() {
-        // On the host no integer kernel runs (the firmware's benchmark checks those): what is
-        // left is the twin against the f32 products, the bound the kernels are held to.
+    fn the_integer_kernels_are_their_twins_bits_and_the_twin_within_its_bound() {
+        // On x86 no integer kernel runs (the firmware's benchmark checks the Cortex-M ones):
+        // what is left is the twin against the f32 products, the bound the kernels are held
+        // to. On AArch64 the NEON kernels (SMLAL, and SDOT where the core has it) run here.
         let c = int8_kernel_check();
-        assert_eq!((c.kernels, c.outputs, c.mismatches), (0, 0, 0));
+        let runnable = <i8 as Tables>::GEMV.runnable();
+        let integer = runnable.iter().filter(|k| quantises_x(k.0)).count() as u32;
+        assert_eq!(c.kernels, integer);
+        assert_eq!(c.mismatches, 0, "{c:?}");
+        assert_eq!(c.outputs > 0, integer > 0, "{c:?}");
         assert_eq!(c.beyond_bound, 0);
+        std::println!(
+            "{integer} integer int8 kernels, {} outputs checked",
+            c.outputs
+        );
+    }
+
+    #[cfg(all(target_arch = "aarch64", feature = "std"))]
+    #[test]
+    fn every_aarch64_core_runs_an_integer_int8_kernel() {
+        // SMLAL is baseline, so the check above never checks nothing on AArch64.
+        assert!(int8_kernel_check().kernels >= 1);
     }
 }

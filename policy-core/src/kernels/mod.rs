@@ -36,16 +36,25 @@
 //! The skeleton, the dispatch, the report and the test against the portable twin then cover
 //! it (the test runs every runnable kernel of every table; on a Cortex-M, the firmware's
 //! on-target comparison). The targets the issues ahead need are declared in [`Target`] with
-//! their detection: `ArmDsp` / `ArmMve` from `build.rs`'s `arm_dsp` / `arm_mve`, `Neon`,
-//! `NeonFp16`, `NeonDotprod` at run time on AArch64.
+//! their detection: `ArmDsp` / `ArmMve` from `build.rs`'s `arm_dsp` / `arm_mve`, `Neon` and
+//! `NeonDotprod` at run time on AArch64 (`aarch64/`).
+//!
+//! An int8 kernel that quantises `x` (the Cortex-M and AArch64 ones, over
+//! `int16_activations.rs`) is not within float rounding of the portable twin, which keeps f32
+//! activations: its sums are exact integers, so it must give the bits of the portable
+//! *integer* twin (`Int16Portable`), which must stay within the quantisation bound of the f32
+//! one. Its target is then listed in `table::quantises_x`, and the tests hold it to that
+//! instead (`int8_check.rs`, on the host and on the core).
 
+#[cfg(target_arch = "aarch64")]
+mod aarch64;
 #[cfg(any(arm_f16_convert, arm_dsp, arm_mve))]
 mod arm;
 mod attention;
 pub(crate) mod exp;
 mod gemm;
 mod gemv;
-#[cfg(any(arm_dsp, test))]
+#[cfg(any(arm_dsp, target_arch = "aarch64", test))]
 mod int16_activations;
 #[cfg(any(test, all(feature = "bench", arm_dsp)))]
 mod int8_check;

@@ -7,12 +7,14 @@
 
 use half::f16;
 
+#[cfg(target_arch = "aarch64")]
+use super::aarch64;
 #[cfg(any(arm_dsp, arm_mve))]
 use super::arm;
 use super::attention::{scores, Pool};
 use super::exp;
 use super::gemm::gemm;
-#[cfg(arm_dsp)]
+#[cfg(any(arm_dsp, target_arch = "aarch64"))]
 use super::gemm::gemm_by_rows;
 use super::gemv::gemv;
 use super::matrix::{Matrix, Weight};
@@ -80,6 +82,11 @@ impl Tables for f16 {
                 target: Target::Avx2,
                 run: gemv::<f16, x86::f16_gemv::F16Avx2>,
             },
+            #[cfg(target_arch = "aarch64")]
+            Kernel {
+                target: Target::Neon,
+                run: gemv::<f16, aarch64::f16_gemv::F16Neon>,
+            },
         ],
         portable: gemv::<f16, Portable>,
     };
@@ -89,6 +96,11 @@ impl Tables for f16 {
             Kernel {
                 target: Target::Avx2,
                 run: gemm::<f16, x86::f16_gemm::F16Avx2>,
+            },
+            #[cfg(target_arch = "aarch64")]
+            Kernel {
+                target: Target::Neon,
+                run: gemm::<f16, aarch64::f16_gemv::F16Neon>,
             },
         ],
         portable: gemm::<f16, Portable>,
@@ -103,6 +115,11 @@ impl Tables for f32 {
                 target: Target::Avx2,
                 run: gemv::<f32, x86::f32_products::F32Avx2>,
             },
+            #[cfg(target_arch = "aarch64")]
+            Kernel {
+                target: Target::Neon,
+                run: gemv::<f32, aarch64::f32_products::F32Neon>,
+            },
         ],
         portable: gemv::<f32, Portable>,
     };
@@ -112,6 +129,11 @@ impl Tables for f32 {
             Kernel {
                 target: Target::Avx2,
                 run: gemm::<f32, x86::f32_products::F32Avx2>,
+            },
+            #[cfg(target_arch = "aarch64")]
+            Kernel {
+                target: Target::Neon,
+                run: gemm::<f32, aarch64::f32_products::F32Neon>,
             },
         ],
         portable: gemm::<f32, Portable>,
@@ -141,6 +163,16 @@ impl Tables for i8 {
                 target: Target::Avx2,
                 run: gemv::<i8, x86::int8::I8<x86::int8::Avx2>>,
             },
+            #[cfg(target_arch = "aarch64")]
+            Kernel {
+                target: Target::NeonDotprod,
+                run: gemv::<i8, aarch64::int8::I8Dotprod>,
+            },
+            #[cfg(target_arch = "aarch64")]
+            Kernel {
+                target: Target::Neon,
+                run: gemv::<i8, aarch64::int8::I8Neon>,
+            },
         ],
         portable: gemv::<i8, Portable>,
     };
@@ -161,6 +193,16 @@ impl Tables for i8 {
                 target: Target::Avx2,
                 run: gemm::<i8, x86::int8::I8Avx2Tile>,
             },
+            #[cfg(target_arch = "aarch64")]
+            Kernel {
+                target: Target::NeonDotprod,
+                run: gemm_by_rows::<i8, aarch64::int8::I8Dotprod>,
+            },
+            #[cfg(target_arch = "aarch64")]
+            Kernel {
+                target: Target::Neon,
+                run: gemm_by_rows::<i8, aarch64::int8::I8Neon>,
+            },
         ],
         portable: gemm::<i8, Portable>,
     };
@@ -173,6 +215,11 @@ pub(crate) static DOT_F32: Table<DotFn> = Table {
         Kernel {
             target: Target::Avx2,
             run: x86::f32_products::dot,
+        },
+        #[cfg(target_arch = "aarch64")]
+        Kernel {
+            target: Target::Neon,
+            run: aarch64::f32_products::dot,
         },
     ],
     portable: portable::dot_f32,
@@ -223,6 +270,11 @@ pub(crate) static F16_TO_F32: Table<ConvertFn> = Table {
         Kernel {
             target: Target::Avx2,
             run: x86::vector::f16_le_to_f32,
+        },
+        #[cfg(all(target_arch = "aarch64", target_endian = "little"))]
+        Kernel {
+            target: Target::Neon,
+            run: aarch64::vector::f16_le_to_f32,
         },
     ],
     portable: portable::f16_le_to_f32,
@@ -287,6 +339,17 @@ pub(crate) static TANH: Table<unsafe fn(&mut [f32])> = Table {
     ],
     portable: exp::tanh_in_place,
 };
+
+/// Whether `target`'s int8 kernels quantise `x` to 15-bit integers (`int16_activations.rs`):
+/// their outputs are then the portable integer twin's bits, not within float rounding of the
+/// f32 portable kernel, and the tests hold them to that (`int8_check.rs`).
+#[cfg(any(test, all(feature = "bench", arm_dsp)))]
+pub(crate) fn quantises_x(target: Target) -> bool {
+    matches!(
+        target,
+        Target::ArmDsp | Target::ArmMve | Target::Neon | Target::NeonDotprod
+    )
+}
 
 /// Which target runs a matrix product, per weight type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

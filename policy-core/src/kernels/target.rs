@@ -19,10 +19,10 @@ pub enum Target {
     ArmDsp,
     /// Armv8.1-M's M-profile vector extension (Helium): the Cortex-M55, M85.
     ArmMve,
-    /// AArch64's Advanced SIMD (baseline on every AArch64 core).
+    /// AArch64's Advanced SIMD (baseline on every AArch64 core; its f16 -> f32 widening,
+    /// `FCVTL`, too). Half-precision arithmetic (`FEAT_FP16`) has no target: the products
+    /// accumulate in f32.
     Neon,
-    /// AArch64 with the half-precision arithmetic extension (`FEAT_FP16`).
-    NeonFp16,
     /// AArch64 with the int8 dot-product extension (`SDOT`, `FEAT_DotProd`).
     NeonDotprod,
 }
@@ -45,7 +45,6 @@ impl Target {
             Target::ArmDsp => "arm-dsp",
             Target::ArmMve => "arm-mve",
             Target::Neon => "neon",
-            Target::NeonFp16 => "neon-fp16",
             Target::NeonDotprod => "neon-dotprod",
         }
     }
@@ -108,16 +107,13 @@ fn detect() -> u32 {
 #[cfg(all(target_arch = "aarch64", feature = "std"))]
 fn detect() -> u32 {
     use std::arch::is_aarch64_feature_detected as has;
-    bit(Target::Neon, has!("neon"))
-        | bit(Target::NeonFp16, has!("neon") && has!("fp16"))
-        | bit(Target::NeonDotprod, has!("neon") && has!("dotprod"))
+    bit(Target::Neon, has!("neon")) | bit(Target::NeonDotprod, has!("neon") && has!("dotprod"))
 }
 
 #[cfg(all(target_arch = "aarch64", not(feature = "std")))]
 fn detect() -> u32 {
     let neon = cfg!(target_feature = "neon");
     bit(Target::Neon, neon)
-        | bit(Target::NeonFp16, neon && cfg!(target_feature = "fp16"))
         | bit(
             Target::NeonDotprod,
             neon && cfg!(target_feature = "dotprod"),

@@ -563,7 +563,8 @@ fn int8_matrix(rng: &mut Rng, rows: usize, cols: usize) -> (Vec<i8>, Vec<f32>) {
 /// differ in the association of the sum: at most `2 (n + 1) u sum |q x|` apart before the
 /// scale (as for f16), which then multiplies both sums alike (one more rounding each), plus
 /// the bias's addition: the bound below is that, on `|s| sum |q x| + |bias|`.
-/// With `n == 1` every runnable GEMV, else every runnable GEMM, against the portable twin.
+/// With `n == 1` every runnable GEMV, else every runnable GEMM, against the portable twin;
+/// the kernels that quantise `x` are held to their integer twin instead (`int8_check.rs`).
 fn check_int8(rng: &mut Rng, rows: usize, cols: usize, n: usize) {
     let (q, scales) = int8_matrix(rng, rows, cols);
     let x: Vec<f32> = (0..n * cols).map(|_| rng.uniform() * 2.0).collect();
@@ -597,7 +598,7 @@ fn check_int8(rng: &mut Rng, rows: usize, cols: usize, n: usize) {
             .map(|(t, k)| (t, run(None, Some(k))))
             .collect()
     };
-    for (t, fast) in &fast {
+    for (t, fast) in fast.iter().filter(|(t, _)| !table::quantises_x(*t)) {
         for v in 0..n {
             for r in 0..rows {
                 let row = &q[r * cols..(r + 1) * cols];
