@@ -2,7 +2,9 @@
 # The test command (README, .ci/run): installs what the firmware tests need when it is missing
 # (the two Cortex-M targets, qemu-system-arm; idempotent and quick when already there), builds
 # the host and the thumb targets, the firmware for both boards, then runs every test, the
-# QEMU ones included (host-tools/tests/hil.rs).
+# QEMU ones included (host-tools/tests/hil.rs), then policy-core's NEON kernels and the
+# trainer-parity fixtures cross-built for aarch64 under qemu-aarch64 (scripts/aarch64.sh, which
+# installs what it needs the same way).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
@@ -73,3 +75,6 @@ echo "== tests (the QEMU ones included)"
 # (host-tools/tests/common/mod.rs).
 export NAVPOLICY_REQUIRE_QEMU=1
 cargo test --workspace --no-fail-fast
+
+echo "== policy-core's NEON kernels and the parity fixtures on aarch64 Linux, emulated (scripts/aarch64.sh)"
+scripts/aarch64.sh
