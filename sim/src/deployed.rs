@@ -266,7 +266,8 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
             model: d.model,
             lidar_agent,
             source,
-            host: LinkHost::new(),
+            // A burst's noise would otherwise take the packet after it down too.
+            host: LinkHost::new().with_leading_delimiter(),
             model_id: ModelId::of_model(d.model),
             goal: (r, phi),
             wire: Wire::with_line(d.faults, d.line, d.seed ^ 0x6c69_6e6b),

@@ -3,6 +3,7 @@
 use std::vec::Vec;
 
 use crate::encoder::{HostEncoder, MAX_FRAMED};
+use crate::framing::DELIMITER;
 use crate::identity::ModelId;
 use crate::wire::{
     AnchoredGoal, BottleneckFrame, Downlink, Goal, Heartbeat, LidarSummary, Odometry, Scan,
@@ -18,6 +19,8 @@ pub struct LinkHost {
     buf: Vec<u8>,
     /// The seq the next odometry reading gets.
     odometry_seq: u32,
+    /// Every packet starts with a delimiter too ([`Self::with_leading_delimiter`]).
+    leading_delimiter: bool,
 }
 
 impl Default for LinkHost {
@@ -32,7 +35,20 @@ impl LinkHost {
             encoder: HostEncoder::new(),
             buf: std::vec![0; MAX_FRAMED],
             odometry_seq: 1,
+            leading_delimiter: false,
         }
+    }
+
+    /// A host end whose every packet also starts with the frame delimiter, for a line that can
+    /// deliver noise (bursts, a receiver joining mid-stream). The controller ends a frame only
+    /// at a zero, so noise with no zero in its tail runs into the next packet and takes it
+    /// down too (its CRC fails): after every burst, one more packet is lost. A zero in front
+    /// ends the noise as a garbage frame of its own, and the packet arrives. It costs one byte
+    /// a packet; the receiver skips the empty frame two delimiters make, so a controller of
+    /// any schema reads the same messages.
+    pub fn with_leading_delimiter(mut self) -> Self {
+        self.leading_delimiter = true;
+        self
     }
 
     /// Tags every packet with the pre-shared `key` from now on (feature `auth-link`); send a
@@ -50,13 +66,19 @@ impl LinkHost {
     /// Frames any downlink message with the next seq.
     pub fn send(&mut self, msg: &Downlink<'_>) -> Result<Vec<u8>, WireError> {
         let n = self.encoder.encode(msg, &mut self.buf)?;
-        Ok(self.buf.get(..n).unwrap_or(&[]).to_vec())
+        Ok(packet(
+            self.leading_delimiter,
+            self.buf.get(..n).unwrap_or(&[]),
+        ))
     }
 
     /// Opens a session for the model `model_id` (`ModelId::of` its blob).
     pub fn hello(&mut self, session: u32, model_id: ModelId) -> Result<Vec<u8>, WireError> {
         let n = self.encoder.hello(session, model_id, &mut self.buf)?;
-        Ok(self.buf.get(..n).unwrap_or(&[]).to_vec())
+        Ok(packet(
+            self.leading_delimiter,
+            self.buf.get(..n).unwrap_or(&[]),
+        ))
     }
 
     /// Starts episode `episode` with this polar goal, relative to the current pose. Resend it
@@ -128,13 +150,14 @@ impl LinkHost {
     ) -> Result<Vec<Vec<u8>>, WireError> {
         let mut out = Vec::new();
         let mut buf = std::mem::take(&mut self.buf);
+        let lead = self.leading_delimiter;
         let r = self.encoder.feature_frame(
             frame,
             features,
             embed_dim,
             tokens_per_chunk,
             &mut buf,
-            |p| out.push(p.to_vec()),
+            |p| out.push(packet(lead, p)),
         );
         self.buf = buf;
         r.map(|()| out)
@@ -169,6 +192,16 @@ impl LinkHost {
             data: &data,
         }))
     }
+}
+
+/// The framed packet `framed`, behind a delimiter if `lead`.
+fn packet(lead: bool, framed: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(framed.len() + usize::from(lead));
+    if lead {
+        out.push(DELIMITER);
+    }
+    out.extend_from_slice(framed);
+    out
 }
 
 #[cfg(test)]
@@ -234,5 +267,66 @@ mod tests {
             chunks_of(&packets),
             [(1, 0, 3, 6144), (1, 1, 3, 6144), (1, 2, 3, 3072)]
         );
+    }
+
+    /// Every message the controller's framing and packet check read from `bytes`, and the
+    /// framing errors on the way.
+    fn read(bytes: &[u8]) -> (Vec<Vec<u8>>, usize) {
+        use crate::framing::{Accumulator, Fed};
+        use crate::wire::MAX_FRAME;
+        let mut acc = Accumulator::<MAX_FRAME>::new();
+        let (mut messages, mut errors, mut at) = (Vec::new(), 0, 0);
+        while at < bytes.len() {
+            let (n, fed) = acc.feed(&bytes[at..]);
+            at += n;
+            match fed {
+                Fed::Frame => match Packet::new_checked(acc.frame().unwrap()) {
+                    Ok(p) => messages.push(p.message().to_vec()),
+                    Err(_) => errors += 1,
+                },
+                Fed::Error(_) => errors += 1,
+                Fed::Pending => {}
+            }
+        }
+        (messages, errors)
+    }
+
+    #[test]
+    fn a_leading_delimiter_is_the_same_packet_one_zero_later() {
+        let (mut plain, mut led) = (LinkHost::new(), LinkHost::new().with_leading_delimiter());
+        let odom = [1.0, 2.0, 0.5, 0.3, -0.1];
+        let a = plain.odometry(odom).unwrap();
+        let b = led.odometry(odom).unwrap();
+        assert_eq!(b[0], DELIMITER);
+        assert_eq!(&b[1..], &a[..]);
+        let features = std::vec![7u8; 2 * 64 * 100];
+        let a = plain.feature_packets(3, &features, 64, 48).unwrap();
+        let b = led.feature_packets(3, &features, 64, 48).unwrap();
+        assert_eq!((a.len(), b.len()), (3, 3));
+        for (a, b) in a.iter().zip(&b) {
+            assert_eq!((b[0], &b[1..]), (DELIMITER, &a[..]));
+        }
+    }
+
+    #[test]
+    fn noise_before_a_packet_takes_it_down_unless_a_delimiter_leads_it() {
+        // What a burst leaves on the line: bytes with no zero in their tail.
+        let noise: Vec<u8> = (0..57u32).map(|i| (i * 37 % 255 + 1) as u8).collect();
+        let odom = [1.0, 2.0, 0.5, 0.3, -0.1];
+        for lead in [false, true] {
+            let mut host = LinkHost::new();
+            if lead {
+                host = host.with_leading_delimiter();
+            }
+            let first = host.odometry(odom).unwrap();
+            let second = host.heartbeat(1234).unwrap();
+            let line = [&first[..], &noise, &second].concat();
+            let (messages, errors) = read(&line);
+            // The packet before the noise always arrives; the one after only behind a zero.
+            let expected = if lead { 2 } else { 1 };
+            assert_eq!((messages.len(), errors), (expected, 1), "lead {lead}");
+            let (clean, _) = read(&[&first[..], &second].concat());
+            assert_eq!(messages[..], clean[..expected], "lead {lead}");
+        }
     }
 }
