@@ -151,7 +151,11 @@ fn run_lidar(
     let mut ctl = controller(&model, &mut hidden);
     let mut host = LidarHost::new(&model, rates, seed);
     setup(&mut host);
-    // Counted by watching the episode's previous action go back to none mid-run.
+    // Counted by watching the episode's previous action go back to none mid-run while the
+    // episode id stays what it was: a restart of the running episode. A newer id is a new
+    // episode (when the current goal is lost, an older episode's replayed goal can be the first
+    // the controller hears, and the current one then starts after it); an id going back is
+    // counted as a restart too.
     let mut hidden_resets = 0;
     let mut wire = Vec::new();
     let mut now = 0;
@@ -161,9 +165,19 @@ fn run_lidar(
         loop {
             let mut ws = Workspace::new(&mut scratch);
             let before = ctl.episode().previous_action();
+            let episode_before = ctl.episode_id();
             let p = ctl.poll_and_decide(&mut ws, &wire[cursor..], Instant::from_millis(now));
             cursor += p.consumed;
-            if before.is_some() && ctl.episode().previous_action().is_none() {
+            let episode_after = ctl.episode_id();
+            let new_episode = match (episode_before, episode_after) {
+                (Some(b), Some(a)) => firmware_bridge::decision::newer(a, b),
+                (None, Some(_)) => true,
+                _ => false,
+            };
+            if episode_after != episode_before && !new_episode {
+                hidden_resets += 1;
+            }
+            if before.is_some() && ctl.episode().previous_action().is_none() && !new_episode {
                 hidden_resets += 1;
             }
             host.observe(now, &p);
@@ -266,7 +280,8 @@ proptest! {
         let bound = DecisionConfig::default().max_age;
         check_decisions(&r, bound);
         // The goal is resent 120 times, duplicated, reordered, replayed, and older
-        // episodes' goals come in between: one episode, never restarted.
+        // episodes' goals come in between: it ends in episode 7, and no running episode is
+        // ever restarted or replaced by an older one.
         prop_assert_eq!(r.episode, Some(7));
         prop_assert_eq!(r.hidden_resets, 0);
         prop_assert_eq!(r.host.restarts, 0);
