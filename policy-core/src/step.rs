@@ -101,13 +101,13 @@ impl<'s, 'w> Frame<'s, 'w> {
                 self.model.projector.stream().push(c, self.tokens, v, areas)
             }
             Features::F16Le(b) => {
+                let p = self.model.projector.stream();
                 for i in 0..n {
                     kernels::f16_le_to_f32(&b[2 * i * e..2 * (i + 1) * e], r.token);
                     let areas = Areas {
                         bottleneck: &mut *r.bottleneck,
                         work: &mut *r.work,
                     };
-                    let p = self.model.projector.stream();
                     p.push(c, self.tokens + i, r.token, areas);
                 }
             }
