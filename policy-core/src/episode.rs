@@ -193,6 +193,33 @@ impl<'h> Episode<'h> {
         Ok(())
     }
 
+    /// Makes this episode a copy of `other` (hidden state, goal, reset, previous action),
+    /// over this episode's own hidden buffer: a step can then run on the copy while the
+    /// original stays as it was, and the copy be taken back only if the step still applies
+    /// (firmware-bridge's `StepJob`, a step preemptible below the supervisor, issue 25).
+    /// Refused, changing nothing, when the two are for different layer or action counts.
+    pub fn copy_from(&mut self, other: &Episode<'_>) -> Result<(), StepError> {
+        if self.hidden.len() != other.hidden.len() || self.num_actions != other.num_actions {
+            return Err(StepError::BufferTooSmall {
+                buffer: "hidden",
+                needed: other.hidden.len(),
+                got: self.hidden.len(),
+            });
+        }
+        self.hidden.copy_from_slice(other.hidden);
+        self.started = other.started;
+        self.goal_point = other.goal_point;
+        self.goal_input = other.goal_input;
+        self.origin = other.origin;
+        self.anchor = other.anchor;
+        self.reset_done = other.reset_done;
+        self.previous_action = other.previous_action;
+        self.reset_radius = other.reset_radius;
+        // A new content for this buffer: products cached for its old identity must not match.
+        self.generation = self.generation.wrapping_add(1);
+        Ok(())
+    }
+
     /// Whether the f32 distance from `(x, y)` (start frame) to the goal point is below the
     /// reset radius: the one definition both the start and the reset rule use.
     fn within_radius(&self, x: f32, y: f32) -> bool {
@@ -313,6 +340,43 @@ mod tests {
             .map(|k| k as f32 / 1000.0)
             .find(|&phi| goal_norm(r, phi) == norm)
             .expect("some heading rounds the goal point's norm to `norm`")
+    }
+
+    #[test]
+    fn a_copy_steps_like_the_original() {
+        let c = config();
+        let mut ha = vec![0.5f32; c.num_layers * c.hidden_size];
+        let mut hb = vec![0.0f32; c.num_layers * c.hidden_size];
+        let mut a = Episode::new(&c, &mut ha).unwrap();
+        a.start_at(
+            PolarGoal { r: 5.0, phi: 0.3 },
+            Pose {
+                x: 1.0,
+                y: -2.0,
+                theta: 0.2,
+            },
+        )
+        .unwrap();
+        a.set_previous_action(Some(1)).unwrap();
+        let mut b = Episode::new(&c, &mut hb).unwrap();
+        assert_ne!(b.plan(&AT_START).ok(), a.plan(&AT_START).ok());
+        b.copy_from(&a).unwrap();
+        assert_eq!(b.plan(&AT_START).unwrap(), a.plan(&AT_START).unwrap());
+        assert_eq!(b.hidden(), a.hidden());
+        assert_eq!(b.previous_action(), Some(1));
+        let other = config_with(2.0);
+        let mut short = vec![0.0f32; 1];
+        let mut s = Episode::new(
+            &Config {
+                num_layers: 1,
+                hidden_size: 1,
+                ..other
+            },
+            &mut short,
+        )
+        .unwrap();
+        assert!(s.copy_from(&a).is_err());
+        assert!(!s.is_started());
     }
 
     const AT_START: Odometry = Odometry {
