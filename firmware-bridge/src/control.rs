@@ -36,6 +36,10 @@ use crate::reassembly::{DropReason, Reassembly, Verdict};
 use crate::supervisor::{Faults, Source, Supervisor, SupervisorConfig};
 use crate::time::{Duration, Instant};
 pub use crate::wire::Mode;
+#[path = "step_job.rs"]
+mod step_job;
+pub use step_job::StepJob;
+
 use crate::wire::{
     BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, LinkCounters, Scan, Status,
     StepErrorKind, Uplink, WireError, MAX_BOTTLENECK_VALUES, MAX_SCAN_BEAMS,
@@ -160,6 +164,9 @@ struct Core<'m, 'w, 'h> {
     /// The session whose episodes are counted, and the episode last started in it.
     session: Option<u32>,
     episode_id: Option<u32>,
+    /// Episode starts and new sessions (wrapping): a step job's result applies only to the
+    /// episode it was taken from, and a restart under the same id is another one.
+    starts: u32,
     decisions_missed: u32,
     superseded: u32,
     /// A host-computed bottleneck, or a scan's ranges in metres, widened from the wire.
@@ -227,6 +234,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
                 last_stepped: None,
                 session: None,
                 episode_id: None,
+                starts: 0,
                 decisions_missed: 0,
                 superseded: 0,
                 bottleneck: [0.0; MAX_INPUT_VALUES],
@@ -606,6 +614,7 @@ impl<'m, 'w> Core<'m, 'w, '_> {
                 if self.session != Some(h.session) {
                     // A new host: its episode and observation ids start afresh.
                     self.session = Some(h.session);
+                    self.starts = self.starts.wrapping_add(1);
                     self.episode_id = None;
                     self.last_stepped = None;
                     self.held = None;
@@ -650,6 +659,7 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         match started {
             Ok(()) => {
                 self.mode = Mode::Running;
+                self.starts = self.starts.wrapping_add(1);
                 self.episode_id = Some(episode);
                 self.target = None;
                 self.last_action = Command::action_code(self.episode.previous_action());

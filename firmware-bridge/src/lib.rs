@@ -49,7 +49,7 @@ pub mod supervisor;
 pub mod time;
 pub mod wire;
 
-pub use control::{Controller, Decision, Mode, Poll, Workspace};
+pub use control::{Controller, Decision, Mode, Poll, StepJob, Workspace};
 pub use decision::DecisionConfig;
 pub use encoder::{Encoder, HostEncoder};
 pub use identity::ModelId;
