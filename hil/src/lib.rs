@@ -58,6 +58,9 @@ pub struct SessionOptions {
     pub tokens_per_chunk: usize,
     /// How long to wait for the firmware's answer to one frame.
     pub step_timeout: Duration,
+    /// An obstacle enters the lidar's stop zone this many ms (host time; the firmware's in
+    /// lockstep) after this frame is sent, and stays: `(frame, delay_ms)`.
+    pub stop_zone: Option<(usize, u32)>,
 }
 
 /// A session on the target and what came of it.
@@ -133,9 +136,19 @@ pub fn run_trace(
     let mut send_at = 0u32;
     let mut last_keepalive = 0u32;
     let mut finished: Option<u32> = None;
+    // When the obstacle is due, and when it was sent.
+    let mut zone_due: Option<u32> = None;
+    let mut zone_entered: Option<u32> = None;
     loop {
         let new = s.tick()?;
         let now = s.ms();
+        if zone_entered.is_none() && zone_due.is_some_and(|t| now >= t) {
+            s.obstacle = true;
+            let scan = s.scan();
+            let b = s.host.lidar(scan)?;
+            s.send(&b)?;
+            zone_entered = Some(now);
+        }
         if let Some((t, since)) = waiting {
             if new.iter().any(|m| answers(m, t as u32)) {
                 waiting = None;
@@ -174,6 +187,9 @@ pub fn run_trace(
                 s.chunks(&mut out, t as u32, features, embed, tokens, odom)?;
             }
             s.send(&out)?;
+            if let Some((_, delay)) = opts.stop_zone.filter(|z| z.0 == t) {
+                zone_due = Some(now.saturating_add(delay));
+            }
             waiting = Some((t, now));
             last_keepalive = now;
             next += 1;
@@ -207,6 +223,7 @@ pub fn run_trace(
         trace,
         unanswered,
         s.sent.len(),
+        zone_entered,
     );
     Ok(HilRun {
         report,

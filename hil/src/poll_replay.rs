@@ -8,7 +8,7 @@
 use std::collections::BTreeMap;
 
 use firmware_bridge::wire::Command;
-use firmware_bridge::{Controller, Instant, Poll, SupervisorConfig, Workspace};
+use firmware_bridge::{Controller, Instant, Poll, StepJob, SupervisorConfig, Workspace};
 use policy_core::{Model, StepOutput};
 
 use crate::error::HilError;
@@ -66,6 +66,11 @@ pub struct PollLog {
     pub steps: Vec<TargetStep>,
     /// Every change of the supervised output, in order.
     pub supervised: Vec<Supervised>,
+    /// The rounds at whose start a step was handed back (`J`), in order: the k-th closes the
+    /// k-th step begun.
+    pub handed_back: Vec<u32>,
+    /// Rounds that started late (`L`): the round's millisecond and SysTick's at its start.
+    pub late: Vec<(u32, u32)>,
     /// The last round whose records are all in the log (QEMU is killed at any instant, so
     /// the round it was in may be cut short).
     pub complete_until: Option<u32>,
@@ -148,6 +153,20 @@ impl PollLog {
                     });
                     last = Some((ms, false));
                 }
+                b'J' => match u32_at(&mut at) {
+                    Some(ms) => {
+                        log.handed_back.push(ms);
+                        last = Some((ms, false));
+                    }
+                    None => break,
+                },
+                b'L' => match (u32_at(&mut at), u32_at(&mut at)) {
+                    (Some(ms), Some(now)) => {
+                        log.late.push((ms, now));
+                        last = Some((ms, false));
+                    }
+                    _ => break,
+                },
                 b'R' => return Err(HilError::PollLogOutdated { at: tag_at }),
                 tag => return Err(HilError::PollLogTag { tag, at: tag_at }),
             }
@@ -177,9 +196,9 @@ pub struct HostStep {
 }
 
 /// The firmware's round rule (firmware/src/session.rs): a round ends at the first poll that
-/// neither consumed, stepped, nor spent the workspace.
-fn progressed(p: &Poll, spent: bool) -> bool {
-    p.consumed > 0 || p.stepped.is_some() || spent
+/// neither consumed, began a step, nor spent the workspace.
+fn progressed(p: &Poll, began: bool, spent: bool) -> bool {
+    p.consumed > 0 || began || spent
 }
 
 /// What the host's controller did over the firmware's timeline.
@@ -190,42 +209,62 @@ pub struct Replay {
     pub supervised: Vec<Supervised>,
     /// Rounds replayed (one per millisecond the log covers).
     pub rounds: u32,
+    /// Each step's round of `begin` and, once handed back, of `finish`.
+    pub jobs: Vec<(u32, Option<u32>)>,
 }
 
 /// Replays `stream` (every byte the host sent, in order) through a host `Controller`, one
 /// round per millisecond from the log's first round to its last complete one, each round
 /// offered exactly the bytes the firmware's round consumed. The firmware's round had only the
 /// bytes there at its start, so its polls took them as the host's do; a round that consumes
-/// other bytes or takes other polls than the firmware's is an error, not a difference.
+/// other bytes or takes other polls than the firmware's is an error, not a difference. Steps
+/// run as the firmware runs them (firmware/src/session.rs): begun at the first poll where a
+/// decision is due and no step is out, handed back at the start of the round the log's `J`
+/// names; the host runs the step right then.
 pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Replay, RunError> {
     let (Some(boot), Some(last)) = (log.boot_ms, log.complete_until) else {
         return Ok(Replay::default());
     };
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
+    let mut step_scratch = vec![0f32; req.scratch_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
+    let mut step_hidden = vec![0f32; req.hidden_f32];
+    let mut input = vec![0f32; StepJob::input_f32(model)];
     let mut ctl = Controller::new(model, &mut hidden, SupervisorConfig::default())?;
+    let mut job = StepJob::new(model, &mut step_hidden, &mut input)?;
     let mut out = Replay::default();
+    let mut handed_back = log.handed_back.iter().copied().peekable();
     let mut cursor = 0usize;
     let mut ms = boot;
     let mut done = Round::default();
+    // The step handed back at this round's start, until the round's first poll reports it.
+    let mut stepped: Option<StepOutput> = None;
+    let mut round_started = false;
     'rounds: loop {
         let mut ws = Workspace::new(&mut scratch);
         loop {
             if ms > last {
                 break 'rounds;
             }
+            let now = Instant::from_millis(u64::from(ms));
+            if !round_started {
+                round_started = true;
+                if handed_back.next_if_eq(&ms).is_some() {
+                    job.run(model, &mut step_scratch);
+                    stepped = ctl.finish(&mut job, now);
+                    if let Some(j) = out.jobs.last_mut() {
+                        j.1 = Some(ms);
+                    }
+                }
+            }
             let want = log.rounds.get(&ms).copied().unwrap_or_default();
             let end =
                 (cursor + want.consumed.saturating_sub(done.consumed) as usize).min(stream.len());
-            let p = ctl.poll_and_decide(
-                &mut ws,
-                &stream[cursor..end],
-                Instant::from_millis(u64::from(ms)),
-            );
+            let p = ctl.poll(&mut ws, &stream[cursor..end], now);
             cursor += p.consumed;
             done.consumed += p.consumed as u32;
-            if let Some(output) = p.stepped {
+            if let Some(output) = stepped.take() {
                 out.steps.push(HostStep {
                     ms,
                     frame: p.command.frame,
@@ -233,8 +272,13 @@ pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Replay,
                     command: p.command,
                 });
             }
+            // `begin` refuses while a step is out, as the firmware has no spare job then.
+            let began = p.due.is_some_and(|d| ctl.begin(&mut ws, &d, &mut job, now));
+            if began {
+                out.jobs.push((ms, None));
+            }
             let spent = ws.is_spent();
-            let moved = progressed(&p, spent);
+            let moved = progressed(&p, began, spent);
             if moved {
                 done.polls += 1;
             }
@@ -257,6 +301,7 @@ pub fn replay(model: &Model<'_>, stream: &[u8], log: &PollLog) -> Result<Replay,
                 out.rounds += 1;
                 ms += 1;
                 done = Round::default();
+                round_started = false;
             }
             if spent {
                 break;

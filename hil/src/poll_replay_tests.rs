@@ -4,7 +4,7 @@
 //! must be refused.
 
 use firmware_bridge::wire::{Downlink, FeatureChunk, LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
-use firmware_bridge::{Controller, Instant, ModelId, SupervisorConfig, Workspace};
+use firmware_bridge::{Controller, Instant, ModelId, StepJob, SupervisorConfig, Workspace};
 use policy_core::{AlignedBuf, Config, Model, Projector};
 use test_support::{small_agent, Init, Rng};
 
@@ -78,12 +78,24 @@ fn session(model: &Model<'_>, frames: u32, seed: u64) -> Vec<(u32, Vec<u8>)> {
 
 /// firmware/src/session.rs and log.rs on the host. A round takes the bytes that arrived
 /// before it; `refill_mid_round` also hands each poll after the first the next millisecond's
-/// bytes early, as the firmware did when it refilled before every poll.
-fn firmware(model: &Model<'_>, pieces: &[(u32, Vec<u8>)], refill_mid_round: bool) -> Vec<u8> {
+/// bytes early, as the firmware did when it refilled before every poll. A step begun at a
+/// round is handed back `step_ms` rounds later (as thread mode finishes it below the rounds).
+fn firmware(
+    model: &Model<'_>,
+    pieces: &[(u32, Vec<u8>)],
+    refill_mid_round: bool,
+    step_ms: u32,
+) -> Vec<u8> {
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
+    let mut step_scratch = vec![0f32; req.scratch_f32];
     let mut hidden = vec![0f32; req.hidden_f32];
+    let mut step_hidden = vec![0f32; req.hidden_f32];
+    let mut input = vec![0f32; StepJob::input_f32(model)];
     let mut ctl = Controller::new(model, &mut hidden, SupervisorConfig::default()).unwrap();
+    let mut job = StepJob::new(model, &mut step_hidden, &mut input).unwrap();
+    let mut ready_at: Option<u32> = None;
+    let mut stepped = None;
     let last = pieces.last().map_or(0, |p| p.0);
     let mut arriving = pieces.iter().peekable();
     let mut pending: Vec<u8> = Vec::new();
@@ -101,15 +113,23 @@ fn firmware(model: &Model<'_>, pieces: &[(u32, Vec<u8>)], refill_mid_round: bool
                 while let Some((_, b)) = arriving.next_if(|p| p.0 <= ms) {
                     pending.extend(b);
                 }
+                if ready_at.is_some_and(|t| t <= ms) {
+                    ready_at = None;
+                    job.run(model, &mut step_scratch);
+                    stepped = ctl.finish(&mut job, Instant::from_millis(u64::from(ms)));
+                    log.push(b'J');
+                    log.extend(ms.to_le_bytes());
+                }
             } else if refill_mid_round {
                 if let Some((_, b)) = arriving.next_if(|p| p.0 == ms + 1) {
                     pending.extend(b);
                 }
             }
-            let p = ctl.poll_and_decide(&mut ws, &pending, Instant::from_millis(u64::from(ms)));
+            let now = Instant::from_millis(u64::from(ms));
+            let p = ctl.poll(&mut ws, &pending, now);
             pending.drain(..p.consumed);
             consumed += p.consumed as u32;
-            if let Some(step) = &p.stepped {
+            if let Some(step) = stepped.take() {
                 log.push(b'S');
                 for v in [ms, p.command.frame] {
                     log.extend(v.to_le_bytes());
@@ -121,8 +141,12 @@ fn firmware(model: &Model<'_>, pieces: &[(u32, Vec<u8>)], refill_mid_round: bool
                     log.extend(v.to_le_bytes());
                 }
             }
+            let began = p.due.is_some_and(|d| ctl.begin(&mut ws, &d, &mut job, now));
+            if began {
+                ready_at = Some(ms + step_ms);
+            }
             let spent = ws.is_spent();
-            if progressed(&p, spent) {
+            if progressed(&p, began, spent) {
                 polls += 1;
             } else {
                 if polls > 0 {
@@ -154,15 +178,24 @@ fn firmware(model: &Model<'_>, pieces: &[(u32, Vec<u8>)], refill_mid_round: bool
     log
 }
 
+/// How long the simulated firmware's step takes, in rounds.
+const STEP_MS: u32 = 40;
+
 #[test]
 fn the_replay_recomputes_the_firmware_timeline_bit_for_bit() {
     let blob = blob();
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
-    for seed in 1..4 {
+    // Steps handed back in the round they began (0), and most of a period later (300 ms).
+    for (seed, step_ms) in [(1, 0), (2, STEP_MS), (3, 300)] {
         // Frames come faster than the 3 Hz decisions: many are superseded, so 40 of them.
         let pieces = session(&model, 40, seed);
         let stream: Vec<u8> = pieces.iter().flat_map(|p| p.1.clone()).collect();
-        let log = PollLog::parse(&firmware(&model, &pieces, false)).unwrap();
+        let log = PollLog::parse(&firmware(&model, &pieces, false, step_ms)).unwrap();
+        assert_eq!(
+            log.handed_back.len(),
+            log.steps.len() + dropped_results(&log),
+            "seed {seed}"
+        );
         let host = replay(&model, &stream, &log).unwrap();
         assert!(
             log.steps.len() >= 10,
@@ -191,13 +224,22 @@ fn the_replay_recomputes_the_firmware_timeline_bit_for_bit() {
     }
 }
 
+/// Steps handed back whose result did not apply (no `S` in the round of their `J`).
+fn dropped_results(log: &PollLog) -> usize {
+    let applied: std::collections::BTreeSet<u32> = log.steps.iter().map(|s| s.ms).collect();
+    log.handed_back
+        .iter()
+        .filter(|ms| !applied.contains(ms))
+        .count()
+}
+
 #[test]
 fn polls_that_took_bytes_arriving_mid_round_are_refused() {
     let blob = blob();
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let pieces = session(&model, 6, 7);
     let stream: Vec<u8> = pieces.iter().flat_map(|p| p.1.clone()).collect();
-    let log = PollLog::parse(&firmware(&model, &pieces, true)).unwrap();
+    let log = PollLog::parse(&firmware(&model, &pieces, true, STEP_MS)).unwrap();
     match replay(&model, &stream, &log) {
         Err(RunError::Hil(HilError::ReplayDiverged { firmware, host, .. })) => {
             assert_ne!(firmware, host);
@@ -212,7 +254,7 @@ fn a_log_cut_anywhere_replays_its_complete_rounds() {
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let pieces = session(&model, 3, 11);
     let stream: Vec<u8> = pieces.iter().flat_map(|p| p.1.clone()).collect();
-    let bytes = firmware(&model, &pieces, false);
+    let bytes = firmware(&model, &pieces, false, STEP_MS);
     let full = replay(&model, &stream, &PollLog::parse(&bytes).unwrap()).unwrap();
     // Every cut in the records of the last frame and its ramp down.
     let from = bytes.len().saturating_sub(1500);

@@ -44,6 +44,13 @@ pub struct Report {
     stack_high_water: u32,
     faults: Vec<String>,
     undecodable: usize,
+    /// Rounds that started late (`L` records): how many, and the worst lateness in ms.
+    late_rounds: usize,
+    max_lateness_ms: u32,
+    /// Steps begun and handed back, and the longest time one was out, in rounds.
+    jobs: usize,
+    longest_job_ms: u32,
+    stop_zone: Value,
 }
 
 /// Faults by kind, e.g. `FrameDropped(reason 5) x2`.
@@ -63,6 +70,42 @@ fn fault_summary(faults: &[FaultCode]) -> Vec<String> {
         .collect()
 }
 
+/// What the firmware's supervisor did about the obstacle the host put in the stop zone at
+/// `entered` (its ms): the step out then (begun before, handed back after), the first round
+/// whose output carries `STOP_ZONE`, the forward speed then and the first round at zero
+/// forward speed, and whether any round in between started late.
+fn stop_zone(entered: u32, log: &PollLog, replay: &Replay) -> Value {
+    use firmware_bridge::Faults;
+    let step_out = replay
+        .jobs
+        .iter()
+        .find(|(b, j)| *b <= entered && j.is_none_or(|j| j > entered));
+    let after: Vec<&Supervised> = log.supervised.iter().filter(|s| s.ms >= entered).collect();
+    let before = log.supervised.iter().rev().find(|s| s.ms < entered);
+    let stop = after
+        .iter()
+        .find(|s| s.faults & Faults::STOP_ZONE != 0)
+        .map(|s| s.ms);
+    let zero = after
+        .iter()
+        .find(|s| s.faults & Faults::STOP_ZONE != 0 && s.v <= 0.0)
+        .map(|s| s.ms);
+    let until = zero.or(stop).unwrap_or(entered);
+    let late = log
+        .late
+        .iter()
+        .filter(|(ms, _)| (entered..=until).contains(ms))
+        .count();
+    json!({
+        "entered_ms": entered,
+        "step_out": step_out.map(|(b, j)| json!({"begun_ms": b, "handed_back_ms": j})),
+        "v_before": before.map(|s| s.v),
+        "first_stop_zone_ms": stop,
+        "v_zero_ms": zero,
+        "late_rounds_until_stopped": late,
+    })
+}
+
 impl Report {
     #[allow(clippy::too_many_arguments)]
     pub(super) fn new(
@@ -75,6 +118,7 @@ impl Report {
         trace: &Trace,
         unanswered: Vec<usize>,
         bytes_sent: usize,
+        zone_entered: Option<u32>,
     ) -> Self {
         let host = &replay.steps;
         // Steps in a round the log has only in part (QEMU killed mid-round) were not replayed.
@@ -126,6 +170,16 @@ impl Report {
             stack_high_water: target.iter().map(|s| s.stack_high_water).max().unwrap_or(0),
             faults: fault_summary(&uplinks.faults),
             undecodable: uplinks.undecodable,
+            late_rounds: log.late.len(),
+            max_lateness_ms: log.late.iter().map(|(ms, now)| now - ms).max().unwrap_or(0),
+            jobs: replay.jobs.len(),
+            longest_job_ms: replay
+                .jobs
+                .iter()
+                .filter_map(|(b, j)| j.map(|j| j - b))
+                .max()
+                .unwrap_or(0),
+            stop_zone: zone_entered.map_or(Value::Null, |at| stop_zone(at, log, replay)),
         };
         let by_frame: BTreeMap<u32, &TargetStep> = target.iter().map(|s| (s.frame, *s)).collect();
         let uplink_by_frame: BTreeMap<u32, &Command> =
@@ -246,6 +300,14 @@ impl Report {
             "supervised output over {} rounds (1 ms each): {} changes on the target, {} in the host replay, {} equal bit for bit",
             self.rounds_replayed, self.supervised_target, self.supervised_host, self.supervised_equal
         );
+        let _ = writeln!(
+            s,
+            "steps below the supervisor: {} begun, out at most {} ms; rounds started late: {} (at most {} ms)",
+            self.jobs, self.longest_job_ms, self.late_rounds, self.max_lateness_ms
+        );
+        if !self.stop_zone.is_null() {
+            let _ = writeln!(s, "stop zone: {}", self.stop_zone);
+        }
         if let Some(d) = &self.first_supervised_difference {
             let _ = writeln!(s, "first supervised difference: {d}");
         }
@@ -308,6 +370,9 @@ impl Report {
             "step_cost": {"unit": if self.icount { "instructions" } else { "virtual_ns" }, "min": lo, "median": med, "max": hi},
             "stack_high_water": self.stack_high_water,
             "faults": self.faults, "undecodable": self.undecodable,
+            "late_rounds": self.late_rounds, "max_round_lateness_ms": self.max_lateness_ms,
+            "steps_begun": self.jobs, "longest_step_out_ms": self.longest_job_ms,
+            "stop_zone": self.stop_zone,
             "on_target_pass": self.passed(),
         })
     }

@@ -71,6 +71,8 @@ pub(crate) struct Session {
     pub(crate) uplinks: Uplinks,
     /// How long the host waits for the firmware's next round (lockstep) before giving up.
     pub(crate) stall_timeout: Duration,
+    /// From when on the lidar sees an obstacle in the stop zone (`--stop-zone-frame`).
+    pub(crate) obstacle: bool,
 }
 
 impl Session {
@@ -101,6 +103,7 @@ impl Session {
             sent: Vec::new(),
             uplinks: Uplinks::default(),
             stall_timeout,
+            obstacle: false,
         })
     }
 
@@ -226,13 +229,24 @@ impl Session {
 
     /// Odometry, a clear scan and a heartbeat: what keeps every watchdog fed.
     pub(crate) fn keepalive_bytes(&mut self, odom: [f32; 5]) -> Result<Vec<u8>, RunError> {
-        let clear = LidarSummary {
-            ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
-        };
         let mut b = self.host.odometry(odom)?;
-        b.extend(self.host.lidar(clear)?);
+        b.extend(self.host.lidar(self.scan())?);
         b.extend(self.host.heartbeat(self.ms())?);
         Ok(b)
+    }
+
+    /// The lidar's summary: clear, or an obstacle 0.2 m straight ahead (inside the default
+    /// 0.45 m stop zone) once [`Self::obstacle`] is set.
+    pub(crate) fn scan(&self) -> LidarSummary {
+        let mut s = LidarSummary {
+            ranges_mm: [LIDAR_NO_RETURN; LIDAR_SECTORS],
+        };
+        if self.obstacle {
+            // Sectors run from -pi: the two either side of straight ahead.
+            s.ranges_mm[LIDAR_SECTORS / 2 - 1] = 200;
+            s.ranges_mm[LIDAR_SECTORS / 2] = 200;
+        }
+        s
     }
 
     pub(crate) fn keepalive(&mut self, odom: [f32; 5]) -> Result<(), RunError> {

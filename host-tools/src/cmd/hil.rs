@@ -88,6 +88,14 @@ pub struct HilArgs {
     /// this long of the host's time), of the host's with `--link uart`.
     #[arg(long, default_value_t = 120)]
     pub step_timeout: u64,
+    /// An obstacle enters the lidar's stop zone (0.2 m ahead) `--stop-zone-delay` ms after
+    /// this frame (0-based) is sent, and stays: the report's `stop_zone` says when the
+    /// supervisor stopped the wheels, and which step was running then.
+    #[arg(long)]
+    pub stop_zone_frame: Option<usize>,
+    /// With `--stop-zone-frame`: ms after that frame is sent (the firmware's, in lockstep).
+    #[arg(long, default_value_t = 60, requires = "stop_zone_frame")]
+    pub stop_zone_delay: u32,
 }
 
 /// Returns whether every check passed.
@@ -149,6 +157,7 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
         garbage: a.garbage,
         tokens_per_chunk: a.tokens_per_chunk,
         step_timeout: Duration::from_secs(a.step_timeout),
+        stop_zone: a.stop_zone_frame.map(|f| (f, a.stop_zone_delay)),
     };
     let run = hil::run_trace(&cfg, &model, &trace, &opts)?;
     if let Some(path) = &a.poll_log {
