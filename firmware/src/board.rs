@@ -36,6 +36,8 @@ mod consts {
 
 pub use consts::*;
 
-/// Scratch and hidden state live in one static arena of this many f32 (sized for the
-/// paper-size configs: CAP K=4 at E=768 needs the most).
-pub const ARENA_F32: usize = 48 * 1024;
+/// Scratch and hidden state live in one static arena of this many f32, sized for the
+/// paper-size configs (CAP K=4 at E=768 needs the most): two scratches (the rounds' and the
+/// step's), two hidden states (the controller's and the step's copy) and a step's input,
+/// 2 x 26,688 + 2 x 2,048 + 3,072 = 60,544 for CAP K=4.
+pub const ARENA_F32: usize = 60 * 1024;

@@ -1,6 +1,8 @@
 //! Time from SysTick: a 1 kHz interrupt counts milliseconds, and the counter's current value
 //! gives the fraction, so `now_ns` resolves one core clock (used for the cost of a step; under
-//! QEMU's `-icount shift=0` one virtual nanosecond is one emulated instruction).
+//! QEMU's `-icount shift=0` one virtual nanosecond is one emulated instruction). Each tick
+//! also pends PendSV, where the control rounds run (session.rs), below SysTick and above the
+//! thread-mode policy step.
 
 use core::sync::atomic::{AtomicU32, Ordering};
 
@@ -56,6 +58,28 @@ impl Clock {
     }
 
     pub fn now_ms(&self) -> u32 {
+        self.timebase().now_ms()
+    }
+
+    /// The clock's reading side, which every context may hold (it owns no peripheral).
+    pub fn timebase(&self) -> Timebase {
+        Timebase {
+            reload: self.reload,
+            ns_per_tick_x16: self.ns_per_tick_x16,
+        }
+    }
+}
+
+/// Reads the millisecond tick and SysTick's count (a static register read): what the rounds
+/// in PendSV and the step in thread mode both read.
+#[derive(Clone, Copy)]
+pub struct Timebase {
+    reload: u32,
+    ns_per_tick_x16: u32,
+}
+
+impl Timebase {
+    pub fn now_ms(&self) -> u32 {
         MILLIS.load(Ordering::Relaxed)
     }
 
@@ -77,4 +101,7 @@ impl Clock {
 #[exception]
 fn SysTick() {
     MILLIS.fetch_add(1, Ordering::Release);
+    // The round of this millisecond runs in PendSV, which SysTick preempts: a round longer
+    // than a tick never loses one.
+    SCB::set_pendsv();
 }

@@ -14,7 +14,15 @@
 //!   fault bits at the end of the round at `ms`, whenever they differ (bitwise) from the
 //!   last `C` (the first round always logs one).
 //!
-//! Within a round the records come in the order `S`, `P`, `C`.
+//! - `J` `ms u32`: the step begun at an earlier round (the first poll where a decision was due
+//!   and no step was out) was handed back at the start of the round at `ms`, applied or not
+//!   (`Controller::finish`; an `S` follows in the same round when it applied). The replay
+//!   runs that step and finishes it at the same round.
+//! - `L` `ms u32, now u32`: the round at `ms` started late, at SysTick millisecond `now` (a
+//!   round before it overran its millisecond). Not replayed: a check that the supervisor kept
+//!   its period.
+//!
+//! Within a round the records come in the order `L`, `J`, `S`, `P`, `C`.
 
 use crate::board;
 use crate::uart::Uart;
@@ -57,4 +65,15 @@ pub fn step(ms: u32, frame: u32, ns: u64, stack: u32, logits: &[f32]) {
     for v in logits {
         LOG.write_all(&v.to_le_bytes());
     }
+}
+
+pub fn handed_back(ms: u32) {
+    LOG.write_all(b"J");
+    LOG.write_all(&ms.to_le_bytes());
+}
+
+pub fn late(ms: u32, now: u32) {
+    LOG.write_all(b"L");
+    LOG.write_all(&ms.to_le_bytes());
+    LOG.write_all(&now.to_le_bytes());
 }

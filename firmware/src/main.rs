@@ -27,6 +27,7 @@ mod uart;
 
 use core::panic::PanicInfo;
 
+use cortex_m::peripheral::scb::SystemHandler;
 use cortex_m::peripheral::NVIC;
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hprintln};
@@ -35,7 +36,6 @@ use firmware_bridge::{Controller, SupervisorConfig};
 use policy_core::Model;
 
 use blob_source::{Link, Source, UnknownLink};
-use transport::Transport;
 
 /// Scratch and hidden state (board.rs sizes it); `main` is its only user.
 static mut ARENA: [f32; board::ARENA_F32] = [0.0; board::ARENA_F32];
@@ -74,24 +74,27 @@ fn main() -> ! {
 // One function per transport, so that only the one in use takes stack.
 #[inline(never)]
 fn over_uart(stack: stack::StackMeter, clock: clock::Clock) -> ! {
-    let mut link = rx::UartLink::enable();
+    // In a static: the rounds (PendSV) own it once the controller runs.
+    let link = cortex_m::singleton!(: rx::UartLink = rx::UartLink::enable())
+        .unwrap_or_else(|| fail("link taken"));
     // SAFETY: unmasking the link UART's receive interrupt; its handler (DefaultHandler) only
     // moves bytes into a queue behind a critical section.
     unsafe { NVIC::unmask(Irq(board::LINK_RX_IRQ)) };
     hprintln!("link: UART0");
-    boot(&mut link, stack, clock)
+    boot(link, stack, clock)
 }
 
 #[inline(never)]
 fn over_lockstep(stack: stack::StackMeter, clock: clock::Clock) -> ! {
     let fifos = lockstep::open_fifos().unwrap_or_else(|e| fail_lockstep(e));
-    let mut link = lockstep::LockstepLink::new(fifos);
+    let link = cortex_m::singleton!(: lockstep::LockstepLink = lockstep::LockstepLink::new(fifos))
+        .unwrap_or_else(|| fail("link taken"));
     hprintln!("link: lockstep (semihosting FIFOs)");
-    boot(&mut link, stack, clock)
+    boot(link, stack, clock)
 }
 
 /// Everything after the transport is chosen: the blob, its checks, then the control loop.
-fn boot(link: &mut dyn Transport, stack: stack::StackMeter, mut clock: clock::Clock) -> ! {
+fn boot(link: &'static mut session::Link, stack: stack::StackMeter, mut clock: clock::Clock) -> ! {
     let (source, bytes) = blob_source::select();
     match source {
         Source::Embedded => {
@@ -113,10 +116,10 @@ fn boot(link: &mut dyn Transport, stack: stack::StackMeter, mut clock: clock::Cl
     #[cfg(feature = "signed-blobs")]
     let bytes = {
         let (blob, sig) = blob_source::signed(&source, bytes);
-        signature::require(blob, sig, link);
+        signature::require(blob, sig, &mut *link);
         blob
     };
-    let model = match Model::from_bytes(bytes) {
+    let model: Model<'static> = match Model::from_bytes(bytes) {
         Ok(m) => m,
         Err(e) => {
             let (code, detail) = blob_error_code(&e);
@@ -126,7 +129,7 @@ fn boot(link: &mut dyn Transport, stack: stack::StackMeter, mut clock: clock::Cl
                 blob_error_name(code),
                 detail
             );
-            session::refuse(FaultCode::ModelInvalid { code, detail }, &clock, link);
+            session::refuse(FaultCode::ModelInvalid { code, detail }, &clock, &mut *link);
         }
     };
     let req = model.requirements();
@@ -148,23 +151,59 @@ fn boot(link: &mut dyn Transport, stack: stack::StackMeter, mut clock: clock::Cl
     );
     // SAFETY: the one place ARENA is touched; `main` never returns, so the borrow is unique.
     let arena: &'static mut [f32] = unsafe { &mut *core::ptr::addr_of_mut!(ARENA) };
-    let Some((scratch, rest)) = arena.split_at_mut_checked(req.scratch_f32) else {
-        fail("arena too small for the scratch")
-    };
-    let Some(hidden) = rest.get_mut(..req.hidden_f32) else {
-        fail("arena too small for the hidden state")
-    };
     let bench_steps = blob_source::bench_steps();
     if bench_steps > 0 {
+        let Some((scratch, rest)) = arena.split_at_mut_checked(req.scratch_f32) else {
+            fail("arena too small for the scratch")
+        };
+        let Some(hidden) = rest.get_mut(..req.hidden_f32) else {
+            fail("arena too small for the hidden state")
+        };
         bench::run(&model, scratch, hidden, &mut clock, &stack, bench_steps);
         debug::exit(debug::EXIT_SUCCESS);
     }
-    let mut ctl = match Controller::new(&model, hidden, SupervisorConfig::default()) {
+    // The rounds' scratch and the controller's hidden state; the step's own scratch, hidden
+    // state and input (session.rs: the step runs below the rounds, on copies).
+    let input_f32 = firmware_bridge::StepJob::input_f32(&model);
+    let mut parts = [
+        req.scratch_f32,
+        req.scratch_f32,
+        req.hidden_f32,
+        req.hidden_f32,
+        input_f32,
+    ]
+    .into_iter();
+    let mut rest = arena;
+    let mut take = || -> &'static mut [f32] {
+        let n = parts.next().unwrap_or(0);
+        let Some((part, after)) = core::mem::take(&mut rest).split_at_mut_checked(n) else {
+            fail("arena too small for two scratches, two hidden states and a step's input")
+        };
+        rest = after;
+        part
+    };
+    let (scratch, step_scratch, hidden, step_hidden, input) =
+        (take(), take(), take(), take(), take());
+    let model: &'static Model<'static> =
+        cortex_m::singleton!(: Model<'static> = model).unwrap_or_else(|| fail("model taken"));
+    let ctl = match Controller::new(model, hidden, SupervisorConfig::default()) {
         Ok(c) => c,
         Err(_) => fail("controller refused the model"),
     };
+    let Ok(job) = firmware_bridge::StepJob::new(model, step_hidden, input) else {
+        fail("no step job for the model")
+    };
     hprintln!("ready: stack high water {} bytes", stack.high_water());
-    session::run(&mut ctl, scratch, &clock, &stack, link)
+    // SAFETY: PendSV at the lowest priority and SysTick at the highest, before the rounds
+    // start: SysTick then counts every millisecond while a round runs, and the rounds preempt
+    // the step in thread mode. Nothing here masks by priority (BASEPRI), so no critical
+    // section depends on the levels.
+    unsafe {
+        let mut cp = cortex_m::Peripherals::steal();
+        cp.SCB.set_priority(SystemHandler::PendSV, 0xFF);
+        cp.SCB.set_priority(SystemHandler::SysTick, 0x00);
+    }
+    session::start(ctl, job, scratch, step_scratch, model, &clock, stack, link)
 }
 
 fn fail(why: &str) -> ! {

@@ -1,104 +1,220 @@
-//! The control loop: one round per millisecond, each round polling the controller until it
-//! makes no progress, the uplink after every step and fault, a status every 100 ms.
+//! The control loop, in two contexts (issue 25): the rounds, one per millisecond, in PendSV
+//! (pended by every SysTick, above thread mode), and the policy step in thread mode below
+//! them. A round polls the controller until a poll makes no progress, sends the uplink after
+//! every step and fault and a status every 100 ms; a decision due is taken out of the
+//! controller as a [`StepJob`] and handed to thread mode, whose result the first round after
+//! it is done hands back (`Controller::finish`). So the supervisor (watchdog, zones, limiter)
+//! runs every millisecond whatever the step does, and a step may take most of a period.
 //!
 //! Rounds are the unit the host replays (log.rs): a round at `ms` polls with `now = ms`, and
-//! a round late because a step took longer than a millisecond is still run, with its own
-//! `ms`. A round takes the link bytes that are there when it starts and no others (bytes
-//! arriving during it wait for the next round), so how its bytes split between its polls
-//! follows from the controller's state and those bytes alone, not from when the emulator
-//! delivered them. The log gives each round's byte and poll counts and every change of the
-//! supervised output, so the replay can feed the host's controller the same bytes in the same
-//! polls at the same times and check that it decides the same, round by round.
+//! a round late because one before it took longer than a millisecond is still run, with its
+//! own `ms` (and logged as late). A round takes the link bytes that are there when it starts
+//! and no others, so how its bytes split between its polls follows from the controller's
+//! state and those bytes alone. The log gives each round's byte and poll counts, every change
+//! of the supervised output and the round at which each step was handed back, so the replay
+//! can feed the host's controller the same bytes in the same polls at the same times, begin
+//! and finish the same steps in the same rounds, and check that it decides the same.
+//!
+//! The two contexts share only the two job slots (`TODO`, `DONE`, each behind a short critical
+//! section); the controller, the link and the log belong to the rounds alone, the step's
+//! scratch to thread mode alone.
 
+use core::cell::RefCell;
+use core::sync::atomic::{AtomicBool, Ordering};
+
+use cortex_m::interrupt::{self, Mutex};
+use cortex_m_rt::exception;
 use firmware_bridge::control::UPLINK_FRAMED;
 use firmware_bridge::wire::{FaultCode, Status, Uplink};
-use firmware_bridge::{Controller, Encoder, Faults, Instant, Poll, Workspace};
+use firmware_bridge::{Controller, Encoder, Faults, Instant, Poll, StepJob, Workspace};
+use policy_core::Model;
 
-use crate::clock::Clock;
+use crate::clock::{Clock, Timebase};
 use crate::log;
 use crate::stack::StackMeter;
 use crate::transport::Transport;
 
 const STATUS_EVERY_MS: u32 = 100;
 
-/// Whether a poll moved anything; a round ends at the first poll that did not.
-/// `policy-tools hil` replays with the same rule.
-fn progressed(p: &Poll, spent: bool) -> bool {
-    p.consumed > 0 || p.stepped.is_some() || spent
+/// A step for thread mode to run, and a step it ran (with its cost in SysTick nanoseconds).
+static TODO: Mutex<RefCell<Option<StepJob<'static>>>> = Mutex::new(RefCell::new(None));
+static DONE: Mutex<RefCell<Option<(StepJob<'static>, u64)>>> = Mutex::new(RefCell::new(None));
+
+/// Everything the rounds own. Set once by [`start`] before [`INSTALLED`], then touched by
+/// PendSV alone.
+static mut ROUNDS: Option<Rounds> = None;
+static INSTALLED: AtomicBool = AtomicBool::new(false);
+
+/// The link as the rounds hold it.
+pub type Link = dyn Transport + Send;
+
+pub struct Rounds {
+    ctl: Controller<'static, 'static, 'static>,
+    ws: Workspace<'static, 'static>,
+    /// The rounds' scratch (where feature frames stream in), lent anew through `ws` whenever
+    /// it is spent.
+    scratch: *mut f32,
+    scratch_len: usize,
+    /// The job, while no step is out.
+    spare: Option<StepJob<'static>>,
+    link: &'static mut Link,
+    time: Timebase,
+    stack: StackMeter,
+    next: u32,
+    logged: Option<RoundEnd>,
+    out: [u8; UPLINK_FRAMED],
 }
 
-pub fn run(
-    ctl: &mut Controller<'_, '_, '_>,
-    scratch: &mut [f32],
+/// Installs the rounds (they start at the next millisecond) and runs the steps they hand
+/// over, forever. `scratch` is the rounds' (feature frames), `step_scratch` the step's.
+pub fn start(
+    ctl: Controller<'static, 'static, 'static>,
+    job: StepJob<'static>,
+    scratch: &'static mut [f32],
+    step_scratch: &'static mut [f32],
+    model: &'static Model<'static>,
     clock: &Clock,
-    stack: &StackMeter,
-    link: &mut dyn Transport,
+    stack: StackMeter,
+    link: &'static mut Link,
 ) -> ! {
-    let mut out = [0u8; UPLINK_FRAMED];
-    let mut next = clock.now_ms();
+    let time = clock.timebase();
+    let next = time.now_ms() + 1;
     log::boot(next);
-    let mut in_round = false;
-    let mut consumed = 0u32;
-    let mut polls = 0u32;
-    let mut logged: Option<RoundEnd> = None;
+    let (ptr, len) = (scratch.as_mut_ptr(), scratch.len());
+    let rounds = Rounds {
+        ctl,
+        ws: Workspace::new(scratch),
+        scratch: ptr,
+        scratch_len: len,
+        spare: Some(job),
+        link,
+        time,
+        stack,
+        next,
+        logged: None,
+        out: [0u8; UPLINK_FRAMED],
+    };
+    // SAFETY: PendSV, the only other user of ROUNDS, touches it only once INSTALLED is set
+    // (below, after this write), and nothing else ever does: the write is exclusive.
+    unsafe { *core::ptr::addr_of_mut!(ROUNDS) = Some(rounds) };
+    INSTALLED.store(true, Ordering::Release);
+    steps(model, step_scratch, time)
+}
+
+/// Thread mode: runs each step the rounds hand over, sleeping in between.
+fn steps(model: &'static Model<'static>, scratch: &'static mut [f32], time: Timebase) -> ! {
     loop {
-        let mut ws = Workspace::new(&mut *scratch);
-        loop {
-            if !in_round {
-                while clock.now_ms() < next {
-                    cortex_m::asm::wfi();
-                }
-                in_round = true;
-                consumed = 0;
-                polls = 0;
-                link.fill(next);
+        // Taken, or slept on, with interrupts masked: a job posted between the look and the
+        // `wfi` still wakes the core (a pending interrupt ends `wfi` even while masked).
+        let job = interrupt::free(|cs| {
+            let job = TODO.borrow(cs).borrow_mut().take();
+            if job.is_none() {
+                cortex_m::asm::wfi();
             }
-            let t0 = clock.now_ns();
-            let p = ctl.poll_and_decide(
-                &mut ws,
-                link.pending(),
-                Instant::from_millis(u64::from(next)),
-            );
-            // Saturating: QEMU's SysTick can read a little behind across a stall of the host, so
-            // two reads are not always ordered (one poll once showed 2^64 - 159 us).
-            let ns = clock.now_ns().saturating_sub(t0);
-            link.consume(p.consumed);
+            job
+        });
+        if let Some(mut job) = job {
+            let t0 = time.now_ns();
+            job.run(model, scratch);
+            let ns = time.now_ns().saturating_sub(t0);
+            interrupt::free(|cs| *DONE.borrow(cs).borrow_mut() = Some((job, ns)));
+        }
+    }
+}
+
+/// Every round due by now, in order (more than one only after a round that overran).
+#[exception]
+fn PendSV() {
+    if !INSTALLED.load(Ordering::Acquire) {
+        return;
+    }
+    // SAFETY: ROUNDS was written before INSTALLED was set and is never written again; PendSV
+    // is its only user from then on and does not preempt itself, so this borrow is unique.
+    let Some(r) = (unsafe { (*core::ptr::addr_of_mut!(ROUNDS)).as_mut() }) else {
+        return;
+    };
+    while r.next <= r.time.now_ms() {
+        r.round();
+        r.next += 1;
+    }
+}
+
+/// Whether a poll moved anything; a round ends at the first poll that did not.
+/// `policy-tools hil` replays with the same rule.
+fn progressed(p: &Poll, began: bool, spent: bool) -> bool {
+    p.consumed > 0 || began || spent
+}
+
+impl Rounds {
+    fn round(&mut self) {
+        let ms = self.next;
+        let now = Instant::from_millis(u64::from(ms));
+        let started = self.time.now_ms();
+        if started > ms {
+            log::late(ms, started);
+        }
+        self.link.fill(ms);
+        // A step thread mode finished hands back first: it drives from this round's polls.
+        let done = interrupt::free(|cs| DONE.borrow(cs).borrow_mut().take());
+        let mut stepped = None;
+        if let Some((mut job, ns)) = done {
+            stepped = self.ctl.finish(&mut job, now).map(|out| (out, ns));
+            log::handed_back(ms);
+            self.spare = Some(job);
+        }
+        let (mut consumed, mut polls) = (0u32, 0u32);
+        loop {
+            let p = self.ctl.poll(&mut self.ws, self.link.pending(), now);
+            self.link.consume(p.consumed);
             consumed += p.consumed as u32;
-            if let Some(step) = &p.stepped {
-                log::step(
-                    next,
-                    p.command.frame,
-                    ns,
-                    stack.high_water() as u32,
-                    step.logits(),
-                );
-                send(ctl, &Uplink::Command(p.command), &mut out, link);
+            if let Some((out, ns)) = stepped.take() {
+                let high = self.stack.high_water() as u32;
+                log::step(ms, p.command.frame, ns, high, out.logits());
+                self.send(&Uplink::Command(p.command));
             }
             if let Some(f) = p.fault {
-                send(ctl, &Uplink::Fault(f), &mut out, link);
+                self.send(&Uplink::Fault(f));
             }
-            let spent = ws.is_spent();
-            if progressed(&p, spent) {
-                polls += 1;
-            } else {
-                if polls > 0 {
-                    log::round(next, consumed, polls);
+            let mut began = false;
+            if let (Some(d), Some(job)) = (p.due, self.spare.as_mut()) {
+                if self.ctl.begin(&mut self.ws, &d, job, now) {
+                    let job = self.spare.take();
+                    interrupt::free(|cs| *TODO.borrow(cs).borrow_mut() = job);
+                    began = true;
                 }
-                let end = RoundEnd::of(&p);
-                if logged != Some(end) {
-                    log::supervised(next, p.command.v, p.command.w, p.faults.0);
-                    logged = Some(end);
-                }
-                if next.is_multiple_of(STATUS_EVERY_MS) {
-                    let status = ctl.status();
-                    send(ctl, &Uplink::Status(status), &mut out, link);
-                }
-                in_round = false;
-                next += 1;
             }
+            let spent = self.ws.is_spent();
             if spent {
-                break;
+                // SAFETY: `scratch` is the rounds' part of the static arena, split off once
+                // at boot and reachable only through `ws`; `ws` is spent, so it holds no
+                // borrow of it (a spent workspace owns nothing), and this is the only one.
+                let scratch =
+                    unsafe { core::slice::from_raw_parts_mut(self.scratch, self.scratch_len) };
+                self.ws = Workspace::new(scratch);
             }
+            if progressed(&p, began, spent) {
+                polls += 1;
+                continue;
+            }
+            if polls > 0 {
+                log::round(ms, consumed, polls);
+            }
+            let end = RoundEnd::of(&p);
+            if self.logged != Some(end) {
+                log::supervised(ms, p.command.v, p.command.w, p.faults.0);
+                self.logged = Some(end);
+            }
+            if ms.is_multiple_of(STATUS_EVERY_MS) {
+                let status = self.ctl.status();
+                self.send(&Uplink::Status(status));
+            }
+            return;
+        }
+    }
+
+    fn send(&mut self, msg: &Uplink) {
+        if let Ok(n) = self.ctl.encode_uplink(msg, &mut self.out) {
+            self.link.write(&self.out[..n]);
         }
     }
 }
@@ -118,12 +234,6 @@ impl RoundEnd {
             w: p.command.w.to_bits(),
             faults: p.faults.0,
         }
-    }
-}
-
-fn send(ctl: &mut Controller<'_, '_, '_>, msg: &Uplink, out: &mut [u8], link: &mut dyn Transport) {
-    if let Ok(n) = ctl.encode_uplink(msg, out) {
-        link.write(&out[..n]);
     }
 }
 
