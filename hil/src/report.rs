@@ -98,6 +98,7 @@ fn stop_zone(entered: u32, log: &PollLog, replay: &Replay) -> Value {
         .count();
     json!({
         "entered_ms": entered,
+        "steps_out": replay.jobs,
         "step_out": step_out.map(|(b, j)| json!({"begun_ms": b, "handed_back_ms": j})),
         "v_before": before.map(|s| s.v),
         "first_stop_zone_ms": stop,
