@@ -203,7 +203,11 @@ fn boot(link: &'static mut session::Link, stack: stack::StackMeter, mut clock: c
         cp.SCB.set_priority(SystemHandler::PendSV, 0xFF);
         cp.SCB.set_priority(SystemHandler::SysTick, 0x00);
     }
-    session::start(ctl, job, scratch, step_scratch, model, &clock, stack, link)
+    let stepper = session::Stepper {
+        model,
+        scratch: step_scratch,
+    };
+    session::start(ctl, job, scratch, stepper, &clock, stack, link)
 }
 
 fn fail(why: &str) -> ! {

@@ -20,6 +20,7 @@
 //! scratch to thread mode alone.
 
 use core::cell::RefCell;
+use core::mem::MaybeUninit;
 use core::sync::atomic::{AtomicBool, Ordering};
 
 use cortex_m::interrupt::{self, Mutex};
@@ -41,8 +42,9 @@ static TODO: Mutex<RefCell<Option<StepJob<'static>>>> = Mutex::new(RefCell::new(
 static DONE: Mutex<RefCell<Option<(StepJob<'static>, u64)>>> = Mutex::new(RefCell::new(None));
 
 /// Everything the rounds own. Set once by [`start`] before [`INSTALLED`], then touched by
-/// PendSV alone.
-static mut ROUNDS: Option<Rounds> = None;
+/// PendSV alone. Uninitialised, not `Option`: `None` of this type is not all zero bytes, and
+/// would put ~20 KB in `.data` (flash and a copy at boot) instead of `.bss`.
+static mut ROUNDS: MaybeUninit<Rounds> = MaybeUninit::uninit();
 static INSTALLED: AtomicBool = AtomicBool::new(false);
 
 /// The link as the rounds hold it.
@@ -65,14 +67,19 @@ pub struct Rounds {
     out: [u8; UPLINK_FRAMED],
 }
 
+/// What thread mode steps with: the model and the step's own scratch.
+pub struct Stepper {
+    pub model: &'static Model<'static>,
+    pub scratch: &'static mut [f32],
+}
+
 /// Installs the rounds (they start at the next millisecond) and runs the steps they hand
-/// over, forever. `scratch` is the rounds' (feature frames), `step_scratch` the step's.
+/// over, forever. `scratch` is the rounds' (feature frames are streamed into it).
 pub fn start(
     ctl: Controller<'static, 'static, 'static>,
     job: StepJob<'static>,
     scratch: &'static mut [f32],
-    step_scratch: &'static mut [f32],
-    model: &'static Model<'static>,
+    stepper: Stepper,
     clock: &Clock,
     stack: StackMeter,
     link: &'static mut Link,
@@ -95,14 +102,15 @@ pub fn start(
         out: [0u8; UPLINK_FRAMED],
     };
     // SAFETY: PendSV, the only other user of ROUNDS, touches it only once INSTALLED is set
-    // (below, after this write), and nothing else ever does: the write is exclusive.
-    unsafe { *core::ptr::addr_of_mut!(ROUNDS) = Some(rounds) };
+    // (below, after this write), and `start` runs once (it never returns): the write is
+    // exclusive, and nothing was there to drop.
+    unsafe { (*core::ptr::addr_of_mut!(ROUNDS)).write(rounds) };
     INSTALLED.store(true, Ordering::Release);
-    steps(model, step_scratch, time)
+    steps(stepper, time)
 }
 
 /// Thread mode: runs each step the rounds hand over, sleeping in between.
-fn steps(model: &'static Model<'static>, scratch: &'static mut [f32], time: Timebase) -> ! {
+fn steps(Stepper { model, scratch }: Stepper, time: Timebase) -> ! {
     loop {
         // Taken, or slept on, with interrupts masked: a job posted between the look and the
         // `wfi` still wakes the core (a pending interrupt ends `wfi` even while masked).
@@ -128,11 +136,10 @@ fn PendSV() {
     if !INSTALLED.load(Ordering::Acquire) {
         return;
     }
-    // SAFETY: ROUNDS was written before INSTALLED was set and is never written again; PendSV
-    // is its only user from then on and does not preempt itself, so this borrow is unique.
-    let Some(r) = (unsafe { (*core::ptr::addr_of_mut!(ROUNDS)).as_mut() }) else {
-        return;
-    };
+    // SAFETY: ROUNDS was initialised before INSTALLED was set (Release, read here with
+    // Acquire) and is never written again; PendSV is its only user from then on and does not
+    // preempt itself, so this borrow is unique.
+    let r = unsafe { (*core::ptr::addr_of_mut!(ROUNDS)).assume_init_mut() };
     while r.next <= r.time.now_ms() {
         r.round();
         r.next += 1;
