@@ -345,9 +345,10 @@ mod tests {
     #[test]
     fn a_copy_steps_like_the_original() {
         let c = config();
-        let mut ha = vec![0.5f32; c.num_layers * c.hidden_size];
-        let mut hb = vec![0.0f32; c.num_layers * c.hidden_size];
-        let mut a = Episode::new(&c, &mut ha).unwrap();
+        let n = c.num_layers * c.hidden_size;
+        let (mut ha, mut hb) = ([0.5f32; 4096], [0.0f32; 4096]);
+        assert!(n <= ha.len());
+        let mut a = Episode::new(&c, &mut ha[..n]).unwrap();
         a.start_at(
             PolarGoal { r: 5.0, phi: 0.3 },
             Pose {
@@ -358,14 +359,14 @@ mod tests {
         )
         .unwrap();
         a.set_previous_action(Some(1)).unwrap();
-        let mut b = Episode::new(&c, &mut hb).unwrap();
+        let mut b = Episode::new(&c, &mut hb[..n]).unwrap();
         assert_ne!(b.plan(&AT_START).ok(), a.plan(&AT_START).ok());
         b.copy_from(&a).unwrap();
         assert_eq!(b.plan(&AT_START).unwrap(), a.plan(&AT_START).unwrap());
         assert_eq!(b.hidden(), a.hidden());
         assert_eq!(b.previous_action(), Some(1));
         let other = config_with(2.0);
-        let mut short = vec![0.0f32; 1];
+        let mut short = [0.0f32; 1];
         let mut s = Episode::new(
             &Config {
                 num_layers: 1,
