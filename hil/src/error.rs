@@ -3,6 +3,7 @@
 
 use std::process::ExitStatus;
 
+use host_transport::TransportError;
 use policy_core::BlobError;
 
 #[derive(Debug, thiserror::Error)]
@@ -33,18 +34,34 @@ pub enum HilError {
     ExitedBeforeConnect { status: ExitStatus, console: String },
     #[error("QEMU did not connect its serial port within 20 s:\n{console}")]
     NoConnect { console: String },
-    #[error("link to QEMU closed: {source}\n{console}")]
-    LinkWrite {
-        #[source]
-        source: std::io::Error,
-        console: String,
-    },
     #[error("the firmware exited ({status}) mid-session:\n{console}")]
     FirmwareExited { status: ExitStatus, console: String },
     #[error("the controller never reported the Hello accepted (its counters stood still for {seconds} s):\n{console}")]
     NoHello { seconds: u32, console: String },
     #[error("the link closed mid-session:\n{console}")]
     LinkClosed { console: String },
+    /// Opening the link's pipe (QEMU's pty at the rate asked for).
+    #[error("{0}")]
+    Transport(#[source] TransportError),
+    /// The pipe failed mid-session: the device went away (QEMU's pty closed, a USB adapter
+    /// pulled) or the far end closed.
+    #[error("the link went down mid-session: {error}{}\n{console}", .exited.map(|s| format!("; QEMU exited ({s})")).unwrap_or_default())]
+    LinkLost {
+        #[source]
+        error: TransportError,
+        exited: Option<ExitStatus>,
+        console: String,
+    },
+    /// `--unplug-after`: the host closed its end mid-session, as a cable pulled out would.
+    #[error("the link was unplugged after frame {frame} ({name}): {verdict}")]
+    Unplugged {
+        frame: usize,
+        name: String,
+        verdict: String,
+    },
+    /// `--unplug-after` needs a line to pull (the lockstep FIFOs are not one).
+    #[error("--unplug-after needs --link serial or --link uart")]
+    UnplugNeedsLine,
     #[error("frame {frame}: {chunks} feature chunks of {tokens_per_chunk} tokens, more than a frame may have (65535)")]
     TooManyChunks {
         frame: u32,

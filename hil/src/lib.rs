@@ -58,7 +58,21 @@ pub struct SessionOptions {
     pub tokens_per_chunk: usize,
     /// How long to wait for the firmware's answer to one frame.
     pub step_timeout: Duration,
+    /// Close the host's end of the line once this many frames are answered, as a cable pulled
+    /// out would, and watch the firmware's poll log until its watchdog stops the wheels, or
+    /// for [`UNPLUG_WATCH`] (a stream link only).
+    pub unplug_after: Option<usize>,
 }
+
+/// The rate the host sets on a serial port unless told otherwise: the firmware's line, as the
+/// lockstep link models it.
+pub const SERIAL_BAUD: u32 = 921_600;
+const _: () = assert!(SERIAL_BAUD as u64 == BAUD);
+
+/// How long, of the host's time, QEMU runs on after an unplug at most, waiting for the poll log
+/// to show the controller stopping the wheels by its watchdog (its deadlines are 200 ms of the
+/// firmware's time; on a loaded machine QEMU may get little of the host's).
+pub const UNPLUG_WATCH: Duration = Duration::from_secs(20);
 
 /// A session on the target and what came of it.
 pub struct HilRun {
@@ -69,6 +83,134 @@ pub struct HilRun {
     pub poll_log: Vec<u8>,
     /// The session's length in the host's time, QEMU's start to its stop.
     pub wall: Duration,
+    /// What the firmware did after the host unplugged (`unplug_after`).
+    pub unplug: Option<Unplug>,
+}
+
+/// The controller after the line went silent, from its poll log.
+#[derive(Clone, Debug)]
+pub struct Unplug {
+    /// Frames answered when the host unplugged.
+    pub frames: usize,
+    /// The pipe the host closed.
+    pub name: String,
+    /// The firmware's last round that consumed link bytes, in its ms.
+    pub last_byte_ms: Option<u32>,
+    /// The supervised output (v, w) in force when the last byte came.
+    pub output_then: Option<(f32, f32)>,
+    /// From when the supervised output stayed at zero to the end of the log, and the fault
+    /// bits it gave (the watchdog's stale bits), if it did.
+    pub stopped: Option<(u32, u16)>,
+    /// The log's last millisecond.
+    pub log_until: Option<u32>,
+}
+
+impl Unplug {
+    fn of(frames: usize, name: String, log: &PollLog) -> Self {
+        let last_byte_ms = log
+            .rounds
+            .iter()
+            .rev()
+            .find(|(_, r)| r.consumed > 0)
+            .map(|(ms, _)| *ms);
+        let output_then = last_byte_ms.and_then(|t| {
+            let s = log.supervised.iter().rev().find(|s| s.ms <= t)?;
+            Some((s.v, s.w))
+        });
+        let zero = |s: &&poll_replay::Supervised| s.v == 0.0 && s.w == 0.0;
+        let tail = log.supervised.iter().rev().take_while(zero).last();
+        let stopped = tail.map(|s| (s.ms, log.supervised.last().map_or(0, |l| l.faults)));
+        let log_until = [
+            log.rounds.keys().next_back().copied(),
+            log.supervised.last().map(|s| s.ms),
+        ]
+        .into_iter()
+        .flatten()
+        .max();
+        Unplug {
+            frames,
+            name,
+            last_byte_ms,
+            output_then,
+            stopped,
+            log_until,
+        }
+    }
+
+    /// The controller stopped the wheels by its watchdog: the output is zero to the end of the
+    /// log and the stop carries a stale-input fault.
+    pub fn stopped_by_watchdog(&self) -> bool {
+        const STALE: u16 = firmware_bridge::Faults::ODOMETRY_STALE
+            | firmware_bridge::Faults::HEARTBEAT_STALE
+            | firmware_bridge::Faults::FRAME_STALE
+            | firmware_bridge::Faults::LIDAR_STALE;
+        self.stopped.is_some_and(|(_, faults)| faults & STALE != 0)
+    }
+
+    /// One line: what the controller did, in its own ms.
+    pub fn verdict(&self) -> String {
+        let last = self
+            .last_byte_ms
+            .map_or("no link byte ever arrived".to_string(), |t| {
+                format!("the last link byte arrived at {t} ms")
+            });
+        let then = self.output_then.map_or(String::new(), |(v, w)| {
+            format!(" (output then v={v:.3} w={w:.3})")
+        });
+        match self.stopped {
+            Some((ms, faults)) if self.stopped_by_watchdog() => format!(
+                "{last}{then}; the controller's watchdog stopped the wheels: output zero from {ms} ms{} to the end of the log at {} ms, faults {}",
+                self.last_byte_ms.map_or(String::new(), |t| format!(" ({} ms later)", ms.saturating_sub(t))),
+                self.log_until.unwrap_or(ms),
+                fault_names(faults)
+            ),
+            Some((ms, faults)) => format!(
+                "{last}{then}; the output is zero from {ms} ms but no watchdog fault says why (faults {})",
+                fault_names(faults)
+            ),
+            None => format!(
+                "{last}{then}; the controller did NOT stop the wheels by the end of the log ({} ms)",
+                self.log_until.unwrap_or(0)
+            ),
+        }
+    }
+
+    pub fn json(&self) -> Value {
+        json!({
+            "frames_answered": self.frames,
+            "pipe": self.name,
+            "last_byte_ms": self.last_byte_ms,
+            "output_then": self.output_then.map(|(v, w)| json!({"v": v, "w": w})),
+            "stopped_ms": self.stopped.map(|(ms, _)| ms),
+            "stop_faults": self.stopped.map(|(_, f)| fault_names(f)),
+            "stopped_by_watchdog": self.stopped_by_watchdog(),
+            "log_until_ms": self.log_until,
+        })
+    }
+}
+
+/// The names of the supervisor's fault bits set in `bits`.
+fn fault_names(bits: u16) -> String {
+    use firmware_bridge::Faults as F;
+    let names = [
+        (F::FRAME_STALE, "frame_stale"),
+        (F::ODOMETRY_STALE, "odometry_stale"),
+        (F::HEARTBEAT_STALE, "heartbeat_stale"),
+        (F::LIDAR_STALE, "lidar_stale"),
+        (F::LINK_CLOSED, "link_closed"),
+        (F::STOP_ZONE, "stop_zone"),
+        (F::SLOWDOWN_ZONE, "slowdown_zone"),
+    ];
+    let set: Vec<&str> = names
+        .iter()
+        .filter(|(b, _)| bits & b != 0)
+        .map(|(_, n)| *n)
+        .collect();
+    if set.is_empty() {
+        "none".to_string()
+    } else {
+        set.join("+")
+    }
 }
 
 /// Whether `m` answers `frame`: its command, or its drop.
@@ -109,6 +251,9 @@ pub fn run_trace(
     let c = *model.config();
     let frame_bytes = 2 * c.tokens * c.embed_dim;
     let started = Instant::now();
+    if opts.unplug_after.is_some() && cfg.transport == Transport::Lockstep {
+        return Err(HilError::UnplugNeedsLine.into());
+    }
     let mut s = Session::start(cfg, opts.step_timeout)?;
     let mut open = Vec::new();
     if opts.garbage > 0 {
@@ -133,12 +278,15 @@ pub fn run_trace(
     let mut send_at = 0u32;
     let mut last_keepalive = 0u32;
     let mut finished: Option<u32> = None;
+    let mut answered = 0usize;
+    let mut unplugged: Option<(usize, String)> = None;
     loop {
         let new = s.tick()?;
         let now = s.ms();
         if let Some((t, since)) = waiting {
             if new.iter().any(|m| answers(m, t as u32)) {
                 waiting = None;
+                answered += 1;
             } else if now.saturating_sub(since) >= timeout_ms {
                 unanswered.push(t);
                 waiting = None;
@@ -146,6 +294,21 @@ pub fn run_trace(
             if waiting.is_none() {
                 send_at = now.saturating_add(NEXT_FRAME_AFTER_MS);
             }
+        }
+        if opts.unplug_after == Some(answered) && waiting.is_none() {
+            // The line goes silent mid-session; the firmware runs on alone.
+            let name = s.unplug()?;
+            let deadline = Instant::now() + UNPLUG_WATCH;
+            while Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(100));
+                let log = PollLog::parse(&s.qemu.poll_log());
+                if log.is_ok_and(|l| Unplug::of(answered, String::new(), &l).stopped_by_watchdog())
+                {
+                    break;
+                }
+            }
+            unplugged = Some((answered, name));
+            break;
         }
         if waiting.is_none() && next < trace.steps && now >= send_at {
             let t = next;
@@ -197,6 +360,7 @@ pub fn run_trace(
         log.complete_until = complete_until;
     }
     let replay = poll_replay::replay(model, &s.sent, &log)?;
+    let unplug = unplugged.map(|(frames, name)| Unplug::of(frames, name, &log));
     let report = Report::new(
         cfg.board,
         cfg.icount(),
@@ -204,8 +368,9 @@ pub fn run_trace(
         &log,
         &replay,
         &s.uplinks,
-        trace,
         unanswered,
+        // Fewer than the trace's when the host unplugged.
+        next,
         s.sent.len(),
     );
     Ok(HilRun {
@@ -213,6 +378,7 @@ pub fn run_trace(
         console,
         poll_log: log_bytes,
         wall,
+        unplug,
     })
 }
 

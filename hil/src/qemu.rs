@@ -1,6 +1,7 @@
 //! QEMU as a child process: the board, the firmware ELF, the link (UART0 on a loopback TCP
-//! socket QEMU connects to, or the lockstep FIFOs in QEMU's working directory), UART1's poll
-//! log in a file, semihosting output captured. Dropping a [`Qemu`] kills the emulator and
+//! socket QEMU connects to, UART0 as a pseudo-terminal opened through the serial-port code a
+//! robot's `/dev/ttyACM0` takes, or the lockstep FIFOs in QEMU's working directory), UART1's
+//! poll log in a file, semihosting output captured. Dropping a [`Qemu`] kills the emulator and
 //! removes its files, on every path out of `hil`.
 
 use std::io::{ErrorKind, Read};
@@ -9,6 +10,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+use host_transport::{Serial, Tcp, Transport as Pipe};
 
 use crate::error::HilError;
 use crate::lockstep::{self, Lockstep};
@@ -65,6 +68,10 @@ pub enum Transport {
     /// UART0, as a serial line on a robot: QEMU delivers its bytes as fast as the host runs
     /// it, so which round a byte lands in depends on the host's speed.
     Uart,
+    /// UART0 as QEMU's pseudo-terminal (`-serial pty`, `/dev/pts/N`), opened by the host
+    /// through the same serial-port code (`host-transport`'s `Serial`: baud rate, timeouts, a
+    /// device gone named) a board's `/dev/ttyACM0` would take; timing as `Uart`.
+    Serial,
     /// The lockstep FIFOs over semihosting, QEMU under `-icount shift=0,sleep=off`: the host
     /// answers in the firmware's time, so the whole run is a function of the trace.
     Lockstep,
@@ -73,7 +80,8 @@ pub enum Transport {
 impl Transport {
     fn slot_code(self) -> u32 {
         match self {
-            Transport::Uart => 0,
+            // The firmware sees a UART either way: the pty is QEMU's side of it.
+            Transport::Uart | Transport::Serial => 0,
             Transport::Lockstep => 1,
         }
     }
@@ -107,6 +115,8 @@ pub struct QemuConfig<'a> {
     pub transport: Transport,
     /// Benchmark steps the firmware runs at boot, then exits (0: none, run the link).
     pub bench_steps: u32,
+    /// The rate the host sets on the serial port (`Transport::Serial`).
+    pub baud: u32,
 }
 
 /// The emulator process and its files; killed and removed when dropped.
@@ -141,7 +151,6 @@ impl Process {
             match listener.accept() {
                 Ok((s, _)) => {
                     s.set_nonblocking(false).map_err(HilError::Socket)?;
-                    s.set_nodelay(true).map_err(HilError::Socket)?;
                     return Ok(s);
                 }
                 Err(e) if e.kind() == ErrorKind::WouldBlock => {}
@@ -163,18 +172,56 @@ impl Process {
             std::thread::sleep(Duration::from_millis(10));
         }
     }
+
+    /// Waits for QEMU to say which pseudo-terminal UART0 is, then opens it at `baud`.
+    fn open_pty(&mut self, baud: u32) -> Result<Serial, RunError> {
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            if let Some(path) = pty_of(&self.console()) {
+                // A write the firmware does not drain for this long is a link gone.
+                return Serial::open(&path, baud, Duration::from_secs(5))
+                    .map_err(|e| HilError::Transport(e).into());
+            }
+            if let Some(status) = self.exited() {
+                return Err(HilError::ExitedBeforeConnect {
+                    status,
+                    console: self.console(),
+                }
+                .into());
+            }
+            if Instant::now() > deadline {
+                return Err(HilError::NoConnect {
+                    console: self.console(),
+                }
+                .into());
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
 }
 
-/// The host's end of the firmware's link.
+/// The host's end of the firmware's link: a byte pipe (the TCP socket or the pty), or the
+/// lockstep FIFOs.
 pub enum HostEnd {
-    Uart(TcpStream),
+    Stream(Box<dyn Pipe>),
     Lockstep(Lockstep),
 }
 
-/// The host's end before QEMU connects to it.
+/// The host's end before QEMU connects to it (or, for the pty, says where it is).
 enum PendingEnd {
     Uart(TcpListener),
+    Serial,
     Lockstep(Lockstep),
+}
+
+/// The pseudo-terminal QEMU made for UART0: its line `char device redirected to /dev/pts/N
+/// (label serial0)`.
+fn pty_of(console: &str) -> Option<PathBuf> {
+    console.lines().find_map(|l| {
+        let rest = l.strip_prefix("char device redirected to ")?;
+        let (path, label) = rest.split_once(' ')?;
+        (label.trim() == "(label serial0)").then(|| PathBuf::from(path))
+    })
 }
 
 /// A running emulator. Killed (and its files removed) when dropped.
@@ -248,6 +295,10 @@ impl Qemu {
                 cmd.arg("-serial").arg(format!("tcp:127.0.0.1:{port}"));
                 PendingEnd::Uart(listener)
             }
+            Transport::Serial => {
+                cmd.args(["-serial", "pty"]);
+                PendingEnd::Serial
+            }
             Transport::Lockstep => {
                 let end = lockstep::make_fifos(&dir).and_then(|()| Lockstep::open(&dir));
                 cmd.args(["-serial", "null"]);
@@ -264,12 +315,12 @@ impl Qemu {
             (Transport::Lockstep, _) => {
                 cmd.args(["-icount", "shift=0,sleep=off"]);
             }
-            (Transport::Uart, true) => {
+            (Transport::Uart | Transport::Serial, true) => {
                 cmd.args(["-icount", "shift=0"]);
             }
-            (Transport::Uart, false) => {}
+            (Transport::Uart | Transport::Serial, false) => {}
         }
-        if cfg.slot_blob.is_some() || cfg.bench_steps > 0 || cfg.transport != Transport::Uart {
+        if cfg.slot_blob.is_some() || cfg.bench_steps > 0 || cfg.transport == Transport::Lockstep {
             let img = dir.join("slot.bin");
             let image = slot_image(cfg.slot_blob.unwrap_or(&[]), cfg.bench_steps, cfg.transport);
             std::fs::write(&img, image).map_err(|e| cleanup(RunError::io(&img, e)))?;
@@ -324,7 +375,11 @@ impl Qemu {
             console,
         };
         let end = match pending {
-            PendingEnd::Uart(listener) => HostEnd::Uart(process.accept(&listener)?),
+            PendingEnd::Uart(listener) => {
+                let stream = process.accept(&listener)?;
+                HostEnd::Stream(Box::new(Tcp::new(stream).map_err(HilError::Transport)?))
+            }
+            PendingEnd::Serial => HostEnd::Stream(Box::new(process.open_pty(cfg.baud)?)),
             PendingEnd::Lockstep(lockstep) => HostEnd::Lockstep(lockstep),
         };
         Ok((Qemu { process }, end))
@@ -354,10 +409,32 @@ impl Qemu {
         None
     }
 
+    /// The poll log written so far, QEMU still running (its last record may be cut short).
+    pub fn poll_log(&self) -> Vec<u8> {
+        std::fs::read(self.process.dir.join("poll.log")).unwrap_or_default()
+    }
+
     /// Kills QEMU and returns the poll log it wrote.
     pub fn stop(&mut self) -> Vec<u8> {
         let _ = self.process.child.kill();
         let _ = self.process.child.wait();
         std::fs::read(self.process.dir.join("poll.log")).unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_pty_is_uart0s_line_and_no_other() {
+        let console = "char device redirected to /dev/pts/7 (label serial1)\n\
+                       char device redirected to /dev/pts/4 (label serial0)\n";
+        assert_eq!(pty_of(console), Some(PathBuf::from("/dev/pts/4")));
+        assert_eq!(
+            pty_of("char device redirected to /dev/pts/7 (label serial1)"),
+            None
+        );
+        assert_eq!(pty_of(""), None);
     }
 }

@@ -12,7 +12,6 @@ use crate::console::footprint;
 use crate::poll_replay::{PollLog, Replay, Supervised, TargetStep};
 use crate::qemu::Board;
 use crate::session::Uplinks;
-use trace_parity::Trace;
 
 /// On-target against the host replay, step by step.
 pub struct Report {
@@ -72,8 +71,8 @@ impl Report {
         log: &PollLog,
         replay: &Replay,
         uplinks: &Uplinks,
-        trace: &Trace,
         unanswered: Vec<usize>,
+        frames_sent: usize,
         bytes_sent: usize,
     ) -> Self {
         let host = &replay.steps;
@@ -106,7 +105,7 @@ impl Report {
             footprint: footprint(console),
             icount,
             bytes_sent,
-            steps_sent: trace.steps,
+            steps_sent: frames_sent,
             target_steps: target.len(),
             host_steps: host.len(),
             frame_mismatches: Vec::new(),

@@ -1,9 +1,9 @@
-//! The host end of one session with the firmware under QEMU: the wire (the UART over TCP with
-//! a reader thread, or the lockstep FIFOs), what the host sent (kept byte for byte for the
+//! The host end of one session with the firmware under QEMU: the wire (a byte pipe, QEMU's
+//! UART on a TCP socket or its pty, with a reader thread; or the lockstep FIFOs), what the host sent (kept byte for byte for the
 //! replay), and what came back.
 
-use std::io::{Read, Write};
-use std::sync::mpsc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 use firmware_bridge::host::{LinkHost, UplinkReader};
@@ -11,6 +11,8 @@ use firmware_bridge::wire::{
     Command, Downlink, FaultCode, FeatureChunk, LidarSummary, Status, Uplink, LIDAR_NO_RETURN,
     LIDAR_SECTORS,
 };
+
+use host_transport::{Transport as Pipe, TransportError};
 
 use crate::error::HilError;
 use crate::lockstep::Lockstep;
@@ -29,16 +31,33 @@ pub(crate) struct Uplinks {
     pub(crate) undecodable: usize,
 }
 
-/// Reads the UART link in a thread: each uplink packet, or `None` for one that did not decode.
-pub(crate) fn reader(mut link: std::net::TcpStream, tx: mpsc::Sender<Option<Uplink>>) {
+/// What the reader thread hands over: an uplink, a packet that did not decode, or the end of
+/// the pipe (the device gone, the far end closed) with why.
+pub(crate) enum Read {
+    Packet(Uplink),
+    Undecodable,
+    Ended(TransportError),
+}
+
+/// Reads the link's pipe in a thread until it fails or `stop` is set (the host unplugging).
+pub(crate) fn reader(mut link: Box<dyn Pipe>, tx: mpsc::Sender<Read>, stop: Arc<AtomicBool>) {
     let mut uplink = UplinkReader::new();
     let mut buf = [0u8; 4096];
-    while let Ok(n) = link.read(&mut buf) {
-        if n == 0 {
-            break;
-        }
+    while !stop.load(Ordering::Relaxed) {
+        // Short reads: the stop flag is seen within this long.
+        let n = match link.read_timeout(&mut buf, Duration::from_millis(50)) {
+            Ok(n) => n,
+            Err(e) => {
+                let _ = tx.send(Read::Ended(e));
+                return;
+            }
+        };
         for packet in uplink.read(&buf[..n]) {
-            if tx.send(packet.ok().map(|(_, m)| m)).is_err() {
+            let msg = match packet {
+                Ok((_, m)) => Read::Packet(m),
+                Err(_) => Read::Undecodable,
+            };
+            if tx.send(msg).is_err() {
                 return;
             }
         }
@@ -47,10 +66,12 @@ pub(crate) fn reader(mut link: std::net::TcpStream, tx: mpsc::Sender<Option<Upli
 
 /// The host's end of the firmware's link, and the clock the host acts on.
 pub(crate) enum Wire {
-    /// Host time since the session started; uplinks from a reader thread.
-    Uart {
-        link: std::net::TcpStream,
-        rx: mpsc::Receiver<Option<Uplink>>,
+    /// A byte pipe (QEMU's UART on a socket or its pty): host time since the session
+    /// started; uplinks from a reader thread. `link` is gone once the host unplugged.
+    Stream {
+        link: Option<Box<dyn Pipe>>,
+        rx: mpsc::Receiver<Read>,
+        stop: Arc<AtomicBool>,
         started: Instant,
     },
     /// The firmware's time: the host acts at the rounds it asks at.
@@ -78,13 +99,16 @@ impl Session {
     pub(crate) fn start(cfg: &QemuConfig<'_>, stall_timeout: Duration) -> Result<Self, RunError> {
         let (qemu, end) = Qemu::start(cfg)?;
         let wire = match end {
-            HostEnd::Uart(link) => {
+            HostEnd::Stream(link) => {
                 let (tx, rx) = mpsc::channel();
-                let reading = link.try_clone().map_err(HilError::Socket)?;
-                std::thread::spawn(move || reader(reading, tx));
-                Wire::Uart {
-                    link,
+                let reading = link.try_clone().map_err(HilError::Transport)?;
+                let stop = Arc::new(AtomicBool::new(false));
+                let stopping = Arc::clone(&stop);
+                std::thread::spawn(move || reader(reading, tx, stopping));
+                Wire::Stream {
+                    link: Some(link),
                     rx,
+                    stop,
                     started: Instant::now(),
                 }
             }
@@ -106,25 +130,35 @@ impl Session {
 
     pub(crate) fn send(&mut self, bytes: &[u8]) -> Result<(), RunError> {
         self.sent.extend_from_slice(bytes);
-        match &mut self.wire {
-            Wire::Uart { link, .. } => link.write_all(bytes).map_err(|source| {
-                HilError::LinkWrite {
-                    source,
-                    console: self.qemu.console(),
-                }
-                .into()
-            }),
+        let written = match &mut self.wire {
+            Wire::Stream {
+                link: Some(link), ..
+            } => link.write_all(bytes),
+            // Unplugged: the bytes go nowhere, as they would into a pulled cable.
+            Wire::Stream { link: None, .. } => Ok(()),
             Wire::Lockstep { end, .. } => {
                 end.send(bytes);
                 Ok(())
             }
+        };
+        written.map_err(|error| self.lost(error))
+    }
+
+    /// The pipe failed: why, and whether QEMU has gone too (a pty goes with its emulator;
+    /// its exit status follows its closed files by a moment).
+    fn lost(&mut self, error: TransportError) -> RunError {
+        HilError::LinkLost {
+            error,
+            exited: self.qemu.wait_exit(Duration::from_millis(300)),
+            console: self.qemu.console(),
         }
+        .into()
     }
 
     /// The host's time in ms: the firmware's round in lockstep, since the start otherwise.
     pub(crate) fn ms(&self) -> u32 {
         match &self.wire {
-            Wire::Uart { started, .. } => started.elapsed().as_millis() as u32,
+            Wire::Stream { started, .. } => started.elapsed().as_millis() as u32,
             Wire::Lockstep { ms, .. } => *ms,
         }
     }
@@ -134,6 +168,23 @@ impl Session {
     /// uplinks that came since, also kept in `uplinks`.
     pub(crate) fn tick(&mut self) -> Result<Vec<Uplink>, RunError> {
         if let Some(status) = self.qemu.exited() {
+            // A pipe's end is the clearer message (a pty gone with its QEMU): the reader
+            // thread sees it within its read timeout.
+            if let Wire::Stream { rx, .. } = &self.wire {
+                let deadline = Instant::now() + Duration::from_millis(200);
+                while let Ok(msg) =
+                    rx.recv_timeout(deadline.saturating_duration_since(Instant::now()))
+                {
+                    if let Read::Ended(error) = msg {
+                        return Err(HilError::LinkLost {
+                            error,
+                            exited: Some(status),
+                            console: self.qemu.console(),
+                        }
+                        .into());
+                    }
+                }
+            }
             return Err(HilError::FirmwareExited {
                 status,
                 console: self.qemu.console(),
@@ -142,19 +193,29 @@ impl Session {
         }
         let mut got: Vec<Option<Uplink>> = Vec::new();
         match &mut self.wire {
-            Wire::Uart { rx, .. } => match rx.recv_timeout(Duration::from_millis(20)) {
-                Ok(first) => {
-                    got.push(first);
-                    got.extend(rx.try_iter());
-                }
-                Err(mpsc::RecvTimeoutError::Timeout) => {}
-                Err(mpsc::RecvTimeoutError::Disconnected) => {
-                    return Err(HilError::LinkClosed {
-                        console: self.qemu.console(),
+            Wire::Stream { rx, .. } => {
+                let first = match rx.recv_timeout(Duration::from_millis(20)) {
+                    Ok(m) => Some(m),
+                    Err(mpsc::RecvTimeoutError::Timeout) => None,
+                    Err(mpsc::RecvTimeoutError::Disconnected) => {
+                        return Err(HilError::LinkClosed {
+                            console: self.qemu.console(),
+                        }
+                        .into())
                     }
-                    .into())
+                };
+                let mut ended = None;
+                for msg in first.into_iter().chain(rx.try_iter()) {
+                    match msg {
+                        Read::Packet(m) => got.push(Some(m)),
+                        Read::Undecodable => got.push(None),
+                        Read::Ended(error) => ended = Some(error),
+                    }
                 }
-            },
+                if let Some(error) = ended {
+                    return Err(self.lost(error));
+                }
+            }
             Wire::Lockstep { end, uplink, ms } => {
                 let (round, bytes) = end.next_round(&mut self.qemu, self.stall_timeout)?;
                 *ms = round;
@@ -187,8 +248,24 @@ impl Session {
     /// round before the one the firmware waits at.
     pub(crate) fn log_complete_until(&self) -> Option<u32> {
         match &self.wire {
-            Wire::Uart { .. } => None,
+            Wire::Stream { .. } => None,
             Wire::Lockstep { ms, .. } => ms.checked_sub(1),
+        }
+    }
+
+    /// Closes the host's end of the pipe (both handles: the reader thread's too), as a cable
+    /// pulled out would; QEMU keeps running. The pipe's name, for the report.
+    pub(crate) fn unplug(&mut self) -> Result<String, RunError> {
+        match &mut self.wire {
+            Wire::Stream { link, stop, .. } => {
+                stop.store(true, Ordering::Relaxed);
+                let name = link
+                    .take()
+                    .map(|l| l.name().to_string())
+                    .unwrap_or_default();
+                Ok(name)
+            }
+            Wire::Lockstep { .. } => Err(HilError::UnplugNeedsLine.into()),
         }
     }
 

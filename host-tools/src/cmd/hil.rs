@@ -66,9 +66,20 @@ pub struct HilArgs {
     /// and its poll log are the same on any machine, however loaded. `uart`: UART0 on a
     /// TCP socket, as a serial line on a robot; QEMU delivers its bytes as fast as the host
     /// runs it (~25 KB/s), so which frames step can depend on the host's speed (the
-    /// host-target comparison never does).
+    /// host-target comparison never does). `serial`: UART0 as QEMU's pseudo-terminal
+    /// (`-serial pty`), opened through the serial-port code a board's /dev/ttyACM0 takes
+    /// (`--baud`); timing as `uart`.
     #[arg(long, value_enum, default_value = "lockstep")]
     pub link: Transport,
+    /// With `--link serial`: the rate the host sets on the port (a port that refuses it, or
+    /// runs at another, is an error).
+    #[arg(long, default_value_t = hil::SERIAL_BAUD)]
+    pub baud: u32,
+    /// With `--link serial` or `uart`: close the host's end of the line once N frames are
+    /// answered, as a cable pulled out would, let the firmware run on until its poll log shows
+    /// the watchdog stopping the wheels (20 s at most) and report it; the run then exits 2.
+    #[arg(long)]
+    pub unplug_after: Option<usize>,
     /// Run QEMU with `-icount shift=0` and report each step's emulated instruction count
     /// (always so with `--link lockstep`).
     #[arg(long)]
@@ -124,6 +135,7 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
         // The benchmark runs at boot, before any link is used.
         transport: if a.bench > 0 { Transport::Uart } else { a.link },
         bench_steps: a.bench,
+        baud: a.baud,
     };
     let model = match Model::from_bytes(blob.as_bytes()) {
         Ok(m) => m,
@@ -149,6 +161,7 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
         garbage: a.garbage,
         tokens_per_chunk: a.tokens_per_chunk,
         step_timeout: Duration::from_secs(a.step_timeout),
+        unplug_after: a.unplug_after,
     };
     let run = hil::run_trace(&cfg, &model, &trace, &opts)?;
     if let Some(path) = &a.poll_log {
@@ -174,6 +187,9 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
         print!("{}", t.table());
     }
     let pass = run.report.passed() && trainer.as_ref().is_none_or(|t| t.passed());
+    if let Some(u) = &run.unplug {
+        println!("unplugged after {} frames: {}", u.frames, u.verdict());
+    }
     println!("\nhil: {}", if pass { "PASS" } else { "FAIL" });
     if let Some(path) = &a.json {
         let mut j = run.report.json();
@@ -181,7 +197,16 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
         j["link"] = json!(format!("{:?}", cfg.transport).to_lowercase());
         j["session_wall_seconds"] = json!(run.wall.as_secs_f64());
         j["pass"] = json!(pass);
+        j["unplug"] = run.unplug.as_ref().map_or(Value::Null, |u| u.json());
         write_json(path, &j)?;
+    }
+    if let Some(u) = run.unplug {
+        return Err(HilError::Unplugged {
+            frame: u.frames,
+            name: u.name.clone(),
+            verdict: u.verdict(),
+        }
+        .into());
     }
     Ok(pass)
 }
