@@ -11,6 +11,7 @@ use blob_files::BlobFileError;
 use checkpoint_import::ImportError;
 use hil::{HilError, RunError};
 use host_files::{FileError, InFile};
+use host_transport::TransportError;
 use policy_core::BlobError;
 use quantize::QuantizeError;
 use step_bench::BenchError;
@@ -49,6 +50,9 @@ pub enum ToolError {
     Hil(#[from] HilError),
     #[error(transparent)]
     HilRun(#[from] RunError),
+    /// `listen`: the serial port (no such device, a rate refused, the device gone).
+    #[error(transparent)]
+    Transport(#[from] TransportError),
     #[error(transparent)]
     Bench(#[from] BenchError),
     #[error("verify report as JSON: {0}")]

@@ -12,7 +12,7 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "policy-tools",
     version,
-    about = "navpolicy host tools: checkpoint, quantize, verify, inspect, bench, extract, bench-vit, maps, hil, sim, keygen, sign"
+    about = "navpolicy host tools: checkpoint, quantize, verify, inspect, bench, extract, bench-vit, maps, hil, listen, sim, keygen, sign"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -43,6 +43,8 @@ enum Command {
     Signing(cmd::sign::SigningCommand),
     /// Run the controller firmware under QEMU on a trace and compare with the host (exit as verify).
     Hil(cmd::hil::HilArgs),
+    /// Print a controller's uplinks from a serial port (exit 0 one decoded, 1 none, 2 bad input).
+    Listen(cmd::listen::ListenArgs),
 }
 
 /// Exit status: 0 success, 1 a check failed (verify, checkpoint, a quantize plan refused on its
@@ -62,6 +64,7 @@ fn main() -> ExitCode {
         Command::Sim(a) => passed(cmd::sim::run(&a).map_err(|e| e.to_string())),
         Command::Signing(c) => cmd::sign::run(&c).map_err(|e| e.to_string()),
         Command::Hil(a) => cmd::hil::run(&a).map_err(|e| e.to_string()),
+        Command::Listen(a) => cmd::listen::run(&a).map_err(|e| e.to_string()),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -13,21 +13,10 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::cli::{fixture, quantize_fixture, stderr, text, tools};
+use common::cli::{text, tools};
+use common::firmware::{demo_trace, firmware, BOARDS};
 use common::{assert_lockstep_steps, assert_on_target_equals_host, frames_that_step, root};
 use serde_json::Value;
-
-const BOARDS: [(&str, &str); 2] = [
-    ("mps2-an500", "thumbv7em-none-eabihf"),
-    ("mps3-an547", "thumbv8m.main-none-eabihf"),
-];
-
-fn firmware(triple: &str) -> PathBuf {
-    root()
-        .join("firmware/target")
-        .join(triple)
-        .join("release/navpolicy-firmware")
-}
 
 /// Whether QEMU and the firmware for both boards are here (`common::ready`).
 fn ready(test: &str) -> bool {
@@ -40,49 +29,18 @@ fn ready(test: &str) -> bool {
 }
 
 fn tmp(name: &str) -> PathBuf {
-    common::tmp("policy-tools-hil", name)
+    common::tmp(FOLDER, name)
 }
 
-/// The demo blob, quantised as `scripts/test.sh` does for the firmware's flash.
+const FOLDER: &str = "policy-tools-hil";
+
 fn demo_blob() -> PathBuf {
-    let path = tmp("demo.blob");
-    if !path.is_file() {
-        let q = quantize_fixture(&fixture("demo"))
-            .arg("-o")
-            .arg(tmp(&format!("demo.blob.{:?}", std::thread::current().id())))
-            .output()
-            .unwrap();
-        assert!(q.status.success(), "{}", stderr(&q));
-        let _ = std::fs::rename(
-            tmp(&format!("demo.blob.{:?}", std::thread::current().id())),
-            &path,
-        );
-    }
-    path
+    common::firmware::demo_blob(FOLDER)
 }
 
-fn demo_trace() -> PathBuf {
-    root().join("weights/fixtures/demo/trace.safetensors")
-}
-
-/// Runs `hil` and returns its exit status, its JSON report and its stdout.
+/// Runs `hil` and returns its exit status, its JSON report and its output.
 fn hil(board: &str, blob: &Path, extra: &[&str], name: &str) -> (Option<i32>, Value, String) {
-    let json = tmp(&format!("{name}.json"));
-    let out = tools()
-        .args(["hil", "--board", board])
-        .arg(blob)
-        .arg(demo_trace())
-        .arg("--json")
-        .arg(&json)
-        .args(extra)
-        .output()
-        .unwrap();
-    let stdout = text(&out);
-    let report = std::fs::read_to_string(&json)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or(Value::Null);
-    (out.status.code(), report, stdout)
+    common::firmware::hil(FOLDER, board, blob, extra, name)
 }
 
 #[test]

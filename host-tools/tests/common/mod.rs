@@ -1,11 +1,13 @@
 //! What the test files share: the repository root and a per-process temp folder; for the QEMU
 //! tests the check that QEMU and the firmware images are there (skip loudly, or fail where they
 //! must be there), the on-target report's checks and the step count a trace implies; for the
-//! CLI tests the command lines of [`cli`].
+//! CLI tests the command lines of [`cli`]; for the QEMU tests the firmware, the demo blob and
+//! a `hil` run of [`firmware`].
 
 #![allow(dead_code)] // each test file uses its own part
 
 pub mod cli;
+pub mod firmware;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
