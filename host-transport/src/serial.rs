@@ -7,7 +7,8 @@ use std::time::Duration;
 
 use serialport::{SerialPort, TTYPort};
 
-use crate::{Transport, TransportError};
+use crate::error::TransportError;
+use crate::transport::Transport;
 
 /// How far the rate a port reports may be from the one asked for (a USB adapter's divider
 /// rounds; UARTs tolerate ~2 % between the two ends, so each may be off by half of that).

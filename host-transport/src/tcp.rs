@@ -4,7 +4,8 @@ use std::io::{ErrorKind, Read, Write};
 use std::net::TcpStream;
 use std::time::Duration;
 
-use crate::{Transport, TransportError};
+use crate::error::TransportError;
+use crate::transport::Transport;
 
 pub struct Tcp {
     stream: TcpStream,
