@@ -7,7 +7,7 @@ use core::arch::aarch64::*;
 use half::f16;
 
 use super::f16_gemv::{tail, F16Neon};
-use super::{fcvtl, fcvtl2, reduce};
+use super::{reduce, widen};
 use crate::kernels::gemm::TileKernel;
 use crate::kernels::matrix::Matrix;
 
@@ -35,7 +35,7 @@ impl TileKernel<f16> for F16Neon {
                 let mut wv = [[vdupq_n_f32(0.0); 2]; R];
                 for i in 0..R {
                     let h = vld1q_u16(wp.add((r0 + i) * cols + c));
-                    wv[i] = [fcvtl(h), fcvtl2(h)];
+                    wv[i] = widen(h);
                 }
                 for j in 0..V {
                     let q = xp.add((v0 + j) * cols + c);

@@ -12,7 +12,7 @@ use core::arch::aarch64::*;
 
 use half::f16;
 
-use super::{fcvtl, fcvtl2, reduce};
+use super::{reduce, widen};
 use crate::kernels::gemv::RowKernel;
 use crate::kernels::matrix::Matrix;
 
@@ -68,10 +68,11 @@ impl RowKernel<f16> for F16Neon {
                 for k in 0..N {
                     let q = ptr[k].add(c);
                     let (h0, h1) = (vld1q_u16(q), vld1q_u16(q.add(8)));
-                    acc[k][0] = vfmaq_f32(acc[k][0], fcvtl(h0), xv[0]);
-                    acc[k][1] = vfmaq_f32(acc[k][1], fcvtl2(h0), xv[1]);
-                    acc[k][0] = vfmaq_f32(acc[k][0], fcvtl(h1), xv[2]);
-                    acc[k][1] = vfmaq_f32(acc[k][1], fcvtl2(h1), xv[3]);
+                    let ([w0, w1], [w2, w3]) = (widen(h0), widen(h1));
+                    acc[k][0] = vfmaq_f32(acc[k][0], w0, xv[0]);
+                    acc[k][1] = vfmaq_f32(acc[k][1], w1, xv[1]);
+                    acc[k][0] = vfmaq_f32(acc[k][0], w2, xv[2]);
+                    acc[k][1] = vfmaq_f32(acc[k][1], w3, xv[3]);
                 }
                 c += BLOCK;
             }

@@ -10,8 +10,8 @@
 //!   f32, exact) are baseline Advanced SIMD, but their intrinsics (`vcvt_f32_f16`,
 //!   `vcvt_high_f32_f16`) take `float16x4_t`, which stabilised after the workspace's
 //!   `rust-version` (1.89; `stdarch_neon_f16`). Stable `asm!` reaches the instructions
-//!   with the vectors in `vreg` operands: [`fcvtl`] and [`fcvtl2`], one instruction each,
-//!   so the compiler still schedules around them. FEAT_FP16 (f16 *arithmetic*) is not used:
+//!   with the vectors in `vreg` operands: [`widen`], the pair of them, so the
+//!   compiler still schedules around them. FEAT_FP16 (f16 *arithmetic*) is not used:
 //!   the products accumulate in f32 lanes, never in f16.
 //! - **`SDOT` through `asm!`** too: `vdotq_s32` is unstable (`stdarch_neon_dotprod`); the
 //!   instruction is assembled under `#[target_feature(enable = "dotprod")]`, which the table
@@ -31,45 +31,29 @@ pub(crate) mod vector;
 use core::arch::aarch64::*;
 use core::arch::asm;
 
-/// The four low halves of `h` widened to f32 (`FCVTL`), exactly.
+/// The eight halves of `h` widened to f32, exactly: the low four (`FCVTL`), the high four
+/// (`FCVTL2`).
 ///
 /// # Safety
 /// NEON is available.
 #[inline]
 #[target_feature(enable = "neon")]
-pub(crate) fn fcvtl(h: uint16x8_t) -> float32x4_t {
-    let out: float32x4_t;
-    // SAFETY: one register-to-register instruction of baseline Advanced SIMD (enabled on
-    // this function); it touches no memory, stack or flags.
+pub(crate) fn widen(h: uint16x8_t) -> [float32x4_t; 2] {
+    let (lo, hi): (float32x4_t, float32x4_t);
+    // SAFETY: two register-to-register instructions of baseline Advanced SIMD (enabled on
+    // this function); they touch no memory, stack or flags. `lo` is an early `out` so that
+    // the first does not overwrite `h` before the second reads it.
     unsafe {
         asm!(
-            "fcvtl {out:v}.4s, {h:v}.4h",
+            "fcvtl {lo:v}.4s, {h:v}.4h",
+            "fcvtl2 {hi:v}.4s, {h:v}.8h",
             h = in(vreg) h,
-            out = lateout(vreg) out,
+            lo = out(vreg) lo,
+            hi = lateout(vreg) hi,
             options(pure, nomem, nostack, preserves_flags),
         );
     }
-    out
-}
-
-/// The four high halves of `h` widened to f32 (`FCVTL2`), exactly.
-///
-/// # Safety
-/// NEON is available.
-#[inline]
-#[target_feature(enable = "neon")]
-pub(crate) fn fcvtl2(h: uint16x8_t) -> float32x4_t {
-    let out: float32x4_t;
-    // SAFETY: as in `fcvtl`.
-    unsafe {
-        asm!(
-            "fcvtl2 {out:v}.4s, {h:v}.8h",
-            h = in(vreg) h,
-            out = lateout(vreg) out,
-            options(pure, nomem, nostack, preserves_flags),
-        );
-    }
-    out
+    [lo, hi]
 }
 
 /// The sum of the lanes of `a + b` (the one reduction of a pair of accumulators).

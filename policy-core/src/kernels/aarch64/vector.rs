@@ -6,7 +6,7 @@ use core::arch::aarch64::*;
 
 use half::f16;
 
-use super::{fcvtl, fcvtl2};
+use super::widen;
 
 /// Little-endian f16 bytes to f32 (a little-endian core: the bytes are the lanes' halves).
 ///
@@ -22,8 +22,9 @@ pub(crate) unsafe fn f16_le_to_f32(src: &[u8], dst: &mut [f32]) {
     unsafe {
         while i + 8 <= n {
             let h = vreinterpretq_u16_u8(vld1q_u8(sp.add(2 * i)));
-            vst1q_f32(dp.add(i), fcvtl(h));
-            vst1q_f32(dp.add(i + 4), fcvtl2(h));
+            let [lo, hi] = widen(h);
+            vst1q_f32(dp.add(i), lo);
+            vst1q_f32(dp.add(i + 4), hi);
             i += 8;
         }
     }
