@@ -1,15 +1,18 @@
 //! The GEMM skeleton, one matrix against `n` vectors (`y[v * ldy + r] = finish(W_r . x_v)`),
 //! for every weight type and target, and the tile driver it shares with the attention
-//! scores: the clamping, the shape check, the portable fallback and the walk over 2 x 4
-//! tiles are here once; a [`TileKernel`] supplies only a tile's sums.
+//! scores: the clamping, the shape check and the portable fallback are here once ([`gemm`]),
+//! then a [`GemmKernel`] fills the outputs: [`Tiled`], the walk over 2 x 4 tiles, where a
+//! [`TileKernel`] supplies only a tile's sums, or `ByRows`, one GEMV per vector.
 //!
 //! A tile's shape never changes a sum: each output is one row against one vector, its
 //! columns in the kernel's order, whatever tile it was computed in.
 
+use core::marker::PhantomData;
+
 #[cfg(any(arm_dsp, target_arch = "aarch64", test))]
 use super::gemv::{gemv, RowKernel};
+use super::gemv::{Dot, Dots};
 use super::matrix::{Matrix, Weight};
-use super::portable::Portable;
 
 /// Rows and vectors per full tile: each weight loaded once for four vectors.
 const TILE_ROWS: usize = 2;
@@ -30,33 +33,21 @@ pub(crate) trait TileKernel<W: Weight> {
     ) -> [[f32; V]; R];
 }
 
-/// The portable twin: each output one [`Weight::dot`].
-impl<W: Weight> TileKernel<W> for Portable {
+/// A kernel whose every output is one `D::dot` (the portable twin, the f32 kernels).
+impl<W: Weight, D: Dot<W>> TileKernel<W> for Dots<D> {
     unsafe fn tile<const R: usize, const V: usize>(
         m: &Matrix<'_, W>,
         r0: usize,
         x: &[f32],
         v0: usize,
     ) -> [[f32; V]; R] {
-        dot_tile(m, r0, x, v0, W::dot)
+        let c = m.cols;
+        core::array::from_fn(|i| {
+            let row = m.row(r0 + i);
+            // SAFETY: the target is there (our contract).
+            core::array::from_fn(|j| unsafe { D::dot(row, &x[(v0 + j) * c..(v0 + j + 1) * c]) })
+        })
     }
-}
-
-/// A tile whose every output is one `dot(W_r, x_v)` (the portable kernels', and the f32 one
-/// on x86): the rows and vectors inside `m` and `x`, as [`TileKernel::tile`] requires.
-#[inline(always)]
-pub(crate) fn dot_tile<W, const R: usize, const V: usize>(
-    m: &Matrix<'_, W>,
-    r0: usize,
-    x: &[f32],
-    v0: usize,
-    dot: impl Fn(&[W], &[f32]) -> f32,
-) -> [[f32; V]; R] {
-    let c = m.cols;
-    core::array::from_fn(|i| {
-        let row = m.row(r0 + i);
-        core::array::from_fn(|j| dot(row, &x[(v0 + j) * c..(v0 + j + 1) * c]))
-    })
 }
 
 /// Something computed tile by tile over `rows x vectors`.
@@ -109,48 +100,95 @@ pub(crate) unsafe fn drive<T: Tiles>(t: &mut T, rows: usize, vectors: usize) {
     }
 }
 
-/// A GEMM in flight: the kernel `K`'s tiles finished into `y`.
-struct Gemm<'a, 'o, W, K> {
+/// A GEMM's arguments: `y[v * ldy + r] = finish(W_r . x_v)` for the `n` vectors of `x`.
+pub(crate) struct Gemm<'a, 'o, W> {
     m: Matrix<'a, W>,
     x: &'a [f32],
+    n: usize,
     bias: &'a [f32],
     y: &'o mut [f32],
     ldy: usize,
-    kernel: core::marker::PhantomData<K>,
 }
 
-impl<W: Weight, K: TileKernel<W>> Tiles for Gemm<'_, '_, W, K> {
+/// How a GEMM's outputs are computed once the skeleton ([`gemm`]) has checked its shapes.
+pub(crate) trait GemmKernel<W: Weight> {
+    /// Fills every `y[v * ldy + r]`.
+    ///
+    /// # Safety
+    /// The kernel's target is available; `m.cols > 0`; `m` holds its rows, `x` its `n`
+    /// vectors and `y` every `y[v * ldy + r]` (`fits`).
+    unsafe fn run(g: Gemm<'_, '_, W>);
+}
+
+/// Tile by tile through the tile kernel `K`.
+pub(crate) struct Tiled<K>(PhantomData<K>);
+
+impl<W: Weight, K: TileKernel<W>> GemmKernel<W> for Tiled<K> {
+    unsafe fn run(mut g: Gemm<'_, '_, W>) {
+        let (rows, n) = (g.m.rows, g.n);
+        // (With `ldy < rows` the vectors' outputs overlap in `y`; still in bounds, later ones
+        // win.)
+        // SAFETY: rows below `rows` and vectors below `n` lie inside `m` and `x`, and every
+        // `y[v * ldy + r] <= (n - 1) * ldy + rows - 1 < y.len()` (our contract); so is the
+        // target.
+        unsafe { drive(&mut (&mut g, PhantomData::<K>), rows, n) };
+    }
+}
+
+/// A GEMM in flight: the kernel `K`'s tiles finished into `y`.
+impl<W: Weight, K: TileKernel<W>> Tiles for (&mut Gemm<'_, '_, W>, PhantomData<K>) {
     unsafe fn tile<const R: usize, const V: usize>(&mut self, r0: usize, v0: usize) {
+        let g = &mut *self.0;
         // SAFETY: the tile is inside the checked shapes (the driver's contract).
-        let sums = unsafe { K::tile::<R, V>(&self.m, r0, self.x, v0) };
+        let sums = unsafe { K::tile::<R, V>(&g.m, r0, g.x, v0) };
         for (i, row) in sums.iter().enumerate() {
             let r = r0 + i;
             for (j, s) in row.iter().enumerate() {
-                self.y[(v0 + j) * self.ldy + r] = W::finish(&self.m, r, *s, self.bias);
+                g.y[(v0 + j) * g.ldy + r] = W::finish(&g.m, r, *s, g.bias);
             }
+        }
+    }
+}
+
+/// One GEMV per vector through the row kernel `K`: for kernels that prepare `x` per call
+/// (the integer kernels quantise each vector with its own scale), so each vector's outputs
+/// are exactly its GEMV's.
+#[cfg(any(arm_dsp, target_arch = "aarch64", test))]
+pub(crate) struct ByRows<K>(PhantomData<K>);
+
+#[cfg(any(arm_dsp, target_arch = "aarch64", test))]
+impl<W: Weight, K: RowKernel<W>> GemmKernel<W> for ByRows<K> {
+    unsafe fn run(g: Gemm<'_, '_, W>) {
+        let (m, cols) = (&g.m, g.m.cols);
+        for v in 0..g.n {
+            let y = &mut g.y[v * g.ldy..v * g.ldy + m.rows];
+            // SAFETY: the target is there (our contract); `gemv` checks its own shapes.
+            unsafe { gemv::<W, K>(m, &g.x[v * cols..(v + 1) * cols], g.bias, y) };
         }
     }
 }
 
 /// Whether `m` holds its rows, `x` its `n` vectors and `y` every `y[v * ldy + r]` (no
 /// overflow): what the kernels' unchecked shapes rely on.
-fn fits<W>(m: &Matrix<'_, W>, x_len: usize, n: usize, y_len: usize, ldy: usize) -> bool {
-    let holds_x = n.checked_mul(m.cols).is_some_and(|p| p <= x_len);
-    let last = n
-        .checked_sub(1)
-        .and_then(|k| k.checked_mul(ldy))
-        .and_then(|k| k.checked_add(m.rows));
-    let holds_y = n == 0 || last.is_some_and(|l| l <= y_len);
+fn fits<W>(g: &Gemm<'_, '_, W>) -> bool {
+    let m = &g.m;
+    let holds_x = g.n.checked_mul(m.cols).is_some_and(|p| p <= g.x.len());
+    let last =
+        g.n.checked_sub(1)
+            .and_then(|k| k.checked_mul(g.ldy))
+            .and_then(|k| k.checked_add(m.rows));
+    let holds_y = g.n == 0 || last.is_some_and(|l| l <= g.y.len());
     m.holds_rows() && holds_x && holds_y
 }
 
 /// `y[v * ldy + r] = finish(W_r . x_v)` for the `n` vectors laid one after the other in `x`
-/// (each `cols` long), as far as `y` reaches.
+/// (each `cols` long), as far as `y` reaches: the skeleton of every GEMM, its shapes checked
+/// here once (no columns: `y` keeps its values, as it always has; shapes that do not fit
+/// the slices: the portable fallback), its outputs `K`'s.
 ///
 /// # Safety
 /// `K`'s target is available.
-#[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn gemm<W: Weight, K: TileKernel<W>>(
+pub(crate) unsafe fn gemm<W: Weight, K: GemmKernel<W>>(
     m: &Matrix<'_, W>,
     x: &[f32],
     n: usize,
@@ -158,71 +196,32 @@ pub(crate) unsafe fn gemm<W: Weight, K: TileKernel<W>>(
     y: &mut [f32],
     ldy: usize,
 ) {
-    if m.cols == 0 {
-        return;
-    }
-    if !fits(m, x.len(), n, y.len(), ldy) {
-        return portable_tiles(m, x, n, bias, y, ldy);
-    }
-    // (With `ldy < rows` the vectors' outputs overlap in `y`; still in bounds, later ones
-    // win.)
-    let mut g = Gemm::<W, K> {
+    let g = Gemm {
         m: *m,
         x,
+        n,
         bias,
         y,
         ldy,
-        kernel: core::marker::PhantomData,
     };
-    // SAFETY: rows below `rows` and vectors below `n` lie inside `m` and `x`, and every
-    // `y[v * ldy + r] <= (n - 1) * ldy + rows - 1 < y.len()` (all checked above); the
-    // target is there (our contract).
-    unsafe { drive(&mut g, m.rows, n) };
-}
-
-/// The GEMM as one GEMV per vector through the row kernel `K`: for kernels that prepare `x`
-/// per call (the Cortex-M integer kernels quantise each vector with its own scale), so each
-/// vector's outputs are exactly its GEMV's. Same shapes, clamping and fallback as [`gemm`].
-///
-/// # Safety
-/// `K`'s target is available.
-#[cfg(any(arm_dsp, target_arch = "aarch64", test))]
-#[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn gemm_by_rows<W: Weight, K: RowKernel<W>>(
-    m: &Matrix<'_, W>,
-    x: &[f32],
-    n: usize,
-    bias: &[f32],
-    y: &mut [f32],
-    ldy: usize,
-) {
     if m.cols == 0 {
         return;
     }
-    if !fits(m, x.len(), n, y.len(), ldy) {
-        return portable_tiles(m, x, n, bias, y, ldy);
+    if !fits(&g) {
+        return portable_tiles(g);
     }
-    for v in 0..n {
-        let xv = &x[v * m.cols..(v + 1) * m.cols];
-        // SAFETY: the target is there (our contract); `gemv` checks its own shapes.
-        unsafe { gemv::<W, K>(m, xv, bias, &mut y[v * ldy..v * ldy + m.rows]) };
-    }
+    // SAFETY: the shapes fit (checked above); the target is there (our contract).
+    unsafe { K::run(g) }
 }
 
 /// The fallback where the shapes do not fit the slices: each output `W::dot`'s, row by row,
 /// as far as the weights, `x` and `y` reach.
-fn portable_tiles<W: Weight>(
-    m: &Matrix<'_, W>,
-    x: &[f32],
-    n: usize,
-    bias: &[f32],
-    y: &mut [f32],
-    ldy: usize,
-) {
+fn portable_tiles<W: Weight>(g: Gemm<'_, '_, W>) {
+    let m = &g.m;
     for (r, row) in m.data.chunks_exact(m.cols).take(m.rows).enumerate() {
-        for (v, xv) in x.chunks_exact(m.cols).take(n).enumerate() {
-            if let Some(o) = y.get_mut(v * ldy + r) {
-                *o = W::finish(m, r, W::dot(row, xv), bias);
+        for (v, xv) in g.x.chunks_exact(m.cols).take(g.n).enumerate() {
+            if let Some(o) = g.y.get_mut(v * g.ldy + r) {
+                *o = W::finish(m, r, W::dot(row, xv), g.bias);
             }
         }
     }

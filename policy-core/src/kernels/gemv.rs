@@ -3,6 +3,8 @@
 //! and the row-block driver are here once; a [`RowKernel`] supplies only the sums of a few
 //! rows.
 
+use core::marker::PhantomData;
+
 use super::matrix::{Matrix, Weight};
 use super::portable::Portable;
 
@@ -48,8 +50,28 @@ pub(crate) trait RowKernel<W: Weight> {
     ) -> [f32; N];
 }
 
-/// The portable twin: each row one [`Weight::dot`].
-impl<W: Weight> RowKernel<W> for Portable {
+/// A dot product of rows with `x`: all that a kernel whose every output is one dot product
+/// supplies (the portable twin's, [`Weight::dot`]; the f32 kernels', whose matrices are
+/// small). [`Dots`] makes it a [`RowKernel`] and a `TileKernel`.
+pub(crate) trait Dot<W> {
+    /// `sum_c w[c] x[c]` over the common length.
+    ///
+    /// # Safety
+    /// The kernel's target is available.
+    unsafe fn dot(w: &[W], x: &[f32]) -> f32;
+}
+
+/// The portable twin's: [`Weight::dot`].
+impl<W: Weight> Dot<W> for Portable {
+    unsafe fn dot(w: &[W], x: &[f32]) -> f32 {
+        W::dot(w, x)
+    }
+}
+
+/// The kernel whose every output is one `D::dot`.
+pub(crate) struct Dots<D>(PhantomData<D>);
+
+impl<W: Weight, D: Dot<W>> RowKernel<W> for Dots<D> {
     const BLOCK: usize = 1;
     const STREAMED: bool = false;
     type X<'x> = &'x [f32];
@@ -65,7 +87,8 @@ impl<W: Weight> RowKernel<W> for Portable {
         stride: usize,
         x: &&[f32],
     ) -> [f32; N] {
-        core::array::from_fn(|k| W::dot(m.row(first + k * stride), x))
+        // SAFETY: the target is there (our contract).
+        core::array::from_fn(|k| unsafe { D::dot(m.row(first + k * stride), x) })
     }
 }
 

@@ -1,5 +1,7 @@
-//! The activation vector as 15-bit integers, for the Cortex-M int8 GEMVs (`arm/dsp_int8.rs`,
-//! `arm/mve_int8.rs`) and the AArch64 ones (`aarch64/int8.rs`, `SDOT` / `SMLAL`): `SMLAD` and `VMLADAVA` multiply integers, so `x` is quantised once per
+//! The activation vector as 15-bit integers, for the Cortex-M int8 GEMVs (`arm/int8.rs`) and
+//! the AArch64 ones (`aarch64/int8.rs`, `SDOT` / `SMLAL`), and their one driver ([`Int16`]:
+//! each kernel supplies its inner loop, [`IntSums`]): `SMLAD` and `VMLADAVA` multiply
+//! integers, so `x` is quantised once per
 //! GEMV with one scale for the whole vector, `x[c] ~ s * q[c]`, and each row's sum
 //! `sum_c w[c] q[c]` is an exact integer. Written once here, in plain Rust, so the on-target
 //! check (`on_target_check.rs`) and the host tests can recompute every sum bit for bit.
@@ -17,7 +19,7 @@
 //! own rounding. Where an activation is not finite, or the vector is longer than
 //! [`MAX_COLS`], the kernels fall back to the f32 products.
 
-#[cfg(any(test, all(feature = "bench", arm_dsp)))]
+#[cfg(any(test, arm_dsp, target_arch = "aarch64"))]
 use super::gemv::RowKernel;
 use super::matrix::Matrix;
 use super::portable::dot_i8;
@@ -111,65 +113,101 @@ pub(crate) fn with_quantised<R>(
     }
 }
 
+/// What an integer kernel supplies: its inner loop over four rows, and the order it wants
+/// `x` in. [`Int16`] makes it a [`RowKernel`]; the quantisation, the chunking into 32-bit
+/// sums, the leftover rows and columns and the fallback to f32 are written once there.
 #[cfg(any(arm_dsp, target_arch = "aarch64"))]
-/// Four rows' 32-bit sums over `len` columns (a positive multiple of the kernel's block, at
-/// most [`CHUNK`]) from their start pointers and `x`'s: a kernel's inner loop.
-pub(crate) type Sums4 = unsafe fn([*const i8; 4], *const i16, usize) -> [i32; 4];
+pub(crate) trait IntSums {
+    /// Columns per loop turn of [`IntSums::sums4`].
+    const BLOCK: usize;
 
-/// The integer kernels' rows, their inner loop aside: four rows in [`CHUNK`]s of the main
-/// columns through `sums4`, widened to `i64` and summed; the columns past `main`, and rows
-/// not in a group of four, exactly in plain Rust (`leftover`: a row's main columns against
-/// `q` in the kernel's order). The f32 products where `x` was not quantised.
-///
-/// # Safety
-/// `sums4` is runnable here; rows `first + k * stride` (k < N) are inside `m`; `x` was
-/// prepared for `m`, `main` a multiple of the kernel's block at most `m.cols`.
+    /// Puts the quantised main columns (a whole number of blocks) in the order `sums4` reads
+    /// them; as they are by default.
+    fn arrange(_q: &mut [i16]) {}
+
+    /// The 32-bit sums of `len` columns of the four rows at `rows` against `q` (in the
+    /// kernel's order, from a block's start).
+    ///
+    /// # Safety
+    /// The kernel's target is available; the four rows' `len` bytes and `q`'s `len` values
+    /// are readable, the rows equally spaced (as [`Int16`] lists them); `q` starts a
+    /// [`QuantisedX`] plus a multiple of the block; `len` is a positive multiple of the
+    /// block, at most [`CHUNK`].
+    unsafe fn sums4(rows: [*const i8; 4], q: *const i16, len: usize) -> [i32; 4];
+
+    /// `sum w[c] x[c]` over a row's main columns, `q` in the kernel's order, exactly: the
+    /// rows not in a group of four. [`dot`] by default.
+    fn leftover(w: &[i8], q: &[i16]) -> i64 {
+        dot(w, q)
+    }
+}
+
+/// The int8 GEMV of the integer kernel `K`: `x` quantised once per call (then arranged for
+/// `K`), four far-apart rows in [`CHUNK`]s of the main columns through `K::sums4`, widened
+/// to `i64` and summed; the columns past `main`, and rows not in a group of four, exactly in
+/// plain Rust. The f32 products where `x` was not quantised.
 #[cfg(any(arm_dsp, target_arch = "aarch64"))]
-#[inline(always)]
-pub(crate) unsafe fn int_rows<const N: usize>(
-    m: &Matrix<'_, i8>,
-    main: usize,
-    first: usize,
-    stride: usize,
-    x: &Activations<'_>,
-    sums4: Sums4,
-    leftover: fn(&[i8], &[i16]) -> i64,
-) -> [f32; N] {
-    let cols = m.cols;
-    let row = |k: usize| m.row(first + k * stride);
-    let (q, scale) = match x {
-        Activations::Int { q, scale } => (*q, *scale),
-        Activations::Float(x) => return core::array::from_fn(|k| dot_i8(row(k), x)),
-    };
-    let mut sums = [0i64; N];
-    if N == 4 {
-        let mut c0 = 0;
-        while c0 < main {
-            let len = CHUNK.min(main - c0);
-            let at = |k: usize| {
-                m.data
-                    .as_ptr()
-                    .wrapping_add((first + k * stride) * cols + c0)
-            };
-            // SAFETY: the four rows are inside `m` and `q` holds `cols >= main` values (our
-            // contract), so each row's columns `c0..c0 + len` and `q[c0..c0 + len]` exist;
-            // `len` is a positive multiple of the block (`main` and `CHUNK` are), at most
-            // `CHUNK`.
-            let s = unsafe { sums4([at(0), at(1), at(2), at(3)], q.as_ptr().add(c0), len) };
-            for (t, v) in sums.iter_mut().zip(s) {
-                *t += i64::from(v);
+pub(crate) struct Int16<K>(core::marker::PhantomData<K>);
+
+#[cfg(any(arm_dsp, target_arch = "aarch64"))]
+impl<K: IntSums> RowKernel<i8> for Int16<K> {
+    const BLOCK: usize = K::BLOCK;
+    const STREAMED: bool = true;
+    type X<'x> = Activations<'x>;
+
+    unsafe fn with_x<R>(
+        m: &Matrix<'_, i8>,
+        x: &[f32],
+        main: usize,
+        f: impl FnOnce(&Activations<'_>) -> R,
+    ) -> R {
+        with_quantised(&x[..m.cols], |q| K::arrange(&mut q[..main]), f)
+    }
+
+    #[inline(always)]
+    unsafe fn rows<const N: usize>(
+        m: &Matrix<'_, i8>,
+        main: usize,
+        first: usize,
+        stride: usize,
+        x: &Activations<'_>,
+    ) -> [f32; N] {
+        let cols = m.cols;
+        let row = |k: usize| m.row(first + k * stride);
+        let (q, scale) = match x {
+            Activations::Int { q, scale } => (*q, *scale),
+            Activations::Float(x) => return core::array::from_fn(|k| dot_i8(row(k), x)),
+        };
+        let mut sums = [0i64; N];
+        if N == 4 {
+            let mut c0 = 0;
+            while c0 < main {
+                let len = CHUNK.min(main - c0);
+                let at = |k: usize| {
+                    m.data
+                        .as_ptr()
+                        .wrapping_add((first + k * stride) * cols + c0)
+                };
+                // SAFETY: the target is there and the four rows are inside `m` (our
+                // contract); `q` holds `cols >= main` values, so each row's columns `c0..c0 +
+                // len` and `q[c0..c0 + len]` exist; `len` is a positive multiple of the block
+                // (`main` and `CHUNK` are), at most `CHUNK`.
+                let s = unsafe { K::sums4([at(0), at(1), at(2), at(3)], q.as_ptr().add(c0), len) };
+                for (t, v) in sums.iter_mut().zip(s) {
+                    *t += i64::from(v);
+                }
+                c0 += len;
             }
-            c0 += len;
+        } else {
+            for (k, t) in sums.iter_mut().enumerate() {
+                *t = K::leftover(&row(k)[..main], &q[..main]);
+            }
         }
-    } else {
         for (k, t) in sums.iter_mut().enumerate() {
-            *t = leftover(&row(k)[..main], &q[..main]);
+            *t += dot(&row(k)[main..], &q[main..cols]);
         }
+        sums.map(|s| to_f32(s, scale))
     }
-    for (k, t) in sums.iter_mut().enumerate() {
-        *t += dot(&row(k)[main..], &q[main..cols]);
-    }
-    sums.map(|s| to_f32(s, scale))
 }
 
 /// The portable twin of the integer kernels: the same quantised `x`, each row's sum in

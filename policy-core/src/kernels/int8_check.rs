@@ -1,7 +1,7 @@
 //! The check of the int8 GEMVs that quantise `x` (`table::quantises_x`: the Cortex-M ones,
-//! `arm/dsp_int8.rs` and `arm/mve_int8.rs`, which only the core runs, and the AArch64 ones,
+//! `arm/int8.rs`, which only the core runs, and the AArch64 ones,
 //! `aarch64/int8.rs`, which the host tests run under emulation): every runnable kernel of the
-//! int8 GEMV table that quantises `x` against the portable integer twin (`Int16Portable`), over seeded rows
+//! int8 table that quantises `x` against the portable integer twin (`Int16Portable`), over seeded rows
 //! that hit every path (four-row groups and leftover rows, columns past the main loop, more
 //! than one 32-bit chunk, int8's extremes, the f32 fallback for a non-finite or over-long
 //! `x`, an all-zero `x`). Integer sums are exact, so every output must be the twin's bits;
@@ -71,7 +71,7 @@ pub fn int8_kernel_check() -> Int8Check {
     let mut bias = [0f32; 16];
     let (mut fast, mut twin, mut float) = ([0f32; 16], [0f32; 16], [0f32; 16]);
     let kernels = || {
-        <i8 as Tables>::GEMV
+        <i8 as Tables>::PRODUCTS
             .fast
             .iter()
             .filter(|k| quantises_x(k.target))
@@ -110,7 +110,7 @@ pub fn int8_kernel_check() -> Int8Check {
             portable_rows(&m, x, &bias[..rows], float);
             for k in kernels() {
                 let fast = &mut fast[..rows];
-                run(k.run, fast);
+                run(k.run.gemv, fast);
                 for (f, t) in fast.iter().zip(twin.iter()) {
                     out.outputs += 1;
                     out.mismatches += u32::from(f.to_bits() != t.to_bits());
@@ -122,15 +122,11 @@ pub fn int8_kernel_check() -> Int8Check {
     // The GEMM (one GEMV per vector): three vectors of 77 columns, each the twin's GEMV.
     let (rows, cols, n) = (6, 77, 3);
     let m = Matrix::scaled(&w[..rows * cols], &scales[..rows], rows, cols);
-    let gemms = <i8 as Tables>::GEMM
-        .fast
-        .iter()
-        .filter(|k| quantises_x(k.target))
-        .filter(|k| k.target.available());
-    for k in gemms {
+    for k in kernels() {
+        let Some(gemm) = k.run.gemm else { continue };
         let mut y = [0f32; 3 * 6];
         // SAFETY: `k`'s target is available (filtered above).
-        unsafe { (k.run)(&m, &x[..n * cols], n, &bias[..rows], &mut y, rows) };
+        unsafe { gemm(&m, &x[..n * cols], n, &bias[..rows], &mut y, rows) };
         for v in 0..n {
             // SAFETY: the portable twin runs anywhere.
             unsafe { gemv::<i8, Int16Portable>(&m, &x[v * cols..], &bias[..rows], &mut twin) };
@@ -185,7 +181,7 @@ mod tests {
         // what is left is the twin against the f32 products, the bound the kernels are held
         // to. On AArch64 the NEON kernels (SMLAL, and SDOT where the core has it) run here.
         let c = int8_kernel_check();
-        let runnable = <i8 as Tables>::GEMV.runnable();
+        let runnable = crate::kernels::table::gemvs::<i8>();
         let integer = runnable.iter().filter(|k| quantises_x(k.0)).count() as u32;
         assert_eq!(c.kernels, integer);
         assert_eq!(c.mismatches, 0, "{c:?}");

@@ -11,9 +11,12 @@
 //!   a Cortex-M);
 //! - **kernels**, one per (operation, weight type, target), which supply only their inner
 //!   loop ([`gemv::RowKernel`]: the sums of a few rows; [`gemm::TileKernel`]: a tile's sums;
-//!   [`attention::ScoreKernel`]), listed best first in the table (`table.rs`, ggml's per-type
-//!   `vec_dot` table), the portable twin (`portable.rs`) last. A call runs the first kernel
-//!   whose target the machine has, and [`backend`] reports exactly that choice.
+//!   [`gemv::Dot`]: one dot product, for kernels whose every output is one;
+//!   [`int16_activations::IntSums`]: four rows' integer sums, for int8 kernels over a
+//!   quantised `x`; [`attention::ScoreKernel`]), listed best first in the table (`table.rs`,
+//!   ggml's per-type `vec_dot` table: one line a kernel, its GEMV and GEMM together), the
+//!   portable twin (`portable.rs`) last. A call runs the first kernel whose target the
+//!   machine has, and [`backend`] reports exactly that choice.
 //!
 //! Matrices are row-major slices; the callers (the model) guarantee the shapes, and every
 //! skeleton clamps to the given lengths (falling back to the portable loop) instead of
@@ -22,22 +25,26 @@
 //! machine can run against its portable twin.
 //!
 //! # Adding a kernel
-//! A Cortex-M DSP-extension int8 GEMV, say (a NEON f16 one is the same with `RowKernel<f16>`,
-//! `aarch64/` and `Target::Neon`):
-//! 1. the kernel file `arm/dsp_int8.rs` (with its `mod` line in `arm/mod.rs`): a type that
-//!    implements [`gemv::RowKernel<i8>`] — `BLOCK` (columns per step), `STREAMED` (far-apart
-//!    rows at once or one by one), `with_x` (prepare `x` once per call: a quantised copy,
-//!    for integer activations), `rows::<N>` (the sums of `N` rows, the columns past `main`
-//!    included), each `unsafe` block with its `// SAFETY:`;
-//! 2. one line in `table.rs`, in `impl Tables for i8`'s `GEMV` list, above the kernels it
-//!    beats: `#[cfg(arm_dsp)] Kernel { target: Target::ArmDsp, run: gemv::<i8,
-//!    arm::dsp_int8::I8Dsp> },`.
+//! A Cortex-M int8 GEMV, say (the DSP extension's is the example; a NEON f16 one is the
+//! same with a `RowKernel<f16>` and a `TileKernel<f16>` in `aarch64/`, `Products::tiled`
+//! and `Target::Neon`):
+//! 1. in the kernel file of its target and weight type, `arm/int8.rs`: a type that
+//!    implements [`int16_activations::IntSums`] — `BLOCK` (columns per loop turn),
+//!    `arrange` (the order its loop wants `x` in, if not as it is), `sums4` (four rows'
+//!    32-bit sums over a chunk), `leftover` (a row's sum in that order, if `arrange`
+//!    changed it), each `unsafe` block with its `// SAFETY:` — and its name,
+//!    `pub(crate) type I8Dsp = Int16<Smlad>;` (a kernel with f32 activations implements
+//!    [`gemv::RowKernel<i8>`] itself instead);
+//! 2. one line in `table.rs`, in `impl Tables for i8`'s list, above the kernels it beats:
+//!    `#[cfg(arm_dsp)] Kernel { target: Target::ArmDsp, run:
+//!    Products::by_rows::<arm::int8::I8Dsp>() },` (its GEMV, and its GEMM as one GEMV per
+//!    vector).
 //!
-//! The skeleton, the dispatch, the report and the test against the portable twin then cover
-//! it (the test runs every runnable kernel of every table; on a Cortex-M, the firmware's
-//! on-target comparison). The targets the issues ahead need are declared in [`Target`] with
-//! their detection: `ArmDsp` / `ArmMve` from `build.rs`'s `arm_dsp` / `arm_mve`, `Neon` and
-//! `NeonDotprod` at run time on AArch64 (`aarch64/`).
+//! The skeletons, the dispatch, the report and the test against the portable twin then
+//! cover it (the test runs every runnable kernel of every table; on a Cortex-M, the
+//! firmware's on-target comparison). The targets the issues ahead need are declared in
+//! [`Target`] with their detection: `ArmDsp` / `ArmMve` from `build.rs`'s `arm_dsp` /
+//! `arm_mve`, `Neon` and `NeonDotprod` at run time on AArch64 (`aarch64/`).
 //!
 //! An int8 kernel that quantises `x` (the Cortex-M and AArch64 ones, over
 //! `int16_activations.rs`) is not within float rounding of the portable twin, which keeps f32
@@ -78,7 +85,7 @@ pub use target::Target;
 /// room for. An empty `bias` means zero.
 #[inline]
 pub(crate) fn gemv<W: Tables>(m: &Matrix<'_, W>, x: &[f32], bias: &[f32], y: &mut [f32]) {
-    let (_, kernel) = W::GEMV.pick();
+    let (_, kernel) = table::pick_gemv::<W>();
     // SAFETY: the table picked a kernel whose target this machine has.
     unsafe { kernel(m, x, bias, y) }
 }
@@ -94,7 +101,7 @@ pub(crate) fn gemm<W: Tables>(
     y: &mut [f32],
     ldy: usize,
 ) {
-    let (_, kernel) = W::GEMM.pick();
+    let (_, kernel) = table::pick_gemm::<W>();
     // SAFETY: the table picked a kernel whose target this machine has.
     unsafe { kernel(m, x, n, bias, y, ldy) }
 }

@@ -13,10 +13,10 @@ use super::aarch64;
 use super::arm;
 use super::attention::{scores, Pool};
 use super::exp;
-use super::gemm::gemm;
 #[cfg(any(arm_dsp, target_arch = "aarch64"))]
-use super::gemm::gemm_by_rows;
-use super::gemv::gemv;
+use super::gemm::ByRows;
+use super::gemm::{gemm, TileKernel, Tiled};
+use super::gemv::{gemv, Dots, RowKernel};
 use super::matrix::{Matrix, Weight};
 use super::portable::{self, Portable};
 use super::target::Target;
@@ -68,143 +68,163 @@ pub(crate) type ScoresFn = unsafe fn(&[f32], &[f32], usize, &mut [f32]);
 /// Little-endian f16 bytes to f32, `src` exactly twice as long as `dst`.
 pub(crate) type ConvertFn = unsafe fn(&[u8], &mut [f32]);
 
-/// The matrix products' kernels of one weight type.
+/// One weight type's matrix products on one target: its GEMV, and its GEMM where it has one.
+#[derive(Clone, Copy)]
+pub(crate) struct Products<W: 'static> {
+    pub gemv: GemvFn<W>,
+    /// `None`: the GEMM is the next listed kernel's that has one.
+    pub gemm: Option<GemmFn<W>>,
+}
+
+impl<W: Weight> Products<W> {
+    /// The GEMV through the row kernel `G`, the GEMM through the tile kernel `T`.
+    pub const fn new<G: RowKernel<W>, T: TileKernel<W>>() -> Self {
+        Products {
+            gemv: gemv::<W, G>,
+            gemm: Some(gemm::<W, Tiled<T>>),
+        }
+    }
+
+    /// Both through `K`, a row and a tile kernel.
+    pub const fn tiled<K: RowKernel<W> + TileKernel<W>>() -> Self {
+        Self::new::<K, K>()
+    }
+
+    /// The GEMV only (a width no tile kernel was written for).
+    #[cfg(target_arch = "x86_64")]
+    pub const fn gemv_only<G: RowKernel<W>>() -> Self {
+        Products {
+            gemv: gemv::<W, G>,
+            gemm: None,
+        }
+    }
+
+    /// The GEMV through `G`, the GEMM as one such GEMV per vector: for the kernels that
+    /// prepare `x` per call (quantise it, with a scale per vector).
+    #[cfg(any(arm_dsp, target_arch = "aarch64"))]
+    pub const fn by_rows<G: RowKernel<W>>() -> Self {
+        Products {
+            gemv: gemv::<W, G>,
+            gemm: Some(gemm::<W, ByRows<G>>),
+        }
+    }
+}
+
+/// The matrix products' kernels of one weight type: one line a kernel, best first.
 pub(crate) trait Tables: Weight {
-    const GEMV: Table<GemvFn<Self>>;
-    const GEMM: Table<GemmFn<Self>>;
+    const PRODUCTS: Table<Products<Self>>;
+}
+
+/// The portable twin of every weight type's products.
+const fn portable<W: Weight>() -> Products<W> {
+    Products::tiled::<Dots<Portable>>()
+}
+
+/// `W`'s GEMV on this machine: the first runnable kernel's.
+#[inline]
+pub(crate) fn pick_gemv<W: Tables>() -> (Target, GemvFn<W>) {
+    let (target, products) = W::PRODUCTS.pick();
+    (target, products.gemv)
+}
+
+/// `W`'s GEMM on this machine: the first runnable kernel's that has one.
+#[inline]
+pub(crate) fn pick_gemm<W: Tables>() -> (Target, GemmFn<W>) {
+    let mut fast = W::PRODUCTS.fast.iter().filter(|k| k.target.available());
+    fast.find_map(|k| Some((k.target, k.run.gemm?)))
+        .unwrap_or((Target::Portable, portable_gemm::<W>()))
+}
+
+/// The portable twin's GEMM (every weight type's last resort).
+pub(crate) fn portable_gemm<W: Weight>() -> GemmFn<W> {
+    gemm::<W, Tiled<Dots<Portable>>>
+}
+
+/// Every GEMV this machine can run, the portable twin last: what the tests compare.
+#[cfg(test)]
+pub(crate) fn gemvs<W: Tables>() -> std::vec::Vec<(Target, GemvFn<W>)> {
+    let all = W::PRODUCTS.runnable().into_iter();
+    all.map(|(t, p)| (t, p.gemv)).collect()
+}
+
+/// Every GEMM this machine can run, the portable twin last.
+#[cfg(test)]
+pub(crate) fn gemms<W: Tables>() -> std::vec::Vec<(Target, GemmFn<W>)> {
+    let all = W::PRODUCTS.runnable().into_iter();
+    all.filter_map(|(t, p)| Some((t, p.gemm?))).collect()
 }
 
 impl Tables for f16 {
-    const GEMV: Table<GemvFn<f16>> = Table {
+    const PRODUCTS: Table<Products<f16>> = Table {
         fast: &[
             #[cfg(target_arch = "x86_64")]
             Kernel {
                 target: Target::Avx2,
-                run: gemv::<f16, x86::f16_gemv::F16Avx2>,
+                run: Products::new::<x86::f16_gemv::F16Avx2, x86::f16_gemm::F16Avx2>(),
             },
             #[cfg(target_arch = "aarch64")]
             Kernel {
                 target: Target::Neon,
-                run: gemv::<f16, aarch64::f16_gemv::F16Neon>,
+                run: Products::tiled::<aarch64::f16_gemv::F16Neon>(),
             },
         ],
-        portable: gemv::<f16, Portable>,
-    };
-    const GEMM: Table<GemmFn<f16>> = Table {
-        fast: &[
-            #[cfg(target_arch = "x86_64")]
-            Kernel {
-                target: Target::Avx2,
-                run: gemm::<f16, x86::f16_gemm::F16Avx2>,
-            },
-            #[cfg(target_arch = "aarch64")]
-            Kernel {
-                target: Target::Neon,
-                run: gemm::<f16, aarch64::f16_gemv::F16Neon>,
-            },
-        ],
-        portable: gemm::<f16, Portable>,
+        portable: portable(),
     };
 }
 
 impl Tables for f32 {
-    const GEMV: Table<GemvFn<f32>> = Table {
+    const PRODUCTS: Table<Products<f32>> = Table {
         fast: &[
             #[cfg(target_arch = "x86_64")]
             Kernel {
                 target: Target::Avx2,
-                run: gemv::<f32, x86::f32_products::F32Avx2>,
+                run: Products::tiled::<Dots<x86::f32_products::F32Avx2>>(),
             },
             #[cfg(target_arch = "aarch64")]
             Kernel {
                 target: Target::Neon,
-                run: gemv::<f32, aarch64::f32_products::F32Neon>,
+                run: Products::tiled::<Dots<aarch64::f32_products::F32Neon>>(),
             },
         ],
-        portable: gemv::<f32, Portable>,
-    };
-    const GEMM: Table<GemmFn<f32>> = Table {
-        fast: &[
-            #[cfg(target_arch = "x86_64")]
-            Kernel {
-                target: Target::Avx2,
-                run: gemm::<f32, x86::f32_products::F32Avx2>,
-            },
-            #[cfg(target_arch = "aarch64")]
-            Kernel {
-                target: Target::Neon,
-                run: gemm::<f32, aarch64::f32_products::F32Neon>,
-            },
-        ],
-        portable: gemm::<f32, Portable>,
+        portable: portable(),
     };
 }
 
 impl Tables for i8 {
-    const GEMV: Table<GemvFn<i8>> = Table {
+    const PRODUCTS: Table<Products<i8>> = Table {
         fast: &[
             #[cfg(arm_mve)]
             Kernel {
                 target: Target::ArmMve,
-                run: gemv::<i8, arm::mve_int8::I8Mve>,
+                run: Products::by_rows::<arm::int8::I8Mve>(),
             },
             #[cfg(arm_dsp)]
             Kernel {
                 target: Target::ArmDsp,
-                run: gemv::<i8, arm::dsp_int8::I8Dsp>,
+                run: Products::by_rows::<arm::int8::I8Dsp>(),
             },
             #[cfg(target_arch = "x86_64")]
             Kernel {
                 target: Target::Avx512,
-                run: gemv::<i8, x86::int8::I8<x86::int8::Avx512>>,
+                run: Products::gemv_only::<x86::int8::I8<x86::int8::Avx512>>(),
             },
             #[cfg(target_arch = "x86_64")]
             Kernel {
                 target: Target::Avx2,
-                run: gemv::<i8, x86::int8::I8<x86::int8::Avx2>>,
+                run: Products::new::<x86::int8::I8<x86::int8::Avx2>, x86::int8::I8Avx2Tile>(),
             },
             #[cfg(target_arch = "aarch64")]
             Kernel {
                 target: Target::NeonDotprod,
-                run: gemv::<i8, aarch64::int8::I8Dotprod>,
+                run: Products::by_rows::<aarch64::int8::I8Dotprod>(),
             },
             #[cfg(target_arch = "aarch64")]
             Kernel {
                 target: Target::Neon,
-                run: gemv::<i8, aarch64::int8::I8Neon>,
+                run: Products::by_rows::<aarch64::int8::I8Neon>(),
             },
         ],
-        portable: gemv::<i8, Portable>,
-    };
-    const GEMM: Table<GemmFn<i8>> = Table {
-        fast: &[
-            #[cfg(arm_mve)]
-            Kernel {
-                target: Target::ArmMve,
-                run: gemm_by_rows::<i8, arm::mve_int8::I8Mve>,
-            },
-            #[cfg(arm_dsp)]
-            Kernel {
-                target: Target::ArmDsp,
-                run: gemm_by_rows::<i8, arm::dsp_int8::I8Dsp>,
-            },
-            #[cfg(target_arch = "x86_64")]
-            Kernel {
-                target: Target::Avx2,
-                run: gemm::<i8, x86::int8::I8Avx2Tile>,
-            },
-            #[cfg(target_arch = "aarch64")]
-            Kernel {
-                target: Target::NeonDotprod,
-                run: gemm_by_rows::<i8, aarch64::int8::I8Dotprod>,
-            },
-            #[cfg(target_arch = "aarch64")]
-            Kernel {
-                target: Target::Neon,
-                run: gemm_by_rows::<i8, aarch64::int8::I8Neon>,
-            },
-        ],
-        portable: gemm::<i8, Portable>,
+        portable: portable(),
     };
 }
 
@@ -384,8 +404,16 @@ pub struct Backend {
 /// The kernels this machine runs.
 pub fn backend() -> Backend {
     Backend {
-        gemv: PerDtype::of(f16::GEMV.pick().0, f32::GEMV.pick().0, i8::GEMV.pick().0),
-        gemm: PerDtype::of(f16::GEMM.pick().0, f32::GEMM.pick().0, i8::GEMM.pick().0),
+        gemv: PerDtype::of(
+            pick_gemv::<f16>().0,
+            pick_gemv::<f32>().0,
+            pick_gemv::<i8>().0,
+        ),
+        gemm: PerDtype::of(
+            pick_gemm::<f16>().0,
+            pick_gemm::<f32>().0,
+            pick_gemm::<i8>().0,
+        ),
         dot_f32: DOT_F32.pick().0,
         scores: SCORES.pick().0,
         pool: POOL.pick().0,

@@ -62,17 +62,17 @@ fn run_gemm<W: Weight>(
 #[test]
 fn every_table_ends_in_portable_and_the_report_is_what_runs() {
     let b = kernels::backend();
-    assert_eq!(b.gemv.f16, f16::GEMV.pick().0);
-    assert_eq!(b.gemv.int8, i8::GEMV.pick().0);
-    assert_eq!(b.gemm.int8, i8::GEMM.pick().0);
+    assert_eq!(b.gemv.f16, table::pick_gemv::<f16>().0);
+    assert_eq!(b.gemv.int8, table::pick_gemv::<i8>().0);
+    assert_eq!(b.gemm.int8, table::pick_gemm::<i8>().0);
     assert_eq!(
-        f16::GEMV.runnable().last().map(|k| k.0),
+        table::gemvs::<f16>().last().map(|k| k.0),
         Some(Target::Portable)
     );
     // Each reported target is one this machine has, and the first runnable of its table.
     for (t, first) in [
-        (b.gemv.f32, f32::GEMV.runnable()[0].0),
-        (b.gemm.f16, f16::GEMM.runnable()[0].0),
+        (b.gemv.f32, table::gemvs::<f32>()[0].0),
+        (b.gemm.f16, table::gemms::<f16>()[0].0),
         (b.scores, table::SCORES.runnable()[0].0),
         (b.pool, table::POOL.runnable()[0].0),
         (b.read, table::XOR_PARTS.runnable()[0].0),
@@ -108,7 +108,7 @@ fn check_gemv(rng: &mut Rng, rows: usize, cols: usize, x_scale: f32) {
     let bias: Vec<f32> = (0..rows).map(|_| rng.uniform()).collect();
     let mut slow = vec![f32::NAN; rows];
     portable_rows(&Matrix::new(&w, rows, cols), &x, &bias, &mut slow);
-    for (t, k) in f16::GEMV.runnable() {
+    for (t, k) in table::gemvs::<f16>() {
         let mut fast = vec![f32::NAN; rows];
         run_gemv(k, &w, &[], rows, cols, &x, &bias, &mut fast);
         for r in 0..rows {
@@ -171,7 +171,7 @@ fn gemv_propagates_non_finite_inputs_like_portable() {
         x[5] = bad;
         let mut slow = vec![0.0; rows];
         portable_rows(&Matrix::new(&w, rows, cols), &x, &[], &mut slow);
-        for (t, k) in f16::GEMV.runnable() {
+        for (t, k) in table::gemvs::<f16>() {
             let mut fast = vec![0.0; rows];
             run_gemv(k, &w, &[], rows, cols, &x, &[], &mut fast);
             for r in 0..rows {
@@ -190,7 +190,7 @@ fn gemv_clamps_to_short_buffers() {
     let w = vec![f16::ONE; 10 * 8];
     let x = vec![1.0; 8];
     // Fewer outputs than rows, fewer weights than rows * cols, short x: never reads past.
-    for (_, k) in f16::GEMV.runnable() {
+    for (_, k) in table::gemvs::<f16>() {
         let mut y = vec![0.0; 3];
         run_gemv(k, &w, &[], 10, 8, &x, &[], &mut y);
         assert_eq!(y, [8.0; 3]);
@@ -482,7 +482,7 @@ fn gemm_matches_portable_and_its_columns_are_gemv_independent_of_n() {
         let ldy = rows + rng.below(3);
         let mut slow = vec![0.0; n * ldy];
         run_gemm(
-            f16::GEMM.portable,
+            table::portable_gemm::<f16>(),
             &w,
             &[],
             rows,
@@ -493,7 +493,7 @@ fn gemm_matches_portable_and_its_columns_are_gemv_independent_of_n() {
             &mut slow,
             ldy,
         );
-        for (t, k) in f16::GEMM.runnable() {
+        for (t, k) in table::gemms::<f16>() {
             let mut fast = vec![0.0; n * ldy];
             run_gemm(k, &w, &[], rows, cols, &x, n, &bias, &mut fast, ldy);
             for v in 0..n {
@@ -583,17 +583,15 @@ fn check_int8(rng: &mut Rng, rows: usize, cols: usize, n: usize) {
         portable_rows(&Matrix::scaled(&q, &scales, rows, cols), &x, &bias, &mut y);
         y
     } else {
-        run(None, Some(i8::GEMM.portable))
+        run(None, Some(table::portable_gemm::<i8>()))
     };
     let fast: Vec<(Target, Vec<f32>)> = if n == 1 {
-        i8::GEMV
-            .runnable()
+        table::gemvs::<i8>()
             .into_iter()
             .map(|(t, k)| (t, run(Some(k), None)))
             .collect()
     } else {
-        i8::GEMM
-            .runnable()
+        table::gemms::<i8>()
             .into_iter()
             .map(|(t, k)| (t, run(None, Some(k))))
             .collect()
@@ -655,7 +653,7 @@ fn int8_gemm_matches_portable_and_gemv() {
     let x: Vec<f32> = (0..n * cols).map(|_| rng.uniform()).collect();
     let mut y = vec![0.0; n * rows];
     run_gemm(
-        i8::GEMM.portable,
+        table::portable_gemm::<i8>(),
         &q,
         &scales,
         rows,
@@ -669,7 +667,7 @@ fn int8_gemm_matches_portable_and_gemv() {
     for v in 0..n {
         let mut one = vec![0.0; rows];
         run_gemv(
-            i8::GEMV.portable,
+            i8::PRODUCTS.portable.gemv,
             &q,
             &scales,
             rows,
@@ -688,7 +686,7 @@ fn int8_kernels_clamp_to_short_buffers() {
     let (q, scales) = int8_matrix(&mut rng, 8, 40);
     let x = vec![1.0; 40];
     // Fewer outputs than rows, and a matrix shorter than its shape: no panic, no write past.
-    for ((_, gemv), (_, gemm)) in i8::GEMV.runnable().into_iter().zip(i8::GEMM.runnable()) {
+    for ((_, gemv), (_, gemm)) in table::gemvs::<i8>().into_iter().zip(table::gemms::<i8>()) {
         let mut y = vec![0.0; 3];
         run_gemv(gemv, &q, &scales, 8, 40, &x, &[], &mut y);
         let mut y = vec![7.0; 8];
@@ -706,7 +704,7 @@ fn f32_weight_products_match_f64() {
     let w: Vec<f32> = (0..rows * cols).map(|_| rng.uniform()).collect();
     let x: Vec<f32> = (0..n * cols).map(|_| rng.uniform()).collect();
     let bias: Vec<f32> = (0..rows).map(|_| rng.uniform()).collect();
-    for ((t, gemv), (_, gemm)) in f32::GEMV.runnable().into_iter().zip(f32::GEMM.runnable()) {
+    for ((t, gemv), (_, gemm)) in table::gemvs::<f32>().into_iter().zip(table::gemms::<f32>()) {
         let mut y = vec![0.0; n * rows];
         run_gemm(gemm, &w, &[], rows, cols, &x, n, &bias, &mut y, rows);
         for v in 0..n {
@@ -725,7 +723,7 @@ fn f32_weight_products_match_f64() {
 
 #[test]
 fn a_gemm_by_rows_is_each_vectors_gemv_and_clamps_like_the_gemm() {
-    use super::gemm::gemm_by_rows;
+    use super::gemm::{gemm, ByRows};
     use super::int16_activations::Int16Portable;
     let mut rng = Rng::new(14);
     let (rows, cols, n) = (9, 77, 5);
@@ -736,7 +734,7 @@ fn a_gemm_by_rows_is_each_vectors_gemv_and_clamps_like_the_gemm() {
     let ldy = rows + 2;
     let mut y = vec![7.0; n * ldy];
     // SAFETY: the portable integer twin runs anywhere.
-    unsafe { gemm_by_rows::<i8, Int16Portable>(&m, &x, n, &bias, &mut y, ldy) };
+    unsafe { gemm::<i8, ByRows<Int16Portable>>(&m, &x, n, &bias, &mut y, ldy) };
     for v in 0..n {
         let mut one = vec![0.0; rows];
         // SAFETY: as above.
@@ -748,9 +746,9 @@ fn a_gemm_by_rows_is_each_vectors_gemv_and_clamps_like_the_gemm() {
     let mut short = vec![0.0; 2 * ldy];
     let mut want = short.clone();
     // SAFETY: as above.
-    unsafe { gemm_by_rows::<i8, Int16Portable>(&m, &x, n, &bias, &mut short, ldy) };
+    unsafe { gemm::<i8, ByRows<Int16Portable>>(&m, &x, n, &bias, &mut short, ldy) };
     run_gemm(
-        i8::GEMM.portable,
+        table::portable_gemm::<i8>(),
         &q,
         &scales,
         rows,

@@ -18,79 +18,91 @@
 //! Per 16 columns of a row: `SDOT` 1 load + 2 instructions, `SMLAL` 1 load + 6. A 32-bit lane
 //! sums at most `CHUNK / 4` products (`SDOT`, each `|w h| <= 2^13`, `|w l| <= 2^14`) or
 //! `CHUNK / 8` (`SMLAL`, `|w q| < 2^21`): none wraps, and the four rows' chunks are widened
-//! to 64 bits by `int_rows`.
+//! to 64 bits by `Int16`.
 
 use core::arch::aarch64::*;
 use core::arch::asm;
 
-use crate::kernels::gemv::RowKernel;
-use crate::kernels::int16_activations::{self as act, Activations};
-use crate::kernels::matrix::Matrix;
+use crate::kernels::int16_activations::{Int16, IntSums};
 
 /// Columns per loop turn of both kernels.
 const BLOCK: usize = 16;
 
 /// The int8 GEMV with `SDOT`.
-pub(crate) struct I8Dotprod;
+pub(crate) type I8Dotprod = Int16<Sdot>;
 
 /// The int8 GEMV with `SMLAL`.
-pub(crate) struct I8Neon;
+pub(crate) type I8Neon = Int16<Smlal>;
 
-impl RowKernel<i8> for I8Dotprod {
+/// `SDOT`'s inner loop, over `x` split into planes.
+pub(crate) struct Sdot;
+
+/// `SMLAL`'s inner loop.
+pub(crate) struct Smlal;
+
+impl IntSums for Sdot {
     const BLOCK: usize = BLOCK;
-    const STREAMED: bool = true;
-    type X<'x> = Activations<'x>;
 
-    unsafe fn with_x<R>(
-        m: &Matrix<'_, i8>,
-        x: &[f32],
-        main: usize,
-        f: impl FnOnce(&Activations<'_>) -> R,
-    ) -> R {
-        act::with_quantised(&x[..m.cols], |q| split_planes(&mut q[..main]), f)
+    fn arrange(q: &mut [i16]) {
+        split_planes(q)
     }
 
-    #[inline]
     #[target_feature(enable = "neon,dotprod")]
-    unsafe fn rows<const N: usize>(
-        m: &Matrix<'_, i8>,
-        main: usize,
-        first: usize,
-        stride: usize,
-        x: &Activations<'_>,
-    ) -> [f32; N] {
-        // SAFETY: the caller's contract is `int_rows`'s; `sums4_sdot` needs NEON and the
-        // dot-product extension, which this kernel's target has.
-        unsafe { act::int_rows(m, main, first, stride, x, sums4_sdot, planes_dot) }
+    unsafe fn sums4(rows: [*const i8; 4], q: *const i16, len: usize) -> [i32; 4] {
+        let qb = q as *const i8;
+        let mut lo = [vdupq_n_s32(0); 4];
+        let mut hi = [vdupq_n_s32(0); 4];
+        let mut c = 0;
+        // SAFETY: every load ends at or before `len` weights of a row or `len` values (2 bytes
+        // each) of `q` (the caller's contract); `LD1` of bytes needs no alignment.
+        unsafe {
+            while c < len {
+                let (l, h) = (vld1q_s8(qb.add(2 * c)), vld1q_s8(qb.add(2 * c + BLOCK)));
+                for k in 0..4 {
+                    let w = vld1q_s8(rows[k].add(c));
+                    lo[k] = sdot(lo[k], w, l);
+                    hi[k] = sdot(hi[k], w, h);
+                }
+                c += BLOCK;
+            }
+        }
+        // The true sum fits in 32 bits (`CHUNK`), so wrapping arithmetic gives it exactly.
+        core::array::from_fn(|k| {
+            vaddvq_s32(hi[k])
+                .wrapping_mul(256)
+                .wrapping_add(vaddvq_s32(lo[k]))
+        })
+    }
+
+    fn leftover(w: &[i8], q: &[i16]) -> i64 {
+        planes_dot(w, q)
     }
 }
 
-impl RowKernel<i8> for I8Neon {
+impl IntSums for Smlal {
     const BLOCK: usize = BLOCK;
-    const STREAMED: bool = true;
-    type X<'x> = Activations<'x>;
 
-    unsafe fn with_x<R>(
-        m: &Matrix<'_, i8>,
-        x: &[f32],
-        _: usize,
-        f: impl FnOnce(&Activations<'_>) -> R,
-    ) -> R {
-        act::with_quantised(&x[..m.cols], |_| {}, f)
-    }
-
-    #[inline]
     #[target_feature(enable = "neon")]
-    unsafe fn rows<const N: usize>(
-        m: &Matrix<'_, i8>,
-        main: usize,
-        first: usize,
-        stride: usize,
-        x: &Activations<'_>,
-    ) -> [f32; N] {
-        // SAFETY: the caller's contract is `int_rows`'s; `sums4_smlal` needs only NEON,
-        // which this kernel's target has.
-        unsafe { act::int_rows(m, main, first, stride, x, sums4_smlal, act::dot) }
+    unsafe fn sums4(rows: [*const i8; 4], q: *const i16, len: usize) -> [i32; 4] {
+        let mut acc = [[vdupq_n_s32(0); 2]; 4];
+        let mut c = 0;
+        // SAFETY: every load ends at or before `len` weights of a row or `len` values of `q`
+        // (the caller's contract); `q` is `i16`-aligned (a `QuantisedX`).
+        unsafe {
+            while c < len {
+                let (x0, x1) = (vld1q_s16(q.add(c)), vld1q_s16(q.add(c + 8)));
+                for (k, a) in acc.iter_mut().enumerate() {
+                    let w = vld1q_s8(rows[k].add(c));
+                    let (w0, w1) = (vmovl_s8(vget_low_s8(w)), vmovl_high_s8(w));
+                    a[0] = vmlal_s16(a[0], vget_low_s16(w0), vget_low_s16(x0));
+                    a[1] = vmlal_high_s16(a[1], w0, x0);
+                    a[0] = vmlal_s16(a[0], vget_low_s16(w1), vget_low_s16(x1));
+                    a[1] = vmlal_high_s16(a[1], w1, x1);
+                }
+                c += BLOCK;
+            }
+        }
+        core::array::from_fn(|k| vaddvq_s32(vaddq_s32(acc[k][0], acc[k][1])))
     }
 }
 
@@ -154,70 +166,10 @@ fn sdot(acc: int32x4_t, w: int8x16_t, x: int8x16_t) -> int32x4_t {
     acc
 }
 
-/// The 32-bit sums of `len` columns of the four rows at `rows` against `q` in planes.
-///
-/// # Safety
-/// NEON and the dot-product extension are available; the four rows' `len` bytes and `q`'s
-/// `len` values (in planes, from a block's start) are readable; `len` is a positive multiple
-/// of 16, at most `CHUNK`.
-#[target_feature(enable = "neon,dotprod")]
-unsafe fn sums4_sdot(rows: [*const i8; 4], q: *const i16, len: usize) -> [i32; 4] {
-    let qb = q as *const i8;
-    let mut lo = [vdupq_n_s32(0); 4];
-    let mut hi = [vdupq_n_s32(0); 4];
-    let mut c = 0;
-    // SAFETY: every load ends at or before `len` weights of a row or `len` values (2 bytes
-    // each) of `q` (the caller's contract); `LD1` of bytes needs no alignment.
-    unsafe {
-        while c < len {
-            let (l, h) = (vld1q_s8(qb.add(2 * c)), vld1q_s8(qb.add(2 * c + BLOCK)));
-            for k in 0..4 {
-                let w = vld1q_s8(rows[k].add(c));
-                lo[k] = sdot(lo[k], w, l);
-                hi[k] = sdot(hi[k], w, h);
-            }
-            c += BLOCK;
-        }
-    }
-    // The true sum fits in 32 bits (`CHUNK`), so wrapping arithmetic gives it exactly.
-    core::array::from_fn(|k| {
-        vaddvq_s32(hi[k])
-            .wrapping_mul(256)
-            .wrapping_add(vaddvq_s32(lo[k]))
-    })
-}
-
-/// The 32-bit sums of `len` columns of the four rows at `rows` against `q`.
-///
-/// # Safety
-/// NEON is available; the four rows' `len` bytes and `q`'s `len` values are readable; `len`
-/// is a positive multiple of 16, at most `CHUNK`.
-#[target_feature(enable = "neon")]
-unsafe fn sums4_smlal(rows: [*const i8; 4], q: *const i16, len: usize) -> [i32; 4] {
-    let mut acc = [[vdupq_n_s32(0); 2]; 4];
-    let mut c = 0;
-    // SAFETY: every load ends at or before `len` weights of a row or `len` values of `q`
-    // (the caller's contract); `q` is `i16`-aligned (a `QuantisedX`).
-    unsafe {
-        while c < len {
-            let (x0, x1) = (vld1q_s16(q.add(c)), vld1q_s16(q.add(c + 8)));
-            for (k, a) in acc.iter_mut().enumerate() {
-                let w = vld1q_s8(rows[k].add(c));
-                let (w0, w1) = (vmovl_s8(vget_low_s8(w)), vmovl_high_s8(w));
-                a[0] = vmlal_s16(a[0], vget_low_s16(w0), vget_low_s16(x0));
-                a[1] = vmlal_high_s16(a[1], w0, x0);
-                a[0] = vmlal_s16(a[0], vget_low_s16(w1), vget_low_s16(x1));
-                a[1] = vmlal_high_s16(a[1], w1, x1);
-            }
-            c += BLOCK;
-        }
-    }
-    core::array::from_fn(|k| vaddvq_s32(vaddq_s32(acc[k][0], acc[k][1])))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernels::int16_activations as act;
 
     #[test]
     fn planes_rebuild_every_15_bit_value() {

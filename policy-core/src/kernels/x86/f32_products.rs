@@ -6,9 +6,7 @@
 use core::arch::x86_64::*;
 
 use super::hsum;
-use crate::kernels::gemm::{dot_tile, TileKernel};
-use crate::kernels::gemv::RowKernel;
-use crate::kernels::matrix::Matrix;
+use crate::kernels::gemv::Dot;
 
 /// `sum_i a[i] b[i]` over the common length.
 ///
@@ -45,45 +43,13 @@ pub(crate) unsafe fn dot(a: &[f32], b: &[f32]) -> f32 {
     }
 }
 
-/// The f32 GEMV and GEMM on AVX2 + FMA: one [`dot`] per output.
+/// The f32 GEMV and GEMM on AVX2 + FMA (`Dots<F32Avx2>`): one [`dot`] per output.
 pub(crate) struct F32Avx2;
 
-impl RowKernel<f32> for F32Avx2 {
-    const BLOCK: usize = 1;
-    const STREAMED: bool = false;
-    type X<'x> = &'x [f32];
-
-    unsafe fn with_x<R>(
-        _: &Matrix<'_, f32>,
-        x: &[f32],
-        _: usize,
-        f: impl FnOnce(&&[f32]) -> R,
-    ) -> R {
-        f(&x)
-    }
-
+impl Dot<f32> for F32Avx2 {
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn rows<const N: usize>(
-        m: &Matrix<'_, f32>,
-        _: usize,
-        first: usize,
-        stride: usize,
-        x: &&[f32],
-    ) -> [f32; N] {
+    unsafe fn dot(w: &[f32], x: &[f32]) -> f32 {
         // SAFETY: the features are on (this function's own).
-        core::array::from_fn(|k| unsafe { dot(m.row(first + k * stride), x) })
-    }
-}
-
-impl TileKernel<f32> for F32Avx2 {
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn tile<const R: usize, const V: usize>(
-        m: &Matrix<'_, f32>,
-        r0: usize,
-        x: &[f32],
-        v0: usize,
-    ) -> [[f32; V]; R] {
-        // SAFETY: the features are on (this function's own).
-        dot_tile(m, r0, x, v0, |w, x| unsafe { dot(w, x) })
+        unsafe { dot(w, x) }
     }
 }
