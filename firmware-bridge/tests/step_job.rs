@@ -146,6 +146,26 @@ fn a_job_steps_the_bits_decide_steps_and_drives_from_the_next_poll() {
     }
 }
 
+/// What the one-controller tests start from, as `let`s in the test's own scope (they borrow
+/// each other, so no function can hand them back): the model, a controller and an empty job
+/// over buffers of their own, the link's host end, and `bytes` that open episode 1 and carry
+/// frame 1 (features of `seed`); `s` and `s_job` are the scratch of the controller and the job.
+macro_rules! one_job {
+    ($model:ident, $ctl:ident, $job:ident, $host:ident, $bytes:ident, $s:ident, $s_job:ident, seed $seed:expr) => {
+        let rig = Rig::new();
+        let $model = rig.model();
+        let id = ModelId::of_model(&$model);
+        let (mut $s, mut h) = buffers(&$model);
+        let (mut $s_job, mut h_job) = buffers(&$model);
+        let mut input = vec![0.0; StepJob::input_f32(&$model)];
+        let mut $ctl = controller(&$model, &mut h);
+        let mut $job = StepJob::new(&$model, &mut h_job, &mut input).unwrap();
+        let mut $host = LinkHost::new();
+        let mut $bytes = opening(&mut $host, id, 1);
+        $bytes.extend(frame_bytes(&mut $host, &$model, 1, $seed));
+    };
+}
+
 fn blocked_ahead() -> LidarSummary {
     let mut s = clear_scan();
     // The sector straight ahead (sectors run from -pi): an obstacle 0.2 m away.
@@ -156,17 +176,7 @@ fn blocked_ahead() -> LidarSummary {
 
 #[test]
 fn the_supervisor_stops_for_a_zone_while_the_job_is_out_and_a_new_episode_drops_its_result() {
-    let rig = Rig::new();
-    let model = rig.model();
-    let id = ModelId::of_model(&model);
-    let (mut s, mut h) = buffers(&model);
-    let (mut s_job, mut h_job) = buffers(&model);
-    let mut input = vec![0.0; StepJob::input_f32(&model)];
-    let mut ctl = controller(&model, &mut h);
-    let mut job = StepJob::new(&model, &mut h_job, &mut input).unwrap();
-    let mut host = LinkHost::new();
-    let mut bytes = opening(&mut host, id, 1);
-    bytes.extend(frame_bytes(&mut host, &model, 1, 9));
+    one_job!(model, ctl, job, host, bytes, s, s_job, seed 9);
     let mut ws = Workspace::new(&mut s);
     let p = feed(&mut ctl, &mut ws, &bytes, at(5));
     let d = p.due.unwrap();
@@ -192,17 +202,7 @@ fn the_supervisor_stops_for_a_zone_while_the_job_is_out_and_a_new_episode_drops_
 
 #[test]
 fn a_result_older_than_a_period_never_drives() {
-    let rig = Rig::new();
-    let model = rig.model();
-    let id = ModelId::of_model(&model);
-    let (mut s, mut h) = buffers(&model);
-    let (mut s_job, mut h_job) = buffers(&model);
-    let mut input = vec![0.0; StepJob::input_f32(&model)];
-    let mut ctl = controller(&model, &mut h);
-    let mut job = StepJob::new(&model, &mut h_job, &mut input).unwrap();
-    let mut host = LinkHost::new();
-    let mut bytes = opening(&mut host, id, 1);
-    bytes.extend(frame_bytes(&mut host, &model, 1, 3));
+    one_job!(model, ctl, job, host, bytes, s, s_job, seed 3);
     let mut ws = Workspace::new(&mut s);
     let d = feed(&mut ctl, &mut ws, &bytes, at(5)).due.unwrap();
     assert!(ctl.begin(&mut ws, &d, &mut job, at(5)));

@@ -146,41 +146,38 @@ impl Process {
     /// Waits for QEMU to connect its first serial port to `listener`.
     fn accept(&mut self, listener: &TcpListener) -> Result<TcpStream, RunError> {
         listener.set_nonblocking(true).map_err(HilError::Socket)?;
-        let deadline = Instant::now() + Duration::from_secs(20);
-        loop {
-            match listener.accept() {
-                Ok((s, _)) => {
-                    s.set_nonblocking(false).map_err(HilError::Socket)?;
-                    return Ok(s);
-                }
-                Err(e) if e.kind() == ErrorKind::WouldBlock => {}
-                Err(e) => return Err(HilError::Socket(e).into()),
-            }
-            if let Some(status) = self.exited() {
-                return Err(HilError::ExitedBeforeConnect {
-                    status,
-                    console: self.console(),
-                }
-                .into());
-            }
-            if Instant::now() > deadline {
-                return Err(HilError::NoConnect {
-                    console: self.console(),
-                }
-                .into());
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
+        self.wait_for(|_| match listener.accept() {
+            Ok((s, _)) => Some(
+                s.set_nonblocking(false)
+                    .map(|()| s)
+                    .map_err(|e| HilError::Socket(e).into()),
+            ),
+            Err(e) if e.kind() == ErrorKind::WouldBlock => None,
+            Err(e) => Some(Err(HilError::Socket(e).into())),
+        })
     }
 
     /// Waits for QEMU to say which pseudo-terminal UART0 is, then opens it at `baud`.
     fn open_pty(&mut self, baud: u32) -> Result<Serial, RunError> {
+        self.wait_for(|p| {
+            // A write the firmware does not drain for this long is a link gone.
+            pty_of(&p.console()).map(|path| {
+                Serial::open(&path, baud, Duration::from_secs(5))
+                    .map_err(|e| HilError::Transport(e).into())
+            })
+        })
+    }
+
+    /// Polls `attempt` every 10 ms until it gives an answer, QEMU exits, or 20 s pass (both
+    /// named with QEMU's console so far).
+    fn wait_for<T>(
+        &mut self,
+        mut attempt: impl FnMut(&Self) -> Option<Result<T, RunError>>,
+    ) -> Result<T, RunError> {
         let deadline = Instant::now() + Duration::from_secs(20);
         loop {
-            if let Some(path) = pty_of(&self.console()) {
-                // A write the firmware does not drain for this long is a link gone.
-                return Serial::open(&path, baud, Duration::from_secs(5))
-                    .map_err(|e| HilError::Transport(e).into());
+            if let Some(answer) = attempt(self) {
+                return answer;
             }
             if let Some(status) = self.exited() {
                 return Err(HilError::ExitedBeforeConnect {

@@ -10,18 +10,17 @@
 
 mod common;
 
-use std::path::PathBuf;
-
+use common::assert_on_target_equals_host;
 use common::cli::{text, tools};
-use common::{assert_on_target_equals_host, root};
+use common::firmware::firmware;
 use firmware_bridge::supervisor::Limits;
 use serde_json::Value;
 
-fn firmware(triple: &str) -> PathBuf {
-    root()
-        .join("firmware/target")
-        .join(triple)
-        .join("release/navpolicy-firmware")
+/// Whether QEMU and the firmware for `triple` are there (`common::ready`: a skip outside
+/// `scripts/test.sh`, a failure under it).
+fn ready(test: &str, triple: &str) -> bool {
+    let hint = "run scripts/test.sh, which installs QEMU and builds the firmware";
+    common::ready(test, &[firmware(triple)], hint)
 }
 
 /// Frames sent; the obstacle comes a board's delay after frame `ZONE_FRAME` went out (its step
@@ -84,9 +83,7 @@ fn assert_supervisor_kept_its_period(report: &Value, out: &str) {
 
 #[test]
 fn a_stop_zone_entered_mid_step_stops_the_wheels_within_a_supervisor_period_on_the_m55() {
-    let triple = "thumbv8m.main-none-eabihf";
-    let hint = "run scripts/test.sh, which installs QEMU and builds the firmware";
-    if !common::ready("stop_zone_mid_step_m55", &[firmware(triple)], hint) {
+    if !ready("stop_zone_mid_step_m55", "thumbv8m.main-none-eabihf") {
         return;
     }
     // The step is ~86 ms, begun at the decision clock's due time: on the lockstep link every
@@ -101,9 +98,7 @@ fn a_stop_zone_entered_mid_step_stops_the_wheels_within_a_supervisor_period_on_t
 
 #[test]
 fn a_stop_zone_entered_mid_step_stops_the_wheels_within_a_supervisor_period_on_the_m7() {
-    let triple = "thumbv7em-none-eabihf";
-    let hint = "run scripts/test.sh, which installs QEMU and builds the firmware";
-    if !common::ready("stop_zone_mid_step_m7", &[firmware(triple)], hint) {
+    if !ready("stop_zone_mid_step_m7", "thumbv7em-none-eabihf") {
         return;
     }
     // The int8 step is ~21.5 M instructions (22 ms), begun at the decision clock's due time

@@ -28,22 +28,30 @@ fn ready(test: &str) -> bool {
     )
 }
 
+/// `hil` on the M7 with the demo blob over the pty (`--embedded --link serial`, then `extra`):
+/// exit code, JSON report, output; `None` when the test is skipped (`ready`).
+fn serial_hil(test: &str, extra: &[&str], name: &str) -> Option<(Option<i32>, Value, String)> {
+    if !ready(test) {
+        return None;
+    }
+    let blob = demo_blob(FOLDER);
+    let mut args = vec!["--embedded", "--link", "serial"];
+    args.extend_from_slice(extra);
+    Some(hil(FOLDER, BOARD, &blob, &args, name))
+}
+
 /// Over the pty, as over the UART's socket, how many frames arrive in time depends on the
 /// host's speed; what does not: every step and supervised output the firmware logged is the
 /// host's replay of the same rounds.
 #[test]
 fn a_session_over_the_firmwares_pty_equals_the_host() {
-    if !ready("a_session_over_the_firmwares_pty_equals_the_host") {
-        return;
-    }
-    let blob = demo_blob(FOLDER);
-    let (code, report, out) = hil(
-        FOLDER,
-        BOARD,
-        &blob,
-        &["--embedded", "--link", "serial", "--steps", "20"],
+    let Some((code, report, out)) = serial_hil(
+        "a_session_over_the_firmwares_pty_equals_the_host",
+        &["--steps", "20"],
         "pty",
-    );
+    ) else {
+        return;
+    };
     assert_eq!(code, Some(0), "{out}");
     assert_eq!(report["link"], "serial", "{out}");
     assert_eq!(report["pass"], true, "{out}");
@@ -55,25 +63,13 @@ fn a_session_over_the_firmwares_pty_equals_the_host() {
 /// stale-input fault, the replay of the same bytes on the host agreeing up to the end.
 #[test]
 fn unplugging_mid_session_is_reported_and_the_watchdog_stops_the_robot() {
-    if !ready("unplugging_mid_session_is_reported_and_the_watchdog_stops_the_robot") {
-        return;
-    }
-    let blob = demo_blob(FOLDER);
-    let (code, report, out) = hil(
-        FOLDER,
-        BOARD,
-        &blob,
-        &[
-            "--embedded",
-            "--link",
-            "serial",
-            "--steps",
-            "40",
-            "--unplug-after",
-            "5",
-        ],
+    let Some((code, report, out)) = serial_hil(
+        "unplugging_mid_session_is_reported_and_the_watchdog_stops_the_robot",
+        &["--steps", "40", "--unplug-after", "5"],
         "unplug",
-    );
+    ) else {
+        return;
+    };
     assert_eq!(code, Some(2), "{out}");
     assert_contains_all(
         &out,
@@ -167,17 +163,13 @@ fn a_pty_gone_with_its_qemu_is_named() {
 /// A rate the port refuses is bad input, named with the port, before any session.
 #[test]
 fn a_baud_rate_the_port_refuses_is_bad_input() {
-    if !ready("a_baud_rate_the_port_refuses_is_bad_input") {
-        return;
-    }
-    let blob = demo_blob(FOLDER);
-    let (code, report, out) = hil(
-        FOLDER,
-        BOARD,
-        &blob,
-        &["--embedded", "--link", "serial", "--baud", "0"],
+    let Some((code, report, out)) = serial_hil(
+        "a_baud_rate_the_port_refuses_is_bad_input",
+        &["--baud", "0"],
         "baud0",
-    );
+    ) else {
+        return;
+    };
     assert_eq!(code, Some(2), "{out}");
     assert_eq!(report, Value::Null, "{out}");
     assert_contains_all(&out, &["serial port /dev/pts/", "refuses 0 baud"]);

@@ -161,6 +161,7 @@ impl Transport for Serial {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::transport::tests::nothing_then;
 
     #[test]
     fn a_path_with_nothing_there_is_no_device() {
@@ -201,26 +202,18 @@ mod tests {
         let path = PathBuf::from(slave.name().unwrap());
         let mut port = Serial::open(&path, 921_600, Duration::from_secs(1)).unwrap();
         assert!(port.name().contains("921600 baud"), "{}", port.name());
-        let mut buf = [0u8; 32];
-        assert_eq!(
-            port.read_timeout(&mut buf, Duration::from_millis(20))
-                .unwrap(),
-            0
+        nothing_then(
+            &mut port,
+            || master.write_all(b"uplink").unwrap(),
+            b"uplink",
         );
-        master.write_all(b"uplink").unwrap();
-        let mut got = Vec::new();
-        while got.len() < 6 {
-            let n = port.read_timeout(&mut buf, Duration::from_secs(5)).unwrap();
-            assert!(n > 0, "nothing within 5 s");
-            got.extend_from_slice(&buf[..n]);
-        }
-        assert_eq!(got, b"uplink");
         port.write_all(b"downlink").unwrap();
         let mut back = [0u8; 8];
         master.read_exact(&mut back).unwrap();
         assert_eq!(&back, b"downlink");
         drop(slave);
         drop(master);
+        let mut buf = [0u8; 32];
         let e = port
             .read_timeout(&mut buf, Duration::from_secs(5))
             .unwrap_err();

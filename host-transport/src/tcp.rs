@@ -85,6 +85,7 @@ mod tests {
     use std::net::TcpListener;
 
     use super::*;
+    use crate::transport::tests::nothing_then;
 
     #[test]
     fn bytes_cross_a_timeout_reads_nothing_and_a_closed_end_is_named() {
@@ -94,19 +95,8 @@ mod tests {
         let (b, _) = listener.accept().unwrap();
         let mut b = Tcp::new(b).unwrap();
         assert!(a.name().starts_with("tcp 127.0.0.1:"), "{}", a.name());
+        nothing_then(&mut b, || a.write_all(b"navpolicy").unwrap(), b"navpolicy");
         let mut buf = [0u8; 16];
-        assert_eq!(
-            b.read_timeout(&mut buf, Duration::from_millis(20)).unwrap(),
-            0
-        );
-        a.write_all(b"navpolicy").unwrap();
-        let mut got = Vec::new();
-        while got.len() < 9 {
-            let n = b.read_timeout(&mut buf, Duration::from_secs(5)).unwrap();
-            assert!(n > 0, "nothing within 5 s");
-            got.extend_from_slice(&buf[..n]);
-        }
-        assert_eq!(got, b"navpolicy");
         drop(a);
         let e = b
             .read_timeout(&mut buf, Duration::from_secs(5))

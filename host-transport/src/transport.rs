@@ -19,3 +19,27 @@ pub trait Transport: Send {
     /// A second handle on the same pipe, so that one thread can read while another writes.
     fn try_clone(&self) -> Result<Box<dyn Transport>, TransportError>;
 }
+
+/// What the transports' tests share.
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// Checks that nothing has come on `t` yet, has the peer `send`, then reads until
+    /// `expected` has come (each read waiting up to 5 s) and checks it is what came.
+    pub fn nothing_then(t: &mut dyn Transport, send: impl FnOnce(), expected: &[u8]) {
+        let mut buf = [0u8; 32];
+        assert_eq!(
+            t.read_timeout(&mut buf, Duration::from_millis(20)).unwrap(),
+            0
+        );
+        send();
+        let mut got = Vec::new();
+        while got.len() < expected.len() {
+            let n = t.read_timeout(&mut buf, Duration::from_secs(5)).unwrap();
+            assert!(n > 0, "nothing within 5 s");
+            got.extend_from_slice(&buf[..n]);
+        }
+        assert_eq!(got, expected);
+    }
+}
