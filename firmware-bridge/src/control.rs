@@ -396,16 +396,14 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
                     return None;
                 };
                 let values = core.bottleneck.get(..held.values).unwrap_or(&[]);
-                if held.kind == Kind::Bottleneck {
-                    model.step_bottleneck(scratch, &mut core.episode, values, &d.odometry)
-                } else {
-                    model.step(
-                        scratch,
-                        &mut core.episode,
-                        Features::F32(values),
-                        &d.odometry,
-                    )
-                }
+                step_values(
+                    model,
+                    scratch,
+                    &mut core.episode,
+                    values,
+                    held.kind,
+                    &d.odometry,
+                )
             }
         };
         core.held = None;
@@ -540,6 +538,24 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
     /// [`UPLINK_FRAMED`] bytes).
     pub fn encode_uplink(&mut self, msg: &Uplink, out: &mut [u8]) -> Result<usize, WireError> {
         self.uplink.encode(msg, out)
+    }
+}
+
+/// Steps an observation held as values: a scan through the blob's own projector
+/// ([`Kind::Scan`]), a host-computed bottleneck straight into the GRU (any other kind). The
+/// one place both the in-line [`Controller::decide`] and a [`StepJob`] step such values.
+fn step_values(
+    model: &Model<'_>,
+    scratch: &mut [f32],
+    episode: &mut Episode<'_>,
+    values: &[f32],
+    kind: Kind,
+    odometry: &policy_core::Odometry,
+) -> Result<StepOutput, StepError> {
+    if kind == Kind::Scan {
+        model.step(scratch, episode, Features::F32(values), odometry)
+    } else {
+        model.step_bottleneck(scratch, episode, values, odometry)
     }
 }
 

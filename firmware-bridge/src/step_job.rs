@@ -24,9 +24,9 @@
 //! bottleneck, which gives the same bits as stepping the frame (policy-core's
 //! `step_bottleneck` copies the values where `Frame::finish` leaves them).
 
-use policy_core::{Episode, Features, Model, StepError, StepOutput};
+use policy_core::{Episode, Model, StepError, StepOutput};
 
-use super::{Controller, Decision, Kind, Workspace, MAX_INPUT_VALUES};
+use super::{step_values, Controller, Decision, Kind, Workspace, MAX_INPUT_VALUES};
 use crate::reassembly::DropReason;
 use crate::time::Instant;
 use crate::wire::Mode;
@@ -44,7 +44,9 @@ pub struct StepJob<'j> {
     episode: Episode<'j>,
     input: &'j mut [f32],
     values: usize,
-    scan: bool,
+    /// What the input is: a scan (stepped through the blob's projector), else a bottleneck
+    /// (a streamed frame's is projected at `begin`).
+    kind: Kind,
     decision: Option<Decision>,
     tag: JobTag,
     began: Instant,
@@ -77,7 +79,7 @@ impl<'j> StepJob<'j> {
             episode: Episode::new(model.config(), hidden)?,
             input,
             values: 0,
-            scan: false,
+            kind: Kind::Bottleneck,
             decision: None,
             tag: JobTag::default(),
             began: Instant::from_micros(0),
@@ -103,16 +105,14 @@ impl<'j> StepJob<'j> {
             return;
         };
         let values = self.input.get(..self.values).unwrap_or(&[]);
-        let out = if self.scan {
-            model.step(
-                scratch,
-                &mut self.episode,
-                Features::F32(values),
-                &d.odometry,
-            )
-        } else {
-            model.step_bottleneck(scratch, &mut self.episode, values, &d.odometry)
-        };
+        let out = step_values(
+            model,
+            scratch,
+            &mut self.episode,
+            values,
+            self.kind,
+            &d.odometry,
+        );
         self.result = Some(out);
     }
 }
@@ -184,7 +184,7 @@ impl<'m, 'w> Controller<'m, 'w, '_> {
             return false;
         }
         job.values = values;
-        job.scan = held.kind == Kind::Scan;
+        job.kind = held.kind;
         core.held = None;
         core.last_stepped = Some(d.observation);
         core.clock.taken();
