@@ -90,6 +90,13 @@ pub struct HilRun {
     pub unplug: Option<Unplug>,
 }
 
+/// The longest a silent line leaves the wheels turning under the firmware's supervisor
+/// (`SupervisorConfig::default()`, as firmware/src/main.rs builds it): every deadline out,
+/// then a stop from full speed at the deceleration limits, in ms.
+pub fn watchdog_stop_ms() -> u32 {
+    (firmware_bridge::SupervisorConfig::default().time_to_stop_secs() * 1000.0).ceil() as u32
+}
+
 /// The controller after the line went silent, from its poll log.
 #[derive(Clone, Debug)]
 pub struct Unplug {
@@ -101,6 +108,10 @@ pub struct Unplug {
     pub last_byte_ms: Option<u32>,
     /// The supervised output (v, w) in force when the last byte came.
     pub output_then: Option<(f32, f32)>,
+    /// The largest |v| the supervised output had up to the last byte: whether the robot was
+    /// driven before the line went silent. (On a host-time link a loaded host can starve QEMU
+    /// into a stale input just before the unplug, so `output_then` alone may already be zero.)
+    pub fastest_before: Option<f32>,
     /// From when the supervised output stayed at zero to the end of the log, and the fault
     /// bits it gave (the watchdog's stale bits), if it did.
     pub stopped: Option<(u32, u16)>,
@@ -120,6 +131,12 @@ impl Unplug {
             let s = log.supervised.iter().rev().find(|s| s.ms <= t)?;
             Some((s.v, s.w))
         });
+        let fastest_before = last_byte_ms.map(|t| {
+            log.supervised
+                .iter()
+                .take_while(|s| s.ms <= t)
+                .fold(0.0f32, |m, s| m.max(s.v.abs()))
+        });
         let zero = |s: &&poll_replay::Supervised| s.v == 0.0 && s.w == 0.0;
         let tail = log.supervised.iter().rev().take_while(zero).last();
         let stopped = tail.map(|s| (s.ms, log.supervised.last().map_or(0, |l| l.faults)));
@@ -135,6 +152,7 @@ impl Unplug {
             name,
             last_byte_ms,
             output_then,
+            fastest_before,
             stopped,
             log_until,
         }
@@ -143,11 +161,8 @@ impl Unplug {
     /// The controller stopped the wheels by its watchdog: the output is zero to the end of the
     /// log and the stop carries a stale-input fault.
     pub fn stopped_by_watchdog(&self) -> bool {
-        const STALE: u16 = firmware_bridge::Faults::ODOMETRY_STALE
-            | firmware_bridge::Faults::HEARTBEAT_STALE
-            | firmware_bridge::Faults::FRAME_STALE
-            | firmware_bridge::Faults::LIDAR_STALE;
-        self.stopped.is_some_and(|(_, faults)| faults & STALE != 0)
+        self.stopped
+            .is_some_and(|(_, faults)| faults & firmware_bridge::Faults::STALE != 0)
     }
 
     /// One line: what the controller did, in its own ms.
@@ -184,10 +199,12 @@ impl Unplug {
             "pipe": self.name,
             "last_byte_ms": self.last_byte_ms,
             "output_then": self.output_then.map(|(v, w)| json!({"v": v, "w": w})),
+            "fastest_before_mps": self.fastest_before,
             "stopped_ms": self.stopped.map(|(ms, _)| ms),
             "stop_faults": self.stopped.map(|(_, f)| fault_names(f)),
             "stopped_by_watchdog": self.stopped_by_watchdog(),
             "log_until_ms": self.log_until,
+            "watchdog_stop_ms": watchdog_stop_ms(),
         })
     }
 }

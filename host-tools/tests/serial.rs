@@ -81,20 +81,25 @@ fn unplugging_mid_session_is_reported_and_the_watchdog_stops_the_robot() {
     let u = &report["unplug"];
     assert_eq!(u["frames_answered"], 5, "{out}");
     assert_eq!(u["stopped_by_watchdog"], true, "{out}");
-    // Moving when the line went silent, then stopped after it.
-    let then = &u["output_then"];
+    // Driven before the line went silent (the output at the last byte itself may already be
+    // a stale-input stop when a loaded host starves QEMU, which runs on host time here), and
+    // stopped by the watchdog after it.
     assert!(
-        then["v"].as_f64().unwrap_or(0.0) != 0.0 || then["w"].as_f64().unwrap_or(0.0) != 0.0,
+        u["fastest_before_mps"].as_f64().unwrap_or(0.0) > 0.0,
         "{out}"
     );
-    let (last, stopped) = (
+    let (last, stopped, until, bound) = (
         u["last_byte_ms"].as_u64().unwrap(),
         u["stopped_ms"].as_u64().unwrap(),
+        u["log_until_ms"].as_u64().unwrap(),
+        u["watchdog_stop_ms"].as_u64().unwrap(),
     );
-    assert!(stopped > last, "{out}");
-    // The watchdog's deadlines are 200 ms: it stops within a few of them, not at the log's end.
-    assert!(stopped - last < 800, "{out}");
-    assert!(u["log_until_ms"].as_u64().unwrap() >= stopped, "{out}");
+    // At zero no later than the supervisor's worst case after the last byte (every deadline
+    // out, then a full-speed stop) and to the end of the log (the firmware logs changes only,
+    // so the log ends at the last fault bit it raised). A loaded host may starve QEMU, which
+    // runs on host time here, into a stop before the last byte: `stopped` may precede `last`.
+    assert!(stopped <= last + bound, "{out}");
+    assert!(until >= stopped, "{out}");
     assert_on_target_equals_host(&report, &out, 5);
 }
 

@@ -31,6 +31,17 @@ impl Faults {
     pub const STOP_ZONE: u16 = 1 << 5;
     pub const SLOWDOWN_ZONE: u16 = 1 << 6;
 
+    /// Every watchdog source's stale bit: what a stop by the watchdog carries.
+    pub const STALE: u16 = {
+        let mut bits = 0;
+        let mut i = 0;
+        while i < Source::ALL.len() {
+            bits |= Self::stale_bit(Source::ALL[i]);
+            i += 1;
+        }
+        bits
+    };
+
     pub const fn stale_bit(source: Source) -> u16 {
         match source {
             Source::Frame => Self::FRAME_STALE,
