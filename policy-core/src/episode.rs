@@ -79,6 +79,15 @@ pub(crate) struct StepPlan {
 #[derive(Debug)]
 pub struct Episode<'h> {
     hidden: &'h mut [f32],
+    state: State,
+    /// Counts starts and committed steps (wrapping): which hidden state products were for.
+    generation: u32,
+}
+
+/// Everything of an episode but its hidden buffer, as one value: [`Episode::copy_from`]
+/// copies it whole, so a field added here can never be left out of a copy.
+#[derive(Clone, Copy, Debug)]
+struct State {
     started: bool,
     goal_point: (f32, f32),
     goal_input: [f32; 3],
@@ -89,8 +98,6 @@ pub struct Episode<'h> {
     previous_action: Option<usize>,
     num_actions: usize,
     reset_radius: f32,
-    /// Counts starts and committed steps (wrapping): which hidden state products were for.
-    generation: u32,
 }
 
 fn wrap_angle(a: f32) -> f32 {
@@ -110,15 +117,17 @@ impl<'h> Episode<'h> {
         }
         Ok(Episode {
             hidden: &mut hidden[..needed],
-            started: false,
-            goal_point: (0.0, 0.0),
-            goal_input: [0.0, 1.0, 0.0],
-            origin: Pose::default(),
-            anchor: None,
-            reset_done: false,
-            previous_action: None,
-            num_actions: config.num_actions,
-            reset_radius: config.reset_radius,
+            state: State {
+                started: false,
+                goal_point: (0.0, 0.0),
+                goal_input: [0.0, 1.0, 0.0],
+                origin: Pose::default(),
+                anchor: None,
+                reset_done: false,
+                previous_action: None,
+                num_actions: config.num_actions,
+                reset_radius: config.reset_radius,
+            },
             generation: 0,
         })
     }
@@ -146,19 +155,19 @@ impl<'h> Episode<'h> {
         if !(goal.r.is_finite() && goal.phi.is_finite()) {
             return Err(StepError::NonFiniteInput { input: "goal" });
         }
-        self.anchor = anchor;
+        self.state.anchor = anchor;
         self.generation = self.generation.wrapping_add(1);
         let (s, c) = (libm::sinf(goal.phi), libm::cosf(goal.phi));
         self.hidden.fill(0.0);
-        self.started = true;
-        self.goal_point = (goal.r * c, goal.r * s);
-        self.goal_input = [goal.r, c, s];
-        self.origin = Pose::default();
+        self.state.started = true;
+        self.state.goal_point = (goal.r * c, goal.r * s);
+        self.state.goal_input = [goal.r, c, s];
+        self.state.origin = Pose::default();
         // Already within the radius at the start: the goal was just given relative to here.
         // The same f32 distance as the reset rule, from the start pose (the origin): `goal.r`
         // itself can sit an ulp on the other side of the radius from the goal point's norm.
-        self.reset_done = self.within_radius(0.0, 0.0);
-        self.previous_action = None;
+        self.state.reset_done = self.within_radius(0.0, 0.0);
+        self.state.previous_action = None;
         Ok(())
     }
 
@@ -167,29 +176,29 @@ impl<'h> Episode<'h> {
     }
 
     pub fn is_started(&self) -> bool {
-        self.started
+        self.state.started
     }
 
     /// Whether the reset near the goal has happened in this episode.
     pub fn reset_done(&self) -> bool {
-        self.reset_done
+        self.state.reset_done
     }
 
     /// The action fed as "previous" on the next step; `None` at the start of an episode and
     /// right after the reset near the goal (the embedding's extra row, index `num_actions`).
     pub fn previous_action(&self) -> Option<usize> {
-        self.previous_action
+        self.state.previous_action
     }
 
     /// Overrides the previous action for the next step, as a replay does (teacher forcing).
     pub fn set_previous_action(&mut self, action: Option<usize>) -> Result<(), StepError> {
-        if let Some(index) = action.filter(|&a| a >= self.num_actions) {
+        if let Some(index) = action.filter(|&a| a >= self.state.num_actions) {
             return Err(StepError::BadAction {
                 index,
-                num_actions: self.num_actions,
+                num_actions: self.state.num_actions,
             });
         }
-        self.previous_action = action;
+        self.state.previous_action = action;
         Ok(())
     }
 
@@ -199,7 +208,9 @@ impl<'h> Episode<'h> {
     /// (firmware-bridge's `StepJob`, a step preemptible below the supervisor, issue 25).
     /// Refused, changing nothing, when the two are for different layer or action counts.
     pub fn copy_from(&mut self, other: &Episode<'_>) -> Result<(), StepError> {
-        if self.hidden.len() != other.hidden.len() || self.num_actions != other.num_actions {
+        if self.hidden.len() != other.hidden.len()
+            || self.state.num_actions != other.state.num_actions
+        {
             return Err(StepError::BufferTooSmall {
                 buffer: "hidden",
                 needed: other.hidden.len(),
@@ -207,14 +218,7 @@ impl<'h> Episode<'h> {
             });
         }
         self.hidden.copy_from_slice(other.hidden);
-        self.started = other.started;
-        self.goal_point = other.goal_point;
-        self.goal_input = other.goal_input;
-        self.origin = other.origin;
-        self.anchor = other.anchor;
-        self.reset_done = other.reset_done;
-        self.previous_action = other.previous_action;
-        self.reset_radius = other.reset_radius;
+        self.state = other.state;
         // A new content for this buffer: products cached for its old identity must not match.
         self.generation = self.generation.wrapping_add(1);
         Ok(())
@@ -223,20 +227,20 @@ impl<'h> Episode<'h> {
     /// Whether the f32 distance from `(x, y)` (start frame) to the goal point is below the
     /// reset radius: the one definition both the start and the reset rule use.
     fn within_radius(&self, x: f32, y: f32) -> bool {
-        let (gx, gy) = self.goal_point;
+        let (gx, gy) = self.state.goal_point;
         let (dx, dy) = (gx - x, gy - y);
-        sqrt(dx * dx + dy * dy) < self.reset_radius
+        sqrt(dx * dx + dy * dy) < self.state.reset_radius
     }
 
     /// Decides the reset and the encoder inputs for a step at `odom`, changing nothing.
     pub(crate) fn plan(&self, odom: &Odometry) -> Result<StepPlan, StepError> {
-        if !self.started {
+        if !self.state.started {
             return Err(StepError::EpisodeNotStarted);
         }
         if !odom.is_finite() {
             return Err(StepError::NonFiniteInput { input: "odometry" });
         }
-        let relative = self.anchor.map(|a| a.relative(odom));
+        let relative = self.state.anchor.map(|a| a.relative(odom));
         if !relative.as_ref().is_none_or(Odometry::is_finite) {
             // Finite poses far apart enough to overflow their difference.
             return Err(StepError::NonFiniteInput {
@@ -244,9 +248,9 @@ impl<'h> Episode<'h> {
             });
         }
         let odom = relative.as_ref().unwrap_or(odom);
-        let (gx, gy) = self.goal_point;
+        let (gx, gy) = self.state.goal_point;
         let (dx, dy) = (gx - odom.x, gy - odom.y);
-        let reset = !self.reset_done && self.within_radius(odom.x, odom.y);
+        let reset = !self.state.reset_done && self.within_radius(odom.x, odom.y);
         let (origin, goal_input, previous_action) = if reset {
             let here = Pose {
                 x: odom.x,
@@ -263,7 +267,11 @@ impl<'h> Episode<'h> {
             };
             (here, goal, None)
         } else {
-            (self.origin, self.goal_input, self.previous_action)
+            (
+                self.state.origin,
+                self.state.goal_input,
+                self.state.previous_action,
+            )
         };
         let (s, c) = (libm::sinf(origin.theta), libm::cosf(origin.theta));
         let (ox, oy) = (odom.x - origin.x, odom.y - origin.y);
@@ -293,11 +301,11 @@ impl<'h> Episode<'h> {
         self.hidden
             .copy_from_slice(&new_hidden[..self.hidden.len()]);
         if plan.reset {
-            self.reset_done = true;
-            self.origin = plan.origin;
-            self.goal_input = plan.goal_input;
+            self.state.reset_done = true;
+            self.state.origin = plan.origin;
+            self.state.goal_input = plan.goal_input;
         }
-        self.previous_action = Some(action);
+        self.state.previous_action = Some(action);
         self.generation = self.generation.wrapping_add(1);
     }
 
