@@ -32,6 +32,7 @@ use crate::encoder::{framed_len, Encoder};
 use crate::fault_queue::{FaultQueue, FAULT_QUEUE};
 use crate::identity::ModelId;
 use crate::link::{LinkError, Received, Receiver};
+use crate::parts::Parts;
 use crate::reassembly::{DropReason, Reassembly, Verdict};
 use crate::supervisor::{Faults, Source, Supervisor, SupervisorConfig};
 use crate::time::{Duration, Instant};
@@ -41,8 +42,8 @@ mod step_job;
 pub use step_job::StepJob;
 
 use crate::wire::{
-    BottleneckFrame, Command, Downlink, FaultCode, FeatureChunk, LinkCounters, Scan, Status,
-    StepErrorKind, Uplink, WireError, MAX_BOTTLENECK_VALUES, MAX_SCAN_BEAMS,
+    BottleneckFrame, BottleneckPart, Command, Downlink, FaultCode, FeatureChunk, LinkCounters,
+    Scan, Status, StepErrorKind, Uplink, WireError, MAX_PARTED_VALUES, MAX_SCAN_BEAMS,
 };
 
 /// The scratch buffer, lent to the controller for one frame.
@@ -146,6 +147,8 @@ struct Core<'m, 'w, 'h> {
     model: &'m Model<'w>,
     episode: Episode<'h>,
     reassembly: Reassembly,
+    /// The parted bottleneck being assembled.
+    parts: Parts,
     supervisor: Supervisor,
     mode: Mode,
     odom: policy_core::Odometry,
@@ -169,6 +172,7 @@ struct Core<'m, 'w, 'h> {
     starts: u32,
     decisions_missed: u32,
     superseded: u32,
+    recovered: u32,
     /// A host-computed bottleneck, or a scan's ranges in metres, widened from the wire.
     bottleneck: [f32; MAX_INPUT_VALUES],
     frames_stepped: u32,
@@ -195,9 +199,9 @@ const STALE_BITS: u16 =
 const FORCED_STOP: u16 =
     Faults::ODOMETRY_STALE | Faults::HEARTBEAT_STALE | Faults::LIDAR_STALE | Faults::LINK_CLOSED;
 
-/// f32 values of the largest bottleneck or scan.
-const MAX_INPUT_VALUES: usize = if MAX_BOTTLENECK_VALUES > MAX_SCAN_BEAMS {
-    MAX_BOTTLENECK_VALUES
+/// f32 values of the largest bottleneck (parted ones included) or scan.
+const MAX_INPUT_VALUES: usize = if MAX_PARTED_VALUES > MAX_SCAN_BEAMS {
+    MAX_PARTED_VALUES
 } else {
     MAX_SCAN_BEAMS
 };
@@ -221,6 +225,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
                 model,
                 episode: Episode::new(model.config(), hidden)?,
                 reassembly: Reassembly::new(),
+                parts: Parts::new(),
                 supervisor: Supervisor::new(config),
                 mode: Mode::AwaitingGoal,
                 odom: policy_core::Odometry::default(),
@@ -237,6 +242,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
                 starts: 0,
                 decisions_missed: 0,
                 superseded: 0,
+                recovered: 0,
                 bottleneck: [0.0; MAX_INPUT_VALUES],
                 frames_stepped: 0,
                 frames_dropped: 0,
@@ -304,6 +310,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
             frames_dropped: self.core.frames_dropped,
             decisions_missed: self.core.decisions_missed,
             observations_superseded: self.core.superseded,
+            observations_recovered: self.core.recovered,
             ..*self.rx.counters()
         }
     }
@@ -634,11 +641,13 @@ impl<'m, 'w> Core<'m, 'w, '_> {
                     self.episode_id = None;
                     self.last_stepped = None;
                     self.held = None;
+                    self.parts.reset();
                 }
                 Flow::Continue
             }
             Downlink::FeatureChunk(c) => self.on_chunk(&c, ws, now),
             Downlink::Bottleneck(b) => self.on_bottleneck(&b, ws, now),
+            Downlink::BottleneckPart(p) => self.on_part(&p, ws, now),
             Downlink::Scan(s) => self.on_scan(&s, ws, now),
             Downlink::Odometry(o) => {
                 self.odom = o.into();
@@ -799,6 +808,35 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         self.on_whole(b.frame, Kind::Bottleneck, values, n, ws, now)
     }
 
+    /// A part of a parted bottleneck: held until the observation completes (its lost parts
+    /// rebuilt from parity), then a whole observation as a `Bottleneck` is.
+    fn on_part(
+        &mut self,
+        p: &BottleneckPart<'_>,
+        ws: &mut Workspace<'_, 'w>,
+        now: Instant,
+    ) -> Flow {
+        let out = self.parts.on_part(p);
+        if let Some((frame, reason)) = out.dropped {
+            self.drop_frame(frame, reason);
+        }
+        let Some(done) = out.completed else {
+            return Flow::Continue;
+        };
+        if done.recovered > 0 {
+            self.recovered = self.recovered.wrapping_add(1);
+        }
+        if !self.accept_whole(done.frame, ws) {
+            return Flow::Continue;
+        }
+        let values = self.parts.bytes(done.len).chunks_exact(4);
+        let n = values.len();
+        for (dst, v) in self.bottleneck.iter_mut().zip(values) {
+            *dst = f32::from_le_bytes([v[0], v[1], v[2], v[3]]);
+        }
+        self.hold_whole(done.frame, Kind::Bottleneck, n, ws, now)
+    }
+
     /// Whether the model's observation is a lidar scan rather than ViT features.
     fn takes_scans(&self) -> bool {
         matches!(self.model.config().projector, Projector::Lidar { .. })
@@ -825,18 +863,39 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         ws: &mut Workspace<'_, 'w>,
         now: Instant,
     ) -> Flow {
-        if let Some(old) = self.reassembly.abort() {
-            self.abandon(ws, old, DropReason::MissingChunk);
-        }
-        if !self.admit(frame) {
+        if !self.accept_whole(frame, ws) {
             return Flow::Continue;
-        }
-        if let Workspace::Complete(_) = ws {
-            *ws = Workspace::Spent;
         }
         for (dst, v) in self.bottleneck.iter_mut().zip(values) {
             *dst = v;
         }
+        self.hold_whole(frame, kind, n, ws, now)
+    }
+
+    /// A whole observation arrived: a frame in progress is abandoned; whether it is admitted
+    /// (a complete feature frame waiting then gives way: the workspace is spent).
+    fn accept_whole(&mut self, frame: u32, ws: &mut Workspace<'_, 'w>) -> bool {
+        if let Some(old) = self.reassembly.abort() {
+            self.abandon(ws, old, DropReason::MissingChunk);
+        }
+        if !self.admit(frame) {
+            return false;
+        }
+        if let Workspace::Complete(_) = ws {
+            *ws = Workspace::Spent;
+        }
+        true
+    }
+
+    /// Holds the whole observation now in `bottleneck` (`n` values) for the next decision.
+    fn hold_whole(
+        &mut self,
+        frame: u32,
+        kind: Kind,
+        n: usize,
+        ws: &mut Workspace<'_, 'w>,
+        now: Instant,
+    ) -> Flow {
         self.hold(Observation {
             held: Held {
                 id: frame,

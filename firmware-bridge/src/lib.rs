@@ -10,7 +10,8 @@
 //! - [`wire`]: packet accessor and validated messages (no state).
 //! - [`framing`], [`crc`]: COBS and the frame check.
 //! - [`identity`]: a model's id, the SHA-256 of its blob, carried in the Hello.
-//! - [`link`]: handshake and sequence numbers; [`reassembly`]: which chunks make a frame.
+//! - [`link`]: handshake and sequence numbers; [`reassembly`]: which chunks make a frame;
+//!   [`parts`]: which parts make a bottleneck, with [`fec`]'s erasure code restoring lost ones.
 //! - [`supervisor`]: watchdog, limiter, lidar zones.
 //! - [`decision`]: the decision clock (when the policy steps, on which observation).
 //! - [`control`]: the control-loop step tying them to policy-core; [`fault_queue`]: faults
@@ -37,11 +38,13 @@ pub mod crc;
 pub mod decision;
 pub mod encoder;
 pub mod fault_queue;
+pub mod fec;
 pub mod framing;
 #[cfg(feature = "std")]
 pub mod host;
 pub mod identity;
 pub mod link;
+pub mod parts;
 pub mod reassembly;
 #[cfg(feature = "signed-blobs")]
 pub mod signed_blob;

@@ -155,6 +155,7 @@ impl Receiver {
                     frames_dropped: 0,
                     decisions_missed: 0,
                     observations_superseded: 0,
+                    observations_recovered: 0,
                 },
                 #[cfg(feature = "auth-link")]
                 auth: None,

@@ -5,14 +5,16 @@
 //! had an episode been running: a log has no clock, so freshness and the episode are not
 //! replayed.
 
+use std::boxed::Box;
 use std::vec::Vec;
 
 use policy_core::{Features, Model, StepError};
 
 use crate::identity::ModelId;
 use crate::link::{LinkError, Received, Receiver};
+use crate::parts::Parts;
 use crate::reassembly::{DropReason, Reassembly, Verdict};
-use crate::wire::{BottleneckFrame, Downlink, FeatureChunk, LinkCounters};
+use crate::wire::{BottleneckFrame, BottleneckPart, Downlink, FeatureChunk, LinkCounters};
 
 /// A frame that passed the link and policy-core's input checks.
 #[derive(Clone, Debug, PartialEq)]
@@ -63,6 +65,7 @@ impl BridgeLog {
             model,
             scratch: std::vec![0.0; model.requirements().scratch_f32],
             reassembly: Reassembly::new(),
+            parts: Box::new(Parts::new()),
             partial: Partial::default(),
             log: BridgeLog::default(),
         };
@@ -109,6 +112,8 @@ struct Replay<'a, 'w> {
     model: &'a Model<'w>,
     scratch: Vec<f32>,
     reassembly: Reassembly,
+    /// Boxed: its buffer is 24 KiB.
+    parts: Box<Parts>,
     partial: Partial,
     log: BridgeLog,
 }
@@ -126,6 +131,7 @@ impl Replay<'_, '_> {
         match msg {
             Downlink::FeatureChunk(c) => self.on_chunk(&c),
             Downlink::Bottleneck(b) => self.on_bottleneck(&b),
+            Downlink::BottleneckPart(p) => self.on_part(&p),
             _ => self.log.other_messages += 1,
         }
     }
@@ -177,11 +183,26 @@ impl Replay<'_, '_> {
     /// As `Controller`'s bottleneck handling: it abandons a frame in progress; policy-core's
     /// `step_bottleneck` input checks decide.
     fn on_bottleneck(&mut self, b: &BottleneckFrame<'_>) {
+        self.on_values(b.frame, b.data);
+    }
+
+    /// As `Controller`'s: [`Parts`] decides; a completed observation is a bottleneck.
+    fn on_part(&mut self, p: &BottleneckPart<'_>) {
+        let out = self.parts.on_part(p);
+        if let Some((frame, reason)) = out.dropped {
+            self.drop(frame, reason, None);
+        }
+        if let Some(done) = out.completed {
+            let bytes = self.parts.bytes(done.len).to_vec();
+            self.on_values(done.frame, &bytes);
+        }
+    }
+
+    fn on_values(&mut self, frame: u32, data: &[u8]) {
         if let Some(old) = self.reassembly.abort() {
             self.drop(old, DropReason::MissingChunk, None);
         }
-        let values: Vec<f32> = b
-            .data
+        let values: Vec<f32> = data
             .chunks_exact(4)
             .map(|x| f32::from_le_bytes([x[0], x[1], x[2], x[3]]))
             .collect();
@@ -199,11 +220,11 @@ impl Replay<'_, '_> {
             None
         };
         match refusal {
-            None => self.log.frames.push(LoggedFrame::Bottleneck {
-                frame: b.frame,
-                values,
-            }),
-            Some(e) => self.drop(b.frame, DropReason::Refused, Some(e)),
+            None => self
+                .log
+                .frames
+                .push(LoggedFrame::Bottleneck { frame, values }),
+            Some(e) => self.drop(frame, DropReason::Refused, Some(e)),
         }
     }
 }

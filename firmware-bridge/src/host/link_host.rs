@@ -6,8 +6,8 @@ use crate::encoder::{HostEncoder, MAX_FRAMED};
 use crate::framing::DELIMITER;
 use crate::identity::ModelId;
 use crate::wire::{
-    AnchoredGoal, BottleneckFrame, Downlink, Goal, Heartbeat, LidarSummary, Odometry, Scan,
-    WireError, MAX_CHUNK_BYTES,
+    AnchoredGoal, BottleneckFrame, BottleneckPart, Downlink, Goal, Heartbeat, LidarSummary,
+    Odometry, Scan, WireError, MAX_CHUNK_BYTES,
 };
 
 /// Numbers, encodes and frames the host's messages; each call returns the framed bytes of one
@@ -191,6 +191,43 @@ impl LinkHost {
             frame,
             data: &data,
         }))
+    }
+}
+
+impl LinkHost {
+    /// A bottleneck in `data_parts` parts plus `parity_parts` Reed-Solomon parity parts
+    /// ([`crate::fec`], schema 6): one framed packet per part, data parts first. Any
+    /// `data_parts` of them that arrive give the controller the bottleneck bit for bit.
+    pub fn bottleneck_parts(
+        &mut self,
+        frame: u32,
+        values: &[f32],
+        data_parts: u8,
+        parity_parts: u8,
+    ) -> Result<Vec<Vec<u8>>, WireError> {
+        let len = values.len() * 4;
+        let (k, m) = (usize::from(data_parts), usize::from(parity_parts));
+        let part = BottleneckPart::part_len(len, k);
+        let mut buf = std::vec![0u8; (k + m) * part];
+        for (dst, v) in buf.chunks_exact_mut(4).zip(values) {
+            dst.copy_from_slice(&v.to_le_bytes());
+        }
+        let field = "part.parts";
+        crate::fec::encode(k, m, part, &mut buf).map_err(|_| WireError::BadField { field })?;
+        let len = u16::try_from(len).map_err(|_| WireError::BadField { field: "part.len" })?;
+        buf.chunks(part.max(1))
+            .enumerate()
+            .map(|(index, data)| {
+                self.send(&Downlink::BottleneckPart(BottleneckPart {
+                    frame,
+                    index: index as u8,
+                    data_parts,
+                    parity_parts,
+                    len,
+                    data,
+                }))
+            })
+            .collect()
     }
 }
 

@@ -84,6 +84,9 @@ wire_code! {
         /// The observation's id is not newer than the last one held or stepped on (a
         /// duplicate, reordered or replayed observation; schema 5).
         Outdated = 8,
+        /// Fewer than its data part count of a parted bottleneck's parts arrived before a
+        /// newer observation's did: more lost than its parity parts can restore (schema 6).
+        TooFewParts = 9,
     }
 }
 
@@ -157,6 +160,7 @@ impl fmt::Display for DropReason {
             DropReason::NoWorkspace => "no fresh workspace",
             DropReason::WrongInput => "not the model's observation (features vs lidar scan)",
             DropReason::Outdated => "not newer than the last observation held or stepped",
+            DropReason::TooFewParts => "more parts lost than its parity restores",
         })
     }
 }

@@ -17,7 +17,11 @@ pub const SEQ_LEN: usize = 4;
 /// decision used, `Status` the open `session` and the current `episode`, `LinkCounters`
 /// `decisions_missed` and `observations_superseded`; `FaultCode::DecisionMissed` (appended)
 /// and `DropReason::Outdated`.
-pub const SCHEMA_VERSION: u16 = 5;
+/// 6: `Downlink::BottleneckPart` (appended variant 9): a bottleneck larger than one packet, or
+/// sent with Reed-Solomon parity, in parts (`crate::parts`); `DropReason::TooFewParts`;
+/// `LinkCounters::observations_recovered`. A schema-5 controller would count every part as
+/// malformed and never step; the bump makes the Hello say so instead.
+pub const SCHEMA_VERSION: u16 = 6;
 
 /// Sectors of a [`LidarSummary`](super::LidarSummary), evenly spaced over the full turn.
 pub const LIDAR_SECTORS: usize = 16;
@@ -30,6 +34,19 @@ pub const MAX_BOTTLENECK_BYTES: usize = 8192;
 
 /// f32 values of the largest bottleneck.
 pub const MAX_BOTTLENECK_VALUES: usize = MAX_BOTTLENECK_BYTES / 4;
+
+/// Largest bottleneck carried in [`BottleneckPart`](super::BottleneckPart)s (f32 LE): 4096
+/// values. Holds CAP K=4 over ViT-B/14 (3,072 values) and K=8 maps or components over 261
+/// tokens (ViT/14 with registers: 2,088 values, the 8,352 bytes one packet cannot carry).
+pub const MAX_PARTED_BYTES: usize = 16384;
+
+/// f32 values of the largest parted bottleneck.
+pub const MAX_PARTED_VALUES: usize = MAX_PARTED_BYTES / 4;
+
+/// Bytes the controller holds for the parts of one observation, data and parity together:
+/// `(data_parts + parity_parts) * part length` must fit. The largest bottleneck with half its
+/// size again in parity (k = 8, m = 4 over 16 KiB), or 8,352 bytes at k = 2, m = 2 or more.
+pub const PARTS_CAPACITY: usize = MAX_PARTED_BYTES + MAX_PARTED_BYTES / 2;
 
 /// Beams of one [`Scan`](super::Scan), at most: one packet, no reassembly (a 2048-beam scan is 4 KiB of
 /// u16, half the bottleneck payload that sizes [`MAX_PACKET`], so it fits with room to spare).

@@ -11,8 +11,8 @@ use crate::identity::ModelId;
 use super::codes::{DropReason, MissReason, Mode, StepErrorKind};
 use super::error::WireError;
 use super::limits::{
-    LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_CHUNKS, MAX_CHUNK_BYTES, MAX_SCAN_BYTES,
-    SCHEMA_VERSION,
+    LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_CHUNKS, MAX_CHUNK_BYTES, MAX_PARTED_BYTES,
+    MAX_SCAN_BYTES, PARTS_CAPACITY, SCHEMA_VERSION,
 };
 
 /// Opens the link; the first packet the controller accepts. Also resets sequence tracking, so
@@ -51,6 +51,64 @@ pub struct FeatureChunk<'a> {
 pub struct BottleneckFrame<'a> {
     pub frame: u32,
     pub data: &'a [u8],
+}
+
+/// One part of a bottleneck sent in several (schema 6): too large for one packet, or sent
+/// with parity so that it survives lost packets. The bottleneck's `len` bytes (f32 LE) are cut
+/// into `data_parts` parts of `ceil(len / data_parts)` bytes (the last zero-padded), followed
+/// by `parity_parts` Reed-Solomon parity parts of the same length (`crate::fec`): any
+/// `data_parts` of them give the bottleneck back bit for bit. Every part repeats the shape, so
+/// whichever arrives first opens the observation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct BottleneckPart<'a> {
+    /// The observation id, as a `BottleneckFrame`'s.
+    pub frame: u32,
+    /// `0..data_parts` data, `data_parts..data_parts + parity_parts` parity.
+    pub index: u8,
+    pub data_parts: u8,
+    pub parity_parts: u8,
+    /// The bottleneck's bytes, a multiple of 4, at most [`MAX_PARTED_BYTES`].
+    pub len: u16,
+    pub data: &'a [u8],
+}
+
+impl BottleneckPart<'_> {
+    /// Bytes of every part of a `len`-byte bottleneck cut into `data_parts`.
+    pub const fn part_len(len: usize, data_parts: usize) -> usize {
+        if data_parts == 0 {
+            0
+        } else {
+            len.div_ceil(data_parts)
+        }
+    }
+
+    fn check(&self) -> Result<(), WireError> {
+        let (k, m) = (usize::from(self.data_parts), usize::from(self.parity_parts));
+        if k == 0 || m > crate::fec::MAX_PARITY || k + m > crate::fec::MAX_PARTS {
+            return Err(WireError::BadField {
+                field: "part.parts",
+            });
+        }
+        if usize::from(self.index) >= k + m {
+            return Err(WireError::BadField {
+                field: "part.index",
+            });
+        }
+        let len = usize::from(self.len);
+        if len == 0 || len > MAX_PARTED_BYTES || !len.is_multiple_of(4) {
+            return Err(WireError::BadField { field: "part.len" });
+        }
+        let part = Self::part_len(len, k);
+        if (k + m) * part > PARTS_CAPACITY {
+            return Err(WireError::BadField {
+                field: "part.parts",
+            });
+        }
+        if self.data.len() != part {
+            return Err(WireError::BadField { field: "part.data" });
+        }
+        payload("part.data", self.data, MAX_BOTTLENECK_BYTES, 1)
+    }
 }
 
 /// Odometry, as `policy_core::Odometry`: relative to the episode start in an episode a
@@ -193,6 +251,9 @@ pub enum Downlink<'a> {
     Scan(Scan<'a>),
     /// Appended after `Scan` (schema 4), so every older message keeps its variant index and bytes.
     AnchoredGoal(AnchoredGoal),
+    /// Appended (schema 6): a bottleneck in several packets, with parity.
+    #[serde(borrow)]
+    BottleneckPart(BottleneckPart<'a>),
 }
 
 /// The velocity the wheels were given, after the supervisor.
@@ -241,6 +302,9 @@ pub struct LinkCounters {
     /// Complete observations replaced by a newer one before a decision used them: the host
     /// sends at sensor rate, the controller decides at the agent's.
     pub observations_superseded: u32,
+    /// Parted bottlenecks completed only thanks to their parity parts (schema 6): a data part
+    /// was lost and rebuilt.
+    pub observations_recovered: u32,
 }
 
 /// Where the controller is, and which faults hold it.
@@ -539,6 +603,7 @@ impl Downlink<'_> {
                 payload("chunk.data", c.data, MAX_CHUNK_BYTES, 2)
             }
             Downlink::Bottleneck(b) => payload("bottleneck.data", b.data, MAX_BOTTLENECK_BYTES, 4),
+            Downlink::BottleneckPart(p) => p.check(),
             Downlink::Scan(s) => payload("scan.ranges_mm", s.ranges_mm, MAX_SCAN_BYTES, 2),
             Downlink::Odometry(o) => finite("odometry", &[o.x, o.y, o.theta, o.v, o.w]),
             Downlink::Goal(g) => {

@@ -23,11 +23,12 @@ pub use codes::{DropReason, MissReason, Mode, StepErrorKind};
 pub use error::WireError;
 pub use limits::{
     LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_BOTTLENECK_VALUES, MAX_CHUNKS, MAX_CHUNK_BYTES,
-    MAX_FRAME, MAX_PACKET, MAX_SCAN_BEAMS, MAX_SCAN_BYTES, SCHEMA_VERSION, SEQ_LEN, TAG_ROOM,
+    MAX_FRAME, MAX_PACKET, MAX_PARTED_BYTES, MAX_PARTED_VALUES, MAX_SCAN_BEAMS, MAX_SCAN_BYTES,
+    PARTS_CAPACITY, SCHEMA_VERSION, SEQ_LEN, TAG_ROOM,
 };
 pub use message::{
-    blob_error_code, blob_error_name, AnchoredGoal, BottleneckFrame, Command, Downlink, FaultCode,
-    FeatureChunk, FrameDrop, Goal, Heartbeat, Hello, LidarSummary, LinkCounters, Odometry, Scan,
-    Status, Uplink, LIDAR_NO_RETURN, SIGNATURE_REFUSED,
+    blob_error_code, blob_error_name, AnchoredGoal, BottleneckFrame, BottleneckPart, Command,
+    Downlink, FaultCode, FeatureChunk, FrameDrop, Goal, Heartbeat, Hello, LidarSummary,
+    LinkCounters, Odometry, Scan, Status, Uplink, LIDAR_NO_RETURN, SIGNATURE_REFUSED,
 };
 pub use packet::Packet;
