@@ -8,7 +8,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs="${1:?usage: scripts/fuzz.sh SECONDS}"
-targets=(blob link checkpoint trace)
+targets=(blob link parts checkpoint trace)
 
 if [[ -z "${STABLE:-}" ]] && cargo +nightly fuzz --version >/dev/null 2>&1; then
     corpus=target/fuzz-corpus

@@ -15,9 +15,10 @@ pub mod targets;
 pub type Target = fn(&[u8]);
 
 /// The targets by name, as `scripts/fuzz.sh` and `fuzz-stable` take them.
-pub const TARGETS: [(&str, Target); 4] = [
+pub const TARGETS: [(&str, Target); 5] = [
     ("blob", targets::blob),
     ("link", targets::link),
+    ("parts", targets::parts),
     ("checkpoint", targets::checkpoint),
     ("trace", targets::trace),
 ];

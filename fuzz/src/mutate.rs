@@ -230,6 +230,7 @@ pub fn seeds_for(name: &str) -> Vec<Vec<u8>> {
     match name {
         "blob" => crate::seeds::blobs(),
         "link" => crate::seeds::link_scripts(),
+        "parts" => crate::seeds::part_streams(),
         "checkpoint" => crate::seeds::checkpoints(),
         "trace" => crate::seeds::traces(),
         _ => Vec::new(),

@@ -7,8 +7,11 @@ use std::sync::OnceLock;
 
 use checkpoint_import::model_config::ModelSpec;
 use checkpoint_import::trainer_checkpoint::Checkpoint;
+use firmware_bridge::fec;
 use firmware_bridge::host::LinkHost;
-use firmware_bridge::wire::{LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS};
+use firmware_bridge::wire::{
+    BottleneckPart, Downlink, LidarSummary, LIDAR_NO_RETURN, LIDAR_SECTORS,
+};
 use firmware_bridge::ModelId;
 use policy_core::{Activation, Config, Model, Projector};
 use seeded::Rng;
@@ -135,8 +138,60 @@ pub fn record_session(model: &Model<'_>, seed: u64) -> Vec<Vec<u8>> {
         .map(|_| rng.symmetric(1.0))
         .collect();
     p.push(host.bottleneck(9, &values).expect("bottleneck"));
+    // The same bottleneck in 3 + 2 parts (schema 6), data part 1 lost: rebuilt from parity.
+    let parts = host.bottleneck_parts(10, &values, 3, 2).expect("parts");
+    p.extend(
+        parts
+            .into_iter()
+            .enumerate()
+            .filter(|(r, _)| *r != 1)
+            .map(|(_, x)| x),
+    );
     p.push(host.hello(1, id).expect("hello"));
     p
+}
+
+/// Streams for [`crate::targets::parts`]: message bodies of bottleneck parts, each behind its
+/// u16 LE length. Observations 1 to 4 of a 128-byte bottleneck in 3 + 2 parts: whole, two
+/// parts lost, three lost (dropped), and reordered with a duplicate; one of 4 + 4 over 1 KiB.
+pub fn part_streams() -> Vec<Vec<u8>> {
+    let body = |frame, index, (k, m): (u8, u8), len: usize, data: &[u8]| {
+        let msg = Downlink::BottleneckPart(BottleneckPart {
+            frame,
+            index,
+            data_parts: k,
+            parity_parts: m,
+            len: len as u16,
+            data,
+        });
+        let mut out = vec![0u8; data.len() + 32];
+        let n = msg.emit(&mut out).expect("a part emits");
+        let mut rec = (n as u16).to_le_bytes().to_vec();
+        rec.extend_from_slice(&out[..n]);
+        rec
+    };
+    let coded = |frame: u32, (k, m): (u8, u8), len: usize| -> Vec<Vec<u8>> {
+        let part = BottleneckPart::part_len(len, usize::from(k));
+        let mut rng = Rng::new(u64::from(frame));
+        let mut buf: Vec<u8> = (0..usize::from(k + m) * part)
+            .map(|i| if i < len { rng.next_u64() as u8 } else { 0 })
+            .collect();
+        fec::encode(usize::from(k), usize::from(m), part, &mut buf).expect("a code");
+        buf.chunks(part)
+            .enumerate()
+            .map(|(r, d)| body(frame, r as u8, (k, m), len, d))
+            .collect()
+    };
+    let pick = |parts: &[Vec<u8>], order: &[usize]| -> Vec<u8> {
+        order.iter().flat_map(|&r| parts[r].clone()).collect()
+    };
+    let mut stream = Vec::new();
+    stream.extend(pick(&coded(1, (3, 2), 128), &[0, 1, 2, 3, 4]));
+    stream.extend(pick(&coded(2, (3, 2), 128), &[0, 3, 4]));
+    stream.extend(pick(&coded(3, (3, 2), 128), &[2, 4]));
+    stream.extend(pick(&coded(4, (3, 2), 128), &[4, 1, 1, 0]));
+    let wide = pick(&coded(5, (4, 4), 1024), &[7, 6, 5, 4, 0]);
+    vec![stream, wide]
 }
 
 /// f32 to f16 bits, round to nearest (the features' wire format).

@@ -5,8 +5,9 @@ use std::sync::OnceLock;
 
 use firmware_bridge::control::UPLINK_FRAMED;
 use firmware_bridge::framing::decode_in_place;
+use firmware_bridge::parts::Parts;
 use firmware_bridge::supervisor::Limits;
-use firmware_bridge::wire::Uplink;
+use firmware_bridge::wire::{Downlink, Uplink};
 use firmware_bridge::{Controller, Decision, Instant, ModelId, SupervisorConfig, Workspace};
 use policy_core::blob::{
     align_up, entry_offset, header_size, Dtype, CHECKSUM_START, FORMAT_VERSION, MAGIC,
@@ -227,6 +228,37 @@ pub fn link(data: &[u8]) {
         let len = decode_in_place(&mut framed).expect("the uplink unframes");
         let (_, back) = firmware_bridge::encoder::parse_uplink(&framed[..len]).expect("decodes");
         assert_eq!(back, Uplink::Status(status));
+    }
+}
+
+/// The bottleneck-part assembler (schema 6, `firmware_bridge::parts`) and its erasure
+/// decoder on a stream of message bodies, each behind a u16 LE length; whatever parses as a
+/// `BottleneckPart` goes in. Nothing panics, an observation completes at most once and only
+/// one newer than the last completed (so the controller can never step one twice or
+/// backwards), and it completes with the length its parts announced.
+pub fn parts(data: &[u8]) {
+    let mut parts = Box::new(Parts::new());
+    let mut last: Option<u32> = None;
+    let mut rest = data;
+    while let [a, b, tail @ ..] = rest {
+        let n = usize::from(u16::from_le_bytes([*a, *b])).min(tail.len());
+        let (body, next) = tail.split_at(n);
+        rest = next;
+        let Ok(Downlink::BottleneckPart(p)) = Downlink::parse(body) else {
+            continue;
+        };
+        if let Some(c) = parts.on_part(&p).completed {
+            if let Some(l) = last {
+                assert!(
+                    (c.frame.wrapping_sub(l) as i32) > 0,
+                    "{} after {l}",
+                    c.frame
+                );
+            }
+            assert_eq!(c.len, usize::from(p.len), "completed length");
+            assert_eq!(parts.bytes(c.len).len(), c.len);
+            last = Some(c.frame);
+        }
     }
 }
 

@@ -30,6 +30,11 @@ fn link_decoder_and_controller() {
 }
 
 #[test]
+fn bottleneck_parts_assembler() {
+    fuzz("parts");
+}
+
+#[test]
 fn checkpoint_parsing() {
     fuzz("checkpoint");
 }
