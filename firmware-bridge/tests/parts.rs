@@ -227,12 +227,11 @@ fn shape() -> impl Strategy<Value = (u8, u8, Vec<u8>)> {
         })
 }
 
+/// What completed (with its bytes) and what was dropped.
+type Fed = (Vec<(Completed, Vec<u8>)>, Vec<(u32, DropReason)>);
+
 /// Feeds `parts[order]` to `p`; returns what completed and what was dropped.
-fn feed(
-    p: &mut Parts,
-    parts: &[(BottleneckPart<'static>, Vec<u8>)],
-    order: &[usize],
-) -> (Vec<(Completed, Vec<u8>)>, Vec<(u32, DropReason)>) {
+fn feed(p: &mut Parts, parts: &[(BottleneckPart<'static>, Vec<u8>)], order: &[usize]) -> Fed {
     let (mut done, mut dropped) = (Vec::new(), Vec::new());
     for &i in order {
         let (head, data) = &parts[i];
