@@ -333,3 +333,29 @@ proptest! {
         }
     }
 }
+
+/// `LinkHost::bottleneck` sends what one packet cannot carry as parts without parity (what
+/// `hil --bottleneck` sends for PAP K=8 over 261 tokens), and they assemble bit for bit.
+#[test]
+fn the_host_cuts_a_bottleneck_too_large_for_one_packet() {
+    let config = pap_k8_registers();
+    let v = values(&config)(3);
+    let bytes = LinkHost::new().bottleneck(3, &v).unwrap();
+    let mut p = Parts::new();
+    let mut done = None;
+    let mut parts = 0;
+    for framed in bytes.split_inclusive(|b| *b == 0) {
+        let packet = unframe(framed);
+        let body = &packet[4..packet.len() - 4];
+        let Ok(Downlink::BottleneckPart(part)) = Downlink::parse(body) else {
+            panic!("not a part")
+        };
+        assert_eq!((part.data_parts, part.parity_parts), (2, 0));
+        parts += 1;
+        done = done.or(p.on_part(&part).completed);
+    }
+    let done = done.expect("completed");
+    assert_eq!(parts, 2);
+    let want: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+    assert_eq!(p.bytes(done.len), &want[..]);
+}

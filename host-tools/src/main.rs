@@ -45,6 +45,9 @@ enum Command {
     Hil(cmd::hil::HilArgs),
     /// Print a controller's uplinks from a serial port (exit 0 one decoded, 1 none, 2 bad input).
     Listen(cmd::listen::ListenArgs),
+    /// The link budget per projector kind, and fresh decisions of a bottleneck stream through
+    /// the controller over a lossy line, with and without parity.
+    Linkbench(cmd::linkbench::LinkbenchArgs),
 }
 
 /// Exit status: 0 success, 1 a check failed (verify, checkpoint, a quantize plan refused on its
@@ -65,6 +68,7 @@ fn main() -> ExitCode {
         Command::Signing(c) => cmd::sign::run(&c).map_err(|e| e.to_string()),
         Command::Hil(a) => cmd::hil::run(&a).map_err(|e| e.to_string()),
         Command::Listen(a) => cmd::listen::run(&a).map_err(|e| e.to_string()),
+        Command::Linkbench(a) => passed(cmd::linkbench::run(&a).map_err(|e| e.to_string())),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -7,7 +7,7 @@ use crate::framing::DELIMITER;
 use crate::identity::ModelId;
 use crate::wire::{
     AnchoredGoal, BottleneckFrame, BottleneckPart, Downlink, Goal, Heartbeat, LidarSummary,
-    Odometry, Scan, WireError, MAX_CHUNK_BYTES,
+    Odometry, Scan, WireError, MAX_BOTTLENECK_BYTES, MAX_CHUNK_BYTES, MAX_PARTED_BYTES,
 };
 
 /// Numbers, encodes and frames the host's messages; each call returns the framed bytes of one
@@ -184,9 +184,17 @@ impl LinkHost {
         }))
     }
 
-    /// The projector's bottleneck computed on the host (PAP maps, LPR values).
+    /// The projector's bottleneck computed on the host (PAP maps, LPR values): one
+    /// `Bottleneck` packet, or, larger than one packet carries ([`MAX_BOTTLENECK_BYTES`]), as
+    /// many [`Self::bottleneck_parts`] as it needs, without parity (the bytes concatenated).
     pub fn bottleneck(&mut self, frame: u32, values: &[f32]) -> Result<Vec<u8>, WireError> {
         let data: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        if data.len() > MAX_BOTTLENECK_BYTES && data.len() <= MAX_PARTED_BYTES {
+            let k = data.len().div_ceil(MAX_BOTTLENECK_BYTES) as u8;
+            return self
+                .bottleneck_parts(frame, values, k, 0)
+                .map(|p| p.concat());
+        }
         self.send(&Downlink::Bottleneck(BottleneckFrame {
             frame,
             data: &data,

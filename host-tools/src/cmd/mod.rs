@@ -18,6 +18,7 @@ pub mod checkpoint;
 pub mod extract;
 pub mod hil;
 pub mod inspect;
+pub mod linkbench;
 pub mod listen;
 pub mod maps;
 pub mod quantize;
