@@ -2,7 +2,10 @@
 //! in the board's large memory (`policy-tools hil` does that): a 64-byte header of
 //! little-endian u32s (magic `NPBX`, the byte length of what follows or 0 for the embedded
 //! blob, the number of benchmark steps to run at boot or 0, the link: 0 UART0, 1 the
-//! lockstep FIFOs), then the blob. Without a header the link is UART0. Firmware built
+//! lockstep FIFOs; words 4 to 9 optionally the supervisor's lidar zones: `ZONE`, then stop
+//! length and half-width, slowdown length and half-width, slowdown ratio as f32, so
+//! `policy-tools drive --board` runs the zones of the simulated robot), then the blob.
+//! Without a header the link is UART0. Firmware built
 //! with `signed-blobs` reads the blob's detached signature right after it in the image (the
 //! blob's own header declares where the blob ends).
 
@@ -55,6 +58,29 @@ pub fn link() -> Result<Link, UnknownLink> {
         1 => Ok(Link::Lockstep),
         other => Err(UnknownLink(other)),
     }
+}
+
+/// The `ZONE` marker of the header's zones (word 4).
+const ZONES_MAGIC: u32 = u32::from_le_bytes(*b"ZONE");
+
+/// The lidar zones the loader's header gives, if it gives any (else the bridge's defaults).
+pub fn zones() -> Option<firmware_bridge::supervisor::Zones> {
+    use firmware_bridge::supervisor::{Zone, Zones};
+    if header_word(0) != SLOT_MAGIC || header_word(4) != ZONES_MAGIC {
+        return None;
+    }
+    let f = |i: usize| f32::from_bits(header_word(i));
+    Some(Zones {
+        stop: Zone {
+            length: f(5),
+            half_width: f(6),
+        },
+        slowdown: Zone {
+            length: f(7),
+            half_width: f(8),
+        },
+        slowdown_ratio: f(9),
+    })
 }
 
 /// Benchmark steps the loader's header asks for (0: none).

@@ -186,7 +186,11 @@ fn boot(link: &'static mut session::Link, stack: stack::StackMeter, mut clock: c
         (take(), take(), take(), take(), take());
     let model: &'static Model<'static> =
         cortex_m::singleton!(: Model<'static> = model).unwrap_or_else(|| fail("model taken"));
-    let ctl = match Controller::new(model, hidden, SupervisorConfig::default()) {
+    let supervisor = SupervisorConfig {
+        zones: blob_source::zones().unwrap_or_default(),
+        ..SupervisorConfig::default()
+    };
+    let ctl = match Controller::new(model, hidden, supervisor) {
         Ok(c) => c,
         Err(_) => fail("controller refused the model"),
     };

@@ -60,6 +60,12 @@ pub enum HilError {
         verdict: String,
     },
     /// `--unplug-after` needs a line to pull (the lockstep FIFOs are not one).
+    #[error("drive --board runs a lidar agent (a blob of the lidar projector kind); this blob's projector is not one")]
+    PilNeedsLidar,
+    #[error("drive --board takes --link lockstep or --link serial")]
+    PilLink,
+    #[error("the sim's {sim} lidar beams are not a multiple of the blob's {agent} (set lidar.beams in the sim config)")]
+    PilBeams { sim: usize, agent: usize },
     #[error("--unplug-after needs --link serial or --link uart")]
     UnplugNeedsLine,
     #[error("frame {frame}: {chunks} feature chunks of {tokens_per_chunk} tokens, more than a frame may have (65535)")]

@@ -20,6 +20,7 @@
 mod console;
 mod error;
 mod lockstep;
+pub mod pil;
 mod poll_replay;
 mod qemu;
 mod refusal;

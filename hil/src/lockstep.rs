@@ -182,15 +182,18 @@ impl Lockstep {
         self.line.send(bytes);
     }
 
-    /// Answers the round the firmware waits at, then waits (at most `timeout` of the host's
-    /// time) for its next one: that round's millisecond and the uplink bytes sent before it.
-    pub fn next_round(
+    /// Answers the round the firmware waits at with the bytes of the next `rounds` rounds (1 to
+    /// the firmware's 64: `hil` answers [`ROUNDS_PER_ANSWER`], `drive` up to its plant's next
+    /// tick), then waits (at most `timeout` of the host's time) for its next one: that round's
+    /// millisecond and the uplink bytes sent before it.
+    pub fn next_round_after(
         &mut self,
         qemu: &mut Qemu,
         timeout: Duration,
+        rounds: u16,
     ) -> Result<(u32, Vec<u8>), HilError> {
         if let Some((ms, room)) = self.waiting.take() {
-            let (counts, bytes) = self.line.answer(ms, ROUNDS_PER_ANSWER, room);
+            let (counts, bytes) = self.line.answer(ms, rounds.clamp(1, 64), room);
             let mut answer = Vec::with_capacity(2 + 2 * counts.len() + bytes.len());
             answer.extend((counts.len() as u16).to_le_bytes());
             answer.extend(counts.iter().flat_map(|c| c.to_le_bytes()));

@@ -11,6 +11,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use firmware_bridge::supervisor::Zones;
 use host_transport::{Serial, Tcp, Transport as Pipe};
 
 use crate::error::HilError;
@@ -94,7 +95,32 @@ const SLOT_MAGIC: &[u8; 4] = b"NPBX";
 /// A slot image: the header (magic, blob length or 0 for the embedded blob, benchmark steps
 /// to run at boot or 0, the transport), then the blob.
 pub fn slot_image(blob: &[u8], bench_steps: u32, transport: Transport) -> Vec<u8> {
+    slot_image_with_zones(blob, bench_steps, transport, None)
+}
+
+/// [`slot_image`] with the supervisor's lidar zones for the firmware to run (words 4 to 9:
+/// `ZONE`, then the five values; firmware/src/blob_source.rs), instead of the bridge's
+/// defaults: `drive --board` gives the simulated robot's, as the in-process path runs them.
+pub fn slot_image_with_zones(
+    blob: &[u8],
+    bench_steps: u32,
+    transport: Transport,
+    zones: Option<Zones>,
+) -> Vec<u8> {
     let mut img = vec![0u8; SLOT_HEADER];
+    if let Some(z) = zones {
+        img[16..20].copy_from_slice(b"ZONE");
+        let values = [
+            z.stop.length,
+            z.stop.half_width,
+            z.slowdown.length,
+            z.slowdown.half_width,
+            z.slowdown_ratio,
+        ];
+        for (i, v) in values.iter().enumerate() {
+            img[20 + 4 * i..24 + 4 * i].copy_from_slice(&v.to_le_bytes());
+        }
+    }
     img[..4].copy_from_slice(SLOT_MAGIC);
     img[4..8].copy_from_slice(&(blob.len() as u32).to_le_bytes());
     img[8..12].copy_from_slice(&bench_steps.to_le_bytes());
@@ -117,6 +143,8 @@ pub struct QemuConfig<'a> {
     pub bench_steps: u32,
     /// The rate the host sets on the serial port (`Transport::Serial`).
     pub baud: u32,
+    /// The lidar zones the firmware's supervisor runs (`None`: the bridge's defaults).
+    pub zones: Option<Zones>,
 }
 
 /// The emulator process and its files; killed and removed when dropped.
@@ -317,9 +345,18 @@ impl Qemu {
             }
             (Transport::Uart | Transport::Serial, false) => {}
         }
-        if cfg.slot_blob.is_some() || cfg.bench_steps > 0 || cfg.transport == Transport::Lockstep {
+        if cfg.slot_blob.is_some()
+            || cfg.bench_steps > 0
+            || cfg.transport == Transport::Lockstep
+            || cfg.zones.is_some()
+        {
             let img = dir.join("slot.bin");
-            let image = slot_image(cfg.slot_blob.unwrap_or(&[]), cfg.bench_steps, cfg.transport);
+            let image = slot_image_with_zones(
+                cfg.slot_blob.unwrap_or(&[]),
+                cfg.bench_steps,
+                cfg.transport,
+                cfg.zones,
+            );
             std::fs::write(&img, image).map_err(|e| cleanup(RunError::io(&img, e)))?;
             cmd.arg("-device").arg(format!(
                 "loader,file={},addr={:#x}",
@@ -409,6 +446,18 @@ impl Qemu {
     /// The poll log written so far, QEMU still running (its last record may be cut short).
     pub fn poll_log(&self) -> Vec<u8> {
         std::fs::read(self.process.dir.join("poll.log")).unwrap_or_default()
+    }
+
+    /// The poll log from byte `offset` on, as written so far (its last record may be cut).
+    pub fn poll_log_since(&self, offset: u64) -> Vec<u8> {
+        use std::io::{Seek, SeekFrom};
+        let mut bytes = Vec::new();
+        if let Ok(mut f) = std::fs::File::open(self.process.dir.join("poll.log")) {
+            if f.seek(SeekFrom::Start(offset)).is_ok() {
+                let _ = f.read_to_end(&mut bytes);
+            }
+        }
+        bytes
     }
 
     /// Kills QEMU and returns the poll log it wrote.

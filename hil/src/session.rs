@@ -94,6 +94,8 @@ pub(crate) struct Session {
     pub(crate) stall_timeout: Duration,
     /// From when on the lidar sees an obstacle in the stop zone (`--stop-zone-frame`).
     pub(crate) obstacle: bool,
+    /// Rounds the next lockstep answer covers (the host's next look, in the firmware's ms).
+    pub(crate) rounds: u16,
 }
 
 impl Session {
@@ -128,6 +130,7 @@ impl Session {
             uplinks: Uplinks::default(),
             stall_timeout,
             obstacle: false,
+            rounds: crate::lockstep::ROUNDS_PER_ANSWER,
         })
     }
 
@@ -220,7 +223,8 @@ impl Session {
                 }
             }
             Wire::Lockstep { end, uplink, ms } => {
-                let (round, bytes) = end.next_round(&mut self.qemu, self.stall_timeout)?;
+                let (round, bytes) =
+                    end.next_round_after(&mut self.qemu, self.stall_timeout, self.rounds)?;
                 *ms = round;
                 got.extend(
                     uplink

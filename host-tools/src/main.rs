@@ -45,6 +45,8 @@ enum Command {
     Hil(cmd::hil::HilArgs),
     /// Print a controller's uplinks from a serial port (exit 0 one decoded, 1 none, 2 bad input).
     Listen(cmd::listen::ListenArgs),
+    /// Drive a robot's loop: navsim's plant (--sim) with the controller in-process or the firmware under QEMU (--board).
+    Drive(cmd::drive::DriveArgs),
 }
 
 /// Exit status: 0 success, 1 a check failed (verify, checkpoint, a quantize plan refused on its
@@ -65,6 +67,7 @@ fn main() -> ExitCode {
         Command::Signing(c) => cmd::sign::run(&c).map_err(|e| e.to_string()),
         Command::Hil(a) => cmd::hil::run(&a).map_err(|e| e.to_string()),
         Command::Listen(a) => cmd::listen::run(&a).map_err(|e| e.to_string()),
+        Command::Drive(a) => passed(cmd::drive::run(&a).map_err(|e| e.to_string())),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

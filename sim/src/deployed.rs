@@ -22,6 +22,7 @@
 //! through a faulty uplink, reports the session and the episode.
 
 use std::fmt;
+use std::time::{Duration, Instant as WallClock};
 
 use firmware_bridge::control::UPLINK_FRAMED;
 use firmware_bridge::host::{LinkHost, UplinkReader};
@@ -101,6 +102,25 @@ pub struct DeployedStep {
     pub action: usize,
 }
 
+/// What the host's side of a deployed episode cost, stage by stage, on the wall clock (for
+/// `policy-tools drive`'s latency table; no result depends on it), and the controller's
+/// uplinks as the host saw them.
+#[derive(Clone, Debug, Default)]
+pub struct Stages {
+    /// Taking the sensors off the plant: the lidar's scan (and its summary) and the odometry.
+    pub capture: Vec<Duration>,
+    /// The scan reduced to the blob's beams in millimetres.
+    pub preprocess: Vec<Duration>,
+    /// Framing the tick's packets and handing them to the wire.
+    pub link_send: Vec<Duration>,
+    /// From an observation's send to the controller's decision on it.
+    pub round_trip: Vec<Duration>,
+    /// Uplinks: decisions (the commands they set), statuses read back, faults raised.
+    pub commands: u64,
+    pub statuses: u64,
+    pub faults: u64,
+}
+
 /// How often the host resends its Hello and goal until the controller's status reports them,
 /// and how often the controller sends its status: 100 ms, three physics ticks.
 const RETRY_TICKS: u64 = 3;
@@ -161,6 +181,16 @@ impl Deployment<'_, '_> {
         plant: &mut Plant<'_>,
         source: &mut dyn FeatureSource,
     ) -> Result<Deployed, PolicyError> {
+        self.run_timed(plant, source, &mut Stages::default())
+    }
+
+    /// [`Self::run`], with what each of the host's stages took added to `stages`.
+    pub fn run_timed(
+        &self,
+        plant: &mut Plant<'_>,
+        source: &mut dyn FeatureSource,
+        stages: &mut Stages,
+    ) -> Result<Deployed, PolicyError> {
         let model = self.model;
         let lidar_agent = matches!(model.config().projector, Projector::Lidar { .. });
         if lidar_agent {
@@ -171,7 +201,7 @@ impl Deployment<'_, '_> {
         let mut hidden = vec![0f32; req.hidden_f32];
         let mut ctl =
             Controller::new(model, &mut hidden, self.supervisor).map_err(PolicyError::Model)?;
-        let mut host = SimHost::open(self, lidar_agent, source, plant);
+        let mut host = SimHost::open(self, lidar_agent, source, plant, stages);
         host.arrive(plant)?;
         let mut steps = Vec::new();
         let last_tick = u64::from(self.max_steps) * u64::from(TICKS_PER_STEP);
@@ -182,7 +212,9 @@ impl Deployment<'_, '_> {
             while !ws.is_spent() {
                 let p = ctl.poll_and_decide(&mut ws, &host.wire.bytes[cursor..], plant.now());
                 cursor += p.consumed;
+                host.stages.faults += u64::from(p.fault.is_some());
                 if let (Some(out), Some(d)) = (p.stepped, p.decided) {
+                    host.decided(d.observation);
                     steps.push(host.step_taken(&d, out.action));
                     if ctl.mode() == Mode::Stopped {
                         let ending = Ending {
@@ -230,6 +262,9 @@ const EPISODE: u32 = 1;
 /// controller needs with the one host end of the link, sends it down the wire, and reads the
 /// controller's status back.
 struct SimHost<'a, 'm, 'b> {
+    stages: &'a mut Stages,
+    /// When each observation went down the wire (its id the index).
+    sent_at: Vec<WallClock>,
     model: &'m Model<'b>,
     lidar_agent: bool,
     source: &'a mut dyn FeatureSource,
@@ -258,11 +293,14 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
         lidar_agent: bool,
         source: &'a mut dyn FeatureSource,
         plant: &Plant<'_>,
+        stages: &'a mut Stages,
     ) -> Self {
         let to_goal = plant.spec.goal - plant.spec.start.translation.vector;
         let r = to_goal.norm() as f32;
         let phi = wrap(to_goal.y.atan2(to_goal.x) - plant.spec.start.rotation.angle()) as f32;
         SimHost {
+            stages,
+            sent_at: Vec::new(),
             model: d.model,
             lidar_agent,
             source,
@@ -286,6 +324,7 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
         let bytes = std::mem::take(&mut self.uplink.bytes);
         for msg in self.reader.read(&bytes) {
             if let Ok((_, Uplink::Status(s))) = msg {
+                self.stages.statuses += 1;
                 let open = s.faults & Faults::LINK_CLOSED == 0 && s.session == SESSION;
                 self.session_open |= open;
                 self.episode_started |=
@@ -313,6 +352,7 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
                 self.wire.send(&self.host.goal(EPISODE, r, phi)?);
             }
         }
+        let t0 = WallClock::now();
         let o = plant.odometry();
         let odom = Odometry {
             seq: 0,
@@ -323,6 +363,8 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
             w: o.w as f32,
         };
         let (summary, new) = plant.lidar();
+        let t1 = WallClock::now();
+        self.stages.capture.push(t1 - t0);
         let ms = now_ms as u32;
         self.wire.send(&self.host.odometry(odom)?);
         self.wire.send(&self.host.heartbeat(ms)?);
@@ -333,18 +375,26 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
             if new {
                 let frame = self.frames_sent;
                 let beams = self.model.config().tokens;
+                let t2 = WallClock::now();
                 let ranges = plant.last_ranges();
                 let mm = agent_scan_mm(ranges, beams).ok_or(PolicyError::ScanBeams {
                     sim: ranges.len(),
                     agent: beams,
                 })?;
+                let t3 = WallClock::now();
+                self.stages.preprocess.push(t3 - t2);
                 let packet = self.host.scan(frame, &mm)?;
                 if self.too_late(now_us, packet.len(), SCAN_PERIOD_US) {
                     return Ok(());
                 }
                 self.wire.send(&packet);
+                let t4 = WallClock::now();
+                self.stages.link_send.push((t4 - t3) + (t2 - t1));
+                self.sent_at.push(t4);
                 self.sent.push(mm);
                 self.frames_sent += 1;
+            } else {
+                self.stages.link_send.push(WallClock::now() - t1);
             }
             return Ok(());
         }
@@ -377,6 +427,14 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
         let late = self.wire.arrival_us(bytes) > now_us + period_us;
         self.frames_skipped += u32::from(late);
         late
+    }
+
+    /// The controller decided on observation `frame`: its round trip from the send.
+    fn decided(&mut self, frame: u32) {
+        self.stages.commands += 1;
+        if let Some(t) = self.sent_at.get(frame as usize) {
+            self.stages.round_trip.push(t.elapsed());
+        }
     }
 
     /// The record of decision `d`, whose step chose `action`.

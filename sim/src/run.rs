@@ -258,3 +258,44 @@ pub fn run_with_features(
         episodes: results,
     })
 }
+
+/// [`run_with_features`]'s episodes and report with the policy's episode run by `episode`
+/// instead of the in-process deployment: `policy-tools drive` runs it in-process with its
+/// stage clock, or on the firmware under QEMU, on the same episodes (the same worlds, starts,
+/// goals and sensor noise), so the two reports compare episode for episode.
+pub fn run_episodes_with<E: From<SimError>>(
+    worlds: &[World],
+    rc: &RunConfig,
+    mut episode: impl FnMut(usize, &mut Plant<'_>) -> Result<Ending, E>,
+    mut on_episode: impl FnMut(&EpisodeRun<'_>),
+) -> Result<Report, E> {
+    if worlds.is_empty() {
+        return Err(SimError::NoWorlds.into());
+    }
+    let min_time = MinTime::new(&rc.sim.motion, &rc.supervisor.limits, 120.0);
+    let mut results = Vec::with_capacity(rc.episodes);
+    for i in 0..rc.episodes {
+        let world = &worlds[i % worlds.len()];
+        let mut rng = substream(rc.seed, 3 * i as u64);
+        let spec = sample(world, &rc.sim.episode, &mut rng).ok_or_else(|| SimError::NoEpisode {
+            map: world.name.clone(),
+        })?;
+        let mut plant = Plant::new(world, &spec, &rc.sim, substream(rc.seed, 3 * i as u64 + 1));
+        let ending = episode(i, &mut plant)?;
+        let result = episode_result(i, world, &spec, &plant, &ending, &rc.sim, &min_time);
+        on_episode(&EpisodeRun {
+            world,
+            spec: &spec,
+            result: &result,
+            trace: &plant.trace,
+        });
+        results.push(result);
+    }
+    Ok(Report {
+        agent: AgentKind::Policy,
+        seed: rc.seed,
+        config: rc.sim,
+        aggregate: Aggregate::of(&results),
+        episodes: results,
+    })
+}

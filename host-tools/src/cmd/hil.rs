@@ -144,6 +144,7 @@ pub fn run(a: &HilArgs) -> Result<bool, ToolError> {
         transport: if a.bench > 0 { Transport::Uart } else { a.link },
         bench_steps: a.bench,
         baud: a.baud,
+        zones: None,
     };
     let model = match Model::from_bytes(blob.as_bytes()) {
         Ok(m) => m,

@@ -83,8 +83,15 @@ pub struct SimArgs {
     pub bench: bool,
 }
 
-fn load_worlds(a: &SimArgs, config: &SimConfig) -> Result<Vec<World>, Box<dyn Error>> {
-    match &a.maps {
+/// The worlds of `--maps DIR` (every map_server .yaml in it), or `plans` floor plans from
+/// `seed` (`drive` takes the same flags).
+pub(crate) fn load_worlds(
+    maps: Option<&Path>,
+    plans: u64,
+    seed: u64,
+    config: &SimConfig,
+) -> Result<Vec<World>, Box<dyn Error>> {
+    match maps {
         Some(dir) => {
             let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
                 .map_err(|e| format!("--maps {}: {e}", dir.display()))?
@@ -105,9 +112,9 @@ fn load_worlds(a: &SimArgs, config: &SimConfig) -> Result<Vec<World>, Box<dyn Er
                 })
                 .collect()
         }
-        None => Ok((0..a.generate.max(1))
+        None => Ok((0..plans.max(1))
             .map(|k| {
-                let seed = a.seed.wrapping_add(k);
+                let seed = seed.wrapping_add(k);
                 World::new(
                     format!("gen{seed}"),
                     generate(seed, &GeneratorConfig::default()),
@@ -118,7 +125,7 @@ fn load_worlds(a: &SimArgs, config: &SimConfig) -> Result<Vec<World>, Box<dyn Er
     }
 }
 
-fn print_table(r: &Report, seconds: f64, steps: u64) {
+pub(crate) fn print_table(r: &Report, seconds: f64, steps: u64) {
     let a = &r.aggregate;
     println!(
         "agent {}, {} episodes, seed {}",
@@ -176,6 +183,17 @@ fn bench(worlds: &[World], config: &SimConfig) -> Result<(), Box<dyn Error>> {
     Ok(())
 }
 
+/// `--config FILE` (missing fields take the defaults), or the defaults.
+pub(crate) fn load_config(path: Option<&Path>) -> Result<SimConfig, Box<dyn Error>> {
+    Ok(match path {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).map_err(|e| format!("{}: {e}", p.display()))?;
+            SimConfig::from_json(&text).map_err(|e| format!("--config {}: {e}", p.display()))?
+        }
+        None => SimConfig::default(),
+    })
+}
+
 pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
     // Every error names the file it is about: a bare "No such file or directory" does not.
     let at = |p: &Path| {
@@ -186,13 +204,7 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
         std::fs::write(path, SimConfig::default().to_json()).map_err(at(path))?;
         return Ok(());
     }
-    let config = match &a.config {
-        Some(p) => {
-            let text = std::fs::read_to_string(p).map_err(at(p))?;
-            SimConfig::from_json(&text).map_err(|e| format!("--config {}: {e}", p.display()))?
-        }
-        None => SimConfig::default(),
-    };
+    let config = load_config(a.config.as_deref())?;
     let blob = a
         .blob
         .as_ref()
@@ -216,7 +228,7 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
         AgentArg::Random => AgentKind::Random,
         AgentArg::Policy => AgentKind::Policy,
     };
-    let worlds = load_worlds(a, &config)?;
+    let worlds = load_worlds(a.maps.as_deref(), a.generate, a.seed, &config)?;
     if a.bench {
         return bench(&worlds, &config);
     }

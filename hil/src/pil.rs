@@ -1,0 +1,382 @@
+//! Processor in the loop (`policy-tools drive --sim --board`): navsim's plant on the host, the
+//! controller firmware under QEMU deciding, and the plant's wheels moved by what the firmware
+//! outputs. The runtime core a ROS 2 node would call: one episode per [`run_episode`], the
+//! sensors in, the wheel command out, the uplinks counted.
+//!
+//! Per physics tick `k` (30 Hz, plant time `t_k`), in the firmware's milliseconds from the
+//! round `s0` the host sent the goal at: at round `s0 + floor(t_k)` the host sends the tick's
+//! odometry, heartbeat, lidar summary and (at the lidar's 10 Hz) the agent's scan, which
+//! arrive from the next round on at the line's 921600 baud; at round `s0 + floor(t_k+1)`
+//! it reads from the firmware's poll log (UART1, every change logged with its round) the
+//! supervised wheel command in force at the end of the tick, steps the plant over the tick
+//! with it, and sends the next tick's sensors. That is the in-process path's discretisation:
+//! its controller, polled once a tick, holds over the tick the command its limiter reached a
+//! tick's dt after the decision; here the limiter ran every millisecond of the tick on the
+//! firmware. The firmware's `Command` uplink goes up once
+//! per decision with the command of that millisecond, the first step of the limiter's ramp
+//! to the new target, so it names the decision (its frame, its action: the stop that ends an
+//! episode) while the poll log carries what the wheels get every millisecond after it.
+//!
+//! On the lockstep link (QEMU under `-icount shift=0,sleep=off`) the host answers each round
+//! for exactly the rounds up to its next act, so the episode is a function of the seed alone:
+//! the same on any machine, however fast. Over the pty (`Transport::Serial`) the same
+//! schedule runs on the host's clock (ms since the session started) and the firmware's clock
+//! is QEMU's, the host's too: the run depends on the machine's load.
+
+use std::collections::VecDeque;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use firmware_bridge::supervisor::{Faults, Zones};
+use firmware_bridge::wire::{Command, Odometry};
+use firmware_bridge::ModelId;
+use policy_core::{Model, Projector};
+use sim::agent_scan::agent_scan_mm;
+use sim::config::{PHYSICS_HZ, TICKS_PER_STEP};
+use sim::deployed::Stages;
+use sim::plant::Plant;
+use sim::reference::Ending;
+
+use crate::error::HilError;
+use crate::qemu::{Board, QemuConfig, Transport};
+use crate::run_error::RunError;
+use crate::session::Session;
+
+/// The session and episode ids the host opens (one session per episode: a fresh firmware, as
+/// the in-process path makes a fresh controller).
+const SESSION: u32 = 1;
+const EPISODE: u32 = 1;
+
+/// The firmware to run and how to reach it.
+pub struct PilConfig<'a> {
+    pub qemu: &'a Path,
+    pub board: Board,
+    pub firmware: &'a Path,
+    /// `Lockstep` (deterministic) or `Serial` (QEMU's pty through the serial-port code).
+    pub link: Transport,
+    pub baud: u32,
+    /// The lidar blob, placed in the board's large memory by QEMU's loader.
+    pub blob: &'a [u8],
+    /// The simulated robot's lidar zones, for the firmware's supervisor.
+    pub zones: Zones,
+    /// How long (host time) the host waits for the firmware before giving up.
+    pub stall_timeout: Duration,
+}
+
+/// What one episode on the firmware did.
+#[derive(Clone, Debug)]
+pub struct PilEpisode {
+    pub ending: Ending,
+    /// The host's stage times (round trip: an observation's send to its `Command` uplink).
+    pub stages: Stages,
+    /// Packets from the firmware that did not decode.
+    pub undecodable: u64,
+    /// The episode's length in the firmware's ms, and in the host's time.
+    pub firmware_ms: u32,
+    pub wall: Duration,
+    /// Ctrl-C (the `stop` flag) ended the episode early.
+    pub interrupted: bool,
+}
+
+/// What the status line shows while an episode runs.
+pub struct Live {
+    pub tick: u64,
+    pub decisions: u64,
+    pub firmware_ms: u32,
+    pub v: f32,
+    pub w: f32,
+    pub faults: u16,
+}
+
+/// The poll log read as QEMU writes it: the supervised outputs (`C` records) in order, the
+/// other records skipped.
+#[derive(Default)]
+struct LogTail {
+    read: u64,
+    pending: Vec<u8>,
+    outputs: VecDeque<(u32, f32, f32, u16)>,
+    current: (f32, f32, u16),
+}
+
+impl LogTail {
+    fn feed(&mut self, bytes: &[u8]) -> Result<(), HilError> {
+        self.read += bytes.len() as u64;
+        self.pending.extend_from_slice(bytes);
+        let b = &self.pending;
+        let mut at = 0;
+        let word = |i: usize| u32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+        while at < b.len() {
+            let len = match b[at] {
+                b'B' | b'J' => 5,
+                b'P' => 13,
+                b'L' => 9,
+                b'C' => 15,
+                // ms, frame, ns u64, stack, n, then n logits.
+                b'S' if at + 22 <= b.len() => 22 + 4 * usize::from(b[at + 21]),
+                b'S' => break,
+                tag => return Err(HilError::PollLogTag { tag, at }),
+            };
+            if at + len > b.len() {
+                break;
+            }
+            if b[at] == b'C' {
+                let v = f32::from_bits(word(at + 5));
+                let w = f32::from_bits(word(at + 9));
+                let faults = u16::from_le_bytes([b[at + 13], b[at + 14]]);
+                self.outputs.push_back((word(at + 1), v, w, faults));
+            }
+            at += len;
+        }
+        self.pending.drain(..at);
+        Ok(())
+    }
+
+    /// The supervised output in force at the end of the firmware's round `ms`.
+    fn output_at(&mut self, ms: u32) -> (f32, f32, u16) {
+        while let Some(&(t, v, w, f)) = self.outputs.front() {
+            if t > ms {
+                break;
+            }
+            self.current = (v, w, f);
+            self.outputs.pop_front();
+        }
+        self.current
+    }
+}
+
+/// Runs the episode `plant` holds with the firmware QEMU runs as `cfg` says deciding, until the
+/// policy stops, `max_steps` decisions' time passes, or `stop` is set (Ctrl-C: the host stops
+/// feeding the controller and waits for its watchdog to stop the wheels). QEMU is stopped on
+/// every path out.
+pub fn run_episode(
+    cfg: &PilConfig<'_>,
+    model: &Model<'_>,
+    plant: &mut Plant<'_>,
+    max_steps: u32,
+    stop: &AtomicBool,
+    live: &mut dyn FnMut(&Live),
+) -> Result<PilEpisode, RunError> {
+    if !matches!(model.config().projector, Projector::Lidar { .. }) {
+        return Err(HilError::PilNeedsLidar.into());
+    }
+    if !matches!(cfg.link, Transport::Lockstep | Transport::Serial) {
+        return Err(HilError::PilLink.into());
+    }
+    let stop_action = sim::agent::ActionTable::from_model(model).stop();
+    plant.keep_ranges();
+    let started = Instant::now();
+    let qemu_cfg = QemuConfig {
+        qemu: cfg.qemu,
+        board: cfg.board,
+        firmware: cfg.firmware,
+        slot_blob: Some(cfg.blob),
+        icount: false,
+        transport: cfg.link,
+        bench_steps: 0,
+        baud: cfg.baud,
+        zones: Some(cfg.zones),
+    };
+    let mut s = Session::start(&qemu_cfg, cfg.stall_timeout)?;
+    let mut open = vec![0u8];
+    open.extend(s.host.hello(SESSION, ModelId::of_model(model))?);
+    s.send(&open)?;
+    let timeout_ms = u32::try_from(cfg.stall_timeout.as_millis()).unwrap_or(u32::MAX);
+    s.await_hello(timeout_ms)?;
+
+    let mut stages = Stages::default();
+    let mut tail = LogTail::default();
+    let s0 = s.ms();
+    let last_tick = u64::from(max_steps) * u64::from(TICKS_PER_STEP);
+    let beams = model.config().tokens;
+    let mut frames_sent = 0u32;
+    let mut seen = Decisions::default();
+    let mut stopped = false;
+    let mut interrupted = false;
+    let goal = plant.spec.goal - plant.spec.start.translation.vector;
+    let phi = goal.y.atan2(goal.x) - plant.spec.start.rotation.angle();
+    let phi = phi.sin().atan2(phi.cos()) as f32;
+    loop {
+        let t_ms = (plant.now().micros() / 1000) as u32;
+        advance_to(&mut s, s0 + t_ms)?;
+        stopped |= seen.take(&s.uplinks.commands, stop_action, &mut stages);
+        if stopped || stop.load(Ordering::Relaxed) {
+            interrupted = !stopped;
+            break;
+        }
+        let now = s.ms();
+        let mut out = Vec::new();
+        if plant.ticks() == 0 {
+            out.extend(s.host.goal(EPISODE, goal.norm() as f32, phi)?);
+        }
+        let t0 = Instant::now();
+        let o = plant.odometry();
+        let (summary, new) = plant.lidar();
+        let t1 = Instant::now();
+        stages.capture.push(t1 - t0);
+        let odom = Odometry {
+            seq: 0,
+            x: o.x as f32,
+            y: o.y as f32,
+            theta: o.theta as f32,
+            v: o.v as f32,
+            w: o.w as f32,
+        };
+        out.extend(s.host.odometry(odom)?);
+        out.extend(s.host.heartbeat(now)?);
+        if new {
+            out.extend(s.host.lidar(summary)?);
+            let t2 = Instant::now();
+            let ranges = plant.last_ranges();
+            let mm = agent_scan_mm(ranges, beams).ok_or(HilError::PilBeams {
+                sim: ranges.len(),
+                agent: beams,
+            })?;
+            stages.preprocess.push(t2.elapsed());
+            out.extend(s.host.scan(frames_sent, &mm)?);
+            frames_sent += 1;
+        }
+        let t3 = Instant::now();
+        s.send(&out)?;
+        stages.link_send.push(t3.elapsed() + (t3 - t1));
+        if new {
+            seen.sent_at.push(Instant::now());
+        }
+        let next_ms = ((plant.ticks() + 1) * 1000 / u64::from(PHYSICS_HZ)) as u32;
+        advance_to(&mut s, s0 + next_ms)?;
+        stopped |= seen.take(&s.uplinks.commands, stop_action, &mut stages);
+        if stopped {
+            break;
+        }
+        tail.feed(&s.qemu.poll_log_since(tail.read))?;
+        // Over the pty the log's ms are the firmware's clock, not the host's: the latest.
+        let at = match cfg.link {
+            Transport::Lockstep => s0 + next_ms - 1,
+            _ => u32::MAX,
+        };
+        let (v, w, faults) = tail.output_at(at);
+        plant.step((v, w), Faults(faults));
+        live(&Live {
+            tick: plant.ticks(),
+            decisions: u64::from(seen.count),
+            firmware_ms: s.ms() - s0,
+            v,
+            w,
+            faults,
+        });
+        if plant.ticks() >= last_tick {
+            break;
+        }
+    }
+    if interrupted {
+        // No stop message exists on the link: the host stops feeding the controller and lets
+        // its watchdog stop the wheels (200 ms of its time), as a host that goes away would.
+        let until = s.ms() + 500;
+        advance_to(&mut s, until)?;
+    }
+    let ending = Ending {
+        stopped,
+        steps: if stopped { seen.count } else { max_steps },
+        time: plant.seconds(),
+        final_distance: plant.goal_distance(),
+    };
+    stages.commands = s.uplinks.commands.len() as u64;
+    stages.statuses = s.uplinks.statuses.len() as u64;
+    stages.faults = s.uplinks.faults.len() as u64;
+    let firmware_ms = s.ms() - s0;
+    let undecodable = s.uplinks.undecodable as u64;
+    s.qemu.stop();
+    Ok(PilEpisode {
+        ending,
+        stages,
+        undecodable,
+        firmware_ms,
+        wall: started.elapsed(),
+        interrupted,
+    })
+}
+
+/// The decisions among the firmware's `Command` uplinks: one per new frame with an action.
+#[derive(Default)]
+struct Decisions {
+    /// Commands looked at so far.
+    looked: usize,
+    last_frame: Option<u32>,
+    count: u32,
+    /// When each observation was sent (its id the index).
+    sent_at: Vec<Instant>,
+}
+
+impl Decisions {
+    /// Counts the decisions among the commands that came since the last look (with their round
+    /// trip from the observation's send); true if one was the policy's stop.
+    fn take(
+        &mut self,
+        commands: &[Command],
+        stop_action: Option<usize>,
+        stages: &mut Stages,
+    ) -> bool {
+        let mut stop = false;
+        for m in commands.get(self.looked..).unwrap_or(&[]) {
+            if m.action == Command::NO_ACTION || self.last_frame.is_some_and(|f| m.frame <= f) {
+                continue;
+            }
+            self.last_frame = Some(m.frame);
+            self.count += 1;
+            if let Some(t) = self.sent_at.get(m.frame as usize) {
+                stages.round_trip.push(t.elapsed());
+            }
+            stop |= stop_action == Some(usize::from(m.action));
+        }
+        self.looked = commands.len();
+        stop
+    }
+}
+
+/// Runs the session until the host's clock (the firmware's round in lockstep, answered for
+/// exactly the rounds up to `ms`) reaches `ms`.
+fn advance_to(s: &mut Session, ms: u32) -> Result<(), RunError> {
+    while s.ms() < ms {
+        s.rounds = u16::try_from(ms - s.ms()).unwrap_or(64).clamp(1, 64);
+        s.tick()?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record_c(ms: u32, v: f32) -> Vec<u8> {
+        let mut b = vec![b'C'];
+        b.extend(ms.to_le_bytes());
+        b.extend(v.to_le_bytes());
+        b.extend(0f32.to_le_bytes());
+        b.extend(3u16.to_le_bytes());
+        b
+    }
+
+    #[test]
+    fn the_log_tail_gives_the_output_in_force_and_waits_for_cut_records() {
+        let mut log = vec![b'B'];
+        log.extend(5u32.to_le_bytes());
+        log.extend(record_c(6, 0.1));
+        // A step record with two logits between the outputs.
+        log.push(b'S');
+        log.extend([0u8; 20]);
+        log.push(2);
+        log.extend([0u8; 8]);
+        log.extend(record_c(9, 0.2));
+        let mut tail = LogTail::default();
+        // Fed in two pieces cut inside the second output.
+        let cut = log.len() - 4;
+        tail.feed(&log[..cut]).unwrap();
+        assert_eq!(tail.output_at(8).0, 0.1);
+        assert_eq!(tail.output_at(100).0, 0.1, "the cut record is not read yet");
+        tail.feed(&log[cut..]).unwrap();
+        assert_eq!(tail.output_at(8).0, 0.1);
+        assert_eq!(tail.output_at(9), (0.2, 0.0, 3));
+        assert_eq!(tail.read, log.len() as u64);
+        assert!(tail.feed(b"Z").is_err());
+    }
+}

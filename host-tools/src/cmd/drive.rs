@@ -1,0 +1,364 @@
+//! `policy-tools drive`: the host process of a robot, here on navsim's plant (`--sim`): the
+//! lidar agent's scans, odometry, lidar summary and heartbeat go down the link, the uplinks
+//! (commands, statuses, faults) come back counted, a status line runs, and a per-stage latency
+//! table closes the run. In-process (the controller in this process, as `sim --blob` runs it)
+//! or, with `--board`, the controller firmware under QEMU in the loop (hil's `pil`): the plant
+//! then moves by the firmware's wheel output. Either way the JSON is `sim`'s, episode for
+//! episode, and `--compare` lists two such reports side by side.
+
+use std::error::Error;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use clap::{Args, ValueEnum};
+use hil::pil::{run_episode, Live, PilConfig};
+use hil::{Board, Transport};
+use policy_core::{AlignedBuf, Model, Projector};
+use serde_json::Value;
+use sim::deployed::{Deployment, Stages, Synthetic};
+use sim::run::{run_episodes_with, Report, RunConfig};
+
+use super::sim::{load_config, load_worlds, print_table};
+
+/// How `--board` reaches the firmware.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum DriveLink {
+    /// The lockstep FIFOs, QEMU under `-icount shift=0,sleep=off`, the host answering in the
+    /// firmware's time: deterministic, the same episodes on any machine.
+    Lockstep,
+    /// UART0 as QEMU's pseudo-terminal, opened through the serial-port code a board's
+    /// /dev/ttyACM0 takes; the plant on the host's clock (real time, the machine's load in it).
+    Serial,
+}
+
+#[derive(Args, Debug)]
+pub struct DriveArgs {
+    /// Observations from navsim's plant (the one source so far).
+    #[arg(long)]
+    pub sim: bool,
+    /// The lidar agent's blob (`policy-tools quantize`).
+    #[arg(long)]
+    pub blob: PathBuf,
+    /// Episodes to run (at least 1).
+    #[arg(long, default_value_t = 100, value_parser = super::at_least_one)]
+    pub episodes: usize,
+    /// Seed of the worlds, the episodes and the noise (as `sim --seed`).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// A folder of ROS map_server maps (every *.yaml in it).
+    #[arg(long, conflicts_with = "generate")]
+    pub maps: Option<PathBuf>,
+    /// Procedural floor plans to generate (from --seed), when no --maps.
+    #[arg(long, default_value_t = 8)]
+    pub generate: u64,
+    /// Simulation config (JSON; missing fields take the defaults).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Per-episode results and aggregates, as `sim --json` writes them.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Run the controller firmware for this board under QEMU in the loop.
+    #[arg(long, value_enum)]
+    pub board: Option<Board>,
+    /// With --board: the link to the firmware.
+    #[arg(long, value_enum, default_value = "lockstep")]
+    pub link: DriveLink,
+    /// With --board --link serial: the rate the host sets on the pty.
+    #[arg(long, default_value_t = hil::SERIAL_BAUD)]
+    pub baud: u32,
+    /// The firmware ELF (default: firmware/target/<triple>/release/navpolicy-firmware).
+    #[arg(long)]
+    pub firmware: Option<PathBuf>,
+    /// The QEMU binary.
+    #[arg(long, default_value = "qemu-system-arm")]
+    pub qemu: PathBuf,
+    /// Seconds of the host's time to wait for the firmware before giving up.
+    #[arg(long, default_value_t = 60)]
+    pub stall_timeout: u64,
+    /// Another run's JSON (`sim --json`, `drive --json`): list the episodes side by side.
+    #[arg(long)]
+    pub compare: Option<PathBuf>,
+}
+
+/// The 333 ms decision period every stage is held against.
+const BUDGET_MS: f64 = 1000.0 / 3.0;
+
+pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
+    if !a.sim {
+        return Err("drive needs an observation source: --sim (navsim's plant)".into());
+    }
+    let config = load_config(a.config.as_deref())?;
+    let bytes = std::fs::read(&a.blob).map_err(|e| format!("{}: {e}", a.blob.display()))?;
+    let blob = AlignedBuf::from_bytes(&bytes);
+    let model =
+        Model::from_bytes(blob.as_bytes()).map_err(|e| format!("{}: {e}", a.blob.display()))?;
+    if !matches!(model.config().projector, Projector::Lidar { .. }) {
+        return Err(format!(
+            "{}: drive --sim runs a lidar agent (a blob of the lidar projector kind)",
+            a.blob.display()
+        )
+        .into());
+    }
+    let firmware = a
+        .board
+        .map(|b| a.firmware.clone().unwrap_or_else(|| b.default_firmware()));
+    if let Some(f) = firmware.as_ref().filter(|f| !f.is_file()) {
+        return Err(format!(
+            "no firmware at {} (build it with scripts/test.sh, or pass --firmware)",
+            f.display()
+        )
+        .into());
+    }
+    let other = a.compare.as_deref().map(read_report).transpose()?;
+    let worlds = load_worlds(a.maps.as_deref(), a.generate, a.seed, &config)?;
+    let rc = RunConfig::new(config, sim::run::AgentKind::Policy, a.episodes, a.seed);
+
+    // Ctrl-C: the episode under way ends (the firmware's watchdog stops its wheels), the report
+    // holds the episodes finished, the session closes.
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
+        .map_err(|e| format!("Ctrl-C handler: {e}"))?;
+
+    let bar = indicatif::ProgressBar::new(a.episodes as u64);
+    if let Ok(style) = indicatif::ProgressStyle::with_template(
+        "{bar:30} {pos}/{len} episodes [{elapsed_precise}] {msg}",
+    ) {
+        bar.set_style(style);
+    }
+    let mut stages = Stages::default();
+    let mut undecodable = 0u64;
+    let (mut successes, mut done, mut sim_seconds) = (0usize, 0usize, 0.0f64);
+    let mut firmware_ms = 0u64;
+    let started = Instant::now();
+    let mut interrupted = false;
+    let report = {
+        let mut episode = |i: usize, plant: &mut sim::plant::Plant<'_>| {
+            if stop.load(Ordering::Relaxed) {
+                interrupted = true;
+                return Err(Box::<dyn Error>::from("interrupted (Ctrl-C)"));
+            }
+            let max_steps = rc.sim.episode.max_steps;
+            match (a.board, firmware.as_deref()) {
+                (Some(board), Some(fw)) => {
+                    let cfg = PilConfig {
+                        qemu: &a.qemu,
+                        board,
+                        firmware: fw,
+                        link: match a.link {
+                            DriveLink::Lockstep => Transport::Lockstep,
+                            DriveLink::Serial => Transport::Serial,
+                        },
+                        baud: a.baud,
+                        blob: blob.as_bytes(),
+                        zones: rc.supervisor.zones,
+                        stall_timeout: Duration::from_secs(a.stall_timeout),
+                    };
+                    let mut live = |l: &Live| {
+                        if l.tick.is_multiple_of(30) {
+                            bar.set_message(format!(
+                                "ep {i}: {:.0} s sim, {:.1} s firmware, {} decisions, v {:.2} w {:.2}, faults {:#06x}",
+                                l.tick as f64 / 30.0,
+                                f64::from(l.firmware_ms) / 1e3,
+                                l.decisions,
+                                l.v,
+                                l.w,
+                                l.faults,
+                            ));
+                        }
+                    };
+                    let e = run_episode(&cfg, &model, plant, max_steps, &stop, &mut live)?;
+                    merge(&mut stages, &e.stages);
+                    undecodable += e.undecodable;
+                    firmware_ms += u64::from(e.firmware_ms);
+                    if e.interrupted {
+                        interrupted = true;
+                        return Err("interrupted (Ctrl-C)".into());
+                    }
+                    Ok(e.ending)
+                }
+                _ => {
+                    let seed = rc.seed ^ i as u64;
+                    let d = Deployment {
+                        model: &model,
+                        supervisor: rc.supervisor,
+                        max_steps,
+                        faults: rc.link_faults,
+                        line: rc.line,
+                        seed,
+                    };
+                    let mut source = Synthetic {
+                        model: &model,
+                        seed,
+                    };
+                    Ok(d.run_timed(plant, &mut source, &mut stages)?.ending)
+                }
+            }
+        };
+        run_episodes_with(&worlds, &rc, &mut episode, |ep| {
+            done += 1;
+            successes += usize::from(ep.result.success);
+            sim_seconds += ep.result.time;
+            bar.inc(1);
+            bar.set_message(format!(
+                "SR {:.2}, {:.2}x real time",
+                successes as f64 / done as f64,
+                sim_seconds / started.elapsed().as_secs_f64().max(1e-9)
+            ));
+        })
+    };
+    let wall = started.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let report = match report {
+        Ok(r) => r,
+        Err(e) if interrupted => {
+            eprintln!("{e}: {done} episodes finished, no JSON written");
+            print_stages(&stages, undecodable, a.board.is_some());
+            return Err(e);
+        }
+        Err(e) => return Err(e),
+    };
+    if let Some(path) = &a.json {
+        std::fs::write(path, report.to_json()).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    let steps = report.episodes.iter().map(|e| u64::from(e.steps)).sum();
+    print_table(&report, wall, steps);
+    let on = match a.board {
+        Some(b) => format!("firmware on {} over {:?}", b.machine(), a.link).to_lowercase(),
+        None => "in-process controller".to_string(),
+    };
+    println!(
+        "{on}: {sim_seconds:.1} s simulated in {wall:.1} s: {:.2}x real time{}",
+        sim_seconds / wall.max(1e-9),
+        if firmware_ms > 0 {
+            format!(
+                " ({:.1} s of the firmware's time)",
+                firmware_ms as f64 / 1e3
+            )
+        } else {
+            String::new()
+        }
+    );
+    print_stages(&stages, undecodable, a.board.is_some());
+    if let Some(other) = other {
+        print_compare(
+            &report,
+            &other,
+            a.compare.as_deref().unwrap_or(Path::new("")),
+        );
+    }
+    Ok(())
+}
+
+fn merge(into: &mut Stages, from: &Stages) {
+    into.capture.extend(&from.capture);
+    into.preprocess.extend(&from.preprocess);
+    into.link_send.extend(&from.link_send);
+    into.round_trip.extend(&from.round_trip);
+    into.commands += from.commands;
+    into.statuses += from.statuses;
+    into.faults += from.faults;
+}
+
+/// p50, p99 and max of `d` in ms (nearest rank).
+fn percentiles(d: &[Duration]) -> Option<(f64, f64, f64)> {
+    let mut ms: Vec<f64> = d.iter().map(|d| d.as_secs_f64() * 1e3).collect();
+    ms.sort_by(f64::total_cmp);
+    let at = |q: f64| ms[((q * ms.len() as f64).ceil() as usize).clamp(1, ms.len()) - 1];
+    (!ms.is_empty()).then(|| (at(0.5), at(0.99), ms[ms.len() - 1]))
+}
+
+fn print_stages(s: &Stages, undecodable: u64, board: bool) {
+    println!(
+        "uplinks: {} commands, {} statuses, {} faults{}",
+        s.commands,
+        s.statuses,
+        s.faults,
+        if board {
+            format!(", {undecodable} that did not decode")
+        } else {
+            " (in-process: commands are the decisions)".to_string()
+        }
+    );
+    println!("| stage (host wall clock) | n | p50 ms | p99 ms | max ms | max / 333 ms budget |");
+    println!("| --- | --- | --- | --- | --- | --- |");
+    let round_trip = if board {
+        "decision round trip (scan sent -> its Command uplink, QEMU's emulation included)"
+    } else {
+        "decision round trip (scan sent -> the controller's decision on it)"
+    };
+    for (name, d) in [
+        ("capture (odometry, lidar scan)", &s.capture),
+        ("preprocess (scan to the blob's beams, mm)", &s.preprocess),
+        ("link send (framing, the write)", &s.link_send),
+        (round_trip, &s.round_trip),
+    ] {
+        match percentiles(d) {
+            Some((p50, p99, max)) => println!(
+                "| {name} | {} | {p50:.3} | {p99:.3} | {max:.3} | {:.1}% |",
+                d.len(),
+                100.0 * max / BUDGET_MS
+            ),
+            None => println!("| {name} | 0 | - | - | - | - |"),
+        }
+    }
+    println!(
+        "| bottleneck | - | - | - | - | none on the host: the lidar agent's projector runs on the controller |"
+    );
+}
+
+fn read_report(path: &Path) -> Result<Value, Box<dyn Error>> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let v: Value =
+        serde_json::from_str(&text).map_err(|e| format!("--compare {}: {e}", path.display()))?;
+    if !v["episodes"].is_array() {
+        return Err(format!(
+            "--compare {}: not a sim/drive report (no episodes)",
+            path.display()
+        )
+        .into());
+    }
+    Ok(v)
+}
+
+/// This run's episodes against `other`'s, by index: outcome, steps, final distance.
+fn print_compare(this: &Report, other: &Value, path: &Path) {
+    let others = other["episodes"].as_array().cloned().unwrap_or_default();
+    println!(
+        "| episode | map | this: success, steps, final m | {}: success, steps, final m | |",
+        path.display()
+    );
+    println!("| --- | --- | --- | --- | --- |");
+    let (mut same, mut both) = (0usize, 0usize);
+    let mut other_successes = 0usize;
+    for e in &this.episodes {
+        let Some(o) = others.iter().find(|o| o["index"] == e.index) else {
+            continue;
+        };
+        both += 1;
+        let os = o["success"].as_bool().unwrap_or(false);
+        other_successes += usize::from(os);
+        same += usize::from(os == e.success);
+        println!(
+            "| {} | {} | {}, {}, {:.3} | {}, {}, {:.3} | {} |",
+            e.index,
+            e.map,
+            e.success,
+            e.steps,
+            e.final_distance,
+            os,
+            o["steps"],
+            o["final_distance"].as_f64().unwrap_or(f64::NAN),
+            if os == e.success { "" } else { "differs" }
+        );
+    }
+    let sr = this.episodes.iter().filter(|e| e.success).count() as f64
+        / this.episodes.len().max(1) as f64;
+    println!(
+        "{both} episodes in both: {same} with the same outcome; SR this {sr:.3}, other {:.3} on them ({:+.1} points)",
+        other_successes as f64 / both.max(1) as f64,
+        100.0 * (sr - other_successes as f64 / both.max(1) as f64)
+    );
+}
