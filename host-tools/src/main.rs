@@ -48,6 +48,8 @@ enum Command {
     /// The link budget per projector kind, and fresh decisions of a bottleneck stream through
     /// the controller over a lossy line, with and without parity.
     Linkbench(cmd::linkbench::LinkbenchArgs),
+    /// Drive a robot's loop: navsim's plant (--sim) with the controller in-process or the firmware under QEMU (--board).
+    Drive(cmd::drive::DriveArgs),
 }
 
 /// Exit status: 0 success, 1 a check failed (verify, checkpoint, a quantize plan refused on its
@@ -69,6 +71,7 @@ fn main() -> ExitCode {
         Command::Hil(a) => cmd::hil::run(&a).map_err(|e| e.to_string()),
         Command::Listen(a) => cmd::listen::run(&a).map_err(|e| e.to_string()),
         Command::Linkbench(a) => passed(cmd::linkbench::run(&a).map_err(|e| e.to_string())),
+        Command::Drive(a) => passed(cmd::drive::run(&a).map_err(|e| e.to_string())),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,
