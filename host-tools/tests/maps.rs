@@ -128,7 +128,7 @@ fn blob(c: &Config, set: &[(TensorId, Vec<f32>)]) -> Vec<u8> {
                     values,
                 },
                 // (No tensor's default dtype is int8.)
-                Dtype::F16 | Dtype::I8 => TensorData::F16 {
+                Dtype::F16 | Dtype::I8 | Dtype::I8Q => TensorData::F16 {
                     rows: s.rows,
                     cols: s.cols,
                     values: values.into_iter().map(f16::from_f32).collect(),

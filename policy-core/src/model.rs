@@ -220,7 +220,7 @@ mod tests {
                         cols,
                         values: std::vec![0.01; n],
                     },
-                    (_, Dtype::I8) => unreachable!("no default dtype is int8"),
+                    (_, Dtype::I8 | Dtype::I8Q) => unreachable!("no default dtype is int8"),
                 };
                 (s.id, data)
             })

@@ -59,7 +59,7 @@ impl Init {
             (Dtype::F32, Some(b)) => b,
             (Dtype::F32, None) => fan_in_bound,
             // (No tensor's default dtype is int8.)
-            (Dtype::F16 | Dtype::I8, _) => self.f16_gain * fan_in_bound,
+            (Dtype::F16 | Dtype::I8 | Dtype::I8Q, _) => self.f16_gain * fan_in_bound,
         }
     }
 }
@@ -85,7 +85,7 @@ pub fn random_blob(config: &Config, seed: u64, init: &Init) -> Vec<u8> {
                 }
             } else {
                 match s.dtype {
-                    Dtype::F16 | Dtype::I8 => TensorData::F16 {
+                    Dtype::F16 | Dtype::I8 | Dtype::I8Q => TensorData::F16 {
                         rows: s.rows,
                         cols: s.cols,
                         values: (0..n)

@@ -14,9 +14,9 @@ pub(crate) mod views;
 mod writer;
 
 pub use layout::{
-    align_up, entry_offset, field, header_size, CHECKSUM_START, CONFIG_OFFSET, CONFIG_SIZE,
-    ENTRY_SIZE, FORMAT_VERSION, MAGIC, MAX_TENSORS, OLDEST_READABLE_VERSION, TABLE_OFFSET,
-    TENSOR_ALIGN,
+    align_up, entry_offset, field, header_size, written_version, BASE_VERSION, CHECKSUM_START,
+    CONFIG_OFFSET, CONFIG_SIZE, ENTRY_SIZE, FORMAT_VERSION, MAGIC, MAX_TENSORS,
+    OLDEST_READABLE_VERSION, TABLE_OFFSET, TENSOR_ALIGN,
 };
 pub use record::{decode_config, encode_config};
 pub use tensor_id::TensorId;

@@ -168,7 +168,7 @@ impl Entry {
                 expected,
             });
         }
-        if spec.dtype == Dtype::I8 {
+        if spec.dtype.is_int8() {
             let values = spec.rows * spec.cols;
             let padding = values..Dtype::i8_scales_at(values);
             if let Some(at) = first_non_zero(tensor, padding) {
@@ -284,7 +284,7 @@ fn check_values(spec: &TensorSpec, bytes: &[u8]) -> Result<(), BlobError> {
             .position(|c| !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite()),
         // Int8 values are always finite but must be codes (-127..=127); each row's scale must
         // be finite.
-        Dtype::I8 => {
+        Dtype::I8 | Dtype::I8Q => {
             let values = (spec.rows * spec.cols).min(bytes.len());
             if let Some(index) = bytes[..values].iter().position(|&b| b == i8::MIN as u8) {
                 return Err(BlobError::Int8OutOfRange {

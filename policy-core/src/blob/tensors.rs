@@ -16,6 +16,11 @@ pub enum Dtype {
     /// Symmetric int8 with one f32 scale per row: `w[r, c] = scale[r] * q[r, c]`. The
     /// `rows x cols` bytes come first, zero-padded to a multiple of 4, then `rows` f32 scales.
     I8 = 3,
+    /// The same bytes as [`Dtype::I8`], and a different product: `x` is quantised to 15-bit
+    /// integers per vector (one scale, `kernels/int16_activations.rs`) and each row's sum
+    /// is an exact integer, so every target (its SIMD kernel, or the portable integer twin)
+    /// gives the same bits. [`Dtype::I8`] keeps f32 activations. From format version 3.
+    I8Q = 4,
 }
 
 impl Dtype {
@@ -24,6 +29,7 @@ impl Dtype {
             1 => Some(Dtype::F16),
             2 => Some(Dtype::F32),
             3 => Some(Dtype::I8),
+            4 => Some(Dtype::I8Q),
             _ => None,
         }
     }
@@ -33,6 +39,22 @@ impl Dtype {
             Dtype::F16 => "f16",
             Dtype::F32 => "f32",
             Dtype::I8 => "int8",
+            Dtype::I8Q => "int8q",
+        }
+    }
+
+    /// Whether the tensor is stored as int8 values and row scales ([`Dtype::I8`] or
+    /// [`Dtype::I8Q`]: they differ in the products, not in the bytes).
+    pub const fn is_int8(self) -> bool {
+        matches!(self, Dtype::I8 | Dtype::I8Q)
+    }
+
+    /// The oldest format version in which a weight matrix (default f16) may take this dtype.
+    pub const fn since_version(self) -> u16 {
+        match self {
+            Dtype::F16 => 1,
+            Dtype::F32 | Dtype::I8 => 2,
+            Dtype::I8Q => 3,
         }
     }
 
@@ -44,7 +66,7 @@ impl Dtype {
         match self {
             Dtype::F16 => n.checked_mul(2),
             Dtype::F32 => n.checked_mul(4),
-            Dtype::I8 => match (n.checked_add(3), rows.checked_mul(4)) {
+            Dtype::I8 | Dtype::I8Q => match (n.checked_add(3), rows.checked_mul(4)) {
                 (Some(padded), Some(scales)) => (padded / 4 * 4).checked_add(scales),
                 _ => None,
             },
@@ -82,12 +104,13 @@ impl TensorSpec {
     }
 
     /// Whether the tensor may be stored as `dtype` in a blob of format `version`. Weight
-    /// matrices (default f16) choose f16, f32 or int8 from version 2; biases, the folded
-    /// score vectors and the action table stay f32 (small, and exact where it matters).
+    /// matrices (default f16) choose f16, f32 or int8 from version 2, int8 with integer
+    /// activations (int8q) from version 3; biases, the folded score vectors and the action
+    /// table stay f32 (small, and exact where it matters).
     pub const fn accepts(&self, dtype: Dtype, version: u16) -> bool {
         match (self.dtype, dtype) {
             (Dtype::F16, Dtype::F16) | (Dtype::F32, Dtype::F32) => true,
-            (Dtype::F16, Dtype::F32 | Dtype::I8) => version >= 2,
+            (Dtype::F16, d) => version >= d.since_version(),
             _ => false,
         }
     }

@@ -23,6 +23,8 @@ pub(crate) enum Mat<'a> {
     F16(MatF16<'a>),
     F32(MatF32<'a>),
     I8(MatI8<'a>),
+    /// int8q: the same matrix, its products over integer activations.
+    I8Q(MatI8<'a>),
 }
 
 impl<'a> Mat<'a> {
@@ -32,7 +34,7 @@ impl<'a> Mat<'a> {
         match self {
             Mat::F16(m) => m.rows,
             Mat::F32(m) => m.rows,
-            Mat::I8(m) => m.rows,
+            Mat::I8(m) | Mat::I8Q(m) => m.rows,
         }
     }
 
@@ -40,7 +42,7 @@ impl<'a> Mat<'a> {
         match self {
             Mat::F16(m) => m.cols,
             Mat::F32(m) => m.cols,
-            Mat::I8(m) => m.cols,
+            Mat::I8(m) | Mat::I8Q(m) => m.cols,
         }
     }
 
@@ -51,6 +53,7 @@ impl<'a> Mat<'a> {
             Mat::F16(m) => Mat::F16(m.rows_slice(start, n)),
             Mat::F32(m) => Mat::F32(m.rows_slice(start, n)),
             Mat::I8(m) => Mat::I8(m.rows_slice(start, n)),
+            Mat::I8Q(m) => Mat::I8Q(m.rows_slice(start, n)),
         }
     }
 
@@ -62,7 +65,7 @@ impl<'a> Mat<'a> {
                 .zip(m.row(r))
                 .for_each(|(o, v)| *o = v.to_f32()),
             Mat::F32(m) => out.iter_mut().zip(m.row(r)).for_each(|(o, v)| *o = *v),
-            Mat::I8(m) => {
+            Mat::I8(m) | Mat::I8Q(m) => {
                 let s = m.scales[r];
                 out.iter_mut()
                     .zip(m.row(r))
@@ -78,6 +81,7 @@ impl<'a> Mat<'a> {
             Mat::F16(m) => kernels::gemv(m, x, bias, y),
             Mat::F32(m) => kernels::gemv(m, x, bias, y),
             Mat::I8(m) => kernels::gemv(m, x, bias, y),
+            Mat::I8Q(m) => kernels::gemv_q15(m, x, bias, y),
         }
     }
 
@@ -89,6 +93,7 @@ impl<'a> Mat<'a> {
             Mat::F16(m) => kernels::gemm(m, x, n, bias, y, ldy),
             Mat::F32(m) => kernels::gemm(m, x, n, bias, y, ldy),
             Mat::I8(m) => kernels::gemm(m, x, n, bias, y, ldy),
+            Mat::I8Q(m) => kernels::gemm_q15(m, x, n, bias, y, ldy),
         }
     }
 }
@@ -160,8 +165,9 @@ impl<'a> Tensors<'a> {
         Ok(Matrix::new(data, spec.rows, spec.cols))
     }
 
-    fn mat_i8(&self, id: TensorId) -> Result<MatI8<'a>, BlobError> {
-        let (spec, bytes) = self.get(id, Dtype::I8)?;
+    /// An int8 or int8q matrix (`dtype`: which one the caller read in the list).
+    fn mat_i8(&self, id: TensorId, dtype: Dtype) -> Result<MatI8<'a>, BlobError> {
+        let (spec, bytes) = self.get(id, dtype)?;
         let n = spec.rows * spec.cols;
         let at = Dtype::i8_scales_at(n);
         let (values, scales) = (bytes.get(..n), bytes.get(at..));
@@ -189,7 +195,8 @@ impl<'a> Tensors<'a> {
         Ok(match self.expected.as_slice()[slot].dtype {
             Dtype::F16 => Mat::F16(self.mat_f16(id)?),
             Dtype::F32 => Mat::F32(self.mat_f32(id)?),
-            Dtype::I8 => Mat::I8(self.mat_i8(id)?),
+            Dtype::I8 => Mat::I8(self.mat_i8(id, Dtype::I8)?),
+            Dtype::I8Q => Mat::I8Q(self.mat_i8(id, Dtype::I8Q)?),
         })
     }
 

@@ -8,7 +8,8 @@ use half::f16;
 
 use super::layout::field::{self, entry};
 use super::layout::{
-    align_up, entry_offset, header_size, put, CHECKSUM_START, FORMAT_VERSION, MAGIC,
+    align_up, entry_offset, header_size, put, written_version, CHECKSUM_START, FORMAT_VERSION,
+    MAGIC,
 };
 use super::record::encode_config;
 use super::tensor_id::TensorId;
@@ -37,6 +38,13 @@ pub enum TensorData {
         values: Vec<i8>,
         scales: Vec<f32>,
     },
+    /// The same values stored as int8q: products over integer activations.
+    I8Q {
+        rows: usize,
+        cols: usize,
+        values: Vec<i8>,
+        scales: Vec<f32>,
+    },
 }
 
 impl TensorData {
@@ -45,6 +53,7 @@ impl TensorData {
             TensorData::F16 { .. } => Dtype::F16,
             TensorData::F32 { .. } => Dtype::F32,
             TensorData::I8 { .. } => Dtype::I8,
+            TensorData::I8Q { .. } => Dtype::I8Q,
         }
     }
 
@@ -52,7 +61,8 @@ impl TensorData {
         match self {
             TensorData::F16 { rows, cols, .. }
             | TensorData::F32 { rows, cols, .. }
-            | TensorData::I8 { rows, cols, .. } => (*rows, *cols),
+            | TensorData::I8 { rows, cols, .. }
+            | TensorData::I8Q { rows, cols, .. } => (*rows, *cols),
         }
     }
 
@@ -63,7 +73,9 @@ impl TensorData {
         match self {
             TensorData::F16 { values, .. } => values.len() == n,
             TensorData::F32 { values, .. } => values.len() == n,
-            TensorData::I8 { values, scales, .. } => values.len() == n && scales.len() == rows,
+            TensorData::I8 { values, scales, .. } | TensorData::I8Q { values, scales, .. } => {
+                values.len() == n && scales.len() == rows
+            }
         }
     }
 
@@ -72,7 +84,7 @@ impl TensorData {
         match self {
             TensorData::F16 { values, .. } => 2 * values.len(),
             TensorData::F32 { values, .. } => 4 * values.len(),
-            TensorData::I8 { values, scales, .. } => {
+            TensorData::I8 { values, scales, .. } | TensorData::I8Q { values, scales, .. } => {
                 Dtype::i8_scales_at(values.len()) + 4 * scales.len()
             }
         }
@@ -124,7 +136,7 @@ pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<
                 found: data.given_bytes(),
             });
         }
-        if let TensorData::I8 { values, .. } = data {
+        if let TensorData::I8 { values, .. } | TensorData::I8Q { values, .. } = data {
             if let Some(index) = values.iter().position(|&q| q == i8::MIN) {
                 return Err(BlobError::Int8OutOfRange {
                     tensor: spec.id,
@@ -139,7 +151,8 @@ pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<
     let mut out = std::vec![0u8; total];
     let header = header_size(expected.len());
     put(&mut out, field::MAGIC, &MAGIC);
-    put(&mut out, field::VERSION, &FORMAT_VERSION.to_le_bytes());
+    let version = written_version(chosen.iter().map(|(s, _)| s.dtype));
+    put(&mut out, field::VERSION, &version.to_le_bytes());
     put(&mut out, field::HEADER_SIZE, &(header as u16).to_le_bytes());
     put(&mut out, field::TOTAL_SIZE, &(total as u32).to_le_bytes());
     put(&mut out, field::CONFIG, &encode_config(config));
@@ -180,7 +193,7 @@ pub fn write(config: &Config, tensors: &[(TensorId, TensorData)]) -> Result<Vec<
                     chunk.copy_from_slice(&v.to_le_bytes());
                 }
             }
-            TensorData::I8 { values, scales, .. } => {
+            TensorData::I8 { values, scales, .. } | TensorData::I8Q { values, scales, .. } => {
                 let (q, s) = dst.split_at_mut(Dtype::i8_scales_at(values.len()));
                 for (b, v) in q.iter_mut().zip(values) {
                     *b = *v as u8;

@@ -9,7 +9,6 @@
 
 use core::marker::PhantomData;
 
-#[cfg(any(arm_dsp, target_arch = "aarch64", test))]
 use super::gemv::{gemv, RowKernel};
 use super::gemv::{Dot, Dots};
 use super::matrix::{Matrix, Weight};
@@ -153,10 +152,8 @@ impl<W: Weight, K: TileKernel<W>> Tiles for (&mut Gemm<'_, '_, W>, PhantomData<K
 /// One GEMV per vector through the row kernel `K`: for kernels that prepare `x` per call
 /// (the integer kernels quantise each vector with its own scale), so each vector's outputs
 /// are exactly its GEMV's.
-#[cfg(any(arm_dsp, target_arch = "aarch64", test))]
 pub(crate) struct ByRows<K>(PhantomData<K>);
 
-#[cfg(any(arm_dsp, target_arch = "aarch64", test))]
 impl<W: Weight, K: RowKernel<W>> GemmKernel<W> for ByRows<K> {
     unsafe fn run(g: Gemm<'_, '_, W>) {
         let (m, cols) = (&g.m, g.m.cols);

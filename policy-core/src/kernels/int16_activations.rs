@@ -19,7 +19,6 @@
 //! own rounding. Where an activation is not finite, or the vector is longer than
 //! [`MAX_COLS`], the kernels fall back to the f32 products.
 
-#[cfg(any(test, arm_dsp, target_arch = "aarch64"))]
 use super::gemv::RowKernel;
 use super::matrix::Matrix;
 use super::portable::dot_i8;
@@ -27,6 +26,7 @@ use super::portable::dot_i8;
 /// The largest `|q|`.
 pub(crate) const LEVELS: i32 = (1 << 14) - 1;
 /// Columns a kernel may sum in 32 bits: `CHUNK * 128 * LEVELS < 2^31`.
+#[cfg(any(arm_dsp, target_arch = "aarch64", test))]
 pub(crate) const CHUNK: usize = 1024;
 /// The longest vector quantised (the paper's CAP K=4 projection takes 3072): the copy lives
 /// on the stack of one GEMV call, 8 KiB.
@@ -211,12 +211,10 @@ impl<K: IntSums> RowKernel<i8> for Int16<K> {
 }
 
 /// The portable twin of the integer kernels: the same quantised `x`, each row's sum in
-/// plain Rust. Not in the table (the portable int8 GEMV keeps f32 activations); the
-/// check (`int8_check.rs`) compares every int8 kernel that quantises `x` with it.
-#[cfg(any(test, all(feature = "bench", arm_dsp)))]
+/// plain Rust. The int8q table's last resort (`table::INT8_Q15`: what x86 runs), and what the
+/// check (`int8_check.rs`) compares every integer kernel with.
 pub(crate) struct Int16Portable;
 
-#[cfg(any(test, all(feature = "bench", arm_dsp)))]
 impl RowKernel<i8> for Int16Portable {
     const BLOCK: usize = 1;
     const STREAMED: bool = false;

@@ -1,7 +1,7 @@
-//! The check of the int8 GEMVs that quantise `x` (`table::quantises_x`: the Cortex-M ones,
+//! The check of the int8q GEMVs, which quantise `x` (`table::INT8_Q15`: the Cortex-M ones,
 //! `arm/int8.rs`, which only the core runs, and the AArch64 ones,
-//! `aarch64/int8.rs`, which the host tests run under emulation): every runnable kernel of the
-//! int8 table that quantises `x` against the portable integer twin (`Int16Portable`), over seeded rows
+//! `aarch64/int8.rs`, which the host tests run under emulation): every runnable fast kernel of
+//! the int8q table against the portable integer twin (`Int16Portable`), over seeded rows
 //! that hit every path (four-row groups and leftover rows, columns past the main loop, more
 //! than one 32-bit chunk, int8's extremes, the f32 fallback for a non-finite or over-long
 //! `x`, an all-zero `x`). Integer sums are exact, so every output must be the twin's bits;
@@ -12,7 +12,7 @@
 use super::gemv::{gemv, portable_rows};
 use super::int16_activations::{quantise, Int16Portable, QuantisedX};
 use super::matrix::Matrix;
-use super::table::{quantises_x, GemvFn, Tables};
+use super::table::{GemvFn, INT8_Q15};
 
 /// What the check found.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -70,13 +70,7 @@ pub fn int8_kernel_check() -> Int8Check {
     let mut scales = [0f32; 16];
     let mut bias = [0f32; 16];
     let (mut fast, mut twin, mut float) = ([0f32; 16], [0f32; 16], [0f32; 16]);
-    let kernels = || {
-        <i8 as Tables>::PRODUCTS
-            .fast
-            .iter()
-            .filter(|k| quantises_x(k.target))
-            .filter(|k| k.target.available())
-    };
+    let kernels = || INT8_Q15.fast.iter().filter(|k| k.target.available());
     out.kernels = kernels().count() as u32;
     for seed in 0..3 {
         for &(rows, cols, mag) in &SHAPES {
@@ -174,6 +168,7 @@ fn beyond_bound(m: &Matrix<'_, i8>, x: &[f32], bias: &[f32], t: &[f32], f: &[f32
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernels::Target;
 
     #[test]
     fn the_integer_kernels_are_their_twins_bits_and_the_twin_within_its_bound() {
@@ -181,8 +176,8 @@ mod tests {
         // what is left is the twin against the f32 products, the bound the kernels are held
         // to. On AArch64 the NEON kernels (SMLAL, and SDOT where the core has it) run here.
         let c = int8_kernel_check();
-        let runnable = crate::kernels::table::gemvs::<i8>();
-        let integer = runnable.iter().filter(|k| quantises_x(k.0)).count() as u32;
+        let runnable = crate::kernels::table::gemvs_in(&INT8_Q15);
+        let integer = runnable.iter().filter(|k| k.0 != Target::Portable).count() as u32;
         assert_eq!(c.kernels, integer);
         assert_eq!(c.mismatches, 0, "{c:?}");
         assert_eq!(c.outputs > 0, integer > 0, "{c:?}");

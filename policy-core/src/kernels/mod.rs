@@ -50,8 +50,10 @@
 //! `int16_activations.rs`) is not within float rounding of the portable twin, which keeps f32
 //! activations: its sums are exact integers, so it must give the bits of the portable
 //! *integer* twin (`Int16Portable`), which must stay within the quantisation bound of the f32
-//! one. Its target is then listed in `table::quantises_x`, and the tests hold it to that
-//! instead (`int8_check.rs`, on the host and on the core).
+//! one. Such a kernel goes in the int8q table (`table::INT8_Q15`, the blob's dtype 4), never
+//! in the int8 one: which products a tensor gets is the blob's choice, the same on every
+//! target, and the tests hold each table's kernels to its own twin (`int8_check.rs`, on the
+//! host and on the core).
 
 #[cfg(target_arch = "aarch64")]
 mod aarch64;
@@ -61,7 +63,6 @@ mod attention;
 pub(crate) mod exp;
 mod gemm;
 mod gemv;
-#[cfg(any(arm_dsp, target_arch = "aarch64", test))]
 mod int16_activations;
 #[cfg(any(test, all(feature = "bench", arm_dsp)))]
 mod int8_check;
@@ -88,6 +89,31 @@ pub(crate) fn gemv<W: Tables>(m: &Matrix<'_, W>, x: &[f32], bias: &[f32], y: &mu
     let (_, kernel) = table::pick_gemv::<W>();
     // SAFETY: the table picked a kernel whose target this machine has.
     unsafe { kernel(m, x, bias, y) }
+}
+
+/// [`gemv`] for an int8q matrix: `x` quantised to 15-bit integers (one scale), each row's sum
+/// exact, the same bits on every target.
+#[inline]
+pub(crate) fn gemv_q15(m: &Matrix<'_, i8>, x: &[f32], bias: &[f32], y: &mut [f32]) {
+    let (_, kernel) = table::gemv_in(&table::INT8_Q15);
+    // SAFETY: the table picked a kernel whose target this machine has.
+    unsafe { kernel(m, x, bias, y) }
+}
+
+/// [`gemm`] for an int8q matrix: each vector quantised with its own scale, its outputs
+/// exactly its [`gemv_q15`]'s.
+#[inline]
+pub(crate) fn gemm_q15(
+    m: &Matrix<'_, i8>,
+    x: &[f32],
+    n: usize,
+    bias: &[f32],
+    y: &mut [f32],
+    ldy: usize,
+) {
+    let (_, kernel) = table::gemm_in(&table::INT8_Q15);
+    // SAFETY: the table picked a kernel whose target this machine has.
+    unsafe { kernel(m, x, n, bias, y, ldy) }
 }
 
 /// `y[v * ldy + r] = bias[r] + W_r . x_v` for the `n` vectors `x_v` laid one after the other

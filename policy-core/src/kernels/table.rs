@@ -13,10 +13,9 @@ use super::aarch64;
 use super::arm;
 use super::attention::{scores, Pool};
 use super::exp;
-#[cfg(any(arm_dsp, target_arch = "aarch64"))]
-use super::gemm::ByRows;
-use super::gemm::{gemm, TileKernel, Tiled};
+use super::gemm::{gemm, ByRows, TileKernel, Tiled};
 use super::gemv::{gemv, Dots, RowKernel};
+use super::int16_activations::Int16Portable;
 use super::matrix::{Matrix, Weight};
 use super::portable::{self, Portable};
 use super::target::Target;
@@ -101,7 +100,6 @@ impl<W: Weight> Products<W> {
 
     /// The GEMV through `G`, the GEMM as one such GEMV per vector: for the kernels that
     /// prepare `x` per call (quantise it, with a scale per vector).
-    #[cfg(any(arm_dsp, target_arch = "aarch64"))]
     pub const fn by_rows<G: RowKernel<W>>() -> Self {
         Products {
             gemv: gemv::<W, G>,
@@ -123,16 +121,31 @@ const fn portable<W: Weight>() -> Products<W> {
 /// `W`'s GEMV on this machine: the first runnable kernel's.
 #[inline]
 pub(crate) fn pick_gemv<W: Tables>() -> (Target, GemvFn<W>) {
-    let (target, products) = W::PRODUCTS.pick();
-    (target, products.gemv)
+    gemv_in(&W::PRODUCTS)
 }
 
 /// `W`'s GEMM on this machine: the first runnable kernel's that has one.
 #[inline]
 pub(crate) fn pick_gemm<W: Tables>() -> (Target, GemmFn<W>) {
-    let mut fast = W::PRODUCTS.fast.iter().filter(|k| k.target.available());
-    fast.find_map(|k| Some((k.target, k.run.gemm?)))
-        .unwrap_or((Target::Portable, portable_gemm::<W>()))
+    gemm_in(&W::PRODUCTS)
+}
+
+/// The GEMV `table` runs on this machine.
+#[inline]
+pub(crate) fn gemv_in<W: Weight>(table: &Table<Products<W>>) -> (Target, GemvFn<W>) {
+    let (target, products) = table.pick();
+    (target, products.gemv)
+}
+
+/// The GEMM `table` runs on this machine: the first runnable kernel's that has one, else its
+/// portable twin's (or, without one, the portable f32-activation GEMM).
+#[inline]
+pub(crate) fn gemm_in<W: Weight>(table: &Table<Products<W>>) -> (Target, GemmFn<W>) {
+    let mut fast = table.fast.iter().filter(|k| k.target.available());
+    fast.find_map(|k| Some((k.target, k.run.gemm?))).unwrap_or((
+        Target::Portable,
+        table.portable.gemm.unwrap_or(portable_gemm::<W>()),
+    ))
 }
 
 /// The portable twin's GEMM (every weight type's last resort).
@@ -143,14 +156,30 @@ pub(crate) fn portable_gemm<W: Weight>() -> GemmFn<W> {
 /// Every GEMV this machine can run, the portable twin last: what the tests compare.
 #[cfg(test)]
 pub(crate) fn gemvs<W: Tables>() -> std::vec::Vec<(Target, GemvFn<W>)> {
-    let all = W::PRODUCTS.runnable().into_iter();
-    all.map(|(t, p)| (t, p.gemv)).collect()
+    gemvs_in(&W::PRODUCTS)
 }
 
 /// Every GEMM this machine can run, the portable twin last.
 #[cfg(test)]
 pub(crate) fn gemms<W: Tables>() -> std::vec::Vec<(Target, GemmFn<W>)> {
-    let all = W::PRODUCTS.runnable().into_iter();
+    gemms_in(&W::PRODUCTS)
+}
+
+/// Every GEMV of `table` this machine can run, the portable twin last.
+#[cfg(test)]
+pub(crate) fn gemvs_in<W: Weight>(
+    table: &Table<Products<W>>,
+) -> std::vec::Vec<(Target, GemvFn<W>)> {
+    let all = table.runnable().into_iter();
+    all.map(|(t, p)| (t, p.gemv)).collect()
+}
+
+/// Every GEMM of `table` this machine can run, the portable twin last.
+#[cfg(test)]
+pub(crate) fn gemms_in<W: Weight>(
+    table: &Table<Products<W>>,
+) -> std::vec::Vec<(Target, GemmFn<W>)> {
+    let all = table.runnable().into_iter();
     all.filter_map(|(t, p)| Some((t, p.gemm?))).collect()
 }
 
@@ -190,19 +219,14 @@ impl Tables for f32 {
     };
 }
 
+/// int8 weights x f32 activations (dtype int8): the products within float rounding of the
+/// portable twin on every target. A kernel that quantises `x` does not belong here (it would
+/// give a target other bits than the host): on a Cortex-M and on AArch64 an int8 tensor takes
+/// the portable f32 products, and a blob that wants the integer kernels says int8q
+/// ([`INT8_Q15`]).
 impl Tables for i8 {
     const PRODUCTS: Table<Products<i8>> = Table {
         fast: &[
-            #[cfg(arm_mve)]
-            Kernel {
-                target: Target::ArmMve,
-                run: Products::by_rows::<arm::int8::I8Mve>(),
-            },
-            #[cfg(arm_dsp)]
-            Kernel {
-                target: Target::ArmDsp,
-                run: Products::by_rows::<arm::int8::I8Dsp>(),
-            },
             #[cfg(target_arch = "x86_64")]
             Kernel {
                 target: Target::Avx512,
@@ -213,20 +237,40 @@ impl Tables for i8 {
                 target: Target::Avx2,
                 run: Products::new::<x86::int8::I8<x86::int8::Avx2>, x86::int8::I8Avx2Tile>(),
             },
-            #[cfg(target_arch = "aarch64")]
-            Kernel {
-                target: Target::NeonDotprod,
-                run: Products::by_rows::<aarch64::int8::I8Dotprod>(),
-            },
-            #[cfg(target_arch = "aarch64")]
-            Kernel {
-                target: Target::Neon,
-                run: Products::by_rows::<aarch64::int8::I8Neon>(),
-            },
         ],
         portable: portable(),
     };
 }
+
+/// int8 weights x 15-bit per-vector activations (dtype int8q, `int16_activations.rs`): every
+/// kernel sums exact integers, so each gives the bits of the portable integer twin, which is
+/// what a target without one (x86 today) runs. The GEMM is one GEMV per vector (each vector
+/// has its own scale).
+pub(crate) static INT8_Q15: Table<Products<i8>> = Table {
+    fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: Products::by_rows::<arm::int8::I8Mve>(),
+        },
+        #[cfg(arm_dsp)]
+        Kernel {
+            target: Target::ArmDsp,
+            run: Products::by_rows::<arm::int8::I8Dsp>(),
+        },
+        #[cfg(target_arch = "aarch64")]
+        Kernel {
+            target: Target::NeonDotprod,
+            run: Products::by_rows::<aarch64::int8::I8Dotprod>(),
+        },
+        #[cfg(target_arch = "aarch64")]
+        Kernel {
+            target: Target::Neon,
+            run: Products::by_rows::<aarch64::int8::I8Neon>(),
+        },
+    ],
+    portable: Products::by_rows::<Int16Portable>(),
+};
 
 /// `sum_i a[i] b[i]` over slices of one length.
 pub(crate) static DOT_F32: Table<DotFn> = Table {
@@ -360,28 +404,24 @@ pub(crate) static TANH: Table<unsafe fn(&mut [f32])> = Table {
     portable: exp::tanh_in_place,
 };
 
-/// Whether `target`'s int8 kernels quantise `x` to 15-bit integers (`int16_activations.rs`):
-/// their outputs are then the portable integer twin's bits, not within float rounding of the
-/// f32 portable kernel, and the tests hold them to that (`int8_check.rs`).
-#[cfg(any(test, all(feature = "bench", arm_dsp)))]
-pub(crate) fn quantises_x(target: Target) -> bool {
-    matches!(
-        target,
-        Target::ArmDsp | Target::ArmMve | Target::Neon | Target::NeonDotprod
-    )
-}
-
 /// Which target runs a matrix product, per weight type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct PerDtype {
     pub f16: Target,
     pub f32: Target,
     pub int8: Target,
+    /// int8 weights over integer activations.
+    pub int8q: Target,
 }
 
 impl PerDtype {
-    fn of(f16: Target, f32: Target, int8: Target) -> Self {
-        PerDtype { f16, f32, int8 }
+    fn of(f16: Target, f32: Target, int8: Target, int8q: Target) -> Self {
+        PerDtype {
+            f16,
+            f32,
+            int8,
+            int8q,
+        }
     }
 }
 
@@ -408,11 +448,13 @@ pub fn backend() -> Backend {
             pick_gemv::<f16>().0,
             pick_gemv::<f32>().0,
             pick_gemv::<i8>().0,
+            gemv_in(&INT8_Q15).0,
         ),
         gemm: PerDtype::of(
             pick_gemm::<f16>().0,
             pick_gemm::<f32>().0,
             pick_gemm::<i8>().0,
+            gemm_in(&INT8_Q15).0,
         ),
         dot_f32: DOT_F32.pick().0,
         scores: SCORES.pick().0,
@@ -426,7 +468,11 @@ pub fn backend() -> Backend {
 
 impl core::fmt::Display for PerDtype {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        write!(f, "f16 {}, f32 {}, int8 {}", self.f16, self.f32, self.int8)
+        write!(
+            f,
+            "f16 {}, f32 {}, int8 {}, int8q {}",
+            self.f16, self.f32, self.int8, self.int8q
+        )
     }
 }
 

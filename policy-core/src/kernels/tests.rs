@@ -596,7 +596,7 @@ fn check_int8(rng: &mut Rng, rows: usize, cols: usize, n: usize) {
             .map(|(t, k)| (t, run(None, Some(k))))
             .collect()
     };
-    for (t, fast) in fast.iter().filter(|(t, _)| !table::quantises_x(*t)) {
+    for (t, fast) in &fast {
         for v in 0..n {
             for r in 0..rows {
                 let row = &q[r * cols..(r + 1) * cols];
