@@ -7,7 +7,7 @@ use common::blobs::{
     Int8Values,
 };
 use common::buffers;
-use policy_core::blob::{write, TensorData, TensorId, ENTRY_SIZE, FORMAT_VERSION, TABLE_OFFSET};
+use policy_core::blob::{write, TensorData, TensorId, BASE_VERSION, ENTRY_SIZE, TABLE_OFFSET};
 use policy_core::{
     AlignedBuf, BlobError, Config, Episode, Features, Model, Odometry, PolarGoal, Projector,
 };
@@ -63,7 +63,7 @@ fn wrong_magic_and_version() {
 #[test]
 fn version_1_blobs_load_and_refuse_the_new_dtypes() {
     let v2 = small_pap_blob();
-    assert_eq!(v2[8..10], FORMAT_VERSION.to_le_bytes());
+    assert_eq!(v2[8..10], BASE_VERSION.to_le_bytes());
     let mut v1 = v2.clone();
     v1[8..10].copy_from_slice(&1u16.to_le_bytes());
     reseal_checksum(&mut v1);

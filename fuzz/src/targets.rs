@@ -46,8 +46,8 @@ pub fn blob(data: &[u8]) {
 
 /// The spec's layout rules (weights/README.md, "One canonical byte string per model"),
 /// checked from the bytes alone: entries in the config's order, each tensor at the previous
-/// end rounded up to 64, zero padding (int8's before its scales too), int8 codes in
-/// -127..=127, nothing after the last tensor's padding.
+/// end rounded up to 64, zero padding (int8's and int8q's before their scales too), int8 codes
+/// in -127..=127, each dtype in a version that has it, nothing after the last tensor's padding.
 fn assert_canonical(model: &Model<'_>) {
     let b = model.bytes();
     let specs = model.tensor_table();
@@ -67,7 +67,14 @@ fn assert_canonical(model: &Model<'_>) {
             "padding before {}",
             spec.id
         );
-        if spec.dtype == Dtype::I8 {
+        assert!(
+            model.format_version() >= spec.dtype.since_version(),
+            "{} is {} in a version-{} blob",
+            spec.id,
+            spec.dtype,
+            model.format_version()
+        );
+        if spec.dtype.is_int8() {
             let n = spec.rows * spec.cols;
             let pad = &b[offset + n..offset + Dtype::i8_scales_at(n)];
             assert!(pad.iter().all(|&x| x == 0), "int8 padding of {}", spec.id);

@@ -103,6 +103,6 @@ fn a_stop_zone_entered_mid_step_stops_the_wheels_within_a_supervisor_period_on_t
     }
     // The int8 step is ~21.5 M instructions (22 ms), begun at the decision clock's due time
     // (1380 ms for the third frame, sent at 1272 ms): 120 ms after it lands inside the step.
-    let (report, out) = paper_session("mps2-an500", &["pap_k4", "--precision", "int8"], 120);
+    let (report, out) = paper_session("mps2-an500", &["pap_k4", "--precision", "int8q"], 120);
     assert_supervisor_kept_its_period(&report, &out);
 }

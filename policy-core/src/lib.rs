@@ -84,6 +84,10 @@ pub mod bench_support {
     #[cfg(arm_dsp)]
     pub use crate::kernels::{int8_kernel_check, Int8Check};
 
+    /// The int8q products through the portable integer twin (or back to this machine's
+    /// kernel), for the whole process: a whole model's reference for the dispatch.
+    pub use crate::kernels::set_int8q_portable;
+
     /// `y = W_hh x + b_hh` of the first GRU layer (`3H x H`, the step's largest product
     /// with the input-side one), for a benchmark of one GEMV of the GRU's shape; returns
     /// its rows and columns (and does nothing past the buffers' lengths).

@@ -9,6 +9,11 @@
 //! (they cancel, or compound through the GRU), so every kept move is verified with all the
 //! earlier ones in place: the final plan passes by construction, and a plan that cannot pass
 //! is refused with the tensors named.
+//!
+//! int8 comes in two products over the same bytes: int8q (integer activations, exact integer
+//! sums, the same bits on every target) and int8 (f32 activations). A move to int8 tries
+//! int8q first and keeps it if the plan passes, int8 only if int8q does not: a plan the
+//! planner picks is then bit-identical between the host and the Cortex-M wherever it can be.
 
 use policy_core::blob::{expected_tensors, Dtype, TensorId};
 use policy_core::{AlignedBuf, Model};
@@ -173,10 +178,10 @@ fn bytes_of(rows: usize, cols: usize, d: Dtype) -> usize {
     d.bytes(rows, cols).unwrap_or(usize::MAX)
 }
 
-/// How narrow a dtype is: int8 < f16 < f32.
+/// How narrow a dtype is: int8 (either product) < f16 < f32.
 fn width(d: Dtype) -> u8 {
     match d {
-        Dtype::I8 => 1,
+        Dtype::I8 | Dtype::I8Q => 1,
         Dtype::F16 => 2,
         Dtype::F32 => 4,
     }
@@ -222,13 +227,22 @@ pub fn choose(
         if width(d) >= width(rows[i].dtype) {
             continue;
         }
-        let trial = plan.with(id, d);
-        let trial_blob = search.blob(&trial)?;
-        let trial_report = search.verify(&trial_blob)?;
-        if trial_report.passed() {
-            (plan, blob, report) = (trial, trial_blob, trial_report);
-            rows[i].dtype = d;
-            rows[i].bytes = bytes_of(r, c, d);
+        // int8: integer activations first (bit-identical on every target), then f32 ones.
+        let tries: &[Dtype] = if d == Dtype::I8 {
+            &[Dtype::I8Q, Dtype::I8]
+        } else {
+            &[d]
+        };
+        for &d in tries {
+            let trial = plan.with(id, d);
+            let trial_blob = search.blob(&trial)?;
+            let trial_report = search.verify(&trial_blob)?;
+            if trial_report.passed() {
+                (plan, blob, report) = (trial, trial_blob, trial_report);
+                rows[i].dtype = d;
+                rows[i].bytes = bytes_of(r, c, d);
+                break;
+            }
         }
     }
     let f16_bytes = search.blob(&Plan::f16(c))?.len();
@@ -272,15 +286,16 @@ pub fn check_fixed(
         })));
     }
     let t = &search.tolerances;
-    let mut narrow: Vec<&TensorRow> = rows.iter().filter(|r| r.dtype == Dtype::I8).collect();
+    let mut narrow: Vec<&TensorRow> = rows.iter().filter(|r| r.dtype.is_int8()).collect();
     narrow.sort_by(|a, b| b.int8.score(t).total_cmp(&a.int8.score(t)));
     let mut widened = plan.clone();
     let mut named = Vec::new();
     for r in &narrow {
         widened.set(r.id, Dtype::F16);
         named.push(format!(
-            "{} (alone in int8: {:.0}% of the tolerance)",
+            "{} ({}; alone in int8: {:.0}% of the tolerance)",
             r.name,
+            r.dtype,
             100.0 * r.int8.score(t)
         ));
         if search.verify(&search.blob(&widened)?)?.passed() {

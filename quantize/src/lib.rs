@@ -47,8 +47,11 @@ pub struct Quantized {
 pub enum Precision {
     /// Every weight matrix f16 (the version-1 layout), SAP's query and key weights too.
     F16,
-    /// The default int8 plan ([`Plan::default_int8`]).
+    /// The default int8 plan ([`Plan::default_int8`]): int8 weights x f32 activations.
     Int8,
+    /// The default int8 plan with integer activations ([`Plan::default_int8q`]): the same
+    /// int8 bytes, each product an exact integer sum, bit-identical on every target.
+    Int8q,
     /// Chosen per tensor by measured sensitivity on a trace (`--trace`; `crate::auto_plan`),
     /// or without a trace the safe plan ([`Plan::safe`]).
     Auto,
@@ -97,6 +100,19 @@ impl Plan {
         plan
     }
 
+    /// [`Plan::default_int8`] with its int8 tensors int8q: the same bytes, integer
+    /// activations (15 bits, one scale per vector), so host and target products are the
+    /// same integer sums.
+    pub fn default_int8q(c: &Config) -> Plan {
+        let mut plan = Plan::default_int8(c);
+        for (_, dtype) in &mut plan.dtypes {
+            if *dtype == Dtype::I8 {
+                *dtype = Dtype::I8Q;
+            }
+        }
+        plan
+    }
+
     /// Every weight matrix f32 (the widest plan, the reference `auto` and the stage bisection
     /// measure against); biases and the rest f32 as always.
     pub fn f32(c: &Config) -> Plan {
@@ -127,6 +143,7 @@ impl Plan {
         match p {
             Precision::F16 => Plan::f16(c),
             Precision::Int8 => Plan::default_int8(c),
+            Precision::Int8q => Plan::default_int8q(c),
             Precision::Auto => Plan::safe(c),
         }
     }
@@ -154,7 +171,7 @@ impl Plan {
     pub fn narrower_than_safe(&self, c: &Config) -> Vec<TensorId> {
         let safe = Plan::safe(c);
         let width = |d: Dtype| match d {
-            Dtype::I8 => 1,
+            Dtype::I8 | Dtype::I8Q => 1,
             Dtype::F16 => 2,
             Dtype::F32 => 4,
         };
@@ -284,7 +301,7 @@ fn round(values: &[f64], spec: TensorSpec) -> (TensorData, TensorReport) {
                 values: values_s,
             }
         }
-        Dtype::I8 => {
+        Dtype::I8 | Dtype::I8Q => {
             let (mut q, mut scales) = (Vec::with_capacity(values.len()), Vec::new());
             for row in values.chunks(cols.max(1)).take(rows) {
                 let top = row.iter().fold(0f64, |m, x| m.max(x.abs()));
@@ -308,11 +325,20 @@ fn round(values: &[f64], spec: TensorSpec) -> (TensorData, TensorReport) {
                 }
                 scales.push(if scale.is_finite() { scale } else { 0.0 });
             }
-            TensorData::I8 {
-                rows,
-                cols,
-                values: q,
-                scales,
+            if spec.dtype == Dtype::I8Q {
+                TensorData::I8Q {
+                    rows,
+                    cols,
+                    values: q,
+                    scales,
+                }
+            } else {
+                TensorData::I8 {
+                    rows,
+                    cols,
+                    values: q,
+                    scales,
+                }
             }
         }
     };

@@ -129,6 +129,7 @@ pub fn random_blob_at(
     Ok(match precision {
         Precision::F16 => random_blob(config, seed, &Init::FAN_IN),
         Precision::Int8 => random_int8_blob(config, seed)?,
+        Precision::Int8q => random_plan_blob(config, &Plan::default_int8q(config), seed)?,
         // No trace to measure a random blob on: the safe plan, as auto without a trace.
         Precision::Auto => random_plan_blob(config, &Plan::safe(config), seed)?,
     })
@@ -162,6 +163,14 @@ fn random_plan_blob(config: &Config, plan: &Plan, seed: u64) -> Result<Vec<u8>, 
                     values: (0..rows).flat_map(|a| PAPER_ACTIONS[a % 28]).collect(),
                 },
                 (_, Dtype::I8) => TensorData::I8 {
+                    rows,
+                    cols,
+                    values: (0..n)
+                        .map(|_| (rng.below(255) as i32 - 127) as i8)
+                        .collect(),
+                    scales: vec![bound / 127.0; rows],
+                },
+                (_, Dtype::I8Q) => TensorData::I8Q {
                     rows,
                     cols,
                     values: (0..n)

@@ -21,7 +21,7 @@ fn bridge_cap() -> Config {
 /// The blob as format version 1 wrote it (the CRCs below were recorded then): the version
 /// field back to 1 and the header checksum resealed; every other byte is the writer's.
 fn as_version_1(mut blob: Vec<u8>) -> Vec<u8> {
-    assert_eq!(blob[8..10], policy_core::blob::FORMAT_VERSION.to_le_bytes());
+    assert_eq!(blob[8..10], policy_core::blob::BASE_VERSION.to_le_bytes());
     blob[8..10].copy_from_slice(&1u16.to_le_bytes());
     let crc = crc32(&blob[policy_core::blob::CHECKSUM_START..]);
     blob[16..20].copy_from_slice(&crc.to_le_bytes());

@@ -30,12 +30,13 @@ pub struct QuantizeArgs {
     pub output: PathBuf,
     /// Weight precision. Without it, the safe plan: f16, except SAP's query and key weights
     /// in f32 (their scores feed an exp). f16: every weight matrix f16; int8: the default
-    /// int8 plan; auto: chosen per tensor on --trace (without one, the safe plan).
-    /// weights/README.md, "Precision plans".
+    /// int8 plan (f32 activations); int8q: the same with integer activations (bit-identical
+    /// on every target); auto: chosen per tensor on --trace, int8q before int8 (without a
+    /// trace, the safe plan). weights/README.md, "Precision plans".
     #[arg(long, value_enum)]
     pub precision: Option<Precision>,
     /// A trainer trace of this model: auto measures each tensor's sensitivity on it and picks
-    /// the smallest plan that passes verify; int8 is refused (exit 1) unless it passes.
+    /// the smallest plan that passes verify; int8 and int8q are refused (exit 1) unless they pass.
     #[arg(long)]
     pub trace: Option<PathBuf>,
     /// Write the per-tensor table (dtype, bytes, sensitivity) and the verdict as JSON (with --trace).

@@ -1,5 +1,6 @@
-//! The activation vector as 15-bit integers, for the Cortex-M int8 GEMVs (`arm/int8.rs`) and
-//! the AArch64 ones (`aarch64/int8.rs`, `SDOT` / `SMLAL`), and their one driver ([`Int16`]:
+//! The activation vector as 15-bit integers, for the int8q GEMVs: the Cortex-M ones
+//! (`arm/int8.rs`), the AArch64 ones (`aarch64/int8.rs`, `SDOT` / `SMLAL`), x86's
+//! (`x86/int8q.rs`, `vpmaddwd`), and their one driver ([`Int16`]:
 //! each kernel supplies its inner loop, [`IntSums`]): `SMLAD` and `VMLADAVA` multiply
 //! integers, so `x` is quantised once per
 //! GEMV with one scale for the whole vector, `x[c] ~ s * q[c]`, and each row's sum
@@ -26,7 +27,7 @@ use super::portable::dot_i8;
 /// The largest `|q|`.
 pub(crate) const LEVELS: i32 = (1 << 14) - 1;
 /// Columns a kernel may sum in 32 bits: `CHUNK * 128 * LEVELS < 2^31`.
-#[cfg(any(arm_dsp, target_arch = "aarch64", test))]
+#[cfg(any(arm_dsp, target_arch = "aarch64", target_arch = "x86_64", test))]
 pub(crate) const CHUNK: usize = 1024;
 /// The longest vector quantised (the paper's CAP K=4 projection takes 3072): the copy lives
 /// on the stack of one GEMV call, 8 KiB.
@@ -116,7 +117,7 @@ pub(crate) fn with_quantised<R>(
 /// What an integer kernel supplies: its inner loop over four rows, and the order it wants
 /// `x` in. [`Int16`] makes it a [`RowKernel`]; the quantisation, the chunking into 32-bit
 /// sums, the leftover rows and columns and the fallback to f32 are written once there.
-#[cfg(any(arm_dsp, target_arch = "aarch64"))]
+#[cfg(any(arm_dsp, target_arch = "aarch64", target_arch = "x86_64"))]
 pub(crate) trait IntSums {
     /// Columns per loop turn of [`IntSums::sums4`].
     const BLOCK: usize;
@@ -146,10 +147,10 @@ pub(crate) trait IntSums {
 /// `K`), four far-apart rows in [`CHUNK`]s of the main columns through `K::sums4`, widened
 /// to `i64` and summed; the columns past `main`, and rows not in a group of four, exactly in
 /// plain Rust. The f32 products where `x` was not quantised.
-#[cfg(any(arm_dsp, target_arch = "aarch64"))]
+#[cfg(any(arm_dsp, target_arch = "aarch64", target_arch = "x86_64"))]
 pub(crate) struct Int16<K>(core::marker::PhantomData<K>);
 
-#[cfg(any(arm_dsp, target_arch = "aarch64"))]
+#[cfg(any(arm_dsp, target_arch = "aarch64", target_arch = "x86_64"))]
 impl<K: IntSums> RowKernel<i8> for Int16<K> {
     const BLOCK: usize = K::BLOCK;
     const STREAMED: bool = true;
@@ -211,7 +212,7 @@ impl<K: IntSums> RowKernel<i8> for Int16<K> {
 }
 
 /// The portable twin of the integer kernels: the same quantised `x`, each row's sum in
-/// plain Rust. The int8q table's last resort (`table::INT8_Q15`: what x86 runs), and what the
+/// plain Rust. The int8q table's last resort (`table::INT8_Q15`: a core without SIMD runs it), and what the
 /// check (`int8_check.rs`) compares every integer kernel with.
 pub(crate) struct Int16Portable;
 

@@ -172,9 +172,10 @@ mod tests {
 
     #[test]
     fn the_integer_kernels_are_their_twins_bits_and_the_twin_within_its_bound() {
-        // On x86 no integer kernel runs (the firmware's benchmark checks the Cortex-M ones):
-        // what is left is the twin against the f32 products, the bound the kernels are held
-        // to. On AArch64 the NEON kernels (SMLAL, and SDOT where the core has it) run here.
+        // On x86 the AVX2 one (vpmaddwd) runs here where the CPU has AVX2, on AArch64 the
+        // NEON ones (SMLAL, and SDOT where the core has it); the Cortex-M ones in the
+        // firmware's benchmark. And the twin against the f32 products, the bound the kernels
+        // are held to.
         let c = int8_kernel_check();
         let runnable = crate::kernels::table::gemvs_in(&INT8_Q15);
         let integer = runnable.iter().filter(|k| k.0 != Target::Portable).count() as u32;
@@ -186,6 +187,13 @@ mod tests {
             "{integer} integer int8 kernels, {} outputs checked",
             c.outputs
         );
+    }
+
+    #[cfg(all(target_arch = "x86_64", feature = "std"))]
+    #[test]
+    fn an_avx2_host_runs_its_integer_int8q_kernel() {
+        let avx2 = Target::Avx2.available();
+        assert_eq!(int8_kernel_check().kernels, u32::from(avx2));
     }
 
     #[cfg(all(target_arch = "aarch64", feature = "std"))]

@@ -78,6 +78,8 @@ mod x86;
 #[cfg(all(feature = "bench", arm_dsp))]
 pub use int8_check::{int8_kernel_check, Int8Check};
 pub(crate) use matrix::Matrix;
+#[cfg(feature = "bench")]
+pub use table::set_int8q_portable;
 pub(crate) use table::Tables;
 pub use table::{backend, Backend, PerDtype};
 pub use target::Target;
@@ -95,7 +97,7 @@ pub(crate) fn gemv<W: Tables>(m: &Matrix<'_, W>, x: &[f32], bias: &[f32], y: &mu
 /// exact, the same bits on every target.
 #[inline]
 pub(crate) fn gemv_q15(m: &Matrix<'_, i8>, x: &[f32], bias: &[f32], y: &mut [f32]) {
-    let (_, kernel) = table::gemv_in(&table::INT8_Q15);
+    let (_, kernel) = table::gemv_in(table::int8q());
     // SAFETY: the table picked a kernel whose target this machine has.
     unsafe { kernel(m, x, bias, y) }
 }
@@ -111,7 +113,7 @@ pub(crate) fn gemm_q15(
     y: &mut [f32],
     ldy: usize,
 ) {
-    let (_, kernel) = table::gemm_in(&table::INT8_Q15);
+    let (_, kernel) = table::gemm_in(table::int8q());
     // SAFETY: the table picked a kernel whose target this machine has.
     unsafe { kernel(m, x, n, bias, y, ldy) }
 }

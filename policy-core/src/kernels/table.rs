@@ -244,8 +244,8 @@ impl Tables for i8 {
 
 /// int8 weights x 15-bit per-vector activations (dtype int8q, `int16_activations.rs`): every
 /// kernel sums exact integers, so each gives the bits of the portable integer twin, which is
-/// what a target without one (x86 today) runs. The GEMM is one GEMV per vector (each vector
-/// has its own scale).
+/// what a target without one runs. The GEMM is one GEMV per vector (each vector
+/// has its own scale). x86 runs the AVX2 one where it has AVX2.
 pub(crate) static INT8_Q15: Table<Products<i8>> = Table {
     fast: &[
         #[cfg(arm_mve)]
@@ -268,9 +268,44 @@ pub(crate) static INT8_Q15: Table<Products<i8>> = Table {
             target: Target::Neon,
             run: Products::by_rows::<aarch64::int8::I8Neon>(),
         },
+        #[cfg(target_arch = "x86_64")]
+        Kernel {
+            target: Target::Avx2,
+            run: Products::by_rows::<x86::int8q::I8qAvx2>(),
+        },
     ],
     portable: Products::by_rows::<Int16Portable>(),
 };
+
+/// The int8q table the products run: [`INT8_Q15`], or its twin alone after
+/// [`set_int8q_portable`]`(true)`.
+#[inline]
+pub(crate) fn int8q() -> &'static Table<Products<i8>> {
+    #[cfg(feature = "bench")]
+    if INT8Q_PORTABLE.load(core::sync::atomic::Ordering::Relaxed) {
+        return &INT8_Q15_TWIN;
+    }
+    &INT8_Q15
+}
+
+#[cfg(feature = "bench")]
+static INT8Q_PORTABLE: core::sync::atomic::AtomicBool = core::sync::atomic::AtomicBool::new(false);
+
+/// [`INT8_Q15`] without its fast kernels.
+#[cfg(feature = "bench")]
+static INT8_Q15_TWIN: Table<Products<i8>> = Table {
+    fast: &[],
+    portable: Products::by_rows::<Int16Portable>(),
+};
+
+/// Makes every int8q product of this process run the portable integer twin (`true`) or this
+/// machine's int8q kernel again (`false`): with every other kernel the same, a whole model's
+/// outputs then show whether the dispatched int8q kernel gives the twin's bits on real
+/// activations (tests/int8q.rs, on the demo fixture).
+#[cfg(feature = "bench")]
+pub fn set_int8q_portable(on: bool) {
+    INT8Q_PORTABLE.store(on, core::sync::atomic::Ordering::Relaxed);
+}
 
 /// `sum_i a[i] b[i]` over slices of one length.
 pub(crate) static DOT_F32: Table<DotFn> = Table {
@@ -448,13 +483,13 @@ pub fn backend() -> Backend {
             pick_gemv::<f16>().0,
             pick_gemv::<f32>().0,
             pick_gemv::<i8>().0,
-            gemv_in(&INT8_Q15).0,
+            gemv_in(int8q()).0,
         ),
         gemm: PerDtype::of(
             pick_gemm::<f16>().0,
             pick_gemm::<f32>().0,
             pick_gemm::<i8>().0,
-            gemm_in(&INT8_Q15).0,
+            gemm_in(int8q()).0,
         ),
         dot_f32: DOT_F32.pick().0,
         scores: SCORES.pick().0,

@@ -8,6 +8,7 @@ pub(crate) mod f16_gemm;
 pub(crate) mod f16_gemv;
 pub(crate) mod f32_products;
 pub(crate) mod int8;
+pub(crate) mod int8q;
 pub(crate) mod vector;
 
 use core::arch::x86_64::*;
