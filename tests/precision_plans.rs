@@ -80,12 +80,18 @@ fn auto_plans_pass_verify_and_are_smaller_than_f16() {
             m.blob.len(),
             m.f16_bytes
         );
-        let int8: Vec<&str> = m
+        let int8: Vec<String> = m
             .rows
             .iter()
-            .filter(|r| r.dtype == Dtype::I8)
-            .map(|r| r.name.as_str())
+            .filter(|r| r.dtype.is_int8())
+            .map(|r| format!("{} ({})", r.name, r.dtype))
             .collect();
+        // int8q is tried first: a matrix the plan keeps in int8 (f32 activations) is one whose
+        // int8q products fail verify with the rest of the plan.
+        for r in m.rows.iter().filter(|r| r.dtype == Dtype::I8) {
+            let as_int8q = verify_plan(&f, &m.plan.with(r.id, Dtype::I8Q), Tolerances::default());
+            assert!(!as_int8q.passed(), "{}: {} passes as int8q", f.name, r.name);
+        }
         println!(
             "{}: auto {} bytes, f16 {} bytes (saves {:.1}%), logits max abs {:.3e}; int8: {}",
             f.name,
@@ -149,6 +155,33 @@ fn int8_everywhere_is_refused_with_the_tensors_to_widen() {
             .find(|row| named.starts_with(&format!("{} ", row.name)))
             .unwrap_or_else(|| panic!("{named} is not a weight matrix"));
         assert_eq!(int8.dtype(row.id), Some(Dtype::I8), "{named}");
+        widened.set(row.id, Dtype::F16);
+    }
+    let report = verify_plan(&f, &widened, Tolerances::default());
+    assert!(report.passed(), "{:?}\n{}", r.tensors, report.table());
+}
+
+/// The default int8q plan on the fixture where the int8 one fails: refused the same way, the
+/// named tensors int8q in the plan, and widening them passes.
+#[test]
+fn int8q_everywhere_is_refused_with_the_tensors_to_widen() {
+    let f = load(&root().join("fixtures/cap_k2"));
+    let int8q = Plan::default_int8q(&f.spec.config);
+    let outcome =
+        auto_plan::check_fixed(&f.spec, &f.folded, &f.trace, Tolerances::default(), &int8q)
+            .unwrap();
+    let Outcome::Refused(r) = outcome else {
+        panic!("the int8q plan passes on cap_k2: this test expects it not to");
+    };
+    assert!(!r.tensors.is_empty(), "{}", r.reason);
+    let mut widened = int8q.clone();
+    for named in &r.tensors {
+        let row = r
+            .rows
+            .iter()
+            .find(|row| named.starts_with(&format!("{} (int8q", row.name)))
+            .unwrap_or_else(|| panic!("{named} is not an int8q weight matrix"));
+        assert_eq!(int8q.dtype(row.id), Some(Dtype::I8Q), "{named}");
         widened.set(row.id, Dtype::F16);
     }
     let report = verify_plan(&f, &widened, Tolerances::default());

@@ -107,11 +107,15 @@ fn the_planners_int8_plan_on_both_boards_equals_the_host() {
         .tensor_table()
         .as_slice()
         .iter()
-        .filter(|t| t.dtype == policy_core::blob::Dtype::I8)
+        .filter(|t| t.dtype == policy_core::blob::Dtype::I8Q)
         .count();
-    assert!(int8 >= 2, "the planner's demo plan has {int8} int8 tensors");
-    // The Cortex-M int8 kernels (15-bit activations: not the host's f32 sums) on the M7 from
-    // flash and on the M55 from DDR: every action and supervised command the host's.
+    assert!(
+        int8 >= 2,
+        "the planner's demo plan has {int8} int8q tensors"
+    );
+    // The Cortex-M int8q kernels (15-bit activations, exact integer sums: the host's AVX2
+    // int8q kernel gives the same bits) on the M7 from flash and on the M55 from DDR: every
+    // action and supervised command the host's.
     let m7 = m7_firmware.to_str().unwrap();
     let runs = std::thread::scope(|s| {
         let a = s.spawn(|| {

@@ -42,7 +42,7 @@ fn auto_writes_a_blob_that_verifies_and_its_table() {
             "{t}"
         );
         assert!(
-            ["f32", "f16", "int8"].contains(&t["dtype"].as_str().unwrap()),
+            ["f32", "f16", "int8", "int8q"].contains(&t["dtype"].as_str().unwrap()),
             "{t}"
         );
     }
@@ -130,7 +130,7 @@ fn the_plain_command_writes_the_safe_plan() {
             .find(|l| l.split_whitespace().next() == Some(tensor))
             .and_then(|l| {
                 l.split_whitespace()
-                    .find(|w| ["f16", "f32", "int8"].contains(w))
+                    .find(|w| ["f16", "f32", "int8", "int8q"].contains(w))
             })
             .map(str::to_string)
             .unwrap_or_else(|| panic!("{tensor} not in\n{table}"))

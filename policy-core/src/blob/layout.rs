@@ -64,7 +64,7 @@ pub const MAGIC: [u8; 8] = *b"NAVPOLB\0";
 /// (f16, f32, or int8 with per-row scales); version 1 fixed each tensor's dtype by its id and
 /// had no int8. An older blob is a newer one with fewer dtypes in use, so the reader takes
 /// all three, and the writer marks each blob with the oldest version that holds its dtypes
-/// ([`written_version`]): a blob without int8q is byte for byte what it was before version 3.
+/// (`tensors::written_version`): a blob without int8q is byte for byte what it was before version 3.
 pub const FORMAT_VERSION: u16 = 3;
 /// The version a blob with no int8q tensor is written at.
 pub const BASE_VERSION: u16 = 2;
@@ -80,15 +80,6 @@ pub const ENTRY_SIZE: usize = field::entry::LENGTH.end;
 pub const TENSOR_ALIGN: usize = 64;
 /// The most tensors any config implies.
 pub const MAX_TENSORS: usize = 48;
-
-/// The version the writer marks a blob holding these dtypes with: the oldest that holds them,
-/// but never below [`BASE_VERSION`].
-pub fn written_version(dtypes: impl IntoIterator<Item = super::tensors::Dtype>) -> u16 {
-    dtypes
-        .into_iter()
-        .map(|d| d.since_version())
-        .fold(BASE_VERSION, u16::max)
-}
 
 /// Rounds up to the tensor alignment.
 pub const fn align_up(x: usize) -> usize {

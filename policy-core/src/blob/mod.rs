@@ -14,13 +14,15 @@ pub(crate) mod views;
 mod writer;
 
 pub use layout::{
-    align_up, entry_offset, field, header_size, written_version, BASE_VERSION, CHECKSUM_START,
-    CONFIG_OFFSET, CONFIG_SIZE, ENTRY_SIZE, FORMAT_VERSION, MAGIC, MAX_TENSORS,
-    OLDEST_READABLE_VERSION, TABLE_OFFSET, TENSOR_ALIGN,
+    align_up, entry_offset, field, header_size, BASE_VERSION, CHECKSUM_START, CONFIG_OFFSET,
+    CONFIG_SIZE, ENTRY_SIZE, FORMAT_VERSION, MAGIC, MAX_TENSORS, OLDEST_READABLE_VERSION,
+    TABLE_OFFSET, TENSOR_ALIGN,
 };
 pub use record::{decode_config, encode_config};
 pub use tensor_id::TensorId;
-pub use tensors::{blob_size, blob_size_of, expected_tensors, Dtype, TensorList, TensorSpec};
+pub use tensors::{
+    blob_size, blob_size_of, expected_tensors, written_version, Dtype, TensorList, TensorSpec,
+};
 #[cfg(feature = "std")]
 pub use writer::{write, TensorData};
 

@@ -4,7 +4,7 @@
 
 use core::fmt;
 
-use super::layout::{align_up, header_size, MAX_TENSORS};
+use super::layout::{align_up, header_size, BASE_VERSION, MAX_TENSORS};
 use super::tensor_id::TensorId;
 use crate::config::{Config, AUX_OUTPUTS, GOAL_INPUTS, ODOM_INPUTS};
 
@@ -83,6 +83,15 @@ impl fmt::Display for Dtype {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
     }
+}
+
+/// The version the writer marks a blob holding these dtypes with: the oldest that holds them,
+/// but never below [`BASE_VERSION`].
+pub fn written_version(dtypes: impl IntoIterator<Item = Dtype>) -> u16 {
+    dtypes
+        .into_iter()
+        .map(|d| d.since_version())
+        .fold(BASE_VERSION, u16::max)
 }
 
 /// What the config says one tensor must be.

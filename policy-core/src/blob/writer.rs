@@ -8,12 +8,11 @@ use half::f16;
 
 use super::layout::field::{self, entry};
 use super::layout::{
-    align_up, entry_offset, header_size, put, written_version, CHECKSUM_START, FORMAT_VERSION,
-    MAGIC,
+    align_up, entry_offset, header_size, put, CHECKSUM_START, FORMAT_VERSION, MAGIC,
 };
 use super::record::encode_config;
 use super::tensor_id::TensorId;
-use super::tensors::{blob_size_of, expected_tensors, Dtype};
+use super::tensors::{blob_size_of, expected_tensors, written_version, Dtype};
 use crate::checksum::crc32;
 use crate::config::Config;
 use crate::error::{BlobError, ConfigError};
