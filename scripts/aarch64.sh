@@ -9,11 +9,21 @@
 #   again on a Cortex-A53 (no dot product, no FP16: the SMLAL fallback);
 # - tests/fixtures_parity.rs (every committed trainer fixture verifies on the aarch64 build)
 #   and tests/portable_api.rs;
-# - the no_std builds of policy-core and firmware-bridge for the target.
-# Not run here: the rest of the workspace's tests (host-tools' CLI tests start policy-tools,
-# which under qemu-user needs the runner wiring of the `aarch64` branch, not merged yet; the
-# whole emulated suite is ~20 minutes of CI). The processor-in-the-loop tests would need
-# qemu-system-arm under qemu-user and gain nothing: the firmware is the same either way.
+# - the no_std builds of policy-core and firmware-bridge for the target;
+# - candle's ViT: vit's tests (vit/tests/vit_parity.rs: every family's candle encoder against
+#   its PyTorch fixture of weights/vit/, and the lib's unit tests) and
+#   host-tools/tests/extract_x86.rs (`policy-tools extract` on this build against the features
+#   an x86-64 build wrote, weights/vit/extract_x86/ from vit/reference/make_extract_x86.sh);
+# - host-tools' CLI tests that need no QEMU system emulator: cli, cli_messages,
+#   cli_messages_sim_hil_signing, identity, link, maps, precision_cli, signing, sim_rgb,
+#   trace_fields, trainer_layouts (and extract_x86). They start policy-tools as a child: with no
+#   binfmt_misc (CI containers cannot register one), tests/common/cli.rs starts it through
+#   NAVPOLICY_TEST_RUNNER, set here to the same qemu-aarch64 command as cargo's runner.
+# Not run here: host-tools' hil, hil_signed, hil_supervisor and serial (the processor-in-the-loop
+# tests: qemu-system-arm under qemu-user, far slower, and they gain nothing: the firmware and
+# the host's replay are the same code either way; they run natively in scripts/test.sh), and the
+# other crates' tests (sim, sim-batch, quantize, the file crates, host-transport, ...): portable
+# code that the CLI tests above drive, and another ~20 minutes of CI cold under emulation.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
@@ -37,15 +47,23 @@ qemu-aarch64 --version | head -1
 # In this script's environment only: a native build never sees them.
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L $sysroot"
+# host-tools' CLI tests start policy-tools through it (tests/common/cli.rs).
+export NAVPOLICY_TEST_RUNNER="qemu-aarch64 -L $sysroot"
 cross=(--target "$triple" --target-dir target-aarch64)
 
 echo "== aarch64: no_std policy-core and firmware-bridge (NEON from the target's features)"
 cargo build -p policy-core --no-default-features "${cross[@]}"
 cargo build -p firmware-bridge "${cross[@]}"
 
-echo "== aarch64: build the tests"
+echo "== aarch64: build the tests (host-tools and candle too)"
 cargo test -p policy-core --lib --no-run "${cross[@]}"
 cargo test -p navpolicy --test fixtures_parity --test portable_api --no-run "${cross[@]}"
+cli_tests=(cli cli_messages cli_messages_sim_hil_signing identity link maps precision_cli signing
+    sim_rgb trace_fields trainer_layouts extract_x86)
+# vit and host-tools in one cargo call: alone, vit's dependencies resolve to other features
+# (candle, half, image) and would build a second time.
+host_tests=(-p vit -p host-tools --lib --bins --test=vit_parity "${cli_tests[@]/#/--test=}")
+cargo test "${host_tests[@]}" --no-run "${cross[@]}"
 
 echo "== aarch64: policy-core's kernels under qemu-aarch64 (CPU max: NEON, FP16, dot product)"
 cargo test -p policy-core --lib "${cross[@]}" -- kernels
@@ -53,3 +71,5 @@ echo "== aarch64: policy-core's kernels on a Cortex-A53 (no dot product, no FP16
 QEMU_CPU=cortex-a53 cargo test -p policy-core --lib "${cross[@]}" -- kernels
 echo "== aarch64: the trainer-parity fixtures and the portable public API"
 cargo test -p navpolicy --test fixtures_parity --test portable_api "${cross[@]}"
+echo "== aarch64: candle's ViT against PyTorch's, extract against x86's, host-tools' CLI tests"
+cargo test "${host_tests[@]}" "${cross[@]}"

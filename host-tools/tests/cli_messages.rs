@@ -9,7 +9,7 @@ use std::process::Command;
 
 use common::cli::{
     assert_contains_all, extract_cmd, fixture, quantize_cmd, quantize_fixture, repo, run, tools,
-    verify_cmd,
+    tools_argv, verify_cmd,
 };
 use sha2::{Digest, Sha256};
 
@@ -373,7 +373,7 @@ fn extract_reports_what_it_wrote_and_honours_the_umask() {
     let out = tmp("umask.safetensors");
     let script = format!(
         "umask 027; exec '{}' extract --encoder dinov2-tiny --config '{}' --weights '{}' '{}' -o '{}'",
-        env!("CARGO_BIN_EXE_policy-tools"),
+        tools_argv().join("' '"),
         repo("weights/vit/dinov2_config.json").display(),
         repo("weights/vit/dinov2.safetensors").display(),
         repo("weights/vit/camera_160x120.png").display(),

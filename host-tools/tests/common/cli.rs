@@ -7,9 +7,29 @@ use std::process::{Command, Output};
 
 use super::root;
 
-/// The `policy-tools` binary cargo built for these tests.
+/// Set by `scripts/aarch64.sh` to the command that runs a binary of the target the tests were
+/// built for (`qemu-aarch64 -L /usr/aarch64-linux-gnu`), as cargo's runner runs the test binary
+/// itself: under qemu-user without binfmt_misc (CI containers cannot register it) a child
+/// `policy-tools` started directly would be an x86 exec of an aarch64 file. Unset: run it as is.
+pub const RUNNER_VAR: &str = "NAVPOLICY_TEST_RUNNER";
+
+/// The words that start `policy-tools`: [`RUNNER_VAR`]'s, split on whitespace, then the binary
+/// cargo built for these tests.
+pub fn tools_argv() -> Vec<String> {
+    let runner = std::env::var(RUNNER_VAR).unwrap_or_default();
+    runner
+        .split_whitespace()
+        .map(str::to_owned)
+        .chain([env!("CARGO_BIN_EXE_policy-tools").to_owned()])
+        .collect()
+}
+
+/// The `policy-tools` binary cargo built for these tests (through [`RUNNER_VAR`] when set).
 pub fn tools() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_policy-tools"))
+    let argv = tools_argv();
+    let mut c = Command::new(&argv[0]);
+    c.args(&argv[1..]);
+    c
 }
 
 /// `rel` below the repository root.
