@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# policy-core's NEON kernels and the trainer-parity fixtures on aarch64 Linux (issue 28), called
+# policy-core's NEON kernels, the trainer-parity fixtures and the host side (policy-tools, candle's
+# ViT) on aarch64 Linux (issue 28), called
 # by scripts/test.sh: installs what it needs when it is missing (the rustup target, Debian's
 # cross linker and C library, qemu-user; idempotent and quick when present), cross-builds into
 # target-aarch64/ (the native target/ is left alone) and runs under qemu-aarch64 user-mode
@@ -23,7 +24,9 @@
 # tests: qemu-system-arm under qemu-user, far slower, and they gain nothing: the firmware and
 # the host's replay are the same code either way; they run natively in scripts/test.sh), and the
 # other crates' tests (sim, sim-batch, quantize, the file crates, host-transport, ...): portable
-# code that the CLI tests above drive, and another ~20 minutes of CI cold under emulation.
+# code that the CLI tests above drive; the whole emulated suite was estimated at ~20 minutes more.
+# Cost (README, "On an aarch64 host"): warm ~3.5 min for this script; cold, the cross build of
+# candle and host-tools adds 13.5 min of CPU (~7-8 min on 2 idle cores, an estimate).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"

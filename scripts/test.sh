@@ -3,8 +3,8 @@
 # (the two Cortex-M targets, qemu-system-arm; idempotent and quick when already there), builds
 # the host and the thumb targets, the firmware for both boards, then runs every test, the
 # QEMU ones included (host-tools/tests/hil.rs), then policy-core's NEON kernels and the
-# trainer-parity fixtures cross-built for aarch64 under qemu-aarch64 (scripts/aarch64.sh, which
-# installs what it needs the same way).
+# trainer-parity fixtures, candle's ViT and the CLI tests cross-built for aarch64 under
+# qemu-aarch64 (scripts/aarch64.sh, which installs what it needs the same way).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
@@ -76,5 +76,5 @@ echo "== tests (the QEMU ones included)"
 export NAVPOLICY_REQUIRE_QEMU=1
 cargo test --workspace --no-fail-fast
 
-echo "== policy-core's NEON kernels and the parity fixtures on aarch64 Linux, emulated (scripts/aarch64.sh)"
+echo "== policy-core's NEON kernels, the parity fixtures, candle and the CLI on aarch64 Linux, emulated (scripts/aarch64.sh)"
 scripts/aarch64.sh
