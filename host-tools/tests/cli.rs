@@ -175,3 +175,21 @@ fn nan_in_a_trace_is_bad_input() {
     let v = verify_cmd(&blob, &path).output().unwrap();
     assert_bad_input(&v, "odometry");
 }
+
+#[test]
+fn bench_names_the_backend_this_cpu_dispatches_to() {
+    // The child runs on the same CPU as this test (under qemu-aarch64: the same QEMU_CPU), so
+    // it must report the very kernels policy-core picks here; on aarch64 NEON is baseline.
+    let out = tools()
+        .args(["bench", "--only", "lpr_d4", "--steps", "1", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+    let here = policy_core::backend().to_string();
+    assert_eq!(line["backend"].as_str(), Some(here.as_str()), "{text}");
+    if cfg!(target_arch = "aarch64") {
+        assert!(here.contains("gemv f16 neon"), "{here}");
+    }
+}
