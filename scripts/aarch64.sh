@@ -25,7 +25,7 @@
 # the host's replay are the same code either way; they run natively in scripts/test.sh), and the
 # other crates' tests (sim, sim-batch, quantize, the file crates, host-transport, ...): portable
 # code that the CLI tests above drive; the whole emulated suite was estimated at ~20 minutes more.
-# Cost (README, "On an aarch64 host"): warm ~3.5 min for this script; cold, the cross build of
+# Cost (README, "On an aarch64 host"): warm 2.7-3.5 min for this script; cold, the cross build of
 # candle and host-tools adds 13.5 min of CPU (~7-8 min on 2 idle cores, an estimate).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
