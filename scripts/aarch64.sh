@@ -75,4 +75,7 @@ QEMU_CPU=cortex-a53 cargo test -p policy-core --lib "${cross[@]}" -- kernels
 echo "== aarch64: the trainer-parity fixtures and the portable public API"
 cargo test -p navpolicy --test fixtures_parity --test portable_api "${cross[@]}"
 echo "== aarch64: candle's ViT against PyTorch's, extract against x86's, host-tools' CLI tests"
-cargo test "${host_tests[@]}" "${cross[@]}"
+# One test at a time: qemu-user 7.2 can deadlock a child forked while another guest thread is
+# inside mmap (seen once with extract_x86 loading candle's safetensors); a CI run that hangs
+# costs the whole time limit, a serial run about a minute more.
+cargo test "${host_tests[@]}" "${cross[@]}" -- --test-threads=1
