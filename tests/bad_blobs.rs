@@ -3,8 +3,8 @@
 mod common;
 
 use common::blobs::{
-    edit_loads_consistently, int8_tensors, load, reseal_checksum, small_pap_blob, small_pap_config,
-    Int8Values,
+    edit_loads_consistently, int8_everywhere, load, reseal_checksum, small_pap_blob,
+    small_pap_config,
 };
 use common::buffers;
 use policy_core::blob::{write, TensorData, TensorId, BASE_VERSION, ENTRY_SIZE, TABLE_OFFSET};
@@ -85,23 +85,6 @@ fn version_1_blobs_load_and_refuse_the_new_dtypes() {
         matches!(err, BlobError::WrongDtype { found: 3, .. }),
         "{err}"
     );
-}
-
-/// Every weight matrix as int8 (per-row scales), the rest f32, from `seed`.
-fn int8_everywhere(config: &Config, seed: u64) -> Vec<(TensorId, TensorData)> {
-    struct Drawn(test_support::Rng);
-    impl Int8Values for Drawn {
-        fn code(&mut self) -> i8 {
-            (self.0.below(255) as i32 - 127) as i8
-        }
-        fn scale(&mut self) -> f32 {
-            0.002 + 0.01 * self.0.uniform().abs()
-        }
-        fn wide(&mut self) -> f32 {
-            0.1 * self.0.uniform()
-        }
-    }
-    int8_tensors(config, &mut Drawn(test_support::Rng::new(seed)))
 }
 
 /// The same weights as int8 and as f32 holding the int8 values times their scales exactly:

@@ -9,7 +9,7 @@ use std::path::Path;
 
 use checkpoint_import::model_config::ModelSpec;
 use checkpoint_import::trainer_checkpoint::Checkpoint;
-use common::blobs::{int8_tensors, load, reseal_checksum, small_pap_config, Int8Values};
+use common::blobs::{int8_everywhere, load, reseal_checksum, small_pap_config};
 use policy_core::blob::{write, Dtype, TensorData, TensorId, ENTRY_SIZE, TABLE_OFFSET};
 use policy_core::{AlignedBuf, BlobError, Model};
 use quantize::{quantize_with, Plan};
@@ -66,22 +66,7 @@ fn an_int8q_blob_is_the_int8_blob_with_dtype_4_at_version_3() {
 
 /// Every weight matrix int8q, the rest f32, from `seed`.
 fn int8q_everywhere(seed: u64) -> Vec<(TensorId, TensorData)> {
-    struct Drawn(test_support::Rng);
-    impl Int8Values for Drawn {
-        fn code(&mut self) -> i8 {
-            (self.0.below(255) as i32 - 127) as i8
-        }
-        fn scale(&mut self) -> f32 {
-            0.002 + 0.01 * self.0.uniform().abs()
-        }
-        fn wide(&mut self) -> f32 {
-            0.1 * self.0.uniform()
-        }
-    }
-    let tensors = int8_tensors(
-        &small_pap_config(),
-        &mut Drawn(test_support::Rng::new(seed)),
-    );
+    let tensors = int8_everywhere(&small_pap_config(), seed);
     tensors
         .into_iter()
         .map(|(id, d)| match d {

@@ -210,18 +210,10 @@ pub fn run_episode(
             out.extend(s.host.goal(EPISODE, goal.norm() as f32, phi)?);
         }
         let t0 = Instant::now();
-        let o = plant.odometry();
+        let odom = Odometry::from(plant.odometry());
         let (summary, new) = plant.lidar();
         let t1 = Instant::now();
         stages.capture.push(t1 - t0);
-        let odom = Odometry {
-            seq: 0,
-            x: o.x as f32,
-            y: o.y as f32,
-            theta: o.theta as f32,
-            v: o.v as f32,
-            w: o.w as f32,
-        };
         out.extend(s.host.odometry(odom)?);
         out.extend(s.host.heartbeat(now)?);
         if new {

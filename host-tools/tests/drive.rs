@@ -10,8 +10,8 @@ mod common;
 use std::path::PathBuf;
 use std::process::Command;
 
-use common::cli::{assert_bad_input, fixture, quantize_fixture, stderr, text, tools};
-use common::firmware::{firmware, BOARDS};
+use common::cli::{assert_bad_input, stderr, text, tools};
+use common::firmware::{firmware, fixture_blob, BOARDS};
 use common::tmp;
 use serde_json::Value;
 
@@ -19,31 +19,20 @@ const FOLDER: &str = "policy-tools-drive";
 
 /// The lidar agent's blob, quantised from its fixture (once per process).
 fn lidar_blob() -> PathBuf {
-    let path = tmp(FOLDER, "lidar_agent.blob");
-    if !path.is_file() {
-        let own = tmp(
-            FOLDER,
-            &format!("lidar.blob.{:?}", std::thread::current().id()),
-        );
-        let q = quantize_fixture(&fixture("lidar_agent"))
-            .arg("-o")
-            .arg(&own)
-            .output()
-            .unwrap();
-        assert!(q.status.success(), "{}", stderr(&q));
-        let _ = std::fs::rename(&own, &path);
-    }
-    path
+    fixture_blob(FOLDER, "lidar_agent")
 }
 
 /// The README's evaluation protocol: exact odometry.
+/// Written to a file of the calling thread's own, then renamed: tests run in parallel and one
+/// must never read the file while another truncates it.
 fn paper_config() -> PathBuf {
     let path = tmp(FOLDER, "paper.json");
-    std::fs::write(
-        &path,
-        r#"{"odometry": {"scale_std": 0.0, "yaw_bias": 0.0}}"#,
-    )
-    .unwrap();
+    let own = tmp(
+        FOLDER,
+        &format!("paper.json.{:?}", std::thread::current().id()),
+    );
+    std::fs::write(&own, r#"{"odometry": {"scale_std": 0.0, "yaw_bias": 0.0}}"#).unwrap();
+    std::fs::rename(&own, &path).unwrap();
     path
 }
 

@@ -353,15 +353,7 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
             }
         }
         let t0 = WallClock::now();
-        let o = plant.odometry();
-        let odom = Odometry {
-            seq: 0,
-            x: o.x as f32,
-            y: o.y as f32,
-            theta: o.theta as f32,
-            v: o.v as f32,
-            w: o.w as f32,
-        };
+        let odom = Odometry::from(plant.odometry());
         let (summary, new) = plant.lidar();
         let t1 = WallClock::now();
         self.stages.capture.push(t1 - t0);

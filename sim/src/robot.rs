@@ -26,6 +26,20 @@ pub struct OdometryReading {
     pub w: f64,
 }
 
+/// The reading as the link carries it (`seq` is the host end's to number).
+impl From<OdometryReading> for firmware_bridge::wire::Odometry {
+    fn from(o: OdometryReading) -> Self {
+        firmware_bridge::wire::Odometry {
+            seq: 0,
+            x: o.x as f32,
+            y: o.y as f32,
+            theta: o.theta as f32,
+            v: o.v as f32,
+            w: o.w as f32,
+        }
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct Robot {
     pub pose: Isometry2<f64>,

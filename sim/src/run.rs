@@ -198,23 +198,12 @@ pub fn run_with_features(
     rc: &RunConfig,
     model: Option<&Model<'_>>,
     mut features: Option<&mut dyn FeatureSource>,
-    mut on_episode: impl FnMut(&EpisodeRun<'_>),
+    on_episode: impl FnMut(&EpisodeRun<'_>),
 ) -> Result<Report, SimError> {
-    if worlds.is_empty() {
-        return Err(SimError::NoWorlds);
-    }
     let table = model.map_or_else(ActionTable::paper, ActionTable::from_model);
-    let min_time = MinTime::new(&rc.sim.motion, &rc.supervisor.limits, 120.0);
-    let mut results = Vec::with_capacity(rc.episodes);
-    for i in 0..rc.episodes {
-        let world = &worlds[i % worlds.len()];
-        let mut rng = substream(rc.seed, 3 * i as u64);
-        let spec = sample(world, &rc.sim.episode, &mut rng).ok_or_else(|| SimError::NoEpisode {
-            map: world.name.clone(),
-        })?;
-        let mut plant = Plant::new(world, &spec, &rc.sim, substream(rc.seed, 3 * i as u64 + 1));
-        let max_steps = rc.sim.episode.max_steps;
-        let ending: Ending = match rc.agent {
+    let max_steps = rc.sim.episode.max_steps;
+    let episode = |i: usize, plant: &mut Plant<'_>| -> Result<Ending, SimError> {
+        Ok(match rc.agent {
             AgentKind::Policy => {
                 let model = model.ok_or(SimError::NoModel)?;
                 let seed = rc.seed ^ i as u64;
@@ -232,37 +221,24 @@ pub fn run_with_features(
                     seed,
                 };
                 deployment
-                    .run(&mut plant, source)
+                    .run(plant, source)
                     .map_err(SimError::Policy)?
                     .ending
             }
             kind => {
                 let mut agent = agent_for(kind, &table, rc, i)?;
-                run_reference(&mut plant, agent.as_mut(), &table, rc.supervisor, max_steps)
+                run_reference(plant, agent.as_mut(), &table, rc.supervisor, max_steps)
             }
-        };
-        let result = episode_result(i, world, &spec, &plant, &ending, &rc.sim, &min_time);
-        on_episode(&EpisodeRun {
-            world,
-            spec: &spec,
-            result: &result,
-            trace: &plant.trace,
-        });
-        results.push(result);
-    }
-    Ok(Report {
-        agent: rc.agent,
-        seed: rc.seed,
-        config: rc.sim,
-        aggregate: Aggregate::of(&results),
-        episodes: results,
-    })
+        })
+    };
+    run_episodes_with(worlds, rc, episode, on_episode)
 }
 
-/// [`run_with_features`]'s episodes and report with the policy's episode run by `episode`
-/// instead of the in-process deployment: `policy-tools drive` runs it in-process with its
-/// stage clock, or on the firmware under QEMU, on the same episodes (the same worlds, starts,
-/// goals and sensor noise), so the two reports compare episode for episode.
+/// The episodes of `rc` over `worlds` (the same worlds, starts, goals and sensor noise for
+/// a seed, whoever drives), each run by `episode` on its plant, `on_episode` called after
+/// each. [`run_with_features`] runs the in-process deployment or a reference agent through
+/// it; `policy-tools drive` its own in-process run with a stage clock, or the firmware under
+/// QEMU, so the reports compare episode for episode.
 pub fn run_episodes_with<E: From<SimError>>(
     worlds: &[World],
     rc: &RunConfig,
@@ -292,7 +268,7 @@ pub fn run_episodes_with<E: From<SimError>>(
         results.push(result);
     }
     Ok(Report {
-        agent: AgentKind::Policy,
+        agent: rc.agent,
         seed: rc.seed,
         config: rc.sim,
         aggregate: Aggregate::of(&results),

@@ -106,3 +106,20 @@ pub fn int8_tensors(config: &Config, v: &mut impl Int8Values) -> Vec<(TensorId, 
         })
         .collect()
 }
+
+/// Every weight matrix as int8 (per-row scales), the rest f32, from `seed`.
+pub fn int8_everywhere(config: &Config, seed: u64) -> Vec<(TensorId, TensorData)> {
+    struct Drawn(test_support::Rng);
+    impl Int8Values for Drawn {
+        fn code(&mut self) -> i8 {
+            (self.0.below(255) as i32 - 127) as i8
+        }
+        fn scale(&mut self) -> f32 {
+            0.002 + 0.01 * self.0.uniform().abs()
+        }
+        fn wide(&mut self) -> f32 {
+            0.1 * self.0.uniform()
+        }
+    }
+    int8_tensors(config, &mut Drawn(test_support::Rng::new(seed)))
+}

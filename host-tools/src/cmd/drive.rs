@@ -20,7 +20,7 @@ use serde_json::Value;
 use sim::deployed::{Deployment, Stages, Synthetic};
 use sim::run::{run_episodes_with, Report, RunConfig};
 
-use super::sim::{load_config, load_worlds, print_table};
+use super::sim::{load_config, load_worlds, print_table, WorldArgs};
 
 /// How `--board` reaches the firmware.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -41,21 +41,8 @@ pub struct DriveArgs {
     /// The lidar agent's blob (`policy-tools quantize`).
     #[arg(long)]
     pub blob: PathBuf,
-    /// Episodes to run (at least 1).
-    #[arg(long, default_value_t = 100, value_parser = super::at_least_one)]
-    pub episodes: usize,
-    /// Seed of the worlds, the episodes and the noise (as `sim --seed`).
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// A folder of ROS map_server maps (every *.yaml in it).
-    #[arg(long, conflicts_with = "generate")]
-    pub maps: Option<PathBuf>,
-    /// Procedural floor plans to generate (from --seed), when no --maps.
-    #[arg(long, default_value_t = 8)]
-    pub generate: u64,
-    /// Simulation config (JSON; missing fields take the defaults).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub world: WorldArgs,
     /// Per-episode results and aggregates, as `sim --json` writes them.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -89,7 +76,7 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
     if !a.sim {
         return Err("drive needs an observation source: --sim (navsim's plant)".into());
     }
-    let config = load_config(a.config.as_deref())?;
+    let config = load_config(a.world.config.as_deref())?;
     let bytes = std::fs::read(&a.blob).map_err(|e| format!("{}: {e}", a.blob.display()))?;
     let blob = AlignedBuf::from_bytes(&bytes);
     let model =
@@ -112,8 +99,18 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         .into());
     }
     let other = a.compare.as_deref().map(read_report).transpose()?;
-    let worlds = load_worlds(a.maps.as_deref(), a.generate, a.seed, &config)?;
-    let rc = RunConfig::new(config, sim::run::AgentKind::Policy, a.episodes, a.seed);
+    let worlds = load_worlds(
+        a.world.maps.as_deref(),
+        a.world.generate,
+        a.world.seed,
+        &config,
+    )?;
+    let rc = RunConfig::new(
+        config,
+        sim::run::AgentKind::Policy,
+        a.world.episodes,
+        a.world.seed,
+    );
 
     // Ctrl-C: the episode under way ends (the firmware's watchdog stops its wheels), the report
     // holds the episodes finished, the session closes.
@@ -122,7 +119,7 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
     ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
         .map_err(|e| format!("Ctrl-C handler: {e}"))?;
 
-    let bar = indicatif::ProgressBar::new(a.episodes as u64);
+    let bar = indicatif::ProgressBar::new(a.world.episodes as u64);
     if let Ok(style) = indicatif::ProgressStyle::with_template(
         "{bar:30} {pos}/{len} episodes [{elapsed_precise}] {msg}",
     ) {

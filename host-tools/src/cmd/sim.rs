@@ -26,14 +26,10 @@ pub enum AgentArg {
     Policy,
 }
 
+/// The worlds and episodes a run takes: `sim`'s and `drive`'s, so that two runs with the same
+/// flags are the same episodes.
 #[derive(Args, Debug, Clone)]
-pub struct SimArgs {
-    /// The firmware blob: the policy for `--agent policy`, and the action table for all.
-    #[arg(long)]
-    pub blob: Option<PathBuf>,
-    /// Who drives (default: policy with --blob, else expert).
-    #[arg(long, value_enum)]
-    pub agent: Option<AgentArg>,
+pub struct WorldArgs {
     /// Episodes to run (at least 1).
     #[arg(long, default_value_t = 100, value_parser = super::at_least_one)]
     pub episodes: usize,
@@ -49,6 +45,18 @@ pub struct SimArgs {
     /// Simulation config (JSON; missing fields take the defaults).
     #[arg(long)]
     pub config: Option<PathBuf>,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct SimArgs {
+    /// The firmware blob: the policy for `--agent policy`, and the action table for all.
+    #[arg(long)]
+    pub blob: Option<PathBuf>,
+    /// Who drives (default: policy with --blob, else expert).
+    #[arg(long, value_enum)]
+    pub agent: Option<AgentArg>,
+    #[command(flatten)]
+    pub world: WorldArgs,
     /// Write the default config to this file and exit.
     #[arg(long)]
     pub write_config: Option<PathBuf>,
@@ -204,7 +212,7 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
         std::fs::write(path, SimConfig::default().to_json()).map_err(at(path))?;
         return Ok(());
     }
-    let config = load_config(a.config.as_deref())?;
+    let config = load_config(a.world.config.as_deref())?;
     let blob = a
         .blob
         .as_ref()
@@ -228,7 +236,12 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
         AgentArg::Random => AgentKind::Random,
         AgentArg::Policy => AgentKind::Policy,
     };
-    let worlds = load_worlds(a.maps.as_deref(), a.generate, a.seed, &config)?;
+    let worlds = load_worlds(
+        a.world.maps.as_deref(),
+        a.world.generate,
+        a.world.seed,
+        &config,
+    )?;
     if a.bench {
         return bench(&worlds, &config);
     }
@@ -248,15 +261,15 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
         sim: config,
         supervisor: config.supervisor(),
         agent,
-        episodes: a.episodes,
-        seed: a.seed,
+        episodes: a.world.episodes,
+        seed: a.world.seed,
         link_faults: a.link_faults.unwrap_or_default(),
         line: a.link,
     };
     if let Some(dir) = &a.png {
         std::fs::create_dir_all(dir).map_err(at(dir))?;
     }
-    let bar = indicatif::ProgressBar::new(a.episodes as u64);
+    let bar = indicatif::ProgressBar::new(a.world.episodes as u64);
     if let Ok(style) = indicatif::ProgressStyle::with_template(
         "{bar:40} {pos}/{len} episodes [{elapsed_precise} < {eta_precise}] {msg}",
     ) {

@@ -24,15 +24,22 @@ pub fn firmware(triple: &str) -> PathBuf {
 }
 
 /// The demo blob in the test file's temp `folder`, quantised as `scripts/test.sh` does for the
-/// firmware's flash (once per process; tests racing for it each write their own and rename).
+/// firmware's flash (once per process).
 pub fn demo_blob(folder: &str) -> PathBuf {
-    let path = tmp(folder, "demo.blob");
+    fixture_blob(folder, "demo")
+}
+
+/// The blob of `weights/fixtures/<name>` in the test file's temp `folder`, quantised from its
+/// checkpoint and config (once per process; tests racing for it each write their own and
+/// rename).
+pub fn fixture_blob(folder: &str, name: &str) -> PathBuf {
+    let path = tmp(folder, &format!("{name}.blob"));
     if !path.is_file() {
         let own = tmp(
             folder,
-            &format!("demo.blob.{:?}", std::thread::current().id()),
+            &format!("{name}.blob.{:?}", std::thread::current().id()),
         );
-        let q = quantize_fixture(&fixture("demo"))
+        let q = quantize_fixture(&fixture(name))
             .arg("-o")
             .arg(&own)
             .output()
