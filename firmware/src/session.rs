@@ -73,7 +73,7 @@ pub struct Stepper {
     pub scratch: &'static mut [f32],
 }
 
-/// Installs the rounds (they start at the next millisecond) and runs the steps they hand
+/// Installs the rounds (they start at the millisecond after the first PendSV) and runs the steps they hand
 /// over, forever. `scratch` is the rounds' (feature frames are streamed into it).
 pub fn start(
     ctl: Controller<'static, 'static, 'static>,
@@ -85,8 +85,6 @@ pub fn start(
     link: &'static mut Link,
 ) -> ! {
     let time = clock.timebase();
-    let next = time.now_ms() + 1;
-    log::boot(next);
     let (ptr, len) = (scratch.as_mut_ptr(), scratch.len());
     let rounds = Rounds {
         ctl,
@@ -97,7 +95,8 @@ pub fn start(
         link,
         time,
         stack,
-        next,
+        // Set by the first PendSV (0 is never a round: the first is at least millisecond 1).
+        next: 0,
         logged: None,
         out: [0u8; UPLINK_FRAMED],
     };
@@ -140,6 +139,13 @@ fn PendSV() {
     // Acquire) and is never written again; PendSV is its only user from then on and does not
     // preempt itself, so this borrow is unique.
     let r = unsafe { (*core::ptr::addr_of_mut!(ROUNDS)).assume_init_mut() };
+    if r.next == 0 {
+        // The first round is the millisecond after the rounds are in place: the set-up before
+        // (moving the controller into its static, ~100 KB) may cross a millisecond, and is not
+        // a round overrunning its own.
+        r.next = r.time.now_ms() + 1;
+        log::boot(r.next);
+    }
     while r.next <= r.time.now_ms() {
         r.round();
         r.next += 1;

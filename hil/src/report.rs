@@ -46,6 +46,8 @@ pub struct Report {
     /// Rounds that started late (`L` records): how many, and the worst lateness in ms.
     late_rounds: usize,
     max_lateness_ms: u32,
+    /// The first late rounds' milliseconds, to find what held them up.
+    late_round_ms: Vec<u32>,
     /// Steps begun and handed back, and the longest time one was out, in rounds.
     jobs: usize,
     longest_job_ms: u32,
@@ -172,6 +174,7 @@ impl Report {
             undecodable: uplinks.undecodable,
             late_rounds: log.late.len(),
             max_lateness_ms: log.late.iter().map(|(ms, now)| now - ms).max().unwrap_or(0),
+            late_round_ms: log.late.iter().take(8).map(|(ms, _)| *ms).collect(),
             jobs: replay.jobs.len(),
             longest_job_ms: replay
                 .jobs
@@ -371,6 +374,7 @@ impl Report {
             "stack_high_water": self.stack_high_water,
             "faults": self.faults, "undecodable": self.undecodable,
             "late_rounds": self.late_rounds, "max_round_lateness_ms": self.max_lateness_ms,
+            "late_round_ms": self.late_round_ms,
             "steps_begun": self.jobs, "longest_step_out_ms": self.longest_job_ms,
             "stop_zone": self.stop_zone,
             "on_target_pass": self.passed(),

@@ -49,6 +49,7 @@ pub struct LinkbenchArgs {
     /// The line (link-model's `--link` spelling).
     #[arg(long, value_parser = LineSpec::parse, default_value = "baud=921600")]
     pub link: LineSpec,
+    /// Seed of the link's dice and the observations' values: the same seed, the same figures.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
 }
