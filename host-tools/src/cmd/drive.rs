@@ -99,12 +99,7 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         .into());
     }
     let other = a.compare.as_deref().map(read_report).transpose()?;
-    let worlds = load_worlds(
-        a.world.maps.as_deref(),
-        a.world.generate,
-        a.world.seed,
-        &config,
-    )?;
+    let worlds = load_worlds(&a.world, &config)?;
     let rc = RunConfig::new(
         config,
         sim::run::AgentKind::Policy,

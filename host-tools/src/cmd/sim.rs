@@ -94,12 +94,11 @@ pub struct SimArgs {
 /// The worlds of `--maps DIR` (every map_server .yaml in it), or `plans` floor plans from
 /// `seed` (`drive` takes the same flags).
 pub(crate) fn load_worlds(
-    maps: Option<&Path>,
-    plans: u64,
-    seed: u64,
+    world: &WorldArgs,
     config: &SimConfig,
 ) -> Result<Vec<World>, Box<dyn Error>> {
-    match maps {
+    let (plans, seed) = (world.generate, world.seed);
+    match world.maps.as_deref() {
         Some(dir) => {
             let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
                 .map_err(|e| format!("--maps {}: {e}", dir.display()))?
@@ -236,12 +235,7 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
         AgentArg::Random => AgentKind::Random,
         AgentArg::Policy => AgentKind::Policy,
     };
-    let worlds = load_worlds(
-        a.world.maps.as_deref(),
-        a.world.generate,
-        a.world.seed,
-        &config,
-    )?;
+    let worlds = load_worlds(&a.world, &config)?;
     if a.bench {
         return bench(&worlds, &config);
     }
