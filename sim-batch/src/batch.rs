@@ -22,8 +22,12 @@ use sim::world::World;
 
 use crate::scan::policy_scan;
 
-/// The paper's reward: `R dGeo - lambda - C collision`.
-pub const REWARD_PROGRESS: f64 = 2.5;
+/// The paper's reward, `r_t = R 1[success] - dGeo_t - lambda - C 1[collision]` (dGeo_t the
+/// step's change of the geodesic distance to the goal, so progress earns it): R = 2.5 on the
+/// step that ends the episode in success, the progress in metres at weight 1, a slack of 0.01
+/// per step and 0.1 per collision (which does not end the episode).
+pub const REWARD_SUCCESS: f64 = 2.5;
+pub const REWARD_PROGRESS: f64 = 1.0;
 pub const REWARD_SLACK: f64 = 0.01;
 pub const REWARD_COLLISION: f64 = 0.1;
 
@@ -327,6 +331,11 @@ pub fn run_batch<D: Decide>(
             }
             if let Some(ending) = ending {
                 s.finish(&ending, sim, &min_time);
+                if s.out.result.as_ref().is_some_and(|r| r.success) {
+                    if let Some(last) = s.out.rewards.last_mut() {
+                        *last += REWARD_SUCCESS as f32;
+                    }
+                }
             }
         }
     }

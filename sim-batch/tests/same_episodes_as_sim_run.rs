@@ -85,11 +85,16 @@ fn expert_through_the_batch_equals_sim_run() {
     }
     let longest = reference.iter().map(|r| r.steps).max().unwrap();
     assert_eq!(d.calls, longest as usize);
-    // The progress reward sums to about 2.5 x the geodesic of a successful episode.
+    // The paper's reward sums, over a successful episode, to about its geodesic (the progress)
+    // less the slack, plus the success bonus on the last step.
     let o = &out[0];
     let total: f32 = o.rewards.iter().sum();
     let r = o.result.as_ref().unwrap();
     assert!(r.success);
-    let expect = 2.5 * r.geodesic as f32 - 0.01 * r.steps as f32;
-    assert!((total - expect).abs() < 0.5, "{total} vs {expect}");
+    let expect = r.geodesic as f32 - 0.01 * r.steps as f32 + 2.5;
+    assert!((total - expect).abs() < 0.3, "{total} vs {expect}");
+    assert!(
+        *o.rewards.last().unwrap() > 2.0,
+        "the success bonus on the stop"
+    );
 }

@@ -243,6 +243,7 @@ fn replay_blob(
 fn navsim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Worlds>()?;
     m.add_function(wrap_pyfunction!(replay_blob, m)?)?;
+    m.add("REWARD_SUCCESS", batch::REWARD_SUCCESS)?;
     m.add("REWARD_PROGRESS", batch::REWARD_PROGRESS)?;
     m.add("REWARD_SLACK", batch::REWARD_SLACK)?;
     m.add("REWARD_COLLISION", batch::REWARD_COLLISION)?;
