@@ -48,9 +48,24 @@ def estimate(values) -> str:
     return f"{v.mean():.3f} ± {half:.3f}"
 
 
+def at_rest(r: dict) -> bool:
+    """Success where the robot comes to rest after its stop (the issue-27 measure; sim's
+    `success_at_rest`). Reports from before sim had the field count the stop decision."""
+    return r.get("success_at_rest", r["success"])
+
+
+def spl_at_rest(r: dict) -> float:
+    """SPL with success at rest (the path length is the one up to the stop decision: the
+    coast adds the few centimetres `rest_distance` differs by)."""
+    if not at_rest(r):
+        return 0.0
+    return r["geodesic"] / max(r["path_length"], r["geodesic"])
+
+
 def row(name: str, results: List[dict]) -> str:
-    return (f"| {name} | {len(results)} | {estimate([r['success'] for r in results])} | "
-            f"{estimate([r['spl'] for r in results])} | {estimate([r['sct'] for r in results])} | "
+    return (f"| {name} | {len(results)} | {estimate([at_rest(r) for r in results])} | "
+            f"{estimate([r['success'] for r in results])} | "
+            f"{estimate([spl_at_rest(r) for r in results])} | {estimate([r['sct'] for r in results])} | "
             f"{np.mean([r['contacts'] for r in results]):.3f} | "
             f"{np.mean([r['contacts'] > 0 for r in results]):.3f} |")
 
@@ -64,19 +79,25 @@ def results_of(path: str) -> List[dict]:
 
 
 def failures(name: str, results: List[dict]) -> str:
-    """How the failed episodes ended: at the step limit, or stopped outside the radius."""
-    failed = [r for r in results if not r["success"]]
+    """How the failed episodes (at rest) ended: at the step limit, or stopped outside the
+    radius; and how far the robot coasted after its stop."""
+    failed = [r for r in results if not at_rest(r)]
     cut = [r for r in failed if not r["stopped"]]
-    short = [r["final_distance"] for r in failed if r["stopped"]]
+    short = [r.get("rest_distance", r["final_distance"]) for r in failed if r["stopped"]]
     near = sum(d < 0.5 for d in short)
     median = f", median {np.median(short):.2f} m, {near} within 0.5 m" if short else ""
-    return (f"{name} failures: {len(failed)}; at the step limit {len(cut)}; stopped outside "
-            f"the success radius {len(short)}{median}")
+    coast = [r["rest_distance"] - r["final_distance"] for r in results
+             if r["stopped"] and "rest_distance" in r]
+    moved = (f"; rest minus stop-decision distance: median {np.median(coast) * 100:+.1f} cm, "
+             f"range {min(coast) * 100:+.1f} to {max(coast) * 100:+.1f} cm") if coast else ""
+    return (f"{name} failures at rest: {len(failed)}; at the step limit {len(cut)}; stopped "
+            f"outside the success radius {len(short)}{median}{moved}")
 
 
 def table(folder: str, agreement: str) -> str:
-    lines = ["| agent | episodes | SR | SPL | SCT | contacts / episode | episodes with contact |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| agent | episodes | SR at rest | SR at the stop decision | SPL at rest | SCT | "
+             "contacts / episode | episodes with contact |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, file in [("(a) PyTorch f32 agent, binding", "a.json"),
                        ("(b) blob: policy-core + firmware-bridge, supervisor on", "b.json"),
                        ("(c) (b) with 5 % link drop and 5 % corruption", "c.json"),

@@ -60,13 +60,16 @@ class AgentDriver:
     """The binding's policy callback: per-episode `Episode` state, one batched forward.
 
     `beta` is the probability of executing the expert's action instead of the agent's
-    (DAgger's mixture); `sample` draws the agent's action from its softmax instead of argmax.
+    (DAgger's mixture); `sample` draws the agent's action from its softmax instead of argmax,
+    the logits divided by `temperature` (PPO's behaviour policy).
     """
 
     def __init__(self, agent: NavigationAgent, n: int, *, beta: float = 0.0,
                  sample: bool = False, rng: Optional[np.random.Generator] = None,
-                 keep_logits: bool = False, keep_hidden: bool = False):
+                 keep_logits: bool = False, keep_hidden: bool = False,
+                 temperature: float = 1.0):
         self.agent = agent
+        self.temperature = temperature
         self.keep_hidden = keep_hidden
         self.cfg = agent.config
         self.beams = self.cfg["tokens"]
@@ -107,7 +110,7 @@ class AgentDriver:
             )
         greedy = logits.argmax(-1).numpy()
         if self.sample:
-            probs = torch.softmax(logits, -1).numpy().astype(np.float64)
+            probs = torch.softmax(logits / self.temperature, -1).numpy().astype(np.float64)
             drawn = [int(self.rng.choice(len(p), p=p / p.sum())) for p in probs]
         else:
             drawn = [int(a) for a in greedy]
@@ -132,10 +135,12 @@ class AgentDriver:
 def run_episodes(worlds: "navsim.Worlds", episodes: Sequence[Tuple[int, int, int]],
                  agent: NavigationAgent, *, expert: bool = False, beta: float = 0.0,
                  sample: bool = False, rng: Optional[np.random.Generator] = None,
-                 keep_logits: bool = False, keep_hidden: bool = False) -> List[EpisodeLog]:
+                 keep_logits: bool = False, keep_hidden: bool = False,
+                 temperature: float = 1.0) -> List[EpisodeLog]:
     """Runs `episodes` ((world, seed, index) each) in lock-step with `agent` driving."""
     driver = AgentDriver(agent, len(episodes), beta=beta, sample=sample, rng=rng,
-                         keep_logits=keep_logits, keep_hidden=keep_hidden)
+                         keep_logits=keep_logits, keep_hidden=keep_hidden,
+                         temperature=temperature)
     outcomes = json.loads(worlds.run(list(episodes), driver, agent.config["tokens"], expert))
     logs = []
     for k, o in enumerate(outcomes):
