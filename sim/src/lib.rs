@@ -19,6 +19,7 @@ pub mod noise;
 pub mod plant;
 pub mod reference;
 pub mod render;
+pub mod rest;
 pub mod robot;
 pub mod run;
 pub mod sector_scan;

@@ -1,6 +1,8 @@
 //! The paper's metrics per episode and their aggregates.
 //!
-//! - SR: success = the first stop action within `success_radius` of the goal.
+//! - SR: success = the first stop action within `success_radius` of the goal, the distance
+//!   taken at the stop decision. SR at rest: the same, the distance taken where the robot
+//!   comes to rest after that stop (`rest`), up to v^2/(2a) further on.
 //! - SPL: success * l* / max(l, l*), l the true path length, l* the geodesic shortest path
 //!   (string-pulled on the inflated grid, see `world::geodesic`).
 //! - SCT (Yokoyama et al. 2021): success * c* / max(c, c*), c the time of the stop action,
@@ -28,6 +30,11 @@ pub struct EpisodeResult {
     pub success: bool,
     /// True distance to the goal at the stop action (or at the step limit).
     pub final_distance: f64,
+    /// True distance to the goal where the robot comes to rest after the stop action (or
+    /// the step limit), braking under the supervisor's stop (`rest::coast_to_rest`).
+    pub rest_distance: f64,
+    /// `stopped` and `rest_distance` within the success radius.
+    pub success_at_rest: bool,
     pub stopped: bool,
     pub steps: u32,
     pub time: f64,
@@ -74,6 +81,8 @@ impl Estimate {
 pub struct Aggregate {
     pub episodes: usize,
     pub sr: Estimate,
+    /// SR with the distance where the robot comes to rest.
+    pub sr_at_rest: Estimate,
     pub spl: Estimate,
     pub sct: Estimate,
     pub contacts: Estimate,
@@ -86,6 +95,7 @@ impl Aggregate {
         Aggregate {
             episodes: results.len(),
             sr: e(|r| f64::from(u8::from(r.success))),
+            sr_at_rest: e(|r| f64::from(u8::from(r.success_at_rest))),
             spl: e(|r| r.spl),
             sct: e(|r| r.sct),
             contacts: e(|r| f64::from(r.contacts)),

@@ -18,6 +18,7 @@ use crate::metrics::{spl_sct, Aggregate, EpisodeResult, MinTime};
 use crate::noise::substream;
 use crate::plant::{Plant, TickRecord};
 use crate::reference::{run_reference, Ending};
+use crate::rest::coast_to_rest;
 use crate::world::World;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -142,7 +143,9 @@ fn agent_for(
     })
 }
 
-/// The metrics of one finished episode (SR, SPL, SCT, contacts, speed, interventions).
+/// The metrics of one finished episode (SR, SPL, SCT, contacts, speed, interventions), all
+/// at the stop decision, and where the robot comes to rest after it (a coast of a copy of
+/// the robot, `rest::coast_to_rest`: `plant` is left as it is).
 pub fn episode_result(
     index: usize,
     world: &World,
@@ -153,6 +156,7 @@ pub fn episode_result(
     min_time: &MinTime,
 ) -> EpisodeResult {
     let success = ending.stopped && ending.final_distance <= sim.episode.success_radius;
+    let rest = coast_to_rest(plant, &sim.supervisor().limits);
     let length = plant.robot.travelled;
     let c_star = min_time.for_length(spec.geodesic);
     let (spl, sct) = spl_sct(success, length, spec.geodesic, ending.time, c_star);
@@ -165,6 +169,8 @@ pub fn episode_result(
         geodesic: spec.geodesic,
         success,
         final_distance: ending.final_distance,
+        rest_distance: rest.distance,
+        success_at_rest: ending.stopped && rest.distance <= sim.episode.success_radius,
         stopped: ending.stopped,
         steps: ending.steps,
         time: ending.time,

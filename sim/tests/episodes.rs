@@ -43,6 +43,21 @@ fn expert_succeeds_and_stop_agent_never_does() {
     assert!(a.sr.mean >= 0.95, "SR {:?}", a.sr);
     assert!(a.spl.mean >= 0.85, "SPL {:?}", a.spl);
     assert!(a.sct.mean > 0.3 && a.sct.mean <= 1.0, "SCT {:?}", a.sct);
+    // Where the robot comes to rest: the expert's stop is planned (it rolls out the stop it
+    // will make, within 3/4 of the radius), so it stays inside the radius at rest too; it
+    // does stop moving, up to the full-speed overshoot (0.194 m at 0.7 m/s, tests/rest.rs)
+    // from where it decided.
+    let worst = r
+        .episodes
+        .iter()
+        .map(|e| (e.rest_distance - e.final_distance).abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "expert at rest: SR {:?}, worst rest-stop gap {worst:.4} m",
+        a.sr_at_rest
+    );
+    assert!(a.sr_at_rest.mean >= 0.95, "SR at rest {:?}", a.sr_at_rest);
+    assert!(worst > 0.01 && worst < 0.2, "{worst}");
     let s = run(&w, &config(AgentKind::Stop, 20, 11), None, |_| {}).unwrap();
     assert_eq!(s.aggregate.sr.mean, 0.0);
     assert!(s.episodes.iter().all(|e| e.stopped && e.steps == 1));

@@ -144,6 +144,7 @@ pub(crate) fn print_table(r: &Report, seconds: f64, steps: u64) {
     println!("| --- | --- | --- |");
     for (name, e) in [
         ("SR", a.sr),
+        ("SR at rest", a.sr_at_rest),
         ("SPL", a.spl),
         ("SCT", a.sct),
         ("collisions / episode", a.contacts),
