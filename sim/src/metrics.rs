@@ -2,7 +2,7 @@
 //!
 //! - SR: success = the first stop action within `success_radius` of the goal, the distance
 //!   taken at the stop decision. SR at rest: the same, the distance taken where the robot
-//!   comes to rest after that stop (`rest`), up to v^2/(2a) further on.
+//!   comes to rest after that stop (`rest`): 0.194 m further on from 0.7 m/s.
 //! - SPL: success * l* / max(l, l*), l the true path length, l* the geodesic shortest path
 //!   (string-pulled on the inflated grid, see `world::geodesic`).
 //! - SCT (Yokoyama et al. 2021): success * c* / max(c, c*), c the time of the stop action,

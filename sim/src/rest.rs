@@ -1,9 +1,10 @@
 //! Where the robot comes to rest after its episode ends. The episode's figures (SR, the
 //! distance, SPL, SCT) are taken at the stop decision, when the robot may still be moving at
-//! up to 0.7 m/s: braking from there carries it on by about v^2 / (2 a), ~10 cm at the
-//! limiter's 2.5 m/s^2. The robot does stop, so the distance where it stands still is
-//! measured too, on a copy of the robot: the plant's own state, trace and counters stay those
-//! of the stop decision.
+//! up to 0.7 m/s: braking from there carries it on by v^2 / (2 a) of the limiter's ramp
+//! (0.098 m at its 2.5 m/s^2) plus v times the drive's brake lag (0.108 m), 0.194 m in all
+//! (`tests/rest.rs`). The robot does stop, so the distance where it stands still is measured
+//! too, on a copy of the robot: the plant's own state, trace and counters stay those of the
+//! stop decision.
 //!
 //! After a stop the supervisor's target is zero whatever the lidar zones or the watchdog say
 //! (both only ever lower a target), so its command is the limiter's ramp from the last
