@@ -18,6 +18,7 @@
 //! firmware's own step benchmark ([`bench`]).
 
 mod console;
+mod emulated;
 mod error;
 mod lockstep;
 pub mod pil;

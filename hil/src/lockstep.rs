@@ -91,7 +91,7 @@ const STOP: u8 = b'X';
 
 /// A serial line at [`BAUD`] from the host to the firmware.
 #[derive(Default)]
-struct Line {
+pub(crate) struct Line {
     queue: VecDeque<u8>,
     /// The bytes at the end of `queue` queued at the round being answered: they arrive from
     /// the next round on.
@@ -106,13 +106,13 @@ fn line_capacity(ms: u32) -> u64 {
 }
 
 impl Line {
-    fn send(&mut self, bytes: &[u8]) {
+    pub(crate) fn send(&mut self, bytes: &[u8]) {
         self.queue.extend(bytes);
         self.fresh += bytes.len();
     }
 
     /// The bytes arriving in each of the rounds `from..from + rounds`, at most `room` in all.
-    fn answer(&mut self, from: u32, rounds: u16, room: u32) -> (Vec<u16>, Vec<u8>) {
+    pub(crate) fn answer(&mut self, from: u32, rounds: u16, room: u32) -> (Vec<u16>, Vec<u8>) {
         let mut room = room as usize;
         let mut counts = Vec::with_capacity(usize::from(rounds));
         let mut bytes = Vec::new();

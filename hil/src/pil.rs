@@ -4,18 +4,24 @@
 //! sensors in, the wheel command out, the uplinks counted.
 //!
 //! Per physics tick `k` (30 Hz, plant time `t_k`), in the firmware's milliseconds from the
-//! round `s0` the host sent the goal at: at round `s0 + floor(t_k)` the host sends the tick's
+//! round `s0` the schedule starts at (the first after the Hello was answered): at round `s0 + floor(t_k)` the host sends the tick's
 //! odometry, heartbeat, lidar summary and (at the lidar's 10 Hz) the agent's scan, which
 //! arrive from the next round on at the line's 921600 baud; at round `s0 + floor(t_k+1)`
 //! it reads from the firmware's poll log (UART1, every change logged with its round) the
 //! supervised wheel command in force at the end of the tick, steps the plant over the tick
-//! with it, and sends the next tick's sensors. That is the in-process path's discretisation:
-//! its controller, polled once a tick, holds over the tick the command its limiter reached a
-//! tick's dt after the decision; here the limiter ran every millisecond of the tick on the
-//! firmware. The firmware's `Command` uplink goes up once
+//! with it, and sends the next tick's sensors. The in-process 30 Hz path's controller (sim's
+//! `deployed`), polled once a tick, ramps its limiter a whole tick at once, the ramp towards a
+//! new target included; the firmware's ramps every millisecond from the round its step is
+//! handed back, so the two part in their outputs' last bits from the first tick on (README,
+//! `drive`). The firmware's `Command` uplink goes up once
 //! per decision with the command of that millisecond, the first step of the limiter's ramp
 //! to the new target, so it names the decision (its frame, its action: the stop that ends an
 //! episode) while the poll log carries what the wheels get every millisecond after it.
+//!
+//! The goal goes out [`GOAL_LEAD_MS`] after `s0`, first in tick 0's burst: the decision clock
+//! starts where it arrives, so every decision falls after its tick's sensors have arrived.
+//! [`run_episode_emulated`] runs the same schedule against the firmware's rounds emulated on
+//! the host (emulated.rs), which gives the firmware's episodes without QEMU.
 //!
 //! On the lockstep link (QEMU under `-icount shift=0,sleep=off`) the host answers each round
 //! for exactly the rounds up to its next act, so the episode is a function of the seed alone:
@@ -28,7 +34,8 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use firmware_bridge::supervisor::{Faults, Zones};
+use firmware_bridge::host::LinkHost;
+use firmware_bridge::supervisor::{Faults, SupervisorConfig, Zones};
 use firmware_bridge::wire::{Command, Odometry};
 use firmware_bridge::ModelId;
 use policy_core::{Model, Projector};
@@ -38,6 +45,7 @@ use sim::deployed::Stages;
 use sim::plant::Plant;
 use sim::reference::Ending;
 
+use crate::emulated::{Buffers, Emulated};
 use crate::error::HilError;
 use crate::qemu::{Board, QemuConfig, Transport};
 use crate::run_error::RunError;
@@ -47,6 +55,15 @@ use crate::session::Session;
 /// the in-process path makes a fresh controller).
 const SESSION: u32 = 1;
 const EPISODE: u32 = 1;
+
+/// How long after the schedule's origin `s0` (tick 0's round) the host sends the goal, with tick
+/// 0's sensors after it. The decision clock starts where the goal arrives, so decision `j` is
+/// due `GOAL_LEAD_MS` + 1 ms after the round tick `10 j`'s sensors go out at: after they
+/// arrived (a scan tick's ~250 bytes take 3 rounds at 921600 baud), as the in-process
+/// controller takes the tick's scan and odometry in the poll that decides. With the goal at
+/// the origin, every third decision (a tick that is also a scan tick: 30 j) stepped on the
+/// scan of 100 ms before, and the trajectories parted at the fourth decision.
+const GOAL_LEAD_MS: u32 = 4;
 
 /// The firmware to run and how to reach it.
 pub struct PilConfig<'a> {
@@ -145,6 +162,71 @@ impl LogTail {
     }
 }
 
+/// What the episode's schedule drives: the firmware under QEMU ([`run_episode`]), or its
+/// rounds emulated on the host ([`run_episode_emulated`], emulated.rs).
+pub(crate) trait Target {
+    /// The round the host acts at: the firmware's, or (over the pty) the host's ms.
+    fn ms(&self) -> u32;
+    fn host(&mut self) -> &mut LinkHost;
+    fn send(&mut self, bytes: &[u8]) -> Result<(), RunError>;
+    /// Runs the rounds before `ms` (answered for exactly those in lockstep).
+    fn advance_to(&mut self, ms: u32) -> Result<(), RunError>;
+    /// The `Command` uplinks so far.
+    fn commands(&self) -> &[Command];
+    /// The supervised output in force at the end of round `ms` (`u32::MAX`: the latest).
+    fn output_at(&mut self, ms: u32) -> Result<(f32, f32, u16), RunError>;
+    /// Uplinks: commands, statuses, faults, and packets that did not decode.
+    fn counts(&self) -> (u64, u64, u64, u64);
+}
+
+/// The firmware under QEMU and its poll log.
+struct Qemu {
+    s: Session,
+    tail: LogTail,
+}
+
+impl Target for Qemu {
+    fn ms(&self) -> u32 {
+        self.s.ms()
+    }
+
+    fn host(&mut self) -> &mut LinkHost {
+        &mut self.s.host
+    }
+
+    fn send(&mut self, bytes: &[u8]) -> Result<(), RunError> {
+        self.s.send(bytes)
+    }
+
+    fn advance_to(&mut self, ms: u32) -> Result<(), RunError> {
+        while self.s.ms() < ms {
+            self.s.rounds = u16::try_from(ms - self.s.ms()).unwrap_or(64).clamp(1, 64);
+            self.s.tick()?;
+        }
+        Ok(())
+    }
+
+    fn commands(&self) -> &[Command] {
+        &self.s.uplinks.commands
+    }
+
+    fn output_at(&mut self, ms: u32) -> Result<(f32, f32, u16), RunError> {
+        self.tail
+            .feed(&self.s.qemu.poll_log_since(self.tail.read))?;
+        Ok(self.tail.output_at(ms))
+    }
+
+    fn counts(&self) -> (u64, u64, u64, u64) {
+        let u = &self.s.uplinks;
+        (
+            u.commands.len() as u64,
+            u.statuses.len() as u64,
+            u.faults.len() as u64,
+            u.undecodable as u64,
+        )
+    }
+}
+
 /// Runs the episode `plant` holds with the firmware QEMU runs as `cfg` says deciding, until the
 /// policy stops, `max_steps` decisions' time passes, or `stop` is set (Ctrl-C: the host stops
 /// feeding the controller and waits for its watchdog to stop the wheels). QEMU is stopped on
@@ -163,8 +245,6 @@ pub fn run_episode(
     if !matches!(cfg.link, Transport::Lockstep | Transport::Serial) {
         return Err(HilError::PilLink.into());
     }
-    let stop_action = sim::agent::ActionTable::from_model(model).stop();
-    plant.keep_ranges();
     let started = Instant::now();
     let qemu_cfg = QemuConfig {
         qemu: cfg.qemu,
@@ -183,10 +263,59 @@ pub fn run_episode(
     s.send(&open)?;
     let timeout_ms = u32::try_from(cfg.stall_timeout.as_millis()).unwrap_or(u32::MAX);
     s.await_hello(timeout_ms)?;
+    let mut t = Qemu {
+        s,
+        tail: LogTail::default(),
+    };
+    // Over the pty the log's ms are the firmware's clock, not the host's: the latest.
+    let latest = !matches!(cfg.link, Transport::Lockstep);
+    let e = drive(&mut t, model, plant, max_steps, stop, live, latest, started);
+    t.s.qemu.stop();
+    e
+}
 
+/// [`run_episode`] with the firmware's rounds emulated on the host (emulated.rs) in place of
+/// QEMU: the same schedule, the same line, the step handed back as on the M7.
+pub fn run_episode_emulated(
+    model: &Model<'_>,
+    zones: Zones,
+    plant: &mut Plant<'_>,
+    max_steps: u32,
+    stop: &AtomicBool,
+    live: &mut dyn FnMut(&Live),
+) -> Result<PilEpisode, RunError> {
+    if !matches!(model.config().projector, Projector::Lidar { .. }) {
+        return Err(HilError::PilNeedsLidar.into());
+    }
+    let started = Instant::now();
+    let supervisor = SupervisorConfig {
+        zones,
+        ..SupervisorConfig::default()
+    };
+    let mut buffers = Buffers::for_model(model);
+    let mut t = Emulated::new(model, supervisor, &mut buffers)?;
+    let mut open = vec![0u8];
+    open.extend(t.host().hello(SESSION, ModelId::of_model(model))?);
+    t.open(&open)?;
+    drive(&mut t, model, plant, max_steps, stop, live, false, started)
+}
+
+/// The episode's schedule (the module's doc) against `t`, from the round it is at.
+#[allow(clippy::too_many_arguments)]
+fn drive(
+    t: &mut dyn Target,
+    model: &Model<'_>,
+    plant: &mut Plant<'_>,
+    max_steps: u32,
+    stop: &AtomicBool,
+    live: &mut dyn FnMut(&Live),
+    latest: bool,
+    started: Instant,
+) -> Result<PilEpisode, RunError> {
+    let stop_action = sim::agent::ActionTable::from_model(model).stop();
+    plant.keep_ranges();
     let mut stages = Stages::default();
-    let mut tail = LogTail::default();
-    let s0 = s.ms();
+    let s0 = t.ms();
     let last_tick = u64::from(max_steps) * u64::from(TICKS_PER_STEP);
     let beams = model.config().tokens;
     let mut frames_sent = 0u32;
@@ -198,26 +327,29 @@ pub fn run_episode(
     let phi = phi.sin().atan2(phi.cos()) as f32;
     loop {
         let t_ms = (plant.now().micros() / 1000) as u32;
-        advance_to(&mut s, s0 + t_ms)?;
-        stopped |= seen.take(&s.uplinks.commands, stop_action, &mut stages);
+        t.advance_to(s0 + t_ms)?;
+        stopped |= seen.take(t.commands(), stop_action, &mut stages);
         if stopped || stop.load(Ordering::Relaxed) {
             interrupted = !stopped;
             break;
         }
-        let now = s.ms();
         let mut out = Vec::new();
         if plant.ticks() == 0 {
-            out.extend(s.host.goal(EPISODE, goal.norm() as f32, phi)?);
+            // The goal starts the decision clock where it arrives: GOAL_LEAD_MS after the
+            // schedule's origin, so every decision falls after its tick's sensors arrived.
+            t.advance_to(s0 + GOAL_LEAD_MS)?;
+            out.extend(t.host().goal(EPISODE, goal.norm() as f32, phi)?);
         }
+        let now = t.ms();
         let t0 = Instant::now();
         let odom = Odometry::from(plant.odometry());
         let (summary, new) = plant.lidar();
         let t1 = Instant::now();
         stages.capture.push(t1 - t0);
-        out.extend(s.host.odometry(odom)?);
-        out.extend(s.host.heartbeat(now)?);
+        out.extend(t.host().odometry(odom)?);
+        out.extend(t.host().heartbeat(now)?);
         if new {
-            out.extend(s.host.lidar(summary)?);
+            out.extend(t.host().lidar(summary)?);
             let t2 = Instant::now();
             let ranges = plant.last_ranges();
             let mm = agent_scan_mm(ranges, beams).ok_or(HilError::PilBeams {
@@ -225,33 +357,27 @@ pub fn run_episode(
                 agent: beams,
             })?;
             stages.preprocess.push(t2.elapsed());
-            out.extend(s.host.scan(frames_sent, &mm)?);
+            out.extend(t.host().scan(frames_sent, &mm)?);
             frames_sent += 1;
         }
         let t3 = Instant::now();
-        s.send(&out)?;
+        t.send(&out)?;
         stages.link_send.push(t3.elapsed() + (t3 - t1));
         if new {
             seen.sent_at.push(Instant::now());
         }
         let next_ms = ((plant.ticks() + 1) * 1000 / u64::from(PHYSICS_HZ)) as u32;
-        advance_to(&mut s, s0 + next_ms)?;
-        stopped |= seen.take(&s.uplinks.commands, stop_action, &mut stages);
+        t.advance_to(s0 + next_ms)?;
+        stopped |= seen.take(t.commands(), stop_action, &mut stages);
         if stopped {
             break;
         }
-        tail.feed(&s.qemu.poll_log_since(tail.read))?;
-        // Over the pty the log's ms are the firmware's clock, not the host's: the latest.
-        let at = match cfg.link {
-            Transport::Lockstep => s0 + next_ms - 1,
-            _ => u32::MAX,
-        };
-        let (v, w, faults) = tail.output_at(at);
+        let (v, w, faults) = t.output_at(if latest { u32::MAX } else { s0 + next_ms - 1 })?;
         plant.step((v, w), Faults(faults));
         live(&Live {
             tick: plant.ticks(),
             decisions: u64::from(seen.count),
-            firmware_ms: s.ms() - s0,
+            firmware_ms: t.ms() - s0,
             v,
             w,
             faults,
@@ -263,8 +389,8 @@ pub fn run_episode(
     if interrupted {
         // No stop message exists on the link: the host stops feeding the controller and lets
         // its watchdog stop the wheels (200 ms of its time), as a host that goes away would.
-        let until = s.ms() + 500;
-        advance_to(&mut s, until)?;
+        let until = t.ms() + 500;
+        t.advance_to(until)?;
     }
     let ending = Ending {
         stopped,
@@ -272,17 +398,15 @@ pub fn run_episode(
         time: plant.seconds(),
         final_distance: plant.goal_distance(),
     };
-    stages.commands = s.uplinks.commands.len() as u64;
-    stages.statuses = s.uplinks.statuses.len() as u64;
-    stages.faults = s.uplinks.faults.len() as u64;
-    let firmware_ms = s.ms() - s0;
-    let undecodable = s.uplinks.undecodable as u64;
-    s.qemu.stop();
+    let (commands, statuses, faults, undecodable) = t.counts();
+    stages.commands = commands;
+    stages.statuses = statuses;
+    stages.faults = faults;
     Ok(PilEpisode {
         ending,
         stages,
         undecodable,
-        firmware_ms,
+        firmware_ms: t.ms() - s0,
         wall: started.elapsed(),
         interrupted,
     })
@@ -323,16 +447,6 @@ impl Decisions {
         self.looked = commands.len();
         stop
     }
-}
-
-/// Runs the session until the host's clock (the firmware's round in lockstep, answered for
-/// exactly the rounds up to `ms`) reaches `ms`.
-fn advance_to(s: &mut Session, ms: u32) -> Result<(), RunError> {
-    while s.ms() < ms {
-        s.rounds = u16::try_from(ms - s.ms()).unwrap_or(64).clamp(1, 64);
-        s.tick()?;
-    }
-    Ok(())
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
 //! `policy-tools drive --sim`: the lidar agent in-process gives `sim --blob`'s JSON byte for
 //! byte; with `--board` the firmware under QEMU (lockstep) drives navsim's plant, its episode
-//! listed against the in-process one; a firmware or board that does not exist is bad input.
+//! listed against the in-process one and equal to `--rounds`' (the firmware's rounds emulated
+//! in-process) byte for byte; a firmware or board that does not exist is bad input.
 //!
 //! The QEMU test needs `qemu-system-arm` and the M7 firmware (`scripts/test.sh`); skipped
 //! loudly without them, failed under `scripts/test.sh` or CI=true (`common::ready`).
@@ -146,6 +147,19 @@ fn the_firmware_under_qemu_drives_the_plant_and_its_episode_is_listed_against_in
     assert!(
         out.contains("1 episodes in both: 1 with the same outcome"),
         "{out}"
+    );
+    // The firmware's rounds emulated in-process (`--rounds`) take the same trajectory as the
+    // firmware itself: the same JSON byte for byte.
+    let rounds = tmp(FOLDER, "rounds1.json");
+    let mut r = tools();
+    r.args(["drive", "--sim", "--rounds"]);
+    world_args(&mut r, "1", &rounds);
+    let o = r.output().unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(
+        std::fs::read(&rounds).unwrap(),
+        std::fs::read(&pil).unwrap(),
+        "drive --sim --rounds and drive --sim --board differ"
     );
 }
 

@@ -13,7 +13,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
-use hil::pil::{run_episode, Live, PilConfig};
+use hil::pil::{run_episode, run_episode_emulated, Live, PilConfig};
 use hil::{Board, Transport};
 use policy_core::{AlignedBuf, Model, Projector};
 use serde_json::Value;
@@ -67,6 +67,10 @@ pub struct DriveArgs {
     /// Another run's JSON (`sim --json`, `drive --json`): list the episodes side by side.
     #[arg(long)]
     pub compare: Option<PathBuf>,
+    /// Without --board: the controller in-process at the firmware's rounds (1 kHz, the
+    /// lockstep line, the step handed back as on the M7) instead of polled at the 30 Hz ticks.
+    #[arg(long, conflicts_with = "board")]
+    pub rounds: bool,
 }
 
 /// The 333 ms decision period every stage is held against.
@@ -165,6 +169,17 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                     merge(&mut stages, &e.stages);
                     undecodable += e.undecodable;
                     firmware_ms += u64::from(e.firmware_ms);
+                    if e.interrupted {
+                        interrupted = true;
+                        return Err("interrupted (Ctrl-C)".into());
+                    }
+                    Ok(e.ending)
+                }
+                _ if a.rounds => {
+                    let zones = rc.supervisor.zones;
+                    let e =
+                        run_episode_emulated(&model, zones, plant, max_steps, &stop, &mut |_| {})?;
+                    merge(&mut stages, &e.stages);
                     if e.interrupted {
                         interrupted = true;
                         return Err("interrupted (Ctrl-C)".into());
