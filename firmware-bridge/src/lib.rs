@@ -19,6 +19,8 @@
 //! - [`encoder`]: the sending side, used by the controller's uplink and by the host.
 //! - `auth` (feature `auth-link`): a pre-shared key and a per-packet tag on the downlink.
 //! - `signed_blob` (feature `signed-blobs`): Ed25519 signature check of a blob at boot.
+//! - [`slots`]: two model slots and the trusted record (A/B copies); `update` (feature
+//!   `signed-blobs`): a signed, chunked, parity-confirmed model update into them.
 //! - `host` (feature `std`, host computers only): the host end of the link and a reader of
 //!   recorded downlink logs, both built on the controller's own code.
 #![no_std]
@@ -48,8 +50,11 @@ pub mod parts;
 pub mod reassembly;
 #[cfg(feature = "signed-blobs")]
 pub mod signed_blob;
+pub mod slots;
 pub mod supervisor;
 pub mod time;
+#[cfg(feature = "signed-blobs")]
+pub mod update;
 pub mod wire;
 
 pub use control::{Controller, Decision, Mode, Poll, StepJob, Workspace};
