@@ -281,6 +281,20 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
         self.rx.set_link_key(key, last_session);
     }
 
+    /// From now on, accepts only packets tagged with `key` bound to this boot's counter
+    /// ([`crate::link::Receiver::set_link_key_at_boot`]): a session recorded before a restart
+    /// never authenticates after it. Send [`Self::challenge`] while the link is closed.
+    #[cfg(feature = "auth-link")]
+    pub fn set_link_key_at_boot(&mut self, key: crate::auth::LinkKey, boot: u32) {
+        self.rx.set_link_key_at_boot(key, boot);
+    }
+
+    /// The boot counter to announce ([`crate::wire::Uplink::Challenge`]), if keyed at boot.
+    #[cfg(feature = "auth-link")]
+    pub fn challenge(&self) -> Option<crate::wire::Challenge> {
+        self.rx.boot().map(|boot| crate::wire::Challenge { boot })
+    }
+
     /// The last session opened with the link key.
     #[cfg(feature = "auth-link")]
     pub fn last_session(&self) -> Option<u32> {

@@ -48,9 +48,10 @@ pub const MAX_FRAMED: usize = framed_len(MAX_PACKET);
 pub struct Encoder<const N: usize> {
     seq: u32,
     packet: [u8; N],
-    /// The pre-shared key and the session the packets are tagged in.
+    /// The pre-shared key, the session the packets are tagged in, and the controller's boot
+    /// counter the tags bind (tag v2), once its challenge was read.
     #[cfg(feature = "auth-link")]
-    auth: Option<(crate::auth::LinkKey, u32)>,
+    auth: Option<(crate::auth::LinkKey, u32, Option<u32>)>,
 }
 
 /// The host end: room for the largest downlink packet.
@@ -76,7 +77,16 @@ impl<const N: usize> Encoder<N> {
     /// next Hello sets the session the tags are bound to.
     #[cfg(feature = "auth-link")]
     pub fn set_link_key(&mut self, key: crate::auth::LinkKey) {
-        self.auth = Some((key, 0));
+        self.auth = Some((key, 0, None));
+    }
+
+    /// Binds every tag from now on to the controller's boot counter (its
+    /// [`crate::wire::Challenge`]): tag v2. Call it before the Hello of a new session.
+    #[cfg(feature = "auth-link")]
+    pub fn set_link_boot(&mut self, boot: u32) {
+        if let Some(auth) = self.auth.as_mut() {
+            auth.2 = Some(boot);
+        }
     }
 
     /// The seq the next packet gets.
@@ -102,18 +112,18 @@ impl<const N: usize> Encoder<N> {
 
     #[cfg(feature = "auth-link")]
     fn seal(&mut self, msg: &impl Emit) -> Result<usize, WireError> {
-        let Some((key, session)) = self.auth.as_mut() else {
+        let Some((key, session, boot)) = self.auth.as_mut() else {
             return Packet::emit(self.seq, &mut self.packet, |body| msg.emit_into(body));
         };
         if let Some(s) = msg.opens_session() {
             *session = s;
         }
-        let session = *session;
+        let (session, boot) = (*session, *boot);
         Packet::emit_sealed(
             self.seq,
             &mut self.packet,
             |body| msg.emit_into(body),
-            |body| key.tag(session, body),
+            |body| key.tag_at(boot, session, body),
         )
     }
 }

@@ -121,6 +121,8 @@ struct State {
 struct Auth {
     key: crate::auth::LinkKey,
     last_session: Option<u32>,
+    /// The boot counter every tag binds (tag v2), if keyed at boot.
+    boot: Option<u32>,
 }
 
 /// Whether `seq` is after `last` in wrapping serial-number order (RFC 1982).
@@ -169,7 +171,32 @@ impl Receiver {
     #[cfg(feature = "auth-link")]
     pub fn set_link_key(&mut self, key: crate::auth::LinkKey, last_session: Option<u32>) {
         self.state.session = None;
-        self.state.auth = Some(Auth { key, last_session });
+        self.state.auth = Some(Auth {
+            key,
+            last_session,
+            boot: None,
+        });
+    }
+
+    /// From now on, accepts only packets whose tags bind `key` and this boot's counter
+    /// (`boot`, written to the trusted record before the link opens: `update::boot`), so no
+    /// packet recorded in another boot authenticates, whatever the last session was. Within
+    /// the boot, sessions must still be newer than the last opened. Closes the link.
+    #[cfg(feature = "auth-link")]
+    pub fn set_link_key_at_boot(&mut self, key: crate::auth::LinkKey, boot: u32) {
+        self.state.session = None;
+        self.state.auth = Some(Auth {
+            key,
+            last_session: None,
+            boot: Some(boot),
+        });
+    }
+
+    /// The boot counter the tags bind, if keyed at boot: what the controller announces in a
+    /// [`crate::wire::Challenge`].
+    #[cfg(feature = "auth-link")]
+    pub fn boot(&self) -> Option<u32> {
+        self.state.auth.as_ref().and_then(|a| a.boot)
     }
 
     /// The last session opened with the link key, to keep across a restart.
@@ -253,7 +280,7 @@ impl State {
             };
             // A packet of no session yet cannot be checked; it is refused as before the Hello.
             if let Some(session) = hello.or(self.session) {
-                if !auth.key.verify(session, p.body(), tag) {
+                if !auth.key.verify_at(auth.boot, session, p.body(), tag) {
                     bump(&mut self.counters.bad_tags);
                     warn!("bad tag on seq {}", p.seq());
                     return Err(LinkError::BadTag { seq: p.seq() });

@@ -242,6 +242,8 @@ impl Session {
                         Uplink::Command(c) => self.uplinks.commands.push(*c),
                         Uplink::Status(s) => self.uplinks.statuses.push(*s),
                         Uplink::Fault(f) => self.uplinks.faults.push(*f),
+                        // Only an authenticated controller keyed at boot sends one.
+                        Uplink::Challenge(_) => {}
                     }
                     new.push(m);
                 }

@@ -58,6 +58,13 @@ impl LinkHost {
         self.encoder.set_link_key(key);
     }
 
+    /// Binds every tag from now on to the controller's boot counter, as its
+    /// [`crate::wire::Challenge`] announced it (tag v2); then send a Hello.
+    #[cfg(feature = "auth-link")]
+    pub fn set_link_boot(&mut self, boot: u32) {
+        self.encoder.set_link_boot(boot);
+    }
+
     /// The seq the next packet gets.
     pub fn next_seq(&self) -> u32 {
         self.encoder.next_seq()

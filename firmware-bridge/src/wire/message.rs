@@ -509,6 +509,17 @@ pub enum Uplink {
     Command(Command),
     Status(Status),
     Fault(FaultCode),
+    /// Appended (issue 26): the controller's boot counter, which an authenticated link keyed
+    /// at boot ([`crate::auth`], tag v2) binds every tag to; sent while the link is closed.
+    Challenge(Challenge),
+}
+
+/// What an authenticated controller contributes to each session's freshness: its boot
+/// counter, from the trusted record (`update::boot`), so a session recorded before a restart
+/// never authenticates after it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Challenge {
+    pub boot: u32,
 }
 
 fn finite(field: &'static str, values: &[f32]) -> Result<(), WireError> {
@@ -634,6 +645,7 @@ impl Uplink {
     fn check(&self) -> Result<(), WireError> {
         match self {
             Uplink::Command(c) => finite("command", &[c.v, c.w]),
+            Uplink::Challenge(_) => Ok(()),
             Uplink::Status(s) => Mode::try_from(s.mode).map(|_| ()),
             Uplink::Fault(FaultCode::DecisionMissed { reason, .. }) => {
                 MissReason::try_from(*reason).map(|_| ())

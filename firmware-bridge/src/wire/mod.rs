@@ -27,8 +27,8 @@ pub use limits::{
     PARTS_CAPACITY, SCHEMA_VERSION, SEQ_LEN, TAG_ROOM,
 };
 pub use message::{
-    blob_error_code, blob_error_name, AnchoredGoal, BottleneckFrame, BottleneckPart, Command,
-    Downlink, FaultCode, FeatureChunk, FrameDrop, Goal, Heartbeat, Hello, LidarSummary,
+    blob_error_code, blob_error_name, AnchoredGoal, BottleneckFrame, BottleneckPart, Challenge,
+    Command, Downlink, FaultCode, FeatureChunk, FrameDrop, Goal, Heartbeat, Hello, LidarSummary,
     LinkCounters, Odometry, Scan, Status, Uplink, LIDAR_NO_RETURN, SIGNATURE_REFUSED,
 };
 pub use packet::Packet;
