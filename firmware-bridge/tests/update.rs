@@ -224,7 +224,12 @@ fn a_golden_trace_that_fails_keeps_the_old_model_and_says_why() {
         1e-4,
         PolarGoal { r: 1.0, phi: 0.0 },
     );
-    w.step(&Odometry::default(), &[0.5; 36], 0, &[0.0; 28]);
+    w.step(&Odometry::default(), &[0.5; 36], 0, &[0.0; 28])
+        .unwrap();
+    assert_eq!(
+        w.step(&Odometry::default(), &[0.5; 35], 0, &[0.0; 28]),
+        Err(TraceFailure::WrongShape)
+    );
     for (trace, why) in [
         (w.finish(), TraceFailure::WrongShape),
         (b"not a trace".to_vec(), TraceFailure::Malformed),

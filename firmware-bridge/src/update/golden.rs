@@ -232,10 +232,18 @@ impl TraceWriter {
         }
     }
 
-    /// Appends one step: its odometry and input, and the trainer's action and logits.
-    pub fn step(&mut self, odom: &Odometry, input: &[f32], action: u16, logits: &[f32]) {
-        assert_eq!(input.len(), self.input_len, "input length");
-        assert_eq!(logits.len(), self.num_actions, "logit count");
+    /// Appends one step: its odometry and input, and the trainer's action and logits
+    /// (`WrongShape` if their lengths are not the header's, and nothing appended).
+    pub fn step(
+        &mut self,
+        odom: &Odometry,
+        input: &[f32],
+        action: u16,
+        logits: &[f32],
+    ) -> Result<(), TraceFailure> {
+        if input.len() != self.input_len || logits.len() != self.num_actions {
+            return Err(TraceFailure::WrongShape);
+        }
         for v in [odom.x, odom.y, odom.theta, odom.v, odom.w]
             .iter()
             .chain(input)
@@ -246,11 +254,14 @@ impl TraceWriter {
         for v in logits {
             self.bytes.extend_from_slice(&v.to_le_bytes());
         }
-        self.steps += 1;
+        self.steps = self.steps.saturating_add(1);
+        Ok(())
     }
 
     pub fn finish(mut self) -> std::vec::Vec<u8> {
-        self.bytes[6..8].copy_from_slice(&self.steps.to_le_bytes());
+        if let Some(steps) = self.bytes.get_mut(6..8) {
+            steps.copy_from_slice(&self.steps.to_le_bytes());
+        }
         self.bytes
     }
 }

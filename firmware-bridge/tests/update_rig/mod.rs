@@ -232,7 +232,8 @@ pub fn golden_trace(model: &Model<'_>, seed: u64, steps: usize, logit_tol: f32) 
         let out = model
             .step_bottleneck(&mut scratch, &mut episode, &input, &odom)
             .unwrap();
-        w.step(&odom, &input, out.action as u16, out.logits());
+        w.step(&odom, &input, out.action as u16, out.logits())
+            .unwrap();
     }
     w.finish()
 }
