@@ -34,6 +34,7 @@ use policy_core::{Model, Projector, StepError};
 
 use crate::agent_scan::agent_scan_mm;
 use crate::config::TICKS_PER_STEP;
+use crate::observer::{Observer, Sent, Stepped, Tick, Unobserved};
 use crate::plant::Plant;
 use crate::reference::Ending;
 
@@ -191,6 +192,17 @@ impl Deployment<'_, '_> {
         source: &mut dyn FeatureSource,
         stages: &mut Stages,
     ) -> Result<Deployed, PolicyError> {
+        self.run_observed(plant, source, stages, &mut Unobserved)
+    }
+
+    /// [`Self::run_timed`], with `observer` shown the episode as it runs (a recorder).
+    pub fn run_observed(
+        &self,
+        plant: &mut Plant<'_>,
+        source: &mut dyn FeatureSource,
+        stages: &mut Stages,
+        observer: &mut dyn Observer,
+    ) -> Result<Deployed, PolicyError> {
         let model = self.model;
         let lidar_agent = matches!(model.config().projector, Projector::Lidar { .. });
         if lidar_agent {
@@ -201,7 +213,7 @@ impl Deployment<'_, '_> {
         let mut hidden = vec![0f32; req.hidden_f32];
         let mut ctl =
             Controller::new(model, &mut hidden, self.supervisor).map_err(PolicyError::Model)?;
-        let mut host = SimHost::open(self, lidar_agent, source, plant, stages);
+        let mut host = SimHost::open(self, lidar_agent, source, plant, stages, observer);
         host.arrive(plant)?;
         let mut steps = Vec::new();
         let last_tick = u64::from(self.max_steps) * u64::from(TICKS_PER_STEP);
@@ -213,9 +225,25 @@ impl Deployment<'_, '_> {
                 let p = ctl.poll_and_decide(&mut ws, &host.wire.bytes[cursor..], plant.now());
                 cursor += p.consumed;
                 host.stages.faults += u64::from(p.fault.is_some());
+                let now_us = plant.now().micros();
+                // The queue the firmware empties into `Fault` uplinks; nothing else reads it.
+                while let Some(fault) = ctl.take_fault() {
+                    host.observer.fault(now_us, &fault);
+                }
                 if let (Some(out), Some(d)) = (p.stepped, p.decided) {
                     host.decided(d.observation);
-                    steps.push(host.step_taken(&d, out.action));
+                    let step = host.step_taken(&d, out.action);
+                    let hidden = ctl.episode().hidden();
+                    host.observer.stepped(
+                        now_us,
+                        &Stepped {
+                            decision: d,
+                            output: out,
+                            hidden_norm: hidden.iter().map(|h| h * h).sum::<f32>().sqrt(),
+                            input: &step.scan_mm,
+                        },
+                    );
+                    steps.push(step);
                     if ctl.mode() == Mode::Stopped {
                         let ending = Ending {
                             stopped: true,
@@ -230,12 +258,25 @@ impl Deployment<'_, '_> {
                     // The tick's input is consumed: the wheels get this tick's command, and
                     // every 100 ms the status goes up the link.
                     if plant.ticks().is_multiple_of(RETRY_TICKS) {
-                        let status = Uplink::Status(ctl.status());
-                        if let Ok(n) = ctl.encode_uplink(&status, &mut out) {
+                        let status = ctl.status();
+                        host.observer.status(now_us, &status);
+                        if let Ok(n) = ctl.encode_uplink(&Uplink::Status(status), &mut out) {
                             host.uplink.send(out.get(..n).unwrap_or(&[]));
                         }
                     }
                     plant.step((p.command.v, p.command.w), p.faults);
+                    let pose = plant.robot.pose;
+                    host.observer.tick(&Tick {
+                        t_us: now_us,
+                        odometry: host.odometry,
+                        command: p.command,
+                        faults: p.faults,
+                        pose: (
+                            pose.translation.x,
+                            pose.translation.y,
+                            pose.rotation.angle(),
+                        ),
+                    });
                     if plant.ticks() >= last_tick {
                         let ending = Ending {
                             stopped: false,
@@ -263,6 +304,9 @@ const EPISODE: u32 = 1;
 /// controller's status back.
 struct SimHost<'a, 'm, 'b> {
     stages: &'a mut Stages,
+    observer: &'a mut dyn Observer,
+    /// The odometry reading sent at this tick (its seq the one framed).
+    odometry: Odometry,
     /// When each observation went down the wire (its id the index).
     sent_at: Vec<WallClock>,
     model: &'m Model<'b>,
@@ -294,12 +338,16 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
         source: &'a mut dyn FeatureSource,
         plant: &Plant<'_>,
         stages: &'a mut Stages,
+        observer: &'a mut dyn Observer,
     ) -> Self {
         let to_goal = plant.spec.goal - plant.spec.start.translation.vector;
         let r = to_goal.norm() as f32;
         let phi = wrap(to_goal.y.atan2(to_goal.x) - plant.spec.start.rotation.angle()) as f32;
+        observer.goal(r, phi);
         SimHost {
             stages,
+            observer,
+            odometry: Odometry::from(plant.odometry()),
             sent_at: Vec::new(),
             model: d.model,
             lidar_agent,
@@ -359,9 +407,14 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
         self.stages.capture.push(t1 - t0);
         let ms = now_ms as u32;
         self.wire.send(&self.host.odometry(odom)?);
+        self.odometry = Odometry {
+            seq: self.host.last_odometry_seq(),
+            ..odom
+        };
         self.wire.send(&self.host.heartbeat(ms)?);
         if new {
             self.wire.send(&self.host.lidar(summary)?);
+            self.observer.lidar(now_us, plant.last_ranges(), &summary);
         }
         if self.lidar_agent {
             if new {
@@ -380,6 +433,7 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
                     return Ok(());
                 }
                 self.wire.send(&packet);
+                self.observer.sent(now_us, frame, Sent::Scan(&mm));
                 let t4 = WallClock::now();
                 self.stages.link_send.push((t4 - t3) + (t2 - t1));
                 self.sent_at.push(t4);
@@ -408,6 +462,7 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
         for p in packets {
             self.wire.send(&p);
         }
+        self.observer.sent(now_us, frame, Sent::Features(&features));
         self.frames_sent += 1;
         Ok(())
     }

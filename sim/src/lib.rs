@@ -16,6 +16,7 @@ pub mod lidar;
 pub mod metrics;
 pub mod motion;
 pub mod noise;
+pub mod observer;
 pub mod plant;
 pub mod reference;
 pub mod render;

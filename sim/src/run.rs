@@ -12,10 +12,11 @@ use serde::Serialize;
 
 use crate::agent::{ActionTable, Agent, Expert, RandomAgent, StopAgent};
 use crate::config::SimConfig;
-use crate::deployed::{Deployment, FeatureSource, PolicyError, Synthetic};
+use crate::deployed::{Deployment, FeatureSource, PolicyError, Stages, Synthetic};
 use crate::episode::{sample, EpisodeSpec};
 use crate::metrics::{spl_sct, Aggregate, EpisodeResult, MinTime};
 use crate::noise::substream;
+use crate::observer::{Observer, Unobserved};
 use crate::plant::{Plant, TickRecord};
 use crate::reference::{run_reference, Ending};
 use crate::world::World;
@@ -197,12 +198,28 @@ pub fn run_with_features(
     worlds: &[World],
     rc: &RunConfig,
     model: Option<&Model<'_>>,
-    mut features: Option<&mut dyn FeatureSource>,
+    features: Option<&mut dyn FeatureSource>,
     on_episode: impl FnMut(&EpisodeRun<'_>),
 ) -> Result<Report, SimError> {
+    run_observed(worlds, rc, model, features, &mut Unobserved, on_episode)
+}
+
+/// [`run_with_features`], with `observer` shown each episode (the policy's deployed path as
+/// it runs; a reference agent's episodes only start and finish).
+pub fn run_observed(
+    worlds: &[World],
+    rc: &RunConfig,
+    model: Option<&Model<'_>>,
+    mut features: Option<&mut dyn FeatureSource>,
+    observer: &mut dyn Observer,
+    mut on_episode: impl FnMut(&EpisodeRun<'_>),
+) -> Result<Report, SimError> {
+    let observer = std::cell::RefCell::new(observer);
     let table = model.map_or_else(ActionTable::paper, ActionTable::from_model);
     let max_steps = rc.sim.episode.max_steps;
     let episode = |i: usize, plant: &mut Plant<'_>| -> Result<Ending, SimError> {
+        let mut observer = observer.borrow_mut();
+        observer.episode(i, plant);
         Ok(match rc.agent {
             AgentKind::Policy => {
                 let model = model.ok_or(SimError::NoModel)?;
@@ -220,10 +237,13 @@ pub fn run_with_features(
                     line: rc.line,
                     seed,
                 };
-                deployment
-                    .run(plant, source)
+                let mut stages = Stages::default();
+                let ending = deployment
+                    .run_observed(plant, source, &mut stages, *observer)
                     .map_err(SimError::Policy)?
-                    .ending
+                    .ending;
+                observer.stages(&stages);
+                ending
             }
             kind => {
                 let mut agent = agent_for(kind, &table, rc, i)?;
@@ -231,7 +251,10 @@ pub fn run_with_features(
             }
         })
     };
-    run_episodes_with(worlds, rc, episode, on_episode)
+    run_episodes_with(worlds, rc, episode, |run| {
+        observer.borrow_mut().finished(run);
+        on_episode(run);
+    })
 }
 
 /// The episodes of `rc` over `worlds` (the same worlds, starts, goals and sensor noise for
