@@ -12,7 +12,7 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "policy-tools",
     version,
-    about = "navpolicy host tools: checkpoint, quantize, verify, inspect, bench, extract, bench-vit, maps, hil, listen, sim, keygen, sign"
+    about = "navpolicy host tools: checkpoint, quantize, verify, inspect, bench, extract, bench-vit, maps, hil, listen, sim, keygen, sign, drive, replay"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -50,6 +50,8 @@ enum Command {
     Linkbench(cmd::linkbench::LinkbenchArgs),
     /// Drive a robot's loop: navsim's plant (--sim) with the controller in-process or the firmware under QEMU (--board).
     Drive(cmd::drive::DriveArgs),
+    /// Re-run policy-core on a recording's decisions and report the agreement (exit as verify).
+    Replay(cmd::replay::ReplayArgs),
 }
 
 /// Exit status: 0 success, 1 a check failed (verify, checkpoint, a quantize plan refused on its
@@ -72,6 +74,7 @@ fn main() -> ExitCode {
         Command::Listen(a) => cmd::listen::run(&a).map_err(|e| e.to_string()),
         Command::Linkbench(a) => passed(cmd::linkbench::run(&a).map_err(|e| e.to_string())),
         Command::Drive(a) => passed(cmd::drive::run(&a).map_err(|e| e.to_string())),
+        Command::Replay(a) => cmd::replay::run(&a).map_err(|e| e.to_string()),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -6,6 +6,7 @@
 //! then moves by the firmware's wheel output. Either way the JSON is `sim`'s, episode for
 //! episode, and `--compare` lists two such reports side by side.
 
+use std::cell::RefCell;
 use std::error::Error;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -16,8 +17,10 @@ use clap::{Args, ValueEnum};
 use hil::pil::{run_episode, Live, PilConfig};
 use hil::{Board, Transport};
 use policy_core::{AlignedBuf, Model, Projector};
+use recording::{Recorder, Session};
 use serde_json::Value;
 use sim::deployed::{Deployment, Stages, Synthetic};
+use sim::observer::{Observer, Unobserved};
 use sim::run::{run_episodes_with, Report, RunConfig};
 
 use super::sim::{load_config, load_worlds, print_table, WorldArgs};
@@ -67,6 +70,9 @@ pub struct DriveArgs {
     /// Another run's JSON (`sim --json`, `drive --json`): list the episodes side by side.
     #[arg(long)]
     pub compare: Option<PathBuf>,
+    /// Record the session to this MCAP file (written under FILE.partial, renamed at the end).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
 }
 
 /// The 333 ms decision period every stage is held against.
@@ -100,6 +106,17 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
     }
     let other = a.compare.as_deref().map(read_report).transpose()?;
     let worlds = load_worlds(&a.world, &config)?;
+    let source = match a.board {
+        Some(b) => format!("drive (firmware on {} over {:?})", b.machine(), a.link),
+        None => "drive (in-process controller)".to_string(),
+    };
+    let session = Session::of(&source, &a.blob, &model, a.world.seed, a.world.episodes);
+    let recorder = RefCell::new(
+        a.record
+            .as_deref()
+            .map(|p| Recorder::create(p, &session))
+            .transpose()?,
+    );
     let rc = RunConfig::new(
         config,
         sim::run::AgentKind::Policy,
@@ -133,6 +150,13 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                 return Err(Box::<dyn Error>::from("interrupted (Ctrl-C)"));
             }
             let max_steps = rc.sim.episode.max_steps;
+            let mut rec = recorder.borrow_mut();
+            let mut unobserved = Unobserved;
+            let observer: &mut dyn Observer = match rec.as_mut() {
+                Some(r) => r,
+                None => &mut unobserved,
+            };
+            observer.episode(i, plant);
             match (a.board, firmware.as_deref()) {
                 (Some(board), Some(fw)) => {
                     let cfg = PilConfig {
@@ -149,6 +173,9 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                         stall_timeout: Duration::from_secs(a.stall_timeout),
                     };
                     let mut live = |l: &Live| {
+                        if let Some(r) = rec.as_mut() {
+                            r.record_wheels((l.tick - 1) * 1_000_000 / 30, l.v, l.w, l.faults);
+                        }
                         if l.tick.is_multiple_of(30) {
                             bar.set_message(format!(
                                 "ep {i}: {:.0} s sim, {:.1} s firmware, {} decisions, v {:.2} w {:.2}, faults {:#06x}",
@@ -162,6 +189,9 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                         }
                     };
                     let e = run_episode(&cfg, &model, plant, max_steps, &stop, &mut live)?;
+                    if let Some(r) = rec.as_mut() {
+                        r.record_stages(&e.stages);
+                    }
                     merge(&mut stages, &e.stages);
                     undecodable += e.undecodable;
                     firmware_ms += u64::from(e.firmware_ms);
@@ -185,11 +215,20 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                         model: &model,
                         seed,
                     };
-                    Ok(d.run_timed(plant, &mut source, &mut stages)?.ending)
+                    let mut ep = Stages::default();
+                    let ending = d
+                        .run_observed(plant, &mut source, &mut ep, observer)?
+                        .ending;
+                    observer.stages(&ep);
+                    merge(&mut stages, &ep);
+                    Ok(ending)
                 }
             }
         };
         run_episodes_with(&worlds, &rc, &mut episode, |ep| {
+            if let Some(r) = recorder.borrow_mut().as_mut() {
+                r.finished(ep);
+            }
             done += 1;
             successes += usize::from(ep.result.success);
             sim_seconds += ep.result.time;
@@ -203,6 +242,13 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
     };
     let wall = started.elapsed().as_secs_f64();
     bar.finish_and_clear();
+    // Interrupted, the recording is closed with what it holds (a complete file); on an error
+    // it is dropped, and its partial file with it.
+    match (&report, recorder.into_inner()) {
+        (Err(_), r) if !interrupted => drop(r),
+        (_, Some(r)) => eprintln!("recording: {}", r.finish()?.display()),
+        (_, None) => {}
+    };
     let report = match report {
         Ok(r) => r,
         Err(e) if interrupted => {

@@ -1,7 +1,7 @@
 //! The `policy-tools` subcommands, one module each, named for it: its clap arguments and a
 //! `run` that does the command and prints what it did. The work itself lives in the library
 //! crates they call (`checkpoint-import`, `quantize`, `trace-parity`, `blob-files`,
-//! `step-bench`, `vit`, `attention-maps`, `sim-camera`, `hil`).
+//! `step-bench`, `vit`, `attention-maps`, `sim-camera`, `hil`, `recording`).
 
 /// A count that must be at least 1 (`--steps`, `--iters`, ...).
 pub fn at_least_one(s: &str) -> Result<usize, String> {
@@ -23,6 +23,7 @@ pub mod linkbench;
 pub mod listen;
 pub mod maps;
 pub mod quantize;
+pub mod replay;
 pub mod sign;
 pub mod sim;
 pub mod verify;

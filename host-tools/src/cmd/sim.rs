@@ -11,8 +11,9 @@ use link_model::{FaultRates, LineSpec};
 use policy_core::{AlignedBuf, Model};
 use sim::config::SimConfig;
 use sim::deployed::FeatureSource;
+use sim::observer::{Observer, Unobserved};
 use sim::render::{contact_sheet, episode_picture};
-use sim::run::{run_with_features, AgentKind, Report, RunConfig};
+use sim::run::{run_observed, AgentKind, Report, RunConfig};
 use sim::view::{render, textures::Textures};
 use sim::world::generate::{generate, GeneratorConfig};
 use sim::world::map_server;
@@ -89,6 +90,9 @@ pub struct SimArgs {
     /// next to a paper-size CAP K=4 policy step, print one line, and exit.
     #[arg(long)]
     pub bench: bool,
+    /// Record the policy's deployed path to this MCAP file (as `drive --record`).
+    #[arg(long, requires = "blob")]
+    pub record: Option<PathBuf>,
 }
 
 /// The worlds of `--maps DIR` (every map_server .yaml in it), or `plans` floor plans from
@@ -276,7 +280,22 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
     let v_max = rc.supervisor.limits.v_max;
     let started = Instant::now();
     let features = encoder.as_mut().map(|e| e as &mut dyn FeatureSource);
-    let report = run_with_features(&worlds, &rc, model.as_ref(), features, |ep| {
+    let mut recorder = match (&a.record, &model, &a.blob) {
+        (Some(path), Some(m), Some(blob)) => {
+            if agent != AgentKind::Policy {
+                return Err("--record records the policy's deployed path (--agent policy)".into());
+            }
+            let session = recording::Session::of("sim --record", blob, m, rc.seed, rc.episodes);
+            Some(recording::Recorder::create(path, &session)?)
+        }
+        _ => None,
+    };
+    let mut unobserved = Unobserved;
+    let observer: &mut dyn Observer = match recorder.as_mut() {
+        Some(r) => r,
+        None => &mut unobserved,
+    };
+    let report = run_observed(&worlds, &rc, model.as_ref(), features, observer, |ep| {
         steps += u64::from(ep.result.steps);
         successes += usize::from(ep.result.success);
         if let Some(dir) = &a.png {
@@ -308,6 +327,9 @@ pub fn run(a: &SimArgs) -> Result<(), Box<dyn Error>> {
     })?;
     let seconds = started.elapsed().as_secs_f64();
     bar.finish_and_clear();
+    if let Some(r) = recorder {
+        eprintln!("recording: {}", r.finish()?.display());
+    }
     if let Some(e) = png_error {
         return Err(e.into());
     }
