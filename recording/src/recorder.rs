@@ -18,12 +18,12 @@ use mcap::records::{MessageHeader, Metadata};
 use serde::Serialize;
 use serde_json::{json, Value};
 use sim::deployed::Stages;
+use sim::metrics::EpisodeResult;
 use sim::observer::{Observer, Sent, Stepped, Tick};
 use sim::plant::Plant;
-use sim::run::EpisodeRun;
 
+use crate::error::RecordingError;
 use crate::schemas::{schema, TOPICS};
-use crate::RecordingError;
 
 /// What the recording says ran (its `/session` message and metadata record).
 #[derive(Clone, Debug, Serialize)]
@@ -381,12 +381,12 @@ impl Observer for Recorder {
         self.record_stages(stages);
     }
 
-    fn finished(&mut self, run: &EpisodeRun<'_>) {
+    fn finished(&mut self, result: &EpisodeResult) {
         if let Some(msg) = self.pending.take() {
             self.write(self.at(0), "/episode", &msg);
         }
-        self.end_ns = self.at((run.result.time * 1e6) as u64).max(self.last_ns);
-        let msg = json!({"episode": self.episode, "result": run.result});
+        self.end_ns = self.at((result.time * 1e6) as u64).max(self.last_ns);
+        let msg = json!({"episode": self.episode, "result": result});
         self.write(self.end_ns, "/episode_result", &msg);
     }
 }

@@ -11,7 +11,7 @@ use firmware_bridge::ModelId;
 use policy_core::{Episode, Features, Model, Odometry, PolarGoal};
 use serde_json::Value;
 
-use crate::RecordingError;
+use crate::error::RecordingError;
 
 /// What a replay found.
 #[derive(Clone, Debug, Default, PartialEq)]

@@ -22,7 +22,7 @@
 //! through a faulty uplink, reports the session and the episode.
 
 use std::fmt;
-use std::time::{Duration, Instant as WallClock};
+use std::time::Instant as WallClock;
 
 use firmware_bridge::control::UPLINK_FRAMED;
 use firmware_bridge::host::{LinkHost, UplinkReader};
@@ -35,8 +35,10 @@ use policy_core::{Model, Projector, StepError};
 use crate::agent_scan::agent_scan_mm;
 use crate::config::TICKS_PER_STEP;
 use crate::observer::{Observer, Sent, Stepped, Tick, Unobserved};
+// Stages was defined here; hil and policy-tools still name it as `sim::deployed::Stages`.
 use crate::plant::Plant;
 use crate::reference::Ending;
+pub use crate::stages::Stages;
 
 #[derive(Debug)]
 pub enum PolicyError {
@@ -101,25 +103,6 @@ pub struct DeployedStep {
     pub scan_mm: Vec<u16>,
     pub odometry: Odometry,
     pub action: usize,
-}
-
-/// What the host's side of a deployed episode cost, stage by stage, on the wall clock (for
-/// `policy-tools drive`'s latency table; no result depends on it), and the controller's
-/// uplinks as the host saw them.
-#[derive(Clone, Debug, Default)]
-pub struct Stages {
-    /// Taking the sensors off the plant: the lidar's scan (and its summary) and the odometry.
-    pub capture: Vec<Duration>,
-    /// The scan reduced to the blob's beams in millimetres.
-    pub preprocess: Vec<Duration>,
-    /// Framing the tick's packets and handing them to the wire.
-    pub link_send: Vec<Duration>,
-    /// From an observation's send to the controller's decision on it.
-    pub round_trip: Vec<Duration>,
-    /// Uplinks: decisions (the commands they set), statuses read back, faults raised.
-    pub commands: u64,
-    pub statuses: u64,
-    pub faults: u64,
 }
 
 /// How often the host resends its Hello and goal until the controller's status reports them,

@@ -23,5 +23,6 @@ pub mod render;
 pub mod robot;
 pub mod run;
 pub mod sector_scan;
+pub mod stages;
 pub mod view;
 pub mod world;

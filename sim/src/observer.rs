@@ -8,9 +8,9 @@ use firmware_bridge::wire::{Command, FaultCode, LidarSummary, Odometry, Status};
 use firmware_bridge::{Decision, Faults};
 use policy_core::StepOutput;
 
-use crate::deployed::Stages;
+use crate::metrics::EpisodeResult;
 use crate::plant::Plant;
-use crate::run::EpisodeRun;
+use crate::stages::Stages;
 
 /// An observation as the host sent it.
 #[derive(Clone, Copy, Debug)]
@@ -52,7 +52,7 @@ pub trait Observer {
     /// Episode `index` starts on `plant` (called by the loop that runs the episodes).
     fn episode(&mut self, _index: usize, _plant: &Plant<'_>) {}
     /// Episode's end, with its result (called by the loop that runs the episodes).
-    fn finished(&mut self, _run: &EpisodeRun<'_>) {}
+    fn finished(&mut self, _result: &EpisodeResult) {}
     /// What the host's stages took over the episode (before [`Observer::finished`]).
     fn stages(&mut self, _stages: &Stages) {}
     /// The goal the host sends, polar from the start pose, as it goes on the wire.

@@ -12,13 +12,14 @@ use serde::Serialize;
 
 use crate::agent::{ActionTable, Agent, Expert, RandomAgent, StopAgent};
 use crate::config::SimConfig;
-use crate::deployed::{Deployment, FeatureSource, PolicyError, Stages, Synthetic};
+use crate::deployed::{Deployment, FeatureSource, PolicyError, Synthetic};
 use crate::episode::{sample, EpisodeSpec};
 use crate::metrics::{spl_sct, Aggregate, EpisodeResult, MinTime};
 use crate::noise::substream;
 use crate::observer::{Observer, Unobserved};
 use crate::plant::{Plant, TickRecord};
 use crate::reference::{run_reference, Ending};
+use crate::stages::Stages;
 use crate::world::World;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -252,7 +253,7 @@ pub fn run_observed(
         })
     };
     run_episodes_with(worlds, rc, episode, |run| {
-        observer.borrow_mut().finished(run);
+        observer.borrow_mut().finished(run.result);
         on_episode(run);
     })
 }

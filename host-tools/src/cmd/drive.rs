@@ -227,7 +227,7 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         };
         run_episodes_with(&worlds, &rc, &mut episode, |ep| {
             if let Some(r) = recorder.borrow_mut().as_mut() {
-                r.finished(ep);
+                r.finished(ep.result);
             }
             done += 1;
             successes += usize::from(ep.result.success);

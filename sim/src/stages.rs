@@ -1,0 +1,22 @@
+//! What the host's stages of a deployed episode took, and the uplinks it counted.
+
+use std::time::Duration;
+
+/// What the host's side of a deployed episode cost, stage by stage, on the wall clock (for
+/// `policy-tools drive`'s latency table; no result depends on it), and the controller's
+/// uplinks as the host saw them.
+#[derive(Clone, Debug, Default)]
+pub struct Stages {
+    /// Taking the sensors off the plant: the lidar's scan (and its summary) and the odometry.
+    pub capture: Vec<Duration>,
+    /// The scan reduced to the blob's beams in millimetres.
+    pub preprocess: Vec<Duration>,
+    /// Framing the tick's packets and handing them to the wire.
+    pub link_send: Vec<Duration>,
+    /// From an observation's send to the controller's decision on it.
+    pub round_trip: Vec<Duration>,
+    /// Uplinks: decisions (the commands they set), statuses read back, faults raised.
+    pub commands: u64,
+    pub statuses: u64,
+    pub faults: u64,
+}
