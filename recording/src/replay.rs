@@ -122,6 +122,12 @@ pub fn replay(path: &Path, model: &Model<'_>) -> Result<Replay, RecordingError> 
                 r.source = v["source"].as_str().unwrap_or_default().to_string();
                 session = true;
             }
+            "/episode" if v["goal_r"].is_null() => {
+                // A firmware-in-the-loop episode: the goal went out from hil, unrecorded, and
+                // so did its decisions.
+                r.episodes += 1;
+                started = false;
+            }
             "/episode" => {
                 let goal = PolarGoal {
                     r: f32_of(field(path, topic, seq, &v, "goal_r")?)
@@ -138,7 +144,9 @@ pub fn replay(path: &Path, model: &Model<'_>) -> Result<Replay, RecordingError> 
             }
             _ => {
                 if !session || !started {
-                    return Err(bad("a decision before the session and its episode".into()));
+                    return Err(bad(
+                        "a decision before the session and its episode's goal".into()
+                    ));
                 }
                 let input: Vec<f32> = field(path, topic, seq, &v, "input_mm")?
                     .as_array()
