@@ -77,6 +77,22 @@ pub struct PilEpisode {
     pub wall: Duration,
     /// Ctrl-C (the `stop` flag) ended the episode early.
     pub interrupted: bool,
+    /// The polar goal sent, and the firmware's decisions with what they stepped on (for a
+    /// recording, and `policy-tools replay`).
+    pub goal: (f32, f32),
+    pub decisions: Vec<PilDecision>,
+}
+
+/// A decision the firmware's `Command` uplink reported, with the scan and the odometry
+/// reading (by its seq) the host had sent it.
+#[derive(Clone, Debug)]
+pub struct PilDecision {
+    /// Plant time (ms) of the tick the uplink was read at.
+    pub t_ms: u32,
+    pub frame: u32,
+    pub action: u8,
+    pub odometry: Option<Odometry>,
+    pub scan_mm: Vec<u16>,
 }
 
 /// What the status line shows while an episode runs.
@@ -190,6 +206,8 @@ pub fn run_episode(
     let last_tick = u64::from(max_steps) * u64::from(TICKS_PER_STEP);
     let beams = model.config().tokens;
     let mut frames_sent = 0u32;
+    let mut sent_scans: Vec<Vec<u16>> = Vec::new();
+    let mut sent_odometry: Vec<Odometry> = Vec::new();
     let mut seen = Decisions::default();
     let mut stopped = false;
     let mut interrupted = false;
@@ -199,7 +217,7 @@ pub fn run_episode(
     loop {
         let t_ms = (plant.now().micros() / 1000) as u32;
         advance_to(&mut s, s0 + t_ms)?;
-        stopped |= seen.take(&s.uplinks.commands, stop_action, &mut stages);
+        stopped |= seen.take(&s.uplinks.commands, stop_action, &mut stages, t_ms);
         if stopped || stop.load(Ordering::Relaxed) {
             interrupted = !stopped;
             break;
@@ -215,6 +233,10 @@ pub fn run_episode(
         let t1 = Instant::now();
         stages.capture.push(t1 - t0);
         out.extend(s.host.odometry(odom)?);
+        sent_odometry.push(Odometry {
+            seq: s.host.last_odometry_seq(),
+            ..odom
+        });
         out.extend(s.host.heartbeat(now)?);
         if new {
             out.extend(s.host.lidar(summary)?);
@@ -226,6 +248,7 @@ pub fn run_episode(
             })?;
             stages.preprocess.push(t2.elapsed());
             out.extend(s.host.scan(frames_sent, &mm)?);
+            sent_scans.push(mm);
             frames_sent += 1;
         }
         let t3 = Instant::now();
@@ -236,7 +259,7 @@ pub fn run_episode(
         }
         let next_ms = ((plant.ticks() + 1) * 1000 / u64::from(PHYSICS_HZ)) as u32;
         advance_to(&mut s, s0 + next_ms)?;
-        stopped |= seen.take(&s.uplinks.commands, stop_action, &mut stages);
+        stopped |= seen.take(&s.uplinks.commands, stop_action, &mut stages, next_ms);
         if stopped {
             break;
         }
@@ -278,7 +301,23 @@ pub fn run_episode(
     let firmware_ms = s.ms() - s0;
     let undecodable = s.uplinks.undecodable as u64;
     s.qemu.stop();
+    let decisions = seen
+        .taken
+        .iter()
+        .map(|(t_ms, c)| PilDecision {
+            t_ms: *t_ms,
+            frame: c.frame,
+            action: c.action,
+            odometry: sent_odometry.iter().find(|o| o.seq == c.odometry).copied(),
+            scan_mm: sent_scans
+                .get(c.frame as usize)
+                .cloned()
+                .unwrap_or_default(),
+        })
+        .collect();
     Ok(PilEpisode {
+        goal: (goal.norm() as f32, phi),
+        decisions,
         ending,
         stages,
         undecodable,
@@ -297,6 +336,8 @@ struct Decisions {
     count: u32,
     /// When each observation was sent (its id the index).
     sent_at: Vec<Instant>,
+    /// The decisions' commands, with the plant time (ms) they were read at.
+    taken: Vec<(u32, Command)>,
 }
 
 impl Decisions {
@@ -307,6 +348,7 @@ impl Decisions {
         commands: &[Command],
         stop_action: Option<usize>,
         stages: &mut Stages,
+        t_ms: u32,
     ) -> bool {
         let mut stop = false;
         for m in commands.get(self.looked..).unwrap_or(&[]) {
@@ -315,6 +357,7 @@ impl Decisions {
             }
             self.last_frame = Some(m.frame);
             self.count += 1;
+            self.taken.push((t_ms, *m));
             if let Some(t) = self.sent_at.get(m.frame as usize) {
                 stages.round_trip.push(t.elapsed());
             }

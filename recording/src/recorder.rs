@@ -219,6 +219,26 @@ impl Recorder {
         Observer::goal(self, r, phi);
     }
 
+    /// A decision the firmware reported (its `Command` uplink: frame and action, no logits
+    /// or hidden state), with the odometry reading and the scan the host had sent it.
+    pub fn record_firmware_decision(
+        &mut self,
+        t_us: u64,
+        index: usize,
+        frame: u32,
+        action: u8,
+        odometry: Option<&firmware_bridge::wire::Odometry>,
+        scan_mm: &[u16],
+    ) {
+        let odometry = odometry.map(
+            |o| json!({"seq": o.seq, "x": o.x, "y": o.y, "theta": o.theta, "v": o.v, "w": o.w}),
+        );
+        let msg = json!({"episode": self.episode, "index": index, "frame": frame,
+            "action": action, "logits": [], "margin": null, "hidden_norm": null,
+            "odometry": odometry, "input_mm": scan_mm});
+        self.write(self.at(t_us), "/decision", &msg);
+    }
+
     /// The supervised command of a tick whose decisions the recorder does not see (the
     /// firmware in the loop): what its poll log gave the wheels.
     pub fn record_wheels(&mut self, t_us: u64, v: f32, w: f32, faults: u16) {

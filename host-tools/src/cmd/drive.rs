@@ -190,6 +190,12 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                     };
                     let e = run_episode(&cfg, &model, plant, max_steps, &stop, &mut live)?;
                     if let Some(r) = rec.as_mut() {
+                        r.record_goal(e.goal.0, e.goal.1);
+                        for (k, d) in e.decisions.iter().enumerate() {
+                            let t_us = u64::from(d.t_ms) * 1000;
+                            let o = d.odometry.as_ref();
+                            r.record_firmware_decision(t_us, k, d.frame, d.action, o, &d.scan_mm);
+                        }
                         r.record_stages(&e.stages);
                     }
                     merge(&mut stages, &e.stages);
