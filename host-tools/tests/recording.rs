@@ -2,7 +2,9 @@
 //! reads back, every channel with its JSON Schema, the channel set the README lists;
 //! `policy-tools replay` agrees with every recorded decision of an in-process run; a
 //! recording cut short or replayed with another blob is bad input (exit 2), and a run that
-//! fails leaves no recording, not even its partial file.
+//! fails leaves no recording, not even its partial file. With QEMU and the M7 firmware
+//! (`scripts/test.sh`; skipped loudly without them, `common::ready`), the firmware's decisions
+//! are recorded and replay agrees with every one.
 
 mod common;
 
@@ -11,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use common::cli::{assert_bad_input, repo, text, tools};
-use common::firmware::fixture_blob;
+use common::firmware::{firmware, fixture_blob, BOARDS};
 use common::tmp;
 use serde_json::Value;
 
@@ -179,4 +181,51 @@ fn a_recording_cut_short_or_of_another_blob_is_bad_input_and_a_failed_run_leaves
     assert_bad_input(&o, "lidar beams");
     assert!(!failed.exists());
     assert!(!failed.with_extension("mcap.partial").exists());
+}
+
+#[test]
+fn a_firmware_recording_has_its_decisions_and_replay_agrees_with_every_one() {
+    let test = "a_firmware_recording_has_its_decisions";
+    if !common::ready(
+        test,
+        &[firmware(BOARDS[0].1)],
+        "run scripts/test.sh, which installs QEMU and builds the firmware",
+    ) {
+        return;
+    }
+    let (rec, json) = (tmp(FOLDER, "pil.mcap"), tmp(FOLDER, "pil.json"));
+    let o = recorded(&["drive", "--sim", "--board", BOARDS[0].0], &rec, &[])
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let m = messages(&std::fs::read(&rec).unwrap());
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let episodes = report["episodes"].as_array().unwrap();
+    let stopped = episodes.iter().filter(|e| e["stopped"] == true).count();
+    let steps: usize = episodes
+        .iter()
+        .map(|e| e["steps"].as_u64().unwrap() as usize)
+        .sum();
+    // An episode cut off at its step limit counts max_steps, however many the firmware took.
+    if stopped == episodes.len() {
+        assert_eq!(m["/decision"].len(), steps);
+    }
+    assert!(!m["/decision"].is_empty());
+    assert!(m["/episode"].iter().all(|e| e["goal_r"].is_number()));
+    let mut replay = tools();
+    replay
+        .arg("replay")
+        .arg(&rec)
+        .arg("--blob")
+        .arg(lidar_blob());
+    let r = replay.output().unwrap();
+    let out = text(&r);
+    assert!(r.status.success(), "{out}");
+    let n = m["/decision"].len();
+    assert!(
+        out.contains(&format!("{n} decisions: {n} agree (100.00%)")),
+        "{out}"
+    );
 }
