@@ -28,7 +28,7 @@ fn fixtures() -> Vec<PathBuf> {
 }
 
 /// Fixtures that are trained agents rather than generate_fixtures.py's seeded random models.
-const TRAINED: [&str; 1] = ["lidar_agent"];
+const TRAINED: [&str; 2] = ["lidar_agent", "lidar_agent_ppo"];
 
 fn dims(m: &Model<'_>) -> TraceDims {
     TraceDims::of(m.config())
