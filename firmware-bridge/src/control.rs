@@ -691,7 +691,30 @@ impl<'m, 'w> Core<'m, 'w, '_> {
                 self.supervisor.feed(Source::Heartbeat, now);
                 Flow::Continue
             }
+            Downlink::Stop(s) => {
+                self.on_stop(s.episode);
+                Flow::Continue
+            }
         }
+    }
+
+    /// The host's stop: the running episode ends as the stop action ends it, so `supervise`
+    /// ramps the wheels down from this poll, no decision falls due and no step job's result
+    /// applies (`finish` wants `Running`). A stop for an older episode than the current one
+    /// (replayed, reordered) changes nothing; one for a newer id stops the current episode,
+    /// whose Goal the host may have sent but the controller not yet seen.
+    fn on_stop(&mut self, episode: u32) {
+        let Some(cur) = self.episode_id else {
+            return;
+        };
+        if self.mode != Mode::Running || newer(cur, episode) {
+            return;
+        }
+        self.mode = Mode::Stopped;
+        self.clock.stop();
+        self.target = None;
+        self.held = None;
+        info!("host stop: episode {} over", cur);
     }
 
     fn on_episode_start(&mut self, started: Result<(), StepError>, episode: u32, now: Instant) {

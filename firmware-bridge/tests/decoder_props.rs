@@ -11,7 +11,8 @@ use firmware_bridge::host::LinkHost;
 use firmware_bridge::link::{Received, Receiver};
 use firmware_bridge::wire::{
     AnchoredGoal, Downlink, DropReason, FaultCode, FeatureChunk, Goal, Heartbeat, LidarSummary,
-    LinkCounters, Mode, Odometry, Packet, Status, StepErrorKind, Uplink, WireError, MAX_FRAME,
+    LinkCounters, Mode, Odometry, Packet, Status, StepErrorKind, Stop, Uplink, WireError,
+    MAX_FRAME,
 };
 use firmware_bridge::{Controller, HostEncoder, Instant, SupervisorConfig, Workspace};
 use policy_core::{AlignedBuf, Model};
@@ -70,7 +71,7 @@ fn feed(prefix: bool, bytes: &[u8], split: usize) -> bool {
 
 fn arb_downlink() -> impl Strategy<Value = (u8, Vec<u8>, [f32; 5], [u16; 16], u32, u16, u16)> {
     (
-        0u8..7,
+        0u8..8,
         proptest::collection::vec(any::<u8>(), 1..200).prop_map(|mut v| {
             if v.len() % 2 == 1 {
                 v.pop();
@@ -130,6 +131,7 @@ fn sample_message(
             start_y: f[3],
             start_theta: f[4],
         }),
+        6 => Downlink::Stop(Stop { episode: frame }),
         _ => Downlink::Hello(firmware_bridge::wire::Hello::new(
             frame,
             ModelId::of(&frame.to_le_bytes()),

@@ -7,7 +7,7 @@ use crate::framing::DELIMITER;
 use crate::identity::ModelId;
 use crate::wire::{
     AnchoredGoal, BottleneckFrame, BottleneckPart, Downlink, Goal, Heartbeat, LidarSummary,
-    Odometry, Scan, WireError, MAX_BOTTLENECK_BYTES, MAX_CHUNK_BYTES, MAX_PARTED_BYTES,
+    Odometry, Scan, Stop, WireError, MAX_BOTTLENECK_BYTES, MAX_CHUNK_BYTES, MAX_PARTED_BYTES,
 };
 
 /// Numbers, encodes and frames the host's messages; each call returns the framed bytes of one
@@ -130,6 +130,13 @@ impl LinkHost {
     /// The seq of the last odometry reading framed (0 before any).
     pub fn last_odometry_seq(&self) -> u32 {
         self.odometry_seq.wrapping_sub(1)
+    }
+
+    /// Stops episode `episode` now (schema 7, `Downlink::Stop`): the controller's mode goes to
+    /// `Stopped` and its wheels ramp down from its next poll. Resend it until `Status::mode`
+    /// reports `Stopped` (a repeat changes nothing); a Goal with a newer id starts again.
+    pub fn stop(&mut self, episode: u32) -> Result<Vec<u8>, WireError> {
+        self.send(&Downlink::Stop(Stop { episode }))
     }
 
     pub fn heartbeat(&mut self, host_time_ms: u32) -> Result<Vec<u8>, WireError> {

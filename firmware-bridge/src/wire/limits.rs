@@ -21,7 +21,10 @@ pub const SEQ_LEN: usize = 4;
 /// sent with Reed-Solomon parity, in parts (`crate::parts`); `DropReason::TooFewParts`;
 /// `LinkCounters::observations_recovered`. A schema-5 controller would count every part as
 /// malformed and never step; the bump makes the Hello say so instead.
-pub const SCHEMA_VERSION: u16 = 6;
+/// 7: `Downlink::Stop` (appended variant 10): the host stops the episode at once. A schema-6
+/// controller would count it as malformed and drive on until its watchdog; the bump makes
+/// the Hello say so instead.
+pub const SCHEMA_VERSION: u16 = 7;
 
 /// Sectors of a [`LidarSummary`](super::LidarSummary), evenly spaced over the full turn.
 pub const LIDAR_SECTORS: usize = 16;

@@ -228,6 +228,17 @@ impl Scan<'_> {
     }
 }
 
+/// The host stops the robot now (schema 7): the running episode, if `episode` is its id, ends
+/// as if the policy had chosen its stop action, so the wheels ramp down from the next poll
+/// instead of after the watchdog's timeout. A Stop naming a newer episode than
+/// the controller's stops the current one too (the host's Goal may not have arrived); one
+/// naming an older episode (a replayed or reordered packet) changes nothing. A later Goal
+/// with a newer id starts an episode as usual.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Stop {
+    pub episode: u32,
+}
+
 /// Keeps the link alive when the host has nothing else to say.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Heartbeat {
@@ -254,6 +265,8 @@ pub enum Downlink<'a> {
     /// Appended (schema 6): a bottleneck in several packets, with parity.
     #[serde(borrow)]
     BottleneckPart(BottleneckPart<'a>),
+    /// Appended (schema 7): the host ends the episode (Ctrl-C, an operator's stop).
+    Stop(Stop),
 }
 
 /// The velocity the wheels were given, after the supervisor.
@@ -599,7 +612,10 @@ checked_codec! {
 impl Downlink<'_> {
     fn check(&self) -> Result<(), WireError> {
         match self {
-            Downlink::Hello(_) | Downlink::Lidar(_) | Downlink::Heartbeat(_) => Ok(()),
+            Downlink::Hello(_)
+            | Downlink::Lidar(_)
+            | Downlink::Heartbeat(_)
+            | Downlink::Stop(_) => Ok(()),
             Downlink::FeatureChunk(c) => {
                 if c.count == 0 || c.count > MAX_CHUNKS {
                     return Err(WireError::BadField {

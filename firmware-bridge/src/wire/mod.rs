@@ -29,6 +29,6 @@ pub use limits::{
 pub use message::{
     blob_error_code, blob_error_name, AnchoredGoal, BottleneckFrame, BottleneckPart, Challenge,
     Command, Downlink, FaultCode, FeatureChunk, FrameDrop, Goal, Heartbeat, Hello, LidarSummary,
-    LinkCounters, Odometry, Scan, Status, Uplink, LIDAR_NO_RETURN, SIGNATURE_REFUSED,
+    LinkCounters, Odometry, Scan, Status, Stop, Uplink, LIDAR_NO_RETURN, SIGNATURE_REFUSED,
 };
 pub use packet::Packet;
