@@ -11,7 +11,7 @@
 //! the round its step is handed back (pil.rs has the figures).
 
 use firmware_bridge::host::LinkHost;
-use firmware_bridge::wire::Command;
+use firmware_bridge::wire::{Command, Status};
 use firmware_bridge::{Controller, Instant, Poll, StepJob, SupervisorConfig, Workspace};
 use policy_core::{Model, StepOutput};
 
@@ -43,7 +43,7 @@ pub(crate) struct Emulated<'a, 'm, 'w> {
     ms: u32,
     host: LinkHost,
     commands: Vec<Command>,
-    statuses: u64,
+    statuses: Vec<Status>,
     faults: u64,
     /// The supervised output at the end of each round since the host's last look.
     outputs: Vec<(u32, f32, f32, u16)>,
@@ -91,7 +91,7 @@ impl<'a, 'm, 'w> Emulated<'a, 'm, 'w> {
             ms: 1,
             host: LinkHost::new(),
             commands: Vec::new(),
-            statuses: 0,
+            statuses: Vec::new(),
             faults: 0,
             outputs: Vec::new(),
         })
@@ -140,7 +140,7 @@ impl<'a, 'm, 'w> Emulated<'a, 'm, 'w> {
             self.outputs
                 .push((ms, p.command.v, p.command.w, p.faults.0));
             if ms.is_multiple_of(STATUS_EVERY_MS) {
-                self.statuses += 1;
+                self.statuses.push(self.ctl.status());
             }
             break;
         }
@@ -189,7 +189,16 @@ impl Target for Emulated<'_, '_, '_> {
         Ok(out)
     }
 
+    fn statuses(&self) -> &[Status] {
+        &self.statuses
+    }
+
     fn counts(&self) -> (u64, u64, u64, u64) {
-        (self.commands.len() as u64, self.statuses, self.faults, 0)
+        (
+            self.commands.len() as u64,
+            self.statuses.len() as u64,
+            self.faults,
+            0,
+        )
     }
 }

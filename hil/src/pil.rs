@@ -36,7 +36,7 @@ use std::time::{Duration, Instant};
 
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::supervisor::{Faults, SupervisorConfig, Zones};
-use firmware_bridge::wire::{Command, Odometry};
+use firmware_bridge::wire::{Command, Mode, Odometry, Status};
 use firmware_bridge::ModelId;
 use policy_core::{Model, Projector};
 use sim::agent_scan::agent_scan_mm;
@@ -94,6 +94,9 @@ pub struct PilEpisode {
     pub wall: Duration,
     /// Ctrl-C (the `stop` flag) ended the episode early.
     pub interrupted: bool,
+    /// Interrupted: the ms (the target's) from the host's `Stop` to a status showing the
+    /// controller stopped; `None` if none did within [`STOP_WAIT_MS`].
+    pub stop_confirmed: Option<u32>,
 }
 
 /// What the status line shows while an episode runs.
@@ -173,6 +176,8 @@ pub(crate) trait Target {
     fn advance_to(&mut self, ms: u32) -> Result<(), RunError>;
     /// The `Command` uplinks so far.
     fn commands(&self) -> &[Command];
+    /// The `Status` uplinks so far.
+    fn statuses(&self) -> &[Status];
     /// The supervised output in force at the end of round `ms` (`u32::MAX`: the latest).
     fn output_at(&mut self, ms: u32) -> Result<(f32, f32, u16), RunError>;
     /// Uplinks: commands, statuses, faults, and packets that did not decode.
@@ -210,6 +215,10 @@ impl Target for Qemu {
         &self.s.uplinks.commands
     }
 
+    fn statuses(&self) -> &[Status] {
+        &self.s.uplinks.statuses
+    }
+
     fn output_at(&mut self, ms: u32) -> Result<(f32, f32, u16), RunError> {
         self.tail
             .feed(&self.s.qemu.poll_log_since(self.tail.read))?;
@@ -228,8 +237,8 @@ impl Target for Qemu {
 }
 
 /// Runs the episode `plant` holds with the firmware QEMU runs as `cfg` says deciding, until the
-/// policy stops, `max_steps` decisions' time passes, or `stop` is set (Ctrl-C: the host stops
-/// feeding the controller and waits for its watchdog to stop the wheels). QEMU is stopped on
+/// policy stops, `max_steps` decisions' time passes, or `stop` is set (Ctrl-C: the host sends
+/// the episode's `Stop` and waits, briefly, for a status showing it). QEMU is stopped on
 /// every path out.
 pub fn run_episode(
     cfg: &PilConfig<'_>,
@@ -386,12 +395,7 @@ fn drive(
             break;
         }
     }
-    if interrupted {
-        // No stop message exists on the link: the host stops feeding the controller and lets
-        // its watchdog stop the wheels (200 ms of its time), as a host that goes away would.
-        let until = t.ms() + 500;
-        t.advance_to(until)?;
-    }
+    let stop_confirmed = if interrupted { stop_episode(t)? } else { None };
     let ending = Ending {
         stopped,
         steps: if stopped { seen.count } else { max_steps },
@@ -409,7 +413,40 @@ fn drive(
         firmware_ms: t.ms() - s0,
         wall: started.elapsed(),
         interrupted,
+        stop_confirmed,
     })
+}
+
+/// How long (the target's ms) an interrupted episode waits for a status showing its Stop.
+pub const STOP_WAIT_MS: u32 = 200;
+/// How often the Stop is resent while no status shows it (a status goes up every 100 ms).
+const STOP_RESEND_MS: u32 = 50;
+
+/// Ctrl-C: sends the episode's `Stop` (schema 7) and resends it until a status shows the
+/// controller stopped (mode `Stopped`, or no episode at all), at most [`STOP_WAIT_MS`] of the
+/// target's time. The ms from the first Stop to that status, `None` if none showed it in time
+/// (the controller's watchdog then stops the wheels, as for a host that went away).
+fn stop_episode(t: &mut dyn Target) -> Result<Option<u32>, RunError> {
+    let from = t.ms();
+    let statuses = t.statuses().len();
+    let mut sent = None;
+    while t.ms() < from + STOP_WAIT_MS {
+        if sent.is_none_or(|at| t.ms() >= at + STOP_RESEND_MS) {
+            let stop = t.host().stop(EPISODE)?;
+            t.send(&stop)?;
+            sent = Some(t.ms());
+        }
+        t.advance_to(t.ms() + 1)?;
+        let stopped = t
+            .statuses()
+            .iter()
+            .skip(statuses)
+            .any(|s| s.mode == Mode::Stopped.code() || s.mode == Mode::AwaitingGoal.code());
+        if stopped {
+            return Ok(Some(t.ms() - from));
+        }
+    }
+    Ok(None)
 }
 
 /// The decisions among the firmware's `Command` uplinks: one per new frame with an action.

@@ -1,7 +1,8 @@
 //! `policy-tools drive --sim`: the lidar agent in-process gives `sim --blob`'s JSON byte for
 //! byte; with `--board` the firmware under QEMU (lockstep) drives navsim's plant, its episode
 //! listed against the in-process one and equal to `--rounds`' (the firmware's rounds emulated
-//! in-process) byte for byte; a firmware or board that does not exist is bad input.
+//! in-process) byte for byte; a firmware or board that does not exist is bad input; Ctrl-C
+//! (here the hidden `--stop-after-ticks`) sends a Stop the controller confirms, exit 2.
 //!
 //! The QEMU test needs `qemu-system-arm` and the M7 firmware (`scripts/test.sh`); skipped
 //! loudly without them, failed under `scripts/test.sh` or CI=true (`common::ready`).
@@ -191,4 +192,46 @@ fn a_firmware_or_a_board_that_does_not_exist_is_bad_input() {
         "drive needs an observation source: --sim",
     );
     assert!(!out.exists(), "a JSON was written");
+}
+
+/// `drive --sim EXTRA --stop-after-ticks 60` on 2 episodes: the first is interrupted 2 s in;
+/// the Stop goes down, a status shows the controller stopped within the 200 ms wait, exit 2
+/// with the message, no JSON.
+fn assert_stops(extra: &[&str], name: &str) {
+    let out = tmp(FOLDER, name);
+    let _ = std::fs::remove_file(&out);
+    let mut c = tools();
+    c.args(["drive", "--sim"]).args(extra);
+    world_args(&mut c, "2", &out);
+    c.args(["--stop-after-ticks", "60"]);
+    let o = c.output().unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        err.contains("interrupted (Ctrl-C): Stop sent, the controller reported it stopped"),
+        "{err}"
+    );
+    assert!(
+        err.contains("0 episodes finished, no JSON written"),
+        "{err}"
+    );
+    assert!(!out.exists(), "a JSON was written");
+}
+
+#[test]
+fn ctrl_c_sends_a_stop_the_in_process_controller_confirms() {
+    assert_stops(&[], "stopped_inproc.json");
+    assert_stops(&["--rounds"], "stopped_rounds.json");
+}
+
+#[test]
+fn ctrl_c_sends_a_stop_the_firmware_under_qemu_confirms() {
+    if !common::ready(
+        "ctrl_c_sends_a_stop_the_firmware_under_qemu_confirms",
+        &[firmware(BOARDS[0].1)],
+        "run scripts/test.sh, which installs QEMU and builds the firmware",
+    ) {
+        return;
+    }
+    assert_stops(&["--board", BOARDS[0].0], "stopped_pil.json");
 }

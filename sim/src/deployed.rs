@@ -33,7 +33,7 @@ use link_model::{FaultRates, LineSpec, Wire};
 use policy_core::{Model, Projector, StepError};
 
 use crate::agent_scan::agent_scan_mm;
-use crate::config::TICKS_PER_STEP;
+use crate::config::{PHYSICS_HZ, TICKS_PER_STEP};
 use crate::plant::Plant;
 use crate::reference::Ending;
 
@@ -170,7 +170,20 @@ pub struct Deployed {
     pub ending: Ending,
     /// Every policy step the controller took, in order.
     pub steps: Vec<DeployedStep>,
+    /// Ended by [`Deployment::run_stoppable`]'s flag.
+    pub interrupted: Option<Interrupted>,
 }
+
+/// How an interrupted episode stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Interrupted {
+    /// Plant ms from the host's first `Stop` to the status that showed the controller
+    /// stopped; `None` if none did within [`STOP_WAIT_TICKS`] (its watchdog stops the wheels).
+    pub confirmed_ms: Option<u32>,
+}
+
+/// Ticks (30 Hz) an interrupted episode waits for a status showing its `Stop`: 200 ms.
+pub const STOP_WAIT_TICKS: u64 = 6;
 
 impl Deployment<'_, '_> {
     /// Runs the episode `plant` holds with the policy in the loop: the host sends the
@@ -190,6 +203,21 @@ impl Deployment<'_, '_> {
         plant: &mut Plant<'_>,
         source: &mut dyn FeatureSource,
         stages: &mut Stages,
+    ) -> Result<Deployed, PolicyError> {
+        self.run_stoppable(plant, source, stages, &|_| false)
+    }
+
+    /// [`Self::run_timed`], ended early once `stop` says so (Ctrl-C; asked after every tick
+    /// with the plant's tick count, so a test can stop at a given tick): from the next tick the
+    /// host sends the episode's `Stop` (schema 7) instead of observations, every tick until a
+    /// status shows the controller stopped or [`STOP_WAIT_TICKS`] pass, and the episode ends
+    /// there ([`Deployed::interrupted`]).
+    pub fn run_stoppable(
+        &self,
+        plant: &mut Plant<'_>,
+        source: &mut dyn FeatureSource,
+        stages: &mut Stages,
+        stop: &dyn Fn(u64) -> bool,
     ) -> Result<Deployed, PolicyError> {
         let model = self.model;
         let lidar_agent = matches!(model.config().projector, Projector::Lidar { .. });
@@ -223,7 +251,11 @@ impl Deployment<'_, '_> {
                             time: plant.seconds(),
                             final_distance: plant.goal_distance(),
                         };
-                        return Ok(Deployed { ending, steps });
+                        return Ok(Deployed {
+                            ending,
+                            steps,
+                            interrupted: None,
+                        });
                     }
                 }
                 if cursor == host.wire.bytes.len() {
@@ -236,6 +268,19 @@ impl Deployment<'_, '_> {
                         }
                     }
                     plant.step((p.command.v, p.command.w), p.faults);
+                    if let Some(interrupted) = host.stopping(plant, stop) {
+                        let ending = Ending {
+                            stopped: false,
+                            steps: steps.len() as u32,
+                            time: plant.seconds(),
+                            final_distance: plant.goal_distance(),
+                        };
+                        return Ok(Deployed {
+                            ending,
+                            steps,
+                            interrupted: Some(interrupted),
+                        });
+                    }
                     if plant.ticks() >= last_tick {
                         let ending = Ending {
                             stopped: false,
@@ -243,7 +288,11 @@ impl Deployment<'_, '_> {
                             time: plant.seconds(),
                             final_distance: plant.goal_distance(),
                         };
-                        return Ok(Deployed { ending, steps });
+                        return Ok(Deployed {
+                            ending,
+                            steps,
+                            interrupted: None,
+                        });
                     }
                     host.wire.bytes.clear();
                     cursor = 0;
@@ -285,6 +334,10 @@ struct SimHost<'a, 'm, 'b> {
     frames_skipped: u32,
     /// The scan sent as each frame (lidar agent).
     sent: Vec<Vec<u16>>,
+    /// The tick the host's first `Stop` went out at (Ctrl-C), and whether a status since
+    /// showed the controller stopped.
+    stop_sent: Option<u64>,
+    stop_seen: bool,
 }
 
 impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
@@ -316,7 +369,28 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
             frames_sent: 0,
             frames_skipped: 0,
             sent: Vec::new(),
+            stop_sent: None,
+            stop_seen: false,
         }
+    }
+
+    /// Ctrl-C: whether the episode ends at this tick (`stop` said so, and a status showed the
+    /// controller stopped or the wait ran out); until then, `arrive` sends the Stop.
+    fn stopping(&mut self, plant: &Plant<'_>, stop: &dyn Fn(u64) -> bool) -> Option<Interrupted> {
+        let tick = plant.ticks();
+        let Some(from) = self.stop_sent else {
+            if stop(tick) {
+                self.stop_sent = Some(tick);
+            }
+            return None;
+        };
+        let ms = |ticks: u64| (ticks * 1000 / u64::from(PHYSICS_HZ)) as u32;
+        if self.stop_seen {
+            return Some(Interrupted {
+                confirmed_ms: Some(ms(tick - from)),
+            });
+        }
+        (tick - from >= STOP_WAIT_TICKS).then_some(Interrupted { confirmed_ms: None })
     }
 
     /// What the status read back says: the session open, the episode started.
@@ -329,6 +403,8 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
                 self.session_open |= open;
                 self.episode_started |=
                     open && s.mode != Mode::AwaitingGoal.code() && s.episode == EPISODE;
+                self.stop_seen |= self.stop_sent.is_some()
+                    && (s.mode == Mode::Stopped.code() || s.mode == Mode::AwaitingGoal.code());
             }
         }
     }
@@ -343,6 +419,15 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
         self.uplink.clock_us(now_us);
         self.read_uplink();
         self.wire.clock_us(now_us);
+        if self.stop_sent.is_some() {
+            // Stopping: the Stop every tick until a status shows it, the watchdog's inputs
+            // still fed (the wheels ramp down by the Stop, not by a stale source).
+            self.wire.send(&self.host.stop(EPISODE)?);
+            let odom = Odometry::from(plant.odometry());
+            self.wire.send(&self.host.odometry(odom)?);
+            self.wire.send(&self.host.heartbeat(now_ms as u32)?);
+            return Ok(());
+        }
         if plant.ticks().is_multiple_of(RETRY_TICKS) {
             if !self.session_open {
                 self.wire.send(&self.host.hello(SESSION, self.model_id)?);

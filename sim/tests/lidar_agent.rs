@@ -55,7 +55,7 @@ fn episode(
     let mut rng = substream(5, 3 * i);
     let spec = sample(world, &sim.episode, &mut rng).expect("an episode");
     let mut plant = Plant::new(world, &spec, sim, substream(5, 3 * i + 1));
-    let Deployed { ending, steps } = deploy(&mut plant, model, sim, 30, i).unwrap();
+    let Deployed { ending, steps, .. } = deploy(&mut plant, model, sim, 30, i).unwrap();
     let d = spec.goal - spec.start.translation.vector;
     let phi = d.y.atan2(d.x) - spec.start.rotation.angle();
     let goal = PolarGoal {

@@ -71,6 +71,9 @@ pub struct DriveArgs {
     /// lockstep line, the step handed back as on the M7) instead of polled at the 30 Hz ticks.
     #[arg(long, conflicts_with = "board")]
     pub rounds: bool,
+    /// Tests: act as if Ctrl-C came once an episode's plant reaches this tick (30 Hz).
+    #[arg(long, hide = true)]
+    pub stop_after_ticks: Option<u64>,
 }
 
 /// The 333 ms decision period every stage is held against.
@@ -111,8 +114,9 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         a.world.seed,
     );
 
-    // Ctrl-C: the episode under way ends (the firmware's watchdog stops its wheels), the report
-    // holds the episodes finished, the session closes.
+    // Ctrl-C: the host sends the episode's Stop (schema 7) and waits up to 200 ms (the
+    // controller's time) for a status showing it stopped, then the session closes; the report
+    // holds the episodes finished, and drive exits 2.
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
@@ -130,7 +134,14 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
     let mut firmware_ms = 0u64;
     let started = Instant::now();
     let mut interrupted = false;
+    // Interrupted: the ms from the Stop to the status showing it (None: not within the wait).
+    let mut stop_confirmed = None;
     let report = {
+        let stop_after = |tick: u64| {
+            if a.stop_after_ticks.is_some_and(|n| tick >= n) {
+                stop.store(true, Ordering::Relaxed);
+            }
+        };
         let mut episode = |i: usize, plant: &mut sim::plant::Plant<'_>| {
             if stop.load(Ordering::Relaxed) {
                 interrupted = true;
@@ -153,6 +164,7 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                         stall_timeout: Duration::from_secs(a.stall_timeout),
                     };
                     let mut live = |l: &Live| {
+                        stop_after(l.tick);
                         if l.tick.is_multiple_of(30) {
                             bar.set_message(format!(
                                 "ep {i}: {:.0} s sim, {:.1} s firmware, {} decisions, v {:.2} w {:.2}, faults {:#06x}",
@@ -171,6 +183,7 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                     firmware_ms += u64::from(e.firmware_ms);
                     if e.interrupted {
                         interrupted = true;
+                        stop_confirmed = e.stop_confirmed;
                         return Err("interrupted (Ctrl-C)".into());
                     }
                     Ok(e.ending)
@@ -178,10 +191,13 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                 _ if a.rounds => {
                     let zones = rc.supervisor.zones;
                     let e =
-                        run_episode_emulated(&model, zones, plant, max_steps, &stop, &mut |_| {})?;
+                        run_episode_emulated(&model, zones, plant, max_steps, &stop, &mut |l| {
+                            stop_after(l.tick)
+                        })?;
                     merge(&mut stages, &e.stages);
                     if e.interrupted {
                         interrupted = true;
+                        stop_confirmed = e.stop_confirmed;
                         return Err("interrupted (Ctrl-C)".into());
                     }
                     Ok(e.ending)
@@ -200,7 +216,17 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                         model: &model,
                         seed,
                     };
-                    Ok(d.run_timed(plant, &mut source, &mut stages)?.ending)
+                    let stopping = |tick| {
+                        stop_after(tick);
+                        stop.load(Ordering::Relaxed)
+                    };
+                    let e = d.run_stoppable(plant, &mut source, &mut stages, &stopping)?;
+                    if let Some(i) = e.interrupted {
+                        interrupted = true;
+                        stop_confirmed = i.confirmed_ms;
+                        return Err("interrupted (Ctrl-C)".into());
+                    }
+                    Ok(e.ending)
                 }
             }
         };
@@ -221,7 +247,14 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
     let report = match report {
         Ok(r) => r,
         Err(e) if interrupted => {
-            eprintln!("{e}: {done} episodes finished, no JSON written");
+            match stop_confirmed {
+                Some(ms) => eprintln!("{e}: Stop sent, the controller reported it stopped {ms} ms later; session closed"),
+                None => eprintln!(
+                    "{e}: Stop sent, no status showed it within {} ms; the controller's watchdog stops the wheels; session closed",
+                    hil::pil::STOP_WAIT_MS
+                ),
+            }
+            eprintln!("{done} episodes finished, no JSON written");
             print_stages(&stages, undecodable, a.board.is_some());
             return Err(e);
         }
