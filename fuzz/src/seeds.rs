@@ -106,7 +106,8 @@ pub fn link_config() -> Config {
 }
 
 /// What a host sends over a short episode: Hello, goal, lidar, then per frame odometry, a
-/// heartbeat and the features in chunks of two tokens; a bottleneck frame; a second Hello.
+/// heartbeat and the features in chunks of two tokens; a bottleneck frame (whole, then in
+/// parts); a Stop; a second Hello.
 pub fn record_session(model: &Model<'_>, seed: u64) -> Vec<Vec<u8>> {
     let c = model.config();
     let mut rng = Rng::new(seed);
@@ -147,6 +148,8 @@ pub fn record_session(model: &Model<'_>, seed: u64) -> Vec<Vec<u8>> {
             .filter(|(r, _)| *r != 1)
             .map(|(_, x)| x),
     );
+    // The host's stop (schema 7): the edits move it before the goal or the frames.
+    p.push(host.stop(1).expect("stop"));
     p.push(host.hello(1, id).expect("hello"));
     p
 }
