@@ -130,6 +130,21 @@ fn the_controller_acts_only_on_tagged_packets() {
         ctl.poll_and_decide(&mut ws, &input, Instant::from_millis(10));
         assert_eq!(ctl.mode(), Mode::Running);
         assert_eq!(ctl.counters().packets_ok, 2);
+        // A Stop (schema 7) is authenticated like the rest: untagged, or tagged with another
+        // key, it is not acted on; tagged with the key, it stops the episode.
+        let mut ws = Workspace::new(scratch);
+        let mut input = plain.stop(1).unwrap();
+        let mut other = keyed_host(LinkKey::new([8; 32]));
+        other.hello(1, id).unwrap();
+        other.goal(1, 3.0, 0.0).unwrap();
+        input.extend(other.stop(1).unwrap());
+        ctl.poll_and_decide(&mut ws, &input, Instant::from_millis(20));
+        assert_eq!(ctl.mode(), Mode::Running);
+        assert_eq!(ctl.counters().packets_ok, 2);
+        let input = host.stop(1).unwrap();
+        ctl.poll_and_decide(&mut ws, &input, Instant::from_millis(30));
+        assert_eq!(ctl.mode(), Mode::Stopped);
+        assert_eq!(ctl.counters().packets_ok, 3);
     })
 }
 
