@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Issue 27's PPO runs and their evaluation, as committed in weights/lidar_agent/:
-#   trainer/ppo_runs.sh train SEED OUT     one run (240 iterations from the DAgger checkpoint)
+#   trainer/ppo_runs.sh train SEED OUT [INIT]  one run (240 iterations from the DAgger
+#                                          checkpoint, or from INIT's checkpoint.safetensors)
 #   trainer/ppo_runs.sh eval RUN_DIR OUT   its 500-episode evaluation under both protocols
 # Needs the venv (scripts/setup_venv.sh) with the binding (cd sim-py && maturin develop
 # --release) and a built policy-tools (for the blob). One core per run: two seeds side by
@@ -11,7 +12,8 @@ PY=${PY:-$root/.venv/bin/python}
 TOOLS=${TOOLS:-$root/target/debug/policy-tools}
 case "${1:-}" in
   train)
-    "$PY" "$root/trainer/train_ppo.py" --init "$root/weights/fixtures/lidar_agent/checkpoint.safetensors" \
+    init=${4:-$root/weights/fixtures/lidar_agent}
+    "$PY" "$root/trainer/train_ppo.py" --init "$init/checkpoint.safetensors" \
       --out "$3" --iterations 240 --seed "$2" --threads 1
     ;;
   eval)
