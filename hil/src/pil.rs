@@ -419,12 +419,7 @@ fn drive(
         }
     }
     let stop_confirmed = if interrupted { stop_episode(t)? } else { None };
-    let ending = Ending {
-        stopped,
-        steps: if stopped { seen.count } else { max_steps },
-        time: plant.seconds(),
-        final_distance: plant.goal_distance(),
-    };
+    let ending = Ending::now(plant, stopped, if stopped { seen.count } else { max_steps });
     let (commands, statuses, faults, undecodable) = t.counts();
     stages.commands = commands;
     stages.statuses = statuses;

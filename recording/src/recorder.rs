@@ -6,11 +6,11 @@
 //! Log times are a session clock: each episode's plant time, shifted to start a second after
 //! the previous episode ended, so a whole session plays as one timeline in Foxglove.
 
+use sim::stages::percentiles;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 use firmware_bridge::wire::{FaultCode, LidarSummary, Status};
 use half::f16;
@@ -69,14 +69,6 @@ fn pose(x: f64, y: f64, theta: f64) -> Value {
     let (s, c) = (theta / 2.0).sin_cos();
     json!({"position": {"x": x, "y": y, "z": 0.0},
            "orientation": {"x": 0.0, "y": 0.0, "z": s, "w": c}})
-}
-
-/// p50, p99 and max of `d` in ms (nearest rank), as drive's table computes them.
-fn percentiles(d: &[Duration]) -> Option<(f64, f64, f64)> {
-    let mut ms: Vec<f64> = d.iter().map(|d| d.as_secs_f64() * 1e3).collect();
-    ms.sort_by(f64::total_cmp);
-    let at = |q: f64| ms[((q * ms.len() as f64).ceil() as usize).clamp(1, ms.len()) - 1];
-    (!ms.is_empty()).then(|| (at(0.5), at(0.99), ms[ms.len() - 1]))
 }
 
 impl Recorder {

@@ -255,12 +255,7 @@ pub fn run_batch<D: Decide>(
             }
             let Some((scan, now)) = s.lp.observe(&mut s.plant) else {
                 // A step limit of zero: cut before any step, as `run_reference` does.
-                let ending = Ending {
-                    stopped: false,
-                    steps: 0,
-                    time: s.plant.seconds(),
-                    final_distance: s.plant.goal_distance(),
-                };
+                let ending = Ending::now(&s.plant, false, 0);
                 s.finish(&ending, sim, &min_time);
                 continue;
             };

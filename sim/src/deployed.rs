@@ -257,14 +257,8 @@ impl Deployment<'_, '_> {
                     );
                     steps.push(step);
                     if ctl.mode() == Mode::Stopped {
-                        let ending = Ending {
-                            stopped: true,
-                            steps: steps.len() as u32,
-                            time: plant.seconds(),
-                            final_distance: plant.goal_distance(),
-                        };
                         return Ok(Deployed {
-                            ending,
+                            ending: Ending::now(plant, true, steps.len() as u32),
                             steps,
                             interrupted: None,
                         });
@@ -293,30 +287,17 @@ impl Deployment<'_, '_> {
                             pose.rotation.angle(),
                         ),
                     });
-                    if let Some(interrupted) = host.stopping(plant, stop) {
-                        let ending = Ending {
-                            stopped: false,
-                            steps: steps.len() as u32,
-                            time: plant.seconds(),
-                            final_distance: plant.goal_distance(),
+                    // Cut: by the stop flag (the steps taken) or by the step limit.
+                    let interrupted = host.stopping(plant, stop);
+                    if interrupted.is_some() || plant.ticks() >= last_tick {
+                        let counted = match interrupted {
+                            Some(_) => steps.len() as u32,
+                            None => self.max_steps,
                         };
                         return Ok(Deployed {
-                            ending,
+                            ending: Ending::now(plant, false, counted),
                             steps,
-                            interrupted: Some(interrupted),
-                        });
-                    }
-                    if plant.ticks() >= last_tick {
-                        let ending = Ending {
-                            stopped: false,
-                            steps: self.max_steps,
-                            time: plant.seconds(),
-                            final_distance: plant.goal_distance(),
-                        };
-                        return Ok(Deployed {
-                            ending,
-                            steps,
-                            interrupted: None,
+                            interrupted,
                         });
                     }
                     host.wire.bytes.clear();

@@ -26,6 +26,18 @@ pub struct Ending {
     pub final_distance: f64,
 }
 
+impl Ending {
+    /// The episode ending now, at `plant`'s time and true distance, after `steps` agent steps.
+    pub fn now(plant: &Plant<'_>, stopped: bool, steps: u32) -> Self {
+        Ending {
+            stopped,
+            steps,
+            time: plant.seconds(),
+            final_distance: plant.goal_distance(),
+        }
+    }
+}
+
 /// One episode's supervisor and step count, between agent decisions.
 pub struct SupervisedLoop {
     pub supervisor: Supervisor,
@@ -76,12 +88,7 @@ impl SupervisedLoop {
     ) -> Option<Ending> {
         self.step += 1;
         if Some(action) == self.stop {
-            return Some(Ending {
-                stopped: true,
-                steps: self.step,
-                time: plant.seconds(),
-                final_distance: plant.goal_distance(),
-            });
+            return Some(Ending::now(plant, true, self.step));
         }
         let target = table.actions.get(action).copied().unwrap_or((0.0, 0.0));
         let sup = &mut self.supervisor;
@@ -100,12 +107,7 @@ impl SupervisedLoop {
             let s = sup.update(Some(target), true, now);
             plant.step((s.v, s.w), s.faults);
         }
-        (self.step >= self.max_steps).then(|| Ending {
-            stopped: false,
-            steps: self.max_steps,
-            time: plant.seconds(),
-            final_distance: plant.goal_distance(),
-        })
+        (self.step >= self.max_steps).then(|| Ending::now(plant, false, self.max_steps))
     }
 }
 
@@ -130,10 +132,5 @@ pub fn run_reference(
             return ending;
         }
     }
-    Ending {
-        stopped: false,
-        steps: max_steps,
-        time: plant.seconds(),
-        final_distance: plant.goal_distance(),
-    }
+    Ending::now(plant, false, max_steps)
 }

@@ -20,3 +20,12 @@ pub struct Stages {
     pub statuses: u64,
     pub faults: u64,
 }
+
+/// p50, p99 and max of `d` in ms (nearest rank), or `None` for no samples: drive's latency
+/// table and the recording's `/stages`.
+pub fn percentiles(d: &[Duration]) -> Option<(f64, f64, f64)> {
+    let mut ms: Vec<f64> = d.iter().map(|d| d.as_secs_f64() * 1e3).collect();
+    ms.sort_by(f64::total_cmp);
+    let at = |q: f64| ms[((q * ms.len() as f64).ceil() as usize).clamp(1, ms.len()) - 1];
+    (!ms.is_empty()).then(|| (at(0.5), at(0.99), ms[ms.len() - 1]))
+}

@@ -173,9 +173,10 @@ fn read_copy(storage: &impl Storage, copy: u8) -> Result<Option<Record>, Storage
 pub fn read(storage: &impl Storage) -> Result<Stored, RecordError> {
     let a = read_copy(storage, 0).map_err(RecordError::Storage)?;
     let b = read_copy(storage, 1).map_err(RecordError::Storage)?;
-    let newer = |x: &Record, y: &Record| (x.seq.wrapping_sub(y.seq) as i32) > 0;
     match (a, b) {
-        (Some(a), Some(b)) if newer(&b, &a) => Ok(Stored { copy: 1, record: b }),
+        (Some(a), Some(b)) if crate::decision::newer(b.seq, a.seq) => {
+            Ok(Stored { copy: 1, record: b })
+        }
         (Some(a), _) => Ok(Stored { copy: 0, record: a }),
         (None, Some(b)) => Ok(Stored { copy: 1, record: b }),
         (None, None) => Err(RecordError::NoValidCopy),

@@ -27,6 +27,7 @@ use ed25519_dalek::{Signature, VerifyingKey};
 use policy_core::Model;
 use sha2::{Digest, Sha256};
 
+use crate::identity::ModelId;
 use crate::slots::record::{self, Image, Record, Stored, UpdateState};
 use crate::slots::{other, Region, Storage, StorageError};
 pub use golden::{Trace, TraceFailure};
@@ -238,14 +239,12 @@ impl Updater {
         if matches!(stored.record.state, UpdateState::Pending { .. }) {
             return Err(Refusal::Pending);
         }
-        if let Some(r) = self.receiving.as_ref().filter(|r| r.meta == meta) {
-            // A host that lost its session sends the same bundle again: resume.
-            if verify_metadata(&meta, signature, public_key) {
-                return Ok(r.next);
-            }
-        }
         if !verify_metadata(&meta, signature, public_key) {
             return Err(Refusal::BadSignature);
+        }
+        if let Some(r) = self.receiving.as_ref().filter(|r| r.meta == meta) {
+            // A host that lost its session sends the same bundle again: resume.
+            return Ok(r.next);
         }
         let installed = stored.record.installed_counter;
         if meta.security_counter < installed {
@@ -454,5 +453,5 @@ pub fn holds(storage: &impl Storage, image: &Image) -> bool {
     storage
         .mapped(image.slot)
         .and_then(|s| s.get(..image.len as usize))
-        .is_some_and(|b| <[u8; 32]>::from(Sha256::digest(b)) == image.sha256)
+        .is_some_and(|b| ModelId::of(b).as_bytes() == &image.sha256)
 }

@@ -22,6 +22,7 @@ use serde_json::Value;
 use sim::deployed::{Deployment, Stages, Synthetic};
 use sim::observer::{Observer, Unobserved};
 use sim::run::{run_episodes_with, Report, RunConfig};
+use sim::stages::percentiles;
 
 use super::sim::{load_config, load_worlds, print_table, WorldArgs};
 
@@ -357,14 +358,6 @@ fn merge(into: &mut Stages, from: &Stages) {
     into.commands += from.commands;
     into.statuses += from.statuses;
     into.faults += from.faults;
-}
-
-/// p50, p99 and max of `d` in ms (nearest rank).
-fn percentiles(d: &[Duration]) -> Option<(f64, f64, f64)> {
-    let mut ms: Vec<f64> = d.iter().map(|d| d.as_secs_f64() * 1e3).collect();
-    ms.sort_by(f64::total_cmp);
-    let at = |q: f64| ms[((q * ms.len() as f64).ceil() as usize).clamp(1, ms.len()) - 1];
-    (!ms.is_empty()).then(|| (at(0.5), at(0.99), ms[ms.len() - 1]))
 }
 
 fn print_stages(s: &Stages, undecodable: u64, board: bool) {
