@@ -2,7 +2,7 @@
 """PPO fine-tuning of the lidar agent in navsim, from the DAgger checkpoint.
 
     python trainer/train_ppo.py --init weights/fixtures/lidar_agent/checkpoint.safetensors \
-        --out RUN --iterations 300 --seed 27
+        --out RUN --iterations 240 --seed 27
 
 Each iteration runs `--batch-episodes` episodes on the training maps in lock-step through the
 binding (`navsim.Worlds.run`: sim's supervised loop, so the supervisor's safety stop acts
