@@ -436,8 +436,7 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
             // Stopping: the Stop every tick until a status shows it, the watchdog's inputs
             // still fed (the wheels ramp down by the Stop, not by a stale source).
             self.wire.send(&self.host.stop(EPISODE)?);
-            let odom = Odometry::from(plant.odometry());
-            self.wire.send(&self.host.odometry(odom)?);
+            self.send_odometry(Odometry::from(plant.odometry()))?;
             self.wire.send(&self.host.heartbeat(now_ms as u32)?);
             return Ok(());
         }
@@ -456,11 +455,7 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
         let t1 = WallClock::now();
         self.stages.capture.push(t1 - t0);
         let ms = now_ms as u32;
-        self.wire.send(&self.host.odometry(odom)?);
-        self.odometry = Odometry {
-            seq: self.host.last_odometry_seq(),
-            ..odom
-        };
+        self.send_odometry(odom)?;
         self.wire.send(&self.host.heartbeat(ms)?);
         if new {
             self.wire.send(&self.host.lidar(summary)?);
@@ -514,6 +509,17 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
         }
         self.observer.sent(now_us, frame, Sent::Features(&features));
         self.frames_sent += 1;
+        Ok(())
+    }
+
+    /// Sends `odom` and keeps it (with the seq it went out under) as the tick's reading, the
+    /// one the observer's tick shows: on the stopping path too, where the wheels still move.
+    fn send_odometry(&mut self, odom: Odometry) -> Result<(), PolicyError> {
+        self.wire.send(&self.host.odometry(odom)?);
+        self.odometry = Odometry {
+            seq: self.host.last_odometry_seq(),
+            ..odom
+        };
         Ok(())
     }
 

@@ -6,7 +6,9 @@
 use link_model::FaultRates;
 use policy_core::{AlignedBuf, Model, Projector};
 use sim::config::{SimConfig, DT};
+use sim::deployed::{Deployment, Synthetic};
 use sim::run::{run, AgentKind, RunConfig};
+use sim::stages::Stages;
 use sim::world::generate::{generate, GeneratorConfig};
 use sim::world::World;
 use test_support::Init;
@@ -105,4 +107,72 @@ fn limits_hold_over_a_faulty_link() {
         garbage: 0.02,
     });
     assert!(steps > 0);
+}
+
+/// Keeps every tick the host's loop shows.
+#[derive(Default)]
+struct Ticks(Vec<sim::observer::Tick>);
+
+impl sim::observer::Observer for Ticks {
+    fn tick(&mut self, tick: &sim::observer::Tick) {
+        self.0.push(*tick);
+    }
+}
+
+/// Ctrl-C while the robot drives: the host keeps sending odometry while its Stop goes out, and
+/// each tick's reading is the one sent at that tick (a new seq, the wheels' own position), not
+/// the last one from before the stop.
+#[test]
+fn odometry_follows_the_wheels_while_the_stop_goes_out() {
+    let blob = small_model();
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
+    let sim = SimConfig::default();
+    let world = World::new("g", generate(3, &GeneratorConfig::default()), &sim.robot);
+    let spec = sim::episode::sample(&world, &sim.episode, &mut sim::noise::substream(9, 0))
+        .expect("an episode");
+    let mut plant = sim::plant::Plant::new(&world, &spec, &sim, sim::noise::substream(9, 1));
+    let deployment = Deployment {
+        model: &model,
+        supervisor: sim.supervisor(),
+        max_steps: 60,
+        line: None,
+        faults: FaultRates::default(),
+        seed: 3,
+    };
+    let stop_at = 45;
+    let mut ticks = Ticks::default();
+    let deployed = deployment
+        .run_with(
+            &mut plant,
+            &mut Synthetic {
+                model: &model,
+                seed: 3,
+            },
+            &mut Stages::default(),
+            &mut ticks,
+            &|tick| tick >= stop_at,
+        )
+        .unwrap();
+    assert!(deployed.interrupted.is_some(), "{:?}", deployed.ending);
+    let ticks = ticks.0;
+    let stop = ticks.len().min(stop_at as usize);
+    assert!(
+        ticks.len() > stop,
+        "no tick after the stop ({})",
+        ticks.len()
+    );
+    let before = ticks[stop - 1];
+    assert!(
+        before.command.v.abs() > 0.05,
+        "not driving at the stop: {before:?}"
+    );
+    for pair in ticks.windows(2) {
+        assert!(pair[1].odometry.seq > pair[0].odometry.seq, "{pair:?}");
+    }
+    // The wheels still move while the Stop ramps them down: the readings move with them.
+    let after = ticks[ticks.len() - 1];
+    assert!(
+        (after.odometry.x, after.odometry.y) != (before.odometry.x, before.odometry.y),
+        "{before:?} -> {after:?}"
+    );
 }
