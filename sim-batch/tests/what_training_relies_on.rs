@@ -6,7 +6,7 @@
 //! - an episode's outcome does not depend on the episodes beside it in the batch (training
 //!   batches are drawn at random, the evaluation's are fixed);
 //! - the outcome's JSON carries the fields the trainer reads, the rest distance beside the
-//!   stop decision's;
+//!   stop decision's, and success at rest is the stop with the rest inside the radius;
 //! - a bad request is an error the binding raises, not a panic.
 
 use policy_core::{
@@ -263,8 +263,6 @@ fn the_outcome_carries_the_rest_beside_the_stop_in_the_fields_the_trainer_reads(
         let gap = (r.rest_distance - r.final_distance).abs();
         assert!(gap < 0.2, "{r:?}");
         moved += usize::from(gap > 0.02);
-        let radius = sim.episode.success_radius;
-        assert_eq!(r.success_at_rest, r.rest_distance <= radius);
     }
     assert!(moved > 0, "no episode stopped at speed");
     let json: serde_json::Value = serde_json::to_value(&out).unwrap();
@@ -280,6 +278,44 @@ fn the_outcome_carries_the_rest_beside_the_stop_in_the_fields_the_trainer_reads(
             assert!(r[key].is_f64(), "{key}");
         }
     }
+}
+
+/// The expert's episodes (it drives to the goal and stops there) beside ones stopped short
+/// (four steps in), on the default 300-step limit: the outcomes of both.
+fn to_the_goal_and_short() -> (Vec<Outcome>, Vec<Outcome>) {
+    let mut sim = SimConfig::default();
+    sim.episode.max_steps = 300;
+    let worlds = worlds(&sim);
+    let expert = run_batch(&worlds, &sim, &refs(0..6), BEAMS, true, &mut Follow).unwrap();
+    let mut d = DashThenStop {
+        steps: 3,
+        taken: Vec::new(),
+    };
+    let short = run_batch(&worlds, &sim, &refs(0..3), BEAMS, false, &mut d).unwrap();
+    (expert, short)
+}
+
+#[test]
+fn success_at_rest_is_the_stop_with_the_rest_inside_the_radius() {
+    let (expert, short) = to_the_goal_and_short();
+    let radius = SimConfig::default().episode.success_radius;
+    let mut seen = [0usize; 2];
+    for o in expert.iter().chain(&short) {
+        let r = o.result.as_ref().unwrap();
+        assert_eq!(
+            r.success_at_rest,
+            r.stopped && r.rest_distance <= radius,
+            "{r:?}"
+        );
+        seen[usize::from(r.success_at_rest)] += 1;
+    }
+    assert!(seen[0] > 0 && seen[1] > 0, "true/false: {seen:?}");
+    // The expert's stops reach the goal: at rest too, for most.
+    let at_rest = expert
+        .iter()
+        .filter(|o| o.result.as_ref().unwrap().success_at_rest)
+        .count();
+    assert!(at_rest * 2 > expert.len(), "{at_rest} of {}", expert.len());
 }
 
 struct Fixed(Result<Vec<usize>, String>);
