@@ -274,8 +274,19 @@ fn the_outcome_carries_the_rest_beside_the_stop_in_the_fields_the_trainer_reads(
         for key in ["success", "stopped", "success_at_rest"] {
             assert!(r[key].is_boolean(), "{key}");
         }
-        for key in ["final_distance", "rest_distance", "spl", "sct", "geodesic"] {
+        for key in [
+            "final_distance",
+            "rest_distance",
+            "spl",
+            "sct",
+            "geodesic",
+            "path_length",
+        ] {
             assert!(r[key].is_f64(), "{key}");
+        }
+        // train_lidar.py's means and eval_lidar.py's contact rate.
+        for key in ["contacts", "steps"] {
+            assert!(r[key].is_u64(), "{key}");
         }
     }
 }
