@@ -329,6 +329,32 @@ fn success_at_rest_is_the_stop_with_the_rest_inside_the_radius() {
     assert!(at_rest * 2 > expert.len(), "{at_rest} of {}", expert.len());
 }
 
+/// The success bonus is paid once, on the step that ends an episode in success, and nowhere
+/// else: without it no step earns more than its progress (at most the 0.7 m/s for a third of
+/// a second, 0.23 m, and what the wheels coast past it).
+#[test]
+fn the_success_bonus_is_paid_once_on_the_success_step() {
+    let (expert, short) = to_the_goal_and_short();
+    let bonus = sim_batch::batch::REWARD_SUCCESS as f32;
+    let mut paid = 0;
+    for o in expert.iter().chain(&short) {
+        let r = o.result.as_ref().unwrap();
+        let (last, before) = o.rewards.split_last().unwrap();
+        assert!(
+            before.iter().all(|x| x.abs() < 0.5),
+            "{r:?} {:?}",
+            o.rewards
+        );
+        if r.success {
+            assert!((last - bonus).abs() < 0.5, "{r:?}: {last}");
+            paid += 1;
+        } else {
+            assert!(last.abs() < 0.5, "{r:?}: {last}");
+        }
+    }
+    assert!(paid > 0 && paid < expert.len() + short.len(), "{paid} paid");
+}
+
 struct Fixed(Result<Vec<usize>, String>);
 
 impl Decide for Fixed {
