@@ -124,6 +124,23 @@ def soft_targets(num_actions: int, stop: int, share: float) -> torch.Tensor:
     return t
 
 
+def windows_of(log: EpisodeLog, window: int, returns) -> List[Segment]:
+    """Windows of `log` of at most `window` steps, cut at the episode start and the reset near
+    the goal (where the hidden state is zero; later windows start from the stored state), with
+    `returns` (one per step) as their targets; `start` is the window's first step in the
+    episode. train_ppo.py windows its episodes with this too."""
+    cuts = [t for t, s in enumerate(log.steps) if s.clear] + [len(log.steps)]
+    out = []
+    for a, b in zip(cuts, cuts[1:]):
+        for w in range(a, b, window):
+            e = min(b, w + window)
+            h0 = np.zeros_like(log.steps[w].hidden_in) if w == a else log.steps[w].hidden_in
+            seg = Segment(log.steps[w:e], returns[w:e], h0, log.goal)
+            seg.start = w
+            out.append(seg)
+    return out
+
+
 def segments_of(log: EpisodeLog, window: int) -> List[Segment]:
     rewards = np.asarray(log.outcome["rewards"], dtype=np.float64)
     ret = np.zeros_like(rewards)
@@ -131,14 +148,7 @@ def segments_of(log: EpisodeLog, window: int) -> List[Segment]:
     for t in range(len(rewards) - 1, -1, -1):
         acc = rewards[t] + GAMMA * acc
         ret[t] = acc
-    cuts = [t for t, s in enumerate(log.steps) if s.clear] + [len(log.steps)]
-    out = []
-    for a, b in zip(cuts, cuts[1:]):
-        for w in range(a, b, window):
-            e = min(b, w + window)
-            h0 = np.zeros_like(log.steps[w].hidden_in) if w == a else log.steps[w].hidden_in
-            out.append(Segment(log.steps[w:e], ret[w:e], h0, log.goal))
-    return out
+    return windows_of(log, window, ret)
 
 
 def sequence_forward(agent: NavigationAgent, batch: List[Segment]):

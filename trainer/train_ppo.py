@@ -47,7 +47,7 @@ import navsim  # noqa: E402
 from lidar_sim import PAPER_SIM, EpisodeLog, run_episodes  # noqa: E402
 from model import NavigationAgent  # noqa: E402
 from train_lidar import (TRAIN_EPISODE_SEED, VALIDATION_MAP_SEED, Segment,  # noqa: E402
-                         save_checkpoint, sequence_forward, summarize)
+                         save_checkpoint, sequence_forward, summarize, windows_of)
 
 # navsim's default wheel odometry (sim/src/config.rs OdometryConfig::default).
 DEFAULT_DRIFT = {"scale_std": 0.02, "yaw_bias": 0.005}
@@ -66,19 +66,12 @@ def odometry_pool(rng: np.random.Generator, size: int) -> List[dict]:
 
 
 def episode_segments(log: EpisodeLog, window: int) -> List[Segment]:
-    """Windows of `log` (cut at the episode start and the reset near the goal, where the hidden
-    state is zero; later windows start from the stored state), labelled with the action taken;
-    `start` is the window's first step in the episode."""
-    cuts = [t for t, s in enumerate(log.steps) if s.clear] + [len(log.steps)]
-    out = []
-    for a, b in zip(cuts, cuts[1:]):
-        for w in range(a, b, window):
-            e = min(b, w + window)
-            h0 = np.zeros_like(log.steps[w].hidden_in) if w == a else log.steps[w].hidden_in
-            seg = Segment(log.steps[w:e], np.zeros(e - w, np.float32), h0, log.goal)
-            seg.label = np.array([s.action for s in log.steps[w:e]], dtype=np.int64)
-            seg.start = w
-            out.append(seg)
+    """train_lidar's windows of `log`, labelled with the action taken (the returns are
+    `annotate`'s, later)."""
+    out = windows_of(log, window, np.zeros(len(log.steps), np.float32))
+    for seg in out:
+        steps = log.steps[seg.start:seg.start + len(seg)]
+        seg.label = np.array([s.action for s in steps], dtype=np.int64)
     return out
 
 
