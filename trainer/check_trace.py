@@ -15,7 +15,8 @@ Per fixture:
    trace (prev_action teacher-forced, state cleared on starts/resets) reproduces logits, aux_goal,
    value and hidden (bit-exact expected; asserted to 1e-6);
 4. reference: a hand-written numpy f64 implementation of the contract's formulas (CAP with
-   explicit per-head attention, the GRU with r, z, n gates) agrees with the trace to 1e-4.
+   explicit per-head attention, the lidar CNN's circular convs, the GRU with r, z, n gates)
+   agrees with the trace to 1e-4.
 Exit status 1 if any fixture fails.
 """
 
@@ -118,6 +119,15 @@ def expected_checkpoint(cfg: dict) -> dict:
                       "projector.key.weight": (d, e), "projector.key.bias": (d,),
                       "projector.value.weight": (dv, e), "projector.value.bias": (dv,),
                       "projector.fc.weight": (v, t * dv), "projector.fc.bias": (v,)})
+    elif kind == "lidar":
+        # One circularly padded conv per layer over the beams (E = 1 channel in), then fc over
+        # the last conv's output flattened: its length by the README's formula, per layer.
+        c_in, length = 1, t
+        for i, (c, k, s) in enumerate(zip(p["channels"], p["kernels"], p["strides"])):
+            names[f"projector.convs.{i}.weight"] = (c, c_in, k)
+            names[f"projector.convs.{i}.bias"] = (c,)
+            c_in, length = c, (length + 2 * (k // 2) - k) // s + 1
+        names.update({"projector.fc.weight": (v, c_in * length), "projector.fc.bias": (v,)})
     else:
         raise CheckFailed(f"config.projector.kind: unknown {kind!r}")
     return names
@@ -345,6 +355,15 @@ class ReferenceF64:
             k = f @ w["projector.key.weight"].T + w["projector.key.bias"]
             v = f @ w["projector.value.weight"].T + w["projector.value.bias"]
             flat = (softmax(q @ k.T / math.sqrt(p["qk_dim"]), 1) @ v).reshape(-1)
+        elif kind == "lidar":
+            x = f.T                                                   # (1, B)
+            for i, (k, s) in enumerate(zip(p["kernels"], p["strides"])):
+                wc, pad = w[f"projector.convs.{i}.weight"], k // 2    # (C, C_in, k)
+                xp = np.concatenate([x[:, x.shape[1] - pad:], x, x[:, :pad]], 1)
+                n = (xp.shape[1] - k) // s + 1
+                y = sum(wc[:, :, j] @ xp[:, j:j + s * (n - 1) + 1:s] for j in range(k))
+                x = self.act(y + w[f"projector.convs.{i}.bias"][:, None])
+            flat = x.reshape(-1)                                      # channel-major
         return w["projector.fc.weight"] @ flat + w["projector.fc.bias"]
 
     def step(self, f, odom, prev, goal, hidden):
