@@ -13,7 +13,8 @@ Per fixture:
    on starts and resets;
 3. replay: model.py, loaded from checkpoint.safetensors and from checkpoint.pt, re-run over the
    trace (prev_action teacher-forced, state cleared on starts/resets) reproduces logits, aux_goal,
-   value and hidden (bit-exact expected; asserted to 1e-6);
+   value and hidden (bit-exact expected on the CPU and torch that wrote the fixture; asserted
+   to 1e-6, or --replay-tol: elsewhere the f32 sums round apart, up to 4.4e-05 on Zen 3);
 4. reference: a hand-written numpy f64 implementation of the contract's formulas (CAP with
    explicit per-head attention, the lidar CNN's circular convs, the GRU with r, z, n gates)
    agrees with the trace to 1e-4.
@@ -415,7 +416,7 @@ def replay_reference(cfg, state, trace, clear, max_steps=None):
     return {k: float(np.abs(v - trace[k][:t_len]).max()) for k, v in outs.items()}, t_len
 
 
-def check_fixture(path, max_reference_steps=None):
+def check_fixture(path, max_reference_steps=None, replay_tol=REPLAY_TOL):
     t0 = time.time()
     with open(os.path.join(path, "config.json")) as fh:
         cfg = json.load(fh)
@@ -434,7 +435,7 @@ def check_fixture(path, max_reference_steps=None):
         res = compare(replay_torch(cfg, sd, trace, clear), trace)
         report[label] = res
         worst = max(r["max_abs"] for r in res.values())
-        require(worst <= REPLAY_TOL, f"{label}: max abs diff {worst:.3e} > {REPLAY_TOL}")
+        require(worst <= replay_tol, f"{label}: max abs diff {worst:.3e} > {replay_tol}")
     diffs, n = replay_reference(cfg, sd_st, trace, clear, max_reference_steps)
     report["reference_f64"] = {"steps": n, **diffs}
     worst = max(diffs.values())
@@ -449,6 +450,10 @@ def main(argv=None) -> int:
     ap.add_argument("dirs", nargs="*", help="fixture directories (default: weights/fixtures/*)")
     ap.add_argument("--max-reference-steps", type=int,
                     help="limit the (slow) f64 reference to the first N steps")
+    ap.add_argument("--replay-tol", type=float, default=REPLAY_TOL,
+                    help="the PyTorch replay's limit (default 1e-6: bit-exact on the CPU and "
+                         "torch that wrote the fixture; another CPU's f32 sums round apart, "
+                         "1e-4 covers them over a fixture's episodes)")
     ap.add_argument("--json", help="write the reports here")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -460,14 +465,14 @@ def main(argv=None) -> int:
     reports, failed = [], 0
     for d in dirs:
         try:
-            rep = check_fixture(d, args.max_reference_steps)
+            rep = check_fixture(d, args.max_reference_steps, args.replay_tol)
             rep["ok"] = True
             exact = all(r["bit_exact"] for k in ("replay_safetensors", "replay_pt")
                         for r in rep[k].values())
             ref = max(v for k, v in rep["reference_f64"].items() if k != "steps")
             print(f"OK   {os.path.basename(d.rstrip('/')):14s} T={rep['steps']:<5d} "
                   f"episodes={rep['episodes']:<3d} resets={rep['resets']:<3d} "
-                  f"replay {'bit-exact' if exact else 'within 1e-6'} (st, pt); "
+                  f"replay {'bit-exact' if exact else f'within {args.replay_tol:g}'} (st, pt); "
                   f"f64 ref max|diff|={ref:.2e}; episode f64 "
                   f"{max(rep['f64_odom_input_maxdiff'], rep['f64_goal_input_maxdiff']):.1e} "
                   f"({rep['seconds']}s)")
