@@ -710,11 +710,18 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         if self.mode != Mode::Running || newer(cur, episode) {
             return;
         }
+        self.end_episode();
+        info!("host stop: episode {} over", cur);
+    }
+
+    /// The running episode is over (the stop action or the host's Stop): the wheels ramp down
+    /// from this poll, no decision falls due, and what was held for the next decision is let
+    /// go (a step job's stop action can end the episode while a newer observation waits).
+    fn end_episode(&mut self) {
         self.mode = Mode::Stopped;
         self.clock.stop();
         self.target = None;
         self.held = None;
-        info!("host stop: episode {} over", cur);
     }
 
     fn on_episode_start(&mut self, started: Result<(), StepError>, episode: u32, now: Instant) {
@@ -957,9 +964,7 @@ impl<'m, 'w> Core<'m, 'w, '_> {
         self.last_action = Command::action_code(self.episode.previous_action());
         if self.model.is_stop(out.action) {
             // The stop action ends the episode (the paper's success condition).
-            self.mode = Mode::Stopped;
-            self.clock.stop();
-            self.target = None;
+            self.end_episode();
             info!("stop action: episode over");
         } else {
             self.target = Some(out.velocity);

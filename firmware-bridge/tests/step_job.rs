@@ -6,7 +6,7 @@
 mod common;
 
 use common::*;
-use firmware_bridge::control::Poll;
+use firmware_bridge::control::{Decision, Poll};
 use firmware_bridge::host::LinkHost;
 use firmware_bridge::wire::{LidarSummary, Odometry, LIDAR_SECTORS};
 use firmware_bridge::{Controller, Faults, Instant, Mode, StepJob, Workspace};
@@ -213,4 +213,48 @@ fn a_result_older_than_a_period_never_drives() {
     assert_eq!(ctl.command().frame, 0);
     // A job that holds nothing hands nothing back.
     assert_eq!(ctl.finish(&mut job, at(400)), None);
+}
+
+/// A job's stop action ends the episode as the host's Stop does: the observation held while the
+/// job was out is let go with it, so a decision on it steps nothing after the stop.
+#[test]
+fn a_stop_action_from_a_job_lets_go_of_what_was_held_meanwhile() {
+    // A policy that always stops.
+    let blob = random_blob(&pap(), 11, 50.0);
+    let model = Model::from_bytes(blob.as_bytes()).unwrap();
+    let id = ModelId::of_model(&model);
+    let (mut s, mut h) = buffers(&model);
+    let (mut s_next, _) = buffers(&model);
+    let (mut s_job, mut h_job) = buffers(&model);
+    let mut input = vec![0.0; StepJob::input_f32(&model)];
+    let mut ctl = controller(&model, &mut h);
+    let mut job = StepJob::new(&model, &mut h_job, &mut input).unwrap();
+    let mut host = LinkHost::new();
+    let mut bytes = opening(&mut host, id, 1);
+    bytes.extend(frame_bytes(&mut host, &model, 1, 4));
+    let mut ws = Workspace::new(&mut s);
+    let d = feed(&mut ctl, &mut ws, &bytes, at(5)).due.unwrap();
+    assert!(ctl.begin(&mut ws, &d, &mut job, at(5)));
+    // Frame 2 completes while the job is out: held for the next decision.
+    let mut next = Workspace::new(&mut s_next);
+    feed(
+        &mut ctl,
+        &mut next,
+        &frame_bytes(&mut host, &model, 2, 6),
+        at(8),
+    );
+    assert!(matches!(next, Workspace::Complete(_)));
+    job.run(&model, &mut s_job);
+    let out = ctl.finish(&mut job, at(20)).expect("the result applies");
+    assert!(model.is_stop(out.action), "action {}", out.action);
+    assert_eq!(ctl.mode(), Mode::Stopped);
+    let on_held = Decision {
+        observation: 2,
+        ..d
+    };
+    assert_eq!(
+        ctl.decide(&mut next, &on_held, at(21)).map(|o| o.action),
+        None
+    );
+    assert_eq!(ctl.counters().frames_stepped, 1);
 }
