@@ -9,29 +9,15 @@
 //!   stop decision's, and success at rest is the stop with the rest inside the radius;
 //! - a bad request is an error the binding raises, not a panic.
 
-use policy_core::{
-    AlignedBuf, Conv1d, ConvStack, Episode, Features, Model, Odometry, PolarGoal, Projector,
-};
+use policy_core::{Episode, Features, Model, Odometry, PolarGoal};
 use sim::agent::ActionTable;
 use sim::config::SimConfig;
 use sim::world::generate::{generate, GeneratorConfig};
 use sim::world::World;
 use sim_batch::batch::{run_batch, BatchError, Decide, EpisodeRef, Outcome, StepBatch};
 use sim_batch::state_replay::{replay, Steps};
-use test_support::Init;
 
-const BEAMS: usize = 72;
-
-fn lidar_blob() -> AlignedBuf {
-    let conv = |channels, kernel, stride| Conv1d {
-        channels,
-        kernel,
-        stride,
-    };
-    let convs = ConvStack::new(&[conv(4, 5, 2), conv(8, 5, 2), conv(8, 3, 2)]).unwrap();
-    let config = test_support::small_agent(Projector::Lidar { convs }, BEAMS, 1);
-    AlignedBuf::from_bytes(&test_support::random_blob(&config, 11, &Init::DRIVING))
-}
+const BEAMS: usize = test_support::LIDAR_BEAMS;
 
 fn worlds(sim: &SimConfig) -> Vec<World> {
     (0..3)
@@ -142,7 +128,7 @@ fn drive(model: &Model<'_>, episodes: &[EpisodeRef]) -> (Vec<Outcome>, Vec<Vec<R
 
 #[test]
 fn a_policy_through_the_batch_is_replayed_step_for_step_on_its_states() {
-    let blob = lidar_blob();
+    let blob = test_support::lidar_blob();
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let (out, rows) = drive(&model, &refs(0..6));
     // All episodes' states in one sequence with resets, as eval_lidar.py hands them over.
@@ -187,7 +173,7 @@ fn a_policy_through_the_batch_is_replayed_step_for_step_on_its_states() {
 
 #[test]
 fn an_episode_is_the_same_whatever_runs_beside_it() {
-    let blob = lidar_blob();
+    let blob = test_support::lidar_blob();
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let (together, rows) = drive(&model, &refs(0..5));
     for k in [0u64, 3, 4] {

@@ -3,7 +3,7 @@
 //! took equals policy-core stepped directly on the same scan and odometry. Runs repeat
 //! exactly.
 
-use policy_core::{AlignedBuf, Conv1d, ConvStack, Episode, Features, Model, PolarGoal, Projector};
+use policy_core::{Episode, Features, Model, PolarGoal};
 use sim::config::SimConfig;
 use sim::deployed::{Deployed, DeployedStep, Deployment, PolicyError, Synthetic};
 use sim::episode::sample;
@@ -12,20 +12,8 @@ use sim::plant::Plant;
 use sim::reference::Ending;
 use sim::world::generate::{generate, GeneratorConfig};
 use sim::world::World;
-use test_support::Init;
 
-const BEAMS: usize = 72;
-
-fn lidar_blob() -> AlignedBuf {
-    let conv = |channels, kernel, stride| Conv1d {
-        channels,
-        kernel,
-        stride,
-    };
-    let convs = ConvStack::new(&[conv(4, 5, 2), conv(8, 5, 2), conv(8, 3, 2)]).unwrap();
-    let config = test_support::small_agent(Projector::Lidar { convs }, BEAMS, 1);
-    AlignedBuf::from_bytes(&test_support::random_blob(&config, 11, &Init::DRIVING))
-}
+const BEAMS: usize = test_support::LIDAR_BEAMS;
 
 /// The deployed path on a clean link, `seed` for its (unused) dice.
 fn deploy(
@@ -67,7 +55,7 @@ fn episode(
 
 #[test]
 fn a_lidar_blob_drives_on_the_scan_exactly_as_policy_core_steps() {
-    let blob = lidar_blob();
+    let blob = test_support::lidar_blob();
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let sim = SimConfig::default();
     let world = World::new("g", generate(4, &GeneratorConfig::default()), &sim.robot);
@@ -107,7 +95,7 @@ fn a_lidar_blob_drives_on_the_scan_exactly_as_policy_core_steps() {
 
 #[test]
 fn a_sim_lidar_that_does_not_reduce_to_the_blob_is_an_error() {
-    let blob = lidar_blob();
+    let blob = test_support::lidar_blob();
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let mut sim = SimConfig::default();
     sim.lidar.beams = 100;
