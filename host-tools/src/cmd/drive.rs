@@ -19,6 +19,7 @@ use hil::{Board, Transport};
 use policy_core::{AlignedBuf, Model, Projector};
 use recording::{Recorder, Session};
 use serde_json::Value;
+use sim::config::PHYSICS_HZ;
 use sim::deployed::{Deployment, Stages, Synthetic};
 use sim::observer::{Observer, Unobserved};
 use sim::run::{run_episodes_with, Report, RunConfig};
@@ -162,8 +163,7 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         };
         let mut episode = |i: usize, plant: &mut sim::plant::Plant<'_>| {
             if stop.load(Ordering::Relaxed) {
-                interrupted = true;
-                return Err(Box::<dyn Error>::from("interrupted (Ctrl-C)"));
+                return Err(interrupt(&mut interrupted, &mut stop_confirmed, None));
             }
             let max_steps = rc.sim.episode.max_steps;
             let mut rec = recorder.borrow_mut();
@@ -188,15 +188,16 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                         zones: rc.supervisor.zones,
                         stall_timeout: Duration::from_secs(a.stall_timeout),
                     };
+                    let hz = u64::from(PHYSICS_HZ);
                     let mut live = |l: &Live| {
                         if let Some(r) = rec.as_mut() {
-                            r.record_wheels((l.tick - 1) * 1_000_000 / 30, l.v, l.w, l.faults);
+                            r.record_wheels((l.tick - 1) * 1_000_000 / hz, l.v, l.w, l.faults);
                         }
                         stop_after(l.tick);
-                        if l.tick.is_multiple_of(30) {
+                        if l.tick.is_multiple_of(hz) {
                             bar.set_message(format!(
                                 "ep {i}: {:.0} s sim, {:.1} s firmware, {} decisions, v {:.2} w {:.2}, faults {:#06x}",
-                                l.tick as f64 / 30.0,
+                                l.tick as f64 / hz as f64,
                                 f64::from(l.firmware_ms) / 1e3,
                                 l.decisions,
                                 l.v,
@@ -213,9 +214,8 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                     undecodable += e.undecodable;
                     firmware_ms += u64::from(e.firmware_ms);
                     if e.interrupted {
-                        interrupted = true;
-                        stop_confirmed = e.stop_confirmed;
-                        return Err("interrupted (Ctrl-C)".into());
+                        let at = e.stop_confirmed;
+                        return Err(interrupt(&mut interrupted, &mut stop_confirmed, at));
                     }
                     Ok(e.ending)
                 }
@@ -230,9 +230,8 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                     }
                     merge(&mut stages, &e.stages);
                     if e.interrupted {
-                        interrupted = true;
-                        stop_confirmed = e.stop_confirmed;
-                        return Err("interrupted (Ctrl-C)".into());
+                        let at = e.stop_confirmed;
+                        return Err(interrupt(&mut interrupted, &mut stop_confirmed, at));
                     }
                     Ok(e.ending)
                 }
@@ -259,9 +258,8 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                     observer.stages(&ep);
                     merge(&mut stages, &ep);
                     if let Some(i) = e.interrupted {
-                        interrupted = true;
-                        stop_confirmed = i.confirmed_ms;
-                        return Err("interrupted (Ctrl-C)".into());
+                        let at = i.confirmed_ms;
+                        return Err(interrupt(&mut interrupted, &mut stop_confirmed, at));
                     }
                     Ok(e.ending)
                 }
@@ -337,6 +335,18 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         );
     }
     Ok(())
+}
+
+/// The episode loop's error for an interrupted run, noting it and the Stop's confirmation
+/// (`confirmed`: the ms from the Stop to the status showing it; `None`: not within the wait).
+fn interrupt(
+    interrupted: &mut bool,
+    stop_confirmed: &mut Option<u32>,
+    confirmed: Option<u32>,
+) -> Box<dyn Error> {
+    *interrupted = true;
+    *stop_confirmed = confirmed;
+    "interrupted (Ctrl-C)".into()
 }
 
 /// A PIL (or `--rounds`) episode's goal, decisions and stages into the recording: the
