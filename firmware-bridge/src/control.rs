@@ -37,7 +37,6 @@ use crate::reassembly::{DropReason, Reassembly, Verdict};
 use crate::supervisor::{Faults, Source, Supervisor, SupervisorConfig};
 use crate::time::{Duration, Instant};
 pub use crate::wire::Mode;
-#[path = "step_job.rs"]
 mod step_job;
 pub use step_job::StepJob;
 
