@@ -2,10 +2,13 @@
 //! tokens, timed with SysTick running free (under QEMU's `-icount shift=0` one nanosecond is
 //! one emulated instruction: an instruction count, not cycles, to within one SysTick count,
 //! 40 / 31 instructions, per timed interval). Only `begin_frame`, `push` and `step` are timed;
-//! making the tokens is not. Prints one line per step and a summary over semihosting, with the
+//! making the tokens is not; the frame's streaming (`stream_ns`: the projector's per-token
+//! work) is also reported apart from the whole. Prints one line per step and a summary over semihosting, with the
 //! number of f16 values the kernels widen differently from `half` (0 expected). Before the
 //! steps: the on-target check of the int8 kernels against their portable twins
-//! (`bench int8_check ...`: mismatches and bound violations, 0 expected), and one timed GEMV
+//! (`bench int8_check ...`: mismatches and bound violations, 0 expected), the same for the
+//! attention's float kernels (`bench attention_check ...`: Helium's on the M55, none on the
+//! M7; bound violations and blocking mismatches, 0 expected), and one timed GEMV
 //! of the first GRU layer's `W_hh` (`bench gru_gemv ...`: 3H x H, the shape that dominates a
 //! step), in whatever dtype the blob has.
 
@@ -46,12 +49,24 @@ pub fn run(
         check.mismatches,
         check.beyond_bound
     );
+    let att = policy_core::bench_support::attention_kernel_check();
+    hprintln!(
+        "bench attention_check kernels={} outputs={} beyond_bound={} blocking_mismatches={} exp_max_ulp={}",
+        att.kernels,
+        att.outputs,
+        att.beyond_bound,
+        att.blocking_mismatches,
+        att.exp_max_ulp
+    );
     hprintln!("bench backend {}", policy_core::backend());
     clock.free_running();
     gru_gemv(model, scratch, clock);
     let mut token = [0f32; MAX_EMBED];
     let mut state = 0x2545_F491u32;
     let (mut total, mut min, mut max) = (0u64, u64::MAX, 0u64);
+    // The frame's streaming (`begin_frame` and the pushes: the projector's per-token work) and
+    // the step (the projector's finish, the GRU, the heads), apart.
+    let (mut stream_total, mut step_total) = (0u64, 0u64);
     for k in 0..steps {
         let mut ns = 0u64;
         let t0 = clock.ticks();
@@ -76,6 +91,7 @@ pub fn run(
                 return;
             }
         }
+        let stream_ns = ns;
         let t = clock.ticks();
         let out = frame.step(&mut episode, &Odometry::default());
         ns += clock.ticks_to_ns(t, clock.ticks());
@@ -83,17 +99,28 @@ pub fn run(
             hprintln!("bench: step refused");
             return;
         };
-        hprintln!("bench step {} ns={} action={}", k, ns, out.action);
+        hprintln!(
+            "bench step {} ns={} stream_ns={} action={}",
+            k,
+            ns,
+            stream_ns,
+            out.action
+        );
+        stream_total += stream_ns;
+        step_total += ns - stream_ns;
         total += ns;
         min = min.min(ns);
         max = max.max(ns);
     }
+    let mean = |t: u64| t / u64::from(steps.max(1));
     hprintln!(
-        "bench steps={} ns_min={} ns_mean={} ns_max={} stack_high_water={} f16_widening_mismatches={}",
+        "bench steps={} ns_min={} ns_mean={} ns_max={} stream_ns_mean={} step_ns_mean={} stack_high_water={} f16_widening_mismatches={}",
         steps,
         min,
-        total / u64::from(steps.max(1)),
+        mean(total),
         max,
+        mean(stream_total),
+        mean(step_total),
         stack.high_water(),
         widening_mismatches
     );

@@ -421,7 +421,8 @@ pub fn run_trace(
 /// The firmware's own step benchmark at boot (firmware/src/bench.rs).
 pub struct BenchRun {
     /// The `bench steps=...` summary line's numbers, if the firmware printed it, with the
-    /// on-target int8 kernel check (`int8_check`) and the GRU GEMV (`gru_gemv`) lines'
+    /// on-target int8 kernel check (`int8_check`), the attention kernels' check
+    /// (`attention_check`) and the GRU GEMV (`gru_gemv`) lines'
     /// numbers as objects of their own.
     pub summary: Option<serde_json::Map<String, Value>>,
     /// Whether the firmware exited by itself, successfully.
@@ -430,12 +431,18 @@ pub struct BenchRun {
 }
 
 impl BenchRun {
-    /// The firmware exited by itself after its summary, and its int8 kernels gave their
-    /// portable twins' results (no mismatch, no output beyond the bound).
+    /// The firmware exited by itself after its summary, its int8 kernels gave their
+    /// portable twins' results (no mismatch, no output beyond the bound), and its attention
+    /// kernels stayed within their bounds and independent of the blocking.
     pub fn passed(&self) -> bool {
-        let check = self.summary.as_ref().and_then(|s| s.get("int8_check"));
-        let zero = |k: &str| check.is_some_and(|c| c[k] == 0);
-        self.exited_ok && self.summary.is_some() && zero("mismatches") && zero("beyond_bound")
+        let get = |line: &str| self.summary.as_ref().and_then(|s| s.get(line));
+        let zero = |line: &str, k: &str| get(line).is_some_and(|c| c[k] == 0);
+        self.exited_ok
+            && self.summary.is_some()
+            && zero("int8_check", "mismatches")
+            && zero("int8_check", "beyond_bound")
+            && zero("attention_check", "beyond_bound")
+            && zero("attention_check", "blocking_mismatches")
     }
 }
 
@@ -457,6 +464,7 @@ pub fn bench(cfg: &QemuConfig<'_>, timeout: Duration) -> Result<BenchRun, RunErr
     let summary = numbers(&console, "bench steps=").map(|mut s| {
         for (key, prefix) in [
             ("int8_check", "bench int8_check "),
+            ("attention_check", "bench attention_check "),
             ("gru_gemv", "bench gru_gemv "),
         ] {
             if let Some(n) = numbers(&console, prefix) {

@@ -362,6 +362,20 @@ fn bench_on_both_boards_widens_every_f16_like_half() {
         assert_eq!(check["outputs"], 204 * kernels, "{text}");
         assert_eq!(check["mismatches"], 0, "{text}");
         assert_eq!(check["beyond_bound"], 0, "{text}");
+        // The attention kernels on the core (M55: Helium's scores, pooling, exp and copy;
+        // the M7 has none) within their bounds of the exact values and the scalar exp, and
+        // independent of the blocking.
+        let att = &report["bench"]["attention_check"];
+        let kernels = if board == "mps2-an500" { 0 } else { 4 };
+        assert_eq!(att["kernels"], kernels, "{text}");
+        assert_eq!(
+            att["outputs"].as_u64().unwrap_or(0) > 0,
+            kernels > 0,
+            "{text}"
+        );
+        assert_eq!(att["beyond_bound"], 0, "{text}");
+        assert_eq!(att["blocking_mismatches"], 0, "{text}");
+        assert!(att["exp_max_ulp"].as_u64().unwrap_or(99) <= 4, "{text}");
         let gemv = &report["bench"]["gru_gemv"];
         assert_eq!(gemv["macs"], 3 * 128 * 128, "{text}");
     }

@@ -84,6 +84,10 @@ pub mod bench_support {
     #[cfg(arm_dsp)]
     pub use crate::kernels::{int8_kernel_check, Int8Check};
 
+    /// The attention's float kernels (scores, pooling, `exp`: Helium's on the M55) against
+    /// their bounds and the blocking.
+    pub use crate::kernels::{attention_kernel_check, AttentionCheck};
+
     /// The int8q products through the portable integer twin (or back to this machine's
     /// kernel), for the whole process: a whole model's reference for the dispatch.
     pub use crate::kernels::set_int8q_portable;

@@ -60,6 +60,8 @@ mod aarch64;
 #[cfg(any(arm_f16_convert, arm_dsp, arm_mve))]
 mod arm;
 mod attention;
+#[cfg(any(test, feature = "bench"))]
+mod attention_check;
 pub(crate) mod exp;
 mod gemm;
 mod gemv;
@@ -75,6 +77,8 @@ mod tests;
 #[cfg(target_arch = "x86_64")]
 mod x86;
 
+#[cfg(feature = "bench")]
+pub use attention_check::{attention_kernel_check, AttentionCheck};
 #[cfg(all(feature = "bench", arm_dsp))]
 pub use int8_check::{int8_kernel_check, Int8Check};
 pub(crate) use matrix::Matrix;
@@ -160,6 +164,15 @@ pub fn pool(g: &mut [f32], s: &[f32], w: &[f32], b: &[f32]) {
     let (_, kernel) = table::POOL.pick();
     // SAFETY: the table picked a kernel whose target this machine has.
     unsafe { kernel(g, s, w, b) }
+}
+
+/// `dst = src` over the common length: a whole token gathered into a block (on Helium 16 values
+/// a turn, where the library's `memcpy` moves a word at a time).
+#[inline]
+pub fn copy_f32(dst: &mut [f32], src: &[f32]) {
+    let (_, kernel) = table::COPY_F32.pick();
+    // SAFETY: the table picked a kernel whose target this machine has.
+    unsafe { kernel(dst, src) }
 }
 
 /// Converts little-endian f16 bytes to f32 (as many values as both `src` and `dst` hold).

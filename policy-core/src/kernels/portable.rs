@@ -190,6 +190,12 @@ pub fn pool(g: &mut [f32], s: &[f32], w: &[f32], b: &[f32]) {
     }
 }
 
+/// `dst = src` over the common length.
+pub fn copy_f32(dst: &mut [f32], src: &[f32]) {
+    let n = dst.len().min(src.len());
+    dst[..n].copy_from_slice(&src[..n]);
+}
+
 /// Whether every value is finite (no NaN, no infinity).
 pub fn all_finite(v: &[f32]) -> bool {
     // Without a short-circuit per value, so that it vectorises.

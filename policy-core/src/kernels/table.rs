@@ -327,6 +327,11 @@ pub(crate) static DOT_F32: Table<DotFn> = Table {
 /// Attention scores (see [`scores`]).
 pub(crate) static SCORES: Table<ScoresFn> = Table {
     fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::scores,
+        },
         #[cfg(target_arch = "x86_64")]
         Kernel {
             target: Target::Avx2,
@@ -339,6 +344,11 @@ pub(crate) static SCORES: Table<ScoresFn> = Table {
 /// The online softmax's pooling (see [`Pool`]).
 pub(crate) static POOL: Table<Pool> = Table {
     fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::pool,
+        },
         #[cfg(target_arch = "x86_64")]
         Kernel {
             target: Target::Avx2,
@@ -360,6 +370,18 @@ pub(crate) static SCALE_ADD: Table<unsafe fn(&mut [f32], f32, f32, &[f32])> = Ta
         },
     ],
     portable: portable::scale_add,
+};
+
+/// `dst = src` over the common length (CAP gathering a frame's tokens into blocks).
+pub(crate) static COPY_F32: Table<unsafe fn(&mut [f32], &[f32])> = Table {
+    fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::copy,
+        },
+    ],
+    portable: portable::copy_f32,
 };
 
 /// Little-endian f16 bytes to f32, `src` exactly twice as long as `dst`.
@@ -406,6 +428,11 @@ pub(crate) static XOR_PARTS: Table<unsafe fn(&[u8], usize) -> u64> = Table {
 /// `v[i] = exp(v[i] - shift)`, returning the sum.
 pub(crate) static EXP_SHIFTED: Table<unsafe fn(&mut [f32], f32) -> f32> = Table {
     fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::exp_shifted,
+        },
         #[cfg(target_arch = "x86_64")]
         Kernel {
             target: Target::Avx2,

@@ -134,16 +134,40 @@ impl Stream for Weights<'_> {
         pooled.fill(0.0);
     }
 
-    /// Folds whole tokens (`tokens.len()` a multiple of E, checked by the caller).
-    fn push(&self, c: &Config, _index: usize, tokens: &[f32], areas: Areas<'_>) {
-        let work = areas.work;
+    /// Folds whole tokens (`tokens.len()` a multiple of E, checked by the caller; `index` the
+    /// frame's tokens before them). Tokens go in groups of [`Weights::group`] aligned on the
+    /// frame's token index: a group wholly inside `tokens` is folded from there, the others are
+    /// gathered in the bottleneck (unused until `finish`) and folded when complete, so a frame
+    /// pushed one token at a time (an f16 frame always is) still gets blocks of several tokens.
+    /// The arithmetic is token by token whatever the blocks, so the bits do not change.
+    fn push(&self, c: &Config, index: usize, tokens: &[f32], areas: Areas<'_>) {
+        let Areas { bottleneck, work } = areas;
         let e = c.embed_dim;
         if e == 0 {
             return;
         }
-        for block in tokens.chunks(BLOCK * e) {
-            self.push_block(e, block, work);
+        let group = self.group(c);
+        let mut held = index % group;
+        let mut rest = tokens;
+        if held > 0 {
+            let take = (group - held).min(rest.len() / e);
+            let (now, after) = rest.split_at(take * e);
+            kernels::copy_f32(&mut bottleneck[held * e..(held + take) * e], now);
+            held += take;
+            rest = after;
+            if held == group {
+                self.push_block(e, &bottleneck[..group * e], work);
+            }
         }
+        // Whole groups straight from `tokens`, as many to a block as BLOCK takes.
+        let per_block = BLOCK / group * group;
+        while rest.len() >= group * e {
+            let n = (rest.len() / e).min(per_block) / group * group;
+            let (now, after) = rest.split_at(n * e);
+            self.push_block(e, now, work);
+            rest = after;
+        }
+        kernels::copy_f32(&mut bottleneck[..rest.len()], rest);
     }
 
     fn finish(&self, c: &Config, areas: Areas<'_>) {
@@ -151,6 +175,11 @@ impl Stream for Weights<'_> {
         let (k, heads) = (self.queries, self.heads);
         let e = c.embed_dim;
         let hd = e / heads.max(1);
+        // The last, incomplete group (see `push`), before the bottleneck is written.
+        let held = c.tokens % self.group(c);
+        if held > 0 && e > 0 {
+            self.push_block(e, &bottleneck[..held * e], work);
+        }
         let (_, sum, _, pooled) = split(work, k * heads);
         for q in 0..k {
             for h in 0..heads {
@@ -170,6 +199,12 @@ impl Stream for Weights<'_> {
 }
 
 impl Weights<'_> {
+    /// Tokens folded together when a frame arrives in pieces: as many as the bottleneck (K
+    /// tokens' room) holds, at most [`BLOCK`].
+    fn group(&self, c: &Config) -> usize {
+        (c.bottleneck() / c.embed_dim.max(1)).clamp(1, BLOCK)
+    }
+
     fn push_block(&self, e: usize, block: &[f32], work: &mut [f32]) {
         let (queries, heads) = (self.queries, self.heads);
         let n = block.len() / e;
