@@ -138,7 +138,7 @@ fn check_scores(out: &mut AttentionCheck, rng: &mut Xorshift, a: &mut [f32], b: 
                     let bound = 2.0 * k as f64 * f64::from(f32::EPSILON) * mag + 1e-30;
                     let got = s[i * n + j];
                     out.outputs += 1;
-                    out.beyond_bound += u32::from(!((f64::from(got) - exact).abs() <= bound));
+                    out.beyond_bound += u32::from(!within(f64::from(got), exact, bound));
                     out.blocking_mismatches += u32::from(one[i].to_bits() != got.to_bits());
                 }
             }
@@ -179,11 +179,19 @@ fn check_pool(out: &mut AttentionCheck, rng: &mut Xorshift, b: &mut [f32]) {
                 }
                 let bound = 2.0 * (nt + 1) as f64 * f64::from(f32::EPSILON) * mag + 1e-30;
                 out.outputs += 1;
-                out.beyond_bound += u32::from(!((f64::from(whole[c]) - exact).abs() <= bound));
+                out.beyond_bound += u32::from(!within(f64::from(whole[c]), exact, bound));
                 out.blocking_mismatches += u32::from(whole[c].to_bits() != steps[c].to_bits());
             }
         }
     }
+}
+
+/// `|got - exact| <= bound`, false for NaN (a NaN output is outside every bound).
+fn within(got: f64, exact: f64, bound: f64) -> bool {
+    matches!(
+        (got - exact).abs().partial_cmp(&bound),
+        Some(core::cmp::Ordering::Less | core::cmp::Ordering::Equal)
+    )
 }
 
 /// The distance in ulp between two finite f32 of one sign (`u32::MAX` otherwise).

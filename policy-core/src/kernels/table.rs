@@ -64,6 +64,8 @@ pub(crate) type GemmFn<W> = unsafe fn(&Matrix<'_, W>, &[f32], usize, &[f32], &mu
 pub(crate) type DotFn = unsafe fn(&[f32], &[f32]) -> f32;
 /// `out[i * n + j] = a_i . b_j` for `k`-long rows.
 pub(crate) type ScoresFn = unsafe fn(&[f32], &[f32], usize, &mut [f32]);
+/// `dst = src` over the common length.
+pub(crate) type CopyFn = unsafe fn(&mut [f32], &[f32]);
 /// Little-endian f16 bytes to f32, `src` exactly twice as long as `dst`.
 pub(crate) type ConvertFn = unsafe fn(&[u8], &mut [f32]);
 
@@ -373,7 +375,7 @@ pub(crate) static SCALE_ADD: Table<unsafe fn(&mut [f32], f32, f32, &[f32])> = Ta
 };
 
 /// `dst = src` over the common length (CAP gathering a frame's tokens into blocks).
-pub(crate) static COPY_F32: Table<unsafe fn(&mut [f32], &[f32])> = Table {
+pub(crate) static COPY_F32: Table<CopyFn> = Table {
     fast: &[
         #[cfg(arm_mve)]
         Kernel {

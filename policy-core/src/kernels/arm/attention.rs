@@ -395,8 +395,8 @@ pub(crate) unsafe fn pool(g: &mut [f32], s: &[f32], w: &[f32], b: &[f32]) {
             };
         }
         // The columns past the sixteens, token by token (a factor of 1: exact, the same bits).
-        for u in t..t + 4 {
-            pool_token(&mut g[main..], &tok(u)[main..], 1.0, w[u]);
+        for (u, wu) in w.iter().enumerate().skip(t).take(4) {
+            pool_token(&mut g[main..], &tok(u)[main..], 1.0, *wu);
         }
         t += 4;
     }
