@@ -1,5 +1,5 @@
-//! The check of the attention's float kernels (`table::SCORES`, `POOL`, `EXP_SHIFTED`, and
-//! `COPY_F32`, which gathers CAP's blocks, exact): every
+//! The check of the attention's float kernels (`table::SCORES`, `POOL`, `EXP_SHIFTED`, and,
+//! exact, `COPY_F32`, which gathers CAP's blocks, and `ALL_FINITE`, each token's check): every
 //! runnable fast kernel (Helium's on the Cortex-M55, `arm/attention.rs`, which only the core
 //! runs; AVX2's on an x86 host) over seeded shapes that hit every path (2 x 2 tiles and the
 //! leftover rows and tokens, columns past the last four and sixteen, blocks with and without a
@@ -20,7 +20,7 @@
 //! hil test asserts them zero.
 
 use super::exp;
-use super::table::{COPY_F32, EXP_SHIFTED, POOL, SCORES};
+use super::table::{ALL_FINITE, COPY_F32, EXP_SHIFTED, POOL, SCORES};
 
 /// What the check found.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -89,7 +89,33 @@ pub fn attention_kernel_check() -> AttentionCheck {
     check_pool(&mut out, &mut rng, &mut b);
     check_exp(&mut out, &mut rng);
     check_copy(&mut out, &mut rng, &mut a, &mut b);
+    check_finite(&mut out, &mut rng, &mut a);
     out
+}
+
+/// The finite check (each token's, on its way in) is the portable one's answer, whatever the
+/// length and wherever the one non-finite value sits (counted under `beyond_bound`, a bound of
+/// 0).
+fn check_finite(out: &mut AttentionCheck, rng: &mut Xorshift, a: &mut [f32]) {
+    let fast = || ALL_FINITE.fast.iter().filter(|k| k.target.available());
+    out.kernels += fast().count() as u32;
+    let bad = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -f32::NAN];
+    for n in [0usize, 1, 7, 8, 9, 16, 77, 768] {
+        for at in [None, Some(0), Some(n / 2), Some(n.saturating_sub(1))] {
+            let v = &mut a[..n];
+            v.iter_mut().for_each(|x| *x = f32::MAX * rng.signed());
+            if let (Some(i), true) = (at, n > 0) {
+                v[i] = bad[rng.next() as usize % bad.len()];
+            }
+            let twin = super::portable::all_finite(v);
+            for kernel in fast() {
+                // SAFETY: the kernel's target is available (filtered above).
+                let got = unsafe { (kernel.run)(v) };
+                out.outputs += 1;
+                out.beyond_bound += u32::from(got != twin);
+            }
+        }
+    }
 }
 
 /// A copy is exact: every value's bits, NaN payloads and signed zeros included, and nothing
@@ -277,7 +303,8 @@ mod tests {
         let runnable = fast(SCORES.runnable().len() - 1)
             + fast(POOL.runnable().len() - 1)
             + fast(EXP_SHIFTED.runnable().len() - 1)
-            + fast(COPY_F32.runnable().len() - 1);
+            + fast(COPY_F32.runnable().len() - 1)
+            + fast(ALL_FINITE.runnable().len() - 1);
         assert_eq!(c.kernels, runnable, "{c:?}");
         assert_eq!(c.beyond_bound, 0, "{c:?}");
         assert_eq!(c.blocking_mismatches, 0, "{c:?}");

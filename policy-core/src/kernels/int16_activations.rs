@@ -180,7 +180,18 @@ impl<K: IntSums> RowKernel<i8> for Int16<K> {
             Activations::Float(x) => return core::array::from_fn(|k| dot_i8(row(k), x)),
         };
         let mut sums = [0i64; N];
-        if N == 4 {
+        if N == 4 && main > 0 && main <= CHUNK {
+            // One chunk (every row up to 1024 wide): its 32-bit sums are the rows' sums, no
+            // 64-bit running totals to keep (a Cortex-M spills them around the loop).
+            let at = |k: usize| m.data.as_ptr().wrapping_add((first + k * stride) * cols);
+            // SAFETY: the target is there and the four rows are inside `m` (our contract); `q`
+            // holds `cols >= main` values, so each row's columns `0..main` and `q[..main]`
+            // exist; `main` is a positive multiple of the block (`main` is), at most `CHUNK`.
+            let s = unsafe { K::sums4([at(0), at(1), at(2), at(3)], q.as_ptr(), main) };
+            for (t, v) in sums.iter_mut().zip(s) {
+                *t = i64::from(v);
+            }
+        } else if N == 4 {
             let mut c0 = 0;
             while c0 < main {
                 let len = CHUNK.min(main - c0);

@@ -406,6 +406,11 @@ pub(crate) static F16_TO_F32: Table<ConvertFn> = Table {
 /// Whether every value is finite.
 pub(crate) static ALL_FINITE: Table<unsafe fn(&[f32]) -> bool> = Table {
     fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::all_finite,
+        },
         #[cfg(target_arch = "x86_64")]
         Kernel {
             target: Target::Avx2,

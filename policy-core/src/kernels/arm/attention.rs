@@ -566,3 +566,42 @@ pub(crate) unsafe fn exp_shifted(v: &mut [f32], shift: f32) -> f32 {
     }
     sum
 }
+
+/// Whether every value is finite, eight a turn: a value is finite exactly when its bits
+/// shifted left by one (the sign dropped) are below `0xFF00_0000` (an all-ones exponent), so the
+/// unsigned maximum of those over the slice decides (`VSHL`, `VMAX.U32`, one `VMAXV` at the
+/// end); the rest in Rust.
+///
+/// # Safety
+/// MVE is available (`arm_mve`).
+pub(crate) unsafe fn all_finite(v: &[f32]) -> bool {
+    let n8 = v.len() / 8;
+    let mut top = 0u32;
+    if n8 > 0 {
+        // SAFETY: the pointer advances 32 bytes a turn for `n8` turns, inside `v`; writes its
+        // operands, q0-q2, `lr` and the flags; no stack, no memory written.
+        unsafe {
+            asm!(
+                "vmov.i32 q2, #0",
+                "dls lr, {n}",
+                "2:",
+                "vldrw.u32 q0, [{p}], #16",
+                "vldrw.u32 q1, [{p}], #16",
+                "vshl.i32 q0, q0, #1",
+                "vshl.i32 q1, q1, #1",
+                "vmax.u32 q2, q2, q0",
+                "vmax.u32 q2, q2, q1",
+                "le lr, 2b",
+                "vmaxv.u32 {top}, q2",
+                n = in(reg) n8,
+                p = inout(reg) v.as_ptr() => _,
+                top = inout(reg) top,
+                out("lr") _,
+                out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                out("d4") _, out("d5") _,
+                options(readonly, nostack),
+            );
+        }
+    }
+    top < 0xFF00_0000 && v[8 * n8..].iter().all(|x| x.is_finite())
+}
