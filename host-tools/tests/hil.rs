@@ -362,11 +362,11 @@ fn bench_on_both_boards_widens_every_f16_like_half() {
         assert_eq!(check["outputs"], 204 * kernels, "{text}");
         assert_eq!(check["mismatches"], 0, "{text}");
         assert_eq!(check["beyond_bound"], 0, "{text}");
-        // The attention kernels on the core (M55: Helium's scores, pooling, exp, copy and
-        // finite check; the M7 has none) within their bounds of the exact values and the
-        // scalar exp, and independent of the blocking.
+        // The float kernels on the core (M55: Helium's scores, pooling, exp, copy, finite
+        // check, sigmoid and tanh; the M7 has none) within their bounds of the exact values
+        // and the scalar twins, and independent of the blocking.
         let att = &report["bench"]["attention_check"];
-        let kernels = if board == "mps2-an500" { 0 } else { 5 };
+        let kernels = if board == "mps2-an500" { 0 } else { 7 };
         assert_eq!(att["kernels"], kernels, "{text}");
         assert_eq!(
             att["outputs"].as_u64().unwrap_or(0) > 0,

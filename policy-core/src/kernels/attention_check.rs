@@ -1,5 +1,6 @@
 //! The check of the attention's float kernels (`table::SCORES`, `POOL`, `EXP_SHIFTED`, and,
-//! exact, `COPY_F32`, which gathers CAP's blocks, and `ALL_FINITE`, each token's check): every
+//! exact, `COPY_F32`, which gathers CAP's blocks, and `ALL_FINITE`, each token's check; and the
+//! GRU's `SIGMOID` and `TANH`, on the same `exp`): every
 //! runnable fast kernel (Helium's on the Cortex-M55, `arm/attention.rs`, which only the core
 //! runs; AVX2's on an x86 host) over seeded shapes that hit every path (2 x 2 tiles and the
 //! leftover rows and tokens, columns past the last four and sixteen, blocks with and without a
@@ -20,7 +21,7 @@
 //! hil test asserts them zero.
 
 use super::exp;
-use super::table::{ALL_FINITE, COPY_F32, EXP_SHIFTED, POOL, SCORES};
+use super::table::{ALL_FINITE, COPY_F32, EXP_SHIFTED, POOL, SCORES, SIGMOID, TANH};
 
 /// What the check found.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -90,7 +91,63 @@ pub fn attention_kernel_check() -> AttentionCheck {
     check_exp(&mut out, &mut rng);
     check_copy(&mut out, &mut rng, &mut a, &mut b);
     check_finite(&mut out, &mut rng, &mut a);
+    check_gates(&mut out, &mut rng);
     out
+}
+
+/// The GRU's sigmoid within 8 ulp of the scalar twin's (the `exp`'s 4 through `1 / (1 + e)`),
+/// or both below the smallest normal; its tanh within `4 eps` of the twin's (absolute:
+/// `1 - 2 / (e + 1)` cancels near its Taylor range, and `|tanh| <= 1`); NaN for NaN.
+fn check_gates(out: &mut AttentionCheck, rng: &mut Xorshift) {
+    let sig = || SIGMOID.fast.iter().filter(|k| k.target.available());
+    let tanh = || TANH.fast.iter().filter(|k| k.target.available());
+    out.kernels += (sig().count() + tanh().count()) as u32;
+    const N: usize = 67;
+    for round in 0..3 {
+        let mut x = [0f32; N];
+        for (i, v) in x.iter_mut().enumerate() {
+            *v = match (round, i) {
+                (0, 0) => f32::NAN,
+                (0, 1) => 100.0,
+                (0, 2) => -100.0,
+                (0, 3) => exp::TANH_SMALL,
+                (0, 4) => -exp::TANH_SMALL,
+                (0, 5) => 0.0,
+                (1, _) => 0.2 * rng.signed(),
+                _ => 12.0 * rng.signed(),
+            };
+        }
+        for kernel in sig() {
+            let mut v = x;
+            // SAFETY: the kernel's target is available (filtered above).
+            unsafe { (kernel.run)(&mut v) };
+            for (x, got) in x.iter().zip(v) {
+                let twin = exp::sigmoid(*x);
+                let tiny = |v: f32| v.abs() < f32::MIN_POSITIVE;
+                let ok = (twin.is_nan() && got.is_nan())
+                    || (tiny(twin) && tiny(got))
+                    || ulps(got, twin) <= 8;
+                out.outputs += 1;
+                out.beyond_bound += u32::from(!ok);
+            }
+        }
+        for kernel in tanh() {
+            let mut v = x;
+            // SAFETY: the kernel's target is available (filtered above).
+            unsafe { (kernel.run)(&mut v) };
+            for (x, got) in x.iter().zip(v) {
+                let twin = exp::tanh(*x);
+                let ok = (twin.is_nan() && got.is_nan())
+                    || within(
+                        f64::from(got),
+                        f64::from(twin),
+                        4.0 * f64::from(f32::EPSILON),
+                    );
+                out.outputs += 1;
+                out.beyond_bound += u32::from(!ok);
+            }
+        }
+    }
 }
 
 /// The finite check (each token's, on its way in) is the portable one's answer, whatever the
@@ -304,7 +361,9 @@ mod tests {
             + fast(POOL.runnable().len() - 1)
             + fast(EXP_SHIFTED.runnable().len() - 1)
             + fast(COPY_F32.runnable().len() - 1)
-            + fast(ALL_FINITE.runnable().len() - 1);
+            + fast(ALL_FINITE.runnable().len() - 1)
+            + fast(SIGMOID.runnable().len() - 1)
+            + fast(TANH.runnable().len() - 1);
         assert_eq!(c.kernels, runnable, "{c:?}");
         assert_eq!(c.beyond_bound, 0, "{c:?}");
         assert_eq!(c.blocking_mismatches, 0, "{c:?}");

@@ -452,6 +452,11 @@ pub(crate) static EXP_SHIFTED: Table<unsafe fn(&mut [f32], f32) -> f32> = Table 
 /// The GRU's gates.
 pub(crate) static SIGMOID: Table<unsafe fn(&mut [f32])> = Table {
     fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::sigmoid_in_place,
+        },
         #[cfg(target_arch = "x86_64")]
         Kernel {
             target: Target::Avx2,
@@ -464,6 +469,11 @@ pub(crate) static SIGMOID: Table<unsafe fn(&mut [f32])> = Table {
 /// The GRU's candidate state and the MLPs' activation.
 pub(crate) static TANH: Table<unsafe fn(&mut [f32])> = Table {
     fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::tanh_in_place,
+        },
         #[cfg(target_arch = "x86_64")]
         Kernel {
             target: Target::Avx2,

@@ -19,7 +19,10 @@
 //!   `VMUL` / `VFMA`.
 //! - **exp**: Cephes' `expf` as `exp.rs` writes it, the polynomial in fused multiply-adds, four
 //!   lanes at a time; within 2 ulp of the correctly rounded value like the scalar twin, so the
-//!   two differ by at most 4 ulp (checked on the core: `attention_check.rs`).
+//!   two differ by at most 4 ulp (checked on the core: `attention_check.rs`). The GRU's
+//!   sigmoid and tanh take it too (their divides lane by lane: MVE has none).
+//! - **copy** and **finite check**: CAP's gathering of tokens into a block, and each incoming
+//!   token's check, 16 and 8 values a turn (exact: the portable ones' results).
 //!
 //! Registers: the asm names `q0`-`q7` itself (stable Rust has no register class for MVE's
 //! `q` registers) and declares them clobbered as `d0`-`d15`; `lr` is the low-overhead loop's
@@ -604,4 +607,48 @@ pub(crate) unsafe fn all_finite(v: &[f32]) -> bool {
         }
     }
     top < 0xFF00_0000 && v[8 * n8..].iter().all(|x| x.is_finite())
+}
+
+/// The GRU's gates: `1 / (1 + exp(-x))`, the `exp` four lanes at a time, the rest lane by lane
+/// (MVE has no divide), as `exp.rs`'s `sigmoid` does per value.
+///
+/// # Safety
+/// MVE is available (`arm_mve`).
+pub(crate) unsafe fn sigmoid_in_place(v: &mut [f32]) {
+    for c in v.chunks_mut(4) {
+        let mut x = [0f32; 4];
+        for (d, s) in x.iter_mut().zip(c.iter()) {
+            *d = -*s;
+        }
+        for (d, e) in c.iter_mut().zip(exp_lanes(x)) {
+            *d = 1.0 / (1.0 + e);
+        }
+    }
+}
+
+/// The GRU's candidate state: `exp.rs`'s `tanh` (its Taylor series below 1/8, else
+/// `1 - 2 / (exp(2|x|) + 1)` with the sign restored), the `exp` four lanes at a time.
+///
+/// # Safety
+/// MVE is available (`arm_mve`).
+pub(crate) unsafe fn tanh_in_place(v: &mut [f32]) {
+    for c in v.chunks_mut(4) {
+        let mut x = [0f32; 4];
+        for (d, s) in x.iter_mut().zip(c.iter()) {
+            *d = 2.0 * s.abs();
+        }
+        for (d, e) in c.iter_mut().zip(exp_lanes(x)) {
+            let x = *d;
+            *d = if x.abs() < exp::TANH_SMALL {
+                exp::tanh(x)
+            } else {
+                let t = 1.0 - 2.0 / (e + 1.0);
+                if x < 0.0 {
+                    -t
+                } else {
+                    t
+                }
+            };
+        }
+    }
 }
