@@ -64,6 +64,8 @@ pub(crate) type GemmFn<W> = unsafe fn(&Matrix<'_, W>, &[f32], usize, &[f32], &mu
 pub(crate) type DotFn = unsafe fn(&[f32], &[f32]) -> f32;
 /// `out[i * n + j] = a_i . b_j` for `k`-long rows.
 pub(crate) type ScoresFn = unsafe fn(&[f32], &[f32], usize, &mut [f32]);
+/// `dst = src` over the common length.
+pub(crate) type CopyFn = unsafe fn(&mut [f32], &[f32]);
 /// Little-endian f16 bytes to f32, `src` exactly twice as long as `dst`.
 pub(crate) type ConvertFn = unsafe fn(&[u8], &mut [f32]);
 
@@ -327,6 +329,11 @@ pub(crate) static DOT_F32: Table<DotFn> = Table {
 /// Attention scores (see [`scores`]).
 pub(crate) static SCORES: Table<ScoresFn> = Table {
     fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::scores,
+        },
         #[cfg(target_arch = "x86_64")]
         Kernel {
             target: Target::Avx2,
@@ -339,6 +346,11 @@ pub(crate) static SCORES: Table<ScoresFn> = Table {
 /// The online softmax's pooling (see [`Pool`]).
 pub(crate) static POOL: Table<Pool> = Table {
     fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::pool,
+        },
         #[cfg(target_arch = "x86_64")]
         Kernel {
             target: Target::Avx2,
@@ -362,6 +374,18 @@ pub(crate) static SCALE_ADD: Table<unsafe fn(&mut [f32], f32, f32, &[f32])> = Ta
     portable: portable::scale_add,
 };
 
+/// `dst = src` over the common length (CAP gathering a frame's tokens into blocks).
+pub(crate) static COPY_F32: Table<CopyFn> = Table {
+    fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::copy,
+        },
+    ],
+    portable: portable::copy_f32,
+};
+
 /// Little-endian f16 bytes to f32, `src` exactly twice as long as `dst`.
 pub(crate) static F16_TO_F32: Table<ConvertFn> = Table {
     fast: &[
@@ -382,6 +406,11 @@ pub(crate) static F16_TO_F32: Table<ConvertFn> = Table {
 /// Whether every value is finite.
 pub(crate) static ALL_FINITE: Table<unsafe fn(&[f32]) -> bool> = Table {
     fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::all_finite,
+        },
         #[cfg(target_arch = "x86_64")]
         Kernel {
             target: Target::Avx2,
@@ -406,6 +435,11 @@ pub(crate) static XOR_PARTS: Table<unsafe fn(&[u8], usize) -> u64> = Table {
 /// `v[i] = exp(v[i] - shift)`, returning the sum.
 pub(crate) static EXP_SHIFTED: Table<unsafe fn(&mut [f32], f32) -> f32> = Table {
     fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::exp_shifted,
+        },
         #[cfg(target_arch = "x86_64")]
         Kernel {
             target: Target::Avx2,
@@ -418,6 +452,11 @@ pub(crate) static EXP_SHIFTED: Table<unsafe fn(&mut [f32], f32) -> f32> = Table 
 /// The GRU's gates.
 pub(crate) static SIGMOID: Table<unsafe fn(&mut [f32])> = Table {
     fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::sigmoid_in_place,
+        },
         #[cfg(target_arch = "x86_64")]
         Kernel {
             target: Target::Avx2,
@@ -430,6 +469,11 @@ pub(crate) static SIGMOID: Table<unsafe fn(&mut [f32])> = Table {
 /// The GRU's candidate state and the MLPs' activation.
 pub(crate) static TANH: Table<unsafe fn(&mut [f32])> = Table {
     fast: &[
+        #[cfg(arm_mve)]
+        Kernel {
+            target: Target::ArmMve,
+            run: arm::attention::tanh_in_place,
+        },
         #[cfg(target_arch = "x86_64")]
         Kernel {
             target: Target::Avx2,
