@@ -103,8 +103,12 @@ fn a_drive_recording_reads_back_every_channel_with_its_schema_and_replays_to_ful
     assert_eq!(m["/decision"].len() as u64, steps, "one /decision per step");
     assert_eq!(m["/episode"].len(), 2);
     assert_eq!(m["/episode_result"].len(), 2);
-    // Everything but faults (a clean link raises none) was recorded.
-    for (topic, _, _) in recording::TOPICS.iter().filter(|t| t.0 != "/fault") {
+    // Everything but faults (a clean link raises none) and camera frames (a lidar agent
+    // has none) was recorded.
+    for (topic, _, _) in recording::TOPICS
+        .iter()
+        .filter(|t| t.0 != "/fault" && t.0 != "/camera")
+    {
         assert!(
             m.get(*topic).is_some_and(|v| !v.is_empty()),
             "nothing on {topic}"

@@ -5,12 +5,15 @@
 //! decision, tick, fault and status. [`replay()`] re-runs policy-core on the inputs a
 //! recording's decisions stepped on and counts the actions that agree.
 
+pub mod base64;
 pub mod error;
+pub mod frames;
 pub mod recorder;
 pub mod replay;
 pub mod schemas;
 
 pub use error::RecordingError;
+pub use frames::{camera_frames, CameraFrame};
 pub use recorder::{Recorder, Session};
 pub use replay::{replay, Replay};
 pub use schemas::TOPICS;

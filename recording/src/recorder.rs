@@ -191,7 +191,10 @@ impl Recorder {
     pub fn record_stages(&mut self, s: &Stages) {
         let stages: Vec<Value> = [
             ("capture", &s.capture),
+            ("camera", &s.camera),
             ("preprocess", &s.preprocess),
+            ("vit", &s.vit),
+            ("bottleneck", &s.bottleneck),
             ("link_send", &s.link_send),
             ("round_trip", &s.round_trip),
         ]
@@ -302,6 +305,14 @@ impl Observer for Recorder {
         self.write(ns, "/lidar_summary", &msg);
     }
 
+    fn camera(&mut self, t_us: u64, frame: u32, rgb: &[u8], width: u32, height: u32) {
+        let ns = self.at(t_us);
+        let msg = json!({"timestamp": stamp(ns), "frame_id": "camera", "width": width,
+            "height": height, "encoding": "rgb8", "step": width * 3,
+            "data": crate::base64::encode(rgb), "episode": self.episode, "frame": frame});
+        self.write(ns, "/camera", &msg);
+    }
+
     fn sent(&mut self, t_us: u64, frame: u32, observation: Sent<'_>) {
         let (kind, values): (&str, Vec<f32>) = match observation {
             Sent::Scan(mm) => (
@@ -314,6 +325,7 @@ impl Observer for Recorder {
                     .map(|c| f16::from_le_bytes([c[0], c[1]]).to_f32())
                     .collect(),
             ),
+            Sent::Bottleneck(v) => ("bottleneck", v.to_vec()),
         };
         let n = values.len().max(1) as f64;
         let mean = values.iter().map(|&v| f64::from(v)).sum::<f64>() / n;

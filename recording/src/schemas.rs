@@ -36,6 +36,11 @@ pub const TOPICS: &[(&str, &str, &str)] = &[
         "map -> base_link (the true pose) every physics tick, map -> odom at each start",
     ),
     (
+        "/camera",
+        "foxglove.RawImage",
+        "each camera frame captured for the ViT (the RGB path), rgb8, frame camera",
+    ),
+    (
         "/observation",
         "navpolicy.Observation",
         "each observation sent: frame id, kind, summary (scan range stats / features' mean, std, norm)",
@@ -126,6 +131,23 @@ pub fn schema(name: &str) -> Value {
                 ("end_angle", num()),
                 ("ranges", numbers()),
                 ("intensities", numbers()),
+            ],
+        ),
+        "foxglove.RawImage" => object(
+            name,
+            &[
+                ("timestamp", time()),
+                ("frame_id", text()),
+                ("width", int()),
+                ("height", int()),
+                ("encoding", text()),
+                ("step", int()),
+                (
+                    "data",
+                    json!({"type": "string", "contentEncoding": "base64"}),
+                ),
+                ("episode", int()),
+                ("frame", int()),
             ],
         ),
         "foxglove.PoseInFrame" => object(

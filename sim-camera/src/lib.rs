@@ -6,23 +6,27 @@
 //! as the P x E frame the blob's projector expects.
 
 use std::path::Path;
+use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 use half::f16;
 use image::RgbImage;
 use policy_core::Model;
-use sim::deployed::FeatureSource;
+use sim::deployed::{Capture, FeatureSource};
 use sim::plant::Plant;
 use sim::view::{render, textures::Textures};
 
+use vit::bench::random_checkpoint;
 use vit::extract::{encoder_config, explain_load_error, ExtractError};
-use vit::{Preprocess, VitEncoder, VitError};
+use vit::{map_checkpoint, Preprocess, VitEncoder, VitError};
 
 pub struct ViewEncoder {
     encoder: VitEncoder,
     pre: Preprocess,
     /// Tokens per frame (patches + registers).
     tokens: usize,
+    /// Whether the host runs the projector to the bottleneck (`drive`'s paper split).
+    host_bottleneck: bool,
 }
 
 impl ViewEncoder {
@@ -31,10 +35,22 @@ impl ViewEncoder {
         let cfg = encoder_config(name, config)?;
         let encoder = VitEncoder::load(cfg.clone(), weights, DType::F32)
             .map_err(|e| explain_load_error(e, weights, name, &cfg))?;
+        Ok(Self::of(encoder))
+    }
+
+    /// The encoder `name` with random weights (candle's generator, not seeded: for timing
+    /// the architecture, as `bench-vit` does; no weights can be downloaded here).
+    pub fn random(name: &str, config: Option<&Path>) -> Result<Self, ExtractError> {
+        let cfg = encoder_config(name, config)?;
+        let params = map_checkpoint(random_checkpoint(&cfg)?, &cfg)?;
+        Ok(Self::of(VitEncoder::from_params(cfg, params, DType::F32)?))
+    }
+
+    fn of(encoder: VitEncoder) -> Self {
         let cfg = encoder.config().clone();
         let p = cfg.patch_size.max(1);
         let [h, w] = cfg.input_size;
-        Ok(ViewEncoder {
+        ViewEncoder {
             pre: Preprocess {
                 size: cfg.input_size,
                 mean: cfg.mean,
@@ -42,7 +58,24 @@ impl ViewEncoder {
             },
             tokens: (h / p) * (w / p) + cfg.num_registers,
             encoder,
-        })
+            host_bottleneck: false,
+        }
+    }
+
+    /// Sends the projector's bottleneck computed on the host instead of the features.
+    pub fn with_host_bottleneck(mut self, on: bool) -> Self {
+        self.host_bottleneck = on;
+        self
+    }
+
+    /// The resize and normalisation to the encoder's input (as `extract` applies it).
+    pub fn preprocessor(&self) -> &Preprocess {
+        &self.pre
+    }
+
+    /// The encoder's config.
+    pub fn config(&self) -> &vit::VitConfig {
+        self.encoder.config()
     }
 
     /// Refuses a blob whose projector expects another frame than this encoder gives.
@@ -64,8 +97,17 @@ impl ViewEncoder {
 
     /// The features of one image: `(P + R) x E` little-endian f16, patches then registers.
     pub fn encode(&self, img: &RgbImage) -> Result<Vec<u8>, VitError> {
+        self.forward(self.preprocess(img)?)
+    }
+
+    /// One image resized and normalised to the encoder's `(3, H, W)` input.
+    pub fn preprocess(&self, img: &RgbImage) -> Result<Vec<f32>, VitError> {
         let (w, h) = img.dimensions();
-        let pixels = self.pre.apply(img.as_raw(), h as usize, w as usize)?;
+        self.pre.apply(img.as_raw(), h as usize, w as usize)
+    }
+
+    /// The ViT on one preprocessed `(3, H, W)` input: the features as [`Self::encode`] gives.
+    pub fn forward(&self, pixels: Vec<f32>) -> Result<Vec<u8>, VitError> {
         let [ih, iw] = self.pre.size;
         let x = Tensor::from_vec(pixels, (1, 3, ih, iw), &Device::Cpu)?;
         let out = self.encoder.forward(&x)?;
@@ -94,5 +136,31 @@ pub fn view_of(plant: &Plant<'_>) -> RgbImage {
 impl FeatureSource for ViewEncoder {
     fn features(&mut self, plant: &Plant<'_>, _frame: u32) -> Result<Vec<u8>, String> {
         self.encode(&view_of(plant)).map_err(|e| e.to_string())
+    }
+
+    /// The render, the preprocessing and the ViT timed apart; the frame shown to the recorder.
+    fn features_at(
+        &mut self,
+        plant: &Plant<'_>,
+        frame: u32,
+        at: &mut Capture<'_>,
+    ) -> Result<Vec<u8>, String> {
+        let t0 = Instant::now();
+        let img = view_of(plant);
+        let t1 = Instant::now();
+        at.stages.camera.push(t1 - t0);
+        at.observer
+            .camera(at.t_us, frame, img.as_raw(), img.width(), img.height());
+        let t2 = Instant::now();
+        let pixels = self.preprocess(&img).map_err(|e| e.to_string())?;
+        let t3 = Instant::now();
+        at.stages.preprocess.push(t3 - t2);
+        let features = self.forward(pixels).map_err(|e| e.to_string())?;
+        at.stages.vit.push(t3.elapsed());
+        Ok(features)
+    }
+
+    fn host_bottleneck(&self) -> bool {
+        self.host_bottleneck
     }
 }

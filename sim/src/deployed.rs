@@ -30,7 +30,7 @@ use firmware_bridge::wire::{Odometry, Uplink, WireError};
 use firmware_bridge::{Controller, Decision, Faults, Mode, ModelId, SupervisorConfig, Workspace};
 use half::f16;
 use link_model::{FaultRates, LineSpec, Wire};
-use policy_core::{Model, Projector, StepError};
+use policy_core::{Features, Model, Projector, StepError};
 
 use crate::agent_scan::agent_scan_mm;
 use crate::config::{PHYSICS_HZ, TICKS_PER_STEP};
@@ -119,6 +119,33 @@ const FRAME_PERIOD_US: u64 = 333_333;
 /// through a ViT (host-tools' `ViewEncoder`).
 pub trait FeatureSource {
     fn features(&mut self, plant: &Plant<'_>, frame: u32) -> Result<Vec<u8>, String>;
+
+    /// [`Self::features`], with the source's own stages (the camera's capture, the
+    /// preprocessing, the ViT) added to `at.stages` and its camera frame shown to
+    /// `at.observer`. By default the plain call, untimed.
+    fn features_at(
+        &mut self,
+        plant: &Plant<'_>,
+        frame: u32,
+        _at: &mut Capture<'_>,
+    ) -> Result<Vec<u8>, String> {
+        self.features(plant, frame)
+    }
+
+    /// Whether the host runs the blob's projector to its bottleneck and sends that (the
+    /// paper's split: ViT and projector on the host, the GRU and heads on the controller)
+    /// instead of the features.
+    fn host_bottleneck(&self) -> bool {
+        false
+    }
+}
+
+/// What a source's frame is captured into: the host's stage times and the recorder, at plant
+/// time `t_us`.
+pub struct Capture<'a> {
+    pub stages: &'a mut Stages,
+    pub observer: &'a mut dyn Observer,
+    pub t_us: u64,
 }
 
 /// [`synthetic_features`] as a source.
@@ -343,6 +370,8 @@ struct SimHost<'a, 'm, 'b> {
     frames_skipped: u32,
     /// The scan sent as each frame (lidar agent).
     sent: Vec<Vec<u16>>,
+    /// The projector's scratch when the host runs it to the bottleneck (else empty).
+    bottleneck_scratch: Vec<f32>,
     /// The tick the host's first `Stop` went out at (Ctrl-C), and whether a status since
     /// showed the controller stopped.
     stop_sent: Option<u64>,
@@ -362,6 +391,11 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
         let r = to_goal.norm() as f32;
         let phi = wrap(to_goal.y.atan2(to_goal.x) - plant.spec.start.rotation.angle()) as f32;
         observer.goal(r, phi);
+        let bottleneck_scratch = if source.host_bottleneck() {
+            vec![0f32; d.model.requirements().scratch_f32]
+        } else {
+            Vec::new()
+        };
         SimHost {
             stages,
             observer,
@@ -382,6 +416,7 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
             frames_sent: 0,
             frames_skipped: 0,
             sent: Vec::new(),
+            bottleneck_scratch,
             stop_sent: None,
             stop_seen: false,
         }
@@ -498,10 +533,19 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
             return Ok(());
         }
         let frame = self.frames_sent;
+        let mut at = Capture {
+            stages: &mut *self.stages,
+            observer: &mut *self.observer,
+            t_us: now_us,
+        };
         let features = self
             .source
-            .features(plant, frame)
+            .features_at(plant, frame, &mut at)
             .map_err(|message| PolicyError::Features { frame, message })?;
+        if self.source.host_bottleneck() {
+            return self.send_bottleneck(now_us, frame, &features);
+        }
+        let t5 = WallClock::now();
         let embed = self.model.config().embed_dim;
         let tokens = LinkHost::max_tokens_per_chunk(embed);
         let packets = self.host.feature_packets(frame, &features, embed, tokens)?;
@@ -512,7 +556,42 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
         for p in packets {
             self.wire.send(&p);
         }
+        let t6 = WallClock::now();
+        self.stages.link_send.push(t6 - t5);
+        self.sent_at.push(t6);
         self.observer.sent(now_us, frame, Sent::Features(&features));
+        self.frames_sent += 1;
+        Ok(())
+    }
+
+    /// The paper's split: frame `frame`'s features through the blob's projector on the host,
+    /// its bottleneck down the link (in parts when it is larger than one packet).
+    fn send_bottleneck(
+        &mut self,
+        now_us: u64,
+        frame: u32,
+        features: &[u8],
+    ) -> Result<(), PolicyError> {
+        let t0 = WallClock::now();
+        let mut f = self
+            .model
+            .begin_frame(&mut self.bottleneck_scratch)
+            .map_err(PolicyError::Model)?;
+        f.push(Features::F16Le(features))
+            .map_err(PolicyError::Model)?;
+        let p = f.finish().map_err(PolicyError::Model)?;
+        let values = p.bottleneck().to_vec();
+        let t1 = WallClock::now();
+        self.stages.bottleneck.push(t1 - t0);
+        let packet = self.host.bottleneck(frame, &values)?;
+        if self.too_late(now_us, packet.len(), FRAME_PERIOD_US) {
+            return Ok(());
+        }
+        self.wire.send(&packet);
+        let t2 = WallClock::now();
+        self.stages.link_send.push(t2 - t1);
+        self.sent_at.push(t2);
+        self.observer.sent(now_us, frame, Sent::Bottleneck(&values));
         self.frames_sent += 1;
         Ok(())
     }

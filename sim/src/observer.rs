@@ -19,6 +19,8 @@ pub enum Sent<'a> {
     Scan(&'a [u16]),
     /// A feature frame: P x E little-endian f16.
     Features(&'a [u8]),
+    /// The projector's bottleneck computed on the host (the paper's split).
+    Bottleneck(&'a [f32]),
 }
 
 /// A policy step the controller took.
@@ -60,6 +62,9 @@ pub trait Observer {
     /// A new lidar scan: its full ranges in metres (empty when the agent does not keep them)
     /// and the supervisor's sector summary.
     fn lidar(&mut self, _t_us: u64, _ranges_m: &[f64], _summary: &LidarSummary) {}
+    /// Camera frame `frame` as captured (RGB8, row-major, `width` x `height`), before the
+    /// ViT: the RGB path's sources show it here.
+    fn camera(&mut self, _t_us: u64, _frame: u32, _rgb: &[u8], _width: u32, _height: u32) {}
     /// Observation `frame` went down the link.
     fn sent(&mut self, _t_us: u64, _frame: u32, _observation: Sent<'_>) {}
     fn stepped(&mut self, _t_us: u64, _step: &Stepped<'_>) {}

@@ -9,8 +9,16 @@ use std::time::Duration;
 pub struct Stages {
     /// Taking the sensors off the plant: the lidar's scan (and its summary) and the odometry.
     pub capture: Vec<Duration>,
-    /// The scan reduced to the blob's beams in millimetres.
+    /// The camera frame rendered from the plant (the RGB path; empty for the lidar agent).
+    pub camera: Vec<Duration>,
+    /// The scan reduced to the blob's beams in millimetres; a camera frame resized and
+    /// normalised for the ViT.
     pub preprocess: Vec<Duration>,
+    /// A camera frame's ViT forward pass (the RGB path; empty for the lidar agent).
+    pub vit: Vec<Duration>,
+    /// The projector run on the host to its bottleneck (the paper's split; empty when the
+    /// controller runs the projector).
+    pub bottleneck: Vec<Duration>,
     /// Framing the tick's packets and handing them to the wire.
     pub link_send: Vec<Duration>,
     /// From an observation's send to the controller's decision on it.

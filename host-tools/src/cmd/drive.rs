@@ -16,14 +16,16 @@ use std::time::{Duration, Instant};
 use clap::{Args, ValueEnum};
 use hil::pil::{run_episode, run_episode_emulated, Live, PilConfig, PilEpisode};
 use hil::{Board, Transport};
-use policy_core::{AlignedBuf, Model, Projector};
+use policy_core::Model;
 use recording::{Recorder, Session};
 use serde_json::Value;
-use sim::deployed::{Deployment, Stages, Synthetic};
+use sim::deployed::{Deployment, FeatureSource, Stages, Synthetic};
 use sim::observer::{Observer, Unobserved};
 use sim::run::{run_episodes_with, Report, RunConfig};
 use sim::stages::percentiles;
+use sim_camera::ViewEncoder;
 
+use super::drive_vit;
 use super::sim::{load_config, load_worlds, print_table, WorldArgs};
 
 /// How `--board` reaches the firmware.
@@ -39,12 +41,23 @@ pub enum DriveLink {
 
 #[derive(Args, Debug)]
 pub struct DriveArgs {
-    /// Observations from navsim's plant (the one source so far).
-    #[arg(long)]
+    /// Observations from navsim's plant: its lidar (a lidar agent's blob) or, with
+    /// --encoder, its rendered RGB view.
+    #[arg(long, conflicts_with = "images")]
     pub sim: bool,
-    /// The lidar agent's blob (`policy-tools quantize`).
+    /// Observations from a directory of frames (PNG or JPEG, in name order) played at the
+    /// agent's 3 Hz, no plant (odometry zero): needs --encoder.
     #[arg(long)]
-    pub blob: PathBuf,
+    pub images: Option<PathBuf>,
+    /// With --images: the goal sent at the start, `R,PHI` (metres, radians; polar from the
+    /// start pose).
+    #[arg(long, default_value = "5,0", requires = "images")]
+    pub goal: String,
+    /// The blob (`policy-tools quantize`): a lidar agent's, or with --encoder a visual one.
+    #[arg(long, required_unless_present = "paper")]
+    pub blob: Option<PathBuf>,
+    #[command(flatten)]
+    pub vit: super::drive_vit::VitArgs,
     #[command(flatten)]
     pub world: WorldArgs,
     /// Per-episode results and aggregates, as `sim --json` writes them.
@@ -87,21 +100,27 @@ pub struct DriveArgs {
 const BUDGET_MS: f64 = 1000.0 / 3.0;
 
 pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
+    if let Some(dir) = a.images.as_deref() {
+        return super::drive_images::run(a, dir);
+    }
     if !a.sim {
-        return Err("drive needs an observation source: --sim (navsim's plant)".into());
+        return Err(
+            "drive needs an observation source: --sim (navsim's plant) or --images DIR".into(),
+        );
     }
     let config = load_config(a.world.config.as_deref())?;
-    let bytes = std::fs::read(&a.blob).map_err(|e| format!("{}: {e}", a.blob.display()))?;
-    let blob = AlignedBuf::from_bytes(&bytes);
-    let model =
-        Model::from_bytes(blob.as_bytes()).map_err(|e| format!("{}: {e}", a.blob.display()))?;
-    if !matches!(model.config().projector, Projector::Lidar { .. }) {
-        return Err(format!(
-            "{}: drive --sim runs a lidar agent (a blob of the lidar projector kind)",
-            a.blob.display()
-        )
-        .into());
+    let mut camera = a.vit.encoder()?;
+    if camera.is_some() && a.board.is_some() {
+        return Err(
+            "--encoder runs the controller in-process (--board takes a lidar agent)".into(),
+        );
     }
+    let (blob, blob_path) =
+        drive_vit::load_blob(a.blob.as_deref(), a.vit.paper.as_deref(), camera.as_ref())?;
+    let model =
+        Model::from_bytes(blob.as_bytes()).map_err(|e| format!("{}: {e}", blob_path.display()))?;
+    drive_vit::check_blob(&model, camera.as_ref())
+        .map_err(|e| format!("{}: {e}", blob_path.display()))?;
     let firmware = a
         .board
         .map(|b| a.firmware.clone().unwrap_or_else(|| b.default_firmware()));
@@ -118,7 +137,19 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         Some(b) => format!("drive (firmware on {} over {:?})", b.machine(), a.link),
         None => "drive (in-process controller)".to_string(),
     };
-    let session = Session::of(&source, &a.blob, &model, a.world.seed, a.world.episodes);
+    let source = match camera.as_ref() {
+        Some(c) => format!(
+            "{source}, RGB through {}, {}",
+            a.vit.label(),
+            if c.host_bottleneck() {
+                "the projector's bottleneck on the host"
+            } else {
+                "features over the link"
+            }
+        ),
+        None => source,
+    };
+    let session = Session::of(&source, &blob_path, &model, a.world.seed, a.world.episodes);
     let recorder = RefCell::new(
         a.record
             .as_deref()
@@ -147,6 +178,7 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         bar.set_style(style);
     }
     let mut stages = Stages::default();
+    let mut deadlines = drive_vit::Deadlines::default();
     let mut undecodable = 0u64;
     let (mut successes, mut done, mut sim_seconds) = (0usize, 0usize, 0.0f64);
     let mut firmware_ms = 0u64;
@@ -246,16 +278,27 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                         line: rc.line,
                         seed,
                     };
-                    let mut source = Synthetic {
+                    let mut synthetic = Synthetic {
                         model: &model,
                         seed,
+                    };
+                    let source: &mut dyn FeatureSource = match camera.as_mut() {
+                        Some(c) => c,
+                        None => &mut synthetic,
+                    };
+                    let mut pacer;
+                    let observer: &mut dyn Observer = if a.vit.real_time {
+                        pacer = drive_vit::Pacer::new(observer, &mut deadlines);
+                        &mut pacer
+                    } else {
+                        observer
                     };
                     let stopping = |tick| {
                         stop_after(tick);
                         stop.load(Ordering::Relaxed)
                     };
                     let mut ep = Stages::default();
-                    let e = d.run_with(plant, &mut source, &mut ep, observer, &stopping)?;
+                    let e = d.run_with(plant, source, &mut ep, observer, &stopping)?;
                     observer.stages(&ep);
                     merge(&mut stages, &ep);
                     if let Some(i) = e.interrupted {
@@ -302,7 +345,13 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                 ),
             }
             eprintln!("{done} episodes finished, no JSON written");
-            print_stages(&stages, undecodable, a.board.is_some());
+            print_stages(
+                &stages,
+                undecodable,
+                a.board.is_some(),
+                camera.as_ref(),
+                "capture (the camera frame rendered)",
+            );
             return Err(e);
         }
         Err(e) => return Err(e),
@@ -328,7 +377,16 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
             String::new()
         }
     );
-    print_stages(&stages, undecodable, a.board.is_some());
+    print_stages(
+        &stages,
+        undecodable,
+        a.board.is_some(),
+        camera.as_ref(),
+        "capture (the camera frame rendered)",
+    );
+    if a.vit.real_time {
+        drive_vit::print_deadlines(&deadlines);
+    }
     if let Some(other) = other {
         print_compare(
             &report,
@@ -352,7 +410,10 @@ fn record_pil(r: &mut Recorder, e: &PilEpisode) {
 
 fn merge(into: &mut Stages, from: &Stages) {
     into.capture.extend(&from.capture);
+    into.camera.extend(&from.camera);
     into.preprocess.extend(&from.preprocess);
+    into.vit.extend(&from.vit);
+    into.bottleneck.extend(&from.bottleneck);
     into.link_send.extend(&from.link_send);
     into.round_trip.extend(&from.round_trip);
     into.commands += from.commands;
@@ -360,7 +421,13 @@ fn merge(into: &mut Stages, from: &Stages) {
     into.faults += from.faults;
 }
 
-fn print_stages(s: &Stages, undecodable: u64, board: bool) {
+pub(crate) fn print_stages(
+    s: &Stages,
+    undecodable: u64,
+    board: bool,
+    camera: Option<&ViewEncoder>,
+    camera_capture: &str,
+) {
     println!(
         "uplinks: {} commands, {} statuses, {} faults{}",
         s.commands,
@@ -374,17 +441,35 @@ fn print_stages(s: &Stages, undecodable: u64, board: bool) {
     );
     println!("| stage (host wall clock) | n | p50 ms | p99 ms | max ms | max / 333 ms budget |");
     println!("| --- | --- | --- | --- | --- | --- |");
-    let round_trip = if board {
-        "decision round trip (scan sent -> its Command uplink, QEMU's emulation included)"
-    } else {
-        "decision round trip (scan sent -> the controller's decision on it)"
+    let round_trip = match (board, camera.is_some()) {
+        (true, _) => {
+            "decision round trip (scan sent -> its Command uplink, QEMU's emulation included)"
+        }
+        (false, false) => "decision round trip (scan sent -> the controller's decision on it)",
+        (false, true) => {
+            "decision round trip (frame sent -> the controller's decision on it: the GRU, heads)"
+        }
     };
-    for (name, d) in [
-        ("capture (odometry, lidar scan)", &s.capture),
-        ("preprocess (scan to the blob's beams, mm)", &s.preprocess),
+    let host_bottleneck = camera.is_some_and(|c| c.host_bottleneck());
+    let mut rows = vec![("capture (odometry, lidar scan; every tick)", &s.capture)];
+    if camera.is_some() {
+        rows.retain(|(_, d)| !d.is_empty());
+        rows.extend([
+            (camera_capture, &s.camera),
+            ("preprocess (resize, normalise)", &s.preprocess),
+            ("ViT (candle, f32, the frame's forward pass)", &s.vit),
+        ]);
+        if host_bottleneck {
+            rows.push(("bottleneck (the projector on the host)", &s.bottleneck));
+        }
+    } else {
+        rows.push(("preprocess (scan to the blob's beams, mm)", &s.preprocess));
+    }
+    rows.extend([
         ("link send (framing, the write)", &s.link_send),
         (round_trip, &s.round_trip),
-    ] {
+    ]);
+    for (name, d) in rows {
         match percentiles(d) {
             Some((p50, p99, max)) => println!(
                 "| {name} | {} | {p50:.3} | {p99:.3} | {max:.3} | {:.1}% |",
@@ -394,9 +479,15 @@ fn print_stages(s: &Stages, undecodable: u64, board: bool) {
             None => println!("| {name} | 0 | - | - | - | - |"),
         }
     }
-    println!(
-        "| bottleneck | - | - | - | - | none on the host: the lidar agent's projector runs on the controller |"
-    );
+    if camera.is_none() {
+        println!(
+            "| bottleneck | - | - | - | - | none on the host: the lidar agent's projector runs on the controller |"
+        );
+    } else if !host_bottleneck {
+        println!(
+            "| bottleneck | - | - | - | - | none on the host (--features-on-link): the controller runs the projector |"
+        );
+    }
 }
 
 fn read_report(path: &Path) -> Result<Value, Box<dyn Error>> {

@@ -1,6 +1,6 @@
 //! `policy-tools maps`: the projector's maps drawn over the pictures (see `attention_maps`).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use attention_maps::request::{make_maps, MapsRequest};
 use attention_maps::MapsError;
@@ -31,6 +31,10 @@ pub struct MapsArgs {
     /// feature frames reassembled.
     #[arg(long, conflicts_with_all = ["features", "weights", "encoder"])]
     pub bridge_log: Option<PathBuf>,
+    /// An RGB recording (`drive --sim --encoder ... --record`, `sim --encoder ... --record`):
+    /// its `/camera` frames, written as PNGs under OUTPUT/frames and encoded with --encoder.
+    #[arg(long, conflicts_with_all = ["features", "bridge_log", "images"], requires = "encoder")]
+    pub recording: Option<PathBuf>,
     /// Frames of --features to draw: `3`, `0..4`, `2..=5`, comma-separated (default all).
     #[arg(long)]
     pub frames: Option<String>,
@@ -62,7 +66,7 @@ pub struct MapsArgs {
 }
 
 impl MapsArgs {
-    fn request(&self) -> MapsRequest {
+    fn request(&self, images: Vec<PathBuf>) -> MapsRequest {
         MapsRequest {
             blob: self.blob.clone(),
             encoder: self.encoder.clone(),
@@ -74,7 +78,7 @@ impl MapsArgs {
             frames: self.frames.clone(),
             grid: self.grid,
             registers: self.registers,
-            images: self.images.clone(),
+            images,
             output: self.output.clone(),
             scale: self.scale,
             alpha: self.alpha,
@@ -86,7 +90,11 @@ impl MapsArgs {
 
 /// Makes the maps and prints what was written.
 pub fn run(args: &MapsArgs) -> Result<(), MapsError> {
-    let report = make_maps(&args.request())?;
+    let images = match &args.recording {
+        Some(rec) => recorded_frames(rec, &args.output)?,
+        None => args.images.clone(),
+    };
+    let report = make_maps(&args.request(images))?;
     for n in &report.notes {
         println!("{n}");
     }
@@ -99,4 +107,35 @@ pub fn run(args: &MapsArgs) -> Result<(), MapsError> {
         args.output.display()
     );
     Ok(())
+}
+
+/// The recording's camera frames as PNGs under `output/frames` (`ep<E>_frame<K>.png`), in the
+/// recorded order. A recording without any is a named error.
+fn recorded_frames(rec: &Path, output: &Path) -> Result<Vec<PathBuf>, MapsError> {
+    let frames = recording::camera_frames(rec).map_err(|e| MapsError::Input(e.to_string()))?;
+    if frames.is_empty() {
+        return Err(MapsError::Input(format!(
+            "{}: no /camera frames (a lidar agent's recording, or one made without --encoder)",
+            rec.display()
+        )));
+    }
+    let dir = output.join("frames");
+    std::fs::create_dir_all(&dir).map_err(|e| MapsError::Io {
+        path: dir.clone(),
+        message: e.to_string(),
+    })?;
+    frames
+        .into_iter()
+        .map(|f| {
+            let path = dir.join(format!("ep{}_frame{:04}.png", f.episode, f.frame));
+            let img = image::RgbImage::from_raw(f.width, f.height, f.rgb).ok_or_else(|| {
+                MapsError::Input(format!("{}: a frame of the wrong size", rec.display()))
+            })?;
+            img.save(&path).map_err(|e| MapsError::Io {
+                path: path.clone(),
+                message: e.to_string(),
+            })?;
+            Ok(path)
+        })
+        .collect()
 }

@@ -16,6 +16,8 @@ pub mod bench;
 pub mod bench_vit;
 pub mod checkpoint;
 pub mod drive;
+pub mod drive_images;
+pub mod drive_vit;
 pub mod extract;
 pub mod hil;
 pub mod inspect;
