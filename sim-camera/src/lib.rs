@@ -17,6 +17,7 @@ use sim::plant::Plant;
 use sim::view::{render, textures::Textures};
 
 use vit::bench::random_checkpoint;
+use vit::cpu_time::process_cpu_seconds;
 use vit::extract::{encoder_config, explain_load_error, ExtractError};
 use vit::{map_checkpoint, Preprocess, VitEncoder, VitError};
 
@@ -27,6 +28,9 @@ pub struct ViewEncoder {
     tokens: usize,
     /// Whether the host runs the projector to the bottleneck (`drive`'s paper split).
     host_bottleneck: bool,
+    /// The process CPU seconds [`Self::forward_counted`]'s passes took, and how many.
+    cpu_seconds: f64,
+    forwards: u64,
 }
 
 impl ViewEncoder {
@@ -59,6 +63,8 @@ impl ViewEncoder {
             tokens: (h / p) * (w / p) + cfg.num_registers,
             encoder,
             host_bottleneck: false,
+            cpu_seconds: 0.0,
+            forwards: 0,
         }
     }
 
@@ -123,6 +129,27 @@ impl ViewEncoder {
     }
 }
 
+impl ViewEncoder {
+    /// [`Self::forward`], its process CPU time counted (on a machine shared with other work,
+    /// the fairer measure of what the pass costs: waiting for a core is not work). The loop
+    /// runs nothing else meanwhile, so the process's time is the pass's.
+    pub fn forward_counted(&mut self, pixels: Vec<f32>) -> Result<Vec<u8>, VitError> {
+        let before = process_cpu_seconds();
+        let out = self.forward(pixels);
+        if let (Some(a), Some(b)) = (before, process_cpu_seconds()) {
+            self.cpu_seconds += b - a;
+            self.forwards += 1;
+        }
+        out
+    }
+
+    /// The mean process CPU ms of the counted passes (the clock's 10 ms ticks average out
+    /// over many), and their count.
+    pub fn cpu_per_forward_ms(&self) -> Option<(f64, u64)> {
+        (self.forwards > 0).then(|| (self.cpu_seconds * 1e3 / self.forwards as f64, self.forwards))
+    }
+}
+
 /// The view from the robot's true pose, in its world's textures.
 pub fn view_of(plant: &Plant<'_>) -> RgbImage {
     render(
@@ -155,7 +182,7 @@ impl FeatureSource for ViewEncoder {
         let pixels = self.preprocess(&img).map_err(|e| e.to_string())?;
         let t3 = Instant::now();
         at.stages.preprocess.push(t3 - t2);
-        let features = self.forward(pixels).map_err(|e| e.to_string())?;
+        let features = self.forward_counted(pixels).map_err(|e| e.to_string())?;
         at.stages.vit.push(t3.elapsed());
         Ok(features)
     }

@@ -384,6 +384,9 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         camera.as_ref(),
         "capture (the camera frame rendered)",
     );
+    if let Some(c) = camera.as_ref() {
+        drive_vit::print_vit_cpu(c);
+    }
     if a.vit.real_time {
         drive_vit::print_deadlines(&deadlines);
     }

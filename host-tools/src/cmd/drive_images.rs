@@ -130,6 +130,7 @@ pub fn run(a: &DriveArgs, dir: &Path) -> Result<(), Box<dyn Error>> {
         Some(&camera),
         "capture (the frame's file read and decoded)",
     );
+    drive_vit::print_vit_cpu(&camera);
     if a.vit.real_time {
         drive_vit::print_deadlines(&deadlines);
     }
@@ -193,6 +194,8 @@ fn drive(
     let mut decided = Vec::new();
     let mut faults = Vec::new();
     let mut sent_at: Vec<Instant> = Vec::new();
+    // When each frame's capture began (its tick's start): the deadline is 333 ms later.
+    let mut captured_at: Vec<Instant> = Vec::new();
     let last_tick = frames.len() as u64 * TICKS_PER_FRAME + TICKS_PER_FRAME;
     let start = Instant::now();
     for tick in 0..last_tick {
@@ -209,8 +212,10 @@ fn drive(
             input.extend(host.lidar(clear)?);
         }
         let k = (tick / TICKS_PER_FRAME) as usize;
+        let tick_began = Instant::now();
         if tick % TICKS_PER_FRAME == 0 && k < frames.len() {
             let path = &frames[k];
+            captured_at.push(tick_began);
             let t0 = Instant::now();
             let img = image::ImageReader::open(path)
                 .map_err(|e| e.to_string())
@@ -231,7 +236,7 @@ fn drive(
             let t2 = Instant::now();
             stages.preprocess.push(t2 - t1);
             let features = camera
-                .forward(pixels)
+                .forward_counted(pixels)
                 .map_err(|e| format!("frame {k}: the ViT: {e}"))?;
             let t3 = Instant::now();
             stages.vit.push(t3 - t2);
@@ -270,9 +275,8 @@ fn drive(
                     if let Some(t) = sent_at.get(d.observation as usize) {
                         stages.round_trip.push(t.elapsed());
                     }
-                    if real_time {
-                        let due = start + PERIOD * d.observation;
-                        let latency = due.elapsed();
+                    if let (true, Some(t)) = (real_time, captured_at.get(d.observation as usize)) {
+                        let latency = t.elapsed();
                         deadlines.late += usize::from(latency > PERIOD);
                         deadlines.latency.push(latency);
                     }
@@ -300,6 +304,7 @@ fn drive(
             let now = Instant::now();
             let lag = now.saturating_duration_since(next);
             deadlines.max_lag = deadlines.max_lag.max(lag);
+            deadlines.final_lag = lag;
             deadlines.lagging_ticks += u64::from(lag > Duration::from_micros(1_000_000 / HZ));
             deadlines.ticks += 1;
             if next > now {

@@ -44,9 +44,10 @@ pub struct VitArgs {
     /// the bottleneck computed on the host.
     #[arg(long, requires = "encoder")]
     pub features_on_link: bool,
-    /// Pace the loop to the wall clock (a physics tick every 1/30 s, a decision every 333 ms)
-    /// and hold each decision to its deadline: its frame's capture time on the wall clock plus
-    /// 333 ms. Without it the loop runs as fast as it can.
+    /// Pace the loop to the wall clock (a physics tick every 1/30 s, never ahead of it; behind
+    /// it, the loop runs on without sleeping to catch up) and hold each decision to its
+    /// deadline: 333 ms after the wall time its frame's capture tick began. The loop's lag
+    /// behind the wall clock is reported too. Without it the loop runs as fast as it can.
     #[arg(long)]
     pub real_time: bool,
 }
@@ -133,12 +134,12 @@ pub fn check_blob(model: &Model<'_>, encoder: Option<&ViewEncoder>) -> Result<()
 /// The 333 ms decision period.
 pub const PERIOD: Duration = Duration::from_nanos(333_333_333);
 
-/// What the pacing saw: each decision's latency from its frame's scheduled capture on the
-/// wall clock, and how far the loop fell behind its tick times.
+/// What the pacing saw: each decision's latency from its frame's capture on the wall clock,
+/// and how far the loop fell behind its tick times.
 #[derive(Clone, Debug, Default)]
 pub struct Deadlines {
-    /// Per decision: wall time from its frame's capture tick (as the pacing scheduled it) to
-    /// the controller's decision on it.
+    /// Per decision: wall time from the start of its frame's capture tick to the
+    /// controller's decision on it.
     pub latency: Vec<Duration>,
     /// Decisions later than their frame's capture + 333 ms.
     pub late: usize,
@@ -146,6 +147,8 @@ pub struct Deadlines {
     pub max_lag: Duration,
     /// Ticks that started behind their time by more than a tick (33 ms).
     pub lagging_ticks: u64,
+    /// The lag at the last tick.
+    pub final_lag: Duration,
     pub ticks: u64,
 }
 
@@ -157,8 +160,10 @@ pub struct Pacer<'o> {
     pub deadlines: &'o mut Deadlines,
     /// The wall time of the episode's plant time zero.
     start: Instant,
-    /// Plant time each frame was captured at.
-    captured: HashMap<u32, u64>,
+    /// When the tick under way began (the previous tick's end, after its sleep).
+    tick_began: Instant,
+    /// The wall time each frame's capture tick began.
+    captured: HashMap<u32, Instant>,
 }
 
 impl<'o> Pacer<'o> {
@@ -167,6 +172,7 @@ impl<'o> Pacer<'o> {
             inner,
             deadlines,
             start: Instant::now(),
+            tick_began: Instant::now(),
             captured: HashMap::new(),
         }
     }
@@ -194,21 +200,24 @@ impl Observer for Pacer<'_> {
     fn goal(&mut self, r: f32, phi: f32) {
         // The first call of an episode's loop: plant time zero is now.
         self.start = Instant::now();
+        self.tick_began = self.start;
         self.inner.goal(r, phi);
     }
     fn lidar(&mut self, t_us: u64, ranges_m: &[f64], summary: &LidarSummary) {
         self.inner.lidar(t_us, ranges_m, summary);
     }
     fn camera(&mut self, t_us: u64, frame: u32, rgb: &[u8], width: u32, height: u32) {
+        self.captured.insert(frame, self.tick_began);
         self.inner.camera(t_us, frame, rgb, width, height);
     }
     fn sent(&mut self, t_us: u64, frame: u32, observation: Sent<'_>) {
-        self.captured.insert(frame, t_us);
+        // A source without a camera (synthetic features): captured as it is sent.
+        self.captured.entry(frame).or_insert(self.tick_began);
         self.inner.sent(t_us, frame, observation);
     }
     fn stepped(&mut self, t_us: u64, step: &Stepped<'_>) {
         if let Some(&at) = self.captured.get(&step.decision.observation) {
-            let latency = self.wall_of(at).elapsed();
+            let latency = at.elapsed();
             self.deadlines.late += usize::from(latency > PERIOD);
             self.deadlines.latency.push(latency);
         }
@@ -221,12 +230,14 @@ impl Observer for Pacer<'_> {
         let began = self.wall_of(tick.t_us);
         let lag = now.saturating_duration_since(began + TICK);
         self.deadlines.max_lag = self.deadlines.max_lag.max(lag);
+        self.deadlines.final_lag = lag;
         self.deadlines.lagging_ticks += u64::from(lag > TICK);
         self.deadlines.ticks += 1;
         let next = began + TICK;
         if next > now {
             std::thread::sleep(next - now);
         }
+        self.tick_began = Instant::now();
     }
     fn fault(&mut self, t_us: u64, fault: &FaultCode) {
         self.inner.fault(t_us, fault);
@@ -241,15 +252,27 @@ pub fn print_deadlines(d: &Deadlines) {
     let pct = sim::stages::percentiles(&d.latency);
     match pct {
         Some((p50, p99, max)) => println!(
-            "real-time pacing: {} decisions, {} later than their frame's capture + 333 ms; \
-             capture-to-decision p50 {p50:.1} ms, p99 {p99:.1} ms, max {max:.1} ms; \
-             ticks behind the wall clock by more than 33 ms: {} of {}, the worst {:.1} ms",
+            "real-time pacing: {} decisions, {} later than their frame's capture + 333 ms \
+             (capture to decision p50 {p50:.1} ms, p99 {p99:.1} ms, max {max:.1} ms); \
+             the loop behind the wall clock by more than a tick at {} of {} ticks, \
+             by {:.1} ms at worst, {:.1} ms at the end",
             d.latency.len(),
             d.late,
             d.lagging_ticks,
             d.ticks,
-            d.max_lag.as_secs_f64() * 1e3
+            d.max_lag.as_secs_f64() * 1e3,
+            d.final_lag.as_secs_f64() * 1e3
         ),
         None => println!("real-time pacing: no decisions"),
+    }
+}
+
+/// The ViT's mean process CPU per forward pass beside the wall-clock table.
+pub fn print_vit_cpu(camera: &ViewEncoder) {
+    if let Some((ms, n)) = camera.cpu_per_forward_ms() {
+        println!(
+            "ViT: {ms:.1} ms of process CPU per forward pass (mean of {n}; candle's threads: {})",
+            candle_core::utils::get_num_threads()
+        );
     }
 }
