@@ -331,6 +331,16 @@ fn a_sim_drive_records_its_camera_and_maps_draws_from_the_recording() {
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(json(&report)["episodes"], json(&report2)["episodes"]);
 
+    // Paced to the wall clock (2 s here), the ViT on its own thread: the run completes and
+    // reports its deadlines (what they are depends on the machine; nothing here asserts it).
+    let args = sim_args(&["--real-time"]);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let o = drive(&blob, &args);
+    assert!(o.status.success(), "{}", text(&o));
+    for line in ["real-time pacing: ", "the ViT on its own thread: "] {
+        assert!(text(&o).contains(line), "no `{line}` in:\n{}", text(&o));
+    }
+
     let maps = tmp("maps_out");
     let o = tools()
         .args(["maps", "--blob"])

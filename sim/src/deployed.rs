@@ -132,6 +132,24 @@ pub trait FeatureSource {
         self.features(plant, frame)
     }
 
+    /// Asked at every physics tick of a visual agent's episode (`due`: a frame is to be
+    /// captured now; `frame`: the id the next frame sent takes): the features of a frame when
+    /// one is ready to send. By default the frame is captured and encoded at once when due; a
+    /// pipelined source (the ViT on its own thread while the plant ticks on) captures when due
+    /// and answers at the tick its pass is done.
+    fn poll_features(
+        &mut self,
+        plant: &Plant<'_>,
+        due: bool,
+        frame: u32,
+        at: &mut Capture<'_>,
+    ) -> Result<Option<Vec<u8>>, String> {
+        if !due {
+            return Ok(None);
+        }
+        self.features_at(plant, frame, at).map(Some)
+    }
+
     /// Whether the host runs the blob's projector to its bottleneck and sends that (the
     /// paper's split: ViT and projector on the host, the GRU and heads on the controller)
     /// instead of the features.
@@ -529,19 +547,20 @@ impl<'a, 'm, 'b> SimHost<'a, 'm, 'b> {
             }
             return Ok(());
         }
-        if !plant.ticks().is_multiple_of(u64::from(TICKS_PER_STEP)) {
-            return Ok(());
-        }
+        let due = plant.ticks().is_multiple_of(u64::from(TICKS_PER_STEP));
         let frame = self.frames_sent;
         let mut at = Capture {
             stages: &mut *self.stages,
             observer: &mut *self.observer,
             t_us: now_us,
         };
-        let features = self
+        let Some(features) = self
             .source
-            .features_at(plant, frame, &mut at)
-            .map_err(|message| PolicyError::Features { frame, message })?;
+            .poll_features(plant, due, frame, &mut at)
+            .map_err(|message| PolicyError::Features { frame, message })?
+        else {
+            return Ok(());
+        };
         if self.source.host_bottleneck() {
             return self.send_bottleneck(now_us, frame, &features);
         }

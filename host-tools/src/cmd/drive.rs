@@ -23,10 +23,9 @@ use sim::deployed::{Deployment, FeatureSource, Stages, Synthetic};
 use sim::observer::{Observer, Unobserved};
 use sim::run::{run_episodes_with, Report, RunConfig};
 use sim::stages::percentiles;
-use sim_camera::ViewEncoder;
 
-use super::drive_vit;
 use super::sim::{load_config, load_worlds, print_table, WorldArgs};
+use super::{drive_pipeline, drive_vit};
 
 /// How `--board` reaches the firmware.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -137,11 +136,23 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         Some(b) => format!("drive (firmware on {} over {:?})", b.machine(), a.link),
         None => "drive (in-process controller)".to_string(),
     };
-    let source = match camera.as_ref() {
+    // The RGB path's host split, for the table (None: the lidar agent).
+    let rgb = camera.as_ref().map(|c| c.host_bottleneck());
+    // Paced to the wall clock, the ViT runs on its own thread and the plant ticks on.
+    let mut pipelined = match camera.take() {
+        Some(c) if a.vit.real_time && !a.vit.vit_on_loop_thread => {
+            Some(drive_pipeline::Pipelined::spawn(c))
+        }
+        c => {
+            camera = c;
+            None
+        }
+    };
+    let source = match rgb {
         Some(c) => format!(
             "{source}, RGB through {}, {}",
             a.vit.label(),
-            if c.host_bottleneck() {
+            if c {
                 "the projector's bottleneck on the host"
             } else {
                 "features over the link"
@@ -282,9 +293,11 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                         model: &model,
                         seed,
                     };
-                    let source: &mut dyn FeatureSource = match camera.as_mut() {
-                        Some(c) => c,
-                        None => &mut synthetic,
+                    let source: &mut dyn FeatureSource = match (camera.as_mut(), pipelined.as_mut())
+                    {
+                        (Some(c), _) => c,
+                        (None, Some(p)) => p,
+                        (None, None) => &mut synthetic,
                     };
                     let mut pacer;
                     let observer: &mut dyn Observer = if a.vit.real_time {
@@ -349,7 +362,7 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                 &stages,
                 undecodable,
                 a.board.is_some(),
-                camera.as_ref(),
+                rgb,
                 "capture (the camera frame rendered)",
             );
             return Err(e);
@@ -381,9 +394,16 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         &stages,
         undecodable,
         a.board.is_some(),
-        camera.as_ref(),
+        rgb,
         "capture (the camera frame rendered)",
     );
+    if let Some(p) = pipelined.take() {
+        println!(
+            "the ViT on its own thread: {} frames not captured while it was busy",
+            p.dropped
+        );
+        camera = p.finish();
+    }
     if let Some(c) = camera.as_ref() {
         drive_vit::print_vit_cpu(c);
     }
@@ -428,7 +448,7 @@ pub(crate) fn print_stages(
     s: &Stages,
     undecodable: u64,
     board: bool,
-    camera: Option<&ViewEncoder>,
+    rgb: Option<bool>,
     camera_capture: &str,
 ) {
     println!(
@@ -444,6 +464,7 @@ pub(crate) fn print_stages(
     );
     println!("| stage (host wall clock) | n | p50 ms | p99 ms | max ms | max / 333 ms budget |");
     println!("| --- | --- | --- | --- | --- | --- |");
+    let camera = rgb;
     let round_trip = match (board, camera.is_some()) {
         (true, _) => {
             "decision round trip (scan sent -> its Command uplink, QEMU's emulation included)"
@@ -453,7 +474,7 @@ pub(crate) fn print_stages(
             "decision round trip (frame sent -> the controller's decision on it: the GRU, heads)"
         }
     };
-    let host_bottleneck = camera.is_some_and(|c| c.host_bottleneck());
+    let host_bottleneck = camera == Some(true);
     let mut rows = vec![("capture (odometry, lidar scan; every tick)", &s.capture)];
     if camera.is_some() {
         rows.retain(|(_, d)| !d.is_empty());

@@ -127,7 +127,7 @@ pub fn run(a: &DriveArgs, dir: &Path) -> Result<(), Box<dyn Error>> {
         &stages,
         0,
         false,
-        Some(&camera),
+        Some(camera.host_bottleneck()),
         "capture (the frame's file read and decoded)",
     );
     drive_vit::print_vit_cpu(&camera);

@@ -47,9 +47,14 @@ pub struct VitArgs {
     /// Pace the loop to the wall clock (a physics tick every 1/30 s, never ahead of it; behind
     /// it, the loop runs on without sleeping to catch up) and hold each decision to its
     /// deadline: 333 ms after the wall time its frame's capture tick began. The loop's lag
-    /// behind the wall clock is reported too. Without it the loop runs as fast as it can.
+    /// behind the wall clock is reported too. The ViT then runs on a worker thread beside
+    /// the ticking plant. Without it the loop runs as fast as it can.
     #[arg(long)]
     pub real_time: bool,
+    /// With --real-time: run the ViT on the loop's thread (the plant and the link wait while
+    /// it runs, then catch up) instead of on a worker thread beside the ticking plant.
+    #[arg(long, requires = "real_time")]
+    pub vit_on_loop_thread: bool,
 }
 
 impl VitArgs {
@@ -252,11 +257,12 @@ pub fn print_deadlines(d: &Deadlines) {
     let pct = sim::stages::percentiles(&d.latency);
     match pct {
         Some((p50, p99, max)) => println!(
-            "real-time pacing: {} decisions, {} later than their frame's capture + 333 ms \
+            "real-time pacing: {} decisions taken of {} due, {} later than their frame's capture + 333 ms \
              (capture to decision p50 {p50:.1} ms, p99 {p99:.1} ms, max {max:.1} ms); \
              the loop behind the wall clock by more than a tick at {} of {} ticks, \
              by {:.1} ms at worst, {:.1} ms at the end",
             d.latency.len(),
+            d.ticks.div_ceil(10),
             d.late,
             d.lagging_ticks,
             d.ticks,

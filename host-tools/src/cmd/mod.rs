@@ -17,6 +17,7 @@ pub mod bench_vit;
 pub mod checkpoint;
 pub mod drive;
 pub mod drive_images;
+pub mod drive_pipeline;
 pub mod drive_vit;
 pub mod extract;
 pub mod hil;
