@@ -6,32 +6,18 @@
 //! - an episode's outcome does not depend on the episodes beside it in the batch (training
 //!   batches are drawn at random, the evaluation's are fixed);
 //! - the outcome's JSON carries the fields the trainer reads, the rest distance beside the
-//!   stop decision's;
+//!   stop decision's, and success at rest is the stop with the rest inside the radius;
 //! - a bad request is an error the binding raises, not a panic.
 
-use policy_core::{
-    AlignedBuf, Conv1d, ConvStack, Episode, Features, Model, Odometry, PolarGoal, Projector,
-};
+use policy_core::{Episode, Features, Model, Odometry, PolarGoal};
 use sim::agent::ActionTable;
 use sim::config::SimConfig;
 use sim::world::generate::{generate, GeneratorConfig};
 use sim::world::World;
 use sim_batch::batch::{run_batch, BatchError, Decide, EpisodeRef, Outcome, StepBatch};
 use sim_batch::state_replay::{replay, Steps};
-use test_support::Init;
 
-const BEAMS: usize = 72;
-
-fn lidar_blob() -> AlignedBuf {
-    let conv = |channels, kernel, stride| Conv1d {
-        channels,
-        kernel,
-        stride,
-    };
-    let convs = ConvStack::new(&[conv(4, 5, 2), conv(8, 5, 2), conv(8, 3, 2)]).unwrap();
-    let config = test_support::small_agent(Projector::Lidar { convs }, BEAMS, 1);
-    AlignedBuf::from_bytes(&test_support::random_blob(&config, 11, &Init::DRIVING))
-}
+const BEAMS: usize = test_support::LIDAR_BEAMS;
 
 fn worlds(sim: &SimConfig) -> Vec<World> {
     (0..3)
@@ -142,7 +128,7 @@ fn drive(model: &Model<'_>, episodes: &[EpisodeRef]) -> (Vec<Outcome>, Vec<Vec<R
 
 #[test]
 fn a_policy_through_the_batch_is_replayed_step_for_step_on_its_states() {
-    let blob = lidar_blob();
+    let blob = test_support::lidar_blob();
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let (out, rows) = drive(&model, &refs(0..6));
     // All episodes' states in one sequence with resets, as eval_lidar.py hands them over.
@@ -187,7 +173,7 @@ fn a_policy_through_the_batch_is_replayed_step_for_step_on_its_states() {
 
 #[test]
 fn an_episode_is_the_same_whatever_runs_beside_it() {
-    let blob = lidar_blob();
+    let blob = test_support::lidar_blob();
     let model = Model::from_bytes(blob.as_bytes()).unwrap();
     let (together, rows) = drive(&model, &refs(0..5));
     for k in [0u64, 3, 4] {
@@ -263,8 +249,6 @@ fn the_outcome_carries_the_rest_beside_the_stop_in_the_fields_the_trainer_reads(
         let gap = (r.rest_distance - r.final_distance).abs();
         assert!(gap < 0.2, "{r:?}");
         moved += usize::from(gap > 0.02);
-        let radius = sim.episode.success_radius;
-        assert_eq!(r.success_at_rest, r.rest_distance <= radius);
     }
     assert!(moved > 0, "no episode stopped at speed");
     let json: serde_json::Value = serde_json::to_value(&out).unwrap();
@@ -276,10 +260,85 @@ fn the_outcome_carries_the_rest_beside_the_stop_in_the_fields_the_trainer_reads(
         for key in ["success", "stopped", "success_at_rest"] {
             assert!(r[key].is_boolean(), "{key}");
         }
-        for key in ["final_distance", "rest_distance", "spl", "sct", "geodesic"] {
+        for key in [
+            "final_distance",
+            "rest_distance",
+            "spl",
+            "sct",
+            "geodesic",
+            "path_length",
+        ] {
             assert!(r[key].is_f64(), "{key}");
         }
+        // train_lidar.py's means and eval_lidar.py's contact rate.
+        for key in ["contacts", "steps"] {
+            assert!(r[key].is_u64(), "{key}");
+        }
     }
+}
+
+/// The expert's episodes (it drives to the goal and stops there) beside ones stopped short
+/// (four steps in), on the default 300-step limit: the outcomes of both.
+fn to_the_goal_and_short() -> (Vec<Outcome>, Vec<Outcome>) {
+    let mut sim = SimConfig::default();
+    sim.episode.max_steps = 300;
+    let worlds = worlds(&sim);
+    let expert = run_batch(&worlds, &sim, &refs(0..6), BEAMS, true, &mut Follow).unwrap();
+    let mut d = DashThenStop {
+        steps: 3,
+        taken: Vec::new(),
+    };
+    let short = run_batch(&worlds, &sim, &refs(0..3), BEAMS, false, &mut d).unwrap();
+    (expert, short)
+}
+
+#[test]
+fn success_at_rest_is_the_stop_with_the_rest_inside_the_radius() {
+    let (expert, short) = to_the_goal_and_short();
+    let radius = SimConfig::default().episode.success_radius;
+    let mut seen = [0usize; 2];
+    for o in expert.iter().chain(&short) {
+        let r = o.result.as_ref().unwrap();
+        assert_eq!(
+            r.success_at_rest,
+            r.stopped && r.rest_distance <= radius,
+            "{r:?}"
+        );
+        seen[usize::from(r.success_at_rest)] += 1;
+    }
+    assert!(seen[0] > 0 && seen[1] > 0, "true/false: {seen:?}");
+    // The expert's stops reach the goal: at rest too, for most.
+    let at_rest = expert
+        .iter()
+        .filter(|o| o.result.as_ref().unwrap().success_at_rest)
+        .count();
+    assert!(at_rest * 2 > expert.len(), "{at_rest} of {}", expert.len());
+}
+
+/// The success bonus is paid once, on the step that ends an episode in success, and nowhere
+/// else: without it no step earns more than its progress (at most the 0.7 m/s for a third of
+/// a second, 0.23 m, and what the wheels coast past it).
+#[test]
+fn the_success_bonus_is_paid_once_on_the_success_step() {
+    let (expert, short) = to_the_goal_and_short();
+    let bonus = sim_batch::batch::REWARD_SUCCESS as f32;
+    let mut paid = 0;
+    for o in expert.iter().chain(&short) {
+        let r = o.result.as_ref().unwrap();
+        let (last, before) = o.rewards.split_last().unwrap();
+        assert!(
+            before.iter().all(|x| x.abs() < 0.5),
+            "{r:?} {:?}",
+            o.rewards
+        );
+        if r.success {
+            assert!((last - bonus).abs() < 0.5, "{r:?}: {last}");
+            paid += 1;
+        } else {
+            assert!(last.abs() < 0.5, "{r:?}: {last}");
+        }
+    }
+    assert!(paid > 0 && paid < expert.len() + short.len(), "{paid} paid");
 }
 
 struct Fixed(Result<Vec<usize>, String>);

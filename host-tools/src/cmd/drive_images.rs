@@ -17,6 +17,7 @@ use firmware_bridge::wire::{LidarSummary, LIDAR_SECTORS};
 use firmware_bridge::{Controller, ModelId, SupervisorConfig, Workspace};
 use policy_core::{Features, Model};
 use serde_json::json;
+use sim::config::{PHYSICS_HZ, TICKS_PER_STEP};
 use sim::deployed::FeatureSource;
 use sim::stages::Stages;
 use sim_camera::ViewEncoder;
@@ -26,8 +27,8 @@ use super::drive_vit::{self, Deadlines, PERIOD};
 
 /// Physics-rate ticks (30 Hz) per frame (3 Hz), and the ticks the host waits after the last
 /// frame for its decision.
-const TICKS_PER_FRAME: u64 = 10;
-const HZ: u64 = 30;
+const TICKS_PER_FRAME: u64 = TICKS_PER_STEP as u64;
+const HZ: u64 = PHYSICS_HZ as u64;
 
 /// The frames of `dir`: its PNG and JPEG files in name order. A missing directory, a file in
 /// its place, or one without frames is a named error.

@@ -15,6 +15,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use image::RgbImage;
+use sim::config::{PHYSICS_HZ, TICKS_PER_STEP};
 use sim::deployed::{Capture, FeatureSource};
 use sim::plant::Plant;
 use sim_camera::{view_of, ViewEncoder};
@@ -40,7 +41,7 @@ pub struct Pipelined {
 }
 
 /// Physics ticks (30 Hz) per decision (3 Hz).
-const TICKS_PER_DECISION: u64 = 10;
+const TICKS_PER_DECISION: u64 = TICKS_PER_STEP as u64;
 
 impl Pipelined {
     pub fn spawn(mut encoder: ViewEncoder) -> Self {
@@ -141,7 +142,7 @@ impl FeatureSource for Pipelined {
             e.features
         });
         let lead = self.recent.map_or(0, |r| {
-            ((r * 30.0).ceil() as u64).min(TICKS_PER_DECISION - 1)
+            ((r * f64::from(PHYSICS_HZ)).ceil() as u64).min(TICKS_PER_DECISION - 1)
         });
         // The first frame at the goal; then `lead` ticks before each decision's due tick.
         let due = tick == 0 || (tick + lead).is_multiple_of(TICKS_PER_DECISION);
