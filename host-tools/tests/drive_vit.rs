@@ -118,6 +118,8 @@ fn drive_on_frames_decides_as_extract_and_policy_core_offline() {
         "{}",
         text(&o)
     );
+    // Every frame decided on in its window: no DecisionMissed, nor any other fault.
+    assert!(!text(&o).contains("fault raised"), "{}", text(&o));
     let report = json(&out);
     assert_eq!(report["host_bottleneck"], true);
     let decisions = report["decisions"].as_array().unwrap();

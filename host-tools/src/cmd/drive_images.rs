@@ -25,8 +25,7 @@ use sim_camera::ViewEncoder;
 use super::drive::{print_stages, DriveArgs};
 use super::drive_vit::{self, Deadlines, PERIOD};
 
-/// Physics-rate ticks (30 Hz) per frame (3 Hz), and the ticks the host waits after the last
-/// frame for its decision.
+/// Physics-rate ticks (30 Hz) per frame (3 Hz), and the rate.
 const TICKS_PER_FRAME: u64 = TICKS_PER_STEP as u64;
 const HZ: u64 = PHYSICS_HZ as u64;
 
@@ -197,7 +196,9 @@ fn drive(
     let mut sent_at: Vec<Instant> = Vec::new();
     // When each frame's capture began (its tick's start): the deadline is 333 ms later.
     let mut captured_at: Vec<Instant> = Vec::new();
-    let last_tick = frames.len() as u64 * TICKS_PER_FRAME + TICKS_PER_FRAME;
+    // The last frame's decision window (100 ms, three ticks), not the next decision's: with
+    // no frame after the last, that one would only be missed.
+    let last_tick = (frames.len() as u64 - 1) * TICKS_PER_FRAME + 3;
     let start = Instant::now();
     for tick in 0..last_tick {
         let now_us = tick * 1_000_000 / HZ;
@@ -313,6 +314,7 @@ fn drive(
             }
         }
     }
+    deadlines.due = Some(frames.len() as u64);
     for f in &faults {
         println!("fault raised by the controller at {f}");
     }

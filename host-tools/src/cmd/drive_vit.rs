@@ -154,6 +154,8 @@ pub struct Deadlines {
     pub lagging_ticks: u64,
     /// The lag at the last tick.
     pub final_lag: Duration,
+    /// Decisions due, when not one every tenth tick (`--images`: one a frame).
+    pub due: Option<u64>,
     pub ticks: u64,
 }
 
@@ -262,7 +264,7 @@ pub fn print_deadlines(d: &Deadlines) {
              the loop behind the wall clock by more than a tick at {} of {} ticks, \
              by {:.1} ms at worst, {:.1} ms at the end",
             d.latency.len(),
-            d.ticks.div_ceil(10),
+            d.due.unwrap_or(d.ticks.div_ceil(10)),
             d.late,
             d.lagging_ticks,
             d.ticks,
