@@ -16,16 +16,17 @@ use std::time::{Duration, Instant};
 use clap::{Args, ValueEnum};
 use hil::pil::{run_episode, run_episode_emulated, Live, PilConfig, PilEpisode};
 use hil::{Board, Transport};
-use policy_core::{AlignedBuf, Model, Projector};
+use policy_core::Model;
 use recording::{Recorder, Session};
 use serde_json::Value;
 use sim::config::PHYSICS_HZ;
-use sim::deployed::{Deployment, Stages, Synthetic};
+use sim::deployed::{Deployment, FeatureSource, Stages, Synthetic};
 use sim::observer::{Observer, Unobserved};
 use sim::run::{run_episodes_with, Report, RunConfig};
 use sim::stages::percentiles;
 
 use super::sim::{load_config, load_worlds, print_table, WorldArgs};
+use super::{drive_pipeline, drive_vit};
 
 /// How `--board` reaches the firmware.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -40,12 +41,23 @@ pub enum DriveLink {
 
 #[derive(Args, Debug)]
 pub struct DriveArgs {
-    /// Observations from navsim's plant (the one source so far).
-    #[arg(long)]
+    /// Observations from navsim's plant: its lidar (a lidar agent's blob) or, with
+    /// --encoder, its rendered RGB view.
+    #[arg(long, conflicts_with = "images")]
     pub sim: bool,
-    /// The lidar agent's blob (`policy-tools quantize`).
+    /// Observations from a directory of frames (PNG or JPEG, in name order) played at the
+    /// agent's 3 Hz, no plant (odometry zero): needs --encoder.
     #[arg(long)]
-    pub blob: PathBuf,
+    pub images: Option<PathBuf>,
+    /// With --images: the goal sent at the start, `R,PHI` (metres, radians; polar from the
+    /// start pose).
+    #[arg(long, default_value = "5,0", requires = "images")]
+    pub goal: String,
+    /// The blob (`policy-tools quantize`): a lidar agent's, or with --encoder a visual one.
+    #[arg(long, required_unless_present = "paper")]
+    pub blob: Option<PathBuf>,
+    #[command(flatten)]
+    pub vit: super::drive_vit::VitArgs,
     #[command(flatten)]
     pub world: WorldArgs,
     /// Per-episode results and aggregates, as `sim --json` writes them.
@@ -88,21 +100,27 @@ pub struct DriveArgs {
 const BUDGET_MS: f64 = 1000.0 / 3.0;
 
 pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
+    if let Some(dir) = a.images.as_deref() {
+        return super::drive_images::run(a, dir);
+    }
     if !a.sim {
-        return Err("drive needs an observation source: --sim (navsim's plant)".into());
+        return Err(
+            "drive needs an observation source: --sim (navsim's plant) or --images DIR".into(),
+        );
     }
     let config = load_config(a.world.config.as_deref())?;
-    let bytes = std::fs::read(&a.blob).map_err(|e| format!("{}: {e}", a.blob.display()))?;
-    let blob = AlignedBuf::from_bytes(&bytes);
-    let model =
-        Model::from_bytes(blob.as_bytes()).map_err(|e| format!("{}: {e}", a.blob.display()))?;
-    if !matches!(model.config().projector, Projector::Lidar { .. }) {
-        return Err(format!(
-            "{}: drive --sim runs a lidar agent (a blob of the lidar projector kind)",
-            a.blob.display()
-        )
-        .into());
+    let mut camera = a.vit.encoder()?;
+    if camera.is_some() && a.board.is_some() {
+        return Err(
+            "--encoder runs the controller in-process (--board takes a lidar agent)".into(),
+        );
     }
+    let (blob, blob_path) =
+        drive_vit::load_blob(a.blob.as_deref(), a.vit.paper.as_deref(), camera.as_ref())?;
+    let model =
+        Model::from_bytes(blob.as_bytes()).map_err(|e| format!("{}: {e}", blob_path.display()))?;
+    drive_vit::check_blob(&model, camera.as_ref())
+        .map_err(|e| format!("{}: {e}", blob_path.display()))?;
     let firmware = a
         .board
         .map(|b| a.firmware.clone().unwrap_or_else(|| b.default_firmware()));
@@ -119,7 +137,31 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         Some(b) => format!("drive (firmware on {} over {:?})", b.machine(), a.link),
         None => "drive (in-process controller)".to_string(),
     };
-    let session = Session::of(&source, &a.blob, &model, a.world.seed, a.world.episodes);
+    // The RGB path's host split, for the table (None: the lidar agent).
+    let rgb = camera.as_ref().map(|c| c.host_bottleneck());
+    // Paced to the wall clock, the ViT runs on its own thread and the plant ticks on.
+    let mut pipelined = match camera.take() {
+        Some(c) if a.vit.real_time && !a.vit.vit_on_loop_thread => {
+            Some(drive_pipeline::Pipelined::spawn(c))
+        }
+        c => {
+            camera = c;
+            None
+        }
+    };
+    let source = match rgb {
+        Some(c) => format!(
+            "{source}, RGB through {}, {}",
+            a.vit.label(),
+            if c {
+                "the projector's bottleneck on the host"
+            } else {
+                "features over the link"
+            }
+        ),
+        None => source,
+    };
+    let session = Session::of(&source, &blob_path, &model, a.world.seed, a.world.episodes);
     let recorder = RefCell::new(
         a.record
             .as_deref()
@@ -148,6 +190,7 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         bar.set_style(style);
     }
     let mut stages = Stages::default();
+    let mut deadlines = drive_vit::Deadlines::default();
     let mut undecodable = 0u64;
     let (mut successes, mut done, mut sim_seconds) = (0usize, 0usize, 0.0f64);
     let mut firmware_ms = 0u64;
@@ -245,16 +288,29 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                         line: rc.line,
                         seed,
                     };
-                    let mut source = Synthetic {
+                    let mut synthetic = Synthetic {
                         model: &model,
                         seed,
+                    };
+                    let source: &mut dyn FeatureSource = match (camera.as_mut(), pipelined.as_mut())
+                    {
+                        (Some(c), _) => c,
+                        (None, Some(p)) => p,
+                        (None, None) => &mut synthetic,
+                    };
+                    let mut pacer;
+                    let observer: &mut dyn Observer = if a.vit.real_time {
+                        pacer = drive_vit::Pacer::new(observer, &mut deadlines);
+                        &mut pacer
+                    } else {
+                        observer
                     };
                     let stopping = |tick| {
                         stop_after(tick);
                         stop.load(Ordering::Relaxed)
                     };
                     let mut ep = Stages::default();
-                    let e = d.run_with(plant, &mut source, &mut ep, observer, &stopping)?;
+                    let e = d.run_with(plant, source, &mut ep, observer, &stopping)?;
                     observer.stages(&ep);
                     merge(&mut stages, &ep);
                     if let Some(i) = e.interrupted {
@@ -300,7 +356,13 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                 ),
             }
             eprintln!("{done} episodes finished, no JSON written");
-            print_stages(&stages, undecodable, a.board.is_some());
+            print_stages(
+                &stages,
+                undecodable,
+                a.board.is_some(),
+                rgb,
+                "capture (the camera frame rendered)",
+            );
             return Err(e);
         }
         Err(e) => return Err(e),
@@ -326,7 +388,26 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
             String::new()
         }
     );
-    print_stages(&stages, undecodable, a.board.is_some());
+    print_stages(
+        &stages,
+        undecodable,
+        a.board.is_some(),
+        rgb,
+        "capture (the camera frame rendered)",
+    );
+    if let Some(p) = pipelined.take() {
+        println!(
+            "the ViT on its own thread: {} frames not captured while it was busy",
+            p.dropped
+        );
+        camera = p.finish();
+    }
+    if let Some(c) = camera.as_ref() {
+        drive_vit::print_vit_cpu(c);
+    }
+    if a.vit.real_time {
+        drive_vit::print_deadlines(&deadlines);
+    }
     if let Some(other) = other {
         print_compare(
             &report,
@@ -362,7 +443,10 @@ fn record_pil(r: &mut Recorder, e: &PilEpisode) {
 
 fn merge(into: &mut Stages, from: &Stages) {
     into.capture.extend(&from.capture);
+    into.camera.extend(&from.camera);
     into.preprocess.extend(&from.preprocess);
+    into.vit.extend(&from.vit);
+    into.bottleneck.extend(&from.bottleneck);
     into.link_send.extend(&from.link_send);
     into.round_trip.extend(&from.round_trip);
     into.commands += from.commands;
@@ -370,7 +454,13 @@ fn merge(into: &mut Stages, from: &Stages) {
     into.faults += from.faults;
 }
 
-fn print_stages(s: &Stages, undecodable: u64, board: bool) {
+pub(crate) fn print_stages(
+    s: &Stages,
+    undecodable: u64,
+    board: bool,
+    rgb: Option<bool>,
+    camera_capture: &str,
+) {
     println!(
         "uplinks: {} commands, {} statuses, {} faults{}",
         s.commands,
@@ -384,17 +474,36 @@ fn print_stages(s: &Stages, undecodable: u64, board: bool) {
     );
     println!("| stage (host wall clock) | n | p50 ms | p99 ms | max ms | max / 333 ms budget |");
     println!("| --- | --- | --- | --- | --- | --- |");
-    let round_trip = if board {
-        "decision round trip (scan sent -> its Command uplink, QEMU's emulation included)"
-    } else {
-        "decision round trip (scan sent -> the controller's decision on it)"
+    let camera = rgb;
+    let round_trip = match (board, camera.is_some()) {
+        (true, _) => {
+            "decision round trip (scan sent -> its Command uplink, QEMU's emulation included)"
+        }
+        (false, false) => "decision round trip (scan sent -> the controller's decision on it)",
+        (false, true) => {
+            "decision round trip (frame sent -> the controller's decision on it: the GRU, heads)"
+        }
     };
-    for (name, d) in [
-        ("capture (odometry, lidar scan)", &s.capture),
-        ("preprocess (scan to the blob's beams, mm)", &s.preprocess),
+    let host_bottleneck = camera == Some(true);
+    let mut rows = vec![("capture (odometry, lidar scan; every tick)", &s.capture)];
+    if camera.is_some() {
+        rows.retain(|(_, d)| !d.is_empty());
+        rows.extend([
+            (camera_capture, &s.camera),
+            ("preprocess (resize, normalise)", &s.preprocess),
+            ("ViT (candle, f32, the frame's forward pass)", &s.vit),
+        ]);
+        if host_bottleneck {
+            rows.push(("bottleneck (the projector on the host)", &s.bottleneck));
+        }
+    } else {
+        rows.push(("preprocess (scan to the blob's beams, mm)", &s.preprocess));
+    }
+    rows.extend([
         ("link send (framing, the write)", &s.link_send),
         (round_trip, &s.round_trip),
-    ] {
+    ]);
+    for (name, d) in rows {
         match percentiles(d) {
             Some((p50, p99, max)) => println!(
                 "| {name} | {} | {p50:.3} | {p99:.3} | {max:.3} | {:.1}% |",
@@ -404,9 +513,15 @@ fn print_stages(s: &Stages, undecodable: u64, board: bool) {
             None => println!("| {name} | 0 | - | - | - | - |"),
         }
     }
-    println!(
-        "| bottleneck | - | - | - | - | none on the host: the lidar agent's projector runs on the controller |"
-    );
+    if camera.is_none() {
+        println!(
+            "| bottleneck | - | - | - | - | none on the host: the lidar agent's projector runs on the controller |"
+        );
+    } else if !host_bottleneck {
+        println!(
+            "| bottleneck | - | - | - | - | none on the host (--features-on-link): the controller runs the projector |"
+        );
+    }
 }
 
 fn read_report(path: &Path) -> Result<Value, Box<dyn Error>> {
