@@ -47,9 +47,14 @@ use sim::reference::Ending;
 
 use crate::emulated::{Buffers, Emulated};
 use crate::error::HilError;
+use crate::poll_replay::PollLog;
 use crate::qemu::{Board, QemuConfig, Transport};
 use crate::run_error::RunError;
 use crate::session::Session;
+
+/// How long (the target's ms) an interrupted episode waits for a status showing its Stop: the
+/// in-process path's wait (sim's, which counts it in ticks), one constant for both.
+pub use sim::deployed::STOP_WAIT_MS;
 
 /// The session and episode ids the host opens (one session per episode: a fresh firmware, as
 /// the in-process path makes a fresh controller).
@@ -126,7 +131,7 @@ pub struct Live {
 }
 
 /// The poll log read as QEMU writes it: the supervised outputs (`C` records) in order, the
-/// other records skipped.
+/// other records skipped, a record cut short kept for the next read.
 #[derive(Default)]
 struct LogTail {
     read: u64,
@@ -139,32 +144,10 @@ impl LogTail {
     fn feed(&mut self, bytes: &[u8]) -> Result<(), HilError> {
         self.read += bytes.len() as u64;
         self.pending.extend_from_slice(bytes);
-        let b = &self.pending;
-        let mut at = 0;
-        let word = |i: usize| u32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
-        while at < b.len() {
-            let len = match b[at] {
-                b'B' | b'J' => 5,
-                b'P' => 13,
-                b'L' => 9,
-                b'C' => 15,
-                // ms, frame, ns u64, stack, n, then n logits.
-                b'S' if at + 22 <= b.len() => 22 + 4 * usize::from(b[at + 21]),
-                b'S' => break,
-                tag => return Err(HilError::PollLogTag { tag, at }),
-            };
-            if at + len > b.len() {
-                break;
-            }
-            if b[at] == b'C' {
-                let v = f32::from_bits(word(at + 5));
-                let w = f32::from_bits(word(at + 9));
-                let faults = u16::from_le_bytes([b[at + 13], b[at + 14]]);
-                self.outputs.push_back((word(at + 1), v, w, faults));
-            }
-            at += len;
-        }
-        self.pending.drain(..at);
+        let (log, whole) = PollLog::parse_whole(&self.pending)?;
+        self.outputs
+            .extend(log.supervised.iter().map(|s| (s.ms, s.v, s.w, s.faults)));
+        self.pending.drain(..whole);
         Ok(())
     }
 
@@ -252,6 +235,22 @@ impl Target for Qemu {
     }
 }
 
+/// The PIL runs the lidar agent: the plant gives scans, not camera features.
+fn needs_lidar(model: &Model<'_>) -> Result<(), RunError> {
+    match model.config().projector {
+        Projector::Lidar { .. } => Ok(()),
+        _ => Err(HilError::PilNeedsLidar.into()),
+    }
+}
+
+/// What opens the session: a delimiter (whatever came before on the line ends there), then
+/// the Hello naming the model.
+fn opening(host: &mut LinkHost, model: &Model<'_>) -> Result<Vec<u8>, RunError> {
+    let mut open = vec![0u8];
+    open.extend(host.hello(SESSION, ModelId::of_model(model))?);
+    Ok(open)
+}
+
 /// Runs the episode `plant` holds with the firmware QEMU runs as `cfg` says deciding, until the
 /// policy stops, `max_steps` decisions' time passes, or `stop` is set (Ctrl-C: the host sends
 /// the episode's `Stop` and waits, briefly, for a status showing it). QEMU is stopped on
@@ -264,9 +263,7 @@ pub fn run_episode(
     stop: &AtomicBool,
     live: &mut dyn FnMut(&Live),
 ) -> Result<PilEpisode, RunError> {
-    if !matches!(model.config().projector, Projector::Lidar { .. }) {
-        return Err(HilError::PilNeedsLidar.into());
-    }
+    needs_lidar(model)?;
     if !matches!(cfg.link, Transport::Lockstep | Transport::Serial) {
         return Err(HilError::PilLink.into());
     }
@@ -283,8 +280,7 @@ pub fn run_episode(
         zones: Some(cfg.zones),
     };
     let mut s = Session::start(&qemu_cfg, cfg.stall_timeout)?;
-    let mut open = vec![0u8];
-    open.extend(s.host.hello(SESSION, ModelId::of_model(model))?);
+    let open = opening(&mut s.host, model)?;
     s.send(&open)?;
     let timeout_ms = u32::try_from(cfg.stall_timeout.as_millis()).unwrap_or(u32::MAX);
     s.await_hello(timeout_ms)?;
@@ -309,9 +305,7 @@ pub fn run_episode_emulated(
     stop: &AtomicBool,
     live: &mut dyn FnMut(&Live),
 ) -> Result<PilEpisode, RunError> {
-    if !matches!(model.config().projector, Projector::Lidar { .. }) {
-        return Err(HilError::PilNeedsLidar.into());
-    }
+    needs_lidar(model)?;
     let started = Instant::now();
     let supervisor = SupervisorConfig {
         zones,
@@ -319,8 +313,7 @@ pub fn run_episode_emulated(
     };
     let mut buffers = Buffers::for_model(model);
     let mut t = Emulated::new(model, supervisor, &mut buffers)?;
-    let mut open = vec![0u8];
-    open.extend(t.host().hello(SESSION, ModelId::of_model(model))?);
+    let open = opening(t.host(), model)?;
     t.open(&open)?;
     drive(&mut t, model, plant, max_steps, stop, live, false, started)
 }
@@ -451,8 +444,6 @@ fn drive(
     })
 }
 
-/// How long (the target's ms) an interrupted episode waits for a status showing its Stop.
-pub const STOP_WAIT_MS: u32 = 200;
 /// How often the Stop is resent while no status shows it (a status goes up every 100 ms).
 const STOP_RESEND_MS: u32 = 50;
 

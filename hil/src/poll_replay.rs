@@ -85,8 +85,16 @@ fn take<const N: usize>(b: &[u8], at: &mut usize) -> Option<[u8; N]> {
 impl PollLog {
     /// Parses the log; a record cut short at the end (QEMU killed mid-write) is ignored.
     pub fn parse(b: &[u8]) -> Result<Self, HilError> {
+        Self::parse_whole(b).map(|(log, _)| log)
+    }
+
+    /// [`Self::parse`], and how many bytes of `b` its whole records take: a reader of the log
+    /// as QEMU writes it (`pil`'s tail) keeps the rest, a record cut short, for the next read.
+    pub fn parse_whole(b: &[u8]) -> Result<(Self, usize), HilError> {
         let mut log = PollLog::default();
         let mut at = 0;
+        // Where the last whole record ended.
+        let mut whole = 0;
         let u32_at = |at: &mut usize| take::<4>(b, at).map(u32::from_le_bytes);
         let f32_at = |at: &mut usize| take::<4>(b, at).map(f32::from_le_bytes);
         // The millisecond of the last record read, and whether it ended its round.
@@ -170,6 +178,7 @@ impl PollLog {
                 b'R' => return Err(HilError::PollLogOutdated { at: tag_at }),
                 tag => return Err(HilError::PollLogTag { tag, at: tag_at }),
             }
+            whole = at;
         }
         // A round's records end with its `C`, when it has one; without it the round may have
         // been cut (or merely kept its output), so only the rounds before it count.
@@ -182,7 +191,7 @@ impl PollLog {
                 }
             },
         );
-        Ok(log)
+        Ok((log, whole))
     }
 }
 

@@ -259,7 +259,17 @@ fn a_log_cut_anywhere_replays_its_complete_rounds() {
     // Every cut in the records of the last frame and its ramp down.
     let from = bytes.len().saturating_sub(1500);
     for cut in from..bytes.len() {
-        let log = PollLog::parse(&bytes[..cut]).unwrap();
+        let (log, whole) = PollLog::parse_whole(&bytes[..cut]).unwrap();
+        // The whole records end before the cut, hold all that was read, and a reader that
+        // keeps the rest reads on to the same log as one that read it all at once.
+        assert!(whole <= cut, "cut {cut}");
+        assert_eq!(PollLog::parse(&bytes[..whole]).unwrap(), log, "cut {cut}");
+        let (rest, _) = PollLog::parse_whole(&bytes[whole..]).unwrap();
+        assert_eq!(
+            log.supervised.len() + rest.supervised.len(),
+            PollLog::parse(&bytes).unwrap().supervised.len(),
+            "cut {cut}"
+        );
         let host = replay(&model, &stream, &log).unwrap();
         assert!(host.supervised.len() <= full.supervised.len(), "cut {cut}");
         let covered = log

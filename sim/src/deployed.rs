@@ -166,8 +166,11 @@ pub struct Interrupted {
     pub confirmed_ms: Option<u32>,
 }
 
-/// Ticks (30 Hz) an interrupted episode waits for a status showing its `Stop`: 200 ms.
-pub const STOP_WAIT_TICKS: u64 = 6;
+/// How long an interrupted episode waits for a status showing its `Stop`, in the
+/// controller's ms (`hil`'s PIL waits this long in the firmware's).
+pub const STOP_WAIT_MS: u32 = 200;
+/// [`STOP_WAIT_MS`] in physics ticks: 6 at 30 Hz.
+pub const STOP_WAIT_TICKS: u64 = (STOP_WAIT_MS * PHYSICS_HZ / 1000) as u64;
 
 impl Deployment<'_, '_> {
     /// Runs the episode `plant` holds with the policy in the loop: the host sends the
