@@ -25,7 +25,7 @@ use crate::run_error::RunError;
 pub const HAND_BACK_ROUNDS: u32 = 2;
 
 /// The firmware's status period (firmware/src/session.rs), counted as its uplinks are.
-const STATUS_EVERY_MS: u32 = 100;
+pub(crate) const STATUS_EVERY_MS: u32 = 100;
 
 /// The controller, its step job and the line into it, at round `ms`.
 pub(crate) struct Emulated<'a, 'm, 'w> {

@@ -38,6 +38,9 @@ pub enum HilError {
     FirmwareExited { status: ExitStatus, console: String },
     #[error("the controller never reported the Hello accepted (its counters stood still for {seconds} s):\n{console}")]
     NoHello { seconds: u32, console: String },
+    /// Over the pty the PIL's plant runs on the controller's clock, which its statuses give.
+    #[error("the controller sent no status for {seconds} s (one goes up every 100 ms of its clock, which the plant follows over a serial link):\n{console}")]
+    NoStatus { seconds: u64, console: String },
     #[error("the link closed mid-session:\n{console}")]
     LinkClosed { console: String },
     /// Opening the link's pipe (QEMU's pty at the rate asked for).

@@ -26,8 +26,11 @@
 //! On the lockstep link (QEMU under `-icount shift=0,sleep=off`) the host answers each round
 //! for exactly the rounds up to its next act, so the episode is a function of the seed alone:
 //! the same on any machine, however fast. Over the pty (`Transport::Serial`) the same
-//! schedule runs on the host's clock (ms since the session started) and the firmware's clock
-//! is QEMU's, the host's too: the run depends on the machine's load.
+//! schedule runs on the controller's clock as its statuses give it ([`StatusClock`]; QEMU
+//! without `-icount`, so the firmware's time is the host's, less what a loaded host makes the
+//! emulator lose) with the goal [`GOAL_LEAD_SERIAL_MS`] in: the agent's rate is kept, the
+//! run is not deterministic (when bytes land in which round depends on the machine's load),
+//! and the plant steps with the latest output the poll log holds.
 
 use std::collections::VecDeque;
 use std::path::Path;
@@ -45,7 +48,7 @@ use sim::deployed::Stages;
 use sim::plant::Plant;
 use sim::reference::Ending;
 
-use crate::emulated::{Buffers, Emulated};
+use crate::emulated::{Buffers, Emulated, STATUS_EVERY_MS};
 use crate::error::HilError;
 use crate::poll_replay::PollLog;
 use crate::qemu::{Board, QemuConfig, Transport};
@@ -69,6 +72,14 @@ const EPISODE: u32 = 1;
 /// the origin, every third decision (a tick that is also a scan tick: 30 j) stepped on the
 /// scan of 100 ms before, and the trajectories parted at the fourth decision.
 const GOAL_LEAD_MS: u32 = 4;
+
+/// [`GOAL_LEAD_MS`] over the pty: QEMU's UART takes a scan tick's ~250 bytes into the firmware
+/// at ~22 KB/s, in 11-12 ms (up to ~35 under load; the poll log's rounds), and an odometry
+/// tick's ~46 in 3-5 ms. A decision due 25 ms into its tick (`GOAL_LEAD_SERIAL_MS` + 1, the
+/// goal's line time) finds that tick's scan arrived and the next tick's odometry (sent 33 ms
+/// into it) not yet, as in lockstep; with the lockstep lead every third decision stepped on
+/// the scan of 100 ms before.
+const GOAL_LEAD_SERIAL_MS: u32 = 24;
 
 /// The firmware to run and how to reach it.
 pub struct PilConfig<'a> {
@@ -183,15 +194,67 @@ pub(crate) trait Target {
     fn counts(&self) -> (u64, u64, u64, u64);
 }
 
-/// The firmware under QEMU and its poll log.
+/// The controller's clock as the host sees it over a byte pipe: a status goes up at every
+/// 100th of its milliseconds (firmware/src/session.rs), so the statuses counted are its time in
+/// steps of 100 ms, and between two the host's clock interpolates, never past the next one.
+/// Under QEMU without `-icount` the firmware's millisecond is a SysTick interrupt, and a loaded
+/// host that runs the emulator late merges several into one: that clock then falls behind
+/// the host's (by 10-20 % while other builds ran here), and a plant stepped on the host's
+/// clock saw the controller decide at 2.7-2.8 Hz instead of 3 (1.6 Hz under a heavier load).
+/// On this clock the plant moves as the controller's time does, the agent's rate kept; what
+/// the emulator loses shows as the run's real-time ratio instead. On a board both clocks are
+/// crystals, equal to a few ppm, and nothing changes.
+struct StatusClock {
+    /// Statuses counted when the clock started, and so far.
+    base: usize,
+    seen: usize,
+    /// When the last one came (the host's clock).
+    at: Instant,
+}
+
+impl StatusClock {
+    fn new(statuses: usize) -> Self {
+        StatusClock {
+            base: statuses,
+            seen: statuses,
+            at: Instant::now(),
+        }
+    }
+
+    /// The controller's ms since the clock started: monotonic (a status come early moves it
+    /// on; none coming holds it at the next one's).
+    fn ms(&self) -> u32 {
+        self.ms_at(Instant::now())
+    }
+
+    fn ms_at(&self, now: Instant) -> u32 {
+        let since = now.saturating_duration_since(self.at).as_millis();
+        let since = since.min(u128::from(STATUS_EVERY_MS)) as u32;
+        ((self.seen - self.base) as u32).saturating_mul(STATUS_EVERY_MS) + since
+    }
+
+    /// `statuses` counted so far (the session's count), at `now`.
+    fn saw_at(&mut self, statuses: usize, now: Instant) {
+        if statuses > self.seen {
+            self.seen = statuses;
+            self.at = now;
+        }
+    }
+}
+
+/// The firmware under QEMU and its poll log; over the pty, the controller's clock.
 struct Qemu {
     s: Session,
     tail: LogTail,
+    clock: Option<StatusClock>,
 }
 
 impl Target for Qemu {
     fn ms(&self) -> u32 {
-        self.s.ms()
+        match &self.clock {
+            Some(c) => c.ms(),
+            None => self.s.ms(),
+        }
     }
 
     fn host(&mut self) -> &mut LinkHost {
@@ -203,9 +266,25 @@ impl Target for Qemu {
     }
 
     fn advance_to(&mut self, ms: u32) -> Result<(), RunError> {
-        while self.s.ms() < ms {
-            self.s.rounds = u16::try_from(ms - self.s.ms()).unwrap_or(64).clamp(1, 64);
-            self.s.tick()?;
+        let Some(clock) = self.clock.as_mut() else {
+            while self.s.ms() < ms {
+                self.s.rounds = u16::try_from(ms - self.s.ms()).unwrap_or(64).clamp(1, 64);
+                self.s.tick()?;
+            }
+            return Ok(());
+        };
+        while clock.ms() < ms {
+            // Woken by the next uplink or at the moment itself, whichever comes first.
+            let wait = u64::from(ms - clock.ms()).clamp(1, 20);
+            self.s.tick_within(Duration::from_millis(wait))?;
+            clock.saw_at(self.s.uplinks.statuses.len(), Instant::now());
+            if clock.at.elapsed() > self.s.stall_timeout {
+                return Err(HilError::NoStatus {
+                    seconds: self.s.stall_timeout.as_secs(),
+                    console: self.s.qemu.console(),
+                }
+                .into());
+            }
         }
         Ok(())
     }
@@ -284,13 +363,23 @@ pub fn run_episode(
     s.send(&open)?;
     let timeout_ms = u32::try_from(cfg.stall_timeout.as_millis()).unwrap_or(u32::MAX);
     s.await_hello(timeout_ms)?;
+    // Over the pty the host acts on the controller's clock as its statuses give it, whose
+    // origin is not the log's: the plant steps with the latest output the log holds.
+    let serial = !matches!(cfg.link, Transport::Lockstep);
+    let clock = serial.then(|| StatusClock::new(s.uplinks.statuses.len()));
     let mut t = Qemu {
         s,
         tail: LogTail::default(),
+        clock,
     };
-    // Over the pty the log's ms are the firmware's clock, not the host's: the latest.
-    let latest = !matches!(cfg.link, Transport::Lockstep);
-    let e = drive(&mut t, model, plant, max_steps, stop, live, latest, started);
+    let lead = if serial {
+        GOAL_LEAD_SERIAL_MS
+    } else {
+        GOAL_LEAD_MS
+    };
+    let e = drive(
+        &mut t, model, plant, max_steps, stop, live, serial, lead, started,
+    );
     t.s.qemu.stop();
     e
 }
@@ -315,7 +404,17 @@ pub fn run_episode_emulated(
     let mut t = Emulated::new(model, supervisor, &mut buffers)?;
     let open = opening(t.host(), model)?;
     t.open(&open)?;
-    drive(&mut t, model, plant, max_steps, stop, live, false, started)
+    drive(
+        &mut t,
+        model,
+        plant,
+        max_steps,
+        stop,
+        live,
+        false,
+        GOAL_LEAD_MS,
+        started,
+    )
 }
 
 /// The episode's schedule (the module's doc) against `t`, from the round it is at.
@@ -328,6 +427,7 @@ fn drive(
     stop: &AtomicBool,
     live: &mut dyn FnMut(&Live),
     latest: bool,
+    goal_lead_ms: u32,
     started: Instant,
 ) -> Result<PilEpisode, RunError> {
     let stop_action = sim::agent::ActionTable::from_model(model).stop();
@@ -357,7 +457,7 @@ fn drive(
         if plant.ticks() == 0 {
             // The goal starts the decision clock where it arrives: GOAL_LEAD_MS after the
             // schedule's origin, so every decision falls after its tick's sensors arrived.
-            t.advance_to(s0 + GOAL_LEAD_MS)?;
+            t.advance_to(s0 + goal_lead_ms)?;
             out.extend(t.host().goal(EPISODE, goal.norm() as f32, phi)?);
         }
         let now = t.ms();
@@ -526,6 +626,31 @@ mod tests {
         b.extend(0f32.to_le_bytes());
         b.extend(3u16.to_le_bytes());
         b
+    }
+
+    /// The controller's clock from its statuses: the host's time between two, held at the next
+    /// one's when it is late, moved on when one comes early or several at once; never back.
+    #[test]
+    fn the_status_clock_follows_the_controllers_statuses() {
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        let mut c = StatusClock::new(3);
+        c.at = t0;
+        assert_eq!(c.ms_at(t0), 0);
+        assert_eq!(c.ms_at(at(40)), 40);
+        // The next status is late (the emulator lost time): the clock waits at it.
+        assert_eq!(c.ms_at(at(250)), 100);
+        c.saw_at(4, at(250));
+        assert_eq!(c.ms_at(at(250)), 100);
+        assert_eq!(c.ms_at(at(280)), 130);
+        // One early moves the clock on to it; two at once, on by both.
+        c.saw_at(5, at(290));
+        assert_eq!(c.ms_at(at(290)), 200);
+        c.saw_at(7, at(300));
+        assert_eq!(c.ms_at(at(300)), 400);
+        // The same count again changes nothing.
+        c.saw_at(7, at(350));
+        assert_eq!(c.ms_at(at(350)), 450);
     }
 
     #[test]

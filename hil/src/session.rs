@@ -173,6 +173,12 @@ impl Session {
     /// lockstep, the firmware's next round (after answering the one it waits at). Returns the
     /// uplinks that came since, also kept in `uplinks`.
     pub(crate) fn tick(&mut self) -> Result<Vec<Uplink>, RunError> {
+        self.tick_within(Duration::from_millis(20))
+    }
+
+    /// [`Self::tick`], waiting at most `wait` for an uplink over a byte pipe (a host pacing
+    /// itself to a moment wakes there, not up to 20 ms after it); lockstep is unchanged.
+    pub(crate) fn tick_within(&mut self, wait: Duration) -> Result<Vec<Uplink>, RunError> {
         if let Some(status) = self.qemu.exited() {
             // A pipe's end is the clearer message (a pty gone with its QEMU): the reader
             // thread sees it within its read timeout.
@@ -200,7 +206,7 @@ impl Session {
         let mut got: Vec<Option<Uplink>> = Vec::new();
         match &mut self.wire {
             Wire::Stream { rx, .. } => {
-                let first = match rx.recv_timeout(Duration::from_millis(20)) {
+                let first = match rx.recv_timeout(wait) {
                     Ok(m) => Some(m),
                     Err(mpsc::RecvTimeoutError::Timeout) => None,
                     Err(mpsc::RecvTimeoutError::Disconnected) => {
