@@ -112,31 +112,18 @@ fn children(pid: u32) -> Vec<u32> {
         .collect()
 }
 
-/// QEMU killed mid-session takes its pty with it, as a USB adapter pulled takes its
-/// /dev/ttyACM0: the host names the device gone and exits 2.
-#[test]
-fn a_pty_gone_with_its_qemu_is_named() {
-    if !ready("a_pty_gone_with_its_qemu_is_named") {
-        return;
-    }
-    let blob = demo_blob(FOLDER);
-    let mut cmd = hil_cmd(
-        FOLDER,
-        BOARD,
-        &blob,
-        &["--embedded", "--link", "serial"],
-        "gone",
-    );
+/// Runs `cmd`, kills the QEMU it starts once `after` has passed (SIGKILL: no goodbye on the
+/// line, the pty gone at once) and returns what `cmd` said and its status.
+fn kill_its_qemu_after(cmd: &mut std::process::Command, after: Duration) -> std::process::Output {
     let child = cmd
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    // Its QEMU, once the session has run a while (the whole trace takes a minute).
     let started = Instant::now();
     let qemu = loop {
         let kids = children(child.id());
-        if let (Some(&q), true) = (kids.first(), started.elapsed() > Duration::from_secs(4)) {
+        if let (Some(&q), true) = (kids.first(), started.elapsed() > after) {
             break q;
         }
         assert!(started.elapsed() < Duration::from_secs(60), "no QEMU child");
@@ -152,7 +139,25 @@ fn a_pty_gone_with_its_qemu_is_named() {
         .status()
         .unwrap();
     assert!(killed.success());
-    let out = child.wait_with_output().unwrap();
+    child.wait_with_output().unwrap()
+}
+
+/// QEMU killed mid-session takes its pty with it, as a USB adapter pulled takes its
+/// /dev/ttyACM0: the host names the device gone and exits 2.
+#[test]
+fn a_pty_gone_with_its_qemu_is_named() {
+    if !ready("a_pty_gone_with_its_qemu_is_named") {
+        return;
+    }
+    let blob = demo_blob(FOLDER);
+    let mut cmd = hil_cmd(
+        FOLDER,
+        BOARD,
+        &blob,
+        &["--embedded", "--link", "serial"],
+        "gone",
+    );
+    let out = kill_its_qemu_after(&mut cmd, Duration::from_secs(4));
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert_contains_all(
@@ -279,4 +284,40 @@ fn listen_names_a_device_that_goes_away() {
         &out,
         &format!("serial {path} at 921600 baud: the device went away"),
     );
+}
+
+/// `drive --sim --board --link serial` whose QEMU is killed mid-episode (its pty gone with it,
+/// as a USB adapter pulled takes its /dev/ttyACM0): drive does not reopen the port (a new
+/// session would be a fresh controller, not the episode's), it names the device gone and the
+/// episode, writes no JSON and exits 2.
+#[test]
+fn drive_over_the_pty_exits_2_naming_the_device_gone_and_the_episode() {
+    if !ready("drive_over_the_pty_exits_2_naming_the_device_gone_and_the_episode") {
+        return;
+    }
+    let json = common::tmp(FOLDER, "drive_gone.json");
+    let _ = std::fs::remove_file(&json);
+    let mut cmd = tools();
+    cmd.args([
+        "drive", "--sim", "--board", BOARD, "--link", "serial", "--blob",
+    ])
+    .arg(common::firmware::fixture_blob(FOLDER, "lidar_agent"))
+    .args(["--seed", "900000", "--generate", "2", "--episodes", "2"])
+    .arg("--json")
+    .arg(&json);
+    // Episode 0 takes ~17 s of the controller's time; QEMU boots and answers the Hello in 1-2.
+    let out = kill_its_qemu_after(&mut cmd, Duration::from_secs(6));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_contains_all(
+        &err,
+        &[
+            "episode 0, ",
+            "the link went down mid-session: serial /dev/pts/",
+            "the device went away",
+            "the episode is not resumed",
+            "0 episodes finished, no JSON written",
+        ],
+    );
+    assert!(!json.exists(), "a JSON was written");
 }

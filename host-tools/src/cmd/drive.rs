@@ -205,7 +205,8 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
                             ));
                         }
                     };
-                    let e = run_episode(&cfg, &model, plant, max_steps, &stop, &mut live)?;
+                    let e = run_episode(&cfg, &model, plant, max_steps, &stop, &mut live)
+                        .map_err(|e| lost_mid_episode(i, plant.ticks(), e))?;
                     if let Some(r) = rec.as_mut() {
                         record_pil(r, &e);
                     }
@@ -305,7 +306,10 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
             print_stages(&stages, undecodable, a.board.is_some());
             return Err(e);
         }
-        Err(e) => return Err(e),
+        Err(e) => {
+            eprintln!("{done} episodes finished, no JSON written");
+            return Err(e);
+        }
     };
     if let Some(path) = &a.json {
         std::fs::write(path, report.to_json()).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -337,6 +341,21 @@ pub fn run(a: &DriveArgs) -> Result<(), Box<dyn Error>> {
         );
     }
     Ok(())
+}
+
+/// The firmware's link failed mid-episode (the device gone, QEMU killed, no status for
+/// `--stall-timeout`): drive exits 2 with where it was, rather than reopening the port. A new
+/// session is a fresh controller (hidden state, decision clock, supervisor), so the episode
+/// could not go on, and one restarted or dropped would bias the run's SR; the report is
+/// `sim`'s, all the episodes or none. A robot's service manager restarts `drive`.
+fn lost_mid_episode(i: usize, tick: u64, e: hil::RunError) -> Box<dyn Error> {
+    format!(
+        "episode {i}, {:.1} s in (tick {tick}): {e}\n\
+         the episode is not resumed (a new session is a fresh controller); a board's controller \
+         stops the wheels by its watchdog once its inputs go stale",
+        tick as f64 / f64::from(sim::config::PHYSICS_HZ),
+    )
+    .into()
 }
 
 /// A PIL (or `--rounds`) episode's goal, decisions and stages into the recording: the
