@@ -27,10 +27,11 @@
 //! for exactly the rounds up to its next act, so the episode is a function of the seed alone:
 //! the same on any machine, however fast. Over the pty (`Transport::Serial`) the same
 //! schedule runs on the controller's clock as its statuses give it ([`StatusClock`]; QEMU
-//! without `-icount`, so the firmware's time is the host's, less what a loaded host makes the
-//! emulator lose) with the goal [`GOAL_LEAD_SERIAL_MS`] in: the agent's rate is kept, the
-//! run is not deterministic (when bytes land in which round depends on the machine's load),
-//! and the plant steps with the latest output the poll log holds.
+//! under `-icount shift=0` with its idle time the host's, so the firmware's time is the
+//! host's, less what emulating its instructions costs beyond one ns each) with the goal
+//! [`GOAL_LEAD_SERIAL_MS`] in: the agent's rate is kept, the run is not deterministic (which
+//! round a byte lands in depends on the machine's load), and the plant steps with the latest
+//! output the poll log holds.
 
 use std::collections::VecDeque;
 use std::path::Path;
@@ -198,12 +199,13 @@ pub(crate) trait Target {
 /// 100th of its milliseconds (firmware/src/session.rs), so the statuses counted are its time in
 /// steps of 100 ms, and between two the host's clock interpolates, never past the next one.
 /// Under QEMU without `-icount` the firmware's millisecond is a SysTick interrupt, and a loaded
-/// host that runs the emulator late merges several into one: that clock then falls behind
-/// the host's (by 10-20 % while other builds ran here), and a plant stepped on the host's
-/// clock saw the controller decide at 2.7-2.8 Hz instead of 3 (1.6 Hz under a heavier load).
-/// On this clock the plant moves as the controller's time does, the agent's rate kept; what
-/// the emulator loses shows as the run's real-time ratio instead. On a board both clocks are
-/// crystals, equal to a few ppm, and nothing changes.
+/// host that runs the emulator late merges several into one; under `-icount shift=0` (what
+/// the PIL runs) its time stands still for what emulating an instruction costs beyond 1 ns.
+/// Either way that clock falls behind the host's (10-20 % and more while other builds ran
+/// here), and a plant stepped on the host's clock saw the controller decide at 2.7-2.8 Hz
+/// instead of 3 (1.6 Hz under a heavier load). On this clock the plant moves as the
+/// controller's time does, the agent's rate kept; what the emulator loses shows as the run's
+/// real-time ratio instead. On a board both clocks are crystals, equal to a few ppm.
 struct StatusClock {
     /// Statuses counted when the clock started, and so far.
     base: usize,
@@ -352,7 +354,11 @@ pub fn run_episode(
         board: cfg.board,
         firmware: cfg.firmware,
         slot_blob: Some(cfg.blob),
-        icount: false,
+        // Over the pty, `-icount shift=0` (idle time still the host's): the step costs the
+        // instructions it costs in lockstep (1.93 ms) instead of what QEMU's translator gets
+        // on a loaded host (18 ms p50, 39 ms p99 here), and no SysTick is lost. 30 episodes:
+        // SR 0.833 without it, 0.933 with it, lockstep's 0.933 (README, PIL).
+        icount: cfg.link == Transport::Serial,
         transport: cfg.link,
         bench_steps: 0,
         baud: cfg.baud,
