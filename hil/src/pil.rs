@@ -26,8 +26,12 @@
 //! On the lockstep link (QEMU under `-icount shift=0,sleep=off`) the host answers each round
 //! for exactly the rounds up to its next act, so the episode is a function of the seed alone:
 //! the same on any machine, however fast. Over the pty (`Transport::Serial`) the same
-//! schedule runs on the host's clock (ms since the session started) and the firmware's clock
-//! is QEMU's, the host's too: the run depends on the machine's load.
+//! schedule runs on the controller's clock as its statuses give it ([`StatusClock`]; QEMU
+//! under `-icount shift=0` with its idle time the host's, so the firmware's time is the
+//! host's, less what emulating its instructions costs beyond one ns each) with the goal
+//! [`GOAL_LEAD_SERIAL_MS`] in: the agent's rate is kept, the run is not deterministic (which
+//! round a byte lands in depends on the machine's load), and the plant steps with the latest
+//! output the poll log holds.
 
 use std::collections::VecDeque;
 use std::path::Path;
@@ -45,11 +49,16 @@ use sim::deployed::Stages;
 use sim::plant::Plant;
 use sim::reference::Ending;
 
-use crate::emulated::{Buffers, Emulated};
+use crate::emulated::{Buffers, Emulated, STATUS_EVERY_MS};
 use crate::error::HilError;
+use crate::poll_replay::PollLog;
 use crate::qemu::{Board, QemuConfig, Transport};
 use crate::run_error::RunError;
 use crate::session::Session;
+
+/// How long (the target's ms) an interrupted episode waits for a status showing its Stop: the
+/// in-process path's wait (sim's, which counts it in ticks), one constant for both.
+pub use sim::deployed::STOP_WAIT_MS;
 
 /// The session and episode ids the host opens (one session per episode: a fresh firmware, as
 /// the in-process path makes a fresh controller).
@@ -64,6 +73,14 @@ const EPISODE: u32 = 1;
 /// the origin, every third decision (a tick that is also a scan tick: 30 j) stepped on the
 /// scan of 100 ms before, and the trajectories parted at the fourth decision.
 const GOAL_LEAD_MS: u32 = 4;
+
+/// [`GOAL_LEAD_MS`] over the pty: QEMU's UART takes a scan tick's ~250 bytes into the firmware
+/// at ~22 KB/s, in 11-12 ms (up to ~35 under load; the poll log's rounds), and an odometry
+/// tick's ~46 in 3-5 ms. A decision due 25 ms into its tick (`GOAL_LEAD_SERIAL_MS` + 1, the
+/// goal's line time) finds that tick's scan arrived and the next tick's odometry (sent 33 ms
+/// into it) not yet, as in lockstep; with the lockstep lead every third decision stepped on
+/// the scan of 100 ms before.
+const GOAL_LEAD_SERIAL_MS: u32 = 24;
 
 /// The firmware to run and how to reach it.
 pub struct PilConfig<'a> {
@@ -126,7 +143,7 @@ pub struct Live {
 }
 
 /// The poll log read as QEMU writes it: the supervised outputs (`C` records) in order, the
-/// other records skipped.
+/// other records skipped, a record cut short kept for the next read.
 #[derive(Default)]
 struct LogTail {
     read: u64,
@@ -139,32 +156,10 @@ impl LogTail {
     fn feed(&mut self, bytes: &[u8]) -> Result<(), HilError> {
         self.read += bytes.len() as u64;
         self.pending.extend_from_slice(bytes);
-        let b = &self.pending;
-        let mut at = 0;
-        let word = |i: usize| u32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
-        while at < b.len() {
-            let len = match b[at] {
-                b'B' | b'J' => 5,
-                b'P' => 13,
-                b'L' => 9,
-                b'C' => 15,
-                // ms, frame, ns u64, stack, n, then n logits.
-                b'S' if at + 22 <= b.len() => 22 + 4 * usize::from(b[at + 21]),
-                b'S' => break,
-                tag => return Err(HilError::PollLogTag { tag, at }),
-            };
-            if at + len > b.len() {
-                break;
-            }
-            if b[at] == b'C' {
-                let v = f32::from_bits(word(at + 5));
-                let w = f32::from_bits(word(at + 9));
-                let faults = u16::from_le_bytes([b[at + 13], b[at + 14]]);
-                self.outputs.push_back((word(at + 1), v, w, faults));
-            }
-            at += len;
-        }
-        self.pending.drain(..at);
+        let (log, whole) = PollLog::parse_whole(&self.pending)?;
+        self.outputs
+            .extend(log.supervised.iter().map(|s| (s.ms, s.v, s.w, s.faults)));
+        self.pending.drain(..whole);
         Ok(())
     }
 
@@ -200,15 +195,68 @@ pub(crate) trait Target {
     fn counts(&self) -> (u64, u64, u64, u64);
 }
 
-/// The firmware under QEMU and its poll log.
+/// The controller's clock as the host sees it over a byte pipe: a status goes up at every
+/// 100th of its milliseconds (firmware/src/session.rs), so the statuses counted are its time in
+/// steps of 100 ms, and between two the host's clock interpolates, never past the next one.
+/// Under QEMU without `-icount` the firmware's millisecond is a SysTick interrupt, and a loaded
+/// host that runs the emulator late merges several into one; under `-icount shift=0` (what
+/// the PIL runs) its time stands still for what emulating an instruction costs beyond 1 ns.
+/// Either way that clock falls behind the host's (10-20 % and more while other builds ran
+/// here), and a plant stepped on the host's clock saw the controller decide at 2.7-2.8 Hz
+/// instead of 3 (1.6 Hz under a heavier load). On this clock the plant moves as the
+/// controller's time does, the agent's rate kept; what the emulator loses shows as the run's
+/// real-time ratio instead. On a board both clocks are crystals, equal to a few ppm.
+struct StatusClock {
+    /// Statuses counted when the clock started, and so far.
+    base: usize,
+    seen: usize,
+    /// When the last one came (the host's clock).
+    at: Instant,
+}
+
+impl StatusClock {
+    fn new(statuses: usize) -> Self {
+        StatusClock {
+            base: statuses,
+            seen: statuses,
+            at: Instant::now(),
+        }
+    }
+
+    /// The controller's ms since the clock started: monotonic (a status come early moves it
+    /// on; none coming holds it at the next one's).
+    fn ms(&self) -> u32 {
+        self.ms_at(Instant::now())
+    }
+
+    fn ms_at(&self, now: Instant) -> u32 {
+        let since = now.saturating_duration_since(self.at).as_millis();
+        let since = since.min(u128::from(STATUS_EVERY_MS)) as u32;
+        ((self.seen - self.base) as u32).saturating_mul(STATUS_EVERY_MS) + since
+    }
+
+    /// `statuses` counted so far (the session's count), at `now`.
+    fn saw_at(&mut self, statuses: usize, now: Instant) {
+        if statuses > self.seen {
+            self.seen = statuses;
+            self.at = now;
+        }
+    }
+}
+
+/// The firmware under QEMU and its poll log; over the pty, the controller's clock.
 struct Qemu {
     s: Session,
     tail: LogTail,
+    clock: Option<StatusClock>,
 }
 
 impl Target for Qemu {
     fn ms(&self) -> u32 {
-        self.s.ms()
+        match &self.clock {
+            Some(c) => c.ms(),
+            None => self.s.ms(),
+        }
     }
 
     fn host(&mut self) -> &mut LinkHost {
@@ -220,9 +268,25 @@ impl Target for Qemu {
     }
 
     fn advance_to(&mut self, ms: u32) -> Result<(), RunError> {
-        while self.s.ms() < ms {
-            self.s.rounds = u16::try_from(ms - self.s.ms()).unwrap_or(64).clamp(1, 64);
-            self.s.tick()?;
+        let Some(clock) = self.clock.as_mut() else {
+            while self.s.ms() < ms {
+                self.s.rounds = u16::try_from(ms - self.s.ms()).unwrap_or(64).clamp(1, 64);
+                self.s.tick()?;
+            }
+            return Ok(());
+        };
+        while clock.ms() < ms {
+            // Woken by the next uplink or at the moment itself, whichever comes first.
+            let wait = u64::from(ms - clock.ms()).clamp(1, 20);
+            self.s.tick_within(Duration::from_millis(wait))?;
+            clock.saw_at(self.s.uplinks.statuses.len(), Instant::now());
+            if clock.at.elapsed() > self.s.stall_timeout {
+                return Err(HilError::NoStatus {
+                    seconds: self.s.stall_timeout.as_secs(),
+                    console: self.s.qemu.console(),
+                }
+                .into());
+            }
         }
         Ok(())
     }
@@ -252,6 +316,22 @@ impl Target for Qemu {
     }
 }
 
+/// The PIL runs the lidar agent: the plant gives scans, not camera features.
+fn needs_lidar(model: &Model<'_>) -> Result<(), RunError> {
+    match model.config().projector {
+        Projector::Lidar { .. } => Ok(()),
+        _ => Err(HilError::PilNeedsLidar.into()),
+    }
+}
+
+/// What opens the session: a delimiter (whatever came before on the line ends there), then
+/// the Hello naming the model.
+fn opening(host: &mut LinkHost, model: &Model<'_>) -> Result<Vec<u8>, RunError> {
+    let mut open = vec![0u8];
+    open.extend(host.hello(SESSION, ModelId::of_model(model))?);
+    Ok(open)
+}
+
 /// Runs the episode `plant` holds with the firmware QEMU runs as `cfg` says deciding, until the
 /// policy stops, `max_steps` decisions' time passes, or `stop` is set (Ctrl-C: the host sends
 /// the episode's `Stop` and waits, briefly, for a status showing it). QEMU is stopped on
@@ -264,9 +344,7 @@ pub fn run_episode(
     stop: &AtomicBool,
     live: &mut dyn FnMut(&Live),
 ) -> Result<PilEpisode, RunError> {
-    if !matches!(model.config().projector, Projector::Lidar { .. }) {
-        return Err(HilError::PilNeedsLidar.into());
-    }
+    needs_lidar(model)?;
     if !matches!(cfg.link, Transport::Lockstep | Transport::Serial) {
         return Err(HilError::PilLink.into());
     }
@@ -276,25 +354,38 @@ pub fn run_episode(
         board: cfg.board,
         firmware: cfg.firmware,
         slot_blob: Some(cfg.blob),
-        icount: false,
+        // Over the pty, `-icount shift=0` (idle time still the host's): the step costs the
+        // instructions it costs in lockstep (1.93 ms) instead of what QEMU's translator gets
+        // on a loaded host (18 ms p50, 39 ms p99 here), and no SysTick is lost. 30 episodes:
+        // SR 0.833 without it, 0.933 with it, lockstep's 0.933 (README, PIL).
+        icount: cfg.link == Transport::Serial,
         transport: cfg.link,
         bench_steps: 0,
         baud: cfg.baud,
         zones: Some(cfg.zones),
     };
     let mut s = Session::start(&qemu_cfg, cfg.stall_timeout)?;
-    let mut open = vec![0u8];
-    open.extend(s.host.hello(SESSION, ModelId::of_model(model))?);
+    let open = opening(&mut s.host, model)?;
     s.send(&open)?;
     let timeout_ms = u32::try_from(cfg.stall_timeout.as_millis()).unwrap_or(u32::MAX);
     s.await_hello(timeout_ms)?;
+    // Over the pty the host acts on the controller's clock as its statuses give it, whose
+    // origin is not the log's: the plant steps with the latest output the log holds.
+    let serial = !matches!(cfg.link, Transport::Lockstep);
+    let clock = serial.then(|| StatusClock::new(s.uplinks.statuses.len()));
     let mut t = Qemu {
         s,
         tail: LogTail::default(),
+        clock,
     };
-    // Over the pty the log's ms are the firmware's clock, not the host's: the latest.
-    let latest = !matches!(cfg.link, Transport::Lockstep);
-    let e = drive(&mut t, model, plant, max_steps, stop, live, latest, started);
+    let lead = if serial {
+        GOAL_LEAD_SERIAL_MS
+    } else {
+        GOAL_LEAD_MS
+    };
+    let e = drive(
+        &mut t, model, plant, max_steps, stop, live, serial, lead, started,
+    );
     t.s.qemu.stop();
     e
 }
@@ -309,9 +400,7 @@ pub fn run_episode_emulated(
     stop: &AtomicBool,
     live: &mut dyn FnMut(&Live),
 ) -> Result<PilEpisode, RunError> {
-    if !matches!(model.config().projector, Projector::Lidar { .. }) {
-        return Err(HilError::PilNeedsLidar.into());
-    }
+    needs_lidar(model)?;
     let started = Instant::now();
     let supervisor = SupervisorConfig {
         zones,
@@ -319,10 +408,19 @@ pub fn run_episode_emulated(
     };
     let mut buffers = Buffers::for_model(model);
     let mut t = Emulated::new(model, supervisor, &mut buffers)?;
-    let mut open = vec![0u8];
-    open.extend(t.host().hello(SESSION, ModelId::of_model(model))?);
+    let open = opening(t.host(), model)?;
     t.open(&open)?;
-    drive(&mut t, model, plant, max_steps, stop, live, false, started)
+    drive(
+        &mut t,
+        model,
+        plant,
+        max_steps,
+        stop,
+        live,
+        false,
+        GOAL_LEAD_MS,
+        started,
+    )
 }
 
 /// The episode's schedule (the module's doc) against `t`, from the round it is at.
@@ -335,6 +433,7 @@ fn drive(
     stop: &AtomicBool,
     live: &mut dyn FnMut(&Live),
     latest: bool,
+    goal_lead_ms: u32,
     started: Instant,
 ) -> Result<PilEpisode, RunError> {
     let stop_action = sim::agent::ActionTable::from_model(model).stop();
@@ -364,7 +463,7 @@ fn drive(
         if plant.ticks() == 0 {
             // The goal starts the decision clock where it arrives: GOAL_LEAD_MS after the
             // schedule's origin, so every decision falls after its tick's sensors arrived.
-            t.advance_to(s0 + GOAL_LEAD_MS)?;
+            t.advance_to(s0 + goal_lead_ms)?;
             out.extend(t.host().goal(EPISODE, goal.norm() as f32, phi)?);
         }
         let now = t.ms();
@@ -451,8 +550,6 @@ fn drive(
     })
 }
 
-/// How long (the target's ms) an interrupted episode waits for a status showing its Stop.
-pub const STOP_WAIT_MS: u32 = 200;
 /// How often the Stop is resent while no status shows it (a status goes up every 100 ms).
 const STOP_RESEND_MS: u32 = 50;
 
@@ -535,6 +632,31 @@ mod tests {
         b.extend(0f32.to_le_bytes());
         b.extend(3u16.to_le_bytes());
         b
+    }
+
+    /// The controller's clock from its statuses: the host's time between two, held at the next
+    /// one's when it is late, moved on when one comes early or several at once; never back.
+    #[test]
+    fn the_status_clock_follows_the_controllers_statuses() {
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        let mut c = StatusClock::new(3);
+        c.at = t0;
+        assert_eq!(c.ms_at(t0), 0);
+        assert_eq!(c.ms_at(at(40)), 40);
+        // The next status is late (the emulator lost time): the clock waits at it.
+        assert_eq!(c.ms_at(at(250)), 100);
+        c.saw_at(4, at(250));
+        assert_eq!(c.ms_at(at(250)), 100);
+        assert_eq!(c.ms_at(at(280)), 130);
+        // One early moves the clock on to it; two at once, on by both.
+        c.saw_at(5, at(290));
+        assert_eq!(c.ms_at(at(290)), 200);
+        c.saw_at(7, at(300));
+        assert_eq!(c.ms_at(at(300)), 400);
+        // The same count again changes nothing.
+        c.saw_at(7, at(350));
+        assert_eq!(c.ms_at(at(350)), 450);
     }
 
     #[test]
