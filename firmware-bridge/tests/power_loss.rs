@@ -141,21 +141,17 @@ fn a_cut_after_the_confirmation_runs_the_new_model_and_a_pending_one_is_reverted
     let (mut flash, mut stored) = provisioned(&factory);
     let mut up = Updater::new();
     let payload = new.payload();
-    let mut next = up
-        .begin(
-            &mut flash,
-            &stored,
-            &new.metadata(),
-            &new.signature,
-            &public,
-        )
-        .unwrap();
-    while (next as usize) < payload.len() {
-        let end = (next as usize + 999).min(payload.len());
-        next = up
-            .chunk(&mut flash, next, &payload[next as usize..end])
-            .unwrap();
-    }
+    rig::stream(
+        &mut flash,
+        &stored,
+        &mut up,
+        &new,
+        &payload,
+        &public,
+        999,
+        |_| {},
+    )
+    .unwrap();
     let pending = up.finish(&mut flash, &mut stored).unwrap();
     assert!(matches!(stored.record.state, UpdateState::Pending { .. }));
     // A second update is refused while one is pending.

@@ -130,21 +130,17 @@ fn a_byte_changed_in_the_image_or_the_trace_on_the_way_is_refused_at_finish() {
         let mut tampered = payload.clone();
         tampered[at] ^= 1 << rng.below(8);
         let mut up = Updater::new();
-        let mut next = up
-            .begin(
-                &mut flash,
-                &stored,
-                &new.metadata(),
-                &new.signature,
-                &public,
-            )
-            .unwrap();
-        while (next as usize) < tampered.len() {
-            let end = (next as usize + CHUNK).min(tampered.len());
-            next = up
-                .chunk(&mut flash, next, &tampered[next as usize..end])
-                .unwrap();
-        }
+        rig::stream(
+            &mut flash,
+            &stored,
+            &mut up,
+            &new,
+            &tampered,
+            &public,
+            CHUNK,
+            |_| {},
+        )
+        .unwrap();
         let want = if at < image_len {
             Refusal::ImageHash
         } else {
@@ -193,7 +189,7 @@ fn a_golden_trace_that_fails_keeps_the_old_model_and_says_why() {
     // The model's own trace with step 2's logit 5 moved past the tolerance (a quantisation
     // that drifted): the same action, one logit outside.
     let mut drifted = golden_trace(&model, 0x5EED ^ 2, 4, 1e-4);
-    let step_len = update::golden::Trace::step_len(64, 28);
+    let step_len = update::golden::Trace::step_len(64, 28).unwrap();
     let at = update::golden::HEADER_LEN + 2 * step_len + 4 * (5 + 64) + 2 + 4 * 5;
     let l = f32::from_le_bytes(drifted[at..at + 4].try_into().unwrap()) + 1e-3;
     drifted[at..at + 4].copy_from_slice(&l.to_le_bytes());
@@ -314,13 +310,10 @@ proptest! {
         let payload = new.payload();
         let cut = cut.index(payload.len());
         let mut up = Updater::new();
-        let mut next = up
-            .begin(&mut flash, &stored, &new.metadata(), &new.signature, &public)
-            .unwrap();
-        while (next as usize) < cut {
-            let end = (next as usize + chunk).min(cut);
-            next = up.chunk(&mut flash, next, &payload[next as usize..end]).unwrap();
-        }
+        let next = rig::stream(
+            &mut flash, &stored, &mut up, &new, &payload[..cut], &public, chunk, |_| {},
+        )
+        .unwrap();
         prop_assert_eq!(up.finish(&mut flash, &mut stored), Err(Refusal::Incomplete { next }));
         // The old model is what runs meanwhile.
         let now = record::read(&flash).unwrap();
@@ -335,4 +328,23 @@ proptest! {
         prop_assert_eq!(image, image_of(&new, 1));
         prop_assert_eq!(reboot(&mut flash).active(), image);
     }
+}
+
+/// A hostile header's sizes never wrap the step length (on a 32-bit target `input_len` near
+/// `u32::MAX` did): the length is `None` and the trace is malformed, not mis-sliced.
+#[test]
+fn a_step_length_that_overflows_is_none_and_the_trace_malformed() {
+    use update::golden::{Trace, HEADER_LEN};
+    assert_eq!(Trace::step_len(usize::MAX / 4, 0), None);
+    assert_eq!(Trace::step_len(usize::MAX - 4, 0), None);
+    assert_eq!(Trace::step_len(0, usize::MAX), None);
+    assert_eq!(Trace::step_len(64, 28), Some(4 * (5 + 64 + 28) + 2));
+    let model_blob = common::random_blob(&config(), 1, 0.0);
+    let model = Model::from_bytes(model_blob.as_bytes()).unwrap();
+    let mut trace = golden_trace(&model, 3, 2, 1e-4);
+    // input_len = u32::MAX, one step.
+    trace[8..12].copy_from_slice(&u32::MAX.to_le_bytes());
+    trace[6..8].copy_from_slice(&1u16.to_le_bytes());
+    assert!(trace.len() > HEADER_LEN);
+    assert_eq!(Trace::parse(&trace).err(), Some(TraceFailure::Malformed));
 }

@@ -52,30 +52,27 @@ fn the_old_model_drives_through_the_update_and_the_new_one_starts_fresh() {
     // The update streams between the controller's polls.
     let mut up = Updater::new();
     let payload = new.payload();
-    let mut next = up
-        .begin(
-            &mut flash,
-            &stored,
-            &new.metadata(),
-            &new.signature,
-            &public,
-        )
-        .unwrap();
     let mut ms = 10;
-    while (next as usize) < payload.len() {
-        let end = (next as usize + 2048).min(payload.len());
-        next = up
-            .chunk(&mut flash, next, &payload[next as usize..end])
-            .unwrap();
-        feed(
-            &mut ctl,
-            &mut scratch,
-            &host.heartbeat(ms as u32).unwrap(),
-            ms,
-        );
-        assert_eq!(ctl.mode(), Mode::Running, "the old model stopped at {next}");
-        ms += 10;
-    }
+    rig::stream(
+        &mut flash,
+        &stored,
+        &mut up,
+        &new,
+        &payload,
+        &public,
+        2048,
+        |next| {
+            feed(
+                &mut ctl,
+                &mut scratch,
+                &host.heartbeat(ms as u32).unwrap(),
+                ms,
+            );
+            assert_eq!(ctl.mode(), Mode::Running, "the old model stopped at {next}");
+            ms += 10;
+        },
+    )
+    .unwrap();
     let pending = up.finish(&mut flash, &mut stored).unwrap();
     let image = firmware_bridge::update::confirm(
         &mut flash,

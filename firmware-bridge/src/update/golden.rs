@@ -80,9 +80,14 @@ fn f32_at(b: &[u8], at: usize) -> f32 {
 }
 
 impl<'a> Trace<'a> {
-    /// Bytes of one step.
-    pub fn step_len(input_len: usize, num_actions: usize) -> usize {
-        4 * (5 + input_len + num_actions) + 2
+    /// Bytes of one step; `None` if they overflow a `usize` (a hostile header's `input_len`
+    /// near `u32::MAX` on a 32-bit target).
+    pub fn step_len(input_len: usize, num_actions: usize) -> Option<usize> {
+        5usize
+            .checked_add(input_len)?
+            .checked_add(num_actions)?
+            .checked_mul(4)?
+            .checked_add(2)
     }
 
     pub fn parse(bytes: &'a [u8]) -> Result<Self, TraceFailure> {
@@ -104,7 +109,8 @@ impl<'a> Trace<'a> {
             phi: f32_at(header, 24),
         };
         let body = bytes.get(HEADER_LEN..).ok_or(TraceFailure::Malformed)?;
-        let expected = Self::step_len(input_len, num_actions).checked_mul(usize::from(steps));
+        let expected =
+            Self::step_len(input_len, num_actions).and_then(|l| l.checked_mul(usize::from(steps)));
         let finite = logit_tol.is_finite() && goal.r.is_finite() && goal.phi.is_finite();
         if steps == 0 || expected != Some(body.len()) || !finite || logit_tol < 0.0 {
             return Err(TraceFailure::Malformed);
@@ -151,7 +157,10 @@ impl<'a> Trace<'a> {
             kind: u8::from(crate::wire::StepErrorKind::from(e)),
         };
         episode.start(self.goal).map_err(|e| refused(0, &e))?;
-        let step_len = Self::step_len(self.input_len, self.num_actions);
+        // `parse` checked that this fits; a trace that did not parse has no steps to run.
+        let Some(step_len) = Self::step_len(self.input_len, self.num_actions) else {
+            return Err(TraceFailure::Malformed);
+        };
         for (step, bytes) in (0..self.steps).zip(self.body.chunks_exact(step_len)) {
             let odom = Odometry {
                 x: f32_at(bytes, 0),

@@ -305,6 +305,30 @@ impl Buffers {
     }
 }
 
+/// Begins (or resumes) `bundle`'s update and streams `payload` (its payload, a prefix of it
+/// for a cut session, or a tampered copy) in `chunk`-byte chunks from the offset the updater
+/// wants, calling `between` with the next offset after every chunk (where a test polls the
+/// running controller). Returns the offset wanted at the end; stops at the first refusal.
+#[allow(clippy::too_many_arguments)]
+pub fn stream(
+    flash: &mut SimFlash,
+    stored: &Stored,
+    updater: &mut Updater,
+    bundle: &Bundle,
+    payload: &[u8],
+    public: &[u8; 32],
+    chunk: usize,
+    mut between: impl FnMut(u32),
+) -> Result<u32, Refusal> {
+    let mut next = updater.begin(flash, stored, &bundle.metadata(), &bundle.signature, public)?;
+    while (next as usize) < payload.len() {
+        let end = (next as usize + chunk).min(payload.len());
+        next = updater.chunk(flash, next, &payload[next as usize..end])?;
+        between(next);
+    }
+    Ok(next)
+}
+
 /// Streams `bundle` in `chunk`-byte chunks from wherever the updater wants, then finishes
 /// and confirms: the whole update as the controller runs it. Stops at the first refusal.
 pub fn install(
@@ -315,12 +339,16 @@ pub fn install(
     public: &[u8; 32],
     chunk: usize,
 ) -> Result<Image, Refusal> {
-    let payload = bundle.payload();
-    let mut next = updater.begin(flash, stored, &bundle.metadata(), &bundle.signature, public)?;
-    while (next as usize) < payload.len() {
-        let end = (next as usize + chunk).min(payload.len());
-        next = updater.chunk(flash, next, &payload[next as usize..end])?;
-    }
+    stream(
+        flash,
+        stored,
+        updater,
+        bundle,
+        &bundle.payload(),
+        public,
+        chunk,
+        |_| {},
+    )?;
     let pending: Pending = updater.finish(flash, stored)?;
     update::confirm(flash, stored, &pending, Buffers::new().lend())
 }
