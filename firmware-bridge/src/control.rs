@@ -36,6 +36,8 @@ use crate::parts::Parts;
 use crate::reassembly::{DropReason, Reassembly, Verdict};
 use crate::supervisor::{Faults, Source, Supervisor, SupervisorConfig};
 use crate::time::{Duration, Instant};
+use crate::update_inbox::UpdateInbox;
+pub use crate::update_inbox::UpdateMsg;
 pub use crate::wire::Mode;
 #[path = "step_job.rs"]
 mod step_job;
@@ -181,6 +183,8 @@ struct Core<'m, 'w, 'h> {
     fault: Option<FaultCode>,
     /// Every fault raised, until the caller takes it for the uplink.
     outbox: FaultQueue<FAULT_QUEUE>,
+    /// The update message (schema 8) waiting for [`Controller::take_update`].
+    update: UpdateInbox,
 }
 
 /// The safety controller's side of the link, around one policy-core model and episode.
@@ -249,6 +253,7 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
                 stepped: None,
                 fault: None,
                 outbox: FaultQueue::new(),
+                update: UpdateInbox::new(),
             },
             command: Command {
                 frame: 0,
@@ -555,6 +560,14 @@ impl<'m, 'w, 'h> Controller<'m, 'w, 'h> {
         self.core.outbox.lost()
     }
 
+    /// The model-update message (schema 8) received and not yet taken: hand it to
+    /// `update::Agent` and send its report up. Until it is taken, the next update message
+    /// waits in the receiver (and the poll that meets it returns there), so take it between
+    /// polls.
+    pub fn take_update(&mut self) -> Option<UpdateMsg<'_>> {
+        self.core.update.take()
+    }
+
     /// Frames an uplink message (command, status or fault) into `out` (at least
     /// [`UPLINK_FRAMED`] bytes).
     pub fn encode_uplink(&mut self, msg: &Uplink, out: &mut [u8]) -> Result<usize, WireError> {
@@ -695,6 +708,20 @@ impl<'m, 'w> Core<'m, 'w, '_> {
                 self.on_stop(s.episode);
                 Flow::Continue
             }
+            // The storage is the caller's: the message waits in the inbox (schema 8); one
+            // arriving while another waits is held in the receiver for the next poll.
+            Downlink::UpdateBegin(b) => self.inbox(|i| i.put_begin(&b)),
+            Downlink::UpdateChunk(c) => self.inbox(|i| i.put_chunk(&c)),
+            Downlink::UpdateFinish => self.inbox(UpdateInbox::put_finish),
+        }
+    }
+
+    fn inbox(&mut self, put: impl FnOnce(&mut UpdateInbox) -> bool) -> Flow {
+        if self.update.is_full() {
+            Flow::Hold
+        } else {
+            put(&mut self.update);
+            Flow::Continue
         }
     }
 

@@ -55,9 +55,10 @@ pub mod supervisor;
 pub mod time;
 #[cfg(feature = "signed-blobs")]
 pub mod update;
+mod update_inbox;
 pub mod wire;
 
-pub use control::{Controller, Decision, Mode, Poll, StepJob, Workspace};
+pub use control::{Controller, Decision, Mode, Poll, StepJob, UpdateMsg, Workspace};
 pub use decision::DecisionConfig;
 pub use encoder::{Encoder, HostEncoder};
 pub use identity::ModelId;

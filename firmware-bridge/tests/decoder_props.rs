@@ -11,8 +11,9 @@ use firmware_bridge::host::LinkHost;
 use firmware_bridge::link::{Received, Receiver};
 use firmware_bridge::wire::{
     AnchoredGoal, Downlink, DropReason, FaultCode, FeatureChunk, Goal, Heartbeat, LidarSummary,
-    LinkCounters, Mode, Odometry, Packet, Status, StepErrorKind, Stop, Uplink, WireError,
-    MAX_FRAME,
+    LinkCounters, Mode, Odometry, Packet, Status, StepErrorKind, Stop, UpdateBegin, UpdateChunk,
+    UpdateRefusal, UpdateReport, UpdateStage, Uplink, WireError, MAX_FRAME, UPDATE_METADATA_LEN,
+    UPDATE_SIGNATURE_LEN,
 };
 use firmware_bridge::{Controller, HostEncoder, Instant, SupervisorConfig, Workspace};
 use policy_core::{AlignedBuf, Model};
@@ -71,7 +72,7 @@ fn feed(prefix: bool, bytes: &[u8], split: usize) -> bool {
 
 fn arb_downlink() -> impl Strategy<Value = (u8, Vec<u8>, [f32; 5], [u16; 16], u32, u16, u16)> {
     (
-        0u8..8,
+        0u8..11,
         proptest::collection::vec(any::<u8>(), 1..200).prop_map(|mut v| {
             if v.len() % 2 == 1 {
                 v.pop();
@@ -132,6 +133,23 @@ fn sample_message(
             start_theta: f[4],
         }),
         6 => Downlink::Stop(Stop { episode: frame }),
+        // Schema 8: an update's begin (metadata and signature drawn from `data`, cycled to
+        // their fixed lengths), a chunk, the finish.
+        7 => {
+            let n = UPDATE_METADATA_LEN + UPDATE_SIGNATURE_LEN;
+            let both: &'static [u8] =
+                Box::leak(data.iter().cycle().take(n).copied().collect::<Box<[u8]>>());
+            let (metadata, signature) = both.split_at(UPDATE_METADATA_LEN);
+            Downlink::UpdateBegin(UpdateBegin {
+                metadata,
+                signature,
+            })
+        }
+        8 => Downlink::UpdateChunk(UpdateChunk {
+            offset: frame,
+            data,
+        }),
+        9 => Downlink::UpdateFinish,
         _ => Downlink::Hello(firmware_bridge::wire::Hello::new(
             frame,
             ModelId::of(&frame.to_le_bytes()),
@@ -212,6 +230,70 @@ fn every_code_byte_decodes_or_is_refused_by_name() {
     check::<Mode>("status.mode", Mode::ALL);
     check::<DropReason>("fault.reason", DropReason::ALL);
     check::<StepErrorKind>("fault.refusal", StepErrorKind::ALL);
+    check::<UpdateStage>("update.stage", UpdateStage::ALL);
+    check::<UpdateRefusal>("update.refusal", UpdateRefusal::ALL);
+}
+
+/// An update's begin is exactly the metadata's and the signature's lengths, a chunk 1 to
+/// `MAX_UPDATE_CHUNK_BYTES` bytes: anything else is refused on both ends by field.
+#[test]
+fn update_messages_of_the_wrong_size_are_refused_by_field() {
+    use firmware_bridge::wire::MAX_UPDATE_CHUNK_BYTES;
+    let mut out = vec![0u8; 8192];
+    let big = vec![7u8; MAX_UPDATE_CHUNK_BYTES + 1];
+    let meta = [1u8; UPDATE_METADATA_LEN + 1];
+    let sig = [2u8; UPDATE_SIGNATURE_LEN + 1];
+    let cases = [
+        (
+            Downlink::UpdateBegin(UpdateBegin {
+                metadata: &meta[..UPDATE_METADATA_LEN - 1],
+                signature: &sig[..UPDATE_SIGNATURE_LEN],
+            }),
+            "update.metadata",
+        ),
+        (
+            Downlink::UpdateBegin(UpdateBegin {
+                metadata: &meta[..UPDATE_METADATA_LEN],
+                signature: &sig,
+            }),
+            "update.signature",
+        ),
+        (
+            Downlink::UpdateChunk(UpdateChunk {
+                offset: 0,
+                data: &[],
+            }),
+            "update.data",
+        ),
+    ];
+    for (msg, field) in cases {
+        assert_eq!(msg.emit(&mut out), Err(WireError::BadField { field }));
+        let n = postcard::to_slice(&msg, &mut out).unwrap().len();
+        assert_eq!(
+            Downlink::parse(&out[..n]),
+            Err(WireError::BadField { field })
+        );
+    }
+    let msg = Downlink::UpdateChunk(UpdateChunk {
+        offset: 0,
+        data: &big,
+    });
+    assert!(matches!(
+        msg.emit(&mut out),
+        Err(WireError::PayloadTooLarge {
+            field: "update.data",
+            ..
+        })
+    ));
+    let full = Downlink::UpdateChunk(UpdateChunk {
+        offset: u32::MAX,
+        data: &big[..MAX_UPDATE_CHUNK_BYTES],
+    });
+    let n = full.emit(&mut out).unwrap();
+    assert_eq!(Downlink::parse(&out[..n]), Ok(full));
+    // The appended variants keep every older tag: Stop is 10, the update's 11, 12, 13.
+    assert_eq!(Downlink::UpdateFinish.emit(&mut out), Ok(1));
+    assert_eq!(out[0], 13);
 }
 
 proptest! {
@@ -251,6 +333,19 @@ proptest! {
         prop_assert_eq!(fault.emit(&mut out).is_ok(), valid, "emit refuses what parse refuses");
         if let Ok(m) = parsed {
             prop_assert_eq!(m, fault);
+        }
+        // Schema 8: an update report's stage, and a refusal code exactly when refused.
+        let report = Uplink::Update(UpdateReport { stage: mode, next: frame, refusal, detail: frame ^ 7 });
+        let valid = match UpdateStage::try_from(mode) {
+            Ok(UpdateStage::Refused) => UpdateRefusal::try_from(refusal).is_ok(),
+            Ok(_) => refusal == 0,
+            Err(_) => false,
+        };
+        let parsed = Uplink::parse(&raw(&report));
+        prop_assert_eq!(parsed.is_ok(), valid, "{:?}", parsed);
+        prop_assert_eq!(report.emit(&mut out).is_ok(), valid, "emit refuses what parse refuses");
+        if let Ok(m) = parsed {
+            prop_assert_eq!(m, report);
         }
     }
 

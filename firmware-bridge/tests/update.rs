@@ -153,12 +153,8 @@ fn a_byte_changed_in_the_image_or_the_trace_on_the_way_is_refused_at_finish() {
 }
 
 /// `new` with `trace` as its golden trace, signed again by key 1.
-fn with_trace(mut new: Bundle, trace: Vec<u8>) -> Bundle {
-    new.meta.trace_sha256 = Sha256::digest(&trace).into();
-    new.meta.trace_len = trace.len() as u32;
-    new.trace = trace;
-    new.resign(&key(1));
-    new
+fn with_trace(new: Bundle, trace: Vec<u8>) -> Bundle {
+    rig::with_trace(new, trace, &key(1))
 }
 
 #[test]

@@ -107,7 +107,7 @@ pub fn link_config() -> Config {
 
 /// What a host sends over a short episode: Hello, goal, lidar, then per frame odometry, a
 /// heartbeat and the features in chunks of two tokens; a bottleneck frame (whole, then in
-/// parts); a Stop; a second Hello.
+/// parts); a model update's begin, chunks and finish; a Stop; a second Hello.
 pub fn record_session(model: &Model<'_>, seed: u64) -> Vec<Vec<u8>> {
     let c = model.config();
     let mut rng = Rng::new(seed);
@@ -148,6 +148,14 @@ pub fn record_session(model: &Model<'_>, seed: u64) -> Vec<Vec<u8>> {
             .filter(|(r, _)| *r != 1)
             .map(|(_, x)| x),
     );
+    // A model update's messages (schema 8): begin, two chunks, finish; the controller hands
+    // each out to whoever holds the storage, the edits reorder and cut them.
+    let meta: Vec<u8> = (0..76u8).collect();
+    let sig = [0xA5u8; 64];
+    p.push(host.update_begin(&meta, &sig).expect("update begin"));
+    p.push(host.update_chunk(0, &[7; 300]).expect("update chunk"));
+    p.push(host.update_chunk(300, &[9; 40]).expect("update chunk"));
+    p.push(host.update_finish().expect("update finish"));
     // The host's stop (schema 7): the edits move it before the goal or the frames.
     p.push(host.stop(1).expect("stop"));
     p.push(host.hello(1, id).expect("hello"));

@@ -7,8 +7,12 @@ use firmware_bridge::control::UPLINK_FRAMED;
 use firmware_bridge::framing::decode_in_place;
 use firmware_bridge::parts::Parts;
 use firmware_bridge::supervisor::Limits;
-use firmware_bridge::wire::{Downlink, Uplink};
-use firmware_bridge::{Controller, Decision, Instant, ModelId, SupervisorConfig, Workspace};
+use firmware_bridge::wire::{
+    Downlink, Uplink, MAX_UPDATE_CHUNK_BYTES, UPDATE_METADATA_LEN, UPDATE_SIGNATURE_LEN,
+};
+use firmware_bridge::{
+    Controller, Decision, Instant, ModelId, SupervisorConfig, UpdateMsg, Workspace,
+};
 use policy_core::blob::{
     align_up, entry_offset, header_size, Dtype, CHECKSUM_START, FORMAT_VERSION, MAGIC,
 };
@@ -226,6 +230,21 @@ pub fn link(data: &[u8]) {
                 idle += 1;
             }
             while ctl.take_fault().is_some() {}
+            // Update messages (schema 8) wait until taken: take them, as the firmware does,
+            // and they are whole and within their sizes.
+            match ctl.take_update() {
+                Some(UpdateMsg::Begin {
+                    metadata,
+                    signature,
+                }) => assert_eq!(
+                    (metadata.len(), signature.len()),
+                    (UPDATE_METADATA_LEN, UPDATE_SIGNATURE_LEN)
+                ),
+                Some(UpdateMsg::Chunk { data, .. }) => {
+                    assert!(!data.is_empty() && data.len() <= MAX_UPDATE_CHUNK_BYTES)
+                }
+                Some(UpdateMsg::Finish) | None => {}
+            }
         }
         let status = ctl.status();
         let n = ctl

@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 
 use firmware_bridge::host::{LinkHost, UplinkReader};
 use firmware_bridge::wire::{
-    Command, Downlink, FaultCode, FeatureChunk, LidarSummary, Status, Uplink, LIDAR_NO_RETURN,
-    LIDAR_SECTORS,
+    Command, Downlink, FaultCode, FeatureChunk, LidarSummary, Status, UpdateReport, Uplink,
+    LIDAR_NO_RETURN, LIDAR_SECTORS,
 };
 
 use host_transport::{Transport as Pipe, TransportError};
@@ -28,6 +28,8 @@ pub(crate) struct Uplinks {
     pub(crate) commands: Vec<Command>,
     pub(crate) statuses: Vec<Status>,
     pub(crate) faults: Vec<FaultCode>,
+    /// Model-update reports (wire schema 8), in order.
+    pub(crate) updates: Vec<UpdateReport>,
     pub(crate) undecodable: usize,
 }
 
@@ -244,6 +246,7 @@ impl Session {
                         Uplink::Fault(f) => self.uplinks.faults.push(*f),
                         // Only an authenticated controller keyed at boot sends one.
                         Uplink::Challenge(_) => {}
+                        Uplink::Update(r) => self.uplinks.updates.push(*r),
                     }
                     new.push(m);
                 }

@@ -7,7 +7,8 @@ use crate::framing::DELIMITER;
 use crate::identity::ModelId;
 use crate::wire::{
     AnchoredGoal, BottleneckFrame, BottleneckPart, Downlink, Goal, Heartbeat, LidarSummary,
-    Odometry, Scan, Stop, WireError, MAX_BOTTLENECK_BYTES, MAX_CHUNK_BYTES, MAX_PARTED_BYTES,
+    Odometry, Scan, Stop, UpdateBegin, UpdateChunk, WireError, MAX_BOTTLENECK_BYTES,
+    MAX_CHUNK_BYTES, MAX_PARTED_BYTES,
 };
 
 /// Numbers, encodes and frames the host's messages; each call returns the framed bytes of one
@@ -213,6 +214,32 @@ impl LinkHost {
             frame,
             data: &data,
         }))
+    }
+}
+
+impl LinkHost {
+    /// Begins (or resumes, with the same metadata) a model update (schema 8): the signed
+    /// metadata and its signature. See [`crate::host::UpdateSender`] for the whole exchange.
+    pub fn update_begin(
+        &mut self,
+        metadata: &[u8],
+        signature: &[u8],
+    ) -> Result<Vec<u8>, WireError> {
+        self.send(&Downlink::UpdateBegin(UpdateBegin {
+            metadata,
+            signature,
+        }))
+    }
+
+    /// Bytes `offset..` of the update's stream (image then golden trace), at most
+    /// [`crate::wire::MAX_UPDATE_CHUNK_BYTES`].
+    pub fn update_chunk(&mut self, offset: u32, data: &[u8]) -> Result<Vec<u8>, WireError> {
+        self.send(&Downlink::UpdateChunk(UpdateChunk { offset, data }))
+    }
+
+    /// Every chunk sent: the controller checks both hashes.
+    pub fn update_finish(&mut self) -> Result<Vec<u8>, WireError> {
+        self.send(&Downlink::UpdateFinish)
     }
 }
 

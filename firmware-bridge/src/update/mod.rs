@@ -21,6 +21,7 @@
 //! A power cut at any byte of any of this leaves the old model or the new confirmed one
 //! (slots/record.rs), and [`boot`] reverts a pending image and counts the boot.
 
+pub mod agent;
 pub mod golden;
 
 use ed25519_dalek::{Signature, VerifyingKey};
@@ -30,13 +31,15 @@ use sha2::{Digest, Sha256};
 use crate::identity::ModelId;
 use crate::slots::record::{self, Image, Record, Stored, UpdateState};
 use crate::slots::{other, Region, Storage, StorageError};
+use crate::wire::{UpdateRefusal, UpdateReport};
+pub use agent::{Agent, Confirmation};
 pub use golden::{Trace, TraceFailure};
 
 /// What the metadata's signature signs first (version 1 of the update scheme), so that it is
 /// valid as nothing else signed with the blob key.
 pub const UPDATE_CONTEXT: &[u8; 19] = b"navpolicy update v1";
-/// Bytes of the metadata.
-pub const METADATA_LEN: usize = 76;
+/// Bytes of the metadata (the wire's `UpdateBegin` carries exactly these).
+pub const METADATA_LEN: usize = crate::wire::UPDATE_METADATA_LEN;
 /// Bytes of the message the signature signs.
 pub const SIGNED_LEN: usize = UPDATE_CONTEXT.len() + METADATA_LEN;
 
@@ -133,31 +136,50 @@ pub enum Refusal {
 }
 
 impl Refusal {
-    /// A one-byte code and a detail, for the uplink and logs.
+    /// The wire's code and a detail, for the uplink and logs.
     pub fn code(&self) -> (u8, u32) {
+        let (code, detail) = self.wire();
+        (code.code(), detail)
+    }
+
+    /// The wire's refusal and its detail.
+    pub fn wire(&self) -> (UpdateRefusal, u32) {
+        use UpdateRefusal as W;
         let step = |s: u16| u32::from(s);
         match *self {
-            Refusal::BadMetadata => (1, 0),
-            Refusal::BadSignature => (2, 0),
-            Refusal::Rollback { counter, .. } => (3, counter),
-            Refusal::TooLarge { len, .. } => (4, u32::try_from(len).unwrap_or(u32::MAX)),
-            Refusal::NotStarted => (5, 0),
-            Refusal::WrongOffset { expected } => (6, expected),
-            Refusal::Overrun => (7, 0),
-            Refusal::Incomplete { next } => (8, next),
-            Refusal::ImageHash => (9, 0),
-            Refusal::TraceHash => (10, 0),
-            Refusal::BadModel { code } => (11, u32::from(code)),
-            Refusal::NotMapped => (12, 0),
-            Refusal::Golden(TraceFailure::Malformed) => (13, 0),
-            Refusal::Golden(TraceFailure::WrongShape) => (14, 0),
-            Refusal::Golden(TraceFailure::BuffersTooSmall) => (15, 0),
-            Refusal::Golden(TraceFailure::StepRefused { step: s, .. }) => (16, step(s)),
-            Refusal::Golden(TraceFailure::ActionDiffers { step: s, .. }) => (17, step(s)),
-            Refusal::Golden(TraceFailure::LogitOutside { step: s, .. }) => (18, step(s)),
-            Refusal::Storage(_) => (19, 0),
-            Refusal::Pending => (20, 0),
+            Refusal::BadMetadata => (W::BadMetadata, 0),
+            Refusal::BadSignature => (W::BadSignature, 0),
+            Refusal::Rollback { counter, .. } => (W::Rollback, counter),
+            Refusal::TooLarge { len, .. } => (W::TooLarge, u32::try_from(len).unwrap_or(u32::MAX)),
+            Refusal::NotStarted => (W::NotStarted, 0),
+            Refusal::WrongOffset { expected } => (W::WrongOffset, expected),
+            Refusal::Overrun => (W::Overrun, 0),
+            Refusal::Incomplete { next } => (W::Incomplete, next),
+            Refusal::ImageHash => (W::ImageHash, 0),
+            Refusal::TraceHash => (W::TraceHash, 0),
+            Refusal::BadModel { code } => (W::BadModel, u32::from(code)),
+            Refusal::NotMapped => (W::NotMapped, 0),
+            Refusal::Golden(TraceFailure::Malformed) => (W::TraceMalformed, 0),
+            Refusal::Golden(TraceFailure::WrongShape) => (W::TraceWrongShape, 0),
+            Refusal::Golden(TraceFailure::BuffersTooSmall) => (W::TraceBuffersTooSmall, 0),
+            Refusal::Golden(TraceFailure::StepRefused { step: s, .. }) => {
+                (W::TraceStepRefused, step(s))
+            }
+            Refusal::Golden(TraceFailure::ActionDiffers { step: s, .. }) => {
+                (W::TraceActionDiffers, step(s))
+            }
+            Refusal::Golden(TraceFailure::LogitOutside { step: s, .. }) => {
+                (W::TraceLogitOutside, step(s))
+            }
+            Refusal::Storage(_) => (W::Storage, 0),
+            Refusal::Pending => (W::Pending, 0),
         }
+    }
+
+    /// The uplink's report of this refusal; `next` is the offset wanted (0 if none).
+    pub fn report(&self, next: u32) -> UpdateReport {
+        let (code, detail) = self.wire();
+        UpdateReport::refused(code, next, detail)
     }
 }
 
@@ -362,6 +384,17 @@ pub fn confirm(
     buffers: TraceBuffers<'_>,
 ) -> Result<Image, Refusal> {
     let verdict = run_trace(storage, pending, buffers);
+    settle(storage, stored, pending, verdict)
+}
+
+/// Records a golden trace's `verdict` on `pending` (what [`confirm`] does after [`run_trace`]):
+/// the new image active with its counter, or the pending image dropped.
+pub fn settle(
+    storage: &mut impl Storage,
+    stored: &mut Stored,
+    pending: &Pending,
+    verdict: Result<(), Refusal>,
+) -> Result<Image, Refusal> {
     let next = match verdict {
         Ok(()) => Record {
             installed_counter: pending.counter,
@@ -378,7 +411,8 @@ pub fn confirm(
     verdict.map(|()| pending.image)
 }
 
-fn run_trace(
+/// Runs `pending`'s golden trace on its slot, changing nothing; [`settle`] records the verdict.
+pub fn run_trace(
     storage: &impl Storage,
     pending: &Pending,
     buffers: TraceBuffers<'_>,

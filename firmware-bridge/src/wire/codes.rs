@@ -182,3 +182,103 @@ impl fmt::Display for StepErrorKind {
         })
     }
 }
+
+wire_code! {
+    /// Where a model update is (`UpdateReport::stage`, schema 8).
+    pub enum UpdateStage in "update.stage" {
+        /// Receiving: `next` is the offset of the image-and-trace stream wanted next (after a
+        /// begin, the resume point; after a chunk, where it ended).
+        Receiving = 1,
+        /// Every byte arrived and both SHA-256s are the signed ones: the image is pending its
+        /// golden trace, which the controller runs at the next step boundary.
+        Verified = 2,
+        /// The golden trace passed on the new model (every action the trainer's, every logit
+        /// within the tolerance).
+        TracePassed = 3,
+        /// The record switched: the new model drives from here, in a fresh episode (a Goal
+        /// after a Hello naming the new model's id); `detail` is its security counter.
+        Confirmed = 4,
+        /// Refused: `refusal` says why, `detail` its number; the old model keeps driving.
+        Refused = 5,
+        /// At boot: an image that was verified but never confirmed was dropped.
+        Reverted = 6,
+    }
+}
+
+wire_code! {
+    /// Why an update was refused (`UpdateReport::refusal`, schema 8): `update::Refusal::code`.
+    pub enum UpdateRefusal in "update.refusal" {
+        BadMetadata = 1,
+        BadSignature = 2,
+        /// `detail`: the bundle's security counter, below the installed one.
+        Rollback = 3,
+        /// `detail`: the bundle's bytes.
+        TooLarge = 4,
+        NotStarted = 5,
+        /// `detail` (and `next`): the offset wanted; resend from there.
+        WrongOffset = 6,
+        Overrun = 7,
+        /// `detail`: the offset wanted.
+        Incomplete = 8,
+        ImageHash = 9,
+        TraceHash = 10,
+        /// `detail`: the `BlobError` code (`blob_error_name`).
+        BadModel = 11,
+        NotMapped = 12,
+        TraceMalformed = 13,
+        TraceWrongShape = 14,
+        TraceBuffersTooSmall = 15,
+        /// `detail`: the golden trace's step.
+        TraceStepRefused = 16,
+        /// `detail`: the golden trace's step.
+        TraceActionDiffers = 17,
+        /// `detail`: the golden trace's step.
+        TraceLogitOutside = 18,
+        Storage = 19,
+        /// An image waits for its golden trace (or a reboot drops it).
+        Pending = 20,
+        /// This controller takes no updates (built without `signed-blobs`, or no storage).
+        Unsupported = 21,
+    }
+}
+
+impl fmt::Display for UpdateStage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            UpdateStage::Receiving => "receiving",
+            UpdateStage::Verified => "verified (image and trace hashes signed)",
+            UpdateStage::TracePassed => "golden trace passed",
+            UpdateStage::Confirmed => "confirmed",
+            UpdateStage::Refused => "refused",
+            UpdateStage::Reverted => "an unconfirmed image reverted at boot",
+        })
+    }
+}
+
+impl fmt::Display for UpdateRefusal {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            UpdateRefusal::BadMetadata => "the metadata is malformed or names an empty image",
+            UpdateRefusal::BadSignature => "the metadata's signature does not verify",
+            UpdateRefusal::Rollback => "security counter below the installed one (rollback)",
+            UpdateRefusal::TooLarge => "image and trace do not fit in a slot",
+            UpdateRefusal::NotStarted => "no update begun",
+            UpdateRefusal::WrongOffset => "a chunk not at the offset wanted",
+            UpdateRefusal::Overrun => "a chunk past the end of the bundle",
+            UpdateRefusal::Incomplete => "finish before every byte arrived",
+            UpdateRefusal::ImageHash => "the image's SHA-256 is not the signed one",
+            UpdateRefusal::TraceHash => "the golden trace's SHA-256 is not the signed one",
+            UpdateRefusal::BadModel => "the image is not a blob policy-core loads",
+            UpdateRefusal::NotMapped => "the slot is not mapped",
+            UpdateRefusal::TraceMalformed => "the golden trace is malformed",
+            UpdateRefusal::TraceWrongShape => "the golden trace is for another model's shape",
+            UpdateRefusal::TraceBuffersTooSmall => "the buffers cannot hold the new model",
+            UpdateRefusal::TraceStepRefused => "policy-core refused a golden-trace step",
+            UpdateRefusal::TraceActionDiffers => "golden trace: an action differs",
+            UpdateRefusal::TraceLogitOutside => "golden trace: a logit outside the tolerance",
+            UpdateRefusal::Storage => "a storage operation failed",
+            UpdateRefusal::Pending => "an image is pending its golden trace",
+            UpdateRefusal::Unsupported => "this controller takes no updates",
+        })
+    }
+}

@@ -24,7 +24,22 @@ pub const SEQ_LEN: usize = 4;
 /// 7: `Downlink::Stop` (appended variant 10): the host stops the episode at once. A schema-6
 /// controller would count it as malformed and drive on until its watchdog; the bump makes
 /// the Hello say so instead.
-pub const SCHEMA_VERSION: u16 = 7;
+/// 8: model updates over the link (issue 26): `Downlink::UpdateBegin`, `UpdateChunk`,
+/// `UpdateFinish` (appended variants 11-13) and `Uplink::Update` (an `UpdateReport`: stage,
+/// next offset, refusal code). A schema-7 controller would count every update packet as
+/// malformed; the bump makes the Hello say so instead.
+pub const SCHEMA_VERSION: u16 = 8;
+
+/// Bytes of an update's signed metadata (`update::Metadata`).
+pub const UPDATE_METADATA_LEN: usize = 76;
+
+/// Bytes of the Ed25519 signature over it.
+pub const UPDATE_SIGNATURE_LEN: usize = 64;
+
+/// Largest [`UpdateChunk`](super::UpdateChunk) payload: 4 KiB, half the bottleneck payload
+/// that sizes [`MAX_PACKET`], so a chunk fits one packet with its tag, and the controller's
+/// inbox for it stays small. About 0.36 s at 115200 baud; a 34 MB image is 8,300 chunks.
+pub const MAX_UPDATE_CHUNK_BYTES: usize = 4096;
 
 /// Sectors of a [`LidarSummary`](super::LidarSummary), evenly spaced over the full turn.
 pub const LIDAR_SECTORS: usize = 16;

@@ -8,11 +8,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::identity::ModelId;
 
-use super::codes::{DropReason, MissReason, Mode, StepErrorKind};
+use super::codes::{DropReason, MissReason, Mode, StepErrorKind, UpdateRefusal, UpdateStage};
 use super::error::WireError;
 use super::limits::{
     LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_CHUNKS, MAX_CHUNK_BYTES, MAX_PARTED_BYTES,
-    MAX_SCAN_BYTES, PARTS_CAPACITY, SCHEMA_VERSION,
+    MAX_SCAN_BYTES, MAX_UPDATE_CHUNK_BYTES, PARTS_CAPACITY, SCHEMA_VERSION, UPDATE_METADATA_LEN,
+    UPDATE_SIGNATURE_LEN,
 };
 
 /// Opens the link; the first packet the controller accepts. Also resets sequence tracking, so
@@ -239,6 +240,26 @@ pub struct Stop {
     pub episode: u32,
 }
 
+/// Begins a model update (schema 8), or, sent again with the same metadata (a host whose
+/// session was lost), resumes it: the signed metadata ([`UPDATE_METADATA_LEN`] bytes,
+/// `update::Metadata`) and its Ed25519 signature ([`UPDATE_SIGNATURE_LEN`]). The controller
+/// checks the signature and the security counter before it erases anything, and answers with
+/// an [`UpdateReport`] naming the offset it wants.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct UpdateBegin<'a> {
+    pub metadata: &'a [u8],
+    pub signature: &'a [u8],
+}
+
+/// Bytes `offset..offset + data.len()` of the update's stream, the image then its golden
+/// trace (schema 8): 1 to [`MAX_UPDATE_CHUNK_BYTES`] bytes. A chunk anywhere but the offset
+/// wanted changes nothing; the report names the offset wanted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct UpdateChunk<'a> {
+    pub offset: u32,
+    pub data: &'a [u8],
+}
+
 /// Keeps the link alive when the host has nothing else to say.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Heartbeat {
@@ -267,6 +288,14 @@ pub enum Downlink<'a> {
     BottleneckPart(BottleneckPart<'a>),
     /// Appended (schema 7): the host ends the episode (Ctrl-C, an operator's stop).
     Stop(Stop),
+    /// Appended (schema 8): a model update's signed metadata; begins or resumes it.
+    #[serde(borrow)]
+    UpdateBegin(UpdateBegin<'a>),
+    /// Appended (schema 8): a chunk of the update's image-and-trace stream.
+    #[serde(borrow)]
+    UpdateChunk(UpdateChunk<'a>),
+    /// Appended (schema 8): every chunk sent; check the hashes and verify.
+    UpdateFinish,
 }
 
 /// The velocity the wheels were given, after the supervisor.
@@ -525,6 +554,56 @@ pub enum Uplink {
     /// Appended (issue 26): the controller's boot counter, which an authenticated link keyed
     /// at boot ([`crate::auth`], tag v2) binds every tag to; sent while the link is closed.
     Challenge(Challenge),
+    /// Appended (schema 8): where a model update is, in answer to each update message and at
+    /// each stage the controller reaches on its own (the golden trace, the switch, a revert).
+    Update(UpdateReport),
+}
+
+/// A model update's progress (schema 8).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct UpdateReport {
+    /// [`UpdateStage`]'s code.
+    pub stage: u8,
+    /// The stream offset the controller wants next (0 when none is being received): where a
+    /// host resumes after a lost session or a refused chunk.
+    pub next: u32,
+    /// [`UpdateRefusal`]'s code exactly when `stage` is [`UpdateStage::Refused`], else 0.
+    pub refusal: u8,
+    /// The refusal's number (offset, counter, step, blob error code), the confirmed image's
+    /// security counter, or 0.
+    pub detail: u32,
+}
+
+impl UpdateReport {
+    pub const fn new(stage: UpdateStage, next: u32, detail: u32) -> Self {
+        UpdateReport {
+            stage: stage.code(),
+            next,
+            refusal: 0,
+            detail,
+        }
+    }
+
+    pub const fn refused(refusal: UpdateRefusal, next: u32, detail: u32) -> Self {
+        UpdateReport {
+            stage: UpdateStage::Refused.code(),
+            next,
+            refusal: refusal.code(),
+            detail,
+        }
+    }
+
+    /// The stage and, for a refusal, its reason (an error for undefined codes).
+    pub fn decoded(&self) -> Result<(UpdateStage, Option<UpdateRefusal>), WireError> {
+        let stage = UpdateStage::try_from(self.stage)?;
+        match (stage, self.refusal) {
+            (UpdateStage::Refused, code) => Ok((stage, Some(UpdateRefusal::try_from(code)?))),
+            (_, 0) => Ok((stage, None)),
+            (_, _) => Err(WireError::BadField {
+                field: "update.refusal",
+            }),
+        }
+    }
 }
 
 /// What an authenticated controller contributes to each session's freshness: its boot
@@ -615,7 +694,22 @@ impl Downlink<'_> {
             Downlink::Hello(_)
             | Downlink::Lidar(_)
             | Downlink::Heartbeat(_)
-            | Downlink::Stop(_) => Ok(()),
+            | Downlink::Stop(_)
+            | Downlink::UpdateFinish => Ok(()),
+            Downlink::UpdateBegin(b) => {
+                if b.metadata.len() != UPDATE_METADATA_LEN {
+                    return Err(WireError::BadField {
+                        field: "update.metadata",
+                    });
+                }
+                if b.signature.len() != UPDATE_SIGNATURE_LEN {
+                    return Err(WireError::BadField {
+                        field: "update.signature",
+                    });
+                }
+                Ok(())
+            }
+            Downlink::UpdateChunk(c) => payload("update.data", c.data, MAX_UPDATE_CHUNK_BYTES, 1),
             Downlink::FeatureChunk(c) => {
                 if c.count == 0 || c.count > MAX_CHUNKS {
                     return Err(WireError::BadField {
@@ -662,6 +756,7 @@ impl Uplink {
         match self {
             Uplink::Command(c) => finite("command", &[c.v, c.w]),
             Uplink::Challenge(_) => Ok(()),
+            Uplink::Update(r) => r.decoded().map(|_| ()),
             Uplink::Status(s) => Mode::try_from(s.mode).map(|_| ()),
             Uplink::Fault(FaultCode::DecisionMissed { reason, .. }) => {
                 MissReason::try_from(*reason).map(|_| ())

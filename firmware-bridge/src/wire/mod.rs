@@ -19,16 +19,18 @@ mod limits;
 mod message;
 mod packet;
 
-pub use codes::{DropReason, MissReason, Mode, StepErrorKind};
+pub use codes::{DropReason, MissReason, Mode, StepErrorKind, UpdateRefusal, UpdateStage};
 pub use error::WireError;
 pub use limits::{
     LIDAR_SECTORS, MAX_BOTTLENECK_BYTES, MAX_BOTTLENECK_VALUES, MAX_CHUNKS, MAX_CHUNK_BYTES,
     MAX_FRAME, MAX_PACKET, MAX_PARTED_BYTES, MAX_PARTED_VALUES, MAX_SCAN_BEAMS, MAX_SCAN_BYTES,
-    PARTS_CAPACITY, SCHEMA_VERSION, SEQ_LEN, TAG_ROOM,
+    MAX_UPDATE_CHUNK_BYTES, PARTS_CAPACITY, SCHEMA_VERSION, SEQ_LEN, TAG_ROOM, UPDATE_METADATA_LEN,
+    UPDATE_SIGNATURE_LEN,
 };
 pub use message::{
     blob_error_code, blob_error_name, AnchoredGoal, BottleneckFrame, BottleneckPart, Challenge,
     Command, Downlink, FaultCode, FeatureChunk, FrameDrop, Goal, Heartbeat, Hello, LidarSummary,
-    LinkCounters, Odometry, Scan, Status, Stop, Uplink, LIDAR_NO_RETURN, SIGNATURE_REFUSED,
+    LinkCounters, Odometry, Scan, Status, Stop, UpdateBegin, UpdateChunk, UpdateReport, Uplink,
+    LIDAR_NO_RETURN, SIGNATURE_REFUSED,
 };
 pub use packet::Packet;

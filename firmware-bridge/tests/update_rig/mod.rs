@@ -260,6 +260,28 @@ pub fn bundle(seed: u64, counter: u32, key: &SigningKey) -> Bundle {
     }
 }
 
+/// `new` with `trace` as its golden trace, signed again by `key`.
+pub fn with_trace(mut new: Bundle, trace: Vec<u8>, key: &SigningKey) -> Bundle {
+    new.meta.trace_sha256 = Sha256::digest(&trace).into();
+    new.meta.trace_len = trace.len() as u32;
+    new.trace = trace;
+    new.resign(key);
+    new
+}
+
+/// A bundle for `image_seed`'s model carrying the golden trace of `trace_seed`'s (a blob
+/// exported from the wrong checkpoint): it verifies, and its trace fails.
+pub fn wrong_trace_bundle(
+    image_seed: u64,
+    trace_seed: u64,
+    counter: u32,
+    key: &SigningKey,
+) -> Bundle {
+    let other = AlignedBuf::from_bytes(&bundle(trace_seed, counter, key).image);
+    let trace = golden_trace(&Model::from_bytes(other.as_bytes()).unwrap(), 9, 4, 1e-4);
+    with_trace(bundle(image_seed, counter, key), trace, key)
+}
+
 pub fn image_of(bundle: &Bundle, slot: u8) -> Image {
     Image {
         slot,

@@ -39,6 +39,8 @@ pub fn run(a: &ListenArgs) -> Result<bool, ToolError> {
     let (mut commands, mut statuses, mut faults, mut bad) = (0usize, 0usize, 0usize, 0usize);
     // An authenticated controller keyed at boot announces its boot counter (issue 26).
     let mut challenges = 0usize;
+    // And a controller taking a model update reports each stage (wire schema 8).
+    let mut updates = 0usize;
     let deadline = Instant::now() + Duration::from_secs(a.seconds);
     while let Some(left) = deadline.checked_duration_since(Instant::now()) {
         let n = port.read_timeout(&mut buf, left.min(Duration::from_millis(100)))?;
@@ -52,6 +54,7 @@ pub fn run(a: &ListenArgs) -> Result<bool, ToolError> {
                 Uplink::Status(_) => &mut statuses,
                 Uplink::Fault(_) => &mut faults,
                 Uplink::Challenge(_) => &mut challenges,
+                Uplink::Update(_) => &mut updates,
             };
             *seen += 1;
             if a.all || *seen == 1 {
@@ -62,5 +65,5 @@ pub fn run(a: &ListenArgs) -> Result<bool, ToolError> {
     println!(
         "{statuses} statuses, {commands} commands, {faults} faults, {bad} packets that did not decode"
     );
-    Ok(statuses + commands + faults + challenges > 0)
+    Ok(statuses + commands + faults + challenges + updates > 0)
 }
