@@ -24,6 +24,7 @@ mod signature;
 mod stack;
 mod transport;
 mod uart;
+mod update;
 
 use core::panic::PanicInfo;
 
@@ -112,13 +113,12 @@ fn boot(link: &'static mut session::Link, stack: stack::StackMeter, mut clock: c
             );
         }
     }
-    // Signed builds check the signature before parsing anything of the blob.
+    // Signed builds check the signature before parsing anything of the blob, or, once an
+    // update's record names the image, its SHA-256 (update.rs); they take model updates.
     #[cfg(feature = "signed-blobs")]
-    let bytes = {
-        let (blob, sig) = blob_source::signed(&source, bytes);
-        signature::require(blob, sig, &mut *link);
-        blob
-    };
+    let (bytes, mut updates) = update::boot(&source, bytes, signature::PUBLIC_KEY, &mut *link);
+    #[cfg(not(feature = "signed-blobs"))]
+    let updates = update::Updates;
     let model: Model<'static> = match Model::from_bytes(bytes) {
         Ok(m) => m,
         Err(e) => {
@@ -165,14 +165,19 @@ fn boot(link: &'static mut session::Link, stack: stack::StackMeter, mut clock: c
     // The rounds' scratch and the controller's hidden state; the step's own scratch, hidden
     // state and input (session.rs: the step runs below the rounds, on copies).
     let input_f32 = firmware_bridge::StepJob::input_f32(&model);
-    let mut parts = [
+    // With updates, a second set of the last three when the arena holds it (update.rs).
+    let sizes = [
         req.scratch_f32,
         req.scratch_f32,
         req.hidden_f32,
         req.hidden_f32,
         input_f32,
-    ]
-    .into_iter();
+        req.hidden_f32,
+        req.hidden_f32,
+        input_f32,
+    ];
+    let second_set = cfg!(feature = "signed-blobs") && sizes.iter().sum::<usize>() <= arena.len();
+    let mut parts = sizes.into_iter();
     let mut rest = arena;
     let mut take = || -> &'static mut [f32] {
         let n = parts.next().unwrap_or(0);
@@ -184,6 +189,23 @@ fn boot(link: &'static mut session::Link, stack: stack::StackMeter, mut clock: c
     };
     let (scratch, step_scratch, hidden, step_hidden, input) =
         (take(), take(), take(), take(), take());
+    #[cfg(feature = "signed-blobs")]
+    let (spare, in_use) = {
+        let raw = |p: &mut [f32]| (p.as_mut_ptr(), p.len());
+        let spare = second_set.then(|| update::BufferSet {
+            hidden: raw(take()),
+            step_hidden: raw(take()),
+            input: raw(take()),
+        });
+        let in_use = update::BufferSet {
+            hidden: raw(hidden),
+            step_hidden: raw(step_hidden),
+            input: raw(input),
+        };
+        (spare, in_use)
+    };
+    #[cfg(not(feature = "signed-blobs"))]
+    let _ = second_set;
     let model: &'static Model<'static> =
         cortex_m::singleton!(: Model<'static> = model).unwrap_or_else(|| fail("model taken"));
     let supervisor = SupervisorConfig {
@@ -211,7 +233,14 @@ fn boot(link: &'static mut session::Link, stack: stack::StackMeter, mut clock: c
         model,
         scratch: step_scratch,
     };
-    session::start(ctl, job, scratch, stepper, &clock, stack, link)
+    #[cfg(feature = "signed-blobs")]
+    let parts = {
+        updates.set_spare(spare, supervisor);
+        session::UpdateParts { updates, in_use }
+    };
+    #[cfg(not(feature = "signed-blobs"))]
+    let parts = session::UpdateParts { updates };
+    session::start(ctl, job, scratch, stepper, &clock, stack, link, parts)
 }
 
 fn fail(why: &str) -> ! {

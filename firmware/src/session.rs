@@ -34,11 +34,14 @@ use crate::clock::{Clock, Timebase};
 use crate::log;
 use crate::stack::StackMeter;
 use crate::transport::Transport;
+use crate::update::Updates;
 
 const STATUS_EVERY_MS: u32 = 100;
 
-/// A step for thread mode to run, and a step it ran (with its cost in SysTick nanoseconds).
-static TODO: Mutex<RefCell<Option<StepJob<'static>>>> = Mutex::new(RefCell::new(None));
+/// A step for thread mode to run with its model (a model update swaps it, update.rs), and a
+/// step it ran (with its cost in SysTick nanoseconds).
+type Todo = (StepJob<'static>, &'static Model<'static>);
+static TODO: Mutex<RefCell<Option<Todo>>> = Mutex::new(RefCell::new(None));
 static DONE: Mutex<RefCell<Option<(StepJob<'static>, u64)>>> = Mutex::new(RefCell::new(None));
 
 /// Everything the rounds own. Set once by [`start`] before [`INSTALLED`], then touched by
@@ -65,16 +68,35 @@ pub struct Rounds {
     next: u32,
     logged: Option<RoundEnd>,
     out: [u8; UPLINK_FRAMED],
+    /// The model the controller and the job run (thread mode gets it with each job).
+    model: &'static Model<'static>,
+    /// Model updates (wire schema 8): the messages the controller hands out, the swap.
+    updates: Updates,
+    /// The buffers the controller and the job hold (swapped with the spare on an update).
+    #[cfg(feature = "signed-blobs")]
+    in_use: crate::update::BufferSet,
 }
 
-/// What thread mode steps with: the model and the step's own scratch.
+/// What thread mode steps with: the model (until an update swaps it) and the step's own
+/// scratch.
 pub struct Stepper {
     pub model: &'static Model<'static>,
     pub scratch: &'static mut [f32],
 }
 
+/// The update side the rounds own, and (with updates) the buffer set the controller and the
+/// job hold.
+pub struct UpdateParts {
+    pub updates: Updates,
+    #[cfg(feature = "signed-blobs")]
+    pub in_use: crate::update::BufferSet,
+}
+
 /// Installs the rounds (they start at the millisecond after the first PendSV) and runs the steps they hand
 /// over, forever. `scratch` is the rounds' (feature frames are streamed into it).
+// Each argument is a separate piece of the boot's hand-over; grouping them would only
+// rename the list.
+#[allow(clippy::too_many_arguments)]
 pub fn start(
     ctl: Controller<'static, 'static, 'static>,
     job: StepJob<'static>,
@@ -83,6 +105,7 @@ pub fn start(
     clock: &Clock,
     stack: StackMeter,
     link: &'static mut Link,
+    parts: UpdateParts,
 ) -> ! {
     let time = clock.timebase();
     let (ptr, len) = (scratch.as_mut_ptr(), scratch.len());
@@ -99,6 +122,10 @@ pub fn start(
         next: 0,
         logged: None,
         out: [0u8; UPLINK_FRAMED],
+        model: stepper.model,
+        updates: parts.updates,
+        #[cfg(feature = "signed-blobs")]
+        in_use: parts.in_use,
     };
     // SAFETY: PendSV, the only other user of ROUNDS, touches it only once INSTALLED is set
     // (below, after this write), and `start` runs once (it never returns): the write is
@@ -109,7 +136,7 @@ pub fn start(
 }
 
 /// Thread mode: runs each step the rounds hand over, sleeping in between.
-fn steps(Stepper { model, scratch }: Stepper, time: Timebase) -> ! {
+fn steps(Stepper { scratch, .. }: Stepper, time: Timebase) -> ! {
     loop {
         // Taken, or slept on, with interrupts masked: a job posted between the look and the
         // `wfi` still wakes the core (a pending interrupt ends `wfi` even while masked).
@@ -120,7 +147,7 @@ fn steps(Stepper { model, scratch }: Stepper, time: Timebase) -> ! {
             }
             job
         });
-        if let Some(mut job) = job {
+        if let Some((mut job, model)) = job {
             let t0 = time.now_ns();
             job.run(model, scratch);
             let ns = time.now_ns().saturating_sub(t0);
@@ -191,11 +218,20 @@ impl Rounds {
             let mut began = false;
             if let (Some(d), Some(job)) = (p.due, self.spare.as_mut()) {
                 if self.ctl.begin(&mut self.ws, &d, job, now) {
-                    let job = self.spare.take();
+                    let job = self.spare.take().map(|j| (j, self.model));
                     interrupt::free(|cs| *TODO.borrow(cs).borrow_mut() = job);
                     began = true;
                 }
             }
+            // An update message (schema 8) waits until taken; the next is held until then.
+            let updated = match self.ctl.take_update() {
+                Some(msg) => {
+                    let r = self.updates.handle(msg);
+                    self.send(&Uplink::Update(r));
+                    true
+                }
+                None => false,
+            };
             let spent = self.ws.is_spent();
             if spent {
                 // SAFETY: `scratch` is the rounds' part of the static arena, split off once
@@ -205,7 +241,7 @@ impl Rounds {
                     unsafe { core::slice::from_raw_parts_mut(self.scratch, self.scratch_len) };
                 self.ws = Workspace::new(scratch);
             }
-            if progressed(&p, began, spent) {
+            if progressed(&p, began, spent) || updated {
                 polls += 1;
                 continue;
             }
@@ -221,8 +257,50 @@ impl Rounds {
                 let status = self.ctl.status();
                 self.send(&Uplink::Status(status));
             }
+            #[cfg(feature = "signed-blobs")]
+            self.update_boundary(&p);
             return;
         }
+    }
+
+    /// The step boundary an update waits for (update.rs): a verified image, no episode
+    /// running, the wheels at zero, no step out and no frame in the workspace. Then the
+    /// golden trace, and on a switch the new model's controller and job.
+    #[cfg(feature = "signed-blobs")]
+    fn update_boundary(&mut self, p: &Poll) {
+        if let Some(r) = self.updates.take_first() {
+            self.send(&Uplink::Update(r));
+        }
+        let idle = matches!(self.ws, Workspace::Idle(_) | Workspace::Spent);
+        let still = p.command.v == 0.0 && p.command.w == 0.0;
+        let running = self.ctl.mode() == firmware_bridge::Mode::Running;
+        if !self.updates.pending() || self.spare.is_none() || running || !still || !idle {
+            return;
+        }
+        self.ws = Workspace::Spent;
+        // SAFETY: the rounds' scratch, split off once at boot and reachable only through
+        // `ws`, which is spent (it holds nothing) and is lent anew only after this borrow.
+        let scratch = unsafe { core::slice::from_raw_parts_mut(self.scratch, self.scratch_len) };
+        let mut reports = heapless::Vec::<firmware_bridge::wire::UpdateReport, 4>::new();
+        // SAFETY: `in_use` is the set `ctl` and the spare job hold; both are replaced below
+        // before anything else runs (this is PendSV, and thread mode holds no job: `spare`).
+        let swap = unsafe {
+            self.updates.confirm(scratch, self.in_use, |r| {
+                let _ = reports.push(r);
+            })
+        };
+        if let Some(swap) = swap {
+            self.ctl = swap.ctl;
+            self.spare = Some(swap.job);
+            self.model = swap.model;
+            self.in_use = swap.set;
+        }
+        for r in reports {
+            self.send(&Uplink::Update(r));
+        }
+        // SAFETY: as above; the trace's borrow of the scratch has ended.
+        let scratch = unsafe { core::slice::from_raw_parts_mut(self.scratch, self.scratch_len) };
+        self.ws = Workspace::new(scratch);
     }
 
     fn send(&mut self, msg: &Uplink) {

@@ -14,7 +14,7 @@ use firmware_bridge::{Encoder, Faults};
 use crate::transport::Transport;
 
 /// NAVPOLICY_FIRMWARE_PUBLIC_KEY, 32 bytes (build.rs checked the length).
-const PUBLIC_KEY: [u8; PUBLIC_KEY_LEN] =
+pub const PUBLIC_KEY: [u8; PUBLIC_KEY_LEN] =
     *include_bytes!(concat!(env!("OUT_DIR"), "/public_key.bin"));
 
 /// The embedded blob's signature as the file was, whatever its length: a wrong one is refused

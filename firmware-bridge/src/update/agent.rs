@@ -120,6 +120,20 @@ impl Agent {
         })
     }
 
+    /// Drops the pending image without running its trace, for a reason the caller found (a
+    /// model whose buffers the board cannot hold beside the running one): the record stays on
+    /// the active image. Returns the report, `None` if nothing was pending.
+    pub fn drop_pending(
+        &mut self,
+        storage: &mut impl Storage,
+        stored: &mut Stored,
+        why: super::Refusal,
+    ) -> Option<UpdateReport> {
+        let pending = self.pending.take()?;
+        let settled = settle(storage, stored, &pending, Err(why));
+        Some(settled.err().unwrap_or(why).report(0))
+    }
+
     /// The report a boot that dropped an unconfirmed image sends up (`update::boot`).
     pub fn reverted(image: &Image) -> UpdateReport {
         UpdateReport::new(UpdateStage::Reverted, 0, image.len)
