@@ -129,6 +129,12 @@ fn parse_hex_key(s: &str) -> Option<[u8; PUBLIC_KEY_LEN]> {
     Some(key)
 }
 
+/// An Ed25519 signature over `message` (a model update's context and metadata,
+/// `firmware_bridge::update::Metadata::signed_message`).
+pub fn sign_message(message: &[u8], key: &SigningKey) -> [u8; SIGNATURE_LEN] {
+    key.sign(message).to_bytes()
+}
+
 /// The detached signature of `blob`'s bytes.
 pub fn sign_blob(blob: &[u8], key: &SigningKey) -> [u8; SIGNATURE_LEN] {
     key.sign(&signed_message(&ModelId::of(blob))).to_bytes()

@@ -38,6 +38,14 @@ pub enum HilError {
     FirmwareExited { status: ExitStatus, console: String },
     #[error("the controller never reported the Hello accepted (its counters stood still for {seconds} s):\n{console}")]
     NoHello { seconds: u32, console: String },
+    /// A model update had no outcome in time (`policy-tools deploy`).
+    #[error("the update had no outcome in time (last stage {}, {acked} of {total} bytes acknowledged):\n{console}", .stage.as_deref().unwrap_or("none"))]
+    UpdateTimedOut {
+        stage: Option<String>,
+        acked: u32,
+        total: usize,
+        console: String,
+    },
     #[error("the link closed mid-session:\n{console}")]
     LinkClosed { console: String },
     /// Opening the link's pipe (QEMU's pty at the rate asked for).

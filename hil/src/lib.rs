@@ -18,6 +18,7 @@
 //! firmware's own step benchmark ([`bench`]).
 
 mod console;
+pub mod deploy;
 mod emulated;
 mod error;
 mod lockstep;

@@ -12,7 +12,7 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "policy-tools",
     version,
-    about = "navpolicy host tools: checkpoint, quantize, verify, inspect, bench, extract, bench-vit, maps, hil, listen, sim, keygen, sign, drive, replay"
+    about = "navpolicy host tools: checkpoint, quantize, verify, inspect, bench, extract, bench-vit, maps, hil, listen, sim, keygen, sign, drive, replay, deploy"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -52,6 +52,9 @@ enum Command {
     Drive(cmd::drive::DriveArgs),
     /// Re-run policy-core on a recording's decisions and report the agreement (exit as verify).
     Replay(cmd::replay::ReplayArgs),
+    /// Update the firmware's model under QEMU over the link: a signed bundle with a golden
+    /// trace, each stage printed (exit 0 confirmed, 2 refused with the reason).
+    Deploy(cmd::deploy::DeployArgs),
 }
 
 /// Exit status: 0 success, 1 a check failed (verify, checkpoint, a quantize plan refused on its
@@ -75,6 +78,7 @@ fn main() -> ExitCode {
         Command::Linkbench(a) => passed(cmd::linkbench::run(&a).map_err(|e| e.to_string())),
         Command::Drive(a) => passed(cmd::drive::run(&a).map_err(|e| e.to_string())),
         Command::Replay(a) => cmd::replay::run(&a).map_err(|e| e.to_string()),
+        Command::Deploy(a) => passed(cmd::deploy::run(&a)),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

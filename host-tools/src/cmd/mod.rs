@@ -15,6 +15,7 @@ pub fn at_least_one(s: &str) -> Result<usize, String> {
 pub mod bench;
 pub mod bench_vit;
 pub mod checkpoint;
+pub mod deploy;
 pub mod drive;
 pub mod extract;
 pub mod hil;
