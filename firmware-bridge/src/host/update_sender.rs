@@ -34,6 +34,8 @@ pub struct UpdateSender<'b> {
     sent: u32,
     finish_sent: bool,
     last: Option<UpdateStage>,
+    /// The offset the last `WrongOffset` rewound to.
+    rewound_to: Option<u32>,
 }
 
 impl<'b> UpdateSender<'b> {
@@ -49,6 +51,7 @@ impl<'b> UpdateSender<'b> {
             sent: 0,
             finish_sent: false,
             last: None,
+            rewound_to: None,
         }
     }
 
@@ -113,22 +116,21 @@ impl<'b> UpdateSender<'b> {
         self.last = Some(stage);
         match (stage, refusal) {
             (UpdateStage::Receiving, _) => {
+                // Chunks past `next` may still be in flight (the window): only a refused
+                // chunk or a silence says one was lost.
                 self.acked = r.next;
-                // Behind what was sent (a chunk lost, or the controller resumed from less):
-                // send again from there.
-                if r.next < self.sent || r.next as usize > self.payload.len() {
-                    self.sent = r.next;
-                }
-                if self.sent < r.next {
-                    self.sent = r.next;
-                }
+                self.sent = self.sent.max(r.next);
                 None
             }
             (UpdateStage::Refused, Some(UpdateRefusal::WrongOffset)) => {
-                // A chunk overtook a lost one: resend from the offset wanted.
+                // A chunk overtook a lost one: resend from the offset wanted (once per loss:
+                // the in-flight chunks behind it are refused the same way).
                 self.last = Some(UpdateStage::Receiving);
+                if self.rewound_to != Some(r.next) || self.sent <= r.next {
+                    self.rewound_to = Some(r.next);
+                    self.sent = r.next;
+                }
                 self.acked = r.next;
-                self.sent = r.next;
                 None
             }
             (UpdateStage::Refused, Some(reason)) => Some(UpdateOutcome::Refused {
@@ -155,5 +157,6 @@ impl<'b> UpdateSender<'b> {
         self.finish_sent = false;
         self.sent = self.acked;
         self.last = None;
+        self.rewound_to = None;
     }
 }
