@@ -108,6 +108,26 @@ pub fn start(
     parts: UpdateParts,
 ) -> ! {
     let time = clock.timebase();
+    install(ctl, job, scratch, stepper.model, time, stack, link, parts);
+    steps(stepper, time)
+}
+
+/// Builds the rounds and moves them into their static. A function of its own, never inlined,
+/// so that the `Rounds` built here (the controller's size and more, ~70 KB) leaves the stack
+/// before thread mode's steps run below it: kept in `start`'s frame, which never returns, it
+/// took that much from every step's stack.
+#[inline(never)]
+#[allow(clippy::too_many_arguments)]
+fn install(
+    ctl: Controller<'static, 'static, 'static>,
+    job: StepJob<'static>,
+    scratch: &'static mut [f32],
+    model: &'static Model<'static>,
+    time: Timebase,
+    stack: StackMeter,
+    link: &'static mut Link,
+    parts: UpdateParts,
+) {
     let (ptr, len) = (scratch.as_mut_ptr(), scratch.len());
     let rounds = Rounds {
         ctl,
@@ -122,17 +142,16 @@ pub fn start(
         next: 0,
         logged: None,
         out: [0u8; UPLINK_FRAMED],
-        model: stepper.model,
+        model,
         updates: parts.updates,
         #[cfg(feature = "signed-blobs")]
         in_use: parts.in_use,
     };
     // SAFETY: PendSV, the only other user of ROUNDS, touches it only once INSTALLED is set
-    // (below, after this write), and `start` runs once (it never returns): the write is
-    // exclusive, and nothing was there to drop.
+    // (below, after this write), and `install` runs once (from `start`, which never
+    // returns): the write is exclusive, and nothing was there to drop.
     unsafe { (*core::ptr::addr_of_mut!(ROUNDS)).write(rounds) };
     INSTALLED.store(true, Ordering::Release);
-    steps(stepper, time)
 }
 
 /// Thread mode: runs each step the rounds hand over, sleeping in between.
