@@ -109,7 +109,9 @@ impl Qemu {
         let until = Instant::now() + timeout;
         while Instant::now() < until {
             let c = self.console();
-            if let Some(l) = c
+            // Whole lines only: the console may hold the start of one still being written.
+            let whole = &c[..c.rfind('\n').map_or(0, |i| i + 1)];
+            if let Some(l) = whole
                 .lines()
                 .find(|l| prefixes.iter().any(|p| l.starts_with(p)))
             {
