@@ -41,6 +41,14 @@ pub enum HilError {
     /// Over the pty the PIL's plant runs on the controller's clock, which its statuses give.
     #[error("the controller sent no status for {seconds} s (one goes up every 100 ms of its clock, which the plant follows over a serial link):\n{console}")]
     NoStatus { seconds: u64, console: String },
+    /// A model update had no outcome in time (`policy-tools deploy`).
+    #[error("the update had no outcome in time (last stage {}, {acked} of {total} bytes acknowledged):\n{console}", .stage.as_deref().unwrap_or("none"))]
+    UpdateTimedOut {
+        stage: Option<String>,
+        acked: u32,
+        total: usize,
+        console: String,
+    },
     #[error("the link closed mid-session:\n{console}")]
     LinkClosed { console: String },
     /// Opening the link's pipe (QEMU's pty at the rate asked for).

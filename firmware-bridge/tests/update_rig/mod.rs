@@ -260,6 +260,28 @@ pub fn bundle(seed: u64, counter: u32, key: &SigningKey) -> Bundle {
     }
 }
 
+/// `new` with `trace` as its golden trace, signed again by `key`.
+pub fn with_trace(mut new: Bundle, trace: Vec<u8>, key: &SigningKey) -> Bundle {
+    new.meta.trace_sha256 = Sha256::digest(&trace).into();
+    new.meta.trace_len = trace.len() as u32;
+    new.trace = trace;
+    new.resign(key);
+    new
+}
+
+/// A bundle for `image_seed`'s model carrying the golden trace of `trace_seed`'s (a blob
+/// exported from the wrong checkpoint): it verifies, and its trace fails.
+pub fn wrong_trace_bundle(
+    image_seed: u64,
+    trace_seed: u64,
+    counter: u32,
+    key: &SigningKey,
+) -> Bundle {
+    let other = AlignedBuf::from_bytes(&bundle(trace_seed, counter, key).image);
+    let trace = golden_trace(&Model::from_bytes(other.as_bytes()).unwrap(), 9, 4, 1e-4);
+    with_trace(bundle(image_seed, counter, key), trace, key)
+}
+
 pub fn image_of(bundle: &Bundle, slot: u8) -> Image {
     Image {
         slot,
@@ -305,6 +327,30 @@ impl Buffers {
     }
 }
 
+/// Begins (or resumes) `bundle`'s update and streams `payload` (its payload, a prefix of it
+/// for a cut session, or a tampered copy) in `chunk`-byte chunks from the offset the updater
+/// wants, calling `between` with the next offset after every chunk (where a test polls the
+/// running controller). Returns the offset wanted at the end; stops at the first refusal.
+#[allow(clippy::too_many_arguments)]
+pub fn stream(
+    flash: &mut SimFlash,
+    stored: &Stored,
+    updater: &mut Updater,
+    bundle: &Bundle,
+    payload: &[u8],
+    public: &[u8; 32],
+    chunk: usize,
+    mut between: impl FnMut(u32),
+) -> Result<u32, Refusal> {
+    let mut next = updater.begin(flash, stored, &bundle.metadata(), &bundle.signature, public)?;
+    while (next as usize) < payload.len() {
+        let end = (next as usize + chunk).min(payload.len());
+        next = updater.chunk(flash, next, &payload[next as usize..end])?;
+        between(next);
+    }
+    Ok(next)
+}
+
 /// Streams `bundle` in `chunk`-byte chunks from wherever the updater wants, then finishes
 /// and confirms: the whole update as the controller runs it. Stops at the first refusal.
 pub fn install(
@@ -315,12 +361,16 @@ pub fn install(
     public: &[u8; 32],
     chunk: usize,
 ) -> Result<Image, Refusal> {
-    let payload = bundle.payload();
-    let mut next = updater.begin(flash, stored, &bundle.metadata(), &bundle.signature, public)?;
-    while (next as usize) < payload.len() {
-        let end = (next as usize + chunk).min(payload.len());
-        next = updater.chunk(flash, next, &payload[next as usize..end])?;
-    }
+    stream(
+        flash,
+        stored,
+        updater,
+        bundle,
+        &bundle.payload(),
+        public,
+        chunk,
+        |_| {},
+    )?;
     let pending: Pending = updater.finish(flash, stored)?;
     update::confirm(flash, stored, &pending, Buffers::new().lend())
 }

@@ -15,6 +15,7 @@ pub fn at_least_one(s: &str) -> Result<usize, String> {
 pub mod bench;
 pub mod bench_vit;
 pub mod checkpoint;
+pub mod deploy;
 pub mod drive;
 pub mod drive_images;
 pub mod drive_pipeline;
