@@ -76,5 +76,8 @@ echo "== tests (the QEMU ones included)"
 export NAVPOLICY_REQUIRE_QEMU=1
 cargo test --workspace --no-fail-fast
 
+echo "== soak, 2 minutes: the signed firmware over a faulty link, sessions and two updates (scripts/soak.sh)"
+scripts/soak.sh 2 >/dev/null
+
 echo "== policy-core's NEON kernels, the parity fixtures, candle and the CLI on aarch64 Linux, emulated (scripts/aarch64.sh)"
 scripts/aarch64.sh

@@ -28,6 +28,7 @@ mod refusal;
 mod report;
 mod run_error;
 mod session;
+pub mod soak;
 
 use std::time::{Duration, Instant};
 

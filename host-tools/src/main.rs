@@ -12,7 +12,7 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "policy-tools",
     version,
-    about = "navpolicy host tools: checkpoint, quantize, verify, inspect, bench, extract, bench-vit, maps, hil, listen, sim, keygen, sign, drive, replay"
+    about = "navpolicy host tools: checkpoint, quantize, verify, inspect, bench, extract, bench-vit, maps, hil, listen, sim, keygen, sign, drive, replay, soak"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -52,6 +52,8 @@ enum Command {
     Drive(cmd::drive::DriveArgs),
     /// Re-run policy-core on a recording's decisions and report the agreement (exit as verify).
     Replay(cmd::replay::ReplayArgs),
+    /// The signed firmware under QEMU for minutes of sessions, link faults and two updates (exit as verify).
+    Soak(cmd::soak::SoakArgs),
 }
 
 /// Exit status: 0 success, 1 a check failed (verify, checkpoint, a quantize plan refused on its
@@ -75,6 +77,7 @@ fn main() -> ExitCode {
         Command::Linkbench(a) => passed(cmd::linkbench::run(&a).map_err(|e| e.to_string())),
         Command::Drive(a) => passed(cmd::drive::run(&a).map_err(|e| e.to_string())),
         Command::Replay(a) => cmd::replay::run(&a).map_err(|e| e.to_string()),
+        Command::Soak(a) => cmd::soak::run(&a),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -26,4 +26,5 @@ pub mod quantize;
 pub mod replay;
 pub mod sign;
 pub mod sim;
+pub mod soak;
 pub mod verify;
