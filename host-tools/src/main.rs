@@ -12,7 +12,7 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "policy-tools",
     version,
-    about = "navpolicy host tools: checkpoint, quantize, verify, inspect, bench, extract, bench-vit, maps, hil, listen, sim, keygen, sign, drive, replay, soak"
+    about = "navpolicy host tools: checkpoint, quantize, verify, inspect, bench, extract, bench-vit, maps, hil, listen, sim, keygen, sign, drive, replay, deploy, soak"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -52,6 +52,9 @@ enum Command {
     Drive(cmd::drive::DriveArgs),
     /// Re-run policy-core on a recording's decisions and report the agreement (exit as verify).
     Replay(cmd::replay::ReplayArgs),
+    /// Update the firmware's model under QEMU over the link: a signed bundle with a golden
+    /// trace, each stage printed (exit 0 confirmed, 2 refused with the reason).
+    Deploy(cmd::deploy::DeployArgs),
     /// The signed firmware under QEMU for minutes of sessions, link faults and two updates (exit as verify).
     Soak(cmd::soak::SoakArgs),
 }
@@ -77,6 +80,7 @@ fn main() -> ExitCode {
         Command::Linkbench(a) => passed(cmd::linkbench::run(&a).map_err(|e| e.to_string())),
         Command::Drive(a) => passed(cmd::drive::run(&a).map_err(|e| e.to_string())),
         Command::Replay(a) => cmd::replay::run(&a).map_err(|e| e.to_string()),
+        Command::Deploy(a) => passed(cmd::deploy::run(&a)),
         Command::Soak(a) => cmd::soak::run(&a),
     };
     match result {
