@@ -785,4 +785,36 @@ mod tests {
         assert!(!velocity_ok(&l, 0.0, f32::NAN));
         assert!(velocity_ok(&l, l.v_max, -l.w_max));
     }
+
+    #[test]
+    fn an_update_passes_only_as_planned_and_with_frames_driven_after_it() {
+        use firmware_bridge::wire::UpdateRefusal as R;
+        let refused = |reason, detail| Some(UpdateOutcome::Refused { reason, detail });
+        let mut u = UpdateResult {
+            name: "u".into(),
+            outcome: refused(R::TraceActionDiffers, 1),
+            expected: UpdateOutcome::Refused {
+                reason: R::TraceActionDiffers,
+                detail: 0,
+            },
+            stages: Vec::new(),
+            rewinds: 0,
+            began_ms: 0,
+            ended_ms: Some(1),
+            resends: 0,
+            frames_after: 0,
+        };
+        assert!(!u.passed(), "no frame driven after the refusal");
+        u.frames_after = 1;
+        assert!(u.passed(), "the refusal's detail (the step) is not planned");
+        u.outcome = refused(R::Rollback, 0);
+        assert!(!u.passed(), "refused for another reason");
+        u.expected = UpdateOutcome::Confirmed { counter: 1 };
+        u.outcome = Some(UpdateOutcome::Confirmed { counter: 2 });
+        assert!(!u.passed(), "another counter");
+        u.outcome = Some(UpdateOutcome::Confirmed { counter: 1 });
+        assert!(u.passed());
+        u.outcome = None;
+        assert!(!u.passed(), "no outcome");
+    }
 }
