@@ -106,7 +106,12 @@ pub struct SoakReport {
     pub sessions_reopened: usize,
     pub frames_sent: usize,
     pub frames_answered: usize,
+    /// A drop reported while the host still waited for the frame; the firmware mostly
+    /// reports a frame with a lost chunk dropped only when the next frame's chunks arrive,
+    /// after the host gave up on it (`frames_unanswered`; the firmware's own count is
+    /// `counters.frames_dropped`).
     pub frames_dropped: usize,
+    /// Given up after `step_timeout_ms` without an answer.
     pub frames_unanswered: usize,
     /// Episodes the policy ended itself with its stop action.
     pub stop_actions: usize,
