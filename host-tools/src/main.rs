@@ -12,7 +12,7 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "policy-tools",
     version,
-    about = "navpolicy host tools: checkpoint, quantize, verify, inspect, bench, extract, bench-vit, maps, hil, listen, sim, keygen, sign, drive, replay, deploy"
+    about = "navpolicy host tools: checkpoint, quantize, verify, inspect, bench, extract, bench-vit, maps, hil, listen, sim, keygen, sign, drive, replay, deploy, soak"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -55,6 +55,8 @@ enum Command {
     /// Update the firmware's model under QEMU over the link: a signed bundle with a golden
     /// trace, each stage printed (exit 0 confirmed, 2 refused with the reason).
     Deploy(cmd::deploy::DeployArgs),
+    /// The signed firmware under QEMU for minutes of sessions, link faults and two updates (exit as verify).
+    Soak(cmd::soak::SoakArgs),
 }
 
 /// Exit status: 0 success, 1 a check failed (verify, checkpoint, a quantize plan refused on its
@@ -79,6 +81,7 @@ fn main() -> ExitCode {
         Command::Drive(a) => passed(cmd::drive::run(&a).map_err(|e| e.to_string())),
         Command::Replay(a) => cmd::replay::run(&a).map_err(|e| e.to_string()),
         Command::Deploy(a) => passed(cmd::deploy::run(&a)),
+        Command::Soak(a) => cmd::soak::run(&a),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

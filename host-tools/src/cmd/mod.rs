@@ -30,4 +30,5 @@ pub mod quantize;
 pub mod replay;
 pub mod sign;
 pub mod sim;
+pub mod soak;
 pub mod verify;
