@@ -190,7 +190,7 @@ impl Transport for LockstepLink {
     fn fill(&mut self, ms: u32) {
         if ms >= self.from.saturating_add(self.rounds) {
             if let Err(e) = self.exchange(ms) {
-                crate::fail_lockstep(e);
+                crate::halt::fail_with("lockstep link", e);
             }
         }
         let end = self.from + self.rounds;
@@ -216,7 +216,7 @@ impl Transport for LockstepLink {
             let mut head = [b'U', 0, 0];
             head[1..].copy_from_slice(&(part.len() as u16).to_le_bytes());
             if let Err(e) = write_all(self.up, &head).and_then(|()| write_all(self.up, part)) {
-                crate::fail_lockstep(e);
+                crate::halt::fail_with("lockstep link", e);
             }
         }
     }

@@ -15,6 +15,7 @@ mod blob_source;
 mod board;
 mod clock;
 mod footprint;
+mod halt;
 mod lockstep;
 mod log;
 mod rx;
@@ -55,7 +56,7 @@ unsafe impl cortex_m::interrupt::InterruptNumber for Irq {
 #[entry]
 fn main() -> ! {
     let stack = stack::StackMeter::paint();
-    let cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail("peripherals taken"));
+    let cp = cortex_m::Peripherals::take().unwrap_or_else(|| halt::fail("peripherals taken"));
     let clock = clock::Clock::start(cp.SYST, board::CORE_HZ);
     log::enable();
     hprintln!("navpolicy firmware on {}", board::NAME);
@@ -67,7 +68,7 @@ fn main() -> ! {
                 "firmware error: the slot header asks for link {} (0 UART0, 1 lockstep)",
                 word
             );
-            exit_failure()
+            halt::exit_failure()
         }
     }
 }
@@ -77,7 +78,7 @@ fn main() -> ! {
 fn over_uart(stack: stack::StackMeter, clock: clock::Clock) -> ! {
     // In a static: the rounds (PendSV) own it once the controller runs.
     let link = cortex_m::singleton!(: rx::UartLink = rx::UartLink::enable())
-        .unwrap_or_else(|| fail("link taken"));
+        .unwrap_or_else(|| halt::fail("link taken"));
     // SAFETY: unmasking the link UART's receive interrupt; its handler (DefaultHandler) only
     // moves bytes into a queue behind a critical section.
     unsafe { NVIC::unmask(Irq(board::LINK_RX_IRQ)) };
@@ -87,9 +88,9 @@ fn over_uart(stack: stack::StackMeter, clock: clock::Clock) -> ! {
 
 #[inline(never)]
 fn over_lockstep(stack: stack::StackMeter, clock: clock::Clock) -> ! {
-    let fifos = lockstep::open_fifos().unwrap_or_else(|e| fail_lockstep(e));
+    let fifos = lockstep::open_fifos().unwrap_or_else(|e| halt::fail_with("lockstep link", e));
     let link = cortex_m::singleton!(: lockstep::LockstepLink = lockstep::LockstepLink::new(fifos))
-        .unwrap_or_else(|| fail("link taken"));
+        .unwrap_or_else(|| halt::fail("link taken"));
     hprintln!("link: lockstep (semihosting FIFOs)");
     boot(link, stack, clock)
 }
@@ -154,10 +155,10 @@ fn boot(link: &'static mut session::Link, stack: stack::StackMeter, mut clock: c
     let bench_steps = blob_source::bench_steps();
     if bench_steps > 0 {
         let Some((scratch, rest)) = arena.split_at_mut_checked(req.scratch_f32) else {
-            fail("arena too small for the scratch")
+            halt::fail("arena too small for the scratch")
         };
         let Some(hidden) = rest.get_mut(..req.hidden_f32) else {
-            fail("arena too small for the hidden state")
+            halt::fail("arena too small for the hidden state")
         };
         bench::run(&model, scratch, hidden, &mut clock, &stack, bench_steps);
         debug::exit(debug::EXIT_SUCCESS);
@@ -182,7 +183,7 @@ fn boot(link: &'static mut session::Link, stack: stack::StackMeter, mut clock: c
     let mut take = || -> &'static mut [f32] {
         let n = parts.next().unwrap_or(0);
         let Some((part, after)) = core::mem::take(&mut rest).split_at_mut_checked(n) else {
-            fail("arena too small for two scratches, two hidden states and a step's input")
+            halt::fail("arena too small for two scratches, two hidden states and a step's input")
         };
         rest = after;
         part
@@ -207,17 +208,17 @@ fn boot(link: &'static mut session::Link, stack: stack::StackMeter, mut clock: c
     #[cfg(not(feature = "signed-blobs"))]
     let _ = second_set;
     let model: &'static Model<'static> =
-        cortex_m::singleton!(: Model<'static> = model).unwrap_or_else(|| fail("model taken"));
+        cortex_m::singleton!(: Model<'static> = model).unwrap_or_else(|| halt::fail("model taken"));
     let supervisor = SupervisorConfig {
         zones: blob_source::zones().unwrap_or_default(),
         ..SupervisorConfig::default()
     };
     let ctl = match Controller::new(model, hidden, supervisor) {
         Ok(c) => c,
-        Err(_) => fail("controller refused the model"),
+        Err(_) => halt::fail("controller refused the model"),
     };
     let Ok(job) = firmware_bridge::StepJob::new(model, step_hidden, input) else {
-        fail("no step job for the model")
+        halt::fail("no step job for the model")
     };
     hprintln!("ready: stack high water {} bytes", stack.high_water());
     // SAFETY: PendSV at the lowest priority and SysTick at the highest, before the rounds
@@ -243,26 +244,6 @@ fn boot(link: &'static mut session::Link, stack: stack::StackMeter, mut clock: c
     session::start(ctl, job, scratch, stepper, &clock, stack, link, parts)
 }
 
-fn fail(why: &str) -> ! {
-    hprintln!("firmware error: {}", why);
-    exit_failure()
-}
-
-/// The lockstep link cannot go on (lockstep.rs): the run ends.
-fn fail_lockstep(e: lockstep::LockstepError) -> ! {
-    hprintln!("firmware error: lockstep link: {}", e);
-    exit_failure()
-}
-
-/// Ends the QEMU run with a non-zero status (semihosting); without a debugger, halts.
-fn exit_failure() -> ! {
-    debug::exit(debug::EXIT_FAILURE);
-    cortex_m::interrupt::disable();
-    loop {
-        cortex_m::asm::wfi();
-    }
-}
-
 /// Every interrupt without a handler of its own: only the link UART's receive is unmasked.
 ///
 /// # Safety
@@ -279,11 +260,11 @@ unsafe fn DefaultHandler(_irqn: i16) {
 #[exception]
 unsafe fn HardFault(ef: &ExceptionFrame) -> ! {
     hprintln!("hard fault at pc {:#010x}", ef.pc());
-    exit_failure()
+    halt::exit_failure()
 }
 
 #[panic_handler]
 fn panic(info: &PanicInfo) -> ! {
     hprintln!("panic: {}", info);
-    exit_failure()
+    halt::exit_failure()
 }

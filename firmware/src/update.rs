@@ -233,15 +233,15 @@ mod signed {
         }
         let boot = match update::boot(&mut storage) {
             Ok(b) => b,
-            Err(_) => crate::fail("update: no record to boot from"),
+            Err(_) => crate::halt::fail("update: no record to boot from"),
         };
         let active = boot.active();
         storage.active = active.slot;
         if !update::holds(&storage, &active) {
-            crate::fail("update: the active slot does not hold the recorded image");
+            crate::halt::fail("update: the active slot does not hold the recorded image");
         }
         let Some(bytes) = static_view(&active) else {
-            crate::fail("update: the recorded image is larger than its slot")
+            crate::halt::fail("update: the recorded image is larger than its slot")
         };
         hprintln!(
             "update: boot {}, slot {}, {} bytes, security counter {}{}",
