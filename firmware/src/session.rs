@@ -284,8 +284,11 @@ impl Rounds {
 
     /// The step boundary an update waits for (update.rs): a verified image, no episode
     /// running, the wheels at zero, no step out and no frame in the workspace. Then the
-    /// golden trace, and on a switch the new model's controller and job.
+    /// golden trace, and on a switch the new model's controller and job. Never inlined: the
+    /// swap holds a new `Controller` (~55 KB) by value, and inlined into `round` that frame
+    /// was reserved on PendSV's stack in every round, not only at an update.
     #[cfg(feature = "signed-blobs")]
+    #[inline(never)]
     fn update_boundary(&mut self, p: &Poll) {
         if let Some(r) = self.updates.take_first() {
             self.send(&Uplink::Update(r));

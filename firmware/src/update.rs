@@ -308,6 +308,7 @@ mod signed {
         /// `in_use` is the set the running controller and job hold, and the caller drops both
         /// (replacing them with the returned ones) before anything else runs; `scratch` is the
         /// rounds' scratch, no workspace holding it.
+        #[inline(never)]
         pub unsafe fn confirm(
             &mut self,
             scratch: &mut [f32],
