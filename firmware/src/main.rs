@@ -34,7 +34,7 @@ use cortex_m::peripheral::NVIC;
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hprintln};
 use firmware_bridge::wire::{blob_error_code, blob_error_name, FaultCode};
-use firmware_bridge::{Controller, SupervisorConfig};
+use firmware_bridge::SupervisorConfig;
 use policy_core::Model;
 
 use blob_source::{Link, Source, UnknownLink};
@@ -213,9 +213,10 @@ fn boot(link: &'static mut session::Link, stack: stack::StackMeter, mut clock: c
         zones: blob_source::zones().unwrap_or_default(),
         ..SupervisorConfig::default()
     };
-    let ctl = match Controller::new(model, hidden, supervisor) {
-        Ok(c) => c,
-        Err(_) => halt::fail("controller refused the model"),
+    let ctl = session::ControllerParts {
+        model,
+        hidden,
+        supervisor,
     };
     let Ok(job) = firmware_bridge::StepJob::new(model, step_hidden, input) else {
         halt::fail("no step job for the model")

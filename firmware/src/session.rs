@@ -27,7 +27,9 @@ use cortex_m::interrupt::{self, Mutex};
 use cortex_m_rt::exception;
 use firmware_bridge::control::UPLINK_FRAMED;
 use firmware_bridge::wire::{FaultCode, Status, Uplink};
-use firmware_bridge::{Controller, Encoder, Faults, Instant, Poll, StepJob, Workspace};
+use firmware_bridge::{
+    Controller, Encoder, Faults, Instant, Poll, StepJob, SupervisorConfig, Workspace,
+};
 use policy_core::Model;
 
 use crate::clock::{Clock, Timebase};
@@ -84,6 +86,15 @@ pub struct Stepper {
     pub scratch: &'static mut [f32],
 }
 
+/// What the rounds' controller is built from. It is built in [`install`], whose frame is
+/// gone before the steps run: built in the boot's frame, which never returns, the controller
+/// (~55 KB) and its `Result` stayed on the stack under every step and round.
+pub struct ControllerParts {
+    pub model: &'static Model<'static>,
+    pub hidden: &'static mut [f32],
+    pub supervisor: SupervisorConfig,
+}
+
 /// The update side the rounds own, and (with updates) the buffer set the controller and the
 /// job hold.
 pub struct UpdateParts {
@@ -98,7 +109,7 @@ pub struct UpdateParts {
 // rename the list.
 #[allow(clippy::too_many_arguments)]
 pub fn start(
-    ctl: Controller<'static, 'static, 'static>,
+    ctl: ControllerParts,
     job: StepJob<'static>,
     scratch: &'static mut [f32],
     stepper: Stepper,
@@ -119,7 +130,11 @@ pub fn start(
 #[inline(never)]
 #[allow(clippy::too_many_arguments)]
 fn install(
-    ctl: Controller<'static, 'static, 'static>,
+    ControllerParts {
+        model: ctl_model,
+        hidden,
+        supervisor,
+    }: ControllerParts,
     job: StepJob<'static>,
     scratch: &'static mut [f32],
     model: &'static Model<'static>,
@@ -128,6 +143,10 @@ fn install(
     link: &'static mut Link,
     parts: UpdateParts,
 ) {
+    let ctl = match Controller::new(ctl_model, hidden, supervisor) {
+        Ok(c) => c,
+        Err(_) => crate::halt::fail("controller refused the model"),
+    };
     let (ptr, len) = (scratch.as_mut_ptr(), scratch.len());
     let rounds = Rounds {
         ctl,
