@@ -323,15 +323,16 @@ impl Rounds {
         // `ws`, which is spent (it holds nothing) and is lent anew only after this borrow.
         let scratch = unsafe { core::slice::from_raw_parts_mut(self.scratch, self.scratch_len) };
         let mut reports = heapless::Vec::<firmware_bridge::wire::UpdateReport, 4>::new();
-        // SAFETY: `in_use` is the set `ctl` and the spare job hold; both are replaced below
-        // before anything else runs (this is PendSV, and thread mode holds no job: `spare`).
+        // SAFETY: `in_use` is the set `ctl` and the spare job hold; on a switch `confirm`
+        // overwrites `ctl` and the job is replaced below before anything else runs (this is
+        // PendSV, and thread mode holds no job: `spare`).
         let swap = unsafe {
-            self.updates.confirm(scratch, self.in_use, |r| {
-                let _ = reports.push(r);
-            })
+            self.updates
+                .confirm(scratch, &mut self.ctl, self.in_use, |r| {
+                    let _ = reports.push(r);
+                })
         };
         if let Some(swap) = swap {
-            self.ctl = swap.ctl;
             self.spare = Some(swap.job);
             self.model = swap.model;
             self.in_use = swap.set;

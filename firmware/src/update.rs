@@ -179,9 +179,9 @@ mod signed {
         off: Option<&'static str>,
     }
 
-    /// What a swap hands the rounds: the new controller and step job, over the spare set.
+    /// What a swap hands the rounds: the new step job, over the spare set (the new controller
+    /// is written over the rounds' own, in place).
     pub struct Swap {
-        pub ctl: Controller<'static, 'static, 'static>,
         pub job: StepJob<'static>,
         pub model: &'static Model<'static>,
         /// The set they hold (the spare until now).
@@ -301,17 +301,18 @@ mod signed {
 
         /// At a step boundary with no episode running: the golden trace in `scratch` and the
         /// spare set, the verdict recorded, its reports sent; on a switch, the new model's
-        /// controller and job over the spare set, and `in_use` (the set the running
-        /// controller and job hold, dropped by the caller right after) becomes the spare.
+        /// controller written over `ctl` and its job returned, both over the spare set, and
+        /// `in_use` (the set the old controller and job held) becomes the spare.
         ///
         /// # Safety
-        /// `in_use` is the set the running controller and job hold, and the caller drops both
-        /// (replacing them with the returned ones) before anything else runs; `scratch` is the
-        /// rounds' scratch, no workspace holding it.
+        /// `in_use` is the set `ctl` and the running job hold, and the caller replaces that
+        /// job with the returned one before anything else runs; `scratch` is the rounds'
+        /// scratch, no workspace holding it.
         #[inline(never)]
         pub unsafe fn confirm(
             &mut self,
             scratch: &mut [f32],
+            ctl: &mut Controller<'static, 'static, 'static>,
             in_use: BufferSet,
             mut send: impl FnMut(UpdateReport),
         ) -> Option<Swap> {
@@ -377,8 +378,10 @@ mod signed {
             let hidden = hidden.get_mut(..h)?;
             let step_hidden = step_hidden.get_mut(..h)?;
             let input = input.get_mut(..StepJob::input_f32(model))?;
-            let ctl = Controller::new(model, hidden, self.supervisor).ok()?;
             let job = StepJob::new(model, step_hidden, input).ok()?;
+            // Written over the running controller here rather than returned: a controller is
+            // ~55 KB, and each by-value hand-over was another copy on PendSV's stack.
+            *ctl = Controller::new(model, hidden, self.supervisor).ok()?;
             self.storage.active = image.slot;
             self.spare = Some(in_use);
             hprintln!(
@@ -387,7 +390,6 @@ mod signed {
                 image.len
             );
             Some(Swap {
-                ctl,
                 job,
                 model,
                 set: spare,
