@@ -6,6 +6,7 @@ use std::path::Path;
 use serde_json::Value;
 
 use crate::error::RecordingError;
+use crate::whole::{cut_short, read_whole};
 
 /// One recorded camera frame: RGB8, row-major.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -21,22 +22,8 @@ pub struct CameraFrame {
 /// Every `/camera` message of the recording at `path`, in order. A file without the closing
 /// MCAP magic is cut short; a message whose image does not decode is named.
 pub fn camera_frames(path: &Path) -> Result<Vec<CameraFrame>, RecordingError> {
-    let bytes = std::fs::read(path).map_err(|e| RecordingError::Io {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(RecordingError::NotMcap {
-            path: path.to_path_buf(),
-        });
-    }
-    let cut = |message: String| RecordingError::CutShort {
-        path: path.to_path_buf(),
-        message,
-    };
-    if bytes.len() < 2 * mcap::MAGIC.len() || !bytes.ends_with(mcap::MAGIC) {
-        return Err(cut(format!("{} bytes, no closing MCAP magic", bytes.len())));
-    }
+    let bytes = read_whole(path)?;
+    let cut = |message: String| cut_short(path, message);
     let stream = mcap::MessageStream::new(&bytes).map_err(|e| cut(e.to_string()))?;
     let mut out = Vec::new();
     for m in stream {

@@ -11,6 +11,7 @@ pub mod frames;
 pub mod recorder;
 pub mod replay;
 pub mod schemas;
+mod whole;
 
 pub use error::RecordingError;
 pub use frames::{camera_frames, CameraFrame};

@@ -12,6 +12,7 @@ use policy_core::{Episode, Features, Model, Odometry, PolarGoal};
 use serde_json::Value;
 
 use crate::error::RecordingError;
+use crate::whole::{cut_short, read_whole};
 
 /// What a replay found.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -61,24 +62,8 @@ fn f32_of(v: &Value) -> Option<f32> {
 
 /// Replays the recording at `path` through `model`.
 pub fn replay(path: &Path, model: &Model<'_>) -> Result<Replay, RecordingError> {
-    let bytes = std::fs::read(path).map_err(|e| RecordingError::Io {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(RecordingError::NotMcap {
-            path: path.to_path_buf(),
-        });
-    }
-    let cut = |message: String| RecordingError::CutShort {
-        path: path.to_path_buf(),
-        message,
-    };
-    // A recording is renamed into place only once its footer is written: without the closing
-    // magic the file was cut (copied while written, truncated), not merely short.
-    if bytes.len() < 2 * mcap::MAGIC.len() || !bytes.ends_with(mcap::MAGIC) {
-        return Err(cut(format!("{} bytes, no closing MCAP magic", bytes.len())));
-    }
+    let bytes = read_whole(path)?;
+    let cut = |message: String| cut_short(path, message);
     let stream = mcap::MessageStream::new(&bytes).map_err(|e| cut(e.to_string()))?;
     let req = model.requirements();
     let mut scratch = vec![0f32; req.scratch_f32];
